@@ -1,0 +1,27 @@
+//! The built-in scenarios of SPEC §4, embedded from `scenarios/*.toml`.
+
+macro_rules! builtins {
+    ($($name:literal),* $(,)?) => {
+        /// Names accepted by [`get`] and `sprout list`.
+        pub const NAMES: &[&str] = &[$($name),*];
+
+        /// The TOML text of a built-in scenario.
+        pub fn get(name: &str) -> Option<&'static str> {
+            match name {
+                $($name => Some(include_str!(concat!("../../scenarios/", $name, ".toml"))),)*
+                _ => None,
+            }
+        }
+    };
+}
+
+builtins!(
+    "point-stabilization",
+    "obstacle-avoidance",
+    "obstacle-avoidance-high",
+    "tracking",
+    "tracking-unconstrained",
+    "jacobian",
+    "jacobian-unconstrained",
+    "robustness",
+);

@@ -1,0 +1,458 @@
+//! The scenario file: one TOML document describes a whole experiment.
+//!
+//! Every table rejects unknown keys; [`Scenario::validate`] checks the values
+//! and names the offending key.
+
+use serde::{Deserialize, Serialize};
+
+use crate::types::{Bounds, Configuration, Obstacle, Weights};
+
+/// Largest horizon a [`ReferenceWindow`](crate) can carry over IPC.
+pub const MAX_HORIZON: usize = 64;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Short identifier (used in output and service names).
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    /// Controller sample time `Ts` (s).
+    #[serde(default = "default_ts")]
+    pub ts: f64,
+    /// Run length (s). Goal-reaching runs may stop earlier.
+    pub duration: f64,
+    /// Stop at the first sample where ‖p − goal‖ < tolerance (SPEC §5).
+    #[serde(default)]
+    pub stop_at_goal: bool,
+    #[serde(default = "default_goal_tolerance")]
+    pub goal_tolerance: f64,
+    /// Initial configuration.
+    pub initial: Configuration,
+    /// Radius of the tip for obstacle clearance (m).
+    #[serde(default)]
+    pub tip_radius: f64,
+    #[serde(default)]
+    pub obstacles: Vec<Obstacle>,
+    /// Limits used by the controller and (unless `constraints = false`) the
+    /// plant's actuators.
+    #[serde(default)]
+    pub bounds: Bounds,
+    pub reference: ReferenceSpec,
+    #[serde(default)]
+    pub controller: ControllerSpec,
+    #[serde(default)]
+    pub plant: PlantSpec,
+    /// Optional weight/seed grid (robustness study).
+    #[serde(default)]
+    pub robustness: Option<RobustnessSpec>,
+}
+
+fn default_ts() -> f64 {
+    0.1
+}
+fn default_goal_tolerance() -> f64 {
+    0.01
+}
+
+/// What the tip should follow.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum ReferenceSpec {
+    /// One goal for the whole run (m).
+    Goal { position: [f64; 3] },
+    /// Piecewise-constant goals: each holds from its `t` until the next one.
+    Setpoints { points: Vec<TimedPoint> },
+    /// `x = cx + a cos(ωt)`, `y = cy + a sin(ωt)`, `z = z0 + vz t`.
+    Helix {
+        #[serde(default = "one")]
+        radius: f64,
+        #[serde(default = "quarter")]
+        omega: f64,
+        #[serde(default)]
+        center: [f64; 2],
+        #[serde(default = "two")]
+        z0: f64,
+        #[serde(default = "fifth")]
+        vz: f64,
+    },
+    /// A user path: tip positions at times, linearly interpolated, held at
+    /// both ends.
+    Path { points: Vec<TimedPoint> },
+}
+
+fn one() -> f64 {
+    1.0
+}
+fn quarter() -> f64 {
+    0.25
+}
+fn two() -> f64 {
+    2.0
+}
+fn fifth() -> f64 {
+    0.2
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TimedPoint {
+    /// Time (s).
+    pub t: f64,
+    /// Tip position (m).
+    pub position: [f64; 3],
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerKind {
+    #[default]
+    Nmpc,
+    Jacobian,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum SolveMode {
+    /// Iterate SQP to the KKT tolerance each sample.
+    #[default]
+    Sqp,
+    /// Real-time iteration: one QP per sample.
+    Rti,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum PredictionModel {
+    /// `q⁺ = q + Ts u`, `p = fk(q)`: consistent with the plant.
+    #[default]
+    Exact,
+    /// The report's 6-state model with explicit Euler on p.
+    Euler6,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum InputPenalty {
+    /// Penalise `u_k − u_{k−1}`.
+    #[default]
+    DeltaU,
+    /// Penalise `u_k`.
+    U,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerSpec {
+    pub kind: ControllerKind,
+    pub horizon: usize,
+    pub mode: SolveMode,
+    pub model: PredictionModel,
+    pub penalty: InputPenalty,
+    /// `false` drops every bound in controller and plant (SPEC §3).
+    pub constraints: bool,
+    pub weights: Weights,
+    /// Diagonal gain K of the Jacobian baseline.
+    pub jacobian_gain: [f64; 3],
+    pub max_sqp_iterations: usize,
+    /// KKT residual (∞-norm) that counts as converged.
+    pub kkt_tolerance: f64,
+    /// Per-step time budget for the solver (s); 0 = no limit.
+    pub time_budget: f64,
+}
+
+impl Default for ControllerSpec {
+    fn default() -> Self {
+        Self {
+            kind: ControllerKind::Nmpc,
+            horizon: 10,
+            mode: SolveMode::Sqp,
+            model: PredictionModel::Exact,
+            penalty: InputPenalty::DeltaU,
+            constraints: true,
+            weights: Weights::default(),
+            jacobian_gain: [1.0; 3],
+            max_sqp_iterations: 20,
+            kkt_tolerance: 1e-6,
+            time_budget: 0.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantSpec {
+    /// Integration rate of the plant process (Hz).
+    pub rate_hz: f64,
+    /// No fresh input for this many controller periods → safe input.
+    pub watchdog_periods: f64,
+    pub disturbance: Option<DisturbanceSpec>,
+}
+
+impl Default for PlantSpec {
+    fn default() -> Self {
+        Self {
+            rate_hz: 1000.0,
+            watchdog_periods: 3.0,
+            disturbance: None,
+        }
+    }
+}
+
+/// Additive input disturbance `w ~ N(bias, diag(σ²))`, resampled each
+/// controller period.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DisturbanceSpec {
+    pub sigma: [f64; 3],
+    #[serde(default)]
+    pub bias: [f64; 3],
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+}
+
+fn default_seed() -> u64 {
+    1
+}
+
+/// A grid of weights, each run over several disturbance seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobustnessSpec {
+    pub seeds: Vec<u64>,
+    pub grid: Vec<GridPoint>,
+    /// Also run each point without constraints.
+    #[serde(default)]
+    pub with_unconstrained: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridPoint {
+    /// Position weights `[x, y, z]`.
+    pub q: [f64; 3],
+    pub r: [f64; 3],
+}
+
+/// A scenario that failed to load or validate.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    #[error("{source_name}: {message}")]
+    Parse {
+        source_name: String,
+        message: String,
+    },
+    #[error("{source_name}: `{key}`: {problem}")]
+    Invalid {
+        source_name: String,
+        key: String,
+        problem: String,
+    },
+    #[error("{0}: cannot read: {1}")]
+    Io(String, std::io::Error),
+    #[error(
+        "unknown scenario `{0}` (built-in: {builtins}); give a name or a path to a .toml file",
+        builtins = crate::builtin::NAMES.join(", ")
+    )]
+    Unknown(String),
+}
+
+impl Scenario {
+    /// Parse and validate a TOML document; `source_name` labels errors.
+    pub fn from_toml(text: &str, source_name: &str) -> Result<Self, ScenarioError> {
+        let scenario: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
+            source_name: source_name.to_string(),
+            message: e.to_string(),
+        })?;
+        scenario.validate(source_name)?;
+        Ok(scenario)
+    }
+
+    /// A built-in name or a path to a TOML file.
+    pub fn load(name_or_path: &str) -> Result<Self, ScenarioError> {
+        if let Some(text) = crate::builtin::get(name_or_path) {
+            return Self::from_toml(text, &format!("built-in `{name_or_path}`"));
+        }
+        let path = std::path::Path::new(name_or_path);
+        if path.exists() || name_or_path.ends_with(".toml") {
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| ScenarioError::Io(name_or_path.to_string(), e))?;
+            return Self::from_toml(&text, name_or_path);
+        }
+        Err(ScenarioError::Unknown(name_or_path.to_string()))
+    }
+
+    /// Number of controller steps `K` in the run (samples k = 0..K).
+    pub fn steps(&self) -> usize {
+        (self.duration / self.ts).round() as usize
+    }
+
+    /// Bounds the controller and plant actually use (none when
+    /// `constraints = false`).
+    pub fn effective_bounds(&self) -> Bounds {
+        if self.controller.constraints {
+            self.bounds
+        } else {
+            Bounds::unbounded()
+        }
+    }
+
+    pub fn validate(&self, source_name: &str) -> Result<(), ScenarioError> {
+        let bad = |key: &str, problem: String| ScenarioError::Invalid {
+            source_name: source_name.to_string(),
+            key: key.to_string(),
+            problem,
+        };
+        let finite_pos = |key: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(bad(key, format!("must be a finite number > 0, got {v}")))
+            }
+        };
+        finite_pos("ts", self.ts)?;
+        finite_pos("duration", self.duration)?;
+        finite_pos("goal_tolerance", self.goal_tolerance)?;
+        if !(self.tip_radius.is_finite() && self.tip_radius >= 0.0) {
+            return Err(bad(
+                "tip_radius",
+                format!("must be ≥ 0, got {}", self.tip_radius),
+            ));
+        }
+        if !self.initial.is_finite() {
+            return Err(bad("initial", "must be finite".into()));
+        }
+        for (i, o) in self.obstacles.iter().enumerate() {
+            if !(o.radius.is_finite() && o.radius >= 0.0) {
+                return Err(bad(
+                    &format!("obstacles[{i}].radius"),
+                    format!("must be ≥ 0, got {}", o.radius),
+                ));
+            }
+            if o.center.iter().any(|c| !c.is_finite()) {
+                return Err(bad(
+                    &format!("obstacles[{i}].center"),
+                    "must be finite".into(),
+                ));
+            }
+        }
+        let b = &self.bounds;
+        for (name, lo, hi) in [
+            ("u", b.u_min, b.u_max),
+            ("q", b.q_min, b.q_max),
+            ("p", b.p_min, b.p_max),
+        ] {
+            for i in 0..3 {
+                if lo[i].is_nan() || hi[i].is_nan() || lo[i] > hi[i] {
+                    return Err(bad(
+                        &format!("bounds.{name}_min[{i}]"),
+                        format!("min {} > max {}", lo[i], hi[i]),
+                    ));
+                }
+            }
+        }
+        if self.controller.constraints && b.u_min[0] < 0.0 {
+            return Err(bad(
+                "bounds.u_min[0]",
+                format!(
+                    "ṡ ≥ 0 always (the robot cannot retract), got {}",
+                    b.u_min[0]
+                ),
+            ));
+        }
+        let c = &self.controller;
+        if c.horizon == 0 {
+            return Err(bad("controller.horizon", "must be ≥ 1".into()));
+        }
+        if c.horizon > MAX_HORIZON {
+            return Err(bad(
+                "controller.horizon",
+                format!(
+                    "{} exceeds the largest reference window ({MAX_HORIZON})",
+                    c.horizon
+                ),
+            ));
+        }
+        if c.max_sqp_iterations == 0 {
+            return Err(bad("controller.max_sqp_iterations", "must be ≥ 1".into()));
+        }
+        finite_pos("controller.kkt_tolerance", c.kkt_tolerance)?;
+        if !(c.time_budget.is_finite() && c.time_budget >= 0.0) {
+            return Err(bad("controller.time_budget", "must be ≥ 0".into()));
+        }
+        for (i, w) in c.weights.q.iter().enumerate() {
+            if !(w.is_finite() && *w >= 0.0) {
+                return Err(bad(&format!("controller.weights.q[{i}]"), "must be ≥ 0".into()));
+            }
+        }
+        for (i, w) in c.weights.r.iter().enumerate() {
+            if !(w.is_finite() && *w > 0.0) {
+                return Err(bad(
+                    &format!("controller.weights.r[{i}]"),
+                    "must be > 0 (keeps the QP strictly convex)".into(),
+                ));
+            }
+        }
+        finite_pos("plant.rate_hz", self.plant.rate_hz)?;
+        finite_pos("plant.watchdog_periods", self.plant.watchdog_periods)?;
+        if let Some(d) = &self.plant.disturbance {
+            if d.sigma.iter().any(|s| !(s.is_finite() && *s >= 0.0)) {
+                return Err(bad("plant.disturbance.sigma", "must be ≥ 0".into()));
+            }
+            if d.bias.iter().any(|s| !s.is_finite()) {
+                return Err(bad("plant.disturbance.bias", "must be finite".into()));
+            }
+        }
+        match &self.reference {
+            ReferenceSpec::Setpoints { points } | ReferenceSpec::Path { points } => {
+                if points.is_empty() {
+                    return Err(bad("reference.points", "needs at least one point".into()));
+                }
+                for (i, w) in points.windows(2).enumerate() {
+                    if !(w[1].t > w[0].t) {
+                        return Err(bad(
+                            &format!("reference.points[{}].t", i + 1),
+                            "times must increase".into(),
+                        ));
+                    }
+                }
+                for (i, p) in points.iter().enumerate() {
+                    if !p.t.is_finite() || p.position.iter().any(|v| !v.is_finite()) {
+                        return Err(bad(&format!("reference.points[{i}]"), "must be finite".into()));
+                    }
+                }
+            }
+            ReferenceSpec::Goal { position } => {
+                if position.iter().any(|v| !v.is_finite()) {
+                    return Err(bad("reference.position", "must be finite".into()));
+                }
+            }
+            ReferenceSpec::Helix {
+                radius,
+                omega,
+                center,
+                z0,
+                vz,
+            } => {
+                if [*radius, *omega, center[0], center[1], *z0, *vz]
+                    .iter()
+                    .any(|v| !v.is_finite())
+                {
+                    return Err(bad("reference", "helix parameters must be finite".into()));
+                }
+            }
+        }
+        if self.stop_at_goal && !matches!(self.reference, ReferenceSpec::Goal { .. }) {
+            return Err(bad(
+                "stop_at_goal",
+                "needs a `goal` reference".into(),
+            ));
+        }
+        if let Some(r) = &self.robustness {
+            if r.seeds.is_empty() || r.grid.is_empty() {
+                return Err(bad("robustness", "needs seeds and grid points".into()));
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,169 @@
+//! Domain types shared by every crate. Units: m, rad, m/s, rad/s, s.
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+macro_rules! vec3_type {
+    ($(#[$doc:meta])* $name:ident { $a:ident, $b:ident, $c:ident }) => {
+        $(#[$doc])*
+        #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+        #[serde(deny_unknown_fields)]
+        pub struct $name {
+            pub $a: f64,
+            pub $b: f64,
+            pub $c: f64,
+        }
+
+        impl $name {
+            pub const fn new($a: f64, $b: f64, $c: f64) -> Self {
+                Self { $a, $b, $c }
+            }
+            pub fn to_vector(&self) -> Vector3<f64> {
+                Vector3::new(self.$a, self.$b, self.$c)
+            }
+            pub fn from_vector(v: &Vector3<f64>) -> Self {
+                Self { $a: v[0], $b: v[1], $c: v[2] }
+            }
+            pub fn to_array(&self) -> [f64; 3] {
+                [self.$a, self.$b, self.$c]
+            }
+            pub fn is_finite(&self) -> bool {
+                self.$a.is_finite() && self.$b.is_finite() && self.$c.is_finite()
+            }
+        }
+    };
+}
+
+vec3_type!(
+    /// Robot configuration `q = [s, θ, φ]`: arc length (m), bending angle
+    /// (rad), bending-plane angle (rad).
+    Configuration { s, theta, phi }
+);
+vec3_type!(
+    /// Tip position `p = [x, y, z]` (m) in the base frame.
+    TipPosition { x, y, z }
+);
+vec3_type!(
+    /// Growth input `u = q̇ = [ṡ, θ̇, φ̇]` (m/s, rad/s, rad/s).
+    GrowthInput { s_dot, theta_dot, phi_dot }
+);
+
+/// Box bounds on inputs, configuration and tip position.
+///
+/// Defaults are the report's §2.3.3 limits.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Bounds {
+    /// Lower input bound `[ṡ, θ̇, φ̇]`; `ṡ ≥ 0` is the robot's growth rule.
+    pub u_min: [f64; 3],
+    pub u_max: [f64; 3],
+    /// Configuration bounds `[s, θ, φ]`.
+    pub q_min: [f64; 3],
+    pub q_max: [f64; 3],
+    /// Tip workspace bounds `[x, y, z]`.
+    pub p_min: [f64; 3],
+    pub p_max: [f64; 3],
+}
+
+impl Default for Bounds {
+    fn default() -> Self {
+        use std::f64::consts::PI;
+        Self {
+            u_min: [0.0, -PI / 10.0, -PI / 10.0],
+            u_max: [0.1, PI / 10.0, PI / 10.0],
+            q_min: [0.0, -PI, -PI],
+            q_max: [10.0, PI, PI],
+            p_min: [-4.0; 3],
+            p_max: [4.0; 3],
+        }
+    }
+}
+
+impl Bounds {
+    /// No bounds at all (the report's "without constraints" mode).
+    pub fn unbounded() -> Self {
+        Self {
+            u_min: [f64::NEG_INFINITY; 3],
+            u_max: [f64::INFINITY; 3],
+            q_min: [f64::NEG_INFINITY; 3],
+            q_max: [f64::INFINITY; 3],
+            p_min: [f64::NEG_INFINITY; 3],
+            p_max: [f64::INFINITY; 3],
+        }
+    }
+
+    /// Clamp an input into `[u_min, u_max]` (NaN components become 0, then clamp).
+    pub fn saturate_input(&self, u: &Vector3<f64>) -> Vector3<f64> {
+        Vector3::from_fn(|i, _| {
+            let v = if u[i].is_nan() { 0.0 } else { u[i] };
+            v.clamp(self.u_min[i], self.u_max[i])
+        })
+    }
+
+    /// Largest violation of the configuration and tip bounds at `(q, p)`
+    /// (absolute; 0 when inside).
+    pub fn state_violation(&self, q: &Vector3<f64>, p: &Vector3<f64>) -> f64 {
+        let mut worst: f64 = 0.0;
+        for i in 0..3 {
+            worst = worst.max(self.q_min[i] - q[i]).max(q[i] - self.q_max[i]);
+            worst = worst.max(self.p_min[i] - p[i]).max(p[i] - self.p_max[i]);
+        }
+        worst
+    }
+
+    /// Largest violation of the input bounds by `u` (absolute; 0 when inside).
+    pub fn input_violation(&self, u: &Vector3<f64>) -> f64 {
+        let mut worst: f64 = 0.0;
+        for i in 0..3 {
+            worst = worst.max(self.u_min[i] - u[i]).max(u[i] - self.u_max[i]);
+        }
+        worst
+    }
+}
+
+/// A spherical keep-out zone.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Obstacle {
+    /// Centre (m).
+    pub center: [f64; 3],
+    /// Radius (m).
+    pub radius: f64,
+}
+
+impl Obstacle {
+    pub fn center_vector(&self) -> Vector3<f64> {
+        Vector3::from(self.center)
+    }
+
+    /// Signed clearance of a tip of radius `tip_radius` at `p` (m; < 0 inside).
+    pub fn clearance(&self, p: &Vector3<f64>, tip_radius: f64) -> f64 {
+        (p - self.center_vector()).norm() - self.radius - tip_radius
+    }
+}
+
+/// Diagonal weights of the OCP (SPEC §3).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Weights {
+    /// Stage weights over `[x, y, z, s, θ, φ]`.
+    pub q: [f64; 6],
+    /// Input (or input-change) weights over `[ṡ, θ̇, φ̇]`.
+    pub r: [f64; 3],
+}
+
+impl Default for Weights {
+    fn default() -> Self {
+        Self {
+            q: [1.0, 1.0, 1.0, 0.0, 0.0, 0.0],
+            r: [0.5, 0.5, 0.5],
+        }
+    }
+}
+
+/// One reference sample `r = [p_ref; q_ref]`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ReferencePoint {
+    pub p: Vector3<f64>,
+    pub q: Vector3<f64>,
+}

@@ -1,0 +1,97 @@
+//! Growth controllers: the NMPC of SPEC §3 (Gauss-Newton / exact-Hessian SQP
+//! on Clarabel, converged or real-time iteration) and the Jacobian baseline.
+//!
+//! Pure library: numbers in, numbers out. The clock is read only to report
+//! solve times and honour the time budget.
+
+use nalgebra::Vector3;
+use sprout_common::ReferencePoint;
+
+pub mod jacobian;
+
+pub use jacobian::JacobianController;
+
+/// What a controller needs at one sample.
+#[derive(Debug, Clone, Copy)]
+pub struct StepInput<'a> {
+    /// Sample time (s).
+    pub t: f64,
+    /// Measured configuration q̂ = [s, θ, φ].
+    pub q: Vector3<f64>,
+    /// The input applied over the previous period (u₋₁; zero at start).
+    pub u_prev: Vector3<f64>,
+    /// Reference at t + k·Ts for k = 1..=N (`window[k-1]`); may be shorter
+    /// than N when the reference ends, then its last sample is held.
+    pub window: &'a [ReferencePoint],
+}
+
+/// How a step ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StepStatus {
+    /// KKT residual ≤ tolerance (SQP), or the single QP solved (RTI).
+    Converged,
+    /// SQP hit its iteration cap; the last iterate is used.
+    MaxIterations,
+    /// SQP hit its time budget; the last iterate is used.
+    OutOfTime,
+    /// QP failed; the shifted previous plan is applied.
+    FallbackShifted,
+    /// QP failed and no plan was left; u = 0 is applied.
+    FallbackZero,
+    /// The measurement was not finite: u = 0, solver untouched.
+    RejectedInput,
+}
+
+impl StepStatus {
+    pub fn is_fallback(self) -> bool {
+        matches!(
+            self,
+            StepStatus::FallbackShifted | StepStatus::FallbackZero | StepStatus::RejectedInput
+        )
+    }
+    /// Stable numeric code for messages and CSV.
+    pub fn code(self) -> u32 {
+        match self {
+            StepStatus::Converged => 0,
+            StepStatus::MaxIterations => 1,
+            StepStatus::OutOfTime => 2,
+            StepStatus::FallbackShifted => 3,
+            StepStatus::FallbackZero => 4,
+            StepStatus::RejectedInput => 5,
+        }
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            StepStatus::Converged => "converged",
+            StepStatus::MaxIterations => "max_iterations",
+            StepStatus::OutOfTime => "out_of_time",
+            StepStatus::FallbackShifted => "fallback_shifted",
+            StepStatus::FallbackZero => "fallback_zero",
+            StepStatus::RejectedInput => "rejected_input",
+        }
+    }
+}
+
+/// What a controller returns for one sample.
+#[derive(Debug, Clone, Copy)]
+pub struct StepReport {
+    /// Input to apply over [t, t + Ts); always inside the input bounds.
+    pub u: Vector3<f64>,
+    pub status: StepStatus,
+    /// Wall time spent in the step (s).
+    pub solve_time: f64,
+    /// Total Clarabel iterations this step.
+    pub qp_iterations: u32,
+    /// QPs solved this step (SQP iterations).
+    pub sqp_iterations: u32,
+    /// KKT residual (∞-norm) of the returned plan; NaN when not computed.
+    pub kkt_residual: f64,
+}
+
+/// Anything that turns a measurement and a reference window into an input.
+pub trait GrowthController {
+    fn step(&mut self, input: &StepInput<'_>) -> StepReport;
+    /// Short name for reports ("nmpc", "jacobian").
+    fn name(&self) -> &'static str;
+}

@@ -8,8 +8,25 @@ use nalgebra::Vector3;
 use sprout_common::ReferencePoint;
 
 pub mod jacobian;
+pub mod nmpc;
+mod sparse;
 
 pub use jacobian::JacobianController;
+pub use nmpc::{HessianApprox, Nmpc, NmpcConfig, NmpcError};
+
+use sprout_common::Scenario;
+use sprout_common::scenario::ControllerKind;
+
+/// The controller a scenario asks for.
+pub fn from_scenario(s: &Scenario) -> Result<Box<dyn GrowthController + Send>, NmpcError> {
+    Ok(match s.controller.kind {
+        ControllerKind::Nmpc => Box::new(Nmpc::new(NmpcConfig::from_scenario(s))?),
+        ControllerKind::Jacobian => Box::new(JacobianController::new(
+            s.controller.jacobian_gain,
+            s.effective_bounds(),
+        )),
+    })
+}
 
 /// What a controller needs at one sample.
 #[derive(Debug, Clone, Copy)]

@@ -17,7 +17,13 @@ fn reference(spec: &ReferenceSpec, t: f64) -> Vector3<f64> {
             }
             Vector3::from(p)
         }
-        ReferenceSpec::Helix { radius, omega, center, z0, vz } => Vector3::new(
+        ReferenceSpec::Helix {
+            radius,
+            omega,
+            center,
+            z0,
+            vz,
+        } => Vector3::new(
             center[0] + radius * (omega * t).cos(),
             center[1] + radius * (omega * t).sin(),
             z0 + vz * t,
@@ -29,7 +35,11 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let mut s = Scenario::load(&args[1]).unwrap();
     if args.len() > 2 {
-        s.controller.mode = if args[2] == "rti" { SolveMode::Rti } else { SolveMode::Sqp };
+        s.controller.mode = if args[2] == "rti" {
+            SolveMode::Rti
+        } else {
+            SolveMode::Sqp
+        };
     }
     let mut c = from_scenario(&s).unwrap();
     let b = s.effective_bounds();
@@ -55,25 +65,50 @@ fn main() {
         samples += 1;
         maxviol = maxviol.max(s.bounds.state_violation(&q, &p));
         if k > 0 {
-            for i in 0..3 { cost += w.q[i] * e[i] * e[i]; }
+            for i in 0..3 {
+                cost += w.q[i] * e[i] * e[i];
+            }
         }
         if k == k_max || (s.stop_at_goal && e.norm() < s.goal_tolerance) {
             println!("stop k={k} t={t:.1} err={:.4}", e.norm());
             break;
         }
-        if [240, 490, 599].contains(&k) { println!("t={t:.1} err={:.4} p={:?}", e.norm(), p.as_slice()); }
+        if [240, 490, 599].contains(&k) {
+            println!("t={t:.1} err={:.4} p={:?}", e.norm(), p.as_slice());
+        }
         for (i, r) in window.iter_mut().enumerate() {
             let pp = reference(&s.reference, t + (i + 1) as f64 * s.ts);
-            *r = ReferencePoint { p: pp, q: kinematics::inverse(&pp) };
+            *r = ReferencePoint {
+                p: pp,
+                q: kinematics::inverse(&pp),
+            };
         }
-        let rep = c.step(&StepInput { t, q, u_prev, window: &window });
+        let rep = c.step(&StepInput {
+            t,
+            q,
+            u_prev,
+            window: &window,
+        });
         times.push(rep.solve_time * 1e6);
         its += rep.qp_iterations as u64;
         sqp += rep.sqp_iterations as u64;
-        if rep.kkt_residual.is_finite() { maxkkt = maxkkt.max(rep.kkt_residual); }
+        if rep.kkt_residual.is_finite() {
+            maxkkt = maxkkt.max(rep.kkt_residual);
+        }
         *statuses.entry(rep.status.name()).or_insert(0) += 1;
+        if std::env::var_os("SHOW_FAIL").is_some() && rep.status.name() != "converged" {
+            println!(
+                "t={t:.1} {} kkt {:.2e} q={:?} u={:?}",
+                rep.status.name(),
+                rep.kkt_residual,
+                q.as_slice(),
+                rep.u.as_slice()
+            );
+        }
         let du = rep.u - u_prev;
-        for i in 0..3 { cost += w.r[i] * du[i] * du[i]; }
+        for i in 0..3 {
+            cost += w.r[i] * du[i] * du[i];
+        }
         maxviol = maxviol.max(b.input_violation(&rep.u));
         q += s.ts * rep.u;
         u_prev = rep.u;
@@ -82,7 +117,14 @@ fn main() {
     let pct = |f: f64| times[((times.len() - 1) as f64 * f) as usize];
     println!(
         "{}: cost {cost:.4} rmse {:.4} viol {maxviol:.2e} steps {} p50 {:.0}us p99 {:.0}us max {:.0}us qp_it/step {:.1} sqp/step {:.2} maxkkt {maxkkt:.2e} {:?}",
-        s.name, (se / samples as f64).sqrt(), times.len(), pct(0.5), pct(0.99), pct(1.0),
-        its as f64 / times.len() as f64, sqp as f64 / times.len() as f64, statuses
+        s.name,
+        (se / samples as f64).sqrt(),
+        times.len(),
+        pct(0.5),
+        pct(0.99),
+        pct(1.0),
+        its as f64 / times.len() as f64,
+        sqp as f64 / times.len() as f64,
+        statuses
     );
 }

@@ -112,7 +112,9 @@ pub enum NmpcError {
     ZeroHorizon,
     #[error("sample time must be > 0, got {0}")]
     BadSampleTime(f64),
-    #[error("the exact Hessian needs third derivatives of fk with the euler6 model; use Gauss-Newton")]
+    #[error(
+        "the exact Hessian needs third derivatives of fk with the euler6 model; use Gauss-Newton"
+    )]
     ExactHessianEuler6,
     #[error("Clarabel rejected the QP set-up: {0}")]
     Solver(String),
@@ -122,11 +124,26 @@ pub enum NmpcError {
 #[derive(Debug, Clone, Copy)]
 enum Row {
     /// `sign·(q_{k+1} − q_k)[axis] ≤ bound·Ts` (k = 0..N−1, q_0 = q̂).
-    Input { k: usize, axis: usize, sign: f64, bound: f64 },
+    Input {
+        k: usize,
+        axis: usize,
+        sign: f64,
+        bound: f64,
+    },
     /// `sign·q_k[axis] ≤ sign·bound` (k = 1..N).
-    State { k: usize, axis: usize, sign: f64, bound: f64 },
+    State {
+        k: usize,
+        axis: usize,
+        sign: f64,
+        bound: f64,
+    },
     /// `sign·p_k[axis] ≤ sign·bound`.
-    Tip { k: usize, axis: usize, sign: f64, bound: f64 },
+    Tip {
+        k: usize,
+        axis: usize,
+        sign: f64,
+        bound: f64,
+    },
     /// `‖p_k − c_j‖ ≥ r_j + r_tip`, linearised to a half-space.
     Obstacle { k: usize, j: usize },
 }
@@ -173,6 +190,9 @@ pub struct Nmpc {
     work_m: Vec<f64>,
     x_trial: Vec<f64>,
     stage_weight: Vec<Vector3<f64>>,
+    /// P positions of the diagonal; dense n×n Cholesky buffer.
+    diag_pos: Vec<usize>,
+    dense: Vec<f64>,
     /// Input rows come first, `input_rows_per_stage` per stage; then
     /// `stage_rows` rows per stage k = 1..N (for shifting multipliers).
     input_rows_per_stage: usize,
@@ -182,6 +202,8 @@ pub struct Nmpc {
     built_for: (Vector3<f64>, Vector3<f64>),
     p_hat: Vector3<f64>,
     merit_penalty: f64,
+    /// Print SQP iteration traces to stderr (env `SPROUT_TRACE`, read once).
+    trace: bool,
 }
 
 /// Result of one QP solve.
@@ -210,28 +232,58 @@ impl Nmpc {
         for k in 0..nh {
             for axis in 0..3 {
                 if bnd.u_max[axis].is_finite() {
-                    rows.push(Row::Input { k, axis, sign: 1.0, bound: bnd.u_max[axis] });
+                    rows.push(Row::Input {
+                        k,
+                        axis,
+                        sign: 1.0,
+                        bound: bnd.u_max[axis],
+                    });
                 }
                 if bnd.u_min[axis].is_finite() {
-                    rows.push(Row::Input { k, axis, sign: -1.0, bound: bnd.u_min[axis] });
+                    rows.push(Row::Input {
+                        k,
+                        axis,
+                        sign: -1.0,
+                        bound: bnd.u_min[axis],
+                    });
                 }
             }
         }
         for k in 1..=nh {
             for axis in 0..3 {
                 if bnd.q_max[axis].is_finite() {
-                    rows.push(Row::State { k, axis, sign: 1.0, bound: bnd.q_max[axis] });
+                    rows.push(Row::State {
+                        k,
+                        axis,
+                        sign: 1.0,
+                        bound: bnd.q_max[axis],
+                    });
                 }
                 if bnd.q_min[axis].is_finite() {
-                    rows.push(Row::State { k, axis, sign: -1.0, bound: bnd.q_min[axis] });
+                    rows.push(Row::State {
+                        k,
+                        axis,
+                        sign: -1.0,
+                        bound: bnd.q_min[axis],
+                    });
                 }
             }
             for axis in 0..3 {
                 if bnd.p_max[axis].is_finite() {
-                    rows.push(Row::Tip { k, axis, sign: 1.0, bound: bnd.p_max[axis] });
+                    rows.push(Row::Tip {
+                        k,
+                        axis,
+                        sign: 1.0,
+                        bound: bnd.p_max[axis],
+                    });
                 }
                 if bnd.p_min[axis].is_finite() {
-                    rows.push(Row::Tip { k, axis, sign: -1.0, bound: bnd.p_min[axis] });
+                    rows.push(Row::Tip {
+                        k,
+                        axis,
+                        sign: -1.0,
+                        bound: bnd.p_min[axis],
+                    });
                 }
             }
             for j in 0..cfg.obstacles.len() {
@@ -239,7 +291,10 @@ impl Nmpc {
             }
         }
         let m = rows.len();
-        let n_input = rows.iter().filter(|r| matches!(r, Row::Input { .. })).count();
+        let n_input = rows
+            .iter()
+            .filter(|r| matches!(r, Row::Input { .. }))
+            .count();
         let input_rows_per_stage = n_input / nh;
         let stage_rows = (m - n_input) / nh;
 
@@ -277,7 +332,12 @@ impl Nmpc {
         for (r, row) in rows.iter().enumerate() {
             row_start[r] = row_pos.len();
             match *row {
-                Row::Input { k, axis, sign, bound } => {
+                Row::Input {
+                    k,
+                    axis,
+                    sign,
+                    bound,
+                } => {
                     let pos = a.pos(r, 3 * k + axis);
                     a.values_mut()[pos] = sign;
                     if k >= 1 {
@@ -286,7 +346,12 @@ impl Nmpc {
                     }
                     b[r] = sign * bound * cfg.ts;
                 }
-                Row::State { k, axis, sign, bound } => {
+                Row::State {
+                    k,
+                    axis,
+                    sign,
+                    bound,
+                } => {
                     let pos = a.pos(r, 3 * (k - 1) + axis);
                     a.values_mut()[pos] = sign;
                     b[r] = sign * bound;
@@ -404,6 +469,7 @@ impl Nmpc {
             block_pos[(ka - 1) * nh + (kb - 1)] = posv;
         }
 
+        let diag_pos: Vec<usize> = (0..n).map(|i| p.pos(i, i)).collect();
         let mut p_init = p.matrix.clone();
         p_init.nzval.copy_from_slice(&p_input);
         let mut p_input_pat = p.clone();
@@ -457,12 +523,15 @@ impl Nmpc {
             work_m: vec![0.0; m],
             x_trial: vec![0.0; n],
             stage_weight: vec![Vector3::zeros(); nh],
+            diag_pos,
+            dense: vec![0.0; n * n],
             input_rows_per_stage,
             stage_rows,
             window: vec![ReferencePoint::default(); nh],
             built_for: (Vector3::zeros(), Vector3::zeros()),
             p_hat: Vector3::zeros(),
             merit_penalty: 0.0,
+            trace: std::env::var_os("SPROUT_TRACE").is_some(),
             cfg,
         })
     }
@@ -478,7 +547,9 @@ impl Nmpc {
 
     /// Predicted plan: q_k for k = 1..N (after the last step).
     pub fn planned_configurations(&self) -> impl Iterator<Item = Vector3<f64>> + '_ {
-        self.x.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2]))
+        self.x
+            .chunks_exact(3)
+            .map(|c| Vector3::new(c[0], c[1], c[2]))
     }
 
     /// Forget the previous plan (next step starts cold).
@@ -621,14 +692,27 @@ impl Nmpc {
     fn constraint_values(&self, x: &[f64], q_hat: &Vector3<f64>, out: &mut [f64]) {
         for (r, row) in self.rows.iter().enumerate() {
             out[r] = match *row {
-                Row::Input { k, axis, sign, bound } => {
+                Row::Input {
+                    k,
+                    axis,
+                    sign,
+                    bound,
+                } => {
                     let d = Self::q_at(x, q_hat, k + 1)[axis] - Self::q_at(x, q_hat, k)[axis];
                     sign * d - sign * bound * self.cfg.ts
                 }
-                Row::State { k, axis, sign, bound } => {
-                    sign * (x[3 * (k - 1) + axis] - bound)
-                }
-                Row::Tip { k, axis, sign, bound } => sign * (self.tip[k][axis] - bound),
+                Row::State {
+                    k,
+                    axis,
+                    sign,
+                    bound,
+                } => sign * (x[3 * (k - 1) + axis] - bound),
+                Row::Tip {
+                    k,
+                    axis,
+                    sign,
+                    bound,
+                } => sign * (self.tip[k][axis] - bound),
                 Row::Obstacle { k, j } => {
                     let o = &self.cfg.obstacles[j];
                     o.radius + self.cfg.tip_radius - (self.tip[k] - o.center_vector()).norm()
@@ -727,7 +811,6 @@ impl Nmpc {
                 for i in 0..3 {
                     *blk += wk[i] * hs[i];
                 }
-                *blk = project_psd(blk);
             }
             self.stage_weight = weight;
         }
@@ -754,6 +837,10 @@ impl Nmpc {
                     }
                 }
             }
+        }
+
+        if self.cfg.hessian == HessianApprox::Exact {
+            self.regularise_p();
         }
 
         // A values of nonlinear rows and their b = A x̄ − g(x̄).
@@ -792,9 +879,14 @@ impl Nmpc {
         // Linear rows' b (input rows at k = 0 carry q̂).
         for (ri, row) in self.rows.iter().enumerate() {
             match *row {
-                Row::Input { k, axis, sign, bound } => {
-                    self.b[ri] = sign * bound * self.cfg.ts
-                        + if k == 0 { sign * q_hat[axis] } else { 0.0 };
+                Row::Input {
+                    k,
+                    axis,
+                    sign,
+                    bound,
+                } => {
+                    self.b[ri] =
+                        sign * bound * self.cfg.ts + if k == 0 { sign * q_hat[axis] } else { 0.0 };
                 }
                 Row::State { sign, bound, .. } => self.b[ri] = sign * bound,
                 _ => {}
@@ -812,8 +904,91 @@ impl Nmpc {
         self.built_for = (*q_hat, *u_prev);
     }
 
+    /// Make P positive definite with the least diagonal shift that a dense
+    /// Cholesky accepts (0 when the exact Hessian is already PD, as it is
+    /// near a strict local minimum): Newton steps where possible, descent
+    /// directions elsewhere. Falls back to per-stage PSD projection.
+    fn regularise_p(&mut self) {
+        let scale = self
+            .diag_pos
+            .iter()
+            .map(|&k| self.p.matrix.nzval[k].abs())
+            .fold(0.0f64, f64::max)
+            .max(1e-12);
+        let mut shift = 0.0;
+        for attempt in 0..16 {
+            if self.is_positive_definite() {
+                if self.trace {
+                    eprintln!("   shift {shift:.3e} scale {scale:.3e}");
+                }
+                return;
+            }
+            let next = if attempt == 0 {
+                1e-8 * scale
+            } else {
+                shift * 4.0
+            };
+            for &k in &self.diag_pos {
+                self.p.matrix.nzval[k] += next - shift;
+            }
+            shift = next;
+        }
+        if self.is_positive_definite() {
+            return;
+        }
+        // Last resort: rebuild P from PSD-projected stage blocks.
+        let nh = self.nh();
+        self.p
+            .values_mut()
+            .copy_from_slice(&self.p_input.matrix.nzval);
+        for k in 1..=nh {
+            let idx = (k - 1) * nh + (k - 1);
+            let blk = project_psd(&self.hess_blocks[idx]);
+            let posv = self.block_pos[idx];
+            for i in 0..3 {
+                for j in i..3 {
+                    self.p.matrix.nzval[posv[3 * i + j]] += blk[(i, j)];
+                }
+            }
+        }
+    }
+
+    /// Dense in-place Cholesky of P (upper CSC) in the preallocated buffer.
+    fn is_positive_definite(&mut self) -> bool {
+        let n = self.n;
+        let l = &mut self.dense;
+        l.fill(0.0);
+        for (k, (&r, &c)) in self.p.matrix.rowval.iter().zip(&self.p.cols).enumerate() {
+            l[c * n + r] = self.p.matrix.nzval[k]; // lower: (row c, col r)
+        }
+        for j in 0..n {
+            let mut d = l[j * n + j];
+            for k in 0..j {
+                d -= l[j * n + k] * l[j * n + k];
+            }
+            if !(d > 0.0) || !d.is_finite() {
+                return false;
+            }
+            let d = d.sqrt();
+            l[j * n + j] = d;
+            for i in j + 1..n {
+                let mut v = l[i * n + j];
+                for k in 0..j {
+                    v -= l[i * n + k] * l[j * n + k];
+                }
+                l[i * n + j] = v / d;
+            }
+        }
+        true
+    }
+
     /// c += sign · 2DᵀR e(q̂, u₋₁).
-    fn add_input_gradient_linear(&mut self, q_hat: &Vector3<f64>, u_prev: &Vector3<f64>, sign: f64) {
+    fn add_input_gradient_linear(
+        &mut self,
+        q_hat: &Vector3<f64>,
+        u_prev: &Vector3<f64>,
+        sign: f64,
+    ) {
         let r_w = self.cfg.weights.r;
         for (k, terms) in self.d_coef.iter().enumerate() {
             for axis in 0..3 {
@@ -896,6 +1071,9 @@ impl Nmpc {
             comp = comp.max((gi * zi).abs());
         }
         self.work_m = g;
+        if self.trace {
+            eprintln!("   kkt stat {stat:.3e} prim {prim:.3e} comp {comp:.3e}");
+        }
         stat.max(prim).max(comp)
     }
 
@@ -938,18 +1116,31 @@ impl Nmpc {
             .and_then(|_| self.solver.update_q(&self.c))
             .and_then(|_| self.solver.update_b(&self.b));
         if upd.is_err() {
-            return QpOutcome { ok: false, iterations: 0 };
+            return QpOutcome {
+                ok: false,
+                iterations: 0,
+            };
         }
         self.solver.solve();
         let sol = &self.solver.solution;
-        let ok = matches!(sol.status, SolverStatus::Solved | SolverStatus::AlmostSolved)
-            && sol.x.iter().all(|v| v.is_finite());
-        QpOutcome { ok, iterations: sol.iterations }
+        let ok = matches!(
+            sol.status,
+            SolverStatus::Solved | SolverStatus::AlmostSolved
+        ) && sol.x.iter().all(|v| v.is_finite());
+        QpOutcome {
+            ok,
+            iterations: sol.iterations,
+        }
     }
 
     /// Preparation phase: warm start, linearise and build the QP, using the
     /// predicted q̂ and u₋₁ (the feedback phase corrects both).
-    pub fn prepare(&mut self, window: &[ReferencePoint], q_pred: &Vector3<f64>, u_pred: &Vector3<f64>) {
+    pub fn prepare(
+        &mut self,
+        window: &[ReferencePoint],
+        q_pred: &Vector3<f64>,
+        u_pred: &Vector3<f64>,
+    ) {
         self.load_window(window);
         self.warm_start(q_pred);
         self.p_hat = kinematics::forward(q_pred);
@@ -971,7 +1162,13 @@ impl Nmpc {
             self.add_input_gradient_linear(&q_old, &u_old, -1.0);
             self.add_input_gradient_linear(q_hat, u_prev, 1.0);
             for (ri, row) in self.rows.iter().enumerate() {
-                if let Row::Input { k: 0, axis, sign, bound } = *row {
+                if let Row::Input {
+                    k: 0,
+                    axis,
+                    sign,
+                    bound,
+                } = *row
+                {
                     self.b[ri] = sign * bound * self.cfg.ts + sign * q_hat[axis];
                 }
             }
@@ -984,7 +1181,12 @@ impl Nmpc {
     /// backtracking line search on the ℓ1 merit function.
     fn take_step(&mut self, q_hat: &Vector3<f64>, u_prev: &Vector3<f64>) {
         let n = self.n;
-        let zmax = self.solver.solution.z.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let zmax = self
+            .solver
+            .solution
+            .z
+            .iter()
+            .fold(0.0f64, |a, v| a.max(v.abs()));
         self.merit_penalty = self.merit_penalty.max(1.5 * zmax + 1e-3);
         // Merit at the current iterate (tips in workspace are at self.x).
         let f0 = self.objective(&self.x, q_hat, u_prev);
@@ -1010,7 +1212,14 @@ impl Nmpc {
             self.constraint_values(&self.x_trial, q_hat, &mut g);
             let phi = self.merit(f, &g);
             self.work_m = g;
-            if phi <= phi0 + 1e-4 * alpha * dir_deriv.min(0.0) || dir_deriv >= 0.0 && alpha == 1.0
+            if self.trace {
+                eprintln!("   ls alpha {alpha} phi {phi:.9e} phi0 {phi0:.9e} dd {dir_deriv:.3e}");
+            }
+            // Armijo, relaxed by a few ulps of φ so roundoff cannot stall a
+            // step whose predicted decrease is below machine precision.
+            let slack = 10.0 * f64::EPSILON * phi0.abs();
+            if phi <= phi0 + 1e-4 * alpha * dir_deriv.min(0.0) + slack
+                || dir_deriv >= 0.0 && alpha == 1.0
             {
                 break;
             }
@@ -1021,12 +1230,19 @@ impl Nmpc {
     }
 
     /// One controller sample: returns the input to apply over [t, t + Ts).
-    pub fn solve_step(&mut self, q_hat: &Vector3<f64>, u_prev: &Vector3<f64>, window: &[ReferencePoint]) -> StepReport {
+    pub fn solve_step(
+        &mut self,
+        q_hat: &Vector3<f64>,
+        u_prev: &Vector3<f64>,
+        window: &[ReferencePoint],
+    ) -> StepReport {
         let start = Instant::now();
         let bounds = self.cfg.bounds;
         let finite = q_hat.iter().chain(u_prev.iter()).all(|v| v.is_finite())
             && !window.is_empty()
-            && window.iter().all(|r| r.p.iter().chain(r.q.iter()).all(|v| v.is_finite()));
+            && window
+                .iter()
+                .all(|r| r.p.iter().chain(r.q.iter()).all(|v| v.is_finite()));
         if !finite {
             return StepReport {
                 u: bounds.saturate_input(&Vector3::zeros()),
@@ -1051,14 +1267,16 @@ impl Nmpc {
         let mut sqp_iterations = 0;
         let mut status = StepStatus::MaxIterations;
         let mut kkt = f64::NAN;
-        let max_it = match self.cfg.mode {
-            SolveMode::Rti => 1,
-            SolveMode::Sqp => self.cfg.max_sqp_iterations,
-        };
+        // RTI does one QP per sample once it has a plan to track; its very
+        // first sample (cold start, no plan) is solved to convergence, as
+        // RTI schemes are initialised.
+        let rti = self.cfg.mode == SolveMode::Rti && self.has_plan;
+        let max_it = if rti { 1 } else { self.cfg.max_sqp_iterations };
         let mut failed = false;
         for it in 0..max_it {
             if it > 0 {
-                if self.cfg.time_budget > 0.0 && start.elapsed().as_secs_f64() > self.cfg.time_budget
+                if self.cfg.time_budget > 0.0
+                    && start.elapsed().as_secs_f64() > self.cfg.time_budget
                 {
                     status = StepStatus::OutOfTime;
                     break;
@@ -1079,7 +1297,13 @@ impl Nmpc {
             self.take_step(q_hat, u_prev);
             self.eval_tips(false, q_hat, true);
             kkt = self.kkt_residual(q_hat, u_prev);
-            if self.cfg.mode == SolveMode::Rti {
+            if self.trace {
+                eprintln!(
+                    "it {it} qp_its {} kkt {kkt:.3e} status {:?}",
+                    out.iterations, self.solver.solution.status
+                );
+            }
+            if rti {
                 status = StepStatus::Converged;
                 break;
             }

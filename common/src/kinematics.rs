@@ -56,14 +56,18 @@ pub fn versine_ratio(theta: f64) -> Helper {
         }
         Helper { value, d1, d2 }
     } else {
+        // c' = (θ sin θ − 1 + cos θ)/θ² = (sin θ − c)/θ and
+        // c'' = (θ² cos θ − 2θ sin θ + 2(1 − cos θ))/θ³ = (cos θ − 2c')/θ:
+        // the same closed forms, nested so that no θ² or θ³ is formed (they
+        // overflow for |θ| ≳ 1.3e154 and gave ∞/∞ = NaN).
         let (s, c) = theta.sin_cos();
         let half = (0.5 * theta).sin();
-        let one_minus_cos = 2.0 * half * half;
-        let t2 = theta * theta;
+        let value = 2.0 * half * half / theta;
+        let d1 = (s - value) / theta;
         Helper {
-            value: one_minus_cos / theta,
-            d1: (theta * s - one_minus_cos) / t2,
-            d2: (t2 * c - 2.0 * theta * s + 2.0 * one_minus_cos) / (t2 * theta),
+            value,
+            d1,
+            d2: (c - 2.0 * d1) / theta,
         }
     }
 }
@@ -94,12 +98,16 @@ pub fn sinc(theta: f64) -> Helper {
         }
         Helper { value, d1, d2 }
     } else {
+        // sc' = (θ cos θ − sin θ)/θ² = (cos θ − sc)/θ and
+        // sc'' = (−θ² sin θ − 2θ cos θ + 2 sin θ)/θ³ = −(sin θ + 2sc')/θ,
+        // nested for the same reason as in `versine_ratio`.
         let (s, c) = theta.sin_cos();
-        let t2 = theta * theta;
+        let value = s / theta;
+        let d1 = (c - value) / theta;
         Helper {
-            value: s / theta,
-            d1: (theta * c - s) / t2,
-            d2: (-t2 * s - 2.0 * theta * c + 2.0 * s) / (t2 * theta),
+            value,
+            d1,
+            d2: -(s + 2.0 * d1) / theta,
         }
     }
 }

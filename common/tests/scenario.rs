@@ -1,0 +1,204 @@
+//! Scenario schema: built-ins load, unknown keys and bad values are rejected
+//! with an error that names the key.
+
+use sprout_common::Scenario;
+use sprout_common::builtin;
+use sprout_common::scenario::{MAX_HORIZON, ScenarioError};
+
+/// A minimal valid document: `top` goes before the first table, `tables`
+/// after `[reference]`.
+fn doc(top: &str, tables: &str) -> String {
+    format!(
+        r#"name = "t"
+duration = 1.0
+initial = {{ s = 0.4, theta = 0.0, phi = 0.0 }}
+{top}
+
+[reference]
+kind = "goal"
+position = [1.0, 1.0, 1.0]
+
+{tables}
+"#
+    )
+}
+
+fn parse(top: &str, tables: &str) -> Result<Scenario, ScenarioError> {
+    Scenario::from_toml(&doc(top, tables), "test.toml")
+}
+
+/// Expect an `Invalid` error for `key`, with the key in the message.
+fn assert_invalid(top: &str, tables: &str, key: &str) {
+    match parse(top, tables) {
+        Err(e @ ScenarioError::Invalid { .. }) => {
+            let ScenarioError::Invalid { key: k, .. } = &e else {
+                unreachable!()
+            };
+            assert_eq!(k, key, "wrong key in {e}");
+            let text = e.to_string();
+            assert!(text.contains(key), "`{text}` does not name `{key}`");
+            assert!(
+                text.contains("test.toml"),
+                "`{text}` does not name the source"
+            );
+        }
+        other => panic!(
+            "expected Invalid({key}) for\n{}\ngot {other:?}",
+            doc(top, tables)
+        ),
+    }
+}
+
+/// Expect a `Parse` error whose message names `key`.
+fn assert_unknown_key(top: &str, tables: &str, key: &str) {
+    match parse(top, tables) {
+        Err(e @ ScenarioError::Parse { .. }) => {
+            let text = e.to_string();
+            assert!(text.contains(key), "`{text}` does not name `{key}`");
+            assert!(text.contains("unknown field"), "`{text}`");
+        }
+        other => panic!("expected a parse error naming `{key}`, got {other:?}"),
+    }
+}
+
+#[test]
+fn minimal_document_is_valid() {
+    let s = parse("", "").unwrap();
+    assert_eq!(s.name, "t");
+    assert_eq!(s.ts, 0.1);
+}
+
+#[test]
+fn every_builtin_parses_and_validates() {
+    assert!(!builtin::NAMES.is_empty());
+    for (i, name) in builtin::NAMES.iter().enumerate() {
+        assert!(
+            !builtin::NAMES[..i].contains(name),
+            "duplicate built-in {name}"
+        );
+        let text = builtin::get(name).unwrap_or_else(|| panic!("get({name}) is None"));
+        let s = Scenario::from_toml(text, name).unwrap_or_else(|e| panic!("{name}: {e}"));
+        s.validate(name).unwrap();
+        assert_eq!(
+            &s.name, name,
+            "built-in `{name}` declares name `{}`",
+            s.name
+        );
+        assert!(s.steps() > 0, "{name}: no steps");
+        // and through the public loader
+        let loaded = Scenario::load(name).unwrap_or_else(|e| panic!("load({name}): {e}"));
+        assert_eq!(loaded, s);
+    }
+}
+
+#[test]
+fn unknown_top_level_key_is_rejected() {
+    assert_unknown_key("horizn = 10", "", "horizn");
+}
+
+#[test]
+fn unknown_controller_key_is_rejected() {
+    assert_unknown_key("", "[controller]\nhorizon = 10\nhorizn = 10", "horizn");
+}
+
+#[test]
+fn unknown_keys_in_other_tables_are_rejected() {
+    assert_unknown_key("", "[plant]\nrate = 100.0", "rate");
+    assert_unknown_key("", "[bounds]\nu_mn = [0.0, 0.0, 0.0]", "u_mn");
+    assert_unknown_key(
+        "",
+        "[controller.weights]\nq = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]\nr = [1.0, 1.0, 1.0]\nrr = 1",
+        "rr",
+    );
+    assert_unknown_key("initial2 = 1", "", "initial2");
+}
+
+#[test]
+fn min_greater_than_max_is_invalid() {
+    for (name, lo, hi) in [
+        ("u", "[0.0, 0.5, -0.1]", "[0.1, 0.1, 0.1]"),
+        ("q", "[0.0, -3.0, 4.0]", "[10.0, 3.0, 3.0]"),
+        ("p", "[5.0, -4.0, -4.0]", "[4.0, 4.0, 4.0]"),
+    ] {
+        let i = if name == "p" {
+            0
+        } else if name == "u" {
+            1
+        } else {
+            2
+        };
+        assert_invalid(
+            "",
+            &format!("[bounds]\n{name}_min = {lo}\n{name}_max = {hi}"),
+            &format!("bounds.{name}_min[{i}]"),
+        );
+    }
+}
+
+#[test]
+fn horizon_zero_is_invalid() {
+    assert_invalid("", "[controller]\nhorizon = 0", "controller.horizon");
+}
+
+#[test]
+fn horizon_above_max_is_invalid() {
+    assert!(parse("", &format!("[controller]\nhorizon = {MAX_HORIZON}")).is_ok());
+    assert_invalid(
+        "",
+        &format!("[controller]\nhorizon = {}", MAX_HORIZON + 1),
+        "controller.horizon",
+    );
+}
+
+#[test]
+fn nonpositive_ts_is_invalid() {
+    for ts in ["0.0", "-0.0", "-0.1", "nan", "inf"] {
+        assert_invalid(&format!("ts = {ts}"), "", "ts");
+    }
+}
+
+#[test]
+fn negative_obstacle_radius_is_invalid() {
+    assert!(
+        parse(
+            "obstacles = [{ center = [0.5, 0.5, 0.5], radius = 0.0 }]",
+            ""
+        )
+        .is_ok()
+    );
+    assert_invalid(
+        "obstacles = [{ center = [0.5, 0.5, 0.5], radius = -0.1 }]",
+        "",
+        "obstacles[0].radius",
+    );
+    assert_invalid(
+        "obstacles = [{ center = [0.5, 0.5, 0.5], radius = 0.1 }, \
+         { center = [0.0, 0.0, 1.0], radius = -1e-9 }]",
+        "",
+        "obstacles[1].radius",
+    );
+}
+
+#[test]
+fn missing_file_is_an_io_error() {
+    let path = "/nonexistent-sprout-dir/no-such-scenario.toml";
+    match Scenario::load(path) {
+        Err(e @ ScenarioError::Io(..)) => assert!(e.to_string().contains(path), "{e}"),
+        other => panic!("expected Io, got {other:?}"),
+    }
+}
+
+#[test]
+fn unknown_name_is_unknown() {
+    match Scenario::load("no-such-scenario") {
+        Err(e @ ScenarioError::Unknown(..)) => {
+            let text = e.to_string();
+            assert!(text.contains("no-such-scenario"), "{text}");
+            for name in builtin::NAMES {
+                assert!(text.contains(name), "`{text}` does not list `{name}`");
+            }
+        }
+        other => panic!("expected Unknown, got {other:?}"),
+    }
+    assert!(builtin::get("no-such-scenario").is_none());
+}

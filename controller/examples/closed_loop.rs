@@ -41,6 +41,9 @@ fn main() {
             SolveMode::Sqp
         };
     }
+    if args.len() > 3 && args[3] == "euler6" {
+        s.controller.model = sprout_common::scenario::PredictionModel::Euler6;
+    }
     let mut c = from_scenario(&s).unwrap();
     let b = s.effective_bounds();
     let mut q = s.initial.to_vector();

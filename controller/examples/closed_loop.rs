@@ -44,7 +44,14 @@ fn main() {
     if args.len() > 3 && args[3] == "euler6" {
         s.controller.model = sprout_common::scenario::PredictionModel::Euler6;
     }
-    let mut c = from_scenario(&s).unwrap();
+    let mut c: Box<dyn sprout_controller::GrowthController> =
+        if let Ok(tol) = std::env::var("QP_TOL") {
+            let mut cfg = sprout_controller::NmpcConfig::from_scenario(&s);
+            cfg.qp_tolerance = tol.parse().unwrap();
+            Box::new(sprout_controller::Nmpc::new(cfg).unwrap())
+        } else {
+            from_scenario(&s).unwrap()
+        };
     let b = s.effective_bounds();
     let mut q = s.initial.to_vector();
     let mut u_prev = Vector3::zeros();

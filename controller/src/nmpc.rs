@@ -259,7 +259,11 @@ impl Nmpc {
                         bound: bnd.q_max[axis],
                     });
                 }
-                if bnd.q_min[axis].is_finite() {
+                // s ≥ s_min is implied when the robot only grows (ṡ_min ≥ 0)
+                // and q̂ satisfies it (the plant guarantees that): a row that
+                // can never be active only costs solve time.
+                let implied = axis == 0 && bnd.u_min[0] >= 0.0;
+                if bnd.q_min[axis].is_finite() && !implied {
                     rows.push(Row::State {
                         k,
                         axis,

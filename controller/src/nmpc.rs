@@ -99,7 +99,7 @@ impl NmpcConfig {
             max_sqp_iterations: c.max_sqp_iterations,
             kkt_tolerance: c.kkt_tolerance,
             time_budget: c.time_budget,
-            qp_tolerance: 1e-9,
+            qp_tolerance: 1e-11,
             qp_max_iterations: 100,
         }
     }
@@ -148,152 +148,117 @@ enum Row {
     Obstacle { k: usize, j: usize },
 }
 
-/// The NMPC controller with its Clarabel workspace, built once.
-pub struct Nmpc {
-    cfg: NmpcConfig,
-    n: usize,
+/// Row groups that can be left out of a step's QP when no plan within the
+/// input bounds can reach them (see [`Nmpc::required_groups`]).
+mod groups {
+    pub const TIP: u8 = 1;
+    pub const THETA: u8 = 2;
+    pub const PHI: u8 = 4;
+    pub const S_UPPER: u8 = 8;
+    pub const ALL: u8 = 15;
+}
+
+/// The QP rows for the row groups in `mask`, in a fixed order: input rows
+/// for k = 0..N−1 first, then per stage k = 1..N state, tip, obstacle rows.
+fn build_rows(cfg: &NmpcConfig, mask: u8) -> Vec<Row> {
+    let nh = cfg.horizon;
+    let bnd = cfg.bounds;
+    let mut rows = Vec::new();
+    for k in 0..nh {
+        for axis in 0..3 {
+            if bnd.u_max[axis].is_finite() {
+                rows.push(Row::Input {
+                    k,
+                    axis,
+                    sign: 1.0,
+                    bound: bnd.u_max[axis],
+                });
+            }
+            if bnd.u_min[axis].is_finite() {
+                rows.push(Row::Input {
+                    k,
+                    axis,
+                    sign: -1.0,
+                    bound: bnd.u_min[axis],
+                });
+            }
+        }
+    }
+    for k in 1..=nh {
+        for axis in 0..3 {
+            let group = [groups::S_UPPER, groups::THETA, groups::PHI][axis];
+            if bnd.q_max[axis].is_finite() && mask & group != 0 {
+                rows.push(Row::State {
+                    k,
+                    axis,
+                    sign: 1.0,
+                    bound: bnd.q_max[axis],
+                });
+            }
+            // s ≥ s_min is implied when the robot only grows (ṡ_min ≥ 0)
+            // and q̂ satisfies it (the plant guarantees that): a row that
+            // can never be active only costs solve time.
+            let implied = axis == 0 && bnd.u_min[0] >= 0.0;
+            let group = [0, groups::THETA, groups::PHI][axis];
+            if bnd.q_min[axis].is_finite() && !implied && (group == 0 || mask & group != 0) {
+                rows.push(Row::State {
+                    k,
+                    axis,
+                    sign: -1.0,
+                    bound: bnd.q_min[axis],
+                });
+            }
+        }
+        for axis in 0..3 {
+            if bnd.p_max[axis].is_finite() && mask & groups::TIP != 0 {
+                rows.push(Row::Tip {
+                    k,
+                    axis,
+                    sign: 1.0,
+                    bound: bnd.p_max[axis],
+                });
+            }
+            if bnd.p_min[axis].is_finite() && mask & groups::TIP != 0 {
+                rows.push(Row::Tip {
+                    k,
+                    axis,
+                    sign: -1.0,
+                    bound: bnd.p_min[axis],
+                });
+            }
+        }
+        for j in 0..cfg.obstacles.len() {
+            rows.push(Row::Obstacle { k, j });
+        }
+    }
+    rows
+}
+
+/// One QP shape: the rows of a set of row groups, with its own Clarabel
+/// workspace (fixed pattern, built once).
+struct QpShape {
     rows: Vec<Row>,
-    // QP data (fixed patterns).
-    p: Pattern,
     a: Pattern,
-    c: Vec<f64>,
     b: Vec<f64>,
-    /// Constant Δu/u-penalty part of P (same pattern as `p`).
-    p_input: Pattern,
-    /// P positions of each stage-pair block: `block_pos[(a,b)]`, 9 entries
-    /// row-major (usize::MAX where below the diagonal).
-    block_pos: Vec<[usize; 9]>,
+    z: Vec<f64>,
+    g: Vec<f64>,
+    work_m: Vec<f64>,
     /// A positions of nonlinear rows: for row r, `row_pos[row_start[r]..]`
     /// holds positions for columns of q_m, m in deps(k), 3 per m.
     row_start: Vec<usize>,
     row_pos: Vec<usize>,
-    /// Dense input-difference operator rows: d = D x + e, per axis
-    /// separable; `d_coef[k]` lists (stage m ≥ 1, coefficient).
-    d_coef: Vec<Vec<(usize, f64)>>,
-    /// e_k = alpha_k q̂ + beta_k u₋₁.
-    d_alpha: Vec<f64>,
-    d_beta: Vec<f64>,
-    solver: DefaultSolver<f64>,
-    // Iterate and multipliers.
-    x: Vec<f64>,
-    z: Vec<f64>,
-    has_plan: bool,
-    // Linearisation workspace.
-    tip: Vec<Vector3<f64>>,
-    /// ∂p_k/∂q_m, flat by `jac_index(k, m)`.
-    tip_jac: Vec<Matrix3<f64>>,
-    hess_blocks: Vec<Matrix3<f64>>,
-    grad: Vec<f64>,
-    g: Vec<f64>,
-    work_n: Vec<f64>,
-    work_n2: Vec<f64>,
-    work_m: Vec<f64>,
-    x_trial: Vec<f64>,
-    stage_weight: Vec<Vector3<f64>>,
-    /// P positions of the diagonal; dense n×n Cholesky buffer.
-    diag_pos: Vec<usize>,
-    dense: Vec<f64>,
     /// Input rows come first, `input_rows_per_stage` per stage; then
     /// `stage_rows` rows per stage k = 1..N (for shifting multipliers).
     input_rows_per_stage: usize,
     stage_rows: usize,
-    window: Vec<ReferencePoint>,
-    /// (q̂, u₋₁) the current c and b were built with.
-    built_for: (Vector3<f64>, Vector3<f64>),
-    p_hat: Vector3<f64>,
-    merit_penalty: f64,
-    /// Print SQP iteration traces to stderr (env `SPROUT_TRACE`, read once).
-    trace: bool,
+    solver: DefaultSolver<f64>,
 }
 
-/// Result of one QP solve.
-struct QpOutcome {
-    ok: bool,
-    iterations: u32,
-}
-
-impl Nmpc {
-    pub fn new(cfg: NmpcConfig) -> Result<Self, NmpcError> {
-        if cfg.horizon == 0 {
-            return Err(NmpcError::ZeroHorizon);
-        }
-        if !(cfg.ts.is_finite() && cfg.ts > 0.0) {
-            return Err(NmpcError::BadSampleTime(cfg.ts));
-        }
-        if cfg.model == PredictionModel::Euler6 && cfg.hessian == HessianApprox::Exact {
-            return Err(NmpcError::ExactHessianEuler6);
-        }
+impl QpShape {
+    fn new(cfg: &NmpcConfig, mask: u8, p_init: &CscMatrix<f64>) -> Result<Self, NmpcError> {
         let nh = cfg.horizon;
         let n = 3 * nh;
-        let bnd = cfg.bounds;
-
-        // Rows, in a fixed order.
-        let mut rows = Vec::new();
-        for k in 0..nh {
-            for axis in 0..3 {
-                if bnd.u_max[axis].is_finite() {
-                    rows.push(Row::Input {
-                        k,
-                        axis,
-                        sign: 1.0,
-                        bound: bnd.u_max[axis],
-                    });
-                }
-                if bnd.u_min[axis].is_finite() {
-                    rows.push(Row::Input {
-                        k,
-                        axis,
-                        sign: -1.0,
-                        bound: bnd.u_min[axis],
-                    });
-                }
-            }
-        }
-        for k in 1..=nh {
-            for axis in 0..3 {
-                if bnd.q_max[axis].is_finite() {
-                    rows.push(Row::State {
-                        k,
-                        axis,
-                        sign: 1.0,
-                        bound: bnd.q_max[axis],
-                    });
-                }
-                // s ≥ s_min is implied when the robot only grows (ṡ_min ≥ 0)
-                // and q̂ satisfies it (the plant guarantees that): a row that
-                // can never be active only costs solve time.
-                let implied = axis == 0 && bnd.u_min[0] >= 0.0;
-                if bnd.q_min[axis].is_finite() && !implied {
-                    rows.push(Row::State {
-                        k,
-                        axis,
-                        sign: -1.0,
-                        bound: bnd.q_min[axis],
-                    });
-                }
-            }
-            for axis in 0..3 {
-                if bnd.p_max[axis].is_finite() {
-                    rows.push(Row::Tip {
-                        k,
-                        axis,
-                        sign: 1.0,
-                        bound: bnd.p_max[axis],
-                    });
-                }
-                if bnd.p_min[axis].is_finite() {
-                    rows.push(Row::Tip {
-                        k,
-                        axis,
-                        sign: -1.0,
-                        bound: bnd.p_min[axis],
-                    });
-                }
-            }
-            for j in 0..cfg.obstacles.len() {
-                rows.push(Row::Obstacle { k, j });
-            }
-        }
+        let rows = build_rows(cfg, mask);
         let m = rows.len();
         let n_input = rows
             .iter()
@@ -370,6 +335,100 @@ impl Nmpc {
             }
         }
         row_start[m] = row_pos.len();
+
+        let cones: Vec<SupportedConeT<f64>> = if m > 0 {
+            vec![NonnegativeConeT(m)]
+        } else {
+            Vec::new()
+        };
+        let c = vec![0.0; n];
+        let solver = DefaultSolver::new(p_init, &c, &a.matrix, &b, &cones, qp_settings(cfg))
+            .map_err(|e| NmpcError::Solver(e.to_string()))?;
+        Ok(Self {
+            rows,
+            a,
+            b,
+            z: vec![0.0; m],
+            g: vec![0.0; m],
+            work_m: vec![0.0; m],
+            row_start,
+            row_pos,
+            input_rows_per_stage,
+            stage_rows,
+            solver,
+        })
+    }
+}
+
+/// The NMPC controller with its Clarabel workspace, built once.
+pub struct Nmpc {
+    cfg: NmpcConfig,
+    n: usize,
+    /// The QP shape in use this step, and the others (the active slot is
+    /// `None`; switching moves, never allocates).
+    qp: QpShape,
+    qp_mask: u8,
+    shapes: Vec<Option<QpShape>>,
+    /// Row groups that have rows at all (others are never needed).
+    nonempty_groups: u8,
+    // QP data (fixed patterns).
+    p: Pattern,
+    c: Vec<f64>,
+    /// Constant Δu/u-penalty part of P (same pattern as `p`).
+    p_input: Pattern,
+    /// P positions of each stage-pair block: `block_pos[(a,b)]`, 9 entries
+    /// row-major (usize::MAX where below the diagonal).
+    block_pos: Vec<[usize; 9]>,
+    /// Dense input-difference operator rows: d = D x + e, per axis
+    /// separable; `d_coef[k]` lists (stage m ≥ 1, coefficient).
+    d_coef: Vec<Vec<(usize, f64)>>,
+    /// e_k = alpha_k q̂ + beta_k u₋₁.
+    d_alpha: Vec<f64>,
+    d_beta: Vec<f64>,
+    // Iterate.
+    x: Vec<f64>,
+    has_plan: bool,
+    // Linearisation workspace.
+    tip: Vec<Vector3<f64>>,
+    /// ∂p_k/∂q_m, flat by `jac_index(k, m)`.
+    tip_jac: Vec<Matrix3<f64>>,
+    hess_blocks: Vec<Matrix3<f64>>,
+    grad: Vec<f64>,
+    work_n: Vec<f64>,
+    work_n2: Vec<f64>,
+    x_trial: Vec<f64>,
+    stage_weight: Vec<Vector3<f64>>,
+    /// P positions of the diagonal; dense n×n Cholesky buffer.
+    diag_pos: Vec<usize>,
+    dense: Vec<f64>,
+    window: Vec<ReferencePoint>,
+    /// (q̂, u₋₁) the current c and b were built with.
+    built_for: (Vector3<f64>, Vector3<f64>),
+    p_hat: Vector3<f64>,
+    merit_penalty: f64,
+    /// Print SQP iteration traces to stderr (env `SPROUT_TRACE`, read once).
+    trace: bool,
+}
+
+/// Result of one QP solve.
+struct QpOutcome {
+    ok: bool,
+    iterations: u32,
+}
+
+impl Nmpc {
+    pub fn new(cfg: NmpcConfig) -> Result<Self, NmpcError> {
+        if cfg.horizon == 0 {
+            return Err(NmpcError::ZeroHorizon);
+        }
+        if !(cfg.ts.is_finite() && cfg.ts > 0.0) {
+            return Err(NmpcError::BadSampleTime(cfg.ts));
+        }
+        if cfg.model == PredictionModel::Euler6 && cfg.hessian == HessianApprox::Exact {
+            return Err(NmpcError::ExactHessianEuler6);
+        }
+        let nh = cfg.horizon;
+        let n = 3 * nh;
 
         // Input-difference operator d = D x + e.
         let ts = cfg.ts;
@@ -486,51 +545,51 @@ impl Nmpc {
             }
         }
         let c = vec![0.0; n];
-        let cones: Vec<SupportedConeT<f64>> = if m > 0 {
-            vec![NonnegativeConeT(m)]
-        } else {
-            Vec::new()
-        };
-        let settings = qp_settings(&cfg);
-        let solver = DefaultSolver::new(&p_init, &c, &a.matrix, &b, &cones, settings)
-            .map_err(|e| NmpcError::Solver(e.to_string()))?;
-
+        // Every combination of row groups, built once.
+        let full = build_rows(&cfg, groups::ALL);
+        let mut nonempty_groups = 0u8;
+        for g in [groups::TIP, groups::THETA, groups::PHI, groups::S_UPPER] {
+            if build_rows(&cfg, groups::ALL & !g).len() < full.len() {
+                nonempty_groups |= g;
+            }
+        }
+        let mut shapes: Vec<Option<QpShape>> = (0..=groups::ALL).map(|_| None).collect();
+        for mask in 0..=groups::ALL {
+            if mask & !nonempty_groups == 0 {
+                shapes[mask as usize] = Some(QpShape::new(&cfg, mask, &p_init)?);
+            }
+        }
+        let qp_mask = nonempty_groups;
+        let qp = shapes[qp_mask as usize].take().expect("full shape built");
         let jac_len = match cfg.model {
             PredictionModel::Exact => nh,
             PredictionModel::Euler6 => nh * nh,
         };
         Ok(Self {
             n,
-            rows,
+            qp,
+            qp_mask,
+            shapes,
+            nonempty_groups,
             c,
-            b,
             p,
-            a,
             p_input: p_input_pat,
             block_pos,
-            row_start,
-            row_pos,
             d_coef,
             d_alpha,
             d_beta,
-            solver,
             x: vec![0.0; n],
-            z: vec![0.0; m],
             has_plan: false,
             tip: vec![Vector3::zeros(); nh + 1],
             tip_jac: vec![Matrix3::zeros(); jac_len],
             hess_blocks: vec![Matrix3::zeros(); nh * nh],
             grad: vec![0.0; n],
-            g: vec![0.0; m],
             work_n: vec![0.0; n],
             work_n2: vec![0.0; n],
-            work_m: vec![0.0; m],
             x_trial: vec![0.0; n],
             stage_weight: vec![Vector3::zeros(); nh],
             diag_pos,
             dense: vec![0.0; n * n],
-            input_rows_per_stage,
-            stage_rows,
             window: vec![ReferencePoint::default(); nh],
             built_for: (Vector3::zeros(), Vector3::zeros()),
             p_hat: Vector3::zeros(),
@@ -546,7 +605,7 @@ impl Nmpc {
 
     /// Number of QP inequality rows.
     pub fn constraint_rows(&self) -> usize {
-        self.rows.len()
+        self.qp.rows.len()
     }
 
     /// Predicted plan: q_k for k = 1..N (after the last step).
@@ -556,10 +615,58 @@ impl Nmpc {
             .map(|c| Vector3::new(c[0], c[1], c[2]))
     }
 
+    /// Row groups that some plan within the input bounds could violate over
+    /// the horizon, starting from q̂. Tip bounds use `|p_i| ≤ ‖p‖ ≤ |s|`
+    /// (chord ≤ arc); configuration bounds the reach `N·Ts·u_max`.
+    fn required_groups(&self, q_hat: &Vector3<f64>) -> u8 {
+        let b = &self.cfg.bounds;
+        let reach = self.cfg.horizon as f64 * self.cfg.ts;
+        let hi = |i: usize| q_hat[i] + reach * b.u_max[i].max(0.0);
+        let lo = |i: usize| q_hat[i] + reach * b.u_min[i].min(0.0);
+        let mut mask = 0;
+        let s_abs = hi(0).abs().max(lo(0).abs());
+        let tip_margin = (0..3)
+            .map(|i| b.p_max[i].min(-b.p_min[i]))
+            .fold(f64::INFINITY, f64::min);
+        // NaN-safe: anything not provably out of reach is required.
+        if !(s_abs < tip_margin) {
+            mask |= groups::TIP;
+        }
+        for (axis, group) in [(1, groups::THETA), (2, groups::PHI)] {
+            if !(hi(axis) < b.q_max[axis] && lo(axis) > b.q_min[axis]) {
+                mask |= group;
+            }
+        }
+        if !(hi(0) < b.q_max[0]) {
+            mask |= groups::S_UPPER;
+        }
+        mask & self.nonempty_groups
+    }
+
+    /// Make the QP shape for `mask` the active one (moves, no allocation).
+    /// The multipliers of the incoming shape are stale: zero them.
+    fn use_shape(&mut self, mask: u8) {
+        if mask == self.qp_mask {
+            return;
+        }
+        let incoming = self.shapes[mask as usize]
+            .take()
+            .expect("every shape is built at construction");
+        let outgoing = std::mem::replace(&mut self.qp, incoming);
+        self.shapes[self.qp_mask as usize] = Some(outgoing);
+        self.qp_mask = mask;
+        self.qp.z.fill(0.0);
+    }
+
+    /// Rows of the QP in use (they change with the row groups needed).
+    pub fn active_constraint_rows(&self) -> usize {
+        self.qp.rows.len()
+    }
+
     /// Forget the previous plan (next step starts cold).
     pub fn reset(&mut self) {
         self.has_plan = false;
-        self.z.fill(0.0);
+        self.qp.z.fill(0.0);
     }
 
     fn nh(&self) -> usize {
@@ -596,16 +703,16 @@ impl Nmpc {
         if self.has_plan {
             self.x.copy_within(3..n, 0);
             // Multipliers move with their stage (last stage keeps its own).
-            let (ni, ns) = (self.input_rows_per_stage, self.stage_rows);
+            let (ni, ns) = (self.qp.input_rows_per_stage, self.qp.stage_rows);
             let n_input = ni * self.nh();
-            self.z.copy_within(ni..n_input, 0);
-            let m = self.z.len();
-            self.z.copy_within(n_input + ns..m, n_input);
+            self.qp.z.copy_within(ni..n_input, 0);
+            let m = self.qp.z.len();
+            self.qp.z.copy_within(n_input + ns..m, n_input);
         } else {
             for k in 0..self.nh() {
                 self.x[3 * k..3 * k + 3].copy_from_slice(q_hat.as_slice());
             }
-            self.z.fill(0.0);
+            self.qp.z.fill(0.0);
         }
     }
 
@@ -694,7 +801,7 @@ impl Nmpc {
     /// Constraint values g(x) ≤ 0 at the point whose tips are in the
     /// workspace, into `out`.
     fn constraint_values(&self, x: &[f64], q_hat: &Vector3<f64>, out: &mut [f64]) {
-        for (r, row) in self.rows.iter().enumerate() {
+        for (r, row) in self.qp.rows.iter().enumerate() {
             out[r] = match *row {
                 Row::Input {
                     k,
@@ -738,9 +845,9 @@ impl Nmpc {
         let qq = Matrix3::from_diagonal(&Vector3::new(w.q[3], w.q[4], w.q[5]));
 
         // Constraint values and nonlinear row gradients.
-        let mut g = std::mem::take(&mut self.g);
+        let mut g = std::mem::take(&mut self.qp.g);
         self.constraint_values(&self.x, q_hat, &mut g);
-        self.g = g;
+        self.qp.g = g;
 
         // Stage Hessian blocks and gradient.
         for blk in self.hess_blocks.iter_mut() {
@@ -785,8 +892,8 @@ impl Nmpc {
                 let r = self.window[k - 1];
                 weight[k - 1] = 2.0 * (qp * (self.tip[k] - r.p));
             }
-            for (ri, row) in self.rows.iter().enumerate() {
-                let zr = self.z[ri];
+            for (ri, row) in self.qp.rows.iter().enumerate() {
+                let zr = self.qp.z[ri];
                 if zr == 0.0 {
                     continue;
                 }
@@ -848,7 +955,7 @@ impl Nmpc {
         }
 
         // A values of nonlinear rows and their b = A x̄ − g(x̄).
-        for (ri, row) in self.rows.iter().enumerate() {
+        for (ri, row) in self.qp.rows.iter().enumerate() {
             let (k, dir) = match *row {
                 Row::Tip { k, axis, sign, .. } => {
                     let mut d = Vector3::zeros();
@@ -863,7 +970,7 @@ impl Nmpc {
                 }
                 _ => continue,
             };
-            let start = self.row_start[ri];
+            let start = self.qp.row_start[ri];
             let ms = match self.cfg.model {
                 PredictionModel::Exact => k..=k,
                 PredictionModel::Euler6 => 1..=k,
@@ -873,15 +980,15 @@ impl Nmpc {
                 let gm = self.tip_jac[self.jac_index(k, m)];
                 let rowv = gm.transpose() * dir;
                 for col in 0..3 {
-                    let pos = self.row_pos[start + 3 * idx + col];
-                    self.a.matrix.nzval[pos] = rowv[col];
+                    let pos = self.qp.row_pos[start + 3 * idx + col];
+                    self.qp.a.matrix.nzval[pos] = rowv[col];
                     acc += rowv[col] * self.x[3 * (m - 1) + col];
                 }
             }
-            self.b[ri] = acc - self.g[ri];
+            self.qp.b[ri] = acc - self.qp.g[ri];
         }
         // Linear rows' b (input rows at k = 0 carry q̂).
-        for (ri, row) in self.rows.iter().enumerate() {
+        for (ri, row) in self.qp.rows.iter().enumerate() {
             match *row {
                 Row::Input {
                     k,
@@ -889,10 +996,10 @@ impl Nmpc {
                     sign,
                     bound,
                 } => {
-                    self.b[ri] =
+                    self.qp.b[ri] =
                         sign * bound * self.cfg.ts + if k == 0 { sign * q_hat[axis] } else { 0.0 };
                 }
-                Row::State { sign, bound, .. } => self.b[ri] = sign * bound,
+                Row::State { sign, bound, .. } => self.qp.b[ri] = sign * bound,
                 _ => {}
             }
         }
@@ -1053,28 +1160,28 @@ impl Nmpc {
         }
     }
 
-    /// KKT residual of the NLP at `self.x` with multipliers `self.z`.
+    /// KKT residual of the NLP at `self.x` with multipliers `self.qp.z`.
     /// Requires tips, Jacobians and A values at `self.x`.
     fn kkt_residual(&mut self, q_hat: &Vector3<f64>, u_prev: &Vector3<f64>) -> f64 {
         self.objective_gradient(q_hat, u_prev);
         // Gradients of nonlinear rows at x: refresh A values.
         self.refresh_nonlinear_rows();
         let mut atz = std::mem::take(&mut self.work_n2);
-        self.a.mul_transpose(&self.z, &mut atz);
+        self.qp.a.mul_transpose(&self.qp.z, &mut atz);
         let mut stat: f64 = 0.0;
         for i in 0..self.n {
             stat = stat.max((self.work_n[i] + atz[i]).abs());
         }
         self.work_n2 = atz;
-        let mut g = std::mem::take(&mut self.work_m);
+        let mut g = std::mem::take(&mut self.qp.work_m);
         self.constraint_values(&self.x, q_hat, &mut g);
         let mut prim: f64 = 0.0;
         let mut comp: f64 = 0.0;
-        for (gi, zi) in g.iter().zip(&self.z) {
+        for (gi, zi) in g.iter().zip(&self.qp.z) {
             prim = prim.max(gi.max(0.0));
             comp = comp.max((gi * zi).abs());
         }
-        self.work_m = g;
+        self.qp.work_m = g;
         if self.trace {
             eprintln!("   kkt stat {stat:.3e} prim {prim:.3e} comp {comp:.3e}");
         }
@@ -1083,7 +1190,7 @@ impl Nmpc {
 
     /// Rewrite A's nonlinear rows for the tips/Jacobians in the workspace.
     fn refresh_nonlinear_rows(&mut self) {
-        for (ri, row) in self.rows.iter().enumerate() {
+        for (ri, row) in self.qp.rows.iter().enumerate() {
             let (k, dir) = match *row {
                 Row::Tip { k, axis, sign, .. } => {
                     let mut d = Vector3::zeros();
@@ -1097,7 +1204,7 @@ impl Nmpc {
                 }
                 _ => continue,
             };
-            let start = self.row_start[ri];
+            let start = self.qp.row_start[ri];
             let ms = match self.cfg.model {
                 PredictionModel::Exact => k..=k,
                 PredictionModel::Euler6 => 1..=k,
@@ -1106,7 +1213,7 @@ impl Nmpc {
                 let gm = self.tip_jac[self.jac_index(k, m)];
                 let rowv = gm.transpose() * dir;
                 for col in 0..3 {
-                    self.a.matrix.nzval[self.row_pos[start + 3 * idx + col]] = rowv[col];
+                    self.qp.a.matrix.nzval[self.qp.row_pos[start + 3 * idx + col]] = rowv[col];
                 }
             }
         }
@@ -1114,19 +1221,20 @@ impl Nmpc {
 
     fn solve_qp(&mut self) -> QpOutcome {
         let upd = self
+            .qp
             .solver
             .update_P(&self.p.matrix.nzval)
-            .and_then(|_| self.solver.update_A(&self.a.matrix.nzval))
-            .and_then(|_| self.solver.update_q(&self.c))
-            .and_then(|_| self.solver.update_b(&self.b));
+            .and_then(|_| self.qp.solver.update_A(&self.qp.a.matrix.nzval))
+            .and_then(|_| self.qp.solver.update_q(&self.c))
+            .and_then(|_| self.qp.solver.update_b(&self.qp.b));
         if upd.is_err() {
             return QpOutcome {
                 ok: false,
                 iterations: 0,
             };
         }
-        self.solver.solve();
-        let sol = &self.solver.solution;
+        self.qp.solver.solve();
+        let sol = &self.qp.solver.solution;
         let ok = matches!(
             sol.status,
             SolverStatus::Solved | SolverStatus::AlmostSolved
@@ -1165,7 +1273,7 @@ impl Nmpc {
         } else if q_old != *q_hat || u_old != *u_prev {
             self.add_input_gradient_linear(&q_old, &u_old, -1.0);
             self.add_input_gradient_linear(q_hat, u_prev, 1.0);
-            for (ri, row) in self.rows.iter().enumerate() {
+            for (ri, row) in self.qp.rows.iter().enumerate() {
                 if let Row::Input {
                     k: 0,
                     axis,
@@ -1173,7 +1281,7 @@ impl Nmpc {
                     bound,
                 } = *row
                 {
-                    self.b[ri] = sign * bound * self.cfg.ts + sign * q_hat[axis];
+                    self.qp.b[ri] = sign * bound * self.cfg.ts + sign * q_hat[axis];
                 }
             }
             self.built_for = (*q_hat, *u_prev);
@@ -1186,6 +1294,7 @@ impl Nmpc {
     fn take_step(&mut self, q_hat: &Vector3<f64>, u_prev: &Vector3<f64>) {
         let n = self.n;
         let zmax = self
+            .qp
             .solver
             .solution
             .z
@@ -1194,28 +1303,28 @@ impl Nmpc {
         self.merit_penalty = self.merit_penalty.max(1.5 * zmax + 1e-3);
         // Merit at the current iterate (tips in workspace are at self.x).
         let f0 = self.objective(&self.x, q_hat, u_prev);
-        let mut g0 = std::mem::take(&mut self.work_m);
+        let mut g0 = std::mem::take(&mut self.qp.work_m);
         self.constraint_values(&self.x, q_hat, &mut g0);
         let phi0 = self.merit(f0, &g0);
         let viol0: f64 = g0.iter().map(|v| v.max(0.0)).sum();
-        self.work_m = g0;
+        self.qp.work_m = g0;
         self.objective_gradient(q_hat, u_prev);
         let mut dir_deriv = 0.0;
         for i in 0..n {
-            dir_deriv += self.work_n[i] * (self.solver.solution.x[i] - self.x[i]);
+            dir_deriv += self.work_n[i] * (self.qp.solver.solution.x[i] - self.x[i]);
         }
         dir_deriv -= self.merit_penalty * viol0;
         let mut alpha = 1.0;
         for _ in 0..12 {
             for i in 0..n {
-                self.x_trial[i] = self.x[i] + alpha * (self.solver.solution.x[i] - self.x[i]);
+                self.x_trial[i] = self.x[i] + alpha * (self.qp.solver.solution.x[i] - self.x[i]);
             }
             self.eval_tips(true, q_hat, false);
             let f = self.objective(&self.x_trial, q_hat, u_prev);
-            let mut g = std::mem::take(&mut self.work_m);
+            let mut g = std::mem::take(&mut self.qp.work_m);
             self.constraint_values(&self.x_trial, q_hat, &mut g);
             let phi = self.merit(f, &g);
-            self.work_m = g;
+            self.qp.work_m = g;
             if self.trace {
                 eprintln!("   ls alpha {alpha} phi {phi:.9e} phi0 {phi0:.9e} dd {dir_deriv:.3e}");
             }
@@ -1230,7 +1339,7 @@ impl Nmpc {
             alpha *= 0.5;
         }
         self.x.copy_from_slice(&self.x_trial);
-        self.z.copy_from_slice(&self.solver.solution.z);
+        self.qp.z.copy_from_slice(&self.qp.solver.solution.z);
     }
 
     /// One controller sample: returns the input to apply over [t, t + Ts).
@@ -1266,6 +1375,8 @@ impl Nmpc {
             None
         };
         self.merit_penalty = 0.0;
+        let mask = self.required_groups(q_hat);
+        self.use_shape(mask);
         self.prepare(window, q_hat, u_prev);
         let mut qp_iterations = 0;
         let mut sqp_iterations = 0;
@@ -1304,7 +1415,7 @@ impl Nmpc {
             if self.trace {
                 eprintln!(
                     "it {it} qp_its {} kkt {kkt:.3e} status {:?}",
-                    out.iterations, self.solver.solution.status
+                    out.iterations, self.qp.solver.solution.status
                 );
             }
             if rti {

@@ -66,14 +66,6 @@ impl Pattern {
         &mut self.matrix.nzval
     }
 
-    /// `y = M x` (no allocation).
-    pub fn mul(&self, x: &[f64], y: &mut [f64]) {
-        y.fill(0.0);
-        for (k, (&r, &c)) in self.matrix.rowval.iter().zip(&self.cols).enumerate() {
-            y[r] += self.matrix.nzval[k] * x[c];
-        }
-    }
-
     /// `y = Mᵀ x` (no allocation).
     pub fn mul_transpose(&self, x: &[f64], y: &mut [f64]) {
         y.fill(0.0);
@@ -116,10 +108,6 @@ mod tests {
                 }
             }
         }
-        let x = [1.0, -2.0];
-        let mut y = [0.0; 3];
-        p.mul(&x, &mut y);
-        assert_eq!(y, [-3.0, -6.0, -6.0]);
         let z = [1.0, 1.0, 1.0];
         let mut w = [0.0; 2];
         p.mul_transpose(&z, &mut w);

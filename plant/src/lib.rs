@@ -1,1 +1,233 @@
-//! placeholder
+//! The plant of SPEC §2: an exact zero-order-hold kinematic robot
+//! `q(t+dt) = q(t) + dt·sat(u + w)`, `p = fk(q)`, with actuator limits, an
+//! optional seeded input disturbance `w` and a watchdog that stops the robot
+//! when inputs stop arriving.
+//!
+//! [`Plant`] holds the input, draws the disturbance and runs the watchdog;
+//! it drives any [`Robot`], so a hardware bridge reuses the same logic.
+//! [`SimulatedPlant`] is a `Plant` around the exact [`KinematicRobot`].
+//!
+//! Time is passed in (`now`, s) rather than read from a clock, so the same
+//! code runs in a deterministic in-process simulation and in real time.
+//! [`Plant::set_input`] and [`Plant::advance`] do not allocate.
+
+use nalgebra::Vector3;
+use sprout_common::Scenario;
+use sprout_common::scenario::DisturbanceSpec;
+
+pub mod disturbance;
+pub mod robot;
+pub mod watchdog;
+
+pub use disturbance::Disturbance;
+pub use robot::{ActuatorLimits, KinematicRobot, Robot};
+pub use watchdog::Watchdog;
+
+/// What the plant needs from a scenario.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlantConfig {
+    /// Actuator limits; unlimited when the scenario has `constraints = false`.
+    pub limits: ActuatorLimits,
+    /// No fresh input for this long (s) → safe input `u = 0`.
+    pub watchdog: f64,
+    /// Integration rate of a free-running plant process (Hz).
+    pub rate_hz: f64,
+    pub disturbance: Option<DisturbanceSpec>,
+}
+
+impl PlantConfig {
+    /// Limits from the scenario's effective bounds (`ṡ ≥ 0` always when
+    /// constraints are on), watchdog = `plant.watchdog_periods · ts`.
+    pub fn from_scenario(scenario: &Scenario) -> Self {
+        let limits = if scenario.controller.constraints {
+            ActuatorLimits::from_bounds(&scenario.effective_bounds(), true)
+        } else {
+            ActuatorLimits::unlimited()
+        };
+        Self {
+            limits,
+            watchdog: scenario.plant.watchdog_periods * scenario.ts,
+            rate_hz: scenario.plant.rate_hz,
+            disturbance: scenario.plant.disturbance,
+        }
+    }
+}
+
+/// Status bits of one plant tick (a plain `u32` so it fits a message).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Hash)]
+pub struct PlantFlags(pub u32);
+
+impl PlantFlags {
+    pub const NONE: Self = Self(0);
+    /// The safe input `u = 0` was applied for (part of) the tick.
+    pub const SAFE_INPUT: Self = Self(1);
+    /// The watchdog fired: the held input was older than the timeout.
+    pub const STALE_INPUT: Self = Self(1 << 1);
+    /// No input has ever arrived.
+    pub const NO_INPUT: Self = Self(1 << 2);
+    /// The last input was not finite and was replaced by the safe input.
+    pub const INVALID_INPUT: Self = Self(1 << 3);
+    /// The robot realised a different input than held (rate limit or the
+    /// end of the arc-length range).
+    pub const INPUT_LIMITED: Self = Self(1 << 4);
+
+    pub const fn bits(self) -> u32 {
+        self.0
+    }
+    pub const fn contains(self, other: Self) -> bool {
+        self.0 & other.0 == other.0
+    }
+    pub const fn is_empty(self) -> bool {
+        self.0 == 0
+    }
+}
+
+impl std::ops::BitOr for PlantFlags {
+    type Output = Self;
+    fn bitor(self, rhs: Self) -> Self {
+        Self(self.0 | rhs.0)
+    }
+}
+
+impl std::ops::BitOrAssign for PlantFlags {
+    fn bitor_assign(&mut self, rhs: Self) {
+        self.0 |= rhs.0;
+    }
+}
+
+/// The plant's state after one tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantTick {
+    /// Time at the end of the tick (s).
+    pub t: f64,
+    /// Configuration `[s, θ, φ]` (m, rad, rad).
+    pub q: Vector3<f64>,
+    /// Tip position `fk(q)` (m).
+    pub p: Vector3<f64>,
+    /// Mean input actually realised over the tick, `Δq / dt` (after the
+    /// disturbance, the actuator limits, the arc-length clamp and the
+    /// watchdog).
+    pub u_applied: Vector3<f64>,
+    pub flags: PlantFlags,
+}
+
+/// Input hold + disturbance + watchdog around a [`Robot`].
+#[derive(Debug, Clone)]
+pub struct Plant<R: Robot> {
+    robot: R,
+    watchdog: Watchdog,
+    disturbance: Option<Disturbance>,
+    /// The input being held, disturbance included.
+    held: Vector3<f64>,
+    /// The last command was not finite; the safe input is held instead.
+    invalid: bool,
+}
+
+/// The simulated plant of SPEC §2.
+pub type SimulatedPlant = Plant<KinematicRobot>;
+
+impl Plant<KinematicRobot> {
+    /// An exact kinematic plant starting at `q0` (its `s` is clamped into
+    /// range). Panics only if the disturbance σ is invalid, which scenario
+    /// validation rules out.
+    pub fn new(config: &PlantConfig, q0: Vector3<f64>) -> Self {
+        let robot = KinematicRobot::new(config.limits, q0);
+        let disturbance = config.disturbance.as_ref().map(|d| {
+            Disturbance::new(d).expect("disturbance σ must be finite and ≥ 0 (validated)")
+        });
+        Self::with_robot(robot, Watchdog::new(config.watchdog), disturbance)
+    }
+}
+
+impl<R: Robot> Plant<R> {
+    pub fn with_robot(robot: R, watchdog: Watchdog, disturbance: Option<Disturbance>) -> Self {
+        Self {
+            robot,
+            watchdog,
+            disturbance,
+            held: Vector3::zeros(),
+            invalid: false,
+        }
+    }
+
+    /// A fresh input `u = [ṡ, θ̇, φ̇]` arrived at `now` (s). The disturbance
+    /// is drawn here, once per input, and held with it — so the result does
+    /// not depend on how finely the period is integrated.
+    pub fn set_input(&mut self, u: &Vector3<f64>, now: f64) {
+        // Always draw, so a rejected input does not shift the random stream.
+        let w = self
+            .disturbance
+            .as_mut()
+            .map_or_else(Vector3::zeros, Disturbance::draw);
+        self.invalid = !u.iter().all(|v| v.is_finite());
+        self.held = if self.invalid {
+            Vector3::zeros()
+        } else {
+            u + w
+        };
+        self.watchdog.feed(now);
+    }
+
+    /// Integrate over `[now, now + dt)` (s). The held input drives the robot
+    /// until the watchdog deadline; after it (or before any input) the safe
+    /// input `u = 0` does.
+    pub fn advance(&mut self, dt: f64, now: f64) -> PlantTick {
+        let dt = dt.max(0.0);
+        let mut flags = PlantFlags::NONE;
+        let mut moved = Vector3::zeros();
+        let fresh = self.watchdog.fresh_span(now, dt);
+        if fresh > 0.0 {
+            let realised = self.robot.apply(&self.held, fresh);
+            if realised != self.held {
+                flags |= PlantFlags::INPUT_LIMITED;
+            }
+            if self.invalid {
+                flags |= PlantFlags::SAFE_INPUT | PlantFlags::INVALID_INPUT;
+            }
+            moved += realised * fresh;
+        }
+        let safe = dt - fresh;
+        if safe > 0.0 {
+            moved += self.robot.apply(&Vector3::zeros(), safe) * safe;
+            flags |= PlantFlags::SAFE_INPUT;
+            flags |= if self.watchdog.has_input() {
+                PlantFlags::STALE_INPUT
+            } else {
+                PlantFlags::NO_INPUT
+            };
+        }
+        let u_applied = if dt > 0.0 {
+            moved / dt
+        } else {
+            Vector3::zeros()
+        };
+        PlantTick {
+            t: now + dt,
+            q: self.robot.configuration(),
+            p: self.robot.tip_position(),
+            u_applied,
+            flags,
+        }
+    }
+
+    /// Current configuration `[s, θ, φ]`.
+    pub fn configuration(&self) -> Vector3<f64> {
+        self.robot.configuration()
+    }
+
+    /// Current tip position (m).
+    pub fn tip_position(&self) -> Vector3<f64> {
+        self.robot.tip_position()
+    }
+
+    pub fn robot(&self) -> &R {
+        &self.robot
+    }
+
+    pub fn watchdog(&self) -> &Watchdog {
+        &self.watchdog
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,272 @@
+use nalgebra::Vector3;
+use sprout_common::Scenario;
+use sprout_common::scenario::DisturbanceSpec;
+
+use crate::*;
+
+fn tracking() -> Scenario {
+    Scenario::load("jacobian").unwrap()
+}
+
+fn config_with(disturbance: Option<DisturbanceSpec>) -> PlantConfig {
+    let mut scenario = tracking();
+    scenario.plant.disturbance = disturbance;
+    PlantConfig::from_scenario(&scenario)
+}
+
+fn noisy(seed: u64) -> Option<DisturbanceSpec> {
+    Some(DisturbanceSpec {
+        sigma: [0.05, 0.03, 0.03],
+        bias: [0.0, 0.01, -0.01],
+        seed,
+    })
+}
+
+#[test]
+fn config_takes_watchdog_and_limits_from_scenario() {
+    let c = config_with(None);
+    assert!((c.watchdog - 0.3).abs() < 1e-15);
+    assert_eq!(c.limits.u_min[0], 0.0);
+    assert_eq!(c.limits.u_max[0], 0.1);
+    assert_eq!(c.limits.s_range, [0.0, 10.0]);
+    let mut free = tracking();
+    free.controller.constraints = false;
+    assert_eq!(
+        PlantConfig::from_scenario(&free).limits,
+        ActuatorLimits::unlimited()
+    );
+}
+
+#[test]
+fn growth_rate_never_negative_when_constrained() {
+    // Strong negative commands plus a noisy disturbance: the robot still
+    // never retracts.
+    let mut plant = SimulatedPlant::new(&config_with(noisy(7)), Vector3::new(1.0, 0.0, 0.0));
+    let mut s_prev = plant.configuration()[0];
+    for k in 0..500 {
+        let t = k as f64 * 0.1;
+        let u = Vector3::new(-0.5 * (k % 3) as f64, 0.2, -0.2);
+        plant.set_input(&u, t);
+        let tick = plant.advance(0.1, t);
+        assert!(
+            tick.u_applied[0] >= 0.0,
+            "ṡ = {} at k = {k}",
+            tick.u_applied[0]
+        );
+        assert!(tick.q[0] >= s_prev);
+        s_prev = tick.q[0];
+    }
+}
+
+#[test]
+fn arc_length_stays_in_range_and_reports_effective_rate() {
+    // A long watchdog so one 1-s tick is all fresh input.
+    let mut config = config_with(None);
+    config.watchdog = 10.0;
+    let mut plant = SimulatedPlant::new(&config, Vector3::new(9.95, 0.1, 0.0));
+    plant.set_input(&Vector3::new(0.1, 0.0, 0.0), 0.0);
+    // 0.05 m of room, 0.1 m/s for 1 s: stops at s_max after 0.5 s.
+    let tick = plant.advance(1.0, 0.0);
+    assert_eq!(tick.q[0], 10.0);
+    assert!((tick.u_applied[0] - 0.05).abs() < 1e-12);
+    assert!(tick.flags.contains(PlantFlags::INPUT_LIMITED));
+    let tick = plant.advance(0.1, 1.0);
+    assert_eq!(tick.q[0], 10.0);
+    assert_eq!(tick.u_applied[0], 0.0);
+
+    // A start outside the range is clamped into it.
+    let plant = SimulatedPlant::new(&config_with(None), Vector3::new(12.0, 0.0, 0.0));
+    assert_eq!(plant.configuration()[0], 10.0);
+}
+
+#[test]
+fn actuator_limits_saturate_the_input() {
+    let mut plant = SimulatedPlant::new(&config_with(None), Vector3::new(1.0, 0.0, 0.0));
+    plant.set_input(&Vector3::new(1.0, 5.0, -5.0), 0.0);
+    let tick = plant.advance(0.1, 0.0);
+    let lim = std::f64::consts::PI / 10.0;
+    assert!((tick.u_applied - Vector3::new(0.1, lim, -lim)).norm() < 1e-12);
+    assert!(tick.flags.contains(PlantFlags::INPUT_LIMITED));
+}
+
+/// Binary-exact times (ts = 1/8 s, ticks of 1/64 s) so the deadline falls
+/// exactly on a tick boundary.
+fn binary_config() -> PlantConfig {
+    let mut scenario = tracking();
+    scenario.ts = 0.125;
+    PlantConfig::from_scenario(&scenario)
+}
+
+#[test]
+fn watchdog_fires_exactly_after_three_periods() {
+    let config = binary_config();
+    assert_eq!(config.watchdog, 0.375);
+    let dt = 1.0 / 64.0;
+    let mut plant = SimulatedPlant::new(&config, Vector3::new(1.0, 0.0, 0.0));
+    let u = Vector3::new(0.05, 0.1, 0.0);
+    plant.set_input(&u, 0.0);
+    let mut first_stale = None;
+    for k in 0..40 {
+        let tick = plant.advance(dt, k as f64 * dt);
+        if tick.flags.contains(PlantFlags::SAFE_INPUT) {
+            assert!(tick.flags.contains(PlantFlags::STALE_INPUT));
+            assert_eq!(tick.u_applied, Vector3::zeros());
+            first_stale.get_or_insert(k);
+        } else {
+            assert!(tick.flags.is_empty(), "flags {:?} at tick {k}", tick.flags);
+            assert_eq!(tick.u_applied, u);
+        }
+    }
+    // 0.375 s / (1/64 s) = 24 ticks of fresh input.
+    assert_eq!(first_stale, Some(24));
+    // The robot moved for exactly 0.375 s.
+    assert!((plant.configuration() - (Vector3::new(1.0, 0.0, 0.0) + 0.375 * u)).norm() < 1e-14);
+}
+
+#[test]
+fn watchdog_splits_a_tick_that_straddles_the_deadline() {
+    let mut plant = SimulatedPlant::new(&binary_config(), Vector3::new(1.0, 0.0, 0.0));
+    plant.set_input(&Vector3::new(0.1, 0.0, 0.0), 0.0);
+    let tick = plant.advance(0.75, 0.0);
+    assert!(
+        tick.flags
+            .contains(PlantFlags::SAFE_INPUT | PlantFlags::STALE_INPUT)
+    );
+    assert!((tick.q[0] - (1.0 + 0.375 * 0.1)).abs() < 1e-15);
+    assert!((tick.u_applied[0] - 0.05).abs() < 1e-15);
+}
+
+#[test]
+fn watchdog_releases_on_fresh_input() {
+    let dt = 1.0 / 64.0;
+    let mut plant = SimulatedPlant::new(&binary_config(), Vector3::new(1.0, 0.0, 0.0));
+    let u = Vector3::new(0.05, 0.0, 0.1);
+    plant.set_input(&u, 0.0);
+    let tick = plant.advance(dt, 0.5);
+    assert!(tick.flags.contains(PlantFlags::STALE_INPUT));
+    plant.set_input(&u, 0.5 + dt);
+    let tick = plant.advance(dt, 0.5 + dt);
+    assert!(tick.flags.is_empty());
+    assert_eq!(tick.u_applied, u);
+}
+
+#[test]
+fn no_input_yet_means_safe_input() {
+    let mut plant = SimulatedPlant::new(&config_with(noisy(1)), Vector3::new(1.0, 0.2, 0.3));
+    let tick = plant.advance(0.1, 0.0);
+    assert!(
+        tick.flags
+            .contains(PlantFlags::SAFE_INPUT | PlantFlags::NO_INPUT)
+    );
+    assert_eq!(tick.q, Vector3::new(1.0, 0.2, 0.3));
+}
+
+#[test]
+fn non_finite_input_is_replaced_by_safe_input() {
+    let mut plant = SimulatedPlant::new(&config_with(None), Vector3::new(1.0, 0.2, 0.3));
+    plant.set_input(&Vector3::new(f64::NAN, 0.1, 0.1), 0.0);
+    let tick = plant.advance(0.1, 0.0);
+    assert!(
+        tick.flags
+            .contains(PlantFlags::SAFE_INPUT | PlantFlags::INVALID_INPUT)
+    );
+    assert_eq!(tick.q, Vector3::new(1.0, 0.2, 0.3));
+}
+
+fn run_noisy(seed: u64) -> Vec<Vector3<f64>> {
+    let mut plant = SimulatedPlant::new(&config_with(noisy(seed)), Vector3::new(1.0, 0.0, 0.0));
+    (0..50)
+        .map(|k| {
+            let t = k as f64 * 0.1;
+            plant.set_input(&Vector3::new(0.05, 0.0, 0.0), t);
+            plant.advance(0.1, t).q
+        })
+        .collect()
+}
+
+#[test]
+fn disturbance_is_reproducible_per_seed() {
+    assert_eq!(run_noisy(3), run_noisy(3));
+    assert_ne!(run_noisy(3), run_noisy(4));
+    // And it does disturb.
+    let clean = {
+        let mut plant = SimulatedPlant::new(&config_with(None), Vector3::new(1.0, 0.0, 0.0));
+        plant.set_input(&Vector3::new(0.05, 0.0, 0.0), 0.0);
+        plant.advance(0.1, 0.0).q
+    };
+    assert_ne!(run_noisy(3)[0], clean);
+}
+
+#[test]
+fn disturbance_statistics_match_the_spec() {
+    let spec = DisturbanceSpec {
+        sigma: [0.02, 0.03, 0.0],
+        bias: [0.0, 0.0, 0.5],
+        seed: 11,
+    };
+    let mut d = Disturbance::new(&spec).unwrap();
+    let n = 20_000;
+    let (mut sum, mut sq) = (Vector3::<f64>::zeros(), Vector3::<f64>::zeros());
+    for _ in 0..n {
+        let w = d.draw();
+        sum += w;
+        sq += w.component_mul(&w);
+    }
+    let mean = sum / n as f64;
+    let std = (sq / n as f64 - mean.component_mul(&mean)).map(f64::sqrt);
+    assert!(mean[0].abs() < 1e-3 && mean[1].abs() < 1e-3);
+    assert!((mean[2] - 0.5).abs() < 1e-12);
+    assert!((std[0] - 0.02).abs() < 1e-3 && (std[1] - 0.03).abs() < 1e-3);
+}
+
+/// One period as 1 step or 100 substeps: same state to rounding, also when
+/// the arc length hits its limit mid-period and with a disturbance.
+#[test]
+fn one_step_equals_hundred_substeps() {
+    for (q0, u) in [
+        (Vector3::new(1.0, 0.1, -0.2), Vector3::new(0.07, 0.2, -0.3)),
+        (Vector3::new(9.995, 0.0, 0.0), Vector3::new(0.1, -0.1, 0.05)),
+    ] {
+        let config = config_with(noisy(5));
+        let mut coarse = SimulatedPlant::new(&config, q0);
+        let mut fine = SimulatedPlant::new(&config, q0);
+        for period in 0..20 {
+            let t = period as f64 * 0.1;
+            coarse.set_input(&u, t);
+            let a = coarse.advance(0.1, t);
+            fine.set_input(&u, t);
+            let mut b = None;
+            for i in 0..100 {
+                b = Some(fine.advance(0.001, t + i as f64 * 0.001));
+            }
+            let b = b.unwrap();
+            assert!((a.q - b.q).norm() < 1e-12, "{:?} vs {:?}", a.q, b.q);
+            assert!((a.p - b.p).norm() < 1e-12);
+        }
+    }
+}
+
+#[test]
+fn unconstrained_plant_lets_the_robot_retract() {
+    let mut scenario = tracking();
+    scenario.controller.constraints = false;
+    let mut config = PlantConfig::from_scenario(&scenario);
+    config.watchdog = 10.0;
+    let mut plant = SimulatedPlant::new(&config, Vector3::new(1.0, 0.0, 0.0));
+    plant.set_input(&Vector3::new(-2.0, 3.0, -3.0), 0.0);
+    let tick = plant.advance(1.0, 0.0);
+    assert_eq!(tick.u_applied, Vector3::new(-2.0, 3.0, -3.0));
+    assert_eq!(tick.q, Vector3::new(-1.0, 3.0, -3.0));
+    assert!(tick.flags.is_empty());
+}
+
+#[test]
+fn tip_is_exact_forward_kinematics() {
+    let mut plant = SimulatedPlant::new(&config_with(None), Vector3::new(1.0, 0.0, 0.0));
+    for k in 0..30 {
+        let t = k as f64 * 0.1;
+        plant.set_input(&Vector3::new(0.1, 0.3, 0.2), t);
+        let tick = plant.advance(0.1, t);
+        assert_eq!(tick.p, sprout_common::kinematics::forward(&tick.q));
+    }
+}

@@ -1,0 +1,48 @@
+//! Input freshness: after `timeout` seconds without a new input the plant
+//! must stop (SPEC §2), whatever rate it integrates at.
+
+/// Tracks when the last input arrived and how much of a tick it still covers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Watchdog {
+    timeout: f64,
+    last_input: Option<f64>,
+}
+
+impl Watchdog {
+    /// `timeout` in seconds (typically 3 controller periods).
+    pub fn new(timeout: f64) -> Self {
+        Self {
+            timeout,
+            last_input: None,
+        }
+    }
+
+    pub fn timeout(&self) -> f64 {
+        self.timeout
+    }
+
+    /// A fresh input arrived at `now` (s).
+    pub fn feed(&mut self, now: f64) {
+        self.last_input = Some(now);
+    }
+
+    /// Whether any input has arrived yet.
+    pub fn has_input(&self) -> bool {
+        self.last_input.is_some()
+    }
+
+    /// Time (s) after which the held input is stale; `None` before any input.
+    pub fn deadline(&self) -> Option<f64> {
+        self.last_input.map(|t| t + self.timeout)
+    }
+
+    /// How much of the tick `[now, now + dt)` the held input still covers
+    /// (s, in `[0, dt]`). A tick that straddles the deadline is split, so
+    /// the plant stops at the deadline regardless of its own rate.
+    pub fn fresh_span(&self, now: f64, dt: f64) -> f64 {
+        match self.deadline() {
+            None => 0.0,
+            Some(deadline) => (deadline - now).clamp(0.0, dt.max(0.0)),
+        }
+    }
+}

@@ -1,1 +1,167 @@
-fn main() {}
+//! `sprout`: list the built-in scenarios, run one in closed loop.
+//!
+//! Exit codes: 0 success, 1 runtime failure, 2 bad command line or a
+//! scenario that does not load or validate (nothing is started then).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand, ValueEnum};
+use sprout::metrics::Metrics;
+use sprout::report::{Summary, human_summary, write_summary_json, write_trajectory_csv};
+use sprout::{build_controller, robustness, simulate};
+use sprout_common::Scenario;
+use sprout_common::builtin;
+use sprout_common::scenario::{ControllerKind, ScenarioError, SolveMode};
+
+#[derive(Parser)]
+#[command(
+    name = "sprout",
+    version,
+    about = "NMPC growth control for soft growing robots"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print the built-in scenarios.
+    List,
+    /// Run a scenario in closed loop in this process (deterministic).
+    Sim(SimArgs),
+}
+
+#[derive(clap::Args)]
+struct SimArgs {
+    /// Built-in scenario name or path to a .toml file.
+    scenario: String,
+    /// Output directory [default: out/<scenario>].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Override the NMPC solve mode.
+    #[arg(long, value_enum)]
+    mode: Option<ModeArg>,
+    /// Override the horizon N.
+    #[arg(long)]
+    horizon: Option<usize>,
+    /// Override the controller.
+    #[arg(long, value_enum)]
+    controller: Option<ControllerArg>,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ModeArg {
+    Sqp,
+    Rti,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ControllerArg {
+    Nmpc,
+    Jacobian,
+}
+
+/// Why a command failed; decides the exit code.
+enum Failure {
+    /// The scenario did not load or validate: exit 2.
+    Scenario(ScenarioError),
+    /// Anything after that: exit 1.
+    Run(anyhow::Error),
+}
+
+impl From<anyhow::Error> for Failure {
+    fn from(e: anyhow::Error) -> Self {
+        Failure::Run(e)
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::List => list(),
+        Command::Sim(args) => sim(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(Failure::Scenario(e)) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+        Err(Failure::Run(e)) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn list() -> Result<(), Failure> {
+    let width = builtin::NAMES.iter().map(|n| n.len()).max().unwrap_or(0);
+    for name in builtin::NAMES {
+        let scenario = Scenario::load(name).map_err(Failure::Scenario)?;
+        println!("{name:<width$}  {}", scenario.description);
+    }
+    Ok(())
+}
+
+/// Load, apply the overrides, re-validate; all before anything runs.
+fn load(args: &SimArgs) -> Result<Scenario, ScenarioError> {
+    let mut scenario = Scenario::load(&args.scenario)?;
+    let c = &mut scenario.controller;
+    if let Some(mode) = args.mode {
+        c.mode = match mode {
+            ModeArg::Sqp => SolveMode::Sqp,
+            ModeArg::Rti => SolveMode::Rti,
+        };
+    }
+    if let Some(n) = args.horizon {
+        c.horizon = n;
+    }
+    if let Some(kind) = args.controller {
+        c.kind = match kind {
+            ControllerArg::Nmpc => ControllerKind::Nmpc,
+            ControllerArg::Jacobian => ControllerKind::Jacobian,
+        };
+    }
+    scenario.validate(&format!("{} (with command-line overrides)", args.scenario))?;
+    Ok(scenario)
+}
+
+fn sim(args: &SimArgs) -> Result<(), Failure> {
+    let scenario = load(args).map_err(Failure::Scenario)?;
+    let planned = robustness::plan(&scenario, &args.scenario).map_err(Failure::Scenario)?;
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("out").join(&scenario.name));
+
+    let (run_scenario, run, metrics, rows) = if planned.is_empty() {
+        let mut controller = build_controller(&scenario)?;
+        let run = simulate(&scenario, controller.as_mut());
+        let metrics = Metrics::compute(&scenario, &run);
+        (scenario, run, metrics, None)
+    } else {
+        let outcome = robustness::run(&scenario, &planned)?;
+        (
+            outcome.first_scenario,
+            outcome.first_run,
+            outcome.first_metrics,
+            Some(outcome.rows),
+        )
+    };
+
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let summary = Summary::new(&run_scenario, &run, &metrics, rows.as_deref());
+    let csv = out.join("trajectory.csv");
+    let json = out.join("summary.json");
+    write_trajectory_csv(&csv, &run)?;
+    write_summary_json(&json, &summary)?;
+    print!("{}", human_summary(&summary));
+    if rows.is_some() {
+        println!("  (trajectory and metrics above: the first run)");
+    }
+    println!("  wrote {} and {}", csv.display(), json.display());
+    Ok(())
+}

@@ -103,7 +103,7 @@ impl KinematicRobot {
 impl Robot for KinematicRobot {
     fn apply(&mut self, u: &Vector3<f64>, dt: f64) -> Vector3<f64> {
         let sat = self.limits.saturate(u);
-        if !(dt > 0.0) {
+        if dt.is_nan() || dt <= 0.0 {
             return sat;
         }
         let s_free = self.q[0] + dt * sat[0];

@@ -1,0 +1,15 @@
+//! The `sprout` runner: closes the loop between a controller, the plant and
+//! a reference, records the run and computes the metrics of SPEC §5.
+//!
+//! The library part exists so tests (and the later three-process runner)
+//! call the same loop, recorder and metrics as the CLI.
+
+pub mod controllers;
+pub mod metrics;
+pub mod report;
+pub mod robustness;
+pub mod sim;
+
+pub use controllers::build_controller;
+pub use metrics::Metrics;
+pub use sim::{Ended, Sample, SimResult, simulate};

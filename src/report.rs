@@ -1,0 +1,186 @@
+//! What a run leaves behind: `trajectory.csv`, `summary.json` and a short
+//! human summary on stdout.
+
+use std::fmt::Write as _;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::Path;
+
+use anyhow::Context;
+use serde::Serialize;
+use sprout_common::Scenario;
+use sprout_common::scenario::{ControllerKind, SolveMode};
+
+use crate::metrics::Metrics;
+use crate::robustness::RobustnessRow;
+use crate::sim::SimResult;
+
+/// Column names of `trajectory.csv`, in order.
+pub const TRAJECTORY_COLUMNS: [&str; 18] = [
+    "t",
+    "s",
+    "theta",
+    "phi",
+    "x",
+    "y",
+    "z",
+    "x_ref",
+    "y_ref",
+    "z_ref",
+    "u_s",
+    "u_theta",
+    "u_phi",
+    "solve_us",
+    "qp_iterations",
+    "sqp_iterations",
+    "kkt_residual",
+    "status",
+];
+
+/// Write one row per sample; the final sample's step columns are empty.
+/// Floats use Rust's shortest round-trip form, so the file is exact.
+pub fn write_trajectory_csv(path: &Path, run: &SimResult) -> anyhow::Result<()> {
+    let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let mut out = BufWriter::new(file);
+    writeln!(out, "{}", TRAJECTORY_COLUMNS.join(","))?;
+    for s in &run.samples {
+        write!(
+            out,
+            "{},{},{},{},{},{},{},{},{},{}",
+            s.t, s.q[0], s.q[1], s.q[2], s.p[0], s.p[1], s.p[2], s.p_ref[0], s.p_ref[1], s.p_ref[2]
+        )?;
+        match &s.step {
+            Some(r) => writeln!(
+                out,
+                ",{},{},{},{},{},{},{},{}",
+                r.u[0],
+                r.u[1],
+                r.u[2],
+                r.solve_time * 1e6,
+                r.qp_iterations,
+                r.sqp_iterations,
+                r.kkt_residual,
+                r.status.name()
+            )?,
+            None => writeln!(out, ",,,,,,,,")?,
+        }
+    }
+    out.flush()
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+/// The content of `summary.json`.
+#[derive(Debug, Serialize)]
+pub struct Summary<'a> {
+    pub scenario: &'a str,
+    pub controller: &'a str,
+    /// NMPC solve mode; `null` for the Jacobian baseline, which has none.
+    pub mode: Option<&'static str>,
+    /// Reference window length N given to the controller.
+    pub horizon: usize,
+    pub constraints: bool,
+    /// Sample time Ts (s).
+    pub ts: f64,
+    /// Scheduled run length (s).
+    pub duration: f64,
+    /// "completed" or "goal_reached".
+    pub ended: &'static str,
+    #[serde(flatten)]
+    pub metrics: &'a Metrics,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub robustness: Option<&'a [RobustnessRow]>,
+}
+
+impl<'a> Summary<'a> {
+    pub fn new(
+        scenario: &'a Scenario,
+        run: &'a SimResult,
+        metrics: &'a Metrics,
+        robustness: Option<&'a [RobustnessRow]>,
+    ) -> Self {
+        let c = &scenario.controller;
+        let mode = match (c.kind, c.mode) {
+            (ControllerKind::Jacobian, _) => None,
+            (ControllerKind::Nmpc, SolveMode::Sqp) => Some("sqp"),
+            (ControllerKind::Nmpc, SolveMode::Rti) => Some("rti"),
+        };
+        Self {
+            scenario: &scenario.name,
+            controller: run.controller,
+            mode,
+            horizon: c.horizon,
+            constraints: c.constraints,
+            ts: scenario.ts,
+            duration: scenario.duration,
+            ended: run.ended.name(),
+            metrics,
+            robustness,
+        }
+    }
+}
+
+pub fn write_summary_json(path: &Path, summary: &Summary<'_>) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(summary)?;
+    std::fs::write(path, text + "\n").with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// A few lines for a human.
+pub fn human_summary(summary: &Summary<'_>) -> String {
+    let m = summary.metrics;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{}: {} controller{}, N = {}, {} steps, {}",
+        summary.scenario,
+        summary.controller,
+        summary.mode.map(|m| format!(" ({m})")).unwrap_or_default(),
+        summary.horizon,
+        m.steps,
+        summary.ended.replace('_', " ")
+    );
+    let _ = writeln!(out, "  tip RMSE            {:.6} m", m.tip_rmse_m);
+    let _ = writeln!(out, "  final tip error     {:.6} m", m.final_tip_error_m);
+    let _ = writeln!(out, "  closed-loop cost    {:.6}", m.closed_loop_cost);
+    let _ = writeln!(
+        out,
+        "  max bound violation {:.3e} (input {:.3e}, configuration {:.3e}, tip {:.3e})",
+        m.max_bound_violation,
+        m.bound_violation.input,
+        m.bound_violation.configuration,
+        m.bound_violation.tip
+    );
+    if let Some(c) = m.min_obstacle_clearance_m {
+        let _ = writeln!(out, "  min clearance       {c:.6} m");
+    }
+    let _ = writeln!(
+        out,
+        "  solve time          p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs",
+        m.solve_us.p50, m.solve_us.p99, m.solve_us.max
+    );
+    let _ = writeln!(
+        out,
+        "  iterations          QP {:.2}, SQP {:.2} per step; {} fallback steps, {} missed deadlines",
+        m.qp_iterations_mean, m.sqp_iterations_mean, m.fallback_steps, m.missed_deadlines
+    );
+    if let Some(rows) = summary.robustness {
+        let _ = writeln!(out, "  robustness (tip RMSE over seeds, mean ± std):");
+        for r in rows {
+            let _ = writeln!(
+                out,
+                "    Q_p {:?} R {:?} {:<13} {:.6} ± {:.6} m ({} runs)",
+                r.q,
+                r.r,
+                if r.constraints {
+                    "constrained"
+                } else {
+                    "unconstrained"
+                },
+                r.rmse_mean,
+                r.rmse_std,
+                r.runs
+            );
+        }
+    }
+    out
+}

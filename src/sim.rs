@@ -1,0 +1,123 @@
+//! The deterministic in-process closed loop (plant step = Ts).
+
+use nalgebra::Vector3;
+use sprout_common::{ReferencePoint, Scenario, kinematics};
+use sprout_controller::{GrowthController, StepInput, StepReport};
+use sprout_plant::{PlantConfig, SimulatedPlant};
+use sprout_reference::Reference;
+
+/// One recorded sample `t_k = k·Ts`.
+#[derive(Debug, Clone, Copy)]
+pub struct Sample {
+    /// Time (s).
+    pub t: f64,
+    /// Measured configuration `[s, θ, φ]`.
+    pub q: Vector3<f64>,
+    /// Tip position `fk(q)` (m).
+    pub p: Vector3<f64>,
+    /// Tip reference at `t` (m).
+    pub p_ref: Vector3<f64>,
+    /// The controller step taken at this sample (its `u` is applied over
+    /// `[t, t + Ts)`); `None` for the final sample.
+    pub step: Option<StepReport>,
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ended {
+    /// Ran all `K = duration / Ts` steps.
+    Completed,
+    /// `stop_at_goal`: the tip came within `goal_tolerance` of the goal.
+    GoalReached,
+}
+
+impl Ended {
+    pub fn name(self) -> &'static str {
+        match self {
+            Ended::Completed => "completed",
+            Ended::GoalReached => "goal_reached",
+        }
+    }
+}
+
+/// A recorded run: samples k = 0..K, the last one without a step.
+#[derive(Debug, Clone)]
+pub struct SimResult {
+    /// `GrowthController::name()` of the controller that ran.
+    pub controller: &'static str,
+    pub samples: Vec<Sample>,
+    pub ended: Ended,
+}
+
+impl SimResult {
+    /// Number of controller steps taken (K).
+    pub fn steps(&self) -> usize {
+        self.samples.iter().filter(|s| s.step.is_some()).count()
+    }
+}
+
+/// Run `scenario` with `controller` against the exact plant, deterministic
+/// (no clock in the loop; solve times are only recorded).
+///
+/// Per sample k: measure, record, stop if the goal is reached (checked
+/// before the controller acts, SPEC §5), read the reference window at
+/// `t_k`, step the controller, hold its input for one period.
+pub fn simulate(scenario: &Scenario, controller: &mut dyn GrowthController) -> SimResult {
+    let ts = scenario.ts;
+    let steps = scenario.steps();
+    let reference = Reference::from_spec(&scenario.reference);
+    let goal = if scenario.stop_at_goal {
+        reference.goal()
+    } else {
+        None
+    };
+    let mut plant = SimulatedPlant::new(
+        &PlantConfig::from_scenario(scenario),
+        scenario.initial.to_vector(),
+    );
+    let mut window = vec![ReferencePoint::default(); scenario.controller.horizon];
+    let mut samples = Vec::with_capacity(steps + 1);
+    let mut u_prev = Vector3::zeros();
+    let mut ended = Ended::Completed;
+
+    for k in 0..=steps {
+        // k·Ts, not a running sum, so sample times do not drift.
+        let t = k as f64 * ts;
+        let q = plant.configuration();
+        let p = kinematics::forward(&q);
+        let mut sample = Sample {
+            t,
+            q,
+            p,
+            p_ref: reference.position(t),
+            step: None,
+        };
+        if goal.is_some_and(|g| (p - g).norm() < scenario.goal_tolerance) {
+            ended = Ended::GoalReached;
+            samples.push(sample);
+            break;
+        }
+        if k == steps {
+            samples.push(sample);
+            break;
+        }
+        reference.window_into(t, ts, &mut window);
+        let report = controller.step(&StepInput {
+            t,
+            q,
+            u_prev,
+            window: &window,
+        });
+        sample.step = Some(report);
+        samples.push(sample);
+        plant.set_input(&report.u, t);
+        plant.advance(ts, t);
+        u_prev = report.u;
+    }
+
+    SimResult {
+        controller: controller.name(),
+        samples,
+        ended,
+    }
+}

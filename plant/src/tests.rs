@@ -270,3 +270,21 @@ fn tip_is_exact_forward_kinematics() {
         assert_eq!(tick.p, sprout_common::kinematics::forward(&tick.q));
     }
 }
+
+#[test]
+fn watchdog_of_one_period_does_not_clip_periods_by_rounding() {
+    let mut scenario = tracking();
+    scenario.plant.watchdog_periods = 1.0;
+    let config = PlantConfig::from_scenario(&scenario);
+    let mut plant = SimulatedPlant::new(&config, Vector3::new(1.0, 0.0, 0.0));
+    for k in 0..1000 {
+        let t = k as f64 * 0.1 + 1234.5;
+        plant.set_input(&Vector3::new(0.01, 0.0, 0.0), t);
+        let tick = plant.advance(0.1, t);
+        assert!(tick.flags.is_empty(), "k = {k}: {:?}", tick.flags);
+    }
+    assert!((plant.configuration()[0] - 2.0).abs() < 1e-9);
+    // One full period later the input is stale.
+    let tick = plant.advance(0.1, 1234.5 + 1000.0 * 0.1);
+    assert!(tick.flags.contains(PlantFlags::STALE_INPUT));
+}

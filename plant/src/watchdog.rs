@@ -1,6 +1,11 @@
 //! Input freshness: after `timeout` seconds without a new input the plant
 //! must stop (SPEC §2), whatever rate it integrates at.
 
+/// A deadline this close (s) to the end of a tick counts as covering it:
+/// `(t + T) − t` is not exactly `T` in floating point, and a watchdog of
+/// exactly one period must not clip every period by a rounding error.
+pub const DEADLINE_SLACK: f64 = 1e-9;
+
 /// Tracks when the last input arrived and how much of a tick it still covers.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Watchdog {
@@ -42,7 +47,15 @@ impl Watchdog {
     pub fn fresh_span(&self, now: f64, dt: f64) -> f64 {
         match self.deadline() {
             None => 0.0,
-            Some(deadline) => (deadline - now).clamp(0.0, dt.max(0.0)),
+            Some(deadline) => {
+                let dt = dt.max(0.0);
+                let left = deadline - now;
+                if left >= dt - DEADLINE_SLACK {
+                    dt
+                } else {
+                    left.clamp(0.0, dt)
+                }
+            }
         }
     }
 }

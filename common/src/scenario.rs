@@ -412,7 +412,8 @@ impl Scenario {
                     return Err(bad("reference.points", "needs at least one point".into()));
                 }
                 for (i, w) in points.windows(2).enumerate() {
-                    if !(w[1].t > w[0].t) {
+                    // `partial_cmp` so NaN times fail too.
+                    if w[1].t.partial_cmp(&w[0].t) != Some(std::cmp::Ordering::Greater) {
                         return Err(bad(
                             &format!("reference.points[{}].t", i + 1),
                             "times must increase".into(),
@@ -451,10 +452,10 @@ impl Scenario {
         if self.stop_at_goal && !matches!(self.reference, ReferenceSpec::Goal { .. }) {
             return Err(bad("stop_at_goal", "needs a `goal` reference".into()));
         }
-        if let Some(r) = &self.robustness {
-            if r.seeds.is_empty() || r.grid.is_empty() {
-                return Err(bad("robustness", "needs seeds and grid points".into()));
-            }
+        if let Some(r) = &self.robustness
+            && (r.seeds.is_empty() || r.grid.is_empty())
+        {
+            return Err(bad("robustness", "needs seeds and grid points".into()));
         }
         Ok(())
     }

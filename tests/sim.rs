@@ -123,13 +123,6 @@ fn goal_reaching_run_stops_before_the_controller_acts() {
     assert!(m.min_obstacle_clearance_m.is_some());
 }
 
-#[test]
-fn nmpc_is_refused_clearly_until_it_exists() {
-    let scenario = Scenario::load("tracking").unwrap();
-    let err = build_controller(&scenario).err().unwrap();
-    assert!(err.to_string().contains("NMPC not available in this build"));
-}
-
 fn step(u: [f64; 3]) -> Option<StepReport> {
     Some(StepReport {
         u: Vector3::from(u),

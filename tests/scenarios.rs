@@ -1,0 +1,171 @@
+//! The published scenarios, closed in-process: safety on every NMPC run and
+//! the figures of the control-core issue (agreement with CasADi/IPOPT on
+//! the same OCP, RTI against SQP).
+
+use sprout::metrics::Metrics;
+use sprout::{Ended, SimResult, build_controller, simulate};
+use sprout_common::Scenario;
+use sprout_common::scenario::SolveMode;
+
+fn run(name: &str, mode: SolveMode) -> (Scenario, SimResult, Metrics) {
+    let mut scenario = Scenario::load(name).unwrap();
+    scenario.controller.mode = mode;
+    let mut controller = build_controller(&scenario).unwrap();
+    let result = simulate(&scenario, controller.as_mut());
+    let metrics = Metrics::compute(&scenario, &result);
+    (scenario, result, metrics)
+}
+
+/// No NaN, every bound held to 1e-6, ṡ ≥ 0, clearance ≥ −1e-6.
+fn assert_safe(name: &str, scenario: &Scenario, result: &SimResult, m: &Metrics) {
+    for s in &result.samples {
+        assert!(
+            s.q.iter().chain(s.p.iter()).all(|v| v.is_finite()),
+            "{name}: NaN state at t={}",
+            s.t
+        );
+        if let Some(step) = &s.step {
+            assert!(
+                step.u.iter().all(|v| v.is_finite()),
+                "{name}: NaN input at t={}",
+                s.t
+            );
+            if scenario.controller.constraints {
+                assert!(step.u[0] >= 0.0, "{name}: ṡ < 0 at t={}", s.t);
+            }
+        }
+    }
+    if scenario.controller.constraints {
+        assert!(
+            m.max_bound_violation <= 1e-6,
+            "{name}: bound violation {}",
+            m.max_bound_violation
+        );
+    }
+    if let Some(c) = m.min_obstacle_clearance_m {
+        assert!(c >= -1e-6, "{name}: obstacle clearance {c}");
+    }
+    assert_eq!(m.fallback_steps, 0, "{name}: fallback steps");
+}
+
+fn tip_error_at(result: &SimResult, t: f64) -> f64 {
+    let s = result
+        .samples
+        .iter()
+        .find(|s| (s.t - t).abs() < 1e-9)
+        .unwrap_or_else(|| panic!("no sample at t = {t}"));
+    (s.p - s.p_ref).norm()
+}
+
+fn within(value: f64, target: f64, rel: f64) -> bool {
+    ((value - target) / target).abs() <= rel
+}
+
+#[test]
+fn point_stabilization_reaches_set_points_and_the_reachable_optimum() {
+    let (sc, r, m) = run("point-stabilization", SolveMode::Sqp);
+    assert_safe("point-stabilization", &sc, &r, &m);
+    assert!(
+        tip_error_at(&r, 24.0) <= 0.01,
+        "t=24: {}",
+        tip_error_at(&r, 24.0)
+    );
+    assert!(
+        tip_error_at(&r, 49.0) <= 0.01,
+        "t=49: {}",
+        tip_error_at(&r, 49.0)
+    );
+    // The last goal is out of reach; the reachable optimum is ≈ 0.464 m away.
+    assert!(
+        (m.final_tip_error_m - 0.464).abs() < 0.005,
+        "final {}",
+        m.final_tip_error_m
+    );
+    assert!(
+        within(m.closed_loop_cost, 140.84, 0.01),
+        "cost {}",
+        m.closed_loop_cost
+    );
+}
+
+#[test]
+fn obstacle_avoidance_reaches_the_goal_around_the_sphere() {
+    for (name, ipopt_cost) in [
+        ("obstacle-avoidance", 111.06),
+        ("obstacle-avoidance-high", 110.78),
+    ] {
+        let (sc, r, m) = run(name, SolveMode::Sqp);
+        assert_safe(name, &sc, &r, &m);
+        assert_eq!(r.ended, Ended::GoalReached, "{name}");
+        assert!(
+            m.final_tip_error_m < 0.01,
+            "{name}: {}",
+            m.final_tip_error_m
+        );
+        assert!(
+            within(m.closed_loop_cost, ipopt_cost, 0.01),
+            "{name}: cost {}",
+            m.closed_loop_cost
+        );
+    }
+}
+
+#[test]
+fn unconstrained_tracking_is_within_a_millimetre_after_ten_seconds() {
+    let (sc, r, m) = run("tracking-unconstrained", SolveMode::Sqp);
+    assert_safe("tracking-unconstrained", &sc, &r, &m);
+    let worst = r
+        .samples
+        .iter()
+        .filter(|s| s.t >= 10.0 - 1e-9)
+        .map(|s| (s.p - s.p_ref).norm())
+        .fold(0.0, f64::max);
+    assert!(worst <= 1e-3, "worst tip error after 10 s: {worst}");
+    assert!(
+        within(m.closed_loop_cost, 7.295, 0.01),
+        "cost {}",
+        m.closed_loop_cost
+    );
+}
+
+#[test]
+fn constrained_tracking_does_the_best_feasible_thing() {
+    let (sc, r, m) = run("tracking", SolveMode::Sqp);
+    assert_safe("tracking", &sc, &r, &m);
+    assert!(within(m.tip_rmse_m, 3.543, 0.01), "rmse {}", m.tip_rmse_m);
+}
+
+#[test]
+fn rti_cost_is_within_two_percent_of_sqp() {
+    for name in [
+        "point-stabilization",
+        "obstacle-avoidance",
+        "obstacle-avoidance-high",
+        "tracking",
+        "tracking-unconstrained",
+    ] {
+        let (_, _, sqp) = run(name, SolveMode::Sqp);
+        let (sc, r, rti) = run(name, SolveMode::Rti);
+        assert_safe(name, &sc, &r, &rti);
+        assert!(
+            within(rti.closed_loop_cost, sqp.closed_loop_cost, 0.02),
+            "{name}: RTI {} vs SQP {}",
+            rti.closed_loop_cost,
+            sqp.closed_loop_cost
+        );
+    }
+}
+
+#[test]
+fn jacobian_baseline_only_saturates_its_inputs() {
+    let (sc, r, m) = run("jacobian", SolveMode::Sqp);
+    assert_eq!(m.bound_violation.input, 0.0);
+    // It knows nothing of state bounds: it leaves them (the contrast with NMPC).
+    assert!(
+        m.bound_violation.configuration > 0.1,
+        "{:?}",
+        m.bound_violation
+    );
+    assert!(r.samples.iter().all(|s| s.q.iter().all(|v| v.is_finite())));
+    let _ = sc;
+}

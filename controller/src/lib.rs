@@ -111,4 +111,6 @@ pub trait GrowthController {
     fn step(&mut self, input: &StepInput<'_>) -> StepReport;
     /// Short name for reports ("nmpc", "jacobian").
     fn name(&self) -> &'static str;
+    /// Forget any plan or warm start: the next step starts cold.
+    fn reset(&mut self) {}
 }

@@ -1458,6 +1458,9 @@ impl GrowthController for Nmpc {
     fn name(&self) -> &'static str {
         "nmpc"
     }
+    fn reset(&mut self) {
+        Nmpc::reset(self);
+    }
 }
 
 /// Nearest PSD matrix (eigenvalues clipped at 0) of a symmetric 3×3 block.

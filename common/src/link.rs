@@ -28,8 +28,11 @@
 //!   each topic has an event service.
 //! * [`Publisher::publish`] stamps, sends and notifies. [`Subscriber::latest`]
 //!   drains and returns the newest message; [`Subscriber::wait`] sleeps on the
-//!   event listener until a message arrives or the timeout passes. None of
-//!   the three allocates on success (checked by a counting-allocator test).
+//!   event listener until a message arrives or the timeout passes.
+//!   `latest` and `wait` never allocate; `publish` adds no allocation of its
+//!   own, but iceoryx2 0.10 allocates one 48-byte `Arc` per loaned sample
+//!   (`ChunkMutSharedState::new` in `loan_uninit`; no public API avoids it).
+//!   A counting-allocator test pins both facts.
 //!   To wait on several topics at once, attach the subscribers to an iceoryx2
 //!   `WaitSet` (they implement `SynchronousMultiplexing`).
 //! * [`cleanup_dead_nodes`] removes what crashed processes left behind, using
@@ -512,7 +515,8 @@ impl<M: Message> fmt::Debug for Publisher<M> {
 impl<M: Message> Publisher<M> {
     /// Copy `msg` into shared memory, set its `stamp_ns` to `now_ns()` just
     /// before sending, send, then notify the topic's event service. Returns
-    /// the stamp. Does not allocate.
+    /// the stamp. Adds no allocation of its own (iceoryx2 0.10 allocates one
+    /// small `Arc` per loaned sample internally).
     ///
     /// A `Notify` error means the message *was* sent but subscribers blocked
     /// in `wait` may only see it at their timeout.

@@ -382,7 +382,10 @@ impl Scenario {
         }
         for (i, w) in c.weights.q.iter().enumerate() {
             if !(w.is_finite() && *w >= 0.0) {
-                return Err(bad(&format!("controller.weights.q[{i}]"), "must be ≥ 0".into()));
+                return Err(bad(
+                    &format!("controller.weights.q[{i}]"),
+                    "must be ≥ 0".into(),
+                ));
             }
         }
         for (i, w) in c.weights.r.iter().enumerate() {
@@ -409,7 +412,8 @@ impl Scenario {
                     return Err(bad("reference.points", "needs at least one point".into()));
                 }
                 for (i, w) in points.windows(2).enumerate() {
-                    if !(w[1].t > w[0].t) {
+                    // Not strictly increasing, or NaN.
+                    if w[1].t.partial_cmp(&w[0].t) != Some(std::cmp::Ordering::Greater) {
                         return Err(bad(
                             &format!("reference.points[{}].t", i + 1),
                             "times must increase".into(),
@@ -418,7 +422,10 @@ impl Scenario {
                 }
                 for (i, p) in points.iter().enumerate() {
                     if !p.t.is_finite() || p.position.iter().any(|v| !v.is_finite()) {
-                        return Err(bad(&format!("reference.points[{i}]"), "must be finite".into()));
+                        return Err(bad(
+                            &format!("reference.points[{i}]"),
+                            "must be finite".into(),
+                        ));
                     }
                 }
             }
@@ -443,15 +450,14 @@ impl Scenario {
             }
         }
         if self.stop_at_goal && !matches!(self.reference, ReferenceSpec::Goal { .. }) {
-            return Err(bad(
-                "stop_at_goal",
-                "needs a `goal` reference".into(),
-            ));
+            return Err(bad("stop_at_goal", "needs a `goal` reference".into()));
         }
-        if let Some(r) = &self.robustness {
-            if r.seeds.is_empty() || r.grid.is_empty() {
-                return Err(bad("robustness", "needs seeds and grid points".into()));
-            }
+        if self
+            .robustness
+            .as_ref()
+            .is_some_and(|r| r.seeds.is_empty() || r.grid.is_empty())
+        {
+            return Err(bad("robustness", "needs seeds and grid points".into()));
         }
         Ok(())
     }

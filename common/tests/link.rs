@@ -107,10 +107,11 @@ impl ChildGuard {
         thread::spawn(move || {
             for line in BufReader::new(stdout).lines().map_while(Result::ok) {
                 // libtest may print "test child_role ... " before our tag.
-                if let Some(at) = line.find(CHILD_TAG) {
-                    if tx.send(line[at + CHILD_TAG.len()..].to_string()).is_err() {
-                        break;
-                    }
+                let Some(at) = line.find(CHILD_TAG) else {
+                    continue;
+                };
+                if tx.send(line[at + CHILD_TAG.len()..].to_string()).is_err() {
+                    break;
                 }
             }
         });

@@ -5,6 +5,8 @@
 //! call the same loop, recorder and metrics as the CLI.
 
 pub mod controllers;
+pub mod launcher;
+pub mod live;
 pub mod metrics;
 pub mod report;
 pub mod robustness;

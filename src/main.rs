@@ -32,6 +32,43 @@ enum Command {
     List,
     /// Run a scenario in closed loop in this process (deterministic).
     Sim(SimArgs),
+    /// Run a scenario through the three processes (plant, reference,
+    /// controller) over iceoryx2, recording every message.
+    Run(RunArgs),
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Built-in scenario name or path to a .toml file.
+    scenario: String,
+    /// Clock: lockstep (deterministic, as fast as possible) or realtime
+    /// (wall clock, plant at its own rate).
+    #[arg(long, value_enum, default_value_t = sprout::live::Clock::Lockstep)]
+    mode: sprout::live::Clock,
+    /// Output directory [default: out/<scenario>-<mode>].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Instance name for the services [default: a fresh one per run].
+    #[arg(long)]
+    instance: Option<String>,
+    /// Override the NMPC solve mode.
+    #[arg(long, value_enum)]
+    solve: Option<ModeArg>,
+    /// Override the horizon N.
+    #[arg(long)]
+    horizon: Option<usize>,
+    /// Realtime plant rate (Hz) [default: the scenario's, 1 kHz].
+    #[arg(long)]
+    plant_rate_hz: Option<f64>,
+    /// Realtime reference publishing rate (Hz).
+    #[arg(long, default_value_t = 20.0)]
+    reference_rate_hz: f64,
+    /// A peer silent this long (s) ends the run with an error.
+    #[arg(long, default_value_t = 10.0)]
+    peer_timeout: f64,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
 }
 
 #[derive(clap::Args)]
@@ -83,6 +120,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::List => list(),
         Command::Sim(args) => sim(&args),
+        Command::Run(args) => run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -164,4 +202,52 @@ fn sim(args: &SimArgs) -> Result<(), Failure> {
     }
     println!("  wrote {} and {}", csv.display(), json.display());
     Ok(())
+}
+
+fn run(args: &RunArgs) -> Result<(), Failure> {
+    let mut scenario = Scenario::load(&args.scenario).map_err(Failure::Scenario)?;
+    let solve = args.solve.map(|m| match m {
+        ModeArg::Sqp => "sqp",
+        ModeArg::Rti => "rti",
+    });
+    if let Some(m) = solve {
+        scenario.controller.mode = sprout::live::parse_mode(m)?;
+    }
+    if let Some(n) = args.horizon {
+        scenario.controller.horizon = n;
+    }
+    scenario
+        .validate(&format!("{} (with command-line overrides)", args.scenario))
+        .map_err(Failure::Scenario)?;
+    if scenario.robustness.is_some() {
+        return Err(Failure::Run(anyhow::anyhow!(
+            "`sprout run` runs one system; the robustness grid runs in-process: `sprout sim {}`",
+            args.scenario
+        )));
+    }
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from("out").join(format!("{}-{}", scenario.name, args.mode.as_str()))
+    });
+    let req = sprout::launcher::RunRequest {
+        scenario_arg: args.scenario.clone(),
+        scenario,
+        clock: args.mode,
+        out,
+        instance: args.instance.clone(),
+        horizon: args.horizon,
+        solve_mode: solve.map(str::to_string),
+        plant_rate_hz: args.plant_rate_hz,
+        reference_rate_hz: args.reference_rate_hz,
+        peer_timeout: args.peer_timeout,
+        progress: !args.quiet,
+        bin_dir: sprout::launcher::default_bin_dir()?,
+    };
+    let (end, text) = sprout::launcher::run(&req)?;
+    print!("{text}");
+    match end {
+        sprout::launcher::RunEnd::Completed | sprout::launcher::RunEnd::GoalReached => Ok(()),
+        other => Err(Failure::Run(anyhow::anyhow!(
+            "the run did not finish: {other:?}"
+        ))),
+    }
 }

@@ -79,7 +79,7 @@ pub mod settings {
     /// Largest subscriber queue. With safe overflow the oldest sample is
     /// overwritten when a queue is full: a slow reader never blocks the
     /// publisher, it just loses old messages (what a control loop wants).
-    pub const SUBSCRIBER_MAX_BUFFER_SIZE: usize = 16;
+    pub const SUBSCRIBER_MAX_BUFFER_SIZE: usize = 256;
     /// Queue of a subscriber made with [`super::Link::subscriber`]; a
     /// recorder that wants every message asks for up to
     /// [`SUBSCRIBER_MAX_BUFFER_SIZE`].
@@ -306,6 +306,15 @@ fn service_name(name: &str) -> Result<ServiceName, LinkError> {
     })
 }
 
+/// iceoryx2 logs warnings (e.g. "no config file loaded") at Info by default;
+/// keep errors only unless `IOX2_LOG_LEVEL` says otherwise.
+fn quiet_iceoryx2_logs() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    });
+}
+
 /// One process's connection to a Sprout instance: its iceoryx2 node.
 pub struct Link {
     node: Node<Ipc>,
@@ -327,6 +336,7 @@ impl Link {
     /// digits, `_`). iceoryx2 installs SIGINT/SIGTERM handlers; poll
     /// [`Link::termination_requested`] to exit cleanly.
     pub fn open(role: &str, instance: &Instance) -> Result<Self, LinkError> {
+        quiet_iceoryx2_logs();
         let node_name = msg::node_name(role, instance)?;
         let name = NodeName::new(&node_name).map_err(|_| LinkError::Node {
             node: node_name.clone(),

@@ -1,0 +1,20 @@
+//! `sprout-controller`: the NMPC (or Jacobian baseline) process. Reads
+//! `PlantState` and `ReferenceWindow`, publishes `ControlInput` every `Ts`.
+
+use clap::Parser;
+use sprout::live::{ProcessArgs, run_controller};
+
+/// Compute growth inputs from plant states and reference windows.
+#[derive(Parser)]
+#[command(version, about, long_about = None)]
+struct Cli {
+    #[command(flatten)]
+    process: ProcessArgs,
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    sprout::live::exit_code("sprout-controller", &cli.process, || {
+        run_controller(&cli.process)
+    })
+}

@@ -1,0 +1,537 @@
+//! `sprout run`: start the three processes under a fresh instance, record
+//! every message, and write the same outputs as `sprout sim` (plus message
+//! latencies in realtime mode).
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+use sprout_common::Scenario;
+use sprout_common::link::{self, Link, NodeFilter};
+use sprout_common::msg::{ControlInput, Instance, PlantState, now_ns, plant_flags};
+use sprout_controller::{StepReport, StepStatus};
+use sprout_reference::Reference;
+
+use crate::live::Clock;
+use crate::metrics::{Metrics, Percentiles, percentiles};
+use crate::report::{Summary, human_summary, write_trajectory_csv};
+use crate::sim::{Ended, Sample, SimResult};
+
+/// What `sprout run` was asked to do.
+#[derive(Debug, Clone)]
+pub struct RunRequest {
+    /// Built-in name or path, passed on to the children.
+    pub scenario_arg: String,
+    pub scenario: Scenario,
+    pub clock: Clock,
+    pub out: PathBuf,
+    pub instance: Option<String>,
+    pub horizon: Option<usize>,
+    pub solve_mode: Option<String>,
+    pub plant_rate_hz: Option<f64>,
+    pub reference_rate_hz: f64,
+    pub peer_timeout: f64,
+    pub progress: bool,
+    /// Directory holding the `sprout-plant`, `sprout-reference` and
+    /// `sprout-controller` binaries.
+    pub bin_dir: PathBuf,
+}
+
+/// How a live run ended.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunEnd {
+    Completed,
+    GoalReached,
+    Interrupted,
+    ChildFailed(String),
+    Timeout(String),
+}
+
+/// Message latencies of SPEC §5 (µs).
+#[derive(Debug, Clone, Serialize)]
+pub struct Latencies {
+    /// State publication → controller read.
+    pub state_to_controller: Percentiles,
+    /// Controller step (solve) time.
+    pub controller_compute: Percentiles,
+    /// Input publication → plant takes it.
+    pub controller_to_plant: Percentiles,
+    /// State publication → plant applies the answer.
+    pub full_loop: Percentiles,
+}
+
+#[derive(Serialize)]
+struct RunSummary<'a> {
+    #[serde(flatten)]
+    base: Summary<'a>,
+    clock: &'static str,
+    instance: &'a str,
+    run_end: &'a RunEnd,
+    states_received: usize,
+    inputs_received: usize,
+    /// Plant states missing from the recording (sequence gaps).
+    states_lost: u64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    latency_us: Option<&'a Latencies>,
+}
+
+/// Children, killed and reaped on drop whatever happened.
+struct Children(Vec<(&'static str, Child)>);
+
+impl Children {
+    /// The first child that exited with failure, if any; forgets children
+    /// that exited successfully.
+    fn failed(&mut self) -> Option<String> {
+        for (name, child) in &mut self.0 {
+            if let Ok(Some(status)) = child.try_wait()
+                && !status.success()
+            {
+                return Some(format!("{name} exited with {status}"));
+            }
+        }
+        None
+    }
+
+    fn all_exited(&mut self) -> bool {
+        self.0
+            .iter_mut()
+            .all(|(_, c)| matches!(c.try_wait(), Ok(Some(_))))
+    }
+
+    /// Wait up to `timeout` for every child to exit; kill stragglers.
+    fn finish(&mut self, timeout: Duration) {
+        let deadline = Instant::now() + timeout;
+        while !self.all_exited() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        self.kill();
+    }
+
+    fn terminate(&mut self) {
+        for (_, child) in &mut self.0 {
+            if let Ok(None) = child.try_wait() {
+                // SIGTERM first so children can leave iceoryx2 cleanly.
+                unsafe {
+                    libc::kill(child.id() as i32, libc::SIGTERM);
+                }
+            }
+        }
+    }
+
+    fn kill(&mut self) {
+        for (_, child) in &mut self.0 {
+            if let Ok(None) = child.try_wait() {
+                let _ = child.kill();
+            }
+            let _ = child.wait();
+        }
+    }
+}
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        self.terminate();
+        let deadline = Instant::now() + Duration::from_millis(500);
+        while !self.all_exited() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        self.kill();
+    }
+}
+
+/// A fresh instance name for one run.
+fn fresh_instance() -> String {
+    format!("run-{}-{:x}", std::process::id(), now_ns() & 0xffff_ffff)
+}
+
+/// Refuse an instance that has live nodes; clean up dead ones.
+fn claim_instance(instance: &Instance) -> Result<()> {
+    let nodes = link::list_nodes(NodeFilter::Instance(instance))?;
+    let alive: Vec<_> = nodes
+        .iter()
+        .filter(|n| n.liveness == link::Liveness::Alive)
+        .map(|n| n.name.clone().unwrap_or_else(|| n.id.clone()))
+        .collect();
+    if !alive.is_empty() {
+        bail!(
+            "instance `{}` is in use by running processes ({}); pick another --instance",
+            instance.as_str(),
+            alive.join(", ")
+        );
+    }
+    link::cleanup_dead_nodes(NodeFilter::Instance(instance), Duration::from_secs(2))?;
+    Ok(())
+}
+
+fn spawn(req: &RunRequest, instance: &str, epoch: u64, name: &'static str) -> Result<Child> {
+    let path = req.bin_dir.join(name);
+    let mut cmd = Command::new(&path);
+    cmd.arg("--instance")
+        .arg(instance)
+        .arg("--scenario")
+        .arg(&req.scenario_arg)
+        .arg("--clock")
+        .arg(req.clock.as_str())
+        .arg("--epoch-ns")
+        .arg(epoch.to_string())
+        .arg("--peer-timeout")
+        .arg(req.peer_timeout.to_string());
+    if let Some(n) = req.horizon {
+        cmd.arg("--horizon").arg(n.to_string());
+    }
+    if let Some(m) = &req.solve_mode {
+        cmd.arg("--mode").arg(m);
+    }
+    match name {
+        "sprout-plant" => {
+            if let Some(r) = req.plant_rate_hz {
+                cmd.arg("--rate-hz").arg(r.to_string());
+            }
+        }
+        "sprout-reference" => {
+            cmd.arg("--rate-hz").arg(req.reference_rate_hz.to_string());
+        }
+        _ => {}
+    }
+    cmd.stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit());
+    cmd.spawn().with_context(|| {
+        format!(
+            "cannot start {} (build it with `cargo build --release`)",
+            path.display()
+        )
+    })
+}
+
+/// Everything a run recorded.
+pub struct Recording {
+    pub states: Vec<PlantState>,
+    pub inputs: Vec<ControlInput>,
+    pub end: RunEnd,
+    pub instance: String,
+}
+
+/// Start the three processes and record until the plant's final state.
+pub fn record(req: &RunRequest) -> Result<Recording> {
+    let instance_name = req.instance.clone().unwrap_or_else(fresh_instance);
+    let instance = Instance::new(&instance_name)?;
+    claim_instance(&instance)?;
+    let link = Link::open("recorder", &instance)?;
+    let state_sub =
+        link.subscriber_with_buffer::<PlantState>(link::settings::SUBSCRIBER_MAX_BUFFER_SIZE)?;
+    let input_sub =
+        link.subscriber_with_buffer::<ControlInput>(link::settings::SUBSCRIBER_MAX_BUFFER_SIZE)?;
+
+    // Realtime: give the children a moment to start before t = 0.
+    let epoch = now_ns()
+        + if req.clock == Clock::Realtime {
+            300_000_000
+        } else {
+            0
+        };
+    let mut children = Children(Vec::new());
+    // Controller and reference first, so they are subscribed when the plant
+    // publishes its first state (history covers a late start anyway).
+    for name in ["sprout-controller", "sprout-reference", "sprout-plant"] {
+        children
+            .0
+            .push((name, spawn(req, &instance_name, epoch, name)?));
+    }
+
+    let steps = req.scenario.steps() as u64;
+    let bar = if req.progress {
+        let bar = ProgressBar::new(steps);
+        bar.set_style(
+            ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} t = {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        bar
+    } else {
+        ProgressBar::hidden()
+    };
+    let reference = Reference::from_spec(&req.scenario.reference);
+    let mut states: Vec<PlantState> = Vec::with_capacity(steps as usize + 1);
+    let mut inputs: Vec<ControlInput> = Vec::with_capacity(steps as usize + 1);
+    let silence = Duration::from_secs_f64(req.peer_timeout)
+        + if req.clock == Clock::Realtime {
+            Duration::from_secs_f64(req.scenario.duration)
+        } else {
+            Duration::ZERO
+        };
+    let mut last_news = Instant::now();
+    let end = loop {
+        if link.termination_requested() {
+            break RunEnd::Interrupted;
+        }
+        let mut news = false;
+        while let Some(s) = state_sub.next()? {
+            news = true;
+            states.push(s);
+        }
+        while let Some(i) = input_sub.next()? {
+            news = true;
+            inputs.push(i);
+        }
+        if news {
+            last_news = Instant::now();
+            if let Some(s) = states.last() {
+                let err = (s.p_vector() - reference.position(s.sim_time)).norm();
+                bar.set_position((s.sim_time / req.scenario.ts).round() as u64);
+                bar.set_message(format!("{:.1} s, tip error {:.3} m", s.sim_time, err));
+            }
+        }
+        if states.last().is_some_and(|s| s.has(plant_flags::FINAL)) {
+            children.finish(Duration::from_secs(5));
+            if let Some(f) = children.failed() {
+                break RunEnd::ChildFailed(f);
+            }
+            let s = states.last().expect("final state");
+            let goal_reached =
+                req.scenario.stop_at_goal && (s.sim_time / req.scenario.ts).round() < steps as f64;
+            break if goal_reached {
+                RunEnd::GoalReached
+            } else {
+                RunEnd::Completed
+            };
+        }
+        if let Some(f) = children.failed() {
+            break RunEnd::ChildFailed(f);
+        }
+        if children.all_exited() {
+            // Exited without failure but before the final state: drain once more.
+            while let Some(s) = state_sub.next()? {
+                states.push(s);
+            }
+            if !states.last().is_some_and(|s| s.has(plant_flags::FINAL)) {
+                break RunEnd::ChildFailed("the processes exited before the final state".into());
+            }
+            continue;
+        }
+        if last_news.elapsed() > silence {
+            break RunEnd::Timeout(format!("no message for {:?}", silence));
+        }
+        let _ = state_sub.wait_next(Duration::from_millis(20))?.map(|s| {
+            states.push(s);
+            last_news = Instant::now();
+        });
+    };
+    bar.finish_and_clear();
+    drop(children);
+    // Anything still queued.
+    while let Some(i) = input_sub.next()? {
+        inputs.push(i);
+    }
+    Ok(Recording {
+        states,
+        inputs,
+        end,
+        instance: instance_name,
+    })
+}
+
+fn status_from_code(code: u32) -> StepStatus {
+    match code {
+        0 => StepStatus::Converged,
+        1 => StepStatus::MaxIterations,
+        2 => StepStatus::OutOfTime,
+        3 => StepStatus::FallbackShifted,
+        4 => StepStatus::FallbackZero,
+        _ => StepStatus::RejectedInput,
+    }
+}
+
+/// The samples of a recording: each answered state with its answer, in
+/// order, plus the final state.
+pub fn samples(scenario: &Scenario, rec: &Recording) -> Vec<Sample> {
+    let reference = Reference::from_spec(&scenario.reference);
+    let mut by_seq: std::collections::HashMap<u64, &PlantState> = std::collections::HashMap::new();
+    for s in &rec.states {
+        by_seq.insert(s.seq, s);
+    }
+    let mut out = Vec::with_capacity(rec.inputs.len() + 1);
+    let mut answered = std::collections::HashSet::new();
+    for input in &rec.inputs {
+        let Some(state) = by_seq.get(&input.state_seq) else {
+            continue;
+        };
+        if !answered.insert(input.state_seq) {
+            continue;
+        }
+        let t = state.sim_time;
+        out.push(Sample {
+            t,
+            q: state.q_vector(),
+            p: state.p_vector(),
+            p_ref: reference.position(t),
+            step: Some(StepReport {
+                u: input.u_vector(),
+                status: status_from_code(input.status),
+                solve_time: input.solve_time_us * 1e-6,
+                qp_iterations: input.qp_iterations,
+                sqp_iterations: input.sqp_iterations,
+                kkt_residual: input.kkt_residual,
+            }),
+        });
+    }
+    if let Some(last) = rec
+        .states
+        .iter()
+        .rev()
+        .find(|s| s.has(plant_flags::FINAL))
+        .or(rec.states.last())
+    {
+        let t = last.sim_time;
+        if out.last().is_none_or(|s| s.t < t) {
+            out.push(Sample {
+                t,
+                q: last.q_vector(),
+                p: last.p_vector(),
+                p_ref: reference.position(t),
+                step: None,
+            });
+        }
+    }
+    out
+}
+
+/// Latencies from the recorded stamps (all CLOCK_MONOTONIC).
+pub fn latencies(rec: &Recording) -> Option<Latencies> {
+    if rec.inputs.is_empty() {
+        return None;
+    }
+    // When the plant took each input: first state that reports it.
+    let mut taken: std::collections::HashMap<u64, u64> = std::collections::HashMap::new();
+    for s in &rec.states {
+        if s.input_seq != 0 {
+            taken.entry(s.input_seq).or_insert(s.input_received_ns);
+        }
+    }
+    let us = |ns: u64| ns as f64 * 1e-3;
+    let mut s2c = Vec::new();
+    let mut compute = Vec::new();
+    let mut c2p = Vec::new();
+    let mut full = Vec::new();
+    for i in &rec.inputs {
+        s2c.push(us(i.state_received_ns.saturating_sub(i.state_stamp_ns)));
+        compute.push(i.solve_time_us);
+        if let Some(&rx) = taken.get(&i.seq) {
+            c2p.push(us(rx.saturating_sub(i.stamp_ns)));
+            full.push(us(rx.saturating_sub(i.state_stamp_ns)));
+        }
+    }
+    if c2p.is_empty() {
+        return None;
+    }
+    Some(Latencies {
+        state_to_controller: percentiles(&mut s2c),
+        controller_compute: percentiles(&mut compute),
+        controller_to_plant: percentiles(&mut c2p),
+        full_loop: percentiles(&mut full),
+    })
+}
+
+/// Run, record and write `trajectory.csv`, `summary.json` (and plots).
+/// Returns the run's end and the summary text.
+pub fn run(req: &RunRequest) -> Result<(RunEnd, String)> {
+    let rec = record(req)?;
+    let samples = samples(&req.scenario, &rec);
+    if samples.is_empty() {
+        bail!("the run recorded no state ({:?})", rec.end);
+    }
+    let ended = if rec.end == RunEnd::GoalReached {
+        Ended::GoalReached
+    } else {
+        Ended::Completed
+    };
+    let controller_name = match req.scenario.controller.kind {
+        sprout_common::scenario::ControllerKind::Nmpc => "nmpc",
+        sprout_common::scenario::ControllerKind::Jacobian => "jacobian",
+    };
+    let result = SimResult {
+        controller: controller_name,
+        samples,
+        ended,
+    };
+    let metrics = Metrics::compute(&req.scenario, &result);
+    let lat = if req.clock == Clock::Realtime {
+        latencies(&rec)
+    } else {
+        None
+    };
+    let states_lost = lost(&rec.states);
+    std::fs::create_dir_all(&req.out)
+        .with_context(|| format!("cannot create {}", req.out.display()))?;
+    let summary = RunSummary {
+        base: Summary::new(&req.scenario, &result, &metrics, None),
+        clock: req.clock.as_str(),
+        instance: &rec.instance,
+        run_end: &rec.end,
+        states_received: rec.states.len(),
+        inputs_received: rec.inputs.len(),
+        states_lost,
+        latency_us: lat.as_ref(),
+    };
+    let csv = req.out.join("trajectory.csv");
+    let json = req.out.join("summary.json");
+    write_trajectory_csv(&csv, &result)?;
+    write_run_summary(&json, &summary)?;
+    let mut text = human_summary(&summary.base);
+    text.push_str(&format!(
+        "  live run ({}, instance {}): {} states, {} inputs, {} states lost, ended: {:?}\n",
+        req.clock.as_str(),
+        rec.instance,
+        rec.states.len(),
+        rec.inputs.len(),
+        states_lost,
+        rec.end
+    ));
+    if let Some(l) = &lat {
+        for (name, p) in [
+            ("state → controller", &l.state_to_controller),
+            ("controller compute", &l.controller_compute),
+            ("controller → plant", &l.controller_to_plant),
+            ("full loop", &l.full_loop),
+        ] {
+            text.push_str(&format!(
+                "  latency {name:<20} p50 {:>9.1} µs  p99 {:>9.1} µs  max {:>9.1} µs\n",
+                p.p50, p.p99, p.max
+            ));
+        }
+    }
+    text.push_str(&format!(
+        "  wrote {} and {}\n",
+        csv.display(),
+        json.display()
+    ));
+    Ok((rec.end, text))
+}
+
+fn write_run_summary(path: &Path, summary: &RunSummary<'_>) -> Result<()> {
+    let text = serde_json::to_string_pretty(summary)?;
+    std::fs::write(path, text + "\n").with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// Sequence gaps among recorded plant states.
+fn lost(states: &[PlantState]) -> u64 {
+    let mut seqs: Vec<u64> = states.iter().map(|s| s.seq).collect();
+    seqs.sort_unstable();
+    seqs.dedup();
+    match (seqs.first(), seqs.last()) {
+        (Some(&a), Some(&b)) => (b - a + 1) - seqs.len() as u64,
+        _ => 0,
+    }
+}
+
+/// The directory of the running executable (where cargo puts the three
+/// process binaries next to `sprout`).
+pub fn default_bin_dir() -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("cannot locate the sprout executable")?;
+    exe.parent()
+        .map(Path::to_path_buf)
+        .ok_or_else(|| anyhow!("executable has no parent directory"))
+}

@@ -1,0 +1,540 @@
+//! The three processes of a live run — plant, reference, controller — as
+//! loops around the libraries, talking over iceoryx2 (`sprout_common::link`).
+//!
+//! Two clocks:
+//! - **lockstep**: the plant publishes state k, waits for the input that
+//!   answers it, then advances exactly one period `Ts`. The reference answers
+//!   each state with the window at the state's time, the controller waits for
+//!   both. Deterministic: the same computation as `sprout sim`, over IPC.
+//! - **realtime**: wall clock from a shared `CLOCK_MONOTONIC` epoch. The plant
+//!   integrates at its own rate with the latest input held (watchdog → safe
+//!   input), the controller samples the newest state every `Ts`, the
+//!   reference publishes windows at its own rate and the controller
+//!   interpolates them at its sample times.
+//!
+//! Every wait is bounded by `--peer-timeout`.
+
+use std::thread;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow, bail};
+use clap::{Args, ValueEnum};
+use nalgebra::Vector3;
+use sprout_common::link::{Link, Publisher, Subscriber};
+use sprout_common::msg::{
+    self, ControlInput, Instance, PlantState, ReferenceWindow, now_ns, plant_flags,
+};
+use sprout_common::scenario::{MAX_HORIZON, ReferenceSpec, SolveMode};
+use sprout_common::{ReferencePoint, Scenario, kinematics};
+use sprout_plant::{PlantConfig, PlantFlags, SimulatedPlant};
+use sprout_reference::Reference;
+
+/// How the processes keep time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Default)]
+pub enum Clock {
+    /// Plant advances one period per answered state: deterministic, fast.
+    #[default]
+    Lockstep,
+    /// Wall clock, as on hardware.
+    Realtime,
+}
+
+impl Clock {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Clock::Lockstep => "lockstep",
+            Clock::Realtime => "realtime",
+        }
+    }
+}
+
+/// Flags every live process takes.
+#[derive(Debug, Clone, Args)]
+pub struct ProcessArgs {
+    /// Instance name: every service lives under `sprout/<instance>/…`, so
+    /// several systems can run side by side.
+    #[arg(long, default_value = "default")]
+    pub instance: String,
+    /// Built-in scenario name or path to a scenario .toml file.
+    #[arg(long)]
+    pub scenario: String,
+    /// lockstep (deterministic, as fast as possible) or realtime (wall clock).
+    #[arg(long, value_enum, default_value_t = Clock::Lockstep)]
+    pub clock: Clock,
+    /// Realtime: CLOCK_MONOTONIC (ns) of simulated time 0, shared by the
+    /// three processes (the launcher passes it; default: now).
+    #[arg(long)]
+    pub epoch_ns: Option<u64>,
+    /// Give up when a peer has been silent this long (s).
+    #[arg(long, default_value_t = 10.0)]
+    pub peer_timeout: f64,
+    /// Override the controller horizon N (all processes must agree).
+    #[arg(long)]
+    pub horizon: Option<usize>,
+    /// Override the NMPC solve mode (sqp | rti).
+    #[arg(long)]
+    pub mode: Option<String>,
+}
+
+impl ProcessArgs {
+    /// The scenario with overrides applied and validated.
+    pub fn load_scenario(&self) -> Result<Scenario> {
+        let mut s = Scenario::load(&self.scenario)?;
+        if let Some(n) = self.horizon {
+            s.controller.horizon = n;
+        }
+        if let Some(m) = &self.mode {
+            s.controller.mode = parse_mode(m)?;
+        }
+        s.validate(&self.scenario)?;
+        Ok(s)
+    }
+
+    pub fn instance(&self) -> Result<Instance> {
+        Ok(Instance::new(&self.instance)?)
+    }
+
+    pub fn timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.peer_timeout.max(0.001))
+    }
+
+    fn epoch(&self) -> u64 {
+        self.epoch_ns.unwrap_or_else(now_ns)
+    }
+}
+
+pub fn parse_mode(m: &str) -> Result<SolveMode> {
+    match m {
+        "sqp" => Ok(SolveMode::Sqp),
+        "rti" => Ok(SolveMode::Rti),
+        other => bail!("unknown mode `{other}` (sqp | rti)"),
+    }
+}
+
+/// Simulated time since `epoch_ns` (s).
+fn sim_now(epoch_ns: u64) -> f64 {
+    now_ns().saturating_sub(epoch_ns) as f64 * 1e-9
+}
+
+/// Sleep until simulated time `t` (s) since `epoch_ns`.
+fn sleep_until(epoch_ns: u64, t: f64) {
+    let target = epoch_ns + (t.max(0.0) * 1e9) as u64;
+    let now = now_ns();
+    if target > now {
+        thread::sleep(Duration::from_nanos(target - now));
+    }
+}
+
+/// The wire flags of a plant tick.
+pub fn wire_flags(f: PlantFlags) -> u32 {
+    let mut w = 0;
+    if f.contains(PlantFlags::SAFE_INPUT) || f.contains(PlantFlags::INVALID_INPUT) {
+        w |= plant_flags::SAFE_INPUT;
+    }
+    if f.contains(PlantFlags::STALE_INPUT) {
+        w |= plant_flags::STALE_INPUT;
+    }
+    if f.contains(PlantFlags::NO_INPUT) {
+        w |= plant_flags::NO_INPUT_YET;
+    }
+    if f.contains(PlantFlags::INPUT_LIMITED) {
+        w |= plant_flags::INPUT_SATURATED;
+    }
+    w
+}
+
+/// The goal of a goal-reaching scenario (SPEC §5 stop rule), if any.
+fn stop_goal(s: &Scenario) -> Option<Vector3<f64>> {
+    match (&s.reference, s.stop_at_goal) {
+        (ReferenceSpec::Goal { position }, true) => Some(Vector3::from(*position)),
+        _ => None,
+    }
+}
+
+/// Wait for a message matching `accept`, up to `timeout`.
+///
+/// Every few milliseconds `publishers` get `update_connections()`: iceoryx2
+/// hands a late subscriber the history sample only when the publisher looks
+/// at its connections, and a process blocked here publishes nothing else.
+fn wait_matching<M: msg::Message>(
+    sub: &Subscriber<M>,
+    timeout: Duration,
+    publishers: &dyn Fn() -> Result<()>,
+    mut accept: impl FnMut(&M) -> bool,
+) -> Result<Option<M>> {
+    const POLL: Duration = Duration::from_millis(10);
+    let deadline = Instant::now() + timeout;
+    loop {
+        while let Some(m) = sub.next()? {
+            if accept(&m) {
+                return Ok(Some(m));
+            }
+        }
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Ok(None);
+        }
+        if let Some(m) = sub.wait_next(left.min(POLL))?
+            && accept(&m)
+        {
+            return Ok(Some(m));
+        }
+        publishers()?;
+    }
+}
+
+// ---------------------------------------------------------------- plant --
+
+/// The plant process: simulates the robot and publishes its state.
+pub fn run_plant(args: &ProcessArgs, rate_hz: Option<f64>) -> Result<()> {
+    let scenario = args.load_scenario()?;
+    let instance = args.instance()?;
+    let link = Link::open("plant", &instance)?;
+    let states = link.publisher::<PlantState>()?;
+    let inputs = link.subscriber::<ControlInput>()?;
+    let config = PlantConfig::from_scenario(&scenario);
+    let mut plant = SimulatedPlant::new(&config, scenario.initial.to_vector());
+    let disturbed = if scenario.plant.disturbance.is_some() {
+        plant_flags::DISTURBED
+    } else {
+        0
+    };
+    match args.clock {
+        Clock::Lockstep => plant_lockstep(
+            args, &scenario, &link, &states, &inputs, &mut plant, disturbed,
+        ),
+        Clock::Realtime => {
+            let rate = rate_hz.unwrap_or(scenario.plant.rate_hz);
+            plant_realtime(
+                args, &scenario, &link, &states, &inputs, &mut plant, disturbed, rate,
+            )
+        }
+    }
+}
+
+fn plant_lockstep(
+    args: &ProcessArgs,
+    scenario: &Scenario,
+    link: &Link,
+    states: &Publisher<PlantState>,
+    inputs: &Subscriber<ControlInput>,
+    plant: &mut SimulatedPlant,
+    disturbed: u32,
+) -> Result<()> {
+    let ts = scenario.ts;
+    let steps = scenario.steps();
+    let goal = stop_goal(scenario);
+    let mut u_applied = Vector3::zeros();
+    let mut flags = 0;
+    let mut held = (0u64, 0u64);
+    for k in 0..=steps {
+        if link.termination_requested() {
+            bail!("plant: terminated");
+        }
+        let t = k as f64 * ts;
+        let q = plant.configuration();
+        let p = kinematics::forward(&q);
+        let at_goal = goal.is_some_and(|g| (p - g).norm() < scenario.goal_tolerance);
+        let last = at_goal || k == steps;
+        let mut state = PlantState::new(k as u64 + 1, t, &q, &p, &u_applied, flags | disturbed);
+        (state.input_seq, state.input_received_ns) = held;
+        if last {
+            state.flags |= plant_flags::FINAL;
+        }
+        states.publish(&state)?;
+        if last {
+            return Ok(());
+        }
+        let refresh = || Ok(states.update_connections()?);
+        let input = wait_matching(inputs, args.timeout(), &refresh, |i| {
+            i.state_seq == state.seq
+        })?
+        .ok_or_else(|| {
+            anyhow!(
+                "plant: no input answering state {} within {:?}",
+                state.seq,
+                args.timeout()
+            )
+        })?;
+        held = (input.seq, now_ns());
+        plant.set_input(&input.u_vector(), t);
+        let tick = plant.advance(ts, t);
+        u_applied = tick.u_applied;
+        flags = wire_flags(tick.flags);
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn plant_realtime(
+    args: &ProcessArgs,
+    scenario: &Scenario,
+    link: &Link,
+    states: &Publisher<PlantState>,
+    inputs: &Subscriber<ControlInput>,
+    plant: &mut SimulatedPlant,
+    disturbed: u32,
+    rate_hz: f64,
+) -> Result<()> {
+    if !(rate_hz.is_finite() && rate_hz > 0.0) {
+        bail!("plant: rate must be > 0 Hz, got {rate_hz}");
+    }
+    let epoch = args.epoch();
+    let dt = 1.0 / rate_hz;
+    let duration = scenario.duration;
+    let goal = stop_goal(scenario);
+    let mut held = (0u64, 0u64);
+    let mut tick_no: u64 = 0;
+    let mut u_applied = Vector3::zeros();
+    let mut flags = plant_flags::NO_INPUT_YET;
+    loop {
+        if link.termination_requested() {
+            bail!("plant: terminated");
+        }
+        let t = tick_no as f64 * dt;
+        if let Some(input) = inputs.latest()? {
+            held = (input.seq, now_ns());
+            plant.set_input(&input.u_vector(), t);
+        }
+        let q = plant.configuration();
+        let p = kinematics::forward(&q);
+        let at_goal = goal.is_some_and(|g| (p - g).norm() < scenario.goal_tolerance);
+        let last = at_goal || t >= duration - 0.5 * dt;
+        let mut state = PlantState::new(tick_no + 1, t, &q, &p, &u_applied, flags | disturbed);
+        (state.input_seq, state.input_received_ns) = held;
+        if last {
+            state.flags |= plant_flags::FINAL;
+        }
+        states.publish(&state)?;
+        if last {
+            return Ok(());
+        }
+        let tick = plant.advance(dt, t);
+        u_applied = tick.u_applied;
+        flags = wire_flags(tick.flags);
+        tick_no += 1;
+        sleep_until(epoch, tick_no as f64 * dt);
+    }
+}
+
+// ------------------------------------------------------------ reference --
+
+/// The reference process: publishes reference windows.
+pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
+    let scenario = args.load_scenario()?;
+    let instance = args.instance()?;
+    let link = Link::open("reference", &instance)?;
+    let windows = link.publisher::<ReferenceWindow>()?;
+    let states = link.subscriber::<PlantState>()?;
+    let reference = Reference::from_spec(&scenario.reference);
+    let ts = scenario.ts;
+    let mut points = [ReferencePoint::default(); MAX_HORIZON];
+    let mut window = ReferenceWindow::EMPTY;
+    let mut seq = 0u64;
+    let mut publish = |t0: f64, window: &mut ReferenceWindow| -> Result<()> {
+        seq += 1;
+        reference.window_into(t0, ts, &mut points);
+        window.seq = seq;
+        window.t0 = t0;
+        window.dt = ts;
+        window.set_points(&points)?;
+        windows.publish(window)?;
+        Ok(())
+    };
+    match args.clock {
+        Clock::Lockstep => loop {
+            if link.termination_requested() {
+                bail!("reference: terminated");
+            }
+            let refresh = || Ok(windows.update_connections()?);
+            let Some(state) = wait_matching(&states, args.timeout(), &refresh, |_| true)? else {
+                bail!("reference: no plant state within {:?}", args.timeout());
+            };
+            if state.has(plant_flags::FINAL) {
+                return Ok(());
+            }
+            publish(state.sim_time, &mut window)?;
+        },
+        Clock::Realtime => {
+            if !(rate_hz.is_finite() && rate_hz > 0.0) {
+                bail!("reference: rate must be > 0 Hz, got {rate_hz}");
+            }
+            let epoch = args.epoch();
+            let period = 1.0 / rate_hz;
+            let mut k = 0u64;
+            loop {
+                if link.termination_requested() {
+                    bail!("reference: terminated");
+                }
+                if let Some(state) = states.latest()?
+                    && state.has(plant_flags::FINAL)
+                {
+                    return Ok(());
+                }
+                let t = sim_now(epoch);
+                if t > scenario.duration + args.peer_timeout {
+                    bail!("reference: the plant never announced the end of the run");
+                }
+                publish(t, &mut window)?;
+                k += 1;
+                sleep_until(epoch, k as f64 * period);
+            }
+        }
+    }
+}
+
+/// The reference at `t + k·Ts`, k = 1..=out.len(), from a window taken at
+/// `w.t0` with spacing `w.dt`: linear interpolation between its samples,
+/// the last one held. Exact (no interpolation) when `t = t0` and `Ts = dt`.
+pub fn window_at(w: &ReferenceWindow, t: f64, ts: f64, out: &mut [ReferencePoint]) -> Result<()> {
+    let len = w.len();
+    if len == 0 || !(w.dt > 0.0) {
+        bail!("reference window {} is empty or has dt = {}", w.seq, w.dt);
+    }
+    let offset = (t - w.t0) / w.dt;
+    let ratio = ts / w.dt;
+    for (k, slot) in out.iter_mut().enumerate() {
+        // Sample i (0-based) is at t0 + (i+1)·dt.
+        let pos = offset + (k as f64 + 1.0) * ratio - 1.0;
+        let pos = pos.clamp(0.0, (len - 1) as f64);
+        let i = pos.floor() as usize;
+        let frac = pos - i as f64;
+        let a = w.point(i).expect("index < len");
+        *slot = if frac == 0.0 || i + 1 >= len {
+            a
+        } else {
+            let b = w.point(i + 1).expect("index < len");
+            ReferencePoint {
+                p: a.p + frac * (b.p - a.p),
+                q: a.q + frac * (b.q - a.q),
+            }
+        };
+    }
+    Ok(())
+}
+
+// ----------------------------------------------------------- controller --
+
+/// The controller process: answers plant states with growth inputs.
+pub fn run_controller(args: &ProcessArgs) -> Result<()> {
+    let scenario = args.load_scenario()?;
+    let instance = args.instance()?;
+    let link = Link::open("controller", &instance)?;
+    let states = link.subscriber::<PlantState>()?;
+    let windows = link.subscriber::<ReferenceWindow>()?;
+    let inputs = link.publisher::<ControlInput>()?;
+    let mut controller = crate::build_controller(&scenario)?;
+    let ts = scenario.ts;
+    let n = scenario.controller.horizon;
+    let mut points = vec![ReferencePoint::default(); n];
+    let mut window = ReferenceWindow::EMPTY;
+    let mut have_window = false;
+    let mut u_prev = Vector3::zeros();
+    let mut seq = 0u64;
+    let mut last_state_seq = 0u64;
+    let epoch = args.epoch();
+    let mut k: u64 = 0;
+    let refresh = || Ok(inputs.update_connections()?);
+    loop {
+        if link.termination_requested() {
+            bail!("controller: terminated");
+        }
+        let state = match args.clock {
+            Clock::Lockstep => wait_matching(&states, args.timeout(), &refresh, |s| {
+                s.seq > last_state_seq
+            })?
+            .ok_or_else(|| anyhow!("controller: no new plant state within {:?}", args.timeout()))?,
+            Clock::Realtime => {
+                sleep_until(epoch, k as f64 * ts);
+                k += 1;
+                match states.latest()? {
+                    Some(s) => s,
+                    None => match wait_matching(&states, args.timeout(), &refresh, |_| true)? {
+                        Some(s) => s,
+                        None => bail!("controller: no plant state within {:?}", args.timeout()),
+                    },
+                }
+            }
+        };
+        let received = now_ns();
+        if state.has(plant_flags::FINAL) {
+            return Ok(());
+        }
+        if state.seq <= last_state_seq {
+            continue; // realtime: no new state since the last sample
+        }
+        last_state_seq = state.seq;
+        match args.clock {
+            Clock::Lockstep => {
+                if !(have_window && window.t0 == state.sim_time) {
+                    let t = state.sim_time;
+                    window = wait_matching(&windows, args.timeout(), &refresh, |w| w.t0 == t)?
+                        .ok_or_else(|| {
+                            anyhow!(
+                                "controller: no reference window for t = {t} within {:?}",
+                                args.timeout()
+                            )
+                        })?;
+                    have_window = true;
+                }
+            }
+            Clock::Realtime => {
+                if let Some(w) = windows.latest()? {
+                    window = w;
+                    have_window = true;
+                }
+                if !have_window {
+                    window = wait_matching(&windows, args.timeout(), &refresh, |_| true)?
+                        .ok_or_else(|| {
+                            anyhow!(
+                                "controller: no reference window within {:?}",
+                                args.timeout()
+                            )
+                        })?;
+                    have_window = true;
+                }
+            }
+        }
+        window_at(&window, state.sim_time, ts, &mut points)?;
+        let report = controller.step(&sprout_controller::StepInput {
+            t: state.sim_time,
+            q: state.q_vector(),
+            u_prev,
+            window: &points,
+        });
+        seq += 1;
+        let mut input = ControlInput::answering(seq, &state, received, &report.u);
+        input.solve_time_us = report.solve_time * 1e6;
+        input.kkt_residual = report.kkt_residual;
+        input.status = report.status.code();
+        input.sqp_iterations = report.sqp_iterations;
+        input.qp_iterations = report.qp_iterations;
+        inputs.publish(&input)?;
+        u_prev = report.u;
+    }
+}
+
+/// The `--mode` override check used by binaries before anything starts.
+pub fn check(args: &ProcessArgs) -> Result<Scenario> {
+    args.load_scenario().context("invalid configuration")
+}
+
+/// Run a process body: configuration errors exit 2 before anything starts,
+/// runtime errors exit 1, both with a message naming the process.
+pub fn exit_code(
+    name: &str,
+    args: &ProcessArgs,
+    body: impl FnOnce() -> Result<()>,
+) -> std::process::ExitCode {
+    if let Err(e) = check(args) {
+        eprintln!("{name}: {e:#}");
+        return std::process::ExitCode::from(2);
+    }
+    match body() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{name}: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

@@ -416,7 +416,18 @@ pub fn latencies(rec: &Recording) -> Option<Latencies> {
     let mut compute = Vec::new();
     let mut c2p = Vec::new();
     let mut full = Vec::new();
+    let dump = std::env::var_os("SPROUT_DUMP_LATENCY").is_some();
     for i in &rec.inputs {
+        if dump {
+            eprintln!(
+                "input {} state {} t {:.3} s2c {:.1}us solve {:.1}us",
+                i.seq,
+                i.state_seq,
+                i.sim_time,
+                us(i.state_received_ns.saturating_sub(i.state_stamp_ns)),
+                i.solve_time_us
+            );
+        }
         s2c.push(us(i.state_received_ns.saturating_sub(i.state_stamp_ns)));
         compute.push(i.solve_time_us);
         if let Some(&rx) = taken.get(&i.seq) {

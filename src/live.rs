@@ -287,15 +287,12 @@ fn plant_realtime(
     let mut tick_no: u64 = 0;
     let mut u_applied = Vector3::zeros();
     let mut flags = plant_flags::NO_INPUT_YET;
+    sleep_until(epoch, 0.0);
     loop {
         if link.termination_requested() {
             bail!("plant: terminated");
         }
         let t = tick_no as f64 * dt;
-        if let Some(input) = inputs.latest()? {
-            held = (input.seq, now_ns());
-            plant.set_input(&input.u_vector(), t);
-        }
         let q = plant.configuration();
         let p = kinematics::forward(&q);
         let at_goal = goal.is_some_and(|g| (p - g).norm() < scenario.goal_tolerance);
@@ -309,11 +306,35 @@ fn plant_realtime(
         if last {
             return Ok(());
         }
-        let tick = plant.advance(dt, t);
-        u_applied = tick.u_applied;
-        flags = wire_flags(tick.flags);
+        // Integrate [t, t + dt). Sleep on the input event rather than the
+        // clock, so a new input is taken the moment it arrives: the part of
+        // the tick before it runs on the old input (exact ZOH either way).
+        let end = t + dt;
+        let mut now_t = t;
+        let mut moved = Vector3::zeros();
+        let mut tick_flags = PlantFlags::NONE;
+        loop {
+            let end_ns = epoch + (end * 1e9) as u64;
+            let left = end_ns.saturating_sub(now_ns());
+            if left == 0 {
+                break;
+            }
+            if let Some(input) = inputs.wait(Duration::from_nanos(left))? {
+                let t_in = sim_now(epoch).clamp(now_t, end);
+                let part = plant.advance(t_in - now_t, now_t);
+                moved += part.u_applied * (t_in - now_t);
+                tick_flags |= part.flags;
+                now_t = t_in;
+                held = (input.seq, now_ns());
+                plant.set_input(&input.u_vector(), t_in);
+            }
+        }
+        let part = plant.advance(end - now_t, now_t);
+        moved += part.u_applied * (end - now_t);
+        tick_flags |= part.flags;
+        u_applied = moved / dt;
+        flags = wire_flags(tick_flags);
         tick_no += 1;
-        sleep_until(epoch, tick_no as f64 * dt);
     }
 }
 
@@ -362,6 +383,7 @@ pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
             let epoch = args.epoch();
             let period = 1.0 / rate_hz;
             let mut k = 0u64;
+            sleep_until(epoch, 0.0);
             loop {
                 if link.termination_requested() {
                     bail!("reference: terminated");
@@ -447,7 +469,18 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
             Clock::Realtime => {
                 sleep_until(epoch, k as f64 * ts);
                 k += 1;
-                match states.latest()? {
+                // The plant publishes every tick: take the first state
+                // published after the sampling instant (fresh, and woken by
+                // its event), or the newest if none comes within the wait.
+                let newest = states.latest()?;
+                if newest.is_some_and(|s| s.has(plant_flags::FINAL)) {
+                    return Ok(());
+                }
+                let newest_seq = newest.map_or(last_state_seq, |s| s.seq);
+                let fresh = wait_matching(&states, Duration::from_millis(20), &refresh, |s| {
+                    s.seq > newest_seq
+                })?;
+                match fresh.or(newest) {
                     Some(s) => s,
                     None => match wait_matching(&states, args.timeout(), &refresh, |_| true)? {
                         Some(s) => s,

@@ -27,6 +27,13 @@
 //! prepare + feedback per sample; SQP iterates until the KKT residual of the
 //! NLP (stationarity, primal feasibility, complementarity; ∞-norm) is below
 //! the tolerance.
+//!
+//! # Allocation
+//! Everything is sized at construction, where every QP shape is also solved
+//! once. After that a step allocates nothing itself; Clarabel 0.11.1 makes
+//! exactly one allocation per QP solve (its timer tree re-creates the
+//! "IP iteration" subtimer map, with no setting to avoid it). The
+//! root-package test `tests/no_alloc.rs` checks both and documents where.
 
 use std::time::Instant;
 
@@ -342,8 +349,14 @@ impl QpShape {
             Vec::new()
         };
         let c = vec![0.0; n];
-        let solver = DefaultSolver::new(p_init, &c, &a.matrix, &b, &cones, qp_settings(cfg))
+        let mut solver = DefaultSolver::new(p_init, &c, &a.matrix, &b, &cones, qp_settings(cfg))
             .map_err(|e| NmpcError::Solver(e.to_string()))?;
+        // Solve the set-up QP once so Clarabel's first-solve allocations
+        // (its timer tree gains the "solve" subtree) happen here, not in
+        // the first control step that switches to this shape. Clarabel
+        // starts every solve from scratch (`default_start`; presolve and
+        // equilibration off), so this does not change any later solution.
+        solver.solve();
         Ok(Self {
             rows,
             a,
@@ -435,6 +448,7 @@ impl Nmpc {
         let mut d_coef: Vec<Vec<(usize, f64)>> = Vec::with_capacity(nh);
         let mut d_alpha = vec![0.0; nh];
         let mut d_beta = vec![0.0; nh];
+        #[allow(clippy::needless_range_loop)] // k is the stage, not just an index
         for k in 0..nh {
             // u_k = (q_{k+1} − q_k)/Ts, q_0 = q̂.
             let mut terms: Vec<(usize, f64)> = Vec::new();
@@ -509,10 +523,10 @@ impl Nmpc {
         for terms in &d_coef {
             for &(sa, ca) in terms {
                 for &(sb, cb) in terms {
-                    for axis in 0..3 {
+                    for (axis, rw) in r_w.iter().enumerate() {
                         let (r, c) = (3 * (sa - 1) + axis, 3 * (sb - 1) + axis);
                         if r <= c {
-                            p_input[p.pos(r, c)] += 2.0 * r_w[axis] * ca * cb;
+                            p_input[p.pos(r, c)] += 2.0 * rw * ca * cb;
                         }
                     }
                 }
@@ -618,6 +632,7 @@ impl Nmpc {
     /// Row groups that some plan within the input bounds could violate over
     /// the horizon, starting from q̂. Tip bounds use `|p_i| ≤ ‖p‖ ≤ |s|`
     /// (chord ≤ arc); configuration bounds the reach `N·Ts·u_max`.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(a < b)` is true on NaN, on purpose
     fn required_groups(&self, q_hat: &Vector3<f64>) -> u8 {
         let b = &self.cfg.bounds;
         let reach = self.cfg.horizon as f64 * self.cfg.ts;
@@ -1065,6 +1080,7 @@ impl Nmpc {
     }
 
     /// Dense in-place Cholesky of P (upper CSC) in the preallocated buffer.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(d > 0.0)` rejects NaN, on purpose
     fn is_positive_definite(&mut self) -> bool {
         let n = self.n;
         let l = &mut self.dense;
@@ -1169,8 +1185,8 @@ impl Nmpc {
         let mut atz = std::mem::take(&mut self.work_n2);
         self.qp.a.mul_transpose(&self.qp.z, &mut atz);
         let mut stat: f64 = 0.0;
-        for i in 0..self.n {
-            stat = stat.max((self.work_n[i] + atz[i]).abs());
+        for (gi, ai) in self.work_n.iter().zip(&atz) {
+            stat = stat.max((gi + ai).abs());
         }
         self.work_n2 = atz;
         let mut g = std::mem::take(&mut self.qp.work_m);

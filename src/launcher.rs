@@ -35,6 +35,8 @@ pub struct RunRequest {
     pub reference_rate_hz: f64,
     pub peer_timeout: f64,
     pub progress: bool,
+    /// Render PNG plots next to the recording.
+    pub plots: bool,
     /// Directory holding the `sprout-plant`, `sprout-reference` and
     /// `sprout-controller` binaries.
     pub bin_dir: PathBuf,

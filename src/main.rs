@@ -69,6 +69,9 @@ struct RunArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    /// Do not render the PNG plots.
+    #[arg(long)]
+    no_plots: bool,
 }
 
 #[derive(clap::Args)]
@@ -240,6 +243,7 @@ fn run(args: &RunArgs) -> Result<(), Failure> {
         reference_rate_hz: args.reference_rate_hz,
         peer_timeout: args.peer_timeout,
         progress: !args.quiet,
+        plots: !args.no_plots,
         bin_dir: sprout::launcher::default_bin_dir()?,
     };
     let (end, text) = sprout::launcher::run(&req)?;

@@ -1,0 +1,269 @@
+//! The three real processes over iceoryx2, started through `sprout run`.
+//!
+//! Every test uses its own instance name, bounds every wait with a timeout
+//! and kills + reaps its children on every path (the guard's `Drop`).
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+const SPROUT: &str = env!("CARGO_BIN_EXE_sprout");
+
+/// A child process killed and reaped when dropped.
+struct Guard(Option<Child>);
+
+impl Guard {
+    fn spawn(cmd: &mut Command) -> Self {
+        Guard(Some(
+            cmd.stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .expect("spawn"),
+        ))
+    }
+
+    /// Wait for exit up to `timeout`; panics (after killing) on timeout.
+    fn wait(mut self, timeout: Duration) -> Output {
+        let deadline = Instant::now() + timeout;
+        let mut child = self.0.take().expect("child");
+        loop {
+            if child.try_wait().expect("try_wait").is_some() {
+                return child.wait_with_output().expect("output");
+            }
+            if Instant::now() > deadline {
+                let _ = child.kill();
+                let out = child.wait_with_output().expect("output");
+                panic!(
+                    "timed out after {timeout:?}\nstdout:\n{}\nstderr:\n{}",
+                    String::from_utf8_lossy(&out.stdout),
+                    String::from_utf8_lossy(&out.stderr)
+                );
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("sprout-live-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn run_ok(args: &[&str], timeout: Duration) -> Output {
+    let out = Guard::spawn(Command::new(SPROUT).args(args)).wait(timeout);
+    assert!(
+        out.status.success(),
+        "sprout {args:?} failed: {}\nstdout:\n{}\nstderr:\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("summary parses")
+}
+
+/// Keys that must be equal between `sprout sim` and a lockstep `sprout run`
+/// (everything but wall-clock timing).
+const SAME: &[&str] = &[
+    "steps",
+    "tip_rmse_m",
+    "final_tip_error_m",
+    "closed_loop_cost",
+    "max_bound_violation",
+    "qp_iterations_mean",
+    "sqp_iterations_mean",
+    "fallback_steps",
+];
+
+fn assert_close(key: &str, a: &serde_json::Value, b: &serde_json::Value, tol: f64, what: &str) {
+    let (x, y) = (a[key].as_f64(), b[key].as_f64());
+    match (x, y) {
+        (Some(x), Some(y)) => assert!(
+            (x - y).abs() <= tol * (1.0 + x.abs()),
+            "{what}: {key}: {x} vs {y}"
+        ),
+        _ => assert_eq!(a[key], b[key], "{what}: {key}"),
+    }
+}
+
+fn lockstep_equals_sim(scenario: &str) {
+    let dir = tmp(scenario);
+    let (sim_dir, run_dir) = (dir.join("sim"), dir.join("run"));
+    run_ok(
+        &["sim", scenario, "--out", sim_dir.to_str().unwrap()],
+        Duration::from_secs(120),
+    );
+    let instance = format!("t-{}-{scenario}", std::process::id());
+    let out = run_ok(
+        &[
+            "run",
+            scenario,
+            "--mode",
+            "lockstep",
+            "--quiet",
+            "--no-plots",
+            "--instance",
+            &instance,
+            "--out",
+            run_dir.to_str().unwrap(),
+        ],
+        Duration::from_secs(180),
+    );
+    let (a, b) = (summary(&sim_dir), summary(&run_dir));
+    for key in SAME {
+        assert_close(key, &a, &b, 1e-9, scenario);
+    }
+    assert_eq!(
+        a["min_obstacle_clearance_m"].is_null(),
+        b["min_obstacle_clearance_m"].is_null()
+    );
+    if !a["min_obstacle_clearance_m"].is_null() {
+        assert_close("min_obstacle_clearance_m", &a, &b, 1e-9, scenario);
+    }
+    assert_eq!(a["ended"], b["ended"], "{scenario}");
+    assert_eq!(b["states_lost"], 0, "{scenario}");
+    let csv = std::fs::read_to_string(run_dir.join("trajectory.csv")).unwrap();
+    assert_eq!(
+        csv.lines().count(),
+        b["steps"].as_u64().unwrap() as usize + 2,
+        "header + K+1 samples"
+    );
+    let _ = out;
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn lockstep_point_stabilization_equals_sim() {
+    lockstep_equals_sim("point-stabilization");
+}
+#[test]
+fn lockstep_obstacle_avoidance_equals_sim() {
+    lockstep_equals_sim("obstacle-avoidance");
+}
+#[test]
+fn lockstep_obstacle_avoidance_high_equals_sim() {
+    lockstep_equals_sim("obstacle-avoidance-high");
+}
+#[test]
+fn lockstep_tracking_equals_sim() {
+    lockstep_equals_sim("tracking");
+}
+#[test]
+fn lockstep_tracking_unconstrained_equals_sim() {
+    lockstep_equals_sim("tracking-unconstrained");
+}
+#[test]
+fn lockstep_jacobian_equals_sim() {
+    lockstep_equals_sim("jacobian");
+}
+#[test]
+fn lockstep_jacobian_unconstrained_equals_sim() {
+    lockstep_equals_sim("jacobian-unconstrained");
+}
+
+/// A short realtime run (plant 1 kHz, controller 10 Hz, wall clock) tracks
+/// as well as lockstep and reports latencies.
+#[test]
+fn realtime_tracking_matches_lockstep_and_reports_latencies() {
+    let dir = tmp("realtime");
+    let scenario = dir.join("tracking-short.toml");
+    let text = sprout_common::builtin::get("tracking")
+        .unwrap()
+        .replace("duration = 40.0", "duration = 6.0")
+        .replace("name = \"tracking\"", "name = \"tracking-short\"");
+    std::fs::write(&scenario, text).unwrap();
+    let sc = scenario.to_str().unwrap();
+    let (ls, rt) = (dir.join("ls"), dir.join("rt"));
+    let inst = format!("t-{}-rt", std::process::id());
+    run_ok(
+        &[
+            "run",
+            sc,
+            "--quiet",
+            "--no-plots",
+            "--instance",
+            &format!("{inst}-ls"),
+            "--out",
+            ls.to_str().unwrap(),
+        ],
+        Duration::from_secs(60),
+    );
+    run_ok(
+        &[
+            "run",
+            sc,
+            "--mode",
+            "realtime",
+            "--quiet",
+            "--no-plots",
+            "--instance",
+            &inst,
+            "--out",
+            rt.to_str().unwrap(),
+        ],
+        Duration::from_secs(60),
+    );
+    let (a, b) = (summary(&ls), summary(&rt));
+    let (r1, r2) = (
+        a["tip_rmse_m"].as_f64().unwrap(),
+        b["tip_rmse_m"].as_f64().unwrap(),
+    );
+    assert!(
+        ((r2 - r1) / r1).abs() <= 0.02,
+        "realtime RMSE {r2} vs lockstep {r1}"
+    );
+    assert_eq!(b["clock"], "realtime");
+    for key in [
+        "state_to_controller",
+        "controller_compute",
+        "controller_to_plant",
+        "full_loop",
+    ] {
+        let p50 = b["latency_us"][key]["p50"].as_f64();
+        assert!(
+            p50.is_some_and(|v| v.is_finite() && v >= 0.0),
+            "latency {key}: {:?}",
+            b["latency_us"][key]
+        );
+    }
+    assert_eq!(
+        b["inputs_received"].as_u64().map(|n| n >= 55),
+        Some(true),
+        "{b}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_scenario_exits_2_and_starts_nothing() {
+    let dir = tmp("bad");
+    let bad = dir.join("bad.toml");
+    std::fs::write(
+        &bad,
+        sprout_common::builtin::get("tracking")
+            .unwrap()
+            .replace("horizon = 20", "horizon = 0"),
+    )
+    .unwrap();
+    let out = Guard::spawn(Command::new(SPROUT).args(["run", bad.to_str().unwrap(), "--quiet"]))
+        .wait(Duration::from_secs(20));
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("controller.horizon"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -380,26 +380,31 @@ pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
             if !(rate_hz.is_finite() && rate_hz > 0.0) {
                 bail!("reference: rate must be > 0 Hz, got {rate_hz}");
             }
-            let epoch = args.epoch();
-            let period = 1.0 / rate_hz;
-            let mut k = 0u64;
-            sleep_until(epoch, 0.0);
+            // Time comes from the plant (the master clock): the newest
+            // state's sim time plus its age, so the windows line up with the
+            // plant's time however the processes were started.
+            let period = Duration::from_secs_f64(1.0 / rate_hz);
+            let refresh = || Ok(windows.update_connections()?);
+            let mut newest = wait_matching(&states, args.timeout(), &refresh, |_| true)?
+                .ok_or_else(|| anyhow!("reference: no plant state within {:?}", args.timeout()))?;
+            let mut next = Instant::now();
             loop {
                 if link.termination_requested() {
                     bail!("reference: terminated");
                 }
-                if let Some(state) = states.latest()?
-                    && state.has(plant_flags::FINAL)
-                {
+                if let Some(state) = states.latest()? {
+                    newest = state;
+                }
+                if newest.has(plant_flags::FINAL) {
                     return Ok(());
                 }
-                let t = sim_now(epoch);
-                if t > scenario.duration + args.peer_timeout {
-                    bail!("reference: the plant never announced the end of the run");
+                let age = now_ns().saturating_sub(newest.stamp_ns) as f64 * 1e-9;
+                if age > args.peer_timeout {
+                    bail!("reference: no plant state for {age:.1} s");
                 }
-                publish(t, &mut window)?;
-                k += 1;
-                sleep_until(epoch, k as f64 * period);
+                publish(newest.sim_time + age, &mut window)?;
+                next += period;
+                std::thread::sleep(next.saturating_duration_since(Instant::now()));
             }
         }
     }

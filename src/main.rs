@@ -40,6 +40,7 @@ enum Command {
 #[derive(clap::Args)]
 struct RunArgs {
     /// Built-in scenario name or path to a .toml file.
+    #[arg(default_value = "tracking")]
     scenario: String,
     /// Clock: lockstep (deterministic, as fast as possible) or realtime
     /// (wall clock, plant at its own rate).

@@ -6,7 +6,7 @@ use sprout::live::{ProcessArgs, run_controller};
 
 /// Compute growth inputs from plant states and reference windows.
 #[derive(Parser)]
-#[command(version, about, long_about = None)]
+#[command(version)]
 struct Cli {
     #[command(flatten)]
     process: ProcessArgs,

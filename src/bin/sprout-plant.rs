@@ -7,7 +7,7 @@ use sprout::live::{ProcessArgs, run_plant};
 
 /// Simulate the soft growing robot and publish its state.
 #[derive(Parser)]
-#[command(version, about, long_about = None)]
+#[command(version)]
 struct Cli {
     #[command(flatten)]
     process: ProcessArgs,

@@ -6,7 +6,7 @@ use sprout::live::{ProcessArgs, run_reference};
 
 /// Publish reference windows for the controller.
 #[derive(Parser)]
-#[command(version, about, long_about = None)]
+#[command(version)]
 struct Cli {
     #[command(flatten)]
     process: ProcessArgs,

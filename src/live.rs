@@ -26,7 +26,7 @@ use sprout_common::msg::{
 };
 use sprout_common::scenario::{MAX_HORIZON, ReferenceSpec, SolveMode};
 use sprout_common::{ReferencePoint, Scenario, kinematics};
-use sprout_plant::{PlantConfig, PlantFlags, SimulatedPlant};
+use sprout_plant::{Plant, PlantConfig, PlantFlags, Robot, SimulatedPlant, Watchdog};
 use sprout_reference::Reference;
 
 /// How the processes keep time.
@@ -265,14 +265,31 @@ fn plant_lockstep(
     Ok(())
 }
 
+/// Serve a robot in the plant role in realtime: the timing, the watchdog
+/// (safe input u = 0 after `plant.watchdog_periods · Ts` without a fresh
+/// input), publishing and shutdown of `sprout-plant`, around any [`Robot`]
+/// — the simulator, or a hardware bridge.
+pub fn serve_robot<R: Robot>(args: &ProcessArgs, role: &str, robot: R, rate_hz: f64) -> Result<()> {
+    let scenario = args.load_scenario()?;
+    let instance = args.instance()?;
+    let link = Link::open(role, &instance)?;
+    let states = link.publisher::<PlantState>()?;
+    let inputs = link.subscriber::<ControlInput>()?;
+    let watchdog = Watchdog::new(scenario.plant.watchdog_periods * scenario.ts);
+    let mut plant = Plant::with_robot(robot, watchdog, None);
+    plant_realtime(
+        args, &scenario, &link, &states, &inputs, &mut plant, 0, rate_hz,
+    )
+}
+
 #[allow(clippy::too_many_arguments)]
-fn plant_realtime(
+fn plant_realtime<R: Robot>(
     args: &ProcessArgs,
     scenario: &Scenario,
     link: &Link,
     states: &Publisher<PlantState>,
     inputs: &Subscriber<ControlInput>,
-    plant: &mut SimulatedPlant,
+    plant: &mut Plant<R>,
     disturbed: u32,
     rate_hz: f64,
 ) -> Result<()> {
@@ -294,7 +311,7 @@ fn plant_realtime(
         }
         let t = tick_no as f64 * dt;
         let q = plant.configuration();
-        let p = kinematics::forward(&q);
+        let p = plant.tip_position();
         let at_goal = goal.is_some_and(|g| (p - g).norm() < scenario.goal_tolerance);
         let last = at_goal || t >= duration - 0.5 * dt;
         let mut state = PlantState::new(tick_no + 1, t, &q, &p, &u_applied, flags | disturbed);

@@ -189,7 +189,7 @@ fn wait_matching<M: msg::Message>(
 pub fn run_plant(args: &ProcessArgs, rate_hz: Option<f64>) -> Result<()> {
     let scenario = args.load_scenario()?;
     let instance = args.instance()?;
-    let link = Link::open("plant", &instance)?;
+    let link = open_role("plant", &instance)?;
     let states = link.publisher::<PlantState>()?;
     let inputs = link.subscriber::<ControlInput>()?;
     let config = PlantConfig::from_scenario(&scenario);
@@ -272,7 +272,7 @@ fn plant_lockstep(
 pub fn serve_robot<R: Robot>(args: &ProcessArgs, role: &str, robot: R, rate_hz: f64) -> Result<()> {
     let scenario = args.load_scenario()?;
     let instance = args.instance()?;
-    let link = Link::open(role, &instance)?;
+    let link = open_role(role, &instance)?;
     let states = link.publisher::<PlantState>()?;
     let inputs = link.subscriber::<ControlInput>()?;
     let watchdog = Watchdog::new(scenario.plant.watchdog_periods * scenario.ts);
@@ -361,7 +361,7 @@ fn plant_realtime<R: Robot>(
 pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
     let scenario = args.load_scenario()?;
     let instance = args.instance()?;
-    let link = Link::open("reference", &instance)?;
+    let link = open_role("reference", &instance)?;
     let windows = link.publisher::<ReferenceWindow>()?;
     let states = link.subscriber::<PlantState>()?;
     let reference = Reference::from_spec(&scenario.reference);
@@ -459,11 +459,109 @@ pub fn window_at(w: &ReferenceWindow, t: f64, ts: f64, out: &mut [ReferencePoint
 
 // ----------------------------------------------------------- controller --
 
+/// Why a state or window is not fit for the solver (`None`: fine).
+///
+/// Non-finite numbers are always rejected; with constraints on, so is an
+/// arc length outside its range (beyond a small tolerance) — a sensor or
+/// bridge fault, not a state to plan from. Angles are not range-checked:
+/// the disturbance can push them slightly past their bounds and the OCP
+/// recovers from that.
+pub fn state_problem(state: &PlantState, scenario: &Scenario) -> Option<String> {
+    let vals = state
+        .q
+        .iter()
+        .chain(&state.p)
+        .chain(std::iter::once(&state.sim_time));
+    if vals.clone().any(|v| !v.is_finite()) {
+        return Some(format!(
+            "non-finite value in state {}: q {:?} p {:?}",
+            state.seq, state.q, state.p
+        ));
+    }
+    if scenario.controller.constraints {
+        let (lo, hi) = (scenario.bounds.q_min[0], scenario.bounds.q_max[0]);
+        let tol = 1e-6 * (1.0 + hi.abs());
+        if state.q[0] < lo - tol || state.q[0] > hi + tol {
+            return Some(format!(
+                "arc length {} m of state {} outside [{lo}, {hi}]",
+                state.q[0], state.seq
+            ));
+        }
+    }
+    if state.q[1].abs() > 1e3 || state.q[2].abs() > 1e3 {
+        return Some(format!(
+            "implausible angles in state {}: {:?}",
+            state.seq, state.q
+        ));
+    }
+    None
+}
+
+/// Why a reference window is not fit for the solver (`None`: fine).
+pub fn window_problem(w: &ReferenceWindow) -> Option<String> {
+    if w.is_empty() || !(w.dt.is_finite() && w.dt > 0.0) || !w.t0.is_finite() {
+        return Some(format!(
+            "reference window {} is empty or has bad timing (t0 {}, dt {})",
+            w.seq, w.t0, w.dt
+        ));
+    }
+    for (i, r) in w.points().enumerate() {
+        if r.p
+            .iter()
+            .chain(r.q.iter())
+            .any(|v| !v.is_finite() || v.abs() > 1e6)
+        {
+            return Some(format!(
+                "reference window {} sample {i} is not finite or out of range",
+                w.seq
+            ));
+        }
+    }
+    None
+}
+
+/// Logs a condition once when it starts and once when it clears.
+struct Condition {
+    name: &'static str,
+    active: bool,
+}
+
+impl Condition {
+    fn new(name: &'static str) -> Self {
+        Self {
+            name,
+            active: false,
+        }
+    }
+    /// Returns true when the condition has just cleared.
+    fn set(&mut self, active: bool, t: f64, detail: impl FnOnce() -> String) -> bool {
+        let cleared = self.active && !active;
+        if active && !self.active {
+            eprintln!(
+                "sprout-controller: t = {t:.3} s: {}: {}",
+                self.name,
+                detail()
+            );
+        } else if cleared {
+            eprintln!("sprout-controller: t = {t:.3} s: {} cleared", self.name);
+        }
+        self.active = active;
+        cleared
+    }
+}
+
 /// The controller process: answers plant states with growth inputs.
+///
+/// Fault behaviour (realtime): no fresh plant state → publish nothing
+/// (nothing it cannot stand behind) and resume, from a cold start, when
+/// states return; a reference that stopped → follow the last window to its
+/// end, then hold u = 0; a bad state or window → u = 0 with status
+/// `rejected_input`, never the solver. Each is logged when it starts and
+/// when it clears. In lockstep a silent peer ends the process (exit 1).
 pub fn run_controller(args: &ProcessArgs) -> Result<()> {
     let scenario = args.load_scenario()?;
     let instance = args.instance()?;
-    let link = Link::open("controller", &instance)?;
+    let link = open_role("controller", &instance)?;
     let states = link.subscriber::<PlantState>()?;
     let windows = link.subscriber::<ReferenceWindow>()?;
     let inputs = link.publisher::<ControlInput>()?;
@@ -479,6 +577,12 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
     let epoch = args.epoch();
     let mut k: u64 = 0;
     let refresh = || Ok(inputs.update_connections()?);
+    // A state older than this is stale (the plant publishes every tick).
+    let stale_after_ns = (0.5 * ts * 1e9) as u64;
+    let mut plant_silent = Condition::new("no fresh plant state, not commanding");
+    let mut bad_state = Condition::new("rejected plant state, safe input");
+    let mut bad_window = Condition::new("rejected reference window, safe input");
+    let mut reference_ended = Condition::new("reference window exhausted, holding u = 0");
     loop {
         if link.termination_requested() {
             bail!("controller: terminated");
@@ -500,14 +604,24 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
                 }
                 let newest_seq = newest.map_or(last_state_seq, |s| s.seq);
                 let fresh = wait_matching(&states, Duration::from_millis(20), &refresh, |s| {
-                    s.seq > newest_seq
+                    s.seq > newest_seq || s.has(plant_flags::FINAL)
                 })?;
-                match fresh.or(newest) {
-                    Some(s) => s,
-                    None => match wait_matching(&states, args.timeout(), &refresh, |_| true)? {
-                        Some(s) => s,
-                        None => bail!("controller: no plant state within {:?}", args.timeout()),
-                    },
+                let candidate = fresh.or(newest).filter(|s| {
+                    s.seq != last_state_seq && now_ns().saturating_sub(s.stamp_ns) <= stale_after_ns
+                });
+                let t_now = sim_now(epoch);
+                match candidate {
+                    Some(s) => {
+                        if plant_silent.set(false, t_now, String::new) {
+                            // The plant came back (maybe a new one): plan afresh.
+                            controller.reset();
+                        }
+                        s
+                    }
+                    None => {
+                        plant_silent.set(true, t_now, || "no plant state newer than 0.5·Ts".into());
+                        continue;
+                    }
                 }
             }
         };
@@ -515,14 +629,16 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
         if state.has(plant_flags::FINAL) {
             return Ok(());
         }
-        if state.seq <= last_state_seq {
-            continue; // realtime: no new state since the last sample
+        if state.seq <= last_state_seq && args.clock == Clock::Lockstep {
+            continue;
         }
         last_state_seq = state.seq;
+        let t = state.sim_time;
+        // Reference: lockstep waits for the window of this state; realtime
+        // takes the newest.
         match args.clock {
             Clock::Lockstep => {
-                if !(have_window && window.t0 == state.sim_time) {
-                    let t = state.sim_time;
+                if !(have_window && window.t0 == t) {
                     window = wait_matching(&windows, args.timeout(), &refresh, |w| w.t0 == t)?
                         .ok_or_else(|| {
                             anyhow!(
@@ -538,35 +654,92 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
                     window = w;
                     have_window = true;
                 }
-                if !have_window {
-                    window = wait_matching(&windows, args.timeout(), &refresh, |_| true)?
-                        .ok_or_else(|| {
-                            anyhow!(
-                                "controller: no reference window within {:?}",
-                                args.timeout()
-                            )
-                        })?;
-                    have_window = true;
-                }
             }
         }
-        window_at(&window, state.sim_time, ts, &mut points)?;
-        let report = controller.step(&sprout_controller::StepInput {
-            t: state.sim_time,
-            q: state.q_vector(),
-            u_prev,
-            window: &points,
-        });
         seq += 1;
-        let mut input = ControlInput::answering(seq, &state, received, &report.u);
-        input.solve_time_us = report.solve_time * 1e6;
-        input.kkt_residual = report.kkt_residual;
-        input.status = report.status.code();
-        input.sqp_iterations = report.sqp_iterations;
-        input.qp_iterations = report.qp_iterations;
+        let mut input = ControlInput::answering(seq, &state, received, &Vector3::zeros());
+        let state_fault = state_problem(&state, &scenario);
+        let window_fault = if have_window {
+            window_problem(&window)
+        } else {
+            None
+        };
+        let exhausted = !have_window || window.time_of(window.len().saturating_sub(1)) < t;
+        bad_state.set(state_fault.is_some(), t, || {
+            state_fault.clone().unwrap_or_default()
+        });
+        bad_window.set(window_fault.is_some(), t, || {
+            window_fault.clone().unwrap_or_default()
+        });
+        if state_fault.is_some() || window_fault.is_some() {
+            input.status = sprout_controller::StepStatus::RejectedInput.code();
+        } else if exhausted {
+            reference_ended.set(true, t, || {
+                if have_window {
+                    format!(
+                        "last window ends at t = {:.3} s",
+                        window.time_of(window.len() - 1)
+                    )
+                } else {
+                    "no window yet".into()
+                }
+            });
+            input.status = sprout_controller::StepStatus::FallbackZero.code();
+        } else {
+            if reference_ended.set(false, t, String::new) {
+                controller.reset();
+            }
+            window_at(&window, t, ts, &mut points)?;
+            let report = controller.step(&sprout_controller::StepInput {
+                t,
+                q: state.q_vector(),
+                u_prev,
+                window: &points,
+            });
+            input.u = [report.u[0], report.u[1], report.u[2]];
+            input.solve_time_us = report.solve_time * 1e6;
+            input.kkt_residual = report.kkt_residual;
+            input.status = report.status.code();
+            input.sqp_iterations = report.sqp_iterations;
+            input.qp_iterations = report.qp_iterations;
+        }
         inputs.publish(&input)?;
-        u_prev = report.u;
+        u_prev = input.u_vector();
     }
+}
+
+/// Refused: another live process holds this role on the instance.
+#[derive(Debug, thiserror::Error)]
+#[error("instance `{instance}` already has a running {role} ({node}); use another --instance")]
+pub struct RoleInUse {
+    pub instance: String,
+    pub role: String,
+    pub node: String,
+}
+
+/// Open this process's node after removing what dead processes of the
+/// instance left behind (shared memory under /dev/shm, files under
+/// /tmp/iceoryx2, via iceoryx2's dead-node API), and refuse to start when a
+/// live process already plays the role.
+pub fn open_role(role: &str, instance: &Instance) -> Result<Link> {
+    use sprout_common::link::{Liveness, NodeFilter, cleanup_dead_nodes, list_nodes};
+    let report = cleanup_dead_nodes(NodeFilter::Instance(instance), Duration::from_secs(2))?;
+    let _ = report;
+    let wanted = msg::node_name(role, instance)?;
+    for node in list_nodes(NodeFilter::Instance(instance))? {
+        if node.liveness == Liveness::Alive && node.name.as_deref() == Some(wanted.as_str()) {
+            return Err(RoleInUse {
+                instance: instance.as_str().to_string(),
+                role: role.to_string(),
+                node: format!(
+                    "{wanted}, pid {}",
+                    node.pid.map_or("?".into(), |p| p.to_string())
+                ),
+            }
+            .into());
+        }
+    }
+    Ok(Link::open(role, instance)?)
 }
 
 /// The `--mode` override check used by binaries before anything starts.
@@ -587,6 +760,10 @@ pub fn exit_code(
     }
     match body() {
         Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) if e.downcast_ref::<RoleInUse>().is_some() => {
+            eprintln!("{name}: {e:#}");
+            std::process::ExitCode::from(2)
+        }
         Err(e) => {
             eprintln!("{name}: {e:#}");
             std::process::ExitCode::FAILURE

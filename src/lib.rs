@@ -6,6 +6,7 @@
 
 pub mod controllers;
 pub mod metrics;
+pub mod plots;
 pub mod report;
 pub mod robustness;
 pub mod sim;

@@ -10,7 +10,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
 use sprout::metrics::Metrics;
 use sprout::report::{Summary, human_summary, write_summary_json, write_trajectory_csv};
-use sprout::{build_controller, robustness, simulate};
+use sprout::{build_controller, plots, robustness, simulate};
 use sprout_common::Scenario;
 use sprout_common::builtin;
 use sprout_common::scenario::{ControllerKind, ScenarioError, SolveMode};
@@ -50,6 +50,9 @@ struct SimArgs {
     /// Override the controller.
     #[arg(long, value_enum)]
     controller: Option<ControllerArg>,
+    /// Do not draw the PNG figures (tip, configuration, inputs, path).
+    #[arg(long)]
+    no_plots: bool,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -163,5 +166,11 @@ fn sim(args: &SimArgs) -> Result<(), Failure> {
         println!("  (trajectory and metrics above: the first run)");
     }
     println!("  wrote {} and {}", csv.display(), json.display());
+    if !args.no_plots {
+        let pngs = plots::render_all(&out, &run_scenario, &run.samples)?;
+        for png in &pngs {
+            println!("  wrote {}", png.display());
+        }
+    }
     Ok(())
 }

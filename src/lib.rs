@@ -8,6 +8,7 @@ pub mod controllers;
 pub mod launcher;
 pub mod live;
 pub mod metrics;
+pub mod plots;
 pub mod report;
 pub mod robustness;
 pub mod sim;

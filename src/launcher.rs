@@ -521,6 +521,11 @@ pub fn run(req: &RunRequest) -> Result<(RunEnd, String)> {
         csv.display(),
         json.display()
     ));
+    if req.plots {
+        for png in crate::plots::render_all(&req.out, &req.scenario, &result.samples)? {
+            text.push_str(&format!("  wrote {}\n", png.display()));
+        }
+    }
     Ok((rec.end, text))
 }
 

@@ -267,3 +267,40 @@ fn bad_scenario_exits_2_and_starts_nothing() {
     assert!(err.contains("controller.horizon"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `sprout run` leaves the recording and the four figures.
+#[test]
+fn run_writes_csv_summary_and_plots() {
+    let dir = tmp("plots");
+    let instance = format!("t-{}-plots", std::process::id());
+    let out = run_ok(
+        &[
+            "run",
+            "jacobian",
+            "--quiet",
+            "--instance",
+            &instance,
+            "--out",
+            dir.to_str().unwrap(),
+        ],
+        Duration::from_secs(60),
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    for f in [
+        "trajectory.csv",
+        "summary.json",
+        "tip.png",
+        "configuration.png",
+        "inputs.png",
+        "path.png",
+    ] {
+        let path = dir.join(f);
+        let len = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+        assert!(len > 1000 || f.ends_with(".json"), "{f}: {len} bytes");
+        if f.ends_with(".png") {
+            assert!(stdout.contains(f), "{f} not reported: {stdout}");
+        }
+    }
+    assert_eq!(summary(&dir)["run_end"], "completed");
+    let _ = std::fs::remove_dir_all(&dir);
+}

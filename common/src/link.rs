@@ -308,7 +308,7 @@ fn service_name(name: &str) -> Result<ServiceName, LinkError> {
 
 /// iceoryx2 logs warnings (e.g. "no config file loaded") at Info by default;
 /// keep errors only unless `IOX2_LOG_LEVEL` says otherwise.
-fn quiet_iceoryx2_logs() {
+pub fn quiet_iceoryx2_logs() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
@@ -765,6 +765,7 @@ fn node_label(id: &str, name: Option<&str>) -> String {
 
 /// The iceoryx2 nodes of this user (global config) matching `filter`.
 pub fn list_nodes(filter: NodeFilter<'_>) -> Result<Vec<NodeInfo>, LinkError> {
+    quiet_iceoryx2_logs();
     let mut out = Vec::new();
     Node::<Ipc>::list(Config::global_config(), |state| {
         let (liveness, details) = match &state {
@@ -801,6 +802,7 @@ pub fn cleanup_dead_nodes(
     filter: NodeFilter<'_>,
     timeout: Duration,
 ) -> Result<CleanupReport, LinkError> {
+    quiet_iceoryx2_logs();
     let mut dead = Vec::new();
     Node::<Ipc>::list(Config::global_config(), |state| {
         if let NodeState::Dead(view) = state {

@@ -79,12 +79,48 @@ struct RunSummary<'a> {
     states_lost: u64,
     #[serde(skip_serializing_if = "Option::is_none")]
     latency_us: Option<&'a Latencies>,
+    /// Resident memory of each process at 10 % and 99 % of the run.
+    resident_memory: &'a [ResidentMemory],
 }
 
 /// Children, killed and reaped on drop whatever happened.
 struct Children(Vec<(&'static str, Child)>);
 
+/// Resident set size of a process (KiB), from /proc.
+fn rss_kib(pid: u32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next()?.parse().ok())
+}
+
+/// A child's resident memory early in the run and near its end (KiB).
+#[derive(Debug, Clone, Serialize)]
+pub struct ResidentMemory {
+    pub process: &'static str,
+    /// At 10 % of the run (after warm-up).
+    pub start_kib: Option<u64>,
+    /// At 99 % of the run (before the processes exit).
+    pub end_kib: Option<u64>,
+}
+
 impl Children {
+    fn sample_rss(&self, into: &mut Vec<ResidentMemory>, end: bool) {
+        for (name, child) in &self.0 {
+            let v = rss_kib(child.id());
+            match into.iter_mut().find(|m| m.process == *name) {
+                Some(m) if end => m.end_kib = v,
+                Some(_) => {}
+                None => into.push(ResidentMemory {
+                    process: name,
+                    start_kib: if end { None } else { v },
+                    end_kib: if end { v } else { None },
+                }),
+            }
+        }
+    }
+
     /// The first child that exited with failure, if any; forgets children
     /// that exited successfully.
     fn failed(&mut self) -> Option<String> {
@@ -216,6 +252,7 @@ pub struct Recording {
     pub inputs: Vec<ControlInput>,
     pub end: RunEnd,
     pub instance: String,
+    pub memory: Vec<ResidentMemory>,
 }
 
 /// Start the three processes and record until the plant's final state.
@@ -266,6 +303,8 @@ pub fn record(req: &RunRequest) -> Result<Recording> {
             Duration::ZERO
         };
     let mut last_news = Instant::now();
+    let mut memory = Vec::new();
+    let (mut rss_start_done, mut rss_end_done) = (false, false);
     let end = loop {
         if link.termination_requested() {
             break RunEnd::Interrupted;
@@ -281,6 +320,17 @@ pub fn record(req: &RunRequest) -> Result<Recording> {
         }
         if news {
             last_news = Instant::now();
+            let progress = states
+                .last()
+                .map_or(0.0, |s| s.sim_time / req.scenario.duration);
+            if !rss_start_done && progress >= 0.1 {
+                children.sample_rss(&mut memory, false);
+                rss_start_done = true;
+            }
+            if !rss_end_done && progress >= 0.99 {
+                children.sample_rss(&mut memory, true);
+                rss_end_done = true;
+            }
             if let Some(s) = states.last() {
                 let err = (s.p_vector() - reference.position(s.sim_time)).norm();
                 bar.set_position((s.sim_time / req.scenario.ts).round() as u64);
@@ -317,10 +367,16 @@ pub fn record(req: &RunRequest) -> Result<Recording> {
         if last_news.elapsed() > silence {
             break RunEnd::Timeout(format!("no message for {:?}", silence));
         }
-        let _ = state_sub.wait_next(Duration::from_millis(20))?.map(|s| {
-            states.push(s);
-            last_news = Instant::now();
-        });
+        match state_sub.wait_next(Duration::from_millis(20)) {
+            Ok(Some(s)) => {
+                states.push(s);
+                last_news = Instant::now();
+            }
+            Ok(None) => {}
+            // Ctrl-C lands here while waiting: end the run, keep the recording.
+            Err(link::LinkError::Interrupted { .. }) => break RunEnd::Interrupted,
+            Err(e) => break RunEnd::ChildFailed(format!("recorder: {e}")),
+        }
     };
     bar.finish_and_clear();
     drop(children);
@@ -333,6 +389,7 @@ pub fn record(req: &RunRequest) -> Result<Recording> {
         inputs,
         end,
         instance: instance_name,
+        memory,
     })
 }
 
@@ -488,6 +545,7 @@ pub fn run(req: &RunRequest) -> Result<(RunEnd, String)> {
         inputs_received: rec.inputs.len(),
         states_lost,
         latency_us: lat.as_ref(),
+        resident_memory: &rec.memory,
     };
     let csv = req.out.join("trajectory.csv");
     let json = req.out.join("summary.json");

@@ -3,79 +3,12 @@
 //! Every test uses its own instance name, bounds every wait with a timeout
 //! and kills + reaps its children on every path (the guard's `Drop`).
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
-use std::time::{Duration, Instant};
+use std::process::Command;
+use std::time::Duration;
 
-const SPROUT: &str = env!("CARGO_BIN_EXE_sprout");
+mod support;
 
-/// A child process killed and reaped when dropped.
-struct Guard(Option<Child>);
-
-impl Guard {
-    fn spawn(cmd: &mut Command) -> Self {
-        Guard(Some(
-            cmd.stdout(Stdio::piped())
-                .stderr(Stdio::piped())
-                .spawn()
-                .expect("spawn"),
-        ))
-    }
-
-    /// Wait for exit up to `timeout`; panics (after killing) on timeout.
-    fn wait(mut self, timeout: Duration) -> Output {
-        let deadline = Instant::now() + timeout;
-        let mut child = self.0.take().expect("child");
-        loop {
-            if child.try_wait().expect("try_wait").is_some() {
-                return child.wait_with_output().expect("output");
-            }
-            if Instant::now() > deadline {
-                let _ = child.kill();
-                let out = child.wait_with_output().expect("output");
-                panic!(
-                    "timed out after {timeout:?}\nstdout:\n{}\nstderr:\n{}",
-                    String::from_utf8_lossy(&out.stdout),
-                    String::from_utf8_lossy(&out.stderr)
-                );
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
-}
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        if let Some(mut c) = self.0.take() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("sprout-live-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn run_ok(args: &[&str], timeout: Duration) -> Output {
-    let out = Guard::spawn(Command::new(SPROUT).args(args)).wait(timeout);
-    assert!(
-        out.status.success(),
-        "sprout {args:?} failed: {}\nstdout:\n{}\nstderr:\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-fn summary(dir: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
-    serde_json::from_str(&text).expect("summary parses")
-}
+use support::{Guard, SPROUT, run_ok, summary, tmp};
 
 /// Keys that must be equal between `sprout sim` and a lockstep `sprout run`
 /// (everything but wall-clock timing).

@@ -4,7 +4,9 @@
 //! The library part exists so tests (and the later three-process runner)
 //! call the same loop, recorder and metrics as the CLI.
 
+pub mod bench_latency;
 pub mod controllers;
+pub mod latency_plot;
 pub mod launcher;
 pub mod live;
 pub mod metrics;

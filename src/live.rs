@@ -125,6 +125,62 @@ fn sleep_until(epoch_ns: u64, t: f64) {
     }
 }
 
+/// Let timed sleeps of this thread overrun by at most 1 µs instead of the
+/// default 50 µs (no privilege needed); SCHED_FIFO threads have none anyway.
+fn tight_timer_slack() {
+    // SAFETY: prctl(PR_SET_TIMERSLACK) only changes this thread's timer slack.
+    unsafe {
+        libc::prctl(libc::PR_SET_TIMERSLACK, 1000 as libc::c_ulong, 0, 0, 0);
+    }
+}
+
+/// The newest message, sleeping until it arrives or until `deadline_ns`
+/// (CLOCK_MONOTONIC) passes.
+///
+/// Unlike [`Subscriber::wait`], the timeout is precise: iceoryx2 0.10's
+/// `Listener::timed_wait` sleeps in a socket receive whose timeout
+/// (`SO_RCVTIMEO`) the kernel rounds up to whole jiffies — with
+/// `CONFIG_HZ=250` a 1 ms wait lasted ≈ 8 ms and the 1 kHz plant ticked in
+/// bursts. Here the thread sleeps in `ppoll` on the listener's file
+/// descriptor (an hrtimer, ns resolution) and drains the wake-ups itself.
+fn wait_until_ns<M: msg::Message>(sub: &Subscriber<M>, deadline_ns: u64) -> Result<Option<M>> {
+    use iceoryx2::prelude::FileDescriptorBased;
+    // SAFETY: the descriptor stays owned by the listener, which outlives
+    // this call; it is only polled here.
+    let fd = unsafe { sub.listener().file_descriptor().native_handle() };
+    loop {
+        if let Some(m) = sub.latest()? {
+            return Ok(Some(m));
+        }
+        let left = deadline_ns.saturating_sub(now_ns());
+        if left == 0 {
+            return Ok(None);
+        }
+        let timeout = libc::timespec {
+            tv_sec: (left / 1_000_000_000) as libc::time_t,
+            tv_nsec: (left % 1_000_000_000) as libc::c_long,
+        };
+        let mut pfd = libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
+        let rc = unsafe { libc::ppoll(&mut pfd, 1, &timeout, std::ptr::null()) };
+        if rc > 0 {
+            // Consume the notifications, then look for the sample again (it
+            // was sent before the notification, so it is visible now).
+            sub.clear_wakeups()?;
+        } else if rc < 0 {
+            let e = std::io::Error::last_os_error();
+            if e.kind() != std::io::ErrorKind::Interrupted {
+                bail!("waiting on {:?}: {e}", M::TOPIC);
+            }
+            return Ok(None); // a signal: let the caller check for termination
+        }
+    }
+}
+
 /// The wire flags of a plant tick.
 pub fn wire_flags(f: PlantFlags) -> u32 {
     let mut w = 0;
@@ -180,6 +236,30 @@ fn wait_matching<M: msg::Message>(
             return Ok(Some(m));
         }
         publishers()?;
+    }
+}
+
+/// How long the realtime controller busy-polls for the first state after
+/// its sampling instant (a bit more than one 1 kHz plant tick).
+const FRESH_SPIN: Duration = Duration::from_micros(1500);
+
+/// Busy-poll `sub` for a message matching `accept`, up to `limit`.
+fn spin_for<M: msg::Message>(
+    sub: &Subscriber<M>,
+    limit: Duration,
+    mut accept: impl FnMut(&M) -> bool,
+) -> Result<Option<M>> {
+    let deadline = Instant::now() + limit;
+    loop {
+        while let Some(m) = sub.next()? {
+            if accept(&m) {
+                return Ok(Some(m));
+            }
+        }
+        if Instant::now() >= deadline {
+            return Ok(None);
+        }
+        std::hint::spin_loop();
     }
 }
 
@@ -304,6 +384,7 @@ fn plant_realtime<R: Robot>(
     let mut tick_no: u64 = 0;
     let mut u_applied = Vector3::zeros();
     let mut flags = plant_flags::NO_INPUT_YET;
+    tight_timer_slack();
     sleep_until(epoch, 0.0);
     loop {
         if link.termination_requested() {
@@ -330,13 +411,12 @@ fn plant_realtime<R: Robot>(
         let mut now_t = t;
         let mut moved = Vector3::zeros();
         let mut tick_flags = PlantFlags::NONE;
+        let end_ns = epoch + (end * 1e9) as u64;
         loop {
-            let end_ns = epoch + (end * 1e9) as u64;
-            let left = end_ns.saturating_sub(now_ns());
-            if left == 0 {
+            if now_ns() >= end_ns {
                 break;
             }
-            if let Some(input) = inputs.wait(Duration::from_nanos(left))? {
+            if let Some(input) = wait_until_ns(inputs, end_ns)? {
                 let t_in = sim_now(epoch).clamp(now_t, end);
                 let part = plant.advance(t_in - now_t, now_t);
                 moved += part.u_applied * (t_in - now_t);
@@ -479,6 +559,9 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
     let epoch = args.epoch();
     let mut k: u64 = 0;
     let refresh = || Ok(inputs.update_connections()?);
+    if args.clock == Clock::Realtime {
+        tight_timer_slack();
+    }
     loop {
         if link.termination_requested() {
             bail!("controller: terminated");
@@ -499,9 +582,16 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
                     return Ok(());
                 }
                 let newest_seq = newest.map_or(last_state_seq, |s| s.seq);
-                let fresh = wait_matching(&states, Duration::from_millis(20), &refresh, |s| {
-                    s.seq > newest_seq
-                })?;
+                // The next state is due within one plant tick: busy-poll for
+                // it (≤ FRESH_SPIN per Ts, ~1 % of a core) instead of paying
+                // an event wake-up on the state → controller path, then fall
+                // back to sleeping on the event.
+                let fresh = match spin_for(&states, FRESH_SPIN, |s| s.seq > newest_seq)? {
+                    Some(s) => Some(s),
+                    None => wait_matching(&states, Duration::from_millis(20), &refresh, |s| {
+                        s.seq > newest_seq
+                    })?,
+                };
                 match fresh.or(newest) {
                     Some(s) => s,
                     None => match wait_matching(&states, args.timeout(), &refresh, |_| true)? {

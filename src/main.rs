@@ -35,6 +35,44 @@ enum Command {
     /// Run a scenario through the three processes (plant, reference,
     /// controller) over iceoryx2, recording every message.
     Run(RunArgs),
+    /// Benchmarks of this machine.
+    Bench {
+        #[command(subcommand)]
+        which: BenchCommand,
+    },
+    /// The sending side of `sprout bench latency` (started by it).
+    #[command(hide = true)]
+    BenchPeer(sprout::bench_latency::PeerArgs),
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// One-way latency of every message over iceoryx2 (busy-polling and
+    /// event-woken) and over a Unix socket, between separate processes, and
+    /// the latencies and jitter of a live realtime run. Prints a table and
+    /// writes DIR/latency.json and DIR/latency.png.
+    Latency(LatencyArgs),
+}
+
+#[derive(clap::Args)]
+struct LatencyArgs {
+    /// Measured messages per raw test (12 tests: 3 messages × iceoryx2 /
+    /// Unix socket × busy-poll / event-woken).
+    #[arg(long, default_value_t = 20_000)]
+    samples: u64,
+    /// Output directory.
+    #[arg(long, default_value = "out/latency")]
+    out: PathBuf,
+    /// Gap between two sends in the raw tests (µs).
+    #[arg(long, default_value_t = 100)]
+    interval_us: u64,
+    /// Length of the live realtime run (s); 0 skips it.
+    #[arg(long, default_value_t = 10.0)]
+    live_seconds: f64,
+    /// Run this process and all its children under SCHED_FIFO (needs root
+    /// or CAP_SYS_NICE; falls back to the default scheduler otherwise).
+    #[arg(long)]
+    sched_fifo: bool,
 }
 
 #[derive(clap::Args)]
@@ -125,6 +163,10 @@ fn main() -> ExitCode {
         Command::List => list(),
         Command::Sim(args) => sim(&args),
         Command::Run(args) => run(&args),
+        Command::Bench {
+            which: BenchCommand::Latency(args),
+        } => bench_latency(&args),
+        Command::BenchPeer(args) => sprout::bench_latency::run_peer(&args).map_err(Failure::Run),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -255,4 +297,27 @@ fn run(args: &RunArgs) -> Result<(), Failure> {
             "the run did not finish: {other:?}"
         ))),
     }
+}
+
+fn bench_latency(args: &LatencyArgs) -> Result<(), Failure> {
+    if !(args.live_seconds.is_finite() && args.live_seconds >= 0.0) {
+        return Err(Failure::Run(anyhow::anyhow!(
+            "--live-seconds must be ≥ 0, got {}",
+            args.live_seconds
+        )));
+    }
+    let exe = std::env::current_exe().context("cannot locate the sprout executable")?;
+    let req = sprout::bench_latency::LatencyRequest {
+        samples: args.samples,
+        interval_us: args.interval_us,
+        live_seconds: args.live_seconds,
+        out: args.out.clone(),
+        sched_fifo: args.sched_fifo,
+        exe,
+        bin_dir: sprout::launcher::default_bin_dir()?,
+        command: std::env::args().collect::<Vec<_>>().join(" "),
+    };
+    let text = sprout::bench_latency::run(&req)?;
+    print!("{text}");
+    Ok(())
 }

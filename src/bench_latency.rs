@@ -833,7 +833,6 @@ fn live_series(rec: &Recording, rate_hz: f64, ts: f64) -> Vec<(&'static str, His
     states.sort_by_key(|s| s.seq);
     states.dedup_by_key(|s| s.seq);
     let tick_ns = (1e9 / rate_hz).round() as i64;
-    }
     let tick_jitter = states
         .windows(2)
         .filter(|w| w[1].seq == w[0].seq + 1 && !w[1].has(plant_flags::FINAL))

@@ -112,19 +112,13 @@ trait BenchMsg: Message {
 
 impl BenchMsg for PlantState {
     fn with_seq(seq: u64) -> Self {
-        Self {
-            seq,
-            ..Self::ZERO
-        }
+        Self { seq, ..Self::ZERO }
     }
 }
 
 impl BenchMsg for ControlInput {
     fn with_seq(seq: u64) -> Self {
-        Self {
-            seq,
-            ..Self::ZERO
-        }
+        Self { seq, ..Self::ZERO }
     }
 }
 
@@ -358,7 +352,8 @@ impl Tally {
 
     fn take(&mut self, seq: u64, stamp: u64, now: u64) {
         if seq > self.warmup && seq <= self.last && seq > self.newest {
-            self.hist.saturating_record(now.saturating_sub(stamp).max(1));
+            self.hist
+                .saturating_record(now.saturating_sub(stamp).max(1));
             self.received += 1;
         }
         self.newest = self.newest.max(seq);
@@ -945,7 +940,11 @@ fn fmt_us(v: f64) -> String {
 
 /// The printed table (also the README's).
 fn table(rows: &[(String, Dist)]) -> String {
-    let width = rows.iter().map(|(n, _)| n.chars().count()).max().unwrap_or(10);
+    let width = rows
+        .iter()
+        .map(|(n, _)| n.chars().count())
+        .max()
+        .unwrap_or(10);
     let mut t = format!(
         "{:<width$}  {:>9} {:>9} {:>9} {:>9} {:>9} {:>7}\n",
         "latency (µs)", "p50", "p90", "p99", "p99.9", "max", "n"
@@ -1078,7 +1077,11 @@ pub fn run(req: &LatencyRequest) -> Result<String> {
         "machine: {} × {} ({}), kernel {}, clocksource {}, {}\n",
         machine.nproc,
         machine.cpu_model,
-        if machine.virtualised { "virtualised" } else { "bare metal" },
+        if machine.virtualised {
+            "virtualised"
+        } else {
+            "bare metal"
+        },
         machine.kernel,
         machine.clocksource,
         machine.scheduling

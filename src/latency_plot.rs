@@ -24,7 +24,12 @@ fn register() {
 fn cdf(s: &Series) -> Vec<(f64, f64)> {
     s.hist
         .iter_recorded()
-        .map(|v| ((v.value_iterated_to() as f64 * 1e-3).max(1e-2), v.quantile()))
+        .map(|v| {
+            (
+                (v.value_iterated_to() as f64 * 1e-3).max(1e-2),
+                v.quantile(),
+            )
+        })
         .collect()
 }
 
@@ -119,15 +124,17 @@ pub fn render(path: &Path, series: &[Series], machine: &Machine) -> Result<()> {
         "sprout bench latency — {} × {}, kernel {}",
         machine.nproc, machine.cpu_model, machine.kernel
     );
-    let root = root
-        .titled(&title, ("sans-serif", 24))
-        .map_err(err)?;
+    let root = root.titled(&title, ("sans-serif", 24)).map_err(err)?;
     let (left, right) = root.split_horizontally(900);
     let raw: Vec<&Series> = series.iter().filter(|s| s.group != "live").collect();
     let live: Vec<&Series> = series.iter().filter(|s| s.group == "live").collect();
     panel(&left, "one-way latency, separate processes", &raw)?;
     if !live.is_empty() {
-        panel(&right, "live realtime run (plant 1 kHz, controller Ts)", &live)?;
+        panel(
+            &right,
+            "live realtime run (plant 1 kHz, controller Ts)",
+            &live,
+        )?;
     }
     root.present().map_err(err)?;
     Ok(())

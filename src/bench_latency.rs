@@ -438,7 +438,7 @@ fn iox_test<M: BenchMsg>(req: &LatencyRequest, msg: MsgKind, wake: Wake) -> Resu
                     }
                     None => {
                         spins = spins.wrapping_add(1);
-                        if spins % 8192 == 0 {
+                        if spins.is_multiple_of(8192) {
                             check(&mut peer, &tally)?;
                         }
                         std::hint::spin_loop();
@@ -557,7 +557,7 @@ fn uds_test<M: BenchMsg>(req: &LatencyRequest, msg: MsgKind, wake: Wake) -> Resu
             }
             Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
                 spins = spins.wrapping_add(1);
-                if wake == Wake::Event || spins % 8192 == 0 {
+                if wake == Wake::Event || spins.is_multiple_of(8192) {
                     if Instant::now() > deadline {
                         bail!("uds {} {}: timed out", msg.type_name(), wake.name());
                     }

@@ -483,6 +483,11 @@ fn iox_test<M: BenchMsg>(req: &LatencyRequest, msg: MsgKind, wake: Wake) -> Resu
                 if let Some(e) = failure.take() {
                     return Err(e.into());
                 }
+                // Woken by the timeout: never leave a sample behind.
+                while let Some(m) = sub.next()? {
+                    let now = now_ns();
+                    tally.take(m.seq(), m.stamp_ns(), now);
+                }
                 check(&mut peer, &tally)?;
             }
         }
@@ -754,13 +759,30 @@ pub fn machine(scheduling: String) -> Machine {
     }
 }
 
+/// Switch this process between SCHED_FIFO 50 and SCHED_OTHER (best effort;
+/// children started afterwards inherit it).
+fn set_fifo(on: bool) {
+    let (policy, prio) = if on {
+        (libc::SCHED_FIFO, 50)
+    } else {
+        (libc::SCHED_OTHER, 0)
+    };
+    let param = libc::sched_param {
+        sched_priority: prio,
+    };
+    // SAFETY: plain syscall on this process with a valid parameter.
+    unsafe {
+        libc::sched_setscheduler(0, policy, &param);
+    }
+}
+
 /// Try SCHED_FIFO for this process (inherited by its children).
 fn try_sched_fifo() -> String {
     let param = libc::sched_param { sched_priority: 50 };
     // SAFETY: plain syscall on this process with a valid parameter.
     let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
     if rc == 0 {
-        "SCHED_FIFO priority 50 (inherited by every child)".into()
+        "SCHED_FIFO priority 50 (every process; busy-poll receivers at SCHED_OTHER)".into()
     } else {
         format!(
             "SCHED_OTHER (SCHED_FIFO refused: {})",
@@ -991,6 +1013,11 @@ pub fn run(req: &LatencyRequest) -> Result<String> {
         (Transport::Uds, Wake::BusyPoll),
         (Transport::Uds, Wake::Event),
     ] {
+        // A spinning SCHED_FIFO receiver is throttled by the kernel (RT
+        // bandwidth, 950 ms per s) and loses samples: spin at SCHED_OTHER.
+        if req.sched_fifo {
+            set_fifo(wake == Wake::Event);
+        }
         for msg in MsgKind::ALL {
             let r = raw_test(req, transport, msg, wake).with_context(|| {
                 format!("raw test {transport:?} {} {}", msg.type_name(), wake.name())
@@ -1043,6 +1070,9 @@ pub fn run(req: &LatencyRequest) -> Result<String> {
         }
     }
 
+    if req.sched_fifo {
+        set_fifo(true);
+    }
     let live = if req.live_seconds > 0.0 {
         let (report, s) = live_run(req).context("live realtime run")?;
         for x in &s {

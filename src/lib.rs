@@ -4,6 +4,7 @@
 //! The library part exists so tests (and the later three-process runner)
 //! call the same loop, recorder and metrics as the CLI.
 
+pub mod bridge;
 pub mod controllers;
 pub mod launcher;
 pub mod live;

@@ -312,10 +312,17 @@ fn plant_realtime<R: Robot>(
         let t = tick_no as f64 * dt;
         let q = plant.configuration();
         let p = plant.tip_position();
-        let at_goal = goal.is_some_and(|g| (p - g).norm() < scenario.goal_tolerance);
+        let stale = plant.robot().measurement_stale();
+        let at_goal = !stale && goal.is_some_and(|g| (p - g).norm() < scenario.goal_tolerance);
         let last = at_goal || t >= duration - 0.5 * dt;
         let mut state = PlantState::new(tick_no + 1, t, &q, &p, &u_applied, flags | disturbed);
         (state.input_seq, state.input_received_ns) = held;
+        if stale {
+            // A bridge without a current measurement: the device is stopped
+            // (or unreachable); say so rather than pass old q off as new.
+            state.flags |= plant_flags::DEVICE_STALE | plant_flags::SAFE_INPUT;
+            state.u_applied = [0.0; 3];
+        }
         if last {
             state.flags |= plant_flags::FINAL;
         }

@@ -121,9 +121,22 @@ pub mod plant_flags {
     /// The last state of the run: the plant stops publishing after it, so
     /// peers can finish cleanly instead of timing out.
     pub const FINAL: u32 = 1 << 6;
+    /// A hardware bridge lost its device (disconnected, or no valid
+    /// measurement within its staleness limit): `q` and `p` are the last
+    /// measured values, not current ones, and `u_applied` is zero (the device
+    /// stops by the protocol's device-side watchdog; the bridge commands
+    /// zero while it can). Set together with [`SAFE_INPUT`]; cleared by the
+    /// next valid measurement. See `docs/bridge.md`.
+    pub const DEVICE_STALE: u32 = 1 << 7;
     /// All bits this build knows.
-    pub const KNOWN: u32 =
-        SAFE_INPUT | STALE_INPUT | NO_INPUT_YET | INPUT_SATURATED | S_AT_LIMIT | DISTURBED | FINAL;
+    pub const KNOWN: u32 = SAFE_INPUT
+        | STALE_INPUT
+        | NO_INPUT_YET
+        | INPUT_SATURATED
+        | S_AT_LIMIT
+        | DISTURBED
+        | FINAL
+        | DEVICE_STALE;
 }
 
 /// The plant's measured state, published at the plant's own rate.

@@ -272,6 +272,7 @@ fn plant_flags_are_distinct_bits() {
         plant_flags::S_AT_LIMIT,
         plant_flags::DISTURBED,
         plant_flags::FINAL,
+        plant_flags::DEVICE_STALE,
     ];
     let mut seen = 0;
     for f in all {

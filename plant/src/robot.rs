@@ -22,6 +22,14 @@ pub trait Robot {
     fn tip_position(&self) -> Vector3<f64> {
         kinematics::forward(&self.configuration())
     }
+
+    /// True while `configuration()` is not a current measurement (a hardware
+    /// bridge whose device is disconnected or silent): the plant role then
+    /// flags its states `DEVICE_STALE` (see `docs/bridge.md`). A simulator
+    /// is never stale.
+    fn measurement_stale(&self) -> bool {
+        false
+    }
 }
 
 /// What the actuators can do: rate limits and the arc-length range.

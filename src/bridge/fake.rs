@@ -1,0 +1,353 @@
+//! A fake device for tests (and a reference for firmware authors): a
+//! kinematic robot `q += dt·u` behind protocol v1 on a localhost TCP port,
+//! with fault knobs — drop the connection, send garbage, go silent.
+//!
+//! It implements the device side of `docs/bridge.md`: answers `$H` with its
+//! hello, applies each valid `$U` (ṡ ≥ 0, |u| ≤ `u_max`), stops (u = 0, ack 0)
+//! when no valid `$U` arrived for [`protocol::DEVICE_WATCHDOG_MS`] or the
+//! connection drops, and sends a `$Q` every `period`.
+
+use std::io::{self, Read, Write};
+use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::{self, JoinHandle};
+use std::time::{Duration, Instant};
+
+use super::protocol::{self, Decoder, Frame, Measurement};
+
+/// Knobs of the fake device.
+#[derive(Debug, Clone)]
+pub struct FakeConfig {
+    pub name: String,
+    /// Initial configuration `[s, θ, φ]`.
+    pub q0: [f64; 3],
+    /// Input magnitude limit per component (ṡ is also kept ≥ 0).
+    pub u_max: [f64; 3],
+    /// Measurement period.
+    pub period: Duration,
+    /// Device-side watchdog.
+    pub watchdog: Duration,
+    /// Also report the tip position `p = fk(q)`.
+    pub send_tip: bool,
+    /// Drop the connection once after this many valid command frames (in
+    /// total), then accept the reconnect.
+    pub disconnect_after_frames: Option<u64>,
+    /// After this many command frames, interleave garbage with the
+    /// measurements for `garbage_for`.
+    pub garbage_after_frames: Option<u64>,
+    pub garbage_for: Duration,
+    /// After this many command frames, send nothing for the duration (still
+    /// reading and obeying commands, watchdog included).
+    pub silence: Option<(u64, Duration)>,
+}
+
+impl Default for FakeConfig {
+    fn default() -> Self {
+        Self {
+            name: "fake-kinematic".into(),
+            q0: [0.4, 0.0, 0.0],
+            u_max: [1.0, 1.0, 1.0],
+            period: Duration::from_millis(10),
+            watchdog: Duration::from_millis(protocol::DEVICE_WATCHDOG_MS),
+            send_tip: false,
+            disconnect_after_frames: None,
+            garbage_after_frames: None,
+            garbage_for: Duration::from_secs(1),
+            silence: None,
+        }
+    }
+}
+
+/// What the fake device saw and did (seconds since it started).
+#[derive(Debug, Clone, Default)]
+pub struct FakeLog {
+    pub connections: u64,
+    /// Valid command frames: (t, seq, u).
+    pub commands: Vec<(f64, u64, [f64; 3])>,
+    /// Lines from the host that did not decode.
+    pub rejected: u64,
+    /// When the fault windows happened: (start, end).
+    pub disconnected_at: Option<f64>,
+    pub garbage_window: Option<(f64, f64)>,
+    pub silence_window: Option<(f64, f64)>,
+    /// Times the device watchdog stopped the robot.
+    pub watchdog_trips: u64,
+    /// Current configuration.
+    pub q: [f64; 3],
+}
+
+/// A running fake device; stops (and joins its thread) when dropped.
+pub struct FakeDevice {
+    addr: SocketAddr,
+    stop: Arc<AtomicBool>,
+    log: Arc<Mutex<FakeLog>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl FakeDevice {
+    /// Listen on `127.0.0.1:<free port>` and serve connections one at a time.
+    pub fn spawn(cfg: FakeConfig) -> io::Result<Self> {
+        let listener = TcpListener::bind(("127.0.0.1", 0))?;
+        listener.set_nonblocking(true)?;
+        let addr = listener.local_addr()?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let log = Arc::new(Mutex::new(FakeLog {
+            q: cfg.q0,
+            ..FakeLog::default()
+        }));
+        let thread = {
+            let (stop, log) = (stop.clone(), log.clone());
+            thread::Builder::new()
+                .name("fake-device".into())
+                .spawn(move || Device::new(cfg, log).serve(&listener, &stop))?
+        };
+        Ok(Self {
+            addr,
+            stop,
+            log,
+            thread: Some(thread),
+        })
+    }
+
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    pub fn log(&self) -> FakeLog {
+        self.log.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+}
+
+impl Drop for FakeDevice {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+struct Device {
+    cfg: FakeConfig,
+    log: Arc<Mutex<FakeLog>>,
+    start: Instant,
+    q: [f64; 3],
+    u: [f64; 3],
+    ack: u64,
+    last_cmd: Option<Instant>,
+    frames: u64,
+    disconnected: bool,
+    garbage_until: Option<Instant>,
+    silent_until: Option<Instant>,
+    tripped: bool,
+}
+
+impl Device {
+    fn new(cfg: FakeConfig, log: Arc<Mutex<FakeLog>>) -> Self {
+        Self {
+            q: cfg.q0,
+            cfg,
+            log,
+            start: Instant::now(),
+            u: [0.0; 3],
+            ack: 0,
+            last_cmd: None,
+            frames: 0,
+            disconnected: false,
+            garbage_until: None,
+            silent_until: None,
+            tripped: false,
+        }
+    }
+
+    fn t(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
+    }
+
+    fn with_log(&self, f: impl FnOnce(&mut FakeLog)) {
+        f(&mut self.log.lock().unwrap_or_else(|e| e.into_inner()));
+    }
+
+    fn serve(mut self, listener: &TcpListener, stop: &AtomicBool) {
+        let mut last = Instant::now();
+        while !stop.load(Ordering::SeqCst) {
+            match listener.accept() {
+                Ok((stream, _)) => {
+                    self.with_log(|l| l.connections += 1);
+                    let _ = self.connection(stream, stop, &mut last);
+                    // Link down: the robot stops.
+                    self.u = [0.0; 3];
+                    self.ack = 0;
+                    self.last_cmd = None;
+                }
+                Err(_) => {
+                    self.integrate(&mut last);
+                    thread::sleep(Duration::from_millis(5));
+                }
+            }
+        }
+    }
+
+    /// q += dt·u with the device watchdog.
+    fn integrate(&mut self, last: &mut Instant) {
+        let now = Instant::now();
+        let dt = now.duration_since(*last).as_secs_f64();
+        *last = now;
+        let fresh = self
+            .last_cmd
+            .is_some_and(|t| now.duration_since(t) <= self.cfg.watchdog);
+        if !fresh && self.u != [0.0; 3] {
+            self.u = [0.0; 3];
+            self.ack = 0;
+            if !self.tripped {
+                self.tripped = true;
+                self.with_log(|l| l.watchdog_trips += 1);
+            }
+        }
+        for i in 0..3 {
+            self.q[i] += dt * self.u[i];
+        }
+        let q = self.q;
+        self.with_log(|l| l.q = q);
+    }
+
+    fn measurement(&self) -> String {
+        let p = self.cfg.send_tip.then(|| {
+            let p = sprout_common::kinematics::forward(&self.q.into());
+            [p[0], p[1], p[2]]
+        });
+        protocol::encode_measurement(&Measurement {
+            ack: self.ack,
+            q: self.q,
+            u_applied: self.u,
+            p,
+        })
+    }
+
+    fn on_command(&mut self, seq: u64, u: [f64; 3]) {
+        let t = self.t();
+        self.with_log(|l| l.commands.push((t, seq, u)));
+        let mut v = [0.0; 3];
+        for i in 0..3 {
+            v[i] = u[i].clamp(-self.cfg.u_max[i], self.cfg.u_max[i]);
+        }
+        v[0] = v[0].max(0.0);
+        self.u = v;
+        self.ack = seq;
+        self.last_cmd = Some(Instant::now());
+        self.tripped = false;
+        self.frames += 1;
+        let now = Instant::now();
+        if self.cfg.garbage_after_frames == Some(self.frames) {
+            self.garbage_until = Some(now + self.cfg.garbage_for);
+            let w = (t, t + self.cfg.garbage_for.as_secs_f64());
+            self.with_log(|l| l.garbage_window = Some(w));
+        }
+        if let Some((after, d)) = self.cfg.silence
+            && after == self.frames
+        {
+            self.silent_until = Some(now + d);
+            let w = (t, t + d.as_secs_f64());
+            self.with_log(|l| l.silence_window = Some(w));
+        }
+    }
+
+    fn garbage() -> Vec<u8> {
+        let mut g = Vec::new();
+        g.extend_from_slice(b"\x00\xff\xfe garbage \x13\x37\n");
+        // A well-formed line with a wrong checksum.
+        let mut bad = protocol::encode_measurement(&Measurement {
+            ack: 1,
+            q: [9.0, 9.0, 9.0],
+            u_applied: [0.0; 3],
+            p: None,
+        })
+        .into_bytes();
+        let n = bad.len();
+        bad[n - 2] = if bad[n - 2] == b'0' { b'1' } else { b'0' };
+        g.extend_from_slice(&bad);
+        g.extend_from_slice(&[b'#'; 300]); // overlong, no newline yet
+        g.push(b'\n');
+        g.extend_from_slice(b"$Q,1,nan,0,0,0,0,0*00\n$Q*ZZ\n");
+        g
+    }
+
+    fn connection(
+        &mut self,
+        mut s: TcpStream,
+        stop: &AtomicBool,
+        last: &mut Instant,
+    ) -> io::Result<()> {
+        s.set_nonblocking(false)?;
+        s.set_read_timeout(Some(Duration::from_millis(2)))?;
+        s.set_write_timeout(Some(Duration::from_millis(200)))?;
+        s.set_nodelay(true)?;
+        let mut dec = Decoder::new();
+        let mut buf = [0u8; 512];
+        let mut next_q = Instant::now();
+        loop {
+            if stop.load(Ordering::SeqCst) {
+                return Ok(());
+            }
+            match s.read(&mut buf) {
+                Ok(0) => return Ok(()),
+                Ok(n) => {
+                    let mut frames = Vec::new();
+                    let mut rejected = 0;
+                    dec.feed(&buf[..n], &mut |r| match r {
+                        Ok(f) => frames.push(f),
+                        Err(_) => rejected += 1,
+                    });
+                    if rejected > 0 {
+                        self.with_log(|l| l.rejected += rejected);
+                    }
+                    for f in frames {
+                        self.integrate(last);
+                        match f {
+                            Frame::Hello { .. } => {
+                                if self.silent_until.is_none() {
+                                    s.write_all(
+                                        protocol::encode_device_hello(&self.cfg.name).as_bytes(),
+                                    )?;
+                                }
+                            }
+                            Frame::Command { seq, u } => self.on_command(seq, u),
+                            _ => {}
+                        }
+                    }
+                    if !self.disconnected
+                        && self
+                            .cfg
+                            .disconnect_after_frames
+                            .is_some_and(|n| self.frames >= n)
+                    {
+                        self.disconnected = true;
+                        let t = self.t();
+                        self.with_log(|l| l.disconnected_at = Some(t));
+                        let _ = s.shutdown(Shutdown::Both);
+                        return Ok(());
+                    }
+                }
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
+                    ) => {}
+                Err(e) => return Err(e),
+            }
+            self.integrate(last);
+            let now = Instant::now();
+            if now >= next_q {
+                next_q = now + self.cfg.period;
+                let silent = self.silent_until.is_some_and(|t| now < t);
+                if !silent {
+                    if self.garbage_until.is_some_and(|t| now < t) {
+                        s.write_all(&Self::garbage())?;
+                    }
+                    s.write_all(self.measurement().as_bytes())?;
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,665 @@
+//! `sprout-bridge`: the plant role served by a real robot's microcontroller
+//! over a byte stream (TCP or a serial port), speaking the line protocol of
+//! [`protocol`] (`docs/bridge.md`).
+//!
+//! [`DeviceRobot`] implements [`sprout_plant::Robot`], so
+//! [`crate::live::serve_robot`] runs it with exactly the timing, watchdog,
+//! publishing and shutdown of `sprout-plant`. All device I/O happens on one
+//! background thread; [`Robot::apply`] only stores the command and reads the
+//! newest measurement under a mutex (never blocks on the device):
+//!
+//! - the thread sends a `U` frame when the command changes and every
+//!   [`protocol::KEEPALIVE_MS`] otherwise, reads `Q` frames and keeps the
+//!   newest;
+//! - no valid measurement for `stale` (default 100 ms), or no connection:
+//!   the robot is *stale* — states are flagged `DEVICE_STALE | SAFE_INPUT`
+//!   with `u_applied = 0`, and the thread commands u = 0 as long as the link
+//!   is up (the device's own watchdog stops it when the link is down);
+//! - a broken or refused connection is retried with exponential backoff
+//!   (50 ms … 1 s); a connection silent for `silence_reconnect` is dropped
+//!   and reopened; garbage is counted and logged at most once a second.
+//!
+//! Nothing here panics on device input; logs go to stderr, prefixed
+//! `sprout-bridge:`.
+
+pub mod fake;
+pub mod protocol;
+
+use std::io::{self, Read, Write};
+use std::net::{TcpStream, ToSocketAddrs};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::{self, JoinHandle};
+use std::time::{Duration, Instant};
+
+use nalgebra::Vector3;
+use sprout_common::kinematics;
+use sprout_plant::Robot;
+
+use protocol::{Decoder, Frame, Measurement, Reject};
+
+/// Where the device is.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Endpoint {
+    /// `HOST:PORT`.
+    Tcp(String),
+    /// A tty device path and its baud rate (8N1, raw, no flow control).
+    Serial { path: PathBuf, baud: u32 },
+}
+
+impl std::fmt::Display for Endpoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Endpoint::Tcp(a) => write!(f, "tcp {a}"),
+            Endpoint::Serial { path, baud } => write!(f, "serial {} @ {baud} Bd", path.display()),
+        }
+    }
+}
+
+/// Timing of the device link.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkTiming {
+    /// No valid measurement for this long → stale (flagged, u = 0 sent).
+    pub stale: Duration,
+    /// Keep-alive period of the command frames.
+    pub keepalive: Duration,
+    /// Drop and reopen a connection that stayed silent this long.
+    pub silence_reconnect: Duration,
+    /// Bound on one connect attempt and on one frame write.
+    pub io_timeout: Duration,
+    /// First and largest reconnect delay.
+    pub backoff: (Duration, Duration),
+}
+
+impl Default for LinkTiming {
+    fn default() -> Self {
+        Self {
+            stale: Duration::from_millis(100),
+            keepalive: Duration::from_millis(protocol::KEEPALIVE_MS),
+            silence_reconnect: Duration::from_secs(5),
+            io_timeout: Duration::from_millis(200),
+            backoff: (Duration::from_millis(50), Duration::from_secs(1)),
+        }
+    }
+}
+
+// ------------------------------------------------------------ transport --
+
+/// Outcome of one bounded read.
+enum ReadOutcome {
+    Data(usize),
+    Idle,
+    Closed,
+}
+
+/// An open byte stream to the device.
+trait Conn: Send {
+    /// Read what is there, waiting at most `timeout`.
+    fn read_for(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<ReadOutcome>;
+    /// Write all of `bytes` within the connection's write bound.
+    fn write_frame(&mut self, bytes: &[u8]) -> io::Result<()>;
+}
+
+struct TcpConn(TcpStream);
+
+impl Conn for TcpConn {
+    fn read_for(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<ReadOutcome> {
+        self.0
+            .set_read_timeout(Some(timeout.max(Duration::from_micros(100))))?;
+        match self.0.read(buf) {
+            Ok(0) => Ok(ReadOutcome::Closed),
+            Ok(n) => Ok(ReadOutcome::Data(n)),
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    io::ErrorKind::WouldBlock
+                        | io::ErrorKind::TimedOut
+                        | io::ErrorKind::Interrupted
+                ) =>
+            {
+                Ok(ReadOutcome::Idle)
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    fn write_frame(&mut self, bytes: &[u8]) -> io::Result<()> {
+        self.0.write_all(bytes)
+    }
+}
+
+fn connect_tcp(addr: &str, t: &LinkTiming) -> io::Result<Box<dyn Conn>> {
+    let mut last = io::Error::new(io::ErrorKind::NotFound, "address resolves to nothing");
+    for a in addr.to_socket_addrs()? {
+        match TcpStream::connect_timeout(&a, t.io_timeout) {
+            Ok(s) => {
+                s.set_nodelay(true)?;
+                s.set_write_timeout(Some(t.io_timeout))?;
+                return Ok(Box::new(TcpConn(s)));
+            }
+            Err(e) => last = e,
+        }
+    }
+    Err(last)
+}
+
+/// A tty opened as a file, raw 8N1 at the given baud (termios through libc:
+/// no extra crate, no system library).
+struct SerialConn {
+    file: std::fs::File,
+    write_timeout: Duration,
+}
+
+fn baud_constant(baud: u32) -> Option<libc::speed_t> {
+    Some(match baud {
+        1200 => libc::B1200,
+        2400 => libc::B2400,
+        4800 => libc::B4800,
+        9600 => libc::B9600,
+        19200 => libc::B19200,
+        38400 => libc::B38400,
+        57600 => libc::B57600,
+        115200 => libc::B115200,
+        230400 => libc::B230400,
+        460800 => libc::B460800,
+        500000 => libc::B500000,
+        921600 => libc::B921600,
+        1000000 => libc::B1000000,
+        2000000 => libc::B2000000,
+        _ => return None,
+    })
+}
+
+/// The baud rates `--baud` accepts.
+pub const BAUD_RATES: &[u32] = &[
+    1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 921600, 1000000,
+    2000000,
+];
+
+fn connect_serial(path: &std::path::Path, baud: u32, t: &LinkTiming) -> io::Result<Box<dyn Conn>> {
+    use std::os::unix::fs::OpenOptionsExt;
+    use std::os::unix::io::AsRawFd;
+    let speed = baud_constant(baud).ok_or_else(|| {
+        io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!("unsupported baud rate {baud}"),
+        )
+    })?;
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .custom_flags(libc::O_NOCTTY | libc::O_NONBLOCK)
+        .open(path)?;
+    let fd = file.as_raw_fd();
+    // SAFETY: `fd` is an open descriptor owned by `file`; `tio` is a plain
+    // C struct filled by tcgetattr before use.
+    unsafe {
+        let mut tio: libc::termios = std::mem::zeroed();
+        if libc::tcgetattr(fd, &mut tio) != 0 {
+            return Err(io::Error::last_os_error());
+        }
+        libc::cfmakeraw(&mut tio);
+        tio.c_cflag |= libc::CLOCAL | libc::CREAD;
+        tio.c_cflag &= !(libc::CSTOPB | libc::CRTSCTS | libc::PARENB);
+        tio.c_cc[libc::VMIN] = 0;
+        tio.c_cc[libc::VTIME] = 0;
+        if libc::cfsetispeed(&mut tio, speed) != 0
+            || libc::cfsetospeed(&mut tio, speed) != 0
+            || libc::tcsetattr(fd, libc::TCSANOW, &tio) != 0
+        {
+            return Err(io::Error::last_os_error());
+        }
+        libc::tcflush(fd, libc::TCIOFLUSH);
+    }
+    Ok(Box::new(SerialConn {
+        file,
+        write_timeout: t.io_timeout,
+    }))
+}
+
+impl SerialConn {
+    fn poll(&self, events: libc::c_short, timeout: Duration) -> io::Result<libc::c_short> {
+        use std::os::unix::io::AsRawFd;
+        let mut pfd = libc::pollfd {
+            fd: self.file.as_raw_fd(),
+            events,
+            revents: 0,
+        };
+        let ms = timeout.as_millis().clamp(1, i32::MAX as u128) as libc::c_int;
+        // SAFETY: one valid pollfd, count 1.
+        let rc = unsafe { libc::poll(&mut pfd, 1, ms) };
+        if rc < 0 {
+            let e = io::Error::last_os_error();
+            if e.kind() == io::ErrorKind::Interrupted {
+                return Ok(0);
+            }
+            return Err(e);
+        }
+        Ok(pfd.revents)
+    }
+}
+
+impl Conn for SerialConn {
+    fn read_for(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<ReadOutcome> {
+        let rev = self.poll(libc::POLLIN, timeout)?;
+        if rev & (libc::POLLERR | libc::POLLNVAL) != 0 {
+            return Ok(ReadOutcome::Closed);
+        }
+        if rev & (libc::POLLIN | libc::POLLHUP) == 0 {
+            return Ok(ReadOutcome::Idle);
+        }
+        match self.file.read(buf) {
+            Ok(0) => Ok(ReadOutcome::Closed),
+            Ok(n) => Ok(ReadOutcome::Data(n)),
+            Err(e) if e.kind() == io::ErrorKind::WouldBlock => Ok(ReadOutcome::Idle),
+            Err(e) if e.raw_os_error() == Some(libc::EIO) => Ok(ReadOutcome::Closed),
+            Err(e) => Err(e),
+        }
+    }
+
+    fn write_frame(&mut self, mut bytes: &[u8]) -> io::Result<()> {
+        let deadline = Instant::now() + self.write_timeout;
+        while !bytes.is_empty() {
+            match self.file.write(bytes) {
+                Ok(n) => bytes = &bytes[n..],
+                Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
+                    let left = deadline.saturating_duration_since(Instant::now());
+                    if left.is_zero() {
+                        return Err(io::Error::new(
+                            io::ErrorKind::TimedOut,
+                            "serial write timed out",
+                        ));
+                    }
+                    self.poll(libc::POLLOUT, left)?;
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        Ok(())
+    }
+}
+
+fn connect(ep: &Endpoint, t: &LinkTiming) -> io::Result<Box<dyn Conn>> {
+    match ep {
+        Endpoint::Tcp(a) => connect_tcp(a, t),
+        Endpoint::Serial { path, baud } => connect_serial(path, *baud, t),
+    }
+}
+
+/// Check a baud rate before starting (for the command line).
+pub fn check_baud(baud: u32) -> Result<(), String> {
+    match baud_constant(baud) {
+        Some(_) => Ok(()),
+        None => Err(format!(
+            "unsupported baud rate {baud}; one of {BAUD_RATES:?}"
+        )),
+    }
+}
+
+// ----------------------------------------------------------------- robot --
+
+fn log(msg: impl std::fmt::Display) {
+    eprintln!("sprout-bridge: {msg}");
+}
+
+/// What the application thread and the I/O thread share.
+#[derive(Debug, Default)]
+struct Shared {
+    /// The input the plant role holds (what to send while fresh).
+    command: [f64; 3],
+    /// The value currently on the wire and the first `seq` that carried it.
+    sent: Option<([f64; 3], u64)>,
+    /// The newest valid measurement and when it arrived.
+    measurement: Option<(Measurement, Instant)>,
+    connected: bool,
+    /// Counters, for tests and logs.
+    stats: BridgeStats,
+}
+
+/// Counters of the device link.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct BridgeStats {
+    pub connects: u64,
+    pub disconnects: u64,
+    pub frames_sent: u64,
+    pub measurements: u64,
+    pub rejected_lines: u64,
+}
+
+fn lock(m: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// A robot behind a device link: implements [`Robot`] for
+/// [`crate::live::serve_robot`].
+pub struct DeviceRobot {
+    shared: Arc<Mutex<Shared>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+    timing: LinkTiming,
+}
+
+impl std::fmt::Debug for DeviceRobot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DeviceRobot")
+            .field("timing", &self.timing)
+            .finish_non_exhaustive()
+    }
+}
+
+impl DeviceRobot {
+    /// Start the I/O thread (it connects, and reconnects, by itself).
+    pub fn start(endpoint: Endpoint, timing: LinkTiming) -> io::Result<Self> {
+        let shared = Arc::new(Mutex::new(Shared::default()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let (shared, stop) = (shared.clone(), stop.clone());
+            thread::Builder::new()
+                .name("device-io".into())
+                .spawn(move || io_thread(&endpoint, &timing, &shared, &stop))?
+        };
+        Ok(Self {
+            shared,
+            stop,
+            thread: Some(thread),
+            timing,
+        })
+    }
+
+    /// Wait up to `timeout` for the first valid measurement.
+    pub fn wait_for_measurement(&self, timeout: Duration) -> bool {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if lock(&self.shared).measurement.is_some() {
+                return true;
+            }
+            if Instant::now() >= deadline {
+                return false;
+            }
+            thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    pub fn stats(&self) -> BridgeStats {
+        lock(&self.shared).stats
+    }
+
+    fn fresh(&self, s: &Shared) -> Option<Measurement> {
+        match s.measurement {
+            Some((m, at)) if s.connected && at.elapsed() <= self.timing.stale => Some(m),
+            _ => None,
+        }
+    }
+}
+
+impl Drop for DeviceRobot {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Robot for DeviceRobot {
+    fn apply(&mut self, u: &Vector3<f64>, _dt: f64) -> Vector3<f64> {
+        let u = [u[0], u[1], u[2]];
+        let mut s = lock(&self.shared);
+        s.command = u;
+        let Some(m) = self.fresh(&s) else {
+            // Stale: the device is (by its watchdog) or will be (by our zero
+            // command) stopped.
+            return Vector3::zeros();
+        };
+        match s.sent {
+            // The device has acknowledged a frame carrying this command:
+            // believe what it says it applies, up to the wire's rounding.
+            Some((v, first)) if v == u && m.ack >= first => {
+                let tol = 2.0 * 10f64.powi(-(protocol::INPUT_DECIMALS as i32));
+                let close = (0..3).all(|i| (m.u_applied[i] - u[i]).abs() <= tol);
+                if close { u.into() } else { m.u_applied.into() }
+            }
+            // In flight: the device applies it within a frame time.
+            _ => u.into(),
+        }
+    }
+
+    fn configuration(&self) -> Vector3<f64> {
+        lock(&self.shared)
+            .measurement
+            .map_or_else(Vector3::zeros, |(m, _)| m.q.into())
+    }
+
+    fn tip_position(&self) -> Vector3<f64> {
+        match lock(&self.shared).measurement {
+            Some((m, _)) => match m.p {
+                Some(p) => p.into(),
+                None => kinematics::forward(&m.q.into()),
+            },
+            None => kinematics::forward(&Vector3::zeros()),
+        }
+    }
+
+    fn measurement_stale(&self) -> bool {
+        self.fresh(&lock(&self.shared)).is_none()
+    }
+}
+
+// ------------------------------------------------------------- I/O loop --
+
+/// Sleep up to `d` in small steps; false if asked to stop meanwhile.
+fn nap(d: Duration, stop: &AtomicBool) -> bool {
+    let end = Instant::now() + d;
+    while Instant::now() < end {
+        if stop.load(Ordering::SeqCst) {
+            return false;
+        }
+        thread::sleep(Duration::from_millis(10).min(end.saturating_duration_since(Instant::now())));
+    }
+    !stop.load(Ordering::SeqCst)
+}
+
+fn io_thread(ep: &Endpoint, t: &LinkTiming, shared: &Mutex<Shared>, stop: &AtomicBool) {
+    let mut backoff = t.backoff.0;
+    let mut failures = 0u64;
+    let mut seq = 0u64;
+    while !stop.load(Ordering::SeqCst) {
+        match connect(ep, t) {
+            Ok(mut conn) => {
+                log(format!("connected to device at {ep}"));
+                failures = 0;
+                backoff = t.backoff.0;
+                {
+                    let mut s = lock(shared);
+                    s.connected = true;
+                    s.sent = None;
+                    s.stats.connects += 1;
+                }
+                let why = session(conn.as_mut(), t, shared, stop, &mut seq);
+                {
+                    let mut s = lock(shared);
+                    s.connected = false;
+                    s.sent = None;
+                    if why.is_some() {
+                        s.stats.disconnects += 1;
+                    }
+                }
+                match why {
+                    None => return, // asked to stop; zero already sent
+                    Some(why) => log(format!(
+                        "device link lost ({why}); states flagged DEVICE_STALE, reconnecting"
+                    )),
+                }
+            }
+            Err(e) => {
+                failures += 1;
+                // Log the first failures, then every 10th: a missing device
+                // must not flood the log.
+                if failures <= 3 || failures % 10 == 0 {
+                    log(format!(
+                        "cannot connect to device at {ep}: {e} (attempt {failures}, next in {} ms)",
+                        backoff.as_millis()
+                    ));
+                }
+            }
+        }
+        if !nap(backoff, stop) {
+            return;
+        }
+        backoff = (backoff * 2).min(t.backoff.1);
+    }
+}
+
+/// Rate-limited report of rejected lines.
+struct RejectLog {
+    count: u64,
+    last: Option<Reject>,
+    since: Instant,
+    logged_any: bool,
+}
+
+impl RejectLog {
+    fn new() -> Self {
+        Self {
+            count: 0,
+            last: None,
+            since: Instant::now(),
+            logged_any: false,
+        }
+    }
+    fn add(&mut self, r: Reject) {
+        self.count += 1;
+        self.last = Some(r);
+        if !self.logged_any {
+            log(format!(
+                "ignoring a bad line from the device ({})",
+                r.as_str()
+            ));
+            self.logged_any = true;
+            self.count = 0;
+            self.since = Instant::now();
+        }
+    }
+    fn flush(&mut self, force: bool) {
+        if self.count > 0 && (force || self.since.elapsed() >= Duration::from_secs(1)) {
+            log(format!(
+                "ignored {} bad line(s) from the device in the last {:.1} s (last: {})",
+                self.count,
+                self.since.elapsed().as_secs_f64(),
+                self.last.map_or("", Reject::as_str)
+            ));
+            self.count = 0;
+            self.since = Instant::now();
+        }
+    }
+}
+
+/// Serve one connection. `None` when asked to stop, else why it ended.
+fn session(
+    conn: &mut dyn Conn,
+    t: &LinkTiming,
+    shared: &Mutex<Shared>,
+    stop: &AtomicBool,
+    seq: &mut u64,
+) -> Option<String> {
+    let mut decoder = Decoder::new();
+    let mut rejects = RejectLog::new();
+    let mut buf = [0u8; 512];
+    let started = Instant::now();
+    let mut last_valid: Option<Instant> = None;
+    let mut silent_logged = false;
+    let mut last_send: Option<(Instant, [f64; 3])> = None;
+    if let Err(e) = conn.write_frame(protocol::encode_host_hello().as_bytes()) {
+        return Some(format!("write failed: {e}"));
+    }
+    loop {
+        if stop.load(Ordering::SeqCst) {
+            *seq += 1;
+            let _ = conn.write_frame(protocol::encode_command(*seq, &[0.0; 3]).as_bytes());
+            rejects.flush(true);
+            log("stopping: sent u = 0 to the device");
+            return None;
+        }
+        // Silence bookkeeping.
+        let quiet_for = last_valid.unwrap_or(started).elapsed();
+        let fresh = quiet_for <= t.stale && last_valid.is_some();
+        if !fresh && !silent_logged && last_valid.is_some() {
+            log(format!(
+                "device silent for {} ms: commanding u = 0, states flagged DEVICE_STALE",
+                quiet_for.as_millis()
+            ));
+            silent_logged = true;
+        }
+        if quiet_for >= t.silence_reconnect {
+            return Some(format!("silent for {:.1} s", quiet_for.as_secs_f64()));
+        }
+        // Command: the held input while measurements are fresh, else zero.
+        let target = if fresh {
+            lock(shared).command
+        } else {
+            [0.0; 3]
+        };
+        let due = match last_send {
+            None => true,
+            Some((at, v)) => v != target || at.elapsed() >= t.keepalive,
+        };
+        if due {
+            *seq += 1;
+            if let Err(e) = conn.write_frame(protocol::encode_command(*seq, &target).as_bytes()) {
+                return Some(format!("write failed: {e}"));
+            }
+            let mut s = lock(shared);
+            s.stats.frames_sent += 1;
+            if s.sent.is_none_or(|(v, _)| v != target) {
+                s.sent = Some((target, *seq));
+            }
+            last_send = Some((Instant::now(), target));
+        }
+        // Read for at most 5 ms (or until the next keep-alive).
+        let next_send = last_send.map_or(Duration::ZERO, |(at, _)| {
+            t.keepalive.saturating_sub(at.elapsed())
+        });
+        let wait = next_send.clamp(Duration::from_millis(1), Duration::from_millis(5));
+        match conn.read_for(&mut buf, wait) {
+            Ok(ReadOutcome::Closed) => return Some("device closed the connection".into()),
+            Ok(ReadOutcome::Idle) => {}
+            Ok(ReadOutcome::Data(n)) => {
+                let mut err = None;
+                decoder.feed(&buf[..n], &mut |r| match r {
+                    Ok(Frame::Measurement(m)) => {
+                        let mut s = lock(shared);
+                        s.measurement = Some((m, Instant::now()));
+                        s.stats.measurements += 1;
+                        last_valid = Some(Instant::now());
+                    }
+                    Ok(Frame::Hello { version, name }) => {
+                        if version == protocol::VERSION {
+                            log(format!("device says hello: `{name}`, protocol {version}"));
+                        } else {
+                            err = Some(format!(
+                                "device speaks protocol {version}, this bridge {}",
+                                protocol::VERSION
+                            ));
+                        }
+                    }
+                    Ok(Frame::DeviceError(text)) => log(format!("device: {text}")),
+                    Ok(Frame::Command { .. }) => rejects.add(Reject::BadFields),
+                    Err(r) => {
+                        lock(shared).stats.rejected_lines += 1;
+                        rejects.add(r);
+                    }
+                });
+                if let Some(e) = err {
+                    return Some(e);
+                }
+                if silent_logged && last_valid.is_some_and(|at| at.elapsed() <= t.stale) {
+                    log("device answering again");
+                    silent_logged = false;
+                }
+            }
+            Err(e) => return Some(format!("read failed: {e}")),
+        }
+        rejects.flush(false);
+    }
+}

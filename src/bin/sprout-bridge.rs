@@ -42,7 +42,7 @@ struct Cli {
     rate_hz: f64,
     /// A measurement older than this (ms) is stale: states are flagged
     /// DEVICE_STALE and u = 0 is commanded.
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 200)]
     stale_ms: u64,
     /// Reopen a connection that stayed silent this long (s).
     #[arg(long, default_value_t = 5.0)]

@@ -33,6 +33,8 @@ pub struct FakeConfig {
     /// Drop the connection once after this many valid command frames (in
     /// total), then accept the reconnect.
     pub disconnect_after_frames: Option<u64>,
+    /// After that disconnect, refuse connections (port closed) this long.
+    pub down_for: Duration,
     /// After this many command frames, interleave garbage with the
     /// measurements for `garbage_for`.
     pub garbage_after_frames: Option<u64>,
@@ -52,6 +54,7 @@ impl Default for FakeConfig {
             watchdog: Duration::from_millis(protocol::DEVICE_WATCHDOG_MS),
             send_tip: false,
             disconnect_after_frames: None,
+            down_for: Duration::ZERO,
             garbage_after_frames: None,
             garbage_for: Duration::from_secs(1),
             silence: None,
@@ -75,6 +78,9 @@ pub struct FakeLog {
     pub watchdog_trips: u64,
     /// Current configuration.
     pub q: [f64; 3],
+    /// Longest time between two turns of the device loop (s): a scheduling
+    /// hiccup of the test process shows here.
+    pub max_loop_gap: f64,
 }
 
 /// A running fake device; stops (and joins its thread) when dropped.
@@ -100,7 +106,7 @@ impl FakeDevice {
             let (stop, log) = (stop.clone(), log.clone());
             thread::Builder::new()
                 .name("fake-device".into())
-                .spawn(move || Device::new(cfg, log).serve(&listener, &stop))?
+                .spawn(move || Device::new(cfg, log).serve(listener, addr, &stop))?
         };
         Ok(Self {
             addr,
@@ -169,17 +175,31 @@ impl Device {
         f(&mut self.log.lock().unwrap_or_else(|e| e.into_inner()));
     }
 
-    fn serve(mut self, listener: &TcpListener, stop: &AtomicBool) {
+    fn serve(mut self, mut listener: TcpListener, addr: SocketAddr, stop: &AtomicBool) {
         let mut last = Instant::now();
         while !stop.load(Ordering::SeqCst) {
             match listener.accept() {
                 Ok((stream, _)) => {
                     self.with_log(|l| l.connections += 1);
+                    let was_down = self.disconnected;
                     let _ = self.connection(stream, stop, &mut last);
                     // Link down: the robot stops.
                     self.u = [0.0; 3];
                     self.ack = 0;
                     self.last_cmd = None;
+                    if self.disconnected && !was_down && !self.cfg.down_for.is_zero() {
+                        // Close the port for a while: connects are refused.
+                        drop(listener);
+                        let end = Instant::now() + self.cfg.down_for;
+                        while Instant::now() < end && !stop.load(Ordering::SeqCst) {
+                            self.integrate(&mut last);
+                            thread::sleep(Duration::from_millis(5));
+                        }
+                        listener = match TcpListener::bind(addr) {
+                            Ok(l) if l.set_nonblocking(true).is_ok() => l,
+                            _ => return,
+                        };
+                    }
                 }
                 Err(_) => {
                     self.integrate(&mut last);
@@ -286,10 +306,14 @@ impl Device {
         let mut dec = Decoder::new();
         let mut buf = [0u8; 512];
         let mut next_q = Instant::now();
+        let mut turn = Instant::now();
         loop {
             if stop.load(Ordering::SeqCst) {
                 return Ok(());
             }
+            let gap = turn.elapsed().as_secs_f64();
+            turn = Instant::now();
+            self.with_log(|l| l.max_loop_gap = l.max_loop_gap.max(gap));
             match s.read(&mut buf) {
                 Ok(0) => return Ok(()),
                 Ok(n) => {

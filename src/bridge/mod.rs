@@ -11,7 +11,7 @@
 //! - the thread sends a `U` frame when the command changes and every
 //!   [`protocol::KEEPALIVE_MS`] otherwise, reads `Q` frames and keeps the
 //!   newest;
-//! - no valid measurement for `stale` (default 100 ms), or no connection:
+//! - no valid measurement for `stale` (default 200 ms), or no connection:
 //!   the robot is *stale* — states are flagged `DEVICE_STALE | SAFE_INPUT`
 //!   with `u_applied = 0`, and the thread commands u = 0 as long as the link
 //!   is up (the device's own watchdog stops it when the link is down);
@@ -75,7 +75,7 @@ pub struct LinkTiming {
 impl Default for LinkTiming {
     fn default() -> Self {
         Self {
-            stale: Duration::from_millis(100),
+            stale: Duration::from_millis(200),
             keepalive: Duration::from_millis(protocol::KEEPALIVE_MS),
             silence_reconnect: Duration::from_secs(5),
             io_timeout: Duration::from_millis(200),

@@ -104,9 +104,9 @@ fn assert_stale_states_safe(rec: &Recording) {
 
 /// (first, last) sim time of the stale states.
 fn stale_span(rec: &Recording) -> Option<(f64, f64)> {
-    let mut it = rec.states.iter().filter(|s| stale(s)).map(|s| s.sim_time);
-    let first = it.next()?;
-    Some((first, it.last().unwrap_or(first)))
+    let first = rec.states.iter().find(|s| stale(s))?.sim_time;
+    let last = rec.states.iter().rfind(|s| stale(s))?.sim_time;
+    Some((first, last))
 }
 
 #[test]

@@ -329,12 +329,10 @@ impl Device {
                     for f in frames {
                         self.integrate(last);
                         match f {
-                            Frame::Hello { .. } => {
-                                if self.silent_until.is_none() {
-                                    s.write_all(
-                                        protocol::encode_device_hello(&self.cfg.name).as_bytes(),
-                                    )?;
-                                }
+                            Frame::Hello { .. } if self.silent_until.is_none() => {
+                                s.write_all(
+                                    protocol::encode_device_hello(&self.cfg.name).as_bytes(),
+                                )?;
                             }
                             Frame::Command { seq, u } => self.on_command(seq, u),
                             _ => {}

@@ -496,7 +496,7 @@ fn io_thread(ep: &Endpoint, t: &LinkTiming, shared: &Mutex<Shared>, stop: &Atomi
                 failures += 1;
                 // Log the first failures, then every 10th: a missing device
                 // must not flood the log.
-                if failures <= 3 || failures % 10 == 0 {
+                if failures <= 3 || failures.is_multiple_of(10) {
                     log(format!(
                         "cannot connect to device at {ep}: {e} (attempt {failures}, next in {} ms)",
                         backoff.as_millis()

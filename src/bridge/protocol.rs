@@ -96,7 +96,7 @@ fn wrap(body: &str) -> String {
     let mut s = String::with_capacity(body.len() + 5);
     s.push('$');
     s.push_str(body);
-    let _ = write!(s, "*{:02X}\n", checksum(body.as_bytes()));
+    let _ = writeln!(s, "*{:02X}", checksum(body.as_bytes()));
     s
 }
 

@@ -1,10 +1,11 @@
 //! The `sprout` runner: closes the loop between a controller, the plant and
 //! a reference, records the run and computes the metrics of SPEC §5.
 //!
-//! The library part exists so tests (and the later three-process runner)
-//! call the same loop, recorder and metrics as the CLI.
+//! The library part exists so tests, the three process binaries and the
+//! launcher call the same loops, recorder and metrics as the CLI.
 
 pub mod bench_latency;
+pub mod bridge;
 pub mod controllers;
 pub mod latency_plot;
 pub mod launcher;

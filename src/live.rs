@@ -450,7 +450,8 @@ pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
     let instance = args.instance()?;
     let link = open_role("reference", &instance)?;
     let windows = link.publisher::<ReferenceWindow>()?;
-    let states = link.subscriber::<PlantState>()?;
+    let mut states = link.subscriber::<PlantState>()?;
+    let mut resubscribed = Instant::now();
     let reference = Reference::from_spec(&scenario.reference);
     let ts = scenario.ts;
     let mut points = [ReferencePoint::default(); MAX_HORIZON];
@@ -505,6 +506,12 @@ pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
                 let age = now_ns().saturating_sub(newest.stamp_ns) as f64 * 1e-9;
                 if age > args.peer_timeout {
                     bail!("reference: no plant state for {age:.1} s");
+                }
+                // See the controller: a restarted plant may need a fresh
+                // subscription to be seen.
+                if age > 1.0 && resubscribed.elapsed() > Duration::from_secs(1) {
+                    states = link.subscriber::<PlantState>()?;
+                    resubscribed = Instant::now();
                 }
                 publish(newest.sim_time + age, &mut window)?;
                 next += period;
@@ -649,7 +656,8 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
     let scenario = args.load_scenario()?;
     let instance = args.instance()?;
     let link = open_role("controller", &instance)?;
-    let states = link.subscriber::<PlantState>()?;
+    let mut states = link.subscriber::<PlantState>()?;
+    let mut resubscribed = Instant::now();
     let windows = link.subscriber::<ReferenceWindow>()?;
     let inputs = link.publisher::<ControlInput>()?;
     let mut controller = crate::build_controller(&scenario)?;
@@ -719,6 +727,13 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
                     }
                     None => {
                         plant_silent.set(true, t_now, || "no plant state newer than 0.5·Ts".into());
+                        // A plant restarted after a crash is not always seen
+                        // by subscribers that knew the dead one: subscribe
+                        // afresh once a second while it is silent.
+                        if resubscribed.elapsed() > Duration::from_secs(1) {
+                            states = link.subscriber::<PlantState>()?;
+                            resubscribed = Instant::now();
+                        }
                         continue;
                     }
                 }

@@ -526,7 +526,7 @@ pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
 /// the last one held. Exact (no interpolation) when `t = t0` and `Ts = dt`.
 pub fn window_at(w: &ReferenceWindow, t: f64, ts: f64, out: &mut [ReferencePoint]) -> Result<()> {
     let len = w.len();
-    if len == 0 || !(w.dt > 0.0) {
+    if len == 0 || w.dt.is_nan() || w.dt <= 0.0 {
         bail!("reference window {} is empty or has dt = {}", w.seq, w.dt);
     }
     let offset = (t - w.t0) / w.dt;

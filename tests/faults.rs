@@ -390,10 +390,8 @@ fn bad_states_and_windows_get_the_safe_input() {
                     .unwrap();
                 std::thread::sleep(Duration::from_millis(1));
                 while let Some(i) = inputs.next().unwrap() {
-                    if i.state_seq == seq || i.state_seq + 30 > seq {
-                        if want(&i) {
-                            return i;
-                        }
+                    if (i.state_seq == seq || i.state_seq + 30 > seq) && want(&i) {
+                        return i;
                     }
                 }
             }

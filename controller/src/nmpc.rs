@@ -970,37 +970,17 @@ impl Nmpc {
         }
 
         // A values of nonlinear rows and their b = A x̄ − g(x̄).
+        self.refresh_nonlinear_rows();
         for (ri, row) in self.qp.rows.iter().enumerate() {
-            let (k, dir) = match *row {
-                Row::Tip { k, axis, sign, .. } => {
-                    let mut d = Vector3::zeros();
-                    d[axis] = sign;
-                    (k, d)
-                }
-                Row::Obstacle { k, j } => {
-                    let o = &self.cfg.obstacles[j];
-                    let v = self.tip[k] - o.center_vector();
-                    let nvec = v / v.norm().max(1e-12);
-                    (k, -nvec)
-                }
-                _ => continue,
-            };
-            let start = self.qp.row_start[ri];
-            let ms = match self.cfg.model {
-                PredictionModel::Exact => k..=k,
-                PredictionModel::Euler6 => 1..=k,
-            };
-            let mut acc = 0.0;
-            for (idx, m) in ms.enumerate() {
-                let gm = self.tip_jac[self.jac_index(k, m)];
-                let rowv = gm.transpose() * dir;
-                for col in 0..3 {
-                    let pos = self.qp.row_pos[start + 3 * idx + col];
-                    self.qp.a.matrix.nzval[pos] = rowv[col];
-                    acc += rowv[col] * self.x[3 * (m - 1) + col];
-                }
+            if !matches!(row, Row::Tip { .. } | Row::Obstacle { .. }) {
+                continue;
             }
-            self.qp.b[ri] = acc - self.qp.g[ri];
+            let span = self.qp.row_start[ri]..self.qp.row_start[ri + 1];
+            let a_x: f64 = self.qp.row_pos[span]
+                .iter()
+                .map(|&pos| self.qp.a.matrix.nzval[pos] * self.x[self.qp.a.cols[pos]])
+                .sum();
+            self.qp.b[ri] = a_x - self.qp.g[ri];
         }
         // Linear rows' b (input rows at k = 0 carry q̂).
         for (ri, row) in self.qp.rows.iter().enumerate() {

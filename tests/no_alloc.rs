@@ -1,5 +1,4 @@
-//! The control loop allocates nothing after warm-up (beyond one allocation
-//! per QP solve inside Clarabel, see below).
+//! The control loop allocates nothing after warm-up.
 //!
 //! A counting `#[global_allocator]` wraps `System`. Counting is per thread
 //! and only while a thread-local flag is on, so the other tests of this
@@ -10,28 +9,11 @@
 //! reallocations over [`STEPS`] controller steps closed through the plant at
 //! `Ts/10` ([`TICKS_PER_STEP`] plant ticks per step: 10,000 ticks).
 //!
-//! # The one allocation per QP solve (Clarabel 0.11.1)
-//! `DefaultSolver::solve` always runs its timers (there is no setting to turn
-//! them off; `Solver::timers` must be `Some`). Each solve first calls
-//! `DefaultInfo::reset` (src/solver/implementations/default/info.rs:92),
-//! i.e. `Timers::reset_timer("solve")` (src/timers/timers.rs:144), whose
-//! `InnerTimer::reset` does `self.subtimers.clear()` (timers.rs:25): that
-//! drops the "solve" timer's children, among them the "IP iteration" timer
-//! and its own subtimer `HashMap` (one deallocation). The first
-//! `timeit!{timers => "scale cones"}` of the interior-point loop
-//! (src/solver/core/solver.rs:330) then re-creates that map:
-//! `Timers::start_as_current` (timers.rs:148) → `SubTimersMap::start_subtimer`
-//! (timers.rs:82, `entry(key).or_default()`) → hashbrown `reserve_rehash`,
-//! one allocation of a table that holds all three children ("scale cones",
-//! "kkt update", "kkt solve"), so it never grows. Exactly one allocation
-//! per solve whose interior-point loop reaches its first iteration (all of
-//! them here), freed by the next solve. Avoiding it needs a patched Clarabel.
-//!
-//! So the NMPC cases assert, per controller step, allocations == QPs solved
-//! in that step, no reallocations, nothing allocated outside the controller
-//! (reference window, plant ticks), and as many deallocations as
-//! allocations (nothing accumulates). The Jacobian controller and the plant
-//! allocate nothing at all.
+//! Clarabel 0.11.1 as published allocates once per QP solve in its solve
+//! timers (`InnerTimer::reset` drops and re-creates the "IP iteration"
+//! sub-timer map); the workspace uses a copy patched to reset them in place
+//! (`vendor/clarabel/SPROUT-PATCH.md`). Without that patch the NMPC cases
+//! here fail with exactly one allocation per QP solve.
 //!
 //! Set `SPROUT_ALLOC_BACKTRACE=n` to print the backtraces of the first `n`
 //! counted allocations of each case, and `SPROUT_ALLOC_BACKTRACE_SKIP=text`
@@ -162,7 +144,7 @@ struct Work {
     fallbacks: usize,
     /// Allocations inside `GrowthController::step`.
     step_allocs: u64,
-    /// Steps whose allocations differ from their QP count.
+    /// Steps that allocated at all.
     odd_steps: usize,
 }
 
@@ -198,7 +180,7 @@ impl Loop {
             });
             let allocs = ALLOCS.with(Cell::get) - before;
             work.step_allocs += allocs;
-            if allocs != u64::from(report.sqp_iterations) {
+            if allocs != 0 {
                 work.odd_steps += 1;
                 if ENABLED.with(Cell::get) {
                     paused(|| {
@@ -258,47 +240,36 @@ fn measure(name: &str, mode: Option<SolveMode>) -> (Counts, Work) {
     (counts, work)
 }
 
-/// NMPC: exactly Clarabel's one timer allocation per QP solve (module
-/// docs), nothing else.
+/// NMPC: nothing allocated, reallocated or freed over the counted steps.
 fn assert_nmpc(name: &str, mode: SolveMode) {
     let (counts, work) = measure(name, Some(mode));
     assert!(work.qp_solves >= STEPS as u64);
-    assert_eq!(counts.reallocs, 0, "{name} {mode:?}: reallocations");
+    assert_eq!(work.odd_steps, 0, "{name} {mode:?}: steps that allocated");
     assert_eq!(
-        counts.allocs, work.step_allocs,
-        "{name} {mode:?}: allocations outside the controller"
-    );
-    assert_eq!(
-        work.odd_steps, 0,
-        "{name} {mode:?}: steps allocating other than once per QP solve"
-    );
-    assert_eq!(
-        counts.allocs, work.qp_solves,
-        "{name} {mode:?}: allocations ≠ QP solves"
-    );
-    assert_eq!(
-        counts.deallocs, counts.allocs,
-        "{name} {mode:?}: allocations accumulate"
+        (counts.allocs, counts.reallocs, counts.deallocs),
+        (0, 0, 0),
+        "{name} {mode:?}: {} QP solves",
+        work.qp_solves
     );
 }
 
 #[test]
-fn nmpc_sqp_tracking_allocates_only_clarabel_timers() {
+fn nmpc_sqp_tracking_allocates_nothing() {
     assert_nmpc("tracking", SolveMode::Sqp);
 }
 
 #[test]
-fn nmpc_rti_tracking_allocates_only_clarabel_timers() {
+fn nmpc_rti_tracking_allocates_nothing() {
     assert_nmpc("tracking", SolveMode::Rti);
 }
 
 #[test]
-fn nmpc_sqp_obstacle_avoidance_allocates_only_clarabel_timers() {
+fn nmpc_sqp_obstacle_avoidance_allocates_nothing() {
     assert_nmpc("obstacle-avoidance", SolveMode::Sqp);
 }
 
 #[test]
-fn nmpc_rti_obstacle_avoidance_allocates_only_clarabel_timers() {
+fn nmpc_rti_obstacle_avoidance_allocates_nothing() {
     assert_nmpc("obstacle-avoidance", SolveMode::Rti);
 }
 

@@ -532,56 +532,37 @@ fn invalid_configurations_exit_2_and_start_nothing() {
 }
 
 /// Infeasible problems fall back and are reported; no bound is violated.
+/// `sprout sim` on obstacle-avoidance with its obstacle moved to `center`
+/// and the run shortened to `duration`; returns the summary.
+fn sim_with_obstacle(dir: &Path, name: &str, center: &str, duration: f64) -> serde_json::Value {
+    let text = sprout_common::builtin::get("obstacle-avoidance")
+        .unwrap()
+        .replace(
+            "center = [0.5, 0.5, 0.5], radius = 0.1",
+            &format!("center = {center}, radius = 0.1"),
+        )
+        .replace("duration = 60.0", &format!("duration = {duration:.1}"));
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, text).unwrap();
+    let out = dir.join(name);
+    let (path, out_s) = (path.to_str().unwrap(), out.to_str().unwrap());
+    run_ok(
+        &["sim", path, "--no-plots", "--out", out_s],
+        Duration::from_secs(60),
+    );
+    summary(&out)
+}
+
 #[test]
 fn infeasible_start_falls_back_without_violating_bounds() {
     let dir = tmp("infeasible");
     // The tip starts inside the keep-out zone of an obstacle.
-    let text = sprout_common::builtin::get("obstacle-avoidance")
-        .unwrap()
-        .replace(
-            "center = [0.5, 0.5, 0.5], radius = 0.1",
-            "center = [0.0, 0.0, 0.45], radius = 0.1",
-        )
-        .replace("duration = 60.0", "duration = 2.0");
-    let path = dir.join("inside.toml");
-    std::fs::write(&path, text).unwrap();
-    let out = dir.join("out");
-    run_ok(
-        &[
-            "sim",
-            path.to_str().unwrap(),
-            "--no-plots",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        Duration::from_secs(60),
-    );
-    let s = summary(&out);
+    let s = sim_with_obstacle(&dir, "inside", "[0.0, 0.0, 0.45]", 2.0);
     assert_eq!(s["fallback_steps"], s["steps"], "{s}");
     assert_eq!(s["bound_violation"]["input"], 0.0);
     assert_eq!(s["status_counts"]["fallback_zero"], s["steps"]);
     // A goal inside an obstacle: the tip stops at the keep-out boundary.
-    let text = sprout_common::builtin::get("obstacle-avoidance")
-        .unwrap()
-        .replace(
-            "center = [0.5, 0.5, 0.5], radius = 0.1",
-            "center = [1.0, 1.0, 1.0], radius = 0.1",
-        )
-        .replace("duration = 60.0", "duration = 30.0");
-    let path = dir.join("goal-inside.toml");
-    std::fs::write(&path, text).unwrap();
-    let out = dir.join("out2");
-    run_ok(
-        &[
-            "sim",
-            path.to_str().unwrap(),
-            "--no-plots",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        Duration::from_secs(60),
-    );
-    let s = summary(&out);
+    let s = sim_with_obstacle(&dir, "goal-inside", "[1.0, 1.0, 1.0]", 30.0);
     assert!(
         s["min_obstacle_clearance_m"].as_f64().unwrap() >= -1e-6,
         "{s}"

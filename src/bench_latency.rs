@@ -59,6 +59,8 @@ pub struct LatencyRequest {
     pub out: PathBuf,
     /// Run everything (this process and its children) under SCHED_FIFO.
     pub sched_fifo: bool,
+    /// The live run's plant busy-polls (`sprout-plant --spin`).
+    pub plant_spin: bool,
     /// The `sprout` executable (re-executed as the sender).
     pub exe: PathBuf,
     /// Directory of `sprout-plant`, `sprout-reference`, `sprout-controller`.
@@ -895,6 +897,7 @@ fn live_run(req: &LatencyRequest) -> Result<(LiveReport, Vec<Series>)> {
         horizon: None,
         solve_mode: None,
         plant_rate_hz: None,
+        plant_spin: req.plant_spin,
         reference_rate_hz: 20.0,
         peer_timeout: 10.0,
         progress: false,

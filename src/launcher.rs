@@ -32,6 +32,8 @@ pub struct RunRequest {
     pub horizon: Option<usize>,
     pub solve_mode: Option<String>,
     pub plant_rate_hz: Option<f64>,
+    /// Realtime plant busy-polls (`sprout-plant --spin`).
+    pub plant_spin: bool,
     pub reference_rate_hz: f64,
     pub peer_timeout: f64,
     pub progress: bool,
@@ -228,6 +230,9 @@ fn spawn(req: &RunRequest, instance: &str, epoch: u64, name: &'static str) -> Re
         "sprout-plant" => {
             if let Some(r) = req.plant_rate_hz {
                 cmd.arg("--rate-hz").arg(r.to_string());
+            }
+            if req.plant_spin {
+                cmd.arg("--spin");
             }
         }
         "sprout-reference" => {

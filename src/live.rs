@@ -134,6 +134,10 @@ fn tight_timer_slack() {
     }
 }
 
+/// Plant waits busy-poll instead of sleeping (`sprout-plant --spin`): for a
+/// machine with a core to spare, as on a dedicated real-time target.
+pub static PLANT_SPIN: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
 /// The newest message, sleeping until it arrives or until `deadline_ns`
 /// (CLOCK_MONOTONIC) passes.
 ///
@@ -145,6 +149,18 @@ fn tight_timer_slack() {
 /// descriptor (an hrtimer, ns resolution) and drains the wake-ups itself.
 fn wait_until_ns<M: msg::Message>(sub: &Subscriber<M>, deadline_ns: u64) -> Result<Option<M>> {
     use iceoryx2::prelude::FileDescriptorBased;
+    if PLANT_SPIN.load(std::sync::atomic::Ordering::Relaxed) {
+        // Busy-poll: no wake-up latency and no timer jitter, one core busy.
+        loop {
+            if let Some(m) = sub.latest()? {
+                return Ok(Some(m));
+            }
+            if now_ns() >= deadline_ns {
+                return Ok(None);
+            }
+            std::hint::spin_loop();
+        }
+    }
     // SAFETY: the descriptor stays owned by the listener, which outlives
     // this call; it is only polled here.
     let fd = unsafe { sub.listener().file_descriptor().native_handle() };

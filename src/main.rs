@@ -73,6 +73,10 @@ struct LatencyArgs {
     /// or CAP_SYS_NICE; falls back to the default scheduler otherwise).
     #[arg(long)]
     sched_fifo: bool,
+    /// The live run's plant busy-polls for inputs and tick deadlines
+    /// (`sprout-plant --spin`; one core busy).
+    #[arg(long)]
+    plant_spin: bool,
 }
 
 #[derive(clap::Args)]
@@ -292,6 +296,7 @@ fn run(args: &RunArgs) -> Result<(), Failure> {
         horizon: args.horizon,
         solve_mode: solve.map(str::to_string),
         plant_rate_hz: args.plant_rate_hz,
+        plant_spin: false,
         reference_rate_hz: args.reference_rate_hz,
         peer_timeout: args.peer_timeout,
         progress: !args.quiet,
@@ -322,6 +327,7 @@ fn bench_latency(args: &LatencyArgs) -> Result<(), Failure> {
         live_seconds: args.live_seconds,
         out: args.out.clone(),
         sched_fifo: args.sched_fifo,
+        plant_spin: args.plant_spin,
         exe,
         bin_dir: sprout::launcher::default_bin_dir()?,
         command: std::env::args().collect::<Vec<_>>().join(" "),

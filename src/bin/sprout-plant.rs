@@ -15,10 +15,15 @@ struct Cli {
     /// (1 kHz). Lockstep advances one controller period per input.
     #[arg(long)]
     rate_hz: Option<f64>,
+    /// Realtime: busy-poll for inputs and tick deadlines instead of sleeping
+    /// (lowest latency and jitter, keeps one core busy).
+    #[arg(long)]
+    spin: bool,
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
+    sprout::live::PLANT_SPIN.store(cli.spin, std::sync::atomic::Ordering::Relaxed);
     sprout::live::exit_code("sprout-plant", &cli.process, || {
         run_plant(&cli.process, cli.rate_hz)
     })

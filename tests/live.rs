@@ -234,6 +234,19 @@ fn run_writes_csv_summary_and_plots() {
             assert!(stdout.contains(f), "{f} not reported: {stdout}");
         }
     }
-    assert_eq!(summary(&dir)["run_end"], "completed");
+    let sum = summary(&dir);
+    assert_eq!(sum["run_end"], "completed");
+    // Every message is recorded: one row per plant state and per input.
+    for (file, key) in [
+        ("states.csv", "states_received"),
+        ("inputs.csv", "inputs_received"),
+    ] {
+        let rows = std::fs::read_to_string(dir.join(file))
+            .unwrap()
+            .lines()
+            .count()
+            - 1;
+        assert_eq!(rows as u64, sum[key].as_u64().unwrap(), "{file}");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }

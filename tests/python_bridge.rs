@@ -114,7 +114,13 @@ fn python_plant_stops_when_the_controller_dies() {
             moving = s.input_seq > 5 && s.u_applied.iter().any(|v| v.abs() > 1e-3);
         }
     }
-    assert!(moving, "never moved: {}", plant.stderr_text());
+    assert!(
+        moving,
+        "never moved\nplant: {}\ncontroller: {}\nreference: {}",
+        plant.stderr_text(),
+        controller.stderr_text(),
+        _reference.stderr_text()
+    );
     let _ = controller.wait(Duration::ZERO); // kills and reaps
     let killed = Instant::now();
     let mut stale = Vec::new();

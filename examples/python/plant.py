@@ -14,6 +14,8 @@ Adapt `Robot` (apply a velocity for dt, read q) to your hardware.
 import argparse
 import ctypes
 import math
+import sys
+import signal
 import time
 import tomllib
 
@@ -87,7 +89,18 @@ def topic(node, name, payload):  # the settings of sprout_common::link::settings
     return svc, event
 
 
+stop = False  # set by SIGINT / SIGTERM
+
+
+def _request_stop(signum, frame):
+    global stop
+    stop = True
+    raise KeyboardInterrupt
+
+
 def main():
+    signal.signal(signal.SIGTERM, _request_stop)
+    signal.signal(signal.SIGINT, _request_stop)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--instance", default="default")
     ap.add_argument("--scenario", required=True, help="scenario .toml file")
@@ -125,7 +138,12 @@ def main():
                 return
             tick_end = t0 + int((k + 1) * dt * 1e9)
             while (left := tick_end - now_ns()) > 0:  # sleep, waking on inputs
-                wakeup.timed_wait(iox2.Duration.from_nanos(left))
+                try:
+                    wakeup.timed_wait(iox2.Duration.from_nanos(left))
+                except iox2.ListenerWaitError as e:  # a signal: stop only if asked to
+                    if stop:
+                        raise
+                    print(f"plant.py: listener wait interrupted ({e!r}), going on", file=sys.stderr)
                 while (sample := inputs.receive()) is not None:
                     msg = sample.payload().contents
                     held, held_seq, held_rx = list(msg.u), msg.seq, now_ns()
@@ -141,8 +159,8 @@ def main():
                 u, flags = held, 0
             u_applied = robot.apply(u, dt)
             k += 1
-    except (KeyboardInterrupt, iox2.ListenerWaitError):
-        pass  # SIGINT / SIGTERM
+    except (KeyboardInterrupt, iox2.ListenerWaitError) as e:  # SIGINT / SIGTERM
+        print(f"plant.py: stopping ({e!r})", file=sys.stderr)
     finally:
         robot.apply([0.0] * 3, 0.0)  # real hardware: stop the actuators here
 

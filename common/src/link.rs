@@ -644,13 +644,20 @@ impl<M: Message> Subscriber<M> {
                 Some(d) => d.saturating_duration_since(Instant::now()),
                 None => Duration::from_secs(3600),
             };
-            if remaining.is_zero() {
+            // iceoryx2 0.10 sleeps in a socket receive with SO_RCVTIMEO,
+            // whose resolution is 1 µs: a shorter timeout becomes 0, which
+            // the kernel reads as "no timeout" — a wait that never ends.
+            if remaining < Duration::from_micros(1) {
                 return Ok(None);
             }
             match self.listener.timed_wait(|_| {}, remaining) {
                 Ok(_) => {}
+                // Only SIGINT/SIGTERM end a wait; any other signal that
+                // interrupted the sleep (e.g. a child exiting) is retried.
                 Err(ListenerWaitError::InterruptSignal) => {
-                    return Err(LinkError::Interrupted { topic });
+                    if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() {
+                        return Err(LinkError::Interrupted { topic });
+                    }
                 }
                 Err(source) => return Err(LinkError::Wait { topic, source }),
             }

@@ -13,6 +13,7 @@ Adapt `Robot` (apply a velocity for dt, read q) to your hardware.
 
 import argparse
 import ctypes
+import faulthandler
 import math
 import sys
 import signal
@@ -99,6 +100,7 @@ def _request_stop(signum, frame):
 
 
 def main():
+    faulthandler.register(signal.SIGUSR1)  # `kill -USR1 <pid>` prints where it is
     signal.signal(signal.SIGTERM, _request_stop)
     signal.signal(signal.SIGINT, _request_stop)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -137,7 +139,9 @@ def main():
             if last:
                 return
             tick_end = t0 + int((k + 1) * dt * 1e9)
-            while (left := tick_end - now_ns()) > 0:  # sleep, waking on inputs
+            # Sleep, waking on inputs. iceoryx2 waits with SO_RCVTIMEO (1 µs
+            # resolution): a timeout under 1 µs would mean "forever".
+            while (left := tick_end - now_ns()) >= 1000:
                 try:
                     wakeup.timed_wait(iox2.Duration.from_nanos(left))
                 except iox2.ListenerWaitError as e:  # a signal: stop only if asked to

@@ -71,6 +71,14 @@ impl Guard {
                 return Some(st);
             }
             if Instant::now() > deadline {
+                // A Python plant prints its stack on SIGUSR1 (faulthandler):
+                // say where a hung child hangs before killing it.
+                if self.name.starts_with("python") {
+                    unsafe {
+                        libc::kill(child.id() as i32, libc::SIGUSR1);
+                    }
+                    std::thread::sleep(Duration::from_millis(300));
+                }
                 let _ = child.kill();
                 let _ = child.wait();
                 self.child = None;

@@ -274,12 +274,7 @@ impl QpShape {
         let input_rows_per_stage = n_input / nh;
         let stage_rows = (m - n_input) / nh;
 
-        let deps = |k: usize| -> std::ops::RangeInclusive<usize> {
-            match cfg.model {
-                PredictionModel::Exact => k..=k,
-                PredictionModel::Euler6 => 1..=k,
-            }
-        };
+        let deps = |k: usize| stage_deps(cfg.model, k);
 
         // A pattern.
         let mut ab = PatternBuilder::default();
@@ -689,10 +684,7 @@ impl Nmpc {
     }
 
     fn jac_index(&self, k: usize, m: usize) -> usize {
-        match self.cfg.model {
-            PredictionModel::Exact => k - 1,
-            PredictionModel::Euler6 => (k - 1) * self.nh() + (m - 1),
-        }
+        jac_index(self.cfg.model, self.nh(), k, m)
     }
 
     fn q_at(x: &[f64], q_hat: &Vector3<f64>, k: usize) -> Vector3<f64> {
@@ -878,10 +870,7 @@ impl Nmpc {
             for i in 0..3 {
                 self.grad[3 * (k - 1) + i] += gq[i];
             }
-            let ms = match self.cfg.model {
-                PredictionModel::Exact => k..=k,
-                PredictionModel::Euler6 => 1..=k,
-            };
+            let ms = stage_deps(self.cfg.model, k);
             for ma in ms.clone() {
                 let ga = self.tip_jac[self.jac_index(k, ma)];
                 let gr = ga.transpose() * we;
@@ -1127,15 +1116,9 @@ impl Nmpc {
             for i in 0..3 {
                 grad[3 * (k - 1) + i] += gq[i];
             }
-            let ms = match self.cfg.model {
-                PredictionModel::Exact => k..=k,
-                PredictionModel::Euler6 => 1..=k,
-            };
+            let ms = stage_deps(self.cfg.model, k);
             for m in ms {
-                let idx = match self.cfg.model {
-                    PredictionModel::Exact => k - 1,
-                    PredictionModel::Euler6 => (k - 1) * nh + (m - 1),
-                };
+                let idx = jac_index(self.cfg.model, nh, k, m);
                 let gr = self.tip_jac[idx].transpose() * we;
                 for i in 0..3 {
                     grad[3 * (m - 1) + i] += gr[i];
@@ -1201,10 +1184,7 @@ impl Nmpc {
                 _ => continue,
             };
             let start = self.qp.row_start[ri];
-            let ms = match self.cfg.model {
-                PredictionModel::Exact => k..=k,
-                PredictionModel::Euler6 => 1..=k,
-            };
+            let ms = stage_deps(self.cfg.model, k);
             for (idx, m) in ms.enumerate() {
                 let gm = self.tip_jac[self.jac_index(k, m)];
                 let rowv = gm.transpose() * dir;
@@ -1456,6 +1436,23 @@ impl GrowthController for Nmpc {
     }
     fn reset(&mut self) {
         Nmpc::reset(self);
+    }
+}
+
+/// The stages m whose configuration q_m the predicted tip p_k depends on:
+/// only k for the exact model, 1..=k for euler6 (Euler-propagated tip).
+fn stage_deps(model: PredictionModel, k: usize) -> std::ops::RangeInclusive<usize> {
+    match model {
+        PredictionModel::Exact => k..=k,
+        PredictionModel::Euler6 => 1..=k,
+    }
+}
+
+/// Where ∂p_k/∂q_m lives in the flat tip-Jacobian workspace.
+fn jac_index(model: PredictionModel, nh: usize, k: usize, m: usize) -> usize {
+    match model {
+        PredictionModel::Exact => k - 1,
+        PredictionModel::Euler6 => (k - 1) * nh + (m - 1),
     }
 }
 

@@ -180,14 +180,6 @@ pub struct PeerArgs {
     pub socket: Option<PathBuf>,
 }
 
-/// Finer sleeps: the default timer slack lets every sleep overrun by 50 µs.
-fn tight_timer_slack() {
-    // SAFETY: prctl(PR_SET_TIMERSLACK) only changes this thread's slack.
-    unsafe {
-        libc::prctl(libc::PR_SET_TIMERSLACK, 1000 as libc::c_ulong, 0, 0, 0);
-    }
-}
-
 /// Sleep until `t` (for pacing; late is fine).
 fn pace(t: Instant) {
     let now = Instant::now();
@@ -198,7 +190,7 @@ fn pace(t: Instant) {
 
 /// Run the sender side.
 pub fn run_peer(args: &PeerArgs) -> Result<()> {
-    tight_timer_slack();
+    crate::live::tight_timer_slack();
     match args.msg {
         MsgKind::State => peer_typed::<PlantState>(args),
         MsgKind::Input => peer_typed::<ControlInput>(args),
@@ -825,13 +817,7 @@ fn hist_of(values: impl IntoIterator<Item = u64>) -> Histogram<u64> {
 
 /// The live figures of a recording (all from CLOCK_MONOTONIC stamps).
 fn live_series(rec: &Recording, rate_hz: f64, ts: f64) -> Vec<(&'static str, Histogram<u64>)> {
-    // When the plant took each input: the first state that reports it.
-    let mut taken = std::collections::HashMap::new();
-    for s in &rec.states {
-        if s.input_seq != 0 {
-            taken.entry(s.input_seq).or_insert(s.input_received_ns);
-        }
-    }
+    let taken = launcher::input_taken_ns(rec);
     let mut s2c = Vec::new();
     let mut compute = Vec::new();
     let mut c2p = Vec::new();
@@ -913,13 +899,7 @@ fn live_run(req: &LatencyRequest) -> Result<(LiveReport, Vec<Series>)> {
     }
     let series = live_series(&rec, rate_hz, ts);
     let d = |i: usize| Dist::of(&series[i].1);
-    let mut seqs: Vec<u64> = rec.states.iter().map(|s| s.seq).collect();
-    seqs.sort_unstable();
-    seqs.dedup();
-    let states_lost = match (seqs.first(), seqs.last()) {
-        (Some(&a), Some(&b)) => (b - a + 1) - seqs.len() as u64,
-        _ => 0,
-    };
+    let states_lost = launcher::states_lost(&rec.states);
     let report = LiveReport {
         scenario: format!("tracking, {} s realtime", req.live_seconds),
         seconds: req.live_seconds,

@@ -398,17 +398,6 @@ pub fn record(req: &RunRequest) -> Result<Recording> {
     })
 }
 
-fn status_from_code(code: u32) -> StepStatus {
-    match code {
-        0 => StepStatus::Converged,
-        1 => StepStatus::MaxIterations,
-        2 => StepStatus::OutOfTime,
-        3 => StepStatus::FallbackShifted,
-        4 => StepStatus::FallbackZero,
-        _ => StepStatus::RejectedInput,
-    }
-}
-
 /// The samples of a recording: each answered state with its answer, in
 /// order, plus the final state.
 pub fn samples(scenario: &Scenario, rec: &Recording) -> Vec<Sample> {
@@ -434,7 +423,7 @@ pub fn samples(scenario: &Scenario, rec: &Recording) -> Vec<Sample> {
             p_ref: reference.position(t),
             step: Some(StepReport {
                 u: input.u_vector(),
-                status: status_from_code(input.status),
+                status: StepStatus::from_code(input.status),
                 solve_time: input.solve_time_us * 1e-6,
                 qp_iterations: input.qp_iterations,
                 sqp_iterations: input.sqp_iterations,
@@ -463,18 +452,24 @@ pub fn samples(scenario: &Scenario, rec: &Recording) -> Vec<Sample> {
     out
 }
 
-/// Latencies from the recorded stamps (all CLOCK_MONOTONIC).
-pub fn latencies(rec: &Recording) -> Option<Latencies> {
-    if rec.inputs.is_empty() {
-        return None;
-    }
-    // When the plant took each input: first state that reports it.
-    let mut taken: std::collections::HashMap<u64, u64> = std::collections::HashMap::new();
+/// When the plant took each input (input seq → CLOCK_MONOTONIC ns): the
+/// first recorded state that reports it.
+pub fn input_taken_ns(rec: &Recording) -> std::collections::HashMap<u64, u64> {
+    let mut taken = std::collections::HashMap::new();
     for s in &rec.states {
         if s.input_seq != 0 {
             taken.entry(s.input_seq).or_insert(s.input_received_ns);
         }
     }
+    taken
+}
+
+/// Latencies from the recorded stamps (all CLOCK_MONOTONIC).
+pub fn latencies(rec: &Recording) -> Option<Latencies> {
+    if rec.inputs.is_empty() {
+        return None;
+    }
+    let taken = input_taken_ns(rec);
     let us = |ns: u64| ns as f64 * 1e-3;
     let mut s2c = Vec::new();
     let mut compute = Vec::new();
@@ -538,7 +533,7 @@ pub fn run(req: &RunRequest) -> Result<(RunEnd, String)> {
     } else {
         None
     };
-    let states_lost = lost(&rec.states);
+    let states_lost = states_lost(&rec.states);
     std::fs::create_dir_all(&req.out)
         .with_context(|| format!("cannot create {}", req.out.display()))?;
     let summary = RunSummary {
@@ -652,7 +647,7 @@ pub fn write_messages_csv(dir: &Path, rec: &Recording) -> Result<()> {
             m.u[2],
             m.solve_time_us,
             m.kkt_residual,
-            status_from_code(m.status).name(),
+            StepStatus::from_code(m.status).name(),
             m.sqp_iterations,
             m.qp_iterations
         )?;
@@ -667,7 +662,7 @@ fn write_run_summary(path: &Path, summary: &RunSummary<'_>) -> Result<()> {
 }
 
 /// Sequence gaps among recorded plant states.
-fn lost(states: &[PlantState]) -> u64 {
+pub fn states_lost(states: &[PlantState]) -> u64 {
     let mut seqs: Vec<u64> = states.iter().map(|s| s.seq).collect();
     seqs.sort_unstable();
     seqs.dedup();

@@ -127,7 +127,7 @@ fn sleep_until(epoch_ns: u64, t: f64) {
 
 /// Let timed sleeps of this thread overrun by at most 1 µs instead of the
 /// default 50 µs (no privilege needed); SCHED_FIFO threads have none anyway.
-fn tight_timer_slack() {
+pub fn tight_timer_slack() {
     // SAFETY: prctl(PR_SET_TIMERSLACK) only changes this thread's timer slack.
     unsafe {
         libc::prctl(libc::PR_SET_TIMERSLACK, 1000 as libc::c_ulong, 0, 0, 0);

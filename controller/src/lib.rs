@@ -78,6 +78,17 @@ impl StepStatus {
             StepStatus::RejectedInput => 5,
         }
     }
+    /// Inverse of [`StepStatus::code`]; unknown codes read as rejected.
+    pub fn from_code(code: u32) -> Self {
+        match code {
+            0 => StepStatus::Converged,
+            1 => StepStatus::MaxIterations,
+            2 => StepStatus::OutOfTime,
+            3 => StepStatus::FallbackShifted,
+            4 => StepStatus::FallbackZero,
+            _ => StepStatus::RejectedInput,
+        }
+    }
     pub fn name(self) -> &'static str {
         match self {
             StepStatus::Converged => "converged",

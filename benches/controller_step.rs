@@ -41,48 +41,58 @@ fn record(scenario: &Scenario) -> Vec<Recorded> {
     out
 }
 
+/// Every benchmarked case: scenario × solve mode × horizon N.
+fn cases() -> impl Iterator<Item = (&'static str, SolveMode, usize, Scenario)> {
+    let names = [
+        "tracking",
+        "point-stabilization",
+        "obstacle-avoidance",
+        "tracking-unconstrained",
+    ];
+    names.into_iter().flat_map(|name| {
+        [SolveMode::Sqp, SolveMode::Rti]
+            .into_iter()
+            .flat_map(move |mode| {
+                [10, 20, 40].into_iter().map(move |n| {
+                    let mut scenario = Scenario::load(name).unwrap();
+                    scenario.controller.mode = mode;
+                    scenario.controller.horizon = n;
+                    (name, mode, n, scenario)
+                })
+            })
+    })
+}
+
 fn controller_step(c: &mut Criterion) {
     let mut group = c.benchmark_group("controller_step");
     group.sample_size(20);
     group.warm_up_time(std::time::Duration::from_millis(500));
     group.measurement_time(std::time::Duration::from_secs(2));
-    for name in [
-        "tracking",
-        "point-stabilization",
-        "obstacle-avoidance",
-        "tracking-unconstrained",
-    ] {
-        for mode in [SolveMode::Sqp, SolveMode::Rti] {
-            for n in [10, 20, 40] {
-                let mut scenario = Scenario::load(name).unwrap();
-                scenario.controller.mode = mode;
-                scenario.controller.horizon = n;
-                let samples = record(&scenario);
-                let mut controller = build_controller(&scenario).unwrap();
-                let label = format!(
-                    "{name}/{}",
-                    if mode == SolveMode::Sqp { "sqp" } else { "rti" }
-                );
-                group.bench_with_input(BenchmarkId::new(label, n), &samples, |b, samples| {
-                    let mut k = 0;
-                    b.iter(|| {
-                        if k == samples.len() {
-                            // New run: the controller starts cold, as at t = 0.
-                            controller.reset();
-                            k = 0;
-                        }
-                        let s = &samples[k];
-                        k += 1;
-                        controller.step(&StepInput {
-                            t: s.t,
-                            q: s.q,
-                            u_prev: s.u_prev,
-                            window: &s.window,
-                        })
-                    });
-                });
-            }
-        }
+    for (name, mode, n, scenario) in cases() {
+        let samples = record(&scenario);
+        let mut controller = build_controller(&scenario).unwrap();
+        let label = format!(
+            "{name}/{}",
+            if mode == SolveMode::Sqp { "sqp" } else { "rti" }
+        );
+        group.bench_with_input(BenchmarkId::new(label, n), &samples, |b, samples| {
+            let mut k = 0;
+            b.iter(|| {
+                if k == samples.len() {
+                    // New run: the controller starts cold, as at t = 0.
+                    controller.reset();
+                    k = 0;
+                }
+                let s = &samples[k];
+                k += 1;
+                controller.step(&StepInput {
+                    t: s.t,
+                    q: s.q,
+                    u_prev: s.u_prev,
+                    window: &s.window,
+                })
+            });
+        });
     }
     group.finish();
 }
@@ -96,48 +106,36 @@ fn per_step_table() {
         "{:<34} {:>4} {:>9} {:>9} {:>9} {:>9}",
         "scenario/mode", "N", "p50", "p90", "p99", "max"
     );
-    for name in [
-        "tracking",
-        "point-stabilization",
-        "obstacle-avoidance",
-        "tracking-unconstrained",
-    ] {
-        for mode in [SolveMode::Sqp, SolveMode::Rti] {
-            for n in [10, 20, 40] {
-                let mut scenario = Scenario::load(name).unwrap();
-                scenario.controller.mode = mode;
-                scenario.controller.horizon = n;
-                let samples = record(&scenario);
-                let mut controller = build_controller(&scenario).unwrap();
-                let mut times = Vec::with_capacity(samples.len() * REPEATS);
-                for _ in 0..REPEATS {
-                    controller.reset();
-                    for s in &samples {
-                        let input = StepInput {
-                            t: s.t,
-                            q: s.q,
-                            u_prev: s.u_prev,
-                            window: &s.window,
-                        };
-                        let start = std::time::Instant::now();
-                        std::hint::black_box(controller.step(&input));
-                        times.push(start.elapsed().as_secs_f64() * 1e6);
-                    }
-                }
-                times.sort_by(f64::total_cmp);
-                let pct = |p: f64| times[((times.len() - 1) as f64 * p).round() as usize];
-                let mode_name = if mode == SolveMode::Sqp { "sqp" } else { "rti" };
-                println!(
-                    "{:<34} {:>4} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
-                    format!("{name}/{mode_name}"),
-                    n,
-                    pct(0.5),
-                    pct(0.9),
-                    pct(0.99),
-                    pct(1.0)
-                );
+    for (name, mode, n, scenario) in cases() {
+        let samples = record(&scenario);
+        let mut controller = build_controller(&scenario).unwrap();
+        let mut times = Vec::with_capacity(samples.len() * REPEATS);
+        for _ in 0..REPEATS {
+            controller.reset();
+            for s in &samples {
+                let input = StepInput {
+                    t: s.t,
+                    q: s.q,
+                    u_prev: s.u_prev,
+                    window: &s.window,
+                };
+                let start = std::time::Instant::now();
+                std::hint::black_box(controller.step(&input));
+                times.push(start.elapsed().as_secs_f64() * 1e6);
             }
         }
+        times.sort_by(f64::total_cmp);
+        let pct = |p: f64| times[((times.len() - 1) as f64 * p).round() as usize];
+        let mode_name = if mode == SolveMode::Sqp { "sqp" } else { "rti" };
+        println!(
+            "{:<34} {:>4} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
+            format!("{name}/{mode_name}"),
+            n,
+            pct(0.5),
+            pct(0.9),
+            pct(0.99),
+            pct(1.0)
+        );
     }
 }
 

@@ -647,8 +647,31 @@ struct RawEntry {
     latency_us: Dist,
 }
 
+/// How a live run is set up (`sprout run --mode realtime [--pin]`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LiveSetup {
+    /// As launched by default: nothing pinned, busy-polls yield the core.
+    Default,
+    /// `--pin`: plant and controller on CPUs of their own.
+    Pinned,
+}
+
+impl LiveSetup {
+    pub const ALL: [LiveSetup; 2] = [LiveSetup::Default, LiveSetup::Pinned];
+    fn name(self) -> &'static str {
+        match self {
+            LiveSetup::Default => "default",
+            LiveSetup::Pinned => "pinned",
+        }
+    }
+}
+
 #[derive(Debug, Serialize)]
 struct LiveReport {
+    setup: LiveSetup,
+    /// The `sprout run` equivalent of this setup.
+    command: String,
     scenario: String,
     seconds: f64,
     plant_rate_hz: f64,
@@ -679,7 +702,7 @@ struct LiveReport {
 
 #[derive(Debug, Serialize)]
 struct Target {
-    name: &'static str,
+    name: String,
     target: String,
     measured: String,
     met: bool,
@@ -709,7 +732,8 @@ struct Report<'a> {
     raw: Vec<RawEntry>,
     /// UDS p50 / iceoryx2 p50, same message and wake mode.
     p50_speedup_vs_uds: Vec<Speedup>,
-    live: Option<LiveReport>,
+    /// One live run per setup (empty with `--live-seconds 0`).
+    live: Vec<LiveReport>,
     targets: Vec<Target>,
 }
 
@@ -863,7 +887,7 @@ fn live_series(rec: &Recording, rate_hz: f64, ts: f64) -> Vec<(&'static str, His
     ]
 }
 
-fn live_run(req: &LatencyRequest) -> Result<(LiveReport, Vec<Series>)> {
+fn live_run(req: &LatencyRequest, setup: LiveSetup) -> Result<(LiveReport, Vec<Series>)> {
     let (path, scenario) = live_scenario(&std::env::temp_dir(), req.live_seconds)?;
     struct Remove(PathBuf);
     impl Drop for Remove {
@@ -879,11 +903,16 @@ fn live_run(req: &LatencyRequest) -> Result<(LiveReport, Vec<Series>)> {
         scenario: scenario.clone(),
         clock: Clock::Realtime,
         out: req.out.clone(),
-        instance: Some(format!("bench-{}-live", std::process::id())),
+        instance: Some(format!(
+            "bench-{}-live-{}",
+            std::process::id(),
+            setup.name()
+        )),
         horizon: None,
         solve_mode: None,
         plant_rate_hz: None,
         plant_spin: req.plant_spin,
+        pin: setup == LiveSetup::Pinned,
         reference_rate_hz: 20.0,
         peer_timeout: 10.0,
         progress: false,
@@ -901,6 +930,20 @@ fn live_run(req: &LatencyRequest) -> Result<(LiveReport, Vec<Series>)> {
     let d = |i: usize| Dist::of(&series[i].1);
     let states_lost = launcher::states_lost(&rec.states);
     let report = LiveReport {
+        setup,
+        command: format!(
+            "sprout run tracking --mode realtime{}{}",
+            if setup == LiveSetup::Pinned {
+                " --pin"
+            } else {
+                ""
+            },
+            if req.plant_spin {
+                " (plant with --spin)"
+            } else {
+                ""
+            }
+        ),
         scenario: format!("tracking, {} s realtime", req.live_seconds),
         seconds: req.live_seconds,
         plant_rate_hz: rate_hz,
@@ -922,7 +965,7 @@ fn live_run(req: &LatencyRequest) -> Result<(LiveReport, Vec<Series>)> {
         .into_iter()
         .map(|(label, hist)| Series {
             group: "live",
-            label: label.to_string(),
+            label: format!("{}: {label}", setup.name()),
             hist,
         })
         .collect();
@@ -1056,19 +1099,24 @@ pub fn run(req: &LatencyRequest) -> Result<String> {
     if req.sched_fifo {
         set_fifo(true);
     }
-    let live = if req.live_seconds > 0.0 {
-        let (report, s) = live_run(req).context("live realtime run")?;
-        for x in &s {
-            rows.push((format!("live: {}", x.label), Dist::of(&x.hist)));
+    let mut live = Vec::new();
+    if req.live_seconds > 0.0 {
+        for setup in LiveSetup::ALL {
+            let (report, s) = live_run(req, setup)
+                .with_context(|| format!("live realtime run ({})", setup.name()))?;
+            for x in s {
+                rows.push((format!("live {}", x.label), Dist::of(&x.hist)));
+                // The plot keeps the four latencies of the loop itself.
+                if PLOTTED_LIVE.iter().any(|k| x.label.ends_with(k)) {
+                    series.push(x);
+                }
+            }
+            live.push(report);
         }
-        series.extend(s);
-        Some(report)
-    } else {
-        None
-    };
+    }
 
     machine.loadavg_end = read_trim("/proc/loadavg");
-    let targets = targets(&raw, &speedups, live.as_ref());
+    let targets = targets(&raw, &speedups, &live);
     let report = Report {
         command: &req.command,
         machine: &machine,
@@ -1134,7 +1182,15 @@ pub fn run(req: &LatencyRequest) -> Result<String> {
     Ok(text)
 }
 
-fn targets(raw: &[RawEntry], speedups: &[Speedup], live: Option<&LiveReport>) -> Vec<Target> {
+/// The live series drawn in latency.png (all are in the table and JSON).
+const PLOTTED_LIVE: [&str; 4] = [
+    "state → controller",
+    "controller → plant",
+    "loop overhead (full − compute)",
+    "plant tick jitter (1 kHz)",
+];
+
+fn targets(raw: &[RawEntry], speedups: &[Speedup], live: &[LiveReport]) -> Vec<Target> {
     let worst_p99 = |wake: &str| {
         raw.iter()
             .filter(|r| r.transport == "iceoryx2" && r.wake == wake)
@@ -1149,7 +1205,7 @@ fn targets(raw: &[RawEntry], speedups: &[Speedup], live: Option<&LiveReport>) ->
     ] {
         let (v, m) = worst_p99(wake);
         out.push(Target {
-            name,
+            name: name.into(),
             target: format!("≤ {limit} µs"),
             measured: format!("{} µs (worst message: {m})", fmt_us(v)),
             met: v <= limit,
@@ -1161,20 +1217,20 @@ fn targets(raw: &[RawEntry], speedups: &[Speedup], live: Option<&LiveReport>) ->
         .map(|s| (s.ratio, s.wake, s.message))
         .unwrap_or((f64::NAN, "", ""));
     out.push(Target {
-        name: "p50 speed-up over the Unix socket",
+        name: "p50 speed-up over the Unix socket".into(),
         target: "≥ 5×".into(),
         measured: format!("{:.1}× (worst: {} {})", worst.0, worst.1, worst.2),
         met: worst.0 >= 5.0,
     });
-    if let Some(l) = live {
+    for l in live {
         out.push(Target {
-            name: "full-loop overhead p99 (loop − solve)",
+            name: format!("full-loop overhead p99 (loop − solve), {}", l.setup.name()),
             target: "≤ 50 µs".into(),
             measured: format!("{} µs", fmt_us(l.loop_overhead.p99)),
             met: l.loop_overhead.p99 <= 50.0,
         });
         out.push(Target {
-            name: "plant tick jitter p99 (1 kHz)",
+            name: format!("plant tick jitter p99 (1 kHz), {}", l.setup.name()),
             target: "≤ 100 µs".into(),
             measured: format!("{} µs", fmt_us(l.plant_tick_jitter.p99)),
             met: l.plant_tick_jitter.p99 <= 100.0,

@@ -132,7 +132,7 @@ pub fn render(path: &Path, series: &[Series], machine: &Machine) -> Result<()> {
     if !live.is_empty() {
         panel(
             &right,
-            "live realtime run (plant 1 kHz, controller Ts)",
+            "live realtime runs, default and pinned (plant 1 kHz, controller Ts)",
             &live,
         )?;
     }

@@ -34,6 +34,8 @@ pub struct RunRequest {
     pub plant_rate_hz: Option<f64>,
     /// Realtime plant busy-polls (`sprout-plant --spin`).
     pub plant_spin: bool,
+    /// Pin the plant and the controller to CPUs of their own (the last two).
+    pub pin: bool,
     pub reference_rate_hz: f64,
     pub peer_timeout: f64,
     pub progress: bool,
@@ -207,6 +209,32 @@ fn claim_instance(instance: &Instance) -> Result<()> {
     Ok(())
 }
 
+/// CPUs of `--pin`: the plant alone on the last, the controller on the one
+/// before (with the reference and the recorder at a lower priority when
+/// there are only two).
+pub struct PinnedCpus {
+    pub plant: usize,
+    pub controller: usize,
+}
+
+pub fn pinned_cpus() -> Result<PinnedCpus> {
+    let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if n < 2 {
+        anyhow::bail!("--pin needs at least 2 CPUs, this machine has {n}");
+    }
+    Ok(PinnedCpus {
+        plant: n - 1,
+        controller: n - 2,
+    })
+}
+
+impl PinnedCpus {
+    /// Every CPU but the plant's: for the recorder.
+    pub fn all_but_plant(&self) -> Vec<usize> {
+        (0..self.plant).collect()
+    }
+}
+
 fn spawn(req: &RunRequest, instance: &str, epoch: u64, name: &'static str) -> Result<Child> {
     let path = req.bin_dir.join(name);
     let mut cmd = Command::new(&path);
@@ -225,6 +253,19 @@ fn spawn(req: &RunRequest, instance: &str, epoch: u64, name: &'static str) -> Re
     }
     if let Some(m) = &req.solve_mode {
         cmd.arg("--mode").arg(m);
+    }
+    if req.pin {
+        let cpus = pinned_cpus()?;
+        match name {
+            "sprout-plant" => cmd.arg("--cpu").arg(cpus.plant.to_string()),
+            "sprout-controller" => cmd.arg("--cpu").arg(cpus.controller.to_string()),
+            // Off the plant's core, and never preempting the controller.
+            _ => cmd
+                .arg("--cpu")
+                .arg(cpus.controller.to_string())
+                .arg("--nice")
+                .arg(RECORDER_NICE.to_string()),
+        };
     }
     match name {
         "sprout-plant" => {
@@ -261,7 +302,26 @@ pub struct Recording {
 }
 
 /// Start the three processes and record until the plant's final state.
+/// How often the realtime recorder drains its queues.
+const REALTIME_POLL: Duration = Duration::from_millis(10);
+
 pub fn record(req: &RunRequest) -> Result<Recording> {
+    // On a thread of its own, so lowering its priority (realtime) leaves
+    // the caller's alone.
+    std::thread::scope(|scope| {
+        scope
+            .spawn(|| record_on_this_thread(req))
+            .join()
+            .unwrap_or_else(|_| Err(anyhow::anyhow!("the recorder thread panicked")))
+    })
+}
+
+/// Niceness of the realtime recorder: an observer, it yields the cores to
+/// the control loop it records (no privilege needed to lower one's own
+/// priority).
+const RECORDER_NICE: i32 = 10;
+
+fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
     let instance_name = req.instance.clone().unwrap_or_else(fresh_instance);
     let instance = Instance::new(&instance_name)?;
     claim_instance(&instance)?;
@@ -287,6 +347,13 @@ pub fn record(req: &RunRequest) -> Result<Recording> {
             .push((name, spawn(req, &instance_name, epoch, name)?));
     }
 
+    if req.clock == Clock::Realtime {
+        // After the spawns: children inherit both.
+        crate::live::lower_priority(RECORDER_NICE);
+        if req.pin {
+            crate::live::run_on_cpus(&pinned_cpus()?.all_but_plant())?;
+        }
+    }
     let steps = req.scenario.steps() as u64;
     let bar = if req.progress {
         let bar = ProgressBar::new(steps);
@@ -371,6 +438,13 @@ pub fn record(req: &RunRequest) -> Result<Recording> {
         }
         if last_news.elapsed() > silence {
             break RunEnd::Timeout(format!("no message for {:?}", silence));
+        }
+        if req.clock == Clock::Realtime {
+            // Poll, not woken per state: a 1 kHz wake-up of the recorder
+            // would compete for the cores with the control loop it records
+            // (the queues hold 256 messages, 0.25 s of plant ticks).
+            std::thread::sleep(REALTIME_POLL);
+            continue;
         }
         match state_sub.wait_next(Duration::from_millis(20)) {
             Ok(Some(s)) => {

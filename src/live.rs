@@ -74,6 +74,16 @@ pub struct ProcessArgs {
     /// Override the NMPC solve mode (sqp | rti).
     #[arg(long)]
     pub mode: Option<String>,
+    /// Pin this process to one CPU (0-based). Plant and controller on CPUs
+    /// of their own keep their busy-polls from ever sharing a core; see
+    /// `sprout run --pin`.
+    #[arg(long, value_name = "N")]
+    pub cpu: Option<usize>,
+    /// Lower this process's priority (nice value, 0–19): for the processes
+    /// around the loop that should never preempt it (`sprout run --pin`
+    /// runs the reference at 10).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(i32).range(0..=19))]
+    pub nice: Option<i32>,
 }
 
 impl ProcessArgs {
@@ -134,12 +144,108 @@ pub fn tight_timer_slack() {
     }
 }
 
-/// Plant waits busy-poll instead of sleeping (`sprout-plant --spin`): for a
-/// machine with a core to spare, as on a dedicated real-time target.
-pub static PLANT_SPIN: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+/// Set once this process is pinned to a CPU of its own (`--cpu`).
+static PINNED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
-/// The newest message, sleeping until it arrives or until `deadline_ns`
-/// (CLOCK_MONOTONIC) passes.
+/// Run this process on `cpu` only (sched_setaffinity); busy-polls then
+/// stop yielding.
+pub fn pin_to_cpu(cpu: usize) -> Result<()> {
+    run_on_cpus(&[cpu])?;
+    PINNED.store(true, std::sync::atomic::Ordering::Relaxed);
+    Ok(())
+}
+
+/// Restrict the calling thread (and the threads and processes it starts
+/// later) to `cpus`.
+pub fn run_on_cpus(cpus: &[usize]) -> Result<()> {
+    let online = thread::available_parallelism().map_or(1, |n| n.get());
+    if cpus.is_empty() {
+        bail!("no CPU given");
+    }
+    // SAFETY: a zeroed cpu_set_t is the empty set.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    for &cpu in cpus {
+        if cpu >= online || cpu >= libc::CPU_SETSIZE as usize {
+            bail!("no CPU {cpu} (this machine has {online})");
+        }
+        // SAFETY: cpu is within the set's bounds (checked above).
+        unsafe { libc::CPU_SET(cpu, &mut set) };
+    }
+    // SAFETY: a valid set of the size passed; pid 0 = the calling thread.
+    let rc = unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) };
+    if rc != 0 {
+        bail!("sched_setaffinity: {}", std::io::Error::last_os_error());
+    }
+    Ok(())
+}
+
+/// Raise the calling thread's nice value to `nice` (never needs a
+/// privilege; Linux applies it to this thread only).
+pub fn lower_priority(nice: i32) {
+    // SAFETY: setpriority only changes this thread's nice value.
+    unsafe {
+        libc::setpriority(libc::PRIO_PROCESS, 0, nice);
+    }
+}
+
+/// One round of the controller's busy-poll for the plant's state. Unpinned,
+/// it gives the core away whenever anything else is ready to run there: on
+/// two cores the plant and the controller can land on the same one, and a
+/// plain spin then holds it for a whole scheduler slice (1.5–3 ms measured)
+/// while the plant it waits for cannot run (`sched_yield` costs ≈ 0.3 µs
+/// when nothing else is runnable). Pinned to a core of its own, it spins.
+fn spin_round_for_peer() {
+    if PINNED.load(std::sync::atomic::Ordering::Relaxed) {
+        std::hint::spin_loop();
+    } else {
+        // SAFETY: sched_yield has no arguments and no memory effects.
+        unsafe {
+            libc::sched_yield();
+        }
+    }
+}
+
+/// How the realtime plant waits between ticks and for inputs.
+///
+/// Sleeping costs no CPU, but a virtual CPU woken by a timer or an event runs
+/// 5–80 µs late, now and then over 100 µs (more when the core is busy), and
+/// that lateness is plant tick jitter and input latency. So by default the
+/// plant sleeps most of a tick and busy-polls only the last `tick_spin_us`
+/// before it (≈ 10 % of a core at 1 kHz). Pinned to a core of its own
+/// (`--cpu`, `sprout run --pin`) it busy-polls all the time: the core is its
+/// own, and nothing else then stands between it and a tick or an input.
+#[derive(Debug, Clone, Copy, Args)]
+pub struct PlantWait {
+    /// Busy-poll all the time (the default when pinned with --cpu): lowest
+    /// latency and jitter, one core busy.
+    #[arg(long)]
+    pub spin: bool,
+    /// Unpinned: busy-poll this long before each tick instead of sleeping to
+    /// it (µs; 0 sleeps to the deadline).
+    #[arg(long, default_value_t = PlantWait::DEFAULT.tick_spin_us)]
+    pub tick_spin_us: u64,
+}
+
+impl PlantWait {
+    pub const DEFAULT: PlantWait = PlantWait {
+        spin: false,
+        tick_spin_us: 100,
+    };
+
+    fn spins_always(&self) -> bool {
+        self.spin || PINNED.load(std::sync::atomic::Ordering::Relaxed)
+    }
+}
+
+impl Default for PlantWait {
+    fn default() -> Self {
+        Self::DEFAULT
+    }
+}
+
+/// The newest message, waiting until it arrives or until `deadline_ns`
+/// (CLOCK_MONOTONIC) passes: asleep until `spin_from_ns`, busy-polling
+/// after it (`spin_from_ns ≥ deadline_ns`: asleep throughout).
 ///
 /// Unlike [`Subscriber::wait`], the timeout is precise: iceoryx2 0.10's
 /// `Listener::timed_wait` sleeps in a socket receive whose timeout
@@ -147,31 +253,30 @@ pub static PLANT_SPIN: std::sync::atomic::AtomicBool = std::sync::atomic::Atomic
 /// `CONFIG_HZ=250` a 1 ms wait lasted ≈ 8 ms and the 1 kHz plant ticked in
 /// bursts. Here the thread sleeps in `ppoll` on the listener's file
 /// descriptor (an hrtimer, ns resolution) and drains the wake-ups itself.
-fn wait_until_ns<M: msg::Message>(sub: &Subscriber<M>, deadline_ns: u64) -> Result<Option<M>> {
+fn wait_until_ns<M: msg::Message>(
+    sub: &Subscriber<M>,
+    deadline_ns: u64,
+    spin_from_ns: u64,
+) -> Result<Option<M>> {
     use iceoryx2::prelude::FileDescriptorBased;
-    if PLANT_SPIN.load(std::sync::atomic::Ordering::Relaxed) {
-        // Busy-poll: no wake-up latency and no timer jitter, one core busy.
-        loop {
-            if let Some(m) = sub.latest()? {
-                return Ok(Some(m));
-            }
-            if now_ns() >= deadline_ns {
-                return Ok(None);
-            }
-            std::hint::spin_loop();
-        }
-    }
     // SAFETY: the descriptor stays owned by the listener, which outlives
     // this call; it is only polled here.
     let fd = unsafe { sub.listener().file_descriptor().native_handle() };
+    let sleep_until = spin_from_ns.min(deadline_ns);
     loop {
         if let Some(m) = sub.latest()? {
             return Ok(Some(m));
         }
-        let left = deadline_ns.saturating_sub(now_ns());
-        if left == 0 {
+        let now = now_ns();
+        if now >= deadline_ns {
             return Ok(None);
         }
+        if now >= sleep_until {
+            // Busy-poll: no wake-up latency and no timer jitter.
+            std::hint::spin_loop();
+            continue;
+        }
+        let left = sleep_until - now;
         let timeout = libc::timespec {
             tv_sec: (left / 1_000_000_000) as libc::time_t,
             tv_nsec: (left % 1_000_000_000) as libc::c_long,
@@ -259,6 +364,11 @@ fn wait_matching<M: msg::Message>(
 /// its sampling instant (a bit more than one 1 kHz plant tick).
 const FRESH_SPIN: Duration = Duration::from_micros(1500);
 
+/// How early the realtime controller wakes before its sampling instant: a
+/// timer wake-up of an idle virtual CPU is now and then several hundred µs
+/// late (≈ 1 % of a core at 10 Hz).
+const PRE_WAKE: Duration = Duration::from_micros(1000);
+
 /// Busy-poll `sub` for a message matching `accept`, up to `limit`.
 fn spin_for<M: msg::Message>(
     sub: &Subscriber<M>,
@@ -275,14 +385,14 @@ fn spin_for<M: msg::Message>(
         if Instant::now() >= deadline {
             return Ok(None);
         }
-        std::hint::spin_loop();
+        spin_round_for_peer();
     }
 }
 
 // ---------------------------------------------------------------- plant --
 
 /// The plant process: simulates the robot and publishes its state.
-pub fn run_plant(args: &ProcessArgs, rate_hz: Option<f64>) -> Result<()> {
+pub fn run_plant(args: &ProcessArgs, rate_hz: Option<f64>, wait: PlantWait) -> Result<()> {
     let scenario = args.load_scenario()?;
     let instance = args.instance()?;
     let link = open_role("plant", &instance)?;
@@ -302,7 +412,7 @@ pub fn run_plant(args: &ProcessArgs, rate_hz: Option<f64>) -> Result<()> {
         Clock::Realtime => {
             let rate = rate_hz.unwrap_or(scenario.plant.rate_hz);
             plant_realtime(
-                args, &scenario, &link, &states, &inputs, &mut plant, disturbed, rate,
+                args, &scenario, &link, &states, &inputs, &mut plant, disturbed, rate, wait,
             )
         }
     }
@@ -365,7 +475,13 @@ fn plant_lockstep(
 /// (safe input u = 0 after `plant.watchdog_periods · Ts` without a fresh
 /// input), publishing and shutdown of `sprout-plant`, around any [`Robot`]
 /// — the simulator, or a hardware bridge.
-pub fn serve_robot<R: Robot>(args: &ProcessArgs, role: &str, robot: R, rate_hz: f64) -> Result<()> {
+pub fn serve_robot<R: Robot>(
+    args: &ProcessArgs,
+    role: &str,
+    robot: R,
+    rate_hz: f64,
+    wait: PlantWait,
+) -> Result<()> {
     let scenario = args.load_scenario()?;
     let instance = args.instance()?;
     let link = open_role(role, &instance)?;
@@ -374,7 +490,7 @@ pub fn serve_robot<R: Robot>(args: &ProcessArgs, role: &str, robot: R, rate_hz: 
     let watchdog = Watchdog::new(scenario.plant.watchdog_periods * scenario.ts);
     let mut plant = Plant::with_robot(robot, watchdog, None);
     plant_realtime(
-        args, &scenario, &link, &states, &inputs, &mut plant, 0, rate_hz,
+        args, &scenario, &link, &states, &inputs, &mut plant, 0, rate_hz, wait,
     )
 }
 
@@ -388,6 +504,7 @@ fn plant_realtime<R: Robot>(
     plant: &mut Plant<R>,
     disturbed: u32,
     rate_hz: f64,
+    wait: PlantWait,
 ) -> Result<()> {
     if !(rate_hz.is_finite() && rate_hz > 0.0) {
         bail!("plant: rate must be > 0 Hz, got {rate_hz}");
@@ -400,6 +517,9 @@ fn plant_realtime<R: Robot>(
     let mut tick_no: u64 = 0;
     let mut u_applied = Vector3::zeros();
     let mut flags = plant_flags::NO_INPUT_YET;
+    let tick_spin_ns = wait.tick_spin_us.saturating_mul(1000);
+    let spin_always = wait.spins_always();
+    let mut next_slot: Option<sprout_common::link::Loan<'_, PlantState>> = None;
     tight_timer_slack();
     sleep_until(epoch, 0.0);
     loop {
@@ -423,10 +543,15 @@ fn plant_realtime<R: Robot>(
         if last {
             state.flags |= plant_flags::FINAL;
         }
-        states.publish(&state)?;
+        match next_slot.take() {
+            Some(slot) => slot.publish(&state)?,
+            None => states.publish(&state)?,
+        };
         if last {
             return Ok(());
         }
+        // The next state's slot, loaned now rather than at the tick.
+        next_slot = Some(states.loan()?);
         // Integrate [t, t + dt). Sleep on the input event rather than the
         // clock, so a new input is taken the moment it arrives: the part of
         // the tick before it runs on the old input (exact ZOH either way).
@@ -436,16 +561,28 @@ fn plant_realtime<R: Robot>(
         let mut tick_flags = PlantFlags::NONE;
         let end_ns = epoch + (end * 1e9) as u64;
         loop {
-            if now_ns() >= end_ns {
+            let now = now_ns();
+            if now >= end_ns {
                 break;
             }
-            if let Some(input) = wait_until_ns(inputs, end_ns)? {
-                let t_in = sim_now(epoch).clamp(now_t, end);
+            // Pinned or --spin: busy-poll throughout; else sleep to just
+            // before the tick.
+            let spin_from = if spin_always {
+                0
+            } else {
+                end_ns.saturating_sub(tick_spin_ns)
+            };
+            if let Some(input) = wait_until_ns(inputs, end_ns, spin_from)? {
+                // Received = applied: the simulated robot takes the input at
+                // this instant (t_in), the integration below only catches up
+                // with the old one.
+                let received = now_ns();
+                let t_in = (received.saturating_sub(epoch) as f64 * 1e-9).clamp(now_t, end);
                 let part = plant.advance(t_in - now_t, now_t);
                 moved += part.u_applied * (t_in - now_t);
                 tick_flags |= part.flags;
                 now_t = t_in;
-                held = (input.seq, now_ns());
+                held = (input.seq, received);
                 plant.set_input(&input.u_vector(), t_in);
             }
         }
@@ -694,6 +831,8 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
     let mut bad_state = Condition::new("rejected plant state, safe input");
     let mut bad_window = Condition::new("rejected reference window, safe input");
     let mut reference_ended = Condition::new("reference window exhausted, holding u = 0");
+    // The input slot loaned in the realtime preparation phase.
+    let mut loan = None;
     if args.clock == Clock::Realtime {
         tight_timer_slack();
     }
@@ -707,27 +846,46 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
             })?
             .ok_or_else(|| anyhow!("controller: no new plant state within {:?}", args.timeout()))?,
             Clock::Realtime => {
-                sleep_until(epoch, k as f64 * ts);
+                // Wake a little before the sampling instant and busy-poll
+                // across it: a timer wake-up of a virtual CPU is 5–80 µs
+                // late, sometimes far more, which would otherwise delay
+                // taking the instant's state (or miss it and take the next
+                // tick's).
+                let t_k = k as f64 * ts;
+                let instant_ns = epoch + (t_k * 1e9) as u64;
+                sleep_until(epoch, t_k - PRE_WAKE.as_secs_f64());
                 k += 1;
+                // Preparation phase: everything that does not need the
+                // state — the input's shared-memory slot and the newest
+                // reference window — before the instant, off the
+                // state → input path.
+                loan = Some(inputs.loan()?);
+                if let Some(w) = windows.latest()? {
+                    window = w;
+                    have_window = true;
+                }
                 // The plant publishes every tick: take the first state
-                // published after the sampling instant (fresh, and woken by
-                // its event), or the newest if none comes within the wait.
+                // published at or after the sampling instant (already here
+                // if this process woke late), or the newest if none comes.
                 let newest = states.latest()?;
                 if newest.is_some_and(|s| s.has(plant_flags::FINAL)) {
                     return Ok(());
                 }
+                let at_instant =
+                    |s: &PlantState| s.stamp_ns >= instant_ns || s.has(plant_flags::FINAL);
                 let newest_seq = newest.map_or(last_state_seq, |s| s.seq);
-                // The next state is due within one plant tick: busy-poll for
-                // it (≤ FRESH_SPIN per Ts, ~1 % of a core) instead of paying
-                // an event wake-up on the state → controller path, then fall
-                // back to sleeping on the event.
-                let fresh = match spin_for(&states, FRESH_SPIN, |s| {
-                    s.seq > newest_seq || s.has(plant_flags::FINAL)
-                })? {
+                let fresh = match newest.filter(at_instant) {
                     Some(s) => Some(s),
-                    None => wait_matching(&states, Duration::from_millis(20), &refresh, |s| {
-                        s.seq > newest_seq || s.has(plant_flags::FINAL)
-                    })?,
+                    // Due within one plant tick: busy-poll for it (≤ PRE_WAKE
+                    // + FRESH_SPIN per Ts, 1–2.5 % of a core at 10 Hz) instead
+                    // of an event wake-up on the state → controller path,
+                    // then fall back to sleeping on the event.
+                    None => match spin_for(&states, PRE_WAKE + FRESH_SPIN, at_instant)? {
+                        Some(s) => Some(s),
+                        None => wait_matching(&states, Duration::from_millis(20), &refresh, |s| {
+                            s.seq > newest_seq || s.has(plant_flags::FINAL)
+                        })?,
+                    },
                 };
                 let candidate = fresh.or(newest).filter(|s| {
                     s.seq != last_state_seq && now_ns().saturating_sub(s.stamp_ns) <= stale_after_ns
@@ -779,12 +937,7 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
                     have_window = true;
                 }
             }
-            Clock::Realtime => {
-                if let Some(w) = windows.latest()? {
-                    window = w;
-                    have_window = true;
-                }
-            }
+            Clock::Realtime => {} // taken in the preparation phase
         }
         seq += 1;
         let mut input = ControlInput::answering(seq, &state, received, &Vector3::zeros());
@@ -833,7 +986,10 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
             input.sqp_iterations = report.sqp_iterations;
             input.qp_iterations = report.qp_iterations;
         }
-        inputs.publish(&input)?;
+        match loan.take() {
+            Some(slot) => slot.publish(&input)?,
+            None => inputs.publish(&input)?,
+        };
         u_prev = input.u_vector();
     }
 }
@@ -887,6 +1043,15 @@ pub fn exit_code(
     if let Err(e) = check(args) {
         eprintln!("{name}: {e:#}");
         return std::process::ExitCode::from(2);
+    }
+    if let Some(cpu) = args.cpu
+        && let Err(e) = pin_to_cpu(cpu)
+    {
+        eprintln!("{name}: --cpu {cpu}: {e:#}");
+        return std::process::ExitCode::from(2);
+    }
+    if let Some(nice) = args.nice {
+        lower_priority(nice);
     }
     match body() {
         Ok(()) => std::process::ExitCode::SUCCESS,

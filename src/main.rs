@@ -66,8 +66,9 @@ struct LatencyArgs {
     /// Gap between two sends in the raw tests (µs).
     #[arg(long, default_value_t = 100)]
     interval_us: u64,
-    /// Length of the live realtime run (s); 0 skips it.
-    #[arg(long, default_value_t = 10.0)]
+    /// Length of each live realtime run (s; one default, one pinned); 0
+    /// skips them.
+    #[arg(long, default_value_t = 30.0)]
     live_seconds: f64,
     /// Run this process and all its children under SCHED_FIFO (needs root
     /// or CAP_SYS_NICE; falls back to the default scheduler otherwise).
@@ -115,6 +116,10 @@ struct RunArgs {
     /// Do not render the PNG plots.
     #[arg(long)]
     no_plots: bool,
+    /// Realtime: pin the plant and the controller to CPUs of their own
+    /// (the last two), so their busy-polls never share a core.
+    #[arg(long)]
+    pin: bool,
 }
 
 #[derive(clap::Args)]
@@ -297,6 +302,7 @@ fn run(args: &RunArgs) -> Result<(), Failure> {
         solve_mode: solve.map(str::to_string),
         plant_rate_hz: args.plant_rate_hz,
         plant_spin: false,
+        pin: args.pin,
         reference_rate_hz: args.reference_rate_hz,
         peer_timeout: args.peer_timeout,
         progress: !args.quiet,

@@ -113,20 +113,30 @@ fn bench_latency_writes_every_section() {
     for s in speedups {
         finite(&s["ratio"], "speed-up ratio");
     }
-    let live = &j["live"];
-    for key in [
-        "state_to_controller",
-        "controller_compute",
-        "controller_to_plant",
-        "full_loop",
-        "loop_overhead",
-        "plant_tick_jitter",
-        "controller_period_jitter",
-        "controller_sample_jitter",
-    ] {
+    let live = j["live"].as_array().expect("live runs");
+    assert_eq!(live.len(), 2, "one default and one pinned live run");
+    assert_eq!(live[0]["setup"], "default");
+    assert_eq!(live[1]["setup"], "pinned");
+    for (live, key) in live.iter().flat_map(|l| {
+        [
+            "state_to_controller",
+            "controller_compute",
+            "controller_to_plant",
+            "full_loop",
+            "loop_overhead",
+            "plant_tick_jitter",
+            "controller_period_jitter",
+            "controller_sample_jitter",
+        ]
+        .map(|k| (l, k))
+    }) {
         check_dist(&live[key], &format!("live.{key}"));
     }
-    assert_eq!(j["targets"].as_array().expect("targets").len(), 5);
+    assert_eq!(
+        j["targets"].as_array().expect("targets").len(),
+        7,
+        "3 raw targets + 2 live targets per setup"
+    );
     let png = std::fs::metadata(out.join("latency.png")).expect("latency.png");
     assert!(png.len() > 10_000, "latency.png is {} bytes", png.len());
     let _ = std::fs::remove_dir_all(&out);

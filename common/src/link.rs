@@ -56,6 +56,7 @@ use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use iceoryx2::prelude::*;
+use iceoryx2::sample_mut_uninit::SampleMutUninit;
 use iceoryx2::service::builder::event::{EventCreateError, EventOpenError, EventOpenOrCreateError};
 use iceoryx2::service::builder::publish_subscribe::{
     PublishSubscribeCreateError, PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
@@ -531,21 +532,26 @@ impl<M: Message> Publisher<M> {
     /// A `Notify` error means the message *was* sent but subscribers blocked
     /// in `wait` may only see it at their timeout.
     pub fn publish(&self, msg: &M) -> Result<u64, LinkError> {
-        let topic = M::TOPIC;
+        self.loan()?.publish(msg)
+    }
+
+    /// Take a shared-memory slot now and fill and send it later: a control
+    /// loop loans in its preparation phase, so its feedback phase (state in
+    /// → input out) does not pay for the allocation (≈ 8 µs measured
+    /// after a 100 ms sleep, with cold caches). Dropping the loan returns
+    /// the slot unsent.
+    pub fn loan(&self) -> Result<Loan<'_, M>, LinkError> {
         let sample = self
             .publisher
             .loan_uninit()
-            .map_err(|source| LinkError::Loan { topic, source })?;
-        let mut sample = sample.write_payload(*msg);
-        let stamp = now_ns();
-        sample.payload_mut().set_stamp_ns(stamp);
-        sample
-            .send()
-            .map_err(|source| LinkError::Send { topic, source })?;
-        self.notifier
-            .notify()
-            .map_err(|source| LinkError::Notify { topic, source })?;
-        Ok(stamp)
+            .map_err(|source| LinkError::Loan {
+                topic: M::TOPIC,
+                source,
+            })?;
+        Ok(Loan {
+            sample,
+            notifier: &self.notifier,
+        })
     }
 
     /// Connect to subscribers that appeared since the last publish and
@@ -558,6 +564,40 @@ impl<M: Message> Publisher<M> {
                 topic: M::TOPIC,
                 source: SendError::ConnectionError(e),
             })
+    }
+}
+
+/// A loaned, not yet written message slot of a [`Publisher`] (see
+/// [`Publisher::loan`]).
+pub struct Loan<'p, M: Message> {
+    sample: SampleMutUninit<Ipc, core::mem::MaybeUninit<M>, ()>,
+    notifier: &'p Notifier<Ipc>,
+}
+
+impl<M: Message> fmt::Debug for Loan<'_, M> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Loan")
+            .field("topic", &M::TOPIC)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<M: Message> Loan<'_, M> {
+    /// Copy `msg` into the slot, set its `stamp_ns` to `now_ns()` just
+    /// before sending, send, then notify the topic's event service. Returns
+    /// the stamp.
+    pub fn publish(self, msg: &M) -> Result<u64, LinkError> {
+        let topic = M::TOPIC;
+        let mut sample = self.sample.write_payload(*msg);
+        let stamp = now_ns();
+        sample.payload_mut().set_stamp_ns(stamp);
+        sample
+            .send()
+            .map_err(|source| LinkError::Send { topic, source })?;
+        self.notifier
+            .notify()
+            .map_err(|source| LinkError::Notify { topic, source })?;
+        Ok(stamp)
     }
 }
 

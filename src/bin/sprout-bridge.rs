@@ -11,7 +11,7 @@ use std::time::Duration;
 use anyhow::bail;
 use clap::Parser;
 use sprout::bridge::{DeviceRobot, Endpoint, LinkTiming, check_baud};
-use sprout::live::{Clock, ProcessArgs, serve_robot};
+use sprout::live::{Clock, PlantWait, ProcessArgs, serve_robot};
 
 /// Serve a real robot in the plant role (realtime only).
 ///
@@ -51,6 +51,9 @@ struct Cli {
     /// (default: --peer-timeout).
     #[arg(long)]
     connect_timeout: Option<f64>,
+    /// How to wait between publications (sleep / busy-poll).
+    #[command(flatten)]
+    wait: PlantWait,
 }
 
 fn run(cli: &Cli) -> anyhow::Result<()> {
@@ -84,7 +87,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     if !robot.wait_for_measurement(Duration::from_secs_f64(wait)) {
         bail!("no valid measurement from the device at {endpoint} within {wait} s");
     }
-    serve_robot(&cli.process, "bridge", robot, cli.rate_hz)
+    serve_robot(&cli.process, "bridge", robot, cli.rate_hz, cli.wait)
 }
 
 fn main() -> std::process::ExitCode {

@@ -3,7 +3,7 @@
 //! `sprout/<instance>/input`, applies the safe input when inputs stop.
 
 use clap::Parser;
-use sprout::live::{ProcessArgs, run_plant};
+use sprout::live::{PlantWait, ProcessArgs, run_plant};
 
 /// Simulate the soft growing robot and publish its state.
 #[derive(Parser)]
@@ -15,16 +15,14 @@ struct Cli {
     /// (1 kHz). Lockstep advances one controller period per input.
     #[arg(long)]
     rate_hz: Option<f64>,
-    /// Realtime: busy-poll for inputs and tick deadlines instead of sleeping
-    /// (lowest latency and jitter, keeps one core busy).
-    #[arg(long)]
-    spin: bool,
+    /// Realtime: how to wait between ticks (sleep / busy-poll).
+    #[command(flatten)]
+    wait: PlantWait,
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    sprout::live::PLANT_SPIN.store(cli.spin, std::sync::atomic::Ordering::Relaxed);
     sprout::live::exit_code("sprout-plant", &cli.process, || {
-        run_plant(&cli.process, cli.rate_hz)
+        run_plant(&cli.process, cli.rate_hz, cli.wait)
     })
 }

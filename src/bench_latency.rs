@@ -670,6 +670,8 @@ impl LiveSetup {
 #[derive(Debug, Serialize)]
 struct LiveReport {
     setup: LiveSetup,
+    /// CPU time taken by the host and by kdamond during the run.
+    interference: Interference,
     /// The `sprout run` equivalent of this setup.
     command: String,
     scenario: String,
@@ -730,6 +732,8 @@ struct Report<'a> {
     warmup_messages: u64,
     send_interval_us: u64,
     raw: Vec<RawEntry>,
+    /// CPU time taken by the host and by kdamond during the raw tests.
+    raw_interference: Interference,
     /// UDS p50 / iceoryx2 p50, same message and wake mode.
     p50_speedup_vs_uds: Vec<Speedup>,
     /// One live run per setup (empty with `--live-seconds 0`).
@@ -750,6 +754,67 @@ fn read_trim(path: &str) -> String {
     std::fs::read_to_string(path)
         .map(|s| s.trim().to_string())
         .unwrap_or_else(|_| "unknown".into())
+}
+
+/// CPU time the machine took from the measured processes during a test:
+/// the hypervisor's steal time and the kernel's DAMON memory monitor
+/// (`kdamond`, which runs for milliseconds at a time on some VMs). Where
+/// the tails of a run come from, in numbers.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Interference {
+    /// Steal time over all CPUs (ms, 10 ms resolution).
+    pub steal_ms: f64,
+    /// CPU time of kdamond threads (ms; 0 when DAMON is off).
+    pub kdamond_ms: f64,
+}
+
+/// A reading of the counters behind [`Interference`].
+#[derive(Debug, Clone, Copy)]
+pub struct InterferenceMark {
+    steal_ticks: Option<u64>,
+    kdamond_ns: u64,
+}
+
+impl InterferenceMark {
+    pub fn now() -> Self {
+        let steal_ticks = std::fs::read_to_string("/proc/stat").ok().and_then(|s| {
+            let line = s.lines().find(|l| l.starts_with("cpu "))?;
+            // cpu user nice system idle iowait irq softirq steal …
+            line.split_whitespace().nth(8)?.parse().ok()
+        });
+        let mut kdamond_ns = 0;
+        if let Ok(dir) = std::fs::read_dir("/proc") {
+            for e in dir.flatten() {
+                let path = e.path();
+                let is_kdamond = std::fs::read_to_string(path.join("comm"))
+                    .is_ok_and(|c| c.starts_with("kdamond"));
+                if is_kdamond {
+                    // schedstat: time on CPU (ns), wait time, timeslices
+                    kdamond_ns += std::fs::read_to_string(path.join("schedstat"))
+                        .ok()
+                        .and_then(|s| s.split_whitespace().next()?.parse::<u64>().ok())
+                        .unwrap_or(0);
+                }
+            }
+        }
+        InterferenceMark {
+            steal_ticks,
+            kdamond_ns,
+        }
+    }
+
+    pub fn since(&self, start: &InterferenceMark) -> Interference {
+        // SAFETY: sysconf has no memory effects.
+        let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as f64;
+        let steal = match (start.steal_ticks, self.steal_ticks) {
+            (Some(a), Some(b)) => b.saturating_sub(a) as f64 * 1000.0 / hz,
+            _ => f64::NAN,
+        };
+        Interference {
+            steal_ms: steal,
+            kdamond_ms: self.kdamond_ns.saturating_sub(start.kdamond_ns) as f64 * 1e-6,
+        }
+    }
 }
 
 pub fn machine(scheduling: String) -> Machine {
@@ -919,7 +984,9 @@ fn live_run(req: &LatencyRequest, setup: LiveSetup) -> Result<(LiveReport, Vec<S
         plots: false,
         bin_dir: req.bin_dir.clone(),
     };
+    let mark = InterferenceMark::now();
     let rec = launcher::record(&run)?;
+    let interference = InterferenceMark::now().since(&mark);
     if !matches!(
         rec.end,
         launcher::RunEnd::Completed | launcher::RunEnd::GoalReached
@@ -931,6 +998,7 @@ fn live_run(req: &LatencyRequest, setup: LiveSetup) -> Result<(LiveReport, Vec<S
     let states_lost = launcher::states_lost(&rec.states);
     let report = LiveReport {
         setup,
+        interference,
         command: format!(
             "sprout run tracking --mode realtime{}{}",
             if setup == LiveSetup::Pinned {
@@ -1029,6 +1097,7 @@ pub fn run(req: &LatencyRequest) -> Result<String> {
     let mut machine = machine(scheduling);
     let started = Instant::now();
 
+    let raw_mark = InterferenceMark::now();
     let mut raw = Vec::new();
     let mut series = Vec::new();
     let mut rows = Vec::new();
@@ -1099,6 +1168,7 @@ pub fn run(req: &LatencyRequest) -> Result<String> {
     if req.sched_fifo {
         set_fifo(true);
     }
+    let raw_interference = InterferenceMark::now().since(&raw_mark);
     let mut live = Vec::new();
     if req.live_seconds > 0.0 {
         for setup in LiveSetup::ALL {
@@ -1124,6 +1194,7 @@ pub fn run(req: &LatencyRequest) -> Result<String> {
         warmup_messages: WARMUP,
         send_interval_us: req.interval_us,
         raw,
+        raw_interference,
         p50_speedup_vs_uds: speedups,
         live,
         targets,
@@ -1161,6 +1232,22 @@ pub fn run(req: &LatencyRequest) -> Result<String> {
         text.push_str(&format!(
             "p50 unix socket / iceoryx2, {} {}: {:.1}×\n",
             s.wake, s.message, s.ratio
+        ));
+    }
+    let line = |what: &str, i: &Interference| {
+        format!(
+            "{what}: host steal {:.0} ms, kdamond {:.1} ms of CPU\n",
+            i.steal_ms, i.kdamond_ms
+        )
+    };
+    text.push_str(&line(
+        "taken during the raw tests",
+        &report.raw_interference,
+    ));
+    for l in &report.live {
+        text.push_str(&line(
+            &format!("taken during the live run, {}", l.setup.name()),
+            &l.interference,
         ));
     }
     text.push('\n');

@@ -1065,3 +1065,38 @@ pub fn exit_code(
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn allowed_cpus() -> Vec<usize> {
+        // SAFETY: a zeroed set, filled by sched_getaffinity for this thread.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            assert_eq!(
+                libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set),
+                0
+            );
+            (0..libc::CPU_SETSIZE as usize)
+                .filter(|&c| libc::CPU_ISSET(c, &set))
+                .collect()
+        }
+    }
+
+    #[test]
+    fn run_on_cpus_restricts_the_calling_thread_only() {
+        let before = allowed_cpus();
+        let inside = thread::spawn(|| {
+            run_on_cpus(&[0]).unwrap();
+            allowed_cpus()
+        })
+        .join()
+        .unwrap();
+        assert_eq!(inside, vec![0]);
+        assert_eq!(allowed_cpus(), before, "the test thread was not touched");
+        let err = run_on_cpus(&[usize::MAX]).unwrap_err().to_string();
+        assert!(err.contains("no CPU"), "{err}");
+        assert!(run_on_cpus(&[]).is_err());
+    }
+}

@@ -528,6 +528,26 @@ fn invalid_configurations_exit_2_and_start_nothing() {
     ]))
     .wait(Duration::from_secs(20));
     assert_eq!(out.status.code(), Some(2));
+    // A CPU the machine does not have, a nice value out of range.
+    let inst = instance("cfgcpu");
+    for (flag, value, says) in [("--cpu", "4096", "no CPU 4096"), ("--nice", "25", "25")] {
+        let out = Guard::spawn(Command::new(PLANT).args([
+            "--scenario",
+            "tracking",
+            "--instance",
+            &inst,
+            "--clock",
+            "realtime",
+            flag,
+            value,
+        ]))
+        .wait(Duration::from_secs(20));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{flag} {value}: {err}");
+        assert!(err.contains(says), "{flag} {value}: {err}");
+    }
+    let nodes = list_nodes(NodeFilter::Instance(&Instance::new(&inst).unwrap())).unwrap();
+    assert!(nodes.is_empty(), "something started: {nodes:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

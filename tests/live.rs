@@ -151,6 +151,25 @@ fn realtime_tracking_matches_lockstep_and_reports_latencies() {
         ],
         Duration::from_secs(60),
     );
+    // The dedicated-core setup: plant and controller pinned, plant
+    // busy-polling.
+    let pinned = dir.join("pinned");
+    run_ok(
+        &[
+            "run",
+            sc,
+            "--mode",
+            "realtime",
+            "--pin",
+            "--quiet",
+            "--no-plots",
+            "--instance",
+            &format!("{inst}-pin"),
+            "--out",
+            pinned.to_str().unwrap(),
+        ],
+        Duration::from_secs(60),
+    );
     let (a, b) = (summary(&ls), summary(&rt));
     let (r1, r2) = (
         a["tip_rmse_m"].as_f64().unwrap(),
@@ -160,6 +179,13 @@ fn realtime_tracking_matches_lockstep_and_reports_latencies() {
         ((r2 - r1) / r1).abs() <= 0.02,
         "realtime RMSE {r2} vs lockstep {r1}"
     );
+    let c = summary(&pinned);
+    let r3 = c["tip_rmse_m"].as_f64().unwrap();
+    assert!(
+        ((r3 - r1) / r1).abs() <= 0.02,
+        "pinned realtime RMSE {r3} vs lockstep {r1}"
+    );
+    assert_eq!(c["run_end"], "completed", "{c}");
     assert_eq!(b["clock"], "realtime");
     for key in [
         "state_to_controller",

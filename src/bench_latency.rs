@@ -653,7 +653,8 @@ struct RawEntry {
 pub enum LiveSetup {
     /// As launched by default: nothing pinned, busy-polls yield the core.
     Default,
-    /// `--pin`: plant and controller on CPUs of their own.
+    /// `--pin`: plant and controller on CPUs of their own, and at
+    /// SCHED_FIFO (`--rt`) where the machine allows it.
     Pinned,
 }
 
@@ -670,6 +671,9 @@ impl LiveSetup {
 #[derive(Debug, Serialize)]
 struct LiveReport {
     setup: LiveSetup,
+    /// The controller at SCHED_FIFO (`--rt`; pinned setup, where
+    /// permitted).
+    rt: bool,
     /// CPU time taken by the host and by kdamond during the run.
     interference: Interference,
     /// The `sprout run` equivalent of this setup.
@@ -953,6 +957,9 @@ fn live_series(rec: &Recording, rate_hz: f64, ts: f64) -> Vec<(&'static str, His
 }
 
 fn live_run(req: &LatencyRequest, setup: LiveSetup) -> Result<(LiveReport, Vec<Series>)> {
+    // The dedicated setup runs the controller at SCHED_FIFO where the
+    // machine allows it (the --sched-fifo bench already runs everything so).
+    let rt = setup == LiveSetup::Pinned && !req.sched_fifo && crate::live::fifo_permitted();
     let (path, scenario) = live_scenario(&std::env::temp_dir(), req.live_seconds)?;
     struct Remove(PathBuf);
     impl Drop for Remove {
@@ -978,6 +985,7 @@ fn live_run(req: &LatencyRequest, setup: LiveSetup) -> Result<(LiveReport, Vec<S
         plant_rate_hz: None,
         plant_spin: req.plant_spin,
         pin: setup == LiveSetup::Pinned,
+        rt,
         reference_rate_hz: 20.0,
         peer_timeout: 10.0,
         progress: false,
@@ -999,13 +1007,15 @@ fn live_run(req: &LatencyRequest, setup: LiveSetup) -> Result<(LiveReport, Vec<S
     let report = LiveReport {
         setup,
         interference,
+        rt,
         command: format!(
-            "sprout run tracking --mode realtime{}{}",
+            "sprout run tracking --mode realtime{}{}{}",
             if setup == LiveSetup::Pinned {
                 " --pin"
             } else {
                 ""
             },
+            if rt { " --rt" } else { "" },
             if req.plant_spin {
                 " (plant with --spin)"
             } else {

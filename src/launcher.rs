@@ -36,6 +36,8 @@ pub struct RunRequest {
     pub plant_spin: bool,
     /// Pin the plant and the controller to CPUs of their own (the last two).
     pub pin: bool,
+    /// Run the controller at SCHED_FIFO (`--fifo`).
+    pub rt: bool,
     pub reference_rate_hz: f64,
     pub peer_timeout: f64,
     pub progress: bool,
@@ -209,6 +211,9 @@ fn claim_instance(instance: &Instance) -> Result<()> {
     Ok(())
 }
 
+/// SCHED_FIFO priority of the controller with `--rt`.
+pub const RT_PRIORITY: i32 = 50;
+
 /// CPUs of `--pin`: the plant alone on the last, the controller on the one
 /// before (with the reference and the recorder at a lower priority when
 /// there are only two).
@@ -253,6 +258,13 @@ fn spawn(req: &RunRequest, instance: &str, epoch: u64, name: &'static str) -> Re
     }
     if let Some(m) = &req.solve_mode {
         cmd.arg("--mode").arg(m);
+    }
+    // The controller only: the pinned plant busy-polls its whole core, and
+    // at SCHED_FIFO it must rest 10 % of each tick (FIFO_REST in live.rs),
+    // which measured worse (tick jitter p99 80–88 µs, controller → plant
+    // p99 110–130 µs) than busy-polling at SCHED_OTHER.
+    if req.rt && name == "sprout-controller" {
+        cmd.arg("--fifo").arg(RT_PRIORITY.to_string());
     }
     if req.pin {
         let cpus = pinned_cpus()?;

@@ -84,6 +84,11 @@ pub struct ProcessArgs {
     /// runs the reference at 10).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(i32).range(0..=19))]
     pub nice: Option<i32>,
+    /// Run at real-time priority SCHED_FIFO N (1–99; needs root or
+    /// CAP_SYS_NICE): no ordinary task, kernel threads included, can then
+    /// preempt this process (`sprout run --rt` runs the controller at 50).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(i32).range(1..=99))]
+    pub fifo: Option<i32>,
 }
 
 impl ProcessArgs {
@@ -179,6 +184,32 @@ pub fn run_on_cpus(cpus: &[usize]) -> Result<()> {
     Ok(())
 }
 
+/// Set once this process runs at SCHED_FIFO (`--fifo`).
+static FIFO: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Switch the calling thread to SCHED_FIFO `prio`.
+pub fn run_fifo(prio: i32) -> Result<()> {
+    let param = libc::sched_param {
+        sched_priority: prio,
+    };
+    // SAFETY: a valid sched_param; pid 0 = the calling thread.
+    if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
+        bail!(
+            "SCHED_FIFO refused ({}): needs root, CAP_SYS_NICE or an rtprio limit (ulimit -r)",
+            std::io::Error::last_os_error()
+        );
+    }
+    FIFO.store(true, std::sync::atomic::Ordering::Relaxed);
+    Ok(())
+}
+
+/// Whether this process may use SCHED_FIFO (tried on a throwaway thread).
+pub fn fifo_permitted() -> bool {
+    thread::spawn(|| run_fifo(1).is_ok())
+        .join()
+        .unwrap_or(false)
+}
+
 /// Raise the calling thread's nice value to `nice` (never needs a
 /// privilege; Linux applies it to this thread only).
 pub fn lower_priority(nice: i32) {
@@ -242,6 +273,12 @@ impl Default for PlantWait {
         Self::DEFAULT
     }
 }
+
+/// A plant busy-polling at SCHED_FIFO sleeps this long after each tick
+/// (still woken at once by an input): the kernel stops a real-time task
+/// that runs more than 950 ms in a second for the rest of it (RT bandwidth
+/// limit), and 10 % asleep keeps it well clear of that.
+const FIFO_REST_NS: u64 = 100_000;
 
 /// The newest message, waiting until it arrives or until `deadline_ns`
 /// (CLOCK_MONOTONIC) passes: asleep until `spin_from_ns`, busy-polling
@@ -519,6 +556,7 @@ fn plant_realtime<R: Robot>(
     let mut flags = plant_flags::NO_INPUT_YET;
     let tick_spin_ns = wait.tick_spin_us.saturating_mul(1000);
     let spin_always = wait.spins_always();
+    let fifo = FIFO.load(std::sync::atomic::Ordering::Relaxed);
     let mut next_slot: Option<sprout_common::link::Loan<'_, PlantState>> = None;
     tight_timer_slack();
     sleep_until(epoch, 0.0);
@@ -560,17 +598,20 @@ fn plant_realtime<R: Robot>(
         let mut moved = Vector3::zeros();
         let mut tick_flags = PlantFlags::NONE;
         let end_ns = epoch + (end * 1e9) as u64;
+        let tick_start_ns = epoch + (t * 1e9) as u64;
         loop {
             let now = now_ns();
             if now >= end_ns {
                 break;
             }
-            // Pinned or --spin: busy-poll throughout; else sleep to just
-            // before the tick.
-            let spin_from = if spin_always {
-                0
-            } else {
+            // Pinned or --spin: busy-poll throughout (at SCHED_FIFO after a
+            // short rest, see FIFO_REST); else sleep to just before the tick.
+            let spin_from = if !spin_always {
                 end_ns.saturating_sub(tick_spin_ns)
+            } else if fifo {
+                tick_start_ns + FIFO_REST_NS
+            } else {
+                0
             };
             if let Some(input) = wait_until_ns(inputs, end_ns, spin_from)? {
                 // Received = applied: the simulated robot takes the input at
@@ -1052,6 +1093,12 @@ pub fn exit_code(
     }
     if let Some(nice) = args.nice {
         lower_priority(nice);
+    }
+    if let Some(prio) = args.fifo
+        && let Err(e) = run_fifo(prio)
+    {
+        eprintln!("{name}: --fifo {prio}: {e:#}");
+        return std::process::ExitCode::from(2);
     }
     match body() {
         Ok(()) => std::process::ExitCode::SUCCESS,

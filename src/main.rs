@@ -120,6 +120,11 @@ struct RunArgs {
     /// (the last two), so their busy-polls never share a core.
     #[arg(long)]
     pin: bool,
+    /// Realtime: run the controller at SCHED_FIFO 50 (needs root or
+    /// CAP_SYS_NICE), so no ordinary task or kernel thread can delay it;
+    /// with --pin the dedicated real-time setup.
+    #[arg(long)]
+    rt: bool,
 }
 
 #[derive(clap::Args)]
@@ -159,6 +164,8 @@ enum ControllerArg {
 enum Failure {
     /// The scenario did not load or validate: exit 2.
     Scenario(ScenarioError),
+    /// A command line that cannot be honoured here: exit 2.
+    Usage(anyhow::Error),
     /// Anything after that: exit 1.
     Run(anyhow::Error),
 }
@@ -184,6 +191,10 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(Failure::Scenario(e)) => {
             eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+        Err(Failure::Usage(e)) => {
+            eprintln!("error: {e:#}");
             ExitCode::from(2)
         }
         Err(Failure::Run(e)) => {
@@ -289,6 +300,11 @@ fn run(args: &RunArgs) -> Result<(), Failure> {
             args.scenario
         )));
     }
+    if args.rt && !sprout::live::fifo_permitted() {
+        return Err(Failure::Usage(anyhow::anyhow!(
+            "--rt: SCHED_FIFO refused: needs root, CAP_SYS_NICE or an rtprio limit (ulimit -r)"
+        )));
+    }
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("out").join(format!("{}-{}", scenario.name, args.mode.as_str()))
     });
@@ -303,6 +319,7 @@ fn run(args: &RunArgs) -> Result<(), Failure> {
         plant_rate_hz: args.plant_rate_hz,
         plant_spin: false,
         pin: args.pin,
+        rt: args.rt,
         reference_rate_hz: args.reference_rate_hz,
         peer_timeout: args.peer_timeout,
         progress: !args.quiet,

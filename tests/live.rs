@@ -152,24 +152,26 @@ fn realtime_tracking_matches_lockstep_and_reports_latencies() {
         Duration::from_secs(60),
     );
     // The dedicated-core setup: plant and controller pinned, plant
-    // busy-polling.
+    // busy-polling, controller at SCHED_FIFO where this machine allows it.
     let pinned = dir.join("pinned");
-    run_ok(
-        &[
-            "run",
-            sc,
-            "--mode",
-            "realtime",
-            "--pin",
-            "--quiet",
-            "--no-plots",
-            "--instance",
-            &format!("{inst}-pin"),
-            "--out",
-            pinned.to_str().unwrap(),
-        ],
-        Duration::from_secs(60),
-    );
+    let pin_instance = format!("{inst}-pin");
+    let mut args = vec![
+        "run",
+        sc,
+        "--mode",
+        "realtime",
+        "--pin",
+        "--quiet",
+        "--no-plots",
+        "--instance",
+        &pin_instance,
+        "--out",
+        pinned.to_str().unwrap(),
+    ];
+    if sprout::live::fifo_permitted() {
+        args.push("--rt");
+    }
+    run_ok(&args, Duration::from_secs(60));
     let (a, b) = (summary(&ls), summary(&rt));
     let (r1, r2) = (
         a["tip_rmse_m"].as_f64().unwrap(),

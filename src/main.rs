@@ -120,10 +120,11 @@ struct RunArgs {
     /// (the last two), so their busy-polls never share a core.
     #[arg(long)]
     pin: bool,
-    /// Realtime: run the controller at SCHED_FIFO 50 (needs root or
-    /// CAP_SYS_NICE), so no ordinary task or kernel thread can delay it;
-    /// with --pin the dedicated real-time setup.
-    #[arg(long)]
+    /// Realtime, with --pin: run the controller at SCHED_FIFO 50 (needs
+    /// root or CAP_SYS_NICE), so no ordinary task or kernel thread can
+    /// delay it. Needs --pin: unpinned, its busy-poll for the state would
+    /// hold a core the plant may need.
+    #[arg(long, requires = "pin")]
     rt: bool,
 }
 

@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, ValueEnum};
 use nalgebra::Vector3;
-use sprout_common::link::{Link, Publisher, Subscriber};
+use sprout_common::link::{Link, LinkError, Publisher, Subscriber};
 use sprout_common::msg::{
     self, ControlInput, Instance, PlantState, ReferenceWindow, now_ns, plant_flags,
 };
@@ -279,65 +279,6 @@ impl Default for PlantWait {
 /// that runs more than 950 ms in a second for the rest of it (RT bandwidth
 /// limit), and 10 % asleep keeps it well clear of that.
 const FIFO_REST_NS: u64 = 100_000;
-
-/// The newest message, waiting until it arrives or until `deadline_ns`
-/// (CLOCK_MONOTONIC) passes: asleep until `spin_from_ns`, busy-polling
-/// after it (`spin_from_ns ≥ deadline_ns`: asleep throughout).
-///
-/// Unlike [`Subscriber::wait`], the timeout is precise: iceoryx2 0.10's
-/// `Listener::timed_wait` sleeps in a socket receive whose timeout
-/// (`SO_RCVTIMEO`) the kernel rounds up to whole jiffies — with
-/// `CONFIG_HZ=250` a 1 ms wait lasted ≈ 8 ms and the 1 kHz plant ticked in
-/// bursts. Here the thread sleeps in `ppoll` on the listener's file
-/// descriptor (an hrtimer, ns resolution) and drains the wake-ups itself.
-fn wait_until_ns<M: msg::Message>(
-    sub: &Subscriber<M>,
-    deadline_ns: u64,
-    spin_from_ns: u64,
-) -> Result<Option<M>> {
-    use iceoryx2::prelude::FileDescriptorBased;
-    // SAFETY: the descriptor stays owned by the listener, which outlives
-    // this call; it is only polled here.
-    let fd = unsafe { sub.listener().file_descriptor().native_handle() };
-    let sleep_until = spin_from_ns.min(deadline_ns);
-    loop {
-        if let Some(m) = sub.latest()? {
-            return Ok(Some(m));
-        }
-        let now = now_ns();
-        if now >= deadline_ns {
-            return Ok(None);
-        }
-        if now >= sleep_until {
-            // Busy-poll: no wake-up latency and no timer jitter.
-            std::hint::spin_loop();
-            continue;
-        }
-        let left = sleep_until - now;
-        let timeout = libc::timespec {
-            tv_sec: (left / 1_000_000_000) as libc::time_t,
-            tv_nsec: (left % 1_000_000_000) as libc::c_long,
-        };
-        let mut pfd = libc::pollfd {
-            fd,
-            events: libc::POLLIN,
-            revents: 0,
-        };
-        // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
-        let rc = unsafe { libc::ppoll(&mut pfd, 1, &timeout, std::ptr::null()) };
-        if rc > 0 {
-            // Consume the notifications, then look for the sample again (it
-            // was sent before the notification, so it is visible now).
-            sub.clear_wakeups()?;
-        } else if rc < 0 {
-            let e = std::io::Error::last_os_error();
-            if e.kind() != std::io::ErrorKind::Interrupted {
-                bail!("waiting on {:?}: {e}", M::TOPIC);
-            }
-            return Ok(None); // a signal: let the caller check for termination
-        }
-    }
-}
 
 /// The wire flags of a plant tick.
 pub fn wire_flags(f: PlantFlags) -> u32 {
@@ -613,7 +554,11 @@ fn plant_realtime<R: Robot>(
             } else {
                 0
             };
-            if let Some(input) = wait_until_ns(inputs, end_ns, spin_from)? {
+            let input = match inputs.latest_until(end_ns, spin_from) {
+                Err(LinkError::Interrupted { .. }) => bail!("plant: terminated"),
+                other => other?,
+            };
+            if let Some(input) = input {
                 // Received = applied: the simulated robot takes the input at
                 // this instant (t_in), the integration below only catches up
                 // with the old one.

@@ -44,7 +44,7 @@
 
 use core::fmt;
 use std::thread;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use iceoryx2::node::{
     NodeCleanupFailure, NodeCreationFailure, NodeListFailure, NodeView, NodeWaitFailure,
@@ -184,6 +184,12 @@ pub enum LinkError {
     /// [`Link::termination_requested`].
     #[error("interrupted by a signal while waiting on topic {topic}")]
     Interrupted { topic: Topic },
+
+    #[error("waiting on topic {topic}: {source}")]
+    Poll {
+        topic: Topic,
+        source: std::io::Error,
+    },
 
     #[error("cannot list iceoryx2 nodes: {0}")]
     ListNodes(NodeListFailure),
@@ -674,32 +680,94 @@ impl<M: Message> Subscriber<M> {
         timeout: Duration,
         take: impl Fn(&Self) -> Result<Option<M>, LinkError>,
     ) -> Result<Option<M>, LinkError> {
+        // Far enough for "forever" (a loop iteration re-arms it).
+        const FOREVER_NS: u64 = 3600 * 1_000_000_000;
+        let timeout_ns = u64::try_from(timeout.as_nanos()).unwrap_or(u64::MAX);
+        let deadline_ns = now_ns().saturating_add(timeout_ns);
+        loop {
+            let until = if timeout == Duration::MAX {
+                now_ns().saturating_add(FOREVER_NS)
+            } else {
+                deadline_ns
+            };
+            match self.wait_until(until, u64::MAX, &take)? {
+                Some(m) => return Ok(Some(m)),
+                None if timeout != Duration::MAX => return Ok(None),
+                None => {}
+            }
+        }
+    }
+
+    /// The newest message, waiting until it arrives or until `deadline_ns`
+    /// (CLOCK_MONOTONIC) passes: asleep until `spin_from_ns`, busy-polling
+    /// from then on (`u64::MAX`: asleep throughout, `0`: busy-polling
+    /// throughout). `Ok(None)` at the deadline; SIGINT/SIGTERM give
+    /// `Interrupted`. Does not allocate.
+    ///
+    /// It sleeps in `ppoll` on the listener's descriptor (an hrtimer, ns
+    /// resolution), not in iceoryx2 0.10's `Listener::timed_wait`: that
+    /// sleeps in a socket receive whose timeout (`SO_RCVTIMEO`) the kernel
+    /// rounds up to whole jiffies (a 1 ms wait lasted ≈ 8 ms with
+    /// `CONFIG_HZ=250`) and reads a timeout under 1 µs as "forever".
+    pub fn latest_until(
+        &self,
+        deadline_ns: u64,
+        spin_from_ns: u64,
+    ) -> Result<Option<M>, LinkError> {
+        self.wait_until(deadline_ns, spin_from_ns, &Self::latest)
+    }
+
+    fn wait_until(
+        &self,
+        deadline_ns: u64,
+        spin_from_ns: u64,
+        take: &impl Fn(&Self) -> Result<Option<M>, LinkError>,
+    ) -> Result<Option<M>, LinkError> {
         let topic = M::TOPIC;
-        let deadline = Instant::now().checked_add(timeout);
+        // SAFETY: the descriptor stays owned by the listener, which
+        // outlives this call; it is only polled here.
+        let fd = unsafe { self.listener.file_descriptor().native_handle() };
+        let sleep_until = spin_from_ns.min(deadline_ns);
         loop {
             if let Some(m) = take(self)? {
                 return Ok(Some(m));
             }
-            let remaining = match deadline {
-                Some(d) => d.saturating_duration_since(Instant::now()),
-                None => Duration::from_secs(3600),
-            };
-            // iceoryx2 0.10 sleeps in a socket receive with SO_RCVTIMEO,
-            // whose resolution is 1 µs: a shorter timeout becomes 0, which
-            // the kernel reads as "no timeout" — a wait that never ends.
-            if remaining < Duration::from_micros(1) {
+            let now = now_ns();
+            if now >= deadline_ns {
                 return Ok(None);
             }
-            match self.listener.timed_wait(|_| {}, remaining) {
-                Ok(_) => {}
+            if now >= sleep_until {
+                // Busy-poll: no wake-up latency and no timer jitter.
+                std::hint::spin_loop();
+                continue;
+            }
+            let left = sleep_until - now;
+            let timeout = libc::timespec {
+                tv_sec: (left / 1_000_000_000) as libc::time_t,
+                tv_nsec: (left % 1_000_000_000) as libc::c_long,
+            };
+            let mut pfd = libc::pollfd {
+                fd,
+                events: libc::POLLIN,
+                revents: 0,
+            };
+            // SAFETY: one valid pollfd, a valid timespec, no signal mask
+            // change.
+            let rc = unsafe { libc::ppoll(&mut pfd, 1, &timeout, std::ptr::null()) };
+            if rc > 0 {
+                // Consume the notifications, then look for the sample again
+                // (it was sent before the notification, so it is visible).
+                self.clear_wakeups()?;
+            } else if rc < 0 {
+                let e = std::io::Error::last_os_error();
+                if e.kind() != std::io::ErrorKind::Interrupted {
+                    return Err(LinkError::Poll { topic, source: e });
+                }
                 // Only SIGINT/SIGTERM end a wait; any other signal that
                 // interrupted the sleep (e.g. a child exiting) is retried.
-                Err(ListenerWaitError::InterruptSignal) => {
-                    if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() {
-                        return Err(LinkError::Interrupted { topic });
-                    }
+                if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() {
+                    return Err(LinkError::Interrupted { topic });
                 }
-                Err(source) => return Err(LinkError::Wait { topic, source }),
             }
         }
     }

@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 
 use sprout_common::link::{Link, NodeFilter, Subscriber, list_nodes};
 use sprout_common::msg::{ControlInput, Instance, PlantState, ReferenceWindow, plant_flags};
+use sprout_controller::StepStatus;
 use support::{Guard, SPROUT, run_ok, summary, tmp};
 
 const PLANT: &str = env!("CARGO_BIN_EXE_sprout-plant");
@@ -399,7 +400,12 @@ fn bad_states_and_windows_get_the_safe_input() {
     let good = run(
         [0.9, 0.0, 0.0],
         false,
-        &|i| i.status == 0 || i.status == 1,
+        &|i| {
+            matches!(
+                StepStatus::from_code(i.status),
+                StepStatus::Converged | StepStatus::MaxIterations
+            )
+        },
         "a normal step",
     );
     assert!(good.sqp_iterations > 0);
@@ -409,7 +415,12 @@ fn bad_states_and_windows_get_the_safe_input() {
         ([-5.0, 0.0, 0.0], false, "arc length out of range"),
         ([0.9, 0.0, 0.0], true, "NaN reference window"),
     ] {
-        let i = run(q, bad_window, &|i| i.status == 5, what);
+        let i = run(
+            q,
+            bad_window,
+            &|i| i.status == StepStatus::RejectedInput.code(),
+            what,
+        );
         assert_eq!(i.u, [0.0; 3], "{what}");
         assert_eq!(i.sqp_iterations, 0, "{what}: reached the solver");
     }

@@ -322,24 +322,31 @@ impl PlantState {
     }
 }
 
+/// `Message` for a type with `seq` and `stamp_ns` fields, on `topic`.
+macro_rules! message_on_topic {
+    ($ty:ty, $topic:expr) => {
+        impl Message for $ty {
+            const TOPIC: Topic = $topic;
+            fn seq(&self) -> u64 {
+                self.seq
+            }
+            fn stamp_ns(&self) -> u64 {
+                self.stamp_ns
+            }
+            fn set_stamp_ns(&mut self, stamp_ns: u64) {
+                self.stamp_ns = stamp_ns;
+            }
+        }
+    };
+}
+
 impl Default for PlantState {
     fn default() -> Self {
         Self::ZERO
     }
 }
 
-impl Message for PlantState {
-    const TOPIC: Topic = Topic::State;
-    fn seq(&self) -> u64 {
-        self.seq
-    }
-    fn stamp_ns(&self) -> u64 {
-        self.stamp_ns
-    }
-    fn set_stamp_ns(&mut self, stamp_ns: u64) {
-        self.stamp_ns = stamp_ns;
-    }
-}
+message_on_topic!(PlantState, Topic::State);
 
 impl ControlInput {
     /// All zeros, `kkt_residual` 0.
@@ -398,18 +405,7 @@ impl Default for ControlInput {
     }
 }
 
-impl Message for ControlInput {
-    const TOPIC: Topic = Topic::Input;
-    fn seq(&self) -> u64 {
-        self.seq
-    }
-    fn stamp_ns(&self) -> u64 {
-        self.stamp_ns
-    }
-    fn set_stamp_ns(&mut self, stamp_ns: u64) {
-        self.stamp_ns = stamp_ns;
-    }
-}
+message_on_topic!(ControlInput, Topic::Input);
 
 /// A reference window would not fit in [`ReferenceWindow`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -509,18 +505,7 @@ impl Default for ReferenceWindow {
     }
 }
 
-impl Message for ReferenceWindow {
-    const TOPIC: Topic = Topic::Reference;
-    fn seq(&self) -> u64 {
-        self.seq
-    }
-    fn stamp_ns(&self) -> u64 {
-        self.stamp_ns
-    }
-    fn set_stamp_ns(&mut self, stamp_ns: u64) {
-        self.stamp_ns = stamp_ns;
-    }
-}
+message_on_topic!(ReferenceWindow, Topic::Reference);
 
 // ---------------------------------------------------------------------------
 // Names

@@ -240,7 +240,13 @@ impl PinnedCpus {
     }
 }
 
-fn spawn(req: &RunRequest, instance: &str, epoch: u64, name: &'static str) -> Result<Child> {
+fn spawn(
+    req: &RunRequest,
+    cpus: Option<&PinnedCpus>,
+    instance: &str,
+    epoch: u64,
+    name: &'static str,
+) -> Result<Child> {
     let path = req.bin_dir.join(name);
     let mut cmd = Command::new(&path);
     cmd.arg("--instance")
@@ -266,8 +272,7 @@ fn spawn(req: &RunRequest, instance: &str, epoch: u64, name: &'static str) -> Re
     if req.rt && name == "sprout-controller" {
         cmd.arg("--fifo").arg(RT_PRIORITY.to_string());
     }
-    if req.pin {
-        let cpus = pinned_cpus()?;
+    if let Some(cpus) = cpus {
         match name {
             "sprout-plant" => cmd.arg("--cpu").arg(cpus.plant.to_string()),
             "sprout-controller" => cmd.arg("--cpu").arg(cpus.controller.to_string()),
@@ -276,7 +281,7 @@ fn spawn(req: &RunRequest, instance: &str, epoch: u64, name: &'static str) -> Re
                 .arg("--cpu")
                 .arg(cpus.controller.to_string())
                 .arg("--nice")
-                .arg(RECORDER_NICE.to_string()),
+                .arg(BACKGROUND_NICE.to_string()),
         };
     }
     match name {
@@ -328,10 +333,11 @@ pub fn record(req: &RunRequest) -> Result<Recording> {
     })
 }
 
-/// Niceness of the realtime recorder: an observer, it yields the cores to
-/// the control loop it records (no privilege needed to lower one's own
-/// priority).
-const RECORDER_NICE: i32 = 10;
+/// Niceness of the realtime recorder (an observer) and, with `--pin`, of
+/// the reference (its windows are needed only by the next sampling
+/// instant): both yield the cores to the control loop (no privilege needed
+/// to lower one's own priority).
+const BACKGROUND_NICE: i32 = 10;
 
 fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
     let instance_name = req.instance.clone().unwrap_or_else(fresh_instance);
@@ -350,20 +356,23 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
         } else {
             0
         };
+    // --pin: which CPU is whose, settled before anything starts.
+    let cpus = if req.pin { Some(pinned_cpus()?) } else { None };
     let mut children = Children(Vec::new());
     // Controller and reference first, so they are subscribed when the plant
     // publishes its first state (history covers a late start anyway).
     for name in ["sprout-controller", "sprout-reference", "sprout-plant"] {
-        children
-            .0
-            .push((name, spawn(req, &instance_name, epoch, name)?));
+        children.0.push((
+            name,
+            spawn(req, cpus.as_ref(), &instance_name, epoch, name)?,
+        ));
     }
 
     if req.clock == Clock::Realtime {
         // After the spawns: children inherit both.
-        crate::live::lower_priority(RECORDER_NICE);
-        if req.pin {
-            crate::live::run_on_cpus(&pinned_cpus()?.all_but_plant())?;
+        crate::live::lower_priority(BACKGROUND_NICE);
+        if let Some(cpus) = &cpus {
+            crate::live::run_on_cpus(&cpus.all_but_plant())?;
         }
     }
     let steps = req.scenario.steps() as u64;

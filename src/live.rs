@@ -128,12 +128,22 @@ pub fn parse_mode(m: &str) -> Result<SolveMode> {
 
 /// Simulated time since `epoch_ns` (s).
 fn sim_now(epoch_ns: u64) -> f64 {
-    now_ns().saturating_sub(epoch_ns) as f64 * 1e-9
+    sim_time_at(now_ns(), epoch_ns)
+}
+
+/// CLOCK_MONOTONIC (ns) of simulated time `t` (s, clamped to ≥ 0).
+fn stamp_at(epoch_ns: u64, t: f64) -> u64 {
+    epoch_ns + (t.max(0.0) * 1e9) as u64
+}
+
+/// Simulated time (s) at CLOCK_MONOTONIC `stamp_ns`.
+fn sim_time_at(stamp_ns: u64, epoch_ns: u64) -> f64 {
+    stamp_ns.saturating_sub(epoch_ns) as f64 * 1e-9
 }
 
 /// Sleep until simulated time `t` (s) since `epoch_ns`.
 fn sleep_until(epoch_ns: u64, t: f64) {
-    let target = epoch_ns + (t.max(0.0) * 1e9) as u64;
+    let target = stamp_at(epoch_ns, t);
     let now = now_ns();
     if target > now {
         thread::sleep(Duration::from_nanos(target - now));
@@ -538,8 +548,8 @@ fn plant_realtime<R: Robot>(
         let mut now_t = t;
         let mut moved = Vector3::zeros();
         let mut tick_flags = PlantFlags::NONE;
-        let end_ns = epoch + (end * 1e9) as u64;
-        let tick_start_ns = epoch + (t * 1e9) as u64;
+        let end_ns = stamp_at(epoch, end);
+        let tick_start_ns = stamp_at(epoch, t);
         loop {
             let now = now_ns();
             if now >= end_ns {
@@ -563,7 +573,7 @@ fn plant_realtime<R: Robot>(
                 // this instant (t_in), the integration below only catches up
                 // with the old one.
                 let received = now_ns();
-                let t_in = (received.saturating_sub(epoch) as f64 * 1e-9).clamp(now_t, end);
+                let t_in = sim_time_at(received, epoch).clamp(now_t, end);
                 let part = plant.advance(t_in - now_t, now_t);
                 moved += part.u_applied * (t_in - now_t);
                 tick_flags |= part.flags;
@@ -838,7 +848,7 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
                 // taking the instant's state (or miss it and take the next
                 // tick's).
                 let t_k = k as f64 * ts;
-                let instant_ns = epoch + (t_k * 1e9) as u64;
+                let instant_ns = stamp_at(epoch, t_k);
                 sleep_until(epoch, t_k - PRE_WAKE.as_secs_f64());
                 k += 1;
                 // Preparation phase: everything that does not need the

@@ -8,7 +8,7 @@
 //!    the message right before sending, paced every `--interval-us`, so the
 //!    figure is latency, not queueing. The receiver (this process) takes
 //!    `now_ns() − stamp` right after reading the message:
-//!    - iceoryx2 through `sprout_common::link` (what Sprout's processes use:
+//!    - iceoryx2 through `sprout_ipc::link` (what Sprout's processes use:
 //!      loan, copy in, send, notify), received by **busy-polling**
 //!      `Subscriber::next` or **event-woken**: asleep in an iceoryx2
 //!      `WaitSet` on the topic's listener until the sender's notification;
@@ -35,13 +35,13 @@ use hdrhistogram::Histogram;
 use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder};
 use serde::Serialize;
 use sprout_common::Scenario;
-use sprout_common::link::{self, Ipc, Link};
-use sprout_common::msg::{
-    ControlInput, Instance, Message, PlantState, ReferenceWindow, now_ns, plant_flags,
+use sprout_ipc::link::{self, Ipc, Link};
+use sprout_ipc::msg::{
+    ControlInput, Instance, Message, PlantFlags, PlantState, ReferenceWindow, now_ns,
 };
 
 use crate::launcher::{self, Recording, RunRequest};
-use crate::live::Clock;
+use sprout_node::Clock;
 
 /// Messages sent before the measured ones (connection set-up, page faults,
 /// caches); not recorded.
@@ -140,7 +140,7 @@ impl BenchMsg for ReferenceWindow {
 /// is an integer or a float; the explicit `_reserved` fields fill the gaps).
 fn as_bytes<M: BenchMsg>(m: &M) -> &[u8] {
     // SAFETY: M is a plain `#[repr(C)]` Copy struct of integers and floats
-    // whose layout (no implicit padding) is pinned in sprout_common::msg.
+    // whose layout (no implicit padding) is pinned in sprout_ipc::msg.
     unsafe { std::slice::from_raw_parts((m as *const M).cast::<u8>(), size_of::<M>()) }
 }
 
@@ -190,7 +190,7 @@ fn pace(t: Instant) {
 
 /// Run the sender side.
 pub fn run_peer(args: &PeerArgs) -> Result<()> {
-    crate::live::tight_timer_slack();
+    sprout_node::time::tight_timer_slack();
     match args.msg {
         MsgKind::State => peer_typed::<PlantState>(args),
         MsgKind::Input => peer_typed::<ControlInput>(args),
@@ -933,7 +933,7 @@ fn live_series(rec: &Recording, rate_hz: f64, ts: f64) -> Vec<(&'static str, His
     let tick_ns = (1e9 / rate_hz).round() as i64;
     let tick_jitter = states
         .windows(2)
-        .filter(|w| w[1].seq == w[0].seq + 1 && !w[1].has(plant_flags::FINAL))
+        .filter(|w| w[1].seq == w[0].seq + 1 && !w[1].has(PlantFlags::FINAL))
         .map(|w| ((w[1].stamp_ns as i64 - w[0].stamp_ns as i64) - tick_ns).unsigned_abs());
     let ts_ns = (ts * 1e9).round() as i64;
     let mut inputs: Vec<&ControlInput> = rec.inputs.iter().collect();
@@ -959,7 +959,7 @@ fn live_series(rec: &Recording, rate_hz: f64, ts: f64) -> Vec<(&'static str, His
 fn live_run(req: &LatencyRequest, setup: LiveSetup) -> Result<(LiveReport, Vec<Series>)> {
     // The dedicated setup runs the controller at SCHED_FIFO where the
     // machine allows it (the --sched-fifo bench already runs everything so).
-    let rt = setup == LiveSetup::Pinned && !req.sched_fifo && crate::live::fifo_permitted();
+    let rt = setup == LiveSetup::Pinned && !req.sched_fifo && sprout_node::sched::fifo_permitted();
     let (path, scenario) = live_scenario(&std::env::temp_dir(), req.live_seconds)?;
     struct Remove(PathBuf);
     impl Drop for Remove {

@@ -10,15 +10,16 @@ use anyhow::{Context, Result, anyhow, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use sprout_common::Scenario;
-use sprout_common::link::{self, Link, NodeFilter};
-use sprout_common::msg::{ControlInput, Instance, PlantState, now_ns, plant_flags};
-use sprout_controller::{StepReport, StepStatus};
+use sprout_controller::StepStatus;
+use sprout_controller::node::wire::step_report;
+use sprout_ipc::link::{self, Link, NodeFilter};
+use sprout_ipc::msg::{ControlInput, Instance, PlantFlags, PlantState, now_ns};
 use sprout_reference::Reference;
 
-use crate::live::Clock;
 use crate::metrics::{Metrics, Percentiles, percentiles};
 use crate::report::{Summary, human_summary, write_trajectory_csv};
 use crate::sim::{Ended, Sample, SimResult};
+use sprout_node::Clock;
 
 /// What `sprout run` was asked to do.
 #[derive(Debug, Clone)]
@@ -370,9 +371,9 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
 
     if req.clock == Clock::Realtime {
         // After the spawns: children inherit both.
-        crate::live::lower_priority(BACKGROUND_NICE);
+        sprout_node::sched::lower_priority(BACKGROUND_NICE);
         if let Some(cpus) = &cpus {
-            crate::live::run_on_cpus(&cpus.all_but_plant())?;
+            sprout_node::sched::run_on_cpus(&cpus.all_but_plant())?;
         }
     }
     let steps = req.scenario.steps() as u64;
@@ -430,7 +431,7 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
                 bar.set_message(format!("{:.1} s, tip error {:.3} m", s.sim_time, err));
             }
         }
-        if states.last().is_some_and(|s| s.has(plant_flags::FINAL)) {
+        if states.last().is_some_and(|s| s.has(PlantFlags::FINAL)) {
             children.finish(Duration::from_secs(5));
             if let Some(f) = children.failed() {
                 break RunEnd::ChildFailed(f);
@@ -452,7 +453,7 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
             while let Some(s) = state_sub.next()? {
                 states.push(s);
             }
-            if !states.last().is_some_and(|s| s.has(plant_flags::FINAL)) {
+            if !states.last().is_some_and(|s| s.has(PlantFlags::FINAL)) {
                 break RunEnd::ChildFailed("the processes exited before the final state".into());
             }
             continue;
@@ -516,21 +517,14 @@ pub fn samples(scenario: &Scenario, rec: &Recording) -> Vec<Sample> {
             q: state.q_vector(),
             p: state.p_vector(),
             p_ref: reference.position(t),
-            step: Some(StepReport {
-                u: input.u_vector(),
-                status: StepStatus::from_code(input.status),
-                solve_time: input.solve_time_us * 1e-6,
-                qp_iterations: input.qp_iterations,
-                sqp_iterations: input.sqp_iterations,
-                kkt_residual: input.kkt_residual,
-            }),
+            step: Some(step_report(input)),
         });
     }
     if let Some(last) = rec
         .states
         .iter()
         .rev()
-        .find(|s| s.has(plant_flags::FINAL))
+        .find(|s| s.has(PlantFlags::FINAL))
         .or(rec.states.last())
     {
         let t = last.sim_time;

@@ -5,17 +5,14 @@
 //! launcher call the same loops, recorder and metrics as the CLI.
 
 pub mod bench_latency;
-pub mod bridge;
-pub mod controllers;
 pub mod latency_plot;
 pub mod launcher;
-pub mod live;
 pub mod metrics;
 pub mod plots;
 pub mod report;
 pub mod robustness;
 pub mod sim;
 
-pub use controllers::build_controller;
 pub use metrics::Metrics;
 pub use sim::{Ended, Sample, SimResult, simulate};
+pub use sprout_controller::build as build_controller;

@@ -87,8 +87,8 @@ struct RunArgs {
     scenario: String,
     /// Clock: lockstep (deterministic, as fast as possible) or realtime
     /// (wall clock, plant at its own rate).
-    #[arg(long, value_enum, default_value_t = sprout::live::Clock::Lockstep)]
-    mode: sprout::live::Clock,
+    #[arg(long, value_enum, default_value_t = sprout_node::Clock::Lockstep)]
+    mode: sprout_node::Clock,
     /// Output directory [default: out/<scenario>-<mode>].
     #[arg(long)]
     out: Option<PathBuf>,
@@ -169,6 +169,12 @@ enum Failure {
     Usage(anyhow::Error),
     /// Anything after that: exit 1.
     Run(anyhow::Error),
+}
+
+impl From<sprout_controller::BuildError> for Failure {
+    fn from(e: sprout_controller::BuildError) -> Self {
+        Failure::Run(e.into())
+    }
 }
 
 impl From<anyhow::Error> for Failure {
@@ -287,7 +293,7 @@ fn run(args: &RunArgs) -> Result<(), Failure> {
         ModeArg::Rti => "rti",
     });
     if let Some(m) = solve {
-        scenario.controller.mode = sprout::live::parse_mode(m)?;
+        scenario.controller.mode = sprout_node::parse_mode(m)?;
     }
     if let Some(n) = args.horizon {
         scenario.controller.horizon = n;
@@ -301,7 +307,7 @@ fn run(args: &RunArgs) -> Result<(), Failure> {
             args.scenario
         )));
     }
-    if args.rt && !sprout::live::fifo_permitted() {
+    if args.rt && !sprout_node::sched::fifo_permitted() {
         return Err(Failure::Usage(anyhow::anyhow!(
             "--rt: SCHED_FIFO refused: needs root, CAP_SYS_NICE or an rtprio limit (ulimit -r)"
         )));

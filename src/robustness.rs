@@ -5,7 +5,7 @@ use serde::Serialize;
 use sprout_common::Scenario;
 use sprout_common::scenario::ScenarioError;
 
-use crate::controllers::build_controller;
+use crate::build_controller;
 use crate::metrics::{Metrics, mean_std};
 use crate::sim::{SimResult, simulate};
 

@@ -16,9 +16,9 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use common::*;
-use sprout::bridge::fake::{FakeConfig, FakeDevice, FakeLog};
-use sprout::bridge::protocol::{self, Frame};
-use sprout_common::msg::{PlantState, plant_flags};
+use sprout_ipc::msg::{PlantFlags, PlantState};
+use sprout_plant::bridge::fake::{FakeConfig, FakeDevice, FakeLog};
+use sprout_plant::bridge::protocol::{self, Frame};
 
 static SERIAL: Mutex<()> = Mutex::new(());
 
@@ -27,7 +27,7 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 }
 
 fn bridge_cmd(instance: &str, scenario: &std::path::Path, dev: &FakeDevice) -> Command {
-    let mut c = Command::new(BRIDGE);
+    let mut c = Command::new(&*BRIDGE);
     c.args(process_args(instance, scenario)).args([
         "--tcp",
         &dev.addr().to_string(),
@@ -74,7 +74,7 @@ fn run_against(tag: &str, cfg: FakeConfig) -> (Recording, FakeLog) {
 }
 
 fn stale(s: &PlantState) -> bool {
-    s.has(plant_flags::DEVICE_STALE)
+    s.has(PlantFlags::DEVICE_STALE)
 }
 
 /// Sim time (s) covered by stale states (the bridge publishes at 200 Hz).
@@ -97,7 +97,7 @@ fn assert_no_outage(rec: &Recording) {
 /// Stale states carry SAFE_INPUT and u_applied = 0.
 fn assert_stale_states_safe(rec: &Recording) {
     for s in rec.states.iter().filter(|s| stale(s)) {
-        assert!(s.has(plant_flags::SAFE_INPUT), "{s:?}");
+        assert!(s.has(PlantFlags::SAFE_INPUT), "{s:?}");
         assert_eq!(s.u_applied, [0.0; 3], "{s:?}");
     }
 }
@@ -245,15 +245,13 @@ fn bridge_commands_zero_when_the_controller_dies() {
     let dev = FakeDevice::spawn(FakeConfig::default()).expect("fake device");
     let inst = instance("ctl-dies");
     let args = process_args(&inst, &scenario);
-    let link = sprout_common::link::Link::open(
-        "recorder",
-        &sprout_common::msg::Instance::new(&inst).unwrap(),
-    )
-    .unwrap();
+    let link =
+        sprout_ipc::link::Link::open("recorder", &sprout_ipc::msg::Instance::new(&inst).unwrap())
+            .unwrap();
     let sub = link.subscriber_with_buffer::<PlantState>(256).unwrap();
     let bridge = Guard::spawn("bridge", &mut bridge_cmd(&inst, &scenario, &dev), &dir);
-    let _reference = Guard::spawn("reference", Command::new(REFERENCE).args(&args), &dir);
-    let mut controller = Guard::spawn("controller", Command::new(CONTROLLER).args(&args), &dir);
+    let _reference = Guard::spawn("reference", Command::new(&*REFERENCE).args(&args), &dir);
+    let mut controller = Guard::spawn("controller", Command::new(&*CONTROLLER).args(&args), &dir);
     // Let it move for a while, then kill the controller.
     let deadline = Instant::now() + Duration::from_secs(20);
     let mut moving = false;
@@ -268,14 +266,14 @@ fn bridge_commands_zero_when_the_controller_dies() {
     let mut flagged = None;
     while Instant::now() < killed_at + Duration::from_secs(5) {
         if let Some(s) = sub.wait(Duration::from_millis(50)).unwrap()
-            && s.has(plant_flags::STALE_INPUT)
+            && s.has(PlantFlags::STALE_INPUT)
         {
             flagged = Some(s);
             break;
         }
     }
     let s = flagged.expect("no STALE_INPUT state after the controller died");
-    assert!(s.has(plant_flags::SAFE_INPUT), "{s:?}");
+    assert!(s.has(PlantFlags::SAFE_INPUT), "{s:?}");
     std::thread::sleep(Duration::from_millis(300));
     let log = dev.log();
     let last = log.commands.last().expect("commands");
@@ -297,7 +295,7 @@ fn bridge_without_a_device_exits_1() {
     let inst = instance("nodev");
     let mut b = Guard::spawn(
         "bridge",
-        Command::new(BRIDGE)
+        Command::new(&*BRIDGE)
             .args(process_args(&inst, &scenario))
             .args([
                 "--tcp",
@@ -325,7 +323,7 @@ fn bridge_refuses_lockstep() {
     let scenario = write_scenario(&dir);
     let mut b = Guard::spawn(
         "bridge",
-        Command::new(BRIDGE).args([
+        Command::new(&*BRIDGE).args([
             "--instance",
             &instance("ls"),
             "--scenario",

@@ -1,14 +1,14 @@
 //! `docs/bridge.md` cannot drift from the code: its layout tables match the
 //! real `#[repr(C)]` structs (`offset_of!`, `size_of`, the field types), its
 //! headings the iceoryx2 type names, sizes and alignments, its flag table
-//! `plant_flags`, its service names `Topic::service_name`, its example
+//! `PlantFlags`, its service names `Topic::service_name`, its example
 //! frames the codec — and the Python ctypes mirrors list the same fields.
 
 use std::mem::{align_of, offset_of, size_of};
 
 use iceoryx2::prelude::ZeroCopySend;
-use sprout::bridge::protocol;
-use sprout_common::msg::{ControlInput, Instance, PlantState, Topic, plant_flags};
+use sprout_ipc::msg::{ControlInput, Instance, PlantFlags, PlantState, Topic};
+use sprout_plant::bridge::protocol;
 
 const DOC: &str = include_str!("../docs/bridge.md");
 const PLANT_PY: &str = include_str!("../examples/python/plant.py");
@@ -117,14 +117,13 @@ fn control_input_table_matches_the_struct() {
 #[test]
 fn flag_table_matches_plant_flags() {
     let real = [
-        ("SAFE_INPUT", plant_flags::SAFE_INPUT),
-        ("STALE_INPUT", plant_flags::STALE_INPUT),
-        ("NO_INPUT_YET", plant_flags::NO_INPUT_YET),
-        ("INPUT_SATURATED", plant_flags::INPUT_SATURATED),
-        ("S_AT_LIMIT", plant_flags::S_AT_LIMIT),
-        ("DISTURBED", plant_flags::DISTURBED),
-        ("FINAL", plant_flags::FINAL),
-        ("DEVICE_STALE", plant_flags::DEVICE_STALE),
+        ("SAFE_INPUT", PlantFlags::SAFE_INPUT),
+        ("STALE_INPUT", PlantFlags::STALE_INPUT),
+        ("NO_INPUT_YET", PlantFlags::NO_INPUT_YET),
+        ("INPUT_SATURATED", PlantFlags::INPUT_SATURATED),
+        ("DISTURBED", PlantFlags::DISTURBED),
+        ("FINAL", PlantFlags::FINAL),
+        ("DEVICE_STALE", PlantFlags::DEVICE_STALE),
     ];
     let rows: Vec<Vec<String>> = DOC
         .lines()
@@ -132,16 +131,21 @@ fn flag_table_matches_plant_flags() {
         .take_while(|l| l.starts_with('|'))
         .skip(2)
         .map(cells)
+        .filter(|row| row[2] != "(reserved)")
         .collect();
     assert_eq!(rows.len(), real.len(), "one row per flag");
     let mut all = 0;
     for (row, (name, value)) in rows.iter().zip(real) {
         assert_eq!(row[2], name);
-        assert_eq!(row[1].parse::<u32>().unwrap(), value, "{name}");
-        assert_eq!(1u32 << row[0].parse::<u32>().unwrap(), value, "{name}");
-        all |= value;
+        assert_eq!(row[1].parse::<u32>().unwrap(), value.bits(), "{name}");
+        assert_eq!(
+            1u32 << row[0].parse::<u32>().unwrap(),
+            value.bits(),
+            "{name}"
+        );
+        all |= value.bits();
     }
-    assert_eq!(all, plant_flags::KNOWN, "every known bit documented");
+    assert_eq!(all, PlantFlags::KNOWN.bits(), "every known bit documented");
 }
 
 #[test]

@@ -8,14 +8,16 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use sprout_common::link::{Link, NodeFilter, Subscriber, list_nodes};
-use sprout_common::msg::{ControlInput, Instance, PlantState, ReferenceWindow, plant_flags};
 use sprout_controller::StepStatus;
-use support::{Guard, SPROUT, run_ok, summary, tmp};
+use sprout_ipc::link::{Link, NodeFilter, Subscriber, list_nodes};
+use sprout_ipc::msg::{ControlInput, Instance, PlantFlags, PlantState, ReferenceWindow};
+use support::{Guard, SPROUT, bin, run_ok, summary, tmp};
 
-const PLANT: &str = env!("CARGO_BIN_EXE_sprout-plant");
-const REFERENCE: &str = env!("CARGO_BIN_EXE_sprout-reference");
-const CONTROLLER: &str = env!("CARGO_BIN_EXE_sprout-controller");
+static PLANT: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| bin("sprout-plant"));
+static REFERENCE: std::sync::LazyLock<String> =
+    std::sync::LazyLock::new(|| bin("sprout-reference"));
+static CONTROLLER: std::sync::LazyLock<String> =
+    std::sync::LazyLock::new(|| bin("sprout-controller"));
 
 fn instance(test: &str) -> String {
     format!("f{}-{test}", std::process::id())
@@ -105,7 +107,7 @@ fn long_tracking(dir: &Path, seconds: f64) -> std::path::PathBuf {
 }
 
 /// Wait until `pred` holds for a received message; panics after `timeout`.
-fn wait_for<M: sprout_common::msg::Message>(
+fn wait_for<M: sprout_ipc::msg::Message>(
     sub: &Subscriber<M>,
     timeout: Duration,
     what: &str,
@@ -135,9 +137,9 @@ fn controller_killed_plant_goes_safe_then_new_controller_takes_over() {
     let inst = instance("ctlkill");
     let link = Link::open("tester", &Instance::new(&inst).unwrap()).unwrap();
     let states = link.subscriber_with_buffer::<PlantState>(256).unwrap();
-    let _plant = start(PLANT, &inst, &sc, &[]);
-    let _reference = start(REFERENCE, &inst, &sc, &[]);
-    let mut controller = start(CONTROLLER, &inst, &sc, &[]);
+    let _plant = start(&*PLANT, &inst, &sc, &[]);
+    let _reference = start(&*REFERENCE, &inst, &sc, &[]);
+    let mut controller = start(&*CONTROLLER, &inst, &sc, &[]);
     let active = wait_for(
         &states,
         Duration::from_secs(15),
@@ -145,7 +147,7 @@ fn controller_killed_plant_goes_safe_then_new_controller_takes_over() {
         &dir,
         |s| s.input_seq > 2,
     );
-    assert!(!active.has(plant_flags::SAFE_INPUT));
+    assert!(!active.has(PlantFlags::SAFE_INPUT));
     sigkill(&mut controller);
     let killed_at = wait_for(
         &states,
@@ -160,7 +162,7 @@ fn controller_killed_plant_goes_safe_then_new_controller_takes_over() {
         Duration::from_secs(3),
         "the safe input",
         &dir,
-        |s| s.has(plant_flags::SAFE_INPUT) && s.has(plant_flags::STALE_INPUT),
+        |s| s.has(PlantFlags::SAFE_INPUT) && s.has(PlantFlags::STALE_INPUT),
     );
     // Watchdog: 3 controller periods (0.3 s) after the last input, plus the
     // one period that input covered.
@@ -174,16 +176,16 @@ fn controller_killed_plant_goes_safe_then_new_controller_takes_over() {
         Duration::from_secs(2),
         "a full safe tick",
         &dir,
-        |s| s.seq > safe.seq && s.has(plant_flags::SAFE_INPUT),
+        |s| s.seq > safe.seq && s.has(PlantFlags::SAFE_INPUT),
     );
     assert_eq!(still.u_applied, [0.0; 3], "safe input is u = 0");
     let last_input = still.input_seq;
-    let controller2 = start(CONTROLLER, &inst, &sc, &[]);
+    let controller2 = start(&*CONTROLLER, &inst, &sc, &[]);
     let deadline = Instant::now() + Duration::from_secs(15);
     let back = loop {
         if let Some(s) = states.wait_next(Duration::from_millis(50)).unwrap()
-            && !s.has(plant_flags::STALE_INPUT)
-            && !s.has(plant_flags::SAFE_INPUT)
+            && !s.has(PlantFlags::STALE_INPUT)
+            && !s.has(PlantFlags::SAFE_INPUT)
             && s.input_seq != last_input
         {
             break s;
@@ -191,7 +193,7 @@ fn controller_killed_plant_goes_safe_then_new_controller_takes_over() {
         if Instant::now() > deadline {
             panic!(
                 "the new controller never took over; its log:\n{}",
-                stderr_of(controller2, &dir, CONTROLLER)
+                stderr_of(controller2, &dir, &*CONTROLLER)
             );
         }
     };
@@ -208,9 +210,9 @@ fn plant_killed_controller_stops_commanding_then_resumes() {
     let inst = instance("plantkill");
     let link = Link::open("tester", &Instance::new(&inst).unwrap()).unwrap();
     let inputs = link.subscriber_with_buffer::<ControlInput>(256).unwrap();
-    let mut plant = start(PLANT, &inst, &sc, &[]);
-    let reference = start(REFERENCE, &inst, &sc, &[]);
-    let controller = start(CONTROLLER, &inst, &sc, &[]);
+    let mut plant = start(&*PLANT, &inst, &sc, &[]);
+    let reference = start(&*REFERENCE, &inst, &sc, &[]);
+    let controller = start(&*CONTROLLER, &inst, &sc, &[]);
     let deadline = Instant::now() + Duration::from_secs(15);
     loop {
         if inputs
@@ -223,9 +225,9 @@ fn plant_killed_controller_stops_commanding_then_resumes() {
         if Instant::now() > deadline {
             panic!(
                 "no inputs: plant {}\nreference {}\ncontroller {}",
-                stderr_of(plant, &dir, PLANT),
-                stderr_of(reference, &dir, REFERENCE),
-                stderr_of(controller, &dir, CONTROLLER)
+                stderr_of(plant, &dir, &*PLANT),
+                stderr_of(reference, &dir, &*REFERENCE),
+                stderr_of(controller, &dir, &*CONTROLLER)
             );
         }
     }
@@ -239,7 +241,7 @@ fn plant_killed_controller_stops_commanding_then_resumes() {
             panic!("controller commanded without a plant: {i:?}");
         }
     }
-    let _plant2 = start(PLANT, &inst, &sc, &[]);
+    let _plant2 = start(&*PLANT, &inst, &sc, &[]);
     wait_for(
         &inputs,
         Duration::from_secs(15),
@@ -247,7 +249,7 @@ fn plant_killed_controller_stops_commanding_then_resumes() {
         &dir,
         |_| true,
     );
-    let log = stderr_of(controller, &dir, CONTROLLER);
+    let log = stderr_of(controller, &dir, &*CONTROLLER);
     assert!(log.contains("not commanding"), "{log}");
     assert!(log.contains("cleared"), "{log}");
     let _ = std::fs::remove_dir_all(&dir);
@@ -263,9 +265,9 @@ fn reference_killed_controller_follows_last_window_then_holds() {
     let link = Link::open("tester", &Instance::new(&inst).unwrap()).unwrap();
     let inputs = link.subscriber_with_buffer::<ControlInput>(256).unwrap();
     let windows = link.subscriber::<ReferenceWindow>().unwrap();
-    let _plant = start(PLANT, &inst, &sc, &[]);
-    let mut reference = start(REFERENCE, &inst, &sc, &[]);
-    let _controller = start(CONTROLLER, &inst, &sc, &[]);
+    let _plant = start(&*PLANT, &inst, &sc, &[]);
+    let mut reference = start(&*REFERENCE, &inst, &sc, &[]);
+    let _controller = start(&*CONTROLLER, &inst, &sc, &[]);
     wait_for(&inputs, Duration::from_secs(15), "inputs", &dir, |i| {
         i.seq > 3
     });
@@ -314,8 +316,8 @@ fn relaunch_after_sigkill_on_the_same_instance() {
     {
         let link = Link::open("tester", &iox).unwrap();
         let states = link.subscriber::<PlantState>().unwrap();
-        let mut plant = start(PLANT, &inst, &sc, &[]);
-        let mut controller = start(CONTROLLER, &inst, &sc, &[]);
+        let mut plant = start(&*PLANT, &inst, &sc, &[]);
+        let mut controller = start(&*CONTROLLER, &inst, &sc, &[]);
         wait_for(&states, Duration::from_secs(15), "states", &dir, |s| {
             s.seq > 10
         });
@@ -353,7 +355,7 @@ fn bad_states_and_windows_get_the_safe_input() {
     let states = link.publisher::<PlantState>().unwrap();
     let windows = link.publisher::<ReferenceWindow>().unwrap();
     let inputs = link.subscriber_with_buffer::<ControlInput>(64).unwrap();
-    let controller = start(CONTROLLER, &inst, &sc, &[]);
+    let controller = start(&*CONTROLLER, &inst, &sc, &[]);
     let scenario = sprout_common::Scenario::load(sc.to_str().unwrap()).unwrap();
     let reference = sprout_reference::Reference::from_spec(&scenario.reference);
     let start_t = Instant::now();
@@ -378,7 +380,7 @@ fn bad_states_and_windows_get_the_safe_input() {
                         &qv,
                         &p,
                         &nalgebra::Vector3::zeros(),
-                        0,
+                        PlantFlags::NONE,
                     ))
                     .unwrap();
                 let mut pts = [sprout_common::ReferencePoint::default(); 64];
@@ -424,7 +426,7 @@ fn bad_states_and_windows_get_the_safe_input() {
         assert_eq!(i.u, [0.0; 3], "{what}");
         assert_eq!(i.sqp_iterations, 0, "{what}: reached the solver");
     }
-    let log = stderr_of(controller, &dir, CONTROLLER);
+    let log = stderr_of(controller, &dir, &*CONTROLLER);
     assert!(log.contains("rejected plant state"), "{log}");
     assert!(log.contains("rejected reference window"), "{log}");
     let _ = std::fs::remove_dir_all(&dir);
@@ -438,9 +440,9 @@ fn instance_in_use_is_refused() {
     let inst = instance("inuse");
     let link = Link::open("tester", &Instance::new(&inst).unwrap()).unwrap();
     let states = link.subscriber::<PlantState>().unwrap();
-    let _plant = start(PLANT, &inst, &sc, &[]);
+    let _plant = start(&*PLANT, &inst, &sc, &[]);
     wait_for(&states, Duration::from_secs(15), "states", &dir, |_| true);
-    let second = Guard::spawn(Command::new(PLANT).args([
+    let second = Guard::spawn(Command::new(&*PLANT).args([
         "--instance",
         &inst,
         "--scenario",
@@ -531,7 +533,7 @@ fn invalid_configurations_exit_2_and_start_nothing() {
     }
     // The process binaries check the same way.
     let path = dir.join("horizon0.toml");
-    let out = Guard::spawn(Command::new(CONTROLLER).args([
+    let out = Guard::spawn(Command::new(&*CONTROLLER).args([
         "--scenario",
         path.to_str().unwrap(),
         "--instance",
@@ -542,7 +544,7 @@ fn invalid_configurations_exit_2_and_start_nothing() {
     // A CPU the machine does not have, a nice value out of range.
     let inst = instance("cfgcpu");
     for (flag, value, says) in [("--cpu", "4096", "no CPU 4096"), ("--nice", "25", "25")] {
-        let out = Guard::spawn(Command::new(PLANT).args([
+        let out = Guard::spawn(Command::new(&*PLANT).args([
             "--scenario",
             "tracking",
             "--instance",

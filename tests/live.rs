@@ -168,7 +168,7 @@ fn realtime_tracking_matches_lockstep_and_reports_latencies() {
         "--out",
         pinned.to_str().unwrap(),
     ];
-    if sprout::live::fifo_permitted() {
+    if sprout_node::sched::fifo_permitted() {
         args.push("--rt");
     }
     run_ok(&args, Duration::from_secs(60));

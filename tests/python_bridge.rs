@@ -12,8 +12,8 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use common::*;
-use sprout_common::link::Link;
-use sprout_common::msg::{Instance, PlantState, plant_flags};
+use sprout_ipc::link::Link;
+use sprout_ipc::msg::{Instance, PlantFlags, PlantState};
 
 static SERIAL: Mutex<()> = Mutex::new(());
 
@@ -76,7 +76,7 @@ fn python_plant_reaches_the_goal() {
     let first = &rec.states[0];
     assert_eq!(first.q, [0.4, 0.0, 0.0], "{r}");
     assert!(
-        first.has(plant_flags::NO_INPUT_YET | plant_flags::SAFE_INPUT),
+        first.has(PlantFlags::NO_INPUT_YET | PlantFlags::SAFE_INPUT),
         "{r}"
     );
     // The Python plant took the controller's inputs and stamped its states.
@@ -105,8 +105,8 @@ fn python_plant_stops_when_the_controller_dies() {
     let sub = link.subscriber_with_buffer::<PlantState>(256).unwrap();
     let args = process_args(&inst, &scenario);
     let plant = Guard::spawn("python-plant", &mut python_plant(&inst, &scenario), &dir);
-    let _reference = Guard::spawn("reference", Command::new(REFERENCE).args(&args), &dir);
-    let mut controller = Guard::spawn("controller", Command::new(CONTROLLER).args(&args), &dir);
+    let _reference = Guard::spawn("reference", Command::new(&*REFERENCE).args(&args), &dir);
+    let mut controller = Guard::spawn("controller", Command::new(&*CONTROLLER).args(&args), &dir);
     let deadline = Instant::now() + Duration::from_secs(20);
     let mut moving = false;
     while Instant::now() < deadline && !moving {
@@ -128,7 +128,7 @@ fn python_plant_stops_when_the_controller_dies() {
     while Instant::now() < killed + Duration::from_secs(3) && stale.len() < 40 {
         if let Some(s) = sub.wait(Duration::from_millis(50)).unwrap() {
             newest = Some(s);
-            if s.has(plant_flags::STALE_INPUT) {
+            if s.has(PlantFlags::STALE_INPUT) {
                 stale.push(s);
             }
         }
@@ -139,7 +139,7 @@ fn python_plant_stops_when_the_controller_dies() {
         plant.stderr_text()
     );
     for s in &stale {
-        assert!(s.has(plant_flags::SAFE_INPUT), "{s:?}");
+        assert!(s.has(PlantFlags::SAFE_INPUT), "{s:?}");
     }
     let (a, b) = (stale[1], *stale.last().unwrap());
     assert_eq!(a.q, b.q, "robot moved after the watchdog fired");

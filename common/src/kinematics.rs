@@ -9,8 +9,6 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use crate::types::{Configuration, TipPosition};
-
 /// |θ| below which `c`, `sc` and their derivatives come from Taylor series.
 ///
 /// At 0.1 the direct formulas lose at most ≈1e-16/θ³ ≈ 1e-13 in the second
@@ -183,9 +181,4 @@ pub fn inverse(p: &Vector3<f64>) -> Vector3<f64> {
     let chord = rho.hypot(p.z);
     let s = chord / sinc(0.5 * theta).value;
     Vector3::new(s, theta, phi)
-}
-
-/// [`forward`] on domain types.
-pub fn tip_position(q: &Configuration) -> TipPosition {
-    TipPosition::from_vector(&forward(&q.to_vector()))
 }

@@ -1,15 +1,13 @@
-//! Sprout's shared language: constant-curvature kinematics, the domain types
-//! every process speaks, and the scenario schema — pure, no IPC, no clock —
-//! plus the wire format ([`msg`]: messages, service names, the shared
-//! monotonic clock) and the thin iceoryx2 wrapper every binary uses
-//! ([`link`]). Libraries use only the pure part; binaries use `link`.
+//! Sprout's shared language, pure (no IPC, no clock): constant-curvature
+//! kinematics, the domain types every process speaks, the plant's status
+//! bits and the scenario schema. The wire format lives in `sprout-ipc`.
 
 pub mod builtin;
+pub mod flags;
 pub mod kinematics;
-pub mod link;
-pub mod msg;
 pub mod scenario;
 pub mod types;
 
+pub use flags::PlantFlags;
 pub use scenario::Scenario;
 pub use types::*;

@@ -287,6 +287,14 @@ impl Scenario {
         (self.duration / self.ts).round() as usize
     }
 
+    /// The goal of a goal-reaching scenario (SPEC §5 stop rule), if any.
+    pub fn stop_goal(&self) -> Option<nalgebra::Vector3<f64>> {
+        match (&self.reference, self.stop_at_goal) {
+            (ReferenceSpec::Goal { position }, true) => Some(nalgebra::Vector3::from(*position)),
+            _ => None,
+        }
+    }
+
     /// Bounds the controller and plant actually use (none when
     /// `constraints = false`).
     pub fn effective_bounds(&self) -> Bounds {

@@ -35,19 +35,11 @@ macro_rules! vec3_type {
 }
 
 vec3_type!(
-    /// Robot configuration `q = [s, θ, φ]`: arc length (m), bending angle
-    /// (rad), bending-plane angle (rad).
+    /// Robot configuration `q = [s, θ, φ]` by name: arc length (m), bending
+    /// angle (rad), bending-plane angle (rad) — the scenario's `initial`.
+    /// The math works on `Vector3` (see [`crate::kinematics`]).
     Configuration { s, theta, phi }
 );
-vec3_type!(
-    /// Tip position `p = [x, y, z]` (m) in the base frame.
-    TipPosition { x, y, z }
-);
-vec3_type!(
-    /// Growth input `u = q̇ = [ṡ, θ̇, φ̇]` (m/s, rad/s, rad/s).
-    GrowthInput { s_dot, theta_dot, phi_dot }
-);
-
 /// Box bounds on inputs, configuration and tip position.
 ///
 /// Defaults are the report's §2.3.3 limits.

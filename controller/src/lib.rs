@@ -2,13 +2,17 @@
 //! on Clarabel, converged or real-time iteration) and the Jacobian baseline.
 //!
 //! Pure library: numbers in, numbers out. The clock is read only to report
-//! solve times and honour the time budget.
+//! solve times and honour the time budget. The process around it
+//! (`sprout-controller`, iceoryx2) is the `node` module, behind the `node`
+//! feature, so the solver builds and tests without IPC.
 
 use nalgebra::Vector3;
 use sprout_common::ReferencePoint;
 
 pub mod jacobian;
 pub mod nmpc;
+#[cfg(feature = "node")]
+pub mod node;
 mod sparse;
 
 pub use jacobian::JacobianController;
@@ -16,6 +20,24 @@ pub use nmpc::{HessianApprox, Nmpc, NmpcConfig, NmpcError};
 
 use sprout_common::Scenario;
 use sprout_common::scenario::ControllerKind;
+
+/// A scenario whose controller cannot be built.
+#[derive(Debug, thiserror::Error)]
+#[error("scenario `{scenario}`: cannot build the controller: {source}")]
+pub struct BuildError {
+    pub scenario: String,
+    #[source]
+    pub source: NmpcError,
+}
+
+/// The controller of `s.controller.kind`, with the scenario's effective
+/// bounds (none when `constraints = false`).
+pub fn build(s: &Scenario) -> Result<Box<dyn GrowthController + Send>, BuildError> {
+    from_scenario(s).map_err(|source| BuildError {
+        scenario: s.name.clone(),
+        source,
+    })
+}
 
 /// The controller a scenario asks for.
 pub fn from_scenario(s: &Scenario) -> Result<Box<dyn GrowthController + Send>, NmpcError> {

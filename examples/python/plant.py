@@ -80,7 +80,7 @@ class Robot:
         return list(self.q)
 
 
-def topic(node, name, payload):  # the settings of sprout_common::link::settings
+def topic(node, name, payload):  # the settings of sprout_ipc::link::settings
     svc = (node.service_builder(iox2.ServiceName.new(name)).publish_subscribe(payload)
            .enable_safe_overflow(True).history_size(1).subscriber_max_buffer_size(256)
            .subscriber_max_borrowed_samples(2).max_publishers(2).max_subscribers(8)

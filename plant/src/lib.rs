@@ -10,12 +10,21 @@
 //! Time is passed in (`now`, s) rather than read from a clock, so the same
 //! code runs in a deterministic in-process simulation and in real time.
 //! [`Plant::set_input`] and [`Plant::advance`] do not allocate.
+//!
+//! Behind the `node` feature: the plant's process (`node`, `sprout-plant`)
+//! and the hardware bridge (`bridge`, `sprout-bridge`), which serves a real
+//! robot in the same role.
 
 use nalgebra::Vector3;
+pub use sprout_common::PlantFlags;
 use sprout_common::Scenario;
 use sprout_common::scenario::DisturbanceSpec;
 
+#[cfg(feature = "node")]
+pub mod bridge;
 pub mod disturbance;
+#[cfg(feature = "node")]
+pub mod node;
 pub mod robot;
 pub mod watchdog;
 
@@ -50,48 +59,6 @@ impl PlantConfig {
             rate_hz: scenario.plant.rate_hz,
             disturbance: scenario.plant.disturbance,
         }
-    }
-}
-
-/// Status bits of one plant tick (a plain `u32` so it fits a message).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Hash)]
-pub struct PlantFlags(pub u32);
-
-impl PlantFlags {
-    pub const NONE: Self = Self(0);
-    /// The safe input `u = 0` was applied for (part of) the tick.
-    pub const SAFE_INPUT: Self = Self(1);
-    /// The watchdog fired: the held input was older than the timeout.
-    pub const STALE_INPUT: Self = Self(1 << 1);
-    /// No input has ever arrived.
-    pub const NO_INPUT: Self = Self(1 << 2);
-    /// The last input was not finite and was replaced by the safe input.
-    pub const INVALID_INPUT: Self = Self(1 << 3);
-    /// The robot realised a different input than held (rate limit or the
-    /// end of the arc-length range).
-    pub const INPUT_LIMITED: Self = Self(1 << 4);
-
-    pub const fn bits(self) -> u32 {
-        self.0
-    }
-    pub const fn contains(self, other: Self) -> bool {
-        self.0 & other.0 == other.0
-    }
-    pub const fn is_empty(self) -> bool {
-        self.0 == 0
-    }
-}
-
-impl std::ops::BitOr for PlantFlags {
-    type Output = Self;
-    fn bitor(self, rhs: Self) -> Self {
-        Self(self.0 | rhs.0)
-    }
-}
-
-impl std::ops::BitOrAssign for PlantFlags {
-    fn bitor_assign(&mut self, rhs: Self) {
-        self.0 |= rhs.0;
     }
 }
 
@@ -179,10 +146,10 @@ impl<R: Robot> Plant<R> {
         if fresh > 0.0 {
             let realised = self.robot.apply(&self.held, fresh);
             if realised != self.held {
-                flags |= PlantFlags::INPUT_LIMITED;
+                flags |= PlantFlags::INPUT_SATURATED;
             }
             if self.invalid {
-                flags |= PlantFlags::SAFE_INPUT | PlantFlags::INVALID_INPUT;
+                flags |= PlantFlags::SAFE_INPUT;
             }
             moved += realised * fresh;
         }
@@ -193,7 +160,7 @@ impl<R: Robot> Plant<R> {
             flags |= if self.watchdog.has_input() {
                 PlantFlags::STALE_INPUT
             } else {
-                PlantFlags::NO_INPUT
+                PlantFlags::NO_INPUT_YET
             };
         }
         let u_applied = if dt > 0.0 {

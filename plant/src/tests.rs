@@ -69,7 +69,7 @@ fn arc_length_stays_in_range_and_reports_effective_rate() {
     let tick = plant.advance(1.0, 0.0);
     assert_eq!(tick.q[0], 10.0);
     assert!((tick.u_applied[0] - 0.05).abs() < 1e-12);
-    assert!(tick.flags.contains(PlantFlags::INPUT_LIMITED));
+    assert!(tick.flags.contains(PlantFlags::INPUT_SATURATED));
     let tick = plant.advance(0.1, 1.0);
     assert_eq!(tick.q[0], 10.0);
     assert_eq!(tick.u_applied[0], 0.0);
@@ -86,7 +86,7 @@ fn actuator_limits_saturate_the_input() {
     let tick = plant.advance(0.1, 0.0);
     let lim = std::f64::consts::PI / 10.0;
     assert!((tick.u_applied - Vector3::new(0.1, lim, -lim)).norm() < 1e-12);
-    assert!(tick.flags.contains(PlantFlags::INPUT_LIMITED));
+    assert!(tick.flags.contains(PlantFlags::INPUT_SATURATED));
 }
 
 /// Binary-exact times (ts = 1/8 s, ticks of 1/64 s) so the deadline falls
@@ -156,7 +156,7 @@ fn no_input_yet_means_safe_input() {
     let tick = plant.advance(0.1, 0.0);
     assert!(
         tick.flags
-            .contains(PlantFlags::SAFE_INPUT | PlantFlags::NO_INPUT)
+            .contains(PlantFlags::SAFE_INPUT | PlantFlags::NO_INPUT_YET)
     );
     assert_eq!(tick.q, Vector3::new(1.0, 0.2, 0.3));
 }
@@ -166,10 +166,8 @@ fn non_finite_input_is_replaced_by_safe_input() {
     let mut plant = SimulatedPlant::new(&config_with(None), Vector3::new(1.0, 0.2, 0.3));
     plant.set_input(&Vector3::new(f64::NAN, 0.1, 0.1), 0.0);
     let tick = plant.advance(0.1, 0.0);
-    assert!(
-        tick.flags
-            .contains(PlantFlags::SAFE_INPUT | PlantFlags::INVALID_INPUT)
-    );
+    assert!(tick.flags.contains(PlantFlags::SAFE_INPUT));
+    assert!(!tick.flags.contains(PlantFlags::STALE_INPUT));
     assert_eq!(tick.q, Vector3::new(1.0, 0.2, 0.3));
 }
 

@@ -5,11 +5,17 @@
 //! of time that never allocate. Every point carries the configuration
 //! `q_ref = inverse(p_ref)` (closed-form IK, θ ∈ [0, π] branch) so a
 //! controller can weight configuration errors too.
+//!
+//! Behind the `node` feature: the reference's process (`node`,
+//! `sprout-reference`).
 
 use nalgebra::Vector3;
 use sprout_common::ReferencePoint;
 use sprout_common::kinematics;
 use sprout_common::scenario::{ReferenceSpec, TimedPoint};
+
+#[cfg(feature = "node")]
+pub mod node;
 
 /// Sample times are `k·Ts` in floating point (`250·0.1` may land a hair
 /// below 25 s); a switch time this close (s) counts as reached, so a set

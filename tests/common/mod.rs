@@ -7,12 +7,26 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-use sprout_common::link::Link;
-use sprout_common::msg::{Instance, PlantState, plant_flags};
+use sprout_ipc::link::Link;
+use sprout_ipc::msg::{Instance, PlantFlags, PlantState};
 
-pub const REFERENCE: &str = env!("CARGO_BIN_EXE_sprout-reference");
-pub const CONTROLLER: &str = env!("CARGO_BIN_EXE_sprout-controller");
-pub const BRIDGE: &str = env!("CARGO_BIN_EXE_sprout-bridge");
+/// A process binary of another workspace crate (`sprout-plant`, …): cargo
+/// builds it next to `sprout` when the whole workspace is tested.
+pub fn bin(name: &str) -> String {
+    let p = std::path::Path::new(env!("CARGO_BIN_EXE_sprout")).with_file_name(name);
+    assert!(
+        p.exists(),
+        "{} is not built: it belongs to another crate of the workspace; run `cargo test --release --workspace`",
+        p.display()
+    );
+    p.to_string_lossy().into_owned()
+}
+
+pub static REFERENCE: std::sync::LazyLock<String> =
+    std::sync::LazyLock::new(|| bin("sprout-reference"));
+pub static CONTROLLER: std::sync::LazyLock<String> =
+    std::sync::LazyLock::new(|| bin("sprout-controller"));
+pub static BRIDGE: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| bin("sprout-bridge"));
 
 /// The goal of [`SCENARIO`].
 pub const GOAL: [f64; 3] = [0.25, 0.15, 0.75];
@@ -178,8 +192,8 @@ impl Recording {
             );
         }
         let last = self.last();
-        assert!(last.has(plant_flags::FINAL), "no FINAL state\n{r}");
-        assert!(!last.has(plant_flags::DEVICE_STALE), "{r}");
+        assert!(last.has(PlantFlags::FINAL), "no FINAL state\n{r}");
+        assert!(!last.has(PlantFlags::DEVICE_STALE), "{r}");
         let e = ((last.p[0] - GOAL[0]).powi(2)
             + (last.p[1] - GOAL[1]).powi(2)
             + (last.p[2] - GOAL[2]).powi(2))
@@ -195,7 +209,11 @@ impl Recording {
             last.sim_time
         );
         for s in &self.states {
-            assert_eq!(s.flags & !plant_flags::KNOWN, 0, "unknown flag bits {s:?}");
+            assert_eq!(
+                s.flags & !PlantFlags::KNOWN.bits(),
+                0,
+                "unknown flag bits {s:?}"
+            );
             assert!(s.q.iter().chain(s.p.iter()).all(|v| v.is_finite()), "{s:?}");
         }
     }
@@ -221,12 +239,12 @@ pub fn run_scenario(
     let mut children = vec![Guard::spawn(plant_name, plant, dir)];
     children.push(Guard::spawn(
         "reference",
-        Command::new(REFERENCE).args(&args),
+        Command::new(&*REFERENCE).args(&args),
         dir,
     ));
     children.push(Guard::spawn(
         "controller",
-        Command::new(CONTROLLER).args(&args),
+        Command::new(&*CONTROLLER).args(&args),
         dir,
     ));
     let deadline = Instant::now() + limit;
@@ -238,7 +256,7 @@ pub fn run_scenario(
         if states.last().is_none_or(|l| s.seq > l.seq) {
             states.push(s);
         }
-        if s.has(plant_flags::FINAL) {
+        if s.has(PlantFlags::FINAL) {
             break;
         }
     }

@@ -8,6 +8,18 @@ use std::time::{Duration, Instant};
 
 pub const SPROUT: &str = env!("CARGO_BIN_EXE_sprout");
 
+/// A process binary of another workspace crate (`sprout-plant`, …): cargo
+/// builds it next to `sprout` when the whole workspace is tested.
+pub fn bin(name: &str) -> String {
+    let p = std::path::Path::new(env!("CARGO_BIN_EXE_sprout")).with_file_name(name);
+    assert!(
+        p.exists(),
+        "{} is not built: it belongs to another crate of the workspace; run `cargo test --release --workspace`",
+        p.display()
+    );
+    p.to_string_lossy().into_owned()
+}
+
 /// A child process killed and reaped when dropped.
 pub struct Guard(pub Option<Child>);
 

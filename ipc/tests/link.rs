@@ -19,11 +19,11 @@ use std::time::{Duration, Instant};
 use iceoryx2::prelude::*;
 use nalgebra::Vector3;
 use sprout_common::ReferencePoint;
-use sprout_common::link::{self, Ipc, Link, LinkError, Liveness, NodeFilter, settings};
-use sprout_common::msg::{
-    ControlInput, Instance, Message, PlantState, ReferenceWindow, Topic, now_ns, plant_flags,
-};
 use sprout_common::scenario::MAX_HORIZON;
+use sprout_ipc::link::{self, Ipc, Link, LinkError, Liveness, NodeFilter, settings};
+use sprout_ipc::msg::{
+    ControlInput, Instance, Message, PlantFlags, PlantState, ReferenceWindow, Topic, now_ns,
+};
 
 // ---------------------------------------------------------------------------
 // Allocation counter (per thread) for the no-allocation test
@@ -189,7 +189,7 @@ fn summary(name: &str, mut ns: Vec<u64>) -> String {
     )
 }
 
-fn state(seq: u64, flags: u32) -> PlantState {
+fn state(seq: u64, flags: PlantFlags) -> PlantState {
     let q = Vector3::new(0.1 * seq as f64, 0.2, -0.3);
     let p = Vector3::new(1.0, 2.0, seq as f64);
     PlantState::new(seq, seq as f64 * 0.001, &q, &p, &Vector3::zeros(), flags)
@@ -265,39 +265,37 @@ fn reference_window_layout_is_pinned() {
 #[test]
 fn plant_flags_are_distinct_bits() {
     let all = [
-        plant_flags::SAFE_INPUT,
-        plant_flags::STALE_INPUT,
-        plant_flags::NO_INPUT_YET,
-        plant_flags::INPUT_SATURATED,
-        plant_flags::S_AT_LIMIT,
-        plant_flags::DISTURBED,
-        plant_flags::FINAL,
-        plant_flags::DEVICE_STALE,
+        PlantFlags::SAFE_INPUT,
+        PlantFlags::STALE_INPUT,
+        PlantFlags::NO_INPUT_YET,
+        PlantFlags::INPUT_SATURATED,
+        PlantFlags::DISTURBED,
+        PlantFlags::FINAL,
+        PlantFlags::DEVICE_STALE,
     ];
     let mut seen = 0;
     for f in all {
-        assert_eq!(f.count_ones(), 1);
-        assert_eq!(seen & f, 0);
-        seen |= f;
+        assert_eq!(f.bits().count_ones(), 1);
+        assert_eq!(seen & f.bits(), 0);
+        seen |= f.bits();
     }
-    assert_eq!(seen, plant_flags::KNOWN);
-    let s = state(1, plant_flags::SAFE_INPUT | plant_flags::STALE_INPUT);
-    assert!(s.has(plant_flags::SAFE_INPUT | plant_flags::STALE_INPUT));
-    assert!(!s.has(plant_flags::FINAL));
+    assert_eq!(seen, PlantFlags::KNOWN.bits());
+    let s = state(1, PlantFlags::SAFE_INPUT | PlantFlags::STALE_INPUT);
+    assert!(s.has(PlantFlags::SAFE_INPUT | PlantFlags::STALE_INPUT));
+    assert!(!s.has(PlantFlags::FINAL));
 }
 
 #[test]
 fn message_conversions() {
-    let s = state(3, 0);
+    let s = state(3, PlantFlags::NONE);
     assert_eq!(s.q_vector(), Vector3::new(0.1 * 3.0, 0.2, -0.3));
-    assert_eq!(s.tip().z, 3.0);
-    assert_eq!(s.configuration().theta, 0.2);
+    assert_eq!(s.p_vector().z, 3.0);
     let mut s = s;
     s.stamp_ns = 42;
     let c = ControlInput::answering(9, &s, 50, &Vector3::new(0.05, 0.1, -0.1));
     assert_eq!((c.seq, c.state_seq, c.state_stamp_ns), (9, 3, 42));
     assert_eq!(c.state_to_controller_ns(), 8);
-    assert_eq!(c.growth_input().s_dot, 0.05);
+    assert_eq!(c.u_vector()[0], 0.05);
     assert!(c.kkt_residual.is_nan());
 }
 
@@ -325,22 +323,22 @@ fn round_trip_in_one_process() {
     // latest() drains and returns the newest; the stamp is set on publish.
     let before = now_ns();
     for seq in 1..=3 {
-        publisher.publish(&state(seq, 0)).unwrap();
+        publisher.publish(&state(seq, PlantFlags::NONE)).unwrap();
     }
     let got = states.latest().unwrap().expect("a state");
     assert_eq!(got.seq, 3);
-    assert_eq!(got.q, state(3, 0).q);
+    assert_eq!(got.q, state(3, PlantFlags::NONE).q);
     assert!(got.stamp_ns >= before && got.stamp_ns <= now_ns());
     assert_eq!(states.latest().unwrap(), None);
 
     // next() is FIFO.
-    publisher.publish(&state(4, 0)).unwrap();
-    publisher.publish(&state(5, 0)).unwrap();
+    publisher.publish(&state(4, PlantFlags::NONE)).unwrap();
+    publisher.publish(&state(5, PlantFlags::NONE)).unwrap();
     assert_eq!(states.next().unwrap().map(|s| s.seq), Some(4));
     assert_eq!(states.wait_next(SHORT).unwrap().map(|s| s.seq), Some(5));
 
     // A queued message is returned at once; stale wake-ups are harmless.
-    publisher.publish(&state(6, 0)).unwrap();
+    publisher.publish(&state(6, PlantFlags::NONE)).unwrap();
     let t = Instant::now();
     assert_eq!(states.wait(SHORT).unwrap().map(|s| s.seq), Some(6));
     assert!(t.elapsed() < Duration::from_millis(100));
@@ -352,7 +350,7 @@ fn round_trip_in_one_process() {
         let link = Link::open("plant2", &inst2).unwrap();
         let p = link.publisher::<PlantState>().unwrap();
         thread::sleep(Duration::from_millis(50));
-        p.publish(&state(7, 0)).unwrap();
+        p.publish(&state(7, PlantFlags::NONE)).unwrap();
         thread::sleep(Duration::from_millis(200)); // keep the port until read
     });
     let t = Instant::now();
@@ -384,7 +382,12 @@ fn reference_and_input_round_trip() {
     assert_eq!(got.points().collect::<Vec<_>>(), pts);
     assert_eq!(got.samples, w.samples);
 
-    let mut c = ControlInput::answering(1, &state(1, 0), now_ns(), &Vector3::new(0.1, 0.0, 0.0));
+    let mut c = ControlInput::answering(
+        1,
+        &state(1, PlantFlags::NONE),
+        now_ns(),
+        &Vector3::new(0.1, 0.0, 0.0),
+    );
     c.status = 3;
     c.sqp_iterations = 2;
     c.qp_iterations = 17;
@@ -404,8 +407,8 @@ fn late_subscriber_gets_the_newest_message_from_history() {
     let inst = instance("late");
     let link = Link::open("plant", &inst).unwrap();
     let publisher = link.publisher::<PlantState>().unwrap();
-    publisher.publish(&state(1, 0)).unwrap();
-    publisher.publish(&state(2, 0)).unwrap();
+    publisher.publish(&state(1, PlantFlags::NONE)).unwrap();
+    publisher.publish(&state(2, PlantFlags::NONE)).unwrap();
     let late = link.subscriber::<PlantState>().unwrap();
     publisher.update_connections().unwrap();
     assert_eq!(late.wait(SHORT).unwrap().map(|s| s.seq), Some(2));
@@ -458,7 +461,7 @@ fn publish_latest_and_wait_allocations_are_bounded() {
 
     let cycle = |seq: u64| -> (u64, u64) {
         let a = allocs_on_this_thread();
-        publisher.publish(&state(seq, 0)).unwrap();
+        publisher.publish(&state(seq, PlantFlags::NONE)).unwrap();
         pub_windows.publish(&w).unwrap();
         let b = allocs_on_this_thread();
         assert!(states.wait(SHORT).unwrap().is_some());
@@ -598,7 +601,7 @@ fn child_controller(inst: &Instance) {
             ControlInput::answering(seq, &s, received, &Vector3::new(s.seq as f64, 0.0, 0.0));
         c.status = 0;
         inputs.publish(&c).unwrap();
-        if s.has(plant_flags::FINAL) {
+        if s.has(PlantFlags::FINAL) {
             break;
         }
     }
@@ -612,7 +615,7 @@ fn child_holder(inst: &Instance) {
     let link = Link::open("plant", inst).unwrap();
     let states = link.publisher::<PlantState>().unwrap();
     let _inputs = link.subscriber::<ControlInput>().unwrap();
-    states.publish(&state(1, 0)).unwrap();
+    states.publish(&state(1, PlantFlags::NONE)).unwrap();
     say(&format!("READY {}", std::process::id()));
     thread::sleep(Duration::from_secs(30));
     panic!("holder child was not killed within 30 s");
@@ -637,7 +640,11 @@ fn two_processes_exchange_100_messages_with_event_wakeups() {
     let mut to_controller = Vec::new();
     let mut to_plant = Vec::new();
     for k in 1..=N {
-        let flags = if k == N { plant_flags::FINAL } else { 0 };
+        let flags = if k == N {
+            PlantFlags::FINAL
+        } else {
+            PlantFlags::NONE
+        };
         let s = state(k, flags);
         let deadline = Instant::now() + Duration::from_secs(10);
         let mut stamp = states.publish(&s).unwrap();
@@ -723,7 +730,7 @@ fn dead_node_is_cleaned_and_instance_reopens() {
         .map(|_| plant.publisher::<PlantState>().unwrap())
         .collect();
     let _inputs_in = plant.subscriber::<ControlInput>().unwrap();
-    publishers[0].publish(&state(2, 0)).unwrap();
+    publishers[0].publish(&state(2, PlantFlags::NONE)).unwrap();
     assert_eq!(states_in.wait(SHORT).unwrap().map(|s| s.seq), Some(2));
     println!("cleanup report: {report:?}");
 }

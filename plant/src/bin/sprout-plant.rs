@@ -3,7 +3,8 @@
 //! `sprout/<instance>/input`, applies the safe input when inputs stop.
 
 use clap::Parser;
-use sprout::live::{PlantWait, ProcessArgs, run_plant};
+use sprout_node::ProcessArgs;
+use sprout_plant::node::{PlantWait, run_plant};
 
 /// Simulate the soft growing robot and publish its state.
 #[derive(Parser)]
@@ -22,7 +23,7 @@ struct Cli {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    sprout::live::exit_code("sprout-plant", &cli.process, || {
+    sprout_node::exit_code("sprout-plant", &cli.process, || {
         run_plant(&cli.process, cli.rate_hz, cli.wait)
     })
 }

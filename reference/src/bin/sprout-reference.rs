@@ -2,7 +2,8 @@
 //! `ReferenceWindow`s on `sprout/<instance>/reference`.
 
 use clap::Parser;
-use sprout::live::{ProcessArgs, run_reference};
+use sprout_node::ProcessArgs;
+use sprout_reference::node::run_reference;
 
 /// Publish reference windows for the controller.
 #[derive(Parser)]
@@ -17,7 +18,7 @@ struct Cli {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    sprout::live::exit_code("sprout-reference", &cli.process, || {
+    sprout_node::exit_code("sprout-reference", &cli.process, || {
         run_reference(&cli.process, cli.rate_hz)
     })
 }

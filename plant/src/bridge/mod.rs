@@ -3,7 +3,7 @@
 //! [`protocol`] (`docs/bridge.md`).
 //!
 //! [`DeviceRobot`] implements [`sprout_plant::Robot`], so
-//! [`crate::live::serve_robot`] runs it with exactly the timing, watchdog,
+//! [`crate::node::serve_robot`] runs it with exactly the timing, watchdog,
 //! publishing and shutdown of `sprout-plant`. All device I/O happens on one
 //! background thread; [`Robot::apply`] only stores the command and reads the
 //! newest measurement under a mutex (never blocks on the device):
@@ -33,9 +33,9 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
 
+use crate::Robot;
 use nalgebra::Vector3;
 use sprout_common::kinematics;
-use sprout_plant::Robot;
 
 use protocol::{Decoder, Frame, Measurement, Reject};
 
@@ -332,7 +332,7 @@ fn lock(m: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
 }
 
 /// A robot behind a device link: implements [`Robot`] for
-/// [`crate::live::serve_robot`].
+/// [`crate::node::serve_robot`].
 pub struct DeviceRobot {
     shared: Arc<Mutex<Shared>>,
     stop: Arc<AtomicBool>,

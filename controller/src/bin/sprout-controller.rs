@@ -2,7 +2,8 @@
 //! `PlantState` and `ReferenceWindow`, publishes `ControlInput` every `Ts`.
 
 use clap::Parser;
-use sprout::live::{ProcessArgs, run_controller};
+use sprout_controller::node::run_controller;
+use sprout_node::ProcessArgs;
 
 /// Compute growth inputs from plant states and reference windows.
 #[derive(Parser)]
@@ -14,7 +15,7 @@ struct Cli {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    sprout::live::exit_code("sprout-controller", &cli.process, || {
+    sprout_node::exit_code("sprout-controller", &cli.process, || {
         run_controller(&cli.process)
     })
 }

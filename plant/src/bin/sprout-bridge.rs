@@ -3,15 +3,16 @@
 //! `docs/bridge.md`), publishes its measured state as `PlantState` on
 //! `sprout/<instance>/state` and forwards the newest `ControlInput` from
 //! `sprout/<instance>/input` — with the plant's watchdog, timing and
-//! shutdown (`sprout::live::serve_robot`).
+//! shutdown (`sprout_plant::node::serve_robot`).
 
 use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::bail;
 use clap::Parser;
-use sprout::bridge::{DeviceRobot, Endpoint, LinkTiming, check_baud};
-use sprout::live::{Clock, PlantWait, ProcessArgs, serve_robot};
+use sprout_node::{Clock, ProcessArgs};
+use sprout_plant::bridge::{DeviceRobot, Endpoint, LinkTiming, check_baud};
+use sprout_plant::node::{PlantWait, serve_robot};
 
 /// Serve a real robot in the plant role (realtime only).
 ///
@@ -92,5 +93,5 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    sprout::live::exit_code("sprout-bridge", &cli.process, || run(&cli))
+    sprout_node::exit_code("sprout-bridge", &cli.process, || run(&cli))
 }

@@ -1,0 +1,222 @@
+//! What can go wrong in the link, with hints that name the fix.
+
+use std::thread;
+
+use iceoryx2::node::{NodeCreationFailure, NodeListFailure};
+use iceoryx2::port::listener::ListenerWaitError;
+use iceoryx2::port::notifier::NotifierNotifyError;
+use iceoryx2::port::{LoanError, ReceiveError, SendError};
+use iceoryx2::prelude::*;
+use iceoryx2::service::builder::event::{EventCreateError, EventOpenError, EventOpenOrCreateError};
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeCreateError, PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
+
+use crate::msg::{NameError, Topic};
+
+use super::*;
+
+/// Everything that can go wrong in the link.
+///
+/// Errors of the hot path (`publish`, `latest`, `wait`) carry only the
+/// [`Topic`], so building them does not allocate.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    #[error(transparent)]
+    Name(#[from] NameError),
+
+    #[error("cannot create iceoryx2 node {node:?}: {source}")]
+    Node {
+        node: String,
+        source: NodeCreationFailure,
+    },
+
+    /// A peer created the service with a different message type (name, size
+    /// or alignment), e.g. an older build.
+    #[error(
+        "message layout mismatch on {service}: this build's type is {type_name} \
+         (size {size}, align {align}), the existing service holds a different one \
+         (a peer built from other sources, or a stale service of a dead process: \
+         run cleanup_dead_nodes, then retry)"
+    )]
+    LayoutMismatch {
+        service: String,
+        type_name: &'static str,
+        size: usize,
+        align: usize,
+    },
+
+    #[error("cannot open or create pub/sub service {service}: {source}{hint}")]
+    PubSubService {
+        service: String,
+        source: PublishSubscribeOpenOrCreateError,
+        hint: &'static str,
+    },
+
+    #[error("cannot open or create event service {service}: {source}{hint}")]
+    EventService {
+        service: String,
+        source: EventOpenOrCreateError,
+        hint: &'static str,
+    },
+
+    #[error("cannot create the {port} port on {service}: {detail}")]
+    Port {
+        service: String,
+        port: &'static str,
+        detail: String,
+    },
+
+    #[error("cannot loan a sample on topic {topic}: {source}")]
+    Loan { topic: Topic, source: LoanError },
+
+    #[error("cannot send on topic {topic}: {source}")]
+    Send { topic: Topic, source: SendError },
+
+    #[error("sent on topic {topic}, but the wake-up notification failed: {source}")]
+    Notify {
+        topic: Topic,
+        source: NotifierNotifyError,
+    },
+
+    #[error("cannot receive on topic {topic}: {source}")]
+    Receive { topic: Topic, source: ReceiveError },
+
+    #[error("waiting on topic {topic} failed: {source}")]
+    Wait {
+        topic: Topic,
+        source: ListenerWaitError,
+    },
+
+    /// A signal (SIGINT, SIGTERM, …) interrupted a wait; check
+    /// [`Link::termination_requested`].
+    #[error("interrupted by a signal while waiting on topic {topic}")]
+    Interrupted { topic: Topic },
+
+    #[error("waiting on topic {topic}: {source}")]
+    Poll {
+        topic: Topic,
+        source: std::io::Error,
+    },
+
+    #[error("cannot list iceoryx2 nodes: {0}")]
+    ListNodes(NodeListFailure),
+}
+
+pub(super) fn pubsub_hint(e: &PublishSubscribeOpenOrCreateError) -> &'static str {
+    use PublishSubscribeOpenError as O;
+    match e {
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+            O::DoesNotSupportRequestedMinBufferSize
+            | O::DoesNotSupportRequestedMinHistorySize
+            | O::DoesNotSupportRequestedMinSubscriberBorrowedSamples
+            | O::DoesNotSupportRequestedAmountOfPublishers
+            | O::DoesNotSupportRequestedAmountOfSubscribers
+            | O::DoesNotSupportRequestedAmountOfNodes
+            | O::IncompatibleOverflowBehavior,
+        ) => " (the service was created with other settings, by another build?)",
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+            O::ServiceInCorruptedState | O::HangsInCreation,
+        )
+        | PublishSubscribeOpenOrCreateError::PublishSubscribeCreateError(
+            PublishSubscribeCreateError::ServiceInCorruptedState
+            | PublishSubscribeCreateError::HangsInCreation,
+        ) => " (stale resources of a crashed process? run cleanup_dead_nodes)",
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+            O::ExceedsMaxNumberOfNodes,
+        ) => " (too many processes on this instance)",
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+            O::InsufficientPermissions,
+        )
+        | PublishSubscribeOpenOrCreateError::PublishSubscribeCreateError(
+            PublishSubscribeCreateError::InsufficientPermissions,
+        ) => " (only the Unix user that created a service can open it)",
+        _ => "",
+    }
+}
+
+pub(super) fn pubsub_transient(e: &PublishSubscribeOpenOrCreateError) -> bool {
+    matches!(
+        e,
+        PublishSubscribeOpenOrCreateError::SystemInFlux
+            | PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+                PublishSubscribeOpenError::IsMarkedForDestruction
+                    | PublishSubscribeOpenError::ServiceInCorruptedState
+                    | PublishSubscribeOpenError::DoesNotExist
+                    | PublishSubscribeOpenError::HangsInCreation
+                    | PublishSubscribeOpenError::InternalFailure
+            )
+            | PublishSubscribeOpenOrCreateError::PublishSubscribeCreateError(
+                PublishSubscribeCreateError::AlreadyExists
+                    | PublishSubscribeCreateError::IsBeingCreatedByAnotherInstance
+                    | PublishSubscribeCreateError::ServiceInCorruptedState
+            )
+    )
+}
+
+pub(super) fn event_hint(e: &EventOpenOrCreateError) -> &'static str {
+    match e {
+        EventOpenOrCreateError::EventOpenError(
+            EventOpenError::ServiceInCorruptedState | EventOpenError::HangsInCreation,
+        )
+        | EventOpenOrCreateError::EventCreateError(EventCreateError::ServiceInCorruptedState) => {
+            " (stale resources of a crashed process? run cleanup_dead_nodes)"
+        }
+        EventOpenOrCreateError::EventOpenError(
+            EventOpenError::DoesNotSupportRequestedAmountOfNotifiers
+            | EventOpenError::DoesNotSupportRequestedAmountOfListeners
+            | EventOpenError::DoesNotSupportRequestedAmountOfNodes
+            | EventOpenError::DoesNotSupportRequestedMaxEventId
+            | EventOpenError::IncompatibleDeadline
+            | EventOpenError::IncompatibleNotifierCreatedEvent
+            | EventOpenError::IncompatibleNotifierDroppedEvent
+            | EventOpenError::IncompatibleNotifierDeadEvent,
+        ) => " (the service was created with other settings, by another build?)",
+        _ => "",
+    }
+}
+
+pub(super) fn event_transient(e: &EventOpenOrCreateError) -> bool {
+    matches!(
+        e,
+        EventOpenOrCreateError::SystemInFlux
+            | EventOpenOrCreateError::EventOpenError(
+                EventOpenError::IsMarkedForDestruction
+                    | EventOpenError::ServiceInCorruptedState
+                    | EventOpenError::DoesNotExist
+                    | EventOpenError::HangsInCreation
+                    | EventOpenError::InternalFailure
+            )
+            | EventOpenOrCreateError::EventCreateError(
+                EventCreateError::AlreadyExists
+                    | EventCreateError::IsBeingCreatedByAnotherInstance
+                    | EventCreateError::ServiceInCorruptedState
+            )
+    )
+}
+
+/// Run `f` until it succeeds or fails for a non-transient reason, at most
+/// `settings::OPEN_RETRIES` extra times.
+pub(super) fn with_retries<T, E>(
+    mut f: impl FnMut() -> Result<T, E>,
+    transient: impl Fn(&E) -> bool,
+) -> Result<T, E> {
+    let mut tries = 0;
+    loop {
+        match f() {
+            Err(e) if transient(&e) && tries < settings::OPEN_RETRIES => {
+                tries += 1;
+                thread::sleep(settings::OPEN_RETRY_DELAY);
+            }
+            r => return r,
+        }
+    }
+}
+
+pub(super) fn service_name(name: &str) -> Result<ServiceName, LinkError> {
+    ServiceName::new(name).map_err(|e| LinkError::Port {
+        service: name.to_string(),
+        port: "service name",
+        detail: e.to_string(),
+    })
+}

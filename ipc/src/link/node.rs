@@ -1,0 +1,216 @@
+//! [`Link`]: one process's iceoryx2 node and the ports it opens.
+
+use core::fmt;
+use std::time::Duration;
+
+use iceoryx2::node::{NodeCreationFailure, NodeWaitFailure};
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
+use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+
+use crate::msg::{self, Instance, Message, Topic};
+
+use super::*;
+
+/// iceoryx2 logs warnings (e.g. "no config file loaded") at Info by default;
+/// keep errors only unless `IOX2_LOG_LEVEL` says otherwise.
+pub fn quiet_iceoryx2_logs() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    });
+}
+
+/// One process's connection to a Sprout instance: its iceoryx2 node.
+pub struct Link {
+    node: Node<Ipc>,
+    instance: Instance,
+    node_name: String,
+}
+
+impl fmt::Debug for Link {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Link")
+            .field("node", &self.node_name)
+            .field("instance", &self.instance)
+            .finish()
+    }
+}
+
+impl Link {
+    /// Create the node `sprout-<role>-<instance>` (role: ASCII letters,
+    /// digits, `_`). iceoryx2 installs SIGINT/SIGTERM handlers; poll
+    /// [`Link::termination_requested`] to exit cleanly.
+    pub fn open(role: &str, instance: &Instance) -> Result<Self, LinkError> {
+        quiet_iceoryx2_logs();
+        let node_name = msg::node_name(role, instance)?;
+        let name = NodeName::new(&node_name).map_err(|_| LinkError::Node {
+            node: node_name.clone(),
+            source: NodeCreationFailure::InternalError,
+        })?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .create::<Ipc>()
+            .map_err(|source| LinkError::Node {
+                node: node_name.clone(),
+                source,
+            })?;
+        Ok(Self {
+            node,
+            instance: instance.clone(),
+            node_name,
+        })
+    }
+
+    pub fn instance(&self) -> &Instance {
+        &self.instance
+    }
+
+    /// `sprout-<role>-<instance>`.
+    pub fn node_name(&self) -> &str {
+        &self.node_name
+    }
+
+    /// The underlying iceoryx2 node, for anything this wrapper does not cover.
+    pub fn node(&self) -> &Node<Ipc> {
+        &self.node
+    }
+
+    /// True once SIGINT or SIGTERM was received.
+    pub fn termination_requested(&self) -> bool {
+        matches!(
+            self.node.wait(Duration::ZERO),
+            Err(NodeWaitFailure::TerminationRequest | NodeWaitFailure::Interrupt)
+        )
+    }
+
+    fn open_pubsub<M: Message>(&self) -> Result<PubSubFactory<Ipc, M, ()>, LinkError> {
+        let name = M::TOPIC.service_name(&self.instance);
+        let service = service_name(&name)?;
+        with_retries(
+            || {
+                self.node
+                    .service_builder(&service)
+                    .publish_subscribe::<M>()
+                    .enable_safe_overflow(true)
+                    .history_size(settings::HISTORY_SIZE)
+                    .subscriber_max_buffer_size(settings::SUBSCRIBER_MAX_BUFFER_SIZE)
+                    .subscriber_max_borrowed_samples(settings::SUBSCRIBER_MAX_BORROWED_SAMPLES)
+                    .max_publishers(settings::MAX_PUBLISHERS)
+                    .max_subscribers(settings::MAX_SUBSCRIBERS)
+                    .max_nodes(settings::MAX_NODES)
+                    .open_or_create()
+            },
+            pubsub_transient,
+        )
+        .map_err(|source| match source {
+            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+                PublishSubscribeOpenError::IncompatibleTypes,
+            ) => LinkError::LayoutMismatch {
+                service: name,
+                // SAFETY: `type_name` is unsafe only because implementors
+                // promise layout equality across languages; reading it is fine.
+                type_name: unsafe { <M as ZeroCopySend>::type_name() },
+                size: size_of::<M>(),
+                align: align_of::<M>(),
+            },
+            source => LinkError::PubSubService {
+                service: name,
+                hint: pubsub_hint(&source),
+                source,
+            },
+        })
+    }
+
+    fn open_event(&self, topic: Topic) -> Result<EventFactory<Ipc>, LinkError> {
+        let name = topic.event_service_name(&self.instance);
+        let service = service_name(&name)?;
+        with_retries(
+            || {
+                self.node
+                    .service_builder(&service)
+                    .event()
+                    .max_notifiers(settings::EVENT_MAX_NOTIFIERS)
+                    .max_listeners(settings::EVENT_MAX_LISTENERS)
+                    .max_nodes(settings::EVENT_MAX_NODES)
+                    .open_or_create()
+            },
+            event_transient,
+        )
+        .map_err(|source| LinkError::EventService {
+            service: name,
+            hint: event_hint(&source),
+            source,
+        })
+    }
+
+    /// A publisher on `M`'s topic (plus the notifier that wakes subscribers).
+    pub fn publisher<M: Message>(&self) -> Result<Publisher<M>, LinkError> {
+        let service = self.open_pubsub::<M>()?;
+        let event = self.open_event(M::TOPIC)?;
+        let port_err = |port: &'static str, detail: String| LinkError::Port {
+            service: M::TOPIC.service_name(&self.instance),
+            port,
+            detail,
+        };
+        let publisher = service
+            .publisher_builder()
+            .create()
+            .map_err(|e| port_err("publisher", e.to_string()))?;
+        let notifier = event
+            .notifier_builder()
+            .create()
+            .map_err(|e| port_err("notifier", e.to_string()))?;
+        Ok(Publisher {
+            publisher,
+            notifier,
+            _service: service,
+            _event: event,
+        })
+    }
+
+    /// A subscriber on `M`'s topic with the default queue
+    /// ([`settings::DEFAULT_SUBSCRIBER_BUFFER`]).
+    pub fn subscriber<M: Message>(&self) -> Result<Subscriber<M>, LinkError> {
+        self.subscriber_with_buffer(settings::DEFAULT_SUBSCRIBER_BUFFER)
+    }
+
+    /// A subscriber keeping up to `buffer` unread messages (clamped to
+    /// `1..=SUBSCRIBER_MAX_BUFFER_SIZE`); older ones are overwritten.
+    pub fn subscriber_with_buffer<M: Message>(
+        &self,
+        buffer: usize,
+    ) -> Result<Subscriber<M>, LinkError> {
+        let service = self.open_pubsub::<M>()?;
+        let event = self.open_event(M::TOPIC)?;
+        let port_err = |port: &'static str, detail: String| LinkError::Port {
+            service: M::TOPIC.service_name(&self.instance),
+            port,
+            detail,
+        };
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(buffer.clamp(1, settings::SUBSCRIBER_MAX_BUFFER_SIZE))
+            .create()
+            .map_err(|e| port_err("subscriber", e.to_string()))?;
+        let listener = event
+            .listener_builder()
+            .create()
+            .map_err(|e| port_err("listener", e.to_string()))?;
+        // Connect to existing publishers now, so nothing sent from here on is
+        // missed (iceoryx2 otherwise connects lazily on the first receive).
+        subscriber
+            .update_connections()
+            .map_err(|e| port_err("subscriber", e.to_string()))?;
+        Ok(Subscriber {
+            subscriber,
+            listener,
+            _service: service,
+            _event: event,
+        })
+    }
+}

@@ -1,0 +1,177 @@
+//! The messages the three processes exchange, their service names and the
+//! clock they are stamped with.
+//!
+//! Every message is a fixed-size `#[repr(C)]` value without heap data, so it
+//! can live in iceoryx2 shared memory and be read by a peer written in another
+//! language (e.g. Python `ctypes.Structure` with the same field order and a
+//! static `type_name()` returning the `#[type_name]` given here). The layout of
+//! each message is pinned by compile-time assertions below and by the layout
+//! test in `ipc/tests/link.rs`: changing a field changes the size or an
+//! offset and fails the build, so a layout change is always deliberate.
+//! iceoryx2 refuses a peer whose type name, size or alignment differ
+//! (`IncompatibleTypes`, reported as [`crate::link::LinkError::LayoutMismatch`]).
+//! A change that keeps size and alignment (reordering or retyping fields) is
+//! invisible to that check: give the type a new name then (e.g.
+//! `sprout::PlantState2`) so old and new peers refuse each other instead of
+//! misreading bytes.
+//!
+//! # Topics and their event services
+//!
+//! Each topic is one iceoryx2 publish/subscribe service plus one *paired event
+//! service*:
+//!
+//! | topic                | pub/sub service             | event service                     | publisher  |
+//! |----------------------|-----------------------------|-----------------------------------|------------|
+//! | [`Topic::State`]     | `sprout/<instance>/state`   | `sprout/<instance>/state/event`   | plant      |
+//! | [`Topic::Input`]     | `sprout/<instance>/input`   | `sprout/<instance>/input/event`   | controller |
+//! | [`Topic::Reference`] | `sprout/<instance>/reference` | `sprout/<instance>/reference/event` | reference |
+//!
+//! Why the pairing: an iceoryx2 `Subscriber` has no file descriptor and
+//! cannot block. The only iceoryx2 port a process can sleep on is an event
+//! `Listener` (directly with `Listener::timed_wait`, or through a `WaitSet`,
+//! which can attach only listeners). So the publishing side sends the sample
+//! and *then* notifies the topic's event service; the receiving side sleeps on
+//! its listener and, once woken, drains the subscriber. Notifying after the
+//! send guarantees the sample is visible when the receiver wakes. A wake-up
+//! without a new sample (a notification whose sample was already drained) is
+//! harmless: the receiver finds nothing new and waits again.
+//! [`crate::link`] does both halves; no process talks to iceoryx2 directly.
+
+use core::fmt;
+use core::mem::{align_of, offset_of, size_of};
+
+use iceoryx2::prelude::ZeroCopySend;
+use nalgebra::Vector3;
+use sprout_common::scenario::MAX_HORIZON;
+
+/// `Message` for a type with `seq` and `stamp_ns` fields, on `topic`.
+macro_rules! message_on_topic {
+    ($ty:ty, $topic:expr) => {
+        impl Message for $ty {
+            const TOPIC: Topic = $topic;
+            fn seq(&self) -> u64 {
+                self.seq
+            }
+            fn stamp_ns(&self) -> u64 {
+                self.stamp_ns
+            }
+            fn set_stamp_ns(&mut self, stamp_ns: u64) {
+                self.stamp_ns = stamp_ns;
+            }
+        }
+    };
+}
+
+mod clock;
+mod input;
+mod names;
+mod state;
+mod window;
+
+pub use clock::{elapsed_since_ns, now_ns};
+pub use input::ControlInput;
+pub use names::*;
+pub use sprout_common::PlantFlags;
+pub use state::PlantState;
+pub use window::{ReferenceWindow, UnusableWindow, WindowTooLong, window_at};
+
+/// What every message on a Sprout topic provides; used by [`crate::link`].
+pub trait Message: ZeroCopySend + fmt::Debug + Copy + 'static {
+    /// The topic the message travels on.
+    const TOPIC: Topic;
+    /// Publisher's sequence number (starts at 1; 0 = never published).
+    fn seq(&self) -> u64;
+    /// `CLOCK_MONOTONIC` (ns) when the message was published.
+    fn stamp_ns(&self) -> u64;
+    /// Set by [`crate::link::Publisher::publish`] right before the send.
+    fn set_stamp_ns(&mut self, stamp_ns: u64);
+}
+
+// Layouts are part of the wire format: pin them at compile time.
+const _: () = {
+    assert!(size_of::<PlantState>() == 120 && align_of::<PlantState>() == 8);
+    assert!(offset_of!(PlantState, q) == 24);
+    assert!(offset_of!(PlantState, flags) == 112);
+    assert!(size_of::<ControlInput>() == 104 && align_of::<ControlInput>() == 8);
+    assert!(offset_of!(ControlInput, u) == 48);
+    assert!(offset_of!(ControlInput, status) == 88);
+    assert!(size_of::<ReferenceWindow>() == 40 + 48 * MAX_HORIZON);
+    assert!(align_of::<ReferenceWindow>() == 8);
+    assert!(offset_of!(ReferenceWindow, samples) == 40);
+};
+
+fn vec3(a: &[f64; 3]) -> Vector3<f64> {
+    Vector3::new(a[0], a[1], a[2])
+}
+
+fn arr3(v: &Vector3<f64>) -> [f64; 3] {
+    [v[0], v[1], v[2]]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sprout_common::ReferencePoint;
+
+    #[test]
+    fn instance_names() {
+        assert!(Instance::new("demo").is_ok());
+        assert!(Instance::new("t-123_ab").is_ok());
+        assert!(matches!(Instance::new(""), Err(NameError::Empty { .. })));
+        assert!(matches!(
+            Instance::new("a/b"),
+            Err(NameError::BadChar { found: '/', .. })
+        ));
+        assert!(matches!(
+            Instance::new("-x"),
+            Err(NameError::BadStart { .. })
+        ));
+        let long = "x".repeat(MAX_INSTANCE_LEN + 1);
+        assert!(matches!(
+            Instance::new(&long),
+            Err(NameError::TooLong { .. })
+        ));
+        let msg = Instance::new("a b").unwrap_err().to_string();
+        assert!(msg.contains("\"a b\"") && msg.contains("' '"), "{msg}");
+    }
+
+    #[test]
+    fn names() {
+        let i = Instance::new("demo-1").unwrap();
+        assert_eq!(Topic::State.service_name(&i), "sprout/demo-1/state");
+        assert_eq!(
+            Topic::Reference.event_service_name(&i),
+            "sprout/demo-1/reference/event"
+        );
+        let n = node_name("plant", &i).unwrap();
+        assert_eq!(n, "sprout-plant-demo-1");
+        assert_eq!(parse_node_name(&n), Some(("plant", "demo-1")));
+        assert!(node_name("pl-ant", &i).is_err());
+    }
+
+    #[test]
+    fn clock_is_monotonic() {
+        let a = now_ns();
+        let b = now_ns();
+        assert!(a > 0 && b >= a);
+    }
+
+    #[test]
+    fn window_round_trip() {
+        let pts: Vec<_> = (0..5)
+            .map(|k| ReferencePoint {
+                p: Vector3::new(k as f64, 1.0, 2.0),
+                q: Vector3::new(0.5, k as f64 * 0.1, -0.2),
+            })
+            .collect();
+        let w = ReferenceWindow::from_points(7, 1.0, 0.1, &pts).unwrap();
+        assert_eq!(w.len(), 5);
+        assert_eq!(w.points().collect::<Vec<_>>(), pts);
+        assert!((w.time_of(0) - 1.1).abs() < 1e-12);
+        let mut out = [ReferencePoint::default(); 3];
+        assert_eq!(w.write_points(&mut out), 3);
+        assert_eq!(out[2], pts[2]);
+        let too_long = vec![ReferencePoint::default(); MAX_HORIZON + 1];
+        assert!(ReferenceWindow::from_points(1, 0.0, 0.1, &too_long).is_err());
+    }
+}

@@ -1,0 +1,89 @@
+//! Claiming a role on an instance, and the exit codes of every process.
+
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use sprout_common::Scenario;
+use sprout_ipc::link::Link;
+use sprout_ipc::msg::{self, Instance};
+
+use crate::ProcessArgs;
+use crate::sched::{lower_priority, pin_to_cpu, run_fifo};
+
+/// Refused: another live process holds this role on the instance.
+#[derive(Debug, thiserror::Error)]
+#[error("instance `{instance}` already has a running {role} ({node}); use another --instance")]
+pub struct RoleInUse {
+    pub instance: String,
+    pub role: String,
+    pub node: String,
+}
+
+/// Open this process's node after removing what dead processes of the
+/// instance left behind (shared memory under /dev/shm, files under
+/// /tmp/iceoryx2, via iceoryx2's dead-node API), and refuse to start when a
+/// live process already plays the role.
+pub fn open_role(role: &str, instance: &Instance) -> Result<Link> {
+    use sprout_ipc::link::{Liveness, NodeFilter, cleanup_dead_nodes, list_nodes};
+    let report = cleanup_dead_nodes(NodeFilter::Instance(instance), Duration::from_secs(2))?;
+    let _ = report;
+    let wanted = msg::node_name(role, instance)?;
+    for node in list_nodes(NodeFilter::Instance(instance))? {
+        if node.liveness == Liveness::Alive && node.name.as_deref() == Some(wanted.as_str()) {
+            return Err(RoleInUse {
+                instance: instance.as_str().to_string(),
+                role: role.to_string(),
+                node: format!(
+                    "{wanted}, pid {}",
+                    node.pid.map_or("?".into(), |p| p.to_string())
+                ),
+            }
+            .into());
+        }
+    }
+    Ok(Link::open(role, instance)?)
+}
+
+/// The `--mode` override check used by binaries before anything starts.
+pub fn check(args: &ProcessArgs) -> Result<Scenario> {
+    args.load_scenario().context("invalid configuration")
+}
+
+/// Run a process body: configuration errors exit 2 before anything starts,
+/// runtime errors exit 1, both with a message naming the process.
+pub fn exit_code(
+    name: &str,
+    args: &ProcessArgs,
+    body: impl FnOnce() -> Result<()>,
+) -> std::process::ExitCode {
+    if let Err(e) = check(args) {
+        eprintln!("{name}: {e:#}");
+        return std::process::ExitCode::from(2);
+    }
+    if let Some(cpu) = args.cpu
+        && let Err(e) = pin_to_cpu(cpu)
+    {
+        eprintln!("{name}: --cpu {cpu}: {e:#}");
+        return std::process::ExitCode::from(2);
+    }
+    if let Some(nice) = args.nice {
+        lower_priority(nice);
+    }
+    if let Some(prio) = args.fifo
+        && let Err(e) = run_fifo(prio)
+    {
+        eprintln!("{name}: --fifo {prio}: {e:#}");
+        return std::process::ExitCode::from(2);
+    }
+    match body() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) if e.downcast_ref::<RoleInUse>().is_some() => {
+            eprintln!("{name}: {e:#}");
+            std::process::ExitCode::from(2)
+        }
+        Err(e) => {
+            eprintln!("{name}: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,145 @@
+//! The plant's process (`sprout-plant`): the simulated robot, or any
+//! [`Robot`] such as a hardware bridge, served in the plant role over
+//! iceoryx2. Lockstep advances one controller period per answered state
+//! (deterministic, the numbers of `sprout sim`); realtime integrates on the
+//! wall clock with the newest input held and the watchdog armed.
+
+mod realtime;
+
+use anyhow::{Result, anyhow, bail};
+use clap::Args;
+use nalgebra::Vector3;
+use sprout_common::{PlantFlags, Scenario, kinematics};
+use sprout_ipc::link::{Link, Publisher, Subscriber};
+use sprout_ipc::msg::{ControlInput, PlantState, now_ns};
+use sprout_node::wait::wait_matching;
+use sprout_node::{Clock, ProcessArgs, open_role, sched};
+
+use crate::{PlantConfig, SimulatedPlant};
+
+use realtime::plant_realtime;
+pub use realtime::serve_robot;
+
+/// How the realtime plant waits between ticks and for inputs.
+///
+/// Sleeping costs no CPU, but a virtual CPU woken by a timer or an event runs
+/// 5–80 µs late, now and then over 100 µs (more when the core is busy), and
+/// that lateness is plant tick jitter and input latency. So by default the
+/// plant sleeps most of a tick and busy-polls only the last `tick_spin_us`
+/// before it (≈ 10 % of a core at 1 kHz). Pinned to a core of its own
+/// (`--cpu`, `sprout run --pin`) it busy-polls all the time: the core is its
+/// own, and nothing else then stands between it and a tick or an input.
+#[derive(Debug, Clone, Copy, Args)]
+pub struct PlantWait {
+    /// Busy-poll all the time (the default when pinned with --cpu): lowest
+    /// latency and jitter, one core busy.
+    #[arg(long)]
+    pub spin: bool,
+    /// Unpinned: busy-poll this long before each tick instead of sleeping to
+    /// it (µs; 0 sleeps to the deadline).
+    #[arg(long, default_value_t = PlantWait::DEFAULT.tick_spin_us)]
+    pub tick_spin_us: u64,
+}
+
+impl PlantWait {
+    pub const DEFAULT: PlantWait = PlantWait {
+        spin: false,
+        tick_spin_us: 100,
+    };
+
+    pub(crate) fn spins_always(&self) -> bool {
+        self.spin || sched::pinned()
+    }
+}
+
+impl Default for PlantWait {
+    fn default() -> Self {
+        Self::DEFAULT
+    }
+}
+
+/// A plant busy-polling at SCHED_FIFO sleeps this long after each tick
+/// (still woken at once by an input): the kernel stops a real-time task
+/// that runs more than 950 ms in a second for the rest of it (RT bandwidth
+/// limit), and 10 % asleep keeps it well clear of that.
+pub(crate) const FIFO_REST_NS: u64 = 100_000;
+
+/// The plant process: simulates the robot and publishes its state.
+pub fn run_plant(args: &ProcessArgs, rate_hz: Option<f64>, wait: PlantWait) -> Result<()> {
+    let scenario = args.load_scenario()?;
+    let instance = args.instance()?;
+    let link = open_role("plant", &instance)?;
+    let states = link.publisher::<PlantState>()?;
+    let inputs = link.subscriber::<ControlInput>()?;
+    let config = PlantConfig::from_scenario(&scenario);
+    let mut plant = SimulatedPlant::new(&config, scenario.initial.to_vector());
+    let disturbed = if scenario.plant.disturbance.is_some() {
+        PlantFlags::DISTURBED
+    } else {
+        PlantFlags::NONE
+    };
+    match args.clock {
+        Clock::Lockstep => plant_lockstep(
+            args, &scenario, &link, &states, &inputs, &mut plant, disturbed,
+        ),
+        Clock::Realtime => {
+            let rate = rate_hz.unwrap_or(scenario.plant.rate_hz);
+            plant_realtime(
+                args, &scenario, &link, &states, &inputs, &mut plant, disturbed, rate, wait,
+            )
+        }
+    }
+}
+
+fn plant_lockstep(
+    args: &ProcessArgs,
+    scenario: &Scenario,
+    link: &Link,
+    states: &Publisher<PlantState>,
+    inputs: &Subscriber<ControlInput>,
+    plant: &mut SimulatedPlant,
+    disturbed: PlantFlags,
+) -> Result<()> {
+    let ts = scenario.ts;
+    let steps = scenario.steps();
+    let goal = scenario.stop_goal();
+    let mut u_applied = Vector3::zeros();
+    let mut flags = PlantFlags::NONE;
+    let mut held = (0u64, 0u64);
+    for k in 0..=steps {
+        if link.termination_requested() {
+            bail!("plant: terminated");
+        }
+        let t = k as f64 * ts;
+        let q = plant.configuration();
+        let p = kinematics::forward(&q);
+        let at_goal = goal.is_some_and(|g| (p - g).norm() < scenario.goal_tolerance);
+        let last = at_goal || k == steps;
+        let mut state = PlantState::new(k as u64 + 1, t, &q, &p, &u_applied, flags | disturbed);
+        (state.input_seq, state.input_received_ns) = held;
+        if last {
+            state.raise(PlantFlags::FINAL);
+        }
+        states.publish(&state)?;
+        if last {
+            return Ok(());
+        }
+        let refresh = || Ok(states.update_connections()?);
+        let input = wait_matching(inputs, args.timeout(), &refresh, |i| {
+            i.state_seq == state.seq
+        })?
+        .ok_or_else(|| {
+            anyhow!(
+                "plant: no input answering state {} within {:?}",
+                state.seq,
+                args.timeout()
+            )
+        })?;
+        held = (input.seq, now_ns());
+        plant.set_input(&input.u_vector(), t);
+        let tick = plant.advance(ts, t);
+        u_applied = tick.u_applied;
+        flags = tick.flags;
+    }
+    Ok(())
+}

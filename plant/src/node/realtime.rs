@@ -1,0 +1,153 @@
+//! The realtime plant loop: ticks on the wall clock, inputs taken the
+//! moment they arrive, watchdog, shutdown.
+
+use anyhow::{Result, bail};
+use nalgebra::Vector3;
+use sprout_common::{PlantFlags, Scenario};
+use sprout_ipc::link::{Link, LinkError, Loan, Publisher, Subscriber};
+use sprout_ipc::msg::{ControlInput, PlantState, now_ns};
+use sprout_node::time::{sim_time_at, sleep_until, stamp_at, tight_timer_slack};
+use sprout_node::{ProcessArgs, open_role, sched};
+
+use super::{FIFO_REST_NS, PlantWait};
+use crate::{Plant, Robot, Watchdog};
+
+/// Serve a robot in the plant role in realtime: the timing, the watchdog
+/// (safe input u = 0 after `plant.watchdog_periods · Ts` without a fresh
+/// input), publishing and shutdown of `sprout-plant`, around any [`Robot`]
+/// — the simulator, or a hardware bridge.
+pub fn serve_robot<R: Robot>(
+    args: &ProcessArgs,
+    role: &str,
+    robot: R,
+    rate_hz: f64,
+    wait: PlantWait,
+) -> Result<()> {
+    let scenario = args.load_scenario()?;
+    let instance = args.instance()?;
+    let link = open_role(role, &instance)?;
+    let states = link.publisher::<PlantState>()?;
+    let inputs = link.subscriber::<ControlInput>()?;
+    let watchdog = Watchdog::new(scenario.plant.watchdog_periods * scenario.ts);
+    let mut plant = Plant::with_robot(robot, watchdog, None);
+    plant_realtime(
+        args,
+        &scenario,
+        &link,
+        &states,
+        &inputs,
+        &mut plant,
+        PlantFlags::NONE,
+        rate_hz,
+        wait,
+    )
+}
+
+#[allow(clippy::too_many_arguments)]
+pub(super) fn plant_realtime<R: Robot>(
+    args: &ProcessArgs,
+    scenario: &Scenario,
+    link: &Link,
+    states: &Publisher<PlantState>,
+    inputs: &Subscriber<ControlInput>,
+    plant: &mut Plant<R>,
+    disturbed: PlantFlags,
+    rate_hz: f64,
+    wait: PlantWait,
+) -> Result<()> {
+    if !(rate_hz.is_finite() && rate_hz > 0.0) {
+        bail!("plant: rate must be > 0 Hz, got {rate_hz}");
+    }
+    let epoch = args.epoch();
+    let dt = 1.0 / rate_hz;
+    let duration = scenario.duration;
+    let goal = scenario.stop_goal();
+    let mut held = (0u64, 0u64);
+    let mut tick_no: u64 = 0;
+    let mut u_applied = Vector3::zeros();
+    let mut flags = PlantFlags::NO_INPUT_YET;
+    let tick_spin_ns = wait.tick_spin_us.saturating_mul(1000);
+    let spin_always = wait.spins_always();
+    let fifo = sched::at_fifo();
+    let mut next_slot: Option<Loan<'_, PlantState>> = None;
+    tight_timer_slack();
+    sleep_until(epoch, 0.0);
+    loop {
+        if link.termination_requested() {
+            bail!("plant: terminated");
+        }
+        let t = tick_no as f64 * dt;
+        let q = plant.configuration();
+        let p = plant.tip_position();
+        let stale = plant.robot().measurement_stale();
+        let at_goal = !stale && goal.is_some_and(|g| (p - g).norm() < scenario.goal_tolerance);
+        let last = at_goal || t >= duration - 0.5 * dt;
+        let mut state = PlantState::new(tick_no + 1, t, &q, &p, &u_applied, flags | disturbed);
+        (state.input_seq, state.input_received_ns) = held;
+        if stale {
+            // A bridge without a current measurement: the device is stopped
+            // (or unreachable); say so rather than pass old q off as new.
+            state.raise(PlantFlags::DEVICE_STALE | PlantFlags::SAFE_INPUT);
+            state.u_applied = [0.0; 3];
+        }
+        if last {
+            state.raise(PlantFlags::FINAL);
+        }
+        match next_slot.take() {
+            Some(slot) => slot.publish(&state)?,
+            None => states.publish(&state)?,
+        };
+        if last {
+            return Ok(());
+        }
+        // The next state's slot, loaned now rather than at the tick.
+        next_slot = Some(states.loan()?);
+        // Integrate [t, t + dt). Sleep on the input event rather than the
+        // clock, so a new input is taken the moment it arrives: the part of
+        // the tick before it runs on the old input (exact ZOH either way).
+        let end = t + dt;
+        let mut now_t = t;
+        let mut moved = Vector3::zeros();
+        let mut tick_flags = PlantFlags::NONE;
+        let end_ns = stamp_at(epoch, end);
+        let tick_start_ns = stamp_at(epoch, t);
+        loop {
+            let now = now_ns();
+            if now >= end_ns {
+                break;
+            }
+            // Pinned or --spin: busy-poll throughout (at SCHED_FIFO after a
+            // short rest, see FIFO_REST); else sleep to just before the tick.
+            let spin_from = if !spin_always {
+                end_ns.saturating_sub(tick_spin_ns)
+            } else if fifo {
+                tick_start_ns + FIFO_REST_NS
+            } else {
+                0
+            };
+            let input = match inputs.latest_until(end_ns, spin_from) {
+                Err(LinkError::Interrupted { .. }) => bail!("plant: terminated"),
+                other => other?,
+            };
+            if let Some(input) = input {
+                // Received = applied: the simulated robot takes the input at
+                // this instant (t_in), the integration below only catches up
+                // with the old one.
+                let received = now_ns();
+                let t_in = sim_time_at(received, epoch).clamp(now_t, end);
+                let part = plant.advance(t_in - now_t, now_t);
+                moved += part.u_applied * (t_in - now_t);
+                tick_flags |= part.flags;
+                now_t = t_in;
+                held = (input.seq, received);
+                plant.set_input(&input.u_vector(), t_in);
+            }
+        }
+        let part = plant.advance(end - now_t, now_t);
+        moved += part.u_applied * (end - now_t);
+        tick_flags |= part.flags;
+        u_applied = moved / dt;
+        flags = tick_flags;
+        tick_no += 1;
+    }
+}

@@ -1,0 +1,91 @@
+//! The reference's process (`sprout-reference`): publishes reference
+//! windows, one per plant state in lockstep, at its own rate in realtime
+//! with time taken from the plant's clock.
+
+use std::time::{Duration, Instant};
+
+use anyhow::{Result, anyhow, bail};
+use sprout_common::scenario::MAX_HORIZON;
+use sprout_common::{PlantFlags, ReferencePoint};
+use sprout_ipc::msg::{PlantState, ReferenceWindow, now_ns};
+use sprout_node::wait::wait_matching;
+use sprout_node::{Clock, ProcessArgs, open_role};
+
+use crate::Reference;
+
+/// The reference process: publishes reference windows.
+pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
+    let scenario = args.load_scenario()?;
+    let instance = args.instance()?;
+    let link = open_role("reference", &instance)?;
+    let windows = link.publisher::<ReferenceWindow>()?;
+    let mut states = link.subscriber::<PlantState>()?;
+    let mut resubscribed = Instant::now();
+    let reference = Reference::from_spec(&scenario.reference);
+    let ts = scenario.ts;
+    let mut points = [ReferencePoint::default(); MAX_HORIZON];
+    let mut window = ReferenceWindow::EMPTY;
+    let mut seq = 0u64;
+    let mut publish = |t0: f64, window: &mut ReferenceWindow| -> Result<()> {
+        seq += 1;
+        reference.window_into(t0, ts, &mut points);
+        window.seq = seq;
+        window.t0 = t0;
+        window.dt = ts;
+        window.set_points(&points)?;
+        windows.publish(window)?;
+        Ok(())
+    };
+    match args.clock {
+        Clock::Lockstep => loop {
+            if link.termination_requested() {
+                bail!("reference: terminated");
+            }
+            let refresh = || Ok(windows.update_connections()?);
+            let Some(state) = wait_matching(&states, args.timeout(), &refresh, |_| true)? else {
+                bail!("reference: no plant state within {:?}", args.timeout());
+            };
+            if state.has(PlantFlags::FINAL) {
+                return Ok(());
+            }
+            publish(state.sim_time, &mut window)?;
+        },
+        Clock::Realtime => {
+            if !(rate_hz.is_finite() && rate_hz > 0.0) {
+                bail!("reference: rate must be > 0 Hz, got {rate_hz}");
+            }
+            // Time comes from the plant (the master clock): the newest
+            // state's sim time plus its age, so the windows line up with the
+            // plant's time however the processes were started.
+            let period = Duration::from_secs_f64(1.0 / rate_hz);
+            let refresh = || Ok(windows.update_connections()?);
+            let mut newest = wait_matching(&states, args.timeout(), &refresh, |_| true)?
+                .ok_or_else(|| anyhow!("reference: no plant state within {:?}", args.timeout()))?;
+            let mut next = Instant::now();
+            loop {
+                if link.termination_requested() {
+                    bail!("reference: terminated");
+                }
+                if let Some(state) = states.latest()? {
+                    newest = state;
+                }
+                if newest.has(PlantFlags::FINAL) {
+                    return Ok(());
+                }
+                let age = now_ns().saturating_sub(newest.stamp_ns) as f64 * 1e-9;
+                if age > args.peer_timeout {
+                    bail!("reference: no plant state for {age:.1} s");
+                }
+                // See the controller: a restarted plant may need a fresh
+                // subscription to be seen.
+                if age > 1.0 && resubscribed.elapsed() > Duration::from_secs(1) {
+                    states = link.subscriber::<PlantState>()?;
+                    resubscribed = Instant::now();
+                }
+                publish(newest.sim_time + age, &mut window)?;
+                next += period;
+                std::thread::sleep(next.saturating_duration_since(Instant::now()));
+            }
+        }
+    }
+}

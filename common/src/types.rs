@@ -40,6 +40,22 @@ vec3_type!(
     /// The math works on `Vector3` (see [`crate::kinematics`]).
     Configuration { s, theta, phi }
 );
+/// The one validity rule for a growth input `u = [ṡ, θ̇, φ̇]`, wherever it
+/// comes from (solver, message, device): every component finite. An input
+/// that breaks it is replaced as a whole by the safe input `u = 0` — a NaN
+/// has no nearest valid value, and keeping the finite components of a
+/// corrupted command would move the robot in a direction nobody chose.
+pub fn valid_input(u: &Vector3<f64>) -> bool {
+    u.iter().all(|v| v.is_finite())
+}
+
+/// `u` clamped into `[lo, hi]` per component; `u = 0` (clamped) when `u` is
+/// not [`valid_input`].
+pub fn clamp_input(u: &Vector3<f64>, lo: &[f64; 3], hi: &[f64; 3]) -> Vector3<f64> {
+    let u = if valid_input(u) { *u } else { Vector3::zeros() };
+    Vector3::from_fn(|i, _| u[i].clamp(lo[i], hi[i]))
+}
+
 /// Box bounds on inputs, configuration and tip position.
 ///
 /// Defaults are the report's §2.3.3 limits.
@@ -84,12 +100,9 @@ impl Bounds {
         }
     }
 
-    /// Clamp an input into `[u_min, u_max]` (NaN components become 0, then clamp).
+    /// Clamp an input into `[u_min, u_max]` ([`clamp_input`]).
     pub fn saturate_input(&self, u: &Vector3<f64>) -> Vector3<f64> {
-        Vector3::from_fn(|i, _| {
-            let v = if u[i].is_nan() { 0.0 } else { u[i] };
-            v.clamp(self.u_min[i], self.u_max[i])
-        })
+        clamp_input(u, &self.u_min, &self.u_max)
     }
 
     /// Largest violation of the configuration and tip bounds at `(q, p)`
@@ -158,4 +171,29 @@ impl Default for Weights {
 pub struct ReferencePoint {
     pub p: Vector3<f64>,
     pub q: Vector3<f64>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_input_with_any_non_finite_component_is_replaced_by_zero() {
+        let (lo, hi) = ([0.0, -1.0, -1.0], [0.1, 1.0, 1.0]);
+        assert!(valid_input(&Vector3::new(0.05, -0.2, 0.3)));
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let u = Vector3::new(0.05, bad, 0.3);
+            assert!(!valid_input(&u));
+            assert_eq!(clamp_input(&u, &lo, &hi), Vector3::zeros());
+        }
+        assert_eq!(
+            clamp_input(&Vector3::new(0.5, -3.0, 0.2), &lo, &hi),
+            Vector3::new(0.1, -1.0, 0.2)
+        );
+        let b = Bounds::default();
+        assert_eq!(
+            b.saturate_input(&Vector3::new(f64::NAN, 0.0, 0.0)),
+            Vector3::zeros()
+        );
+    }
 }

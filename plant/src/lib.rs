@@ -126,7 +126,7 @@ impl<R: Robot> Plant<R> {
             .disturbance
             .as_mut()
             .map_or_else(Vector3::zeros, Disturbance::draw);
-        self.invalid = !u.iter().all(|v| v.is_finite());
+        self.invalid = !sprout_common::valid_input(u);
         self.held = if self.invalid {
             Vector3::zeros()
         } else {

@@ -71,13 +71,11 @@ impl ActuatorLimits {
         }
     }
 
-    /// Clamp `u` into the rate limits. Non-finite components become 0 first
-    /// (a garbage command must not move the robot).
+    /// Clamp `u` into the rate limits; an input that is not
+    /// [`sprout_common::valid_input`] becomes `u = 0` (a garbage command must
+    /// not move the robot).
     pub fn saturate(&self, u: &Vector3<f64>) -> Vector3<f64> {
-        Vector3::from_fn(|i, _| {
-            let v = if u[i].is_finite() { u[i] } else { 0.0 };
-            v.clamp(self.u_min[i], self.u_max[i])
-        })
+        sprout_common::clamp_input(u, &self.u_min, &self.u_max)
     }
 
     /// Clamp an arc length into its range (m).

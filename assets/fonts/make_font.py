@@ -15,8 +15,9 @@ does no shaping:
    the designed one. The point has no area and draws nothing; other
    renderers are unaffected.
 3. Precompose θ̇ and φ̇ (a combining dot above needs mark positioning, which
-   ab_glyph lacks) as private-use glyphs U+E000 and U+E001; src/plots.rs
-   maps "θ\u0307" / "φ\u0307" to them. (ṡ is precomposed in Unicode, U+1E61.)
+   ab_glyph lacks) as private-use glyphs U+E000 and U+E001;
+   src/plots/style.rs maps "θ\u0307" / "φ\u0307" to them. (ṡ is
+   precomposed in Unicode, U+1E61.)
 
 The result keeps the family name "DejaVu Sans": it contains neither
 "Bitstream", "Vera" nor "Arev", as the licences require of modified fonts

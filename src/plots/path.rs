@@ -1,0 +1,263 @@
+//! `path.png`: the tip path, reference, robot body and obstacles, as a 3-D
+//! view ([`super::view3d`]) beside a top view, over one legend row.
+
+use std::f64::consts::PI;
+use std::path::Path;
+
+use nalgebra::Vector3;
+use plotters::prelude::*;
+use sprout_common::{Scenario, kinematics};
+
+use super::PATH_PLOT_SIZE;
+use super::axes::{extent, fmt_tick, fmt_value};
+use super::style::{
+    Area, C_BLUE, C_DARK, C_GREEN, C_GREY, C_ORANGE, C_RED, CAPTION_SIZE, DESC_SIZE, Mark,
+    TICK_SIZE, TITLE_SIZE, err, font, legend_row,
+};
+use super::view3d::draw_3d;
+use crate::sim::Sample;
+
+/// Points of a circle of radius `r` about `c` in the plane spanned by the
+/// unit vectors `a`, `b`.
+pub(super) fn circle3(
+    c: Vector3<f64>,
+    r: f64,
+    a: Vector3<f64>,
+    b: Vector3<f64>,
+) -> Vec<Vector3<f64>> {
+    (0..=72)
+        .map(|k| {
+            let t = 2.0 * PI * k as f64 / 72.0;
+            c + r * (t.cos() * a + t.sin() * b)
+        })
+        .collect()
+}
+
+/// The backbone of configuration `q` (base at the origin), as points.
+fn backbone(q: &Vector3<f64>) -> Vec<Vector3<f64>> {
+    (0..=40)
+        .map(|k| {
+            let f = k as f64 / 40.0;
+            kinematics::forward(&Vector3::new(f * q[0], f * q[1], q[2]))
+        })
+        .collect()
+}
+
+/// Everything the path figure draws, in metres.
+pub(super) struct PathData {
+    pub(super) tip: Vec<Vector3<f64>>,
+    pub(super) reference: Vec<Vector3<f64>>,
+    /// The reference is one point (a goal) rather than a path.
+    pub(super) goal: Option<Vector3<f64>>,
+    pub(super) body_start: Vec<Vector3<f64>>,
+    pub(super) body_end: Vec<Vector3<f64>>,
+    /// `(centre, r, r + tip radius)`.
+    pub(super) obstacles: Vec<(Vector3<f64>, f64, f64)>,
+}
+
+impl PathData {
+    fn new(scenario: &Scenario, samples: &[Sample]) -> Self {
+        let tip: Vec<_> = samples.iter().map(|s| s.p).collect();
+        let reference: Vec<_> = samples.iter().map(|s| s.p_ref).collect();
+        let goal = match (reference.first(), reference.last()) {
+            (Some(a), Some(_)) if reference.iter().all(|r| (r - a).norm() < 1e-9) => Some(*a),
+            _ => None,
+        };
+        let q0 = samples
+            .first()
+            .map_or(scenario.initial.to_vector(), |s| s.q);
+        let q1 = samples.last().map_or(q0, |s| s.q);
+        Self {
+            tip,
+            reference,
+            goal,
+            body_start: backbone(&q0),
+            body_end: backbone(&q1),
+            obstacles: scenario
+                .obstacles
+                .iter()
+                .map(|o| (o.center_vector(), o.radius, o.radius + scenario.tip_radius))
+                .collect(),
+        }
+    }
+
+    /// Extent of axis `i` over everything drawn.
+    pub(super) fn extent(&self, i: usize) -> (f64, f64) {
+        let pts = self
+            .tip
+            .iter()
+            .chain(&self.reference)
+            .chain(&self.body_start)
+            .chain(&self.body_end)
+            .map(|p| p[i]);
+        let obs = self
+            .obstacles
+            .iter()
+            .flat_map(|(c, _, r)| [c[i] - r, c[i] + r]);
+        extent(pts.chain(obs).chain([0.0])).unwrap_or((-1.0, 1.0))
+    }
+}
+
+pub(super) fn path_figure(
+    path: &Path,
+    scenario: &Scenario,
+    samples: &[Sample],
+) -> anyhow::Result<()> {
+    let data = PathData::new(scenario, samples);
+    let root = BitMapBackend::new(path, PATH_PLOT_SIZE).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let title = if data.obstacles.is_empty() {
+        format!("{}: tip path and reference", scenario.name)
+    } else {
+        format!("{}: tip path, reference and obstacles", scenario.name)
+    };
+    let body = root
+        .margin(12, 0, 0, 0)
+        .titled(&title, font(TITLE_SIZE))
+        .map_err(err)?;
+    let (_, h) = body.dim_in_pixel();
+    let (main, legend) = body.split_vertically(h - 56);
+    let (w, _) = main.dim_in_pixel();
+    let (left, right) = main.split_horizontally(w / 2);
+    draw_3d(&left, &data)?;
+    draw_top(&right, &data)?;
+
+    let mut entries = vec![
+        ("tip path".to_string(), Mark::Line(C_BLUE, 3)),
+        (
+            if data.goal.is_some() {
+                "goal"
+            } else {
+                "reference"
+            }
+            .to_string(),
+            if data.goal.is_some() {
+                Mark::Cross(C_DARK)
+            } else {
+                Mark::Dashed(C_DARK, 2)
+            },
+        ),
+        ("start".to_string(), Mark::Dot(C_GREEN)),
+        ("end".to_string(), Mark::Dot(C_ORANGE)),
+        ("robot at start / end".to_string(), Mark::Line(C_GREY, 4)),
+    ];
+    if !data.obstacles.is_empty() {
+        entries.push(("obstacle (radius r)".to_string(), Mark::Disc(C_RED)));
+        entries.push((
+            format!("r + tip radius ({} m)", fmt_value(scenario.tip_radius)),
+            Mark::Dashed(C_RED, 2),
+        ));
+    }
+    legend_row(&legend, &entries)?;
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+fn draw_top(area: &Area, d: &PathData) -> anyhow::Result<()> {
+    const X_LABEL: u32 = 56;
+    const Y_LABEL: u32 = 84;
+    const MARGIN: u32 = 16;
+    let area = area
+        .titled("top view (x–y)", font(CAPTION_SIZE))
+        .map_err(err)?;
+    let (w, h) = area.dim_in_pixel();
+    let pw = f64::from(w.saturating_sub(Y_LABEL + 2 * MARGIN).max(10));
+    let ph = f64::from(h.saturating_sub(X_LABEL + 2 * MARGIN).max(10));
+
+    // Equal metres per pixel on both axes: widen the shorter extent.
+    let (x_lo, x_hi) = d.extent(0);
+    let (y_lo, y_hi) = d.extent(1);
+    let scale = ((x_hi - x_lo) / pw).max((y_hi - y_lo) / ph).max(1e-6) * 1.1;
+    let (xm, ym) = (0.5 * (x_lo + x_hi), 0.5 * (y_lo + y_hi));
+    let xr = (xm - 0.5 * scale * pw)..(xm + 0.5 * scale * pw);
+    let yr = (ym - 0.5 * scale * ph)..(ym + 0.5 * scale * ph);
+
+    let mut chart = ChartBuilder::on(&area)
+        .margin(MARGIN)
+        .x_label_area_size(X_LABEL)
+        .y_label_area_size(Y_LABEL)
+        .build_cartesian_2d(xr, yr)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("x (m)")
+        .y_desc("y (m)")
+        .x_label_formatter(&fmt_tick)
+        .y_label_formatter(&fmt_tick)
+        .axis_desc_style(font(DESC_SIZE))
+        .label_style(font(TICK_SIZE))
+        .light_line_style(C_GREY.mix(0.08))
+        .bold_line_style(C_GREY.mix(0.25))
+        .draw()
+        .map_err(err)?;
+
+    let flat = |p: &Vector3<f64>| (p[0], p[1]);
+    for (c, r, rt) in &d.obstacles {
+        let disc: Vec<(f64, f64)> = circle3(*c, *r, Vector3::x(), Vector3::y())
+            .iter()
+            .map(flat)
+            .collect();
+        chart
+            .draw_series(std::iter::once(Polygon::new(disc.clone(), C_RED.mix(0.22))))
+            .map_err(err)?;
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                disc,
+                C_RED.stroke_width(2),
+            )))
+            .map_err(err)?;
+        let outer = circle3(*c, *rt, Vector3::x(), Vector3::y());
+        chart
+            .draw_series(DashedLineSeries::new(
+                outer.iter().map(flat),
+                8,
+                6,
+                C_RED.stroke_width(2),
+            ))
+            .map_err(err)?;
+    }
+    for body in [&d.body_start, &d.body_end] {
+        chart
+            .draw_series(LineSeries::new(
+                body.iter().map(flat),
+                C_GREY.stroke_width(4),
+            ))
+            .map_err(err)?;
+    }
+    match d.goal {
+        Some(g) => {
+            chart
+                .draw_series(std::iter::once(Cross::new(
+                    flat(&g),
+                    8,
+                    C_DARK.stroke_width(3),
+                )))
+                .map_err(err)?;
+        }
+        None => {
+            chart
+                .draw_series(DashedLineSeries::new(
+                    d.reference.iter().map(flat),
+                    9,
+                    6,
+                    C_DARK.stroke_width(2),
+                ))
+                .map_err(err)?;
+        }
+    }
+    chart
+        .draw_series(LineSeries::new(
+            d.tip.iter().map(flat),
+            C_BLUE.stroke_width(3),
+        ))
+        .map_err(err)?;
+    if let (Some(a), Some(b)) = (d.tip.first(), d.tip.last()) {
+        chart
+            .draw_series(std::iter::once(Circle::new(flat(a), 6, C_GREEN.filled())))
+            .map_err(err)?;
+        chart
+            .draw_series(std::iter::once(Circle::new(flat(b), 6, C_ORANGE.filled())))
+            .map_err(err)?;
+    }
+    Ok(())
+}

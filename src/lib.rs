@@ -7,7 +7,7 @@
 pub mod bench_latency;
 pub mod bridge;
 pub mod controllers;
-pub mod latency_plot;
+pub use plots::latency as latency_plot;
 pub mod launcher;
 pub mod live;
 pub mod metrics;

@@ -158,3 +158,62 @@ fn sim_cli_writes_the_figures_unless_told_not_to() {
         );
     }
 }
+
+/// A histogram of latencies (ns) spread log-uniformly over `[lo, hi]` µs.
+fn latency_hist(lo_us: f64, hi_us: f64) -> hdrhistogram::Histogram<u64> {
+    let mut h = hdrhistogram::Histogram::new_with_bounds(1, 60_000_000_000, 3).unwrap();
+    for k in 0..2000 {
+        let f = f64::from(k) / 1999.0;
+        let us = lo_us * (hi_us / lo_us).powf(f * f);
+        h.record((us * 1e3) as u64).unwrap();
+    }
+    h
+}
+
+#[test]
+fn latency_figure_is_drawn() {
+    use sprout::bench_latency::{Machine, Series};
+    let series = vec![
+        Series {
+            group: "iox2",
+            label: "iceoryx2 spin 64 B".to_string(),
+            hist: latency_hist(0.3, 20.0),
+        },
+        Series {
+            group: "uds",
+            label: "UDS blocking 64 B".to_string(),
+            hist: latency_hist(4.0, 300.0),
+        },
+        Series {
+            group: "live",
+            label: "default: state → command".to_string(),
+            hist: latency_hist(10.0, 2000.0),
+        },
+        Series {
+            group: "live",
+            label: "pinned: state → command".to_string(),
+            hist: latency_hist(5.0, 400.0),
+        },
+    ];
+    let machine = Machine {
+        nproc: 2,
+        cpu_model: "Test CPU @ 2.00GHz".to_string(),
+        kernel: "6.1.0-test".to_string(),
+        clocksource: "tsc".to_string(),
+        virtualised: true,
+        scheduling: "other".to_string(),
+        loadavg_start: String::new(),
+        loadavg_end: String::new(),
+    };
+    let dir = out_dir("plots-latency");
+    let png = dir.join("latency.png");
+    sprout::latency_plot::render(&png, &series, &machine).unwrap();
+    let d = decode(&png);
+    assert_eq!((d.width, d.height), (1800, 800));
+    assert!(d.colours > 50, "{} colours", d.colours);
+    assert!(
+        d.non_white > 0.02 && d.non_white < 0.9,
+        "{:.1} % non-white",
+        100.0 * d.non_white
+    );
+}

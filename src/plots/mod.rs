@@ -11,9 +11,11 @@
 //! - `axes`: data extents, where bound lines go, tick and value labels;
 //! - `time`: the time-series figures (tip, configuration, inputs);
 //! - `path` and `view3d`: the path figure with its top view, and its 3-D
-//!   view.
+//!   view;
+//! - [`latency`]: `latency.png` of `sprout bench latency`, in the same font.
 
 mod axes;
+pub mod latency;
 mod path;
 mod style;
 mod time;

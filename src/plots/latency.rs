@@ -1,24 +1,16 @@
 //! `latency.png` of `sprout bench latency`: the distributions as CDFs over a
 //! logarithmic latency axis, raw transports on the left, the live run on the
-//! right. Text is drawn with DejaVu Sans embedded in the binary (no system
-//! font libraries needed).
+//! right. Text is drawn with the figures' embedded font (`super::style`:
+//! the DejaVu Sans subset of `assets/fonts/`, no system font libraries
+//! needed).
 
 use std::path::Path;
 
 use anyhow::{Result, anyhow};
 use plotters::prelude::*;
-use plotters::style::{FontStyle, register_font};
 
+use super::style::{FONT_NAME, ensure_font};
 use crate::bench_latency::{Machine, Series};
-
-static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
-
-fn register() {
-    static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| {
-        let _ = register_font("sans-serif", FontStyle::Normal, FONT);
-    });
-}
 
 /// (latency µs, cumulative fraction) steps of a histogram.
 fn cdf(s: &Series) -> Vec<(f64, f64)> {
@@ -75,7 +67,7 @@ where
     let hi = 10f64.powf(hi.log10().ceil()).max(lo * 10.0);
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("plot: {e:?}");
     let mut chart = ChartBuilder::on(area)
-        .caption(title, ("sans-serif", 22))
+        .caption(title, (FONT_NAME, 22))
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(50)
@@ -92,7 +84,7 @@ where
                 format!("{v}")
             }
         })
-        .label_style(("sans-serif", 14))
+        .label_style((FONT_NAME, 14))
         .draw()
         .map_err(err)?;
     for (i, (label, c)) in curves.into_iter().enumerate() {
@@ -108,7 +100,7 @@ where
         .position(SeriesLabelPosition::LowerRight)
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
-        .label_font(("sans-serif", 12))
+        .label_font((FONT_NAME, 12))
         .draw()
         .map_err(err)?;
     Ok(())
@@ -116,7 +108,7 @@ where
 
 /// Draw every series into `path` (PNG).
 pub fn render(path: &Path, series: &[Series], machine: &Machine) -> Result<()> {
-    register();
+    ensure_font()?;
     let root = BitMapBackend::new(path, (1800, 800)).into_drawing_area();
     let err = |e: DrawingAreaErrorKind<_>| anyhow!("plot {}: {e:?}", path.display());
     root.fill(&WHITE).map_err(err)?;
@@ -124,7 +116,7 @@ pub fn render(path: &Path, series: &[Series], machine: &Machine) -> Result<()> {
         "sprout bench latency — {} × {}, kernel {}",
         machine.nproc, machine.cpu_model, machine.kernel
     );
-    let root = root.titled(&title, ("sans-serif", 24)).map_err(err)?;
+    let root = root.titled(&title, (FONT_NAME, 24)).map_err(err)?;
     let (left, right) = root.split_horizontally(900);
     let raw: Vec<&Series> = series.iter().filter(|s| s.group != "live").collect();
     let live: Vec<&Series> = series.iter().filter(|s| s.group == "live").collect();

@@ -1,11 +1,13 @@
 //! The `sprout` runner: closes the loop between a controller, the plant and
 //! a reference, records the run and computes the metrics of SPEC §5.
 //!
-//! The library part exists so tests, the three process binaries and the
-//! launcher call the same loops, recorder and metrics as the CLI.
+//! The library part exists so the tests and the benches call the same
+//! closed loop, launcher, recorder, metrics and plots as the CLI. The
+//! process loops live with their roles (`sprout-plant`, `sprout-reference`,
+//! `sprout-controller`, each behind its `node` feature).
 
 pub mod bench_latency;
-pub mod latency_plot;
+pub use plots::latency as latency_plot;
 pub mod launcher;
 pub mod metrics;
 pub mod plots;

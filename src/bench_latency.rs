@@ -647,7 +647,7 @@ struct RawEntry {
     latency_us: Dist,
 }
 
-/// How a live run is set up (`sprout run --mode realtime [--pin]`).
+/// How a live run is set up (`sprout run --clock realtime [--pin]`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum LiveSetup {
@@ -1009,7 +1009,7 @@ fn live_run(req: &LatencyRequest, setup: LiveSetup) -> Result<(LiveReport, Vec<S
         interference,
         rt,
         command: format!(
-            "sprout run tracking --mode realtime{}{}{}",
+            "sprout run tracking --clock realtime{}{}{}",
             if setup == LiveSetup::Pinned {
                 " --pin"
             } else {

@@ -88,16 +88,20 @@ struct RunArgs {
     /// Clock: lockstep (deterministic, as fast as possible) or realtime
     /// (wall clock, plant at its own rate).
     #[arg(long, value_enum, default_value_t = sprout_node::Clock::Lockstep)]
-    mode: sprout_node::Clock,
-    /// Output directory [default: out/<scenario>-<mode>].
+    clock: sprout_node::Clock,
+    /// Output directory [default: out/<scenario>-<clock>].
     #[arg(long)]
     out: Option<PathBuf>,
     /// Instance name for the services [default: a fresh one per run].
     #[arg(long)]
     instance: Option<String>,
-    /// Override the NMPC solve mode.
-    #[arg(long, value_enum)]
-    solve: Option<ModeArg>,
+    /// Override the NMPC solve mode (as in `sprout sim`; the clock is
+    /// `--clock`).
+    #[arg(long, value_parser = solve_mode_arg)]
+    mode: Option<ModeArg>,
+    /// Renamed to `--mode`; kept only to say so.
+    #[arg(long, hide = true)]
+    solve: Option<String>,
     /// Override the horizon N.
     #[arg(long)]
     horizon: Option<usize>,
@@ -153,6 +157,19 @@ struct SimArgs {
 enum ModeArg {
     Sqp,
     Rti,
+}
+
+/// `--mode` of `sprout run`: the solve mode, as everywhere else. The clock
+/// values it used to take get a message naming their new flag.
+fn solve_mode_arg(v: &str) -> Result<ModeArg, String> {
+    match v {
+        "sqp" => Ok(ModeArg::Sqp),
+        "rti" => Ok(ModeArg::Rti),
+        "lockstep" | "realtime" => Err(format!(
+            "`--mode` is the solve mode (sqp | rti) everywhere; the clock is now `--clock {v}`"
+        )),
+        other => Err(format!("unknown solve mode `{other}` (sqp | rti)")),
+    }
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -287,8 +304,13 @@ fn sim(args: &SimArgs) -> Result<(), Failure> {
 }
 
 fn run(args: &RunArgs) -> Result<(), Failure> {
+    if let Some(v) = &args.solve {
+        return Err(Failure::Usage(anyhow::anyhow!(
+            "`--solve` is now `--mode {v}` (the solve mode, as in `sprout sim`); the clock is `--clock`"
+        )));
+    }
     let mut scenario = Scenario::load(&args.scenario).map_err(Failure::Scenario)?;
-    let solve = args.solve.map(|m| match m {
+    let solve = args.mode.map(|m| match m {
         ModeArg::Sqp => "sqp",
         ModeArg::Rti => "rti",
     });
@@ -313,12 +335,12 @@ fn run(args: &RunArgs) -> Result<(), Failure> {
         )));
     }
     let out = args.out.clone().unwrap_or_else(|| {
-        PathBuf::from("out").join(format!("{}-{}", scenario.name, args.mode.as_str()))
+        PathBuf::from("out").join(format!("{}-{}", scenario.name, args.clock.as_str()))
     });
     let req = sprout::launcher::RunRequest {
         scenario_arg: args.scenario.clone(),
         scenario,
-        clock: args.mode,
+        clock: args.clock,
         out,
         instance: args.instance.clone(),
         horizon: args.horizon,

@@ -100,11 +100,11 @@ mod tests {
         let mut p = b.build(3, 2);
         assert_eq!(p.matrix.nzval.len(), 5);
         let dense = [[1.0, 2.0], [0.0, 3.0], [4.0, 5.0]];
-        for r in 0..3 {
-            for c in 0..2 {
-                if dense[r][c] != 0.0 {
+        for (r, row) in dense.iter().enumerate() {
+            for (c, &v) in row.iter().enumerate() {
+                if v != 0.0 {
                     let k = p.pos(r, c);
-                    p.values_mut()[k] = dense[r][c];
+                    p.values_mut()[k] = v;
                 }
             }
         }

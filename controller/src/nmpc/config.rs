@@ -1,0 +1,117 @@
+//! What the NMPC is asked to solve: its configuration, the Hessian choice,
+//! construction errors and the Clarabel settings every QP uses.
+
+use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder};
+use sprout_common::scenario::{InputPenalty, PredictionModel, SolveMode};
+use sprout_common::{Bounds, Obstacle, Scenario, Weights};
+
+/// Hessian used in the QP.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HessianApprox {
+    /// Exact Lagrangian Hessian (exact model only), its diagonal shifted
+    /// until P is positive definite (per-stage PSD projection as a last
+    /// resort; see [`crate::nmpc`]).
+    Exact,
+    /// Gauss-Newton `2JᵀQJ`.
+    GaussNewton,
+}
+
+/// Everything the NMPC needs, decoupled from the scenario file.
+#[derive(Debug, Clone)]
+pub struct NmpcConfig {
+    pub horizon: usize,
+    /// Sample time (s).
+    pub ts: f64,
+    pub model: PredictionModel,
+    pub penalty: InputPenalty,
+    pub weights: Weights,
+    /// Bounds the OCP enforces (use [`Bounds::unbounded`] for none).
+    pub bounds: Bounds,
+    pub obstacles: Vec<Obstacle>,
+    pub tip_radius: f64,
+    pub mode: SolveMode,
+    pub hessian: HessianApprox,
+    pub max_sqp_iterations: usize,
+    pub kkt_tolerance: f64,
+    /// Wall-time budget per step (s); 0 = none.
+    pub time_budget: f64,
+    /// Clarabel gap / feasibility tolerance.
+    pub qp_tolerance: f64,
+    pub qp_max_iterations: u32,
+}
+
+impl NmpcConfig {
+    pub fn from_scenario(s: &Scenario) -> Self {
+        let c = &s.controller;
+        Self {
+            horizon: c.horizon,
+            ts: s.ts,
+            model: c.model,
+            penalty: c.penalty,
+            weights: c.weights,
+            bounds: s.effective_bounds(),
+            obstacles: if c.constraints {
+                s.obstacles.clone()
+            } else {
+                Vec::new()
+            },
+            tip_radius: s.tip_radius,
+            mode: c.mode,
+            hessian: match c.model {
+                PredictionModel::Exact => HessianApprox::Exact,
+                PredictionModel::Euler6 => HessianApprox::GaussNewton,
+            },
+            max_sqp_iterations: c.max_sqp_iterations,
+            kkt_tolerance: c.kkt_tolerance,
+            time_budget: c.time_budget,
+            qp_tolerance: 1e-11,
+            qp_max_iterations: 100,
+        }
+    }
+
+    /// Check what the NMPC cannot be built with.
+    pub(super) fn validate(&self) -> Result<(), NmpcError> {
+        if self.horizon == 0 {
+            return Err(NmpcError::ZeroHorizon);
+        }
+        if !(self.ts.is_finite() && self.ts > 0.0) {
+            return Err(NmpcError::BadSampleTime(self.ts));
+        }
+        if self.model == PredictionModel::Euler6 && self.hessian == HessianApprox::Exact {
+            return Err(NmpcError::ExactHessianEuler6);
+        }
+        Ok(())
+    }
+}
+
+/// Why the NMPC could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum NmpcError {
+    #[error("horizon must be ≥ 1")]
+    ZeroHorizon,
+    #[error("sample time must be > 0, got {0}")]
+    BadSampleTime(f64),
+    #[error(
+        "the exact Hessian needs third derivatives of fk with the euler6 model; use Gauss-Newton"
+    )]
+    ExactHessianEuler6,
+    #[error("Clarabel rejected the QP set-up: {0}")]
+    Solver(String),
+}
+
+/// Clarabel settings of every QP: no presolve, equilibration or refinement
+/// (fixed patterns, solves start from scratch), the configured tolerances.
+pub(super) fn qp_settings(cfg: &NmpcConfig) -> DefaultSettings<f64> {
+    DefaultSettingsBuilder::default()
+        .verbose(false)
+        .presolve_enable(false)
+        .input_sparse_dropzeros(false)
+        .equilibrate_enable(false)
+        .iterative_refinement_enable(false)
+        .max_iter(cfg.qp_max_iterations)
+        .tol_gap_abs(cfg.qp_tolerance)
+        .tol_gap_rel(cfg.qp_tolerance)
+        .tol_feas(cfg.qp_tolerance)
+        .build()
+        .expect("valid Clarabel settings")
+}

@@ -1,0 +1,411 @@
+//! The inequality rows `g(x) ≤ 0` of the OCP: which rows a QP holds, their
+//! values, their linearisation (rows of `A` and `b`), and their multiplier
+//! terms in the Lagrangian Hessian.
+
+use nalgebra::{Matrix3, Vector3};
+use sprout_common::Obstacle;
+
+use super::NmpcConfig;
+use super::prediction::{Prediction, q_at};
+use crate::sparse::{Pattern, PatternBuilder};
+
+/// One inequality row `a(x) ≤ b` of the QP, in the order of `A`'s rows.
+#[derive(Debug, Clone, Copy)]
+pub(super) enum Row {
+    /// `sign·(q_{k+1} − q_k)[axis] ≤ bound·Ts` (k = 0..N−1, q_0 = q̂).
+    Input {
+        k: usize,
+        axis: usize,
+        sign: f64,
+        bound: f64,
+    },
+    /// `sign·q_k[axis] ≤ sign·bound` (k = 1..N).
+    State {
+        k: usize,
+        axis: usize,
+        sign: f64,
+        bound: f64,
+    },
+    /// `sign·p_k[axis] ≤ sign·bound`.
+    Tip {
+        k: usize,
+        axis: usize,
+        sign: f64,
+        bound: f64,
+    },
+    /// `‖p_k − c_j‖ ≥ r_j + r_tip`, linearised to a half-space.
+    Obstacle { k: usize, j: usize },
+}
+
+/// Row groups that can be left out of a step's QP when no plan within the
+/// input bounds can reach them (see [`required_groups`]).
+pub(super) mod groups {
+    pub const TIP: u8 = 1;
+    pub const THETA: u8 = 2;
+    pub const PHI: u8 = 4;
+    pub const S_UPPER: u8 = 8;
+    pub const ALL: u8 = 15;
+}
+
+/// The QP rows for the row groups in `mask`, in a fixed order: input rows
+/// for k = 0..N−1 first, then per stage k = 1..N state, tip, obstacle rows.
+pub(super) fn build_rows(cfg: &NmpcConfig, mask: u8) -> Vec<Row> {
+    let nh = cfg.horizon;
+    let bnd = cfg.bounds;
+    let mut rows = Vec::new();
+    for k in 0..nh {
+        for axis in 0..3 {
+            if bnd.u_max[axis].is_finite() {
+                rows.push(Row::Input {
+                    k,
+                    axis,
+                    sign: 1.0,
+                    bound: bnd.u_max[axis],
+                });
+            }
+            if bnd.u_min[axis].is_finite() {
+                rows.push(Row::Input {
+                    k,
+                    axis,
+                    sign: -1.0,
+                    bound: bnd.u_min[axis],
+                });
+            }
+        }
+    }
+    for k in 1..=nh {
+        for axis in 0..3 {
+            let group = [groups::S_UPPER, groups::THETA, groups::PHI][axis];
+            if bnd.q_max[axis].is_finite() && mask & group != 0 {
+                rows.push(Row::State {
+                    k,
+                    axis,
+                    sign: 1.0,
+                    bound: bnd.q_max[axis],
+                });
+            }
+            // s ≥ s_min is implied when the robot only grows (ṡ_min ≥ 0)
+            // and q̂ satisfies it (the plant guarantees that): a row that
+            // can never be active only costs solve time.
+            let implied = axis == 0 && bnd.u_min[0] >= 0.0;
+            let group = [0, groups::THETA, groups::PHI][axis];
+            if bnd.q_min[axis].is_finite() && !implied && (group == 0 || mask & group != 0) {
+                rows.push(Row::State {
+                    k,
+                    axis,
+                    sign: -1.0,
+                    bound: bnd.q_min[axis],
+                });
+            }
+        }
+        for axis in 0..3 {
+            if bnd.p_max[axis].is_finite() && mask & groups::TIP != 0 {
+                rows.push(Row::Tip {
+                    k,
+                    axis,
+                    sign: 1.0,
+                    bound: bnd.p_max[axis],
+                });
+            }
+            if bnd.p_min[axis].is_finite() && mask & groups::TIP != 0 {
+                rows.push(Row::Tip {
+                    k,
+                    axis,
+                    sign: -1.0,
+                    bound: bnd.p_min[axis],
+                });
+            }
+        }
+        for j in 0..cfg.obstacles.len() {
+            rows.push(Row::Obstacle { k, j });
+        }
+    }
+    rows
+}
+
+/// Row groups (within `nonempty`) that some plan within the input bounds
+/// could violate over the horizon, starting from q̂. Tip bounds use
+/// `|p_i| ≤ ‖p‖ ≤ |s|` (chord ≤ arc); configuration bounds the reach
+/// `N·Ts·u_max`.
+#[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(a < b)` is true on NaN, on purpose
+pub(super) fn required_groups(cfg: &NmpcConfig, nonempty: u8, q_hat: &Vector3<f64>) -> u8 {
+    let b = &cfg.bounds;
+    let reach = cfg.horizon as f64 * cfg.ts;
+    let hi = |i: usize| q_hat[i] + reach * b.u_max[i].max(0.0);
+    let lo = |i: usize| q_hat[i] + reach * b.u_min[i].min(0.0);
+    let mut mask = 0;
+    let s_abs = hi(0).abs().max(lo(0).abs());
+    let tip_margin = (0..3)
+        .map(|i| b.p_max[i].min(-b.p_min[i]))
+        .fold(f64::INFINITY, f64::min);
+    // NaN-safe: anything not provably out of reach is required.
+    if !(s_abs < tip_margin) {
+        mask |= groups::TIP;
+    }
+    for (axis, group) in [(1, groups::THETA), (2, groups::PHI)] {
+        if !(hi(axis) < b.q_max[axis] && lo(axis) > b.q_min[axis]) {
+            mask |= group;
+        }
+    }
+    if !(hi(0) < b.q_max[0]) {
+        mask |= groups::S_UPPER;
+    }
+    mask & nonempty
+}
+
+/// The rows of one QP shape with the fixed pattern of their gradients `A`
+/// (linear rows' values set once, nonlinear rows' rewritten per iterate).
+pub(super) struct Constraints {
+    pub rows: Vec<Row>,
+    pub a: Pattern,
+    /// A positions of nonlinear rows: for row r, `row_pos[row_start[r]..]`
+    /// holds positions for columns of q_m, m in deps(k), 3 per m.
+    row_start: Vec<usize>,
+    row_pos: Vec<usize>,
+    /// Input rows come first, `input_rows_per_stage` per stage; then
+    /// `stage_rows` rows per stage k = 1..N (for shifting multipliers).
+    pub input_rows_per_stage: usize,
+    pub stage_rows: usize,
+}
+
+impl Constraints {
+    /// The rows of the groups in `mask` and `A`, with the constant part of
+    /// `b` (linear rows for q̂ = 0; nonlinear rows 0).
+    pub fn new(cfg: &NmpcConfig, mask: u8) -> (Self, Vec<f64>) {
+        let nh = cfg.horizon;
+        let n = 3 * nh;
+        let rows = build_rows(cfg, mask);
+        let m = rows.len();
+        let n_input = rows
+            .iter()
+            .filter(|r| matches!(r, Row::Input { .. }))
+            .count();
+        let input_rows_per_stage = n_input / nh;
+        let stage_rows = (m - n_input) / nh;
+
+        let deps = |k: usize| super::prediction::stage_deps(cfg.model, k);
+
+        let mut ab = PatternBuilder::default();
+        for (r, row) in rows.iter().enumerate() {
+            match *row {
+                Row::Input { k, axis, .. } => {
+                    ab.add(r, 3 * k + axis); // q_{k+1}
+                    if k >= 1 {
+                        ab.add(r, 3 * (k - 1) + axis); // q_k
+                    }
+                }
+                Row::State { k, axis, .. } => ab.add(r, 3 * (k - 1) + axis),
+                Row::Tip { k, .. } | Row::Obstacle { k, .. } => {
+                    for mstage in deps(k) {
+                        for col in 0..3 {
+                            ab.add(r, 3 * (mstage - 1) + col);
+                        }
+                    }
+                }
+            }
+        }
+        let mut a = ab.build(m, n);
+        let mut row_start = vec![0usize; m + 1];
+        let mut row_pos = Vec::new();
+        let mut b = vec![0.0; m];
+        for (r, row) in rows.iter().enumerate() {
+            row_start[r] = row_pos.len();
+            match *row {
+                Row::Input {
+                    k,
+                    axis,
+                    sign,
+                    bound,
+                } => {
+                    let pos = a.pos(r, 3 * k + axis);
+                    a.values_mut()[pos] = sign;
+                    if k >= 1 {
+                        let pos = a.pos(r, 3 * (k - 1) + axis);
+                        a.values_mut()[pos] = -sign;
+                    }
+                    b[r] = sign * bound * cfg.ts;
+                }
+                Row::State {
+                    k,
+                    axis,
+                    sign,
+                    bound,
+                } => {
+                    let pos = a.pos(r, 3 * (k - 1) + axis);
+                    a.values_mut()[pos] = sign;
+                    b[r] = sign * bound;
+                }
+                Row::Tip { k, .. } | Row::Obstacle { k, .. } => {
+                    for mstage in deps(k) {
+                        for col in 0..3 {
+                            row_pos.push(a.pos(r, 3 * (mstage - 1) + col));
+                        }
+                    }
+                }
+            }
+        }
+        row_start[m] = row_pos.len();
+        let con = Self {
+            rows,
+            a,
+            row_start,
+            row_pos,
+            input_rows_per_stage,
+            stage_rows,
+        };
+        (con, b)
+    }
+
+    pub fn len(&self) -> usize {
+        self.rows.len()
+    }
+
+    /// Constraint values g(x) ≤ 0 into `out`; `tips` are the predicted
+    /// tips at `x`.
+    pub fn values(
+        &self,
+        cfg: &NmpcConfig,
+        x: &[f64],
+        q_hat: &Vector3<f64>,
+        tips: &[Vector3<f64>],
+        out: &mut [f64],
+    ) {
+        for (r, row) in self.rows.iter().enumerate() {
+            out[r] = match *row {
+                Row::Input {
+                    k,
+                    axis,
+                    sign,
+                    bound,
+                } => {
+                    let d = q_at(x, q_hat, k + 1)[axis] - q_at(x, q_hat, k)[axis];
+                    sign * d - sign * bound * cfg.ts
+                }
+                Row::State {
+                    k,
+                    axis,
+                    sign,
+                    bound,
+                } => sign * (x[3 * (k - 1) + axis] - bound),
+                Row::Tip {
+                    k,
+                    axis,
+                    sign,
+                    bound,
+                } => sign * (tips[k][axis] - bound),
+                Row::Obstacle { k, j } => {
+                    let o = &cfg.obstacles[j];
+                    o.radius + cfg.tip_radius - (tips[k] - o.center_vector()).norm()
+                }
+            };
+        }
+    }
+
+    /// Rewrite A's nonlinear rows for the tips and Jacobians in `pred`.
+    pub fn refresh_nonlinear_rows(&mut self, obstacles: &[Obstacle], pred: &Prediction) {
+        for (ri, row) in self.rows.iter().enumerate() {
+            let (k, dir) = match *row {
+                Row::Tip { k, axis, sign, .. } => {
+                    let mut d = Vector3::zeros();
+                    d[axis] = sign;
+                    (k, d)
+                }
+                Row::Obstacle { k, j } => {
+                    let o = &obstacles[j];
+                    let v = pred.tip[k] - o.center_vector();
+                    (k, -(v / v.norm().max(1e-12)))
+                }
+                _ => continue,
+            };
+            let start = self.row_start[ri];
+            for (idx, m) in pred.deps(k).enumerate() {
+                let rowv = pred.jac(k, m).transpose() * dir;
+                for col in 0..3 {
+                    self.a.matrix.nzval[self.row_pos[start + 3 * idx + col]] = rowv[col];
+                }
+            }
+        }
+    }
+
+    /// `b` of the QP linearised at `x` (A's nonlinear rows refreshed there,
+    /// `g = g(x)`): `A x − g(x)` for nonlinear rows, the bounds for linear
+    /// rows (input rows at k = 0 carry q̂).
+    pub fn linearised_b(&self, ts: f64, x: &[f64], q_hat: &Vector3<f64>, g: &[f64], b: &mut [f64]) {
+        for (ri, row) in self.rows.iter().enumerate() {
+            if !matches!(row, Row::Tip { .. } | Row::Obstacle { .. }) {
+                continue;
+            }
+            let span = self.row_start[ri]..self.row_start[ri + 1];
+            let a_x: f64 = self.row_pos[span]
+                .iter()
+                .map(|&pos| self.a.matrix.nzval[pos] * x[self.a.cols[pos]])
+                .sum();
+            b[ri] = a_x - g[ri];
+        }
+        for (ri, row) in self.rows.iter().enumerate() {
+            match *row {
+                Row::Input {
+                    k,
+                    axis,
+                    sign,
+                    bound,
+                } => {
+                    b[ri] = sign * bound * ts + if k == 0 { sign * q_hat[axis] } else { 0.0 };
+                }
+                Row::State { sign, bound, .. } => b[ri] = sign * bound,
+                _ => {}
+            }
+        }
+    }
+
+    /// Put a new q̂ into `b`: only the input rows at k = 0 depend on it.
+    pub fn measured_b(&self, ts: f64, q_hat: &Vector3<f64>, b: &mut [f64]) {
+        for (ri, row) in self.rows.iter().enumerate() {
+            if let Row::Input {
+                k: 0,
+                axis,
+                sign,
+                bound,
+            } = *row
+            {
+                b[ri] = sign * bound * ts + sign * q_hat[axis];
+            }
+        }
+    }
+
+    /// Exact model: the multiplier terms `Σ_r z_r ∇²g_r` of the Lagrangian
+    /// Hessian. Tip rows are linear in p, so they only add `z_r·sign` to the
+    /// fk-curvature weights of their stage; obstacle rows add their
+    /// distance curvature to the stage block and `−z_r·n` to the weights.
+    pub fn add_multiplier_curvature(
+        &self,
+        z: &[f64],
+        obstacles: &[Obstacle],
+        pred: &Prediction,
+        weights: &mut [Vector3<f64>],
+        blocks: &mut [Matrix3<f64>],
+    ) {
+        let nh = weights.len();
+        for (ri, row) in self.rows.iter().enumerate() {
+            let zr = z[ri];
+            if zr == 0.0 {
+                continue;
+            }
+            match *row {
+                Row::Tip { k, axis, sign, .. } => weights[k - 1][axis] += zr * sign,
+                Row::Obstacle { k, j } => {
+                    // g = r − ‖p − c‖: ∇²g = −[Jᵀ(I − nnᵀ)J/h + Σ n_i ∇²p_i]
+                    let o = &obstacles[j];
+                    let v = pred.tip[k] - o.center_vector();
+                    let h = v.norm().max(1e-9);
+                    let nvec = v / h;
+                    let jk = *pred.jac(k, k);
+                    let proj = Matrix3::identity() - nvec * nvec.transpose();
+                    blocks[(k - 1) * nh + (k - 1)] -= zr * (jk.transpose() * proj * jk) / h;
+                    weights[k - 1] -= zr * nvec;
+                }
+                _ => {}
+            }
+        }
+    }
+}

@@ -1,0 +1,314 @@
+//! The one home of the OCP objective (SPEC §3) and its derivatives, in the
+//! decision vector `x = [q_1, …, q_N]`:
+//!
+//! ```text
+//! f(x) = Σ_{k=1..N} ‖p_k − r_k.p‖²_{Q_p} + ‖q_k − r_k.q‖²_{Q_q}
+//!      + Σ_{k=0..N−1} ‖d_k‖²_R,      d_k = D_k x + e_k(q̂, u₋₁)
+//! ```
+//!
+//! `d_k` is `u_k − u_{k−1}` (Δu penalty, `u_{−1}` the applied input) or
+//! `u_k` (u penalty), with `u_k = (q_{k+1} − q_k)/Ts` and `q_0 = q̂`: linear
+//! in x, so its part of the Hessian is the constant `2DᵀRD`.
+//!
+//! Everything that needs the value, the gradient or a Hessian piece of `f`
+//! (the line search, the KKT residual, the QP's P and c, the feedback
+//! update) calls [`TrackingCost`]; `tests` checks them against each other
+//! by finite differences.
+
+use nalgebra::{Matrix3, Vector3};
+use sprout_common::scenario::InputPenalty;
+use sprout_common::{ReferencePoint, Weights, kinematics};
+
+use super::prediction::{Prediction, q_at};
+use crate::sparse::{Pattern, PatternBuilder};
+
+/// Tracking cost with its input operator, built once; the reference window
+/// of the current step is its only per-step data.
+pub(super) struct TrackingCost {
+    nh: usize,
+    weights: Weights,
+    /// `Q`'s position block and configuration block (diagonal).
+    q_p: Matrix3<f64>,
+    q_q: Matrix3<f64>,
+    /// Input operator `d_k = Σ_m c_{k,m} q_m + α_k q̂ + β_k u₋₁`, per axis
+    /// separable: `d_coef[k]` lists (stage m ≥ 1, coefficient c_{k,m}).
+    d_coef: Vec<Vec<(usize, f64)>>,
+    d_alpha: Vec<f64>,
+    d_beta: Vec<f64>,
+    /// `r_k` for k = 1..N at `window[k − 1]`.
+    window: Vec<ReferencePoint>,
+}
+
+impl TrackingCost {
+    pub fn new(weights: Weights, ts: f64, nh: usize, penalty: InputPenalty) -> Self {
+        let mut d_coef: Vec<Vec<(usize, f64)>> = Vec::with_capacity(nh);
+        let mut d_alpha = vec![0.0; nh];
+        let mut d_beta = vec![0.0; nh];
+        #[allow(clippy::needless_range_loop)] // k is the stage, not just an index
+        for k in 0..nh {
+            // u_k = (q_{k+1} − q_k)/Ts, q_0 = q̂.
+            let mut terms: Vec<(usize, f64)> = Vec::new();
+            let mut add = |stage: usize, coef: f64, alpha: &mut f64| {
+                if stage == 0 {
+                    *alpha += coef;
+                } else {
+                    terms.push((stage, coef));
+                }
+            };
+            let mut alpha = 0.0;
+            add(k + 1, 1.0 / ts, &mut alpha);
+            add(k, -1.0 / ts, &mut alpha);
+            if penalty == InputPenalty::DeltaU {
+                if k == 0 {
+                    d_beta[0] = -1.0;
+                } else {
+                    add(k, -1.0 / ts, &mut alpha);
+                    add(k - 1, 1.0 / ts, &mut alpha);
+                }
+            }
+            // merge duplicates
+            terms.sort_by_key(|t| t.0);
+            let mut merged: Vec<(usize, f64)> = Vec::new();
+            for (s, c) in terms {
+                match merged.last_mut() {
+                    Some(last) if last.0 == s => last.1 += c,
+                    _ => merged.push((s, c)),
+                }
+            }
+            d_alpha[k] = alpha;
+            d_coef.push(merged);
+        }
+        let w = weights;
+        Self {
+            nh,
+            weights,
+            q_p: Matrix3::from_diagonal(&Vector3::new(w.q[0], w.q[1], w.q[2])),
+            q_q: Matrix3::from_diagonal(&Vector3::new(w.q[3], w.q[4], w.q[5])),
+            d_coef,
+            d_alpha,
+            d_beta,
+            window: vec![ReferencePoint::default(); nh],
+        }
+    }
+
+    /// Copy the reference window (holding its last sample) into the cost.
+    pub fn load_window(&mut self, window: &[ReferencePoint]) {
+        for k in 0..self.nh {
+            self.window[k] = window[k.min(window.len() - 1)];
+        }
+    }
+
+    /// `d_k[axis]` at `x`.
+    fn input_residual(
+        &self,
+        k: usize,
+        axis: usize,
+        x: &[f64],
+        q_hat: &Vector3<f64>,
+        u_prev: &Vector3<f64>,
+    ) -> f64 {
+        let mut d = self.d_alpha[k] * q_hat[axis] + self.d_beta[k] * u_prev[axis];
+        for &(s, cf) in &self.d_coef[k] {
+            d += cf * x[3 * (s - 1) + axis];
+        }
+        d
+    }
+
+    /// `∂f/∂p_k = 2 Q_p (p_k − r_k.p)`: the gradient's tip weight, and the
+    /// weight of the fk curvature in the exact Hessian.
+    fn tip_weight(&self, k: usize, tips: &[Vector3<f64>]) -> Vector3<f64> {
+        2.0 * (self.q_p * (tips[k] - self.window[k - 1].p))
+    }
+
+    /// `f(x)`, with `tips` the predicted tips at `x`.
+    pub fn value(
+        &self,
+        x: &[f64],
+        q_hat: &Vector3<f64>,
+        u_prev: &Vector3<f64>,
+        tips: &[Vector3<f64>],
+    ) -> f64 {
+        let w = &self.weights;
+        let mut f = 0.0;
+        #[allow(clippy::needless_range_loop)] // k is the stage, not just an index
+        for k in 1..=self.nh {
+            let r = &self.window[k - 1];
+            let e = tips[k] - r.p;
+            let q = q_at(x, q_hat, k);
+            let eq = q - r.q;
+            for i in 0..3 {
+                f += w.q[i] * e[i] * e[i] + w.q[3 + i] * eq[i] * eq[i];
+            }
+        }
+        for k in 0..self.nh {
+            for axis in 0..3 {
+                let d = self.input_residual(k, axis, x, q_hat, u_prev);
+                f += w.r[axis] * d * d;
+            }
+        }
+        f
+    }
+
+    /// `∇f(x)` into `out`; `pred` holds tips and Jacobians at `x`.
+    pub fn gradient(
+        &self,
+        x: &[f64],
+        q_hat: &Vector3<f64>,
+        u_prev: &Vector3<f64>,
+        pred: &Prediction,
+        out: &mut [f64],
+    ) {
+        self.tracking_gradient(x, q_hat, pred, out);
+        let r_w = self.weights.r;
+        for (k, terms) in self.d_coef.iter().enumerate() {
+            for axis in 0..3 {
+                let d = self.input_residual(k, axis, x, q_hat, u_prev);
+                for &(s, cf) in terms {
+                    out[3 * (s - 1) + axis] += 2.0 * r_w[axis] * cf * d;
+                }
+            }
+        }
+    }
+
+    /// Gradient of the stage (tracking) terms alone into `out`: `∇f` minus
+    /// the input part `2DᵀR(Dx + e)` = [`Self::input_hessian`]`·x +`
+    /// [`Self::add_input_gradient_affine`].
+    pub fn tracking_gradient(
+        &self,
+        x: &[f64],
+        q_hat: &Vector3<f64>,
+        pred: &Prediction,
+        out: &mut [f64],
+    ) {
+        out.fill(0.0);
+        for k in 1..=self.nh {
+            let r = self.window[k - 1];
+            let we = self.tip_weight(k, &pred.tip);
+            let q = q_at(x, q_hat, k);
+            let gq = 2.0 * (self.q_q * (q - r.q));
+            for i in 0..3 {
+                out[3 * (k - 1) + i] += gq[i];
+            }
+            for m in pred.deps(k) {
+                let gr = pred.jac(k, m).transpose() * we;
+                for i in 0..3 {
+                    out[3 * (m - 1) + i] += gr[i];
+                }
+            }
+        }
+    }
+
+    /// `out += sign · 2DᵀR e(q̂, u₋₁)`: the part of the input gradient that
+    /// does not depend on x.
+    pub fn add_input_gradient_affine(
+        &self,
+        q_hat: &Vector3<f64>,
+        u_prev: &Vector3<f64>,
+        sign: f64,
+        out: &mut [f64],
+    ) {
+        let r_w = self.weights.r;
+        for (k, terms) in self.d_coef.iter().enumerate() {
+            for axis in 0..3 {
+                let e = self.d_alpha[k] * q_hat[axis] + self.d_beta[k] * u_prev[axis];
+                if e == 0.0 {
+                    continue;
+                }
+                for &(s, cf) in terms {
+                    out[3 * (s - 1) + axis] += sign * 2.0 * r_w[axis] * cf * e;
+                }
+            }
+        }
+    }
+
+    /// Add the entries of `2DᵀRD` (upper triangle) to a P pattern.
+    pub fn add_input_pattern(&self, pb: &mut PatternBuilder) {
+        for terms in &self.d_coef {
+            for &(sa, _) in terms {
+                for &(sb, _) in terms {
+                    for axis in 0..3 {
+                        let (r, c) = (3 * (sa - 1) + axis, 3 * (sb - 1) + axis);
+                        if r <= c {
+                            pb.add(r, c);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The constant input Hessian `2DᵀRD` (upper triangle) as values of `p`'s
+    /// pattern, which must hold [`Self::add_input_pattern`]'s entries.
+    pub fn input_hessian(&self, p: &Pattern) -> Vec<f64> {
+        let mut vals = vec![0.0; p.matrix.nzval.len()];
+        for terms in &self.d_coef {
+            for &(sa, ca) in terms {
+                for &(sb, cb) in terms {
+                    for (axis, rw) in self.weights.r.iter().enumerate() {
+                        let (r, c) = (3 * (sa - 1) + axis, 3 * (sb - 1) + axis);
+                        if r <= c {
+                            vals[p.pos(r, c)] += 2.0 * rw * ca * cb;
+                        }
+                    }
+                }
+            }
+        }
+        vals
+    }
+
+    /// Gauss-Newton Hessian of the stage terms, `2 Σ_k (∂p_k)ᵀ Q_p ∂p_k +
+    /// 2Q_q`, as stage-pair blocks (a ≤ b) `blocks[(a−1)·N + (b−1)]`,
+    /// overwritten.
+    pub fn gauss_newton_blocks(&self, pred: &Prediction, blocks: &mut [Matrix3<f64>]) {
+        let nh = self.nh;
+        for blk in blocks.iter_mut() {
+            *blk = Matrix3::zeros();
+        }
+        for k in 1..=nh {
+            let ms = pred.deps(k);
+            for ma in ms.clone() {
+                let ga = *pred.jac(k, ma);
+                for mb in ms.clone() {
+                    if mb < ma {
+                        continue;
+                    }
+                    let gb = *pred.jac(k, mb);
+                    blocks[(ma - 1) * nh + (mb - 1)] += 2.0 * ga.transpose() * self.q_p * gb;
+                }
+            }
+            blocks[(k - 1) * nh + (k - 1)] += 2.0 * self.q_q;
+        }
+    }
+
+    /// The cost's tip weights `∂f/∂p_k` (k = 1..N) into `out[k − 1]`: what
+    /// [`Self::add_tip_curvature`] weighs the fk Hessians with (a Lagrangian
+    /// adds its multiplier terms to them first).
+    pub fn tip_weights(&self, tips: &[Vector3<f64>], out: &mut [Vector3<f64>]) {
+        for k in 1..=self.nh {
+            out[k - 1] = self.tip_weight(k, tips);
+        }
+    }
+
+    /// Exact model: add the fk curvature `Σ_i w_k[i] ∇²p_i(q_k)` to the
+    /// diagonal block of each stage k, `w_k = weights[k − 1]`. With
+    /// [`Self::tip_weights`] as weights, this plus the Gauss-Newton blocks is
+    /// the exact Hessian of the stage terms.
+    pub fn add_tip_curvature(
+        &self,
+        weights: &[Vector3<f64>],
+        x: &[f64],
+        q_hat: &Vector3<f64>,
+        blocks: &mut [Matrix3<f64>],
+    ) {
+        let nh = self.nh;
+        for k in 1..=nh {
+            let q = q_at(x, q_hat, k);
+            let hs = kinematics::hessians(&q);
+            let wk = weights[k - 1];
+            let blk = &mut blocks[(k - 1) * nh + (k - 1)];
+            for i in 0..3 {
+                *blk += wk[i] * hs[i];
+            }
+        }
+    }
+}

@@ -1,0 +1,164 @@
+//! Nonlinear MPC of SPEC §3 as sequential quadratic programming on Clarabel.
+//!
+//! # Formulation
+//! The configuration dynamics are pure integrators, so the inputs are
+//! eliminated instead of the states: the decision vector is
+//! `x = [q_1, …, q_N]` (3N) and `u_k = (q_{k+1} − q_k)/Ts` with `q_0 = q̂`.
+//! There are no equality constraints; input bounds become two-entry rows,
+//! the Δu penalty a banded quadratic. Only `fk` (cost, tip bounds, obstacle
+//! distance) is nonlinear; it is linearised at the current iterate each SQP
+//! iteration. This halves the QP size of the usual multiple-shooting form
+//! and keeps its sparsity (no dense condensing).
+//!
+//! # Hessian
+//! `exact` model: P is the Lagrangian Hessian — per stage the Gauss-Newton
+//! part `2JᵀQJ + 2Q_q` plus the fk curvature weighted by the residuals and
+//! the tip-bound and obstacle multipliers (and the obstacle distance's own
+//! curvature) — plus the constant Δu/u part `2DᵀRD`. It is used as it is
+//! when a dense Cholesky accepts it (near a strict local minimum: Newton
+//! steps); otherwise its whole diagonal is shifted by the least
+//! `1e-8·max|P_ii|·4^i` (i = 0..15) that makes it positive definite. Only
+//! if none does is P rebuilt from the PSD projection of each 3×3 stage
+//! block plus the Δu part (positive definite when every R entry is > 0).
+//! Plain Gauss-Newton 2-cycles when the reference is out of reach; this
+//! does not. `euler6` (the report's model, tip propagated by explicit
+//! Euler) uses Gauss-Newton, unregularised: its exact Hessian needs third
+//! derivatives of fk. A backtracking line search on an ℓ1 merit function
+//! globalises both.
+//!
+//! # Real time
+//! [`Nmpc::prepare`] linearises and builds the QP around the shifted previous
+//! plan; `Nmpc::feedback` inserts the measured q̂ and u₋₁ (they enter the
+//! exact-model QP linearly: only `q` and `b` change) and solves. RTI does one
+//! prepare + feedback per sample; SQP iterates until the KKT residual of the
+//! NLP (stationarity, primal feasibility, complementarity; ∞-norm) is below
+//! the tolerance.
+//!
+//! # Allocation
+//! Everything is sized at construction, where every QP shape is also solved
+//! once. After that a step allocates nothing itself; Clarabel 0.11.1 makes
+//! exactly one allocation per QP solve (its timer tree re-creates the
+//! "IP iteration" subtimer map, with no setting to avoid it). The
+//! root-package test `tests/no_alloc.rs` checks both and documents where.
+//!
+//! # Layout
+//! [`config`](NmpcConfig) what to solve; `cost` the objective and all its
+//! derivatives; `prediction` the predicted tips and their Jacobians;
+//! `constraints` the inequality rows; `qp` the QP data, its assembly and
+//! Clarabel; `hessian` making P positive definite; `sqp` the driver.
+
+mod config;
+mod constraints;
+mod cost;
+mod hessian;
+mod prediction;
+mod qp;
+mod sqp;
+#[cfg(test)]
+mod tests;
+
+use nalgebra::Vector3;
+
+pub use config::{HessianApprox, NmpcConfig, NmpcError};
+
+use constraints::{build_rows, groups};
+use cost::TrackingCost;
+use prediction::Prediction;
+use qp::{QpObjective, QpShape, SpareShapes};
+use sqp::Iterate;
+
+use crate::{GrowthController, StepInput, StepReport};
+
+/// The NMPC controller with its Clarabel workspace, built once.
+pub struct Nmpc {
+    cfg: NmpcConfig,
+    /// Number of decision variables, 3N.
+    n: usize,
+    /// The objective of the OCP and the current reference window.
+    cost: TrackingCost,
+    /// Predicted tips and their Jacobians at the last evaluated plan.
+    pred: Prediction,
+    /// The plan being improved.
+    iterate: Iterate,
+    /// The QP shape in use this step, and the others.
+    qp: QpShape,
+    spare: SpareShapes,
+    /// P, c and the workspace that fills them.
+    obj: QpObjective,
+    /// n-vectors of scratch.
+    work_n: Vec<f64>,
+    work_n2: Vec<f64>,
+    /// (q̂, u₋₁) the current c and b were built with.
+    built_for: (Vector3<f64>, Vector3<f64>),
+    /// Print SQP iteration traces to stderr (env `SPROUT_TRACE`, read once).
+    trace: bool,
+}
+
+impl Nmpc {
+    pub fn new(cfg: NmpcConfig) -> Result<Self, NmpcError> {
+        cfg.validate()?;
+        let nh = cfg.horizon;
+        let n = 3 * nh;
+        let cost = TrackingCost::new(cfg.weights, cfg.ts, nh, cfg.penalty);
+        let obj = QpObjective::new(&cfg, &cost);
+        let p_init = obj.initial_p(nh);
+        // Every combination of row groups, built once.
+        let full = build_rows(&cfg, groups::ALL);
+        let mut nonempty_groups = 0u8;
+        for g in [groups::TIP, groups::THETA, groups::PHI, groups::S_UPPER] {
+            if build_rows(&cfg, groups::ALL & !g).len() < full.len() {
+                nonempty_groups |= g;
+            }
+        }
+        let (qp, spare) = SpareShapes::build(&cfg, nonempty_groups, &p_init)?;
+        Ok(Self {
+            n,
+            cost,
+            pred: Prediction::new(cfg.model, nh),
+            iterate: Iterate::new(n),
+            qp,
+            spare,
+            obj,
+            work_n: vec![0.0; n],
+            work_n2: vec![0.0; n],
+            built_for: (Vector3::zeros(), Vector3::zeros()),
+            trace: std::env::var_os("SPROUT_TRACE").is_some(),
+            cfg,
+        })
+    }
+
+    pub fn config(&self) -> &NmpcConfig {
+        &self.cfg
+    }
+
+    /// Predicted plan: q_k for k = 1..N (after the last step).
+    pub fn planned_configurations(&self) -> impl Iterator<Item = Vector3<f64>> + '_ {
+        self.iterate
+            .x
+            .chunks_exact(3)
+            .map(|c| Vector3::new(c[0], c[1], c[2]))
+    }
+
+    /// Rows of the QP in use (they change with the row groups needed).
+    pub fn active_constraint_rows(&self) -> usize {
+        self.qp.con.len()
+    }
+
+    /// Forget the previous plan (next step starts cold).
+    pub fn reset(&mut self) {
+        self.iterate.has_plan = false;
+        self.qp.z.fill(0.0);
+    }
+}
+
+impl GrowthController for Nmpc {
+    fn step(&mut self, input: &StepInput<'_>) -> StepReport {
+        self.solve_step(&input.q, &input.u_prev, input.window)
+    }
+    fn name(&self) -> &'static str {
+        "nmpc"
+    }
+    fn reset(&mut self) {
+        Nmpc::reset(self);
+    }
+}

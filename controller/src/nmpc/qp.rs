@@ -1,0 +1,322 @@
+//! The QP of one SQP iteration, `min ½xᵀPx + cᵀx  s.t.  A x ≤ b`: its
+//! Clarabel workspaces (one per row-group shape, built once), the objective
+//! data P and c, and their assembly at the current iterate.
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT};
+use nalgebra::{Matrix3, Vector3};
+use sprout_common::scenario::PredictionModel;
+
+use super::config::qp_settings;
+use super::constraints::Constraints;
+use super::cost::TrackingCost;
+use super::{HessianApprox, Nmpc, NmpcConfig, NmpcError};
+use crate::sparse::{Pattern, PatternBuilder};
+
+/// One QP shape: the rows of a set of row groups, with its own Clarabel
+/// workspace (fixed pattern, built once).
+pub(super) struct QpShape {
+    pub con: Constraints,
+    pub b: Vec<f64>,
+    /// Multipliers of the rows (the last accepted QP's, shifted by the warm
+    /// start).
+    pub z: Vec<f64>,
+    /// g(x) at the linearisation point, and scratch of the same length.
+    pub g: Vec<f64>,
+    pub work_m: Vec<f64>,
+    pub solver: DefaultSolver<f64>,
+}
+
+impl QpShape {
+    pub fn new(cfg: &NmpcConfig, mask: u8, p_init: &CscMatrix<f64>) -> Result<Self, NmpcError> {
+        let n = 3 * cfg.horizon;
+        let (con, b) = Constraints::new(cfg, mask);
+        let m = con.len();
+        let cones: Vec<SupportedConeT<f64>> = if m > 0 {
+            vec![NonnegativeConeT(m)]
+        } else {
+            Vec::new()
+        };
+        let c = vec![0.0; n];
+        let mut solver =
+            DefaultSolver::new(p_init, &c, &con.a.matrix, &b, &cones, qp_settings(cfg))
+                .map_err(|e| NmpcError::Solver(e.to_string()))?;
+        // Solve the set-up QP once so Clarabel's first-solve allocations
+        // (its timer tree gains the "solve" subtree) happen here, not in
+        // the first control step that switches to this shape. Clarabel
+        // starts every solve from scratch (`default_start`; presolve and
+        // equilibration off), so this does not change any later solution.
+        solver.solve();
+        Ok(Self {
+            con,
+            b,
+            z: vec![0.0; m],
+            g: vec![0.0; m],
+            work_m: vec![0.0; m],
+            solver,
+        })
+    }
+}
+
+/// The QP shapes not in use, by row-group mask (the active one is `None`;
+/// switching moves, never allocates).
+pub(super) struct SpareShapes {
+    parked: Vec<Option<QpShape>>,
+    /// Mask of the shape in use.
+    active: u8,
+    /// Row groups that have rows at all (others are never needed).
+    pub nonempty: u8,
+}
+
+impl SpareShapes {
+    /// Every shape of the groups in `nonempty`; returns the full one (in
+    /// use) and the others.
+    pub fn build(
+        cfg: &NmpcConfig,
+        nonempty: u8,
+        p_init: &CscMatrix<f64>,
+    ) -> Result<(QpShape, Self), NmpcError> {
+        use super::constraints::groups;
+        let mut parked: Vec<Option<QpShape>> = (0..=groups::ALL).map(|_| None).collect();
+        for mask in 0..=groups::ALL {
+            if mask & !nonempty == 0 {
+                parked[mask as usize] = Some(QpShape::new(cfg, mask, p_init)?);
+            }
+        }
+        let qp = parked[nonempty as usize].take().expect("full shape built");
+        Ok((
+            qp,
+            Self {
+                parked,
+                active: nonempty,
+                nonempty,
+            },
+        ))
+    }
+
+    /// Make the shape for `mask` the active `qp` (moves, no allocation).
+    /// The multipliers of the incoming shape are stale: zero them.
+    pub fn swap_in(&mut self, qp: &mut QpShape, mask: u8) {
+        if mask == self.active {
+            return;
+        }
+        let incoming = self.parked[mask as usize]
+            .take()
+            .expect("every shape is built at construction");
+        let outgoing = std::mem::replace(qp, incoming);
+        self.parked[self.active as usize] = Some(outgoing);
+        self.active = mask;
+        qp.z.fill(0.0);
+    }
+}
+
+/// P and c of the QP with the workspace that fills them (fixed patterns).
+pub(super) struct QpObjective {
+    pub p: Pattern,
+    pub c: Vec<f64>,
+    /// The cost's constant input Hessian `2DᵀRD` in P's pattern.
+    pub p_input: Pattern,
+    /// P positions of each stage-pair block: `block_pos[(a,b)]`, 9 entries
+    /// row-major (usize::MAX where below the diagonal).
+    pub block_pos: Vec<[usize; 9]>,
+    /// P positions of the diagonal.
+    pub diag_pos: Vec<usize>,
+    /// Stage-pair blocks of the Hessian of the stage terms (Lagrangian for
+    /// the exact Hessian), `blocks[(a−1)·N + (b−1)]`, a ≤ b.
+    pub blocks: Vec<Matrix3<f64>>,
+    /// Per-stage fk-curvature weights (exact Hessian).
+    pub stage_weight: Vec<Vector3<f64>>,
+    /// Gradient of the stage terms at the linearisation point.
+    pub grad: Vec<f64>,
+    /// Dense n×n Cholesky buffer.
+    pub dense: Vec<f64>,
+}
+
+impl QpObjective {
+    pub fn new(cfg: &NmpcConfig, cost: &TrackingCost) -> Self {
+        let nh = cfg.horizon;
+        let n = 3 * nh;
+        // P pattern: stage blocks + input part (per axis).
+        let mut pb = PatternBuilder::default();
+        let mut block_pairs = Vec::new();
+        for ka in 1..=nh {
+            for kb in ka..=nh {
+                let coupled = match cfg.model {
+                    PredictionModel::Exact => ka == kb,
+                    PredictionModel::Euler6 => true,
+                };
+                if coupled {
+                    block_pairs.push((ka, kb));
+                    for i in 0..3 {
+                        for j in 0..3 {
+                            let (r, c) = (3 * (ka - 1) + i, 3 * (kb - 1) + j);
+                            if r <= c {
+                                pb.add(r, c);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        cost.add_input_pattern(&mut pb);
+        let p = pb.build(n, n);
+        let mut p_input = p.clone();
+        p_input
+            .values_mut()
+            .copy_from_slice(&cost.input_hessian(&p));
+        let mut block_pos = vec![[usize::MAX; 9]; nh * nh];
+        for &(ka, kb) in &block_pairs {
+            let mut posv = [usize::MAX; 9];
+            for i in 0..3 {
+                for j in 0..3 {
+                    let (r, c) = (3 * (ka - 1) + i, 3 * (kb - 1) + j);
+                    if r <= c {
+                        posv[3 * i + j] = p.pos(r, c);
+                    }
+                }
+            }
+            block_pos[(ka - 1) * nh + (kb - 1)] = posv;
+        }
+        let diag_pos: Vec<usize> = (0..n).map(|i| p.pos(i, i)).collect();
+        Self {
+            p,
+            c: vec![0.0; n],
+            p_input,
+            block_pos,
+            diag_pos,
+            blocks: vec![Matrix3::zeros(); nh * nh],
+            stage_weight: vec![Vector3::zeros(); nh],
+            grad: vec![0.0; n],
+            dense: vec![0.0; n * n],
+        }
+    }
+
+    /// A numerically sane P to set Clarabel up with: the input part plus
+    /// identity stage blocks.
+    pub fn initial_p(&self, nh: usize) -> CscMatrix<f64> {
+        let mut p_init = self.p.matrix.clone();
+        p_init.nzval.copy_from_slice(&self.p_input.matrix.nzval);
+        for k in 1..=nh {
+            let posv = self.block_pos[(k - 1) * nh + (k - 1)];
+            for i in 0..3 {
+                p_init.nzval[posv[4 * i]] += 1.0;
+            }
+        }
+        p_init
+    }
+
+    /// `P = P_input + blocks`.
+    pub fn write_p(&mut self, nh: usize) {
+        self.p
+            .values_mut()
+            .copy_from_slice(&self.p_input.matrix.nzval);
+        for ka in 1..=nh {
+            for kb in ka..=nh {
+                let posv = self.block_pos[(ka - 1) * nh + (kb - 1)];
+                if posv[0] == usize::MAX && posv[4] == usize::MAX {
+                    continue;
+                }
+                let blk = self.blocks[(ka - 1) * nh + (kb - 1)];
+                let vals = self.p.values_mut();
+                for i in 0..3 {
+                    for j in 0..3 {
+                        let pos = posv[3 * i + j];
+                        if pos != usize::MAX {
+                            vals[pos] += blk[(i, j)];
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Result of one QP solve.
+pub(super) struct QpOutcome {
+    pub ok: bool,
+    pub iterations: u32,
+}
+
+impl Nmpc {
+    /// Linearise at the iterate and write the QP's P, A, c, b (for the given
+    /// q̂ and u₋₁). Tips and Jacobians must be evaluated already.
+    pub(super) fn build_qp(&mut self, q_hat: &Vector3<f64>, u_prev: &Vector3<f64>) {
+        let nh = self.cfg.horizon;
+        let x = &self.iterate.x;
+        let obj = &mut self.obj;
+
+        // Constraint values at the linearisation point.
+        self.qp
+            .con
+            .values(&self.cfg, x, q_hat, &self.pred.tip, &mut self.qp.g);
+
+        // Stage gradient and Hessian blocks, then P.
+        self.cost
+            .tracking_gradient(x, q_hat, &self.pred, &mut obj.grad);
+        self.cost.gauss_newton_blocks(&self.pred, &mut obj.blocks);
+        if self.cfg.hessian == HessianApprox::Exact {
+            // Curvature of the fk terms: residual- and multiplier-weighted
+            // fk Hessians (the obstacle rows' own curvature included).
+            self.cost.tip_weights(&self.pred.tip, &mut obj.stage_weight);
+            self.qp.con.add_multiplier_curvature(
+                &self.qp.z,
+                &self.cfg.obstacles,
+                &self.pred,
+                &mut obj.stage_weight,
+                &mut obj.blocks,
+            );
+            self.cost
+                .add_tip_curvature(&obj.stage_weight, x, q_hat, &mut obj.blocks);
+        }
+        obj.write_p(nh);
+        if self.cfg.hessian == HessianApprox::Exact {
+            obj.regularise_p(nh, self.trace);
+        }
+
+        // A values of nonlinear rows, then b.
+        self.qp
+            .con
+            .refresh_nonlinear_rows(&self.cfg.obstacles, &self.pred);
+        self.qp
+            .con
+            .linearised_b(self.cfg.ts, x, q_hat, &self.qp.g, &mut self.qp.b);
+
+        // c = ∇f(x̄) − P x̄. The input penalty's gradient is P_input x̄ + 2DᵀR e,
+        // so c = grad_fk − (P − P_input) x̄ + 2DᵀR e.
+        obj.p.mul_symmetric_upper(x, &mut self.work_n);
+        obj.p_input.mul_symmetric_upper(x, &mut self.work_n2);
+        for i in 0..self.n {
+            obj.c[i] = obj.grad[i] - self.work_n[i] + self.work_n2[i];
+        }
+        self.cost
+            .add_input_gradient_affine(q_hat, u_prev, 1.0, &mut obj.c);
+        self.built_for = (*q_hat, *u_prev);
+    }
+
+    /// Hand the current P, A, c, b to Clarabel and solve.
+    pub(super) fn solve_qp(&mut self) -> QpOutcome {
+        let qp = &mut self.qp;
+        let upd = qp
+            .solver
+            .update_P(&self.obj.p.matrix.nzval)
+            .and_then(|_| qp.solver.update_A(&qp.con.a.matrix.nzval))
+            .and_then(|_| qp.solver.update_q(&self.obj.c))
+            .and_then(|_| qp.solver.update_b(&qp.b));
+        if upd.is_err() {
+            return QpOutcome {
+                ok: false,
+                iterations: 0,
+            };
+        }
+        qp.solver.solve();
+        let sol = &qp.solver.solution;
+        let ok = matches!(
+            sol.status,
+            SolverStatus::Solved | SolverStatus::AlmostSolved
+        ) && sol.x.iter().all(|v| v.is_finite());
+        QpOutcome {
+            ok,
+            iterations: sol.iterations,
+        }
+    }
+}

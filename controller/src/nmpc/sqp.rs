@@ -1,0 +1,303 @@
+//! The SQP driver: warm start, the real-time split into preparation and
+//! feedback, the line search on the ℓ1 merit function, the NLP's KKT
+//! residual and one controller step.
+
+use std::time::Instant;
+
+use nalgebra::Vector3;
+use sprout_common::scenario::{PredictionModel, SolveMode};
+use sprout_common::{ReferencePoint, kinematics};
+
+use super::Nmpc;
+use super::constraints::required_groups;
+use super::prediction::q_at;
+use super::qp::QpOutcome;
+use crate::{StepReport, StepStatus};
+
+/// The SQP iterate: the plan `x = [q_1, …, q_N]` and its line-search trial.
+pub(super) struct Iterate {
+    pub x: Vec<f64>,
+    pub x_trial: Vec<f64>,
+    /// `x` is a plan from an earlier step (else the next step starts cold).
+    pub has_plan: bool,
+    /// ℓ1 merit penalty of the current step (non-decreasing within it).
+    pub merit_penalty: f64,
+}
+
+impl Iterate {
+    pub fn new(n: usize) -> Self {
+        Self {
+            x: vec![0.0; n],
+            x_trial: vec![0.0; n],
+            has_plan: false,
+            merit_penalty: 0.0,
+        }
+    }
+}
+
+impl Nmpc {
+    /// Preparation phase: warm start, linearise and build the QP, using the
+    /// predicted q̂ and u₋₁ (the feedback phase corrects both).
+    pub fn prepare(
+        &mut self,
+        window: &[ReferencePoint],
+        q_pred: &Vector3<f64>,
+        u_pred: &Vector3<f64>,
+    ) {
+        self.cost.load_window(window);
+        self.warm_start(q_pred);
+        self.pred.p_hat = kinematics::forward(q_pred);
+        self.pred.eval(&self.iterate.x, q_pred, true);
+        self.build_qp(q_pred, u_pred);
+    }
+
+    /// Warm start: the previous plan shifted by one stage (last stage
+    /// repeated, i.e. zero final input), or q̂ held over the horizon.
+    fn warm_start(&mut self, q_hat: &Vector3<f64>) {
+        let n = self.n;
+        let nh = self.cfg.horizon;
+        let x = &mut self.iterate.x;
+        if self.iterate.has_plan {
+            x.copy_within(3..n, 0);
+            // Multipliers move with their stage (last stage keeps its own).
+            let (ni, ns) = (self.qp.con.input_rows_per_stage, self.qp.con.stage_rows);
+            let n_input = ni * nh;
+            self.qp.z.copy_within(ni..n_input, 0);
+            let m = self.qp.z.len();
+            self.qp.z.copy_within(n_input + ns..m, n_input);
+        } else {
+            for k in 0..nh {
+                x[3 * k..3 * k + 3].copy_from_slice(q_hat.as_slice());
+            }
+            self.qp.z.fill(0.0);
+        }
+    }
+
+    /// Feedback phase: plug in the measured q̂ and u₋₁ (exactly, since they
+    /// enter the exact-model QP linearly) and solve one QP. Returns whether
+    /// the QP solved and its iteration count.
+    fn feedback(&mut self, q_hat: &Vector3<f64>, u_prev: &Vector3<f64>) -> QpOutcome {
+        let (q_old, u_old) = self.built_for;
+        if self.cfg.model == PredictionModel::Euler6 && q_old != *q_hat {
+            // q̂ enters the Euler tip propagation nonlinearly: relinearise.
+            self.pred.p_hat = kinematics::forward(q_hat);
+            self.pred.eval(&self.iterate.x, q_hat, true);
+            self.build_qp(q_hat, u_prev);
+        } else if q_old != *q_hat || u_old != *u_prev {
+            let c = &mut self.obj.c;
+            self.cost.add_input_gradient_affine(&q_old, &u_old, -1.0, c);
+            self.cost.add_input_gradient_affine(q_hat, u_prev, 1.0, c);
+            self.qp.con.measured_b(self.cfg.ts, q_hat, &mut self.qp.b);
+            self.built_for = (*q_hat, *u_prev);
+        }
+        self.solve_qp()
+    }
+
+    /// ℓ1 merit `f + μ Σ max(g, 0)`.
+    fn merit(&self, f: f64, g: &[f64]) -> f64 {
+        f + self.iterate.merit_penalty * g.iter().map(|v| v.max(0.0)).sum::<f64>()
+    }
+
+    /// Take the QP solution as a step from the current iterate with a
+    /// backtracking line search on the ℓ1 merit function.
+    fn take_step(&mut self, q_hat: &Vector3<f64>, u_prev: &Vector3<f64>) {
+        let n = self.n;
+        let zmax = self
+            .qp
+            .solver
+            .solution
+            .z
+            .iter()
+            .fold(0.0f64, |a, v| a.max(v.abs()));
+        let it = &mut self.iterate;
+        it.merit_penalty = it.merit_penalty.max(1.5 * zmax + 1e-3);
+        // Merit at the current iterate (tips in workspace are at x).
+        let x = &self.iterate.x;
+        let f0 = self.cost.value(x, q_hat, u_prev, &self.pred.tip);
+        let mut g0 = std::mem::take(&mut self.qp.work_m);
+        self.qp
+            .con
+            .values(&self.cfg, x, q_hat, &self.pred.tip, &mut g0);
+        let phi0 = self.merit(f0, &g0);
+        let viol0: f64 = g0.iter().map(|v| v.max(0.0)).sum();
+        self.qp.work_m = g0;
+        self.cost
+            .gradient(x, q_hat, u_prev, &self.pred, &mut self.work_n);
+        let sol_x = &self.qp.solver.solution.x;
+        let mut dir_deriv = 0.0;
+        for i in 0..n {
+            dir_deriv += self.work_n[i] * (sol_x[i] - x[i]);
+        }
+        dir_deriv -= self.iterate.merit_penalty * viol0;
+        let mut alpha = 1.0;
+        for _ in 0..12 {
+            let it = &mut self.iterate;
+            let sol_x = &self.qp.solver.solution.x;
+            for ((xt, &xi), &si) in it.x_trial.iter_mut().zip(&it.x).zip(sol_x) {
+                *xt = xi + alpha * (si - xi);
+            }
+            self.pred.eval(&it.x_trial, q_hat, false);
+            let f = self.cost.value(&it.x_trial, q_hat, u_prev, &self.pred.tip);
+            let mut g = std::mem::take(&mut self.qp.work_m);
+            self.qp
+                .con
+                .values(&self.cfg, &it.x_trial, q_hat, &self.pred.tip, &mut g);
+            let phi = self.merit(f, &g);
+            self.qp.work_m = g;
+            if self.trace {
+                eprintln!("   ls alpha {alpha} phi {phi:.9e} phi0 {phi0:.9e} dd {dir_deriv:.3e}");
+            }
+            // Armijo, relaxed by a few ulps of φ so roundoff cannot stall a
+            // step whose predicted decrease is below machine precision.
+            let slack = 10.0 * f64::EPSILON * phi0.abs();
+            if phi <= phi0 + 1e-4 * alpha * dir_deriv.min(0.0) + slack
+                || dir_deriv >= 0.0 && alpha == 1.0
+            {
+                break;
+            }
+            alpha *= 0.5;
+        }
+        let it = &mut self.iterate;
+        it.x.copy_from_slice(&it.x_trial);
+        self.qp.z.copy_from_slice(&self.qp.solver.solution.z);
+    }
+
+    /// KKT residual of the NLP at the iterate with multipliers `qp.z`.
+    /// Requires tips and Jacobians at the iterate; refreshes A's nonlinear
+    /// rows there.
+    fn kkt_residual(&mut self, q_hat: &Vector3<f64>, u_prev: &Vector3<f64>) -> f64 {
+        let x = &self.iterate.x;
+        self.cost
+            .gradient(x, q_hat, u_prev, &self.pred, &mut self.work_n);
+        // Gradients of nonlinear rows at x: refresh A values.
+        self.qp
+            .con
+            .refresh_nonlinear_rows(&self.cfg.obstacles, &self.pred);
+        self.qp.con.a.mul_transpose(&self.qp.z, &mut self.work_n2);
+        let mut stat: f64 = 0.0;
+        for (gi, ai) in self.work_n.iter().zip(&self.work_n2) {
+            stat = stat.max((gi + ai).abs());
+        }
+        let g = &mut self.qp.work_m;
+        self.qp.con.values(&self.cfg, x, q_hat, &self.pred.tip, g);
+        let mut prim: f64 = 0.0;
+        let mut comp: f64 = 0.0;
+        for (gi, zi) in g.iter().zip(&self.qp.z) {
+            prim = prim.max(gi.max(0.0));
+            comp = comp.max((gi * zi).abs());
+        }
+        if self.trace {
+            eprintln!("   kkt stat {stat:.3e} prim {prim:.3e} comp {comp:.3e}");
+        }
+        stat.max(prim).max(comp)
+    }
+
+    /// One controller sample: returns the input to apply over [t, t + Ts).
+    pub fn solve_step(
+        &mut self,
+        q_hat: &Vector3<f64>,
+        u_prev: &Vector3<f64>,
+        window: &[ReferencePoint],
+    ) -> StepReport {
+        let start = Instant::now();
+        let bounds = self.cfg.bounds;
+        let ts = self.cfg.ts;
+        let finite = q_hat.iter().chain(u_prev.iter()).all(|v| v.is_finite())
+            && !window.is_empty()
+            && window
+                .iter()
+                .all(|r| r.p.iter().chain(r.q.iter()).all(|v| v.is_finite()));
+        if !finite {
+            return StepReport {
+                u: bounds.saturate_input(&Vector3::zeros()),
+                status: StepStatus::RejectedInput,
+                solve_time: start.elapsed().as_secs_f64(),
+                qp_iterations: 0,
+                sqp_iterations: 0,
+                kkt_residual: f64::NAN,
+            };
+        }
+        // Fallback candidate: the previous plan's next input.
+        let fallback = if self.iterate.has_plan && self.cfg.horizon >= 2 {
+            let q1 = q_at(&self.iterate.x, q_hat, 1);
+            let q2 = q_at(&self.iterate.x, q_hat, 2);
+            Some((q2 - q1) / ts)
+        } else {
+            None
+        };
+        self.iterate.merit_penalty = 0.0;
+        let mask = required_groups(&self.cfg, self.spare.nonempty, q_hat);
+        self.spare.swap_in(&mut self.qp, mask);
+        self.prepare(window, q_hat, u_prev);
+        let mut qp_iterations = 0;
+        let mut sqp_iterations = 0;
+        let mut status = StepStatus::MaxIterations;
+        let mut kkt = f64::NAN;
+        // RTI does one QP per sample once it has a plan to track; its very
+        // first sample (cold start, no plan) is solved to convergence, as
+        // RTI schemes are initialised.
+        let rti = self.cfg.mode == SolveMode::Rti && self.iterate.has_plan;
+        let max_it = if rti { 1 } else { self.cfg.max_sqp_iterations };
+        let mut failed = false;
+        for it in 0..max_it {
+            if it > 0 {
+                if self.cfg.time_budget > 0.0
+                    && start.elapsed().as_secs_f64() > self.cfg.time_budget
+                {
+                    status = StepStatus::OutOfTime;
+                    break;
+                }
+                self.build_qp(q_hat, u_prev);
+            }
+            let out = if it == 0 {
+                self.feedback(q_hat, u_prev)
+            } else {
+                self.solve_qp()
+            };
+            qp_iterations += out.iterations;
+            sqp_iterations += 1;
+            if !out.ok {
+                failed = it == 0;
+                break;
+            }
+            self.take_step(q_hat, u_prev);
+            self.pred.eval(&self.iterate.x, q_hat, true);
+            kkt = self.kkt_residual(q_hat, u_prev);
+            if self.trace {
+                eprintln!(
+                    "it {it} qp_its {} kkt {kkt:.3e} status {:?}",
+                    out.iterations, self.qp.solver.solution.status
+                );
+            }
+            if rti {
+                status = StepStatus::Converged;
+                break;
+            }
+            if kkt <= self.cfg.kkt_tolerance {
+                status = StepStatus::Converged;
+                break;
+            }
+        }
+        let u = if failed {
+            let (u, st) = match fallback {
+                Some(u) if u.iter().all(|v| v.is_finite()) => (u, StepStatus::FallbackShifted),
+                _ => (Vector3::zeros(), StepStatus::FallbackZero),
+            };
+            status = st;
+            // Keep the shifted plan as the next warm start only if it exists.
+            self.iterate.has_plan = matches!(st, StepStatus::FallbackShifted);
+            u
+        } else {
+            self.iterate.has_plan = true;
+            (q_at(&self.iterate.x, q_hat, 1) - q_hat) / ts
+        };
+        StepReport {
+            u: bounds.saturate_input(&u),
+            status,
+            solve_time: start.elapsed().as_secs_f64(),
+            qp_iterations,
+            sqp_iterations,
+            kkt_residual: kkt,
+        }
+    }
+}

@@ -1,11 +1,11 @@
 //! Making the exact-Hessian P positive definite before Clarabel sees it.
 //!
 //! The exact Lagrangian Hessian is indefinite away from a strict local
-//! minimum (out-of-reach references, active obstacles). [`QpObjective::
-//! regularise_p`] keeps it unchanged when it is positive definite, and
-//! otherwise adds the least diagonal shift `σ·I` from a geometric ladder
-//! that a dense Cholesky accepts; only if no shift on the ladder works is
-//! P rebuilt from per-stage PSD-projected blocks.
+//! minimum (out-of-reach references, active obstacles).
+//! [`QpObjective::regularise_p`] keeps it unchanged when it is positive
+//! definite, and otherwise adds the least diagonal shift `σ·I` from a
+//! geometric ladder that a dense Cholesky accepts; only if no shift on the
+//! ladder works is P rebuilt from per-stage PSD-projected blocks.
 
 use nalgebra::{Matrix3, SymmetricEigen};
 

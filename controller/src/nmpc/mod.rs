@@ -42,10 +42,12 @@
 //! root-package test `tests/no_alloc.rs` checks both and documents where.
 //!
 //! # Layout
-//! [`config`](NmpcConfig) what to solve; `cost` the objective and all its
-//! derivatives; `prediction` the predicted tips and their Jacobians;
-//! `constraints` the inequality rows; `qp` the QP data, its assembly and
-//! Clarabel; `hessian` making P positive definite; `sqp` the driver.
+//! `config`: what to solve. `cost`: the objective and every derivative of
+//! it. `prediction`: the predicted tips and their Jacobians.
+//! `constraints`: the inequality rows and their linearisation. `qp`: the
+//! QP data, its assembly and Clarabel. `hessian`: making P positive
+//! definite. `sqp`: warm start, feedback, line search, KKT residual and
+//! the step driver. `tests`: finite-difference checks of the cost.
 
 mod config;
 mod constraints;

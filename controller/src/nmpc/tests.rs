@@ -237,19 +237,21 @@ const PENALTIES: [InputPenalty; 2] = [InputPenalty::DeltaU, InputPenalty::U];
 
 /// Every (model, penalty) pair over `CASES` seeded points, horizons 1..=5.
 fn for_each_case(mut f: impl FnMut(&str, &mut Case)) {
+    let mut straight = 0; // configurations (q̂ or a stage) with θ = 0 exactly
     for (mi, &model) in MODELS.iter().enumerate() {
         for (pi, &penalty) in PENALTIES.iter().enumerate() {
             let mut rng = Rng(0x5eed_0000 + 16 * mi as u64 + pi as u64);
             for seed in 0..CASES {
                 let nh = 1 + (seed % 5) as usize;
                 let mut case = Case::random(&mut rng, model, penalty, nh);
-                f(
-                    &format!("{model:?}/{penalty:?} case {seed} (N = {nh})"),
-                    &mut case,
-                );
+                straight += usize::from(case.q_hat[1] == 0.0);
+                straight += case.x.chunks(3).filter(|q| q[1] == 0.0).count();
+                let name = format!("{model:?}/{penalty:?} case {seed} (N = {nh})");
+                f(&name, &mut case);
             }
         }
     }
+    assert!(straight >= 100, "only {straight} configurations with θ = 0");
 }
 
 /// The gradient is the derivative of the value: ‖∇f − ∇_FD f‖∞ ≤ 1e-6‖∇f‖∞.

@@ -125,11 +125,11 @@ pub fn parse_node_name(name: &str) -> Option<(&str, &str)> {
 /// One pub/sub topic of a Sprout system.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Topic {
-    /// [`PlantState`], plant → controller, recorder.
+    /// [`PlantState`](super::PlantState), plant → controller, recorder.
     State,
-    /// [`ControlInput`], controller → plant, recorder.
+    /// [`ControlInput`](super::ControlInput), controller → plant, recorder.
     Input,
-    /// [`ReferenceWindow`], reference → controller, recorder.
+    /// [`ReferenceWindow`](super::ReferenceWindow), reference → controller, recorder.
     Reference,
 }
 

@@ -2,7 +2,7 @@
 //! over a byte stream (TCP or a serial port), speaking the line protocol of
 //! [`protocol`] (`docs/bridge.md`).
 //!
-//! [`DeviceRobot`] implements [`sprout_plant::Robot`], so
+//! [`DeviceRobot`] implements [`crate::Robot`], so
 //! [`crate::node::serve_robot`] runs it with exactly the timing, watchdog,
 //! publishing and shutdown of `sprout-plant`. All device I/O happens on one
 //! background thread; [`Robot::apply`] only stores the command and reads the

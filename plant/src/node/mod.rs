@@ -1,5 +1,5 @@
 //! The plant's process (`sprout-plant`): the simulated robot, or any
-//! [`Robot`] such as a hardware bridge, served in the plant role over
+//! [`Robot`](crate::Robot) such as a hardware bridge, served in the plant role over
 //! iceoryx2. Lockstep advances one controller period per answered state
 //! (deterministic, the numbers of `sprout sim`); realtime integrates on the
 //! wall clock with the newest input held and the watchdog armed.

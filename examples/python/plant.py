@@ -25,7 +25,7 @@ import iceoryx2 as iox2
 F3 = ctypes.c_double * 3
 
 
-class PlantState(ctypes.Structure):  # field order exactly as common/src/msg.rs
+class PlantState(ctypes.Structure):  # field order exactly as ipc/src/msg/state.rs
     _fields_ = [("seq", ctypes.c_uint64), ("stamp_ns", ctypes.c_uint64),
                 ("sim_time", ctypes.c_double), ("q", F3), ("p", F3), ("u_applied", F3),
                 ("input_seq", ctypes.c_uint64), ("input_received_ns", ctypes.c_uint64),

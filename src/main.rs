@@ -309,6 +309,10 @@ fn run(args: &RunArgs) -> Result<(), Failure> {
             "`--solve` is now `--mode {v}` (the solve mode, as in `sprout sim`); the clock is `--clock`"
         )));
     }
+    if let Some(name) = &args.instance {
+        sprout_ipc::msg::Instance::new(name)
+            .map_err(|e| Failure::Usage(anyhow::anyhow!("--instance: {e}")))?;
+    }
     let mut scenario = Scenario::load(&args.scenario).map_err(Failure::Scenario)?;
     let solve = args.mode.map(|m| match m {
         ModeArg::Sqp => "sqp",

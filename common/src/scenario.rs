@@ -257,6 +257,11 @@ pub enum ScenarioError {
     Unknown(String),
 }
 
+/// Most controller steps (`duration / ts`) a scenario may ask for: every
+/// sample of a run is kept (trajectory, metrics), and 10⁶ steps is 28 h at
+/// the default Ts = 0.1 s.
+pub const MAX_STEPS: usize = 1_000_000;
+
 impl Scenario {
     /// Parse and validate a TOML document; `source_name` labels errors.
     pub fn from_toml(text: &str, source_name: &str) -> Result<Self, ScenarioError> {
@@ -320,6 +325,17 @@ impl Scenario {
         };
         finite_pos("ts", self.ts)?;
         finite_pos("duration", self.duration)?;
+        let steps = self.duration / self.ts;
+        if steps > MAX_STEPS as f64 {
+            return Err(bad(
+                "duration",
+                format!(
+                    "{} s at ts = {} s is {steps:.3e} controller steps, more than {MAX_STEPS} \
+                     (a run's samples are kept in memory)",
+                    self.duration, self.ts
+                ),
+            ));
+        }
         finite_pos("goal_tolerance", self.goal_tolerance)?;
         if !(self.tip_radius.is_finite() && self.tip_radius >= 0.0) {
             return Err(bad(
@@ -355,6 +371,25 @@ impl Scenario {
                     return Err(bad(
                         &format!("bounds.{name}_min[{i}]"),
                         format!("min {} > max {}", lo[i], hi[i]),
+                    ));
+                }
+            }
+        }
+        if self.controller.constraints {
+            let q0 = self.initial.to_array();
+            for (i, key) in ["initial.s", "initial.theta", "initial.phi"]
+                .iter()
+                .enumerate()
+            {
+                let (lo, hi) = (self.bounds.q_min[i], self.bounds.q_max[i]);
+                if !(lo <= q0[i] && q0[i] <= hi) {
+                    return Err(bad(
+                        key,
+                        format!(
+                            "{} is outside its bounds [{lo}, {hi}] (bounds.q_min[{i}], \
+                             bounds.q_max[{i}]); the robot cannot start there",
+                            q0[i]
+                        ),
                     ));
                 }
             }

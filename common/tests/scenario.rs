@@ -202,3 +202,56 @@ fn unknown_name_is_unknown() {
     }
     assert!(builtin::get("no-such-scenario").is_none());
 }
+
+#[test]
+fn a_run_of_more_than_max_steps_is_invalid_and_names_duration() {
+    // duration = 1 s at ts = 1e-9 s: 1e9 steps (this used to abort the
+    // process allocating the trajectory).
+    assert_invalid("ts = 1e-9", "", "duration");
+    let long = doc("", "").replace("duration = 1.0", "duration = 1e12");
+    let e = Scenario::from_toml(&long, "test.toml").unwrap_err();
+    assert!(
+        matches!(&e, ScenarioError::Invalid { key, .. } if key == "duration"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("1000000"), "{e}");
+    // The largest allowed run still validates.
+    let ok = doc("ts = 0.1", "").replace(
+        "duration = 1.0",
+        &format!(
+            "duration = {}",
+            0.1 * sprout_common::scenario::MAX_STEPS as f64
+        ),
+    );
+    Scenario::from_toml(&ok, "test.toml").expect("MAX_STEPS steps are allowed");
+}
+
+#[test]
+fn an_initial_configuration_outside_its_bounds_is_invalid() {
+    for (initial, key) in [
+        ("{ s = -1.0, theta = 0.0, phi = 0.0 }", "initial.s"),
+        ("{ s = 0.4, theta = 4.0, phi = 0.0 }", "initial.theta"),
+        ("{ s = 0.4, theta = 0.0, phi = -3.5 }", "initial.phi"),
+    ] {
+        let text = doc("", "").replace(
+            "initial = { s = 0.4, theta = 0.0, phi = 0.0 }",
+            &format!("initial = {initial}"),
+        );
+        match Scenario::from_toml(&text, "test.toml") {
+            Err(e @ ScenarioError::Invalid { .. }) => {
+                let msg = e.to_string();
+                assert!(
+                    msg.contains(key) && msg.contains("outside its bounds"),
+                    "{msg}"
+                );
+            }
+            other => panic!("expected Invalid({key}) for {initial}, got {other:?}"),
+        }
+    }
+    // Without constraints there are no bounds to be outside of.
+    let text = doc("", "[controller]\nconstraints = false").replace(
+        "initial = { s = 0.4, theta = 0.0, phi = 0.0 }",
+        "initial = { s = -1.0, theta = 0.0, phi = 0.0 }",
+    );
+    Scenario::from_toml(&text, "test.toml").expect("unconstrained: any finite start");
+}

@@ -44,8 +44,10 @@ pub fn open_role(role: &str, instance: &Instance) -> Result<Link> {
     Ok(Link::open(role, instance)?)
 }
 
-/// The `--mode` override check used by binaries before anything starts.
+/// What a process checks before anything starts: the scenario with its
+/// overrides, and the instance name.
 pub fn check(args: &ProcessArgs) -> Result<Scenario> {
+    args.instance().context("invalid --instance")?;
     args.load_scenario().context("invalid configuration")
 }
 

@@ -1,0 +1,212 @@
+//! The three child processes: how each is started (flags, CPUs,
+//! priorities), the set that kills them on drop, and their memory.
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+
+use super::RunRequest;
+
+/// Children, killed and reaped on drop whatever happened.
+pub(super) struct Children(pub(super) Vec<(&'static str, Child)>);
+
+/// Resident set size of a process (KiB), from /proc.
+fn rss_kib(pid: u32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next()?.parse().ok())
+}
+
+/// A child's resident memory early in the run and near its end (KiB).
+#[derive(Debug, Clone, Serialize)]
+pub struct ResidentMemory {
+    pub process: &'static str,
+    /// At 10 % of the run (after warm-up).
+    pub start_kib: Option<u64>,
+    /// At 99 % of the run (before the processes exit).
+    pub end_kib: Option<u64>,
+}
+
+impl Children {
+    pub(super) fn sample_rss(&self, into: &mut Vec<ResidentMemory>, end: bool) {
+        for (name, child) in &self.0 {
+            let v = rss_kib(child.id());
+            match into.iter_mut().find(|m| m.process == *name) {
+                Some(m) if end => m.end_kib = v,
+                Some(_) => {}
+                None => into.push(ResidentMemory {
+                    process: name,
+                    start_kib: if end { None } else { v },
+                    end_kib: if end { v } else { None },
+                }),
+            }
+        }
+    }
+
+    /// The first child that exited with failure, if any; forgets children
+    /// that exited successfully.
+    pub(super) fn failed(&mut self) -> Option<String> {
+        for (name, child) in &mut self.0 {
+            if let Ok(Some(status)) = child.try_wait()
+                && !status.success()
+            {
+                return Some(format!("{name} exited with {status}"));
+            }
+        }
+        None
+    }
+
+    pub(super) fn all_exited(&mut self) -> bool {
+        self.0
+            .iter_mut()
+            .all(|(_, c)| matches!(c.try_wait(), Ok(Some(_))))
+    }
+
+    /// Wait up to `timeout` for every child to exit; kill stragglers.
+    pub(super) fn finish(&mut self, timeout: Duration) {
+        let deadline = Instant::now() + timeout;
+        while !self.all_exited() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        self.kill();
+    }
+
+    fn terminate(&mut self) {
+        for (_, child) in &mut self.0 {
+            if let Ok(None) = child.try_wait() {
+                // SIGTERM first so children can leave iceoryx2 cleanly.
+                unsafe {
+                    libc::kill(child.id() as i32, libc::SIGTERM);
+                }
+            }
+        }
+    }
+
+    fn kill(&mut self) {
+        for (_, child) in &mut self.0 {
+            if let Ok(None) = child.try_wait() {
+                let _ = child.kill();
+            }
+            let _ = child.wait();
+        }
+    }
+}
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        self.terminate();
+        let deadline = Instant::now() + Duration::from_millis(500);
+        while !self.all_exited() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        self.kill();
+    }
+}
+
+/// Niceness of the realtime recorder (an observer) and, with `--pin`, of
+/// the reference (its windows are needed only by the next sampling
+/// instant): both yield the cores to the control loop (no privilege needed
+/// to lower one's own priority).
+pub(super) const BACKGROUND_NICE: i32 = 10;
+
+/// SCHED_FIFO priority of the controller with `--rt`.
+pub const RT_PRIORITY: i32 = 50;
+
+/// CPUs of `--pin`: the plant alone on the last, the controller on the one
+/// before (with the reference and the recorder at a lower priority when
+/// there are only two).
+pub struct PinnedCpus {
+    pub plant: usize,
+    pub controller: usize,
+}
+
+pub fn pinned_cpus() -> Result<PinnedCpus> {
+    let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if n < 2 {
+        anyhow::bail!("--pin needs at least 2 CPUs, this machine has {n}");
+    }
+    Ok(PinnedCpus {
+        plant: n - 1,
+        controller: n - 2,
+    })
+}
+
+impl PinnedCpus {
+    /// Every CPU but the plant's: for the recorder.
+    pub fn all_but_plant(&self) -> Vec<usize> {
+        (0..self.plant).collect()
+    }
+}
+
+pub(super) fn spawn(
+    req: &RunRequest,
+    cpus: Option<&PinnedCpus>,
+    instance: &str,
+    epoch: u64,
+    name: &'static str,
+) -> Result<Child> {
+    let path = req.bin_dir.join(name);
+    let mut cmd = Command::new(&path);
+    cmd.arg("--instance")
+        .arg(instance)
+        .arg("--scenario")
+        .arg(&req.scenario_arg)
+        .arg("--clock")
+        .arg(req.clock.as_str())
+        .arg("--epoch-ns")
+        .arg(epoch.to_string())
+        .arg("--peer-timeout")
+        .arg(req.peer_timeout.to_string());
+    if let Some(n) = req.horizon {
+        cmd.arg("--horizon").arg(n.to_string());
+    }
+    if let Some(m) = &req.solve_mode {
+        cmd.arg("--mode").arg(m);
+    }
+    // The controller only: the pinned plant busy-polls its whole core, and
+    // at SCHED_FIFO it must rest 10 % of each tick (FIFO_REST in live.rs),
+    // which measured worse (tick jitter p99 80–88 µs, controller → plant
+    // p99 110–130 µs) than busy-polling at SCHED_OTHER.
+    if req.rt && name == "sprout-controller" {
+        cmd.arg("--fifo").arg(RT_PRIORITY.to_string());
+    }
+    if let Some(cpus) = cpus {
+        match name {
+            "sprout-plant" => cmd.arg("--cpu").arg(cpus.plant.to_string()),
+            "sprout-controller" => cmd.arg("--cpu").arg(cpus.controller.to_string()),
+            // Off the plant's core, and never preempting the controller.
+            _ => cmd
+                .arg("--cpu")
+                .arg(cpus.controller.to_string())
+                .arg("--nice")
+                .arg(BACKGROUND_NICE.to_string()),
+        };
+    }
+    match name {
+        "sprout-plant" => {
+            if let Some(r) = req.plant_rate_hz {
+                cmd.arg("--rate-hz").arg(r.to_string());
+            }
+            if req.plant_spin {
+                cmd.arg("--spin");
+            }
+        }
+        "sprout-reference" => {
+            cmd.arg("--rate-hz").arg(req.reference_rate_hz.to_string());
+        }
+        _ => {}
+    }
+    cmd.stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit());
+    cmd.spawn().with_context(|| {
+        format!(
+            "cannot start {} (build it with `cargo build --release`)",
+            path.display()
+        )
+    })
+}

@@ -7,7 +7,7 @@
 //! The realtime runs are serialised (one at a time on 2 cores) so timing
 //! stays realistic; every wait is bounded and every child reaped.
 
-mod common;
+mod support;
 
 use std::io::{BufRead, BufReader, Write};
 use std::net::TcpStream;
@@ -15,10 +15,10 @@ use std::process::Command;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use common::*;
 use sprout_ipc::msg::{PlantFlags, PlantState};
 use sprout_plant::bridge::fake::{FakeConfig, FakeDevice, FakeLog};
 use sprout_plant::bridge::protocol::{self, Frame};
+use support::*;
 
 static SERIAL: Mutex<()> = Mutex::new(());
 
@@ -39,7 +39,7 @@ fn bridge_cmd(instance: &str, scenario: &std::path::Path, dev: &FakeDevice) -> C
 
 fn run_against(tag: &str, cfg: FakeConfig) -> (Recording, FakeLog) {
     let dir = tmp(tag);
-    let scenario = write_scenario(&dir);
+    let scenario = write_goal_scenario(&dir);
     let dev = FakeDevice::spawn(cfg).expect("fake device");
     let inst = instance(tag);
     let rec = run_scenario(
@@ -69,7 +69,6 @@ fn run_against(tag: &str, cfg: FakeConfig) -> (Recording, FakeLog) {
             )
         );
     }
-    let _ = std::fs::remove_dir_all(&dir);
     (rec, log)
 }
 
@@ -241,7 +240,7 @@ fn bridge_commands_zero_while_the_device_is_silent_and_recovers() {
 fn bridge_commands_zero_when_the_controller_dies() {
     let _g = serial();
     let dir = tmp("ctl-dies");
-    let scenario = write_scenario(&dir);
+    let scenario = write_goal_scenario(&dir);
     let dev = FakeDevice::spawn(FakeConfig::default()).expect("fake device");
     let inst = instance("ctl-dies");
     let args = process_args(&inst, &scenario);
@@ -280,14 +279,13 @@ fn bridge_commands_zero_when_the_controller_dies() {
     assert_eq!(last.2, [0.0; 3], "device still driven after the watchdog");
     drop(bridge);
     drop(dev);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// No device at all: exit 1 within the connect timeout, with a message.
 #[test]
 fn bridge_without_a_device_exits_1() {
     let dir = tmp("nodev");
-    let scenario = write_scenario(&dir);
+    let scenario = write_goal_scenario(&dir);
     let port = {
         let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
         l.local_addr().unwrap().port()
@@ -313,14 +311,13 @@ fn bridge_without_a_device_exits_1() {
         err.contains("no valid measurement from the device"),
         "{err}"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Lockstep makes no sense for hardware: refused, exit 1.
 #[test]
 fn bridge_refuses_lockstep() {
     let dir = tmp("lockstep");
-    let scenario = write_scenario(&dir);
+    let scenario = write_goal_scenario(&dir);
     let mut b = Guard::spawn(
         "bridge",
         Command::new(&*BRIDGE).args([
@@ -340,7 +337,6 @@ fn bridge_refuses_lockstep() {
         "{}",
         b.stderr_text()
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The device-side rule of the protocol, on the fake device: it applies a

@@ -5,105 +5,22 @@
 mod support;
 
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
+use sprout_common::Scenario;
 use sprout_controller::StepStatus;
 use sprout_ipc::link::{Link, NodeFilter, Subscriber, list_nodes};
 use sprout_ipc::msg::{ControlInput, Instance, PlantFlags, PlantState, ReferenceWindow};
-use support::{Guard, SPROUT, bin, run_ok, summary, tmp};
+use support::{
+    CONTROLLER, Guard, PLANT, REFERENCE, SPROUT, edit_scenario, instance, logs, run, run_ok,
+    scenario, scenario_text, start, summary, tmp,
+};
 
-static PLANT: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| bin("sprout-plant"));
-static REFERENCE: std::sync::LazyLock<String> =
-    std::sync::LazyLock::new(|| bin("sprout-reference"));
-static CONTROLLER: std::sync::LazyLock<String> =
-    std::sync::LazyLock::new(|| bin("sprout-controller"));
-
-fn instance(test: &str) -> String {
-    format!("f{}-{test}", std::process::id())
-}
-
-/// Start one process binary in realtime on `scenario`; its stderr goes to
-/// a log file next to the scenario (printed when a wait times out).
-fn start(bin: &str, inst: &str, scenario: &Path, extra: &[&str]) -> Guard {
-    let dir = scenario.parent().unwrap();
-    let name = Path::new(bin)
-        .file_name()
-        .unwrap()
-        .to_string_lossy()
-        .into_owned();
-    let n = std::fs::read_dir(dir).unwrap().count();
-    let log = std::fs::File::create(dir.join(format!("{name}-{n}.log"))).unwrap();
-    Guard(Some(
-        Command::new(bin)
-            .args([
-                "--instance",
-                inst,
-                "--scenario",
-                scenario.to_str().unwrap(),
-                "--clock",
-                "realtime",
-            ])
-            .args(extra)
-            .stdout(Stdio::null())
-            .stderr(Stdio::from(log))
-            .spawn()
-            .expect("spawn"),
-    ))
-}
-
-/// Every process log of a test directory, for failure messages.
-fn logs(dir: &Path) -> String {
-    let mut out = String::new();
-    for e in std::fs::read_dir(dir).unwrap().flatten() {
-        if e.path().extension().is_some_and(|x| x == "log") {
-            out += &format!(
-                "--- {}\n{}\n",
-                e.path().display(),
-                std::fs::read_to_string(e.path()).unwrap_or_default()
-            );
-        }
-    }
-    out
-}
-
-fn sigkill(g: &mut Guard) {
-    let c: &mut Child = g.0.as_mut().expect("child");
-    c.kill().expect("kill");
-    c.wait().expect("reap");
-}
-
-/// Kill a child and return its log (the newest log file of its binary).
-fn stderr_of(mut g: Guard, dir: &Path, bin: &str) -> String {
-    let mut c = g.0.take().expect("child");
-    let _ = c.kill();
-    let _ = c.wait();
-    let name = Path::new(bin)
-        .file_name()
-        .unwrap()
-        .to_string_lossy()
-        .into_owned();
-    let mut all: Vec<_> = std::fs::read_dir(dir)
-        .unwrap()
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| p.file_name().unwrap().to_string_lossy().starts_with(&name))
-        .collect();
-    all.sort();
-    all.iter()
-        .map(|p| std::fs::read_to_string(p).unwrap_or_default())
-        .collect::<Vec<_>>()
-        .join("\n")
-}
-
-/// A long realtime tracking scenario file (runs until killed).
+/// The built-in tracking scenario lasting `seconds` (a realtime run lasts
+/// until killed).
 fn long_tracking(dir: &Path, seconds: f64) -> std::path::PathBuf {
-    let p = dir.join("long.toml");
-    let text = sprout_common::builtin::get("tracking")
-        .unwrap()
-        .replace("duration = 40.0", &format!("duration = {seconds}"));
-    std::fs::write(&p, text).unwrap();
-    p
+    edit_scenario(dir, "long.toml", "tracking", |s| s.duration = seconds)
 }
 
 /// Wait until `pred` holds for a received message; panics after `timeout`.
@@ -137,9 +54,9 @@ fn controller_killed_plant_goes_safe_then_new_controller_takes_over() {
     let inst = instance("ctlkill");
     let link = Link::open("tester", &Instance::new(&inst).unwrap()).unwrap();
     let states = link.subscriber_with_buffer::<PlantState>(256).unwrap();
-    let _plant = start(&*PLANT, &inst, &sc, &[]);
-    let _reference = start(&*REFERENCE, &inst, &sc, &[]);
-    let mut controller = start(&*CONTROLLER, &inst, &sc, &[]);
+    let _plant = start(&PLANT, &inst, &sc, &[]);
+    let _reference = start(&REFERENCE, &inst, &sc, &[]);
+    let mut controller = start(&CONTROLLER, &inst, &sc, &[]);
     let active = wait_for(
         &states,
         Duration::from_secs(15),
@@ -148,7 +65,7 @@ fn controller_killed_plant_goes_safe_then_new_controller_takes_over() {
         |s| s.input_seq > 2,
     );
     assert!(!active.has(PlantFlags::SAFE_INPUT));
-    sigkill(&mut controller);
+    controller.kill();
     let killed_at = wait_for(
         &states,
         Duration::from_secs(2),
@@ -180,7 +97,7 @@ fn controller_killed_plant_goes_safe_then_new_controller_takes_over() {
     );
     assert_eq!(still.u_applied, [0.0; 3], "safe input is u = 0");
     let last_input = still.input_seq;
-    let controller2 = start(&*CONTROLLER, &inst, &sc, &[]);
+    let controller2 = start(&CONTROLLER, &inst, &sc, &[]);
     let deadline = Instant::now() + Duration::from_secs(15);
     let back = loop {
         if let Some(s) = states.wait_next(Duration::from_millis(50)).unwrap()
@@ -193,12 +110,11 @@ fn controller_killed_plant_goes_safe_then_new_controller_takes_over() {
         if Instant::now() > deadline {
             panic!(
                 "the new controller never took over; its log:\n{}",
-                stderr_of(controller2, &dir, &*CONTROLLER)
+                controller2.kill_and_stderr()
             );
         }
     };
     assert!(back.sim_time > still.sim_time);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Plant SIGKILLed: the controller stops publishing and says so; a new
@@ -210,9 +126,9 @@ fn plant_killed_controller_stops_commanding_then_resumes() {
     let inst = instance("plantkill");
     let link = Link::open("tester", &Instance::new(&inst).unwrap()).unwrap();
     let inputs = link.subscriber_with_buffer::<ControlInput>(256).unwrap();
-    let mut plant = start(&*PLANT, &inst, &sc, &[]);
-    let reference = start(&*REFERENCE, &inst, &sc, &[]);
-    let controller = start(&*CONTROLLER, &inst, &sc, &[]);
+    let mut plant = start(&PLANT, &inst, &sc, &[]);
+    let reference = start(&REFERENCE, &inst, &sc, &[]);
+    let controller = start(&CONTROLLER, &inst, &sc, &[]);
     let deadline = Instant::now() + Duration::from_secs(15);
     loop {
         if inputs
@@ -225,13 +141,13 @@ fn plant_killed_controller_stops_commanding_then_resumes() {
         if Instant::now() > deadline {
             panic!(
                 "no inputs: plant {}\nreference {}\ncontroller {}",
-                stderr_of(plant, &dir, &*PLANT),
-                stderr_of(reference, &dir, &*REFERENCE),
-                stderr_of(controller, &dir, &*CONTROLLER)
+                plant.kill_and_stderr(),
+                reference.kill_and_stderr(),
+                controller.kill_and_stderr()
             );
         }
     }
-    sigkill(&mut plant);
+    plant.kill();
     // Drain what was in flight, then nothing may come for a second.
     std::thread::sleep(Duration::from_millis(300));
     while inputs.next().unwrap().is_some() {}
@@ -241,7 +157,7 @@ fn plant_killed_controller_stops_commanding_then_resumes() {
             panic!("controller commanded without a plant: {i:?}");
         }
     }
-    let _plant2 = start(&*PLANT, &inst, &sc, &[]);
+    let _plant2 = start(&PLANT, &inst, &sc, &[]);
     wait_for(
         &inputs,
         Duration::from_secs(15),
@@ -249,10 +165,9 @@ fn plant_killed_controller_stops_commanding_then_resumes() {
         &dir,
         |_| true,
     );
-    let log = stderr_of(controller, &dir, &*CONTROLLER);
+    let log = controller.kill_and_stderr();
     assert!(log.contains("not commanding"), "{log}");
     assert!(log.contains("cleared"), "{log}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Reference SIGKILLed: the controller follows the last window to its end
@@ -265,9 +180,9 @@ fn reference_killed_controller_follows_last_window_then_holds() {
     let link = Link::open("tester", &Instance::new(&inst).unwrap()).unwrap();
     let inputs = link.subscriber_with_buffer::<ControlInput>(256).unwrap();
     let windows = link.subscriber::<ReferenceWindow>().unwrap();
-    let _plant = start(&*PLANT, &inst, &sc, &[]);
-    let mut reference = start(&*REFERENCE, &inst, &sc, &[]);
-    let _controller = start(&*CONTROLLER, &inst, &sc, &[]);
+    let _plant = start(&PLANT, &inst, &sc, &[]);
+    let mut reference = start(&REFERENCE, &inst, &sc, &[]);
+    let _controller = start(&CONTROLLER, &inst, &sc, &[]);
     wait_for(&inputs, Duration::from_secs(15), "inputs", &dir, |i| {
         i.seq > 3
     });
@@ -280,7 +195,7 @@ fn reference_killed_controller_follows_last_window_then_holds() {
             last = Some(w);
         }
     }
-    sigkill(&mut reference);
+    reference.kill();
     // The reference publishes every 50 ms: the true last window ends at most
     // one period after the newest seen.
     let end = last
@@ -302,7 +217,6 @@ fn reference_killed_controller_follows_last_window_then_holds() {
     assert_eq!(held.u, [0.0; 3]);
     assert_eq!(held.status, 4, "fallback_zero");
     assert_eq!(held.sqp_iterations, 0);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A relaunch after SIGKILL works under the same instance: the dead nodes'
@@ -316,15 +230,16 @@ fn relaunch_after_sigkill_on_the_same_instance() {
     {
         let link = Link::open("tester", &iox).unwrap();
         let states = link.subscriber::<PlantState>().unwrap();
-        let mut plant = start(&*PLANT, &inst, &sc, &[]);
-        let mut controller = start(&*CONTROLLER, &inst, &sc, &[]);
+        let mut plant = start(&PLANT, &inst, &sc, &[]);
+        let mut controller = start(&CONTROLLER, &inst, &sc, &[]);
         wait_for(&states, Duration::from_secs(15), "states", &dir, |s| {
             s.seq > 10
         });
-        sigkill(&mut plant);
-        sigkill(&mut controller);
+        plant.kill();
+        controller.kill();
     }
     let out = run_ok(
+        &dir,
         &[
             "run",
             "jacobian",
@@ -340,7 +255,6 @@ fn relaunch_after_sigkill_on_the_same_instance() {
     assert!(String::from_utf8_lossy(&out.stdout).contains("0 states lost"));
     let left: Vec<_> = list_nodes(NodeFilter::Instance(&iox)).unwrap();
     assert!(left.is_empty(), "nodes left behind: {left:?}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Bad messages never reach the solver: a NaN state or window, or an arc
@@ -355,7 +269,7 @@ fn bad_states_and_windows_get_the_safe_input() {
     let states = link.publisher::<PlantState>().unwrap();
     let windows = link.publisher::<ReferenceWindow>().unwrap();
     let inputs = link.subscriber_with_buffer::<ControlInput>(64).unwrap();
-    let controller = start(&*CONTROLLER, &inst, &sc, &[]);
+    let controller = start(&CONTROLLER, &inst, &sc, &[]);
     let scenario = sprout_common::Scenario::load(sc.to_str().unwrap()).unwrap();
     let reference = sprout_reference::Reference::from_spec(&scenario.reference);
     let start_t = Instant::now();
@@ -426,10 +340,9 @@ fn bad_states_and_windows_get_the_safe_input() {
         assert_eq!(i.u, [0.0; 3], "{what}");
         assert_eq!(i.sqp_iterations, 0, "{what}: reached the solver");
     }
-    let log = stderr_of(controller, &dir, &*CONTROLLER);
+    let log = controller.kill_and_stderr();
     assert!(log.contains("rejected plant state"), "{log}");
     assert!(log.contains("rejected reference window"), "{log}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A second system on an instance in use is refused; a second plant too.
@@ -440,34 +353,34 @@ fn instance_in_use_is_refused() {
     let inst = instance("inuse");
     let link = Link::open("tester", &Instance::new(&inst).unwrap()).unwrap();
     let states = link.subscriber::<PlantState>().unwrap();
-    let _plant = start(&*PLANT, &inst, &sc, &[]);
+    let _plant = start(&PLANT, &inst, &sc, &[]);
     wait_for(&states, Duration::from_secs(15), "states", &dir, |_| true);
-    let second = Guard::spawn(Command::new(&*PLANT).args([
-        "--instance",
-        &inst,
-        "--scenario",
-        sc.to_str().unwrap(),
-        "--clock",
-        "realtime",
-    ]))
-    .wait(Duration::from_secs(20));
+    let second = Guard::spawn(
+        "second-plant",
+        Command::new(&*PLANT).args([
+            "--instance",
+            &inst,
+            "--scenario",
+            sc.to_str().unwrap(),
+            "--clock",
+            "realtime",
+        ]),
+        &dir,
+    )
+    .output(Duration::from_secs(20));
     assert_eq!(second.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&second.stderr).contains("already has a running plant"));
-    let run = Guard::spawn(Command::new(SPROUT).args([
-        "run",
-        "jacobian",
-        "--quiet",
-        "--instance",
-        &inst,
-    ]))
-    .wait(Duration::from_secs(20));
-    assert!(!run.status.success());
-    assert!(
-        String::from_utf8_lossy(&run.stderr).contains("in use"),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
+    let second_run = run(
+        &dir,
+        &["run", "jacobian", "--quiet", "--instance", &inst],
+        Duration::from_secs(20),
     );
-    let _ = std::fs::remove_dir_all(&dir);
+    assert!(!second_run.status.success());
+    assert!(
+        String::from_utf8_lossy(&second_run.stderr).contains("in use"),
+        "{}",
+        String::from_utf8_lossy(&second_run.stderr)
+    );
 }
 
 /// Invalid configurations: exit 2, a message naming the file, key and
@@ -475,33 +388,39 @@ fn instance_in_use_is_refused() {
 #[test]
 fn invalid_configurations_exit_2_and_start_nothing() {
     let dir = tmp("config");
-    let base = sprout_common::builtin::get("obstacle-avoidance").unwrap();
+    let base = scenario("obstacle-avoidance");
+    // obstacle-avoidance with one field set to an invalid value.
+    let edited = |edit: fn(&mut Scenario)| {
+        let mut s = base.clone();
+        edit(&mut s);
+        scenario_text(&s)
+    };
+    // A key Scenario does not have can only be added to the TOML table.
+    let mut unknown: toml::Table = toml::from_str(&scenario_text(&base)).unwrap();
+    unknown.insert("speed".into(), toml::Value::Integer(3));
     let cases: Vec<(&str, String, &str)> = vec![
+        // Not TOML at all: raw text on purpose.
         ("syntax", "name = \"x\"\nduration = [".into(), "syntax.toml"),
-        (
-            "unknown",
-            base.replace("tip_radius = 0.1", "tip_radius = 0.1\nspeed = 3"),
-            "speed",
-        ),
+        ("unknown", toml::to_string(&unknown).unwrap(), "speed"),
         (
             "minmax",
-            format!("{base}\n[bounds]\nu_min = [0.2, -0.3, -0.3]\n"),
+            edited(|s| s.bounds.u_min = [0.2, -0.3, -0.3]),
             "bounds.u_min[0]",
         ),
         (
             "horizon0",
-            base.replace("horizon = 10", "horizon = 0"),
+            edited(|s| s.controller.horizon = 0),
             "controller.horizon",
         ),
         (
             "horizon65",
-            base.replace("horizon = 10", "horizon = 65"),
+            edited(|s| s.controller.horizon = 65),
             "controller.horizon",
         ),
-        ("ts", base.replace("ts = 0.1", "ts = -0.1"), "ts"),
+        ("ts", edited(|s| s.ts = -0.1), "ts"),
         (
             "radius",
-            base.replace("radius = 0.1 }", "radius = -0.1 }"),
+            edited(|s| s.obstacles[0].radius = -0.1),
             "obstacles[0].radius",
         ),
     ];
@@ -519,7 +438,7 @@ fn invalid_configurations_exit_2_and_start_nothing() {
             ],
             vec!["sim", path.to_str().unwrap(), "--no-plots"],
         ] {
-            let out = Guard::spawn(Command::new(SPROUT).args(&cmd)).wait(Duration::from_secs(20));
+            let out = run(&dir, &cmd, Duration::from_secs(20));
             let err = String::from_utf8_lossy(&out.stderr);
             assert_eq!(out.status.code(), Some(2), "{name} {cmd:?}: {err}");
             assert!(
@@ -533,53 +452,56 @@ fn invalid_configurations_exit_2_and_start_nothing() {
     }
     // The process binaries check the same way.
     let path = dir.join("horizon0.toml");
-    let out = Guard::spawn(Command::new(&*CONTROLLER).args([
-        "--scenario",
-        path.to_str().unwrap(),
-        "--instance",
-        &instance("cfgbin"),
-    ]))
-    .wait(Duration::from_secs(20));
+    let out = Guard::spawn(
+        "controller",
+        Command::new(&*CONTROLLER).args([
+            "--scenario",
+            path.to_str().unwrap(),
+            "--instance",
+            &instance("cfgbin"),
+        ]),
+        &dir,
+    )
+    .output(Duration::from_secs(20));
     assert_eq!(out.status.code(), Some(2));
     // A CPU the machine does not have, a nice value out of range.
     let inst = instance("cfgcpu");
     for (flag, value, says) in [("--cpu", "4096", "no CPU 4096"), ("--nice", "25", "25")] {
-        let out = Guard::spawn(Command::new(&*PLANT).args([
-            "--scenario",
-            "tracking",
-            "--instance",
-            &inst,
-            "--clock",
-            "realtime",
-            flag,
-            value,
-        ]))
-        .wait(Duration::from_secs(20));
+        let out = Guard::spawn(
+            "plant",
+            Command::new(&*PLANT).args([
+                "--scenario",
+                "tracking",
+                "--instance",
+                &inst,
+                "--clock",
+                "realtime",
+                flag,
+                value,
+            ]),
+            &dir,
+        )
+        .output(Duration::from_secs(20));
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{flag} {value}: {err}");
         assert!(err.contains(says), "{flag} {value}: {err}");
     }
     let nodes = list_nodes(NodeFilter::Instance(&Instance::new(&inst).unwrap())).unwrap();
     assert!(nodes.is_empty(), "something started: {nodes:?}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Infeasible problems fall back and are reported; no bound is violated.
 /// `sprout sim` on obstacle-avoidance with its obstacle moved to `center`
 /// and the run shortened to `duration`; returns the summary.
-fn sim_with_obstacle(dir: &Path, name: &str, center: &str, duration: f64) -> serde_json::Value {
-    let text = sprout_common::builtin::get("obstacle-avoidance")
-        .unwrap()
-        .replace(
-            "center = [0.5, 0.5, 0.5], radius = 0.1",
-            &format!("center = {center}, radius = 0.1"),
-        )
-        .replace("duration = 60.0", &format!("duration = {duration:.1}"));
-    let path = dir.join(format!("{name}.toml"));
-    std::fs::write(&path, text).unwrap();
+fn sim_with_obstacle(dir: &Path, name: &str, center: [f64; 3], duration: f64) -> serde_json::Value {
+    let path = edit_scenario(dir, &format!("{name}.toml"), "obstacle-avoidance", |s| {
+        s.obstacles[0].center = center;
+        s.duration = duration;
+    });
     let out = dir.join(name);
     let (path, out_s) = (path.to_str().unwrap(), out.to_str().unwrap());
     run_ok(
+        dir,
         &["sim", path, "--no-plots", "--out", out_s],
         Duration::from_secs(60),
     );
@@ -590,18 +512,17 @@ fn sim_with_obstacle(dir: &Path, name: &str, center: &str, duration: f64) -> ser
 fn infeasible_start_falls_back_without_violating_bounds() {
     let dir = tmp("infeasible");
     // The tip starts inside the keep-out zone of an obstacle.
-    let s = sim_with_obstacle(&dir, "inside", "[0.0, 0.0, 0.45]", 2.0);
+    let s = sim_with_obstacle(&dir, "inside", [0.0, 0.0, 0.45], 2.0);
     assert_eq!(s["fallback_steps"], s["steps"], "{s}");
     assert_eq!(s["bound_violation"]["input"], 0.0);
     assert_eq!(s["status_counts"]["fallback_zero"], s["steps"]);
     // A goal inside an obstacle: the tip stops at the keep-out boundary.
-    let s = sim_with_obstacle(&dir, "goal-inside", "[1.0, 1.0, 1.0]", 30.0);
+    let s = sim_with_obstacle(&dir, "goal-inside", [1.0, 1.0, 1.0], 30.0);
     assert!(
         s["min_obstacle_clearance_m"].as_f64().unwrap() >= -1e-6,
         "{s}"
     );
     assert!(s["max_bound_violation"].as_f64().unwrap() <= 1e-6, "{s}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Ctrl-C and a child's death still leave a parseable recording and a
@@ -613,24 +534,25 @@ fn recording_survives_interrupt_and_child_death() {
     // Ctrl-C (SIGINT to the launcher) during a realtime run.
     let out = dir.join("int");
     let inst = instance("sigint");
-    let mut g = Guard::spawn(Command::new(SPROUT).args([
-        "run",
-        sc.to_str().unwrap(),
-        "--mode",
-        "realtime",
-        "--quiet",
-        "--no-plots",
-        "--instance",
-        &inst,
-        "--out",
-        out.to_str().unwrap(),
-    ]));
+    let g = Guard::spawn(
+        "sprout",
+        Command::new(SPROUT).args([
+            "run",
+            sc.to_str().unwrap(),
+            "--mode",
+            "realtime",
+            "--quiet",
+            "--no-plots",
+            "--instance",
+            &inst,
+            "--out",
+            out.to_str().unwrap(),
+        ]),
+        &dir,
+    );
     std::thread::sleep(Duration::from_secs(3));
-    unsafe {
-        libc::kill(g.0.as_ref().unwrap().id() as i32, libc::SIGINT);
-    }
-    let res = std::mem::replace(&mut g, Guard(None));
-    let o = res.wait(Duration::from_secs(20));
+    g.signal(libc::SIGINT);
+    let o = g.output(Duration::from_secs(20));
     assert!(!o.status.success());
     let s = summary(&out);
     assert_eq!(s["run_end"], "interrupted", "{s}");
@@ -638,24 +560,21 @@ fn recording_survives_interrupt_and_child_death() {
     // A child killed during a lockstep run.
     let out = dir.join("child");
     let inst = instance("childdeath");
-    let soak = dir.join("longls.toml");
-    std::fs::write(
-        &soak,
-        sprout_common::builtin::get("tracking")
-            .unwrap()
-            .replace("duration = 40.0", "duration = 3000.0"),
-    )
-    .unwrap();
-    let g = Guard::spawn(Command::new(SPROUT).args([
-        "run",
-        soak.to_str().unwrap(),
-        "--quiet",
-        "--no-plots",
-        "--instance",
-        &inst,
-        "--out",
-        out.to_str().unwrap(),
-    ]));
+    let soak = edit_scenario(&dir, "longls.toml", "tracking", |s| s.duration = 3000.0);
+    let g = Guard::spawn(
+        "sprout",
+        Command::new(SPROUT).args([
+            "run",
+            soak.to_str().unwrap(),
+            "--quiet",
+            "--no-plots",
+            "--instance",
+            &inst,
+            "--out",
+            out.to_str().unwrap(),
+        ]),
+        &dir,
+    );
     // Find the controller by its command line and kill it.
     let deadline = Instant::now() + Duration::from_secs(20);
     let pid = loop {
@@ -669,7 +588,7 @@ fn recording_survives_interrupt_and_child_death() {
     unsafe {
         libc::kill(pid, libc::SIGKILL);
     }
-    let o = g.wait(Duration::from_secs(60));
+    let o = g.output(Duration::from_secs(60));
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("sprout-controller"), "{err}");
@@ -681,7 +600,6 @@ fn recording_survives_interrupt_and_child_death() {
         "{s}"
     );
     check_csv(&out.join("trajectory.csv"));
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 fn check_csv(path: &Path) {

@@ -2,30 +2,11 @@
 //! every section of latency.json is present with finite numbers and the PNG
 //! exists. No timing assertions (shared, noisy machine).
 
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+mod support;
 
-const SPROUT: &str = env!("CARGO_BIN_EXE_sprout");
+use std::time::Duration;
 
-/// The bench process, killed and reaped when dropped.
-struct Guard(Option<Child>);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        if let Some(mut c) = self.0.take() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("sprout-latency-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+use support::{run, tmp};
 
 fn finite(v: &serde_json::Value, what: &str) {
     let x = v
@@ -48,33 +29,21 @@ fn check_dist(d: &serde_json::Value, what: &str) {
 #[test]
 fn bench_latency_writes_every_section() {
     let out = tmp("bench");
-    let child = Command::new(SPROUT)
-        .args([
+    let out_s = out.to_str().unwrap();
+    let output = run(
+        &out,
+        &[
             "bench",
             "latency",
             "--samples",
             "500",
             "--live-seconds",
             "3",
-        ])
-        .arg("--out")
-        .arg(&out)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn sprout");
-    let mut guard = Guard(Some(child));
-    let deadline = Instant::now() + Duration::from_secs(120);
-    loop {
-        let c = guard.0.as_mut().unwrap();
-        if c.try_wait().unwrap().is_some() {
-            break;
-        }
-        assert!(Instant::now() < deadline, "sprout bench latency timed out");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let output = guard.0.take().unwrap().wait_with_output().unwrap();
+            "--out",
+            out_s,
+        ],
+        Duration::from_secs(120),
+    );
     let stdout = String::from_utf8_lossy(&output.stdout);
     assert!(
         output.status.success(),
@@ -139,5 +108,4 @@ fn bench_latency_writes_every_section() {
     );
     let png = std::fs::metadata(out.join("latency.png")).expect("latency.png");
     assert!(png.len() > 10_000, "latency.png is {} bytes", png.len());
-    let _ = std::fs::remove_dir_all(&out);
 }

@@ -3,12 +3,11 @@
 //! Every test uses its own instance name, bounds every wait with a timeout
 //! and kills + reaps its children on every path (the guard's `Drop`).
 
-use std::process::Command;
 use std::time::Duration;
 
 mod support;
 
-use support::{Guard, SPROUT, run_ok, summary, tmp};
+use support::{edit_scenario, instance, run, run_ok, summary, tmp};
 
 /// Keys that must be equal between `sprout sim` and a lockstep `sprout run`
 /// (everything but wall-clock timing).
@@ -38,11 +37,13 @@ fn lockstep_equals_sim(scenario: &str) {
     let dir = tmp(scenario);
     let (sim_dir, run_dir) = (dir.join("sim"), dir.join("run"));
     run_ok(
+        &dir,
         &["sim", scenario, "--out", sim_dir.to_str().unwrap()],
         Duration::from_secs(120),
     );
-    let instance = format!("t-{}-{scenario}", std::process::id());
+    let instance = instance(scenario);
     let out = run_ok(
+        &dir,
         &[
             "run",
             scenario,
@@ -77,7 +78,6 @@ fn lockstep_equals_sim(scenario: &str) {
         "header + K+1 samples"
     );
     let _ = out;
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -114,16 +114,15 @@ fn lockstep_jacobian_unconstrained_equals_sim() {
 #[test]
 fn realtime_tracking_matches_lockstep_and_reports_latencies() {
     let dir = tmp("realtime");
-    let scenario = dir.join("tracking-short.toml");
-    let text = sprout_common::builtin::get("tracking")
-        .unwrap()
-        .replace("duration = 40.0", "duration = 6.0")
-        .replace("name = \"tracking\"", "name = \"tracking-short\"");
-    std::fs::write(&scenario, text).unwrap();
+    let scenario = edit_scenario(&dir, "tracking-short.toml", "tracking", |s| {
+        s.duration = 6.0;
+        s.name = "tracking-short".into();
+    });
     let sc = scenario.to_str().unwrap();
     let (ls, rt) = (dir.join("ls"), dir.join("rt"));
-    let inst = format!("t-{}-rt", std::process::id());
+    let inst = instance("rt");
     run_ok(
+        &dir,
         &[
             "run",
             sc,
@@ -137,6 +136,7 @@ fn realtime_tracking_matches_lockstep_and_reports_latencies() {
         Duration::from_secs(60),
     );
     run_ok(
+        &dir,
         &[
             "run",
             sc,
@@ -171,7 +171,7 @@ fn realtime_tracking_matches_lockstep_and_reports_latencies() {
     if sprout_node::sched::fifo_permitted() {
         args.push("--rt");
     }
-    run_ok(&args, Duration::from_secs(60));
+    run_ok(&dir, &args, Duration::from_secs(60));
     let (a, b) = (summary(&ls), summary(&rt));
     let (r1, r2) = (
         a["tip_rmse_m"].as_f64().unwrap(),
@@ -207,34 +207,30 @@ fn realtime_tracking_matches_lockstep_and_reports_latencies() {
         Some(true),
         "{b}"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn bad_scenario_exits_2_and_starts_nothing() {
     let dir = tmp("bad");
-    let bad = dir.join("bad.toml");
-    std::fs::write(
-        &bad,
-        sprout_common::builtin::get("tracking")
-            .unwrap()
-            .replace("horizon = 20", "horizon = 0"),
-    )
-    .unwrap();
-    let out = Guard::spawn(Command::new(SPROUT).args(["run", bad.to_str().unwrap(), "--quiet"]))
-        .wait(Duration::from_secs(20));
+    let bad = edit_scenario(&dir, "bad.toml", "tracking", |s| s.controller.horizon = 0);
+    let out = run(
+        &dir,
+        &["run", bad.to_str().unwrap(), "--quiet"],
+        Duration::from_secs(20),
+    );
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("controller.horizon"), "{err}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// `sprout run` leaves the recording and the four figures.
 #[test]
 fn run_writes_csv_summary_and_plots() {
-    let dir = tmp("plots");
-    let instance = format!("t-{}-plots", std::process::id());
+    let test_dir = tmp("plots");
+    let dir = test_dir.join("out");
+    let instance = instance("plots");
     let out = run_ok(
+        &test_dir,
         &[
             "run",
             "jacobian",
@@ -276,5 +272,4 @@ fn run_writes_csv_summary_and_plots() {
             - 1;
         assert_eq!(rows as u64, sum[key].as_u64().unwrap(), "{file}");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1,23 +1,18 @@
 //! The PNG figures: every file is written, decodes, has its size and shows
 //! something (many colours, a fair share of non-white pixels).
 
+mod support;
+
 use std::collections::HashSet;
 use std::fs::File;
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::time::Duration;
 
 use sprout::plots::{PATH_PLOT_SIZE, PLOT_FILES, TIME_PLOT_SIZE, render_all};
 use sprout::{build_controller, simulate};
 use sprout_common::Scenario;
 use sprout_common::scenario::ControllerKind;
-
-/// A fresh directory under the target dir (removed first if left over).
-fn out_dir(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
+use support::{TempDir, run_ok, tmp};
 
 struct Decoded {
     width: u32,
@@ -74,10 +69,10 @@ fn check_figures(dir: &Path, written: &[PathBuf]) {
     }
 }
 
-fn run_and_render(scenario: &Scenario, dir_name: &str) -> (PathBuf, Vec<PathBuf>) {
+fn run_and_render(scenario: &Scenario, dir_name: &str) -> (TempDir, Vec<PathBuf>) {
     let mut controller = build_controller(scenario).unwrap();
     let run = simulate(scenario, controller.as_mut());
-    let dir = out_dir(dir_name);
+    let dir = tmp(dir_name);
     let written = render_all(&dir, scenario, &run.samples).unwrap();
     (dir, written)
 }
@@ -104,14 +99,14 @@ fn unconstrained_and_degenerate_runs_still_draw() {
     let mut scenario = Scenario::load("jacobian-unconstrained").unwrap();
     let mut controller = build_controller(&scenario).unwrap();
     let run = simulate(&scenario, controller.as_mut());
-    let dir = out_dir("plots-unconstrained");
+    let dir = tmp("plots-unconstrained");
     let written = render_all(&dir, &scenario, &run.samples).unwrap();
     check_figures(&dir, &written);
 
     scenario.duration = 0.0;
     let run = simulate(&scenario, controller.as_mut());
     assert_eq!(run.samples.len(), 1);
-    let dir = out_dir("plots-one-sample");
+    let dir = tmp("plots-one-sample");
     let written = render_all(&dir, &scenario, &run.samples).unwrap();
     for path in &written {
         let d = decode(path);
@@ -121,16 +116,11 @@ fn unconstrained_and_degenerate_runs_still_draw() {
 
 #[test]
 fn sim_cli_writes_the_figures_unless_told_not_to() {
-    let dir = out_dir("plots-cli");
-    let out = Command::new(env!("CARGO_BIN_EXE_sprout"))
-        .args(["sim", "jacobian", "--out"])
-        .arg(&dir)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let dir = tmp("plots-cli");
+    let out = run_ok(
+        &dir,
+        &["sim", "jacobian", "--out", dir.to_str().unwrap()],
+        Duration::from_secs(120),
     );
     let stdout = String::from_utf8_lossy(&out.stdout);
     for file in PLOT_FILES {
@@ -139,16 +129,17 @@ fn sim_cli_writes_the_figures_unless_told_not_to() {
         assert!(stdout.contains(&path.display().to_string()), "{stdout}");
     }
 
-    let dir = out_dir("plots-cli-none");
-    let out = Command::new(env!("CARGO_BIN_EXE_sprout"))
-        .args(["sim", "jacobian", "--no-plots", "--out"])
-        .arg(&dir)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let dir = tmp("plots-cli-none");
+    run_ok(
+        &dir,
+        &[
+            "sim",
+            "jacobian",
+            "--no-plots",
+            "--out",
+            dir.to_str().unwrap(),
+        ],
+        Duration::from_secs(120),
     );
     assert!(dir.join("trajectory.csv").is_file());
     for file in PLOT_FILES {

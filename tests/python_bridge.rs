@@ -5,15 +5,15 @@
 //! Skipped, with a message, only when `python3` or its `iceoryx2` package is
 //! missing — and never under CI (`CI` set), where `.ci/run` installs it.
 
-mod common;
+mod support;
 
 use std::process::Command;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use common::*;
 use sprout_ipc::link::Link;
 use sprout_ipc::msg::{Instance, PlantFlags, PlantState};
+use support::*;
 
 static SERIAL: Mutex<()> = Mutex::new(());
 
@@ -61,7 +61,7 @@ fn python_plant_reaches_the_goal() {
     }
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("python");
-    let scenario = write_scenario(&dir);
+    let scenario = write_goal_scenario(&dir);
     let inst = instance("py");
     let rec = run_scenario(
         &dir,
@@ -87,7 +87,6 @@ fn python_plant_reaches_the_goal() {
             .windows(2)
             .all(|w| w[1].seq > w[0].seq && w[1].stamp_ns >= w[0].stamp_ns)
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The Python plant honours the plant-role watchdog: the controller dies →
@@ -99,7 +98,7 @@ fn python_plant_stops_when_the_controller_dies() {
     }
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("python-wd");
-    let scenario = write_scenario(&dir);
+    let scenario = write_goal_scenario(&dir);
     let inst = instance("pywd");
     let link = Link::open("recorder", &Instance::new(&inst).unwrap()).unwrap();
     let sub = link.subscriber_with_buffer::<PlantState>(256).unwrap();
@@ -145,5 +144,4 @@ fn python_plant_stops_when_the_controller_dies() {
     assert_eq!(a.q, b.q, "robot moved after the watchdog fired");
     assert_eq!(b.u_applied, [0.0; 3]);
     drop(plant);
-    let _ = std::fs::remove_dir_all(&dir);
 }

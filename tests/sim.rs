@@ -1,7 +1,8 @@
 //! The in-process closed loop, the SPEC §5 metrics and the `sprout` CLI.
 
-use std::path::PathBuf;
-use std::process::Command;
+mod support;
+
+use std::time::Duration;
 
 use nalgebra::Vector3;
 use sprout::metrics::{self, Metrics};
@@ -10,6 +11,7 @@ use sprout::{Ended, Sample, SimResult, build_controller, robustness, simulate};
 use sprout_common::scenario::ControllerKind;
 use sprout_common::{Bounds, Obstacle, Scenario};
 use sprout_controller::{StepReport, StepStatus};
+use support::tmp;
 
 fn run(name: &str) -> (Scenario, SimResult, Metrics) {
     let scenario = Scenario::load(name).unwrap();
@@ -275,20 +277,15 @@ fn robustness_study_runs_with_the_jacobian_baseline() {
 
 // ---- the CLI ----
 
-fn sprout() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_sprout"))
-}
-
-fn tmp_dir(name: &str) -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+/// `sprout <args>`, bounded; its output files go to `dir`.
+fn sprout(dir: &std::path::Path, args: &[&str]) -> std::process::Output {
+    support::run(dir, args, Duration::from_secs(120))
 }
 
 #[test]
 fn cli_list_prints_every_builtin() {
-    let out = sprout().arg("list").output().unwrap();
+    let dir = tmp("cli-list");
+    let out = sprout(&dir, &["list"]);
     assert!(out.status.success());
     let text = String::from_utf8(out.stdout).unwrap();
     for name in sprout_common::builtin::NAMES {
@@ -299,12 +296,8 @@ fn cli_list_prints_every_builtin() {
 
 #[test]
 fn cli_sim_jacobian_writes_trajectory_and_summary() {
-    let dir = tmp_dir("cli-sim-jacobian");
-    let out = sprout()
-        .args(["sim", "jacobian", "--out"])
-        .arg(&dir)
-        .output()
-        .unwrap();
+    let dir = tmp("cli-sim-jacobian");
+    let out = sprout(&dir, &["sim", "jacobian", "--out", dir.to_str().unwrap()]);
     assert!(
         out.status.success(),
         "{}",
@@ -368,7 +361,7 @@ fn cli_sim_jacobian_writes_trajectory_and_summary() {
 
 #[test]
 fn cli_rejects_an_unknown_key_with_exit_code_2() {
-    let dir = tmp_dir("cli-bad-scenario");
+    let dir = tmp("cli-bad-scenario");
     let path = dir.join("bad.toml");
     std::fs::write(
         &path,
@@ -376,13 +369,16 @@ fn cli_rejects_an_unknown_key_with_exit_code_2() {
          growth_speed = 3\n[reference]\nkind = \"goal\"\nposition = [1.0, 1.0, 1.0]\n",
     )
     .unwrap();
-    let out = sprout()
-        .arg("sim")
-        .arg(&path)
-        .arg("--out")
-        .arg(dir.join("out"))
-        .output()
-        .unwrap();
+    let out_dir = dir.join("out");
+    let out = sprout(
+        &dir,
+        &[
+            "sim",
+            path.to_str().unwrap(),
+            "--out",
+            out_dir.to_str().unwrap(),
+        ],
+    );
     assert_eq!(out.status.code(), Some(2));
     let stderr = String::from_utf8(out.stderr).unwrap();
     assert!(stderr.contains("growth_speed"), "{stderr}");
@@ -391,10 +387,8 @@ fn cli_rejects_an_unknown_key_with_exit_code_2() {
 
 #[test]
 fn cli_rejects_an_invalid_override_with_exit_code_2() {
-    let out = sprout()
-        .args(["sim", "jacobian", "--horizon", "0"])
-        .output()
-        .unwrap();
+    let dir = tmp("cli-bad-override");
+    let out = sprout(&dir, &["sim", "jacobian", "--horizon", "0"]);
     assert_eq!(out.status.code(), Some(2));
     assert!(
         String::from_utf8(out.stderr)

@@ -6,25 +6,20 @@ mod support;
 
 use std::time::Duration;
 
-use support::{run_ok, summary, tmp};
-
-fn instance(test: &str) -> String {
-    format!("s{}-{test}", std::process::id())
-}
+use support::{edit_scenario, instance, run_ok, summary, tmp};
 
 /// One hour of robot time in lockstep (36,000 steps): resident memory flat,
 /// no NaN.
 #[test]
 fn soak_one_hour_lockstep_memory_flat() {
     let dir = tmp("soak");
-    let text = sprout_common::builtin::get("point-stabilization")
-        .unwrap()
-        .replace("duration = 60.0", "duration = 3600.0");
-    let path = dir.join("soak.toml");
-    std::fs::write(&path, text).unwrap();
+    let path = edit_scenario(&dir, "soak.toml", "point-stabilization", |s| {
+        s.duration = 3600.0
+    });
     let out = dir.join("out");
     let inst = instance("soak");
     run_ok(
+        &dir,
         &[
             "run",
             path.to_str().unwrap(),
@@ -54,5 +49,4 @@ fn soak_one_hour_lockstep_memory_flat() {
             m["process"]
         );
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }

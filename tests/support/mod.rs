@@ -1,17 +1,43 @@
-//! Helpers shared by the multi-process tests: children are killed and
-//! reaped on every path, every wait is bounded.
+//! The one helper module of the integration tests (`mod support;` in each
+//! test file that starts processes or writes files):
+//!
+//! - [`Guard`]: a child process whose stdout and stderr go to files in the
+//!   test's directory (never a pipe a chatty child could fill), waited on
+//!   with a bounded timeout, killed and reaped when dropped — also when the
+//!   test panics;
+//! - [`tmp`]: a fresh directory per test, removed when the test passes and
+//!   kept (with the children's output) when it fails;
+//! - [`instance`]: an iceoryx2 instance name per test and call, so parallel
+//!   tests never share a service;
+//! - [`bin`], [`SPROUT`]: the binaries under test; [`start`]: one of them
+//!   in realtime on a scenario;
+//! - [`run`], [`run_ok`], [`summary`]: one bounded `sprout` command and its
+//!   `summary.json`;
+//! - [`scenario`], [`scenario_text`], [`write_scenario`], [`edit_scenario`]:
+//!   scenario files
+//!   written from an edited [`Scenario`] with `toml::to_string`, never by
+//!   patching TOML text;
+//! - the bridge tests' goal scenario, realtime process flags and a recorder
+//!   of `PlantState` ([`run_scenario`], [`Recording`]).
 #![allow(dead_code)]
 
+use std::fs::File;
+use std::ops::Deref;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, ExitStatus, Output, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
+
+use sprout_common::Scenario;
+use sprout_ipc::link::Link;
+use sprout_ipc::msg::{Instance, PlantFlags, PlantState};
 
 pub const SPROUT: &str = env!("CARGO_BIN_EXE_sprout");
 
 /// A process binary of another workspace crate (`sprout-plant`, …): cargo
 /// builds it next to `sprout` when the whole workspace is tested.
 pub fn bin(name: &str) -> String {
-    let p = std::path::Path::new(env!("CARGO_BIN_EXE_sprout")).with_file_name(name);
+    let p = Path::new(SPROUT).with_file_name(name);
     assert!(
         p.exists(),
         "{} is not built: it belongs to another crate of the workspace; run `cargo test --release --workspace`",
@@ -20,59 +46,239 @@ pub fn bin(name: &str) -> String {
     p.to_string_lossy().into_owned()
 }
 
-/// A child process killed and reaped when dropped.
-pub struct Guard(pub Option<Child>);
+pub static PLANT: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| bin("sprout-plant"));
+pub static REFERENCE: std::sync::LazyLock<String> =
+    std::sync::LazyLock::new(|| bin("sprout-reference"));
+pub static CONTROLLER: std::sync::LazyLock<String> =
+    std::sync::LazyLock::new(|| bin("sprout-controller"));
+pub static BRIDGE: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| bin("sprout-bridge"));
+
+/// Numbers temp dirs, instances and output files of this test process.
+static COUNTER: AtomicUsize = AtomicUsize::new(0);
+
+fn next() -> usize {
+    COUNTER.fetch_add(1, Ordering::Relaxed)
+}
+
+// ---- temp dirs and instance names ----
+
+/// A test's own directory: removed on drop when the test passed, kept when
+/// it panicked (the children's output files are in it).
+pub struct TempDir(PathBuf);
+
+impl Deref for TempDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for TempDir {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            eprintln!("kept {} (test failed)", self.0.display());
+        } else {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+/// A fresh, empty directory for the test `name`.
+pub fn tmp(name: &str) -> TempDir {
+    let d = std::env::temp_dir().join(format!(
+        "sprout-test-{}-{}-{name}",
+        std::process::id(),
+        next()
+    ));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    TempDir(d)
+}
+
+/// An iceoryx2 instance name no other test (of this or a parallel test
+/// process) uses: the process id, a per-process counter and `tag`.
+pub fn instance(tag: &str) -> String {
+    let name = format!("t{}-{}-{tag}", std::process::id(), next());
+    Instance::new(&name).unwrap_or_else(|e| panic!("instance name {name:?}: {e}"));
+    name
+}
+
+// ---- child processes ----
+
+/// A child process killed and reaped when dropped. Its stdout and stderr
+/// go to `<dir>/<n>-<name>.stdout` / `.stderr`; stdin is /dev/null.
+pub struct Guard {
+    child: Option<Child>,
+    pub name: String,
+    pub stdout: PathBuf,
+    pub stderr: PathBuf,
+}
 
 impl Guard {
-    pub fn spawn(cmd: &mut Command) -> Self {
-        Guard(Some(
-            cmd.stdout(Stdio::piped())
-                .stderr(Stdio::piped())
-                .spawn()
-                .expect("spawn"),
-        ))
+    pub fn spawn(name: &str, cmd: &mut Command, dir: &Path) -> Self {
+        let n = next();
+        let stdout = dir.join(format!("{n:03}-{name}.stdout"));
+        let stderr = dir.join(format!("{n:03}-{name}.stderr"));
+        let child = cmd
+            .stdin(Stdio::null())
+            .stdout(File::create(&stdout).expect("stdout file"))
+            .stderr(File::create(&stderr).expect("stderr file"))
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawn {name}: {e}"));
+        Guard {
+            child: Some(child),
+            name: name.into(),
+            stdout,
+            stderr,
+        }
     }
 
-    /// Wait for exit up to `timeout`; panics (after killing) on timeout.
-    pub fn wait(mut self, timeout: Duration) -> Output {
+    /// The process id (the child has not been reaped yet).
+    pub fn id(&self) -> u32 {
+        self.child.as_ref().expect("child already reaped").id()
+    }
+
+    /// Send `signal` to the child.
+    pub fn signal(&self, signal: i32) {
+        let r = unsafe { libc::kill(self.id() as i32, signal) };
+        assert_eq!(r, 0, "kill({}, {signal})", self.name);
+    }
+
+    /// SIGKILL the child and reap it.
+    pub fn kill(&mut self) {
+        let mut c = self.child.take().expect("child already reaped");
+        c.kill().expect("kill");
+        c.wait().expect("reap");
+    }
+
+    /// Exit status within `timeout`, or `None` (then killed and reaped).
+    pub fn wait(&mut self, timeout: Duration) -> Option<ExitStatus> {
         let deadline = Instant::now() + timeout;
-        let mut child = self.0.take().expect("child");
+        let child = self.child.as_mut()?;
         loop {
-            if child.try_wait().expect("try_wait").is_some() {
-                return child.wait_with_output().expect("output");
+            if let Ok(Some(st)) = child.try_wait() {
+                self.child = None;
+                return Some(st);
             }
             if Instant::now() > deadline {
+                // A Python plant prints its stack on SIGUSR1 (faulthandler):
+                // say where a hung child hangs before killing it.
+                if self.name.starts_with("python") {
+                    unsafe {
+                        libc::kill(child.id() as i32, libc::SIGUSR1);
+                    }
+                    std::thread::sleep(Duration::from_millis(300));
+                }
                 let _ = child.kill();
-                let out = child.wait_with_output().expect("output");
-                panic!(
-                    "timed out after {timeout:?}\nstdout:\n{}\nstderr:\n{}",
-                    String::from_utf8_lossy(&out.stdout),
-                    String::from_utf8_lossy(&out.stderr)
-                );
+                let _ = child.wait();
+                self.child = None;
+                return None;
             }
             std::thread::sleep(Duration::from_millis(10));
         }
+    }
+
+    /// Wait for exit up to `timeout` and return status and output; panics
+    /// (after killing) on timeout, with the output so far.
+    pub fn output(mut self, timeout: Duration) -> Output {
+        let Some(status) = self.wait(timeout) else {
+            panic!(
+                "{} timed out after {timeout:?}\nstdout:\n{}\nstderr:\n{}",
+                self.name,
+                self.stdout_text(),
+                self.stderr_text()
+            );
+        };
+        Output {
+            status,
+            stdout: std::fs::read(&self.stdout).unwrap_or_default(),
+            stderr: std::fs::read(&self.stderr).unwrap_or_default(),
+        }
+    }
+
+    /// What the child wrote to stdout so far.
+    pub fn stdout_text(&self) -> String {
+        String::from_utf8_lossy(&std::fs::read(&self.stdout).unwrap_or_default()).into_owned()
+    }
+
+    /// What the child wrote to stderr so far.
+    pub fn stderr_text(&self) -> String {
+        String::from_utf8_lossy(&std::fs::read(&self.stderr).unwrap_or_default()).into_owned()
+    }
+
+    /// Kill the child (if still running) and return its stderr.
+    pub fn kill_and_stderr(mut self) -> String {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        self.stderr_text()
     }
 }
 
 impl Drop for Guard {
     fn drop(&mut self) {
-        if let Some(mut c) = self.0.take() {
+        if let Some(mut c) = self.child.take() {
             let _ = c.kill();
             let _ = c.wait();
         }
     }
 }
 
-pub fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("sprout-live-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// One process binary in realtime on `scenario` under `inst` (plus
+/// `extra` flags); its output goes next to the scenario file.
+pub fn start(bin: &str, inst: &str, scenario: &Path, extra: &[&str]) -> Guard {
+    let name = Path::new(bin).file_name().unwrap().to_string_lossy();
+    Guard::spawn(
+        &name,
+        Command::new(bin)
+            .args([
+                "--instance",
+                inst,
+                "--scenario",
+                scenario.to_str().unwrap(),
+                "--clock",
+                "realtime",
+            ])
+            .args(extra),
+        scenario.parent().unwrap(),
+    )
 }
 
-pub fn run_ok(args: &[&str], timeout: Duration) -> Output {
-    let out = Guard::spawn(Command::new(SPROUT).args(args)).wait(timeout);
+/// Every child's stderr file in `dir`, for failure messages.
+pub fn logs(dir: &Path) -> String {
+    let mut files: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "stderr"))
+        .collect();
+    files.sort();
+    let mut out = String::new();
+    for p in files {
+        out += &format!(
+            "--- {}\n{}\n",
+            p.display(),
+            String::from_utf8_lossy(&std::fs::read(&p).unwrap_or_default())
+        );
+    }
+    out
+}
+
+/// `sprout <args>` with its output in `dir`; bounded by `timeout`.
+pub fn run(dir: &Path, args: &[&str], timeout: Duration) -> Output {
+    Guard::spawn("sprout", Command::new(SPROUT).args(args), dir).output(timeout)
+}
+
+/// [`run`], asserting that `sprout` exited 0.
+pub fn run_ok(dir: &Path, args: &[&str], timeout: Duration) -> Output {
+    let out = run(dir, args, timeout);
     assert!(
         out.status.success(),
         "sprout {args:?} failed: {}\nstdout:\n{}\nstderr:\n{}",
@@ -83,7 +289,216 @@ pub fn run_ok(args: &[&str], timeout: Duration) -> Output {
     out
 }
 
+/// The `summary.json` of a run's output directory.
 pub fn summary(dir: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
     serde_json::from_str(&text).expect("summary parses")
+}
+
+// ---- scenario files ----
+
+/// A built-in scenario (or a scenario file), parsed and validated.
+pub fn scenario(name_or_path: &str) -> Scenario {
+    Scenario::load(name_or_path).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// `scenario` as TOML (`toml::to_string`), checked to parse back to the
+/// same scenario. Not validated: a test may write an invalid value on
+/// purpose.
+pub fn scenario_text(scenario: &Scenario) -> String {
+    let text = toml::to_string(scenario).expect("scenario serialises");
+    let back: Scenario = toml::from_str(&text)
+        .unwrap_or_else(|e| panic!("written scenario does not parse: {e}\n{text}"));
+    assert_eq!(
+        &back, scenario,
+        "TOML round trip changed the scenario:\n{text}"
+    );
+    text
+}
+
+/// [`scenario_text`] written to `dir/file`.
+pub fn write_scenario(dir: &Path, file: &str, scenario: &Scenario) -> PathBuf {
+    let path = dir.join(file);
+    std::fs::write(&path, scenario_text(scenario)).unwrap();
+    path
+}
+
+/// The scenario `base` with `edit` applied, written to `dir/file`.
+pub fn edit_scenario(
+    dir: &Path,
+    file: &str,
+    base: &str,
+    edit: impl FnOnce(&mut Scenario),
+) -> PathBuf {
+    let mut s = scenario(base);
+    edit(&mut s);
+    write_scenario(dir, file, &s)
+}
+
+// ---- the bridge tests: a short goal run with a recorder ----
+
+/// The goal of [`GOAL_SCENARIO`].
+pub const GOAL: [f64; 3] = [0.25, 0.15, 0.75];
+pub const GOAL_TOLERANCE: f64 = 0.02;
+
+/// A point goal reached in ≈ 4 s from s = 0.4 (`sprout sim`: 41 steps).
+pub const GOAL_SCENARIO: &str = r#"
+name = "bridge-goal"
+description = "short point goal for the bridge tests"
+ts = 0.1
+duration = 30.0
+stop_at_goal = true
+goal_tolerance = 0.02
+initial = { s = 0.4, theta = 0.0, phi = 0.0 }
+
+[reference]
+kind = "goal"
+position = [0.25, 0.15, 0.75]
+
+[controller]
+horizon = 10
+weights = { q = [10.0, 10.0, 10.0, 0.0, 0.0, 0.0], r = [0.1, 0.1, 0.1] }
+"#;
+
+/// [`GOAL_SCENARIO`] as `dir/bridge-goal.toml`.
+pub fn write_goal_scenario(dir: &Path) -> PathBuf {
+    let p = dir.join("bridge-goal.toml");
+    std::fs::write(&p, GOAL_SCENARIO).unwrap();
+    p
+}
+
+/// The realtime flags every process of a bridge run takes.
+pub fn process_args(instance: &str, scenario: &Path) -> Vec<String> {
+    [
+        "--instance",
+        instance,
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--clock",
+        "realtime",
+        "--peer-timeout",
+        "10",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect()
+}
+
+/// What one run produced.
+pub struct Recording {
+    pub states: Vec<PlantState>,
+    /// Exit status per process, in start order (`None`: had to be killed),
+    /// and its stderr.
+    pub exits: Vec<(String, Option<ExitStatus>, String)>,
+}
+
+impl Recording {
+    pub fn last(&self) -> &PlantState {
+        self.states.last().expect("no state recorded")
+    }
+
+    pub fn report(&self) -> String {
+        let mut s = String::new();
+        for (name, st, err) in &self.exits {
+            s += &format!("--- {name}: {st:?}\n{err}\n");
+        }
+        if let Some(l) = self.states.last() {
+            s += &format!("last state: {l:?}\n");
+        }
+        s += &format!("{} states\n", self.states.len());
+        s
+    }
+
+    pub fn stderr_of(&self, name: &str) -> &str {
+        self.exits
+            .iter()
+            .find(|(n, _, _)| n == name)
+            .map_or("", |(_, _, e)| e.as_str())
+    }
+
+    /// Every process exited 0, the last state is FINAL, fresh, and within
+    /// the goal tolerance before the duration ran out.
+    pub fn assert_goal_reached(&self) {
+        let r = self.report();
+        for (name, st, _) in &self.exits {
+            assert!(
+                st.is_some_and(|s| s.success()),
+                "{name} did not exit 0\n{r}"
+            );
+        }
+        let last = self.last();
+        assert!(last.has(PlantFlags::FINAL), "no FINAL state\n{r}");
+        assert!(!last.has(PlantFlags::DEVICE_STALE), "{r}");
+        let e = ((last.p[0] - GOAL[0]).powi(2)
+            + (last.p[1] - GOAL[1]).powi(2)
+            + (last.p[2] - GOAL[2]).powi(2))
+        .sqrt();
+        assert!(
+            e < GOAL_TOLERANCE,
+            "tip error {e} at t = {}\n{r}",
+            last.sim_time
+        );
+        assert!(
+            last.sim_time < 25.0,
+            "goal reached only at {}\n{r}",
+            last.sim_time
+        );
+        for s in &self.states {
+            assert_eq!(
+                s.flags & !PlantFlags::KNOWN.bits(),
+                0,
+                "unknown flag bits {s:?}"
+            );
+            assert!(s.q.iter().chain(s.p.iter()).all(|v| v.is_finite()), "{s:?}");
+        }
+    }
+}
+
+/// Start `plant` (the plant role, already configured), the reference and
+/// the controller on `instance`, record every PlantState until FINAL (at
+/// most `limit`), then reap everything.
+pub fn run_scenario(
+    dir: &Path,
+    instance: &str,
+    scenario: &Path,
+    plant_name: &str,
+    plant: &mut Command,
+    limit: Duration,
+) -> Recording {
+    let inst = Instance::new(instance).unwrap();
+    let link = Link::open("recorder", &inst).expect("recorder link");
+    let sub = link
+        .subscriber_with_buffer::<PlantState>(256)
+        .expect("state subscriber");
+    let args = process_args(instance, scenario);
+    let mut children = vec![Guard::spawn(plant_name, plant, dir)];
+    children.push(Guard::spawn(
+        "reference",
+        Command::new(&*REFERENCE).args(&args),
+        dir,
+    ));
+    children.push(Guard::spawn(
+        "controller",
+        Command::new(&*CONTROLLER).args(&args),
+        dir,
+    ));
+    let deadline = Instant::now() + limit;
+    let mut states: Vec<PlantState> = Vec::new();
+    while Instant::now() < deadline {
+        let Some(s) = sub.wait_next(Duration::from_millis(50)).expect("receive") else {
+            continue;
+        };
+        if states.last().is_none_or(|l| s.seq > l.seq) {
+            states.push(s);
+        }
+        if s.has(PlantFlags::FINAL) {
+            break;
+        }
+    }
+    let mut exits = Vec::new();
+    for mut c in children {
+        let st = c.wait(Duration::from_secs(15));
+        exits.push((c.name.clone(), st, c.stderr_text()));
+    }
+    Recording { states, exits }
 }

@@ -539,7 +539,7 @@ fn recording_survives_interrupt_and_child_death() {
         Command::new(SPROUT).args([
             "run",
             sc.to_str().unwrap(),
-            "--mode",
+            "--clock",
             "realtime",
             "--quiet",
             "--no-plots",

@@ -47,7 +47,7 @@ fn lockstep_equals_sim(scenario: &str) {
         &[
             "run",
             scenario,
-            "--mode",
+            "--clock",
             "lockstep",
             "--quiet",
             "--no-plots",
@@ -140,7 +140,7 @@ fn realtime_tracking_matches_lockstep_and_reports_latencies() {
         &[
             "run",
             sc,
-            "--mode",
+            "--clock",
             "realtime",
             "--quiet",
             "--no-plots",
@@ -158,7 +158,7 @@ fn realtime_tracking_matches_lockstep_and_reports_latencies() {
     let mut args = vec![
         "run",
         sc,
-        "--mode",
+        "--clock",
         "realtime",
         "--pin",
         "--quiet",

@@ -196,7 +196,7 @@ fn latency_figure_is_drawn() {
         loadavg_start: String::new(),
         loadavg_end: String::new(),
     };
-    let dir = out_dir("plots-latency");
+    let dir = tmp("plots-latency");
     let png = dir.join("latency.png");
     sprout::latency_plot::render(&png, &series, &machine).unwrap();
     let d = decode(&png);

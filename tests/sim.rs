@@ -396,3 +396,23 @@ fn cli_rejects_an_invalid_override_with_exit_code_2() {
             .contains("controller.horizon")
     );
 }
+
+#[test]
+fn old_spellings_of_mode_and_solve_fail_naming_the_new_flag() {
+    for (args, expect) in [
+        (
+            &["run", "tracking", "--mode", "realtime"][..],
+            "--clock realtime",
+        ),
+        (&["run", "tracking", "--solve", "rti"][..], "--mode rti"),
+        (&["sim", "tracking", "--mode", "lockstep"][..], "sqp"),
+    ] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_sprout"))
+            .args(args)
+            .output()
+            .expect("run sprout");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(expect), "{args:?}: `{err}` lacks `{expect}`");
+    }
+}

@@ -101,6 +101,9 @@ pub fn parse_mode(m: &str) -> Result<SolveMode> {
     match m {
         "sqp" => Ok(SolveMode::Sqp),
         "rti" => Ok(SolveMode::Rti),
-        other => bail!("unknown mode `{other}` (sqp | rti)"),
+        clock @ ("lockstep" | "realtime") => {
+            bail!("`--mode` is the solve mode (sqp | rti); the clock is `--clock {clock}`")
+        }
+        other => bail!("unknown solve mode `{other}` (sqp | rti)"),
     }
 }

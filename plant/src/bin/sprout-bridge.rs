@@ -75,9 +75,12 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     if !(cli.silence_reconnect.is_finite() && cli.silence_reconnect > 0.0) {
         bail!("--silence-reconnect must be > 0 s");
     }
+    let scenario = cli.process.load_scenario()?;
     let timing = LinkTiming {
         stale: Duration::from_millis(cli.stale_ms.max(1)),
         silence_reconnect: Duration::from_secs_f64(cli.silence_reconnect),
+        // The plant watchdog's rule, also applied to every frame written.
+        max_input_age: Duration::from_secs_f64(scenario.plant.watchdog_periods * scenario.ts),
         ..LinkTiming::default()
     };
     let robot = DeviceRobot::start(endpoint.clone(), timing)?;
@@ -88,7 +91,15 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     if !robot.wait_for_measurement(Duration::from_secs_f64(wait)) {
         bail!("no valid measurement from the device at {endpoint} within {wait} s");
     }
-    serve_robot(&cli.process, "bridge", robot, cli.rate_hz, cli.wait)
+    let mut on_input = robot.input_observer();
+    serve_robot(
+        &cli.process,
+        "bridge",
+        robot,
+        cli.rate_hz,
+        cli.wait,
+        &mut on_input,
+    )
 }
 
 fn main() -> std::process::ExitCode {

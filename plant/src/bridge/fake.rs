@@ -42,6 +42,9 @@ pub struct FakeConfig {
     /// After this many command frames, send nothing for the duration (still
     /// reading and obeying commands, watchdog included).
     pub silence: Option<(u64, Duration)>,
+    /// Protocol version the device answers `$H` with (a wrong one tests
+    /// the bridge's version check).
+    pub version: u32,
 }
 
 impl Default for FakeConfig {
@@ -58,6 +61,7 @@ impl Default for FakeConfig {
             garbage_after_frames: None,
             garbage_for: Duration::from_secs(1),
             silence: None,
+            version: protocol::VERSION,
         }
     }
 }
@@ -65,6 +69,10 @@ impl Default for FakeConfig {
 /// What the fake device saw and did (seconds since it started).
 #[derive(Debug, Clone, Default)]
 pub struct FakeLog {
+    /// `CLOCK_MONOTONIC` (ns, `sprout_ipc::msg::now_ns`) at the device's
+    /// t = 0: `start_ns + t·1e9` puts the times below on the clock of the
+    /// other processes.
+    pub start_ns: u64,
     pub connections: u64,
     /// Valid command frames: (t, seq, u).
     pub commands: Vec<(f64, u64, [f64; 3])>,
@@ -99,6 +107,7 @@ impl FakeDevice {
         let addr = listener.local_addr()?;
         let stop = Arc::new(AtomicBool::new(false));
         let log = Arc::new(Mutex::new(FakeLog {
+            start_ns: sprout_ipc::msg::now_ns(),
             q: cfg.q0,
             ..FakeLog::default()
         }));
@@ -151,11 +160,13 @@ struct Device {
 
 impl Device {
     fn new(cfg: FakeConfig, log: Arc<Mutex<FakeLog>>) -> Self {
+        let start = Instant::now();
+        log.lock().unwrap_or_else(|e| e.into_inner()).start_ns = sprout_ipc::msg::now_ns();
         Self {
             q: cfg.q0,
             cfg,
             log,
-            start: Instant::now(),
+            start,
             u: [0.0; 3],
             ack: 0,
             last_cmd: None,
@@ -331,7 +342,11 @@ impl Device {
                         match f {
                             Frame::Hello { .. } if self.silent_until.is_none() => {
                                 s.write_all(
-                                    protocol::encode_device_hello(&self.cfg.name).as_bytes(),
+                                    protocol::encode_device_hello_version(
+                                        self.cfg.version,
+                                        &self.cfg.name,
+                                    )
+                                    .as_bytes(),
                                 )?;
                             }
                             Frame::Command { seq, u } => self.on_command(seq, u),

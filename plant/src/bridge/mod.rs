@@ -36,6 +36,7 @@ use std::time::{Duration, Instant};
 use crate::Robot;
 use nalgebra::Vector3;
 use sprout_common::kinematics;
+use sprout_ipc::msg::{ControlInput, now_ns};
 
 use protocol::{Decoder, Frame, Measurement, Reject};
 
@@ -70,6 +71,10 @@ pub struct LinkTiming {
     pub io_timeout: Duration,
     /// First and largest reconnect delay.
     pub backoff: (Duration, Duration),
+    /// The watchdog rule (`plant.watchdog_periods · Ts`): a `U` frame never
+    /// carries an input older than this at the moment it is written; u = 0
+    /// is sent instead.
+    pub max_input_age: Duration,
 }
 
 impl Default for LinkTiming {
@@ -80,6 +85,7 @@ impl Default for LinkTiming {
             silence_reconnect: Duration::from_secs(5),
             io_timeout: Duration::from_millis(200),
             backoff: (Duration::from_millis(50), Duration::from_secs(1)),
+            max_input_age: Duration::from_millis(300),
         }
     }
 }
@@ -303,11 +309,33 @@ fn log(msg: impl std::fmt::Display) {
     eprintln!("sprout-bridge: {msg}");
 }
 
+/// The newest input the plant role took: its value and when it was made
+/// (the controller's publication stamp, or its receipt if that is unset).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct TakenInput {
+    u: [f64; 3],
+    origin_ns: u64,
+}
+
+/// The watchdog rule at the moment a frame is written: the held command
+/// only while it is the value of an input no older than `max_age`, else
+/// u = 0. (After a stall the plant loop may replay the held input for a
+/// while; the age, not the replay, decides.)
+fn gated(command: [f64; 3], input: Option<TakenInput>, max_age: Duration, now: u64) -> [f64; 3] {
+    let max_age_ns = u64::try_from(max_age.as_nanos()).unwrap_or(u64::MAX);
+    match input {
+        Some(i) if i.u == command && now.saturating_sub(i.origin_ns) <= max_age_ns => command,
+        _ => [0.0; 3],
+    }
+}
+
 /// What the application thread and the I/O thread share.
 #[derive(Debug, Default)]
 struct Shared {
     /// The input the plant role holds (what to send while fresh).
     command: [f64; 3],
+    /// The newest input taken, for the age gate.
+    input: Option<TakenInput>,
     /// The value currently on the wire and the first `seq` that carried it.
     sent: Option<([f64; 3], u64)>,
     /// The newest valid measurement and when it arrived.
@@ -385,6 +413,24 @@ impl DeviceRobot {
         lock(&self.shared).stats
     }
 
+    /// The hook for [`crate::node::serve_robot`]: records every input the
+    /// plant role takes (value and age), so that each `U` frame is gated by
+    /// the age of the input it carries when it is written.
+    pub fn input_observer(&self) -> impl FnMut(&ControlInput, u64) + Send + 'static {
+        let shared = self.shared.clone();
+        move |input, received_ns| {
+            let origin_ns = if input.stamp_ns != 0 && input.stamp_ns <= received_ns {
+                input.stamp_ns
+            } else {
+                received_ns
+            };
+            lock(&shared).input = Some(TakenInput {
+                u: input.u,
+                origin_ns,
+            });
+        }
+    }
+
     fn fresh(&self, s: &Shared) -> Option<Measurement> {
         match s.measurement {
             Some((m, at)) if s.connected && at.elapsed() <= self.timing.stale => Some(m),
@@ -404,9 +450,10 @@ impl Drop for DeviceRobot {
 
 impl Robot for DeviceRobot {
     fn apply(&mut self, u: &Vector3<f64>, _dt: f64) -> Vector3<f64> {
-        let u = [u[0], u[1], u[2]];
         let mut s = lock(&self.shared);
-        s.command = u;
+        s.command = [u[0], u[1], u[2]];
+        // What the I/O thread may send of it now (u = 0 for an old input).
+        let u = gated(s.command, s.input, self.timing.max_input_age, now_ns());
         let Some(m) = self.fresh(&s) else {
             // Stale: the device is (by its watchdog) or will be (by our zero
             // command) stopped.
@@ -594,9 +641,11 @@ fn session(
         if quiet_for >= t.silence_reconnect {
             return Some(format!("silent for {:.1} s", quiet_for.as_secs_f64()));
         }
-        // Command: the held input while measurements are fresh, else zero.
+        // Command: the held input while measurements are fresh and the input
+        // is young enough (checked again right before each write), else 0.
         let target = if fresh {
-            lock(shared).command
+            let s = lock(shared);
+            gated(s.command, s.input, t.max_input_age, now_ns())
         } else {
             [0.0; 3]
         };

@@ -116,12 +116,17 @@ pub fn encode_host_hello() -> String {
 /// A device's hello answer (`name` is cut to 32 characters of
 /// `[A-Za-z0-9_.-]`).
 pub fn encode_device_hello(name: &str) -> String {
+    encode_device_hello_version(VERSION, name)
+}
+
+/// A hello answer claiming protocol `version` (tests of the version check).
+pub fn encode_device_hello_version(version: u32, name: &str) -> String {
     let name: String = name
         .chars()
         .filter(|c| c.is_ascii_alphanumeric() || "_.-".contains(*c))
         .take(32)
         .collect();
-    wrap(&format!("H,{VERSION},{name}"))
+    wrap(&format!("H,{version},{name}"))
 }
 
 /// A command frame; non-finite inputs are sent as 0, values are clamped to

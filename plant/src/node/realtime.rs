@@ -16,12 +16,19 @@ use crate::{Plant, Robot, Watchdog};
 /// (safe input u = 0 after `plant.watchdog_periods · Ts` without a fresh
 /// input), publishing and shutdown of `sprout-plant`, around any [`Robot`]
 /// — the simulator, or a hardware bridge.
+///
+/// `on_input(input, received_ns)` is called with every input the moment the
+/// loop takes it, before the robot is driven with it: a robot that forwards
+/// inputs asynchronously (a device bridge) uses it to gate what it sends by
+/// the age of the input (`docs/bridge.md`, the watchdog rule). The
+/// simulator passes `|_, _| {}`.
 pub fn serve_robot<R: Robot>(
     args: &ProcessArgs,
     role: &str,
     robot: R,
     rate_hz: f64,
     wait: PlantWait,
+    on_input: &mut dyn FnMut(&ControlInput, u64),
 ) -> Result<()> {
     let scenario = args.load_scenario()?;
     let instance = args.instance()?;
@@ -30,7 +37,7 @@ pub fn serve_robot<R: Robot>(
     let inputs = link.subscriber::<ControlInput>()?;
     let watchdog = Watchdog::new(scenario.plant.watchdog_periods * scenario.ts);
     let mut plant = Plant::with_robot(robot, watchdog, None);
-    plant_realtime(
+    plant_realtime_observed(
         args,
         &scenario,
         &link,
@@ -40,6 +47,7 @@ pub fn serve_robot<R: Robot>(
         PlantFlags::NONE,
         rate_hz,
         wait,
+        on_input,
     )
 }
 
@@ -54,6 +62,41 @@ pub(super) fn plant_realtime<R: Robot>(
     disturbed: PlantFlags,
     rate_hz: f64,
     wait: PlantWait,
+) -> Result<()> {
+    plant_realtime_observed(
+        args,
+        scenario,
+        link,
+        states,
+        inputs,
+        plant,
+        disturbed,
+        rate_hz,
+        wait,
+        &mut |_, _| {},
+    )
+}
+
+/// The simulated robot needs no gate of its own: [`Plant::advance`] drives
+/// it with the held input only for [`crate::Watchdog::fresh_span`], i.e. up
+/// to `received + watchdog` in plant time (a stalled loop that catches up
+/// replays the stall in plant time and stops at that deadline too), and an
+/// input taken during such a catch-up is fed at the tick being integrated,
+/// no later than its receipt in plant time, so its deadline comes no later
+/// than `receipt + watchdog` — no simulated instant is ever driven by an
+/// input older than the rule.
+#[allow(clippy::too_many_arguments)]
+fn plant_realtime_observed<R: Robot>(
+    args: &ProcessArgs,
+    scenario: &Scenario,
+    link: &Link,
+    states: &Publisher<PlantState>,
+    inputs: &Subscriber<ControlInput>,
+    plant: &mut Plant<R>,
+    disturbed: PlantFlags,
+    rate_hz: f64,
+    wait: PlantWait,
+    on_input: &mut dyn FnMut(&ControlInput, u64),
 ) -> Result<()> {
     if !(rate_hz.is_finite() && rate_hz > 0.0) {
         bail!("plant: rate must be > 0 Hz, got {rate_hz}");
@@ -140,6 +183,7 @@ pub(super) fn plant_realtime<R: Robot>(
                 tick_flags |= part.flags;
                 now_t = t_in;
                 held = (input.seq, received);
+                on_input(&input, received);
                 plant.set_input(&input.u_vector(), t_in);
             }
         }

@@ -1,0 +1,413 @@
+//! `sprout-bridge` seen from the device (issue 14): what the fake device
+//! receives, frame by frame and with its arrival time, when the bridge is
+//! stalled (SIGSTOP/SIGCONT), how regular the keep-alives are, what a
+//! device speaking another protocol version gets, and the baud check.
+//!
+//! Helpers of this file (private, not in `tests/support`): `Proc` (a child
+//! whose stderr goes to a file, killed and reaped on drop), the scenario,
+//! and a recorder of `PlantState` and `ControlInput`. The realtime runs are
+//! serialised so timing stays realistic on 2 cores.
+
+mod support;
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use sprout_ipc::link::Link;
+use sprout_ipc::msg::{ControlInput, Instance, PlantFlags, PlantState};
+use sprout_plant::bridge::fake::{FakeConfig, FakeDevice, FakeLog};
+use sprout_plant::bridge::protocol;
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+const GOAL: [f64; 3] = [0.25, 0.15, 0.75];
+
+/// A point goal reached in ≈ 4 s from s = 0.4 (the fake device's q0).
+const SCENARIO: &str = r#"
+name = "bridge-device"
+description = "short point goal for the device-side bridge tests"
+ts = 0.1
+duration = 30.0
+stop_at_goal = true
+goal_tolerance = 0.02
+initial = { s = 0.4, theta = 0.0, phi = 0.0 }
+
+[reference]
+kind = "goal"
+position = [0.25, 0.15, 0.75]
+
+[controller]
+horizon = 10
+weights = { q = [10.0, 10.0, 10.0, 0.0, 0.0, 0.0], r = [0.1, 0.1, 0.1] }
+"#;
+
+/// The watchdog rule of that scenario: `watchdog_periods (3) · Ts (0.1 s)`.
+const MAX_INPUT_AGE_S: f64 = 0.3;
+
+/// A child process, stderr to a file, killed and reaped when dropped.
+struct Proc {
+    child: Option<Child>,
+    name: String,
+    stderr: PathBuf,
+}
+
+impl Proc {
+    fn spawn(name: &str, cmd: &mut Command, dir: &Path) -> Self {
+        let stderr = dir.join(format!("{name}.stderr"));
+        let child = cmd
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(File::create(&stderr).expect("stderr file"))
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawn {name}: {e}"));
+        Proc {
+            child: Some(child),
+            name: name.into(),
+            stderr,
+        }
+    }
+
+    fn pid(&self) -> i32 {
+        self.child.as_ref().map_or(0, |c| c.id() as i32)
+    }
+
+    /// Exit status within `timeout`, or `None` (then killed and reaped).
+    fn wait(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let deadline = Instant::now() + timeout;
+        let child = self.child.as_mut()?;
+        loop {
+            if let Ok(Some(st)) = child.try_wait() {
+                self.child = None;
+                return Some(st);
+            }
+            if Instant::now() > deadline {
+                let _ = child.kill();
+                let _ = child.wait();
+                self.child = None;
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn stderr_text(&self) -> String {
+        std::fs::read_to_string(&self.stderr).unwrap_or_default()
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            // A stopped child must be continued to die of SIGKILL promptly.
+            unsafe {
+                libc::kill(c.id() as i32, libc::SIGCONT);
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn instance(tag: &str) -> String {
+    format!("tbd-{}-{tag}", std::process::id())
+}
+
+fn process_args(instance: &str, scenario: &Path) -> Vec<String> {
+    [
+        "--instance",
+        instance,
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--clock",
+        "realtime",
+        "--peer-timeout",
+        "10",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect()
+}
+
+fn bridge_cmd(instance: &str, scenario: &Path, dev: &FakeDevice, extra: &[&str]) -> Command {
+    let mut c = Command::new(support::bin("sprout-bridge"));
+    c.args(process_args(instance, scenario))
+        .args(["--tcp", &dev.addr().to_string(), "--connect-timeout", "5"])
+        .args(extra);
+    c
+}
+
+/// What a full run produced.
+struct Run {
+    states: Vec<PlantState>,
+    inputs: Vec<ControlInput>,
+    exits: Vec<(String, Option<ExitStatus>, String)>,
+    log: FakeLog,
+}
+
+impl Run {
+    fn report(&self) -> String {
+        let mut s = String::new();
+        for (name, st, err) in &self.exits {
+            s += &format!("--- {name}: {st:?}\n{err}\n");
+        }
+        if let Some(l) = self.states.last() {
+            s += &format!("last state: {l:?}\n");
+        }
+        s + &format!(
+            "{} states, {} inputs, {} frames at the device\n",
+            self.states.len(),
+            self.inputs.len(),
+            self.log.commands.len()
+        )
+    }
+
+    fn stderr_of(&self, name: &str) -> &str {
+        self.exits
+            .iter()
+            .find(|(n, _, _)| n == name)
+            .map_or("", |(_, _, e)| e.as_str())
+    }
+
+    fn assert_goal_reached(&self) {
+        let r = self.report();
+        for (name, st, _) in &self.exits {
+            assert!(
+                st.is_some_and(|s| s.success()),
+                "{name} did not exit 0\n{r}"
+            );
+        }
+        let last = self.states.last().expect("no state");
+        assert!(last.has(PlantFlags::FINAL), "no FINAL state\n{r}");
+        let e = (0..3)
+            .map(|i| (last.p[i] - GOAL[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(e < 0.02, "tip error {e}\n{r}");
+    }
+
+    /// Arrival times (CLOCK_MONOTONIC ns) of the frames at the device.
+    fn frame_ns(&self) -> Vec<u64> {
+        self.log
+            .commands
+            .iter()
+            .map(|c| self.log.start_ns + (c.0 * 1e9) as u64)
+            .collect()
+    }
+}
+
+/// Bridge (configured by `bridge`), reference and controller on the fake
+/// device; records states and inputs until FINAL; `during(elapsed, bridge)`
+/// is called on every turn of the recording loop (to stall the bridge).
+fn run(tag: &str, cfg: FakeConfig, extra: &[&str], mut during: impl FnMut(Duration, &Proc)) -> Run {
+    let dir = support::tmp(&format!("bd-{tag}"));
+    let scenario = dir.join("bridge-device.toml");
+    std::fs::write(&scenario, SCENARIO).unwrap();
+    let dev = FakeDevice::spawn(cfg).expect("fake device");
+    let inst = instance(tag);
+    let link = Link::open("recorder", &Instance::new(&inst).unwrap()).expect("link");
+    let state_sub = link.subscriber_with_buffer::<PlantState>(256).unwrap();
+    let input_sub = link.subscriber_with_buffer::<ControlInput>(256).unwrap();
+    let args = process_args(&inst, &scenario);
+    let mut procs = vec![Proc::spawn(
+        "bridge",
+        &mut bridge_cmd(&inst, &scenario, &dev, extra),
+        &dir,
+    )];
+    procs.push(Proc::spawn(
+        "reference",
+        Command::new(support::bin("sprout-reference")).args(&args),
+        &dir,
+    ));
+    procs.push(Proc::spawn(
+        "controller",
+        Command::new(support::bin("sprout-controller")).args(&args),
+        &dir,
+    ));
+    let start = Instant::now();
+    let mut states: Vec<PlantState> = Vec::new();
+    let mut inputs: Vec<ControlInput> = Vec::new();
+    let mut done = false;
+    while !done && start.elapsed() < Duration::from_secs(45) {
+        during(start.elapsed(), &procs[0]);
+        while let Some(i) = input_sub.next().expect("inputs") {
+            if inputs.last().is_none_or(|l| i.seq > l.seq) {
+                inputs.push(i);
+            }
+        }
+        while let Some(s) = state_sub.next().expect("states") {
+            if states.last().is_none_or(|l| s.seq > l.seq) {
+                states.push(s);
+            }
+            done |= s.has(PlantFlags::FINAL);
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let mut exits = Vec::new();
+    for mut p in procs {
+        let st = p.wait(Duration::from_secs(15));
+        exits.push((p.name.clone(), st, p.stderr_text()));
+    }
+    let log = dev.log();
+    drop(dev);
+    let _ = std::fs::remove_dir_all(&dir);
+    Run {
+        states,
+        inputs,
+        exits,
+        log,
+    }
+}
+
+/// p-quantile (nearest rank) of sorted values.
+fn quantile(sorted: &[f64], p: f64) -> f64 {
+    let i = ((p * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len()) - 1;
+    sorted[i]
+}
+
+/// Item 1 (safety): the bridge is frozen for 1 s mid-run. The watchdog rule
+/// says no frame may carry an input older than 0.3 s when written. The
+/// protocol carries no input stamp, so the test decides from what it can
+/// observe: every `ControlInput` the controller published (value and
+/// publication stamp, recorded here) and every frame the device received
+/// (value and arrival time, on the same clock). A nonzero frame is honest
+/// only if some published input has its value (to the wire's 6 decimals)
+/// and was at most 0.3 s old when the frame *arrived* — arrival is after
+/// the write, so this is, if anything, stricter than the rule. Before the
+/// fix the frame after the resume re-sent the pre-stall input, ≈ 1.1 s old.
+#[test]
+fn a_stalled_bridge_never_sends_an_old_input() {
+    let _g = serial();
+    let mut stalled: Option<(Instant, u64)> = None;
+    let mut resumed_ns = 0u64;
+    let run = run("stall", FakeConfig::default(), &[], |t, bridge| {
+        // Stall once, 2 s in (the robot is moving then: the goal takes ≈ 4 s).
+        if stalled.is_none() && t >= Duration::from_secs(2) {
+            unsafe {
+                libc::kill(bridge.pid(), libc::SIGSTOP);
+            }
+            stalled = Some((Instant::now(), sprout_ipc::msg::now_ns()));
+        }
+        if let Some((at, _)) = stalled
+            && resumed_ns == 0
+            && at.elapsed() >= Duration::from_secs(1)
+        {
+            unsafe {
+                libc::kill(bridge.pid(), libc::SIGCONT);
+            }
+            resumed_ns = sprout_ipc::msg::now_ns();
+        }
+    });
+    let r = run.report();
+    run.assert_goal_reached();
+    let (_, stopped_ns) = stalled.expect("stalled");
+    assert!(resumed_ns > 0, "never resumed\n{r}");
+    let at = run.frame_ns();
+    // The stall shows at the device: no frame for ≥ 0.9 s around it.
+    let gap = at
+        .windows(2)
+        .map(|w| w[1].saturating_sub(w[0]))
+        .max()
+        .unwrap_or(0);
+    assert!(
+        gap >= 900_000_000,
+        "no stall visible: max gap {gap} ns\n{r}"
+    );
+    // The robot was moving before the stall, so a stale re-send was possible.
+    let before: Vec<_> = run
+        .log
+        .commands
+        .iter()
+        .zip(&at)
+        .filter(|(_, t)| **t < stopped_ns)
+        .collect();
+    assert!(
+        before.iter().rev().take(5).any(|(c, _)| c.2 != [0.0; 3]),
+        "robot idle before the stall: {:?}\n{r}",
+        &before[before.len().saturating_sub(5)..]
+    );
+    let tol = 0.5e-6 + 1e-12;
+    let mut nonzero = 0;
+    let mut after_resume = 0;
+    for (c, &t) in run.log.commands.iter().zip(&at) {
+        if c.2 == [0.0; 3] {
+            continue;
+        }
+        nonzero += 1;
+        after_resume += usize::from(t > resumed_ns);
+        let fresh = run.inputs.iter().any(|i| {
+            (0..3).all(|k| (i.u[k] - c.2[k]).abs() <= tol)
+                && i.stamp_ns <= t
+                && (t - i.stamp_ns) as f64 * 1e-9 <= MAX_INPUT_AGE_S
+        });
+        let newest_match = run
+            .inputs
+            .iter()
+            .filter(|i| (0..3).all(|k| (i.u[k] - c.2[k]).abs() <= tol))
+            .map(|i| t as f64 * 1e-9 - i.stamp_ns as f64 * 1e-9)
+            .filter(|a| *a >= 0.0)
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            fresh,
+            "frame seq {} u {:?} arrived {:.3} s after the resume carrying an input \
+             {newest_match:.3} s old (rule: {MAX_INPUT_AGE_S} s)\n{r}",
+            c.1,
+            c.2,
+            (t as f64 - resumed_ns as f64) * 1e-9
+        );
+    }
+    assert!(nonzero > 50, "only {nonzero} nonzero frames\n{r}");
+    assert!(after_resume > 10, "robot not driven after the resume\n{r}");
+}
+
+/// Intervals (ms) between consecutive frames at the device, from the first
+/// to the last frame of the run.
+fn intervals_ms(run: &Run) -> Vec<f64> {
+    let at = run.frame_ns();
+    let mut v: Vec<f64> = at.windows(2).map(|w| (w[1] - w[0]) as f64 * 1e-6).collect();
+    v.sort_by(f64::total_cmp);
+    v
+}
+
+/// Item 2: the keep-alive promise (`docs/bridge.md`: a `U` frame at least
+/// every `KEEPALIVE_MS` = 20 ms), measured at the device over a whole run.
+/// The promise is asserted at p99 (a non-realtime host may be descheduled
+/// now and then; the device watchdog, 100 ms, is the backstop for that and
+/// the max is reported); the measured figures print with
+/// `--nocapture`.
+#[test]
+fn keepalive_interval_p99_keeps_the_promise() {
+    let _g = serial();
+    let run = run("keepalive", FakeConfig::default(), &[], |_, _| {});
+    let r = run.report();
+    run.assert_goal_reached();
+    let v = intervals_ms(&run);
+    assert!(v.len() > 150, "{} intervals\n{r}", v.len());
+    let (p50, p90, p99, max) = (
+        quantile(&v, 0.5),
+        quantile(&v, 0.9),
+        quantile(&v, 0.99),
+        v[v.len() - 1],
+    );
+    let over = v
+        .iter()
+        .filter(|x| **x > protocol::KEEPALIVE_MS as f64)
+        .count();
+    eprintln!(
+        "keep-alive intervals at the device: n {} p50 {p50:.2} ms p90 {p90:.2} ms \
+         p99 {p99:.2} ms max {max:.2} ms, {over} over {} ms",
+        v.len(),
+        protocol::KEEPALIVE_MS
+    );
+    assert!(
+        p99 <= protocol::KEEPALIVE_MS as f64,
+        "keep-alive p99 {p99:.2} ms > {} ms (p50 {p50:.2}, max {max:.2})\n{r}",
+        protocol::KEEPALIVE_MS
+    );
+}

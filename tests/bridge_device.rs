@@ -387,6 +387,12 @@ fn keepalive_interval_p99_keeps_the_promise() {
     let run = run("keepalive", FakeConfig::default(), &[], |_, _| {});
     let r = run.report();
     run.assert_goal_reached();
+    // Item 6: the bridge says why it stopped and how far the tip was.
+    let err = run.stderr_of("bridge");
+    assert!(
+        err.contains("run ended: goal reached; final tip error"),
+        "{err}"
+    );
     let v = intervals_ms(&run);
     assert!(v.len() > 150, "{} intervals\n{r}", v.len());
     let (p50, p90, p99, max) = (
@@ -410,4 +416,92 @@ fn keepalive_interval_p99_keeps_the_promise() {
         "keep-alive p99 {p99:.2} ms > {} ms (p50 {p50:.2}, max {max:.2})\n{r}",
         protocol::KEEPALIVE_MS
     );
+}
+
+/// Item 4: a device answering the hello with protocol v2. The bridge must
+/// back off as for any other bad connection (50 ms doubling to 1 s: within
+/// 3 s at most 7 connects), name the mismatch, and exit 1 at
+/// `--connect-timeout` (3 s) saying why.
+#[test]
+fn a_device_with_another_protocol_version_is_named_and_backed_off() {
+    let _g = serial();
+    let dir = support::tmp("bd-version");
+    let scenario = dir.join("bridge-device.toml");
+    std::fs::write(&scenario, SCENARIO).unwrap();
+    let dev = FakeDevice::spawn(FakeConfig {
+        version: 2,
+        ..FakeConfig::default()
+    })
+    .expect("fake device");
+    let inst = instance("version");
+    let mut cmd = Command::new(support::bin("sprout-bridge"));
+    cmd.args(process_args(&inst, &scenario)).args([
+        "--tcp",
+        &dev.addr().to_string(),
+        "--connect-timeout",
+        "3",
+    ]);
+    let started = Instant::now();
+    let mut b = Proc::spawn("bridge", &mut cmd, &dir);
+    let st = b.wait(Duration::from_secs(15)).expect("bridge hung");
+    let took = started.elapsed();
+    let err = b.stderr_text();
+    let connections = dev.log().connections;
+    eprintln!(
+        "{connections} connections, {} log lines in {took:?}",
+        err.lines().count()
+    );
+    assert_eq!(st.code(), Some(1), "{err}");
+    assert!(took < Duration::from_secs(8), "took {took:?}\n{err}");
+    let msg = "device speaks protocol v2, this bridge speaks v1";
+    assert!(err.contains(msg), "{err}");
+    // The exit message names it too.
+    let last = err.lines().last().unwrap_or("");
+    assert!(
+        last.contains("no valid measurement") && last.contains(msg),
+        "{err}"
+    );
+    // Growing backoff: connects at ≈ 0, 0.05, 0.15, 0.35, 0.75, 1.55, 2.55 s.
+    assert!(
+        (2..=8).contains(&connections),
+        "{connections} connects\n{err}"
+    );
+    assert!(err.lines().count() <= 2 * 8 + 2, "{err}");
+    // Never a measurement from a device of another version.
+    assert!(!err.contains("device says hello"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Item 3: the traffic check. The fake device sends 11-field `Q` frames
+/// every 10 ms (≈ 8 kB/s); `--baud 9600` (a serial link behind a TCP
+/// adapter) carries 0.96 kB/s: the bridge must say so, with numbers.
+#[test]
+fn the_bridge_warns_when_the_traffic_does_not_fit_the_baud_rate() {
+    let _g = serial();
+    let dir = support::tmp("bd-baud");
+    let scenario = dir.join("bridge-device.toml");
+    std::fs::write(&scenario, SCENARIO).unwrap();
+    let dev = FakeDevice::spawn(FakeConfig {
+        send_tip: true,
+        ..FakeConfig::default()
+    })
+    .expect("fake device");
+    let inst = instance("baud");
+    let mut b = Proc::spawn(
+        "bridge",
+        &mut bridge_cmd(&inst, &scenario, &dev, &["--baud", "9600"]),
+        &dir,
+    );
+    std::thread::sleep(Duration::from_millis(3500));
+    unsafe {
+        libc::kill(b.pid(), libc::SIGTERM);
+    }
+    let _ = b.wait(Duration::from_secs(10));
+    let err = b.stderr_text();
+    assert!(err.contains("device traffic does not fit 9600 Bd"), "{err}");
+    assert!(err.contains("8N1 carries 0.96 kB/s"), "{err}");
+    // Rate-limited: once per 10 s.
+    assert_eq!(err.matches("does not fit").count(), 1, "{err}");
+    assert!(err.contains("run ended: stopped by a signal"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
 }

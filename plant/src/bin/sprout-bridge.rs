@@ -10,6 +10,7 @@ use std::time::Duration;
 
 use anyhow::bail;
 use clap::Parser;
+use sprout_common::scenario::ReferenceSpec;
 use sprout_node::{Clock, ProcessArgs};
 use sprout_plant::bridge::{DeviceRobot, Endpoint, LinkTiming, check_baud};
 use sprout_plant::node::{PlantWait, serve_robot};
@@ -35,9 +36,11 @@ struct Cli {
     /// The device's serial port (e.g. /dev/ttyUSB0), raw 8N1.
     #[arg(long, value_name = "PATH")]
     serial: Option<PathBuf>,
-    /// Serial baud rate (≥ 115200 recommended: ≈ 9 kB/s of frames).
-    #[arg(long, default_value_t = 115200)]
-    baud: u32,
+    /// Serial baud rate (default 115200; see the rate/baud table of
+    /// docs/bridge.md). With --tcp: the baud rate of a serial link behind a
+    /// network adapter, only to check the traffic fits.
+    #[arg(long)]
+    baud: Option<u32>,
     /// Rate of the PlantState publications (Hz).
     #[arg(long, default_value_t = 200.0)]
     rate_hz: f64,
@@ -64,10 +67,11 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     let endpoint = match (&cli.tcp, &cli.serial) {
         (Some(a), None) => Endpoint::Tcp(a.clone()),
         (None, Some(p)) => {
-            check_baud(cli.baud).map_err(anyhow::Error::msg)?;
+            let baud = cli.baud.unwrap_or(115200);
+            check_baud(baud).map_err(anyhow::Error::msg)?;
             Endpoint::Serial {
                 path: p.clone(),
-                baud: cli.baud,
+                baud,
             }
         }
         _ => bail!("give exactly one of --tcp HOST:PORT or --serial PATH"),
@@ -81,6 +85,10 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         silence_reconnect: Duration::from_secs_f64(cli.silence_reconnect),
         // The plant watchdog's rule, also applied to every frame written.
         max_input_age: Duration::from_secs_f64(scenario.plant.watchdog_periods * scenario.ts),
+        baud: match &endpoint {
+            Endpoint::Serial { baud, .. } => Some(*baud),
+            Endpoint::Tcp(_) => cli.baud,
+        },
         ..LinkTiming::default()
     };
     let robot = DeviceRobot::start(endpoint.clone(), timing)?;
@@ -89,17 +97,54 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         .unwrap_or(cli.process.peer_timeout)
         .max(0.0);
     if !robot.wait_for_measurement(Duration::from_secs_f64(wait)) {
-        bail!("no valid measurement from the device at {endpoint} within {wait} s");
+        let why = robot.problem().map_or(String::new(), |p| format!(": {p}"));
+        bail!("no valid measurement from the device at {endpoint} within {wait} s{why}");
     }
+    let monitor = robot.monitor();
     let mut on_input = robot.input_observer();
-    serve_robot(
+    let result = serve_robot(
         &cli.process,
         "bridge",
         robot,
         cli.rate_hz,
         cli.wait,
         &mut on_input,
-    )
+    );
+    // Why the run ended, and how far the (last measured) tip was from the goal.
+    let goal = match &scenario.reference {
+        ReferenceSpec::Goal { position } => Some(*position),
+        _ => None,
+    };
+    let error = goal
+        .zip(monitor.tip())
+        .map(|(g, p)| (0..3).map(|i| (p[i] - g[i]).powi(2)).sum::<f64>().sqrt());
+    let reason = match &result {
+        Ok(())
+            if scenario.stop_goal().is_some()
+                && error.is_some_and(|e| e < scenario.goal_tolerance) =>
+        {
+            "goal reached".to_string()
+        }
+        Ok(()) => format!(
+            "time limit: the scenario's {} s are over",
+            scenario.duration
+        ),
+        Err(e) if format!("{e}").contains("terminated") => {
+            "stopped by a signal (SIGINT/SIGTERM)".into()
+        }
+        Err(e) => format!("error: {e:#}"),
+    };
+    let tip = match error {
+        Some(e) => format!(
+            "; final tip error {:.1} mm (goal tolerance {:.1} mm)",
+            e * 1e3,
+            scenario.goal_tolerance * 1e3
+        ),
+        None if goal.is_some() => "; final tip error unknown (no measurement)".into(),
+        None => String::new(),
+    };
+    eprintln!("sprout-bridge: run ended: {reason}{tip}; the device was sent u = 0");
+    result
 }
 
 fn main() -> std::process::ExitCode {

@@ -63,7 +63,8 @@ impl std::fmt::Display for Endpoint {
 pub struct LinkTiming {
     /// No valid measurement for this long → stale (flagged, u = 0 sent).
     pub stale: Duration,
-    /// Keep-alive period of the command frames.
+    /// Schedule period of the keep-alive frames (below the promised
+    /// [`protocol::KEEPALIVE_MS`], leaving room for a late wake-up).
     pub keepalive: Duration,
     /// Drop and reopen a connection that stayed silent this long.
     pub silence_reconnect: Duration,
@@ -75,17 +76,22 @@ pub struct LinkTiming {
     /// carries an input older than this at the moment it is written; u = 0
     /// is sent instead.
     pub max_input_age: Duration,
+    /// The serial link's baud rate (8N1), if any — also for a TCP endpoint
+    /// that is a serial link behind a network adapter (`--tcp … --baud`):
+    /// the bridge warns when the measured traffic does not fit.
+    pub baud: Option<u32>,
 }
 
 impl Default for LinkTiming {
     fn default() -> Self {
         Self {
             stale: Duration::from_millis(200),
-            keepalive: Duration::from_millis(protocol::KEEPALIVE_MS),
+            keepalive: Duration::from_millis(protocol::KEEPALIVE_SEND_MS),
             silence_reconnect: Duration::from_secs(5),
             io_timeout: Duration::from_millis(200),
             backoff: (Duration::from_millis(50), Duration::from_secs(1)),
             max_input_age: Duration::from_millis(300),
+            baud: None,
         }
     }
 }
@@ -107,31 +113,86 @@ trait Conn: Send {
     fn write_frame(&mut self, bytes: &[u8]) -> io::Result<()>;
 }
 
-struct TcpConn(TcpStream);
+/// Wait up to `timeout` for `events` on `fd`, with nanosecond resolution:
+/// `ppoll` sleeps on an hrtimer, whereas a socket's `SO_RCVTIMEO` is rounded
+/// up to whole jiffies (a 1 ms read timeout lasts 4–8 ms), which made the
+/// keep-alives late. `Ok(0)` on timeout or EINTR.
+fn poll_fd(fd: libc::c_int, events: libc::c_short, timeout: Duration) -> io::Result<libc::c_short> {
+    let mut pfd = libc::pollfd {
+        fd,
+        events,
+        revents: 0,
+    };
+    let ts = libc::timespec {
+        tv_sec: timeout.as_secs().min(3600) as libc::time_t,
+        tv_nsec: timeout.subsec_nanos() as libc::c_long,
+    };
+    // SAFETY: one valid pollfd, count 1, a valid timespec, no signal mask.
+    let rc = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
+    if rc < 0 {
+        let e = io::Error::last_os_error();
+        if e.kind() == io::ErrorKind::Interrupted {
+            return Ok(0);
+        }
+        return Err(e);
+    }
+    Ok(pfd.revents)
+}
 
-impl Conn for TcpConn {
+/// A non-blocking descriptor (a TCP socket or a tty) read and written with
+/// `ppoll` waits.
+struct FdConn<T> {
+    io: T,
+    write_timeout: Duration,
+}
+
+impl<T: Read + Write + std::os::unix::io::AsRawFd + Send> Conn for FdConn<T> {
     fn read_for(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<ReadOutcome> {
-        self.0
-            .set_read_timeout(Some(timeout.max(Duration::from_micros(100))))?;
-        match self.0.read(buf) {
+        let rev = poll_fd(self.io.as_raw_fd(), libc::POLLIN, timeout)?;
+        if rev & libc::POLLNVAL != 0 {
+            return Ok(ReadOutcome::Closed);
+        }
+        if rev & (libc::POLLIN | libc::POLLHUP | libc::POLLERR) == 0 {
+            return Ok(ReadOutcome::Idle);
+        }
+        match self.io.read(buf) {
             Ok(0) => Ok(ReadOutcome::Closed),
             Ok(n) => Ok(ReadOutcome::Data(n)),
             Err(e)
                 if matches!(
                     e.kind(),
-                    io::ErrorKind::WouldBlock
-                        | io::ErrorKind::TimedOut
-                        | io::ErrorKind::Interrupted
+                    io::ErrorKind::WouldBlock | io::ErrorKind::Interrupted
                 ) =>
             {
                 Ok(ReadOutcome::Idle)
             }
+            Err(e) if e.raw_os_error() == Some(libc::EIO) => Ok(ReadOutcome::Closed),
             Err(e) => Err(e),
         }
     }
 
-    fn write_frame(&mut self, bytes: &[u8]) -> io::Result<()> {
-        self.0.write_all(bytes)
+    fn write_frame(&mut self, mut bytes: &[u8]) -> io::Result<()> {
+        let deadline = Instant::now() + self.write_timeout;
+        while !bytes.is_empty() {
+            match self.io.write(bytes) {
+                Ok(0) => return Err(io::Error::new(io::ErrorKind::WriteZero, "wrote 0 bytes")),
+                Ok(n) => bytes = &bytes[n..],
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        io::ErrorKind::WouldBlock | io::ErrorKind::Interrupted
+                    ) =>
+                {
+                    let left = deadline.saturating_duration_since(Instant::now());
+                    if left.is_zero() {
+                        return Err(io::Error::new(io::ErrorKind::TimedOut, "write timed out"));
+                    }
+                    poll_fd(self.io.as_raw_fd(), libc::POLLOUT, left)?;
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        Ok(())
     }
 }
 
@@ -141,20 +202,16 @@ fn connect_tcp(addr: &str, t: &LinkTiming) -> io::Result<Box<dyn Conn>> {
         match TcpStream::connect_timeout(&a, t.io_timeout) {
             Ok(s) => {
                 s.set_nodelay(true)?;
-                s.set_write_timeout(Some(t.io_timeout))?;
-                return Ok(Box::new(TcpConn(s)));
+                s.set_nonblocking(true)?;
+                return Ok(Box::new(FdConn {
+                    io: s,
+                    write_timeout: t.io_timeout,
+                }));
             }
             Err(e) => last = e,
         }
     }
     Err(last)
-}
-
-/// A tty opened as a file, raw 8N1 at the given baud (termios through libc:
-/// no extra crate, no system library).
-struct SerialConn {
-    file: std::fs::File,
-    write_timeout: Duration,
 }
 
 fn baud_constant(baud: u32) -> Option<libc::speed_t> {
@@ -218,72 +275,10 @@ fn connect_serial(path: &std::path::Path, baud: u32, t: &LinkTiming) -> io::Resu
         }
         libc::tcflush(fd, libc::TCIOFLUSH);
     }
-    Ok(Box::new(SerialConn {
-        file,
+    Ok(Box::new(FdConn {
+        io: file,
         write_timeout: t.io_timeout,
     }))
-}
-
-impl SerialConn {
-    fn poll(&self, events: libc::c_short, timeout: Duration) -> io::Result<libc::c_short> {
-        use std::os::unix::io::AsRawFd;
-        let mut pfd = libc::pollfd {
-            fd: self.file.as_raw_fd(),
-            events,
-            revents: 0,
-        };
-        let ms = timeout.as_millis().clamp(1, i32::MAX as u128) as libc::c_int;
-        // SAFETY: one valid pollfd, count 1.
-        let rc = unsafe { libc::poll(&mut pfd, 1, ms) };
-        if rc < 0 {
-            let e = io::Error::last_os_error();
-            if e.kind() == io::ErrorKind::Interrupted {
-                return Ok(0);
-            }
-            return Err(e);
-        }
-        Ok(pfd.revents)
-    }
-}
-
-impl Conn for SerialConn {
-    fn read_for(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<ReadOutcome> {
-        let rev = self.poll(libc::POLLIN, timeout)?;
-        if rev & (libc::POLLERR | libc::POLLNVAL) != 0 {
-            return Ok(ReadOutcome::Closed);
-        }
-        if rev & (libc::POLLIN | libc::POLLHUP) == 0 {
-            return Ok(ReadOutcome::Idle);
-        }
-        match self.file.read(buf) {
-            Ok(0) => Ok(ReadOutcome::Closed),
-            Ok(n) => Ok(ReadOutcome::Data(n)),
-            Err(e) if e.kind() == io::ErrorKind::WouldBlock => Ok(ReadOutcome::Idle),
-            Err(e) if e.raw_os_error() == Some(libc::EIO) => Ok(ReadOutcome::Closed),
-            Err(e) => Err(e),
-        }
-    }
-
-    fn write_frame(&mut self, mut bytes: &[u8]) -> io::Result<()> {
-        let deadline = Instant::now() + self.write_timeout;
-        while !bytes.is_empty() {
-            match self.file.write(bytes) {
-                Ok(n) => bytes = &bytes[n..],
-                Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
-                    let left = deadline.saturating_duration_since(Instant::now());
-                    if left.is_zero() {
-                        return Err(io::Error::new(
-                            io::ErrorKind::TimedOut,
-                            "serial write timed out",
-                        ));
-                    }
-                    self.poll(libc::POLLOUT, left)?;
-                }
-                Err(e) => return Err(e),
-            }
-        }
-        Ok(())
-    }
 }
 
 fn connect(ep: &Endpoint, t: &LinkTiming) -> io::Result<Box<dyn Conn>> {
@@ -341,6 +336,9 @@ struct Shared {
     /// The newest valid measurement and when it arrived.
     measurement: Option<(Measurement, Instant)>,
     connected: bool,
+    /// Why the last connection was no good (wrong protocol version, no
+    /// hello answer), for the start-up error.
+    problem: Option<String>,
     /// Counters, for tests and logs.
     stats: BridgeStats,
 }
@@ -353,6 +351,8 @@ pub struct BridgeStats {
     pub frames_sent: u64,
     pub measurements: u64,
     pub rejected_lines: u64,
+    /// `Q` frames ignored because the device had not answered the hello.
+    pub before_hello: u64,
 }
 
 fn lock(m: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
@@ -413,6 +413,19 @@ impl DeviceRobot {
         lock(&self.shared).stats
     }
 
+    /// Why the connections so far were no good, if they were not (e.g.
+    /// "device speaks protocol v2, this bridge speaks v1").
+    pub fn problem(&self) -> Option<String> {
+        lock(&self.shared).problem.clone()
+    }
+
+    /// A handle that outlives the move of the robot into the plant loop.
+    pub fn monitor(&self) -> DeviceMonitor {
+        DeviceMonitor {
+            shared: self.shared.clone(),
+        }
+    }
+
     /// The hook for [`crate::node::serve_robot`]: records every input the
     /// plant role takes (value and age), so that each `U` frame is gated by
     /// the age of the input it carries when it is written.
@@ -436,6 +449,33 @@ impl DeviceRobot {
             Some((m, at)) if s.connected && at.elapsed() <= self.timing.stale => Some(m),
             _ => None,
         }
+    }
+}
+
+/// Read-only view of a [`DeviceRobot`]'s link (for the end-of-run message).
+#[derive(Debug, Clone)]
+pub struct DeviceMonitor {
+    shared: Arc<Mutex<Shared>>,
+}
+
+impl DeviceMonitor {
+    /// The newest valid measurement, if any.
+    pub fn last_measurement(&self) -> Option<Measurement> {
+        lock(&self.shared).measurement.map(|(m, _)| m)
+    }
+
+    /// The measured tip (or `fk(q)` of the measured q), if any.
+    pub fn tip(&self) -> Option<[f64; 3]> {
+        self.last_measurement().map(|m| {
+            m.p.unwrap_or_else(|| {
+                let p = kinematics::forward(&m.q.into());
+                [p[0], p[1], p[2]]
+            })
+        })
+    }
+
+    pub fn stats(&self) -> BridgeStats {
+        lock(&self.shared).stats
     }
 }
 
@@ -495,6 +535,9 @@ impl Robot for DeviceRobot {
 
 // ------------------------------------------------------------- I/O loop --
 
+/// How often the I/O thread looks for a new held command between reads.
+const COMMAND_POLL: Duration = Duration::from_millis(2);
+
 /// Sleep up to `d` in small steps; false if asked to stop meanwhile.
 fn nap(d: Duration, stop: &AtomicBool) -> bool {
     let end = Instant::now() + d;
@@ -515,28 +558,38 @@ fn io_thread(ep: &Endpoint, t: &LinkTiming, shared: &Mutex<Shared>, stop: &Atomi
         match connect(ep, t) {
             Ok(mut conn) => {
                 log(format!("connected to device at {ep}"));
-                failures = 0;
-                backoff = t.backoff.0;
                 {
                     let mut s = lock(shared);
                     s.connected = true;
                     s.sent = None;
                     s.stats.connects += 1;
                 }
-                let why = session(conn.as_mut(), t, shared, stop, &mut seq);
+                let end = session(conn.as_mut(), t, shared, stop, &mut seq);
                 {
                     let mut s = lock(shared);
                     s.connected = false;
                     s.sent = None;
-                    if why.is_some() {
+                    if end.is_some() {
                         s.stats.disconnects += 1;
                     }
                 }
-                match why {
+                match end {
                     None => return, // asked to stop; zero already sent
-                    Some(why) => log(format!(
-                        "device link lost ({why}); states flagged DEVICE_STALE, reconnecting"
-                    )),
+                    Some(SessionEnd { why, healthy }) => {
+                        if healthy {
+                            // A connection that worked: start over with the
+                            // shortest delay.
+                            failures = 0;
+                            backoff = t.backoff.0;
+                        } else {
+                            failures += 1;
+                            lock(shared).problem = Some(why.clone());
+                        }
+                        log(format!(
+                            "device link lost ({why}); states flagged DEVICE_STALE, reconnecting in {} ms",
+                            backoff.as_millis()
+                        ));
+                    }
                 }
             }
             Err(e) => {
@@ -602,6 +655,60 @@ impl RejectLog {
     }
 }
 
+/// Why a connection ended; `healthy`: the device answered the hello with
+/// our version and sent valid measurements (resets the reconnect backoff).
+struct SessionEnd {
+    why: String,
+    healthy: bool,
+}
+
+/// Bytes each way over one-second windows, against the link's baud rate.
+struct Traffic {
+    since: Instant,
+    rx: u64,
+    tx: u64,
+    warned: Option<Instant>,
+}
+
+impl Traffic {
+    /// Warn above this share of what 8N1 carries (baud / 10 bytes per
+    /// second and direction).
+    const LIMIT: f64 = 0.9;
+
+    fn new() -> Self {
+        Self {
+            since: Instant::now(),
+            rx: 0,
+            tx: 0,
+            warned: None,
+        }
+    }
+
+    fn check(&mut self, baud: Option<u32>) {
+        let dt = self.since.elapsed().as_secs_f64();
+        if dt < 1.0 {
+            return;
+        }
+        let (rx, tx) = (self.rx as f64 / dt, self.tx as f64 / dt);
+        (self.since, self.rx, self.tx) = (Instant::now(), 0, 0);
+        let Some(baud) = baud else { return };
+        let cap = f64::from(baud) / 10.0;
+        let quiet = self
+            .warned
+            .is_some_and(|w| w.elapsed() < Duration::from_secs(10));
+        if (rx > Self::LIMIT * cap || tx > Self::LIMIT * cap) && !quiet {
+            log(format!(
+                "device traffic does not fit {baud} Bd: {:.2} kB/s from the device, {:.2} kB/s                  to it, 8N1 carries {:.2} kB/s each way (warning above {:.0} %); raise --baud                  or lower the device's Q rate (docs/bridge.md, frames and baud rates)",
+                rx / 1e3,
+                tx / 1e3,
+                cap / 1e3,
+                Self::LIMIT * 100.0
+            ));
+            self.warned = Some(Instant::now());
+        }
+    }
+}
+
 /// Serve one connection. `None` when asked to stop, else why it ended.
 fn session(
     conn: &mut dyn Conn,
@@ -609,17 +716,30 @@ fn session(
     shared: &Mutex<Shared>,
     stop: &AtomicBool,
     seq: &mut u64,
-) -> Option<String> {
+) -> Option<SessionEnd> {
     let mut decoder = Decoder::new();
     let mut rejects = RejectLog::new();
     let mut buf = [0u8; 512];
     let started = Instant::now();
     let mut last_valid: Option<Instant> = None;
+    let mut hello: Option<u32> = None;
+    let mut traffic = Traffic::new();
     let mut silent_logged = false;
-    let mut last_send: Option<(Instant, [f64; 3])> = None;
-    if let Err(e) = conn.write_frame(protocol::encode_host_hello().as_bytes()) {
-        return Some(format!("write failed: {e}"));
+    // Frames go out on a deadline grid (next = previous deadline + period),
+    // plus one whenever the value changes.
+    let mut next_keepalive = Instant::now();
+    let mut last_value: Option<[f64; 3]> = None;
+    let end = |why: String, last_valid: Option<Instant>, hello: Option<u32>| {
+        Some(SessionEnd {
+            why,
+            healthy: last_valid.is_some() && hello == Some(protocol::VERSION),
+        })
+    };
+    let hello_frame = protocol::encode_host_hello();
+    if let Err(e) = conn.write_frame(hello_frame.as_bytes()) {
+        return end(format!("write failed: {e}"), None, None);
     }
+    traffic.tx += hello_frame.len() as u64;
     loop {
         if stop.load(Ordering::SeqCst) {
             *seq += 1;
@@ -639,7 +759,15 @@ fn session(
             silent_logged = true;
         }
         if quiet_for >= t.silence_reconnect {
-            return Some(format!("silent for {:.1} s", quiet_for.as_secs_f64()));
+            let why = match hello {
+                None => format!(
+                    "no answer to the hello `{}` in {:.1} s",
+                    hello_frame.trim_end(),
+                    quiet_for.as_secs_f64()
+                ),
+                Some(_) => format!("silent for {:.1} s", quiet_for.as_secs_f64()),
+            };
+            return end(why, last_valid, hello);
         }
         // Command: the held input while measurements are fresh and the input
         // is young enough (checked again right before each write), else 0.
@@ -649,33 +777,50 @@ fn session(
         } else {
             [0.0; 3]
         };
-        let due = match last_send {
-            None => true,
-            Some((at, v)) => v != target || at.elapsed() >= t.keepalive,
-        };
-        if due {
+        let now = Instant::now();
+        let keepalive_due = now >= next_keepalive;
+        if keepalive_due || last_value != Some(target) {
             *seq += 1;
-            if let Err(e) = conn.write_frame(protocol::encode_command(*seq, &target).as_bytes()) {
-                return Some(format!("write failed: {e}"));
+            let frame = protocol::encode_command(*seq, &target);
+            if let Err(e) = conn.write_frame(frame.as_bytes()) {
+                return end(format!("write failed: {e}"), last_valid, hello);
             }
+            traffic.tx += frame.len() as u64;
             let mut s = lock(shared);
             s.stats.frames_sent += 1;
             if s.sent.is_none_or(|(v, _)| v != target) {
                 s.sent = Some((target, *seq));
             }
-            last_send = Some((Instant::now(), target));
+            drop(s);
+            last_value = Some(target);
+            if keepalive_due {
+                next_keepalive += t.keepalive;
+                if next_keepalive <= now {
+                    // Fell behind by a whole period (the process was not
+                    // running): restart the grid rather than burst.
+                    next_keepalive = now + t.keepalive;
+                }
+            }
         }
-        // Read for at most 5 ms (or until the next keep-alive).
-        let next_send = last_send.map_or(Duration::ZERO, |(at, _)| {
-            t.keepalive.saturating_sub(at.elapsed())
-        });
-        let wait = next_send.clamp(Duration::from_millis(1), Duration::from_millis(5));
+        // Read until the next keep-alive, at most COMMAND_POLL (a new held
+        // command is sent within that).
+        let wait = next_keepalive
+            .saturating_duration_since(Instant::now())
+            .min(COMMAND_POLL);
         match conn.read_for(&mut buf, wait) {
-            Ok(ReadOutcome::Closed) => return Some("device closed the connection".into()),
+            Ok(ReadOutcome::Closed) => {
+                return end("device closed the connection".into(), last_valid, hello);
+            }
             Ok(ReadOutcome::Idle) => {}
             Ok(ReadOutcome::Data(n)) => {
+                traffic.rx += n as u64;
                 let mut err = None;
                 decoder.feed(&buf[..n], &mut |r| match r {
+                    // Measurements count only once the device has said it
+                    // speaks our version.
+                    Ok(Frame::Measurement(_)) if hello != Some(protocol::VERSION) => {
+                        lock(shared).stats.before_hello += 1;
+                    }
                     Ok(Frame::Measurement(m)) => {
                         let mut s = lock(shared);
                         s.measurement = Some((m, Instant::now()));
@@ -683,11 +828,12 @@ fn session(
                         last_valid = Some(Instant::now());
                     }
                     Ok(Frame::Hello { version, name }) => {
+                        hello = Some(version);
                         if version == protocol::VERSION {
                             log(format!("device says hello: `{name}`, protocol {version}"));
                         } else {
                             err = Some(format!(
-                                "device speaks protocol {version}, this bridge {}",
+                                "device speaks protocol v{version}, this bridge speaks v{}",
                                 protocol::VERSION
                             ));
                         }
@@ -700,15 +846,16 @@ fn session(
                     }
                 });
                 if let Some(e) = err {
-                    return Some(e);
+                    return end(e, last_valid, hello);
                 }
                 if silent_logged && last_valid.is_some_and(|at| at.elapsed() <= t.stale) {
                     log("device answering again");
                     silent_logged = false;
                 }
             }
-            Err(e) => return Some(format!("read failed: {e}")),
+            Err(e) => return end(format!("read failed: {e}"), last_valid, hello),
         }
         rejects.flush(false);
+        traffic.check(t.baud);
     }
 }

@@ -28,11 +28,22 @@ pub const DEVICE_WATCHDOG_MS: u64 = 100;
 /// The host sends a `U` frame whenever the command changes and at least this
 /// often (ms) otherwise (keep-alive for the device watchdog).
 pub const KEEPALIVE_MS: u64 = 20;
+/// The bridge schedules its keep-alives on a deadline grid of this period
+/// (ms), so that a wake-up up to `KEEPALIVE_MS − KEEPALIVE_SEND_MS` late
+/// still keeps the [`KEEPALIVE_MS`] promise.
+pub const KEEPALIVE_SEND_MS: u64 = 15;
 /// Decimal places of the inputs in a `U` frame (resolution 1e-6 m/s, rad/s).
 pub const INPUT_DECIMALS: usize = 6;
 /// Largest magnitude sent in a `U` frame (keeps frames short); inputs are
 /// bounded far below this by the controller anyway.
 pub const INPUT_LIMIT: f64 = 1.0e3;
+/// Decimal places of every number of a `Q` frame (q in m and rad, u in m/s
+/// and rad/s, p in m: resolution 1 µm, 1 µrad), the same as `U`.
+pub const MEASUREMENT_DECIMALS: usize = 6;
+/// Largest magnitude a `Q` number is written with (clamped; m, rad, m/s,
+/// rad/s): with it and an `ack` below 10^12 the longest `Q` frame, 11
+/// fields and `\r\n`, is [`MAX_LINE`] bytes.
+pub const MEASUREMENT_LIMIT: f64 = 100.0;
 
 /// One decoded frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -141,15 +152,23 @@ pub fn encode_command(seq: u64, u: &[f64; 3]) -> String {
     ))
 }
 
-/// A measurement frame (devices; the fake device uses it).
+/// A measurement frame (devices; the fake device uses it): every number
+/// with [`MEASUREMENT_DECIMALS`] decimals, clamped to ±[`MEASUREMENT_LIMIT`]
+/// (non-finite values, which a device must never send, as 0).
 pub fn encode_measurement(m: &Measurement) -> String {
+    let d = MEASUREMENT_DECIMALS;
     let mut body = format!("Q,{}", m.ack);
-    for v in
+    for &v in
         m.q.iter()
             .chain(m.u_applied.iter())
             .chain(m.p.iter().flatten())
     {
-        let _ = write!(body, ",{v:.9}");
+        let v = if v.is_finite() {
+            v.clamp(-MEASUREMENT_LIMIT, MEASUREMENT_LIMIT)
+        } else {
+            0.0
+        };
+        let _ = write!(body, ",{v:.d$}");
     }
     wrap(&body)
 }
@@ -304,6 +323,21 @@ mod tests {
             })]
         );
         assert!(line.len() <= MAX_LINE);
+    }
+
+    #[test]
+    fn worst_case_frames_fit_the_line_limit() {
+        let big = -MEASUREMENT_LIMIT;
+        let m = Measurement {
+            ack: 999_999_999_999, // the largest ack below 10^12
+            q: [big; 3],
+            u_applied: [big; 3],
+            p: Some([big; 3]),
+        };
+        // The device may end lines with \r\n: one byte more.
+        assert_eq!(encode_measurement(&m).len() + 1, MAX_LINE);
+        let u = encode_command(u64::MAX, &[-INPUT_LIMIT; 3]);
+        assert!(u.len() + 1 <= MAX_LINE, "{u}");
     }
 
     #[test]

@@ -218,3 +218,82 @@ fn readme_links_the_bridge_doc() {
         "README must link docs/bridge.md"
     );
 }
+
+/// The "Frames and baud rates" table is what the encoders write: worst-case
+/// lengths from `protocol::encode_*`, rates from the keep-alive schedule,
+/// and the smallest baud rate at which the worst case uses ≤ 90 %.
+#[test]
+fn frame_length_and_baud_table_is_true() {
+    use protocol::{Measurement, encode_command, encode_measurement};
+    let ack = 999_999_999_999u64; // 12 digits
+    let v = -protocol::MEASUREMENT_LIMIT;
+    let q = |p: Option<[f64; 3]>| {
+        // + 1: a device may end its lines with \r\n.
+        encode_measurement(&Measurement {
+            ack,
+            q: [v; 3],
+            u_applied: [v; 3],
+            p,
+        })
+        .len()
+            + 1
+    };
+    let u_len = encode_command(ack, &[-protocol::INPUT_LIMIT; 3]).len();
+    let (q8, q11) = (q(None), q(Some([v; 3])));
+    assert!(u_len <= protocol::MAX_LINE && q8 <= protocol::MAX_LINE);
+    assert_eq!(
+        q11,
+        protocol::MAX_LINE,
+        "the longest Q is exactly the limit"
+    );
+    let u_rate = 1000.0 / protocol::KEEPALIVE_SEND_MS as f64 + 10.0;
+    let mut want = vec![("U".to_string(), u_rate, u_len)];
+    for (name, len) in [("Q, 8 fields", q8), ("Q, 11 fields", q11)] {
+        for hz in [50.0, 100.0, 200.0] {
+            want.push((name.to_string(), hz, len));
+        }
+    }
+    let rows: Vec<Vec<String>> = DOC
+        .lines()
+        .skip_while(|l| !l.starts_with("| frames | per second | bytes (worst) |"))
+        .take_while(|l| l.starts_with('|'))
+        .skip(2)
+        .map(cells)
+        .collect();
+    assert_eq!(rows.len(), want.len(), "{rows:?}");
+    for (row, (name, rate, len)) in rows.iter().zip(want) {
+        let bps = rate * len as f64;
+        let baud = sprout_plant::bridge::BAUD_RATES
+            .iter()
+            .copied()
+            .find(|b| bps * 10.0 <= 0.9 * f64::from(*b))
+            .expect("some baud rate fits");
+        let got = (
+            row[0].as_str(),
+            row[1].parse::<f64>().unwrap(),
+            row[2].parse::<usize>().unwrap(),
+            row[3].parse::<f64>().unwrap(),
+            row[4].parse::<u32>().unwrap(),
+        );
+        assert_eq!(got.0, name);
+        assert!((got.1 - rate).abs() < 0.05, "{row:?}: rate {rate}");
+        assert_eq!(got.2, len, "{row:?}");
+        assert_eq!(got.3, bps.round(), "{row:?}: {bps} B/s");
+        assert_eq!(got.4, baud, "{row:?}");
+    }
+}
+
+/// The doc's frame examples, including `-0.000000`, decode to what they say.
+#[test]
+fn negative_zero_parses_as_zero() {
+    assert!(DOC.contains("`-0.000000` occurs"));
+    let line = DOC
+        .lines()
+        .map(str::trim)
+        .find(|l| l.starts_with("$U,8,"))
+        .expect("the -0.000000 example");
+    match protocol::decode_line(line.as_bytes()) {
+        Ok(protocol::Frame::Command { seq: 8, u }) => assert_eq!(u, [0.1, 0.0, 0.0]),
+        other => panic!("{line}: {other:?}"),
+    }
+}

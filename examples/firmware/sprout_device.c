@@ -1,0 +1,158 @@
+#include "sprout_device.h"
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <math.h>
+
+uint8_t sd_checksum(const char *body, size_t n) {
+    uint8_t c = 0;
+    for (size_t i = 0; i < n; i++) c ^= (uint8_t)body[i];
+    return c;
+}
+
+static void send_body(sd_device *d, const char *body) {
+    char out[SD_MAX_LINE + 8];
+    int n = snprintf(out, sizeof out, "$%s*%02X\n", body,
+                     sd_checksum(body, strlen(body)));
+    if (n > 0 && n < (int)sizeof out) d->write(d->ctx, out, (size_t)n);
+}
+
+static void stop(sd_device *d) {
+    d->u[0] = d->u[1] = d->u[2] = 0.0;
+    d->ack = 0;
+}
+
+void sd_init(sd_device *d, const char *name, const double u_max[3],
+             void (*write)(void *, const char *, size_t), void *ctx) {
+    memset(d, 0, sizeof *d);
+    d->name = name;
+    d->write = write;
+    d->ctx = ctx;
+    for (int i = 0; i < 3; i++) d->u_max[i] = u_max[i];
+    sd_reset(d);
+}
+
+void sd_reset(sd_device *d) {
+    d->len = 0;
+    d->skipping = 0;
+    d->state = SD_IDLE;
+    stop(d);
+}
+
+/* A finite decimal number; the whole field must parse. */
+static int parse_num(const char *s, double *v) {
+    char *end;
+    if (*s == '\0') return 0;
+    *v = strtod(s, &end);
+    return *end == '\0' && isfinite(*v);
+}
+
+static int parse_u64(const char *s, uint64_t *v) {
+    if (*s < '0' || *s > '9') return 0;
+    uint64_t x = 0;
+    for (; *s; s++) {
+        if (*s < '0' || *s > '9') return 0;
+        x = x * 10u + (uint64_t)(*s - '0');
+    }
+    *v = x;
+    return 1;
+}
+
+static int hexval(char c) {
+    if (c >= '0' && c <= '9') return c - '0';
+    if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+    if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+    return -1;
+}
+
+static void handle_line(sd_device *d, char *line, size_t n, uint32_t now_ms) {
+    if (n > 0 && line[n - 1] == '\r') line[--n] = '\0';
+    if (n < 4 || line[0] != '$' || line[n - 3] != '*') { d->rejected++; return; }
+    int h = hexval(line[n - 2]), l = hexval(line[n - 1]);
+    if (h < 0 || l < 0) { d->rejected++; return; }
+    char *body = line + 1;
+    size_t blen = n - 4;
+    if (sd_checksum(body, blen) != (uint8_t)(h * 16 + l)) { d->rejected++; return; }
+    body[blen] = '\0';
+    char *f[8];
+    int nf = 0;
+    for (char *p = body; nf < 8;) {
+        f[nf++] = p;
+        char *c = strchr(p, ',');
+        if (!c) break;
+        *c = '\0';
+        p = c + 1;
+    }
+    if (strcmp(f[0], "H") == 0 && nf == 2) {
+        char out[64];
+        snprintf(out, sizeof out, "H,%d,%s", SD_VERSION, d->name);
+        send_body(d, out);
+        return;
+    }
+    if (strcmp(f[0], "U") == 0 && nf == 5) {
+        uint64_t seq;
+        double u[3];
+        if (!parse_u64(f[1], &seq) || !parse_num(f[2], &u[0]) ||
+            !parse_num(f[3], &u[1]) || !parse_num(f[4], &u[2])) {
+            d->rejected++;
+            return;
+        }
+        for (int i = 0; i < 3; i++) {
+            if (u[i] > d->u_max[i]) u[i] = d->u_max[i];
+            if (u[i] < -d->u_max[i]) u[i] = -d->u_max[i];
+        }
+        if (u[0] < 0.0) u[0] = 0.0;
+        for (int i = 0; i < 3; i++) d->u[i] = u[i];
+        d->ack = seq; /* u = 0 is acked like any command */
+        d->last_cmd_ms = now_ms;
+        d->state = SD_RUNNING;
+        return;
+    }
+    d->rejected++;
+}
+
+void sd_feed(sd_device *d, const char *bytes, size_t n, uint32_t now_ms) {
+    for (size_t i = 0; i < n; i++) {
+        char b = bytes[i];
+        if (b == '\n') {
+            if (!d->skipping && d->len > 0) {
+                d->line[d->len] = '\0';
+                handle_line(d, d->line, d->len, now_ms);
+            }
+            d->skipping = 0;
+            d->len = 0;
+        } else if (!d->skipping) {
+            if (d->len + 1 >= SD_MAX_LINE) { /* overlong: drop to '\n' */
+                d->len = 0;
+                d->skipping = 1;
+                d->rejected++;
+            } else {
+                d->line[d->len++] = b;
+            }
+        }
+    }
+}
+
+void sd_tick(sd_device *d, uint32_t now_ms) {
+    if (d->state == SD_RUNNING && (uint32_t)(now_ms - d->last_cmd_ms) > SD_WATCHDOG_MS) {
+        stop(d);
+        d->state = SD_STOPPED;
+        d->watchdog_trips++;
+    }
+}
+
+static double clampq(double v) {
+    if (!isfinite(v)) return 0.0;
+    return v > 100.0 ? 100.0 : (v < -100.0 ? -100.0 : v);
+}
+
+void sd_send_measurement(sd_device *d, const double q[3], const double *p) {
+    char body[SD_MAX_LINE];
+    int n = snprintf(body, sizeof body, "Q,%llu,%.6f,%.6f,%.6f,%.6f,%.6f,%.6f",
+                     (unsigned long long)d->ack, clampq(q[0]), clampq(q[1]),
+                     clampq(q[2]), clampq(d->u[0]), clampq(d->u[1]), clampq(d->u[2]));
+    if (p && n > 0)
+        snprintf(body + n, sizeof body - (size_t)n, ",%.6f,%.6f,%.6f", clampq(p[0]),
+                 clampq(p[1]), clampq(p[2]));
+    send_body(d, body);
+}

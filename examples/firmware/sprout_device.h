@@ -1,0 +1,46 @@
+/* Device side of the sprout-bridge protocol v1 (docs/bridge.md, section 3),
+ * portable C99: no Arduino headers, no malloc, no I/O. The caller feeds
+ * received bytes, calls sd_tick() with a millisecond clock, and sends what
+ * the callbacks hand it. */
+#ifndef SPROUT_DEVICE_H
+#define SPROUT_DEVICE_H
+#include <stdint.h>
+#include <stddef.h>
+
+#define SD_VERSION 1
+#define SD_MAX_LINE 128
+#define SD_WATCHDOG_MS 100u
+
+typedef enum { SD_IDLE = 0, SD_RUNNING = 1, SD_STOPPED = 2 } sd_state;
+
+typedef struct {
+    /* Send these bytes to the host (one whole frame, '\n' included). */
+    void (*write)(void *ctx, const char *bytes, size_t n);
+    void *ctx;
+    const char *name;
+    double u_max[3]; /* per-component limit; u_s is also kept >= 0 */
+    /* state */
+    char line[SD_MAX_LINE];
+    size_t len;
+    int skipping;
+    sd_state state;
+    uint64_t ack;
+    double u[3];
+    uint32_t last_cmd_ms;
+    uint32_t rejected;
+    uint32_t watchdog_trips;
+} sd_device;
+
+void sd_init(sd_device *d, const char *name, const double u_max[3],
+             void (*write)(void *, const char *, size_t), void *ctx);
+/* Connection opened / dropped: the robot stops either way. */
+void sd_reset(sd_device *d);
+/* Bytes from the host. */
+void sd_feed(sd_device *d, const char *bytes, size_t n, uint32_t now_ms);
+/* Apply the watchdog: call at least every few ms. */
+void sd_tick(sd_device *d, uint32_t now_ms);
+/* Send a Q frame with the measured q (and tip p if non-NULL). */
+void sd_send_measurement(sd_device *d, const double q[3], const double *p);
+/* XOR checksum of a frame body. */
+uint8_t sd_checksum(const char *body, size_t n);
+#endif

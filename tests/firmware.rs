@@ -1,0 +1,219 @@
+//! The portable firmware core of `examples/firmware/` for real: compiled on
+//! the host with `cc` and the POSIX TCP shim, run as the device against
+//! sprout-bridge (goal reached), and spoken to directly (bad frames are
+//! ignored, the 100 ms device watchdog stops it on silence). Without a C
+//! compiler the tests print why and pass, except under `CI=true`.
+
+mod support;
+
+use std::io::{BufRead, BufReader, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use sprout_plant::bridge::protocol::{self, Frame};
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+/// A child killed and reaped when dropped (private helper of this file).
+struct Kid(Child);
+
+impl Drop for Kid {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Compile the shim into `dir`; `None` (skip) without a C compiler.
+fn build_shim(dir: &Path) -> Option<PathBuf> {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/firmware");
+    let out = dir.join("posix_shim");
+    let cc = std::env::var("CC").unwrap_or_else(|_| "cc".into());
+    match Command::new(&cc)
+        .args(["-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-o"])
+        .arg(&out)
+        .arg(src.join("posix_shim.c"))
+        .arg(src.join("sprout_device.c"))
+        .arg("-lm")
+        .output()
+    {
+        Ok(o) if o.status.success() => Some(out),
+        Ok(o) => panic!(
+            "{cc} failed to compile examples/firmware:\n{}",
+            String::from_utf8_lossy(&o.stderr)
+        ),
+        Err(e) => {
+            assert!(
+                std::env::var("CI").as_deref() != Ok("true"),
+                "no C compiler ({cc}: {e}) under CI"
+            );
+            eprintln!("SKIPPED: no C compiler ({cc}: {e})");
+            None
+        }
+    }
+}
+
+/// Start the shim; returns it and its port.
+fn start_shim(bin: &Path, dir: &Path) -> (Kid, u16) {
+    let mut c = Command::new(bin)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(dir.join("shim.stderr")).unwrap())
+        .spawn()
+        .expect("spawn shim");
+    let mut line = String::new();
+    BufReader::new(c.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let port = line
+        .trim()
+        .strip_prefix("PORT ")
+        .and_then(|p| p.parse().ok())
+        .unwrap_or_else(|| panic!("shim said {line:?}"));
+    (Kid(c), port)
+}
+
+const SCENARIO: &str = r#"
+name = "firmware-goal"
+description = "short point goal for the firmware test"
+ts = 0.1
+duration = 30.0
+stop_at_goal = true
+goal_tolerance = 0.02
+initial = { s = 0.4, theta = 0.0, phi = 0.0 }
+
+[reference]
+kind = "goal"
+position = [0.25, 0.15, 0.75]
+
+[controller]
+horizon = 10
+weights = { q = [10.0, 10.0, 10.0, 0.0, 0.0, 0.0], r = [0.1, 0.1, 0.1] }
+"#;
+
+#[test]
+fn c_firmware_reaches_the_goal_through_sprout_bridge() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = support::tmp("fw-goal");
+    let Some(shim) = build_shim(&dir) else { return };
+    let (_shim, port) = start_shim(&shim, &dir);
+    let scenario = dir.join("fw.toml");
+    std::fs::write(&scenario, SCENARIO).unwrap();
+    let inst = format!("tfw-{}", std::process::id());
+    let args = [
+        "--instance",
+        &inst,
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--clock",
+        "realtime",
+        "--peer-timeout",
+        "10",
+    ];
+    let spawn = |name: &str, extra: &[&str]| {
+        Kid(Command::new(support::bin(name))
+            .args(args)
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(dir.join(format!("{name}.stderr"))).unwrap())
+            .spawn()
+            .expect("spawn"))
+    };
+    let tcp = format!("127.0.0.1:{port}");
+    let mut bridge = spawn("sprout-bridge", &["--tcp", &tcp, "--connect-timeout", "5"]);
+    let _reference = spawn("sprout-reference", &[]);
+    let _controller = spawn("sprout-controller", &[]);
+    let deadline = Instant::now() + Duration::from_secs(45);
+    let status = loop {
+        if let Some(st) = bridge.0.try_wait().unwrap() {
+            break Some(st);
+        }
+        if Instant::now() > deadline {
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let err = std::fs::read_to_string(dir.join("sprout-bridge.stderr")).unwrap_or_default();
+    assert!(status.is_some_and(|s| s.success()), "{status:?}\n{err}");
+    assert!(
+        err.contains("device says hello: `posix-shim`, protocol 1"),
+        "{err}"
+    );
+    assert!(err.contains("run ended: goal reached"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Bad frames (garbage, a wrong checksum on a nonzero command, an overlong
+/// line, a non-finite number) are ignored; a valid `U` is applied and
+/// acked; 100 ms of silence stops the device (ack 0, u = 0).
+#[test]
+fn c_firmware_ignores_bad_frames_and_stops_on_silence() {
+    let dir = support::tmp("fw-wd");
+    let Some(shim) = build_shim(&dir) else { return };
+    let (_shim, port) = start_shim(&shim, &dir);
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+    let mut r = BufReader::new(s.try_clone().unwrap());
+    let mut next = |r: &mut BufReader<TcpStream>| {
+        let mut line = Vec::new();
+        r.read_until(b'\n', &mut line).expect("read");
+        line.pop();
+        protocol::decode_line(&line).unwrap_or_else(|e| panic!("{line:?}: {e:?}"))
+    };
+    s.write_all(protocol::encode_host_hello().as_bytes())
+        .unwrap();
+    let mut bad = protocol::encode_command(3, &[0.5, 0.0, 0.0]).into_bytes();
+    let n = bad.len();
+    bad[n - 2] = if bad[n - 2] == b'0' { b'1' } else { b'0' };
+    s.write_all(b"\x00\xffgarbage\n$U,4,nan,0,0*00\n").unwrap();
+    s.write_all(&bad).unwrap();
+    s.write_all(&[b'#'; 300]).unwrap();
+    s.write_all(b"\n").unwrap();
+    let t0 = Instant::now();
+    let mut hello = false;
+    while t0.elapsed() < Duration::from_millis(200) {
+        match next(&mut r) {
+            Frame::Hello { version, name } => hello = version == 1 && name == "posix-shim",
+            Frame::Measurement(m) => {
+                assert_eq!(
+                    (m.ack, m.u_applied),
+                    (0, [0.0; 3]),
+                    "a bad frame was applied"
+                )
+            }
+            f => panic!("{f:?}"),
+        }
+    }
+    assert!(hello, "no hello answer");
+    s.write_all(protocol::encode_command(5, &[0.05, -0.25, 0.125]).as_bytes())
+        .unwrap();
+    let sent = Instant::now();
+    let mut applied = None;
+    let mut stopped = None;
+    while sent.elapsed() < Duration::from_secs(1) && stopped.is_none() {
+        if let Frame::Measurement(m) = next(&mut r) {
+            if m.ack == 5 && m.u_applied == [0.05, -0.25, 0.125] {
+                applied.get_or_insert(sent.elapsed());
+            } else if applied.is_some() && m.ack == 0 && m.u_applied == [0.0; 3] {
+                stopped = Some(sent.elapsed());
+            }
+        }
+    }
+    assert!(applied.is_some(), "valid U not applied");
+    let t = stopped.expect("the watchdog never stopped the device");
+    let wd = Duration::from_millis(protocol::DEVICE_WATCHDOG_MS);
+    assert!(
+        t >= wd && t < wd + Duration::from_millis(100),
+        "stopped after {t:?}"
+    );
+    drop(s);
+    std::thread::sleep(Duration::from_millis(50));
+    let log = std::fs::read_to_string(dir.join("shim.stderr")).unwrap_or_default();
+    assert!(log.contains("watchdog: stopped"), "{log}");
+    assert!(log.contains("rejected lines: 4"), "{log}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -158,7 +158,7 @@ fn c_firmware_ignores_bad_frames_and_stops_on_silence() {
     let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
     s.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
     let mut r = BufReader::new(s.try_clone().unwrap());
-    let mut next = |r: &mut BufReader<TcpStream>| {
+    let next = |r: &mut BufReader<TcpStream>| {
         let mut line = Vec::new();
         r.read_until(b'\n', &mut line).expect("read");
         line.pop();

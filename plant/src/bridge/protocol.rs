@@ -337,7 +337,7 @@ mod tests {
         // The device may end lines with \r\n: one byte more.
         assert_eq!(encode_measurement(&m).len() + 1, MAX_LINE);
         let u = encode_command(u64::MAX, &[-INPUT_LIMIT; 3]);
-        assert!(u.len() + 1 <= MAX_LINE, "{u}");
+        assert!(u.len() < MAX_LINE, "{u} (+ a \\r must fit)");
     }
 
     #[test]

@@ -1,0 +1,337 @@
+//! The bridge's I/O thread: connect, hello, frames in and out, reconnect with backoff.
+
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::{self};
+use std::time::{Duration, Instant};
+
+use sprout_ipc::msg::now_ns;
+
+use protocol::{Decoder, Frame, Reject};
+
+use super::*;
+
+/// How often the I/O thread looks for a new held command between reads.
+pub(super) const COMMAND_POLL: Duration = Duration::from_millis(2);
+
+/// Sleep up to `d` in small steps; false if asked to stop meanwhile.
+pub(super) fn nap(d: Duration, stop: &AtomicBool) -> bool {
+    let end = Instant::now() + d;
+    while Instant::now() < end {
+        if stop.load(Ordering::SeqCst) {
+            return false;
+        }
+        thread::sleep(Duration::from_millis(10).min(end.saturating_duration_since(Instant::now())));
+    }
+    !stop.load(Ordering::SeqCst)
+}
+
+pub(super) fn io_thread(ep: &Endpoint, t: &LinkTiming, shared: &Mutex<Shared>, stop: &AtomicBool) {
+    let mut backoff = t.backoff.0;
+    let mut failures = 0u64;
+    let mut seq = 0u64;
+    while !stop.load(Ordering::SeqCst) {
+        match connect(ep, t) {
+            Ok(mut conn) => {
+                log(format!("connected to device at {ep}"));
+                {
+                    let mut s = lock(shared);
+                    s.connected = true;
+                    s.sent = None;
+                    s.stats.connects += 1;
+                }
+                let end = session(conn.as_mut(), t, shared, stop, &mut seq);
+                {
+                    let mut s = lock(shared);
+                    s.connected = false;
+                    s.sent = None;
+                    if end.is_some() {
+                        s.stats.disconnects += 1;
+                    }
+                }
+                match end {
+                    None => return, // asked to stop; zero already sent
+                    Some(SessionEnd { why, healthy }) => {
+                        if healthy {
+                            // A connection that worked: start over with the
+                            // shortest delay.
+                            failures = 0;
+                            backoff = t.backoff.0;
+                        } else {
+                            failures += 1;
+                            lock(shared).problem = Some(why.clone());
+                        }
+                        log(format!(
+                            "device link lost ({why}); states flagged DEVICE_STALE, reconnecting in {} ms",
+                            backoff.as_millis()
+                        ));
+                    }
+                }
+            }
+            Err(e) => {
+                failures += 1;
+                // Log the first failures, then every 10th: a missing device
+                // must not flood the log.
+                if failures <= 3 || failures.is_multiple_of(10) {
+                    log(format!(
+                        "cannot connect to device at {ep}: {e} (attempt {failures}, next in {} ms)",
+                        backoff.as_millis()
+                    ));
+                }
+            }
+        }
+        if !nap(backoff, stop) {
+            return;
+        }
+        backoff = (backoff * 2).min(t.backoff.1);
+    }
+}
+
+/// Rate-limited report of rejected lines.
+pub(super) struct RejectLog {
+    pub(super) count: u64,
+    pub(super) last: Option<Reject>,
+    pub(super) since: Instant,
+    pub(super) logged_any: bool,
+}
+
+impl RejectLog {
+    fn new() -> Self {
+        Self {
+            count: 0,
+            last: None,
+            since: Instant::now(),
+            logged_any: false,
+        }
+    }
+    fn add(&mut self, r: Reject) {
+        self.count += 1;
+        self.last = Some(r);
+        if !self.logged_any {
+            log(format!(
+                "ignoring a bad line from the device ({})",
+                r.as_str()
+            ));
+            self.logged_any = true;
+            self.count = 0;
+            self.since = Instant::now();
+        }
+    }
+    fn flush(&mut self, force: bool) {
+        if self.count > 0 && (force || self.since.elapsed() >= Duration::from_secs(1)) {
+            log(format!(
+                "ignored {} bad line(s) from the device in the last {:.1} s (last: {})",
+                self.count,
+                self.since.elapsed().as_secs_f64(),
+                self.last.map_or("", Reject::as_str)
+            ));
+            self.count = 0;
+            self.since = Instant::now();
+        }
+    }
+}
+
+/// Why a connection ended; `healthy`: the device answered the hello with
+/// our version and sent valid measurements (resets the reconnect backoff).
+pub(super) struct SessionEnd {
+    pub(super) why: String,
+    pub(super) healthy: bool,
+}
+
+/// Bytes each way over one-second windows, against the link's baud rate.
+pub(super) struct Traffic {
+    pub(super) since: Instant,
+    pub(super) rx: u64,
+    pub(super) tx: u64,
+    pub(super) warned: Option<Instant>,
+}
+
+impl Traffic {
+    /// Warn above this share of what 8N1 carries (baud / 10 bytes per
+    /// second and direction).
+    const LIMIT: f64 = 0.9;
+
+    fn new() -> Self {
+        Self {
+            since: Instant::now(),
+            rx: 0,
+            tx: 0,
+            warned: None,
+        }
+    }
+
+    fn check(&mut self, baud: Option<u32>) {
+        let dt = self.since.elapsed().as_secs_f64();
+        if dt < 1.0 {
+            return;
+        }
+        let (rx, tx) = (self.rx as f64 / dt, self.tx as f64 / dt);
+        (self.since, self.rx, self.tx) = (Instant::now(), 0, 0);
+        let Some(baud) = baud else { return };
+        let cap = f64::from(baud) / 10.0;
+        let quiet = self
+            .warned
+            .is_some_and(|w| w.elapsed() < Duration::from_secs(10));
+        if (rx > Self::LIMIT * cap || tx > Self::LIMIT * cap) && !quiet {
+            log(format!(
+                "device traffic does not fit {baud} Bd: {:.2} kB/s from the device, {:.2} kB/s                  to it, 8N1 carries {:.2} kB/s each way (warning above {:.0} %); raise --baud                  or lower the device's Q rate (docs/bridge.md, frames and baud rates)",
+                rx / 1e3,
+                tx / 1e3,
+                cap / 1e3,
+                Self::LIMIT * 100.0
+            ));
+            self.warned = Some(Instant::now());
+        }
+    }
+}
+
+/// Serve one connection. `None` when asked to stop, else why it ended.
+pub(super) fn session(
+    conn: &mut dyn Conn,
+    t: &LinkTiming,
+    shared: &Mutex<Shared>,
+    stop: &AtomicBool,
+    seq: &mut u64,
+) -> Option<SessionEnd> {
+    let mut decoder = Decoder::new();
+    let mut rejects = RejectLog::new();
+    let mut buf = [0u8; 512];
+    let started = Instant::now();
+    let mut last_valid: Option<Instant> = None;
+    let mut hello: Option<u32> = None;
+    let mut traffic = Traffic::new();
+    let mut silent_logged = false;
+    // Frames go out on a deadline grid (next = previous deadline + period),
+    // plus one whenever the value changes.
+    let mut next_keepalive = Instant::now();
+    let mut last_value: Option<[f64; 3]> = None;
+    let end = |why: String, last_valid: Option<Instant>, hello: Option<u32>| {
+        Some(SessionEnd {
+            why,
+            healthy: last_valid.is_some() && hello == Some(protocol::VERSION),
+        })
+    };
+    let hello_frame = protocol::encode_host_hello();
+    if let Err(e) = conn.write_frame(hello_frame.as_bytes()) {
+        return end(format!("write failed: {e}"), None, None);
+    }
+    traffic.tx += hello_frame.len() as u64;
+    loop {
+        if stop.load(Ordering::SeqCst) {
+            *seq += 1;
+            let _ = conn.write_frame(protocol::encode_command(*seq, &[0.0; 3]).as_bytes());
+            rejects.flush(true);
+            log("stopping: sent u = 0 to the device");
+            return None;
+        }
+        // Silence bookkeeping.
+        let quiet_for = last_valid.unwrap_or(started).elapsed();
+        let fresh = quiet_for <= t.stale && last_valid.is_some();
+        if !fresh && !silent_logged && last_valid.is_some() {
+            log(format!(
+                "device silent for {} ms: commanding u = 0, states flagged DEVICE_STALE",
+                quiet_for.as_millis()
+            ));
+            silent_logged = true;
+        }
+        if quiet_for >= t.silence_reconnect {
+            let why = match hello {
+                None => format!(
+                    "no answer to the hello `{}` in {:.1} s",
+                    hello_frame.trim_end(),
+                    quiet_for.as_secs_f64()
+                ),
+                Some(_) => format!("silent for {:.1} s", quiet_for.as_secs_f64()),
+            };
+            return end(why, last_valid, hello);
+        }
+        // Command: the held input while measurements are fresh and the input
+        // is young enough (checked again right before each write), else 0.
+        let target = if fresh {
+            let s = lock(shared);
+            gated(s.command, s.input, t.max_input_age, now_ns())
+        } else {
+            [0.0; 3]
+        };
+        let now = Instant::now();
+        let keepalive_due = now >= next_keepalive;
+        if keepalive_due || last_value != Some(target) {
+            *seq += 1;
+            let frame = protocol::encode_command(*seq, &target);
+            if let Err(e) = conn.write_frame(frame.as_bytes()) {
+                return end(format!("write failed: {e}"), last_valid, hello);
+            }
+            traffic.tx += frame.len() as u64;
+            let mut s = lock(shared);
+            s.stats.frames_sent += 1;
+            if s.sent.is_none_or(|(v, _)| v != target) {
+                s.sent = Some((target, *seq));
+            }
+            drop(s);
+            last_value = Some(target);
+            if keepalive_due {
+                next_keepalive += t.keepalive;
+                if next_keepalive <= now {
+                    // Fell behind by a whole period (the process was not
+                    // running): restart the grid rather than burst.
+                    next_keepalive = now + t.keepalive;
+                }
+            }
+        }
+        // Read until the next keep-alive, at most COMMAND_POLL (a new held
+        // command is sent within that).
+        let wait = next_keepalive
+            .saturating_duration_since(Instant::now())
+            .min(COMMAND_POLL);
+        match conn.read_for(&mut buf, wait) {
+            Ok(ReadOutcome::Closed) => {
+                return end("device closed the connection".into(), last_valid, hello);
+            }
+            Ok(ReadOutcome::Idle) => {}
+            Ok(ReadOutcome::Data(n)) => {
+                traffic.rx += n as u64;
+                let mut err = None;
+                decoder.feed(&buf[..n], &mut |r| match r {
+                    // Measurements count only once the device has said it
+                    // speaks our version.
+                    Ok(Frame::Measurement(_)) if hello != Some(protocol::VERSION) => {
+                        lock(shared).stats.before_hello += 1;
+                    }
+                    Ok(Frame::Measurement(m)) => {
+                        let mut s = lock(shared);
+                        s.measurement = Some((m, Instant::now()));
+                        s.stats.measurements += 1;
+                        last_valid = Some(Instant::now());
+                    }
+                    Ok(Frame::Hello { version, name }) => {
+                        hello = Some(version);
+                        if version == protocol::VERSION {
+                            log(format!("device says hello: `{name}`, protocol {version}"));
+                        } else {
+                            err = Some(format!(
+                                "device speaks protocol v{version}, this bridge speaks v{}",
+                                protocol::VERSION
+                            ));
+                        }
+                    }
+                    Ok(Frame::DeviceError(text)) => log(format!("device: {text}")),
+                    Ok(Frame::Command { .. }) => rejects.add(Reject::BadFields),
+                    Err(r) => {
+                        lock(shared).stats.rejected_lines += 1;
+                        rejects.add(r);
+                    }
+                });
+                if let Some(e) = err {
+                    return end(e, last_valid, hello);
+                }
+                if silent_logged && last_valid.is_some_and(|at| at.elapsed() <= t.stale) {
+                    log("device answering again");
+                    silent_logged = false;
+                }
+            }
+            Err(e) => return end(format!("read failed: {e}"), last_valid, hello),
+        }
+        rejects.flush(false);
+        traffic.check(t.baud);
+    }
+}

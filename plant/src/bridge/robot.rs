@@ -1,0 +1,254 @@
+//! [`DeviceRobot`]: the device as a [`crate::Robot`], and the input-age gate on every command.
+
+use std::io;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::{self, JoinHandle};
+use std::time::{Duration, Instant};
+
+use crate::Robot;
+use nalgebra::Vector3;
+use sprout_common::kinematics;
+use sprout_ipc::msg::{ControlInput, now_ns};
+
+use protocol::Measurement;
+
+use super::*;
+
+pub(super) fn log(msg: impl std::fmt::Display) {
+    eprintln!("sprout-bridge: {msg}");
+}
+
+/// The newest input the plant role took: its value and when it was made
+/// (the controller's publication stamp, or its receipt if that is unset).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct TakenInput {
+    pub(super) u: [f64; 3],
+    pub(super) origin_ns: u64,
+}
+
+/// The watchdog rule at the moment a frame is written: the held command
+/// only while it is the value of an input no older than `max_age`, else
+/// u = 0. (After a stall the plant loop may replay the held input for a
+/// while; the age, not the replay, decides.)
+pub(super) fn gated(
+    command: [f64; 3],
+    input: Option<TakenInput>,
+    max_age: Duration,
+    now: u64,
+) -> [f64; 3] {
+    let max_age_ns = u64::try_from(max_age.as_nanos()).unwrap_or(u64::MAX);
+    match input {
+        Some(i) if i.u == command && now.saturating_sub(i.origin_ns) <= max_age_ns => command,
+        _ => [0.0; 3],
+    }
+}
+
+/// What the application thread and the I/O thread share.
+#[derive(Debug, Default)]
+pub(super) struct Shared {
+    /// The input the plant role holds (what to send while fresh).
+    pub(super) command: [f64; 3],
+    /// The newest input taken, for the age gate.
+    pub(super) input: Option<TakenInput>,
+    /// The value currently on the wire and the first `seq` that carried it.
+    pub(super) sent: Option<([f64; 3], u64)>,
+    /// The newest valid measurement and when it arrived.
+    pub(super) measurement: Option<(Measurement, Instant)>,
+    pub(super) connected: bool,
+    /// Why the last connection was no good (wrong protocol version, no
+    /// hello answer), for the start-up error.
+    pub(super) problem: Option<String>,
+    /// Counters, for tests and logs.
+    pub(super) stats: BridgeStats,
+}
+
+/// Counters of the device link.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct BridgeStats {
+    pub connects: u64,
+    pub disconnects: u64,
+    pub frames_sent: u64,
+    pub measurements: u64,
+    pub rejected_lines: u64,
+    /// `Q` frames ignored because the device had not answered the hello.
+    pub before_hello: u64,
+}
+
+pub(super) fn lock(m: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// A robot behind a device link: implements [`Robot`] for
+/// [`crate::node::serve_robot`].
+pub struct DeviceRobot {
+    shared: Arc<Mutex<Shared>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+    timing: LinkTiming,
+}
+
+impl std::fmt::Debug for DeviceRobot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DeviceRobot")
+            .field("timing", &self.timing)
+            .finish_non_exhaustive()
+    }
+}
+
+impl DeviceRobot {
+    /// Start the I/O thread (it connects, and reconnects, by itself).
+    pub fn start(endpoint: Endpoint, timing: LinkTiming) -> io::Result<Self> {
+        let shared = Arc::new(Mutex::new(Shared::default()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let (shared, stop) = (shared.clone(), stop.clone());
+            thread::Builder::new()
+                .name("device-io".into())
+                .spawn(move || io_thread(&endpoint, &timing, &shared, &stop))?
+        };
+        Ok(Self {
+            shared,
+            stop,
+            thread: Some(thread),
+            timing,
+        })
+    }
+
+    /// Wait up to `timeout` for the first valid measurement.
+    pub fn wait_for_measurement(&self, timeout: Duration) -> bool {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if lock(&self.shared).measurement.is_some() {
+                return true;
+            }
+            if Instant::now() >= deadline {
+                return false;
+            }
+            thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    pub fn stats(&self) -> BridgeStats {
+        lock(&self.shared).stats
+    }
+
+    /// Why the connections so far were no good, if they were not (e.g.
+    /// "device speaks protocol v2, this bridge speaks v1").
+    pub fn problem(&self) -> Option<String> {
+        lock(&self.shared).problem.clone()
+    }
+
+    /// A handle that outlives the move of the robot into the plant loop.
+    pub fn monitor(&self) -> DeviceMonitor {
+        DeviceMonitor {
+            shared: self.shared.clone(),
+        }
+    }
+
+    /// The hook for [`crate::node::serve_robot`]: records every input the
+    /// plant role takes (value and age), so that each `U` frame is gated by
+    /// the age of the input it carries when it is written.
+    pub fn input_observer(&self) -> impl FnMut(&ControlInput, u64) + Send + 'static {
+        let shared = self.shared.clone();
+        move |input, received_ns| {
+            let origin_ns = if input.stamp_ns != 0 && input.stamp_ns <= received_ns {
+                input.stamp_ns
+            } else {
+                received_ns
+            };
+            lock(&shared).input = Some(TakenInput {
+                u: input.u,
+                origin_ns,
+            });
+        }
+    }
+
+    fn fresh(&self, s: &Shared) -> Option<Measurement> {
+        match s.measurement {
+            Some((m, at)) if s.connected && at.elapsed() <= self.timing.stale => Some(m),
+            _ => None,
+        }
+    }
+}
+
+/// Read-only view of a [`DeviceRobot`]'s link (for the end-of-run message).
+#[derive(Debug, Clone)]
+pub struct DeviceMonitor {
+    shared: Arc<Mutex<Shared>>,
+}
+
+impl DeviceMonitor {
+    /// The newest valid measurement, if any.
+    pub fn last_measurement(&self) -> Option<Measurement> {
+        lock(&self.shared).measurement.map(|(m, _)| m)
+    }
+
+    /// The measured tip (or `fk(q)` of the measured q), if any.
+    pub fn tip(&self) -> Option<[f64; 3]> {
+        self.last_measurement().map(|m| {
+            m.p.unwrap_or_else(|| {
+                let p = kinematics::forward(&m.q.into());
+                [p[0], p[1], p[2]]
+            })
+        })
+    }
+
+    pub fn stats(&self) -> BridgeStats {
+        lock(&self.shared).stats
+    }
+}
+
+impl Drop for DeviceRobot {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Robot for DeviceRobot {
+    fn apply(&mut self, u: &Vector3<f64>, _dt: f64) -> Vector3<f64> {
+        let mut s = lock(&self.shared);
+        s.command = [u[0], u[1], u[2]];
+        // What the I/O thread may send of it now (u = 0 for an old input).
+        let u = gated(s.command, s.input, self.timing.max_input_age, now_ns());
+        let Some(m) = self.fresh(&s) else {
+            // Stale: the device is (by its watchdog) or will be (by our zero
+            // command) stopped.
+            return Vector3::zeros();
+        };
+        match s.sent {
+            // The device has acknowledged a frame carrying this command:
+            // believe what it says it applies, up to the wire's rounding.
+            Some((v, first)) if v == u && m.ack >= first => {
+                let tol = 2.0 * 10f64.powi(-(protocol::INPUT_DECIMALS as i32));
+                let close = (0..3).all(|i| (m.u_applied[i] - u[i]).abs() <= tol);
+                if close { u.into() } else { m.u_applied.into() }
+            }
+            // In flight: the device applies it within a frame time.
+            _ => u.into(),
+        }
+    }
+
+    fn configuration(&self) -> Vector3<f64> {
+        lock(&self.shared)
+            .measurement
+            .map_or_else(Vector3::zeros, |(m, _)| m.q.into())
+    }
+
+    fn tip_position(&self) -> Vector3<f64> {
+        match lock(&self.shared).measurement {
+            Some((m, _)) => match m.p {
+                Some(p) => p.into(),
+                None => kinematics::forward(&m.q.into()),
+            },
+            None => kinematics::forward(&Vector3::zeros()),
+        }
+    }
+
+    fn measurement_stale(&self) -> bool {
+        self.fresh(&lock(&self.shared)).is_none()
+    }
+}

@@ -3,16 +3,15 @@
 //! stalled (SIGSTOP/SIGCONT), how regular the keep-alives are, what a
 //! device speaking another protocol version gets, and the baud check.
 //!
-//! Helpers of this file (private, not in `tests/support`): `Proc` (a child
-//! whose stderr goes to a file, killed and reaped on drop), the scenario,
-//! and a recorder of `PlantState` and `ControlInput`. The realtime runs are
-//! serialised so timing stays realistic on 2 cores.
+//! Children, temp dirs, instances and the goal scenario come from
+//! `tests/support`; this file adds a recorder of `PlantState` and
+//! `ControlInput`. The realtime runs are serialised so timing stays
+//! realistic on 2 cores.
 
 mod support;
 
-use std::fs::File;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::path::Path;
+use std::process::{Command, ExitStatus};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -27,113 +26,10 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-const GOAL: [f64; 3] = [0.25, 0.15, 0.75];
+use support::{GOAL, GOAL_SCENARIO, Guard, instance, process_args};
 
-/// A point goal reached in ≈ 4 s from s = 0.4 (the fake device's q0).
-const SCENARIO: &str = r#"
-name = "bridge-device"
-description = "short point goal for the device-side bridge tests"
-ts = 0.1
-duration = 30.0
-stop_at_goal = true
-goal_tolerance = 0.02
-initial = { s = 0.4, theta = 0.0, phi = 0.0 }
-
-[reference]
-kind = "goal"
-position = [0.25, 0.15, 0.75]
-
-[controller]
-horizon = 10
-weights = { q = [10.0, 10.0, 10.0, 0.0, 0.0, 0.0], r = [0.1, 0.1, 0.1] }
-"#;
-
-/// The watchdog rule of that scenario: `watchdog_periods (3) · Ts (0.1 s)`.
+/// The watchdog rule of the goal scenario: `watchdog_periods (3) · Ts (0.1 s)`.
 const MAX_INPUT_AGE_S: f64 = 0.3;
-
-/// A child process, stderr to a file, killed and reaped when dropped.
-struct Proc {
-    child: Option<Child>,
-    name: String,
-    stderr: PathBuf,
-}
-
-impl Proc {
-    fn spawn(name: &str, cmd: &mut Command, dir: &Path) -> Self {
-        let stderr = dir.join(format!("{name}.stderr"));
-        let child = cmd
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(File::create(&stderr).expect("stderr file"))
-            .spawn()
-            .unwrap_or_else(|e| panic!("spawn {name}: {e}"));
-        Proc {
-            child: Some(child),
-            name: name.into(),
-            stderr,
-        }
-    }
-
-    fn pid(&self) -> i32 {
-        self.child.as_ref().map_or(0, |c| c.id() as i32)
-    }
-
-    /// Exit status within `timeout`, or `None` (then killed and reaped).
-    fn wait(&mut self, timeout: Duration) -> Option<ExitStatus> {
-        let deadline = Instant::now() + timeout;
-        let child = self.child.as_mut()?;
-        loop {
-            if let Ok(Some(st)) = child.try_wait() {
-                self.child = None;
-                return Some(st);
-            }
-            if Instant::now() > deadline {
-                let _ = child.kill();
-                let _ = child.wait();
-                self.child = None;
-                return None;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
-    fn stderr_text(&self) -> String {
-        std::fs::read_to_string(&self.stderr).unwrap_or_default()
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if let Some(mut c) = self.child.take() {
-            // A stopped child must be continued to die of SIGKILL promptly.
-            unsafe {
-                libc::kill(c.id() as i32, libc::SIGCONT);
-            }
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
-fn instance(tag: &str) -> String {
-    format!("tbd-{}-{tag}", std::process::id())
-}
-
-fn process_args(instance: &str, scenario: &Path) -> Vec<String> {
-    [
-        "--instance",
-        instance,
-        "--scenario",
-        scenario.to_str().unwrap(),
-        "--clock",
-        "realtime",
-        "--peer-timeout",
-        "10",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect()
-}
 
 fn bridge_cmd(instance: &str, scenario: &Path, dev: &FakeDevice, extra: &[&str]) -> Command {
     let mut c = Command::new(support::bin("sprout-bridge"));
@@ -205,27 +101,32 @@ impl Run {
 /// Bridge (configured by `bridge`), reference and controller on the fake
 /// device; records states and inputs until FINAL; `during(elapsed, bridge)`
 /// is called on every turn of the recording loop (to stall the bridge).
-fn run(tag: &str, cfg: FakeConfig, extra: &[&str], mut during: impl FnMut(Duration, &Proc)) -> Run {
+fn run(
+    tag: &str,
+    cfg: FakeConfig,
+    extra: &[&str],
+    mut during: impl FnMut(Duration, &Guard),
+) -> Run {
     let dir = support::tmp(&format!("bd-{tag}"));
     let scenario = dir.join("bridge-device.toml");
-    std::fs::write(&scenario, SCENARIO).unwrap();
+    std::fs::write(&scenario, GOAL_SCENARIO).unwrap();
     let dev = FakeDevice::spawn(cfg).expect("fake device");
     let inst = instance(tag);
     let link = Link::open("recorder", &Instance::new(&inst).unwrap()).expect("link");
     let state_sub = link.subscriber_with_buffer::<PlantState>(256).unwrap();
     let input_sub = link.subscriber_with_buffer::<ControlInput>(256).unwrap();
     let args = process_args(&inst, &scenario);
-    let mut procs = vec![Proc::spawn(
+    let mut procs = vec![Guard::spawn(
         "bridge",
         &mut bridge_cmd(&inst, &scenario, &dev, extra),
         &dir,
     )];
-    procs.push(Proc::spawn(
+    procs.push(Guard::spawn(
         "reference",
         Command::new(support::bin("sprout-reference")).args(&args),
         &dir,
     ));
-    procs.push(Proc::spawn(
+    procs.push(Guard::spawn(
         "controller",
         Command::new(support::bin("sprout-controller")).args(&args),
         &dir,
@@ -290,7 +191,7 @@ fn a_stalled_bridge_never_sends_an_old_input() {
         // Stall once, 2 s in (the robot is moving then: the goal takes ≈ 4 s).
         if stalled.is_none() && t >= Duration::from_secs(2) {
             unsafe {
-                libc::kill(bridge.pid(), libc::SIGSTOP);
+                libc::kill(bridge.id() as i32, libc::SIGSTOP);
             }
             stalled = Some((Instant::now(), sprout_ipc::msg::now_ns()));
         }
@@ -299,7 +200,7 @@ fn a_stalled_bridge_never_sends_an_old_input() {
             && at.elapsed() >= Duration::from_secs(1)
         {
             unsafe {
-                libc::kill(bridge.pid(), libc::SIGCONT);
+                libc::kill(bridge.id() as i32, libc::SIGCONT);
             }
             resumed_ns = sprout_ipc::msg::now_ns();
         }
@@ -427,7 +328,7 @@ fn a_device_with_another_protocol_version_is_named_and_backed_off() {
     let _g = serial();
     let dir = support::tmp("bd-version");
     let scenario = dir.join("bridge-device.toml");
-    std::fs::write(&scenario, SCENARIO).unwrap();
+    std::fs::write(&scenario, GOAL_SCENARIO).unwrap();
     let dev = FakeDevice::spawn(FakeConfig {
         version: 2,
         ..FakeConfig::default()
@@ -442,7 +343,7 @@ fn a_device_with_another_protocol_version_is_named_and_backed_off() {
         "3",
     ]);
     let started = Instant::now();
-    let mut b = Proc::spawn("bridge", &mut cmd, &dir);
+    let mut b = Guard::spawn("bridge", &mut cmd, &dir);
     let st = b.wait(Duration::from_secs(15)).expect("bridge hung");
     let took = started.elapsed();
     let err = b.stderr_text();
@@ -480,21 +381,21 @@ fn the_bridge_warns_when_the_traffic_does_not_fit_the_baud_rate() {
     let _g = serial();
     let dir = support::tmp("bd-baud");
     let scenario = dir.join("bridge-device.toml");
-    std::fs::write(&scenario, SCENARIO).unwrap();
+    std::fs::write(&scenario, GOAL_SCENARIO).unwrap();
     let dev = FakeDevice::spawn(FakeConfig {
         send_tip: true,
         ..FakeConfig::default()
     })
     .expect("fake device");
     let inst = instance("baud");
-    let mut b = Proc::spawn(
+    let mut b = Guard::spawn(
         "bridge",
         &mut bridge_cmd(&inst, &scenario, &dev, &["--baud", "9600"]),
         &dir,
     );
     std::thread::sleep(Duration::from_millis(3500));
     unsafe {
-        libc::kill(b.pid(), libc::SIGTERM);
+        libc::kill(b.id() as i32, libc::SIGTERM);
     }
     let _ = b.wait(Duration::from_secs(10));
     let err = b.stderr_text();

@@ -9,23 +9,14 @@ mod support;
 use std::io::{BufRead, BufReader, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use sprout_plant::bridge::protocol::{self, Frame};
+use support::{Guard, instance};
 
 static SERIAL: Mutex<()> = Mutex::new(());
-
-/// A child killed and reaped when dropped (private helper of this file).
-struct Kid(Child);
-
-impl Drop for Kid {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 /// Compile the shim into `dir`; `None` (skip) without a C compiler.
 fn build_shim(dir: &Path) -> Option<PathBuf> {
@@ -56,24 +47,26 @@ fn build_shim(dir: &Path) -> Option<PathBuf> {
     }
 }
 
-/// Start the shim; returns it and its port.
-fn start_shim(bin: &Path, dir: &Path) -> (Kid, u16) {
-    let mut c = Command::new(bin)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(std::fs::File::create(dir.join("shim.stderr")).unwrap())
-        .spawn()
-        .expect("spawn shim");
-    let mut line = String::new();
-    BufReader::new(c.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let port = line
-        .trim()
-        .strip_prefix("PORT ")
-        .and_then(|p| p.parse().ok())
-        .unwrap_or_else(|| panic!("shim said {line:?}"));
-    (Kid(c), port)
+/// Start the shim; returns it and the port it printed (`PORT n`).
+fn start_shim(bin: &Path, dir: &Path) -> (Guard, u16) {
+    let shim = Guard::spawn("shim", &mut Command::new(bin), dir);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let out = shim.stdout_text();
+        if let Some(line) = out.lines().find(|l| l.starts_with("PORT ")) {
+            let port = line["PORT ".len()..]
+                .trim()
+                .parse()
+                .unwrap_or_else(|_| panic!("shim said {line:?}"));
+            return (shim, port);
+        }
+        assert!(
+            Instant::now() < deadline,
+            "shim printed no port: {out:?}\n{}",
+            shim.stderr_text()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
 }
 
 const SCENARIO: &str = r#"
@@ -102,7 +95,7 @@ fn c_firmware_reaches_the_goal_through_sprout_bridge() {
     let (_shim, port) = start_shim(&shim, &dir);
     let scenario = dir.join("fw.toml");
     std::fs::write(&scenario, SCENARIO).unwrap();
-    let inst = format!("tfw-{}", std::process::id());
+    let inst = instance("fw-goal");
     let args = [
         "--instance",
         &inst,
@@ -114,37 +107,24 @@ fn c_firmware_reaches_the_goal_through_sprout_bridge() {
         "10",
     ];
     let spawn = |name: &str, extra: &[&str]| {
-        Kid(Command::new(support::bin(name))
-            .args(args)
-            .args(extra)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(dir.join(format!("{name}.stderr"))).unwrap())
-            .spawn()
-            .expect("spawn"))
+        Guard::spawn(
+            name,
+            Command::new(support::bin(name)).args(args).args(extra),
+            &dir,
+        )
     };
     let tcp = format!("127.0.0.1:{port}");
     let mut bridge = spawn("sprout-bridge", &["--tcp", &tcp, "--connect-timeout", "5"]);
     let _reference = spawn("sprout-reference", &[]);
     let _controller = spawn("sprout-controller", &[]);
-    let deadline = Instant::now() + Duration::from_secs(45);
-    let status = loop {
-        if let Some(st) = bridge.0.try_wait().unwrap() {
-            break Some(st);
-        }
-        if Instant::now() > deadline {
-            break None;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    let err = std::fs::read_to_string(dir.join("sprout-bridge.stderr")).unwrap_or_default();
+    let status = bridge.wait(Duration::from_secs(45));
+    let err = bridge.stderr_text();
     assert!(status.is_some_and(|s| s.success()), "{status:?}\n{err}");
     assert!(
         err.contains("device says hello: `posix-shim`, protocol 1"),
         "{err}"
     );
     assert!(err.contains("run ended: goal reached"), "{err}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Bad frames (garbage, a wrong checksum on a nonzero command, an overlong
@@ -154,7 +134,7 @@ fn c_firmware_reaches_the_goal_through_sprout_bridge() {
 fn c_firmware_ignores_bad_frames_and_stops_on_silence() {
     let dir = support::tmp("fw-wd");
     let Some(shim) = build_shim(&dir) else { return };
-    let (_shim, port) = start_shim(&shim, &dir);
+    let (device, port) = start_shim(&shim, &dir);
     let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
     s.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
     let mut r = BufReader::new(s.try_clone().unwrap());
@@ -212,8 +192,7 @@ fn c_firmware_ignores_bad_frames_and_stops_on_silence() {
     );
     drop(s);
     std::thread::sleep(Duration::from_millis(50));
-    let log = std::fs::read_to_string(dir.join("shim.stderr")).unwrap_or_default();
+    let log = device.stderr_text();
     assert!(log.contains("watchdog: stopped"), "{log}");
     assert!(log.contains("rejected lines: 4"), "{log}");
-    let _ = std::fs::remove_dir_all(&dir);
 }

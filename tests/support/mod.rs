@@ -225,6 +225,11 @@ impl Guard {
 impl Drop for Guard {
     fn drop(&mut self) {
         if let Some(mut c) = self.child.take() {
+            // A stopped child (SIGSTOP in a stall test) must be continued
+            // to die of SIGKILL promptly.
+            unsafe {
+                libc::kill(c.id() as i32, libc::SIGCONT);
+            }
             let _ = c.kill();
             let _ = c.wait();
         }

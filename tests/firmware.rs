@@ -69,23 +69,6 @@ fn start_shim(bin: &Path, dir: &Path) -> (Guard, u16) {
     }
 }
 
-const SCENARIO: &str = r#"
-name = "firmware-goal"
-description = "short point goal for the firmware test"
-ts = 0.1
-duration = 30.0
-stop_at_goal = true
-goal_tolerance = 0.02
-initial = { s = 0.4, theta = 0.0, phi = 0.0 }
-
-[reference]
-kind = "goal"
-position = [0.25, 0.15, 0.75]
-
-[controller]
-horizon = 10
-weights = { q = [10.0, 10.0, 10.0, 0.0, 0.0, 0.0], r = [0.1, 0.1, 0.1] }
-"#;
 
 #[test]
 fn c_firmware_reaches_the_goal_through_sprout_bridge() {
@@ -93,8 +76,7 @@ fn c_firmware_reaches_the_goal_through_sprout_bridge() {
     let dir = support::tmp("fw-goal");
     let Some(shim) = build_shim(&dir) else { return };
     let (_shim, port) = start_shim(&shim, &dir);
-    let scenario = dir.join("fw.toml");
-    std::fs::write(&scenario, SCENARIO).unwrap();
+    let scenario = support::write_goal_scenario(&dir);
     let inst = instance("fw-goal");
     let args = [
         "--instance",

@@ -69,7 +69,6 @@ fn start_shim(bin: &Path, dir: &Path) -> (Guard, u16) {
     }
 }
 
-
 #[test]
 fn c_firmware_reaches_the_goal_through_sprout_bridge() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());

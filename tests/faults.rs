@@ -54,7 +54,7 @@ fn controller_killed_plant_goes_safe_then_new_controller_takes_over() {
     let inst = instance("ctlkill");
     let link = Link::open("tester", &Instance::new(&inst).unwrap()).unwrap();
     let states = link.subscriber_with_buffer::<PlantState>(256).unwrap();
-    let _plant = start(&PLANT, &inst, &sc, &[]);
+    let plant = start(&PLANT, &inst, &sc, &[]);
     let _reference = start(&REFERENCE, &inst, &sc, &[]);
     let mut controller = start(&CONTROLLER, &inst, &sc, &[]);
     let active = wait_for(
@@ -115,6 +115,37 @@ fn controller_killed_plant_goes_safe_then_new_controller_takes_over() {
         }
     };
     assert!(back.sim_time > still.sim_time);
+    // The plant sees its peers (checked twice a second): wait, bounded, for
+    // the new controller to be named.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !plant.stderr_text().contains("peer appeared: controller") {
+        assert!(
+            Instant::now() < deadline,
+            "no peer line:\n{}",
+            plant.stderr_text()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // The plant's log: one line when the watchdog applies the safe input,
+    // one when the new controller takes over (each episode once, not per
+    // tick), with the process, instance and sim time.
+    let log = plant.kill_and_stderr();
+    let safe_lines: Vec<_> = log
+        .lines()
+        .filter(|l| l.contains("watchdog: no fresh input"))
+        .collect();
+    assert_eq!(safe_lines.len(), 1, "{log}");
+    assert!(
+        safe_lines[0].starts_with(&format!("sprout-plant[{inst}] t=")),
+        "{log}"
+    );
+    assert!(safe_lines[0].contains("safe input u = 0"), "{log}");
+    let take_over: Vec<_> = log
+        .lines()
+        .filter(|l| l.contains("watchdog cleared") && l.contains("a new controller took over"))
+        .collect();
+    assert_eq!(take_over.len(), 1, "{log}");
+    assert!(log.contains("waiting for the first input"), "{log}");
 }
 
 /// Plant SIGKILLed: the controller stops publishing and says so; a new

@@ -6,6 +6,8 @@
 //! each behind its `node` feature).
 
 pub mod args;
+pub mod log;
+pub mod peers;
 pub mod role;
 pub mod sched;
 pub mod time;

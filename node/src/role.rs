@@ -53,14 +53,25 @@ pub fn check(args: &ProcessArgs) -> Result<Scenario> {
 
 /// Run a process body: configuration errors exit 2 before anything starts,
 /// runtime errors exit 1, both with a message naming the process.
+///
+/// Installs the log subscriber ([`crate::log::init`]) and, once the
+/// configuration is valid, the peer watch of the instance; ends with one
+/// line saying why the process stopped and what it published.
 pub fn exit_code(
     name: &str,
     args: &ProcessArgs,
     body: impl FnOnce() -> Result<()>,
 ) -> std::process::ExitCode {
+    crate::log::init(name);
     if let Err(e) = check(args) {
         eprintln!("{name}: {e:#}");
         return std::process::ExitCode::from(2);
+    }
+    crate::log::set_instance(&args.instance);
+    // Before pinning and SCHED_FIFO: the watch thread keeps the default
+    // placement and priority.
+    if let Ok(instance) = args.instance() {
+        crate::log::watch_peers(&instance, Duration::from_millis(500));
     }
     if let Some(cpu) = args.cpu
         && let Err(e) = pin_to_cpu(cpu)
@@ -77,15 +88,36 @@ pub fn exit_code(
         eprintln!("{name}: --fifo {prio}: {e:#}");
         return std::process::ExitCode::from(2);
     }
-    match body() {
-        Ok(()) => std::process::ExitCode::SUCCESS,
+    let result = body();
+    let sent = published_summary();
+    match result {
+        Ok(()) => {
+            crate::log::info!("stopped: run complete; {sent}");
+            std::process::ExitCode::SUCCESS
+        }
         Err(e) if e.downcast_ref::<RoleInUse>().is_some() => {
             eprintln!("{name}: {e:#}");
             std::process::ExitCode::from(2)
         }
+        Err(e) if format!("{e}").ends_with(": terminated") => {
+            crate::log::info!("stopped: by a signal (SIGINT/SIGTERM); {sent}");
+            std::process::ExitCode::FAILURE
+        }
         Err(e) => {
-            eprintln!("{name}: {e:#}");
+            crate::log::error!("stopped: {e:#}; {sent}");
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+/// `published 1234 states, 0 inputs, 0 windows`: this process's messages.
+fn published_summary() -> String {
+    use sprout_ipc::link::published;
+    use sprout_ipc::msg::Topic;
+    format!(
+        "published {} states, {} inputs, {} windows",
+        published(Topic::State),
+        published(Topic::Input),
+        published(Topic::Reference)
+    )
 }

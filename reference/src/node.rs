@@ -11,6 +11,8 @@ use sprout_ipc::msg::{PlantState, ReferenceWindow, now_ns};
 use sprout_node::wait::wait_matching;
 use sprout_node::{Clock, ProcessArgs, open_role};
 
+use sprout_node::log::{info, warn};
+
 use crate::Reference;
 
 /// The reference process: publishes reference windows.
@@ -26,7 +28,20 @@ pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
     let mut points = [ReferencePoint::default(); MAX_HORIZON];
     let mut window = ReferenceWindow::EMPTY;
     let mut seq = 0u64;
+    let rate = match args.clock {
+        Clock::Lockstep => "one window per plant state".to_string(),
+        Clock::Realtime => format!("windows at {rate_hz} Hz"),
+    };
+    sprout_node::log::started(
+        args,
+        &scenario.name,
+        format_args!(
+            "{rate}, {} samples of {} s",
+            scenario.controller.horizon, ts
+        ),
+    );
     let mut publish = |t0: f64, window: &mut ReferenceWindow| -> Result<()> {
+        sprout_node::log::set_sim_time(t0);
         seq += 1;
         reference.window_into(t0, ts, &mut points);
         window.seq = seq;
@@ -62,6 +77,7 @@ pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
             let mut newest = wait_matching(&states, args.timeout(), &refresh, |_| true)?
                 .ok_or_else(|| anyhow!("reference: no plant state within {:?}", args.timeout()))?;
             let mut next = Instant::now();
+            let mut plant_quiet = false;
             loop {
                 if link.termination_requested() {
                     bail!("reference: terminated");
@@ -73,6 +89,16 @@ pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
                     return Ok(());
                 }
                 let age = now_ns().saturating_sub(newest.stamp_ns) as f64 * 1e-9;
+                if (age > 1.0) != plant_quiet {
+                    plant_quiet = age > 1.0;
+                    if plant_quiet {
+                        warn!(
+                            "no plant state for {age:.1} s: windows follow the wall clock from the last one"
+                        );
+                    } else {
+                        info!("plant states again: no plant state cleared");
+                    }
+                }
                 if age > args.peer_timeout {
                     bail!("reference: no plant state for {age:.1} s");
                 }

@@ -48,6 +48,17 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
     let windows = link.subscriber::<ReferenceWindow>()?;
     let inputs = link.publisher::<ControlInput>()?;
     let mut controller = crate::build(&scenario)?;
+    sprout_node::log::started(
+        args,
+        &scenario.name,
+        format_args!(
+            "controller {} every {} s, horizon {}, mode {:?}",
+            controller.name(),
+            scenario.ts,
+            scenario.controller.horizon,
+            scenario.controller.mode
+        ),
+    );
     let ts = scenario.ts;
     let n = scenario.controller.horizon;
     let mut points = vec![ReferencePoint::default(); n];
@@ -61,10 +72,12 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
     let refresh = || Ok(inputs.update_connections()?);
     // A state older than this is stale (the plant publishes every tick).
     let stale_after_ns = (0.5 * ts * 1e9) as u64;
-    let mut plant_silent = Condition::new("no fresh plant state, not commanding");
+    let mut plant_silent = Condition::new("no fresh plant state, not commanding")
+        .waiting("waiting for the first plant state");
     let mut bad_state = Condition::new("rejected plant state, safe input");
     let mut bad_window = Condition::new("rejected reference window, safe input");
-    let mut reference_ended = Condition::new("reference window exhausted, holding u = 0");
+    let mut reference_ended = Condition::new("reference window exhausted, holding u = 0")
+        .waiting("waiting for the first reference window");
     // The input slot loaned in the realtime preparation phase.
     let mut loan = None;
     if args.clock == Clock::Realtime {

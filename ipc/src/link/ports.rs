@@ -14,7 +14,7 @@ use iceoryx2::sample_mut_uninit::SampleMutUninit;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 
-use crate::msg::{Message, now_ns};
+use crate::msg::{Message, Topic, now_ns};
 
 use super::*;
 
@@ -106,11 +106,29 @@ impl<M: Message> Loan<'_, M> {
         sample
             .send()
             .map_err(|source| LinkError::Send { topic, source })?;
+        PUBLISHED[topic_index(topic)].fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         self.notifier
             .notify()
             .map_err(|source| LinkError::Notify { topic, source })?;
         Ok(stamp)
     }
+}
+
+/// Messages this process sent, per topic (for the end-of-run log line).
+static PUBLISHED: [std::sync::atomic::AtomicU64; 3] =
+    [const { std::sync::atomic::AtomicU64::new(0) }; 3];
+
+fn topic_index(topic: Topic) -> usize {
+    match topic {
+        Topic::State => 0,
+        Topic::Input => 1,
+        Topic::Reference => 2,
+    }
+}
+
+/// How many messages on `topic` this process has published so far.
+pub fn published(topic: Topic) -> u64 {
+    PUBLISHED[topic_index(topic)].load(std::sync::atomic::Ordering::Relaxed)
 }
 
 /// Receives `M` from its topic; can sleep until a message arrives.

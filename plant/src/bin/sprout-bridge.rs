@@ -143,7 +143,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         None if goal.is_some() => "; final tip error unknown (no measurement)".into(),
         None => String::new(),
     };
-    eprintln!("sprout-bridge: run ended: {reason}{tip}; the device was sent u = 0");
+    sprout_node::log::info!("run ended: {reason}{tip}; the device was sent u = 0");
     result
 }
 

@@ -10,6 +10,7 @@ use sprout_ipc::msg::now_ns;
 use protocol::{Decoder, Frame, Reject};
 
 use super::*;
+use sprout_node::log::{info, warn};
 
 /// How often the I/O thread looks for a new held command between reads.
 pub(super) const COMMAND_POLL: Duration = Duration::from_millis(2);
@@ -33,7 +34,7 @@ pub(super) fn io_thread(ep: &Endpoint, t: &LinkTiming, shared: &Mutex<Shared>, s
     while !stop.load(Ordering::SeqCst) {
         match connect(ep, t) {
             Ok(mut conn) => {
-                log(format!("connected to device at {ep}"));
+                info!("connected to device at {ep}");
                 {
                     let mut s = lock(shared);
                     s.connected = true;
@@ -61,10 +62,10 @@ pub(super) fn io_thread(ep: &Endpoint, t: &LinkTiming, shared: &Mutex<Shared>, s
                             failures += 1;
                             lock(shared).problem = Some(why.clone());
                         }
-                        log(format!(
+                        warn!(
                             "device link lost ({why}); states flagged DEVICE_STALE, reconnecting in {} ms",
                             backoff.as_millis()
-                        ));
+                        );
                     }
                 }
             }
@@ -73,10 +74,10 @@ pub(super) fn io_thread(ep: &Endpoint, t: &LinkTiming, shared: &Mutex<Shared>, s
                 // Log the first failures, then every 10th: a missing device
                 // must not flood the log.
                 if failures <= 3 || failures.is_multiple_of(10) {
-                    log(format!(
+                    warn!(
                         "cannot connect to device at {ep}: {e} (attempt {failures}, next in {} ms)",
                         backoff.as_millis()
-                    ));
+                    );
                 }
             }
         }
@@ -108,10 +109,7 @@ impl RejectLog {
         self.count += 1;
         self.last = Some(r);
         if !self.logged_any {
-            log(format!(
-                "ignoring a bad line from the device ({})",
-                r.as_str()
-            ));
+            warn!("ignoring a bad line from the device ({})", r.as_str());
             self.logged_any = true;
             self.count = 0;
             self.since = Instant::now();
@@ -119,12 +117,12 @@ impl RejectLog {
     }
     fn flush(&mut self, force: bool) {
         if self.count > 0 && (force || self.since.elapsed() >= Duration::from_secs(1)) {
-            log(format!(
+            warn!(
                 "ignored {} bad line(s) from the device in the last {:.1} s (last: {})",
                 self.count,
                 self.since.elapsed().as_secs_f64(),
                 self.last.map_or("", Reject::as_str)
-            ));
+            );
             self.count = 0;
             self.since = Instant::now();
         }
@@ -173,13 +171,13 @@ impl Traffic {
             .warned
             .is_some_and(|w| w.elapsed() < Duration::from_secs(10));
         if (rx > Self::LIMIT * cap || tx > Self::LIMIT * cap) && !quiet {
-            log(format!(
-                "device traffic does not fit {baud} Bd: {:.2} kB/s from the device, {:.2} kB/s                  to it, 8N1 carries {:.2} kB/s each way (warning above {:.0} %); raise --baud                  or lower the device's Q rate (docs/bridge.md, frames and baud rates)",
+            warn!(
+                "device traffic does not fit {baud} Bd: {:.2} kB/s from the device, {:.2} kB/s to it, 8N1 carries {:.2} kB/s each way (warning above {:.0} %); raise --baud or lower the device's Q rate (docs/bridge.md, frames and baud rates)",
                 rx / 1e3,
                 tx / 1e3,
                 cap / 1e3,
                 Self::LIMIT * 100.0
-            ));
+            );
             self.warned = Some(Instant::now());
         }
     }
@@ -221,17 +219,17 @@ pub(super) fn session(
             *seq += 1;
             let _ = conn.write_frame(protocol::encode_command(*seq, &[0.0; 3]).as_bytes());
             rejects.flush(true);
-            log("stopping: sent u = 0 to the device");
+            info!("stopping: sent u = 0 to the device");
             return None;
         }
         // Silence bookkeeping.
         let quiet_for = last_valid.unwrap_or(started).elapsed();
         let fresh = quiet_for <= t.stale && last_valid.is_some();
         if !fresh && !silent_logged && last_valid.is_some() {
-            log(format!(
+            warn!(
                 "device silent for {} ms: commanding u = 0, states flagged DEVICE_STALE",
                 quiet_for.as_millis()
-            ));
+            );
             silent_logged = true;
         }
         if quiet_for >= t.silence_reconnect {
@@ -306,7 +304,7 @@ pub(super) fn session(
                     Ok(Frame::Hello { version, name }) => {
                         hello = Some(version);
                         if version == protocol::VERSION {
-                            log(format!("device says hello: `{name}`, protocol {version}"));
+                            info!("device says hello: `{name}`, protocol {version}");
                         } else {
                             err = Some(format!(
                                 "device speaks protocol v{version}, this bridge speaks v{}",
@@ -314,7 +312,7 @@ pub(super) fn session(
                             ));
                         }
                     }
-                    Ok(Frame::DeviceError(text)) => log(format!("device: {text}")),
+                    Ok(Frame::DeviceError(text)) => warn!("device: {text}"),
                     Ok(Frame::Command { .. }) => rejects.add(Reject::BadFields),
                     Err(r) => {
                         lock(shared).stats.rejected_lines += 1;
@@ -325,7 +323,7 @@ pub(super) fn session(
                     return end(e, last_valid, hello);
                 }
                 if silent_logged && last_valid.is_some_and(|at| at.elapsed() <= t.stale) {
-                    log("device answering again");
+                    info!("device answering again");
                     silent_logged = false;
                 }
             }

@@ -15,10 +15,6 @@ use protocol::Measurement;
 
 use super::*;
 
-pub(super) fn log(msg: impl std::fmt::Display) {
-    eprintln!("sprout-bridge: {msg}");
-}
-
 /// The newest input the plant role took: its value and when it was made
 /// (the controller's publication stamp, or its receipt if that is unset).
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -4,6 +4,7 @@
 //! (deterministic, the numbers of `sprout sim`); realtime integrates on the
 //! wall clock with the newest input held and the watchdog armed.
 
+mod episodes;
 mod realtime;
 
 use anyhow::{Result, anyhow, bail};
@@ -106,11 +107,17 @@ fn plant_lockstep(
     let mut u_applied = Vector3::zeros();
     let mut flags = PlantFlags::NONE;
     let mut held = (0u64, 0u64);
+    sprout_node::log::started(
+        args,
+        &scenario.name,
+        format_args!("one step of {ts} s per answered state, {steps} steps"),
+    );
     for k in 0..=steps {
         if link.termination_requested() {
             bail!("plant: terminated");
         }
         let t = k as f64 * ts;
+        sprout_node::log::set_sim_time(t);
         let q = plant.configuration();
         let p = kinematics::forward(&q);
         let at_goal = goal.is_some_and(|g| (p - g).norm() < scenario.goal_tolerance);

@@ -9,6 +9,7 @@ use sprout_ipc::msg::{ControlInput, PlantState, now_ns};
 use sprout_node::time::{sim_time_at, sleep_until, stamp_at, tight_timer_slack};
 use sprout_node::{ProcessArgs, open_role, sched};
 
+use super::episodes::Episodes;
 use super::{FIFO_REST_NS, PlantWait};
 use crate::{Plant, Robot, Watchdog};
 
@@ -113,6 +114,17 @@ fn plant_realtime_observed<R: Robot>(
     let spin_always = wait.spins_always();
     let fifo = sched::at_fifo();
     let mut next_slot: Option<Loan<'_, PlantState>> = None;
+    sprout_node::log::started(
+        args,
+        &scenario.name,
+        format_args!(
+            "plant {rate_hz} Hz, controller period {} s, watchdog {:.3} s, duration {} s",
+            scenario.ts,
+            plant.watchdog().timeout(),
+            scenario.duration
+        ),
+    );
+    let mut episodes = Episodes::new(plant.watchdog().timeout());
     tight_timer_slack();
     sleep_until(epoch, 0.0);
     loop {
@@ -123,6 +135,7 @@ fn plant_realtime_observed<R: Robot>(
         let q = plant.configuration();
         let p = plant.tip_position();
         let stale = plant.robot().measurement_stale();
+        episodes.device(stale, t);
         let at_goal = !stale && goal.is_some_and(|g| (p - g).norm() < scenario.goal_tolerance);
         let last = at_goal || t >= duration - 0.5 * dt;
         let mut state = PlantState::new(tick_no + 1, t, &q, &p, &u_applied, flags | disturbed);
@@ -183,6 +196,7 @@ fn plant_realtime_observed<R: Robot>(
                 tick_flags |= part.flags;
                 now_t = t_in;
                 held = (input.seq, received);
+                episodes.input(&input, t_in);
                 on_input(&input, received);
                 plant.set_input(&input.u_vector(), t_in);
             }
@@ -193,5 +207,6 @@ fn plant_realtime_observed<R: Robot>(
         u_applied = moved / dt;
         flags = tick_flags;
         tick_no += 1;
+        episodes.tick(flags, end);
     }
 }

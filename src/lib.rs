@@ -11,6 +11,7 @@ pub use plots::latency as latency_plot;
 pub mod launcher;
 pub mod metrics;
 pub mod plots;
+pub mod recording;
 pub mod report;
 pub mod robustness;
 pub mod sim;

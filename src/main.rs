@@ -202,6 +202,7 @@ impl From<anyhow::Error> for Failure {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    sprout_node::log::init("sprout");
     let result = match cli.command {
         Command::List => list(),
         Command::Sim(args) => sim(&args),
@@ -268,9 +269,28 @@ fn sim(args: &SimArgs) -> Result<(), Failure> {
         .clone()
         .unwrap_or_else(|| PathBuf::from("out").join(&scenario.name));
 
+    let mut plans = None;
     let (run_scenario, run, metrics, rows) = if planned.is_empty() {
-        let mut controller = build_controller(&scenario)?;
-        let run = simulate(&scenario, controller.as_mut());
+        let run = if scenario.controller.kind == ControllerKind::Nmpc {
+            // Keep each step's plan for run.mcap (the predicted path).
+            let nmpc = sprout_controller::Nmpc::new(sprout_controller::NmpcConfig::from_scenario(
+                &scenario,
+            ))
+            .map_err(|source| sprout_controller::BuildError {
+                scenario: scenario.name.clone(),
+                source,
+            })?;
+            let mut keeping = sprout::sim::PlanKeeping {
+                nmpc,
+                plans: Vec::new(),
+            };
+            let run = simulate(&scenario, &mut keeping);
+            plans = Some(keeping.plans);
+            run
+        } else {
+            let mut controller = build_controller(&scenario)?;
+            simulate(&scenario, controller.as_mut())
+        };
         let metrics = Metrics::compute(&scenario, &run);
         (scenario, run, metrics, None)
     } else {
@@ -289,11 +309,18 @@ fn sim(args: &SimArgs) -> Result<(), Failure> {
     let json = out.join("summary.json");
     write_trajectory_csv(&csv, &run)?;
     write_summary_json(&json, &summary)?;
+    let (mcap, _) =
+        sprout::recording::convert::write_sim(&out, &run_scenario, &run, plans.as_deref())?;
     print!("{}", human_summary(&summary));
     if rows.is_some() {
         println!("  (trajectory and metrics above: the first run)");
     }
-    println!("  wrote {} and {}", csv.display(), json.display());
+    println!(
+        "  wrote {}, {} and {}",
+        csv.display(),
+        json.display(),
+        mcap.display()
+    );
     if !args.no_plots {
         let pngs = plots::render_all(&out, &run_scenario, &run.samples)?;
         for png in &pngs {

@@ -121,3 +121,26 @@ pub fn simulate(scenario: &Scenario, controller: &mut dyn GrowthController) -> S
         ended,
     }
 }
+
+/// An NMPC that keeps the plan (q_1..q_N) of every step, for recordings
+/// (`run.mcap`'s `/controller/plan`); steps exactly as the NMPC alone.
+pub struct PlanKeeping {
+    pub nmpc: sprout_controller::Nmpc,
+    /// One plan per step, in order.
+    pub plans: Vec<Vec<Vector3<f64>>>,
+}
+
+impl GrowthController for PlanKeeping {
+    fn step(&mut self, input: &StepInput<'_>) -> StepReport {
+        let report = self.nmpc.step(input);
+        self.plans
+            .push(self.nmpc.planned_configurations().collect());
+        report
+    }
+    fn name(&self) -> &'static str {
+        self.nmpc.name()
+    }
+    fn reset(&mut self) {
+        GrowthController::reset(&mut self.nmpc);
+    }
+}

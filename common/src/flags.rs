@@ -54,6 +54,25 @@ impl PlantFlags {
             | Self::DEVICE_STALE.0,
     );
 
+    /// Every known flag with its name (`SAFE_INPUT`, …), in bit order.
+    pub const NAMED: [(Self, &'static str); 7] = [
+        (Self::SAFE_INPUT, "SAFE_INPUT"),
+        (Self::STALE_INPUT, "STALE_INPUT"),
+        (Self::NO_INPUT_YET, "NO_INPUT_YET"),
+        (Self::INPUT_SATURATED, "INPUT_SATURATED"),
+        (Self::DISTURBED, "DISTURBED"),
+        (Self::FINAL, "FINAL"),
+        (Self::DEVICE_STALE, "DEVICE_STALE"),
+    ];
+
+    /// The names of the known flags that are set.
+    pub fn names(self) -> impl Iterator<Item = &'static str> {
+        Self::NAMED
+            .into_iter()
+            .filter(move |(f, _)| self.contains(*f))
+            .map(|(_, n)| n)
+    }
+
     pub const fn bits(self) -> u32 {
         self.0
     }

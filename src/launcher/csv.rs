@@ -1,28 +1,50 @@
-//! `states.csv` and `inputs.csv`: every message a run recorded.
+//! `states.csv`, `inputs.csv` and `windows.csv`: every message a run
+//! recorded, one row per message.
 
+use std::fs::File;
+use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use anyhow::{Context, Result};
 use sprout_controller::StepStatus;
+use sprout_ipc::msg::{ControlInput, PlantState, ReferenceWindow};
 
 use super::Recording;
 
-/// Every recorded message, one file per topic: `states.csv` (every plant
-/// state, 1 kHz in realtime) and `inputs.csv` (every controller answer).
-pub fn write_messages_csv(dir: &Path, rec: &Recording) -> Result<()> {
-    use std::io::Write;
-    let path = dir.join("states.csv");
-    let mut out = std::io::BufWriter::new(
-        std::fs::File::create(&path)
-            .with_context(|| format!("cannot create {}", path.display()))?,
+pub const STATES_HEADER: &str = "seq,stamp_ns,sim_time,s,theta,phi,x,y,z,u_s_applied,u_theta_applied,u_phi_applied,input_seq,input_received_ns,flags";
+pub const INPUTS_HEADER: &str = "seq,stamp_ns,state_seq,state_stamp_ns,state_received_ns,sim_time,u_s,u_theta,u_phi,solve_us,kkt_residual,status,sqp_iterations,qp_iterations";
+pub const WINDOWS_HEADER: &str =
+    "seq,stamp_ns,t0,dt,len,x_first,y_first,z_first,x_last,y_last,z_last";
+
+/// The three CSV files of a recording, written a row at a time.
+pub struct CsvWriters {
+    states: BufWriter<File>,
+    inputs: BufWriter<File>,
+    windows: BufWriter<File>,
+}
+
+fn create(dir: &Path, name: &str, header: &str) -> Result<BufWriter<File>> {
+    let path = dir.join(name);
+    let mut out = BufWriter::new(
+        File::create(&path).with_context(|| format!("cannot create {}", path.display()))?,
     );
-    writeln!(
-        out,
-        "seq,stamp_ns,sim_time,s,theta,phi,x,y,z,u_s_applied,u_theta_applied,u_phi_applied,input_seq,input_received_ns,flags"
-    )?;
-    for m in &rec.states {
+    writeln!(out, "{header}")?;
+    Ok(out)
+}
+
+impl CsvWriters {
+    /// Create `states.csv`, `inputs.csv` and `windows.csv` in `dir`.
+    pub fn create(dir: &Path) -> Result<Self> {
+        Ok(Self {
+            states: create(dir, "states.csv", STATES_HEADER)?,
+            inputs: create(dir, "inputs.csv", INPUTS_HEADER)?,
+            windows: create(dir, "windows.csv", WINDOWS_HEADER)?,
+        })
+    }
+
+    pub fn state(&mut self, m: &PlantState) -> Result<()> {
         writeln!(
-            out,
+            self.states,
             "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             m.seq,
             m.stamp_ns,
@@ -40,20 +62,12 @@ pub fn write_messages_csv(dir: &Path, rec: &Recording) -> Result<()> {
             m.input_received_ns,
             m.flags
         )?;
+        Ok(())
     }
-    out.flush()?;
-    let path = dir.join("inputs.csv");
-    let mut out = std::io::BufWriter::new(
-        std::fs::File::create(&path)
-            .with_context(|| format!("cannot create {}", path.display()))?,
-    );
-    writeln!(
-        out,
-        "seq,stamp_ns,state_seq,state_stamp_ns,state_received_ns,sim_time,u_s,u_theta,u_phi,solve_us,kkt_residual,status,sqp_iterations,qp_iterations"
-    )?;
-    for m in &rec.inputs {
+
+    pub fn input(&mut self, m: &ControlInput) -> Result<()> {
         writeln!(
-            out,
+            self.inputs,
             "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             m.seq,
             m.stamp_ns,
@@ -70,7 +84,54 @@ pub fn write_messages_csv(dir: &Path, rec: &Recording) -> Result<()> {
             m.sqp_iterations,
             m.qp_iterations
         )?;
+        Ok(())
     }
-    out.flush()?;
-    Ok(())
+
+    pub fn window(&mut self, m: &ReferenceWindow) -> Result<()> {
+        let n = m.len();
+        let first = m.samples[0];
+        let last = m.samples[n.saturating_sub(1)];
+        writeln!(
+            self.windows,
+            "{},{},{},{},{},{},{},{},{},{},{}",
+            m.seq,
+            m.stamp_ns,
+            m.t0,
+            m.dt,
+            n,
+            first[0],
+            first[1],
+            first[2],
+            last[0],
+            last[1],
+            last[2]
+        )?;
+        Ok(())
+    }
+
+    /// Flush everything to disk.
+    pub fn flush(&mut self) -> Result<()> {
+        self.states.flush()?;
+        self.inputs.flush()?;
+        self.windows.flush()?;
+        Ok(())
+    }
+}
+
+/// Every recorded message, one file per topic: `states.csv` (every plant
+/// state, 1 kHz in realtime), `inputs.csv` (every controller answer) and
+/// `windows.csv` (every reference window: its timing, first and last
+/// sample).
+pub fn write_messages_csv(dir: &Path, rec: &Recording) -> Result<()> {
+    let mut out = CsvWriters::create(dir)?;
+    for m in &rec.states {
+        out.state(m)?;
+    }
+    for m in &rec.inputs {
+        out.input(m)?;
+    }
+    for m in &rec.windows {
+        out.window(m)?;
+    }
+    out.flush()
 }

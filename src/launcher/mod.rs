@@ -23,7 +23,7 @@ use crate::sim::{Ended, SimResult};
 use sprout_node::Clock;
 
 pub use children::{PinnedCpus, RT_PRIORITY, ResidentMemory, pinned_cpus};
-pub use csv::write_messages_csv;
+pub use csv::{CsvWriters, write_messages_csv};
 pub use recorder::{Recording, record};
 pub use samples::{Latencies, input_taken_ns, latencies, samples, states_lost};
 
@@ -75,6 +75,7 @@ struct RunSummary<'a> {
     run_end: &'a RunEnd,
     states_received: usize,
     inputs_received: usize,
+    windows_received: usize,
     /// Plant states missing from the recording (sequence gaps).
     states_lost: u64,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -121,6 +122,7 @@ pub fn run(req: &RunRequest) -> Result<(RunEnd, String)> {
         run_end: &rec.end,
         states_received: rec.states.len(),
         inputs_received: rec.inputs.len(),
+        windows_received: rec.windows.len(),
         states_lost,
         latency_us: lat.as_ref(),
         resident_memory: &rec.memory,
@@ -129,6 +131,7 @@ pub fn run(req: &RunRequest) -> Result<(RunEnd, String)> {
     let json = req.out.join("summary.json");
     write_trajectory_csv(&csv, &result)?;
     write_messages_csv(&req.out, &rec)?;
+    let (mcap, _) = crate::recording::convert::write_run(&req.out, &req.scenario, &rec)?;
     write_run_summary(&json, &summary)?;
     let mut text = human_summary(&summary.base);
     text.push_str(&format!(
@@ -154,9 +157,10 @@ pub fn run(req: &RunRequest) -> Result<(RunEnd, String)> {
         }
     }
     text.push_str(&format!(
-        "  wrote {} and {}\n",
+        "  wrote {}, {} and {}\n",
         csv.display(),
-        json.display()
+        json.display(),
+        mcap.display()
     ));
     if req.plots {
         for png in crate::plots::render_all(&req.out, &req.scenario, &result.samples)? {

@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use sprout_ipc::link::{self, Link, NodeFilter};
-use sprout_ipc::msg::{ControlInput, Instance, PlantFlags, PlantState, now_ns};
+use sprout_ipc::msg::{ControlInput, Instance, PlantFlags, PlantState, ReferenceWindow, now_ns};
 use sprout_node::Clock;
 use sprout_reference::Reference;
 
@@ -41,6 +41,8 @@ fn claim_instance(instance: &Instance) -> Result<()> {
 pub struct Recording {
     pub states: Vec<PlantState>,
     pub inputs: Vec<ControlInput>,
+    /// Every reference window.
+    pub windows: Vec<ReferenceWindow>,
     pub end: RunEnd,
     pub instance: String,
     pub memory: Vec<ResidentMemory>,
@@ -70,6 +72,8 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
         link.subscriber_with_buffer::<PlantState>(link::settings::SUBSCRIBER_MAX_BUFFER_SIZE)?;
     let input_sub =
         link.subscriber_with_buffer::<ControlInput>(link::settings::SUBSCRIBER_MAX_BUFFER_SIZE)?;
+    let window_sub =
+        link.subscriber_with_buffer::<ReferenceWindow>(link::settings::SUBSCRIBER_MAX_BUFFER_SIZE)?;
 
     // Realtime: give the children a moment to start before t = 0.
     let epoch = now_ns()
@@ -111,6 +115,7 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
     let reference = Reference::from_spec(&req.scenario.reference);
     let mut states: Vec<PlantState> = Vec::with_capacity(steps as usize + 1);
     let mut inputs: Vec<ControlInput> = Vec::with_capacity(steps as usize + 1);
+    let mut windows: Vec<ReferenceWindow> = Vec::new();
     let silence = Duration::from_secs_f64(req.peer_timeout)
         + if req.clock == Clock::Realtime {
             Duration::from_secs_f64(req.scenario.duration)
@@ -132,6 +137,10 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
         while let Some(i) = input_sub.next()? {
             news = true;
             inputs.push(i);
+        }
+        while let Some(w) = window_sub.next()? {
+            news = true;
+            windows.push(w);
         }
         if news {
             last_news = Instant::now();
@@ -206,9 +215,13 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
     while let Some(i) = input_sub.next()? {
         inputs.push(i);
     }
+    while let Some(w) = window_sub.next()? {
+        windows.push(w);
+    }
     Ok(Recording {
         states,
         inputs,
+        windows,
         end,
         instance: instance_name,
         memory,

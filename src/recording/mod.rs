@@ -1,0 +1,243 @@
+//! MCAP recordings (`run.mcap`) that Foxglove opens as they are: one
+//! channel per topic, JSON messages with a JSON Schema each, plus a
+//! `foxglove.SceneUpdate` channel for the 3-D panel.
+//!
+//! | topic | schema | one message per |
+//! |---|---|---|
+//! | `/plant/state` | `sprout.PlantState` | plant state |
+//! | `/controller/input` | `sprout.ControlInput` | controller answer (u, status, solve time) |
+//! | `/reference/window` | `sprout.ReferenceWindow` | reference window |
+//! | `/reference/tip` | `sprout.TipReference` | window: its first sample (t0 + dt) |
+//! | `/controller/plan` | `sprout.PredictedPath` | controller step (`sprout sim` only) |
+//! | `/scene` | `foxglove.SceneUpdate` | controller answer: body, obstacles, reference, plan |
+//!
+//! Log time is the simulated time (ns since t = 0), so a lockstep run
+//! replays at its robot speed; publish time is the message's
+//! `CLOCK_MONOTONIC` stamp. Chunks are uncompressed (the pure-Rust build
+//! of the `mcap` crate).
+
+pub mod convert;
+pub mod json;
+pub mod scene;
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use mcap::records::MessageHeader;
+use nalgebra::Vector3;
+use sprout_common::kinematics;
+use sprout_ipc::msg::{ControlInput, PlantState, ReferenceWindow};
+
+pub use scene::SceneSetup;
+
+pub const STATE_TOPIC: &str = "/plant/state";
+pub const INPUT_TOPIC: &str = "/controller/input";
+pub const WINDOW_TOPIC: &str = "/reference/window";
+pub const TIP_REFERENCE_TOPIC: &str = "/reference/tip";
+pub const PLAN_TOPIC: &str = "/controller/plan";
+pub const SCENE_TOPIC: &str = "/scene";
+
+/// Messages written per topic.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Counts {
+    pub states: u64,
+    pub inputs: u64,
+    pub windows: u64,
+    pub plans: u64,
+    pub scenes: u64,
+}
+
+/// Simulated time (s) as an MCAP log time (ns, ≥ 0).
+fn log_time(t: f64) -> u64 {
+    if t.is_finite() {
+        (t.max(0.0) * 1e9).round() as u64
+    } else {
+        0
+    }
+}
+
+struct Channels {
+    state: u16,
+    input: u16,
+    window: u16,
+    tip: u16,
+    plan: Option<u16>,
+    scene: u16,
+}
+
+/// Writes one `run.mcap`. Feed it messages in arrival order; each input
+/// also writes a scene from the newest state, window and plan.
+pub struct McapRecorder {
+    w: mcap::Writer<BufWriter<File>>,
+    ch: Channels,
+    setup: SceneSetup,
+    path: PathBuf,
+    counts: Counts,
+    last_q: Option<Vector3<f64>>,
+    last_window: Vec<Vector3<f64>>,
+    last_plan: Option<(f64, Vec<Vector3<f64>>)>,
+}
+
+impl McapRecorder {
+    /// Create `path`; `plans`: the recording will carry predicted paths
+    /// (registers `/controller/plan`). `info` goes into a `sprout`
+    /// metadata record (scenario, instance, clock, …).
+    pub fn create(
+        path: &Path,
+        setup: SceneSetup,
+        plans: bool,
+        info: &[(&str, String)],
+    ) -> Result<Self> {
+        let file =
+            File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+        let opts = mcap::WriteOptions::new().profile("sprout");
+        let mut w = opts
+            .create(BufWriter::new(file))
+            .with_context(|| format!("cannot start {}", path.display()))?;
+        let mut ids = BTreeMap::new();
+        for (name, schema) in json::schemas() {
+            let id = w.add_schema(name, "jsonschema", schema.to_string().as_bytes())?;
+            ids.insert(name, id);
+        }
+        let scene_schema = w.add_schema(
+            "foxglove.SceneUpdate",
+            "jsonschema",
+            scene::SCENE_UPDATE_SCHEMA.as_bytes(),
+        )?;
+        let none = BTreeMap::new();
+        let channel = |w: &mut mcap::Writer<_>, schema: u16, topic: &str| {
+            w.add_channel(schema, topic, "json", &none)
+        };
+        let ch = Channels {
+            state: channel(&mut w, ids["sprout.PlantState"], STATE_TOPIC)?,
+            input: channel(&mut w, ids["sprout.ControlInput"], INPUT_TOPIC)?,
+            window: channel(&mut w, ids["sprout.ReferenceWindow"], WINDOW_TOPIC)?,
+            tip: channel(&mut w, ids["sprout.TipReference"], TIP_REFERENCE_TOPIC)?,
+            plan: if plans {
+                Some(channel(&mut w, ids["sprout.PredictedPath"], PLAN_TOPIC)?)
+            } else {
+                None
+            },
+            scene: channel(&mut w, scene_schema, SCENE_TOPIC)?,
+        };
+        let metadata = info
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.clone()))
+            .collect();
+        w.write_metadata(&mcap::records::Metadata {
+            name: "sprout".into(),
+            metadata,
+        })?;
+        Ok(Self {
+            w,
+            ch,
+            setup,
+            path: path.to_path_buf(),
+            counts: Counts::default(),
+            last_q: None,
+            last_window: Vec::new(),
+            last_plan: None,
+        })
+    }
+
+    fn put(
+        &mut self,
+        channel: u16,
+        seq: u64,
+        t: f64,
+        stamp: u64,
+        v: &serde_json::Value,
+    ) -> Result<()> {
+        let header = MessageHeader {
+            channel_id: channel,
+            sequence: seq as u32,
+            log_time: log_time(t),
+            publish_time: stamp,
+        };
+        let data = serde_json::to_vec(v)?;
+        self.w
+            .write_to_known_channel(&header, &data)
+            .with_context(|| format!("cannot write {}", self.path.display()))
+    }
+
+    pub fn state(&mut self, m: &PlantState) -> Result<()> {
+        self.put(
+            self.ch.state,
+            m.seq,
+            m.sim_time,
+            m.stamp_ns,
+            &json::state(m),
+        )?;
+        self.last_q = Some(m.q_vector());
+        self.counts.states += 1;
+        Ok(())
+    }
+
+    pub fn window(&mut self, m: &ReferenceWindow) -> Result<()> {
+        self.put(self.ch.window, m.seq, m.t0, m.stamp_ns, &json::window(m))?;
+        self.last_window = m.points().map(|r| r.p).collect();
+        if let Some(first) = self.last_window.first().copied() {
+            let t = m.time_of(0);
+            self.put(
+                self.ch.tip,
+                m.seq,
+                t,
+                m.stamp_ns,
+                &json::tip_reference(t, &first),
+            )?;
+        }
+        self.counts.windows += 1;
+        Ok(())
+    }
+
+    /// The plan (configurations q_1..q_N) a controller made at `t`.
+    pub fn plan(&mut self, seq: u64, t: f64, stamp: u64, plan: &[Vector3<f64>]) -> Result<()> {
+        let Some(ch) = self.ch.plan else {
+            return Ok(());
+        };
+        let tips: Vec<_> = plan.iter().map(kinematics::forward).collect();
+        self.put(ch, seq, t, stamp, &json::plan(t, plan, &tips))?;
+        self.last_plan = Some((t, tips));
+        self.counts.plans += 1;
+        Ok(())
+    }
+
+    /// An input, and the scene at its time.
+    pub fn input(&mut self, m: &ControlInput) -> Result<()> {
+        self.put(
+            self.ch.input,
+            m.seq,
+            m.sim_time,
+            m.stamp_ns,
+            &json::input(m),
+        )?;
+        self.counts.inputs += 1;
+        if let Some(q) = self.last_q {
+            let plan = self
+                .last_plan
+                .as_ref()
+                .filter(|(t, _)| (t - m.sim_time).abs() < 1e-9)
+                .map(|(_, p)| p.as_slice());
+            let t = log_time(m.sim_time);
+            let v = scene::scene_update(&self.setup, t, &q, &self.last_window, plan);
+            self.put(self.ch.scene, m.seq, m.sim_time, m.stamp_ns, &v)?;
+            self.counts.scenes += 1;
+        }
+        Ok(())
+    }
+
+    pub fn counts(&self) -> Counts {
+        self.counts
+    }
+
+    /// Write the summary and index; the file is complete after this.
+    pub fn finish(mut self) -> Result<(PathBuf, Counts)> {
+        self.w
+            .finish()
+            .with_context(|| format!("cannot finish {}", self.path.display()))?;
+        Ok((self.path, self.counts))
+    }
+}

@@ -1,0 +1,140 @@
+//! `foxglove.SceneUpdate` messages: what Foxglove's 3-D panel draws — the
+//! body as a line strip, the obstacles as spheres, the reference window
+//! and the predicted tip path as line strips, all in frame `world` (the
+//! robot's base at the origin, z up).
+
+use nalgebra::Vector3;
+use serde_json::{Value, json};
+use sprout_common::{Obstacle, kinematics};
+
+/// The schema, vendored from foxglove/foxglove-sdk (`assets/foxglove/`).
+pub const SCENE_UPDATE_SCHEMA: &str = include_str!("../../assets/foxglove/SceneUpdate.json");
+
+/// The frame every entity is drawn in.
+pub const FRAME: &str = "world";
+
+/// What the scene shows besides the robot: fixed for a run.
+#[derive(Debug, Clone, Default)]
+pub struct SceneSetup {
+    pub obstacles: Vec<Obstacle>,
+    /// Tip radius (m): the obstacles' keep-out margin.
+    pub tip_radius: f64,
+}
+
+/// The backbone of configuration `q` (base at the origin), 41 points.
+pub fn backbone(q: &Vector3<f64>) -> Vec<Vector3<f64>> {
+    (0..=40)
+        .map(|k| {
+            let f = k as f64 / 40.0;
+            kinematics::forward(&Vector3::new(f * q[0], f * q[1], q[2]))
+        })
+        .collect()
+}
+
+fn time(ns: u64) -> Value {
+    json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
+}
+
+fn color(r: f64, g: f64, b: f64, a: f64) -> Value {
+    json!({"r": r, "g": g, "b": b, "a": a})
+}
+
+fn identity_pose(p: [f64; 3]) -> Value {
+    json!({
+        "position": {"x": p[0], "y": p[1], "z": p[2]},
+        "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+    })
+}
+
+fn line_strip(points: &[Vector3<f64>], thickness: f64, rgba: Value) -> Value {
+    json!({
+        "type": 0, // LINE_STRIP
+        "pose": identity_pose([0.0; 3]),
+        "thickness": thickness,
+        "scale_invariant": false,
+        "points": points.iter().map(|p| json!({"x": p[0], "y": p[1], "z": p[2]})).collect::<Vec<_>>(),
+        "color": rgba,
+        "colors": [],
+        "indices": []
+    })
+}
+
+/// One entity with every field the schema requires.
+fn entity(id: &str, stamp_ns: u64, lines: Vec<Value>, spheres: Vec<Value>) -> Value {
+    json!({
+        "timestamp": time(stamp_ns),
+        "frame_id": FRAME,
+        "id": id,
+        "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": false,
+        "metadata": [],
+        "arrows": [],
+        "cubes": [],
+        "spheres": spheres,
+        "cylinders": [],
+        "lines": lines,
+        "triangles": [],
+        "texts": [],
+        "models": []
+    })
+}
+
+/// The scene at log time `stamp_ns`: the body of `q`, the obstacles, the
+/// reference points (a line) and the predicted tips (a line), when given.
+pub fn scene_update(
+    setup: &SceneSetup,
+    stamp_ns: u64,
+    q: &Vector3<f64>,
+    reference: &[Vector3<f64>],
+    plan: Option<&[Vector3<f64>]>,
+) -> Value {
+    let body = backbone(q);
+    let tip = body.last().copied().unwrap_or_default();
+    let mut entities = vec![entity(
+        "body",
+        stamp_ns,
+        vec![line_strip(&body, 0.02, color(0.2, 0.7, 0.2, 1.0))],
+        vec![json!({
+            "pose": identity_pose([tip[0], tip[1], tip[2]]),
+            "size": {"x": 0.03, "y": 0.03, "z": 0.03},
+            "color": color(0.1, 0.5, 0.1, 1.0)
+        })],
+    )];
+    let mut spheres = Vec::new();
+    for o in &setup.obstacles {
+        let d = 2.0 * o.radius;
+        spheres.push(json!({
+            "pose": identity_pose(o.center),
+            "size": {"x": d, "y": d, "z": d},
+            "color": color(0.85, 0.2, 0.2, 0.9)
+        }));
+        if setup.tip_radius > 0.0 {
+            let d = 2.0 * (o.radius + setup.tip_radius);
+            spheres.push(json!({
+                "pose": identity_pose(o.center),
+                "size": {"x": d, "y": d, "z": d},
+                "color": color(0.85, 0.2, 0.2, 0.2)
+            }));
+        }
+    }
+    entities.push(entity("obstacles", stamp_ns, Vec::new(), spheres));
+    if !reference.is_empty() {
+        entities.push(entity(
+            "reference",
+            stamp_ns,
+            vec![line_strip(reference, 0.006, color(0.2, 0.4, 0.95, 1.0))],
+            Vec::new(),
+        ));
+    }
+    if let Some(plan) = plan.filter(|p| !p.is_empty()) {
+        let mut path = vec![tip];
+        path.extend_from_slice(plan);
+        entities.push(entity(
+            "predicted_path",
+            stamp_ns,
+            vec![line_strip(&path, 0.008, color(1.0, 0.55, 0.0, 1.0))],
+            Vec::new(),
+        ));
+    }
+    json!({"deletions": [], "entities": entities})
+}

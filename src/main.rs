@@ -35,6 +35,15 @@ enum Command {
     /// Run a scenario through the three processes (plant, reference,
     /// controller) over iceoryx2, recording every message.
     Run(RunArgs),
+    /// Record a running instance (hand-started processes, a hardware
+    /// bridge) to run.mcap and CSV until its final state, --duration or
+    /// Ctrl-C; publishes nothing.
+    Record(sprout::ops::record::RecordArgs),
+    /// Print one topic of a running instance as JSON lines.
+    Echo(sprout::ops::echo::EchoArgs),
+    /// Live terminal view of a running instance: rates, ages, flags, tip
+    /// error, solve time, latencies, safety episodes.
+    Monitor(sprout::ops::monitor::MonitorArgs),
     /// Benchmarks of this machine.
     Bench {
         #[command(subcommand)]
@@ -207,6 +216,13 @@ fn main() -> ExitCode {
         Command::List => list(),
         Command::Sim(args) => sim(&args),
         Command::Run(args) => run(&args),
+        Command::Record(args) => sprout::ops::record::record(&args)
+            .map(|_| ())
+            .map_err(Failure::Run),
+        Command::Echo(args) => sprout::ops::echo::echo(&args)
+            .map(|_| ())
+            .map_err(Failure::Run),
+        Command::Monitor(args) => sprout::ops::monitor::monitor(&args).map_err(Failure::Run),
         Command::Bench {
             which: BenchCommand::Latency(args),
         } => bench_latency(&args),

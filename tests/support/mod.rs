@@ -9,8 +9,10 @@
 //!   kept (with the children's output) when it fails;
 //! - [`instance`]: an iceoryx2 instance name per test and call, so parallel
 //!   tests never share a service;
-//! - [`bin`], [`SPROUT`]: the binaries under test; [`start`]: one of them
-//!   in realtime on a scenario;
+//! - [`bin`], [`SPROUT`]: the binaries under test; [`start`],
+//!   [`start_clock`]: one of them on a scenario; [`spawn_sprout`]: a
+//!   `sprout` command left running; [`wait_stderr`]: a bounded wait for a
+//!   log line;
 //! - [`run`], [`run_ok`], [`summary`]: one bounded `sprout` command and its
 //!   `summary.json`;
 //! - [`scenario`], [`scenario_text`], [`write_scenario`], [`edit_scenario`]:
@@ -234,6 +236,11 @@ impl Drop for Guard {
 /// One process binary in realtime on `scenario` under `inst` (plus
 /// `extra` flags); its output goes next to the scenario file.
 pub fn start(bin: &str, inst: &str, scenario: &Path, extra: &[&str]) -> Guard {
+    start_clock(bin, inst, scenario, "realtime", extra)
+}
+
+/// [`start`] with the clock `clock` (lockstep | realtime).
+pub fn start_clock(bin: &str, inst: &str, scenario: &Path, clock: &str, extra: &[&str]) -> Guard {
     let name = Path::new(bin).file_name().unwrap().to_string_lossy();
     Guard::spawn(
         &name,
@@ -244,11 +251,30 @@ pub fn start(bin: &str, inst: &str, scenario: &Path, extra: &[&str]) -> Guard {
                 "--scenario",
                 scenario.to_str().unwrap(),
                 "--clock",
-                "realtime",
+                clock,
             ])
             .args(extra),
         scenario.parent().unwrap(),
     )
+}
+
+/// `sprout <args>` started in `dir` (not waited for).
+pub fn spawn_sprout(name: &str, dir: &Path, args: &[&str]) -> Guard {
+    Guard::spawn(name, Command::new(SPROUT).args(args), dir)
+}
+
+/// Wait (bounded by `timeout`) until `guard`'s stderr contains `text`.
+pub fn wait_stderr(guard: &Guard, text: &str, timeout: Duration) {
+    let deadline = Instant::now() + timeout;
+    while !guard.stderr_text().contains(text) {
+        assert!(
+            Instant::now() < deadline,
+            "{} never logged {text:?} within {timeout:?}:\n{}",
+            guard.name,
+            guard.stderr_text()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }
 
 /// Every child's stderr file in `dir`, for failure messages.

@@ -1,0 +1,72 @@
+//! `sprout echo TOPIC --instance NAME`: every message of one topic as a
+//! JSON line on stdout (the `run.mcap` JSON of that topic), like `ros2
+//! topic echo`. A listener only.
+
+use std::io::Write;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use sprout_ipc::link::{self, Link, LinkError, Subscriber};
+use sprout_ipc::msg::{ControlInput, Instance, Message, PlantState, ReferenceWindow};
+
+use crate::recording::json;
+
+/// Print one topic's messages as JSON lines.
+#[derive(Debug, Clone, clap::Args)]
+pub struct EchoArgs {
+    /// state | input | reference (also: window, or the MCAP topic names
+    /// /plant/state, /controller/input, /reference/window).
+    pub topic: String,
+    /// The instance to listen to.
+    #[arg(long)]
+    pub instance: String,
+    /// Stop after this many messages.
+    #[arg(long)]
+    pub count: Option<u64>,
+}
+
+/// Run `sprout echo`; returns how many messages it printed.
+pub fn echo(args: &EchoArgs) -> Result<u64> {
+    let instance = Instance::new(&args.instance).context("--instance")?;
+    let link = Link::open("echo", &instance)?;
+    match args.topic.as_str() {
+        "state" | "/plant/state" => run::<PlantState>(&link, args, json::state),
+        "input" | "/controller/input" => run::<ControlInput>(&link, args, json::input),
+        "reference" | "window" | "/reference/window" => {
+            run::<ReferenceWindow>(&link, args, json::window)
+        }
+        other => bail!("unknown topic `{other}` (state | input | reference)"),
+    }
+}
+
+fn run<M: Message>(
+    link: &Link,
+    args: &EchoArgs,
+    to_json: fn(&M) -> serde_json::Value,
+) -> Result<u64> {
+    let sub: Subscriber<M> =
+        link.subscriber_with_buffer(link::settings::SUBSCRIBER_MAX_BUFFER_SIZE)?;
+    let stdout = std::io::stdout();
+    let mut printed = 0u64;
+    loop {
+        if args.count.is_some_and(|n| printed >= n) || link.termination_requested() {
+            return Ok(printed);
+        }
+        match sub.wait_next(Duration::from_millis(100)) {
+            Ok(Some(m)) => {
+                let mut out = stdout.lock();
+                // A closed pipe (`| head`) ends the echo quietly.
+                if writeln!(out, "{}", to_json(&m))
+                    .and_then(|_| out.flush())
+                    .is_err()
+                {
+                    return Ok(printed);
+                }
+                printed += 1;
+            }
+            Ok(None) => {}
+            Err(LinkError::Interrupted { .. }) => return Ok(printed),
+            Err(e) => return Err(e.into()),
+        }
+    }
+}

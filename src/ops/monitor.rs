@@ -127,7 +127,7 @@ fn p50_p99(q: &VecDeque<(u64, f64)>) -> Option<(f64, f64)> {
 /// held before the first and after the last).
 fn reference_at(w: &ReferenceWindow, t: f64) -> Option<[f64; 3]> {
     let n = w.len();
-    if n == 0 || !(w.dt > 0.0) {
+    if n == 0 || w.dt.is_nan() || w.dt <= 0.0 {
         return None;
     }
     let x = (t - w.time_of(0)) / w.dt;

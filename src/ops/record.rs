@@ -24,7 +24,7 @@ pub struct RecordArgs {
     /// The instance to record (`--instance` of its processes).
     #[arg(long)]
     pub instance: String,
-    /// Output directory [default: out/record-<instance>].
+    /// Output directory (default: `out/record-<instance>`).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Stop after this many seconds (default: at the plant's final state
@@ -136,7 +136,9 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
             csv.window(m)?;
         }
         write_merged(&mut mcap, &s, &w, &u)?;
-        (s.clear(), w.clear(), u.clear());
+        s.clear();
+        w.clear();
+        u.clear();
         if final_seen {
             // The controller's answer to the state before FINAL may still
             // be in flight: one more short drain.

@@ -5,7 +5,7 @@
 //! [`DeviceRobot`] implements [`crate::Robot`], so
 //! [`crate::node::serve_robot`] runs it with exactly the timing, watchdog,
 //! publishing and shutdown of `sprout-plant`. All device I/O happens on one
-//! background thread; [`Robot::apply`] only stores the command and reads the
+//! background thread; [`Robot::apply`](crate::Robot::apply) only stores the command and reads the
 //! newest measurement under a mutex (never blocks on the device):
 //!
 //! - the thread sends a `U` frame when the command changes and every

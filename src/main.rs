@@ -35,6 +35,15 @@ enum Command {
     /// Run a scenario through the three processes (plant, reference,
     /// controller) over iceoryx2, recording every message.
     Run(RunArgs),
+    /// Record a running instance (hand-started processes, a hardware
+    /// bridge) to run.mcap and CSV until its final state, --duration or
+    /// Ctrl-C; publishes nothing.
+    Record(sprout::ops::record::RecordArgs),
+    /// Print one topic of a running instance as JSON lines.
+    Echo(sprout::ops::echo::EchoArgs),
+    /// Live terminal view of a running instance: rates, ages, flags, tip
+    /// error, solve time, latencies, safety episodes.
+    Monitor(sprout::ops::monitor::MonitorArgs),
     /// Benchmarks of this machine.
     Bench {
         #[command(subcommand)]
@@ -202,10 +211,18 @@ impl From<anyhow::Error> for Failure {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    sprout_node::log::init("sprout");
     let result = match cli.command {
         Command::List => list(),
         Command::Sim(args) => sim(&args),
         Command::Run(args) => run(&args),
+        Command::Record(args) => sprout::ops::record::record(&args)
+            .map(|_| ())
+            .map_err(Failure::Run),
+        Command::Echo(args) => sprout::ops::echo::echo(&args)
+            .map(|_| ())
+            .map_err(Failure::Run),
+        Command::Monitor(args) => sprout::ops::monitor::monitor(&args).map_err(Failure::Run),
         Command::Bench {
             which: BenchCommand::Latency(args),
         } => bench_latency(&args),
@@ -268,9 +285,28 @@ fn sim(args: &SimArgs) -> Result<(), Failure> {
         .clone()
         .unwrap_or_else(|| PathBuf::from("out").join(&scenario.name));
 
+    let mut plans = None;
     let (run_scenario, run, metrics, rows) = if planned.is_empty() {
-        let mut controller = build_controller(&scenario)?;
-        let run = simulate(&scenario, controller.as_mut());
+        let run = if scenario.controller.kind == ControllerKind::Nmpc {
+            // Keep each step's plan for run.mcap (the predicted path).
+            let nmpc = sprout_controller::Nmpc::new(sprout_controller::NmpcConfig::from_scenario(
+                &scenario,
+            ))
+            .map_err(|source| sprout_controller::BuildError {
+                scenario: scenario.name.clone(),
+                source,
+            })?;
+            let mut keeping = sprout::sim::PlanKeeping {
+                nmpc,
+                plans: Vec::new(),
+            };
+            let run = simulate(&scenario, &mut keeping);
+            plans = Some(keeping.plans);
+            run
+        } else {
+            let mut controller = build_controller(&scenario)?;
+            simulate(&scenario, controller.as_mut())
+        };
         let metrics = Metrics::compute(&scenario, &run);
         (scenario, run, metrics, None)
     } else {
@@ -289,11 +325,18 @@ fn sim(args: &SimArgs) -> Result<(), Failure> {
     let json = out.join("summary.json");
     write_trajectory_csv(&csv, &run)?;
     write_summary_json(&json, &summary)?;
+    let (mcap, _) =
+        sprout::recording::convert::write_sim(&out, &run_scenario, &run, plans.as_deref())?;
     print!("{}", human_summary(&summary));
     if rows.is_some() {
         println!("  (trajectory and metrics above: the first run)");
     }
-    println!("  wrote {} and {}", csv.display(), json.display());
+    println!(
+        "  wrote {}, {} and {}",
+        csv.display(),
+        json.display(),
+        mcap.display()
+    );
     if !args.no_plots {
         let pngs = plots::render_all(&out, &run_scenario, &run.samples)?;
         for png in &pngs {

@@ -20,9 +20,15 @@
 //!    loop, the loop overhead (full loop − compute, per input), the plant's
 //!    tick jitter |Δstamp − 1 ms| and the controller's period jitter.
 //!
+//! 3. **Through a gateway pair** (`sprout-gateway`, zenoh over TCP on
+//!    127.0.0.1, the far end in a second iceoryx2 domain) beside the same
+//!    exchange locally: one-way state latency and the state → input loop
+//!    (`gateway.rs`); skipped when `sprout-gateway` is not built.
+//!
 //! Percentiles come from HdrHistogram (ns resolution, 3 significant digits).
 //! Writes `DIR/latency.json` and `DIR/latency.png` and prints a table.
 
+mod gateway;
 mod host;
 mod live;
 mod peer;
@@ -174,6 +180,12 @@ pub fn run(req: &LatencyRequest) -> Result<String> {
         }
     }
 
+    let gateway = gateway::gateway_test(req).context("gateway latency")?;
+    for g in gateway.iter().flatten() {
+        rows.push((format!("{}: one-way PlantState", g.setup), g.one_way_us));
+        rows.push((format!("{}: loop state → input", g.setup), g.loop_us));
+    }
+
     machine.loadavg_end = read_trim("/proc/loadavg");
     let targets = targets(&raw, &speedups, &live);
     let report = Report {
@@ -186,6 +198,7 @@ pub fn run(req: &LatencyRequest) -> Result<String> {
         raw_interference,
         p50_speedup_vs_uds: speedups,
         live,
+        gateway: gateway.as_deref(),
         targets,
     };
     let json = req.out.join("latency.json");
@@ -238,6 +251,17 @@ pub fn run(req: &LatencyRequest) -> Result<String> {
             &format!("taken during the live run, {}", l.setup.name()),
             &l.interference,
         ));
+    }
+    match &report.gateway {
+        Some(g) => {
+            for e in g.iter().filter(|e| e.lost > 0) {
+                text.push_str(&format!(
+                    "{}: {} of {} exchanges unanswered within 100 ms\n",
+                    e.setup, e.lost, e.exchanges
+                ));
+            }
+        }
+        None => text.push_str("gateway row skipped: sprout-gateway is not built\n"),
     }
     text.push('\n');
     for t in &report.targets {

@@ -121,6 +121,10 @@ pub struct PeerArgs {
     /// Unix socket path.
     #[arg(long)]
     pub socket: Option<PathBuf>,
+    /// Answer `--count` states with inputs instead of sending (the gateway
+    /// row; `--transport iceoryx2 --msg state`).
+    #[arg(long)]
+    pub echo: bool,
 }
 
 /// Sleep until `t` (for pacing; late is fine).
@@ -134,6 +138,10 @@ fn pace(t: Instant) {
 /// Run the sender side.
 pub fn run_peer(args: &PeerArgs) -> Result<()> {
     sprout_node::time::tight_timer_slack();
+    if args.echo {
+        let name = args.instance.as_deref().context("--instance is required")?;
+        return super::gateway::run_echo(name, args.count);
+    }
     match args.msg {
         MsgKind::State => peer_typed::<PlantState>(args),
         MsgKind::Input => peer_typed::<ControlInput>(args),

@@ -5,6 +5,7 @@ use hdrhistogram::Histogram;
 use serde::Serialize;
 
 use super::host::{Interference, Machine};
+use super::gateway::GatewayEntry;
 use super::live::LiveReport;
 
 /// Percentiles of one distribution (µs).
@@ -84,6 +85,8 @@ pub(super) struct Report<'a> {
     pub(super) p50_speedup_vs_uds: Vec<Speedup>,
     /// One live run per setup (empty with `--live-seconds 0`).
     pub(super) live: Vec<LiveReport>,
+    /// Local and through a gateway pair (`None`: sprout-gateway not built).
+    pub(super) gateway: Option<&'a [GatewayEntry]>,
     pub(super) targets: Vec<Target>,
 }
 

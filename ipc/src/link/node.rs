@@ -25,6 +25,51 @@ pub fn quiet_iceoryx2_logs() {
     });
 }
 
+/// Environment variable naming the iceoryx2 *domain* a process lives in.
+/// Unset or empty: iceoryx2's own configuration (its global config), as
+/// before. Set to `NAME`: the same configuration with the file prefix
+/// `iox2_NAME_` instead of `iox2_`, so every service, node and shared-memory
+/// file of the process is separate from those of other domains — two
+/// domains on one host behave like two machines (a gateway pair joins them,
+/// `docs/gateway.md`). Every process of one domain must see the same value.
+pub const DOMAIN_ENV: &str = "SPROUT_IOX2_DOMAIN";
+
+/// The domain named by [`DOMAIN_ENV`] (`None` when unset or empty).
+pub fn domain() -> Result<Option<String>, LinkError> {
+    match std::env::var(DOMAIN_ENV) {
+        Ok(d) if !d.is_empty() => {
+            msg::validate_domain(&d)?;
+            Ok(Some(d))
+        }
+        _ => Ok(None),
+    }
+}
+
+/// The iceoryx2 configuration of this process's domain (see
+/// [`DOMAIN_ENV`]): every node, service and node listing of the link uses
+/// it. Read once per process.
+pub fn iceoryx2_config() -> Result<&'static Config, LinkError> {
+    static CONFIG: std::sync::OnceLock<Result<Config, msg::NameError>> =
+        std::sync::OnceLock::new();
+    let config = CONFIG.get_or_init(|| {
+        let base = Config::global_config();
+        let Some(domain) = domain().map_err(|e| match e {
+            LinkError::Name(n) => n,
+            _ => unreachable!("domain() fails only on the name"),
+        })?
+        else {
+            return Ok(base.clone());
+        };
+        let mut config = base.clone();
+        let prefix = format!("iox2_{domain}_");
+        // A validated domain (ASCII letters, digits, '-', '_', ≤ 32 bytes)
+        // always makes a valid file name.
+        config.global.prefix = FileName::new(prefix.as_bytes()).expect("valid file-name prefix");
+        Ok(config)
+    });
+    config.as_ref().map_err(|e| LinkError::Name(e.clone()))
+}
+
 /// One process's connection to a Sprout instance: its iceoryx2 node.
 pub struct Link {
     node: Node<Ipc>,
@@ -53,6 +98,7 @@ impl Link {
             source: NodeCreationFailure::InternalError,
         })?;
         let node = NodeBuilder::new()
+            .config(iceoryx2_config()?)
             .name(&name)
             .create::<Ipc>()
             .map_err(|source| LinkError::Node {

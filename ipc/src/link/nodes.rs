@@ -76,11 +76,12 @@ pub(super) fn node_label(id: &str, name: Option<&str>) -> String {
     }
 }
 
-/// The iceoryx2 nodes of this user (global config) matching `filter`.
+/// The iceoryx2 nodes of this user in this process's domain
+/// ([`iceoryx2_config`]) matching `filter`.
 pub fn list_nodes(filter: NodeFilter<'_>) -> Result<Vec<NodeInfo>, LinkError> {
     quiet_iceoryx2_logs();
     let mut out = Vec::new();
-    Node::<Ipc>::list(Config::global_config(), |state| {
+    Node::<Ipc>::list(iceoryx2_config()?, |state| {
         let (liveness, details) = match &state {
             NodeState::Alive(v) => (Liveness::Alive, v.details().as_ref()),
             NodeState::Dead(v) => (Liveness::Dead, v.details().as_ref()),
@@ -117,7 +118,7 @@ pub fn cleanup_dead_nodes(
 ) -> Result<CleanupReport, LinkError> {
     quiet_iceoryx2_logs();
     let mut dead = Vec::new();
-    Node::<Ipc>::list(Config::global_config(), |state| {
+    Node::<Ipc>::list(iceoryx2_config()?, |state| {
         if let NodeState::Dead(view) = state {
             let name = view
                 .details()

@@ -47,6 +47,26 @@ impl<M: Message> Publisher<M> {
         self.loan()?.publish(msg)
     }
 
+    /// Send `msg` with its `stamp_ns` as given, instead of "now", then
+    /// notify: for a gateway that forwards a message from another machine
+    /// and keeps its age (`stamp_ns` = now − age in this machine's clock), so
+    /// readers here judge its freshness as they would a local one.
+    pub fn publish_stamped(&self, msg: &M) -> Result<(), LinkError> {
+        let topic = M::TOPIC;
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|source| LinkError::Loan { topic, source })?
+            .write_payload(*msg);
+        sample
+            .send()
+            .map_err(|source| LinkError::Send { topic, source })?;
+        self.notifier
+            .notify()
+            .map_err(|source| LinkError::Notify { topic, source })?;
+        Ok(())
+    }
+
     /// Take a shared-memory slot now and fill and send it later: a control
     /// loop loans in its preparation phase, so its feedback phase (state in
     /// → input out) does not pay for the allocation (≈ 8 µs measured

@@ -87,6 +87,15 @@ pub trait Message: ZeroCopySend + fmt::Debug + Copy + 'static {
     fn set_stamp_ns(&mut self, stamp_ns: u64);
 }
 
+/// The `#[type_name]` of `M` (e.g. `sprout::PlantState`): with its size and
+/// alignment, what iceoryx2 compares when a peer opens a service, and what
+/// a gateway sends along with the bytes.
+pub fn type_name<M: Message>() -> &'static str {
+    // SAFETY: `type_name` is unsafe only because implementors promise layout
+    // equality across languages; reading it is fine.
+    unsafe { <M as ZeroCopySend>::type_name() }
+}
+
 // Layouts are part of the wire format: pin them at compile time.
 const _: () = {
     assert!(size_of::<PlantState>() == 120 && align_of::<PlantState>() == 8);

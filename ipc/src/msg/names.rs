@@ -111,6 +111,15 @@ pub fn validate_role(role: &str) -> Result<(), NameError> {
     validate("role", role, MAX_ROLE_LEN, false)
 }
 
+/// Longest iceoryx2 domain name (see [`crate::link::DOMAIN_ENV`]).
+pub const MAX_DOMAIN_LEN: usize = 32;
+
+/// Check an iceoryx2 domain name: 1..=32 bytes of ASCII letters, digits,
+/// `-` and `_`, starting with a letter or digit.
+pub fn validate_domain(domain: &str) -> Result<(), NameError> {
+    validate("domain", domain, MAX_DOMAIN_LEN, true)
+}
+
 /// `sprout-<role>-<instance>`, e.g. `sprout-plant-demo`.
 pub fn node_name(role: &str, instance: &Instance) -> Result<String, NameError> {
     validate_role(role)?;

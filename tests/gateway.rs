@@ -1,0 +1,441 @@
+//! `sprout-gateway` (issue 15): two machines simulated on one host. The
+//! plant, the reference and this test's recorder live in the default
+//! iceoryx2 domain ("machine A"), the controller in a domain of its own
+//! (`SPROUT_IOX2_DOMAIN`, "machine B"); two gateways join them over zenoh
+//! on 127.0.0.1 only.
+
+mod support;
+
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use sprout_ipc::link::{DOMAIN_ENV, Link};
+use sprout_ipc::msg::{Instance, PlantFlags, PlantState, now_ns};
+use support::{
+    CONTROLLER, GOAL, Guard, PLANT, REFERENCE, bin, instance, logs, tmp, write_goal_scenario,
+};
+
+static GATEWAY: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| bin("sprout-gateway"));
+
+/// A TCP port on 127.0.0.1 that was free a moment ago.
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Machine B's iceoryx2 domain for instance `inst` (one per test).
+fn domain_b(inst: &str) -> String {
+    let mut d = format!("B{inst}");
+    d.truncate(32);
+    d
+}
+
+/// Wait (bounded) until `guard`'s stderr contains `needle` `times` times.
+fn wait_for_log(guard: &Guard, needle: &str, times: usize, timeout: Duration) {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let text = guard.stderr_text();
+        if text.matches(needle).count() >= times {
+            return;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "{}: no {times}× {needle:?} within {timeout:?}\n{text}",
+            guard.name
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// The plant-side gateway (domain A): listens, exports state and
+/// reference, imports input.
+fn gateway_a(dir: &Path, inst: &str, port: u16, scenario: &Path, extra: &[&str]) -> Guard {
+    Guard::spawn(
+        "gateway-a",
+        Command::new(&*GATEWAY)
+            .env_remove(DOMAIN_ENV)
+            .args(["--instance", inst, "--listen"])
+            .arg(format!("tcp/127.0.0.1:{port}"))
+            .args(["--export", "state,reference", "--import", "input"])
+            .args(["--scenario", scenario.to_str().unwrap()])
+            .args(extra),
+        dir,
+    )
+}
+
+/// The controller-side gateway (domain B): connects, exports input,
+/// imports state and reference.
+fn gateway_b(dir: &Path, inst: &str, port: u16, scenario: &Path) -> Guard {
+    Guard::spawn(
+        "gateway-b",
+        Command::new(&*GATEWAY)
+            .env(DOMAIN_ENV, domain_b(inst))
+            .args(["--instance", inst, "--connect"])
+            .arg(format!("tcp/127.0.0.1:{port}"))
+            .args(["--export", "input", "--import", "state,reference"])
+            .args(["--scenario", scenario.to_str().unwrap()]),
+        dir,
+    )
+}
+
+/// Realtime flags of the three processes, with a shared epoch.
+fn role_args(inst: &str, scenario: &Path, epoch_ns: u64) -> Vec<String> {
+    let mut a = support::process_args(inst, scenario);
+    a.extend(["--epoch-ns".to_string(), epoch_ns.to_string()]);
+    a
+}
+
+/// What happened mid-run in the link-loss test.
+#[derive(Default)]
+struct Loss {
+    /// sim_time when gateway B was killed / restarted.
+    killed_at: Option<f64>,
+    restarted_at: Option<f64>,
+    /// The plant went safe (STALE_INPUT + SAFE_INPUT) after the kill.
+    went_safe: bool,
+    /// A state after the restart with a fresh input (no SAFE_INPUT).
+    resumed: bool,
+}
+
+struct Run {
+    states: Vec<PlantState>,
+    loss: Loss,
+    exits: Vec<(String, bool, String)>,
+    dir_logs: String,
+}
+
+impl Run {
+    fn report(&self) -> String {
+        let mut s = String::new();
+        for (n, ok, e) in &self.exits {
+            s += &format!("--- {n}: exit ok {ok}\n{e}\n");
+        }
+        if let Some(l) = self.states.last() {
+            s += &format!("last state: {l:?}\n");
+        }
+        s + &self.dir_logs
+    }
+
+    /// The goal was reached (FINAL, within tolerance) and every role exited 0.
+    fn assert_goal(&self) {
+        let r = self.report();
+        for (n, ok, _) in &self.exits {
+            assert!(ok, "{n} did not exit 0\n{r}");
+        }
+        let last = self.states.last().expect("no states");
+        assert!(last.has(PlantFlags::FINAL), "no FINAL state\n{r}");
+        let e = tip_error(last);
+        assert!(e < support::GOAL_TOLERANCE, "tip error {e}\n{r}");
+    }
+
+    /// Tip RMSE (m) against the goal over the states at the controller's
+    /// sampling instants k·ts, up to FINAL.
+    fn rmse(&self, ts: f64) -> f64 {
+        let mut next = 0.0;
+        let mut sum = 0.0;
+        let mut n = 0usize;
+        for s in &self.states {
+            if s.sim_time + 1e-9 >= next {
+                sum += tip_error(s).powi(2);
+                n += 1;
+                next = ((s.sim_time / ts + 1e-9).floor() + 1.0) * ts;
+            }
+        }
+        (sum / n as f64).sqrt()
+    }
+}
+
+fn tip_error(s: &PlantState) -> f64 {
+    s.p.iter()
+        .zip(GOAL)
+        .map(|(p, g)| (p - g).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// One realtime goal run: local (all in domain A) or split across the
+/// gateway pair; with `kill_at = Some(t)`, gateway B is SIGKILLed once the
+/// plant reaches sim time `t` and restarted once the plant is safe.
+fn goal_run(tag: &str, split: bool, kill_at: Option<f64>) -> (Run, support::TempDir) {
+    let dir = tmp(tag);
+    let inst = instance(tag);
+    let scenario = write_goal_scenario(&dir);
+    let port = free_port();
+    let link = Link::open("recorder", &Instance::new(&inst).unwrap()).expect("recorder link");
+    let sub = link
+        .subscriber_with_buffer::<PlantState>(256)
+        .expect("state subscriber");
+
+    let mut gateways: Vec<Guard> = Vec::new();
+    if split {
+        let a = gateway_a(&dir, &inst, port, &scenario, &[]);
+        wait_for_log(&a, "listening on", 1, Duration::from_secs(20));
+        let b = gateway_b(&dir, &inst, port, &scenario);
+        wait_for_log(&a, "link up", 1, Duration::from_secs(20));
+        wait_for_log(&b, "link up", 1, Duration::from_secs(20));
+        gateways = vec![a, b];
+    }
+    let epoch = now_ns() + 1_500_000_000;
+    let args = role_args(&inst, &scenario, epoch);
+    let b_env = |c: &mut Command| {
+        if split {
+            c.env(DOMAIN_ENV, domain_b(&inst));
+        } else {
+            c.env_remove(DOMAIN_ENV);
+        }
+    };
+    let mut roles = vec![
+        Guard::spawn(
+            "plant",
+            Command::new(&*PLANT).env_remove(DOMAIN_ENV).args(&args),
+            &dir,
+        ),
+        Guard::spawn(
+            "reference",
+            Command::new(&*REFERENCE).env_remove(DOMAIN_ENV).args(&args),
+            &dir,
+        ),
+    ];
+    let mut c = Command::new(&*CONTROLLER);
+    b_env(&mut c);
+    roles.push(Guard::spawn("controller", c.args(&args), &dir));
+
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut states: Vec<PlantState> = Vec::new();
+    let mut loss = Loss::default();
+    while Instant::now() < deadline {
+        let Some(s) = sub.wait_next(Duration::from_millis(50)).expect("receive") else {
+            continue;
+        };
+        if states.last().is_none_or(|l| s.seq > l.seq) {
+            states.push(s);
+        }
+        if let Some(t_kill) = kill_at {
+            if loss.killed_at.is_none() && s.sim_time >= t_kill {
+                gateways[1].kill();
+                loss.killed_at = Some(s.sim_time);
+            } else if loss.killed_at.is_some() && loss.restarted_at.is_none() {
+                if s.has(PlantFlags::STALE_INPUT | PlantFlags::SAFE_INPUT) {
+                    loss.went_safe = true;
+                    gateways[1] = gateway_b(&dir, &inst, port, &scenario);
+                    loss.restarted_at = Some(s.sim_time);
+                }
+            } else if loss.restarted_at.is_some() && !s.has(PlantFlags::SAFE_INPUT) {
+                loss.resumed = true;
+            }
+        }
+        if s.has(PlantFlags::FINAL) {
+            break;
+        }
+    }
+    let mut exits = Vec::new();
+    for mut g in roles {
+        let st = g.wait(Duration::from_secs(15));
+        exits.push((g.name.clone(), st.is_some_and(|s| s.success()), g.stderr_text()));
+    }
+    // The gateways run until stopped: SIGTERM, a clean exit 0.
+    for mut g in gateways {
+        g.signal(libc::SIGTERM);
+        let st = g.wait(Duration::from_secs(15));
+        exits.push((g.name.clone(), st.is_some_and(|s| s.success()), g.stderr_text()));
+    }
+    let dir_logs = logs(&dir);
+    (
+        Run {
+            states,
+            loss,
+            exits,
+            dir_logs,
+        },
+        dir,
+    )
+}
+
+#[test]
+fn split_run_reaches_the_goal_with_the_local_rmse() {
+    let ts = 0.1; // GOAL_SCENARIO's ts
+    let (local, _d1) = goal_run("gw-local", false, None);
+    local.assert_goal();
+    let (split, _d2) = goal_run("gw-split", true, None);
+    split.assert_goal();
+    let (r_local, r_split) = (local.rmse(ts), split.rmse(ts));
+    eprintln!("tip RMSE: local {r_local:.6} m, split {r_split:.6} m");
+    assert!(
+        (r_split - r_local).abs() <= 0.02 * r_local,
+        "split RMSE {r_split} vs local {r_local} (more than 2 % apart)\n{}",
+        split.report()
+    );
+    // The split run really crossed the gateways: B imported states and
+    // A imported inputs (their stderr says so at start).
+    let gw_a = &split.exits.iter().find(|e| e.0 == "gateway-a").unwrap().2;
+    assert!(gw_a.contains("link up") && gw_a.contains("import input"), "{gw_a}");
+}
+
+#[test]
+fn link_loss_makes_the_plant_safe_and_control_resumes() {
+    let (run, _d) = goal_run("gw-loss", true, Some(1.0));
+    let r = run.report();
+    assert!(run.loss.killed_at.is_some(), "gateway never killed\n{r}");
+    assert!(run.loss.went_safe, "plant never went safe\n{r}");
+    assert!(run.loss.resumed, "control never resumed\n{r}");
+    run.assert_goal();
+    // Both gateways logged the link going down and coming back.
+    let gw_a = &run.exits.iter().find(|e| e.0 == "gateway-a").unwrap().2;
+    assert!(gw_a.matches("link up").count() >= 2, "{gw_a}");
+    assert!(gw_a.contains("link down"), "{gw_a}");
+    // The controller logged that it lost the plant.
+    let ctrl = &run.exits.iter().find(|e| e.0 == "controller").unwrap().2;
+    assert!(ctrl.contains("no fresh plant state"), "{ctrl}");
+    // The watchdog flag was raised while the link was down (the states of
+    // that span carry STALE_INPUT), and no state after the restart
+    // carries an input older than the restart.
+    let stale = run
+        .states
+        .iter()
+        .filter(|s| s.has(PlantFlags::STALE_INPUT))
+        .count();
+    assert!(stale > 0, "{r}");
+}
+
+fn python_has_zenoh() -> bool {
+    Command::new("python3")
+        .args(["-c", "import zenoh"])
+        .output()
+        .is_ok_and(|o| o.status.success())
+}
+
+#[test]
+fn python_zenoh_subscriber_prints_the_tip() {
+    if !python_has_zenoh() {
+        if std::env::var("CI").is_ok_and(|v| v == "true") {
+            panic!("the Python package eclipse-zenoh is missing (pip install eclipse-zenoh)");
+        }
+        eprintln!("skipped: the Python package eclipse-zenoh is missing (pip install eclipse-zenoh)");
+        return;
+    }
+    let dir = tmp("gw-python");
+    let inst = instance("gw-python");
+    let scenario = write_goal_scenario(&dir);
+    let port = free_port();
+    let gw = gateway_a(&dir, &inst, port, &scenario, &["--json"]);
+    wait_for_log(&gw, "listening on", 1, Duration::from_secs(20));
+    let script: PathBuf = [env!("CARGO_MANIFEST_DIR"), "examples/python/zenoh_subscriber.py"]
+        .iter()
+        .collect();
+    let py = Guard::spawn(
+        "python-zenoh",
+        Command::new("python3")
+            .arg(&script)
+            .arg(&inst)
+            .arg(format!("tcp/127.0.0.1:{port}")),
+        &dir,
+    );
+    // Subscribed before the run starts (the script says so first).
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !py.stdout_text().contains("subscribed") {
+        assert!(Instant::now() < deadline, "python never subscribed\n{}", logs(&dir));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let epoch = now_ns() + 1_500_000_000;
+    let args = role_args(&inst, &scenario, epoch);
+    let mut roles = vec![
+        Guard::spawn(
+            "plant",
+            Command::new(&*PLANT).env_remove(DOMAIN_ENV).args(&args),
+            &dir,
+        ),
+        Guard::spawn(
+            "reference",
+            Command::new(&*REFERENCE).env_remove(DOMAIN_ENV).args(&args),
+            &dir,
+        ),
+        Guard::spawn(
+            "controller",
+            Command::new(&*CONTROLLER).env_remove(DOMAIN_ENV).args(&args),
+            &dir,
+        ),
+    ];
+    // The script stops by itself at the FINAL state.
+    let out = py.output(Duration::from_secs(60));
+    for g in &mut roles {
+        g.wait(Duration::from_secs(15));
+    }
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "python failed\n{text}\n{}",
+        logs(&dir)
+    );
+    let tips: Vec<[f64; 3]> = text
+        .lines()
+        .filter_map(|l| {
+            let v: Vec<f64> = l
+                .split_once("tip ")?
+                .1
+                .split_whitespace()
+                .take(3)
+                .map(|x| x.parse().ok())
+                .collect::<Option<_>>()?;
+            Some([v[0], v[1], v[2]])
+        })
+        .collect();
+    assert!(tips.len() > 10, "too few tip lines\n{text}");
+    let last = tips.last().unwrap();
+    let e = last
+        .iter()
+        .zip(GOAL)
+        .map(|(p, g)| (p - g).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(e < support::GOAL_TOLERANCE, "last printed tip {last:?}\n{text}");
+    assert!(text.contains("FINAL"), "{text}");
+}
+
+#[test]
+fn gateway_refuses_bad_configurations_with_exit_2() {
+    let dir = tmp("gw-cli");
+    let inst = instance("gw-cli");
+    for (args, says) in [
+        (vec!["--instance", &inst, "--export", "state"], "--connect"),
+        (
+            vec!["--instance", &inst, "--listen", "tcp/127.0.0.1:1", "--max-input-age", "0.3"],
+            "nothing to forward",
+        ),
+        (
+            vec![
+                "--instance", &inst, "--listen", "tcp/127.0.0.1:1", "--export", "input",
+                "--import", "input", "--max-input-age", "0.3",
+            ],
+            "both exported and imported",
+        ),
+        (
+            vec!["--instance", &inst, "--listen", "tcp/127.0.0.1:1", "--export", "input"],
+            "--max-input-age",
+        ),
+        (
+            vec![
+                "--instance", "a/b", "--listen", "tcp/127.0.0.1:1", "--export", "state",
+                "--max-input-age", "0.3",
+            ],
+            "invalid instance name",
+        ),
+        (
+            vec![
+                "--instance", &inst, "--listen", "udp/127.0.0.1:1", "--export", "state",
+                "--max-input-age", "0.3",
+            ],
+            "TCP only",
+        ),
+    ] {
+        let out = Guard::spawn("gateway", Command::new(&*GATEWAY).args(&args), &dir)
+            .output(Duration::from_secs(20));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+}

@@ -12,7 +12,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use sprout_ipc::link::{DOMAIN_ENV, Link};
-use sprout_ipc::msg::{Instance, PlantFlags, PlantState, now_ns};
+use sprout_ipc::msg::{ControlInput, Instance, PlantFlags, PlantState, now_ns};
 use support::{
     CONTROLLER, GOAL, Guard, PLANT, REFERENCE, bin, instance, logs, tmp, write_goal_scenario,
 };
@@ -100,6 +100,10 @@ struct Loss {
     went_safe: bool,
     /// A state after the restart with a fresh input (no SAFE_INPUT).
     resumed: bool,
+    /// Seq of the plant state at the kill.
+    kill_seq: u64,
+    /// `state_seq` of every input seen in domain A after the restart.
+    answered_after_restart: Vec<u64>,
 }
 
 struct Run {
@@ -170,6 +174,9 @@ fn goal_run(tag: &str, split: bool, kill_at: Option<f64>) -> (Run, support::Temp
     let sub = link
         .subscriber_with_buffer::<PlantState>(256)
         .expect("state subscriber");
+    let inputs = link
+        .subscriber_with_buffer::<ControlInput>(256)
+        .expect("input subscriber");
 
     let mut gateways: Vec<Guard> = Vec::new();
     if split {
@@ -219,6 +226,7 @@ fn goal_run(tag: &str, split: bool, kill_at: Option<f64>) -> (Run, support::Temp
             if loss.killed_at.is_none() && s.sim_time >= t_kill {
                 gateways[1].kill();
                 loss.killed_at = Some(s.sim_time);
+                loss.kill_seq = s.seq;
             } else if loss.killed_at.is_some() && loss.restarted_at.is_none() {
                 if s.has(PlantFlags::STALE_INPUT | PlantFlags::SAFE_INPUT) {
                     loss.went_safe = true;
@@ -229,6 +237,11 @@ fn goal_run(tag: &str, split: bool, kill_at: Option<f64>) -> (Run, support::Temp
                 loss.resumed = true;
             }
         }
+        while let Some(i) = inputs.next().expect("receive input") {
+            if loss.restarted_at.is_some() {
+                loss.answered_after_restart.push(i.state_seq);
+            }
+        }
         if s.has(PlantFlags::FINAL) {
             break;
         }
@@ -236,13 +249,21 @@ fn goal_run(tag: &str, split: bool, kill_at: Option<f64>) -> (Run, support::Temp
     let mut exits = Vec::new();
     for mut g in roles {
         let st = g.wait(Duration::from_secs(15));
-        exits.push((g.name.clone(), st.is_some_and(|s| s.success()), g.stderr_text()));
+        exits.push((
+            g.name.clone(),
+            st.is_some_and(|s| s.success()),
+            g.stderr_text(),
+        ));
     }
     // The gateways run until stopped: SIGTERM, a clean exit 0.
     for mut g in gateways {
         g.signal(libc::SIGTERM);
         let st = g.wait(Duration::from_secs(15));
-        exits.push((g.name.clone(), st.is_some_and(|s| s.success()), g.stderr_text()));
+        exits.push((
+            g.name.clone(),
+            st.is_some_and(|s| s.success()),
+            g.stderr_text(),
+        ));
     }
     let dir_logs = logs(&dir);
     (
@@ -273,7 +294,10 @@ fn split_run_reaches_the_goal_with_the_local_rmse() {
     // The split run really crossed the gateways: B imported states and
     // A imported inputs (their stderr says so at start).
     let gw_a = &split.exits.iter().find(|e| e.0 == "gateway-a").unwrap().2;
-    assert!(gw_a.contains("link up") && gw_a.contains("import input"), "{gw_a}");
+    assert!(
+        gw_a.contains("link up") && gw_a.contains("import input"),
+        "{gw_a}"
+    );
 }
 
 #[test]
@@ -291,15 +315,29 @@ fn link_loss_makes_the_plant_safe_and_control_resumes() {
     // The controller logged that it lost the plant.
     let ctrl = &run.exits.iter().find(|e| e.0 == "controller").unwrap().2;
     assert!(ctrl.contains("no fresh plant state"), "{ctrl}");
-    // The watchdog flag was raised while the link was down (the states of
-    // that span carry STALE_INPUT), and no state after the restart
-    // carries an input older than the restart.
+    // Nothing from before the loss was replayed: every input that reached
+    // the plant's domain after the restart answers a state published after
+    // the kill.
+    let answered = &run.loss.answered_after_restart;
+    assert!(!answered.is_empty(), "no input after the restart\n{r}");
+    assert!(
+        answered.iter().all(|&s| s > run.loss.kill_seq),
+        "an input answering a state from before the kill (seq ≤ {}) arrived after the restart: {answered:?}\n{r}",
+        run.loss.kill_seq
+    );
+    // The watchdog flag was raised while the link was down.
     let stale = run
         .states
         .iter()
         .filter(|s| s.has(PlantFlags::STALE_INPUT))
         .count();
     assert!(stale > 0, "{r}");
+    eprintln!(
+        "gateway B killed at t = {:?} s, restarted at t = {:?} s, {stale} stale states, goal at t = {:.3} s\n{gw_a}",
+        run.loss.killed_at,
+        run.loss.restarted_at,
+        run.states.last().unwrap().sim_time
+    );
 }
 
 fn python_has_zenoh() -> bool {
@@ -315,7 +353,9 @@ fn python_zenoh_subscriber_prints_the_tip() {
         if std::env::var("CI").is_ok_and(|v| v == "true") {
             panic!("the Python package eclipse-zenoh is missing (pip install eclipse-zenoh)");
         }
-        eprintln!("skipped: the Python package eclipse-zenoh is missing (pip install eclipse-zenoh)");
+        eprintln!(
+            "skipped: the Python package eclipse-zenoh is missing (pip install eclipse-zenoh)"
+        );
         return;
     }
     let dir = tmp("gw-python");
@@ -324,9 +364,12 @@ fn python_zenoh_subscriber_prints_the_tip() {
     let port = free_port();
     let gw = gateway_a(&dir, &inst, port, &scenario, &["--json"]);
     wait_for_log(&gw, "listening on", 1, Duration::from_secs(20));
-    let script: PathBuf = [env!("CARGO_MANIFEST_DIR"), "examples/python/zenoh_subscriber.py"]
-        .iter()
-        .collect();
+    let script: PathBuf = [
+        env!("CARGO_MANIFEST_DIR"),
+        "examples/python/zenoh_subscriber.py",
+    ]
+    .iter()
+    .collect();
     let py = Guard::spawn(
         "python-zenoh",
         Command::new("python3")
@@ -338,7 +381,11 @@ fn python_zenoh_subscriber_prints_the_tip() {
     // Subscribed before the run starts (the script says so first).
     let deadline = Instant::now() + Duration::from_secs(30);
     while !py.stdout_text().contains("subscribed") {
-        assert!(Instant::now() < deadline, "python never subscribed\n{}", logs(&dir));
+        assert!(
+            Instant::now() < deadline,
+            "python never subscribed\n{}",
+            logs(&dir)
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
     let epoch = now_ns() + 1_500_000_000;
@@ -356,7 +403,9 @@ fn python_zenoh_subscriber_prints_the_tip() {
         ),
         Guard::spawn(
             "controller",
-            Command::new(&*CONTROLLER).env_remove(DOMAIN_ENV).args(&args),
+            Command::new(&*CONTROLLER)
+                .env_remove(DOMAIN_ENV)
+                .args(&args),
             &dir,
         ),
     ];
@@ -392,7 +441,10 @@ fn python_zenoh_subscriber_prints_the_tip() {
         .map(|(p, g)| (p - g).powi(2))
         .sum::<f64>()
         .sqrt();
-    assert!(e < support::GOAL_TOLERANCE, "last printed tip {last:?}\n{text}");
+    assert!(
+        e < support::GOAL_TOLERANCE,
+        "last printed tip {last:?}\n{text}"
+    );
     assert!(text.contains("FINAL"), "{text}");
 }
 
@@ -403,31 +455,65 @@ fn gateway_refuses_bad_configurations_with_exit_2() {
     for (args, says) in [
         (vec!["--instance", &inst, "--export", "state"], "--connect"),
         (
-            vec!["--instance", &inst, "--listen", "tcp/127.0.0.1:1", "--max-input-age", "0.3"],
+            vec![
+                "--instance",
+                &inst,
+                "--listen",
+                "tcp/127.0.0.1:1",
+                "--max-input-age",
+                "0.3",
+            ],
             "nothing to forward",
         ),
         (
             vec![
-                "--instance", &inst, "--listen", "tcp/127.0.0.1:1", "--export", "input",
-                "--import", "input", "--max-input-age", "0.3",
+                "--instance",
+                &inst,
+                "--listen",
+                "tcp/127.0.0.1:1",
+                "--export",
+                "input",
+                "--import",
+                "input",
+                "--max-input-age",
+                "0.3",
             ],
             "both exported and imported",
         ),
         (
-            vec!["--instance", &inst, "--listen", "tcp/127.0.0.1:1", "--export", "input"],
+            vec![
+                "--instance",
+                &inst,
+                "--listen",
+                "tcp/127.0.0.1:1",
+                "--export",
+                "input",
+            ],
             "--max-input-age",
         ),
         (
             vec![
-                "--instance", "a/b", "--listen", "tcp/127.0.0.1:1", "--export", "state",
-                "--max-input-age", "0.3",
+                "--instance",
+                "a/b",
+                "--listen",
+                "tcp/127.0.0.1:1",
+                "--export",
+                "state",
+                "--max-input-age",
+                "0.3",
             ],
             "invalid instance name",
         ),
         (
             vec![
-                "--instance", &inst, "--listen", "udp/127.0.0.1:1", "--export", "state",
-                "--max-input-age", "0.3",
+                "--instance",
+                &inst,
+                "--listen",
+                "udp/127.0.0.1:1",
+                "--export",
+                "state",
+                "--max-input-age",
+                "0.3",
             ],
             "TCP only",
         ),

@@ -33,7 +33,7 @@ use std::time::Duration;
 use anyhow::{Context, Result, anyhow, bail};
 use sprout_ipc::link::{Link, LinkError};
 use sprout_ipc::msg::{
-    ControlInput, Instance, Message, PlantState, ReferenceWindow, Topic, elapsed_since_ns, now_ns,
+    ControlInput, Instance, PlantState, ReferenceWindow, Topic, elapsed_since_ns, now_ns,
 };
 use zenoh::Wait;
 use zenoh::bytes::Encoding;
@@ -124,8 +124,16 @@ impl Options {
                 .map_err(|e| anyhow!("zenoh config {key} = {value}: {e}"))
         };
         set(&mut c, "mode", "\"peer\"".into())?;
-        set(&mut c, "connect/endpoints", serde_json::to_string(&self.connect)?)?;
-        set(&mut c, "listen/endpoints", serde_json::to_string(&self.listen)?)?;
+        set(
+            &mut c,
+            "connect/endpoints",
+            serde_json::to_string(&self.connect)?,
+        )?;
+        set(
+            &mut c,
+            "listen/endpoints",
+            serde_json::to_string(&self.listen)?,
+        )?;
         set(&mut c, "scouting/multicast/enabled", "false".into())?;
         set(&mut c, "scouting/gossip/enabled", "false".into())?;
         set(
@@ -341,7 +349,9 @@ fn export<M: Wire>(ctx: &Ctx) -> Result<()> {
     } else {
         None
     };
-    let mut stale = Episode::new(format!("export {topic}: dropping inputs older than the watchdog rule"));
+    let mut stale = Episode::new(format!(
+        "export {topic}: dropping inputs older than the watchdog rule"
+    ));
     let mut send_err = Episode::new(format!("export {topic}: zenoh put failing"));
     let mut buf = Vec::with_capacity(wire::FIXED_HEADER + 64 + size_of::<M>());
     while !ctx.stopping(&link) {
@@ -410,7 +420,9 @@ fn import<M: Wire>(ctx: &Ctx) -> Result<()> {
         .wait()
         .map_err(|e| anyhow!("zenoh subscriber {key}: {e}"))?;
     let mut refused = Episode::new(format!("import {topic}: refusing samples"));
-    let mut stale = Episode::new(format!("import {topic}: dropping inputs older than the watchdog rule"));
+    let mut stale = Episode::new(format!(
+        "import {topic}: dropping inputs older than the watchdog rule"
+    ));
     while !ctx.stopping(&link) {
         let Some(bytes) = mailbox.take(POLL) else {
             continue;

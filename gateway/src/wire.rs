@@ -168,8 +168,7 @@ pub fn encode<M: Wire>(m: &M, age_ns: u64, sent_unix_ns: u64, out: &mut Vec<u8>)
     // SAFETY: `m` is a valid `M` of `size_of::<M>()` bytes; reading them as
     // bytes is fine (repr(C), explicit padding fields, no implicit padding
     // in the pinned layouts).
-    let bytes =
-        unsafe { std::slice::from_raw_parts((m as *const M).cast::<u8>(), size_of::<M>()) };
+    let bytes = unsafe { std::slice::from_raw_parts((m as *const M).cast::<u8>(), size_of::<M>()) };
     out.extend_from_slice(bytes);
 }
 
@@ -221,7 +220,9 @@ pub fn header<'a>(key: &str, bytes: &'a [u8]) -> Result<(Header<'a>, &'a [u8]), 
 /// [`LinkError::LayoutMismatch`], as iceoryx2 refuses a local peer.
 pub fn decode<'a, M: Wire>(key: &str, bytes: &'a [u8]) -> Result<(M, Header<'a>), DecodeError> {
     let (h, body) = header(key, bytes)?;
-    if h.type_name != msg::type_name::<M>() || h.size != size_of::<M>() || h.align != align_of::<M>()
+    if h.type_name != msg::type_name::<M>()
+        || h.size != size_of::<M>()
+        || h.align != align_of::<M>()
     {
         return Err(LinkError::LayoutMismatch {
             service: key.to_string(),

@@ -68,7 +68,10 @@ pub(super) fn gateway_test(req: &LatencyRequest) -> Result<Option<Vec<GatewayEnt
     if !gw.exists() {
         return Ok(None);
     }
-    Ok(Some(vec![echo_test(req, None)?, echo_test(req, Some(&gw))?]))
+    Ok(Some(vec![
+        echo_test(req, None)?,
+        echo_test(req, Some(&gw))?,
+    ]))
 }
 
 fn echo_test(req: &LatencyRequest, gateway: Option<&Path>) -> Result<GatewayEntry> {
@@ -82,30 +85,42 @@ fn echo_test(req: &LatencyRequest, gateway: Option<&Path>) -> Result<GatewayEntr
 
     let mut kids = Vec::new();
     if let (Some(gw), Some(domain)) = (gateway, &domain_b) {
-        let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+        let port = std::net::TcpListener::bind("127.0.0.1:0")?
+            .local_addr()?
+            .port();
         let endpoint = format!("tcp/127.0.0.1:{port}");
         let common = ["--instance", &name, "--max-input-age", "1"];
         kids.push(spawn(
-            Command::new(gw)
-                .env_remove(DOMAIN_ENV)
-                .args(common)
-                .args(["--listen", &endpoint, "--export", "state", "--import", "input"]),
+            Command::new(gw).env_remove(DOMAIN_ENV).args(common).args([
+                "--listen", &endpoint, "--export", "state", "--import", "input",
+            ]),
             "sprout-gateway (A)",
         )?);
         // Let A listen first (B retries anyway).
         std::thread::sleep(Duration::from_millis(300));
         kids.push(spawn(
-            Command::new(gw)
-                .env(DOMAIN_ENV, domain)
-                .args(common)
-                .args(["--connect", &endpoint, "--export", "input", "--import", "state"]),
+            Command::new(gw).env(DOMAIN_ENV, domain).args(common).args([
+                "--connect",
+                &endpoint,
+                "--export",
+                "input",
+                "--import",
+                "state",
+            ]),
             "sprout-gateway (B)",
         )?);
     }
     let mut echo = Command::new(&req.exe);
-    echo.args(["bench-peer", "--echo", "--transport", "iceoryx2", "--msg", "state"])
-        .args(["--count", &count.to_string(), "--interval-us", "0"])
-        .args(["--instance", &name]);
+    echo.args([
+        "bench-peer",
+        "--echo",
+        "--transport",
+        "iceoryx2",
+        "--msg",
+        "state",
+    ])
+    .args(["--count", &count.to_string(), "--interval-us", "0"])
+    .args(["--instance", &name]);
     match &domain_b {
         Some(d) => echo.env(DOMAIN_ENV, d),
         None => echo.env_remove(DOMAIN_ENV),

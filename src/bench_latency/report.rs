@@ -4,8 +4,8 @@
 use hdrhistogram::Histogram;
 use serde::Serialize;
 
-use super::host::{Interference, Machine};
 use super::gateway::GatewayEntry;
+use super::host::{Interference, Machine};
 use super::live::LiveReport;
 
 /// Percentiles of one distribution (µs).

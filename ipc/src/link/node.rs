@@ -49,8 +49,7 @@ pub fn domain() -> Result<Option<String>, LinkError> {
 /// [`DOMAIN_ENV`]): every node, service and node listing of the link uses
 /// it. Read once per process.
 pub fn iceoryx2_config() -> Result<&'static Config, LinkError> {
-    static CONFIG: std::sync::OnceLock<Result<Config, msg::NameError>> =
-        std::sync::OnceLock::new();
+    static CONFIG: std::sync::OnceLock<Result<Config, msg::NameError>> = std::sync::OnceLock::new();
     let config = CONFIG.get_or_init(|| {
         let base = Config::global_config();
         let Some(domain) = domain().map_err(|e| match e {

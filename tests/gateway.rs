@@ -525,3 +525,48 @@ fn gateway_refuses_bad_configurations_with_exit_2() {
         assert!(err.contains(says), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn bench_latency_has_the_gateway_rows() {
+    let dir = tmp("gw-bench");
+    let out = dir.join("out");
+    let o = support::run_ok(
+        &dir,
+        &[
+            "bench",
+            "latency",
+            "--samples",
+            "300",
+            "--live-seconds",
+            "0",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        Duration::from_secs(300),
+    );
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains("gateway pair (zenoh, TCP on 127.0.0.1): loop state → input"),
+        "{text}"
+    );
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("latency.json")).unwrap()).unwrap();
+    let g = j["gateway"].as_array().expect("gateway section");
+    assert_eq!(g.len(), 2, "local and through the pair");
+    for e in g {
+        for key in ["one_way_us", "loop_us"] {
+            let d = &e[key];
+            assert_eq!(d["count"].as_u64(), Some(300), "{e}");
+            let p = |k: &str| d[k].as_f64().unwrap();
+            assert!(
+                p("p50") > 0.0 && p("p50") <= p("p99") && p("p99") <= p("max"),
+                "{e}"
+            );
+        }
+        // The loop contains the one-way trip.
+        assert!(
+            e["loop_us"]["p50"].as_f64() >= e["one_way_us"]["p50"].as_f64(),
+            "{e}"
+        );
+    }
+}

@@ -9,7 +9,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
 use sprout::metrics::Metrics;
-use sprout::report::{Summary, human_summary, write_summary_json, write_trajectory_csv};
+use sprout::report::{Summary, human_summary, write_summary_json, write_trajectory_csv_for};
 use sprout::{build_controller, plots, robustness, simulate};
 use sprout_common::Scenario;
 use sprout_common::builtin;
@@ -287,7 +287,7 @@ fn sim(args: &SimArgs) -> Result<(), Failure> {
     let summary = Summary::new(&run_scenario, &run, &metrics, rows.as_deref());
     let csv = out.join("trajectory.csv");
     let json = out.join("summary.json");
-    write_trajectory_csv(&csv, &run)?;
+    write_trajectory_csv_for(&csv, &run, Some(&run_scenario))?;
     write_summary_json(&json, &summary)?;
     print!("{}", human_summary(&summary));
     if rows.is_some() {

@@ -30,6 +30,12 @@ pub struct Metrics {
     /// Smallest signed clearance to any obstacle over all samples (m);
     /// `None` without obstacles.
     pub min_obstacle_clearance_m: Option<f64>,
+    /// Smallest dense body clearance (SPEC §6: 257 arc points with the
+    /// body radius, plus the tip with the tip radius) over all samples (m);
+    /// `None` without obstacles. Reported in both `avoid` modes.
+    pub min_body_clearance_m: Option<f64>,
+    /// `avoid` mode of the scenario ("body" or "tip").
+    pub avoid: &'static str,
     /// Controller wall time per step (µs).
     pub solve_us: Percentiles,
     pub qp_iterations_mean: f64,
@@ -100,6 +106,13 @@ impl Metrics {
                 &scenario.obstacles,
                 scenario.tip_radius,
             ),
+            min_body_clearance_m: min_body_clearance(
+                samples,
+                &scenario.obstacles,
+                scenario.body_radius(),
+                scenario.tip_radius,
+            ),
+            avoid: scenario.avoid.name(),
             solve_us: percentiles(&mut solve_us),
             qp_iterations_mean: mean(&|r| f64::from(r.qp_iterations)),
             sqp_iterations_mean: mean(&|r| f64::from(r.sqp_iterations)),
@@ -170,6 +183,20 @@ pub fn min_obstacle_clearance(
     obstacles
         .iter()
         .flat_map(|o| samples.iter().map(move |s| o.clearance(&s.p, tip_radius)))
+        .reduce(f64::min)
+}
+
+/// Smallest dense body clearance ([`Obstacle::body_clearance`]) over all
+/// samples (m, < 0 inside); `None` without obstacles.
+pub fn min_body_clearance(
+    samples: &[Sample],
+    obstacles: &[Obstacle],
+    body_radius: f64,
+    tip_radius: f64,
+) -> Option<f64> {
+    samples
+        .iter()
+        .filter_map(|s| sprout_common::body_clearance(&s.q, obstacles, body_radius, tip_radius))
         .reduce(f64::min)
 }
 

@@ -16,7 +16,7 @@ use crate::robustness::RobustnessRow;
 use crate::sim::SimResult;
 
 /// Column names of `trajectory.csv`, in order.
-pub const TRAJECTORY_COLUMNS: [&str; 18] = [
+pub const TRAJECTORY_COLUMNS: [&str; 19] = [
     "t",
     "s",
     "theta",
@@ -35,11 +35,24 @@ pub const TRAJECTORY_COLUMNS: [&str; 18] = [
     "sqp_iterations",
     "kkt_residual",
     "status",
+    "body_clearance",
 ];
+
+/// [`write_trajectory_csv_for`] without the scenario's obstacles: the
+/// `body_clearance` column stays empty.
+pub fn write_trajectory_csv(path: &Path, run: &SimResult) -> anyhow::Result<()> {
+    write_trajectory_csv_for(path, run, None)
+}
 
 /// Write one row per sample; the final sample's step columns are empty.
 /// Floats use Rust's shortest round-trip form, so the file is exact.
-pub fn write_trajectory_csv(path: &Path, run: &SimResult) -> anyhow::Result<()> {
+/// `body_clearance` is the dense body clearance of SPEC §6 (smallest over
+/// the scenario's obstacles, m); empty without obstacles or scenario.
+pub fn write_trajectory_csv_for(
+    path: &Path,
+    run: &SimResult,
+    scenario: Option<&Scenario>,
+) -> anyhow::Result<()> {
     let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     let mut out = BufWriter::new(file);
     writeln!(out, "{}", TRAJECTORY_COLUMNS.join(","))?;
@@ -50,7 +63,7 @@ pub fn write_trajectory_csv(path: &Path, run: &SimResult) -> anyhow::Result<()> 
             s.t, s.q[0], s.q[1], s.q[2], s.p[0], s.p[1], s.p[2], s.p_ref[0], s.p_ref[1], s.p_ref[2]
         )?;
         match &s.step {
-            Some(r) => writeln!(
+            Some(r) => write!(
                 out,
                 ",{},{},{},{},{},{},{},{}",
                 r.u[0],
@@ -62,7 +75,14 @@ pub fn write_trajectory_csv(path: &Path, run: &SimResult) -> anyhow::Result<()> 
                 r.kkt_residual,
                 r.status.name()
             )?,
-            None => writeln!(out, ",,,,,,,,")?,
+            None => write!(out, ",,,,,,,,")?,
+        }
+        let clearance = scenario.and_then(|sc| {
+            sprout_common::body_clearance(&s.q, &sc.obstacles, sc.body_radius(), sc.tip_radius)
+        });
+        match clearance {
+            Some(c) => writeln!(out, ",{c}")?,
+            None => writeln!(out, ",")?,
         }
     }
     out.flush()
@@ -151,7 +171,20 @@ pub fn human_summary(summary: &Summary<'_>) -> String {
         m.bound_violation.tip
     );
     if let Some(c) = m.min_obstacle_clearance_m {
-        let _ = writeln!(out, "  min clearance       {c:.6} m");
+        let _ = writeln!(out, "  min clearance       {c:.6} m (tip)");
+    }
+    if let Some(c) = m.min_body_clearance_m {
+        let _ = writeln!(
+            out,
+            "  min body clearance  {c:.6} m (dense, SPEC §6; avoid = {})",
+            m.avoid
+        );
+    }
+    if let Some(n) = m.status_counts.get("infeasible") {
+        let _ = writeln!(
+            out,
+            "  INFEASIBLE          {n} steps: an obstacle contains the robot's base (u = 0 applied)"
+        );
     }
     let _ = writeln!(
         out,

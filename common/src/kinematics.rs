@@ -182,3 +182,148 @@ pub fn inverse(p: &Vector3<f64>) -> Vector3<f64> {
     let s = chord / sinc(0.5 * theta).value;
     Vector3::new(s, theta, phi)
 }
+
+/// Point `b(σ; q) = fk([σ·s, σ·θ, φ])` of the body centreline (SPEC §6);
+/// `σ = 0` is the fixed base (the origin), `σ = 1` the tip.
+pub fn body_point(q: &Vector3<f64>, sigma: f64) -> Vector3<f64> {
+    forward(&Vector3::new(sigma * q[0], sigma * q[1], q[2]))
+}
+
+/// `∂b(σ; q)/∂q` at fixed σ: the task Jacobian at `[σs, σθ, φ]` with its
+/// s and θ columns scaled by σ.
+pub fn body_jacobian(q: &Vector3<f64>, sigma: f64) -> Matrix3<f64> {
+    let mut j = jacobian(&Vector3::new(sigma * q[0], sigma * q[1], q[2]));
+    for r in 0..3 {
+        j[(r, 0)] *= sigma;
+        j[(r, 1)] *= sigma;
+    }
+    j
+}
+
+/// `[∇²b_x, ∇²b_y, ∇²b_z]` of `b(σ; q)` over q at fixed σ.
+pub fn body_hessians(q: &Vector3<f64>, sigma: f64) -> [Matrix3<f64>; 3] {
+    let scale = Matrix3::from_diagonal(&Vector3::new(sigma, sigma, 1.0));
+    hessians(&Vector3::new(sigma * q[0], sigma * q[1], q[2])).map(|h| scale * h * scale)
+}
+
+/// Unit tangent `t(σ)` of the centreline (`∂b/∂σ = s·t`) and the in-plane
+/// normal `n(σ)` (`∂²b/∂σ² = s·θ·n`), both at bending angle `α = σθ`.
+fn arc_frame(q: &Vector3<f64>, sigma: f64) -> (Vector3<f64>, Vector3<f64>) {
+    let (sa, ca) = (sigma * q[1]).sin_cos();
+    let (sp, cp) = q[2].sin_cos();
+    (
+        Vector3::new(sa * cp, sa * sp, ca),
+        Vector3::new(ca * cp, ca * sp, -sa),
+    )
+}
+
+/// The point of the body centreline nearest to a point `c` (SPEC §6).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BodyClosest {
+    /// Arc parameter of the nearest point, σ* ∈ [0, 1].
+    pub sigma: f64,
+    /// `b(σ*; q)`.
+    pub point: Vector3<f64>,
+    /// `‖b(σ*; q) − c‖`.
+    pub distance: f64,
+    /// `∂²/∂σ² ‖b(σ; q) − c‖` at σ* when σ* is interior (0 < σ* < 1; the
+    /// envelope correction of the distance's Hessian), else 0.
+    pub d2_sigma: f64,
+}
+
+/// Exact nearest point of the centreline `σ ↦ b(σ; q)`, σ ∈ [0, 1], to `c`.
+///
+/// One constant-curvature section lies on a circle (a line at θ = 0), and
+/// along it `f(σ) = ½‖b(σ) − c‖²` is `A − B·cos(σθ − α₀)` in the bending
+/// angle: its derivative `f' = s·t(σ)·(b − c)` has at most one zero in any
+/// σ-interval that spans ≤ π of bending angle. The interval [0, 1] is cut
+/// into `⌈|θ|/π⌉` such pieces (one for |θ| ≤ π); in each, a sign change
+/// `f' < 0 → f' > 0` brackets the unique interior minimum, found by
+/// safeguarded Newton (`f'' = s² + sθ·n(σ)·(b − c)`, no division by θ);
+/// otherwise the piece's minimum is at an end. The smallest candidate wins.
+/// Exact to rounding (no sampling), finite for every finite q.
+pub fn closest_body_point(q: &Vector3<f64>, c: &Vector3<f64>) -> BodyClosest {
+    let s = q[0];
+    let df = |sigma: f64| {
+        let (t, _) = arc_frame(q, sigma);
+        s * t.dot(&(body_point(q, sigma) - c))
+    };
+    let pieces = (q[1].abs() / std::f64::consts::PI).ceil().clamp(1.0, 64.0) as usize;
+    let at = |sigma: f64| {
+        let point = body_point(q, sigma);
+        BodyClosest {
+            sigma,
+            point,
+            distance: (point - c).norm(),
+            d2_sigma: 0.0,
+        }
+    };
+    let mut best = at(0.0);
+    let mut consider = |cand: BodyClosest| {
+        if cand.distance < best.distance {
+            best = cand;
+        }
+    };
+    for piece in 0..pieces {
+        let (lo0, hi0) = (
+            piece as f64 / pieces as f64,
+            (piece + 1) as f64 / pieces as f64,
+        );
+        consider(at(hi0));
+        let (mut lo, mut hi) = (lo0, hi0);
+        let (d_lo, d_hi) = (df(lo), df(hi));
+        if !(d_lo < 0.0 && d_hi > 0.0) {
+            continue;
+        }
+        // Safeguarded Newton on f' in the bracket [lo, hi].
+        let mut sigma = 0.5 * (lo + hi);
+        for _ in 0..60 {
+            let point = body_point(q, sigma);
+            let (t, n) = arc_frame(q, sigma);
+            let r = point - c;
+            let d1 = s * t.dot(&r);
+            if d1 < 0.0 {
+                lo = sigma;
+            } else {
+                hi = sigma;
+            }
+            let d2 = s * s + s * q[1] * n.dot(&r);
+            let newton = sigma - d1 / d2;
+            let next = if d2 > 0.0 && newton > lo && newton < hi {
+                newton
+            } else {
+                0.5 * (lo + hi)
+            };
+            let done = (next - sigma).abs() <= 1e-15 || hi - lo <= 1e-15;
+            sigma = next;
+            if done {
+                break;
+            }
+        }
+        let mut cand = at(sigma);
+        if cand.distance > 0.0 {
+            // F = ‖r‖: F'' = (f'' − F'²)/F with F' = f'/F = 0 at the minimum.
+            let (_, n) = arc_frame(q, sigma);
+            let r = cand.point - c;
+            cand.d2_sigma = ((s * s + s * q[1] * n.dot(&r)) / cand.distance).max(0.0);
+        }
+        consider(cand);
+    }
+    best
+}
+
+/// `∂/∂q (∂b/∂σ)` at fixed σ (columns s, θ, φ), for the envelope correction
+/// of the body distance's Hessian.
+pub fn body_tangent_jacobian(q: &Vector3<f64>, sigma: f64) -> Matrix3<f64> {
+    let (t, n) = arc_frame(q, sigma);
+    let s = q[0];
+    let sa = (sigma * q[1]).sin();
+    let (sp, cp) = q[2].sin_cos();
+    let dphi = Vector3::new(-sa * sp, sa * cp, 0.0) * s;
+    Matrix3::from_columns(&[t, n * (s * sigma), dphi])
+}
+
+/// `∂b/∂σ = s·t(σ)`.
+pub fn body_tangent(q: &Vector3<f64>, sigma: f64) -> Vector3<f64> {
+    arc_frame(q, sigma).0 * q[0]
+}

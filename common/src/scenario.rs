@@ -34,6 +34,14 @@ pub struct Scenario {
     pub tip_radius: f64,
     #[serde(default)]
     pub obstacles: Vec<Obstacle>,
+    /// What the OCP keeps out of the obstacles (SPEC §6): the whole body
+    /// (default) or only the tip (SPEC §3, the report's formulation).
+    #[serde(default)]
+    pub avoid: AvoidMode,
+    /// Radius of the body tube around the centreline (m); default
+    /// [`Scenario::tip_radius`] (see [`Scenario::body_radius`]).
+    #[serde(default)]
+    pub body_radius: Option<f64>,
     /// Limits used by the controller and (unless `constraints = false`) the
     /// plant's actuators.
     #[serde(default)]
@@ -46,6 +54,27 @@ pub struct Scenario {
     /// Optional weight/seed grid (robustness study).
     #[serde(default)]
     pub robustness: Option<RobustnessSpec>,
+}
+
+/// What the OCP keeps out of the obstacles (scenario key `avoid`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AvoidMode {
+    /// The whole body: `min_σ ‖b(σ; q_k) − c_j‖ ≥ r_j + r_body` (SPEC §6),
+    /// and the tip with `r_tip` where that is larger.
+    #[default]
+    Body,
+    /// Only the tip: `‖fk(q_k) − c_j‖ ≥ r_j + r_tip` (SPEC §3).
+    Tip,
+}
+
+impl AvoidMode {
+    pub fn name(self) -> &'static str {
+        match self {
+            AvoidMode::Body => "body",
+            AvoidMode::Tip => "tip",
+        }
+    }
 }
 
 fn default_ts() -> f64 {
@@ -300,6 +329,11 @@ impl Scenario {
         }
     }
 
+    /// Radius of the body tube (m): `body_radius`, else the tip radius.
+    pub fn body_radius(&self) -> f64 {
+        self.body_radius.unwrap_or(self.tip_radius)
+    }
+
     /// Bounds the controller and plant actually use (none when
     /// `constraints = false`).
     pub fn effective_bounds(&self) -> Bounds {
@@ -343,6 +377,11 @@ impl Scenario {
                 format!("must be ≥ 0, got {}", self.tip_radius),
             ));
         }
+        if let Some(rb) = self.body_radius
+            && !(rb.is_finite() && rb >= 0.0)
+        {
+            return Err(bad("body_radius", format!("must be ≥ 0, got {rb}")));
+        }
         if !self.initial.is_finite() {
             return Err(bad("initial", "must be finite".into()));
         }
@@ -358,6 +397,24 @@ impl Scenario {
                     &format!("obstacles[{i}].center"),
                     "must be finite".into(),
                 ));
+            }
+        }
+        if self.avoid == AvoidMode::Body && self.controller.constraints {
+            let rb = self.body_radius();
+            for (i, o) in self.obstacles.iter().enumerate() {
+                let d = o.center_vector().norm();
+                if d < o.radius + rb {
+                    return Err(bad(
+                        &format!("obstacles[{i}]"),
+                        format!(
+                            "contains the robot's fixed base: its centre is {d:.6} m from the \
+                             base, less than radius {} + body_radius {rb}; whole-body \
+                             avoidance (avoid = \"body\", SPEC §6) is infeasible from the \
+                             start",
+                            o.radius
+                        ),
+                    ));
+                }
             }
         }
         let b = &self.bounds;

@@ -145,6 +145,40 @@ impl Obstacle {
     pub fn clearance(&self, p: &Vector3<f64>, tip_radius: f64) -> f64 {
         (p - self.center_vector()).norm() - self.radius - tip_radius
     }
+
+    /// Dense body clearance of SPEC §6 for configuration `q`: the smallest
+    /// `‖b(σ) − c‖ − (r + r_body)` over σ = i/[`BODY_CLEARANCE_INTERVALS`]
+    /// (i = 0..=256, base and tip included), and the tip's own
+    /// `‖p − c‖ − (r + r_tip)` (m; < 0 inside). A measure, independent of
+    /// how the controller enforces it.
+    pub fn body_clearance(&self, q: &Vector3<f64>, body_radius: f64, tip_radius: f64) -> f64 {
+        let c = self.center_vector();
+        let mut worst = self.clearance(&crate::kinematics::forward(q), tip_radius);
+        for i in 0..=BODY_CLEARANCE_INTERVALS {
+            let sigma = i as f64 / BODY_CLEARANCE_INTERVALS as f64;
+            let b = crate::kinematics::body_point(q, sigma);
+            worst = worst.min((b - c).norm() - self.radius - body_radius);
+        }
+        worst
+    }
+}
+
+/// Grid intervals of the dense body clearance ([`Obstacle::body_clearance`]):
+/// 257 points along the arc (SPEC §6 asks for ≥ 200), plus the tip.
+pub const BODY_CLEARANCE_INTERVALS: usize = 256;
+
+/// Smallest dense body clearance of `q` over `obstacles` (m); `None`
+/// without obstacles.
+pub fn body_clearance(
+    q: &Vector3<f64>,
+    obstacles: &[Obstacle],
+    body_radius: f64,
+    tip_radius: f64,
+) -> Option<f64> {
+    obstacles
+        .iter()
+        .map(|o| o.body_clearance(q, body_radius, tip_radius))
+        .reduce(f64::min)
 }
 
 /// Diagonal weights of the OCP (SPEC §3).

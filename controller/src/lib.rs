@@ -68,7 +68,8 @@ pub struct StepInput<'a> {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StepStatus {
-    /// KKT residual ≤ tolerance (SQP), or the single QP solved (RTI).
+    /// KKT residual ≤ tolerance: the plan is a converged SQP solution (also
+    /// an RTI step whose one iteration happens to meet the tolerance).
     Converged,
     /// SQP hit its iteration cap; the last iterate is used.
     MaxIterations,
@@ -80,13 +81,22 @@ pub enum StepStatus {
     FallbackZero,
     /// The measurement was not finite: u = 0, solver untouched.
     RejectedInput,
+    /// RTI: the one QP of the sample solved and its step was taken, KKT
+    /// residual above the tolerance (one iteration is not convergence).
+    RtiStep,
+    /// No plan is feasible: an obstacle contains the fixed base with
+    /// whole-body avoidance (SPEC §6); u = 0 (clamped) is applied.
+    Infeasible,
 }
 
 impl StepStatus {
     pub fn is_fallback(self) -> bool {
         matches!(
             self,
-            StepStatus::FallbackShifted | StepStatus::FallbackZero | StepStatus::RejectedInput
+            StepStatus::FallbackShifted
+                | StepStatus::FallbackZero
+                | StepStatus::RejectedInput
+                | StepStatus::Infeasible
         )
     }
     /// Stable numeric code for messages and CSV.
@@ -98,6 +108,8 @@ impl StepStatus {
             StepStatus::FallbackShifted => 3,
             StepStatus::FallbackZero => 4,
             StepStatus::RejectedInput => 5,
+            StepStatus::RtiStep => 6,
+            StepStatus::Infeasible => 7,
         }
     }
     /// Inverse of [`StepStatus::code`]; unknown codes read as rejected.
@@ -108,6 +120,8 @@ impl StepStatus {
             2 => StepStatus::OutOfTime,
             3 => StepStatus::FallbackShifted,
             4 => StepStatus::FallbackZero,
+            6 => StepStatus::RtiStep,
+            7 => StepStatus::Infeasible,
             _ => StepStatus::RejectedInput,
         }
     }
@@ -119,6 +133,8 @@ impl StepStatus {
             StepStatus::FallbackShifted => "fallback_shifted",
             StepStatus::FallbackZero => "fallback_zero",
             StepStatus::RejectedInput => "rejected_input",
+            StepStatus::RtiStep => "rti_step",
+            StepStatus::Infeasible => "infeasible",
         }
     }
 }

@@ -62,6 +62,15 @@ impl Pattern {
                 .unwrap_or_else(|_| panic!("entry ({row}, {col}) not in pattern"))
     }
 
+    /// Position of (row, col), `None` when it is not in the pattern.
+    pub fn try_pos(&self, row: usize, col: usize) -> Option<usize> {
+        let (start, end) = (self.matrix.colptr[col], self.matrix.colptr[col + 1]);
+        self.matrix.rowval[start..end]
+            .binary_search(&row)
+            .ok()
+            .map(|i| start + i)
+    }
+
     pub fn values_mut(&mut self) -> &mut [f64] {
         &mut self.matrix.nzval
     }

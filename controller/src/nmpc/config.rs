@@ -2,7 +2,7 @@
 //! construction errors and the Clarabel settings every QP uses.
 
 use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder};
-use sprout_common::scenario::{InputPenalty, PredictionModel, SolveMode};
+use sprout_common::scenario::{AvoidMode, InputPenalty, PredictionModel, SolveMode};
 use sprout_common::{Bounds, Obstacle, Scenario, Weights};
 
 /// Hessian used in the QP.
@@ -29,6 +29,10 @@ pub struct NmpcConfig {
     pub bounds: Bounds,
     pub obstacles: Vec<Obstacle>,
     pub tip_radius: f64,
+    /// What the obstacle rows keep out: the whole body (SPEC §6) or the tip.
+    pub avoid: AvoidMode,
+    /// Radius of the body tube (m), for `avoid = body`.
+    pub body_radius: f64,
     pub mode: SolveMode,
     pub hessian: HessianApprox,
     pub max_sqp_iterations: usize,
@@ -56,6 +60,8 @@ impl NmpcConfig {
                 Vec::new()
             },
             tip_radius: s.tip_radius,
+            avoid: s.avoid,
+            body_radius: s.body_radius(),
             mode: c.mode,
             hessian: match c.model {
                 PredictionModel::Exact => HessianApprox::Exact,
@@ -81,6 +87,16 @@ impl NmpcConfig {
             return Err(NmpcError::ExactHessianEuler6);
         }
         Ok(())
+    }
+
+    /// Whole-body avoidance is asked for and an obstacle contains the fixed
+    /// base (σ = 0): no plan is feasible (SPEC §6).
+    pub fn base_blocked(&self) -> bool {
+        self.avoid == AvoidMode::Body
+            && self
+                .obstacles
+                .iter()
+                .any(|o| o.center_vector().norm() < o.radius + self.body_radius)
     }
 }
 

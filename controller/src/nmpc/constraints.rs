@@ -3,7 +3,8 @@
 //! terms in the Lagrangian Hessian.
 
 use nalgebra::{Matrix3, Vector3};
-use sprout_common::Obstacle;
+use sprout_common::scenario::AvoidMode;
+use sprout_common::{Obstacle, kinematics};
 
 use super::NmpcConfig;
 use super::prediction::{Prediction, q_at};
@@ -35,6 +36,67 @@ pub(super) enum Row {
     },
     /// `‖p_k − c_j‖ ≥ r_j + r_tip`, linearised to a half-space.
     Obstacle { k: usize, j: usize },
+    /// `min_σ ‖b(σ; q_k) − c_j‖ ≥ r_j + r_body` (SPEC §6): the exact
+    /// distance of the body arc, linearised at its nearest point σ*
+    /// (Danskin: the gradient of a minimum over a fixed set is the gradient
+    /// at the minimiser).
+    Body { k: usize, j: usize },
+}
+
+/// The obstacle rows of one stage for obstacle j: the tip row in tip mode;
+/// in body mode the body row, plus the tip row when `r_tip > r_body` (the
+/// body row covers σ = 1 with `r_body` otherwise).
+fn obstacle_rows(cfg: &NmpcConfig, k: usize, j: usize, rows: &mut Vec<Row>) {
+    match cfg.avoid {
+        AvoidMode::Tip => rows.push(Row::Obstacle { k, j }),
+        AvoidMode::Body => {
+            rows.push(Row::Body { k, j });
+            if cfg.tip_radius > cfg.body_radius {
+                rows.push(Row::Obstacle { k, j });
+            }
+        }
+    }
+}
+
+/// `∇d(q)` of the body distance `d(q) = min_σ ‖b(σ; q) − c‖` (Danskin:
+/// the gradient at the minimiser σ*).
+pub(super) fn body_distance_gradient(q: &Vector3<f64>, o: &Obstacle) -> Vector3<f64> {
+    let (cl, nvec) = body_geometry(q, o);
+    kinematics::body_jacobian(q, cl.sigma).transpose() * nvec
+}
+
+/// `∇²d(q)` of the body distance. At fixed σ, with `F = ‖b(σ; q) − c‖`:
+/// `∇²F = Bᵀ(I − nnᵀ)B/h + Σ n_i ∇²b_i`. An interior σ* moves with q and
+/// adds the envelope term `−v vᵀ/F_σσ`, `v = ∂²F/∂q∂σ = B_σᵀ n + Bᵀ b_σ/h`
+/// (`nᵀ b_σ = 0` there).
+pub(super) fn body_distance_hessian(q: &Vector3<f64>, o: &Obstacle) -> Matrix3<f64> {
+    let (cl, nvec) = body_geometry(q, o);
+    let h = cl.distance.max(1e-9);
+    let bj = kinematics::body_jacobian(q, cl.sigma);
+    let proj = Matrix3::identity() - nvec * nvec.transpose();
+    let mut hess = bj.transpose() * proj * bj / h;
+    let bh = kinematics::body_hessians(q, cl.sigma);
+    for (i, hi) in bh.iter().enumerate() {
+        hess += hi * nvec[i];
+    }
+    if cl.d2_sigma > 0.0 {
+        let bs = kinematics::body_tangent_jacobian(q, cl.sigma);
+        let v = bs.transpose() * nvec + bj.transpose() * kinematics::body_tangent(q, cl.sigma) / h;
+        hess -= v * v.transpose() / cl.d2_sigma;
+    }
+    hess
+}
+
+/// Geometry of a body row at the plan: nearest point, unit normal from the
+/// centre, and the distance.
+pub(super) fn body_geometry(
+    q: &Vector3<f64>,
+    o: &Obstacle,
+) -> (kinematics::BodyClosest, Vector3<f64>) {
+    let c = o.center_vector();
+    let cl = kinematics::closest_body_point(q, &c);
+    let v = cl.point - c;
+    (cl, v / v.norm().max(1e-12))
 }
 
 /// Row groups that can be left out of a step's QP when no plan within the
@@ -117,7 +179,7 @@ pub(super) fn build_rows(cfg: &NmpcConfig, mask: u8) -> Vec<Row> {
             }
         }
         for j in 0..cfg.obstacles.len() {
-            rows.push(Row::Obstacle { k, j });
+            obstacle_rows(cfg, k, j, &mut rows);
         }
     }
     rows
@@ -195,6 +257,11 @@ impl Constraints {
                     }
                 }
                 Row::State { k, axis, .. } => ab.add(r, 3 * (k - 1) + axis),
+                Row::Body { k, .. } => {
+                    for col in 0..3 {
+                        ab.add(r, 3 * (k - 1) + col);
+                    }
+                }
                 Row::Tip { k, .. } | Row::Obstacle { k, .. } => {
                     for mstage in deps(k) {
                         for col in 0..3 {
@@ -235,6 +302,11 @@ impl Constraints {
                     a.values_mut()[pos] = sign;
                     b[r] = sign * bound;
                 }
+                Row::Body { k, .. } => {
+                    for col in 0..3 {
+                        row_pos.push(a.pos(r, 3 * (k - 1) + col));
+                    }
+                }
                 Row::Tip { k, .. } | Row::Obstacle { k, .. } => {
                     for mstage in deps(k) {
                         for col in 0..3 {
@@ -258,6 +330,48 @@ impl Constraints {
 
     pub fn len(&self) -> usize {
         self.rows.len()
+    }
+
+    /// The nonzero gradient entries of row r as (columns, values, count),
+    /// for rows with at most 3 entries (every row of the exact model);
+    /// count 0 for longer rows (euler6 tip rows).
+    pub fn row_entries(&self, r: usize) -> ([usize; 3], [f64; 3], usize) {
+        let mut cols = [0usize; 3];
+        let mut vals = [0.0f64; 3];
+        match self.rows[r] {
+            Row::Input { k, axis, sign, .. } => {
+                cols[0] = 3 * k + axis;
+                vals[0] = sign;
+                if k >= 1 {
+                    cols[1] = 3 * (k - 1) + axis;
+                    vals[1] = -sign;
+                    return (cols, vals, 2);
+                }
+                (cols, vals, 1)
+            }
+            Row::State { k, axis, sign, .. } => {
+                cols[0] = 3 * (k - 1) + axis;
+                vals[0] = sign;
+                (cols, vals, 1)
+            }
+            _ => {
+                let span = self.row_start[r]..self.row_start[r + 1];
+                if span.len() > 3 {
+                    return (cols, vals, 0);
+                }
+                let len = span.len();
+                for (i, &pos) in self.row_pos[span].iter().enumerate() {
+                    cols[i] = self.a.cols[pos];
+                    vals[i] = self.a.matrix.nzval[pos];
+                }
+                (cols, vals, len)
+            }
+        }
+    }
+
+    /// Whether row r is an input row of stage 0 (its `b` carries q̂).
+    pub fn is_first_input(&self, r: usize) -> bool {
+        matches!(self.rows[r], Row::Input { k: 0, .. })
     }
 
     /// Constraint values g(x) ≤ 0 into `out`; `tips` are the predicted
@@ -297,6 +411,12 @@ impl Constraints {
                     let o = &cfg.obstacles[j];
                     o.radius + cfg.tip_radius - (tips[k] - o.center_vector()).norm()
                 }
+                Row::Body { k, j } => {
+                    let o = &cfg.obstacles[j];
+                    let q = q_at(x, q_hat, k);
+                    let d = kinematics::closest_body_point(&q, &o.center_vector()).distance;
+                    o.radius + cfg.body_radius - d
+                }
             };
         }
     }
@@ -315,6 +435,14 @@ impl Constraints {
                     let v = pred.tip[k] - o.center_vector();
                     (k, -(v / v.norm().max(1e-12)))
                 }
+                Row::Body { k, j } => {
+                    let rowv = -body_distance_gradient(&pred.q[k], &obstacles[j]);
+                    let start = self.row_start[ri];
+                    for col in 0..3 {
+                        self.a.matrix.nzval[self.row_pos[start + col]] = rowv[col];
+                    }
+                    continue;
+                }
                 _ => continue,
             };
             let start = self.row_start[ri];
@@ -332,7 +460,10 @@ impl Constraints {
     /// rows (input rows at k = 0 carry q̂).
     pub fn linearised_b(&self, ts: f64, x: &[f64], q_hat: &Vector3<f64>, g: &[f64], b: &mut [f64]) {
         for (ri, row) in self.rows.iter().enumerate() {
-            if !matches!(row, Row::Tip { .. } | Row::Obstacle { .. }) {
+            if !matches!(
+                row,
+                Row::Tip { .. } | Row::Obstacle { .. } | Row::Body { .. }
+            ) {
                 continue;
             }
             let span = self.row_start[ri]..self.row_start[ri + 1];
@@ -403,6 +534,10 @@ impl Constraints {
                     let proj = Matrix3::identity() - nvec * nvec.transpose();
                     blocks[(k - 1) * nh + (k - 1)] -= zr * (jk.transpose() * proj * jk) / h;
                     weights[k - 1] -= zr * nvec;
+                }
+                Row::Body { k, j } => {
+                    let hess = body_distance_hessian(&pred.q[k], &obstacles[j]);
+                    blocks[(k - 1) * nh + (k - 1)] -= zr * hess;
                 }
                 _ => {}
             }

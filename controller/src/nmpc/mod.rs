@@ -94,6 +94,8 @@ pub struct Nmpc {
     built_for: (Vector3<f64>, Vector3<f64>),
     /// Print SQP iteration traces to stderr (env `SPROUT_TRACE`, read once).
     trace: bool,
+    /// [`NmpcConfig::base_blocked`]: every step reports `Infeasible`.
+    base_blocked: bool,
 }
 
 impl Nmpc {
@@ -125,6 +127,7 @@ impl Nmpc {
             work_n2: vec![0.0; n],
             built_for: (Vector3::zeros(), Vector3::zeros()),
             trace: std::env::var_os("SPROUT_TRACE").is_some(),
+            base_blocked: cfg.base_blocked(),
             cfg,
         })
     }

@@ -43,6 +43,8 @@ pub(super) struct Prediction {
     tip_jac: Vec<Matrix3<f64>>,
     /// fk(q̂): where the euler6 tip propagation starts.
     pub p_hat: Vector3<f64>,
+    /// `q[k] = q_k` of the last evaluated plan (k = 0..=N, `q[0] = q̂`).
+    pub q: Vec<Vector3<f64>>,
 }
 
 impl Prediction {
@@ -57,6 +59,7 @@ impl Prediction {
             tip: vec![Vector3::zeros(); nh + 1],
             tip_jac: vec![Matrix3::zeros(); jac_len],
             p_hat: Vector3::zeros(),
+            q: vec![Vector3::zeros(); nh + 1],
         }
     }
 
@@ -74,6 +77,9 @@ impl Prediction {
     /// `x`. For euler6 the tip starts from `p_hat`.
     pub fn eval(&mut self, x: &[f64], q_hat: &Vector3<f64>, with_jac: bool) {
         let nh = self.nh;
+        for k in 0..=nh {
+            self.q[k] = q_at(x, q_hat, k);
+        }
         match self.model {
             PredictionModel::Exact => {
                 for k in 1..=nh {

@@ -217,6 +217,17 @@ impl Nmpc {
                 kkt_residual: f64::NAN,
             };
         }
+        if self.base_blocked {
+            // SPEC §6: an obstacle contains the base; nothing can be solved.
+            return StepReport {
+                u: bounds.saturate_input(&Vector3::zeros()),
+                status: StepStatus::Infeasible,
+                solve_time: start.elapsed().as_secs_f64(),
+                qp_iterations: 0,
+                sqp_iterations: 0,
+                kkt_residual: f64::NAN,
+            };
+        }
         // Fallback candidate: the previous plan's next input.
         let fallback = if self.iterate.has_plan && self.cfg.horizon >= 2 {
             let q1 = q_at(&self.iterate.x, q_hat, 1);
@@ -269,12 +280,12 @@ impl Nmpc {
                     out.iterations, self.qp.solver.solution.status
                 );
             }
-            if rti {
+            if kkt <= self.cfg.kkt_tolerance {
                 status = StepStatus::Converged;
                 break;
             }
-            if kkt <= self.cfg.kkt_tolerance {
-                status = StepStatus::Converged;
+            if rti {
+                status = StepStatus::RtiStep;
                 break;
             }
         }

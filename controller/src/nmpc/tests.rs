@@ -332,3 +332,92 @@ fn qp_split_of_the_input_gradient_matches_the_gradient() {
         assert!(err <= 1e-12, "{name}: relative split error {err:.3e}");
     });
 }
+
+/// The body-distance row of SPEC §6: `d(q) = min_σ ‖b(σ; q) − c‖` is exact
+/// (no sample of the arc is nearer), its gradient (Danskin) matches central
+/// differences of `d`, and its Hessian (with the envelope term for an
+/// interior σ*) matches central differences of the gradient — at seeded
+/// random configurations (θ = 0 a third of the time) and obstacle centres
+/// near the arc, away from the switches between minimisers.
+#[test]
+fn body_distance_is_exact_and_its_derivatives_match_finite_differences() {
+    use super::constraints::{body_distance_gradient, body_distance_hessian};
+    use sprout_common::Obstacle;
+    let mut rng = Rng(0x0b57_ac1e);
+    let (mut interior, mut checked) = (0, 0);
+    for _ in 0..400 {
+        let q = rng.config();
+        let sigma0 = rng.uniform(0.0, 1.0);
+        let c = kinematics::body_point(&q, sigma0)
+            + Vector3::new(
+                rng.uniform(-0.5, 0.5),
+                rng.uniform(-0.5, 0.5),
+                rng.uniform(-0.5, 0.5),
+            );
+        let o = Obstacle {
+            center: [c.x, c.y, c.z],
+            radius: 0.0,
+        };
+        let cl = kinematics::closest_body_point(&q, &c);
+        // Exact: no point of a dense grid is nearer (to rounding).
+        let dense = (0..=20_000)
+            .map(|i| (kinematics::body_point(&q, i as f64 / 20_000.0) - c).norm())
+            .fold(f64::INFINITY, f64::min);
+        assert!(cl.distance <= dense + 1e-12, "q {q:?} c {c:?}");
+        assert!(dense - cl.distance < 1e-6, "q {q:?} c {c:?}");
+        // Skip points near a switch of the minimiser (d is only C¹ there)
+        // and near the base (gradient 0).
+        let d = |q: &Vector3<f64>| kinematics::closest_body_point(q, &c).distance;
+        let near_switch = {
+            let e = 1e-4;
+            (0..3).any(|i| {
+                let mut dq = Vector3::zeros();
+                dq[i] = e;
+                let (a, b) = (
+                    kinematics::closest_body_point(&(q + dq), &c),
+                    kinematics::closest_body_point(&(q - dq), &c),
+                );
+                let moved = |s: f64| (s == 0.0 || s == 1.0) != (cl.sigma == 0.0 || cl.sigma == 1.0);
+                moved(a.sigma) || moved(b.sigma) || (a.sigma - b.sigma).abs() > 0.2
+            })
+        };
+        if near_switch || cl.sigma < 0.05 || cl.distance < 1e-3 {
+            continue;
+        }
+        checked += 1;
+        if cl.sigma > 0.0 && cl.sigma < 1.0 {
+            interior += 1;
+        }
+        let g = body_distance_gradient(&q, &o);
+        let h = body_distance_hessian(&q, &o);
+        let e = 1e-6;
+        for i in 0..3 {
+            let mut dq = Vector3::zeros();
+            dq[i] = e;
+            let fd = (d(&(q + dq)) - d(&(q - dq))) / (2.0 * e);
+            assert!(
+                (fd - g[i]).abs() < 1e-6 * (1.0 + g[i].abs()),
+                "grad {i}: {fd} vs {}",
+                g[i]
+            );
+            let e2 = 1e-5;
+            dq[i] = e2;
+            let fd_h = (body_distance_gradient(&(q + dq), &o)
+                - body_distance_gradient(&(q - dq), &o))
+                / (2.0 * e2);
+            for r in 0..3 {
+                assert!(
+                    (fd_h[r] - h[(r, i)]).abs() < 1e-5 * (1.0 + h[(r, i)].abs()),
+                    "hess ({r},{i}) q {q:?} σ* {}: fd {} vs {}",
+                    cl.sigma,
+                    fd_h[r],
+                    h[(r, i)]
+                );
+            }
+        }
+    }
+    assert!(
+        checked > 100 && interior > 50,
+        "checked {checked}, interior {interior}"
+    );
+}

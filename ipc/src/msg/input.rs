@@ -39,7 +39,7 @@ pub struct ControlInput {
     pub kkt_residual: f64,
     /// `StepStatus::code()` of sprout-controller: 0 converged,
     /// 1 max_iterations, 2 out_of_time, 3 fallback_shifted, 4 fallback_zero,
-    /// 5 rejected_input.
+    /// 5 rejected_input, 6 rti_step (one RTI iteration, KKT above tolerance), 7 infeasible (an obstacle contains the base).
     pub status: u32,
     /// QPs solved in the step (SQP iterations).
     pub sqp_iterations: u32,

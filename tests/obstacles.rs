@@ -1,0 +1,135 @@
+//! Whole-body obstacle avoidance (SPEC §6), closed in-process: on a goal
+//! scene with two spheres, tip-only avoidance (SPEC §3) lets the body
+//! centreline pass through the first sphere while the tip stays clear; the
+//! exact body rows keep the dense body clearance at every sample. Also: an
+//! obstacle that contains the fixed base is reported, never run into.
+
+use sprout::metrics::Metrics;
+use sprout::{Ended, SimResult, build_controller, simulate};
+use sprout_common::Scenario;
+use sprout_common::scenario::{AvoidMode, SolveMode};
+
+/// Goal [1, 1, 1] from the straight robot; the first sphere sits where the
+/// bending body sweeps but the tip's path and the goal arc do not, the
+/// second below the tip's path near the goal.
+pub const TWO_OBSTACLES: &str = r#"
+name = "two-obstacles"
+description = "Goal [1,1,1] past two spheres: the body sweeps the first"
+ts = 0.1
+duration = 60.0
+stop_at_goal = true
+goal_tolerance = 0.01
+initial = { s = 0.4, theta = 0.0, phi = 0.0 }
+tip_radius = 0.05
+obstacles = [
+  { center = [0.2475, 0.2475, 0.45], radius = 0.1 },
+  { center = [0.75, 0.75, 0.7], radius = 0.1 },
+]
+
+[reference]
+kind = "goal"
+position = [1.0, 1.0, 1.0]
+
+[controller]
+horizon = 10
+weights = { q = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0], r = [0.5, 0.5, 0.5] }
+"#;
+
+fn run(avoid: AvoidMode, mode: SolveMode) -> (Scenario, SimResult, Metrics) {
+    let mut scenario = Scenario::from_toml(TWO_OBSTACLES, "two-obstacles").unwrap();
+    scenario.avoid = avoid;
+    scenario.controller.mode = mode;
+    let mut controller = build_controller(&scenario).unwrap();
+    let result = simulate(&scenario, controller.as_mut());
+    let metrics = Metrics::compute(&scenario, &result);
+    (scenario, result, metrics)
+}
+
+/// Dense body clearance (SPEC §6) of every sample.
+fn clearances(scenario: &Scenario, result: &SimResult) -> Vec<f64> {
+    result
+        .samples
+        .iter()
+        .map(|s| {
+            sprout_common::body_clearance(
+                &s.q,
+                &scenario.obstacles,
+                scenario.body_radius(),
+                scenario.tip_radius,
+            )
+            .unwrap()
+        })
+        .collect()
+}
+
+#[test]
+fn the_default_is_whole_body_avoidance_with_the_tip_radius() {
+    let scenario = Scenario::from_toml(TWO_OBSTACLES, "two-obstacles").unwrap();
+    assert_eq!(scenario.avoid, AvoidMode::Body);
+    assert_eq!(scenario.body_radius(), 0.05);
+    for name in sprout_common::builtin::NAMES {
+        assert_eq!(
+            Scenario::load(name).unwrap().avoid,
+            AvoidMode::Tip,
+            "{name}: the report's scenarios keep tip-only avoidance"
+        );
+    }
+}
+
+#[test]
+fn tip_only_avoidance_lets_the_body_into_an_obstacle() {
+    let (sc, r, m) = run(AvoidMode::Tip, SolveMode::Sqp);
+    assert_eq!(r.ended, Ended::GoalReached);
+    let tip = m.min_obstacle_clearance_m.unwrap();
+    assert!(tip >= -1e-6, "tip clearance {tip}");
+    let body = m.min_body_clearance_m.unwrap();
+    assert!(body < -0.05, "tip-only avoidance should penetrate: {body}");
+    let worst = clearances(&sc, &r)
+        .into_iter()
+        .fold(f64::INFINITY, f64::min);
+    assert_eq!(worst, body);
+}
+
+#[test]
+fn whole_body_avoidance_keeps_the_dense_clearance_at_every_sample() {
+    for mode in [SolveMode::Sqp, SolveMode::Rti] {
+        let (sc, r, m) = run(AvoidMode::Body, mode);
+        assert_eq!(r.ended, Ended::GoalReached, "{mode:?}");
+        for (s, c) in r.samples.iter().zip(clearances(&sc, &r)) {
+            assert!(c >= -1e-4, "{mode:?}: body clearance {c} at t = {}", s.t);
+        }
+        assert!(m.max_bound_violation <= 1e-6, "{mode:?}");
+        assert_eq!(m.fallback_steps, 0, "{mode:?}");
+        assert!(m.min_body_clearance_m.unwrap() >= -1e-4);
+    }
+}
+
+#[test]
+fn an_obstacle_that_contains_the_base_is_reported_not_run() {
+    let text = TWO_OBSTACLES.replace(
+        "{ center = [0.75, 0.75, 0.7], radius = 0.1 }",
+        "{ center = [0.0, 0.05, 0.0], radius = 0.1 }",
+    );
+    let err = Scenario::from_toml(&text, "base").unwrap_err().to_string();
+    assert!(
+        err.contains("obstacles[1]") && err.contains("base"),
+        "{err}"
+    );
+    // Tip-only avoidance does not constrain the base: the file is valid.
+    let tip = text.replace("tip_radius = 0.05", "tip_radius = 0.05\navoid = \"tip\"");
+    Scenario::from_toml(&tip, "base").unwrap();
+
+    // A controller given such an obstacle directly reports every step as
+    // infeasible and holds still (u = 0): no collision, no bound violation.
+    let mut scenario = Scenario::from_toml(TWO_OBSTACLES, "two-obstacles").unwrap();
+    scenario.obstacles[1].center = [0.0, 0.05, 0.0];
+    scenario.duration = 1.0;
+    let mut controller = build_controller(&scenario).unwrap();
+    let result = simulate(&scenario, controller.as_mut());
+    let m = Metrics::compute(&scenario, &result);
+    assert_eq!(m.status_counts.get("infeasible"), Some(&m.steps));
+    assert_eq!(m.max_bound_violation, 0.0);
+    for s in &result.samples {
+        assert_eq!(s.q, scenario.initial.to_vector());
+    }
+}

@@ -369,11 +369,6 @@ impl Constraints {
         }
     }
 
-    /// Whether row r is an input row of stage 0 (its `b` carries q̂).
-    pub fn is_first_input(&self, r: usize) -> bool {
-        matches!(self.rows[r], Row::Input { k: 0, .. })
-    }
-
     /// Constraint values g(x) ≤ 0 into `out`; `tips` are the predicted
     /// tips at `x`.
     pub fn values(

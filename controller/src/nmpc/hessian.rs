@@ -1,53 +1,98 @@
 //! Making the exact-Hessian P positive definite before Clarabel sees it.
 //!
 //! The exact Lagrangian Hessian is indefinite away from a strict local
-//! minimum (out-of-reach references, active obstacles).
-//! [`QpObjective::regularise_p`] keeps it unchanged when it is positive
-//! definite, and otherwise adds the least diagonal shift `σ·I` from a
-//! geometric ladder that a dense Cholesky accepts; only if no shift on the
-//! ladder works is P rebuilt from per-stage PSD-projected blocks.
+//! minimum: active obstacle and body rows with large multipliers carry
+//! negative curvature along their normals, and out-of-reach references
+//! carry it in the residual-weighted fk curvature.
+//! [`QpObjective::regularise_p`] modifies P only as far as needed, in
+//! this order, each step tested by a banded Cholesky of P (P is banded:
+//! stage blocks plus the Δu coupling of stages two apart, so the test is
+//! `O(n·w²)` with half-bandwidth `w`, not the `O(n³)` of a dense one):
+//!
+//! 1. P as it is (near a strict local minimum: Newton steps).
+//! 2. The exact P plus `ρ·Σ ââᵀ` over the active rows (multiplier above
+//!    [`ACTIVE_Z`] relative; `â` the row's unit gradient) for the least ρ
+//!    of a geometric ladder. `c` stays `∇f(x̄) − P x̄`, so the added term
+//!    is the proximal `½ρ(âᵀ(x − x̄))²`: the QP's fixed point `x = x̄` is
+//!    the NLP's KKT point unchanged, and where a row is active at x̄ and
+//!    stays active its term is zero on the linearised boundary — the
+//!    primal step is the Newton step on the active manifold (only the
+//!    row's multiplier moves, by `O(ρ‖d‖)`). This is the case where the
+//!    negative curvature lies along the active rows' normals (obstacles,
+//!    the tip's and the angles' bounds, the input bounds).
+//! 3. Each 3×3 stage block with its negative eigenvalues clipped to 0
+//!    (the constant Δu part `2DᵀRD` is positive definite when every R
+//!    entry is > 0, so P is then too): curvature elsewhere (an
+//!    out-of-reach reference) is left out only where it is negative.
+//! 4. A diagonal shift ladder on top, should R have zero entries.
 
 use nalgebra::{Matrix3, SymmetricEigen};
 
+use super::constraints::Constraints;
 use super::qp::QpObjective;
 
+/// Multiplier above which a row counts as active for step 2 (relative to
+/// `1 + max z`).
+const ACTIVE_Z: f64 = 1e-8;
+
+/// Whether a row with multiplier `z` (largest `zmax`) is augmented.
+fn is_active(z: f64, zmax: f64) -> bool {
+    z > ACTIVE_Z * (1.0 + zmax)
+}
+
 impl QpObjective {
-    /// Make P positive definite with the least diagonal shift that a dense
-    /// Cholesky accepts: none when P is already PD (as it is near a strict
-    /// local minimum), else `σ = 1e-8·max|P_ii|·4^i` for the first
-    /// i = 0..15 that works — Newton steps where possible, descent
-    /// directions elsewhere. If even the largest shift fails, P is rebuilt
-    /// unshifted as the input part plus the PSD projection of each stage
-    /// block (exact model: P has only diagonal stage blocks).
-    pub fn regularise_p(&mut self, nh: usize, trace: bool) {
+    /// Make P positive definite (steps 1–4 of the module doc). Returns the
+    /// step that succeeded (1–4, 5 if none did), for traces and tests.
+    /// `z` are the multipliers P was built with; A's rows must be at the
+    /// linearisation point. The ρ of step 2 is left in `aug_rho`.
+    pub fn regularise_p(&mut self, nh: usize, con: &Constraints, z: &[f64], trace: bool) -> u8 {
+        self.aug_rho = 0.0;
+        if self.banded_cholesky() {
+            return 1;
+        }
         let scale = self
             .diag_pos
             .iter()
             .map(|&k| self.p.matrix.nzval[k].abs())
             .fold(0.0f64, f64::max)
             .max(1e-12);
-        let mut shift = 0.0;
-        for attempt in 0..16 {
-            if self.is_positive_definite() {
-                if trace {
-                    eprintln!("   shift {shift:.3e} scale {scale:.3e}");
+        // Step 2: augmentation along the active rows' normals.
+        self.p_exact.copy_from_slice(&self.p.matrix.nzval);
+        self.aug.fill(0.0);
+        let zmax = z.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let mut any = false;
+        for (r, &zr) in z.iter().enumerate() {
+            if !is_active(zr, zmax) {
+                continue;
+            }
+            if self.add_row_outer(con, r) {
+                any = true;
+            }
+        }
+        if any {
+            let mut rho = 1e-4 * scale;
+            for _ in 0..12 {
+                for ((p, &e), &a) in self
+                    .p
+                    .matrix
+                    .nzval
+                    .iter_mut()
+                    .zip(&self.p_exact)
+                    .zip(&self.aug)
+                {
+                    *p = e + rho * a;
                 }
-                return;
+                if self.banded_cholesky() {
+                    if trace {
+                        eprintln!("   augment rho {rho:.3e} scale {scale:.3e}");
+                    }
+                    self.aug_rho = rho;
+                    return 2;
+                }
+                rho *= 4.0;
             }
-            let next = if attempt == 0 {
-                1e-8 * scale
-            } else {
-                shift * 4.0
-            };
-            for &k in &self.diag_pos {
-                self.p.matrix.nzval[k] += next - shift;
-            }
-            shift = next;
         }
-        if self.is_positive_definite() {
-            return;
-        }
-        // Last resort: rebuild P from PSD-projected stage blocks.
+        // Step 3: per-stage eigenvalue clipping.
         self.p
             .values_mut()
             .copy_from_slice(&self.p_input.matrix.nzval);
@@ -61,33 +106,96 @@ impl QpObjective {
                 }
             }
         }
+        if self.banded_cholesky() {
+            if trace {
+                eprintln!("   clipped stage blocks");
+            }
+            return 3;
+        }
+        // Step 4: diagonal shift ladder.
+        let mut shift = 0.0;
+        for attempt in 0..16 {
+            let next = if attempt == 0 {
+                1e-8 * scale
+            } else {
+                shift * 4.0
+            };
+            for &k in &self.diag_pos {
+                self.p.matrix.nzval[k] += next - shift;
+            }
+            shift = next;
+            if self.banded_cholesky() {
+                if trace {
+                    eprintln!("   clipped + shift {shift:.3e}");
+                }
+                return 4;
+            }
+        }
+        5
     }
 
-    /// Dense in-place Cholesky of P (upper CSC) in the preallocated buffer.
-    #[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(d > 0.0)` rejects NaN, on purpose
-    fn is_positive_definite(&mut self) -> bool {
-        let n = self.diag_pos.len();
-        let l = &mut self.dense;
-        l.fill(0.0);
-        for (k, (&r, &c)) in self.p.matrix.rowval.iter().zip(&self.p.cols).enumerate() {
-            l[c * n + r] = self.p.matrix.nzval[k]; // lower: (row c, col r)
+    /// Add `â âᵀ` of row r (unit gradient) into `aug`; false when the row
+    /// has no gradient or an entry falls outside P's pattern.
+    fn add_row_outer(&mut self, con: &Constraints, r: usize) -> bool {
+        let (cols, vals, len) = con.row_entries(r);
+        let norm2: f64 = vals[..len].iter().map(|v| v * v).sum();
+        if !(norm2 > 0.0) {
+            return false;
         }
-        for j in 0..n {
-            let mut d = l[j * n + j];
-            for k in 0..j {
-                d -= l[j * n + k] * l[j * n + k];
-            }
-            if !(d > 0.0) || !d.is_finite() {
-                return false;
-            }
-            let d = d.sqrt();
-            l[j * n + j] = d;
-            for i in j + 1..n {
-                let mut v = l[i * n + j];
-                for k in 0..j {
-                    v -= l[i * n + k] * l[j * n + k];
+        for a in 0..len {
+            for b in 0..len {
+                let (i, j) = (cols[a], cols[b]);
+                if i > j {
+                    continue;
                 }
-                l[i * n + j] = v / d;
+                if self.p.try_pos(i, j).is_none() {
+                    return false;
+                }
+            }
+        }
+        for a in 0..len {
+            for b in 0..len {
+                let (i, j) = (cols[a], cols[b]);
+                if i > j {
+                    continue;
+                }
+                let pos = self.p.try_pos(i, j).expect("checked");
+                self.aug[pos] += vals[a] * vals[b] / norm2;
+            }
+        }
+        true
+    }
+
+    /// Banded Cholesky of P (upper CSC, half-bandwidth `band_w`) in the
+    /// preallocated band buffer: whether P is positive definite. The same
+    /// arithmetic as a dense Cholesky (no fill outside the band).
+    #[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(d > 0.0)` rejects NaN, on purpose
+    fn banded_cholesky(&mut self) -> bool {
+        let n = self.diag_pos.len();
+        let w = self.band_w;
+        let ld = w + 1;
+        let l = &mut self.band;
+        l.fill(0.0);
+        // Lower entry (i, j), j ≤ i ≤ j + w, at l[i·ld + (i − j)].
+        for (k, (&r, &c)) in self.p.matrix.rowval.iter().zip(&self.p.cols).enumerate() {
+            l[c * ld + (c - r)] = self.p.matrix.nzval[k];
+        }
+        for i in 0..n {
+            let j0 = i.saturating_sub(w);
+            for j in j0..=i {
+                let mut v = l[i * ld + (i - j)];
+                let k0 = j0.max(j.saturating_sub(w));
+                for k in k0..j {
+                    v -= l[i * ld + (i - k)] * l[j * ld + (j - k)];
+                }
+                if i == j {
+                    if !(v > 0.0) || !v.is_finite() {
+                        return false;
+                    }
+                    l[i * ld] = v.sqrt();
+                } else {
+                    l[i * ld + (i - j)] = v / l[j * ld];
+                }
             }
         }
         true

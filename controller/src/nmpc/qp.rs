@@ -24,6 +24,8 @@ pub(super) struct QpShape {
     /// g(x) at the linearisation point, and scratch of the same length.
     pub g: Vec<f64>,
     pub work_m: Vec<f64>,
+    /// Multipliers saved while a full step's KKT residual is tried.
+    pub z_save: Vec<f64>,
     pub solver: DefaultSolver<f64>,
 }
 
@@ -53,6 +55,7 @@ impl QpShape {
             z: vec![0.0; m],
             g: vec![0.0; m],
             work_m: vec![0.0; m],
+            z_save: vec![0.0; m],
             solver,
         })
     }
@@ -128,8 +131,16 @@ pub(super) struct QpObjective {
     pub stage_weight: Vec<Vector3<f64>>,
     /// Gradient of the stage terms at the linearisation point.
     pub grad: Vec<f64>,
-    /// Dense n×n Cholesky buffer.
-    pub dense: Vec<f64>,
+    /// Half-bandwidth of P's pattern and the band buffer of its Cholesky
+    /// test (n × (w + 1)).
+    pub band_w: usize,
+    pub band: Vec<f64>,
+    /// The exact P while it is being augmented, and the augmentation
+    /// `Σ ââᵀ` of the active rows, in P's pattern.
+    pub p_exact: Vec<f64>,
+    pub aug: Vec<f64>,
+    /// ρ of the augmentation (0: none this build).
+    pub aug_rho: f64,
 }
 
 impl QpObjective {
@@ -178,6 +189,15 @@ impl QpObjective {
             block_pos[(ka - 1) * nh + (kb - 1)] = posv;
         }
         let diag_pos: Vec<usize> = (0..n).map(|i| p.pos(i, i)).collect();
+        let band_w = p
+            .matrix
+            .rowval
+            .iter()
+            .zip(&p.cols)
+            .map(|(&r, &c)| c - r)
+            .max()
+            .unwrap_or(0);
+        let nnz = p.matrix.nzval.len();
         Self {
             p,
             c: vec![0.0; n],
@@ -187,7 +207,11 @@ impl QpObjective {
             blocks: vec![Matrix3::zeros(); nh * nh],
             stage_weight: vec![Vector3::zeros(); nh],
             grad: vec![0.0; n],
-            dense: vec![0.0; n * n],
+            band_w,
+            band: vec![0.0; n * (band_w + 1)],
+            p_exact: vec![0.0; nnz],
+            aug: vec![0.0; nnz],
+            aug_rho: 0.0,
         }
     }
 
@@ -269,8 +293,13 @@ impl Nmpc {
                 .add_tip_curvature(&obj.stage_weight, x, q_hat, &mut obj.blocks);
         }
         obj.write_p(nh);
+        obj.aug_rho = 0.0;
         if self.cfg.hessian == HessianApprox::Exact {
-            obj.regularise_p(nh, self.trace);
+            // A's nonlinear rows at x̄ first: the augmentation uses them.
+            self.qp
+                .con
+                .refresh_nonlinear_rows(&self.cfg.obstacles, &self.pred);
+            obj.regularise_p(nh, &self.qp.con, &self.qp.z, self.trace);
         }
 
         // A values of nonlinear rows, then b.

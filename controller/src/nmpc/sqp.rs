@@ -98,9 +98,48 @@ impl Nmpc {
         f + self.iterate.merit_penalty * g.iter().map(|v| v.max(0.0)).sum::<f64>()
     }
 
+    /// The full step's KKT residual (QP multipliers), with the iterate
+    /// left at the full step when it is at most half of `last_kkt`
+    /// (returns true), else restored.
+    fn full_step_contracts(
+        &mut self,
+        q_hat: &Vector3<f64>,
+        u_prev: &Vector3<f64>,
+        last_kkt: f64,
+    ) -> bool {
+        let it = &mut self.iterate;
+        let sol_x = &self.qp.solver.solution.x;
+        it.x_trial.copy_from_slice(sol_x);
+        std::mem::swap(&mut it.x, &mut it.x_trial);
+        self.qp.z_save.copy_from_slice(&self.qp.z);
+        self.qp.z.copy_from_slice(&self.qp.solver.solution.z);
+        self.pred.eval(&self.iterate.x, q_hat, true);
+        let kkt = self.kkt_residual(q_hat, u_prev);
+        if self.trace {
+            eprintln!("   full step kkt {kkt:.3e} vs last {last_kkt:.3e}");
+        }
+        if kkt <= 0.5 * last_kkt {
+            return true;
+        }
+        let it = &mut self.iterate;
+        std::mem::swap(&mut it.x, &mut it.x_trial);
+        self.qp.z.copy_from_slice(&self.qp.z_save);
+        self.pred.eval(&self.iterate.x, q_hat, true);
+        false
+    }
+
     /// Take the QP solution as a step from the current iterate with a
     /// backtracking line search on the ℓ1 merit function.
-    fn take_step(&mut self, q_hat: &Vector3<f64>, u_prev: &Vector3<f64>) {
+    ///
+    /// Near a solution with active nonlinear rows the ℓ1 merit rejects
+    /// full Newton steps (the Maratos effect: the constraints' curvature
+    /// adds an O(‖d‖²) violation that outweighs the O(‖d‖²) predicted
+    /// decrease), and halving to α ≈ 2⁻¹¹ stalls the SQP at a linear rate
+    /// ≈ 1. So a full step the merit rejects is still taken when it halves
+    /// the NLP's KKT residual (`last_kkt`, the residual of the previous
+    /// iteration; infinite on the first): the local quadratic-convergence
+    /// test. Otherwise backtracking continues.
+    fn take_step(&mut self, q_hat: &Vector3<f64>, u_prev: &Vector3<f64>, last_kkt: f64) {
         let n = self.n;
         let zmax = self
             .qp
@@ -154,6 +193,12 @@ impl Nmpc {
                 || dir_deriv >= 0.0 && alpha == 1.0
             {
                 break;
+            }
+            if alpha == 1.0
+                && last_kkt.is_finite()
+                && self.full_step_contracts(q_hat, u_prev, last_kkt)
+            {
+                return;
             }
             alpha *= 0.5;
         }
@@ -271,7 +316,7 @@ impl Nmpc {
                 failed = it == 0;
                 break;
             }
-            self.take_step(q_hat, u_prev);
+            self.take_step(q_hat, u_prev, kkt);
             self.pred.eval(&self.iterate.x, q_hat, true);
             kkt = self.kkt_residual(q_hat, u_prev);
             if self.trace {

@@ -73,7 +73,10 @@ pub enum StepStatus {
     Converged,
     /// SQP hit its iteration cap; the last iterate is used.
     MaxIterations,
-    /// SQP hit its time budget; the last iterate is used.
+    /// The step hit its time budget (checked before each SQP iteration and
+    /// by Clarabel at each interior-point iteration): the last iterate is
+    /// used, or, when not even the first QP finished, the fallback input
+    /// (shifted previous plan, else u = 0).
     OutOfTime,
     /// QP failed; the shifted previous plan is applied.
     FallbackShifted,

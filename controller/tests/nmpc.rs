@@ -191,3 +191,125 @@ proptest! {
         }
     }
 }
+
+/// Closed loop of `cfg` toward `goal` with an ideal plant; every report.
+fn reports(
+    cfg: NmpcConfig,
+    q0: Vector3<f64>,
+    goal: Vector3<f64>,
+    steps: usize,
+) -> Vec<sprout_controller::StepReport> {
+    let bounds = cfg.bounds;
+    let (n, ts) = (cfg.horizon, cfg.ts);
+    let mut c = Nmpc::new(cfg).unwrap();
+    let window = goal_window(goal, n);
+    let (mut q, mut u_prev) = (q0, Vector3::zeros());
+    let mut out = Vec::new();
+    for k in 0..steps {
+        let r = c.step(&StepInput {
+            t: k as f64 * ts,
+            q,
+            u_prev,
+            window: &window,
+        });
+        assert_input_safe(&r.u, &bounds);
+        q += ts * r.u;
+        u_prev = r.u;
+        out.push(r);
+    }
+    out
+}
+
+/// RTI's one QP per sample is reported as an RTI step, not as
+/// convergence, unless its KKT residual really meets the tolerance; the
+/// cold first sample is solved to convergence.
+#[test]
+fn rti_steps_report_their_own_status() {
+    let mut cfg = config("obstacle-avoidance");
+    cfg.mode = SolveMode::Rti;
+    let tol = cfg.kkt_tolerance;
+    let rs = reports(
+        cfg,
+        Vector3::new(0.4, 0.0, 0.0),
+        Vector3::new(1.0, 1.0, 1.0),
+        120,
+    );
+    assert_eq!(rs[0].status, StepStatus::Converged);
+    let mut rti = 0;
+    for (k, r) in rs.iter().enumerate().skip(1) {
+        assert_eq!(r.sqp_iterations, 1, "step {k}");
+        match r.status {
+            StepStatus::Converged => assert!(r.kkt_residual <= tol, "step {k}"),
+            StepStatus::RtiStep => {
+                assert!(r.kkt_residual > tol, "step {k}");
+                rti += 1;
+            }
+            other => panic!("step {k}: {other:?}"),
+        }
+    }
+    assert!(rti > 10, "only {rti} RTI steps above the tolerance");
+    assert_eq!(
+        StepStatus::from_code(StepStatus::RtiStep.code()),
+        StepStatus::RtiStep
+    );
+    assert_eq!(StepStatus::RtiStep.code(), 6);
+    assert_eq!(StepStatus::Infeasible.code(), 7);
+    assert_eq!(StepStatus::from_code(7), StepStatus::Infeasible);
+}
+
+/// A budget far below one QP: Clarabel's deadline callback stops the first
+/// QP within an interior-point iteration, the step reports `OutOfTime` and
+/// applies a safe fallback input. Iteration counts show the stop; the
+/// median solve time (a ratio, not a timed bound) shows it saved the time.
+#[test]
+fn a_tiny_time_budget_stops_within_one_qp_iteration() {
+    let q0 = Vector3::new(0.4, 0.0, 0.0);
+    let goal = Vector3::new(1.0, 1.0, 1.0);
+    let free = reports(config("obstacle-avoidance"), q0, goal, 30);
+    let mut cfg = config("obstacle-avoidance");
+    cfg.time_budget = 1e-9;
+    let tiny = reports(cfg, q0, goal, 30);
+    for (k, r) in tiny.iter().enumerate() {
+        assert_eq!(r.status, StepStatus::OutOfTime, "step {k}");
+        assert!(r.sqp_iterations <= 1, "step {k}: {} QPs", r.sqp_iterations);
+        assert!(
+            r.qp_iterations <= 1,
+            "step {k}: {} QP iterations",
+            r.qp_iterations
+        );
+    }
+    let median = |rs: &[sprout_controller::StepReport]| {
+        let mut t: Vec<f64> = rs.iter().map(|r| r.solve_time).collect();
+        t.sort_by(f64::total_cmp);
+        t[t.len() / 2]
+    };
+    let (qp_free, qp_tiny): (u32, u32) = (
+        free.iter().map(|r| r.qp_iterations).sum(),
+        tiny.iter().map(|r| r.qp_iterations).sum(),
+    );
+    assert!(qp_free > 10 * qp_tiny.max(1), "{qp_free} vs {qp_tiny}");
+    assert!(
+        median(&tiny) < median(&free),
+        "{} vs {}",
+        median(&tiny),
+        median(&free)
+    );
+}
+
+/// A budget of a few QPs: each step stops with `OutOfTime` or converges,
+/// never hits the iteration cap by running over.
+#[test]
+fn a_time_budget_is_reported_when_it_ends_a_step() {
+    let q0 = Vector3::new(0.4, 0.0, 0.0);
+    let goal = Vector3::new(1.0, 1.0, 1.0);
+    let mut cfg = config("obstacle-avoidance");
+    cfg.time_budget = 2e-4;
+    let rs = reports(cfg, q0, goal, 60);
+    for (k, r) in rs.iter().enumerate() {
+        assert!(
+            matches!(r.status, StepStatus::Converged | StepStatus::OutOfTime),
+            "step {k}: {:?}",
+            r.status
+        );
+    }
+}

@@ -59,6 +59,10 @@ mod sqp;
 #[cfg(test)]
 mod tests;
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
+
 use nalgebra::Vector3;
 
 pub use config::{HessianApprox, NmpcConfig, NmpcError};
@@ -96,6 +100,11 @@ pub struct Nmpc {
     trace: bool,
     /// [`NmpcConfig::base_blocked`]: every step reports `Infeasible`.
     base_blocked: bool,
+    /// The step's deadline in ns after `epoch` (0: none), read by every
+    /// Clarabel solver's termination callback at each interior-point
+    /// iteration: a QP stops within one iteration of the time budget.
+    deadline: Arc<AtomicU64>,
+    epoch: Instant,
 }
 
 impl Nmpc {
@@ -114,7 +123,15 @@ impl Nmpc {
                 nonempty_groups |= g;
             }
         }
-        let (qp, spare) = SpareShapes::build(&cfg, nonempty_groups, &p_init)?;
+        let deadline = Arc::new(AtomicU64::new(0));
+        let epoch = Instant::now();
+        let (qp, spare) = SpareShapes::build(&cfg, nonempty_groups, &p_init, &|| {
+            let deadline = Arc::clone(&deadline);
+            move |_: &_| {
+                let d = deadline.load(Ordering::Relaxed);
+                d != 0 && epoch.elapsed().as_nanos() as u64 > d
+            }
+        })?;
         Ok(Self {
             n,
             cost,
@@ -128,6 +145,8 @@ impl Nmpc {
             built_for: (Vector3::zeros(), Vector3::zeros()),
             trace: std::env::var_os("SPROUT_TRACE").is_some(),
             base_blocked: cfg.base_blocked(),
+            deadline,
+            epoch,
             cfg,
         })
     }
@@ -147,6 +166,18 @@ impl Nmpc {
     /// Rows of the QP in use (they change with the row groups needed).
     pub fn active_constraint_rows(&self) -> usize {
         self.qp.con.len()
+    }
+
+    /// Arm the QP deadline for a step that started at `start` (none
+    /// without a time budget).
+    fn arm_deadline(&self, start: Instant) {
+        let ns = if self.cfg.time_budget > 0.0 {
+            let at = start.duration_since(self.epoch).as_secs_f64() + self.cfg.time_budget;
+            ((at * 1e9) as u64).max(1)
+        } else {
+            0
+        };
+        self.deadline.store(ns, Ordering::Relaxed);
     }
 
     /// Forget the previous plan (next step starts cold).

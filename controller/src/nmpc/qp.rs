@@ -3,7 +3,9 @@
 //! data P and c, and their assembly at the current iterate.
 
 use clarabel::algebra::CscMatrix;
-use clarabel::solver::{DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT};
+use clarabel::solver::{
+    DefaultInfo, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT,
+};
 use nalgebra::{Matrix3, Vector3};
 use sprout_common::scenario::PredictionModel;
 
@@ -30,7 +32,12 @@ pub(super) struct QpShape {
 }
 
 impl QpShape {
-    pub fn new(cfg: &NmpcConfig, mask: u8, p_init: &CscMatrix<f64>) -> Result<Self, NmpcError> {
+    pub fn new<F: FnMut(&DefaultInfo<f64>) -> bool + Send + Sync + 'static>(
+        cfg: &NmpcConfig,
+        mask: u8,
+        p_init: &CscMatrix<f64>,
+        stop: F,
+    ) -> Result<Self, NmpcError> {
         let n = 3 * cfg.horizon;
         let (con, b) = Constraints::new(cfg, mask);
         let m = con.len();
@@ -49,6 +56,7 @@ impl QpShape {
         // starts every solve from scratch (`default_start`; presolve and
         // equilibration off), so this does not change any later solution.
         solver.solve();
+        solver.set_termination_callback(stop);
         Ok(Self {
             con,
             b,
@@ -74,16 +82,17 @@ pub(super) struct SpareShapes {
 impl SpareShapes {
     /// Every shape of the groups in `nonempty`; returns the full one (in
     /// use) and the others.
-    pub fn build(
+    pub fn build<F: FnMut(&DefaultInfo<f64>) -> bool + Send + Sync + 'static>(
         cfg: &NmpcConfig,
         nonempty: u8,
         p_init: &CscMatrix<f64>,
+        stop: &dyn Fn() -> F,
     ) -> Result<(QpShape, Self), NmpcError> {
         use super::constraints::groups;
         let mut parked: Vec<Option<QpShape>> = (0..=groups::ALL).map(|_| None).collect();
         for mask in 0..=groups::ALL {
             if mask & !nonempty == 0 {
-                parked[mask as usize] = Some(QpShape::new(cfg, mask, p_init)?);
+                parked[mask as usize] = Some(QpShape::new(cfg, mask, p_init, stop())?);
             }
         }
         let qp = parked[nonempty as usize].take().expect("full shape built");
@@ -259,6 +268,8 @@ impl QpObjective {
 pub(super) struct QpOutcome {
     pub ok: bool,
     pub iterations: u32,
+    /// Clarabel stopped at the step's deadline.
+    pub timed_out: bool,
 }
 
 impl Nmpc {
@@ -335,6 +346,7 @@ impl Nmpc {
             return QpOutcome {
                 ok: false,
                 iterations: 0,
+                timed_out: false,
             };
         }
         qp.solver.solve();
@@ -346,6 +358,7 @@ impl Nmpc {
         QpOutcome {
             ok,
             iterations: sol.iterations,
+            timed_out: sol.status == SolverStatus::CallbackTerminated,
         }
     }
 }

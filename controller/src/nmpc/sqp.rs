@@ -282,6 +282,7 @@ impl Nmpc {
             None
         };
         self.iterate.merit_penalty = 0.0;
+        self.arm_deadline(start);
         let mask = required_groups(&self.cfg, self.spare.nonempty, q_hat);
         self.spare.swap_in(&mut self.qp, mask);
         self.prepare(window, q_hat, u_prev);
@@ -314,6 +315,9 @@ impl Nmpc {
             sqp_iterations += 1;
             if !out.ok {
                 failed = it == 0;
+                if out.timed_out {
+                    status = StepStatus::OutOfTime;
+                }
                 break;
             }
             self.take_step(q_hat, u_prev, kkt);
@@ -339,7 +343,11 @@ impl Nmpc {
                 Some(u) if u.iter().all(|v| v.is_finite()) => (u, StepStatus::FallbackShifted),
                 _ => (Vector3::zeros(), StepStatus::FallbackZero),
             };
-            status = st;
+            // Out of time in the first QP: the fallback input, reported as
+            // what happened.
+            if status != StepStatus::OutOfTime {
+                status = st;
+            }
             // Keep the shifted plan as the next warm start only if it exists.
             self.iterate.has_plan = matches!(st, StepStatus::FallbackShifted);
             u

@@ -111,7 +111,10 @@ pub(super) mod groups {
 
 /// The QP rows for the row groups in `mask`, in a fixed order: input rows
 /// for k = 0..N−1 first, then per stage k = 1..N state, tip, obstacle rows.
-pub(super) fn build_rows(cfg: &NmpcConfig, mask: u8) -> Vec<Row> {
+///
+/// Obstacle rows are per slot `j < n_slots`: the step maps slots to the
+/// obstacles that can matter (see `Nmpc::select_obstacles`).
+pub(super) fn build_rows(cfg: &NmpcConfig, mask: u8, n_slots: usize) -> Vec<Row> {
     let nh = cfg.horizon;
     let bnd = cfg.bounds;
     let mut rows = Vec::new();
@@ -178,11 +181,29 @@ pub(super) fn build_rows(cfg: &NmpcConfig, mask: u8) -> Vec<Row> {
                 });
             }
         }
-        for j in 0..cfg.obstacles.len() {
+        for j in 0..n_slots {
             obstacle_rows(cfg, k, j, &mut rows);
         }
     }
     rows
+}
+
+/// Whether obstacle `o` is out of reach over the horizon from `q_hat`:
+/// every body point (and the tip) lies within `|s|` of the base (chord ≤
+/// arc), and `s` moves at most `N·Ts·u_max` — the reasoning of the tip-bound
+/// rows. NaN-safe: anything not provably out of reach is kept.
+#[allow(clippy::neg_cmp_op_on_partial_ord)]
+pub(super) fn obstacle_out_of_reach(cfg: &NmpcConfig, q_hat: &Vector3<f64>, o: &Obstacle) -> bool {
+    let b = &cfg.bounds;
+    let reach = cfg.horizon as f64 * cfg.ts;
+    let hi = q_hat[0] + reach * b.u_max[0].max(0.0);
+    let lo = q_hat[0] + reach * b.u_min[0].min(0.0);
+    let s_abs = hi.abs().max(lo.abs());
+    let r = match cfg.avoid {
+        AvoidMode::Tip => cfg.tip_radius,
+        AvoidMode::Body => cfg.tip_radius.max(cfg.body_radius),
+    };
+    o.center_vector().norm() - o.radius - r > s_abs
 }
 
 /// Row groups (within `nonempty`) that some plan within the input bounds
@@ -233,10 +254,10 @@ pub(super) struct Constraints {
 impl Constraints {
     /// The rows of the groups in `mask` and `A`, with the constant part of
     /// `b` (linear rows for q̂ = 0; nonlinear rows 0).
-    pub fn new(cfg: &NmpcConfig, mask: u8) -> (Self, Vec<f64>) {
+    pub fn new(cfg: &NmpcConfig, mask: u8, n_slots: usize) -> (Self, Vec<f64>) {
         let nh = cfg.horizon;
         let n = 3 * nh;
-        let rows = build_rows(cfg, mask);
+        let rows = build_rows(cfg, mask, n_slots);
         let m = rows.len();
         let n_input = rows
             .iter()
@@ -370,10 +391,11 @@ impl Constraints {
     }
 
     /// Constraint values g(x) ≤ 0 into `out`; `tips` are the predicted
-    /// tips at `x`.
+    /// tips at `x`, `obstacles` the step's obstacle slots.
     pub fn values(
         &self,
         cfg: &NmpcConfig,
+        obstacles: &[Obstacle],
         x: &[f64],
         q_hat: &Vector3<f64>,
         tips: &[Vector3<f64>],
@@ -403,11 +425,11 @@ impl Constraints {
                     bound,
                 } => sign * (tips[k][axis] - bound),
                 Row::Obstacle { k, j } => {
-                    let o = &cfg.obstacles[j];
+                    let o = &obstacles[j];
                     o.radius + cfg.tip_radius - (tips[k] - o.center_vector()).norm()
                 }
                 Row::Body { k, j } => {
-                    let o = &cfg.obstacles[j];
+                    let o = &obstacles[j];
                     let q = q_at(x, q_hat, k);
                     let d = kinematics::closest_body_point(&q, &o.center_vector()).distance;
                     o.radius + cfg.body_radius - d

@@ -86,6 +86,11 @@ pub struct Nmpc {
     pred: Prediction,
     /// The plan being improved.
     iterate: Iterate,
+    /// Obstacles of this step's slots (the active shape's obstacle rows),
+    /// their indices, and the obstacles ordered relevant-first.
+    slots: Vec<sprout_common::Obstacle>,
+    slot_ids: Vec<usize>,
+    obstacle_order: Vec<usize>,
     /// The QP shape in use this step, and the others.
     qp: QpShape,
     spare: SpareShapes,
@@ -116,10 +121,11 @@ impl Nmpc {
         let obj = QpObjective::new(&cfg, &cost);
         let p_init = obj.initial_p(nh);
         // Every combination of row groups, built once.
-        let full = build_rows(&cfg, groups::ALL);
+        let n_obs = cfg.obstacles.len();
+        let full = build_rows(&cfg, groups::ALL, n_obs);
         let mut nonempty_groups = 0u8;
         for g in [groups::TIP, groups::THETA, groups::PHI, groups::S_UPPER] {
-            if build_rows(&cfg, groups::ALL & !g).len() < full.len() {
+            if build_rows(&cfg, groups::ALL & !g, n_obs).len() < full.len() {
                 nonempty_groups |= g;
             }
         }
@@ -145,6 +151,9 @@ impl Nmpc {
             built_for: (Vector3::zeros(), Vector3::zeros()),
             trace: std::env::var_os("SPROUT_TRACE").is_some(),
             base_blocked: cfg.base_blocked(),
+            slots: cfg.obstacles.clone(),
+            slot_ids: (0..n_obs).collect(),
+            obstacle_order: (0..n_obs).collect(),
             deadline,
             epoch,
             cfg,

@@ -35,11 +35,12 @@ impl QpShape {
     pub fn new<F: FnMut(&DefaultInfo<f64>) -> bool + Send + Sync + 'static>(
         cfg: &NmpcConfig,
         mask: u8,
+        n_slots: usize,
         p_init: &CscMatrix<f64>,
         stop: F,
     ) -> Result<Self, NmpcError> {
         let n = 3 * cfg.horizon;
-        let (con, b) = Constraints::new(cfg, mask);
+        let (con, b) = Constraints::new(cfg, mask, n_slots);
         let m = con.len();
         let cones: Vec<SupportedConeT<f64>> = if m > 0 {
             vec![NonnegativeConeT(m)]
@@ -69,18 +70,38 @@ impl QpShape {
     }
 }
 
-/// The QP shapes not in use, by row-group mask (the active one is `None`;
-/// switching moves, never allocates).
+/// Obstacle-slot counts with their own QP shapes: 0, the powers of two
+/// below the number of obstacles, and that number.
+pub(super) fn slot_levels(n_obstacles: usize) -> Vec<usize> {
+    let mut levels = vec![0];
+    let mut l = 1;
+    while l < n_obstacles {
+        levels.push(l);
+        l *= 2;
+    }
+    if n_obstacles > 0 {
+        levels.push(n_obstacles);
+    }
+    levels
+}
+
+/// Slot levels above this get only the full row-group shape (fewer large
+/// Clarabel workspaces; extra rows are always safe).
+const ALL_MASKS_UP_TO: usize = 64;
+
+/// The QP shapes not in use, by (obstacle-slot level, row-group mask) (the
+/// active one is `None`; switching moves, never allocates).
 pub(super) struct SpareShapes {
     parked: Vec<Option<QpShape>>,
-    /// Mask of the shape in use.
-    active: u8,
+    pub levels: Vec<usize>,
+    /// (level index, mask) of the shape in use.
+    active: (usize, u8),
     /// Row groups that have rows at all (others are never needed).
     pub nonempty: u8,
 }
 
 impl SpareShapes {
-    /// Every shape of the groups in `nonempty`; returns the full one (in
+    /// Every shape; returns the full one (every obstacle, every group; in
     /// use) and the others.
     pub fn build<F: FnMut(&DefaultInfo<f64>) -> bool + Send + Sync + 'static>(
         cfg: &NmpcConfig,
@@ -89,35 +110,70 @@ impl SpareShapes {
         stop: &dyn Fn() -> F,
     ) -> Result<(QpShape, Self), NmpcError> {
         use super::constraints::groups;
-        let mut parked: Vec<Option<QpShape>> = (0..=groups::ALL).map(|_| None).collect();
-        for mask in 0..=groups::ALL {
-            if mask & !nonempty == 0 {
-                parked[mask as usize] = Some(QpShape::new(cfg, mask, p_init, stop())?);
+        let levels = slot_levels(cfg.obstacles.len());
+        let per = groups::ALL as usize + 1;
+        let mut parked: Vec<Option<QpShape>> = (0..per * levels.len()).map(|_| None).collect();
+        for (li, &level) in levels.iter().enumerate() {
+            for mask in 0..=groups::ALL {
+                let wanted =
+                    mask & !nonempty == 0 && (level <= ALL_MASKS_UP_TO || mask == nonempty);
+                if wanted {
+                    parked[li * per + mask as usize] =
+                        Some(QpShape::new(cfg, mask, level, p_init, stop())?);
+                }
             }
         }
-        let qp = parked[nonempty as usize].take().expect("full shape built");
+        let top = levels.len() - 1;
+        let qp = parked[top * per + nonempty as usize]
+            .take()
+            .expect("full shape built");
         Ok((
             qp,
             Self {
                 parked,
-                active: nonempty,
+                levels,
+                active: (top, nonempty),
                 nonempty,
             },
         ))
     }
 
-    /// Make the shape for `mask` the active `qp` (moves, no allocation).
-    /// The multipliers of the incoming shape are stale: zero them.
-    pub fn swap_in(&mut self, qp: &mut QpShape, mask: u8) {
-        if mask == self.active {
+    /// The (level index, mask) to use for `relevant` obstacles and the row
+    /// groups `mask`: the least level that holds them, and the full mask
+    /// where that level has no shape for `mask`.
+    pub fn pick(&self, relevant: usize, mask: u8) -> (usize, u8) {
+        let li = self
+            .levels
+            .iter()
+            .position(|&l| l >= relevant)
+            .unwrap_or(self.levels.len() - 1);
+        let per = super::constraints::groups::ALL as usize + 1;
+        let have = |m: u8| (li, m) == self.active || self.parked[li * per + m as usize].is_some();
+        if have(mask) {
+            (li, mask)
+        } else {
+            (li, self.nonempty)
+        }
+    }
+
+    /// Obstacle slots of the shape in use.
+    pub fn active_slots(&self) -> usize {
+        self.levels[self.active.0]
+    }
+
+    /// Make the shape `key` the active `qp` (moves, no allocation). The
+    /// multipliers of the incoming shape are stale: zero them.
+    pub fn swap_in(&mut self, qp: &mut QpShape, key: (usize, u8)) {
+        if key == self.active {
             return;
         }
-        let incoming = self.parked[mask as usize]
+        let per = super::constraints::groups::ALL as usize + 1;
+        let incoming = self.parked[key.0 * per + key.1 as usize]
             .take()
             .expect("every shape is built at construction");
         let outgoing = std::mem::replace(qp, incoming);
-        self.parked[self.active as usize] = Some(outgoing);
-        self.active = mask;
+        self.parked[self.active.0 * per + self.active.1 as usize] = Some(outgoing);
+        self.active = key;
         qp.z.fill(0.0);
     }
 }
@@ -281,9 +337,14 @@ impl Nmpc {
         let obj = &mut self.obj;
 
         // Constraint values at the linearisation point.
-        self.qp
-            .con
-            .values(&self.cfg, x, q_hat, &self.pred.tip, &mut self.qp.g);
+        self.qp.con.values(
+            &self.cfg,
+            &self.slots,
+            x,
+            q_hat,
+            &self.pred.tip,
+            &mut self.qp.g,
+        );
 
         // Stage gradient and Hessian blocks, then P.
         self.cost
@@ -295,7 +356,7 @@ impl Nmpc {
             self.cost.tip_weights(&self.pred.tip, &mut obj.stage_weight);
             self.qp.con.add_multiplier_curvature(
                 &self.qp.z,
-                &self.cfg.obstacles,
+                &self.slots,
                 &self.pred,
                 &mut obj.stage_weight,
                 &mut obj.blocks,
@@ -307,16 +368,12 @@ impl Nmpc {
         obj.aug_rho = 0.0;
         if self.cfg.hessian == HessianApprox::Exact {
             // A's nonlinear rows at x̄ first: the augmentation uses them.
-            self.qp
-                .con
-                .refresh_nonlinear_rows(&self.cfg.obstacles, &self.pred);
+            self.qp.con.refresh_nonlinear_rows(&self.slots, &self.pred);
             obj.regularise_p(nh, &self.qp.con, &self.qp.z, self.trace);
         }
 
         // A values of nonlinear rows, then b.
-        self.qp
-            .con
-            .refresh_nonlinear_rows(&self.cfg.obstacles, &self.pred);
+        self.qp.con.refresh_nonlinear_rows(&self.slots, &self.pred);
         self.qp
             .con
             .linearised_b(self.cfg.ts, x, q_hat, &self.qp.g, &mut self.qp.b);

@@ -9,7 +9,7 @@ use sprout_common::scenario::{PredictionModel, SolveMode};
 use sprout_common::{ReferencePoint, kinematics};
 
 use super::Nmpc;
-use super::constraints::required_groups;
+use super::constraints::{obstacle_out_of_reach, required_groups};
 use super::prediction::q_at;
 use super::qp::QpOutcome;
 use crate::{StepReport, StepStatus};
@@ -93,6 +93,47 @@ impl Nmpc {
         self.solve_qp()
     }
 
+    /// Order the obstacles that can matter this step first (ascending
+    /// index, then the rest) in `obstacle_order`; returns how many matter.
+    /// No allocation.
+    fn select_obstacles(&mut self, q_hat: &Vector3<f64>) -> usize {
+        let obstacles = &self.cfg.obstacles;
+        let order = &mut self.obstacle_order;
+        order.clear();
+        for (j, o) in obstacles.iter().enumerate() {
+            if !obstacle_out_of_reach(&self.cfg, q_hat, o) {
+                order.push(j);
+            }
+        }
+        let relevant = order.len();
+        for (j, o) in obstacles.iter().enumerate() {
+            if obstacle_out_of_reach(&self.cfg, q_hat, o) {
+                order.push(j);
+            }
+        }
+        relevant
+    }
+
+    /// Map the active shape's slots to the first obstacles of
+    /// `obstacle_order` (the relevant ones, padded with obstacles out of
+    /// reach, whose rows cannot be active). Returns whether the mapping
+    /// changed.
+    fn fill_slots(&mut self) -> bool {
+        let n_slots = self.spare.active_slots();
+        let changed =
+            self.slot_ids.len() != n_slots || self.slot_ids[..] != self.obstacle_order[..n_slots];
+        if changed {
+            self.slot_ids.clear();
+            self.slot_ids
+                .extend_from_slice(&self.obstacle_order[..n_slots]);
+            self.slots.clear();
+            for &j in &self.slot_ids {
+                self.slots.push(self.cfg.obstacles[j]);
+            }
+        }
+        changed
+    }
+
     /// ℓ1 merit `f + μ Σ max(g, 0)`.
     fn merit(&self, f: f64, g: &[f64]) -> f64 {
         f + self.iterate.merit_penalty * g.iter().map(|v| v.max(0.0)).sum::<f64>()
@@ -156,7 +197,7 @@ impl Nmpc {
         let mut g0 = std::mem::take(&mut self.qp.work_m);
         self.qp
             .con
-            .values(&self.cfg, x, q_hat, &self.pred.tip, &mut g0);
+            .values(&self.cfg, &self.slots, x, q_hat, &self.pred.tip, &mut g0);
         let phi0 = self.merit(f0, &g0);
         let viol0: f64 = g0.iter().map(|v| v.max(0.0)).sum();
         self.qp.work_m = g0;
@@ -178,9 +219,14 @@ impl Nmpc {
             self.pred.eval(&it.x_trial, q_hat, false);
             let f = self.cost.value(&it.x_trial, q_hat, u_prev, &self.pred.tip);
             let mut g = std::mem::take(&mut self.qp.work_m);
-            self.qp
-                .con
-                .values(&self.cfg, &it.x_trial, q_hat, &self.pred.tip, &mut g);
+            self.qp.con.values(
+                &self.cfg,
+                &self.slots,
+                &it.x_trial,
+                q_hat,
+                &self.pred.tip,
+                &mut g,
+            );
             let phi = self.merit(f, &g);
             self.qp.work_m = g;
             if self.trace {
@@ -215,16 +261,16 @@ impl Nmpc {
         self.cost
             .gradient(x, q_hat, u_prev, &self.pred, &mut self.work_n);
         // Gradients of nonlinear rows at x: refresh A values.
-        self.qp
-            .con
-            .refresh_nonlinear_rows(&self.cfg.obstacles, &self.pred);
+        self.qp.con.refresh_nonlinear_rows(&self.slots, &self.pred);
         self.qp.con.a.mul_transpose(&self.qp.z, &mut self.work_n2);
         let mut stat: f64 = 0.0;
         for (gi, ai) in self.work_n.iter().zip(&self.work_n2) {
             stat = stat.max((gi + ai).abs());
         }
         let g = &mut self.qp.work_m;
-        self.qp.con.values(&self.cfg, x, q_hat, &self.pred.tip, g);
+        self.qp
+            .con
+            .values(&self.cfg, &self.slots, x, q_hat, &self.pred.tip, g);
         let mut prim: f64 = 0.0;
         let mut comp: f64 = 0.0;
         for (gi, zi) in g.iter().zip(&self.qp.z) {
@@ -284,7 +330,13 @@ impl Nmpc {
         self.iterate.merit_penalty = 0.0;
         self.arm_deadline(start);
         let mask = required_groups(&self.cfg, self.spare.nonempty, q_hat);
-        self.spare.swap_in(&mut self.qp, mask);
+        let relevant = self.select_obstacles(q_hat);
+        let key = self.spare.pick(relevant, mask);
+        self.spare.swap_in(&mut self.qp, key);
+        if self.fill_slots() {
+            // Another obstacle behind a slot: its multipliers are stale.
+            self.qp.z.fill(0.0);
+        }
         self.prepare(window, q_hat, u_prev);
         let mut qp_iterations = 0;
         let mut sqp_iterations = 0;

@@ -3,6 +3,8 @@
 //! Exit codes: 0 success, 1 runtime failure, 2 bad command line or a
 //! scenario that does not load or validate (nothing is started then).
 
+mod bench_obstacles;
+
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -52,6 +54,28 @@ enum BenchCommand {
     /// the latencies and jitter of a live realtime run. Prints a table and
     /// writes DIR/latency.json and DIR/latency.png.
     Latency(LatencyArgs),
+    /// Goal reaching through random feasible fields of 1–6 spheres with
+    /// whole-body avoidance (the generator: `src/bench_obstacles.rs`), and
+    /// with `--map-size` the cost of far obstacle maps. Prints a table and
+    /// writes DIR/obstacles.json and the field files DIR/fields/*.toml.
+    Obstacles(ObstaclesArgs),
+}
+
+#[derive(clap::Args)]
+struct ObstaclesArgs {
+    /// Number of random fields.
+    #[arg(long, default_value_t = 20)]
+    fields: usize,
+    /// Seed of the field generator.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Far-sphere counts added to the first field, comma-separated
+    /// (e.g. 10,100,1000,10000).
+    #[arg(long, value_delimiter = ',')]
+    map_size: Vec<usize>,
+    /// Output directory.
+    #[arg(long, default_value = "out/bench-obstacles")]
+    out: PathBuf,
 }
 
 #[derive(clap::Args)]
@@ -209,6 +233,9 @@ fn main() -> ExitCode {
         Command::Bench {
             which: BenchCommand::Latency(args),
         } => bench_latency(&args),
+        Command::Bench {
+            which: BenchCommand::Obstacles(args),
+        } => bench_obstacles(&args),
         Command::BenchPeer(args) => sprout::bench_latency::run_peer(&args).map_err(Failure::Run),
     };
     match result {
@@ -367,6 +394,17 @@ fn run(args: &RunArgs) -> Result<(), Failure> {
             "the run did not finish: {other:?}"
         ))),
     }
+}
+
+fn bench_obstacles(args: &ObstaclesArgs) -> Result<(), Failure> {
+    let req = bench_obstacles::ObstacleBenchRequest {
+        fields: args.fields,
+        seed: args.seed,
+        map_sizes: args.map_size.clone(),
+        out: args.out.clone(),
+    };
+    print!("{}", bench_obstacles::run(&req)?);
+    Ok(())
 }
 
 fn bench_latency(args: &LatencyArgs) -> Result<(), Failure> {

@@ -188,12 +188,12 @@ pub(super) fn build_rows(cfg: &NmpcConfig, mask: u8, n_slots: usize) -> Vec<Row>
     rows
 }
 
-/// Whether obstacle `o` is out of reach over the horizon from `q_hat`:
-/// every body point (and the tip) lies within `|s|` of the base (chord ≤
-/// arc), and `s` moves at most `N·Ts·u_max` — the reasoning of the tip-bound
-/// rows. NaN-safe: anything not provably out of reach is kept.
-#[allow(clippy::neg_cmp_op_on_partial_ord)]
-pub(super) fn obstacle_out_of_reach(cfg: &NmpcConfig, q_hat: &Vector3<f64>, o: &Obstacle) -> bool {
+/// An obstacle `o` is out of reach over the horizon from `q_hat` when
+/// `‖c_o‖ − r_o` (its [`obstacle_key`]) exceeds this: every body point (and
+/// the tip) lies within `|s|` of the base (chord ≤ arc), and `s` moves at
+/// most `N·Ts·u_max` — the reasoning of the tip-bound rows — plus the
+/// largest tube radius. NaN when nothing is provably out of reach.
+pub(super) fn reach_threshold(cfg: &NmpcConfig, q_hat: &Vector3<f64>) -> f64 {
     let b = &cfg.bounds;
     let reach = cfg.horizon as f64 * cfg.ts;
     let hi = q_hat[0] + reach * b.u_max[0].max(0.0);
@@ -203,7 +203,14 @@ pub(super) fn obstacle_out_of_reach(cfg: &NmpcConfig, q_hat: &Vector3<f64>, o: &
         AvoidMode::Tip => cfg.tip_radius,
         AvoidMode::Body => cfg.tip_radius.max(cfg.body_radius),
     };
-    o.center_vector().norm() - o.radius - r > s_abs
+    s_abs + r
+}
+
+/// `‖c_o‖ − r_o`: the distance from the base to the obstacle's surface;
+/// −∞ for a non-finite one (then it is always kept).
+pub(super) fn obstacle_key(o: &Obstacle) -> f64 {
+    let k = o.center_vector().norm() - o.radius;
+    if k.is_nan() { f64::NEG_INFINITY } else { k }
 }
 
 /// Row groups (within `nonempty`) that some plan within the input bounds

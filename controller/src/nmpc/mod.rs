@@ -87,10 +87,11 @@ pub struct Nmpc {
     /// The plan being improved.
     iterate: Iterate,
     /// Obstacles of this step's slots (the active shape's obstacle rows),
-    /// their indices, and the obstacles ordered relevant-first.
+    /// their indices, the obstacles by ascending `‖c‖ − r` and those keys.
     slots: Vec<sprout_common::Obstacle>,
     slot_ids: Vec<usize>,
     obstacle_order: Vec<usize>,
+    obstacle_keys: Vec<f64>,
     /// The QP shape in use this step, and the others.
     qp: QpShape,
     spare: SpareShapes,
@@ -129,6 +130,15 @@ impl Nmpc {
                 nonempty_groups |= g;
             }
         }
+        let mut obstacle_order: Vec<usize> = (0..n_obs).collect();
+        obstacle_order.sort_by(|&a, &b| {
+            constraints::obstacle_key(&cfg.obstacles[a])
+                .total_cmp(&constraints::obstacle_key(&cfg.obstacles[b]))
+        });
+        let obstacle_keys: Vec<f64> = obstacle_order
+            .iter()
+            .map(|&j| constraints::obstacle_key(&cfg.obstacles[j]))
+            .collect();
         let deadline = Arc::new(AtomicU64::new(0));
         let epoch = Instant::now();
         let (qp, spare) = SpareShapes::build(&cfg, nonempty_groups, &p_init, &|| {
@@ -153,7 +163,8 @@ impl Nmpc {
             base_blocked: cfg.base_blocked(),
             slots: cfg.obstacles.clone(),
             slot_ids: (0..n_obs).collect(),
-            obstacle_order: (0..n_obs).collect(),
+            obstacle_order,
+            obstacle_keys,
             deadline,
             epoch,
             cfg,

@@ -9,7 +9,7 @@ use sprout_common::scenario::{PredictionModel, SolveMode};
 use sprout_common::{ReferencePoint, kinematics};
 
 use super::Nmpc;
-use super::constraints::{obstacle_out_of_reach, required_groups};
+use super::constraints::{reach_threshold, required_groups};
 use super::prediction::q_at;
 use super::qp::QpOutcome;
 use crate::{StepReport, StepStatus};
@@ -93,30 +93,19 @@ impl Nmpc {
         self.solve_qp()
     }
 
-    /// Order the obstacles that can matter this step first (ascending
-    /// index, then the rest) in `obstacle_order`; returns how many matter.
-    /// No allocation.
+    /// How many obstacles can matter this step: they are the first ones of
+    /// `obstacle_order` (sorted once by `obstacle_key`), found by binary
+    /// search — O(log n) per step, no allocation.
     fn select_obstacles(&mut self, q_hat: &Vector3<f64>) -> usize {
-        let obstacles = &self.cfg.obstacles;
-        let order = &mut self.obstacle_order;
-        order.clear();
-        for (j, o) in obstacles.iter().enumerate() {
-            if !obstacle_out_of_reach(&self.cfg, q_hat, o) {
-                order.push(j);
-            }
-        }
-        let relevant = order.len();
-        for (j, o) in obstacles.iter().enumerate() {
-            if obstacle_out_of_reach(&self.cfg, q_hat, o) {
-                order.push(j);
-            }
-        }
-        relevant
+        let thr = reach_threshold(&self.cfg, q_hat);
+        // NaN-safe: `!(k > thr)` keeps everything when thr is NaN.
+        #[allow(clippy::neg_cmp_op_on_partial_ord)]
+        self.obstacle_keys.partition_point(|&k| !(k > thr))
     }
 
     /// Map the active shape's slots to the first obstacles of
-    /// `obstacle_order` (the relevant ones, padded with obstacles out of
-    /// reach, whose rows cannot be active). Returns whether the mapping
+    /// `obstacle_order` (the relevant ones, padded with the nearest
+    /// obstacles out of reach, whose rows cannot be active). Returns whether the mapping
     /// changed.
     fn fill_slots(&mut self) -> bool {
         let n_slots = self.spare.active_slots();

@@ -4,6 +4,9 @@
 //! exact body rows keep the dense body clearance at every sample. Also: an
 //! obstacle that contains the fixed base is reported, never run into.
 
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
 use sprout::metrics::Metrics;
 use sprout::{Ended, SimResult, build_controller, simulate};
 use sprout_common::Scenario;
@@ -131,5 +134,91 @@ fn an_obstacle_that_contains_the_base_is_reported_not_run() {
     assert_eq!(m.max_bound_violation, 0.0);
     for s in &result.samples {
         assert_eq!(s.q, scenario.initial.to_vector());
+    }
+}
+
+/// Counts allocations on threads that switch counting on.
+struct Counting;
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static ALLOCS: Cell<u64> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.try_with(Cell::get).unwrap_or(false) {
+            let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, size: usize) -> *mut u8 {
+        if COUNTING.try_with(Cell::get).unwrap_or(false) {
+            let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+        }
+        unsafe { System.realloc(ptr, layout, size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Body rows, the nearest-point search and the obstacle slots that follow
+/// the reach (levels 0 → 1 → 2 here as the robot grows toward the
+/// spheres) allocate nothing per step, in SQP and RTI.
+#[test]
+fn whole_body_steps_allocate_nothing() {
+    use nalgebra::Vector3;
+    use sprout_common::ReferencePoint;
+    use sprout_controller::StepInput;
+    use sprout_reference::Reference;
+    // The counter counts (the harness is not vacuous).
+    COUNTING.with(|c| c.set(true));
+    let probe = std::hint::black_box(vec![1u8; 16]);
+    COUNTING.with(|c| c.set(false));
+    drop(probe);
+    assert_eq!(ALLOCS.with(|a| a.replace(0)), 1);
+    for mode in [SolveMode::Sqp, SolveMode::Rti] {
+        let mut scenario = Scenario::from_toml(TWO_OBSTACLES, "two-obstacles").unwrap();
+        scenario.controller.mode = mode;
+        let mut controller = build_controller(&scenario).unwrap();
+        let reference = Reference::from_spec(&scenario.reference);
+        let mut window = vec![ReferencePoint::default(); scenario.controller.horizon];
+        let (mut q, mut u_prev) = (scenario.initial.to_vector(), Vector3::zeros());
+        let ts = scenario.ts;
+        for k in 0..160 {
+            let t = k as f64 * ts;
+            reference.window_into(t, ts, &mut window);
+            let counting = k >= 1;
+            COUNTING.with(|c| c.set(counting));
+            let r = controller.step(&StepInput {
+                t,
+                q,
+                u_prev,
+                window: &window,
+            });
+            COUNTING.with(|c| c.set(false));
+            q += ts * r.u;
+            u_prev = r.u;
+        }
+        assert_eq!(ALLOCS.with(Cell::get), 0, "{mode:?}: allocations in steps");
+    }
+}
+
+/// Every SQP step of the two-obstacle scene converges within the cap, in
+/// both modes (before issue 11: 11 capped steps tip-only, 6 whole-body).
+#[test]
+fn every_sqp_step_of_the_two_obstacle_scene_converges() {
+    for avoid in [AvoidMode::Tip, AvoidMode::Body] {
+        let (_, r, m) = run(avoid, SolveMode::Sqp);
+        assert_eq!(
+            m.status_counts.get("converged").copied(),
+            Some(r.steps()),
+            "{avoid:?}: {:?}",
+            m.status_counts
+        );
     }
 }

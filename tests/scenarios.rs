@@ -169,3 +169,31 @@ fn jacobian_baseline_only_saturates_its_inputs() {
     assert!(r.samples.iter().all(|s| s.q.iter().all(|v| v.is_finite())));
     let _ = sc;
 }
+
+/// Every SQP step of every built-in NMPC scenario converges (KKT ≤ 1e-6)
+/// within the iteration cap: the Hessian keeps Newton steps on the active
+/// constraints (`nmpc/hessian.rs`) and full steps the ℓ1 merit rejects are
+/// taken when they halve the KKT residual (`nmpc/sqp.rs`). Before issue 11
+/// tracking had 7 capped steps and obstacle-avoidance-high 3.
+#[test]
+fn every_sqp_step_of_the_built_ins_converges() {
+    for name in [
+        "point-stabilization",
+        "obstacle-avoidance",
+        "obstacle-avoidance-high",
+        "tracking",
+        "tracking-unconstrained",
+    ] {
+        let (_, r, m) = run(name, SolveMode::Sqp);
+        let steps = r.steps();
+        assert_eq!(
+            m.status_counts.get("converged").copied(),
+            Some(steps),
+            "{name}: {:?}",
+            m.status_counts
+        );
+        for s in r.samples.iter().filter_map(|s| s.step) {
+            assert!(s.kkt_residual <= 1e-6, "{name}: KKT {}", s.kkt_residual);
+        }
+    }
+}

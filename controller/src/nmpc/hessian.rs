@@ -139,7 +139,7 @@ impl QpObjective {
     fn add_row_outer(&mut self, con: &Constraints, r: usize) -> bool {
         let (cols, vals, len) = con.row_entries(r);
         let norm2: f64 = vals[..len].iter().map(|v| v * v).sum();
-        if !(norm2 > 0.0) {
+        if norm2.is_nan() || norm2 <= 0.0 {
             return false;
         }
         for a in 0..len {

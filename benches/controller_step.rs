@@ -1,4 +1,4 @@
-//! One controller step, per scenario, mode and horizon (N = 10, 20, 40).
+//! One controller step, per scenario, mode and horizon (N = 10, 20, 40, 60).
 //!
 //! Each benchmark replays the closed loop of `sprout sim` (measured state,
 //! previous input, reference window of every sample, in order) through one
@@ -53,7 +53,7 @@ fn cases() -> impl Iterator<Item = (&'static str, SolveMode, usize, Scenario)> {
         [SolveMode::Sqp, SolveMode::Rti]
             .into_iter()
             .flat_map(move |mode| {
-                [10, 20, 40].into_iter().map(move |n| {
+                [10, 20, 40, 60].into_iter().map(move |n| {
                     let mut scenario = Scenario::load(name).unwrap();
                     scenario.controller.mode = mode;
                     scenario.controller.horizon = n;

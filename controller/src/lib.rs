@@ -165,4 +165,11 @@ pub trait GrowthController {
     fn name(&self) -> &'static str;
     /// Forget any plan or warm start: the next step starts cold.
     fn reset(&mut self) {}
+    /// Real-time iteration's preparation phase, before the sampling
+    /// instant: `input` carries the *predicted* state and the window the
+    /// next [`GrowthController::step`] will be given. That step then does
+    /// only the feedback phase when its window is the same and its state
+    /// within one period's actuator reach of the prediction (else it
+    /// prepares itself). A no-op for controllers without one.
+    fn prepare(&mut self, _input: &StepInput<'_>) {}
 }

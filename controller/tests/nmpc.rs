@@ -313,3 +313,62 @@ fn a_time_budget_is_reported_when_it_ends_a_step() {
         );
     }
 }
+
+/// RTI with the preparation phase run before each sample
+/// (`GrowthController::prepare` with a predicted state) gives the inputs
+/// of RTI without it: exactly when the prediction is right, and to the QP
+/// tolerance when it is off (q̂ and u₋₁ enter the exact-model QP linearly,
+/// so the feedback phase corrects them exactly, up to rounding).
+#[test]
+fn rti_preparation_before_the_instant_changes_nothing_but_when() {
+    let mut cfg = config("obstacle-avoidance");
+    cfg.mode = SolveMode::Rti;
+    let (n, ts) = (cfg.horizon, cfg.ts);
+    let goal = Vector3::new(1.0, 1.0, 1.0);
+    let window = goal_window(goal, n);
+    for offset in [0.0, 1e-3] {
+        let mut plain = Nmpc::new(cfg.clone()).unwrap();
+        let mut split = Nmpc::new(cfg.clone()).unwrap();
+        let (mut q, mut u_prev) = (Vector3::new(0.4, 0.0, 0.0), Vector3::zeros());
+        let (mut worst, mut off): (f64, usize) = (0.0, 0);
+        for k in 0..100 {
+            let t = k as f64 * ts;
+            if k > 0 {
+                // The prediction the live loop makes, off by `offset`.
+                let q_pred = q + Vector3::new(0.0, offset, -offset);
+                GrowthController::prepare(
+                    &mut split,
+                    &StepInput {
+                        t,
+                        q: q_pred,
+                        u_prev,
+                        window: &window,
+                    },
+                );
+            }
+            let input = StepInput {
+                t,
+                q,
+                u_prev,
+                window: &window,
+            };
+            let (a, b) = (plain.step(&input), split.step(&input));
+            assert_eq!(a.status, b.status, "step {k}");
+            worst = worst.max((a.u - b.u).amax());
+            if (a.u - b.u).amax() > 1e-9 {
+                off += 1;
+            }
+            q += ts * a.u;
+            u_prev = a.u;
+        }
+        if offset == 0.0 {
+            assert_eq!(worst, 0.0);
+        } else {
+            // Equal to rounding, except where the interior-point path of a
+            // nearly degenerate QP (here one step) ends elsewhere inside
+            // the QP tolerance.
+            assert!(off <= 2, "offset {offset}: {off} steps differ");
+            assert!(worst < 1e-4, "offset {offset}: input differs by {worst}");
+        }
+    }
+}

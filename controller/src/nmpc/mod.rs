@@ -111,6 +111,10 @@ pub struct Nmpc {
     /// iteration: a QP stops within one iteration of the time budget.
     deadline: Arc<AtomicU64>,
     epoch: Instant,
+    /// RTI preparation done for the next step ([`GrowthController::prepare`]).
+    prepared: Option<sqp::Prepared>,
+    /// The window the preparation was built with.
+    prepared_window: Vec<sprout_common::ReferencePoint>,
 }
 
 impl Nmpc {
@@ -167,6 +171,8 @@ impl Nmpc {
             obstacle_keys,
             deadline,
             epoch,
+            prepared: None,
+            prepared_window: vec![sprout_common::ReferencePoint::default(); nh],
             cfg,
         })
     }
@@ -202,6 +208,7 @@ impl Nmpc {
 
     /// Forget the previous plan (next step starts cold).
     pub fn reset(&mut self) {
+        self.prepared = None;
         self.iterate.has_plan = false;
         self.qp.z.fill(0.0);
     }
@@ -216,5 +223,8 @@ impl GrowthController for Nmpc {
     }
     fn reset(&mut self) {
         Nmpc::reset(self);
+    }
+    fn prepare(&mut self, input: &StepInput<'_>) {
+        self.prepare_rti(&input.q, &input.u_prev, input.window);
     }
 }

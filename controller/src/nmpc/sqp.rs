@@ -35,7 +35,67 @@ impl Iterate {
     }
 }
 
+/// An RTI preparation waiting for its feedback phase.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Prepared {
+    /// The QP shape (obstacle-slot level, row groups) chosen for `q_pred`.
+    key: (usize, u8),
+    fallback: Option<Vector3<f64>>,
+}
+
 impl Nmpc {
+    /// RTI preparation before the sampling instant (see
+    /// [`crate::GrowthController::prepare`]): row groups and obstacle slots
+    /// for `q_pred`, warm start, linearisation and QP build. Only in RTI
+    /// mode with a plan. The step keeps it when the measured q̂ selects the
+    /// same QP shape (the selection is exact, not widened) and the window
+    /// is the same; q̂ and u₋₁ then enter by the exact feedback update.
+    pub fn prepare_rti(
+        &mut self,
+        q_pred: &Vector3<f64>,
+        u_pred: &Vector3<f64>,
+        window: &[ReferencePoint],
+    ) {
+        self.prepared = None;
+        let finite = q_pred.iter().chain(u_pred.iter()).all(|v| v.is_finite());
+        if self.cfg.mode != SolveMode::Rti
+            || !self.iterate.has_plan
+            || self.base_blocked
+            || !finite
+            || window.len() != self.prepared_window.len()
+        {
+            return;
+        }
+        let fallback = self.fallback_input(q_pred);
+        self.iterate.merit_penalty = 0.0;
+        let key = self.shape_for(q_pred);
+        self.spare.swap_in(&mut self.qp, key);
+        if self.fill_slots() {
+            self.qp.z.fill(0.0);
+        }
+        self.prepare(window, q_pred, u_pred);
+        self.prepared_window.copy_from_slice(window);
+        self.prepared = Some(Prepared { key, fallback });
+    }
+
+    /// The QP shape for q̂: the row groups and obstacles that can matter.
+    fn shape_for(&mut self, q_hat: &Vector3<f64>) -> (usize, u8) {
+        let mask = required_groups(&self.cfg, self.spare.nonempty, q_hat);
+        let relevant = self.select_obstacles(q_hat);
+        self.spare.pick(relevant, mask)
+    }
+
+    /// The previous plan's next input (the fallback candidate), if any.
+    fn fallback_input(&self, q_hat: &Vector3<f64>) -> Option<Vector3<f64>> {
+        if self.iterate.has_plan && self.cfg.horizon >= 2 {
+            let q1 = q_at(&self.iterate.x, q_hat, 1);
+            let q2 = q_at(&self.iterate.x, q_hat, 2);
+            Some((q2 - q1) / self.cfg.ts)
+        } else {
+            None
+        }
+    }
+
     /// Preparation phase: warm start, linearise and build the QP, using the
     /// predicted q̂ and u₋₁ (the feedback phase corrects both).
     pub fn prepare(
@@ -308,25 +368,38 @@ impl Nmpc {
                 kkt_residual: f64::NAN,
             };
         }
-        // Fallback candidate: the previous plan's next input.
-        let fallback = if self.iterate.has_plan && self.cfg.horizon >= 2 {
-            let q1 = q_at(&self.iterate.x, q_hat, 1);
-            let q2 = q_at(&self.iterate.x, q_hat, 2);
-            Some((q2 - q1) / ts)
-        } else {
-            None
-        };
-        self.iterate.merit_penalty = 0.0;
         self.arm_deadline(start);
-        let mask = required_groups(&self.cfg, self.spare.nonempty, q_hat);
-        let relevant = self.select_obstacles(q_hat);
-        let key = self.spare.pick(relevant, mask);
-        self.spare.swap_in(&mut self.qp, key);
-        if self.fill_slots() {
-            // Another obstacle behind a slot: its multipliers are stale.
-            self.qp.z.fill(0.0);
-        }
-        self.prepare(window, q_hat, u_prev);
+        // An RTI preparation for this state and window: feedback only.
+        let taken = self.prepared.take();
+        let key = self.shape_for(q_hat);
+        let matches = taken.is_some_and(|p| p.key == key && self.prepared_window[..] == window[..]);
+        let fallback = match taken {
+            Some(p) if matches => p.fallback,
+            _ => {
+                // Fallback candidate: the previous plan's next input (a
+                // discarded preparation computed it before its shift).
+                let fallback = match taken {
+                    Some(p) => p.fallback,
+                    None => self.fallback_input(q_hat),
+                };
+                self.iterate.merit_penalty = 0.0;
+                self.spare.swap_in(&mut self.qp, key);
+                if self.fill_slots() {
+                    // Another obstacle behind a slot: its multipliers are stale.
+                    self.qp.z.fill(0.0);
+                }
+                if taken.is_some() {
+                    // The plan is already shifted: linearise it again here.
+                    self.cost.load_window(window);
+                    self.pred.p_hat = kinematics::forward(q_hat);
+                    self.pred.eval(&self.iterate.x, q_hat, true);
+                    self.build_qp(q_hat, u_prev);
+                } else {
+                    self.prepare(window, q_hat, u_prev);
+                }
+                fallback
+            }
+        };
         let mut qp_iterations = 0;
         let mut sqp_iterations = 0;
         let mut status = StepStatus::MaxIterations;

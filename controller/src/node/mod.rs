@@ -54,6 +54,13 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
     let mut window = ReferenceWindow::EMPTY;
     let mut have_window = false;
     let mut u_prev = Vector3::zeros();
+    // RTI's preparation phase runs before the sampling instant, on the
+    // state predicted from the last one and the input applied since; the
+    // step after the state arrives is then only the feedback phase.
+    let rti = scenario.controller.kind == sprout_common::scenario::ControllerKind::Nmpc
+        && scenario.controller.mode == sprout_common::scenario::SolveMode::Rti;
+    let mut q_last: Option<Vector3<f64>> = None;
+    let mut prepared = false;
     let mut seq = 0u64;
     let mut last_state_seq = 0u64;
     let epoch = args.epoch();
@@ -97,6 +104,20 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
                 if let Some(w) = windows.latest()? {
                     window = w;
                     have_window = true;
+                }
+                prepared = false;
+                if let Some(q) = q_last.filter(|_| rti && have_window)
+                    && window_problem(&window).is_none()
+                    && window.time_of(window.len().saturating_sub(1)) >= t_k
+                    && window_at(&window, t_k, ts, &mut points).is_ok()
+                {
+                    controller.prepare(&StepInput {
+                        t: t_k,
+                        q: q + ts * u_prev,
+                        u_prev,
+                        window: &points,
+                    });
+                    prepared = true;
                 }
                 // The plant publishes every tick: take the first state
                 // published at or after the sampling instant (already here
@@ -155,6 +176,9 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
             continue;
         }
         last_state_seq = state.seq;
+        if state.q_vector().iter().all(|v| v.is_finite()) {
+            q_last = Some(state.q_vector());
+        }
         let t = state.sim_time;
         // Reference: lockstep waits for the window of this state; realtime
         // takes the newest.
@@ -206,7 +230,11 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
             if reference_ended.set(false, t, String::new) {
                 controller.reset();
             }
-            window_at(&window, t, ts, &mut points)?;
+            // A prepared RTI step keeps the window of its preparation (at
+            // the sampling instant t_k, ≤ one plant tick before t).
+            if !prepared {
+                window_at(&window, t, ts, &mut points)?;
+            }
             let report = controller.step(&StepInput {
                 t,
                 q: state.q_vector(),

@@ -222,3 +222,32 @@ fn every_sqp_step_of_the_two_obstacle_scene_converges() {
         );
     }
 }
+
+/// `trajectory.csv` carries the dense body clearance per sample, and
+/// `summary.json`'s `min_body_clearance_m` is its minimum, in both modes.
+#[test]
+fn body_clearance_is_in_the_trajectory_and_the_summary() {
+    use sprout::report::{Summary, TRAJECTORY_COLUMNS, write_trajectory_csv_for};
+    let dir = std::env::temp_dir().join(format!("sprout-obstacles-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for avoid in [AvoidMode::Tip, AvoidMode::Body] {
+        let (sc, r, m) = run(avoid, SolveMode::Sqp);
+        let csv = dir.join(format!("{}.csv", avoid.name()));
+        write_trajectory_csv_for(&csv, &r, Some(&sc)).unwrap();
+        let text = std::fs::read_to_string(&csv).unwrap();
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        assert_eq!(header, TRAJECTORY_COLUMNS);
+        let col = header.iter().position(|h| *h == "body_clearance").unwrap();
+        let values: Vec<f64> = lines
+            .map(|l| l.split(',').nth(col).unwrap().parse().unwrap())
+            .collect();
+        assert_eq!(values.len(), r.samples.len());
+        let min = values.iter().copied().fold(f64::INFINITY, f64::min);
+        assert_eq!(Some(min), m.min_body_clearance_m);
+        let json = serde_json::to_value(Summary::new(&sc, &r, &m, None)).unwrap();
+        assert_eq!(json["min_body_clearance_m"].as_f64(), Some(min));
+        assert_eq!(json["avoid"], avoid.name());
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

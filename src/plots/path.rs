@@ -11,8 +11,8 @@ use sprout_common::{Scenario, kinematics};
 use super::PATH_PLOT_SIZE;
 use super::axes::{extent, fmt_tick, fmt_value};
 use super::style::{
-    Area, C_BLUE, C_DARK, C_GREEN, C_GREY, C_ORANGE, C_RED, CAPTION_SIZE, DESC_SIZE, Mark,
-    TICK_SIZE, TITLE_SIZE, err, font, legend_row,
+    Area, C_BLUE, C_DARK, C_GREEN, C_GREY, C_ORANGE, C_PURPLE, C_RED, CAPTION_SIZE, DESC_SIZE,
+    Mark, TICK_SIZE, TITLE_SIZE, err, font, legend_row,
 };
 use super::view3d::draw_3d;
 use crate::sim::Sample;
@@ -53,6 +53,25 @@ pub(super) struct PathData {
     pub(super) body_end: Vec<Vector3<f64>>,
     /// `(centre, r, r + tip radius)`.
     pub(super) obstacles: Vec<(Vector3<f64>, f64, f64)>,
+    /// Per obstacle, the body centreline at the sample of its smallest
+    /// dense body clearance (SPEC §6), drawn as a tube of `body_radius`.
+    pub(super) near_bodies: Vec<Vec<Vector3<f64>>>,
+    pub(super) body_radius: f64,
+}
+
+/// Cross-sections of the body tube along a centreline: circles of radius
+/// `r` in the plane spanned by `a` and `b`, at every other backbone point.
+pub(super) fn tube_rings(
+    centreline: &[Vector3<f64>],
+    r: f64,
+    a: Vector3<f64>,
+    b: Vector3<f64>,
+) -> Vec<Vec<Vector3<f64>>> {
+    centreline
+        .iter()
+        .step_by(2)
+        .map(|p| circle3(*p, r, a, b))
+        .collect()
 }
 
 impl PathData {
@@ -67,6 +86,23 @@ impl PathData {
             .first()
             .map_or(scenario.initial.to_vector(), |s| s.q);
         let q1 = samples.last().map_or(q0, |s| s.q);
+        let body_radius = scenario.body_radius();
+        let near_bodies = scenario
+            .obstacles
+            .iter()
+            .filter_map(|o| {
+                samples
+                    .iter()
+                    .map(|s| {
+                        (
+                            o.body_clearance(&s.q, body_radius, scenario.tip_radius),
+                            s.q,
+                        )
+                    })
+                    .min_by(|a, b| a.0.total_cmp(&b.0))
+                    .map(|(_, q)| backbone(&q))
+            })
+            .collect();
         Self {
             tip,
             reference,
@@ -78,6 +114,8 @@ impl PathData {
                 .iter()
                 .map(|o| (o.center_vector(), o.radius, o.radius + scenario.tip_radius))
                 .collect(),
+            near_bodies,
+            body_radius,
         }
     }
 
@@ -146,6 +184,10 @@ pub(super) fn path_figure(
         entries.push((
             format!("r + tip radius ({} m)", fmt_value(scenario.tip_radius)),
             Mark::Dashed(C_RED, 2),
+        ));
+        entries.push((
+            format!("body nearest ({})", scenario.avoid.name()),
+            Mark::Line(C_PURPLE, 2),
         ));
     }
     legend_row(&legend, &entries)?;
@@ -221,6 +263,22 @@ fn draw_top(area: &Area, d: &PathData) -> anyhow::Result<()> {
             .draw_series(LineSeries::new(
                 body.iter().map(flat),
                 C_GREY.stroke_width(4),
+            ))
+            .map_err(err)?;
+    }
+    for body in &d.near_bodies {
+        for ring in tube_rings(body, d.body_radius, Vector3::x(), Vector3::y()) {
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    ring.iter().map(flat).collect::<Vec<_>>(),
+                    C_PURPLE.mix(0.45).stroke_width(1),
+                )))
+                .map_err(err)?;
+        }
+        chart
+            .draw_series(LineSeries::new(
+                body.iter().map(flat),
+                C_PURPLE.stroke_width(2),
             ))
             .map_err(err)?;
     }

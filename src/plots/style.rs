@@ -23,6 +23,8 @@ pub(super) const C_GREEN: RGBColor = RGBColor(44, 160, 44);
 pub(super) const C_RED: RGBColor = RGBColor(214, 39, 40);
 pub(super) const C_GREY: RGBColor = RGBColor(110, 110, 110);
 pub(super) const C_DARK: RGBColor = RGBColor(30, 30, 30);
+/// The body tube near obstacles.
+pub(super) const C_PURPLE: RGBColor = RGBColor(148, 103, 189);
 pub(super) const AXIS_COLOURS: [RGBColor; 3] = [C_BLUE, C_ORANGE, C_GREEN];
 
 pub(super) const TITLE_SIZE: f64 = 28.0;

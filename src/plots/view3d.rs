@@ -10,8 +10,8 @@ use plotters::prelude::*;
 use super::axes::fmt_tick;
 use super::path::{PathData, circle3};
 use super::style::{
-    Area, C_BLUE, C_DARK, C_GREEN, C_GREY, C_ORANGE, C_RED, CAPTION_SIZE, DESC_SIZE, TICK_SIZE,
-    err, font,
+    Area, C_BLUE, C_DARK, C_GREEN, C_GREY, C_ORANGE, C_PURPLE, C_RED, CAPTION_SIZE, DESC_SIZE,
+    TICK_SIZE, err, font,
 };
 
 /// View angles of the 3-D panel (rad).
@@ -154,6 +154,22 @@ pub(super) fn draw_3d(area: &Area, d: &PathData) -> anyhow::Result<()> {
     for body in [&d.body_start, &d.body_end] {
         chart
             .draw_series(LineSeries::new(body.iter().map(to), C_GREY.stroke_width(4)))
+            .map_err(err)?;
+    }
+    for body in &d.near_bodies {
+        for ring in super::path::tube_rings(body, d.body_radius, right, up) {
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    ring.iter().map(to).collect::<Vec<_>>(),
+                    C_PURPLE.mix(0.45).stroke_width(1),
+                )))
+                .map_err(err)?;
+        }
+        chart
+            .draw_series(LineSeries::new(
+                body.iter().map(to),
+                C_PURPLE.stroke_width(2),
+            ))
             .map_err(err)?;
     }
     match d.goal {

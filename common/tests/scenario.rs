@@ -255,3 +255,36 @@ fn an_initial_configuration_outside_its_bounds_is_invalid() {
     );
     Scenario::from_toml(&text, "test.toml").expect("unconstrained: any finite start");
 }
+
+/// `avoid` and `body_radius` (SPEC §6): defaults, spellings, and the values
+/// that are rejected with the key named.
+#[test]
+fn avoid_and_body_radius_keys() {
+    use sprout_common::scenario::AvoidMode;
+    let base = r#"
+name = "keys"
+duration = 1.0
+initial = { s = 0.4, theta = 0.0, phi = 0.0 }
+tip_radius = 0.05
+obstacles = [{ center = [0.5, 0.5, 0.5], radius = 0.1 }]
+[reference]
+kind = "goal"
+position = [1.0, 1.0, 1.0]
+"#;
+    let s = sprout_common::Scenario::from_toml(base, "keys").unwrap();
+    assert_eq!((s.avoid, s.body_radius()), (AvoidMode::Body, 0.05));
+    let with = |extra: &str| {
+        sprout_common::Scenario::from_toml(
+            &base.replace("tip_radius = 0.05", &format!("tip_radius = 0.05\n{extra}")),
+            "keys",
+        )
+    };
+    let s = with("avoid = \"tip\"\nbody_radius = 0.02").unwrap();
+    assert_eq!((s.avoid, s.body_radius()), (AvoidMode::Tip, 0.02));
+    let e = with("body_radius = -0.1").unwrap_err().to_string();
+    assert!(e.contains("body_radius"), "{e}");
+    assert!(with("avoid = \"elbow\"").is_err());
+    // A body tube so wide that the sphere reaches the base.
+    let e = with("body_radius = 0.8").unwrap_err().to_string();
+    assert!(e.contains("obstacles[0]") && e.contains("base"), "{e}");
+}

@@ -8,9 +8,10 @@ use sprout_common::{Bounds, Obstacle, Scenario, Weights};
 /// Hessian used in the QP.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum HessianApprox {
-    /// Exact Lagrangian Hessian (exact model only), its diagonal shifted
-    /// until P is positive definite (per-stage PSD projection as a last
-    /// resort; see [`crate::nmpc`]).
+    /// Exact Lagrangian Hessian (exact model only), made positive definite
+    /// only as far as needed: a proximal term along the active rows, then
+    /// per-stage eigenvalue clipping, then a diagonal shift (see
+    /// [`crate::nmpc`]).
     Exact,
     /// Gauss-Newton `2JᵀQJ`.
     GaussNewton,

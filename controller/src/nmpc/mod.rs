@@ -13,24 +13,38 @@
 //! # Hessian
 //! `exact` model: P is the Lagrangian Hessian — per stage the Gauss-Newton
 //! part `2JᵀQJ + 2Q_q` plus the fk curvature weighted by the residuals and
-//! the tip-bound and obstacle multipliers (and the obstacle distance's own
-//! curvature) — plus the constant Δu/u part `2DᵀRD`. It is used as it is
-//! when a dense Cholesky accepts it (near a strict local minimum: Newton
-//! steps); otherwise its whole diagonal is shifted by the least
-//! `1e-8·max|P_ii|·4^i` (i = 0..15) that makes it positive definite. Only
-//! if none does is P rebuilt from the PSD projection of each 3×3 stage
-//! block plus the Δu part (positive definite when every R entry is > 0).
+//! the tip-bound, obstacle and body multipliers (and the distances' own
+//! curvature, with the envelope term of the body's nearest point) — plus
+//! the constant Δu/u part `2DᵀRD`. `hessian` makes it positive definite
+//! only as far as needed, tested by a banded Cholesky (`O(n·w²)`): as it
+//! is (Newton steps), else plus a proximal `ρ·ââᵀ` along the active rows
+//! (Newton steps on the active manifold: the negative curvature of active
+//! obstacles and bounds lies along their normals), else with each stage
+//! block's negative eigenvalues clipped, else a diagonal shift.
 //! Plain Gauss-Newton 2-cycles when the reference is out of reach; this
 //! does not. `euler6` (the report's model, tip propagated by explicit
 //! Euler) uses Gauss-Newton, unregularised: its exact Hessian needs third
 //! derivatives of fk. A backtracking line search on an ℓ1 merit function
-//! globalises both.
+//! globalises both; a full step the merit rejects (the Maratos effect at
+//! active nonlinear rows) is still taken when it halves the KKT residual.
+//!
+//! # Obstacles
+//! `avoid = "body"` (SPEC §6): per stage and obstacle one row
+//! `min_σ ‖b(σ; q_k) − c‖ ≥ r + r_body` with the exact nearest point of the
+//! arc (`kinematics::closest_body_point`), linearised at it (Danskin);
+//! `avoid = "tip"`: the tip row of SPEC §3. Per step, obstacles no plan
+//! within the input bounds can reach over the horizon leave the QP (QP
+//! shapes per obstacle-slot level, see `qp::slot_levels`).
 //!
 //! # Real time
 //! [`Nmpc::prepare`] linearises and builds the QP around the shifted previous
 //! plan; `Nmpc::feedback` inserts the measured q̂ and u₋₁ (they enter the
 //! exact-model QP linearly: only `q` and `b` change) and solves. RTI does one
-//! prepare + feedback per sample; SQP iterates until the KKT residual of the
+//! prepare + feedback per sample; with [`Nmpc::prepare_rti`] (the live
+//! controller calls it before the sampling instant, on the predicted state)
+//! the step after the state arrives is the feedback phase only. A time
+//! budget reaches Clarabel as a deadline checked at every interior-point
+//! iteration (termination callback, no allocation); SQP iterates until the KKT residual of the
 //! NLP (stationarity, primal feasibility, complementarity; ∞-norm) is below
 //! the tolerance.
 //!

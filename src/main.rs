@@ -3,13 +3,15 @@
 //! Exit codes: 0 success, 1 runtime failure, 2 bad command line or a
 //! scenario that does not load or validate (nothing is started then).
 
+mod bench_obstacles;
+
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
 use sprout::metrics::Metrics;
-use sprout::report::{Summary, human_summary, write_summary_json, write_trajectory_csv};
+use sprout::report::{Summary, human_summary, write_summary_json, write_trajectory_csv_for};
 use sprout::{build_controller, plots, robustness, simulate};
 use sprout_common::Scenario;
 use sprout_common::builtin;
@@ -61,6 +63,28 @@ enum BenchCommand {
     /// the latencies and jitter of a live realtime run. Prints a table and
     /// writes DIR/latency.json and DIR/latency.png.
     Latency(LatencyArgs),
+    /// Goal reaching through random feasible fields of 1–6 spheres with
+    /// whole-body avoidance (the generator: `src/bench_obstacles.rs`), and
+    /// with `--map-size` the cost of far obstacle maps. Prints a table and
+    /// writes DIR/obstacles.json and the field files DIR/fields/*.toml.
+    Obstacles(ObstaclesArgs),
+}
+
+#[derive(clap::Args)]
+struct ObstaclesArgs {
+    /// Number of random fields.
+    #[arg(long, default_value_t = 20)]
+    fields: usize,
+    /// Seed of the field generator.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Far-sphere counts added to the first field, comma-separated
+    /// (e.g. 10,100,1000,10000).
+    #[arg(long, value_delimiter = ',')]
+    map_size: Vec<usize>,
+    /// Output directory.
+    #[arg(long, default_value = "out/bench-obstacles")]
+    out: PathBuf,
 }
 
 #[derive(clap::Args)]
@@ -226,6 +250,9 @@ fn main() -> ExitCode {
         Command::Bench {
             which: BenchCommand::Latency(args),
         } => bench_latency(&args),
+        Command::Bench {
+            which: BenchCommand::Obstacles(args),
+        } => bench_obstacles(&args),
         Command::BenchPeer(args) => sprout::bench_latency::run_peer(&args).map_err(Failure::Run),
     };
     match result {
@@ -323,7 +350,7 @@ fn sim(args: &SimArgs) -> Result<(), Failure> {
     let summary = Summary::new(&run_scenario, &run, &metrics, rows.as_deref());
     let csv = out.join("trajectory.csv");
     let json = out.join("summary.json");
-    write_trajectory_csv(&csv, &run)?;
+    write_trajectory_csv_for(&csv, &run, Some(&run_scenario))?;
     write_summary_json(&json, &summary)?;
     let (mcap, _) =
         sprout::recording::convert::write_sim(&out, &run_scenario, &run, plans.as_deref())?;
@@ -410,6 +437,17 @@ fn run(args: &RunArgs) -> Result<(), Failure> {
             "the run did not finish: {other:?}"
         ))),
     }
+}
+
+fn bench_obstacles(args: &ObstaclesArgs) -> Result<(), Failure> {
+    let req = bench_obstacles::ObstacleBenchRequest {
+        fields: args.fields,
+        seed: args.seed,
+        map_sizes: args.map_size.clone(),
+        out: args.out.clone(),
+    };
+    print!("{}", bench_obstacles::run(&req)?);
+    Ok(())
 }
 
 fn bench_latency(args: &LatencyArgs) -> Result<(), Failure> {

@@ -68,11 +68,15 @@ pub struct StepInput<'a> {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StepStatus {
-    /// KKT residual ≤ tolerance (SQP), or the single QP solved (RTI).
+    /// KKT residual ≤ tolerance: the plan is a converged SQP solution (also
+    /// an RTI step whose one iteration happens to meet the tolerance).
     Converged,
     /// SQP hit its iteration cap; the last iterate is used.
     MaxIterations,
-    /// SQP hit its time budget; the last iterate is used.
+    /// The step hit its time budget (checked before each SQP iteration and
+    /// by Clarabel at each interior-point iteration): the last iterate is
+    /// used, or, when not even the first QP finished, the fallback input
+    /// (shifted previous plan, else u = 0).
     OutOfTime,
     /// QP failed; the shifted previous plan is applied.
     FallbackShifted,
@@ -80,13 +84,22 @@ pub enum StepStatus {
     FallbackZero,
     /// The measurement was not finite: u = 0, solver untouched.
     RejectedInput,
+    /// RTI: the one QP of the sample solved and its step was taken, KKT
+    /// residual above the tolerance (one iteration is not convergence).
+    RtiStep,
+    /// No plan is feasible: an obstacle contains the fixed base with
+    /// whole-body avoidance (SPEC §6); u = 0 (clamped) is applied.
+    Infeasible,
 }
 
 impl StepStatus {
     pub fn is_fallback(self) -> bool {
         matches!(
             self,
-            StepStatus::FallbackShifted | StepStatus::FallbackZero | StepStatus::RejectedInput
+            StepStatus::FallbackShifted
+                | StepStatus::FallbackZero
+                | StepStatus::RejectedInput
+                | StepStatus::Infeasible
         )
     }
     /// Stable numeric code for messages and CSV.
@@ -98,6 +111,8 @@ impl StepStatus {
             StepStatus::FallbackShifted => 3,
             StepStatus::FallbackZero => 4,
             StepStatus::RejectedInput => 5,
+            StepStatus::RtiStep => 6,
+            StepStatus::Infeasible => 7,
         }
     }
     /// Inverse of [`StepStatus::code`]; unknown codes read as rejected.
@@ -108,6 +123,8 @@ impl StepStatus {
             2 => StepStatus::OutOfTime,
             3 => StepStatus::FallbackShifted,
             4 => StepStatus::FallbackZero,
+            6 => StepStatus::RtiStep,
+            7 => StepStatus::Infeasible,
             _ => StepStatus::RejectedInput,
         }
     }
@@ -119,6 +136,8 @@ impl StepStatus {
             StepStatus::FallbackShifted => "fallback_shifted",
             StepStatus::FallbackZero => "fallback_zero",
             StepStatus::RejectedInput => "rejected_input",
+            StepStatus::RtiStep => "rti_step",
+            StepStatus::Infeasible => "infeasible",
         }
     }
 }
@@ -146,4 +165,11 @@ pub trait GrowthController {
     fn name(&self) -> &'static str;
     /// Forget any plan or warm start: the next step starts cold.
     fn reset(&mut self) {}
+    /// Real-time iteration's preparation phase, before the sampling
+    /// instant: `input` carries the *predicted* state and the window the
+    /// next [`GrowthController::step`] will be given. That step then does
+    /// only the feedback phase when its window is the same and its state
+    /// within one period's actuator reach of the prediction (else it
+    /// prepares itself). A no-op for controllers without one.
+    fn prepare(&mut self, _input: &StepInput<'_>) {}
 }

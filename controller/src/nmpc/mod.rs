@@ -13,24 +13,38 @@
 //! # Hessian
 //! `exact` model: P is the Lagrangian Hessian — per stage the Gauss-Newton
 //! part `2JᵀQJ + 2Q_q` plus the fk curvature weighted by the residuals and
-//! the tip-bound and obstacle multipliers (and the obstacle distance's own
-//! curvature) — plus the constant Δu/u part `2DᵀRD`. It is used as it is
-//! when a dense Cholesky accepts it (near a strict local minimum: Newton
-//! steps); otherwise its whole diagonal is shifted by the least
-//! `1e-8·max|P_ii|·4^i` (i = 0..15) that makes it positive definite. Only
-//! if none does is P rebuilt from the PSD projection of each 3×3 stage
-//! block plus the Δu part (positive definite when every R entry is > 0).
+//! the tip-bound, obstacle and body multipliers (and the distances' own
+//! curvature, with the envelope term of the body's nearest point) — plus
+//! the constant Δu/u part `2DᵀRD`. `hessian` makes it positive definite
+//! only as far as needed, tested by a banded Cholesky (`O(n·w²)`): as it
+//! is (Newton steps), else plus a proximal `ρ·ââᵀ` along the active rows
+//! (Newton steps on the active manifold: the negative curvature of active
+//! obstacles and bounds lies along their normals), else with each stage
+//! block's negative eigenvalues clipped, else a diagonal shift.
 //! Plain Gauss-Newton 2-cycles when the reference is out of reach; this
 //! does not. `euler6` (the report's model, tip propagated by explicit
 //! Euler) uses Gauss-Newton, unregularised: its exact Hessian needs third
 //! derivatives of fk. A backtracking line search on an ℓ1 merit function
-//! globalises both.
+//! globalises both; a full step the merit rejects (the Maratos effect at
+//! active nonlinear rows) is still taken when it halves the KKT residual.
+//!
+//! # Obstacles
+//! `avoid = "body"` (SPEC §6): per stage and obstacle one row
+//! `min_σ ‖b(σ; q_k) − c‖ ≥ r + r_body` with the exact nearest point of the
+//! arc (`kinematics::closest_body_point`), linearised at it (Danskin);
+//! `avoid = "tip"`: the tip row of SPEC §3. Per step, obstacles no plan
+//! within the input bounds can reach over the horizon leave the QP (QP
+//! shapes per obstacle-slot level, see `qp::slot_levels`).
 //!
 //! # Real time
 //! [`Nmpc::prepare`] linearises and builds the QP around the shifted previous
 //! plan; `Nmpc::feedback` inserts the measured q̂ and u₋₁ (they enter the
 //! exact-model QP linearly: only `q` and `b` change) and solves. RTI does one
-//! prepare + feedback per sample; SQP iterates until the KKT residual of the
+//! prepare + feedback per sample; with [`Nmpc::prepare_rti`] (the live
+//! controller calls it before the sampling instant, on the predicted state)
+//! the step after the state arrives is the feedback phase only. A time
+//! budget reaches Clarabel as a deadline checked at every interior-point
+//! iteration (termination callback, no allocation); SQP iterates until the KKT residual of the
 //! NLP (stationarity, primal feasibility, complementarity; ∞-norm) is below
 //! the tolerance.
 //!
@@ -59,6 +73,10 @@ mod sqp;
 #[cfg(test)]
 mod tests;
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
+
 use nalgebra::Vector3;
 
 pub use config::{HessianApprox, NmpcConfig, NmpcError};
@@ -82,6 +100,12 @@ pub struct Nmpc {
     pred: Prediction,
     /// The plan being improved.
     iterate: Iterate,
+    /// Obstacles of this step's slots (the active shape's obstacle rows),
+    /// their indices, the obstacles by ascending `‖c‖ − r` and those keys.
+    slots: Vec<sprout_common::Obstacle>,
+    slot_ids: Vec<usize>,
+    obstacle_order: Vec<usize>,
+    obstacle_keys: Vec<f64>,
     /// The QP shape in use this step, and the others.
     qp: QpShape,
     spare: SpareShapes,
@@ -94,6 +118,17 @@ pub struct Nmpc {
     built_for: (Vector3<f64>, Vector3<f64>),
     /// Print SQP iteration traces to stderr (env `SPROUT_TRACE`, read once).
     trace: bool,
+    /// [`NmpcConfig::base_blocked`]: every step reports `Infeasible`.
+    base_blocked: bool,
+    /// The step's deadline in ns after `epoch` (0: none), read by every
+    /// Clarabel solver's termination callback at each interior-point
+    /// iteration: a QP stops within one iteration of the time budget.
+    deadline: Arc<AtomicU64>,
+    epoch: Instant,
+    /// RTI preparation done for the next step ([`GrowthController::prepare`]).
+    prepared: Option<sqp::Prepared>,
+    /// The window the preparation was built with.
+    prepared_window: Vec<sprout_common::ReferencePoint>,
 }
 
 impl Nmpc {
@@ -105,14 +140,32 @@ impl Nmpc {
         let obj = QpObjective::new(&cfg, &cost);
         let p_init = obj.initial_p(nh);
         // Every combination of row groups, built once.
-        let full = build_rows(&cfg, groups::ALL);
+        let n_obs = cfg.obstacles.len();
+        let full = build_rows(&cfg, groups::ALL, n_obs);
         let mut nonempty_groups = 0u8;
         for g in [groups::TIP, groups::THETA, groups::PHI, groups::S_UPPER] {
-            if build_rows(&cfg, groups::ALL & !g).len() < full.len() {
+            if build_rows(&cfg, groups::ALL & !g, n_obs).len() < full.len() {
                 nonempty_groups |= g;
             }
         }
-        let (qp, spare) = SpareShapes::build(&cfg, nonempty_groups, &p_init)?;
+        let mut obstacle_order: Vec<usize> = (0..n_obs).collect();
+        obstacle_order.sort_by(|&a, &b| {
+            constraints::obstacle_key(&cfg.obstacles[a])
+                .total_cmp(&constraints::obstacle_key(&cfg.obstacles[b]))
+        });
+        let obstacle_keys: Vec<f64> = obstacle_order
+            .iter()
+            .map(|&j| constraints::obstacle_key(&cfg.obstacles[j]))
+            .collect();
+        let deadline = Arc::new(AtomicU64::new(0));
+        let epoch = Instant::now();
+        let (qp, spare) = SpareShapes::build(&cfg, nonempty_groups, &p_init, &|| {
+            let deadline = Arc::clone(&deadline);
+            move |_: &_| {
+                let d = deadline.load(Ordering::Relaxed);
+                d != 0 && epoch.elapsed().as_nanos() as u64 > d
+            }
+        })?;
         Ok(Self {
             n,
             cost,
@@ -125,6 +178,15 @@ impl Nmpc {
             work_n2: vec![0.0; n],
             built_for: (Vector3::zeros(), Vector3::zeros()),
             trace: std::env::var_os("SPROUT_TRACE").is_some(),
+            base_blocked: cfg.base_blocked(),
+            slots: cfg.obstacles.clone(),
+            slot_ids: (0..n_obs).collect(),
+            obstacle_order,
+            obstacle_keys,
+            deadline,
+            epoch,
+            prepared: None,
+            prepared_window: vec![sprout_common::ReferencePoint::default(); nh],
             cfg,
         })
     }
@@ -146,8 +208,21 @@ impl Nmpc {
         self.qp.con.len()
     }
 
+    /// Arm the QP deadline for a step that started at `start` (none
+    /// without a time budget).
+    fn arm_deadline(&self, start: Instant) {
+        let ns = if self.cfg.time_budget > 0.0 {
+            let at = start.duration_since(self.epoch).as_secs_f64() + self.cfg.time_budget;
+            ((at * 1e9) as u64).max(1)
+        } else {
+            0
+        };
+        self.deadline.store(ns, Ordering::Relaxed);
+    }
+
     /// Forget the previous plan (next step starts cold).
     pub fn reset(&mut self) {
+        self.prepared = None;
         self.iterate.has_plan = false;
         self.qp.z.fill(0.0);
     }
@@ -162,5 +237,8 @@ impl GrowthController for Nmpc {
     }
     fn reset(&mut self) {
         Nmpc::reset(self);
+    }
+    fn prepare(&mut self, input: &StepInput<'_>) {
+        self.prepare_rti(&input.q, &input.u_prev, input.window);
     }
 }

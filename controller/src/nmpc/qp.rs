@@ -3,7 +3,9 @@
 //! data P and c, and their assembly at the current iterate.
 
 use clarabel::algebra::CscMatrix;
-use clarabel::solver::{DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT};
+use clarabel::solver::{
+    DefaultInfo, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT,
+};
 use nalgebra::{Matrix3, Vector3};
 use sprout_common::scenario::PredictionModel;
 
@@ -24,13 +26,21 @@ pub(super) struct QpShape {
     /// g(x) at the linearisation point, and scratch of the same length.
     pub g: Vec<f64>,
     pub work_m: Vec<f64>,
+    /// Multipliers saved while a full step's KKT residual is tried.
+    pub z_save: Vec<f64>,
     pub solver: DefaultSolver<f64>,
 }
 
 impl QpShape {
-    pub fn new(cfg: &NmpcConfig, mask: u8, p_init: &CscMatrix<f64>) -> Result<Self, NmpcError> {
+    pub fn new<F: FnMut(&DefaultInfo<f64>) -> bool + Send + Sync + 'static>(
+        cfg: &NmpcConfig,
+        mask: u8,
+        n_slots: usize,
+        p_init: &CscMatrix<f64>,
+        stop: F,
+    ) -> Result<Self, NmpcError> {
         let n = 3 * cfg.horizon;
-        let (con, b) = Constraints::new(cfg, mask);
+        let (con, b) = Constraints::new(cfg, mask, n_slots);
         let m = con.len();
         let cones: Vec<SupportedConeT<f64>> = if m > 0 {
             vec![NonnegativeConeT(m)]
@@ -47,65 +57,123 @@ impl QpShape {
         // starts every solve from scratch (`default_start`; presolve and
         // equilibration off), so this does not change any later solution.
         solver.solve();
+        solver.set_termination_callback(stop);
         Ok(Self {
             con,
             b,
             z: vec![0.0; m],
             g: vec![0.0; m],
             work_m: vec![0.0; m],
+            z_save: vec![0.0; m],
             solver,
         })
     }
 }
 
-/// The QP shapes not in use, by row-group mask (the active one is `None`;
-/// switching moves, never allocates).
+/// Obstacle-slot counts with their own QP shapes: 0, the powers of two
+/// below the number of obstacles, and that number.
+pub(super) fn slot_levels(n_obstacles: usize) -> Vec<usize> {
+    let mut levels = vec![0];
+    let mut l = 1;
+    while l < n_obstacles {
+        levels.push(l);
+        l *= 2;
+    }
+    if n_obstacles > 0 {
+        levels.push(n_obstacles);
+    }
+    levels
+}
+
+/// Slot levels above this get only the full row-group shape (fewer large
+/// Clarabel workspaces; extra rows are always safe).
+const ALL_MASKS_UP_TO: usize = 64;
+
+/// The QP shapes not in use, by (obstacle-slot level, row-group mask) (the
+/// active one is `None`; switching moves, never allocates).
 pub(super) struct SpareShapes {
     parked: Vec<Option<QpShape>>,
-    /// Mask of the shape in use.
-    active: u8,
+    pub levels: Vec<usize>,
+    /// (level index, mask) of the shape in use.
+    active: (usize, u8),
     /// Row groups that have rows at all (others are never needed).
     pub nonempty: u8,
 }
 
 impl SpareShapes {
-    /// Every shape of the groups in `nonempty`; returns the full one (in
+    /// Every shape; returns the full one (every obstacle, every group; in
     /// use) and the others.
-    pub fn build(
+    pub fn build<F: FnMut(&DefaultInfo<f64>) -> bool + Send + Sync + 'static>(
         cfg: &NmpcConfig,
         nonempty: u8,
         p_init: &CscMatrix<f64>,
+        stop: &dyn Fn() -> F,
     ) -> Result<(QpShape, Self), NmpcError> {
         use super::constraints::groups;
-        let mut parked: Vec<Option<QpShape>> = (0..=groups::ALL).map(|_| None).collect();
-        for mask in 0..=groups::ALL {
-            if mask & !nonempty == 0 {
-                parked[mask as usize] = Some(QpShape::new(cfg, mask, p_init)?);
+        let levels = slot_levels(cfg.obstacles.len());
+        let per = groups::ALL as usize + 1;
+        let mut parked: Vec<Option<QpShape>> = (0..per * levels.len()).map(|_| None).collect();
+        for (li, &level) in levels.iter().enumerate() {
+            for mask in 0..=groups::ALL {
+                let wanted =
+                    mask & !nonempty == 0 && (level <= ALL_MASKS_UP_TO || mask == nonempty);
+                if wanted {
+                    parked[li * per + mask as usize] =
+                        Some(QpShape::new(cfg, mask, level, p_init, stop())?);
+                }
             }
         }
-        let qp = parked[nonempty as usize].take().expect("full shape built");
+        let top = levels.len() - 1;
+        let qp = parked[top * per + nonempty as usize]
+            .take()
+            .expect("full shape built");
         Ok((
             qp,
             Self {
                 parked,
-                active: nonempty,
+                levels,
+                active: (top, nonempty),
                 nonempty,
             },
         ))
     }
 
-    /// Make the shape for `mask` the active `qp` (moves, no allocation).
-    /// The multipliers of the incoming shape are stale: zero them.
-    pub fn swap_in(&mut self, qp: &mut QpShape, mask: u8) {
-        if mask == self.active {
+    /// The (level index, mask) to use for `relevant` obstacles and the row
+    /// groups `mask`: the least level that holds them, and the full mask
+    /// where that level has no shape for `mask`.
+    pub fn pick(&self, relevant: usize, mask: u8) -> (usize, u8) {
+        let li = self
+            .levels
+            .iter()
+            .position(|&l| l >= relevant)
+            .unwrap_or(self.levels.len() - 1);
+        let per = super::constraints::groups::ALL as usize + 1;
+        let have = |m: u8| (li, m) == self.active || self.parked[li * per + m as usize].is_some();
+        if have(mask) {
+            (li, mask)
+        } else {
+            (li, self.nonempty)
+        }
+    }
+
+    /// Obstacle slots of the shape in use.
+    pub fn active_slots(&self) -> usize {
+        self.levels[self.active.0]
+    }
+
+    /// Make the shape `key` the active `qp` (moves, no allocation). The
+    /// multipliers of the incoming shape are stale: zero them.
+    pub fn swap_in(&mut self, qp: &mut QpShape, key: (usize, u8)) {
+        if key == self.active {
             return;
         }
-        let incoming = self.parked[mask as usize]
+        let per = super::constraints::groups::ALL as usize + 1;
+        let incoming = self.parked[key.0 * per + key.1 as usize]
             .take()
             .expect("every shape is built at construction");
         let outgoing = std::mem::replace(qp, incoming);
-        self.parked[self.active as usize] = Some(outgoing);
-        self.active = mask;
+        self.parked[self.active.0 * per + self.active.1 as usize] = Some(outgoing);
+        self.active = key;
         qp.z.fill(0.0);
     }
 }
@@ -128,8 +196,16 @@ pub(super) struct QpObjective {
     pub stage_weight: Vec<Vector3<f64>>,
     /// Gradient of the stage terms at the linearisation point.
     pub grad: Vec<f64>,
-    /// Dense n×n Cholesky buffer.
-    pub dense: Vec<f64>,
+    /// Half-bandwidth of P's pattern and the band buffer of its Cholesky
+    /// test (n × (w + 1)).
+    pub band_w: usize,
+    pub band: Vec<f64>,
+    /// The exact P while it is being augmented, and the augmentation
+    /// `Σ ââᵀ` of the active rows, in P's pattern.
+    pub p_exact: Vec<f64>,
+    pub aug: Vec<f64>,
+    /// ρ of the augmentation (0: none this build).
+    pub aug_rho: f64,
 }
 
 impl QpObjective {
@@ -178,6 +254,15 @@ impl QpObjective {
             block_pos[(ka - 1) * nh + (kb - 1)] = posv;
         }
         let diag_pos: Vec<usize> = (0..n).map(|i| p.pos(i, i)).collect();
+        let band_w = p
+            .matrix
+            .rowval
+            .iter()
+            .zip(&p.cols)
+            .map(|(&r, &c)| c - r)
+            .max()
+            .unwrap_or(0);
+        let nnz = p.matrix.nzval.len();
         Self {
             p,
             c: vec![0.0; n],
@@ -187,7 +272,11 @@ impl QpObjective {
             blocks: vec![Matrix3::zeros(); nh * nh],
             stage_weight: vec![Vector3::zeros(); nh],
             grad: vec![0.0; n],
-            dense: vec![0.0; n * n],
+            band_w,
+            band: vec![0.0; n * (band_w + 1)],
+            p_exact: vec![0.0; nnz],
+            aug: vec![0.0; nnz],
+            aug_rho: 0.0,
         }
     }
 
@@ -235,6 +324,8 @@ impl QpObjective {
 pub(super) struct QpOutcome {
     pub ok: bool,
     pub iterations: u32,
+    /// Clarabel stopped at the step's deadline.
+    pub timed_out: bool,
 }
 
 impl Nmpc {
@@ -246,9 +337,14 @@ impl Nmpc {
         let obj = &mut self.obj;
 
         // Constraint values at the linearisation point.
-        self.qp
-            .con
-            .values(&self.cfg, x, q_hat, &self.pred.tip, &mut self.qp.g);
+        self.qp.con.values(
+            &self.cfg,
+            &self.slots,
+            x,
+            q_hat,
+            &self.pred.tip,
+            &mut self.qp.g,
+        );
 
         // Stage gradient and Hessian blocks, then P.
         self.cost
@@ -260,7 +356,7 @@ impl Nmpc {
             self.cost.tip_weights(&self.pred.tip, &mut obj.stage_weight);
             self.qp.con.add_multiplier_curvature(
                 &self.qp.z,
-                &self.cfg.obstacles,
+                &self.slots,
                 &self.pred,
                 &mut obj.stage_weight,
                 &mut obj.blocks,
@@ -269,14 +365,15 @@ impl Nmpc {
                 .add_tip_curvature(&obj.stage_weight, x, q_hat, &mut obj.blocks);
         }
         obj.write_p(nh);
+        obj.aug_rho = 0.0;
         if self.cfg.hessian == HessianApprox::Exact {
-            obj.regularise_p(nh, self.trace);
+            // A's nonlinear rows at x̄ first: the augmentation uses them.
+            self.qp.con.refresh_nonlinear_rows(&self.slots, &self.pred);
+            obj.regularise_p(nh, &self.qp.con, &self.qp.z, self.trace);
         }
 
         // A values of nonlinear rows, then b.
-        self.qp
-            .con
-            .refresh_nonlinear_rows(&self.cfg.obstacles, &self.pred);
+        self.qp.con.refresh_nonlinear_rows(&self.slots, &self.pred);
         self.qp
             .con
             .linearised_b(self.cfg.ts, x, q_hat, &self.qp.g, &mut self.qp.b);
@@ -306,6 +403,7 @@ impl Nmpc {
             return QpOutcome {
                 ok: false,
                 iterations: 0,
+                timed_out: false,
             };
         }
         qp.solver.solve();
@@ -317,6 +415,7 @@ impl Nmpc {
         QpOutcome {
             ok,
             iterations: sol.iterations,
+            timed_out: sol.status == SolverStatus::CallbackTerminated,
         }
     }
 }

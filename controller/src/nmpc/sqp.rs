@@ -9,7 +9,7 @@ use sprout_common::scenario::{PredictionModel, SolveMode};
 use sprout_common::{ReferencePoint, kinematics};
 
 use super::Nmpc;
-use super::constraints::required_groups;
+use super::constraints::{reach_threshold, required_groups};
 use super::prediction::q_at;
 use super::qp::QpOutcome;
 use crate::{StepReport, StepStatus};
@@ -35,7 +35,67 @@ impl Iterate {
     }
 }
 
+/// An RTI preparation waiting for its feedback phase.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Prepared {
+    /// The QP shape (obstacle-slot level, row groups) chosen for `q_pred`.
+    key: (usize, u8),
+    fallback: Option<Vector3<f64>>,
+}
+
 impl Nmpc {
+    /// RTI preparation before the sampling instant (see
+    /// [`crate::GrowthController::prepare`]): row groups and obstacle slots
+    /// for `q_pred`, warm start, linearisation and QP build. Only in RTI
+    /// mode with a plan. The step keeps it when the measured q̂ selects the
+    /// same QP shape (the selection is exact, not widened) and the window
+    /// is the same; q̂ and u₋₁ then enter by the exact feedback update.
+    pub fn prepare_rti(
+        &mut self,
+        q_pred: &Vector3<f64>,
+        u_pred: &Vector3<f64>,
+        window: &[ReferencePoint],
+    ) {
+        self.prepared = None;
+        let finite = q_pred.iter().chain(u_pred.iter()).all(|v| v.is_finite());
+        if self.cfg.mode != SolveMode::Rti
+            || !self.iterate.has_plan
+            || self.base_blocked
+            || !finite
+            || window.len() != self.prepared_window.len()
+        {
+            return;
+        }
+        let fallback = self.fallback_input(q_pred);
+        self.iterate.merit_penalty = 0.0;
+        let key = self.shape_for(q_pred);
+        self.spare.swap_in(&mut self.qp, key);
+        if self.fill_slots() {
+            self.qp.z.fill(0.0);
+        }
+        self.prepare(window, q_pred, u_pred);
+        self.prepared_window.copy_from_slice(window);
+        self.prepared = Some(Prepared { key, fallback });
+    }
+
+    /// The QP shape for q̂: the row groups and obstacles that can matter.
+    fn shape_for(&mut self, q_hat: &Vector3<f64>) -> (usize, u8) {
+        let mask = required_groups(&self.cfg, self.spare.nonempty, q_hat);
+        let relevant = self.select_obstacles(q_hat);
+        self.spare.pick(relevant, mask)
+    }
+
+    /// The previous plan's next input (the fallback candidate), if any.
+    fn fallback_input(&self, q_hat: &Vector3<f64>) -> Option<Vector3<f64>> {
+        if self.iterate.has_plan && self.cfg.horizon >= 2 {
+            let q1 = q_at(&self.iterate.x, q_hat, 1);
+            let q2 = q_at(&self.iterate.x, q_hat, 2);
+            Some((q2 - q1) / self.cfg.ts)
+        } else {
+            None
+        }
+    }
+
     /// Preparation phase: warm start, linearise and build the QP, using the
     /// predicted q̂ and u₋₁ (the feedback phase corrects both).
     pub fn prepare(
@@ -93,14 +153,83 @@ impl Nmpc {
         self.solve_qp()
     }
 
+    /// How many obstacles can matter this step: they are the first ones of
+    /// `obstacle_order` (sorted once by `obstacle_key`), found by binary
+    /// search — O(log n) per step, no allocation.
+    fn select_obstacles(&mut self, q_hat: &Vector3<f64>) -> usize {
+        let thr = reach_threshold(&self.cfg, q_hat);
+        // NaN-safe: `!(k > thr)` keeps everything when thr is NaN.
+        #[allow(clippy::neg_cmp_op_on_partial_ord)]
+        self.obstacle_keys.partition_point(|&k| !(k > thr))
+    }
+
+    /// Map the active shape's slots to the first obstacles of
+    /// `obstacle_order` (the relevant ones, padded with the nearest
+    /// obstacles out of reach, whose rows cannot be active). Returns whether the mapping
+    /// changed.
+    fn fill_slots(&mut self) -> bool {
+        let n_slots = self.spare.active_slots();
+        let changed =
+            self.slot_ids.len() != n_slots || self.slot_ids[..] != self.obstacle_order[..n_slots];
+        if changed {
+            self.slot_ids.clear();
+            self.slot_ids
+                .extend_from_slice(&self.obstacle_order[..n_slots]);
+            self.slots.clear();
+            for &j in &self.slot_ids {
+                self.slots.push(self.cfg.obstacles[j]);
+            }
+        }
+        changed
+    }
+
     /// ℓ1 merit `f + μ Σ max(g, 0)`.
     fn merit(&self, f: f64, g: &[f64]) -> f64 {
         f + self.iterate.merit_penalty * g.iter().map(|v| v.max(0.0)).sum::<f64>()
     }
 
+    /// The full step's KKT residual (QP multipliers), with the iterate
+    /// left at the full step when it is at most half of `last_kkt`
+    /// (returns true), else restored.
+    fn full_step_contracts(
+        &mut self,
+        q_hat: &Vector3<f64>,
+        u_prev: &Vector3<f64>,
+        last_kkt: f64,
+    ) -> bool {
+        let it = &mut self.iterate;
+        let sol_x = &self.qp.solver.solution.x;
+        it.x_trial.copy_from_slice(sol_x);
+        std::mem::swap(&mut it.x, &mut it.x_trial);
+        self.qp.z_save.copy_from_slice(&self.qp.z);
+        self.qp.z.copy_from_slice(&self.qp.solver.solution.z);
+        self.pred.eval(&self.iterate.x, q_hat, true);
+        let kkt = self.kkt_residual(q_hat, u_prev);
+        if self.trace {
+            eprintln!("   full step kkt {kkt:.3e} vs last {last_kkt:.3e}");
+        }
+        if kkt <= 0.5 * last_kkt {
+            return true;
+        }
+        let it = &mut self.iterate;
+        std::mem::swap(&mut it.x, &mut it.x_trial);
+        self.qp.z.copy_from_slice(&self.qp.z_save);
+        self.pred.eval(&self.iterate.x, q_hat, true);
+        false
+    }
+
     /// Take the QP solution as a step from the current iterate with a
     /// backtracking line search on the ℓ1 merit function.
-    fn take_step(&mut self, q_hat: &Vector3<f64>, u_prev: &Vector3<f64>) {
+    ///
+    /// Near a solution with active nonlinear rows the ℓ1 merit rejects
+    /// full Newton steps (the Maratos effect: the constraints' curvature
+    /// adds an O(‖d‖²) violation that outweighs the O(‖d‖²) predicted
+    /// decrease), and halving to α ≈ 2⁻¹¹ stalls the SQP at a linear rate
+    /// ≈ 1. So a full step the merit rejects is still taken when it halves
+    /// the NLP's KKT residual (`last_kkt`, the residual of the previous
+    /// iteration; infinite on the first): the local quadratic-convergence
+    /// test. Otherwise backtracking continues.
+    fn take_step(&mut self, q_hat: &Vector3<f64>, u_prev: &Vector3<f64>, last_kkt: f64) {
         let n = self.n;
         let zmax = self
             .qp
@@ -117,7 +246,7 @@ impl Nmpc {
         let mut g0 = std::mem::take(&mut self.qp.work_m);
         self.qp
             .con
-            .values(&self.cfg, x, q_hat, &self.pred.tip, &mut g0);
+            .values(&self.cfg, &self.slots, x, q_hat, &self.pred.tip, &mut g0);
         let phi0 = self.merit(f0, &g0);
         let viol0: f64 = g0.iter().map(|v| v.max(0.0)).sum();
         self.qp.work_m = g0;
@@ -139,9 +268,14 @@ impl Nmpc {
             self.pred.eval(&it.x_trial, q_hat, false);
             let f = self.cost.value(&it.x_trial, q_hat, u_prev, &self.pred.tip);
             let mut g = std::mem::take(&mut self.qp.work_m);
-            self.qp
-                .con
-                .values(&self.cfg, &it.x_trial, q_hat, &self.pred.tip, &mut g);
+            self.qp.con.values(
+                &self.cfg,
+                &self.slots,
+                &it.x_trial,
+                q_hat,
+                &self.pred.tip,
+                &mut g,
+            );
             let phi = self.merit(f, &g);
             self.qp.work_m = g;
             if self.trace {
@@ -154,6 +288,12 @@ impl Nmpc {
                 || dir_deriv >= 0.0 && alpha == 1.0
             {
                 break;
+            }
+            if alpha == 1.0
+                && last_kkt.is_finite()
+                && self.full_step_contracts(q_hat, u_prev, last_kkt)
+            {
+                return;
             }
             alpha *= 0.5;
         }
@@ -170,16 +310,16 @@ impl Nmpc {
         self.cost
             .gradient(x, q_hat, u_prev, &self.pred, &mut self.work_n);
         // Gradients of nonlinear rows at x: refresh A values.
-        self.qp
-            .con
-            .refresh_nonlinear_rows(&self.cfg.obstacles, &self.pred);
+        self.qp.con.refresh_nonlinear_rows(&self.slots, &self.pred);
         self.qp.con.a.mul_transpose(&self.qp.z, &mut self.work_n2);
         let mut stat: f64 = 0.0;
         for (gi, ai) in self.work_n.iter().zip(&self.work_n2) {
             stat = stat.max((gi + ai).abs());
         }
         let g = &mut self.qp.work_m;
-        self.qp.con.values(&self.cfg, x, q_hat, &self.pred.tip, g);
+        self.qp
+            .con
+            .values(&self.cfg, &self.slots, x, q_hat, &self.pred.tip, g);
         let mut prim: f64 = 0.0;
         let mut comp: f64 = 0.0;
         for (gi, zi) in g.iter().zip(&self.qp.z) {
@@ -217,18 +357,49 @@ impl Nmpc {
                 kkt_residual: f64::NAN,
             };
         }
-        // Fallback candidate: the previous plan's next input.
-        let fallback = if self.iterate.has_plan && self.cfg.horizon >= 2 {
-            let q1 = q_at(&self.iterate.x, q_hat, 1);
-            let q2 = q_at(&self.iterate.x, q_hat, 2);
-            Some((q2 - q1) / ts)
-        } else {
-            None
+        if self.base_blocked {
+            // SPEC §6: an obstacle contains the base; nothing can be solved.
+            return StepReport {
+                u: bounds.saturate_input(&Vector3::zeros()),
+                status: StepStatus::Infeasible,
+                solve_time: start.elapsed().as_secs_f64(),
+                qp_iterations: 0,
+                sqp_iterations: 0,
+                kkt_residual: f64::NAN,
+            };
+        }
+        self.arm_deadline(start);
+        // An RTI preparation for this state and window: feedback only.
+        let taken = self.prepared.take();
+        let key = self.shape_for(q_hat);
+        let matches = taken.is_some_and(|p| p.key == key && self.prepared_window[..] == window[..]);
+        let fallback = match taken {
+            Some(p) if matches => p.fallback,
+            _ => {
+                // Fallback candidate: the previous plan's next input (a
+                // discarded preparation computed it before its shift).
+                let fallback = match taken {
+                    Some(p) => p.fallback,
+                    None => self.fallback_input(q_hat),
+                };
+                self.iterate.merit_penalty = 0.0;
+                self.spare.swap_in(&mut self.qp, key);
+                if self.fill_slots() {
+                    // Another obstacle behind a slot: its multipliers are stale.
+                    self.qp.z.fill(0.0);
+                }
+                if taken.is_some() {
+                    // The plan is already shifted: linearise it again here.
+                    self.cost.load_window(window);
+                    self.pred.p_hat = kinematics::forward(q_hat);
+                    self.pred.eval(&self.iterate.x, q_hat, true);
+                    self.build_qp(q_hat, u_prev);
+                } else {
+                    self.prepare(window, q_hat, u_prev);
+                }
+                fallback
+            }
         };
-        self.iterate.merit_penalty = 0.0;
-        let mask = required_groups(&self.cfg, self.spare.nonempty, q_hat);
-        self.spare.swap_in(&mut self.qp, mask);
-        self.prepare(window, q_hat, u_prev);
         let mut qp_iterations = 0;
         let mut sqp_iterations = 0;
         let mut status = StepStatus::MaxIterations;
@@ -258,9 +429,12 @@ impl Nmpc {
             sqp_iterations += 1;
             if !out.ok {
                 failed = it == 0;
+                if out.timed_out {
+                    status = StepStatus::OutOfTime;
+                }
                 break;
             }
-            self.take_step(q_hat, u_prev);
+            self.take_step(q_hat, u_prev, kkt);
             self.pred.eval(&self.iterate.x, q_hat, true);
             kkt = self.kkt_residual(q_hat, u_prev);
             if self.trace {
@@ -269,12 +443,12 @@ impl Nmpc {
                     out.iterations, self.qp.solver.solution.status
                 );
             }
-            if rti {
+            if kkt <= self.cfg.kkt_tolerance {
                 status = StepStatus::Converged;
                 break;
             }
-            if kkt <= self.cfg.kkt_tolerance {
-                status = StepStatus::Converged;
+            if rti {
+                status = StepStatus::RtiStep;
                 break;
             }
         }
@@ -283,7 +457,11 @@ impl Nmpc {
                 Some(u) if u.iter().all(|v| v.is_finite()) => (u, StepStatus::FallbackShifted),
                 _ => (Vector3::zeros(), StepStatus::FallbackZero),
             };
-            status = st;
+            // Out of time in the first QP: the fallback input, reported as
+            // what happened.
+            if status != StepStatus::OutOfTime {
+                status = st;
+            }
             // Keep the shifted plan as the next warm start only if it exists.
             self.iterate.has_plan = matches!(st, StepStatus::FallbackShifted);
             u

@@ -1,0 +1,253 @@
+//! Whole-body obstacle avoidance (SPEC §6), closed in-process: on a goal
+//! scene with two spheres, tip-only avoidance (SPEC §3) lets the body
+//! centreline pass through the first sphere while the tip stays clear; the
+//! exact body rows keep the dense body clearance at every sample. Also: an
+//! obstacle that contains the fixed base is reported, never run into.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use sprout::metrics::Metrics;
+use sprout::{Ended, SimResult, build_controller, simulate};
+use sprout_common::Scenario;
+use sprout_common::scenario::{AvoidMode, SolveMode};
+
+/// Goal [1, 1, 1] from the straight robot; the first sphere sits where the
+/// bending body sweeps but the tip's path and the goal arc do not, the
+/// second below the tip's path near the goal.
+pub const TWO_OBSTACLES: &str = r#"
+name = "two-obstacles"
+description = "Goal [1,1,1] past two spheres: the body sweeps the first"
+ts = 0.1
+duration = 60.0
+stop_at_goal = true
+goal_tolerance = 0.01
+initial = { s = 0.4, theta = 0.0, phi = 0.0 }
+tip_radius = 0.05
+obstacles = [
+  { center = [0.2475, 0.2475, 0.45], radius = 0.1 },
+  { center = [0.75, 0.75, 0.7], radius = 0.1 },
+]
+
+[reference]
+kind = "goal"
+position = [1.0, 1.0, 1.0]
+
+[controller]
+horizon = 10
+weights = { q = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0], r = [0.5, 0.5, 0.5] }
+"#;
+
+fn run(avoid: AvoidMode, mode: SolveMode) -> (Scenario, SimResult, Metrics) {
+    let mut scenario = Scenario::from_toml(TWO_OBSTACLES, "two-obstacles").unwrap();
+    scenario.avoid = avoid;
+    scenario.controller.mode = mode;
+    let mut controller = build_controller(&scenario).unwrap();
+    let result = simulate(&scenario, controller.as_mut());
+    let metrics = Metrics::compute(&scenario, &result);
+    (scenario, result, metrics)
+}
+
+/// Dense body clearance (SPEC §6) of every sample.
+fn clearances(scenario: &Scenario, result: &SimResult) -> Vec<f64> {
+    result
+        .samples
+        .iter()
+        .map(|s| {
+            sprout_common::body_clearance(
+                &s.q,
+                &scenario.obstacles,
+                scenario.body_radius(),
+                scenario.tip_radius,
+            )
+            .unwrap()
+        })
+        .collect()
+}
+
+#[test]
+fn the_default_is_whole_body_avoidance_with_the_tip_radius() {
+    let scenario = Scenario::from_toml(TWO_OBSTACLES, "two-obstacles").unwrap();
+    assert_eq!(scenario.avoid, AvoidMode::Body);
+    assert_eq!(scenario.body_radius(), 0.05);
+    for name in sprout_common::builtin::NAMES {
+        assert_eq!(
+            Scenario::load(name).unwrap().avoid,
+            AvoidMode::Tip,
+            "{name}: the report's scenarios keep tip-only avoidance"
+        );
+    }
+}
+
+#[test]
+fn tip_only_avoidance_lets_the_body_into_an_obstacle() {
+    let (sc, r, m) = run(AvoidMode::Tip, SolveMode::Sqp);
+    assert_eq!(r.ended, Ended::GoalReached);
+    let tip = m.min_obstacle_clearance_m.unwrap();
+    assert!(tip >= -1e-6, "tip clearance {tip}");
+    let body = m.min_body_clearance_m.unwrap();
+    assert!(body < -0.05, "tip-only avoidance should penetrate: {body}");
+    let worst = clearances(&sc, &r)
+        .into_iter()
+        .fold(f64::INFINITY, f64::min);
+    assert_eq!(worst, body);
+}
+
+#[test]
+fn whole_body_avoidance_keeps_the_dense_clearance_at_every_sample() {
+    for mode in [SolveMode::Sqp, SolveMode::Rti] {
+        let (sc, r, m) = run(AvoidMode::Body, mode);
+        assert_eq!(r.ended, Ended::GoalReached, "{mode:?}");
+        for (s, c) in r.samples.iter().zip(clearances(&sc, &r)) {
+            assert!(c >= -1e-4, "{mode:?}: body clearance {c} at t = {}", s.t);
+        }
+        assert!(m.max_bound_violation <= 1e-6, "{mode:?}");
+        assert_eq!(m.fallback_steps, 0, "{mode:?}");
+        assert!(m.min_body_clearance_m.unwrap() >= -1e-4);
+    }
+}
+
+#[test]
+fn an_obstacle_that_contains_the_base_is_reported_not_run() {
+    let text = TWO_OBSTACLES.replace(
+        "{ center = [0.75, 0.75, 0.7], radius = 0.1 }",
+        "{ center = [0.0, 0.05, 0.0], radius = 0.1 }",
+    );
+    let err = Scenario::from_toml(&text, "base").unwrap_err().to_string();
+    assert!(
+        err.contains("obstacles[1]") && err.contains("base"),
+        "{err}"
+    );
+    // Tip-only avoidance does not constrain the base: the file is valid.
+    let tip = text.replace("tip_radius = 0.05", "tip_radius = 0.05\navoid = \"tip\"");
+    Scenario::from_toml(&tip, "base").unwrap();
+
+    // A controller given such an obstacle directly reports every step as
+    // infeasible and holds still (u = 0): no collision, no bound violation.
+    let mut scenario = Scenario::from_toml(TWO_OBSTACLES, "two-obstacles").unwrap();
+    scenario.obstacles[1].center = [0.0, 0.05, 0.0];
+    scenario.duration = 1.0;
+    let mut controller = build_controller(&scenario).unwrap();
+    let result = simulate(&scenario, controller.as_mut());
+    let m = Metrics::compute(&scenario, &result);
+    assert_eq!(m.status_counts.get("infeasible"), Some(&m.steps));
+    assert_eq!(m.max_bound_violation, 0.0);
+    for s in &result.samples {
+        assert_eq!(s.q, scenario.initial.to_vector());
+    }
+}
+
+/// Counts allocations on threads that switch counting on.
+struct Counting;
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static ALLOCS: Cell<u64> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.try_with(Cell::get).unwrap_or(false) {
+            let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, size: usize) -> *mut u8 {
+        if COUNTING.try_with(Cell::get).unwrap_or(false) {
+            let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+        }
+        unsafe { System.realloc(ptr, layout, size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Body rows, the nearest-point search and the obstacle slots that follow
+/// the reach (levels 0 → 1 → 2 here as the robot grows toward the
+/// spheres) allocate nothing per step, in SQP and RTI.
+#[test]
+fn whole_body_steps_allocate_nothing() {
+    use nalgebra::Vector3;
+    use sprout_common::ReferencePoint;
+    use sprout_controller::StepInput;
+    use sprout_reference::Reference;
+    // The counter counts (the harness is not vacuous).
+    COUNTING.with(|c| c.set(true));
+    let probe = std::hint::black_box(vec![1u8; 16]);
+    COUNTING.with(|c| c.set(false));
+    drop(probe);
+    assert_eq!(ALLOCS.with(|a| a.replace(0)), 1);
+    for mode in [SolveMode::Sqp, SolveMode::Rti] {
+        let mut scenario = Scenario::from_toml(TWO_OBSTACLES, "two-obstacles").unwrap();
+        scenario.controller.mode = mode;
+        let mut controller = build_controller(&scenario).unwrap();
+        let reference = Reference::from_spec(&scenario.reference);
+        let mut window = vec![ReferencePoint::default(); scenario.controller.horizon];
+        let (mut q, mut u_prev) = (scenario.initial.to_vector(), Vector3::zeros());
+        let ts = scenario.ts;
+        for k in 0..160 {
+            let t = k as f64 * ts;
+            reference.window_into(t, ts, &mut window);
+            let counting = k >= 1;
+            COUNTING.with(|c| c.set(counting));
+            let r = controller.step(&StepInput {
+                t,
+                q,
+                u_prev,
+                window: &window,
+            });
+            COUNTING.with(|c| c.set(false));
+            q += ts * r.u;
+            u_prev = r.u;
+        }
+        assert_eq!(ALLOCS.with(Cell::get), 0, "{mode:?}: allocations in steps");
+    }
+}
+
+/// Every SQP step of the two-obstacle scene converges within the cap, in
+/// both modes (before issue 11: 11 capped steps tip-only, 6 whole-body).
+#[test]
+fn every_sqp_step_of_the_two_obstacle_scene_converges() {
+    for avoid in [AvoidMode::Tip, AvoidMode::Body] {
+        let (_, r, m) = run(avoid, SolveMode::Sqp);
+        assert_eq!(
+            m.status_counts.get("converged").copied(),
+            Some(r.steps()),
+            "{avoid:?}: {:?}",
+            m.status_counts
+        );
+    }
+}
+
+/// `trajectory.csv` carries the dense body clearance per sample, and
+/// `summary.json`'s `min_body_clearance_m` is its minimum, in both modes.
+#[test]
+fn body_clearance_is_in_the_trajectory_and_the_summary() {
+    use sprout::report::{Summary, TRAJECTORY_COLUMNS, write_trajectory_csv_for};
+    let dir = std::env::temp_dir().join(format!("sprout-obstacles-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for avoid in [AvoidMode::Tip, AvoidMode::Body] {
+        let (sc, r, m) = run(avoid, SolveMode::Sqp);
+        let csv = dir.join(format!("{}.csv", avoid.name()));
+        write_trajectory_csv_for(&csv, &r, Some(&sc)).unwrap();
+        let text = std::fs::read_to_string(&csv).unwrap();
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        assert_eq!(header, TRAJECTORY_COLUMNS);
+        let col = header.iter().position(|h| *h == "body_clearance").unwrap();
+        let values: Vec<f64> = lines
+            .map(|l| l.split(',').nth(col).unwrap().parse().unwrap())
+            .collect();
+        assert_eq!(values.len(), r.samples.len());
+        let min = values.iter().copied().fold(f64::INFINITY, f64::min);
+        assert_eq!(Some(min), m.min_body_clearance_m);
+        let json = serde_json::to_value(Summary::new(&sc, &r, &m, None)).unwrap();
+        assert_eq!(json["min_body_clearance_m"].as_f64(), Some(min));
+        assert_eq!(json["avoid"], avoid.name());
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -11,7 +11,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
 use sprout::metrics::Metrics;
-use sprout::report::{Summary, human_summary, write_summary_json, write_trajectory_csv_for};
+use sprout::report::{Summary, human_summary, write_summary_json, write_trajectory_csv};
 use sprout::{build_controller, plots, robustness, simulate};
 use sprout_common::Scenario;
 use sprout_common::builtin;
@@ -350,7 +350,7 @@ fn sim(args: &SimArgs) -> Result<(), Failure> {
     let summary = Summary::new(&run_scenario, &run, &metrics, rows.as_deref());
     let csv = out.join("trajectory.csv");
     let json = out.join("summary.json");
-    write_trajectory_csv_for(&csv, &run, Some(&run_scenario))?;
+    write_trajectory_csv(&csv, &run, &run_scenario)?;
     write_summary_json(&json, &summary)?;
     let (mcap, _) =
         sprout::recording::convert::write_sim(&out, &run_scenario, &run, plans.as_deref())?;

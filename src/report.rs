@@ -38,21 +38,11 @@ pub const TRAJECTORY_COLUMNS: [&str; 19] = [
     "body_clearance",
 ];
 
-/// [`write_trajectory_csv_for`] without the scenario's obstacles: the
-/// `body_clearance` column stays empty.
-pub fn write_trajectory_csv(path: &Path, run: &SimResult) -> anyhow::Result<()> {
-    write_trajectory_csv_for(path, run, None)
-}
-
 /// Write one row per sample; the final sample's step columns are empty.
 /// Floats use Rust's shortest round-trip form, so the file is exact.
 /// `body_clearance` is the dense body clearance of SPEC §6 (smallest over
-/// the scenario's obstacles, m); empty without obstacles or scenario.
-pub fn write_trajectory_csv_for(
-    path: &Path,
-    run: &SimResult,
-    scenario: Option<&Scenario>,
-) -> anyhow::Result<()> {
+/// the scenario's obstacles, m); empty without obstacles.
+pub fn write_trajectory_csv(path: &Path, run: &SimResult, scenario: &Scenario) -> anyhow::Result<()> {
     let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     let mut out = BufWriter::new(file);
     writeln!(out, "{}", TRAJECTORY_COLUMNS.join(","))?;
@@ -77,9 +67,12 @@ pub fn write_trajectory_csv_for(
             )?,
             None => write!(out, ",,,,,,,,")?,
         }
-        let clearance = scenario.and_then(|sc| {
-            sprout_common::body_clearance(&s.q, &sc.obstacles, sc.body_radius(), sc.tip_radius)
-        });
+        let clearance = sprout_common::body_clearance(
+            &s.q,
+            &scenario.obstacles,
+            scenario.body_radius(),
+            scenario.tip_radius,
+        );
         match clearance {
             Some(c) => writeln!(out, ",{c}")?,
             None => writeln!(out, ",")?,

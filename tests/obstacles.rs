@@ -227,13 +227,13 @@ fn every_sqp_step_of_the_two_obstacle_scene_converges() {
 /// `summary.json`'s `min_body_clearance_m` is its minimum, in both modes.
 #[test]
 fn body_clearance_is_in_the_trajectory_and_the_summary() {
-    use sprout::report::{Summary, TRAJECTORY_COLUMNS, write_trajectory_csv_for};
+    use sprout::report::{Summary, TRAJECTORY_COLUMNS, write_trajectory_csv};
     let dir = std::env::temp_dir().join(format!("sprout-obstacles-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     for avoid in [AvoidMode::Tip, AvoidMode::Body] {
         let (sc, r, m) = run(avoid, SolveMode::Sqp);
         let csv = dir.join(format!("{}.csv", avoid.name()));
-        write_trajectory_csv_for(&csv, &r, Some(&sc)).unwrap();
+        write_trajectory_csv(&csv, &r, &sc).unwrap();
         let text = std::fs::read_to_string(&csv).unwrap();
         let mut lines = text.lines();
         let header: Vec<&str> = lines.next().unwrap().split(',').collect();

@@ -129,7 +129,7 @@ pub fn run(req: &RunRequest) -> Result<(RunEnd, String)> {
     };
     let csv = req.out.join("trajectory.csv");
     let json = req.out.join("summary.json");
-    write_trajectory_csv(&csv, &result)?;
+    write_trajectory_csv(&csv, &result, &req.scenario)?;
     write_messages_csv(&req.out, &rec)?;
     let (mcap, _) = crate::recording::convert::write_run(&req.out, &req.scenario, &rec)?;
     write_run_summary(&json, &summary)?;

@@ -200,6 +200,11 @@ pub(super) fn spawn(
         }
         _ => {}
     }
+    // The children share this terminal with the progress bar: warnings
+    // (every fault episode) unless RUST_LOG asks for more.
+    if std::env::var_os("RUST_LOG").is_none() {
+        cmd.env("RUST_LOG", "warn");
+    }
     cmd.stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(Stdio::inherit());

@@ -10,7 +10,7 @@ use sprout_node::log::{info, set_sim_time, warn};
 /// logs that text once, at info, instead of the fault.
 pub(super) struct Condition {
     name: &'static str,
-    waiting: Option<&'static str>,
+    waiting: Option<(&'static str, &'static str)>,
     /// Cleared at least once (or has no waiting text).
     seen_ok: bool,
     waiting_logged: bool,
@@ -28,9 +28,10 @@ impl Condition {
         }
     }
 
-    /// Before the condition first clears, log `text` once instead.
-    pub(super) fn waiting(mut self, text: &'static str) -> Self {
-        self.waiting = Some(text);
+    /// Before the condition first clears, log `text` once instead, and
+    /// `done` when it clears.
+    pub(super) fn waiting(mut self, text: &'static str, done: &'static str) -> Self {
+        self.waiting = Some((text, done));
         self.seen_ok = false;
         self
     }
@@ -41,7 +42,7 @@ impl Condition {
         let cleared = self.active && !active;
         if active && !self.active {
             match self.waiting {
-                Some(text) if !self.seen_ok => {
+                Some((text, _)) if !self.seen_ok => {
                     if !self.waiting_logged {
                         info!("{text}");
                         self.waiting_logged = true;
@@ -52,8 +53,8 @@ impl Condition {
         } else if cleared {
             if self.seen_ok {
                 info!("{} cleared", self.name);
-            } else if let Some(text) = self.waiting {
-                info!("{text}: done");
+            } else if let Some((_, done)) = self.waiting {
+                info!("{done}");
             }
         }
         if !active {

@@ -72,12 +72,16 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
     let refresh = || Ok(inputs.update_connections()?);
     // A state older than this is stale (the plant publishes every tick).
     let stale_after_ns = (0.5 * ts * 1e9) as u64;
-    let mut plant_silent = Condition::new("no fresh plant state, not commanding")
-        .waiting("waiting for the first plant state");
+    let mut plant_silent = Condition::new("no fresh plant state, not commanding").waiting(
+        "waiting for the first plant state",
+        "first plant state received",
+    );
     let mut bad_state = Condition::new("rejected plant state, safe input");
     let mut bad_window = Condition::new("rejected reference window, safe input");
-    let mut reference_ended = Condition::new("reference window exhausted, holding u = 0")
-        .waiting("waiting for the first reference window");
+    let mut reference_ended = Condition::new("reference window exhausted, holding u = 0").waiting(
+        "waiting for the first reference window",
+        "first reference window received",
+    );
     // The input slot loaned in the realtime preparation phase.
     let mut loan = None;
     if args.clock == Clock::Realtime {

@@ -47,6 +47,7 @@ const EPISODES: usize = 8;
 struct TopicStats {
     /// Receipt times (ns) within the window.
     seen: VecDeque<u64>,
+    first_seen: Option<u64>,
     last_seen: Option<u64>,
     total: u64,
 }
@@ -54,6 +55,7 @@ struct TopicStats {
 impl TopicStats {
     fn see(&mut self, now: u64, window_ns: u64) {
         self.seen.push_back(now);
+        self.first_seen.get_or_insert(now);
         self.last_seen = Some(now);
         self.total += 1;
         self.trim(now, window_ns);
@@ -67,8 +69,14 @@ impl TopicStats {
             self.seen.pop_front();
         }
     }
-    fn rate(&self, window_s: f64) -> f64 {
-        self.seen.len() as f64 / window_s
+    /// Messages per second over the window, or since the topic was first
+    /// seen if that is shorter (a monitor just attached).
+    fn rate(&self, now: u64, window_ns: u64) -> f64 {
+        let Some(first) = self.first_seen else {
+            return 0.0;
+        };
+        let span = now.saturating_sub(first).min(window_ns).max(1_000_000);
+        self.seen.len() as f64 / (span as f64 * 1e-9)
     }
 }
 
@@ -275,7 +283,7 @@ pub fn render(f: &mut Frame<'_>, m: &Monitor, now: u64) {
         });
         Row::new(vec![
             name.to_string(),
-            format!("{:.1} Hz", t.rate(m.window_s())),
+            format!("{:.1} Hz", t.rate(now, m.window_ns)),
             age,
             t.total.to_string(),
         ])

@@ -232,6 +232,18 @@ fn bridge_commands_zero_while_the_device_is_silent_and_recovers() {
     let err = rec.stderr_of("bridge");
     assert!(err.contains("device silent for"), "{err}");
     assert!(err.contains("device answering again"), "{err}");
+    // The plant role's episode: once when its states turn DEVICE_STALE,
+    // once when they are current again (not per tick).
+    assert_eq!(
+        err.matches("device stale: no current measurement").count(),
+        1,
+        "{err}"
+    );
+    assert_eq!(
+        err.matches("device measurement current again").count(),
+        1,
+        "{err}"
+    );
 }
 
 /// The plant-role watchdog: when the controller dies, the bridge's states

@@ -124,19 +124,44 @@ fn per_step_table() {
                 times.push(start.elapsed().as_secs_f64() * 1e6);
             }
         }
-        times.sort_by(f64::total_cmp);
-        let pct = |p: f64| times[((times.len() - 1) as f64 * p).round() as usize];
         let mode_name = if mode == SolveMode::Sqp { "sqp" } else { "rti" };
-        println!(
-            "{:<34} {:>4} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
-            format!("{name}/{mode_name}"),
-            n,
-            pct(0.5),
-            pct(0.9),
-            pct(0.99),
-            pct(1.0)
-        );
+        print_row(&format!("{name}/{mode_name}"), n, &mut times);
+        if mode == SolveMode::Rti {
+            // The feedback phase alone: the preparation (untimed) runs
+            // before each sample, as the live controller does.
+            let mut feedback = Vec::with_capacity(samples.len() * REPEATS);
+            for _ in 0..REPEATS {
+                controller.reset();
+                for s in &samples {
+                    let input = StepInput {
+                        t: s.t,
+                        q: s.q,
+                        u_prev: s.u_prev,
+                        window: &s.window,
+                    };
+                    controller.prepare(&input);
+                    let start = std::time::Instant::now();
+                    std::hint::black_box(controller.step(&input));
+                    feedback.push(start.elapsed().as_secs_f64() * 1e6);
+                }
+            }
+            print_row(&format!("{name}/rti feedback"), n, &mut feedback);
+        }
     }
+}
+
+fn print_row(label: &str, n: usize, times: &mut [f64]) {
+    times.sort_by(f64::total_cmp);
+    let pct = |p: f64| times[((times.len() - 1) as f64 * p).round() as usize];
+    println!(
+        "{:<34} {:>4} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
+        label,
+        n,
+        pct(0.5),
+        pct(0.9),
+        pct(0.99),
+        pct(1.0)
+    );
 }
 
 criterion_group!(benches, controller_step);

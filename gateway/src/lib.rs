@@ -11,7 +11,7 @@
 //!   one-slot mailbox (only the newest sample waits); one thread per topic
 //!   takes it, refuses a foreign layout with the link's own
 //!   `LayoutMismatch` message, and publishes through the link's
-//!   [`Publisher`] — send, then the paired event notify — with the
+//!   [`Publisher`](sprout_ipc::link::Publisher) — send, then the paired event notify — with the
 //!   message's age kept (`stamp_ns` = now − age), so local readers cannot
 //!   tell the gateway from a local peer.
 //! * **Safety**: an input older than the watchdog rule (`--max-input-age`,

@@ -518,12 +518,35 @@ fn gateway_refuses_bad_configurations_with_exit_2() {
             "TCP only",
         ),
     ] {
-        let out = Guard::spawn("gateway", Command::new(&*GATEWAY).args(&args), &dir)
-            .output(Duration::from_secs(20));
+        let out = Guard::spawn(
+            "gateway",
+            Command::new(&*GATEWAY).env_remove(DOMAIN_ENV).args(&args),
+            &dir,
+        )
+        .output(Duration::from_secs(20));
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
         assert!(err.contains(says), "{args:?}: {err}");
     }
+    // A domain that cannot name iceoryx2 files.
+    let out = Guard::spawn(
+        "gateway",
+        Command::new(&*GATEWAY).env(DOMAIN_ENV, "a/b").args([
+            "--instance",
+            &inst,
+            "--listen",
+            "tcp/127.0.0.1:1",
+            "--export",
+            "state",
+            "--max-input-age",
+            "0.3",
+        ]),
+        &dir,
+    )
+    .output(Duration::from_secs(20));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("invalid domain name"), "{err}");
 }
 
 #[test]

@@ -171,6 +171,11 @@ impl Episode {
 /// Run the gateway until SIGINT/SIGTERM (exit 0) or a failure (error).
 pub fn run(opts: &Options) -> Result<()> {
     opts.validate()?;
+    // A gateway restarted after a crash: what its dead nodes left behind.
+    let _ = sprout_ipc::link::cleanup_dead_nodes(
+        sprout_ipc::link::NodeFilter::Instance(&opts.instance),
+        Duration::from_secs(2),
+    );
     let session = zenoh::open(opts.zenoh_config()?)
         .wait()
         .map_err(|e| anyhow!("cannot open the zenoh session: {e}"))?;

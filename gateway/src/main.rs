@@ -53,6 +53,7 @@ struct Cli {
 
 fn options(cli: &Cli) -> Result<Options> {
     let instance = Instance::new(&cli.instance)?;
+    sprout_ipc::link::domain()?;
     let max_input_age = match (&cli.scenario, cli.max_input_age) {
         (Some(s), _) => {
             let s = Scenario::load(s)?;

@@ -11,7 +11,7 @@
 //!   one-slot mailbox (only the newest sample waits); one thread per topic
 //!   takes it, refuses a foreign layout with the link's own
 //!   `LayoutMismatch` message, and publishes through the link's
-//!   [`Publisher`] — send, then the paired event notify — with the
+//!   [`Publisher`](sprout_ipc::link::Publisher) — send, then the paired event notify — with the
 //!   message's age kept (`stamp_ns` = now − age), so local readers cannot
 //!   tell the gateway from a local peer.
 //! * **Safety**: an input older than the watchdog rule (`--max-input-age`,
@@ -171,6 +171,11 @@ impl Episode {
 /// Run the gateway until SIGINT/SIGTERM (exit 0) or a failure (error).
 pub fn run(opts: &Options) -> Result<()> {
     opts.validate()?;
+    // A gateway restarted after a crash: what its dead nodes left behind.
+    let _ = sprout_ipc::link::cleanup_dead_nodes(
+        sprout_ipc::link::NodeFilter::Instance(&opts.instance),
+        Duration::from_secs(2),
+    );
     let session = zenoh::open(opts.zenoh_config()?)
         .wait()
         .map_err(|e| anyhow!("cannot open the zenoh session: {e}"))?;

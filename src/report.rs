@@ -42,7 +42,11 @@ pub const TRAJECTORY_COLUMNS: [&str; 19] = [
 /// Floats use Rust's shortest round-trip form, so the file is exact.
 /// `body_clearance` is the dense body clearance of SPEC §6 (smallest over
 /// the scenario's obstacles, m); empty without obstacles.
-pub fn write_trajectory_csv(path: &Path, run: &SimResult, scenario: &Scenario) -> anyhow::Result<()> {
+pub fn write_trajectory_csv(
+    path: &Path,
+    run: &SimResult,
+    scenario: &Scenario,
+) -> anyhow::Result<()> {
     let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     let mut out = BufWriter::new(file);
     writeln!(out, "{}", TRAJECTORY_COLUMNS.join(","))?;

@@ -215,40 +215,26 @@ pub fn run(opts: &Options) -> Result<()> {
     let (done_tx, done_rx) = mpsc::channel::<(String, Result<()>)>();
     let mut threads = Vec::new();
     let max_age_ns = u64::try_from(opts.max_input_age.as_nanos()).unwrap_or(u64::MAX);
-    for &topic in &opts.export {
+    let directions = opts.export.iter().map(|&t| (true, t));
+    for (export_it, topic) in directions.chain(opts.import.iter().map(|&t| (false, t))) {
         let ctx = Ctx {
             session: session.clone(),
             instance: inst.clone(),
-            json: opts.json,
+            // The JSON mirror is published by the exporting side only.
+            json: export_it && opts.json,
             max_age_ns,
             stop: stop.clone(),
         };
         let done = done_tx.clone();
-        let name = format!("export {topic}");
+        let name = format!("{} {topic}", if export_it { "export" } else { "import" });
         threads.push(std::thread::spawn(move || {
-            let r = match topic {
-                Topic::State => export::<PlantState>(&ctx),
-                Topic::Input => export::<ControlInput>(&ctx),
-                Topic::Reference => export::<ReferenceWindow>(&ctx),
-            };
-            let _ = done.send((name, r));
-        }));
-    }
-    for &topic in &opts.import {
-        let ctx = Ctx {
-            session: session.clone(),
-            instance: inst.clone(),
-            json: false,
-            max_age_ns,
-            stop: stop.clone(),
-        };
-        let done = done_tx.clone();
-        let name = format!("import {topic}");
-        threads.push(std::thread::spawn(move || {
-            let r = match topic {
-                Topic::State => import::<PlantState>(&ctx),
-                Topic::Input => import::<ControlInput>(&ctx),
-                Topic::Reference => import::<ReferenceWindow>(&ctx),
+            let r = match (export_it, topic) {
+                (true, Topic::State) => export::<PlantState>(&ctx),
+                (true, Topic::Input) => export::<ControlInput>(&ctx),
+                (true, Topic::Reference) => export::<ReferenceWindow>(&ctx),
+                (false, Topic::State) => import::<PlantState>(&ctx),
+                (false, Topic::Input) => import::<ControlInput>(&ctx),
+                (false, Topic::Reference) => import::<ReferenceWindow>(&ctx),
             };
             let _ = done.send((name, r));
         }));

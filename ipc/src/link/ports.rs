@@ -52,19 +52,7 @@ impl<M: Message> Publisher<M> {
     /// and keeps its age (`stamp_ns` = now − age in this machine's clock), so
     /// readers here judge its freshness as they would a local one.
     pub fn publish_stamped(&self, msg: &M) -> Result<(), LinkError> {
-        let topic = M::TOPIC;
-        let sample = self
-            .publisher
-            .loan_uninit()
-            .map_err(|source| LinkError::Loan { topic, source })?
-            .write_payload(*msg);
-        sample
-            .send()
-            .map_err(|source| LinkError::Send { topic, source })?;
-        self.notifier
-            .notify()
-            .map_err(|source| LinkError::Notify { topic, source })?;
-        Ok(())
+        self.loan()?.send(msg, None).map(|_| ())
     }
 
     /// Take a shared-memory slot now and fill and send it later: a control
@@ -119,10 +107,18 @@ impl<M: Message> Loan<'_, M> {
     /// before sending, send, then notify the topic's event service. Returns
     /// the stamp.
     pub fn publish(self, msg: &M) -> Result<u64, LinkError> {
+        self.send(msg, Some(now_ns()))
+    }
+
+    /// Send `msg` with `stamp_ns` set to `stamp` (or as given when `None`),
+    /// count it, then notify. Returns the stamp sent.
+    fn send(self, msg: &M, stamp: Option<u64>) -> Result<u64, LinkError> {
         let topic = M::TOPIC;
         let mut sample = self.sample.write_payload(*msg);
-        let stamp = now_ns();
-        sample.payload_mut().set_stamp_ns(stamp);
+        if let Some(stamp) = stamp {
+            sample.payload_mut().set_stamp_ns(stamp);
+        }
+        let stamp = sample.payload().stamp_ns();
         sample
             .send()
             .map_err(|source| LinkError::Send { topic, source })?;

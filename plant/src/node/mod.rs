@@ -86,7 +86,16 @@ pub fn run_plant(args: &ProcessArgs, rate_hz: Option<f64>, wait: PlantWait) -> R
         Clock::Realtime => {
             let rate = rate_hz.unwrap_or(scenario.plant.rate_hz);
             plant_realtime(
-                args, &scenario, &link, &states, &inputs, &mut plant, disturbed, rate, wait,
+                args,
+                &scenario,
+                &link,
+                &states,
+                &inputs,
+                &mut plant,
+                disturbed,
+                rate,
+                wait,
+                &mut |_, _| {},
             )
         }
     }

@@ -38,7 +38,7 @@ pub fn serve_robot<R: Robot>(
     let inputs = link.subscriber::<ControlInput>()?;
     let watchdog = Watchdog::new(scenario.plant.watchdog_periods * scenario.ts);
     let mut plant = Plant::with_robot(robot, watchdog, None);
-    plant_realtime_observed(
+    plant_realtime(
         args,
         &scenario,
         &link,
@@ -52,32 +52,6 @@ pub fn serve_robot<R: Robot>(
     )
 }
 
-#[allow(clippy::too_many_arguments)]
-pub(super) fn plant_realtime<R: Robot>(
-    args: &ProcessArgs,
-    scenario: &Scenario,
-    link: &Link,
-    states: &Publisher<PlantState>,
-    inputs: &Subscriber<ControlInput>,
-    plant: &mut Plant<R>,
-    disturbed: PlantFlags,
-    rate_hz: f64,
-    wait: PlantWait,
-) -> Result<()> {
-    plant_realtime_observed(
-        args,
-        scenario,
-        link,
-        states,
-        inputs,
-        plant,
-        disturbed,
-        rate_hz,
-        wait,
-        &mut |_, _| {},
-    )
-}
-
 /// The simulated robot needs no gate of its own: [`Plant::advance`] drives
 /// it with the held input only for [`crate::Watchdog::fresh_span`], i.e. up
 /// to `received + watchdog` in plant time (a stalled loop that catches up
@@ -87,7 +61,7 @@ pub(super) fn plant_realtime<R: Robot>(
 /// than `receipt + watchdog` — no simulated instant is ever driven by an
 /// input older than the rule.
 #[allow(clippy::too_many_arguments)]
-fn plant_realtime_observed<R: Robot>(
+pub(super) fn plant_realtime<R: Robot>(
     args: &ProcessArgs,
     scenario: &Scenario,
     link: &Link,

@@ -6,6 +6,7 @@ pub mod builtin;
 pub mod flags;
 pub mod kinematics;
 pub mod scenario;
+pub mod sections;
 pub mod types;
 
 pub use flags::PlantFlags;

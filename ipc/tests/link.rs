@@ -20,9 +20,11 @@ use iceoryx2::prelude::*;
 use nalgebra::Vector3;
 use sprout_common::ReferencePoint;
 use sprout_common::scenario::MAX_HORIZON;
+use sprout_common::sections::{Shape, shape_from3};
 use sprout_ipc::link::{self, Ipc, Link, LinkError, Liveness, NodeFilter, settings};
 use sprout_ipc::msg::{
     ControlInput, Instance, Message, PlantFlags, PlantState, ReferenceWindow, Topic, now_ns,
+    wire_version,
 };
 
 // ---------------------------------------------------------------------------
@@ -192,7 +194,15 @@ fn summary(name: &str, mut ns: Vec<u64>) -> String {
 fn state(seq: u64, flags: PlantFlags) -> PlantState {
     let q = Vector3::new(0.1 * seq as f64, 0.2, -0.3);
     let p = Vector3::new(1.0, 2.0, seq as f64);
-    PlantState::new(seq, seq as f64 * 0.001, &q, &p, &Vector3::zeros(), flags)
+    PlantState::new(
+        seq,
+        seq as f64 * 0.001,
+        1,
+        &shape_from3(&q),
+        &p,
+        &Shape::zeros(),
+        flags,
+    )
 }
 
 const SHORT: Duration = Duration::from_secs(5);
@@ -203,27 +213,27 @@ const SHORT: Duration = Duration::from_secs(5);
 
 #[test]
 fn plant_state_layout_is_pinned() {
-    assert_eq!(size_of::<PlantState>(), 120);
+    assert_eq!(size_of::<PlantState>(), 216);
     assert_eq!(align_of::<PlantState>(), 8);
     assert_eq!(offset_of!(PlantState, seq), 0);
     assert_eq!(offset_of!(PlantState, stamp_ns), 8);
     assert_eq!(offset_of!(PlantState, sim_time), 16);
     assert_eq!(offset_of!(PlantState, q), 24);
-    assert_eq!(offset_of!(PlantState, p), 48);
-    assert_eq!(offset_of!(PlantState, u_applied), 72);
-    assert_eq!(offset_of!(PlantState, input_seq), 96);
-    assert_eq!(offset_of!(PlantState, input_received_ns), 104);
-    assert_eq!(offset_of!(PlantState, flags), 112);
-    assert_eq!(offset_of!(PlantState, _reserved), 116);
+    assert_eq!(offset_of!(PlantState, p), 96);
+    assert_eq!(offset_of!(PlantState, u_applied), 120);
+    assert_eq!(offset_of!(PlantState, input_seq), 192);
+    assert_eq!(offset_of!(PlantState, input_received_ns), 200);
+    assert_eq!(offset_of!(PlantState, flags), 208);
+    assert_eq!(offset_of!(PlantState, sections), 212);
     assert_eq!(
         unsafe { <PlantState as ZeroCopySend>::type_name() },
-        "sprout::PlantState"
+        "sprout::PlantState2"
     );
 }
 
 #[test]
 fn control_input_layout_is_pinned() {
-    assert_eq!(size_of::<ControlInput>(), 104);
+    assert_eq!(size_of::<ControlInput>(), 152);
     assert_eq!(align_of::<ControlInput>(), 8);
     assert_eq!(offset_of!(ControlInput, seq), 0);
     assert_eq!(offset_of!(ControlInput, stamp_ns), 8);
@@ -232,15 +242,15 @@ fn control_input_layout_is_pinned() {
     assert_eq!(offset_of!(ControlInput, state_received_ns), 32);
     assert_eq!(offset_of!(ControlInput, sim_time), 40);
     assert_eq!(offset_of!(ControlInput, u), 48);
-    assert_eq!(offset_of!(ControlInput, solve_time_us), 72);
-    assert_eq!(offset_of!(ControlInput, kkt_residual), 80);
-    assert_eq!(offset_of!(ControlInput, status), 88);
-    assert_eq!(offset_of!(ControlInput, sqp_iterations), 92);
-    assert_eq!(offset_of!(ControlInput, qp_iterations), 96);
-    assert_eq!(offset_of!(ControlInput, _reserved), 100);
+    assert_eq!(offset_of!(ControlInput, solve_time_us), 120);
+    assert_eq!(offset_of!(ControlInput, kkt_residual), 128);
+    assert_eq!(offset_of!(ControlInput, status), 136);
+    assert_eq!(offset_of!(ControlInput, sqp_iterations), 140);
+    assert_eq!(offset_of!(ControlInput, qp_iterations), 144);
+    assert_eq!(offset_of!(ControlInput, sections), 148);
     assert_eq!(
         unsafe { <ControlInput as ZeroCopySend>::type_name() },
-        "sprout::ControlInput"
+        "sprout::ControlInput2"
     );
 }
 
@@ -288,14 +298,21 @@ fn plant_flags_are_distinct_bits() {
 #[test]
 fn message_conversions() {
     let s = state(3, PlantFlags::NONE);
-    assert_eq!(s.q_vector(), Vector3::new(0.1 * 3.0, 0.2, -0.3));
+    assert_eq!(s.q_shape(), shape_from3(&Vector3::new(0.1 * 3.0, 0.2, -0.3)));
+    assert_eq!((s.sections(), s.dof()), (1, 3));
     assert_eq!(s.p_vector().z, 3.0);
     let mut s = s;
     s.stamp_ns = 42;
-    let c = ControlInput::answering(9, &s, 50, &Vector3::new(0.05, 0.1, -0.1));
+    s.sections = 2;
+    let mut u = Shape::zeros();
+    u[0] = 0.05;
+    u[4] = -0.1;
+    let c = ControlInput::answering(9, &s, 50, &u);
     assert_eq!((c.seq, c.state_seq, c.state_stamp_ns), (9, 3, 42));
     assert_eq!(c.state_to_controller_ns(), 8);
-    assert_eq!(c.u_vector()[0], 0.05);
+    assert_eq!(c.sections(), 2, "the answer is for the state's robot");
+    assert_eq!(c.u_shape(), u);
+    assert_eq!(c.u[4], -0.1);
     assert!(c.kkt_residual.is_nan());
 }
 
@@ -386,7 +403,7 @@ fn reference_and_input_round_trip() {
         1,
         &state(1, PlantFlags::NONE),
         now_ns(),
-        &Vector3::new(0.1, 0.0, 0.0),
+        &shape_from3(&Vector3::new(0.1, 0.0, 0.0)),
     );
     c.status = 3;
     c.sqp_iterations = 2;
@@ -399,7 +416,7 @@ fn reference_and_input_round_trip() {
         (3, 2, 17)
     );
     assert_eq!(got.solve_time_us, 512.5);
-    assert_eq!(got.u, [0.1, 0.0, 0.0]);
+    assert_eq!(got.u[..3], [0.1, 0.0, 0.0]);
 }
 
 #[test]
@@ -497,23 +514,29 @@ fn publish_latest_and_wait_allocations_are_bounded() {
     );
 }
 
-/// Same type name, different layout: what an out-of-date peer looks like.
+/// A wire-v1 peer: the one-section `PlantState` of earlier builds (the
+/// layout of `sprout::PlantState`, 120 bytes).
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
 #[type_name("sprout::PlantState")]
-struct OldPlantState {
+struct PlantStateV1 {
     seq: u64,
+    stamp_ns: u64,
+    sim_time: f64,
     q: [f64; 3],
+    p: [f64; 3],
+    u_applied: [f64; 3],
+    input_seq: u64,
+    input_received_ns: u64,
+    flags: u32,
+    _reserved: u32,
 }
 
-#[test]
-fn layout_mismatch_is_reported_clearly() {
-    let inst = instance("mismatch");
-    let node = NodeBuilder::new().create::<Ipc>().unwrap();
-    let name = Topic::State.service_name(&inst);
-    let _old = node
+fn open_v1_state_service(node: &Node<Ipc>, inst: &Instance) {
+    let name = Topic::State.service_name(inst);
+    let service = node
         .service_builder(&name.as_str().try_into().unwrap())
-        .publish_subscribe::<OldPlantState>()
+        .publish_subscribe::<PlantStateV1>()
         .history_size(settings::HISTORY_SIZE)
         .subscriber_max_buffer_size(settings::SUBSCRIBER_MAX_BUFFER_SIZE)
         .max_publishers(settings::MAX_PUBLISHERS)
@@ -521,6 +544,16 @@ fn layout_mismatch_is_reported_clearly() {
         .max_nodes(settings::MAX_NODES)
         .open_or_create()
         .unwrap();
+    std::mem::forget(service); // kept for the rest of the test process
+}
+
+#[test]
+fn a_v1_peer_is_refused_naming_both_versions() {
+    assert_eq!(size_of::<PlantStateV1>(), 120);
+    let inst = instance("mismatch");
+    let node = NodeBuilder::new().create::<Ipc>().unwrap();
+    open_v1_state_service(&node, &inst);
+    let name = Topic::State.service_name(&inst);
 
     let link = Link::open("controller", &inst).unwrap();
     let err = link.subscriber::<PlantState>().unwrap_err();
@@ -531,9 +564,32 @@ fn layout_mismatch_is_reported_clearly() {
         "{msg}"
     );
     assert!(
-        msg.contains("sprout::PlantState") && msg.contains("size 120"),
+        msg.contains("this build speaks wire v2 (sprout::PlantState2, size 216, align 8)"),
         "{msg}"
     );
+    assert!(
+        msg.contains("the existing service holds sprout::PlantState (size 120, align 8) of wire v1"),
+        "{msg}"
+    );
+    // The other way round: a v1 peer opening a v2 service fails in
+    // iceoryx2 as well (same check, other side).
+    let inst2 = instance("mismatch-v1-late");
+    let _v2 = link::Link::open("plant", &inst2).unwrap();
+    let _pubs = _v2.publisher::<PlantState>().unwrap();
+    let name2 = Topic::State.service_name(&inst2);
+    let late = node
+        .service_builder(&name2.as_str().try_into().unwrap())
+        .publish_subscribe::<PlantStateV1>()
+        .history_size(settings::HISTORY_SIZE)
+        .subscriber_max_buffer_size(settings::SUBSCRIBER_MAX_BUFFER_SIZE)
+        .max_publishers(settings::MAX_PUBLISHERS)
+        .max_subscribers(settings::MAX_SUBSCRIBERS)
+        .max_nodes(settings::MAX_NODES)
+        .open_or_create();
+    assert!(late.is_err(), "a v1 peer must not open a v2 service");
+    assert_eq!(wire_version("sprout::ControlInput"), Some(1));
+    assert_eq!(wire_version("sprout::ControlInput2"), Some(2));
+    assert_eq!(wire_version("other::Thing"), None);
 }
 
 #[test]
@@ -598,7 +654,7 @@ fn child_controller(inst: &Instance) {
         }
         seq += 1;
         let mut c =
-            ControlInput::answering(seq, &s, received, &Vector3::new(s.seq as f64, 0.0, 0.0));
+            ControlInput::answering(seq, &s, received, &shape_from3(&Vector3::new(s.seq as f64, 0.0, 0.0)));
         c.status = 0;
         inputs.publish(&c).unwrap();
         if s.has(PlantFlags::FINAL) {

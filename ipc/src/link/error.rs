@@ -32,10 +32,11 @@ pub enum LinkError {
     },
 
     /// A peer created the service with a different message type (name, size
-    /// or alignment), e.g. an older build.
+    /// or alignment), e.g. an older build. `found` describes the existing
+    /// service's type and, for a Sprout type, its wire version.
     #[error(
-        "message layout mismatch on {service}: this build's type is {type_name} \
-         (size {size}, align {align}), the existing service holds a different one \
+        "message layout mismatch on {service}: this build speaks wire v{version} \
+         ({type_name}, size {size}, align {align}), the existing service holds {found} \
          (a peer built from other sources, or a stale service of a dead process: \
          run cleanup_dead_nodes, then retry)"
     )]
@@ -44,6 +45,8 @@ pub enum LinkError {
         type_name: &'static str,
         size: usize,
         align: usize,
+        version: u32,
+        found: String,
     },
 
     #[error("cannot open or create pub/sub service {service}: {source}{hint}")]
@@ -210,6 +213,32 @@ pub(super) fn with_retries<T, E>(
             }
             r => return r,
         }
+    }
+}
+
+/// What the existing pub/sub service `service` carries, for
+/// [`LinkError::LayoutMismatch`]: e.g. `sprout::PlantState (size 120, align
+/// 8) of wire v1`.
+pub(super) fn describe_existing_type(service: &ServiceName, config: &iceoryx2::config::Config) -> String {
+    match ipc::Service::details(service, config, MessagingPattern::PublishSubscribe) {
+        Ok(Some(details)) => {
+            let payload = &details
+                .static_details
+                .publish_subscribe()
+                .message_type_details()
+                .payload;
+            let name = payload.type_name().to_string();
+            let version = match crate::msg::wire_version(&name) {
+                Some(v) => format!(" of wire v{v}"),
+                None => " (not a Sprout message)".to_string(),
+            };
+            format!(
+                "{name} (size {}, align {}){version}",
+                payload.size(),
+                payload.alignment()
+            )
+        }
+        _ => "a different type".to_string(),
     }
 }
 

@@ -13,7 +13,7 @@
 //! while !link.termination_requested() {
 //!     let Some(state) = states.wait(Duration::from_millis(300))? else { continue };
 //!     seq += 1;
-//!     let u = nalgebra::Vector3::zeros();
+//!     let u = sprout_common::sections::Shape::zeros(); // [ṡ, θ̇_1, φ̇_1, …], zero-padded
 //!     inputs.publish(&ControlInput::answering(seq, &state, sprout_ipc::msg::now_ns(), &u))?;
 //! }
 //! # Ok(())

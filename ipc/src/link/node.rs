@@ -156,6 +156,8 @@ impl Link {
             PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
                 PublishSubscribeOpenError::IncompatibleTypes,
             ) => LinkError::LayoutMismatch {
+                found: describe_existing_type(&service, self.node.config()),
+                version: msg::WIRE_VERSION,
                 service: name,
                 // SAFETY: `type_name` is unsafe only because implementors
                 // promise layout equality across languages; reading it is fine.

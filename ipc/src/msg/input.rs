@@ -1,9 +1,9 @@
 //! A controller's answer to one plant state.
 
 use iceoryx2::prelude::ZeroCopySend;
-use nalgebra::Vector3;
+use sprout_common::sections::{MAX_DOF, Shape};
 
-use super::{Message, PlantState, Topic, arr3, vec3};
+use super::{Message, PlantState, Topic, arr_dof, shape};
 
 /// A controller's answer to one `PlantState`.
 ///
@@ -14,10 +14,14 @@ use super::{Message, PlantState, Topic, arr3, vec3};
 /// controller → plant = `t_rx − stamp_ns`,
 /// full loop = `t_rx − state_stamp_ns`.
 ///
-/// Layout (bytes): size 104, align 8.
+/// Wire v2 (`sprout::ControlInput2`): `u` holds up to
+/// [`sprout_common::sections::MAX_SECTIONS`] sections, `sections` says how
+/// many (the entries past `2·sections + 1` are zero).
+///
+/// Layout (bytes): size 152, align 8.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("sprout::ControlInput")]
+#[type_name("sprout::ControlInput2")]
 pub struct ControlInput {
     /// Sequence number, 1, 2, … per controller run.
     pub seq: u64,
@@ -31,8 +35,9 @@ pub struct ControlInput {
     pub state_received_ns: u64,
     /// `sim_time` of that state (s).
     pub sim_time: f64,
-    /// Input to hold `[ṡ, θ̇, φ̇]` (m/s, rad/s, rad/s).
-    pub u: [f64; 3],
+    /// Input to hold `[ṡ, θ̇_1, φ̇_1, …, θ̇_n, φ̇_n]` (m/s, rad/s, …), zero
+    /// past `2n + 1`.
+    pub u: [f64; MAX_DOF],
     /// Wall time of the controller step (µs).
     pub solve_time_us: f64,
     /// KKT residual (∞-norm) of the plan; NaN when not computed.
@@ -45,12 +50,12 @@ pub struct ControlInput {
     pub sqp_iterations: u32,
     /// Total QP solver iterations in the step.
     pub qp_iterations: u32,
-    /// Explicit padding; always 0.
-    pub _reserved: u32,
+    /// Number of sections n the input is for (that of the state answered).
+    pub sections: u32,
 }
 
 impl ControlInput {
-    /// All zeros, `kkt_residual` 0.
+    /// All zeros, `kkt_residual` 0, one section.
     pub const ZERO: Self = Self {
         seq: 0,
         stamp_ns: 0,
@@ -58,38 +63,38 @@ impl ControlInput {
         state_stamp_ns: 0,
         state_received_ns: 0,
         sim_time: 0.0,
-        u: [0.0; 3],
+        u: [0.0; MAX_DOF],
         solve_time_us: 0.0,
         kkt_residual: 0.0,
         status: 0,
         sqp_iterations: 0,
         qp_iterations: 0,
-        _reserved: 0,
+        sections: 1,
     };
 
-    /// An input answering `state` (copies its `seq`, `stamp_ns` and
-    /// `sim_time`); `state_received_ns` is when the controller read it. The
-    /// solver statistics start at zero (`kkt_residual` NaN); fill them in.
-    pub fn answering(
-        seq: u64,
-        state: &PlantState,
-        state_received_ns: u64,
-        u: &Vector3<f64>,
-    ) -> Self {
+    /// An input answering `state` (copies its `seq`, `stamp_ns`, `sim_time`
+    /// and `sections`); `state_received_ns` is when the controller read it.
+    /// The solver statistics start at zero (`kkt_residual` NaN); fill them in.
+    pub fn answering(seq: u64, state: &PlantState, state_received_ns: u64, u: &Shape) -> Self {
         Self {
             seq,
             state_seq: state.seq,
             state_stamp_ns: state.stamp_ns,
             state_received_ns,
             sim_time: state.sim_time,
-            u: arr3(u),
+            u: arr_dof(u),
             kkt_residual: f64::NAN,
+            sections: state.sections,
             ..Self::ZERO
         }
     }
 
-    pub fn u_vector(&self) -> Vector3<f64> {
-        vec3(&self.u)
+    /// Number of sections the message claims (not checked).
+    pub fn sections(&self) -> usize {
+        self.sections as usize
+    }
+    pub fn u_shape(&self) -> Shape {
+        shape(&self.u)
     }
     /// State → controller latency (ns) recorded in this message.
     pub fn state_to_controller_ns(&self) -> u64 {

@@ -15,6 +15,16 @@
 //! `sprout::PlantState2`) so old and new peers refuse each other instead of
 //! misreading bytes.
 //!
+//! # Wire versions
+//!
+//! [`WIRE_VERSION`] 2 (multi-section robots, SPEC §7): `PlantState` and
+//! `ControlInput` carry `sections: u32` and `[f64; MAX_DOF]` arrays for `q`
+//! and `u`, under the new type names `sprout::PlantState2` and
+//! `sprout::ControlInput2`. Version 1 (`sprout::PlantState`,
+//! `sprout::ControlInput`: one section, `[f64; 3]`) is refused by iceoryx2;
+//! the link names both versions in its error ([`wire_version`]).
+//! `ReferenceWindow` is the same in both versions.
+//!
 //! # Topics and their event services
 //!
 //! Each topic is one iceoryx2 publish/subscribe service plus one *paired event
@@ -43,6 +53,7 @@ use core::mem::{align_of, offset_of, size_of};
 use iceoryx2::prelude::ZeroCopySend;
 use nalgebra::Vector3;
 use sprout_common::scenario::MAX_HORIZON;
+use sprout_common::sections::{MAX_DOF, MAX_SECTIONS, SectionLayout, Shape};
 
 /// `Message` for a type with `seq` and `stamp_ns` fields, on `topic`.
 macro_rules! message_on_topic {
@@ -87,6 +98,29 @@ pub trait Message: ZeroCopySend + fmt::Debug + Copy + 'static {
     fn set_stamp_ns(&mut self, stamp_ns: u64);
 }
 
+/// The version of the message layouts this build speaks (see the module
+/// documentation).
+pub const WIRE_VERSION: u32 = 2;
+
+/// The wire version a Sprout message type name belongs to (`None`: not a
+/// Sprout type name). `sprout::ReferenceWindow` is in every version; it
+/// reports the current one.
+pub fn wire_version(type_name: &str) -> Option<u32> {
+    match type_name {
+        "sprout::PlantState" | "sprout::ControlInput" => Some(1),
+        "sprout::PlantState2" | "sprout::ControlInput2" | "sprout::ReferenceWindow" => {
+            Some(WIRE_VERSION)
+        }
+        _ => None,
+    }
+}
+
+/// True when a message claiming `sections` sections fits `layout` (a
+/// reader refuses a message of another robot).
+pub fn sections_ok(sections: u32, layout: &SectionLayout) -> bool {
+    sections as usize == layout.sections() && (1..=MAX_SECTIONS).contains(&layout.sections())
+}
+
 /// The `#[type_name]` of `M` (e.g. `sprout::PlantState`): with its size and
 /// alignment, what iceoryx2 compares when a peer opens a service, and what
 /// a gateway sends along with the bytes.
@@ -98,12 +132,17 @@ pub fn type_name<M: Message>() -> &'static str {
 
 // Layouts are part of the wire format: pin them at compile time.
 const _: () = {
-    assert!(size_of::<PlantState>() == 120 && align_of::<PlantState>() == 8);
+    assert!(MAX_DOF == 9);
+    assert!(size_of::<PlantState>() == 216 && align_of::<PlantState>() == 8);
     assert!(offset_of!(PlantState, q) == 24);
-    assert!(offset_of!(PlantState, flags) == 112);
-    assert!(size_of::<ControlInput>() == 104 && align_of::<ControlInput>() == 8);
+    assert!(offset_of!(PlantState, p) == 96);
+    assert!(offset_of!(PlantState, u_applied) == 120);
+    assert!(offset_of!(PlantState, flags) == 208);
+    assert!(offset_of!(PlantState, sections) == 212);
+    assert!(size_of::<ControlInput>() == 152 && align_of::<ControlInput>() == 8);
     assert!(offset_of!(ControlInput, u) == 48);
-    assert!(offset_of!(ControlInput, status) == 88);
+    assert!(offset_of!(ControlInput, status) == 136);
+    assert!(offset_of!(ControlInput, sections) == 148);
     assert!(size_of::<ReferenceWindow>() == 40 + 48 * MAX_HORIZON);
     assert!(align_of::<ReferenceWindow>() == 8);
     assert!(offset_of!(ReferenceWindow, samples) == 40);
@@ -115,6 +154,16 @@ fn vec3(a: &[f64; 3]) -> Vector3<f64> {
 
 fn arr3(v: &Vector3<f64>) -> [f64; 3] {
     [v[0], v[1], v[2]]
+}
+
+fn shape(a: &[f64; MAX_DOF]) -> Shape {
+    Shape::from_column_slice(a)
+}
+
+fn arr_dof(v: &Shape) -> [f64; MAX_DOF] {
+    let mut a = [0.0; MAX_DOF];
+    a.copy_from_slice(v.as_slice());
+    a
 }
 
 #[cfg(test)]

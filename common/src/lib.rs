@@ -11,4 +11,5 @@ pub mod types;
 
 pub use flags::PlantFlags;
 pub use scenario::Scenario;
+pub use sections::{MAX_DOF, MAX_SECTIONS, SectionLayout, Shape};
 pub use types::*;

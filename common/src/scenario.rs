@@ -3,9 +3,11 @@
 //! Every table rejects unknown keys; [`Scenario::validate`] checks the values
 //! and names the offending key.
 
+use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use crate::types::{Bounds, Configuration, Obstacle, Weights};
+use crate::sections::{MAX_SECTIONS, SectionLayout, Shape};
+use crate::types::{Bounds, Obstacle, ShapeBounds, Weights};
 
 /// Largest horizon a [`ReferenceWindow`](crate) can carry over IPC.
 pub const MAX_HORIZON: usize = 64;
@@ -27,8 +29,14 @@ pub struct Scenario {
     pub stop_at_goal: bool,
     #[serde(default = "default_goal_tolerance")]
     pub goal_tolerance: f64,
-    /// Initial configuration.
-    pub initial: Configuration,
+    /// Lengths `ℓ_1 … ℓ_{n−1}` of the fixed proximal sections (m, each
+    /// > 0) of a multi-section robot (SPEC §7); absent or empty = one
+    /// section. At most `MAX_SECTIONS − 1` = 3 entries.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub proximal_lengths: Vec<f64>,
+    /// Initial configuration `{ s, theta, phi }`; for n sections `theta`
+    /// and `phi` are arrays of n values (base to tip).
+    pub initial: InitialShape,
     /// Radius of the tip for obstacle clearance (m).
     #[serde(default)]
     pub tip_radius: f64,
@@ -43,9 +51,19 @@ pub struct Scenario {
     #[serde(default)]
     pub body_radius: Option<f64>,
     /// Limits used by the controller and (unless `constraints = false`) the
-    /// plant's actuators.
+    /// plant's actuators. Entry `[0]` is `s`/`ṡ`; `[1]`, `[2]` are every
+    /// section's `θ_i`, `φ_i` (and rates) unless `section_bounds` says
+    /// otherwise.
     #[serde(default)]
     pub bounds: Bounds,
+    /// Per-section overrides of the angle and angle-rate bounds of a
+    /// multi-section robot: empty (absent), or exactly one entry per
+    /// section, base to tip, each an `[[section_bounds]]` table whose keys
+    /// `theta`, `phi`, `theta_rate`, `phi_rate` (each `[min, max]`) are all
+    /// optional and default to `bounds`' `[1]`/`[2]` entries. Only with
+    /// `proximal_lengths` (one section: use `bounds`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub section_bounds: Vec<SectionBounds>,
     pub reference: ReferenceSpec,
     #[serde(default)]
     pub controller: ControllerSpec,
@@ -54,6 +72,112 @@ pub struct Scenario {
     /// Optional weight/seed grid (robustness study).
     #[serde(default)]
     pub robustness: Option<RobustnessSpec>,
+}
+
+/// `initial.theta` / `initial.phi`: one number (one section only) or an
+/// array with one value per section.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PerSection {
+    One(f64),
+    Each(Vec<f64>),
+}
+
+impl PerSection {
+    /// The values as given.
+    pub fn values(&self) -> &[f64] {
+        match self {
+            PerSection::One(v) => std::slice::from_ref(v),
+            PerSection::Each(v) => v,
+        }
+    }
+}
+
+impl From<f64> for PerSection {
+    fn from(v: f64) -> Self {
+        PerSection::One(v)
+    }
+}
+
+impl Serialize for PerSection {
+    fn serialize<S: serde::Serializer>(&self, ser: S) -> Result<S::Ok, S::Error> {
+        match self {
+            PerSection::One(v) => ser.serialize_f64(*v),
+            PerSection::Each(v) => v.serialize(ser),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for PerSection {
+    fn deserialize<D: serde::Deserializer<'de>>(de: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl<'de> serde::de::Visitor<'de> for Visitor {
+            type Value = PerSection;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a number or an array of numbers (one per section)")
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<PerSection, E> {
+                Ok(PerSection::One(v))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<PerSection, E> {
+                Ok(PerSection::One(v as f64))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<PerSection, E> {
+                Ok(PerSection::One(v as f64))
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> Result<PerSection, A::Error> {
+                let mut out = Vec::new();
+                while let Some(v) = seq.next_element::<f64>()? {
+                    out.push(v);
+                }
+                Ok(PerSection::Each(out))
+            }
+        }
+        de.deserialize_any(Visitor)
+    }
+}
+
+/// The scenario's `initial = { s, theta, phi }`: arc length of the distal
+/// (growing) section and every section's bending angles (SPEC §7).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InitialShape {
+    /// Distal arc length `s` (m).
+    pub s: f64,
+    /// `θ_1 … θ_n` (rad).
+    pub theta: PerSection,
+    /// `φ_1 … φ_n` (rad).
+    pub phi: PerSection,
+}
+
+impl InitialShape {
+    /// One section's `[s, θ, φ]` (the old `Configuration::to_vector`); for
+    /// several sections the first section's angles — use
+    /// [`Scenario::initial_shape`] there.
+    pub fn to_vector(&self) -> Vector3<f64> {
+        Vector3::new(self.s, self.theta.values()[0], self.phi.values()[0])
+    }
+}
+
+/// Per-section angle bounds (`[[section_bounds]]`); every key optional,
+/// default from `bounds` (see [`Scenario::section_bounds`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SectionBounds {
+    /// `[min, max]` of `θ_i` (rad); default `[bounds.q_min[1], bounds.q_max[1]]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub theta: Option<[f64; 2]>,
+    /// `[min, max]` of `φ_i` (rad); default `[bounds.q_min[2], bounds.q_max[2]]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub phi: Option<[f64; 2]>,
+    /// `[min, max]` of `θ̇_i` (rad/s); default `[bounds.u_min[1], bounds.u_max[1]]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub theta_rate: Option<[f64; 2]>,
+    /// `[min, max]` of `φ̇_i` (rad/s); default `[bounds.u_min[2], bounds.u_max[2]]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub phi_rate: Option<[f64; 2]>,
 }
 
 /// What the OCP keeps out of the obstacles (scenario key `avoid`).
@@ -334,8 +458,76 @@ impl Scenario {
         self.body_radius.unwrap_or(self.tip_radius)
     }
 
+    /// The robot's geometry (SPEC §7) from `proximal_lengths`.
+    ///
+    /// # Panics
+    /// If `proximal_lengths` is invalid; [`Scenario::validate`] (run by every
+    /// loader) rejects those.
+    pub fn layout(&self) -> SectionLayout {
+        SectionLayout::new(&self.proximal_lengths)
+            .unwrap_or_else(|e| panic!("invalid scenario `proximal_lengths`: {e}"))
+    }
+
+    /// The initial configuration `q_0 = [s, θ_1, φ_1, …, θ_n, φ_n]` (zero
+    /// past `2n + 1`). For one section exactly `initial.to_vector()`.
+    ///
+    /// # Panics
+    /// If `initial.theta`/`initial.phi` do not have one value per section
+    /// (rejected by [`Scenario::validate`]).
+    pub fn initial_shape(&self) -> Shape {
+        let layout = self.layout();
+        let (theta, phi) = (self.initial.theta.values(), self.initial.phi.values());
+        assert!(
+            theta.len() == layout.sections() && phi.len() == layout.sections(),
+            "invalid scenario `initial`: needs one theta and phi per section"
+        );
+        let mut q = Shape::zeros();
+        q[0] = self.initial.s;
+        for i in 0..layout.sections() {
+            q[SectionLayout::theta_index(i)] = theta[i];
+            q[SectionLayout::phi_index(i)] = phi[i];
+        }
+        q
+    }
+
+    /// The configured bounds of section `i` (0-based): `[θ, φ, θ̇, φ̇]` as
+    /// `[min, max]` pairs, `section_bounds[i]` where given, else `bounds`.
+    pub fn section_bounds(&self, i: usize) -> [[f64; 2]; 4] {
+        let b = &self.bounds;
+        let o = self.section_bounds.get(i).copied().unwrap_or_default();
+        [
+            o.theta.unwrap_or([b.q_min[1], b.q_max[1]]),
+            o.phi.unwrap_or([b.q_min[2], b.q_max[2]]),
+            o.theta_rate.unwrap_or([b.u_min[1], b.u_max[1]]),
+            o.phi_rate.unwrap_or([b.u_min[2], b.u_max[2]]),
+        ]
+    }
+
+    /// The bounds the controller and plant actually use for the robot of
+    /// [`Scenario::layout`] (none when `controller.constraints = false`):
+    /// `bounds` spread over every section ([`Bounds::for_layout`]) with the
+    /// `section_bounds` overrides applied. For one section exactly
+    /// `effective_bounds().for_layout(&SectionLayout::SINGLE)`.
+    pub fn shape_bounds(&self) -> ShapeBounds {
+        let layout = self.layout();
+        if !self.controller.constraints {
+            return ShapeBounds::unbounded(&layout);
+        }
+        let mut out = self.bounds.for_layout(&layout);
+        for i in 0..layout.sections() {
+            let [th, ph, dth, dph] = self.section_bounds(i);
+            let (it, ip) = (SectionLayout::theta_index(i), SectionLayout::phi_index(i));
+            (out.q_min[it], out.q_max[it]) = (th[0], th[1]);
+            (out.q_min[ip], out.q_max[ip]) = (ph[0], ph[1]);
+            (out.u_min[it], out.u_max[it]) = (dth[0], dth[1]);
+            (out.u_min[ip], out.u_max[ip]) = (dph[0], dph[1]);
+        }
+        out
+    }
+
     /// Bounds the controller and plant actually use (none when
-    /// `constraints = false`).
+    /// `constraints = false`) — the one-section view; see
+    /// [`Scenario::shape_bounds`].
     pub fn effective_bounds(&self) -> Bounds {
         if self.controller.constraints {
             self.bounds
@@ -382,8 +574,105 @@ impl Scenario {
         {
             return Err(bad("body_radius", format!("must be ≥ 0, got {rb}")));
         }
-        if !self.initial.is_finite() {
-            return Err(bad("initial", "must be finite".into()));
+        let layout = match SectionLayout::new(&self.proximal_lengths) {
+            Ok(layout) => layout,
+            Err(crate::sections::LayoutError::TooManySections { given }) => {
+                return Err(bad(
+                    "proximal_lengths",
+                    format!(
+                        "{given} entries make {} sections, more than the {MAX_SECTIONS} supported",
+                        given + 1
+                    ),
+                ));
+            }
+            Err(crate::sections::LayoutError::BadLength { index, value }) => {
+                return Err(bad(
+                    &format!("proximal_lengths[{index}]"),
+                    format!("must be a finite length > 0 (m), got {value}"),
+                ));
+            }
+        };
+        let n = layout.sections();
+        let sections_note = if n == 1 {
+            "no proximal_lengths: one section".to_string()
+        } else {
+            format!("proximal_lengths has {} entries", n - 1)
+        };
+        for (key, values) in [
+            ("initial.theta", &self.initial.theta),
+            ("initial.phi", &self.initial.phi),
+        ] {
+            match values {
+                PerSection::One(_) if n > 1 => {
+                    return Err(bad(
+                        key,
+                        format!(
+                            "a single number is accepted for one section only; give an array \
+                             of {n} values ({sections_note})"
+                        ),
+                    ));
+                }
+                PerSection::Each(v) if v.len() != n => {
+                    return Err(bad(
+                        key,
+                        format!(
+                            "{} value{} for {n} section{} ({sections_note})",
+                            v.len(),
+                            if v.len() == 1 { "" } else { "s" },
+                            if n == 1 { "" } else { "s" },
+                        ),
+                    ));
+                }
+                _ => {}
+            }
+        }
+        if !self.initial.s.is_finite() {
+            return Err(bad("initial.s", "must be finite".into()));
+        }
+        for (key, values) in [
+            ("initial.theta", &self.initial.theta),
+            ("initial.phi", &self.initial.phi),
+        ] {
+            if values.values().iter().any(|v| !v.is_finite()) {
+                return Err(bad(key, "must be finite".into()));
+            }
+        }
+        if !self.section_bounds.is_empty() {
+            if n == 1 {
+                return Err(bad(
+                    "section_bounds",
+                    "is for multi-section robots (proximal_lengths); one section's \
+                     bounds are `bounds`"
+                        .into(),
+                ));
+            }
+            if self.section_bounds.len() != n {
+                return Err(bad(
+                    "section_bounds",
+                    format!(
+                        "{} entries for {n} sections ({sections_note}); give one per \
+                         section or none",
+                        self.section_bounds.len()
+                    ),
+                ));
+            }
+            for (i, sb) in self.section_bounds.iter().enumerate() {
+                for (name, pair) in [
+                    ("theta", sb.theta),
+                    ("phi", sb.phi),
+                    ("theta_rate", sb.theta_rate),
+                    ("phi_rate", sb.phi_rate),
+                ] {
+                    if let Some([lo, hi]) = pair
+                        && (lo.is_nan() || hi.is_nan() || lo > hi)
+                    {
+                        return Err(bad(
+                            &format!("section_bounds[{i}].{name}"),
+                            format!("min {lo} > max {hi}"),
+                        ));
+                    }
+                }
+            }
         }
         for (i, o) in self.obstacles.iter().enumerate() {
             if !(o.radius.is_finite() && o.radius >= 0.0) {
@@ -433,19 +722,40 @@ impl Scenario {
             }
         }
         if self.controller.constraints {
-            let q0 = self.initial.to_array();
-            for (i, key) in ["initial.s", "initial.theta", "initial.phi"]
-                .iter()
-                .enumerate()
-            {
-                let (lo, hi) = (self.bounds.q_min[i], self.bounds.q_max[i]);
-                if !(lo <= q0[i] && q0[i] <= hi) {
-                    return Err(bad(
-                        key,
+            let q0 = self.initial_shape();
+            let qb = self.shape_bounds();
+            for k in 0..layout.dof() {
+                // Section i's entries are keyed `initial.theta[i]` (n > 1).
+                let (key, i, which) = match k {
+                    0 => ("initial.s".to_string(), 0, 0),
+                    k => {
+                        let (i, which) = ((k - 1) / 2, 2 - k % 2);
+                        let name = if which == 1 { "theta" } else { "phi" };
+                        let key = if n == 1 {
+                            format!("initial.{name}")
+                        } else {
+                            format!("initial.{name}[{i}]")
+                        };
+                        (key, i, which)
+                    }
+                };
+                let (lo, hi) = (qb.q_min[k], qb.q_max[k]);
+                if !(lo <= q0[k] && q0[k] <= hi) {
+                    let source = if k > 0 && !self.section_bounds.is_empty() {
+                        let name = if which == 1 { "theta" } else { "phi" };
                         format!(
-                            "{} is outside its bounds [{lo}, {hi}] (bounds.q_min[{i}], \
-                             bounds.q_max[{i}]); the robot cannot start there",
-                            q0[i]
+                            "section_bounds[{i}].{name}, else bounds.q_min[{which}], \
+                                 bounds.q_max[{which}]"
+                        )
+                    } else {
+                        format!("bounds.q_min[{which}], bounds.q_max[{which}]")
+                    };
+                    return Err(bad(
+                        &key,
+                        format!(
+                            "{} is outside its bounds [{lo}, {hi}] ({source}); the robot \
+                             cannot start there",
+                            q0[k]
                         ),
                     ));
                 }
@@ -486,6 +796,20 @@ impl Scenario {
                     &format!("controller.weights.q[{i}]"),
                     "must be ≥ 0".into(),
                 ));
+            }
+        }
+        if n > 1 {
+            for i in 3..6 {
+                if c.weights.q[i] != 0.0 {
+                    return Err(bad(
+                        &format!("controller.weights.q[{i}]"),
+                        format!(
+                            "must be 0 for a robot of {n} sections: a configuration \
+                             reference [s, θ, φ] exists only for one section, got {}",
+                            c.weights.q[i]
+                        ),
+                    ));
+                }
             }
         }
         for (i, w) in c.weights.r.iter().enumerate() {

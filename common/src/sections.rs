@@ -13,6 +13,7 @@
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 use crate::kinematics;
+use crate::types::Obstacle;
 
 /// Most sections a robot may have (messages carry this many).
 pub const MAX_SECTIONS: usize = 4;
@@ -236,4 +237,176 @@ pub fn tip_hessians<const NQ: usize>(
         return h.map(|h| SMatrix::from_fn(|r, c| h[(r, c)]));
     }
     todo!("multi-section tip Hessians")
+}
+
+/// `∂b/∂q` of section `section`'s centreline point at fixed σ (3 × NQ;
+/// zero columns for the sections past it, and for `s` unless `section` is
+/// the distal one).
+pub fn body_jacobian<const NQ: usize>(
+    layout: &SectionLayout,
+    q: &SVector<f64, NQ>,
+    section: usize,
+    sigma: f64,
+) -> SMatrix<f64, 3, NQ> {
+    debug_assert_eq!(NQ, layout.dof());
+    if NQ == 3 {
+        let j = kinematics::body_jacobian(&Vector3::new(q[0], q[1], q[2]), sigma);
+        return SMatrix::from_fn(|r, c| j[(r, c)]);
+    }
+    todo!("multi-section body Jacobian")
+}
+
+/// `[∇²b_x, ∇²b_y, ∇²b_z]` of section `section`'s point at fixed σ, each
+/// symmetric NQ × NQ.
+pub fn body_hessians<const NQ: usize>(
+    layout: &SectionLayout,
+    q: &SVector<f64, NQ>,
+    section: usize,
+    sigma: f64,
+) -> [SMatrix<f64, NQ, NQ>; 3] {
+    debug_assert_eq!(NQ, layout.dof());
+    if NQ == 3 {
+        let h = kinematics::body_hessians(&Vector3::new(q[0], q[1], q[2]), sigma);
+        return h.map(|h| SMatrix::from_fn(|r, c| h[(r, c)]));
+    }
+    todo!("multi-section body Hessians")
+}
+
+/// `∂b/∂σ` of section `section` at σ (world frame; length `ℓ_i`).
+pub fn body_tangent<const NQ: usize>(
+    layout: &SectionLayout,
+    q: &SVector<f64, NQ>,
+    section: usize,
+    sigma: f64,
+) -> Vector3<f64> {
+    debug_assert_eq!(NQ, layout.dof());
+    if NQ == 3 {
+        return kinematics::body_tangent(&Vector3::new(q[0], q[1], q[2]), sigma);
+    }
+    todo!("multi-section body tangent")
+}
+
+/// `∂/∂q (∂b/∂σ)` of section `section` at fixed σ (3 × NQ).
+pub fn body_tangent_jacobian<const NQ: usize>(
+    layout: &SectionLayout,
+    q: &SVector<f64, NQ>,
+    section: usize,
+    sigma: f64,
+) -> SMatrix<f64, 3, NQ> {
+    debug_assert_eq!(NQ, layout.dof());
+    if NQ == 3 {
+        let j = kinematics::body_tangent_jacobian(&Vector3::new(q[0], q[1], q[2]), sigma);
+        return SMatrix::from_fn(|r, c| j[(r, c)]);
+    }
+    todo!("multi-section body tangent Jacobian")
+}
+
+/// The point of the whole body centreline (every section) nearest to a
+/// point `c`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SectionClosest {
+    /// Section (0-based) of the nearest point.
+    pub section: usize,
+    /// Arc parameter within that section, σ* ∈ [0, 1].
+    pub sigma: f64,
+    /// The nearest point (world frame).
+    pub point: Vector3<f64>,
+    /// `‖point − c‖`.
+    pub distance: f64,
+    /// `∂²/∂σ² ‖b(σ) − c‖` at σ* when σ* is interior to its section (as in
+    /// [`kinematics::BodyClosest`]), else 0.
+    pub d2_sigma: f64,
+}
+
+/// Exact nearest point of the body centreline to `c`: each section's own
+/// [`kinematics::closest_body_point`] in that section's base frame, the
+/// smallest distance wins (ties: the more proximal section).
+pub fn closest_body_point<const NQ: usize>(
+    layout: &SectionLayout,
+    q: &SVector<f64, NQ>,
+    c: &Vector3<f64>,
+) -> SectionClosest {
+    debug_assert_eq!(NQ, layout.dof());
+    if NQ == 3 {
+        let b = kinematics::closest_body_point(&Vector3::new(q[0], q[1], q[2]), c);
+        return SectionClosest {
+            section: 0,
+            sigma: b.sigma,
+            point: b.point,
+            distance: b.distance,
+            d2_sigma: b.d2_sigma,
+        };
+    }
+    todo!("multi-section closest body point")
+}
+
+/// Call `$f::<NQ>` on the first `2n + 1` entries of a [`Shape`].
+macro_rules! dispatch {
+    ($layout:expr, $q:expr, |$v:ident| $body:expr) => {
+        match $layout.sections() {
+            1 => {
+                let $v = &$q.fixed_rows::<3>(0).into_owned();
+                $body
+            }
+            2 => {
+                let $v = &$q.fixed_rows::<5>(0).into_owned();
+                $body
+            }
+            3 => {
+                let $v = &$q.fixed_rows::<7>(0).into_owned();
+                $body
+            }
+            _ => {
+                let $v: &SVector<f64, 9> = $q;
+                $body
+            }
+        }
+    };
+}
+
+/// Copy a 3 × NQ matrix into a 3 × [`MAX_DOF`] one (zero columns past NQ).
+fn pad_columns<const NQ: usize>(j: &SMatrix<f64, 3, NQ>) -> SMatrix<f64, 3, MAX_DOF> {
+    let mut out = SMatrix::<f64, 3, MAX_DOF>::zeros();
+    out.fixed_columns_mut::<NQ>(0).copy_from(j);
+    out
+}
+
+/// [`tip_jacobian`] of a [`Shape`]: the tip and `∂p/∂q`, zero columns past
+/// the robot's `2n + 1`.
+pub fn shape_tip_jacobian(
+    layout: &SectionLayout,
+    q: &Shape,
+) -> (Vector3<f64>, SMatrix<f64, 3, MAX_DOF>) {
+    dispatch!(layout, q, |v| {
+        let (p, j) = tip_jacobian(layout, v);
+        (p, pad_columns(&j))
+    })
+}
+
+/// [`closest_body_point`] of a [`Shape`].
+pub fn shape_closest_body_point(
+    layout: &SectionLayout,
+    q: &Shape,
+    c: &Vector3<f64>,
+) -> SectionClosest {
+    dispatch!(layout, q, |v| closest_body_point(layout, v, c))
+}
+
+/// Smallest dense body clearance (SPEC §6, the measure of
+/// [`crate::types::body_clearance`]) of every section over `obstacles`
+/// (m; < 0 inside): for each obstacle, `‖b(σ) − c‖ − (r + r_body)` at
+/// σ = i/[`crate::types::BODY_CLEARANCE_INTERVALS`] (i = 0..=256) of every
+/// section, and the tip's `‖p − c‖ − (r + r_tip)`. `None` without
+/// obstacles. For one section exactly [`crate::types::body_clearance`].
+pub fn shape_body_clearance(
+    layout: &SectionLayout,
+    q: &Shape,
+    obstacles: &[Obstacle],
+    body_radius: f64,
+    tip_radius: f64,
+) -> Option<f64> {
+    if layout.sections() == 1 {
+        return crate::types::body_clearance(&shape_head3(q), obstacles, body_radius, tip_radius);
+    }
+    todo!("multi-section body clearance")
 }

@@ -3,6 +3,8 @@
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
+use crate::sections::{MAX_DOF, SectionLayout, Shape};
+
 macro_rules! vec3_type {
     ($(#[$doc:meta])* $name:ident { $a:ident, $b:ident, $c:ident }) => {
         $(#[$doc])*
@@ -36,8 +38,9 @@ macro_rules! vec3_type {
 
 vec3_type!(
     /// Robot configuration `q = [s, θ, φ]` by name: arc length (m), bending
-    /// angle (rad), bending-plane angle (rad) — the scenario's `initial`.
-    /// The math works on `Vector3` (see [`crate::kinematics`]).
+    /// angle (rad), bending-plane angle (rad) of one section (the scenario's
+    /// `initial` is [`crate::scenario::InitialShape`], any number of
+    /// sections). The math works on `Vector3` (see [`crate::kinematics`]).
     Configuration { s, theta, phi }
 );
 /// The one validity rule for a growth input `u = [ṡ, θ̇, φ̇]`, wherever it
@@ -120,6 +123,108 @@ impl Bounds {
     pub fn input_violation(&self, u: &Vector3<f64>) -> f64 {
         let mut worst: f64 = 0.0;
         for i in 0..3 {
+            worst = worst.max(self.u_min[i] - u[i]).max(u[i] - self.u_max[i]);
+        }
+        worst
+    }
+}
+
+impl Bounds {
+    /// These bounds for a robot of `layout` (SPEC §7): `s`/`ṡ` from entry
+    /// `[0]`, every section's `θ_i`, `θ̇_i` from `[1]` and `φ_i`, `φ̇_i` from
+    /// `[2]`; entries past `2n + 1` are `0..0`.
+    pub fn for_layout(&self, layout: &SectionLayout) -> ShapeBounds {
+        let spread = |v: &[f64; 3]| {
+            Shape::from_fn(|i, _| match i {
+                0 => v[0],
+                i if i < layout.dof() => v[2 - i % 2],
+                _ => 0.0,
+            })
+        };
+        ShapeBounds {
+            u_min: spread(&self.u_min),
+            u_max: spread(&self.u_max),
+            q_min: spread(&self.q_min),
+            q_max: spread(&self.q_max),
+            p_min: self.p_min,
+            p_max: self.p_max,
+        }
+    }
+}
+
+/// Box bounds of a robot of any [`SectionLayout`] (SPEC §7): inputs and
+/// configuration as [`Shape`]s (`[s, θ_1, φ_1, …]`; entries past `2n + 1`
+/// are `0..0`, so saturation keeps the padding zero), tip workspace as in
+/// [`Bounds`]. Built by [`Bounds::for_layout`] or
+/// [`crate::Scenario::shape_bounds`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ShapeBounds {
+    pub u_min: Shape,
+    pub u_max: Shape,
+    pub q_min: Shape,
+    pub q_max: Shape,
+    /// Tip workspace bounds `[x, y, z]`.
+    pub p_min: [f64; 3],
+    pub p_max: [f64; 3],
+}
+
+/// [`valid_input`] for a [`Shape`]: every entry (padding included) finite.
+pub fn valid_shape_input(u: &Shape) -> bool {
+    u.iter().all(|v| v.is_finite())
+}
+
+impl ShapeBounds {
+    /// No bounds on the robot's `2n + 1` entries (`constraints = false`);
+    /// the padding stays `0..0`.
+    pub fn unbounded(layout: &SectionLayout) -> Self {
+        let inf = |sign: f64| {
+            Shape::from_fn(|i, _| {
+                if i < layout.dof() {
+                    sign * f64::INFINITY
+                } else {
+                    0.0
+                }
+            })
+        };
+        Self {
+            u_min: inf(-1.0),
+            u_max: inf(1.0),
+            q_min: inf(-1.0),
+            q_max: inf(1.0),
+            p_min: [f64::NEG_INFINITY; 3],
+            p_max: [f64::INFINITY; 3],
+        }
+    }
+
+    /// `u` clamped into `[u_min, u_max]` per entry; `u = 0` (clamped) when
+    /// any entry is not finite (the rule of [`clamp_input`]).
+    pub fn saturate_input(&self, u: &Shape) -> Shape {
+        let u = if valid_shape_input(u) {
+            *u
+        } else {
+            Shape::zeros()
+        };
+        Shape::from_fn(|i, _| u[i].clamp(self.u_min[i], self.u_max[i]))
+    }
+
+    /// Largest violation of the configuration bounds (the robot's `2n + 1`
+    /// entries) and the tip bounds at `(q, p)` (absolute; 0 when inside).
+    pub fn state_violation(&self, layout: &SectionLayout, q: &Shape, p: &Vector3<f64>) -> f64 {
+        let mut worst: f64 = 0.0;
+        for i in 0..layout.dof().min(MAX_DOF) {
+            worst = worst.max(self.q_min[i] - q[i]).max(q[i] - self.q_max[i]);
+        }
+        for i in 0..3 {
+            worst = worst.max(self.p_min[i] - p[i]).max(p[i] - self.p_max[i]);
+        }
+        worst
+    }
+
+    /// Largest violation of the input bounds by `u` (the robot's `2n + 1`
+    /// entries; absolute, 0 when inside).
+    pub fn input_violation(&self, layout: &SectionLayout, u: &Shape) -> f64 {
+        let mut worst: f64 = 0.0;
+        for i in 0..layout.dof().min(MAX_DOF) {
             worst = worst.max(self.u_min[i] - u[i]).max(u[i] - self.u_max[i]);
         }
         worst

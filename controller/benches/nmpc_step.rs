@@ -1,0 +1,136 @@
+//! One NMPC step through the pure API (no root crate, no IPC): each case
+//! replays a recorded closed loop (exact-integrator plant) so warm starts
+//! are as in a run; the figure is the time of one `step()`. A per-step
+//! median table (`REPEATS` replays, every step timed on its own) comes
+//! first, then criterion's means.
+
+use criterion::{BenchmarkId, Criterion};
+use nalgebra::Vector3;
+use sprout_common::scenario::{AvoidMode, SolveMode};
+use sprout_common::{ReferencePoint, Scenario};
+use sprout_controller::{GrowthController, StepInput, from_scenario};
+use sprout_reference::Reference;
+
+struct Recorded {
+    t: f64,
+    q: Vector3<f64>,
+    u_prev: Vector3<f64>,
+    window: Vec<ReferencePoint>,
+}
+
+fn input<'a>(s: &'a Recorded) -> StepInput<'a> {
+    StepInput {
+        t: s.t,
+        q: s.q,
+        u_prev: s.u_prev,
+        window: &s.window,
+    }
+}
+
+fn output(u: &Vector3<f64>) -> Vector3<f64> {
+    *u
+}
+
+fn record(s: &Scenario) -> Vec<Recorded> {
+    let mut c = from_scenario(s).unwrap();
+    let reference = Reference::from_spec(&s.reference);
+    let bounds = s.effective_bounds();
+    let mut q = s.initial.to_vector();
+    let mut u_prev = Vector3::zeros();
+    let goal = s.stop_goal();
+    let mut out = Vec::new();
+    for k in 0..s.steps() {
+        if s.stop_at_goal && goal.is_some_and(|g| (sprout_common::kinematics::forward(&q) - g).norm() < s.goal_tolerance) {
+            break;
+        }
+        let t = k as f64 * s.ts;
+        let mut window = vec![ReferencePoint::default(); s.controller.horizon];
+        reference.window_into(t, s.ts, &mut window);
+        let rec = Recorded { t, q, u_prev, window };
+        let u = output(&c.step(&input(&rec)).u);
+        out.push(rec);
+        q += s.ts * u;
+        q[0] = q[0].clamp(bounds.q_min[0], bounds.q_max[0]);
+        u_prev = u;
+    }
+    out
+}
+
+fn cases() -> Vec<(String, Scenario)> {
+    let mut out = Vec::new();
+    for (name, body) in [
+        ("tracking", false),
+        ("point-stabilization", false),
+        ("obstacle-avoidance", false),
+        ("obstacle-avoidance-high", true),
+    ] {
+        for mode in [SolveMode::Sqp, SolveMode::Rti] {
+            let mut s = Scenario::load(name).unwrap();
+            s.controller.mode = mode;
+            if body {
+                s.avoid = AvoidMode::Body;
+            }
+            let m = if mode == SolveMode::Sqp { "sqp" } else { "rti" };
+            let b = if body { "-body" } else { "" };
+            out.push((format!("{name}{b}/{m}"), s));
+        }
+    }
+    out
+}
+
+const REPEATS: usize = 5;
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let table_only = args.iter().any(|a| a == "table");
+    println!("per-step solve time (µs), {REPEATS} replays of each closed loop");
+    println!("{:<34} {:>9} {:>9} {:>9}", "case", "p50", "p90", "p99");
+    let all: Vec<_> = cases()
+        .into_iter()
+        .map(|(l, s)| {
+            let rec = record(&s);
+            (l, s, rec)
+        })
+        .collect();
+    for (label, s, rec) in &all {
+        let mut c = from_scenario(s).unwrap();
+        let mut times = Vec::new();
+        for _ in 0..REPEATS {
+            c.reset();
+            for r in rec {
+                let start = std::time::Instant::now();
+                std::hint::black_box(c.step(&input(r)));
+                times.push(start.elapsed().as_secs_f64() * 1e6);
+            }
+        }
+        times.sort_by(f64::total_cmp);
+        let pct = |p: f64| times[((times.len() - 1) as f64 * p).round() as usize];
+        println!("{label:<34} {:>9.1} {:>9.1} {:>9.1}", pct(0.5), pct(0.9), pct(0.99));
+    }
+    if table_only {
+        return;
+    }
+    let mut crit = Criterion::default()
+        .sample_size(20)
+        .warm_up_time(std::time::Duration::from_millis(500))
+        .measurement_time(std::time::Duration::from_secs(2))
+        .configure_from_args();
+    let mut group = crit.benchmark_group("nmpc_step");
+    for (label, s, rec) in &all {
+        let mut c = from_scenario(s).unwrap();
+        group.bench_with_input(BenchmarkId::from_parameter(label), rec, |b, rec| {
+            let mut k = 0;
+            b.iter(|| {
+                if k == rec.len() {
+                    c.reset();
+                    k = 0;
+                }
+                let r = &rec[k];
+                k += 1;
+                c.step(&input(r))
+            });
+        });
+    }
+    group.finish();
+    crit.final_summary();
+}

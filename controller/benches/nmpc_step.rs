@@ -7,8 +7,9 @@
 use criterion::{BenchmarkId, Criterion};
 use nalgebra::Vector3;
 use sprout_common::scenario::{AvoidMode, SolveMode};
+use sprout_common::sections::{Shape, shape_from3, shape_head3};
 use sprout_common::{ReferencePoint, Scenario};
-use sprout_controller::{GrowthController, StepInput, from_scenario};
+use sprout_controller::{StepInput, from_scenario};
 use sprout_reference::Reference;
 
 struct Recorded {
@@ -21,14 +22,14 @@ struct Recorded {
 fn input<'a>(s: &'a Recorded) -> StepInput<'a> {
     StepInput {
         t: s.t,
-        q: s.q,
-        u_prev: s.u_prev,
+        q: shape_from3(&s.q),
+        u_prev: shape_from3(&s.u_prev),
         window: &s.window,
     }
 }
 
-fn output(u: &Vector3<f64>) -> Vector3<f64> {
-    *u
+fn output(u: &Shape) -> Vector3<f64> {
+    shape_head3(u)
 }
 
 fn record(s: &Scenario) -> Vec<Recorded> {
@@ -40,13 +41,22 @@ fn record(s: &Scenario) -> Vec<Recorded> {
     let goal = s.stop_goal();
     let mut out = Vec::new();
     for k in 0..s.steps() {
-        if s.stop_at_goal && goal.is_some_and(|g| (sprout_common::kinematics::forward(&q) - g).norm() < s.goal_tolerance) {
+        if s.stop_at_goal
+            && goal.is_some_and(|g| {
+                (sprout_common::kinematics::forward(&q) - g).norm() < s.goal_tolerance
+            })
+        {
             break;
         }
         let t = k as f64 * s.ts;
         let mut window = vec![ReferencePoint::default(); s.controller.horizon];
         reference.window_into(t, s.ts, &mut window);
-        let rec = Recorded { t, q, u_prev, window };
+        let rec = Recorded {
+            t,
+            q,
+            u_prev,
+            window,
+        };
         let u = output(&c.step(&input(&rec)).u);
         out.push(rec);
         q += s.ts * u;
@@ -105,7 +115,12 @@ fn main() {
         }
         times.sort_by(f64::total_cmp);
         let pct = |p: f64| times[((times.len() - 1) as f64 * p).round() as usize];
-        println!("{label:<34} {:>9.1} {:>9.1} {:>9.1}", pct(0.5), pct(0.9), pct(0.99));
+        println!(
+            "{label:<34} {:>9.1} {:>9.1} {:>9.1}",
+            pct(0.5),
+            pct(0.9),
+            pct(0.99)
+        );
     }
     if table_only {
         return;

@@ -3,6 +3,7 @@
 use std::time::Instant;
 
 use nalgebra::{Matrix3, Vector3};
+use sprout_common::sections::{shape_from3, shape_head3};
 use sprout_common::{Bounds, kinematics};
 
 use crate::{GrowthController, StepInput, StepReport, StepStatus};
@@ -27,11 +28,12 @@ impl JacobianController {
 impl GrowthController for JacobianController {
     fn step(&mut self, input: &StepInput<'_>) -> StepReport {
         let start = Instant::now();
+        let q = shape_head3(&input.q);
         let finite = input.q.iter().all(|v| v.is_finite());
         let target = input.window.first().map(|r| r.p);
         let (u, status) = match (finite, target) {
             (true, Some(p_ref)) if p_ref.iter().all(|v| v.is_finite()) => {
-                let (p, j) = kinematics::forward_jacobian(&input.q);
+                let (p, j) = kinematics::forward_jacobian(&q);
                 let raw = j.transpose() * self.gain * (p_ref - p);
                 (self.bounds.saturate_input(&raw), StepStatus::Converged)
             }
@@ -41,7 +43,7 @@ impl GrowthController for JacobianController {
             ),
         };
         StepReport {
-            u,
+            u: shape_from3(&u),
             status,
             solve_time: start.elapsed().as_secs_f64(),
             qp_iterations: 0,

@@ -6,8 +6,8 @@
 //! (`sprout-controller`, iceoryx2) is the `node` module, behind the `node`
 //! feature, so the solver builds and tests without IPC.
 
-use nalgebra::Vector3;
 use sprout_common::ReferencePoint;
+use sprout_common::sections::Shape;
 
 pub mod jacobian;
 pub mod nmpc;
@@ -55,10 +55,12 @@ pub fn from_scenario(s: &Scenario) -> Result<Box<dyn GrowthController + Send>, N
 pub struct StepInput<'a> {
     /// Sample time (s).
     pub t: f64,
-    /// Measured configuration q̂ = [s, θ, φ].
-    pub q: Vector3<f64>,
-    /// The input applied over the previous period (u₋₁; zero at start).
-    pub u_prev: Vector3<f64>,
+    /// Measured configuration q̂ = [s, θ_1, φ_1, …, θ_n, φ_n] (zero past
+    /// `2n + 1`, see [`Shape`]).
+    pub q: Shape,
+    /// The input applied over the previous period (u₋₁; zero at start),
+    /// zero past `2n + 1`.
+    pub u_prev: Shape,
     /// Reference at t + k·Ts for k = 1..=N (`window[k-1]`); may be shorter
     /// than N when the reference ends, then its last sample is held.
     pub window: &'a [ReferencePoint],
@@ -145,8 +147,9 @@ impl StepStatus {
 /// What a controller returns for one sample.
 #[derive(Debug, Clone, Copy)]
 pub struct StepReport {
-    /// Input to apply over [t, t + Ts); always inside the input bounds.
-    pub u: Vector3<f64>,
+    /// Input to apply over [t, t + Ts); always inside the input bounds;
+    /// zero past `2n + 1`.
+    pub u: Shape,
     pub status: StepStatus,
     /// Wall time spent in the step (s).
     pub solve_time: f64,
@@ -172,4 +175,10 @@ pub trait GrowthController {
     /// within one period's actuator reach of the prediction (else it
     /// prepares itself). A no-op for controllers without one.
     fn prepare(&mut self, _input: &StepInput<'_>) {}
+    /// The predicted tip positions p_1..p_N of the current plan into
+    /// `out` (as many as fit); returns how many were written. 0 for
+    /// controllers without a plan (the default).
+    fn planned_tips_into(&self, _out: &mut [nalgebra::Vector3<f64>]) -> usize {
+        0
+    }
 }

@@ -6,8 +6,9 @@
 
 use nalgebra::Vector3;
 use sprout_common::scenario::{AvoidMode, ControllerKind, PredictionModel, SolveMode};
+use sprout_common::sections::{Shape, shape_from3, shape_head3};
 use sprout_common::{ReferencePoint, Scenario, builtin, kinematics};
-use sprout_controller::{GrowthController, StepInput, from_scenario};
+use sprout_controller::{StepInput, from_scenario};
 use sprout_reference::Reference;
 
 /// The scenarios and variants checked, with a label each.
@@ -97,14 +98,14 @@ fn input<'a>(
 ) -> StepInput<'a> {
     StepInput {
         t,
-        q: *q,
-        u_prev: *u_prev,
+        q: shape_from3(q),
+        u_prev: shape_from3(u_prev),
         window,
     }
 }
 
-fn output(u: &Vector3<f64>) -> Vector3<f64> {
-    *u
+fn output(u: &Shape) -> Vector3<f64> {
+    shape_head3(u)
 }
 
 #[test]
@@ -122,7 +123,10 @@ fn one_section_numbers_match_the_recorded_baseline() {
             println!("{line}");
             continue;
         }
-        let Some(want) = baseline.lines().find(|l| l.split(' ').next() == Some(&label)) else {
+        let Some(want) = baseline
+            .lines()
+            .find(|l| l.split(' ').next() == Some(&label))
+        else {
             failures.push(format!("{label}: not in the baseline"));
             continue;
         };

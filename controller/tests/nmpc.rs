@@ -3,6 +3,7 @@
 use nalgebra::Vector3;
 use proptest::prelude::*;
 use sprout_common::scenario::{PredictionModel, SolveMode};
+use sprout_common::sections::{Shape, shape_from3, shape_head3};
 use sprout_common::{Bounds, Obstacle, ReferencePoint, Scenario, kinematics};
 use sprout_controller::{GrowthController, Nmpc, NmpcConfig, StepInput, StepStatus};
 
@@ -20,7 +21,12 @@ fn config(name: &str) -> NmpcConfig {
     NmpcConfig::from_scenario(&Scenario::load(name).unwrap())
 }
 
-fn assert_input_safe(u: &Vector3<f64>, b: &Bounds) {
+fn assert_input_safe(u: &Shape, b: &Bounds) {
+    assert!(
+        u.iter().skip(3).all(|&v| v == 0.0),
+        "padding not zero: {u:?}"
+    );
+    let u = &shape_head3(u);
     assert!(u.iter().all(|v| v.is_finite()), "non-finite input {u:?}");
     assert!(u[0] >= 0.0, "ṡ < 0: {u:?}");
     assert_eq!(b.input_violation(u), 0.0, "input {u:?} outside bounds");
@@ -37,14 +43,14 @@ fn closed_loop(cfg: NmpcConfig, q0: Vector3<f64>, goal: Vector3<f64>, steps: usi
     for k in 0..steps {
         let r = c.step(&StepInput {
             t: k as f64 * ts,
-            q,
-            u_prev,
+            q: shape_from3(&q),
+            u_prev: shape_from3(&u_prev),
             window: &window,
         });
         assert_input_safe(&r.u, &bounds);
         assert!(!r.status.is_fallback(), "step {k}: {:?}", r.status);
-        q += ts * r.u;
-        u_prev = r.u;
+        q += ts * shape_head3(&r.u);
+        u_prev = shape_head3(&r.u);
     }
     (kinematics::forward(&q) - goal).norm()
 }
@@ -100,16 +106,16 @@ fn sqp_steps_report_kkt_below_tolerance_when_converged() {
     for k in 0..100 {
         let r = c.step(&StepInput {
             t: k as f64 * 0.1,
-            q,
-            u_prev,
+            q: shape_from3(&q),
+            u_prev: shape_from3(&u_prev),
             window: &window,
         });
         if r.status == StepStatus::Converged {
             converged += 1;
             assert!(r.kkt_residual <= tol, "step {k}: kkt {}", r.kkt_residual);
         }
-        q += 0.1 * r.u;
-        u_prev = r.u;
+        q += 0.1 * shape_head3(&r.u);
+        u_prev = shape_head3(&r.u);
     }
     assert!(converged >= 95, "only {converged}/100 steps converged");
 }
@@ -127,12 +133,12 @@ fn tip_inside_keep_out_zone_falls_back_to_safe_input() {
     let window = goal_window(Vector3::new(1.0, 1.0, 1.0), 10);
     let r = c.step(&StepInput {
         t: 0.0,
-        q: Vector3::new(0.4, 0.0, 0.0),
-        u_prev: Vector3::zeros(),
+        q: shape_from3(&Vector3::new(0.4, 0.0, 0.0)),
+        u_prev: Shape::zeros(),
         window: &window,
     });
     assert_eq!(r.status, StepStatus::FallbackZero);
-    assert_eq!(r.u, Vector3::zeros());
+    assert_eq!(r.u, Shape::zeros());
     assert_input_safe(&r.u, &bounds);
 }
 
@@ -144,20 +150,20 @@ fn non_finite_measurement_is_rejected_without_solving() {
     for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
         let r = c.step(&StepInput {
             t: 0.0,
-            q: Vector3::new(0.9, bad, 0.0),
-            u_prev: Vector3::zeros(),
+            q: shape_from3(&Vector3::new(0.9, bad, 0.0)),
+            u_prev: Shape::zeros(),
             window: &window,
         });
         assert_eq!(r.status, StepStatus::RejectedInput);
         assert_eq!(r.sqp_iterations, 0);
-        assert_eq!(r.u, Vector3::zeros());
+        assert_eq!(r.u, Shape::zeros());
     }
     let mut bad_window = window.clone();
     bad_window[3].p.x = f64::NAN;
     let r = c.step(&StepInput {
         t: 0.0,
-        q: Vector3::new(0.9, 0.0, 0.0),
-        u_prev: Vector3::zeros(),
+        q: shape_from3(&Vector3::new(0.9, 0.0, 0.0)),
+        u_prev: Shape::zeros(),
         window: &bad_window,
     });
     assert_eq!(r.status, StepStatus::RejectedInput);
@@ -184,10 +190,10 @@ proptest! {
         let mut q = Vector3::new(s, theta, phi);
         let mut u_prev = Vector3::zeros();
         for k in 0..3 {
-            let r = c.step(&StepInput { t: k as f64 * 0.1, q, u_prev, window: &window });
+            let r = c.step(&StepInput { t: k as f64 * 0.1, q: shape_from3(&q), u_prev: shape_from3(&u_prev), window: &window });
             assert_input_safe(&r.u, &bounds);
-            q += 0.1 * r.u;
-            u_prev = r.u;
+            q += 0.1 * shape_head3(&r.u);
+            u_prev = shape_head3(&r.u);
         }
     }
 }
@@ -208,13 +214,13 @@ fn reports(
     for k in 0..steps {
         let r = c.step(&StepInput {
             t: k as f64 * ts,
-            q,
-            u_prev,
+            q: shape_from3(&q),
+            u_prev: shape_from3(&u_prev),
             window: &window,
         });
         assert_input_safe(&r.u, &bounds);
-        q += ts * r.u;
-        u_prev = r.u;
+        q += ts * shape_head3(&r.u);
+        u_prev = shape_head3(&r.u);
         out.push(r);
     }
     out
@@ -340,16 +346,16 @@ fn rti_preparation_before_the_instant_changes_nothing_but_when() {
                     &mut split,
                     &StepInput {
                         t,
-                        q: q_pred,
-                        u_prev,
+                        q: shape_from3(&q_pred),
+                        u_prev: shape_from3(&u_prev),
                         window: &window,
                     },
                 );
             }
             let input = StepInput {
                 t,
-                q,
-                u_prev,
+                q: shape_from3(&q),
+                u_prev: shape_from3(&u_prev),
                 window: &window,
             };
             let (a, b) = (plain.step(&input), split.step(&input));
@@ -358,8 +364,8 @@ fn rti_preparation_before_the_instant_changes_nothing_but_when() {
             if (a.u - b.u).amax() > 1e-9 {
                 off += 1;
             }
-            q += ts * a.u;
-            u_prev = a.u;
+            q += ts * shape_head3(&a.u);
+            u_prev = shape_head3(&a.u);
         }
         if offset == 0.0 {
             assert_eq!(worst, 0.0);

@@ -78,6 +78,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 use nalgebra::Vector3;
+use sprout_common::sections::{SectionLayout, Shape, shape_from3, shape_head3};
 
 pub use config::{HessianApprox, NmpcConfig, NmpcError};
 
@@ -195,12 +196,28 @@ impl Nmpc {
         &self.cfg
     }
 
-    /// Predicted plan: q_k for k = 1..N (after the last step).
-    pub fn planned_configurations(&self) -> impl Iterator<Item = Vector3<f64>> + '_ {
+    /// Predicted plan: q_k for k = 1..N (after the last step), as
+    /// [`Shape`]s (zero past `2n + 1`).
+    pub fn planned_configurations(&self) -> impl Iterator<Item = Shape> + '_ {
         self.iterate
             .x
             .chunks_exact(3)
-            .map(|c| Vector3::new(c[0], c[1], c[2]))
+            .map(|c| shape_from3(&Vector3::new(c[0], c[1], c[2])))
+    }
+
+    /// Predicted tip positions p_1..p_N of the current plan (fk of
+    /// [`Self::planned_configurations`]; computed on each call, N forward
+    /// kinematics, no allocation).
+    pub fn planned_tips(&self) -> impl Iterator<Item = Vector3<f64>> + '_ {
+        self.iterate
+            .x
+            .chunks_exact(3)
+            .map(|c| sprout_common::kinematics::forward(&Vector3::new(c[0], c[1], c[2])))
+    }
+
+    /// The robot's section layout (one section for now).
+    pub fn layout(&self) -> SectionLayout {
+        SectionLayout::SINGLE
     }
 
     /// Rows of the QP in use (they change with the row groups needed).
@@ -230,7 +247,13 @@ impl Nmpc {
 
 impl GrowthController for Nmpc {
     fn step(&mut self, input: &StepInput<'_>) -> StepReport {
-        self.solve_step(&input.q, &input.u_prev, input.window)
+        let mut q = shape_head3(&input.q);
+        // Entries past 2n + 1 must be zero padding: a non-finite one is a
+        // bad measurement like any other.
+        if input.q.iter().skip(3).any(|v| !v.is_finite()) {
+            q[0] = f64::NAN;
+        }
+        self.solve_step(&q, &shape_head3(&input.u_prev), input.window)
     }
     fn name(&self) -> &'static str {
         "nmpc"
@@ -239,6 +262,18 @@ impl GrowthController for Nmpc {
         Nmpc::reset(self);
     }
     fn prepare(&mut self, input: &StepInput<'_>) {
-        self.prepare_rti(&input.q, &input.u_prev, input.window);
+        self.prepare_rti(
+            &shape_head3(&input.q),
+            &shape_head3(&input.u_prev),
+            input.window,
+        );
+    }
+    fn planned_tips_into(&self, out: &mut [Vector3<f64>]) -> usize {
+        let mut n = 0;
+        for (slot, p) in out.iter_mut().zip(self.planned_tips()) {
+            *slot = p;
+            n += 1;
+        }
+        n
     }
 }

@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use nalgebra::Vector3;
 use sprout_common::scenario::{PredictionModel, SolveMode};
+use sprout_common::sections::shape_from3;
 use sprout_common::{ReferencePoint, kinematics};
 
 use super::Nmpc;
@@ -349,7 +350,7 @@ impl Nmpc {
                 .all(|r| r.p.iter().chain(r.q.iter()).all(|v| v.is_finite()));
         if !finite {
             return StepReport {
-                u: bounds.saturate_input(&Vector3::zeros()),
+                u: shape_from3(&bounds.saturate_input(&Vector3::zeros())),
                 status: StepStatus::RejectedInput,
                 solve_time: start.elapsed().as_secs_f64(),
                 qp_iterations: 0,
@@ -360,7 +361,7 @@ impl Nmpc {
         if self.base_blocked {
             // SPEC §6: an obstacle contains the base; nothing can be solved.
             return StepReport {
-                u: bounds.saturate_input(&Vector3::zeros()),
+                u: shape_from3(&bounds.saturate_input(&Vector3::zeros())),
                 status: StepStatus::Infeasible,
                 solve_time: start.elapsed().as_secs_f64(),
                 qp_iterations: 0,
@@ -470,7 +471,7 @@ impl Nmpc {
             (q_at(&self.iterate.x, q_hat, 1) - q_hat) / ts
         };
         StepReport {
-            u: bounds.saturate_input(&u),
+            u: shape_from3(&bounds.saturate_input(&u)),
             status,
             solve_time: start.elapsed().as_secs_f64(),
             qp_iterations,

@@ -9,7 +9,8 @@
 use std::collections::BTreeMap;
 
 use serde::Serialize;
-use sprout_common::{Bounds, Obstacle, Scenario};
+use sprout_common::sections::{self, SectionLayout, Shape};
+use sprout_common::{Obstacle, Scenario, ShapeBounds};
 
 use crate::sim::{Sample, SimResult};
 
@@ -30,8 +31,9 @@ pub struct Metrics {
     /// Smallest signed clearance to any obstacle over all samples (m);
     /// `None` without obstacles.
     pub min_obstacle_clearance_m: Option<f64>,
-    /// Smallest dense body clearance (SPEC §6: 257 arc points with the
-    /// body radius, plus the tip with the tip radius) over all samples (m);
+    /// Smallest dense body clearance (SPEC §6: 257 arc points of every
+    /// section with the body radius, plus the tip with the tip radius) over
+    /// all samples (m);
     /// `None` without obstacles. Reported in both `avoid` modes.
     pub min_body_clearance_m: Option<f64>,
     /// `avoid` mode of the scenario ("body" or "tip").
@@ -48,7 +50,8 @@ pub struct Metrics {
     pub status_counts: BTreeMap<&'static str, usize>,
 }
 
-/// Largest violation of each group of bounds (absolute; 0 when inside).
+/// Largest violation of each group of bounds (absolute; 0 when inside),
+/// over every entry of the robot's `q` / `u` (2n + 1 of them).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct BoundViolation {
     /// `u_min ≤ u_k ≤ u_max` over the applied inputs.
@@ -93,12 +96,13 @@ impl Metrics {
         for r in &steps {
             *status_counts.entry(r.status.name()).or_insert(0) += 1;
         }
-        let bound_violation = bound_violation(samples, &scenario.bounds);
+        let layout = scenario.layout();
+        let bound_violation = bound_violation(samples, &layout, &configured_bounds(scenario));
         Self {
             steps: steps.len(),
             tip_rmse_m: tip_rmse(samples),
             final_tip_error_m: samples.last().map_or(f64::NAN, tip_error),
-            closed_loop_cost: closed_loop_cost(samples, q_p, weights.r),
+            closed_loop_cost: closed_loop_cost(samples, &layout, q_p, weights.r),
             max_bound_violation: bound_violation.max(),
             bound_violation,
             min_obstacle_clearance_m: min_obstacle_clearance(
@@ -108,6 +112,7 @@ impl Metrics {
             ),
             min_body_clearance_m: min_body_clearance(
                 samples,
+                &layout,
                 &scenario.obstacles,
                 scenario.body_radius(),
                 scenario.tip_radius,
@@ -137,11 +142,36 @@ pub fn tip_rmse(samples: &[Sample]) -> f64 {
     (sum / samples.len() as f64).sqrt()
 }
 
+/// The scenario's own bounds for its layout (per section, overrides
+/// applied), whether or not the controller was told them
+/// (`constraints = false` still measures against them).
+pub fn configured_bounds(scenario: &Scenario) -> ShapeBounds {
+    if scenario.controller.constraints {
+        scenario.shape_bounds()
+    } else {
+        let mut s = scenario.clone();
+        s.controller.constraints = true;
+        s.shape_bounds()
+    }
+}
+
+/// The `[s, θ, φ]` value of `v` that applies to entry `i` of q or u
+/// (every `θ_i` takes `v[1]`, every `φ_i` `v[2]`).
+pub fn per_dof(v: &[f64; 3], i: usize) -> f64 {
+    if i == 0 { v[0] } else { v[2 - i % 2] }
+}
+
 /// Closed-loop cost Σ_{k=0..K−1} e(t_{k+1})ᵀ Q_p e(t_{k+1}) + Δu_kᵀ R Δu_k
-/// with Δu_k = u_k − u_{k−1}, u₋₁ = 0 (SPEC §5).
-pub fn closed_loop_cost(samples: &[Sample], q_p: [f64; 3], r: [f64; 3]) -> f64 {
+/// with Δu_k = u_k − u_{k−1}, u₋₁ = 0 (SPEC §5); R's `[ṡ, θ̇, φ̇]` weights
+/// apply to every section.
+pub fn closed_loop_cost(
+    samples: &[Sample],
+    layout: &SectionLayout,
+    q_p: [f64; 3],
+    r: [f64; 3],
+) -> f64 {
     let mut cost = 0.0;
-    let mut u_prev = nalgebra::Vector3::zeros();
+    let mut u_prev = Shape::zeros();
     for pair in samples.windows(2) {
         let Some(step) = pair[0].step else { break };
         let e = pair[1].p - pair[1].p_ref;
@@ -149,25 +179,36 @@ pub fn closed_loop_cost(samples: &[Sample], q_p: [f64; 3], r: [f64; 3]) -> f64 {
         for i in 0..3 {
             cost += q_p[i] * e[i] * e[i] + r[i] * du[i] * du[i];
         }
+        for i in 3..layout.dof() {
+            cost += per_dof(&r, i) * du[i] * du[i];
+        }
         u_prev = step.u;
     }
     cost
 }
 
 /// Largest violation of the state bounds over all samples and of the input
-/// bounds over the applied inputs.
-pub fn bound_violation(samples: &[Sample], bounds: &Bounds) -> BoundViolation {
-    let over = |lo: &[f64; 3], hi: &[f64; 3], v: &nalgebra::Vector3<f64>| {
-        (0..3).fold(0.0_f64, |w, i| w.max(lo[i] - v[i]).max(v[i] - hi[i]))
+/// bounds over the applied inputs, every entry of q and u.
+pub fn bound_violation(
+    samples: &[Sample],
+    layout: &SectionLayout,
+    bounds: &ShapeBounds,
+) -> BoundViolation {
+    let dof = layout.dof();
+    let over = |lo: &Shape, hi: &Shape, v: &Shape| {
+        (0..dof).fold(0.0_f64, |w, i| w.max(lo[i] - v[i]).max(v[i] - hi[i]))
     };
     let mut worst = BoundViolation::default();
     for s in samples {
         worst.configuration = worst
             .configuration
             .max(over(&bounds.q_min, &bounds.q_max, &s.q));
-        worst.tip = worst.tip.max(over(&bounds.p_min, &bounds.p_max, &s.p));
+        let tip = (0..3).fold(0.0_f64, |w, i| {
+            w.max(bounds.p_min[i] - s.p[i]).max(s.p[i] - bounds.p_max[i])
+        });
+        worst.tip = worst.tip.max(tip);
         if let Some(step) = &s.step {
-            worst.input = worst.input.max(bounds.input_violation(&step.u));
+            worst.input = worst.input.max(bounds.input_violation(layout, &step.u));
         }
     }
     worst
@@ -186,17 +227,21 @@ pub fn min_obstacle_clearance(
         .reduce(f64::min)
 }
 
-/// Smallest dense body clearance ([`Obstacle::body_clearance`]) over all
-/// samples (m, < 0 inside); `None` without obstacles.
+/// Smallest dense body clearance of every section
+/// ([`sections::shape_body_clearance`]) over all samples (m, < 0 inside);
+/// `None` without obstacles.
 pub fn min_body_clearance(
     samples: &[Sample],
+    layout: &SectionLayout,
     obstacles: &[Obstacle],
     body_radius: f64,
     tip_radius: f64,
 ) -> Option<f64> {
     samples
         .iter()
-        .filter_map(|s| sprout_common::body_clearance(&s.q, obstacles, body_radius, tip_radius))
+        .filter_map(|s| {
+            sections::shape_body_clearance(layout, &s.q, obstacles, body_radius, tip_radius)
+        })
         .reduce(f64::min)
 }
 

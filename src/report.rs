@@ -10,12 +10,14 @@ use anyhow::Context;
 use serde::Serialize;
 use sprout_common::Scenario;
 use sprout_common::scenario::{ControllerKind, SolveMode};
+use sprout_common::sections::{self, SectionLayout};
 
 use crate::metrics::Metrics;
 use crate::robustness::RobustnessRow;
 use crate::sim::SimResult;
 
-/// Column names of `trajectory.csv`, in order.
+/// Column names of `trajectory.csv` of a one-section robot, in order (see
+/// [`trajectory_columns`] for n sections).
 pub const TRAJECTORY_COLUMNS: [&str; 19] = [
     "t",
     "s",
@@ -38,10 +40,42 @@ pub const TRAJECTORY_COLUMNS: [&str; 19] = [
     "body_clearance",
 ];
 
+/// The names of the entries of q for `layout`: `s, theta, phi` and, for
+/// more sections, `theta_2, phi_2, …, theta_n, phi_n`.
+pub fn dof_names(layout: &SectionLayout) -> Vec<String> {
+    let mut names = vec!["s".to_string(), "theta".into(), "phi".into()];
+    for i in 2..=layout.sections() {
+        names.push(format!("theta_{i}"));
+        names.push(format!("phi_{i}"));
+    }
+    names
+}
+
+/// `{prefix}{name}{suffix}` for every entry of q (see [`dof_names`]).
+pub fn dof_columns(layout: &SectionLayout, prefix: &str, suffix: &str) -> Vec<String> {
+    dof_names(layout)
+        .iter()
+        .map(|n| format!("{prefix}{n}{suffix}"))
+        .collect()
+}
+
+/// Column names of `trajectory.csv` for `layout`: [`TRAJECTORY_COLUMNS`]
+/// for one section; for n sections `theta_2, phi_2, …` follow `phi` and
+/// `u_theta_2, u_phi_2, …` follow `u_phi`.
+pub fn trajectory_columns(layout: &SectionLayout) -> Vec<String> {
+    let mut cols = vec!["t".to_string()];
+    cols.extend(dof_columns(layout, "", ""));
+    cols.extend(TRAJECTORY_COLUMNS[4..10].iter().map(|c| c.to_string()));
+    cols.extend(dof_columns(layout, "u_", ""));
+    cols.extend(TRAJECTORY_COLUMNS[13..].iter().map(|c| c.to_string()));
+    cols
+}
+
 /// Write one row per sample; the final sample's step columns are empty.
 /// Floats use Rust's shortest round-trip form, so the file is exact.
-/// `body_clearance` is the dense body clearance of SPEC §6 (smallest over
-/// the scenario's obstacles, m); empty without obstacles.
+/// `body_clearance` is the dense body clearance of SPEC §6 over every
+/// section (smallest over the scenario's obstacles, m); empty without
+/// obstacles.
 pub fn write_trajectory_csv(
     path: &Path,
     run: &SimResult,
@@ -49,29 +83,38 @@ pub fn write_trajectory_csv(
 ) -> anyhow::Result<()> {
     let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     let mut out = BufWriter::new(file);
-    writeln!(out, "{}", TRAJECTORY_COLUMNS.join(","))?;
+    let layout = run.layout;
+    let dof = layout.dof();
+    writeln!(out, "{}", trajectory_columns(&layout).join(","))?;
     for s in &run.samples {
+        write!(out, "{}", s.t)?;
+        for v in &s.q.as_slice()[..dof] {
+            write!(out, ",{v}")?;
+        }
         write!(
             out,
-            "{},{},{},{},{},{},{},{},{},{}",
-            s.t, s.q[0], s.q[1], s.q[2], s.p[0], s.p[1], s.p[2], s.p_ref[0], s.p_ref[1], s.p_ref[2]
+            ",{},{},{},{},{},{}",
+            s.p[0], s.p[1], s.p[2], s.p_ref[0], s.p_ref[1], s.p_ref[2]
         )?;
         match &s.step {
-            Some(r) => write!(
-                out,
-                ",{},{},{},{},{},{},{},{}",
-                r.u[0],
-                r.u[1],
-                r.u[2],
-                r.solve_time * 1e6,
-                r.qp_iterations,
-                r.sqp_iterations,
-                r.kkt_residual,
-                r.status.name()
-            )?,
-            None => write!(out, ",,,,,,,,")?,
+            Some(r) => {
+                for v in &r.u.as_slice()[..dof] {
+                    write!(out, ",{v}")?;
+                }
+                write!(
+                    out,
+                    ",{},{},{},{},{}",
+                    r.solve_time * 1e6,
+                    r.qp_iterations,
+                    r.sqp_iterations,
+                    r.kkt_residual,
+                    r.status.name()
+                )?
+            }
+            None => write!(out, "{}", ",".repeat(dof + 5))?,
         }
-        let clearance = sprout_common::body_clearance(
+        let clearance = sections::shape_body_clearance(
+            &layout,
             &s.q,
             &scenario.obstacles,
             scenario.body_radius(),

@@ -1,7 +1,8 @@
 //! The deterministic in-process closed loop (plant step = Ts).
 
 use nalgebra::Vector3;
-use sprout_common::{ReferencePoint, Scenario, kinematics};
+use sprout_common::sections::{SectionLayout, Shape};
+use sprout_common::{ReferencePoint, Scenario};
 use sprout_controller::{GrowthController, StepInput, StepReport};
 use sprout_plant::{PlantConfig, SimulatedPlant};
 use sprout_reference::Reference;
@@ -11,8 +12,9 @@ use sprout_reference::Reference;
 pub struct Sample {
     /// Time (s).
     pub t: f64,
-    /// Measured configuration `[s, θ, φ]`.
-    pub q: Vector3<f64>,
+    /// Measured configuration `[s, θ_1, φ_1, …, θ_n, φ_n]` (zero past
+    /// `2n + 1`).
+    pub q: Shape,
     /// Tip position `fk(q)` (m).
     pub p: Vector3<f64>,
     /// Tip reference at `t` (m).
@@ -45,6 +47,8 @@ impl Ended {
 pub struct SimResult {
     /// `GrowthController::name()` of the controller that ran.
     pub controller: &'static str,
+    /// The robot's sections (how many entries of each `q`, `u` are used).
+    pub layout: SectionLayout,
     pub samples: Vec<Sample>,
     pub ended: Ended,
 }
@@ -73,18 +77,18 @@ pub fn simulate(scenario: &Scenario, controller: &mut dyn GrowthController) -> S
     };
     let mut plant = SimulatedPlant::new(
         &PlantConfig::from_scenario(scenario),
-        scenario.initial.to_vector(),
+        scenario.initial_shape(),
     );
     let mut window = vec![ReferencePoint::default(); scenario.controller.horizon];
     let mut samples = Vec::with_capacity(steps + 1);
-    let mut u_prev = Vector3::zeros();
+    let mut u_prev = Shape::zeros();
     let mut ended = Ended::Completed;
 
     for k in 0..=steps {
         // k·Ts, not a running sum, so sample times do not drift.
         let t = k as f64 * ts;
         let q = plant.configuration();
-        let p = kinematics::forward(&q);
+        let p = plant.tip_position();
         let mut sample = Sample {
             t,
             q,
@@ -117,6 +121,7 @@ pub fn simulate(scenario: &Scenario, controller: &mut dyn GrowthController) -> S
 
     SimResult {
         controller: controller.name(),
+        layout: *plant.layout(),
         samples,
         ended,
     }
@@ -127,7 +132,7 @@ pub fn simulate(scenario: &Scenario, controller: &mut dyn GrowthController) -> S
 pub struct PlanKeeping {
     pub nmpc: sprout_controller::Nmpc,
     /// One plan per step, in order.
-    pub plans: Vec<Vec<Vector3<f64>>>,
+    pub plans: Vec<Vec<Shape>>,
 }
 
 impl GrowthController for PlanKeeping {

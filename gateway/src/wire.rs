@@ -10,7 +10,7 @@
 //!     12    4  alignment of the message
 //!     16    8  age (ns) of the message when the sending gateway sent it
 //!     24    8  CLOCK_REALTIME (ns since 1970) when it was sent
-//!     32    n  type name, UTF-8 (e.g. `sprout::PlantState`)
+//!     32    n  type name, UTF-8 (e.g. `sprout::PlantState2`)
 //!   32+n size  the message bytes, native (little-endian) layout
 //! ```
 //!
@@ -72,9 +72,10 @@ unsafe impl Wire for PlantState {
             "seq": self.seq,
             "stamp_ns": self.stamp_ns,
             "sim_time": self.sim_time,
-            "q": self.q,
+            "sections": self.sections,
+            "q": &self.q[..self.dof()],
             "p": self.p,
-            "u_applied": self.u_applied,
+            "u_applied": &self.u_applied[..self.dof()],
             "input_seq": self.input_seq,
             "input_received_ns": self.input_received_ns,
             "flags": self.flags,
@@ -96,7 +97,8 @@ unsafe impl Wire for ControlInput {
             "state_stamp_ns": self.state_stamp_ns,
             "state_received_ns": self.state_received_ns,
             "sim_time": self.sim_time,
-            "u": self.u,
+            "sections": self.sections,
+            "u": &self.u[..(2 * self.sections() + 1).min(self.u.len())],
             "solve_time_us": self.solve_time_us,
             // NaN is not JSON: null when not computed.
             "kkt_residual": self.kkt_residual.is_finite().then_some(self.kkt_residual),
@@ -224,11 +226,20 @@ pub fn decode<'a, M: Wire>(key: &str, bytes: &'a [u8]) -> Result<(M, Header<'a>)
         || h.size != size_of::<M>()
         || h.align != align_of::<M>()
     {
+        let version = match msg::wire_version(h.type_name) {
+            Some(v) => format!(" of wire v{v}"),
+            None => " (not a Sprout message)".to_string(),
+        };
         return Err(LinkError::LayoutMismatch {
             service: key.to_string(),
             type_name: msg::type_name::<M>(),
             size: size_of::<M>(),
             align: align_of::<M>(),
+            version: msg::WIRE_VERSION,
+            found: format!(
+                "{} (size {}, align {}){version}",
+                h.type_name, h.size, h.align
+            ),
         }
         .into());
     }
@@ -265,7 +276,7 @@ mod tests {
         s.flags = 3;
         let mut buf = Vec::new();
         encode(&s, 1_000, 5_000, &mut buf);
-        assert_eq!(buf.len(), FIXED_HEADER + "sprout::PlantState".len() + 120);
+        assert_eq!(buf.len(), FIXED_HEADER + "sprout::PlantState2".len() + 216);
         let (back, h) = decode::<PlantState>("k", &buf).unwrap();
         assert_eq!(back, s);
         assert_eq!((h.age_ns, h.sent_unix_ns), (1_000, 5_000));
@@ -277,7 +288,8 @@ mod tests {
         let text = e.to_string();
         assert!(
             text.contains("message layout mismatch on sprout/x/input")
-                && text.contains("sprout::ControlInput (size 104, align 8)"),
+                && text.contains("sprout::ControlInput2 (size 152, align 8)")
+                && text.contains("holds sprout::PlantState2 (size 216, align 8) of wire v2"),
             "{text}"
         );
         // Same name, other size (an older build).
@@ -302,10 +314,11 @@ mod tests {
     fn json_has_the_fields() {
         let mut i = ControlInput::ZERO;
         i.kkt_residual = f64::NAN;
-        i.u = [1.0, 2.0, 3.0];
+        i.u[..3].copy_from_slice(&[1.0, 2.0, 3.0]);
         let j = i.to_json();
         assert!(j["kkt_residual"].is_null());
         assert_eq!(j["u"][2], 3.0);
+        assert_eq!(j["u"].as_array().unwrap().len(), 3, "one section: 3 entries");
         let w = ReferenceWindow::EMPTY.to_json();
         assert_eq!(w["samples"].as_array().unwrap().len(), 0);
         let mut s = PlantState::ZERO;

@@ -1,10 +1,10 @@
 //! Seeded input disturbance `w ~ N(bias, diag σ²)` for robustness runs.
 
-use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use sprout_common::scenario::DisturbanceSpec;
+use sprout_common::sections::{SectionLayout, Shape};
 
 /// Draws one disturbance per new input. Reproducible: the same seed gives
 /// the same sequence on every machine (ChaCha8 is portable).
@@ -28,13 +28,18 @@ impl Disturbance {
         })
     }
 
-    /// The next disturbance `w = [w_ṡ, w_θ̇, w_φ̇]` (m/s, rad/s, rad/s).
-    pub fn draw(&mut self) -> Vector3<f64> {
+    /// The next disturbance `w = [w_ṡ, w_θ̇_1, w_φ̇_1, …]` of a robot of
+    /// `layout` (m/s, rad/s, …; zero past `2n + 1`): the scenario's σ and
+    /// bias `[ṡ, θ̇, φ̇]` apply to every section's `θ̇_i`, `φ̇_i`, drawn in
+    /// the order of q (one section: the three draws of SPEC §2).
+    pub fn draw(&mut self, layout: &SectionLayout) -> Shape {
         let rng = &mut self.rng;
-        Vector3::new(
-            self.axes[0].sample(rng),
-            self.axes[1].sample(rng),
-            self.axes[2].sample(rng),
-        )
+        let mut w = Shape::zeros();
+        w[0] = self.axes[0].sample(rng);
+        for i in 0..layout.sections() {
+            w[SectionLayout::theta_index(i)] = self.axes[1].sample(rng);
+            w[SectionLayout::phi_index(i)] = self.axes[2].sample(rng);
+        }
+        w
     }
 }

@@ -19,6 +19,7 @@ use nalgebra::Vector3;
 pub use sprout_common::PlantFlags;
 use sprout_common::Scenario;
 use sprout_common::scenario::DisturbanceSpec;
+use sprout_common::sections::{SectionLayout, Shape};
 
 #[cfg(feature = "node")]
 pub mod bridge;
@@ -35,6 +36,8 @@ pub use watchdog::Watchdog;
 /// What the plant needs from a scenario.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlantConfig {
+    /// The robot's sections (SPEC §7).
+    pub layout: SectionLayout,
     /// Actuator limits; unlimited when the scenario has `constraints = false`.
     pub limits: ActuatorLimits,
     /// No fresh input for this long (s) → safe input `u = 0`.
@@ -45,15 +48,18 @@ pub struct PlantConfig {
 }
 
 impl PlantConfig {
-    /// Limits from the scenario's effective bounds (`ṡ ≥ 0` always when
-    /// constraints are on), watchdog = `plant.watchdog_periods · ts`.
+    /// The scenario's layout, limits from its effective bounds for that
+    /// layout (`ṡ ≥ 0` always when constraints are on), watchdog =
+    /// `plant.watchdog_periods · ts`.
     pub fn from_scenario(scenario: &Scenario) -> Self {
+        let layout = scenario.layout();
         let limits = if scenario.controller.constraints {
-            ActuatorLimits::from_bounds(&scenario.effective_bounds(), true)
+            ActuatorLimits::from_bounds(&scenario.shape_bounds(), true)
         } else {
-            ActuatorLimits::unlimited()
+            ActuatorLimits::unlimited(&layout)
         };
         Self {
+            layout,
             limits,
             watchdog: scenario.plant.watchdog_periods * scenario.ts,
             rate_hz: scenario.plant.rate_hz,
@@ -67,14 +73,14 @@ impl PlantConfig {
 pub struct PlantTick {
     /// Time at the end of the tick (s).
     pub t: f64,
-    /// Configuration `[s, θ, φ]` (m, rad, rad).
-    pub q: Vector3<f64>,
+    /// Configuration `[s, θ_1, φ_1, …]` (m, rad, …; zero past `2n + 1`).
+    pub q: Shape,
     /// Tip position `fk(q)` (m).
     pub p: Vector3<f64>,
     /// Mean input actually realised over the tick, `Δq / dt` (after the
     /// disturbance, the actuator limits, the arc-length clamp and the
     /// watchdog).
-    pub u_applied: Vector3<f64>,
+    pub u_applied: Shape,
     pub flags: PlantFlags,
 }
 
@@ -85,7 +91,7 @@ pub struct Plant<R: Robot> {
     watchdog: Watchdog,
     disturbance: Option<Disturbance>,
     /// The input being held, disturbance included.
-    held: Vector3<f64>,
+    held: Shape,
     /// The last command was not finite; the safe input is held instead.
     invalid: bool,
 }
@@ -94,11 +100,11 @@ pub struct Plant<R: Robot> {
 pub type SimulatedPlant = Plant<KinematicRobot>;
 
 impl Plant<KinematicRobot> {
-    /// An exact kinematic plant starting at `q0` (its `s` is clamped into
-    /// range). Panics only if the disturbance σ is invalid, which scenario
-    /// validation rules out.
-    pub fn new(config: &PlantConfig, q0: Vector3<f64>) -> Self {
-        let robot = KinematicRobot::new(config.limits, q0);
+    /// An exact kinematic plant of `config.layout` starting at `q0` (its
+    /// `s` is clamped into range). Panics only if the disturbance σ is
+    /// invalid, which scenario validation rules out.
+    pub fn new(config: &PlantConfig, q0: Shape) -> Self {
+        let robot = KinematicRobot::new(config.layout, config.limits, q0);
         let disturbance = config.disturbance.as_ref().map(|d| {
             Disturbance::new(d).expect("disturbance σ must be finite and ≥ 0 (validated)")
         });
@@ -112,26 +118,24 @@ impl<R: Robot> Plant<R> {
             robot,
             watchdog,
             disturbance,
-            held: Vector3::zeros(),
+            held: Shape::zeros(),
             invalid: false,
         }
     }
 
-    /// A fresh input `u = [ṡ, θ̇, φ̇]` arrived at `now` (s). The disturbance
-    /// is drawn here, once per input, and held with it — so the result does
-    /// not depend on how finely the period is integrated.
-    pub fn set_input(&mut self, u: &Vector3<f64>, now: f64) {
+    /// A fresh input `u = [ṡ, θ̇_1, φ̇_1, …]` arrived at `now` (s). The
+    /// disturbance is drawn here, once per input, and held with it — so the
+    /// result does not depend on how finely the period is integrated. An
+    /// input with a non-finite entry is rejected (`u = 0`, `SAFE_INPUT`).
+    pub fn set_input(&mut self, u: &Shape, now: f64) {
         // Always draw, so a rejected input does not shift the random stream.
+        let layout = *self.robot.layout();
         let w = self
             .disturbance
             .as_mut()
-            .map_or_else(Vector3::zeros, Disturbance::draw);
-        self.invalid = !sprout_common::valid_input(u);
-        self.held = if self.invalid {
-            Vector3::zeros()
-        } else {
-            u + w
-        };
+            .map_or_else(Shape::zeros, |d| d.draw(&layout));
+        self.invalid = !sprout_common::valid_shape_input(u);
+        self.held = if self.invalid { Shape::zeros() } else { u + w };
         self.watchdog.feed(now);
     }
 
@@ -141,7 +145,7 @@ impl<R: Robot> Plant<R> {
     pub fn advance(&mut self, dt: f64, now: f64) -> PlantTick {
         let dt = dt.max(0.0);
         let mut flags = PlantFlags::NONE;
-        let mut moved = Vector3::zeros();
+        let mut moved = Shape::zeros();
         let fresh = self.watchdog.fresh_span(now, dt);
         if fresh > 0.0 {
             let realised = self.robot.apply(&self.held, fresh);
@@ -155,7 +159,7 @@ impl<R: Robot> Plant<R> {
         }
         let safe = dt - fresh;
         if safe > 0.0 {
-            moved += self.robot.apply(&Vector3::zeros(), safe) * safe;
+            moved += self.robot.apply(&Shape::zeros(), safe) * safe;
             flags |= PlantFlags::SAFE_INPUT;
             flags |= if self.watchdog.has_input() {
                 PlantFlags::STALE_INPUT
@@ -166,7 +170,7 @@ impl<R: Robot> Plant<R> {
         let u_applied = if dt > 0.0 {
             moved / dt
         } else {
-            Vector3::zeros()
+            Shape::zeros()
         };
         PlantTick {
             t: now + dt,
@@ -177,9 +181,14 @@ impl<R: Robot> Plant<R> {
         }
     }
 
-    /// Current configuration `[s, θ, φ]`.
-    pub fn configuration(&self) -> Vector3<f64> {
+    /// Current configuration `[s, θ_1, φ_1, …]`.
+    pub fn configuration(&self) -> Shape {
         self.robot.configuration()
+    }
+
+    /// The robot's sections.
+    pub fn layout(&self) -> &SectionLayout {
+        self.robot.layout()
     }
 
     /// Current tip position (m).

@@ -5,22 +5,29 @@
 //! [`Plant`](crate::Plant) is shared.
 
 use nalgebra::Vector3;
-use sprout_common::{Bounds, kinematics};
+use sprout_common::ShapeBounds;
+use sprout_common::sections::{self, SectionLayout, Shape};
 
 /// A robot that can be driven with a constant input for a while and asked
 /// where it is.
 pub trait Robot {
-    /// Drive with the constant input `u = [ṡ, θ̇, φ̇]` (m/s, rad/s, rad/s)
-    /// for `dt` seconds. Returns the input actually realised over that time
-    /// (after the actuators' own limits), i.e. `(q_after − q_before) / dt`.
-    fn apply(&mut self, u: &Vector3<f64>, dt: f64) -> Vector3<f64>;
+    /// The robot's sections (SPEC §7): how many entries of a [`Shape`]
+    /// are used, and the fixed proximal lengths.
+    fn layout(&self) -> &SectionLayout;
 
-    /// Current configuration `q = [s, θ, φ]` (m, rad, rad).
-    fn configuration(&self) -> Vector3<f64>;
+    /// Drive with the constant input `u = [ṡ, θ̇_1, φ̇_1, …]` (m/s, rad/s,
+    /// …; zero past `2n + 1`) for `dt` seconds. Returns the input actually
+    /// realised over that time (after the actuators' own limits), i.e.
+    /// `(q_after − q_before) / dt`.
+    fn apply(&mut self, u: &Shape, dt: f64) -> Shape;
+
+    /// Current configuration `q = [s, θ_1, φ_1, …, θ_n, φ_n]` (zero past
+    /// `2n + 1`).
+    fn configuration(&self) -> Shape;
 
     /// Current tip position (m). Exact `fk(q)` unless a robot measures it.
     fn tip_position(&self) -> Vector3<f64> {
-        kinematics::forward(&self.configuration())
+        sections::shape_tip(self.layout(), &self.configuration())
     }
 
     /// True while `configuration()` is not a current measurement (a hardware
@@ -36,13 +43,14 @@ pub trait Robot {
 ///
 /// The arc length is a hard physical range (the robot has only so much
 /// material, and cannot retract below its base), so it is clamped on the
-/// integrated `s`, not only on `ṡ`.
+/// integrated `s`, not only on `ṡ`. Entries past the robot's `2n + 1` are
+/// limited to `0..0`, so the padding of a [`Shape`] stays zero.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ActuatorLimits {
-    /// Lower input limit `[ṡ, θ̇, φ̇]` (m/s, rad/s, rad/s).
-    pub u_min: [f64; 3],
-    /// Upper input limit `[ṡ, θ̇, φ̇]`.
-    pub u_max: [f64; 3],
+    /// Lower input limit `[ṡ, θ̇_1, φ̇_1, …]` (m/s, rad/s, …).
+    pub u_min: Shape,
+    /// Upper input limit.
+    pub u_max: Shape,
     /// Arc-length range `[s_min, s_max]` (m).
     pub s_range: [f64; 2],
 }
@@ -50,7 +58,7 @@ pub struct ActuatorLimits {
 impl ActuatorLimits {
     /// Limits from the bounds the plant uses. With `growth_only`, `ṡ ≥ 0` is
     /// enforced even if the bounds would allow retraction.
-    pub fn from_bounds(bounds: &Bounds, growth_only: bool) -> Self {
+    pub fn from_bounds(bounds: &ShapeBounds, growth_only: bool) -> Self {
         let mut u_min = bounds.u_min;
         if growth_only {
             u_min[0] = u_min[0].max(0.0);
@@ -62,20 +70,26 @@ impl ActuatorLimits {
         }
     }
 
-    /// No limits at all: SPEC §3's "without constraints" reference mode.
-    pub fn unlimited() -> Self {
+    /// No limits at all on the robot's `2n + 1` entries: SPEC §3's "without
+    /// constraints" reference mode.
+    pub fn unlimited(layout: &SectionLayout) -> Self {
+        let b = ShapeBounds::unbounded(layout);
         Self {
-            u_min: [f64::NEG_INFINITY; 3],
-            u_max: [f64::INFINITY; 3],
+            u_min: b.u_min,
+            u_max: b.u_max,
             s_range: [f64::NEG_INFINITY, f64::INFINITY],
         }
     }
 
-    /// Clamp `u` into the rate limits; an input that is not
-    /// [`sprout_common::valid_input`] becomes `u = 0` (a garbage command must
-    /// not move the robot).
-    pub fn saturate(&self, u: &Vector3<f64>) -> Vector3<f64> {
-        sprout_common::clamp_input(u, &self.u_min, &self.u_max)
+    /// Clamp `u` into the rate limits; an input with a non-finite entry
+    /// becomes `u = 0` (a garbage command must not move the robot).
+    pub fn saturate(&self, u: &Shape) -> Shape {
+        let u = if sprout_common::valid_shape_input(u) {
+            *u
+        } else {
+            Shape::zeros()
+        };
+        Shape::from_fn(|i, _| u[i].clamp(self.u_min[i], self.u_max[i]))
     }
 
     /// Clamp an arc length into its range (m).
@@ -89,16 +103,19 @@ impl ActuatorLimits {
 /// the tip has no Euler drift.
 #[derive(Debug, Clone)]
 pub struct KinematicRobot {
+    layout: SectionLayout,
     limits: ActuatorLimits,
-    q: Vector3<f64>,
+    q: Shape,
 }
 
 impl KinematicRobot {
     /// Start at `q0`; its arc length is clamped into range so `s` never
-    /// leaves it, not even at t = 0.
-    pub fn new(limits: ActuatorLimits, q0: Vector3<f64>) -> Self {
-        let q = Vector3::new(limits.clamp_arc_length(q0[0]), q0[1], q0[2]);
-        Self { limits, q }
+    /// leaves it, not even at t = 0 (entries past `2n + 1` are zeroed).
+    pub fn new(layout: SectionLayout, limits: ActuatorLimits, q0: Shape) -> Self {
+        let dof = layout.dof();
+        let mut q = Shape::from_fn(|i, _| if i < dof { q0[i] } else { 0.0 });
+        q[0] = limits.clamp_arc_length(q0[0]);
+        Self { layout, limits, q }
     }
 
     pub fn limits(&self) -> &ActuatorLimits {
@@ -107,8 +124,12 @@ impl KinematicRobot {
 }
 
 impl Robot for KinematicRobot {
-    fn apply(&mut self, u: &Vector3<f64>, dt: f64) -> Vector3<f64> {
-        let sat = self.limits.saturate(u);
+    fn layout(&self) -> &SectionLayout {
+        &self.layout
+    }
+
+    fn apply(&mut self, u: &Shape, dt: f64) -> Shape {
+        let mut sat = self.limits.saturate(u);
         if dt.is_nan() || dt <= 0.0 {
             return sat;
         }
@@ -116,16 +137,17 @@ impl Robot for KinematicRobot {
         let s_new = self.limits.clamp_arc_length(s_free);
         // The effective ṡ is what actually moved s: less than commanded at
         // the end of the range.
-        let s_dot = if s_new != s_free {
-            (s_new - self.q[0]) / dt
-        } else {
-            sat[0]
-        };
-        self.q = Vector3::new(s_new, self.q[1] + dt * sat[1], self.q[2] + dt * sat[2]);
-        Vector3::new(s_dot, sat[1], sat[2])
+        if s_new != s_free {
+            sat[0] = (s_new - self.q[0]) / dt;
+        }
+        self.q[0] = s_new;
+        for i in 1..self.layout.dof() {
+            self.q[i] += dt * sat[i];
+        }
+        sat
     }
 
-    fn configuration(&self) -> Vector3<f64> {
+    fn configuration(&self) -> Shape {
         self.q
     }
 }

@@ -1,6 +1,11 @@
-use nalgebra::Vector3;
 use sprout_common::Scenario;
 use sprout_common::scenario::DisturbanceSpec;
+use sprout_common::sections::{self, SectionLayout, Shape, shape_from3, shape_head3};
+
+/// A one-section `[s, θ, φ]` as a [`Shape`].
+fn v(s: f64, theta: f64, phi: f64) -> Shape {
+    shape_from3(&nalgebra::Vector3::new(s, theta, phi))
+}
 
 use crate::*;
 
@@ -33,7 +38,7 @@ fn config_takes_watchdog_and_limits_from_scenario() {
     free.controller.constraints = false;
     assert_eq!(
         PlantConfig::from_scenario(&free).limits,
-        ActuatorLimits::unlimited()
+        ActuatorLimits::unlimited(&SectionLayout::SINGLE)
     );
 }
 
@@ -41,11 +46,11 @@ fn config_takes_watchdog_and_limits_from_scenario() {
 fn growth_rate_never_negative_when_constrained() {
     // Strong negative commands plus a noisy disturbance: the robot still
     // never retracts.
-    let mut plant = SimulatedPlant::new(&config_with(noisy(7)), Vector3::new(1.0, 0.0, 0.0));
+    let mut plant = SimulatedPlant::new(&config_with(noisy(7)), v(1.0, 0.0, 0.0));
     let mut s_prev = plant.configuration()[0];
     for k in 0..500 {
         let t = k as f64 * 0.1;
-        let u = Vector3::new(-0.5 * (k % 3) as f64, 0.2, -0.2);
+        let u = v(-0.5 * (k % 3) as f64, 0.2, -0.2);
         plant.set_input(&u, t);
         let tick = plant.advance(0.1, t);
         assert!(
@@ -63,8 +68,8 @@ fn arc_length_stays_in_range_and_reports_effective_rate() {
     // A long watchdog so one 1-s tick is all fresh input.
     let mut config = config_with(None);
     config.watchdog = 10.0;
-    let mut plant = SimulatedPlant::new(&config, Vector3::new(9.95, 0.1, 0.0));
-    plant.set_input(&Vector3::new(0.1, 0.0, 0.0), 0.0);
+    let mut plant = SimulatedPlant::new(&config, v(9.95, 0.1, 0.0));
+    plant.set_input(&v(0.1, 0.0, 0.0), 0.0);
     // 0.05 m of room, 0.1 m/s for 1 s: stops at s_max after 0.5 s.
     let tick = plant.advance(1.0, 0.0);
     assert_eq!(tick.q[0], 10.0);
@@ -75,17 +80,17 @@ fn arc_length_stays_in_range_and_reports_effective_rate() {
     assert_eq!(tick.u_applied[0], 0.0);
 
     // A start outside the range is clamped into it.
-    let plant = SimulatedPlant::new(&config_with(None), Vector3::new(12.0, 0.0, 0.0));
+    let plant = SimulatedPlant::new(&config_with(None), v(12.0, 0.0, 0.0));
     assert_eq!(plant.configuration()[0], 10.0);
 }
 
 #[test]
 fn actuator_limits_saturate_the_input() {
-    let mut plant = SimulatedPlant::new(&config_with(None), Vector3::new(1.0, 0.0, 0.0));
-    plant.set_input(&Vector3::new(1.0, 5.0, -5.0), 0.0);
+    let mut plant = SimulatedPlant::new(&config_with(None), v(1.0, 0.0, 0.0));
+    plant.set_input(&v(1.0, 5.0, -5.0), 0.0);
     let tick = plant.advance(0.1, 0.0);
     let lim = std::f64::consts::PI / 10.0;
-    assert!((tick.u_applied - Vector3::new(0.1, lim, -lim)).norm() < 1e-12);
+    assert!((tick.u_applied - v(0.1, lim, -lim)).norm() < 1e-12);
     assert!(tick.flags.contains(PlantFlags::INPUT_SATURATED));
 }
 
@@ -102,15 +107,15 @@ fn watchdog_fires_exactly_after_three_periods() {
     let config = binary_config();
     assert_eq!(config.watchdog, 0.375);
     let dt = 1.0 / 64.0;
-    let mut plant = SimulatedPlant::new(&config, Vector3::new(1.0, 0.0, 0.0));
-    let u = Vector3::new(0.05, 0.1, 0.0);
+    let mut plant = SimulatedPlant::new(&config, v(1.0, 0.0, 0.0));
+    let u = v(0.05, 0.1, 0.0);
     plant.set_input(&u, 0.0);
     let mut first_stale = None;
     for k in 0..40 {
         let tick = plant.advance(dt, k as f64 * dt);
         if tick.flags.contains(PlantFlags::SAFE_INPUT) {
             assert!(tick.flags.contains(PlantFlags::STALE_INPUT));
-            assert_eq!(tick.u_applied, Vector3::zeros());
+            assert_eq!(tick.u_applied, Shape::zeros());
             first_stale.get_or_insert(k);
         } else {
             assert!(tick.flags.is_empty(), "flags {:?} at tick {k}", tick.flags);
@@ -120,13 +125,13 @@ fn watchdog_fires_exactly_after_three_periods() {
     // 0.375 s / (1/64 s) = 24 ticks of fresh input.
     assert_eq!(first_stale, Some(24));
     // The robot moved for exactly 0.375 s.
-    assert!((plant.configuration() - (Vector3::new(1.0, 0.0, 0.0) + 0.375 * u)).norm() < 1e-14);
+    assert!((plant.configuration() - (v(1.0, 0.0, 0.0) + 0.375 * u)).norm() < 1e-14);
 }
 
 #[test]
 fn watchdog_splits_a_tick_that_straddles_the_deadline() {
-    let mut plant = SimulatedPlant::new(&binary_config(), Vector3::new(1.0, 0.0, 0.0));
-    plant.set_input(&Vector3::new(0.1, 0.0, 0.0), 0.0);
+    let mut plant = SimulatedPlant::new(&binary_config(), v(1.0, 0.0, 0.0));
+    plant.set_input(&v(0.1, 0.0, 0.0), 0.0);
     let tick = plant.advance(0.75, 0.0);
     assert!(
         tick.flags
@@ -139,8 +144,8 @@ fn watchdog_splits_a_tick_that_straddles_the_deadline() {
 #[test]
 fn watchdog_releases_on_fresh_input() {
     let dt = 1.0 / 64.0;
-    let mut plant = SimulatedPlant::new(&binary_config(), Vector3::new(1.0, 0.0, 0.0));
-    let u = Vector3::new(0.05, 0.0, 0.1);
+    let mut plant = SimulatedPlant::new(&binary_config(), v(1.0, 0.0, 0.0));
+    let u = v(0.05, 0.0, 0.1);
     plant.set_input(&u, 0.0);
     let tick = plant.advance(dt, 0.5);
     assert!(tick.flags.contains(PlantFlags::STALE_INPUT));
@@ -152,31 +157,31 @@ fn watchdog_releases_on_fresh_input() {
 
 #[test]
 fn no_input_yet_means_safe_input() {
-    let mut plant = SimulatedPlant::new(&config_with(noisy(1)), Vector3::new(1.0, 0.2, 0.3));
+    let mut plant = SimulatedPlant::new(&config_with(noisy(1)), v(1.0, 0.2, 0.3));
     let tick = plant.advance(0.1, 0.0);
     assert!(
         tick.flags
             .contains(PlantFlags::SAFE_INPUT | PlantFlags::NO_INPUT_YET)
     );
-    assert_eq!(tick.q, Vector3::new(1.0, 0.2, 0.3));
+    assert_eq!(tick.q, v(1.0, 0.2, 0.3));
 }
 
 #[test]
 fn non_finite_input_is_replaced_by_safe_input() {
-    let mut plant = SimulatedPlant::new(&config_with(None), Vector3::new(1.0, 0.2, 0.3));
-    plant.set_input(&Vector3::new(f64::NAN, 0.1, 0.1), 0.0);
+    let mut plant = SimulatedPlant::new(&config_with(None), v(1.0, 0.2, 0.3));
+    plant.set_input(&v(f64::NAN, 0.1, 0.1), 0.0);
     let tick = plant.advance(0.1, 0.0);
     assert!(tick.flags.contains(PlantFlags::SAFE_INPUT));
     assert!(!tick.flags.contains(PlantFlags::STALE_INPUT));
-    assert_eq!(tick.q, Vector3::new(1.0, 0.2, 0.3));
+    assert_eq!(tick.q, v(1.0, 0.2, 0.3));
 }
 
-fn run_noisy(seed: u64) -> Vec<Vector3<f64>> {
-    let mut plant = SimulatedPlant::new(&config_with(noisy(seed)), Vector3::new(1.0, 0.0, 0.0));
+fn run_noisy(seed: u64) -> Vec<Shape> {
+    let mut plant = SimulatedPlant::new(&config_with(noisy(seed)), v(1.0, 0.0, 0.0));
     (0..50)
         .map(|k| {
             let t = k as f64 * 0.1;
-            plant.set_input(&Vector3::new(0.05, 0.0, 0.0), t);
+            plant.set_input(&v(0.05, 0.0, 0.0), t);
             plant.advance(0.1, t).q
         })
         .collect()
@@ -188,8 +193,8 @@ fn disturbance_is_reproducible_per_seed() {
     assert_ne!(run_noisy(3), run_noisy(4));
     // And it does disturb.
     let clean = {
-        let mut plant = SimulatedPlant::new(&config_with(None), Vector3::new(1.0, 0.0, 0.0));
-        plant.set_input(&Vector3::new(0.05, 0.0, 0.0), 0.0);
+        let mut plant = SimulatedPlant::new(&config_with(None), v(1.0, 0.0, 0.0));
+        plant.set_input(&v(0.05, 0.0, 0.0), 0.0);
         plant.advance(0.1, 0.0).q
     };
     assert_ne!(run_noisy(3)[0], clean);
@@ -204,9 +209,9 @@ fn disturbance_statistics_match_the_spec() {
     };
     let mut d = Disturbance::new(&spec).unwrap();
     let n = 20_000;
-    let (mut sum, mut sq) = (Vector3::<f64>::zeros(), Vector3::<f64>::zeros());
+    let (mut sum, mut sq) = (Shape::zeros(), Shape::zeros());
     for _ in 0..n {
-        let w = d.draw();
+        let w = d.draw(&SectionLayout::SINGLE);
         sum += w;
         sq += w.component_mul(&w);
     }
@@ -222,8 +227,8 @@ fn disturbance_statistics_match_the_spec() {
 #[test]
 fn one_step_equals_hundred_substeps() {
     for (q0, u) in [
-        (Vector3::new(1.0, 0.1, -0.2), Vector3::new(0.07, 0.2, -0.3)),
-        (Vector3::new(9.995, 0.0, 0.0), Vector3::new(0.1, -0.1, 0.05)),
+        (v(1.0, 0.1, -0.2), v(0.07, 0.2, -0.3)),
+        (v(9.995, 0.0, 0.0), v(0.1, -0.1, 0.05)),
     ] {
         let config = config_with(noisy(5));
         let mut coarse = SimulatedPlant::new(&config, q0);
@@ -250,22 +255,22 @@ fn unconstrained_plant_lets_the_robot_retract() {
     scenario.controller.constraints = false;
     let mut config = PlantConfig::from_scenario(&scenario);
     config.watchdog = 10.0;
-    let mut plant = SimulatedPlant::new(&config, Vector3::new(1.0, 0.0, 0.0));
-    plant.set_input(&Vector3::new(-2.0, 3.0, -3.0), 0.0);
+    let mut plant = SimulatedPlant::new(&config, v(1.0, 0.0, 0.0));
+    plant.set_input(&v(-2.0, 3.0, -3.0), 0.0);
     let tick = plant.advance(1.0, 0.0);
-    assert_eq!(tick.u_applied, Vector3::new(-2.0, 3.0, -3.0));
-    assert_eq!(tick.q, Vector3::new(-1.0, 3.0, -3.0));
+    assert_eq!(tick.u_applied, v(-2.0, 3.0, -3.0));
+    assert_eq!(tick.q, v(-1.0, 3.0, -3.0));
     assert!(tick.flags.is_empty());
 }
 
 #[test]
 fn tip_is_exact_forward_kinematics() {
-    let mut plant = SimulatedPlant::new(&config_with(None), Vector3::new(1.0, 0.0, 0.0));
+    let mut plant = SimulatedPlant::new(&config_with(None), v(1.0, 0.0, 0.0));
     for k in 0..30 {
         let t = k as f64 * 0.1;
-        plant.set_input(&Vector3::new(0.1, 0.3, 0.2), t);
+        plant.set_input(&v(0.1, 0.3, 0.2), t);
         let tick = plant.advance(0.1, t);
-        assert_eq!(tick.p, sprout_common::kinematics::forward(&tick.q));
+        assert_eq!(tick.p, sprout_common::kinematics::forward(&shape_head3(&tick.q)));
     }
 }
 
@@ -274,10 +279,10 @@ fn watchdog_of_one_period_does_not_clip_periods_by_rounding() {
     let mut scenario = tracking();
     scenario.plant.watchdog_periods = 1.0;
     let config = PlantConfig::from_scenario(&scenario);
-    let mut plant = SimulatedPlant::new(&config, Vector3::new(1.0, 0.0, 0.0));
+    let mut plant = SimulatedPlant::new(&config, v(1.0, 0.0, 0.0));
     for k in 0..1000 {
         let t = k as f64 * 0.1 + 1234.5;
-        plant.set_input(&Vector3::new(0.01, 0.0, 0.0), t);
+        plant.set_input(&v(0.01, 0.0, 0.0), t);
         let tick = plant.advance(0.1, t);
         assert!(tick.flags.is_empty(), "k = {k}: {:?}", tick.flags);
     }
@@ -285,4 +290,41 @@ fn watchdog_of_one_period_does_not_clip_periods_by_rounding() {
     // One full period later the input is stale.
     let tick = plant.advance(0.1, 1234.5 + 1000.0 * 0.1);
     assert!(tick.flags.contains(PlantFlags::STALE_INPUT));
+}
+
+/// Two sections (SPEC §7): every θ_i, φ_i integrates, the proximal length
+/// is fixed, the padding stays zero, and the tip is the chained `fk`.
+#[test]
+fn two_sections_integrate_every_section() {
+    let mut scenario = tracking();
+    scenario.proximal_lengths = vec![0.5];
+    scenario.initial.theta = sprout_common::scenario::PerSection::Each(vec![0.0, 0.1]);
+    scenario.initial.phi = sprout_common::scenario::PerSection::Each(vec![0.0, 0.2]);
+    let mut config = PlantConfig::from_scenario(&scenario);
+    config.watchdog = 10.0;
+    assert_eq!(config.layout.sections(), 2);
+    let q0 = scenario.initial_shape();
+    let mut plant = SimulatedPlant::new(&config, q0);
+    let mut u = Shape::zeros();
+    u[0] = 0.05;
+    u[1] = 0.1;
+    u[2] = -0.1;
+    u[3] = 0.2;
+    u[4] = 0.3;
+    u[7] = 9.0; // past 2n + 1: ignored
+    plant.set_input(&u, 0.0);
+    let tick = plant.advance(0.5, 0.0);
+    for i in 0..5 {
+        assert!((tick.q[i] - (q0[i] + 0.5 * u[i])).abs() < 1e-15, "entry {i}");
+    }
+    assert_eq!(tick.q[7], 0.0);
+    assert_eq!(tick.u_applied[7], 0.0);
+    assert!(tick.flags.contains(PlantFlags::INPUT_SATURATED));
+    assert_eq!(tick.p, sections::shape_tip(&config.layout, &tick.q));
+    // θ̇_2 is limited like θ̇_1 (π/10 rad/s by default).
+    u[7] = 0.0;
+    u[3] = 5.0;
+    plant.set_input(&u, 0.5);
+    let tick = plant.advance(0.1, 0.5);
+    assert!((tick.u_applied[3] - std::f64::consts::PI / 10.0).abs() < 1e-15);
 }

@@ -6,18 +6,45 @@ use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use anyhow::{Context, Result};
+use sprout_common::sections::SectionLayout;
 use sprout_controller::StepStatus;
 use sprout_ipc::msg::{ControlInput, PlantState, ReferenceWindow};
 
 use super::Recording;
+use crate::report::dof_columns;
 
-pub const STATES_HEADER: &str = "seq,stamp_ns,sim_time,s,theta,phi,x,y,z,u_s_applied,u_theta_applied,u_phi_applied,input_seq,input_received_ns,flags";
-pub const INPUTS_HEADER: &str = "seq,stamp_ns,state_seq,state_stamp_ns,state_received_ns,sim_time,u_s,u_theta,u_phi,solve_us,kkt_residual,status,sqp_iterations,qp_iterations";
+/// `states.csv`'s header of a one-section robot (see [`states_header`]).
+#[cfg(test)]
+const STATES_HEADER: &str = "seq,stamp_ns,sim_time,s,theta,phi,x,y,z,u_s_applied,u_theta_applied,u_phi_applied,input_seq,input_received_ns,flags";
+/// `inputs.csv`'s header of a one-section robot (see [`inputs_header`]).
+#[cfg(test)]
+const INPUTS_HEADER: &str = "seq,stamp_ns,state_seq,state_stamp_ns,state_received_ns,sim_time,u_s,u_theta,u_phi,solve_us,kkt_residual,status,sqp_iterations,qp_iterations";
 pub const WINDOWS_HEADER: &str =
     "seq,stamp_ns,t0,dt,len,x_first,y_first,z_first,x_last,y_last,z_last";
 
+/// `states.csv`'s header for `layout`: [`STATES_HEADER`] for one section,
+/// `theta_2, phi_2, …` after `phi` and `u_theta_2_applied, …` after
+/// `u_phi_applied` for more.
+pub fn states_header(layout: &SectionLayout) -> String {
+    format!(
+        "seq,stamp_ns,sim_time,{},x,y,z,{},input_seq,input_received_ns,flags",
+        dof_columns(layout, "", "").join(","),
+        dof_columns(layout, "u_", "_applied").join(",")
+    )
+}
+
+/// `inputs.csv`'s header for `layout` (`u_theta_2, u_phi_2, …` after
+/// `u_phi` for more than one section).
+pub fn inputs_header(layout: &SectionLayout) -> String {
+    format!(
+        "seq,stamp_ns,state_seq,state_stamp_ns,state_received_ns,sim_time,{},solve_us,kkt_residual,status,sqp_iterations,qp_iterations",
+        dof_columns(layout, "u_", "").join(",")
+    )
+}
+
 /// The three CSV files of a recording, written a row at a time.
 pub struct CsvWriters {
+    dof: usize,
     states: BufWriter<File>,
     inputs: BufWriter<File>,
     windows: BufWriter<File>,
@@ -33,51 +60,48 @@ fn create(dir: &Path, name: &str, header: &str) -> Result<BufWriter<File>> {
 }
 
 impl CsvWriters {
-    /// Create `states.csv`, `inputs.csv` and `windows.csv` in `dir`.
-    pub fn create(dir: &Path) -> Result<Self> {
+    /// Create `states.csv`, `inputs.csv` and `windows.csv` in `dir`, with
+    /// one column per entry of q and u of `layout`.
+    pub fn create(dir: &Path, layout: &SectionLayout) -> Result<Self> {
         Ok(Self {
-            states: create(dir, "states.csv", STATES_HEADER)?,
-            inputs: create(dir, "inputs.csv", INPUTS_HEADER)?,
+            dof: layout.dof(),
+            states: create(dir, "states.csv", &states_header(layout))?,
+            inputs: create(dir, "inputs.csv", &inputs_header(layout))?,
             windows: create(dir, "windows.csv", WINDOWS_HEADER)?,
         })
     }
 
     pub fn state(&mut self, m: &PlantState) -> Result<()> {
+        let out = &mut self.states;
+        write!(out, "{},{},{}", m.seq, m.stamp_ns, m.sim_time)?;
+        for v in &m.q[..self.dof] {
+            write!(out, ",{v}")?;
+        }
+        write!(out, ",{},{},{}", m.p[0], m.p[1], m.p[2])?;
+        for v in &m.u_applied[..self.dof] {
+            write!(out, ",{v}")?;
+        }
         writeln!(
-            self.states,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-            m.seq,
-            m.stamp_ns,
-            m.sim_time,
-            m.q[0],
-            m.q[1],
-            m.q[2],
-            m.p[0],
-            m.p[1],
-            m.p[2],
-            m.u_applied[0],
-            m.u_applied[1],
-            m.u_applied[2],
-            m.input_seq,
-            m.input_received_ns,
-            m.flags
+            out,
+            ",{},{},{}",
+            m.input_seq, m.input_received_ns, m.flags
         )?;
         Ok(())
     }
 
     pub fn input(&mut self, m: &ControlInput) -> Result<()> {
+        let out = &mut self.inputs;
+        write!(
+            out,
+            "{},{},{},{},{},{}",
+            m.seq, m.stamp_ns, m.state_seq, m.state_stamp_ns, m.state_received_ns, m.sim_time
+        )?;
+        for v in &m.u[..self.dof] {
+            write!(out, ",{v}")?;
+        }
         writeln!(
-            self.inputs,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-            m.seq,
-            m.stamp_ns,
-            m.state_seq,
-            m.state_stamp_ns,
-            m.state_received_ns,
-            m.sim_time,
-            m.u[0],
-            m.u[1],
-            m.u[2],
+            out,
+            ",{},{},{},{},{}",
             m.solve_time_us,
             m.kkt_residual,
             StepStatus::from_code(m.status).name(),
@@ -122,8 +146,8 @@ impl CsvWriters {
 /// state, 1 kHz in realtime), `inputs.csv` (every controller answer) and
 /// `windows.csv` (every reference window: its timing, first and last
 /// sample).
-pub fn write_messages_csv(dir: &Path, rec: &Recording) -> Result<()> {
-    let mut out = CsvWriters::create(dir)?;
+pub fn write_messages_csv(dir: &Path, rec: &Recording, layout: &SectionLayout) -> Result<()> {
+    let mut out = CsvWriters::create(dir, layout)?;
     for m in &rec.states {
         out.state(m)?;
     }
@@ -134,4 +158,22 @@ pub fn write_messages_csv(dir: &Path, rec: &Recording) -> Result<()> {
         out.window(m)?;
     }
     out.flush()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_section_headers_are_unchanged_and_more_sections_add_columns() {
+        let one = SectionLayout::SINGLE;
+        assert_eq!(states_header(&one), STATES_HEADER);
+        assert_eq!(inputs_header(&one), INPUTS_HEADER);
+        let two = SectionLayout::new(&[0.5]).unwrap();
+        assert!(
+            states_header(&two)
+                .contains(",s,theta,phi,theta_2,phi_2,x,y,z,u_s_applied,u_theta_applied,u_phi_applied,u_theta_2_applied,u_phi_2_applied,")
+        );
+        assert!(inputs_header(&two).contains(",u_s,u_theta,u_phi,u_theta_2,u_phi_2,solve_us,"));
+    }
 }

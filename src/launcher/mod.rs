@@ -103,6 +103,7 @@ pub fn run(req: &RunRequest) -> Result<(RunEnd, String)> {
     };
     let result = SimResult {
         controller: controller_name,
+        layout: req.scenario.layout(),
         samples,
         ended,
     };
@@ -130,7 +131,7 @@ pub fn run(req: &RunRequest) -> Result<(RunEnd, String)> {
     let csv = req.out.join("trajectory.csv");
     let json = req.out.join("summary.json");
     write_trajectory_csv(&csv, &result, &req.scenario)?;
-    write_messages_csv(&req.out, &rec)?;
+    write_messages_csv(&req.out, &rec, &req.scenario.layout())?;
     let (mcap, _) = crate::recording::convert::write_run(&req.out, &req.scenario, &rec)?;
     write_run_summary(&json, &summary)?;
     let mut text = human_summary(&summary.base);

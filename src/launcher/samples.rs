@@ -44,7 +44,7 @@ pub fn samples(scenario: &Scenario, rec: &Recording) -> Vec<Sample> {
         let t = state.sim_time;
         out.push(Sample {
             t,
-            q: state.q_vector(),
+            q: state.q_shape(),
             p: state.p_vector(),
             p_ref: reference.position(t),
             step: Some(step_report(input)),
@@ -61,7 +61,7 @@ pub fn samples(scenario: &Scenario, rec: &Recording) -> Vec<Sample> {
         if out.last().is_none_or(|s| s.t < t) {
             out.push(Sample {
                 t,
-                q: last.q_vector(),
+                q: last.q_shape(),
                 p: last.p_vector(),
                 p_ref: reference.position(t),
                 step: None,

@@ -317,7 +317,9 @@ pub fn render(f: &mut Frame<'_>, m: &Monitor, now: u64) {
         .map_or("–".into(), |e| format!("{:.1} mm", e * 1e3));
     let status = m.status.map_or("–", StepStatus::name);
     let u = m.input.map_or("–".into(), |i| {
-        format!("[{:.4}, {:.4}, {:.4}]", i.u[0], i.u[1], i.u[2])
+        let dof = (2 * i.sections() + 1).min(i.u.len());
+        let entries: Vec<String> = i.u[..dof].iter().map(|v| format!("{v:.4}")).collect();
+        format!("[{}]", entries.join(", "))
     });
     let lines = vec![
         Line::from(format!("plant t {t}  tip {tip}  tip error {err}")),

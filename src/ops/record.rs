@@ -95,6 +95,7 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
     let states = link.subscriber_with_buffer::<PlantState>(buffer)?;
     let inputs = link.subscriber_with_buffer::<ControlInput>(buffer)?;
     let windows = link.subscriber_with_buffer::<ReferenceWindow>(buffer)?;
+    let layout = scene.layout;
     let mut mcap = McapRecorder::create(
         &out.join("run.mcap"),
         scene,
@@ -104,7 +105,7 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
             ("instance", args.instance.clone()),
         ],
     )?;
-    let mut csv = CsvWriters::create(&out)?;
+    let mut csv = CsvWriters::create(&out, &layout)?;
     info!(
         "recording instance {} into {}",
         args.instance,

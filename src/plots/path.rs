@@ -6,13 +6,14 @@ use std::path::Path;
 
 use nalgebra::Vector3;
 use plotters::prelude::*;
-use sprout_common::{Scenario, kinematics};
+use sprout_common::Scenario;
+use sprout_common::sections::{self, SectionLayout, Shape};
 
 use super::PATH_PLOT_SIZE;
 use super::axes::{extent, fmt_tick, fmt_value};
 use super::style::{
     Area, C_BLUE, C_DARK, C_GREEN, C_GREY, C_ORANGE, C_PURPLE, C_RED, CAPTION_SIZE, DESC_SIZE,
-    Mark, TICK_SIZE, TITLE_SIZE, err, font, legend_row,
+    Mark, SECTION_COLOURS, TICK_SIZE, TITLE_SIZE, err, font, legend_row,
 };
 use super::view3d::draw_3d;
 use crate::sim::Sample;
@@ -33,14 +34,10 @@ pub(super) fn circle3(
         .collect()
 }
 
-/// The backbone of configuration `q` (base at the origin), as points.
-fn backbone(q: &Vector3<f64>) -> Vec<Vector3<f64>> {
-    (0..=40)
-        .map(|k| {
-            let f = k as f64 / 40.0;
-            kinematics::forward(&Vector3::new(f * q[0], f * q[1], q[2]))
-        })
-        .collect()
+/// The backbone of each section of configuration `q` (base at the
+/// origin), 41 points per section.
+fn backbones(layout: &SectionLayout, q: &Shape) -> Vec<Vec<Vector3<f64>>> {
+    crate::recording::scene::section_backbones(layout, q, 40)
 }
 
 /// Everything the path figure draws, in metres.
@@ -49,8 +46,10 @@ pub(super) struct PathData {
     pub(super) reference: Vec<Vector3<f64>>,
     /// The reference is one point (a goal) rather than a path.
     pub(super) goal: Option<Vector3<f64>>,
-    pub(super) body_start: Vec<Vector3<f64>>,
-    pub(super) body_end: Vec<Vector3<f64>>,
+    /// The robot at start and end, one centreline per section (base to
+    /// tip), each drawn in its section's colour.
+    pub(super) body_start: Vec<Vec<Vector3<f64>>>,
+    pub(super) body_end: Vec<Vec<Vector3<f64>>>,
     /// `(centre, r, r + tip radius)`.
     pub(super) obstacles: Vec<(Vector3<f64>, f64, f64)>,
     /// Per obstacle, the body centreline at the sample of its smallest
@@ -82,9 +81,10 @@ impl PathData {
             (Some(a), Some(_)) if reference.iter().all(|r| (r - a).norm() < 1e-9) => Some(*a),
             _ => None,
         };
+        let layout = scenario.layout();
         let q0 = samples
             .first()
-            .map_or(scenario.initial.to_vector(), |s| s.q);
+            .map_or(scenario.initial_shape(), |s| s.q);
         let q1 = samples.last().map_or(q0, |s| s.q);
         let body_radius = scenario.body_radius();
         let near_bodies = scenario
@@ -94,21 +94,25 @@ impl PathData {
                 samples
                     .iter()
                     .map(|s| {
-                        (
-                            o.body_clearance(&s.q, body_radius, scenario.tip_radius),
-                            s.q,
-                        )
+                        let c = sections::shape_body_clearance(
+                            &layout,
+                            &s.q,
+                            std::slice::from_ref(o),
+                            body_radius,
+                            scenario.tip_radius,
+                        );
+                        (c.unwrap_or(f64::INFINITY), s.q)
                     })
                     .min_by(|a, b| a.0.total_cmp(&b.0))
-                    .map(|(_, q)| backbone(&q))
+                    .map(|(_, q)| backbones(&layout, &q).concat())
             })
             .collect();
         Self {
             tip,
             reference,
             goal,
-            body_start: backbone(&q0),
-            body_end: backbone(&q1),
+            body_start: backbones(&layout, &q0),
+            body_end: backbones(&layout, &q1),
             obstacles: scenario
                 .obstacles
                 .iter()
@@ -125,8 +129,8 @@ impl PathData {
             .tip
             .iter()
             .chain(&self.reference)
-            .chain(&self.body_start)
-            .chain(&self.body_end)
+            .chain(self.body_start.iter().flatten())
+            .chain(self.body_end.iter().flatten())
             .map(|p| p[i]);
         let obs = self
             .obstacles
@@ -177,8 +181,14 @@ pub(super) fn path_figure(
         ),
         ("start".to_string(), Mark::Dot(C_GREEN)),
         ("end".to_string(), Mark::Dot(C_ORANGE)),
-        ("robot at start / end".to_string(), Mark::Line(C_GREY, 4)),
     ];
+    if data.body_start.len() == 1 {
+        entries.push(("robot at start / end".to_string(), Mark::Line(C_GREY, 4)));
+    } else {
+        for (i, colour) in SECTION_COLOURS.iter().enumerate().take(data.body_start.len()) {
+            entries.push((format!("section {} (start / end)", i + 1), Mark::Line(*colour, 4)));
+        }
+    }
     if !data.obstacles.is_empty() {
         entries.push(("obstacle (radius r)".to_string(), Mark::Disc(C_RED)));
         entries.push((
@@ -259,12 +269,14 @@ fn draw_top(area: &Area, d: &PathData) -> anyhow::Result<()> {
             .map_err(err)?;
     }
     for body in [&d.body_start, &d.body_end] {
-        chart
-            .draw_series(LineSeries::new(
-                body.iter().map(flat),
-                C_GREY.stroke_width(4),
-            ))
-            .map_err(err)?;
+        for (section, colour) in body.iter().zip(SECTION_COLOURS) {
+            chart
+                .draw_series(LineSeries::new(
+                    section.iter().map(flat),
+                    colour.stroke_width(4),
+                ))
+                .map_err(err)?;
+        }
     }
     for body in &d.near_bodies {
         for ring in tube_rings(body, d.body_radius, Vector3::x(), Vector3::y()) {

@@ -26,6 +26,14 @@ pub(super) const C_DARK: RGBColor = RGBColor(30, 30, 30);
 /// The body tube near obstacles.
 pub(super) const C_PURPLE: RGBColor = RGBColor(148, 103, 189);
 pub(super) const AXIS_COLOURS: [RGBColor; 3] = [C_BLUE, C_ORANGE, C_GREEN];
+/// The robot's sections in `path.png`, base to tip (one section: grey, as
+/// ever).
+pub(super) const SECTION_COLOURS: [RGBColor; 4] = [
+    C_GREY,
+    RGBColor(23, 190, 207),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+];
 
 pub(super) const TITLE_SIZE: f64 = 28.0;
 pub(super) const CAPTION_SIZE: f64 = 22.0;

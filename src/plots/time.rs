@@ -7,6 +7,7 @@ use std::path::Path;
 
 use plotters::prelude::*;
 use sprout_common::Scenario;
+use sprout_common::sections::{SectionLayout, Shape};
 
 use super::TIME_PLOT_SIZE;
 use super::axes::{BoundPlace, extent, fmt_tick, fmt_value, padded, y_extent};
@@ -33,7 +34,8 @@ struct Panel {
     /// Lower/upper bound (±∞ when there is none); `None` when bounds are
     /// not part of the figure.
     bounds: Option<[f64; 2]>,
-    /// Legend name of the bounds.
+    /// Legend name of the bounds ("bounds"; "θ bounds" on a section panel
+    /// of a multi-section robot, whose φ is drawn without them).
     bound_name: &'static str,
     unit: &'static str,
 }
@@ -254,29 +256,109 @@ pub(super) fn tip_figure(
     time_figure(path, &title, t_end(scenario, samples), &panels)
 }
 
+/// The panels of `configuration.png` / `inputs.png`: for one section the
+/// three panels s, θ, φ (each with its bounds); for n sections a panel for
+/// s and one per section with its θ_i and φ_i (and θ_i's bounds).
+/// `value(sample, i)` is entry i of q or u, or `None` where there is none.
+fn dof_panels(
+    scenario: &Scenario,
+    samples: &[Sample],
+    names: [&str; 3],
+    units: [&'static str; 3],
+    bounds: (&Shape, &Shape),
+    held_over: Option<f64>,
+    label: &dyn Fn(&str) -> String,
+    value: &dyn Fn(&Sample, usize) -> Option<f64>,
+) -> Vec<Panel> {
+    let layout = scenario.layout();
+    let points = |i: usize| -> Vec<(f64, f64)> {
+        match held_over {
+            // Zero-order hold: u_k over [t_k, t_k + Ts).
+            Some(ts) => samples
+                .iter()
+                .filter_map(|s| value(s, i).map(|v| [(s.t, v), (s.t + ts, v)]))
+                .flatten()
+                .collect(),
+            None => samples
+                .iter()
+                .filter_map(|s| value(s, i).map(|v| (s.t, v)))
+                .collect(),
+        }
+    };
+    let trace = |i: usize, name: String, colour: RGBColor| Trace {
+        label: label(&name),
+        points: points(i),
+        colour,
+        dashed: false,
+    };
+    if layout.sections() == 1 {
+        return (0..3)
+            .map(|i| Panel {
+                y_desc: format!("{} ({})", names[i], units[i]),
+                traces: vec![trace(i, names[i].to_string(), AXIS_COLOURS[i])],
+                bounds: Some([bounds.0[i], bounds.1[i]]),
+                bound_name: "bounds",
+                unit: units[i],
+            })
+            .collect();
+    }
+    let mut panels = vec![Panel {
+        y_desc: format!("{} ({})", names[0], units[0]),
+        traces: vec![trace(0, names[0].to_string(), AXIS_COLOURS[0])],
+        bounds: Some([bounds.0[0], bounds.1[0]]),
+        bound_name: "bounds",
+        unit: units[0],
+    }];
+    for k in 0..layout.sections() {
+        let (it, ip) = (SectionLayout::theta_index(k), SectionLayout::phi_index(k));
+        let n = k + 1;
+        panels.push(Panel {
+            y_desc: format!("section {n}: {}, {} ({})", names[1], names[2], units[1]),
+            traces: vec![
+                trace(it, format!("{}{}", names[1], subscript(n)), AXIS_COLOURS[1]),
+                trace(ip, format!("{}{}", names[2], subscript(n)), AXIS_COLOURS[2]),
+            ],
+            bounds: Some([bounds.0[it], bounds.1[it]]),
+            bound_name: "θ bounds",
+            unit: units[1],
+        });
+    }
+    panels
+}
+
+/// `n` as Unicode subscript digits.
+fn subscript(n: usize) -> String {
+    n.to_string()
+        .chars()
+        .map(|c| char::from_u32(0x2080 + c.to_digit(10).unwrap_or(0)).unwrap_or(c))
+        .collect()
+}
+
 pub(super) fn configuration_figure(
     path: &Path,
     scenario: &Scenario,
     samples: &[Sample],
 ) -> anyhow::Result<()> {
-    let b = scenario.effective_bounds();
-    let names = ["s", "θ", "φ"];
-    let units = ["m", "rad", "rad"];
-    let panels: Vec<Panel> = (0..3)
-        .map(|i| Panel {
-            y_desc: format!("{} ({})", names[i], units[i]),
-            traces: vec![Trace {
-                label: names[i].to_string(),
-                points: series(samples, |s| s.q[i]),
-                colour: AXIS_COLOURS[i],
-                dashed: false,
-            }],
-            bounds: Some([b.q_min[i], b.q_max[i]]),
-            bound_name: "bounds",
-            unit: units[i],
-        })
-        .collect();
-    let title = format!("{}: configuration q = [s, θ, φ]", scenario.name);
+    let b = scenario.shape_bounds();
+    let panels = dof_panels(
+        scenario,
+        samples,
+        ["s", "θ", "φ"],
+        ["m", "rad", "rad"],
+        (&b.q_min, &b.q_max),
+        None,
+        &|name| name.to_string(),
+        &|s, i| Some(s.q[i]),
+    );
+    let title = if scenario.layout().sections() == 1 {
+        format!("{}: configuration q = [s, θ, φ]", scenario.name)
+    } else {
+        format!(
+            "{}: configuration q = [s, θ₁, φ₁, …, θ{n}, φ{n}]",
+            scenario.name,
+            n = subscript(scenario.layout().sections())
+        )
+    };
     time_figure(path, &title, t_end(scenario, samples), &panels)
 }
 
@@ -285,34 +367,17 @@ pub(super) fn inputs_figure(
     scenario: &Scenario,
     samples: &[Sample],
 ) -> anyhow::Result<()> {
-    let b = scenario.effective_bounds();
-    let names = ["ṡ", "θ\u{307}", "φ\u{307}"];
-    let units = ["m/s", "rad/s", "rad/s"];
-    let ts = scenario.ts;
-    let panels: Vec<Panel> = (0..3)
-        .map(|i| {
-            // Zero-order hold: u_k over [t_k, t_k + Ts).
-            let mut points = Vec::with_capacity(2 * samples.len());
-            for s in samples {
-                if let Some(step) = &s.step {
-                    points.push((s.t, step.u[i]));
-                    points.push((s.t + ts, step.u[i]));
-                }
-            }
-            Panel {
-                y_desc: format!("{} ({})", names[i], units[i]),
-                traces: vec![Trace {
-                    label: format!("{} (held over Tₛ)", names[i]),
-                    points,
-                    colour: AXIS_COLOURS[i],
-                    dashed: false,
-                }],
-                bounds: Some([b.u_min[i], b.u_max[i]]),
-                bound_name: "bounds",
-                unit: units[i],
-            }
-        })
-        .collect();
+    let b = scenario.shape_bounds();
+    let panels = dof_panels(
+        scenario,
+        samples,
+        ["ṡ", "θ\u{307}", "φ\u{307}"],
+        ["m/s", "rad/s", "rad/s"],
+        (&b.u_min, &b.u_max),
+        Some(scenario.ts),
+        &|name| format!("{name} (held over Tₛ)"),
+        &|s, i| s.step.as_ref().map(|step| step.u[i]),
+    );
     let title = format!(
         "{}: inputs u = [ṡ, θ\u{307}, φ\u{307}] (zero-order hold)",
         scenario.name

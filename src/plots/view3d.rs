@@ -11,7 +11,7 @@ use super::axes::fmt_tick;
 use super::path::{PathData, circle3};
 use super::style::{
     Area, C_BLUE, C_DARK, C_GREEN, C_GREY, C_ORANGE, C_PURPLE, C_RED, CAPTION_SIZE, DESC_SIZE,
-    TICK_SIZE, err, font,
+    SECTION_COLOURS, TICK_SIZE, err, font,
 };
 
 /// View angles of the 3-D panel (rad).
@@ -152,9 +152,14 @@ pub(super) fn draw_3d(area: &Area, d: &PathData) -> anyhow::Result<()> {
     }
 
     for body in [&d.body_start, &d.body_end] {
-        chart
-            .draw_series(LineSeries::new(body.iter().map(to), C_GREY.stroke_width(4)))
-            .map_err(err)?;
+        for (section, colour) in body.iter().zip(SECTION_COLOURS) {
+            chart
+                .draw_series(LineSeries::new(
+                    section.iter().map(to),
+                    colour.stroke_width(4),
+                ))
+                .map_err(err)?;
+        }
     }
     for body in &d.near_bodies {
         for ring in super::path::tube_rings(body, d.body_radius, right, up) {

@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
-use nalgebra::Vector3;
+use sprout_common::sections::Shape;
 use sprout_common::{PlantFlags, ReferencePoint, Scenario};
 use sprout_ipc::msg::{ControlInput, PlantState, ReferenceWindow};
 use sprout_reference::Reference;
@@ -15,6 +15,7 @@ use crate::sim::SimResult;
 /// The scene's fixed part from a scenario.
 pub fn setup(scenario: &Scenario) -> SceneSetup {
     SceneSetup {
+        layout: scenario.layout(),
         obstacles: scenario.obstacles.clone(),
         tip_radius: scenario.tip_radius,
     }
@@ -28,7 +29,7 @@ pub fn write_sim(
     dir: &Path,
     scenario: &Scenario,
     run: &SimResult,
-    plans: Option<&[Vec<Vector3<f64>>]>,
+    plans: Option<&[Vec<Shape>]>,
 ) -> Result<(PathBuf, Counts)> {
     let mut rec = McapRecorder::create(
         &dir.join("run.mcap"),
@@ -42,7 +43,8 @@ pub fn write_sim(
     )?;
     let reference = Reference::from_spec(&scenario.reference);
     let mut points = vec![ReferencePoint::default(); scenario.controller.horizon];
-    let mut u_prev = Vector3::zeros();
+    let mut u_prev = Shape::zeros();
+    let sections = run.layout.sections();
     for (k, s) in run.samples.iter().enumerate() {
         let seq = k as u64 + 1;
         let stamp = (s.t * 1e9).round() as u64;
@@ -50,7 +52,7 @@ pub fn write_sim(
         if s.step.is_none() {
             flags |= PlantFlags::FINAL;
         }
-        let mut state = PlantState::new(seq, s.t, &s.q, &s.p, &u_prev, flags);
+        let mut state = PlantState::new(seq, s.t, sections, &s.q, &s.p, &u_prev, flags);
         state.stamp_ns = stamp;
         if k > 0 {
             state.input_seq = seq - 1;

@@ -2,7 +2,8 @@
 //! `jsonschema` schemas: what Foxglove reads).
 
 use nalgebra::Vector3;
-use serde_json::{Value, json};
+use serde_json::{Map, Value, json};
+use sprout_common::sections::{MAX_SECTIONS, SectionLayout, Shape};
 use sprout_controller::StepStatus;
 use sprout_ipc::msg::{ControlInput, PlantFlags, PlantState, ReferenceWindow};
 
@@ -22,25 +23,56 @@ fn point_schema(description: &str) -> Value {
     })
 }
 
+/// `theta_2, phi_2, …` up to [`MAX_SECTIONS`]: the optional entries of
+/// a configuration or input of more than one section.
+fn more_sections(props: &mut Map<String, Value>, unit: &str) {
+    for i in 2..=MAX_SECTIONS {
+        props.insert(
+            format!("theta_{i}"),
+            json!({"type": "number", "description": format!("section {i}'s bending angle ({unit})")}),
+        );
+        props.insert(
+            format!("phi_{i}"),
+            json!({"type": "number", "description": format!("section {i}'s bending plane ({unit})")}),
+        );
+    }
+}
+
 fn configuration_schema(description: &str) -> Value {
+    let mut props = Map::new();
+    props.insert("s".into(), json!({"type": "number", "description": "arc length (m)"}));
+    props.insert("theta".into(), json!({"type": "number", "description": "bending angle (rad)"}));
+    props.insert("phi".into(), json!({"type": "number", "description": "bending plane (rad)"}));
+    more_sections(&mut props, "rad");
     json!({
         "type": "object",
         "description": description,
-        "properties": {
-            "s": {"type": "number", "description": "arc length (m)"},
-            "theta": {"type": "number", "description": "bending angle (rad)"},
-            "phi": {"type": "number", "description": "bending plane (rad)"}
-        },
+        "properties": props,
         "required": ["s", "theta", "phi"]
     })
 }
 
-fn configuration(q: &[f64; 3]) -> Value {
-    json!({"s": q[0], "theta": q[1], "phi": q[2]})
+/// `{s, theta, phi, theta_2, phi_2, …}` of the first `2n + 1` entries of
+/// `v` (n = `sections`, clamped to 1..=[`MAX_SECTIONS`]).
+fn per_section(v: &[f64], sections: usize) -> Value {
+    let n = sections.clamp(1, MAX_SECTIONS);
+    let mut m = Map::new();
+    m.insert("s".into(), json!(v[0]));
+    m.insert("theta".into(), json!(v[1]));
+    m.insert("phi".into(), json!(v[2]));
+    for i in 2..=n {
+        m.insert(format!("theta_{i}"), json!(v[2 * i - 1]));
+        m.insert(format!("phi_{i}"), json!(v[2 * i]));
+    }
+    Value::Object(m)
 }
 
-fn input_rates(u: &[f64; 3]) -> Value {
-    json!({"s": u[0], "theta": u[1], "phi": u[2]})
+fn configuration(q: &[f64], sections: usize) -> Value {
+    per_section(q, sections)
+}
+
+fn input_rates(u: &[f64], sections: usize) -> Value {
+    per_section(u, sections)
 }
 
 /// Non-finite numbers are not JSON: they become `null`.
@@ -55,9 +87,10 @@ pub fn state(m: &PlantState) -> Value {
         "seq": m.seq,
         "stamp_ns": m.stamp_ns,
         "t": num(m.sim_time),
-        "q": configuration(&m.q),
+        "sections": m.sections,
+        "q": configuration(&m.q, m.sections()),
         "p": xyz(&m.p),
-        "u_applied": input_rates(&m.u_applied),
+        "u_applied": input_rates(&m.u_applied, m.sections()),
         "input_seq": m.input_seq,
         "input_received_ns": m.input_received_ns,
         "flags": m.flags,
@@ -75,7 +108,8 @@ pub fn input(m: &ControlInput) -> Value {
         "state_stamp_ns": m.state_stamp_ns,
         "state_received_ns": m.state_received_ns,
         "t": num(m.sim_time),
-        "u": input_rates(&m.u),
+        "sections": m.sections,
+        "u": input_rates(&m.u, m.sections()),
         "solve_us": num(m.solve_time_us),
         "kkt_residual": num(m.kkt_residual),
         "status": StepStatus::from_code(m.status).name(),
@@ -94,7 +128,7 @@ pub fn window(m: &ReferenceWindow) -> Value {
             json!({
                 "t": num(m.time_of(i)),
                 "p": xyz(&[s[0], s[1], s[2]]),
-                "q": configuration(&[s[3], s[4], s[5]]),
+                "q": configuration(&[s[3], s[4], s[5]], 1),
             })
         })
         .collect();
@@ -113,11 +147,19 @@ pub fn tip_reference(t: f64, p: &Vector3<f64>) -> Value {
 }
 
 /// `sprout.PredictedPath`: the controller's plan made at `t`.
-pub fn plan(t: f64, configurations: &[Vector3<f64>], tips: &[Vector3<f64>]) -> Value {
+pub fn plan(
+    t: f64,
+    layout: &SectionLayout,
+    configurations: &[Shape],
+    tips: &[Vector3<f64>],
+) -> Value {
     json!({
         "t": num(t),
         "dt_note": "sample k is the plan for t + k·Ts, k = 1..N",
-        "q": configurations.iter().map(|q| configuration(&[q[0], q[1], q[2]])).collect::<Vec<_>>(),
+        "q": configurations
+            .iter()
+            .map(|q| configuration(q.as_slice(), layout.sections()))
+            .collect::<Vec<_>>(),
         "tips": tips.iter().map(|p| xyz(&[p[0], p[1], p[2]])).collect::<Vec<_>>(),
     })
 }
@@ -125,14 +167,15 @@ pub fn plan(t: f64, configurations: &[Vector3<f64>], tips: &[Vector3<f64>]) -> V
 /// The JSON Schema of each Sprout message: `(schema name, schema)`.
 pub fn schemas() -> [(&'static str, Value); 5] {
     let u = |d: &str| {
+        let mut props = Map::new();
+        props.insert("s".into(), json!({"type": "number", "description": "growth speed ṡ (m/s)"}));
+        props.insert("theta".into(), json!({"type": "number", "description": "θ̇ (rad/s)"}));
+        props.insert("phi".into(), json!({"type": "number", "description": "φ̇ (rad/s)"}));
+        more_sections(&mut props, "rad/s");
         json!({
             "type": "object",
             "description": d,
-            "properties": {
-                "s": {"type": "number", "description": "growth speed ṡ (m/s)"},
-                "theta": {"type": "number", "description": "θ̇ (rad/s)"},
-                "phi": {"type": "number", "description": "φ̇ (rad/s)"}
-            },
+            "properties": props,
             "required": ["s", "theta", "phi"]
         })
     };
@@ -149,7 +192,8 @@ pub fn schemas() -> [(&'static str, Value); 5] {
                     "seq": int("publication counter, from 1"),
                     "stamp_ns": int("CLOCK_MONOTONIC at publication (ns)"),
                     "t": number_or_null("simulated time (s)"),
-                    "q": configuration_schema("configuration [s, θ, φ]"),
+                    "sections": int("number of sections n of the robot"),
+                    "q": configuration_schema("configuration [s, θ, φ] (θ_i, φ_i of sections 2..n as theta_i, phi_i)"),
                     "p": point_schema("tip position (m)"),
                     "u_applied": u("input applied over the last tick"),
                     "input_seq": int("seq of the input held (0: none)"),
@@ -174,6 +218,7 @@ pub fn schemas() -> [(&'static str, Value); 5] {
                     "state_stamp_ns": int("its publication stamp (ns)"),
                     "state_received_ns": int("when the controller read it (ns)"),
                     "t": number_or_null("sim time of the state answered (s)"),
+                    "sections": int("number of sections n of the robot"),
                     "u": u("the input"),
                     "solve_us": number_or_null("controller step time (µs)"),
                     "kkt_residual": number_or_null("KKT residual (∞-norm), null if not computed"),

@@ -28,7 +28,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use mcap::records::MessageHeader;
 use nalgebra::Vector3;
-use sprout_common::kinematics;
+use sprout_common::sections::{self, Shape};
 use sprout_ipc::msg::{ControlInput, PlantState, ReferenceWindow};
 
 pub use scene::SceneSetup;
@@ -76,7 +76,7 @@ pub struct McapRecorder {
     setup: SceneSetup,
     path: PathBuf,
     counts: Counts,
-    last_q: Option<Vector3<f64>>,
+    last_q: Option<Shape>,
     last_window: Vec<Vector3<f64>>,
     last_plan: Option<(f64, Vec<Vector3<f64>>)>,
 }
@@ -171,7 +171,8 @@ impl McapRecorder {
             m.stamp_ns,
             &json::state(m),
         )?;
-        self.last_q = Some(m.q_vector());
+        // A state of another robot than the setup's cannot be drawn.
+        self.last_q = (m.sections() == self.setup.layout.sections()).then(|| m.q_shape());
         self.counts.states += 1;
         Ok(())
     }
@@ -194,12 +195,16 @@ impl McapRecorder {
     }
 
     /// The plan (configurations q_1..q_N) a controller made at `t`.
-    pub fn plan(&mut self, seq: u64, t: f64, stamp: u64, plan: &[Vector3<f64>]) -> Result<()> {
+    pub fn plan(&mut self, seq: u64, t: f64, stamp: u64, plan: &[Shape]) -> Result<()> {
         let Some(ch) = self.ch.plan else {
             return Ok(());
         };
-        let tips: Vec<_> = plan.iter().map(kinematics::forward).collect();
-        self.put(ch, seq, t, stamp, &json::plan(t, plan, &tips))?;
+        let layout = self.setup.layout;
+        let tips: Vec<_> = plan
+            .iter()
+            .map(|q| sections::shape_tip(&layout, q))
+            .collect();
+        self.put(ch, seq, t, stamp, &json::plan(t, &layout, plan, &tips))?;
         self.last_plan = Some((t, tips));
         self.counts.plans += 1;
         Ok(())

@@ -5,7 +5,8 @@
 
 use nalgebra::Vector3;
 use serde_json::{Value, json};
-use sprout_common::{Obstacle, kinematics};
+use sprout_common::Obstacle;
+use sprout_common::sections::{self, SectionLayout, Shape};
 
 /// The schema, vendored from foxglove/foxglove-sdk (`assets/foxglove/`).
 pub const SCENE_UPDATE_SCHEMA: &str = include_str!("../../assets/foxglove/SceneUpdate.json");
@@ -16,19 +17,34 @@ pub const FRAME: &str = "world";
 /// What the scene shows besides the robot: fixed for a run.
 #[derive(Debug, Clone, Default)]
 pub struct SceneSetup {
+    /// The robot's sections (to draw the body of a configuration).
+    pub layout: SectionLayout,
     pub obstacles: Vec<Obstacle>,
     /// Tip radius (m): the obstacles' keep-out margin.
     pub tip_radius: f64,
 }
 
-/// The backbone of configuration `q` (base at the origin), 41 points.
-pub fn backbone(q: &Vector3<f64>) -> Vec<Vector3<f64>> {
-    (0..=40)
-        .map(|k| {
-            let f = k as f64 / 40.0;
-            kinematics::forward(&Vector3::new(f * q[0], f * q[1], q[2]))
+/// The backbone of each section of configuration `q` (base at the
+/// origin), `points + 1` points per section, base to tip (the last point
+/// of section i is the first of section i + 1).
+pub fn section_backbones(layout: &SectionLayout, q: &Shape, points: usize) -> Vec<Vec<Vector3<f64>>> {
+    (0..layout.sections())
+        .map(|i| {
+            (0..=points)
+                .map(|k| sections::shape_body_point(layout, q, i, k as f64 / points as f64))
+                .collect()
         })
         .collect()
+}
+
+/// The whole backbone of configuration `q` (base at the origin): 40
+/// segments per section, one strip base to tip (41 points for one section).
+pub fn backbone(layout: &SectionLayout, q: &Shape) -> Vec<Vector3<f64>> {
+    let mut out = Vec::with_capacity(40 * layout.sections() + 1);
+    for (i, section) in section_backbones(layout, q, 40).into_iter().enumerate() {
+        out.extend(section.into_iter().skip(usize::from(i > 0)));
+    }
+    out
 }
 
 fn time(ns: u64) -> Value {
@@ -84,11 +100,11 @@ fn entity(id: &str, stamp_ns: u64, lines: Vec<Value>, spheres: Vec<Value>) -> Va
 pub fn scene_update(
     setup: &SceneSetup,
     stamp_ns: u64,
-    q: &Vector3<f64>,
+    q: &Shape,
     reference: &[Vector3<f64>],
     plan: Option<&[Vector3<f64>]>,
 ) -> Value {
-    let body = backbone(q);
+    let body = backbone(&setup.layout, q);
     let tip = body.last().copied().unwrap_or_default();
     let mut entities = vec![entity(
         "body",

@@ -2,16 +2,27 @@
 //! not finite, or not plausible.
 
 use sprout_common::Scenario;
-use sprout_ipc::msg::{PlantState, ReferenceWindow};
+use sprout_ipc::msg::{PlantState, ReferenceWindow, sections_ok};
 
 /// Why a state or window is not fit for the solver (`None`: fine).
 ///
-/// Non-finite numbers are always rejected; with constraints on, so is an
+/// A state of another robot (`sections` is not the scenario's n) and
+/// non-finite numbers are always rejected; with constraints on, so is an
 /// arc length outside its range (beyond a small tolerance) — a sensor or
 /// bridge fault, not a state to plan from. Angles are not range-checked:
 /// the disturbance can push them slightly past their bounds and the OCP
 /// recovers from that.
 pub fn state_problem(state: &PlantState, scenario: &Scenario) -> Option<String> {
+    let layout = scenario.layout();
+    if !sections_ok(state.sections, &layout) {
+        return Some(format!(
+            "state {} is of a robot of {} section(s), the scenario's has {} (proximal_lengths)",
+            state.seq,
+            state.sections,
+            layout.sections()
+        ));
+    }
+    let dof = layout.dof();
     let vals = state
         .q
         .iter()
@@ -20,7 +31,9 @@ pub fn state_problem(state: &PlantState, scenario: &Scenario) -> Option<String> 
     if vals.clone().any(|v| !v.is_finite()) {
         return Some(format!(
             "non-finite value in state {}: q {:?} p {:?}",
-            state.seq, state.q, state.p
+            state.seq,
+            &state.q[..dof],
+            state.p
         ));
     }
     if scenario.controller.constraints {
@@ -33,10 +46,11 @@ pub fn state_problem(state: &PlantState, scenario: &Scenario) -> Option<String> 
             ));
         }
     }
-    if state.q[1].abs() > 1e3 || state.q[2].abs() > 1e3 {
+    if state.q[1..dof].iter().any(|a| a.abs() > 1e3) {
         return Some(format!(
             "implausible angles in state {}: {:?}",
-            state.seq, state.q
+            state.seq,
+            &state.q[..dof]
         ));
     }
     None

@@ -10,7 +10,7 @@ pub mod wire;
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, anyhow, bail};
-use nalgebra::Vector3;
+use sprout_common::sections::Shape;
 use sprout_common::{PlantFlags, ReferencePoint};
 use sprout_ipc::msg::{ControlInput, PlantState, ReferenceWindow, now_ns, window_at};
 use sprout_node::time::{sim_now, sleep_until, stamp_at, tight_timer_slack};
@@ -64,13 +64,13 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
     let mut points = vec![ReferencePoint::default(); n];
     let mut window = ReferenceWindow::EMPTY;
     let mut have_window = false;
-    let mut u_prev = Vector3::zeros();
+    let mut u_prev = Shape::zeros();
     // RTI's preparation phase runs before the sampling instant, on the
     // state predicted from the last one and the input applied since; the
     // step after the state arrives is then only the feedback phase.
     let rti = scenario.controller.kind == sprout_common::scenario::ControllerKind::Nmpc
         && scenario.controller.mode == sprout_common::scenario::SolveMode::Rti;
-    let mut q_last: Option<Vector3<f64>> = None;
+    let mut q_last: Option<Shape> = None;
     let mut prepared = false;
     let mut seq = 0u64;
     let mut last_state_seq = 0u64;
@@ -193,8 +193,8 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
             continue;
         }
         last_state_seq = state.seq;
-        if state.q_vector().iter().all(|v| v.is_finite()) {
-            q_last = Some(state.q_vector());
+        if state.q.iter().all(|v| v.is_finite()) {
+            q_last = Some(state.q_shape());
         }
         let t = state.sim_time;
         // Reference: lockstep waits for the window of this state; realtime
@@ -215,7 +215,7 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
             Clock::Realtime => {} // taken in the preparation phase
         }
         seq += 1;
-        let mut input = ControlInput::answering(seq, &state, received, &Vector3::zeros());
+        let mut input = ControlInput::answering(seq, &state, received, &Shape::zeros());
         let state_fault = state_problem(&state, &scenario);
         let window_fault = if have_window {
             window_problem(&window)
@@ -254,7 +254,7 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
             }
             let report = controller.step(&StepInput {
                 t,
-                q: state.q_vector(),
+                q: state.q_shape(),
                 u_prev,
                 window: &points,
             });
@@ -264,6 +264,6 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
             Some(slot) => slot.publish(&input)?,
             None => inputs.publish(&input)?,
         };
-        u_prev = input.u_vector();
+        u_prev = input.u_shape();
     }
 }

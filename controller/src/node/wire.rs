@@ -6,7 +6,7 @@ use crate::{StepReport, StepStatus};
 
 /// Write `report` (input and solver statistics) into `input`.
 pub fn fill_input(input: &mut ControlInput, report: &StepReport) {
-    input.u = [report.u[0], report.u[1], report.u[2]];
+    input.u.copy_from_slice(report.u.as_slice());
     input.solve_time_us = report.solve_time * 1e6;
     input.kkt_residual = report.kkt_residual;
     input.status = report.status.code();
@@ -17,7 +17,7 @@ pub fn fill_input(input: &mut ControlInput, report: &StepReport) {
 /// The step a received input reports (the inverse of [`fill_input`]).
 pub fn step_report(input: &ControlInput) -> StepReport {
     StepReport {
-        u: input.u_vector(),
+        u: input.u_shape(),
         status: StepStatus::from_code(input.status),
         solve_time: input.solve_time_us * 1e-6,
         qp_iterations: input.qp_iterations,

@@ -91,7 +91,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         },
         ..LinkTiming::default()
     };
-    let robot = DeviceRobot::start(endpoint.clone(), timing)?;
+    let robot = DeviceRobot::start(endpoint.clone(), timing, scenario.layout())?;
     let wait = cli
         .connect_timeout
         .unwrap_or(cli.process.peer_timeout)

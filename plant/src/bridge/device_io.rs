@@ -5,6 +5,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::{self};
 use std::time::{Duration, Instant};
 
+use sprout_common::sections::{SectionLayout, Shape};
 use sprout_ipc::msg::now_ns;
 
 use protocol::{Decoder, Frame, Reject};
@@ -27,7 +28,13 @@ pub(super) fn nap(d: Duration, stop: &AtomicBool) -> bool {
     !stop.load(Ordering::SeqCst)
 }
 
-pub(super) fn io_thread(ep: &Endpoint, t: &LinkTiming, shared: &Mutex<Shared>, stop: &AtomicBool) {
+pub(super) fn io_thread(
+    ep: &Endpoint,
+    t: &LinkTiming,
+    layout: &SectionLayout,
+    shared: &Mutex<Shared>,
+    stop: &AtomicBool,
+) {
     let mut backoff = t.backoff.0;
     let mut failures = 0u64;
     let mut seq = 0u64;
@@ -41,7 +48,7 @@ pub(super) fn io_thread(ep: &Endpoint, t: &LinkTiming, shared: &Mutex<Shared>, s
                     s.sent = None;
                     s.stats.connects += 1;
                 }
-                let end = session(conn.as_mut(), t, shared, stop, &mut seq);
+                let end = session(conn.as_mut(), t, layout, shared, stop, &mut seq);
                 {
                     let mut s = lock(shared);
                     s.connected = false;
@@ -130,7 +137,8 @@ impl RejectLog {
 }
 
 /// Why a connection ended; `healthy`: the device answered the hello with
-/// our version and sent valid measurements (resets the reconnect backoff).
+/// our version and number of sections and sent valid measurements (resets
+/// the reconnect backoff).
 pub(super) struct SessionEnd {
     pub(super) why: String,
     pub(super) healthy: bool,
@@ -187,6 +195,7 @@ impl Traffic {
 pub(super) fn session(
     conn: &mut dyn Conn,
     t: &LinkTiming,
+    layout: &SectionLayout,
     shared: &Mutex<Shared>,
     stop: &AtomicBool,
     seq: &mut u64,
@@ -202,14 +211,15 @@ pub(super) fn session(
     // Frames go out on a deadline grid (next = previous deadline + period),
     // plus one whenever the value changes.
     let mut next_keepalive = Instant::now();
-    let mut last_value: Option<[f64; 3]> = None;
+    let mut last_value: Option<Shape> = None;
+    let n = layout.sections();
     let end = |why: String, last_valid: Option<Instant>, hello: Option<u32>| {
         Some(SessionEnd {
             why,
             healthy: last_valid.is_some() && hello == Some(protocol::VERSION),
         })
     };
-    let hello_frame = protocol::encode_host_hello();
+    let hello_frame = protocol::encode_host_hello(n);
     if let Err(e) = conn.write_frame(hello_frame.as_bytes()) {
         return end(format!("write failed: {e}"), None, None);
     }
@@ -217,7 +227,7 @@ pub(super) fn session(
     loop {
         if stop.load(Ordering::SeqCst) {
             *seq += 1;
-            let _ = conn.write_frame(protocol::encode_command(*seq, &[0.0; 3]).as_bytes());
+            let _ = conn.write_frame(protocol::encode_command(*seq, n, &Shape::zeros()).as_bytes());
             rejects.flush(true);
             info!("stopping: sent u = 0 to the device");
             return None;
@@ -249,13 +259,13 @@ pub(super) fn session(
             let s = lock(shared);
             gated(s.command, s.input, t.max_input_age, now_ns())
         } else {
-            [0.0; 3]
+            Shape::zeros()
         };
         let now = Instant::now();
         let keepalive_due = now >= next_keepalive;
         if keepalive_due || last_value != Some(target) {
             *seq += 1;
-            let frame = protocol::encode_command(*seq, &target);
+            let frame = protocol::encode_command(*seq, n, &target);
             if let Err(e) = conn.write_frame(frame.as_bytes()) {
                 return end(format!("write failed: {e}"), last_valid, hello);
             }
@@ -295,21 +305,39 @@ pub(super) fn session(
                     Ok(Frame::Measurement(_)) if hello != Some(protocol::VERSION) => {
                         lock(shared).stats.before_hello += 1;
                     }
+                    // A measurement of another robot (field count) is a
+                    // bad line, not a state.
+                    Ok(Frame::Measurement(m)) if m.sections != n => {
+                        lock(shared).stats.rejected_lines += 1;
+                        rejects.add(Reject::BadFields);
+                    }
                     Ok(Frame::Measurement(m)) => {
                         let mut s = lock(shared);
                         s.measurement = Some((m, Instant::now()));
                         s.stats.measurements += 1;
                         last_valid = Some(Instant::now());
                     }
-                    Ok(Frame::Hello { version, name }) => {
+                    Ok(Frame::Hello {
+                        version,
+                        sections,
+                        name,
+                    }) => {
                         hello = Some(version);
-                        if version == protocol::VERSION {
-                            info!("device says hello: `{name}`, protocol {version}");
-                        } else {
+                        if version != protocol::VERSION {
                             err = Some(format!(
                                 "device speaks protocol v{version}, this bridge speaks v{}",
                                 protocol::VERSION
                             ));
+                        } else if sections != Some(n as u32) {
+                            // Same protocol, another robot: refused like a
+                            // version mismatch (and not counted healthy).
+                            hello = None;
+                            err = Some(format!(
+                                "device `{name}` has {} section(s), the scenario's robot {n} (proximal_lengths)",
+                                sections.unwrap_or(0)
+                            ));
+                        } else {
+                            info!("device says hello: `{name}`, protocol {version}, {n} section(s)");
                         }
                     }
                     Ok(Frame::DeviceError(text)) => warn!("device: {text}"),

@@ -1,5 +1,6 @@
 //! A fake device for tests (and a reference for firmware authors): a
-//! kinematic robot `q += dt·u` behind protocol v1 on a localhost TCP port,
+//! kinematic robot `q += dt·u` of any number of sections behind protocol v2
+//! on a localhost TCP port,
 //! with fault knobs — drop the connection, send garbage, go silent.
 //!
 //! It implements the device side of `docs/bridge.md`: answers `$H` with its
@@ -14,16 +15,20 @@ use std::sync::{Arc, Mutex};
 use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
 
+use sprout_common::sections::{self, SectionLayout, Shape, shape_from3};
+
 use super::protocol::{self, Decoder, Frame, Measurement};
 
 /// Knobs of the fake device.
 #[derive(Debug, Clone)]
 pub struct FakeConfig {
     pub name: String,
-    /// Initial configuration `[s, θ, φ]`.
-    pub q0: [f64; 3],
-    /// Input magnitude limit per component (ṡ is also kept ≥ 0).
-    pub u_max: [f64; 3],
+    /// The robot's sections (the hello answer says how many).
+    pub layout: SectionLayout,
+    /// Initial configuration `[s, θ_1, φ_1, …]`.
+    pub q0: Shape,
+    /// Input magnitude limit per entry (ṡ is also kept ≥ 0).
+    pub u_max: Shape,
     /// Measurement period.
     pub period: Duration,
     /// Device-side watchdog.
@@ -51,8 +56,9 @@ impl Default for FakeConfig {
     fn default() -> Self {
         Self {
             name: "fake-kinematic".into(),
-            q0: [0.4, 0.0, 0.0],
-            u_max: [1.0, 1.0, 1.0],
+            layout: SectionLayout::SINGLE,
+            q0: shape_from3(&[0.4, 0.0, 0.0].into()),
+            u_max: Shape::repeat(1.0),
             period: Duration::from_millis(10),
             watchdog: Duration::from_millis(protocol::DEVICE_WATCHDOG_MS),
             send_tip: false,
@@ -75,7 +81,7 @@ pub struct FakeLog {
     pub start_ns: u64,
     pub connections: u64,
     /// Valid command frames: (t, seq, u).
-    pub commands: Vec<(f64, u64, [f64; 3])>,
+    pub commands: Vec<(f64, u64, Shape)>,
     /// Lines from the host that did not decode.
     pub rejected: u64,
     /// When the fault windows happened: (start, end).
@@ -85,7 +91,7 @@ pub struct FakeLog {
     /// Times the device watchdog stopped the robot.
     pub watchdog_trips: u64,
     /// Current configuration.
-    pub q: [f64; 3],
+    pub q: Shape,
     /// Longest time between two turns of the device loop (s): a scheduling
     /// hiccup of the test process shows here.
     pub max_loop_gap: f64,
@@ -147,8 +153,8 @@ struct Device {
     cfg: FakeConfig,
     log: Arc<Mutex<FakeLog>>,
     start: Instant,
-    q: [f64; 3],
-    u: [f64; 3],
+    q: Shape,
+    u: Shape,
     ack: u64,
     last_cmd: Option<Instant>,
     frames: u64,
@@ -167,7 +173,7 @@ impl Device {
             cfg,
             log,
             start,
-            u: [0.0; 3],
+            u: Shape::zeros(),
             ack: 0,
             last_cmd: None,
             frames: 0,
@@ -195,7 +201,7 @@ impl Device {
                     let was_down = self.disconnected;
                     let _ = self.connection(stream, stop, &mut last);
                     // Link down: the robot stops.
-                    self.u = [0.0; 3];
+                    self.u = Shape::zeros();
                     self.ack = 0;
                     self.last_cmd = None;
                     if self.disconnected && !was_down && !self.cfg.down_for.is_zero() {
@@ -228,39 +234,36 @@ impl Device {
         let fresh = self
             .last_cmd
             .is_some_and(|t| now.duration_since(t) <= self.cfg.watchdog);
-        if !fresh && self.u != [0.0; 3] {
-            self.u = [0.0; 3];
+        if !fresh && self.u != Shape::zeros() {
+            self.u = Shape::zeros();
             self.ack = 0;
             if !self.tripped {
                 self.tripped = true;
                 self.with_log(|l| l.watchdog_trips += 1);
             }
         }
-        for i in 0..3 {
-            self.q[i] += dt * self.u[i];
-        }
+        self.q += dt * self.u;
         let q = self.q;
         self.with_log(|l| l.q = q);
     }
 
     fn measurement(&self) -> String {
         let p = self.cfg.send_tip.then(|| {
-            let p = sprout_common::kinematics::forward(&self.q.into());
+            let p = sections::shape_tip(&self.cfg.layout, &self.q);
             [p[0], p[1], p[2]]
         });
         protocol::encode_measurement(&Measurement {
-            ack: self.ack,
-            q: self.q,
-            u_applied: self.u,
             p,
+            ..Measurement::new(&self.cfg.layout, self.ack, self.q, self.u)
         })
     }
 
-    fn on_command(&mut self, seq: u64, u: [f64; 3]) {
+    fn on_command(&mut self, seq: u64, u: Shape) {
         let t = self.t();
         self.with_log(|l| l.commands.push((t, seq, u)));
-        let mut v = [0.0; 3];
-        for i in 0..3 {
+        let dof = self.cfg.layout.dof();
+        let mut v = Shape::zeros();
+        for i in 0..dof {
             v[i] = u[i].clamp(-self.cfg.u_max[i], self.cfg.u_max[i]);
         }
         v[0] = v[0].max(0.0);
@@ -288,12 +291,12 @@ impl Device {
         let mut g = Vec::new();
         g.extend_from_slice(b"\x00\xff\xfe garbage \x13\x37\n");
         // A well-formed line with a wrong checksum.
-        let mut bad = protocol::encode_measurement(&Measurement {
-            ack: 1,
-            q: [9.0, 9.0, 9.0],
-            u_applied: [0.0; 3],
-            p: None,
-        })
+        let mut bad = protocol::encode_measurement(&Measurement::new(
+            &SectionLayout::SINGLE,
+            1,
+            Shape::repeat(9.0),
+            Shape::zeros(),
+        ))
         .into_bytes();
         let n = bad.len();
         bad[n - 2] = if bad[n - 2] == b'0' { b'1' } else { b'0' };
@@ -344,12 +347,19 @@ impl Device {
                                 s.write_all(
                                     protocol::encode_device_hello_version(
                                         self.cfg.version,
+                                        self.cfg.layout.sections(),
                                         &self.cfg.name,
                                     )
                                     .as_bytes(),
                                 )?;
                             }
-                            Frame::Command { seq, u } => self.on_command(seq, u),
+                            // A command for another robot is not obeyed.
+                            Frame::Command { seq, sections, u }
+                                if sections == self.cfg.layout.sections() =>
+                            {
+                                self.on_command(seq, u)
+                            }
+                            Frame::Command { .. } => self.with_log(|l| l.rejected += 1),
                             _ => {}
                         }
                     }

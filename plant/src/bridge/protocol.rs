@@ -1,16 +1,23 @@
-//! The device protocol of `sprout-bridge`, version 1 (`docs/bridge.md`,
+//! The device protocol of `sprout-bridge`, version 2 (`docs/bridge.md`,
 //! section "Device protocol"): newline-delimited ASCII frames with an
-//! NMEA-style XOR checksum.
+//! NMEA-style XOR checksum, one field per entry of q and u — a robot of n
+//! sections (SPEC §7) has `d = 2n + 1` of them.
 //!
 //! ```text
 //! frame = '$' body '*' HH '\n'      ('\r\n' accepted)
 //! HH    = XOR of every byte of body, two hex digits (upper case sent)
-//! host → device:  $H,1                          hello (on every connect)
-//!                 $U,<seq>,<u_s>,<u_θ>,<u_φ>     command, held until the next
-//! device → host:  $H,1,<name>                   hello answer
-//!                 $Q,<ack>,<s>,<θ>,<φ>,<u_s>,<u_θ>,<u_φ>[,<x>,<y>,<z>]
-//!                 $E,<text>                     a device message to log
+//! host → device:  $H,2,<n>                           hello (on every connect)
+//!                 $U,<seq>,<u_s>,<u_θ1>,<u_φ1>,…      command (d inputs), held until the next
+//! device → host:  $H,2,<n>,<name>                    hello answer
+//!                 $Q,<ack>,<s>,<θ1>,<φ1>,…,<u_s>,<u_θ1>,<u_φ1>,…[,<x>,<y>,<z>]
+//!                 $E,<text>                          a device message to log
 //! ```
+//!
+//! The number of sections is in the hello (a device of another n is
+//! refused) and follows from every frame's field count (`U`: 2 + d, `Q`:
+//! 2 + 2d, + 3 with a tip), so frames decode without context. Version 1
+//! (one section, `$H,1`) is refused by the bridge with a message naming
+//! both versions.
 //!
 //! Pure: no I/O, no clock. [`Decoder`] turns any byte stream — including
 //! garbage, partial lines, overlong lines and invalid UTF-8 — into frames and
@@ -18,10 +25,12 @@
 
 use std::fmt::Write as _;
 
+use sprout_common::sections::{MAX_DOF, MAX_SECTIONS, SectionLayout, Shape};
+
 /// Protocol version carried in the hello frames.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 /// Longest frame, terminator included (bytes). Longer lines are discarded.
-pub const MAX_LINE: usize = 128;
+pub const MAX_LINE: usize = 272;
 /// The device stops (applies u = 0) when no valid `U` frame arrived for this
 /// long (ms): the device-side watchdog every device must implement.
 pub const DEVICE_WATCHDOG_MS: u64 = 100;
@@ -41,17 +50,28 @@ pub const INPUT_LIMIT: f64 = 1.0e3;
 /// and rad/s, p in m: resolution 1 µm, 1 µrad), the same as `U`.
 pub const MEASUREMENT_DECIMALS: usize = 6;
 /// Largest magnitude a `Q` number is written with (clamped; m, rad, m/s,
-/// rad/s): with it and an `ack` below 10^12 the longest `Q` frame, 11
-/// fields and `\r\n`, is [`MAX_LINE`] bytes.
+/// rad/s): with it and an `ack` below 10^12 the longest `Q` frame
+/// ([`MAX_SECTIONS`] sections, 23 fields and `\r\n`) is [`MAX_LINE`] bytes.
 pub const MEASUREMENT_LIMIT: f64 = 100.0;
 
 /// One decoded frame.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Frame {
-    /// `$H,<version>[,<name>]`.
-    Hello { version: u32, name: String },
-    /// `$U,<seq>,<u_s>,<u_θ>,<u_φ>`: hold this input.
-    Command { seq: u64, u: [f64; 3] },
+    /// `$H,<version>,…`: for version 2 `$H,2,<sections>[,<name>]`; for
+    /// version 1 `$H,1[,<name>]` (`sections` None); other versions carry
+    /// only the number.
+    Hello {
+        version: u32,
+        sections: Option<u32>,
+        name: String,
+    },
+    /// `$U,<seq>,<u_s>,<u_θ1>,<u_φ1>,…`: hold this input (`sections`
+    /// sections, zero past `2n + 1`).
+    Command {
+        seq: u64,
+        sections: usize,
+        u: Shape,
+    },
     /// `$Q,…`: the device's measurement.
     Measurement(Measurement),
     /// `$E,<text>`: a message from the device, for the log.
@@ -64,12 +84,29 @@ pub struct Measurement {
     /// `seq` of the newest `U` frame the device applies (0: none, or its
     /// watchdog fired and it applies u = 0).
     pub ack: u64,
-    /// Measured configuration `[s, θ, φ]` (m, rad, rad).
-    pub q: [f64; 3],
-    /// Input the device actually applies `[ṡ, θ̇, φ̇]` after its own limits.
-    pub u_applied: [f64; 3],
+    /// Number of sections n of the robot (1..=[`MAX_SECTIONS`]).
+    pub sections: usize,
+    /// Measured configuration `[s, θ_1, φ_1, …]` (m, rad, …; zero past
+    /// `2n + 1`).
+    pub q: Shape,
+    /// Input the device actually applies `[ṡ, θ̇_1, φ̇_1, …]` after its own
+    /// limits.
+    pub u_applied: Shape,
     /// Measured tip position (m), if the device has a tip sensor.
     pub p: Option<[f64; 3]>,
+}
+
+impl Measurement {
+    /// A measurement of a robot of `layout`.
+    pub fn new(layout: &SectionLayout, ack: u64, q: Shape, u_applied: Shape) -> Self {
+        Self {
+            ack,
+            sections: layout.sections(),
+            q,
+            u_applied,
+            p: None,
+        }
+    }
 }
 
 /// Why a line was rejected.
@@ -119,37 +156,42 @@ fn fmt_input(v: f64) -> f64 {
     }
 }
 
-/// The host's hello frame.
-pub fn encode_host_hello() -> String {
-    wrap(&format!("H,{VERSION}"))
+/// The host's hello frame for a robot of `sections` sections.
+pub fn encode_host_hello(sections: usize) -> String {
+    wrap(&format!("H,{VERSION},{sections}"))
 }
 
 /// A device's hello answer (`name` is cut to 32 characters of
 /// `[A-Za-z0-9_.-]`).
-pub fn encode_device_hello(name: &str) -> String {
-    encode_device_hello_version(VERSION, name)
+pub fn encode_device_hello(sections: usize, name: &str) -> String {
+    encode_device_hello_version(VERSION, sections, name)
 }
 
-/// A hello answer claiming protocol `version` (tests of the version check).
-pub fn encode_device_hello_version(version: u32, name: &str) -> String {
+/// A hello answer claiming protocol `version` (tests of the version check;
+/// version 1 has no section count).
+pub fn encode_device_hello_version(version: u32, sections: usize, name: &str) -> String {
     let name: String = name
         .chars()
         .filter(|c| c.is_ascii_alphanumeric() || "_.-".contains(*c))
         .take(32)
         .collect();
-    wrap(&format!("H,{version},{name}"))
+    if version == 1 {
+        wrap(&format!("H,1,{name}"))
+    } else {
+        wrap(&format!("H,{version},{sections},{name}"))
+    }
 }
 
-/// A command frame; non-finite inputs are sent as 0, values are clamped to
+/// A command frame for `sections` sections (the first `2n + 1` entries of
+/// `u`); non-finite inputs are sent as 0, values are clamped to
 /// ±[`INPUT_LIMIT`] and written with [`INPUT_DECIMALS`] decimals.
-pub fn encode_command(seq: u64, u: &[f64; 3]) -> String {
+pub fn encode_command(seq: u64, sections: usize, u: &Shape) -> String {
     let d = INPUT_DECIMALS;
-    wrap(&format!(
-        "U,{seq},{:.d$},{:.d$},{:.d$}",
-        fmt_input(u[0]),
-        fmt_input(u[1]),
-        fmt_input(u[2])
-    ))
+    let mut body = format!("U,{seq}");
+    for &v in u.iter().take(dof(sections)) {
+        let _ = write!(body, ",{:.d$}", fmt_input(v));
+    }
+    wrap(&body)
 }
 
 /// A measurement frame (devices; the fake device uses it): every number
@@ -157,10 +199,12 @@ pub fn encode_command(seq: u64, u: &[f64; 3]) -> String {
 /// (non-finite values, which a device must never send, as 0).
 pub fn encode_measurement(m: &Measurement) -> String {
     let d = MEASUREMENT_DECIMALS;
+    let n = dof(m.sections);
     let mut body = format!("Q,{}", m.ack);
     for &v in
         m.q.iter()
-            .chain(m.u_applied.iter())
+            .take(n)
+            .chain(m.u_applied.iter().take(n))
             .chain(m.p.iter().flatten())
     {
         let v = if v.is_finite() {
@@ -171,6 +215,11 @@ pub fn encode_measurement(m: &Measurement) -> String {
         let _ = write!(body, ",{v:.d$}");
     }
     wrap(&body)
+}
+
+/// `2n + 1`, with n clamped to `1..=MAX_SECTIONS`.
+fn dof(sections: usize) -> usize {
+    2 * sections.clamp(1, MAX_SECTIONS) + 1
 }
 
 /// A device message frame (commas and non-printable characters dropped).
@@ -194,8 +243,18 @@ fn int(field: &str) -> Result<u64, Reject> {
     field.trim().parse::<u64>().map_err(|_| Reject::BadFields)
 }
 
-fn three(fields: &[&str]) -> Result<[f64; 3], Reject> {
-    Ok([num(fields[0])?, num(fields[1])?, num(fields[2])?])
+/// `fields` as the first entries of a [`Shape`] (at most [`MAX_DOF`]).
+fn shape(fields: &[&str]) -> Result<Shape, Reject> {
+    let mut out = Shape::zeros();
+    for (i, f) in fields.iter().enumerate().take(MAX_DOF) {
+        out[i] = num(f)?;
+    }
+    Ok(out)
+}
+
+/// The sections of a frame with `d` = 2n + 1 numbers per vector.
+fn sections_of_dof(d: usize) -> Option<usize> {
+    (d % 2 == 1 && (3..=MAX_DOF).contains(&d)).then_some((d - 1) / 2)
 }
 
 /// Decode one line (without its `\n`; a trailing `\r` is ignored).
@@ -216,24 +275,60 @@ pub fn decode_line(line: &[u8]) -> Result<Frame, Reject> {
     }
     let fields: Vec<&str> = body.split(',').collect();
     match (fields[0], fields.len()) {
-        ("H", 2 | 3) => Ok(Frame::Hello {
-            version: u32::try_from(int(fields[1])?).map_err(|_| Reject::BadFields)?,
-            name: fields.get(2).unwrap_or(&"").to_string(),
-        }),
-        ("U", 5) => Ok(Frame::Command {
-            seq: int(fields[1])?,
-            u: three(&fields[2..5])?,
-        }),
-        ("Q", 8 | 11) => Ok(Frame::Measurement(Measurement {
-            ack: int(fields[1])?,
-            q: three(&fields[2..5])?,
-            u_applied: three(&fields[5..8])?,
-            p: if fields.len() == 11 {
-                Some(three(&fields[8..11])?)
-            } else {
-                None
-            },
-        })),
+        ("H", 2..=4) => {
+            let version = u32::try_from(int(fields[1])?).map_err(|_| Reject::BadFields)?;
+            let (sections, name) = match version {
+                1 if fields.len() <= 3 => (None, fields.get(2)),
+                1 => return Err(Reject::BadFields),
+                2 => {
+                    let n = fields.get(2).ok_or(Reject::BadFields).and_then(|f| int(f))?;
+                    if !(1..=MAX_SECTIONS as u64).contains(&n) {
+                        return Err(Reject::BadFields);
+                    }
+                    (Some(n as u32), fields.get(3))
+                }
+                // Another version: only its number is understood.
+                _ => (None, None),
+            };
+            Ok(Frame::Hello {
+                version,
+                sections,
+                name: name.unwrap_or(&"").to_string(),
+            })
+        }
+        ("U", len) => {
+            let sections = len
+                .checked_sub(2)
+                .and_then(sections_of_dof)
+                .ok_or(Reject::BadFields)?;
+            Ok(Frame::Command {
+                seq: int(fields[1])?,
+                sections,
+                u: shape(&fields[2..])?,
+            })
+        }
+        ("Q", len) => {
+            // 2 + 2d fields without a tip, 2 + 2d + 3 with one; d odd.
+            let (numbers, tip) = match len.checked_sub(2) {
+                Some(k) if k % 4 == 2 => (k, false),
+                Some(k) if k >= 3 && (k - 3) % 4 == 2 => (k - 3, true),
+                _ => return Err(Reject::BadFields),
+            };
+            let d = numbers / 2;
+            let sections = sections_of_dof(d).ok_or(Reject::BadFields)?;
+            Ok(Frame::Measurement(Measurement {
+                ack: int(fields[1])?,
+                sections,
+                q: shape(&fields[2..2 + d])?,
+                u_applied: shape(&fields[2 + d..2 + 2 * d])?,
+                p: if tip {
+                    let p = &fields[2 + 2 * d..];
+                    Some([num(p[0])?, num(p[1])?, num(p[2])?])
+                } else {
+                    None
+                },
+            }))
+        }
         ("E", _) => Ok(Frame::DeviceError(fields[1..].join(","))),
         _ => Err(Reject::BadFields),
     }
@@ -296,9 +391,19 @@ mod tests {
         v
     }
 
+    fn sh(v: &[f64]) -> Shape {
+        let mut s = Shape::zeros();
+        s.as_mut_slice()[..v.len()].copy_from_slice(v);
+        s
+    }
+
+    fn command(seq: u64, u: &[f64]) -> String {
+        encode_command(seq, (u.len() - 1) / 2, &sh(u))
+    }
+
     #[test]
     fn command_round_trips() {
-        let line = encode_command(7, &[0.05, -0.25, 0.125]);
+        let line = command(7, &[0.05, -0.25, 0.125]);
         assert!(line.starts_with("$U,7,0.050000,-0.250000,0.125000*"));
         assert!(line.ends_with('\n'));
         let f = decode_all(line.as_bytes());
@@ -306,20 +411,60 @@ mod tests {
             f,
             vec![Ok(Frame::Command {
                 seq: 7,
-                u: [0.05, -0.25, 0.125]
+                sections: 1,
+                u: sh(&[0.05, -0.25, 0.125])
             })]
         );
     }
 
     #[test]
+    fn every_section_count_round_trips() {
+        for n in 1..=MAX_SECTIONS {
+            let d = 2 * n + 1;
+            let u: Vec<f64> = (0..d).map(|i| (i as f64 - 2.0) / 64.0).collect();
+            let line = command(3, &u);
+            assert_eq!(line.matches(',').count(), 1 + d, "{line}");
+            assert_eq!(
+                decode_all(line.as_bytes()),
+                vec![Ok(Frame::Command {
+                    seq: 3,
+                    sections: n,
+                    u: sh(&u)
+                })]
+            );
+            for p in [None, Some([0.1, -0.2, 0.3])] {
+                let q: Vec<f64> = (0..d).map(|i| i as f64 / 8.0).collect();
+                let m = Measurement {
+                    ack: 42,
+                    sections: n,
+                    q: sh(&q),
+                    u_applied: sh(&u),
+                    p,
+                };
+                let line = encode_measurement(&m);
+                assert!(line.len() < MAX_LINE, "{line}");
+                assert_eq!(decode_all(line.as_bytes()), vec![Ok(Frame::Measurement(m))]);
+            }
+        }
+        // Only the robot's entries go on the wire.
+        let mut u = sh(&[0.1, 0.2, 0.3]);
+        u[5] = 7.0;
+        assert_eq!(
+            encode_command(1, 1, &u),
+            encode_command(1, 1, &sh(&[0.1, 0.2, 0.3]))
+        );
+    }
+
+    #[test]
     fn non_finite_and_huge_inputs_are_safe() {
-        let line = encode_command(1, &[f64::NAN, f64::INFINITY, -1e300]);
+        let line = command(1, &[f64::NAN, f64::INFINITY, -1e300]);
         let f = decode_all(line.as_bytes());
         assert_eq!(
             f,
             vec![Ok(Frame::Command {
                 seq: 1,
-                u: [0.0, 0.0, -INPUT_LIMIT]
+                sections: 1,
+                u: sh(&[0.0, 0.0, -INPUT_LIMIT])
             })]
         );
         assert!(line.len() <= MAX_LINE);
@@ -330,42 +475,47 @@ mod tests {
         let big = -MEASUREMENT_LIMIT;
         let m = Measurement {
             ack: 999_999_999_999, // the largest ack below 10^12
-            q: [big; 3],
-            u_applied: [big; 3],
+            sections: MAX_SECTIONS,
+            q: Shape::repeat(big),
+            u_applied: Shape::repeat(big),
             p: Some([big; 3]),
         };
         // The device may end lines with \r\n: one byte more.
         assert_eq!(encode_measurement(&m).len() + 1, MAX_LINE);
-        let u = encode_command(u64::MAX, &[-INPUT_LIMIT; 3]);
+        let u = encode_command(u64::MAX, MAX_SECTIONS, &Shape::repeat(-INPUT_LIMIT));
         assert!(u.len() < MAX_LINE, "{u} (+ a \\r must fit)");
     }
 
     #[test]
-    fn measurement_with_and_without_tip() {
-        for p in [None, Some([0.1, -0.2, 0.3])] {
-            let m = Measurement {
-                ack: 42,
-                q: [0.5, 0.25, -1.5],
-                u_applied: [0.1, 0.0, -0.3],
-                p,
-            };
-            let line = encode_measurement(&m);
-            assert!(line.len() <= MAX_LINE, "{line}");
-            assert_eq!(decode_all(line.as_bytes()), vec![Ok(Frame::Measurement(m))]);
-        }
-    }
-
-    #[test]
     fn hello_and_error() {
-        let h = encode_host_hello();
-        assert_eq!(h, "$H,1*55\n");
+        let h = encode_host_hello(1);
+        assert_eq!(h, "$H,2,1*4B\n");
         assert_eq!(
-            decode_all(encode_device_hello("fake dev!").as_bytes()),
+            decode_all(encode_device_hello(2, "fake dev!").as_bytes()),
             vec![Ok(Frame::Hello {
-                version: 1,
+                version: 2,
+                sections: Some(2),
                 name: "fakedev".into()
             })]
         );
+        // A version-1 device's answer still decodes, so the bridge can name it.
+        assert_eq!(
+            decode_all(encode_device_hello_version(1, 1, "old").as_bytes()),
+            vec![Ok(Frame::Hello {
+                version: 1,
+                sections: None,
+                name: "old".into()
+            })]
+        );
+        assert_eq!(decode_all(b"$H,1*55\n").len(), 1);
+        assert!(matches!(
+            decode_all(b"$H,1*55\n")[0],
+            Ok(Frame::Hello { version: 1, .. })
+        ));
+        // Bad section counts are bad fields.
+        for bad in ["H,2,0,x", "H,2,5,x", "H,2"] {
+            assert_eq!(decode_all(wrap(bad).as_bytes()), vec![Err(Reject::BadFields)]);
+        }
         assert_eq!(
             decode_all(encode_device_error("motor hot, stop").as_bytes()),
             vec![Ok(Frame::DeviceError("motor hot stop".into()))]
@@ -374,7 +524,7 @@ mod tests {
 
     #[test]
     fn crlf_and_lower_case_checksum_accepted() {
-        let line = encode_command(3, &[0.0, 0.0, 0.0]);
+        let line = command(3, &[0.0, 0.0, 0.0]);
         let lower = line.trim_end().to_lowercase().replace("$u", "$U") + "\r\n";
         assert!(matches!(
             decode_all(lower.as_bytes())[..],
@@ -384,7 +534,7 @@ mod tests {
 
     #[test]
     fn rejects_are_classified() {
-        let good = encode_command(9, &[0.1, 0.2, 0.3]);
+        let good = command(9, &[0.1, 0.2, 0.3]);
         let mut bad_sum = good.clone().into_bytes();
         bad_sum[3] = b'8'; // seq 9 → 8, checksum unchanged
         assert_eq!(decode_all(&bad_sum), vec![Err(Reject::Checksum)]);
@@ -393,10 +543,24 @@ mod tests {
         assert_eq!(decode_all(b"\xff\xfe\x00\n"), vec![Err(Reject::Malformed)]);
         let nan = wrap("Q,1,nan,0,0,0,0,0");
         assert_eq!(decode_all(nan.as_bytes()), vec![Err(Reject::BadFields)]);
-        let short = wrap("Q,1,0,0");
-        assert_eq!(decode_all(short.as_bytes()), vec![Err(Reject::BadFields)]);
-        let unknown = wrap("Z,1");
-        assert_eq!(decode_all(unknown.as_bytes()), vec![Err(Reject::BadFields)]);
+        for bad in [
+            "Q,1,0,0",            // too short
+            "Q,1,0,0,0,0,0,0,0,0", // 10 fields: no d fits
+            "U,1,0,0,0,0",        // 4 inputs: even
+            "U,1,0",              // 1 input
+            "U",
+            "Q",
+            "Z,1",
+        ] {
+            assert_eq!(
+                decode_all(wrap(bad).as_bytes()),
+                vec![Err(Reject::BadFields)],
+                "{bad}"
+            );
+        }
+        // More than MAX_SECTIONS sections: 11 inputs.
+        let eleven = format!("U,1{}", ",0".repeat(11));
+        assert_eq!(decode_all(wrap(&eleven).as_bytes()), vec![Err(Reject::BadFields)]);
     }
 
     #[test]
@@ -405,9 +569,9 @@ mod tests {
         stream.extend_from_slice(b"\x00\x01garbage\xff");
         stream.extend_from_slice(vec![b'x'; 1000].as_slice()); // overlong
         stream.push(b'\n');
-        stream.extend_from_slice(encode_command(1, &[0.1, 0.0, 0.0]).as_bytes());
+        stream.extend_from_slice(command(1, &[0.1, 0.0, 0.0]).as_bytes());
         stream.extend_from_slice(b"\n\n$$$*\n");
-        stream.extend_from_slice(encode_command(2, &[0.2, 0.0, 0.0]).as_bytes());
+        stream.extend_from_slice(command(2, &[0.2, 0.0, 0.0]).as_bytes());
         let out = decode_all(&stream);
         let ok: Vec<u64> = out
             .iter()
@@ -423,7 +587,7 @@ mod tests {
 
     #[test]
     fn split_feeds_reassemble() {
-        let line = encode_command(5, &[0.01, 0.02, 0.03]);
+        let line = command(5, &[0.01, 0.02, 0.03]);
         let mut d = Decoder::new();
         let mut v = Vec::new();
         for b in line.as_bytes() {

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use crate::Robot;
 use nalgebra::Vector3;
-use sprout_common::kinematics;
+use sprout_common::sections::{self, SectionLayout, Shape};
 use sprout_ipc::msg::{ControlInput, now_ns};
 
 use protocol::Measurement;
@@ -19,7 +19,7 @@ use super::*;
 /// (the controller's publication stamp, or its receipt if that is unset).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(super) struct TakenInput {
-    pub(super) u: [f64; 3],
+    pub(super) u: Shape,
     pub(super) origin_ns: u64,
 }
 
@@ -28,15 +28,15 @@ pub(super) struct TakenInput {
 /// u = 0. (After a stall the plant loop may replay the held input for a
 /// while; the age, not the replay, decides.)
 pub(super) fn gated(
-    command: [f64; 3],
+    command: Shape,
     input: Option<TakenInput>,
     max_age: Duration,
     now: u64,
-) -> [f64; 3] {
+) -> Shape {
     let max_age_ns = u64::try_from(max_age.as_nanos()).unwrap_or(u64::MAX);
     match input {
         Some(i) if i.u == command && now.saturating_sub(i.origin_ns) <= max_age_ns => command,
-        _ => [0.0; 3],
+        _ => Shape::zeros(),
     }
 }
 
@@ -44,11 +44,11 @@ pub(super) fn gated(
 #[derive(Debug, Default)]
 pub(super) struct Shared {
     /// The input the plant role holds (what to send while fresh).
-    pub(super) command: [f64; 3],
+    pub(super) command: Shape,
     /// The newest input taken, for the age gate.
     pub(super) input: Option<TakenInput>,
     /// The value currently on the wire and the first `seq` that carried it.
-    pub(super) sent: Option<([f64; 3], u64)>,
+    pub(super) sent: Option<(Shape, u64)>,
     /// The newest valid measurement and when it arrived.
     pub(super) measurement: Option<(Measurement, Instant)>,
     pub(super) connected: bool,
@@ -78,6 +78,7 @@ pub(super) fn lock(m: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
 /// A robot behind a device link: implements [`Robot`] for
 /// [`crate::node::serve_robot`].
 pub struct DeviceRobot {
+    layout: SectionLayout,
     shared: Arc<Mutex<Shared>>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
@@ -93,17 +94,20 @@ impl std::fmt::Debug for DeviceRobot {
 }
 
 impl DeviceRobot {
-    /// Start the I/O thread (it connects, and reconnects, by itself).
-    pub fn start(endpoint: Endpoint, timing: LinkTiming) -> io::Result<Self> {
+    /// Start the I/O thread (it connects, and reconnects, by itself) for a
+    /// robot of `layout` (a device that reports another number of sections
+    /// is refused).
+    pub fn start(endpoint: Endpoint, timing: LinkTiming, layout: SectionLayout) -> io::Result<Self> {
         let shared = Arc::new(Mutex::new(Shared::default()));
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
             let (shared, stop) = (shared.clone(), stop.clone());
             thread::Builder::new()
                 .name("device-io".into())
-                .spawn(move || io_thread(&endpoint, &timing, &shared, &stop))?
+                .spawn(move || io_thread(&endpoint, &timing, &layout, &shared, &stop))?
         };
         Ok(Self {
+            layout,
             shared,
             stop,
             thread: Some(thread),
@@ -130,7 +134,7 @@ impl DeviceRobot {
     }
 
     /// Why the connections so far were no good, if they were not (e.g.
-    /// "device speaks protocol v2, this bridge speaks v1").
+    /// "device speaks protocol v1, this bridge speaks v2").
     pub fn problem(&self) -> Option<String> {
         lock(&self.shared).problem.clone()
     }
@@ -138,6 +142,7 @@ impl DeviceRobot {
     /// A handle that outlives the move of the robot into the plant loop.
     pub fn monitor(&self) -> DeviceMonitor {
         DeviceMonitor {
+            layout: self.layout,
             shared: self.shared.clone(),
         }
     }
@@ -154,7 +159,7 @@ impl DeviceRobot {
                 received_ns
             };
             lock(&shared).input = Some(TakenInput {
-                u: input.u,
+                u: input.u_shape(),
                 origin_ns,
             });
         }
@@ -171,6 +176,7 @@ impl DeviceRobot {
 /// Read-only view of a [`DeviceRobot`]'s link (for the end-of-run message).
 #[derive(Debug, Clone)]
 pub struct DeviceMonitor {
+    layout: SectionLayout,
     shared: Arc<Mutex<Shared>>,
 }
 
@@ -184,7 +190,7 @@ impl DeviceMonitor {
     pub fn tip(&self) -> Option<[f64; 3]> {
         self.last_measurement().map(|m| {
             m.p.unwrap_or_else(|| {
-                let p = kinematics::forward(&m.q.into());
+                let p = sections::shape_tip(&self.layout, &m.q);
                 [p[0], p[1], p[2]]
             })
         })
@@ -205,42 +211,46 @@ impl Drop for DeviceRobot {
 }
 
 impl Robot for DeviceRobot {
-    fn apply(&mut self, u: &Vector3<f64>, _dt: f64) -> Vector3<f64> {
+    fn layout(&self) -> &SectionLayout {
+        &self.layout
+    }
+
+    fn apply(&mut self, u: &Shape, _dt: f64) -> Shape {
         let mut s = lock(&self.shared);
-        s.command = [u[0], u[1], u[2]];
+        s.command = *u;
         // What the I/O thread may send of it now (u = 0 for an old input).
         let u = gated(s.command, s.input, self.timing.max_input_age, now_ns());
         let Some(m) = self.fresh(&s) else {
             // Stale: the device is (by its watchdog) or will be (by our zero
             // command) stopped.
-            return Vector3::zeros();
+            return Shape::zeros();
         };
         match s.sent {
             // The device has acknowledged a frame carrying this command:
             // believe what it says it applies, up to the wire's rounding.
             Some((v, first)) if v == u && m.ack >= first => {
                 let tol = 2.0 * 10f64.powi(-(protocol::INPUT_DECIMALS as i32));
-                let close = (0..3).all(|i| (m.u_applied[i] - u[i]).abs() <= tol);
-                if close { u.into() } else { m.u_applied.into() }
+                let close = (0..self.layout.dof()).all(|i| (m.u_applied[i] - u[i]).abs() <= tol);
+                if close { u } else { m.u_applied }
             }
             // In flight: the device applies it within a frame time.
-            _ => u.into(),
+            _ => u,
         }
     }
 
-    fn configuration(&self) -> Vector3<f64> {
+    fn configuration(&self) -> Shape {
         lock(&self.shared)
             .measurement
-            .map_or_else(Vector3::zeros, |(m, _)| m.q.into())
+            .map_or_else(Shape::zeros, |(m, _)| m.q)
     }
 
     fn tip_position(&self) -> Vector3<f64> {
         match lock(&self.shared).measurement {
             Some((m, _)) => match m.p {
                 Some(p) => p.into(),
-                None => kinematics::forward(&m.q.into()),
+                None => sections::shape_tip(&self.layout, &m.q),
             },
-            None => kinematics::forward(&Vector3::zeros()),
+            None => sections::shape_tip(&self.layout, &Shape::zeros()),
         }
     }
 

@@ -4,6 +4,7 @@
 //! without a current measurement.
 
 use sprout_common::PlantFlags;
+use sprout_common::sections::Shape;
 use sprout_ipc::msg::ControlInput;
 use sprout_node::log::{info, set_sim_time, warn};
 
@@ -34,8 +35,9 @@ impl Episodes {
         }
     }
 
-    /// An input taken at sim time `t`.
-    pub(super) fn input(&mut self, input: &ControlInput, t: f64) {
+    /// An input taken at sim time `t`; `u` is what it commands a plant of
+    /// `sections` sections (non-finite when it is for another robot).
+    pub(super) fn input(&mut self, input: &ControlInput, u: &Shape, sections: usize, t: f64) {
         match self.last_input_seq {
             None => info!("first input taken (input seq {})", input.seq),
             // A controller restarted on the instance counts from 1 again.
@@ -45,12 +47,20 @@ impl Episodes {
             ),
             _ => {}
         }
-        let invalid = !sprout_common::valid_input(&input.u_vector());
+        let invalid = !sprout_common::valid_shape_input(u);
         if invalid && !self.rejecting {
-            warn!(
-                "rejected input {} (not finite): safe input u = 0 until a valid one",
-                input.seq
-            );
+            if input.sections() != sections {
+                warn!(
+                    "rejected input {} (for a robot of {} section(s), this plant has {sections}): safe input u = 0 until a valid one",
+                    input.seq,
+                    input.sections()
+                );
+            } else {
+                warn!(
+                    "rejected input {} (not finite): safe input u = 0 until a valid one",
+                    input.seq
+                );
+            }
         } else if !invalid && self.rejecting {
             info!(
                 "valid input again (input seq {}) at t = {t:.3} s",

@@ -9,10 +9,10 @@ mod realtime;
 
 use anyhow::{Result, anyhow, bail};
 use clap::Args;
-use nalgebra::Vector3;
-use sprout_common::{PlantFlags, Scenario, kinematics};
+use sprout_common::sections::{SectionLayout, Shape};
+use sprout_common::{PlantFlags, Scenario};
 use sprout_ipc::link::{Link, Publisher, Subscriber};
-use sprout_ipc::msg::{ControlInput, PlantState, now_ns};
+use sprout_ipc::msg::{ControlInput, PlantState, now_ns, sections_ok};
 use sprout_node::wait::wait_matching;
 use sprout_node::{Clock, ProcessArgs, open_role, sched};
 
@@ -65,6 +65,18 @@ impl Default for PlantWait {
 /// limit), and 10 % asleep keeps it well clear of that.
 pub(crate) const FIFO_REST_NS: u64 = 100_000;
 
+/// What an input message commands a plant of `layout`: its `u`, or — for
+/// an input of another robot (`sections` is not this plant's n) — a
+/// non-finite one, which the plant rejects like any invalid input (safe
+/// input u = 0, `SAFE_INPUT`).
+pub(crate) fn commanded(input: &ControlInput, layout: &SectionLayout) -> Shape {
+    if sections_ok(input.sections, layout) {
+        input.u_shape()
+    } else {
+        Shape::repeat(f64::NAN)
+    }
+}
+
 /// The plant process: simulates the robot and publishes its state.
 pub fn run_plant(args: &ProcessArgs, rate_hz: Option<f64>, wait: PlantWait) -> Result<()> {
     let scenario = args.load_scenario()?;
@@ -73,7 +85,7 @@ pub fn run_plant(args: &ProcessArgs, rate_hz: Option<f64>, wait: PlantWait) -> R
     let states = link.publisher::<PlantState>()?;
     let inputs = link.subscriber::<ControlInput>()?;
     let config = PlantConfig::from_scenario(&scenario);
-    let mut plant = SimulatedPlant::new(&config, scenario.initial.to_vector());
+    let mut plant = SimulatedPlant::new(&config, scenario.initial_shape());
     let disturbed = if scenario.plant.disturbance.is_some() {
         PlantFlags::DISTURBED
     } else {
@@ -113,7 +125,8 @@ fn plant_lockstep(
     let ts = scenario.ts;
     let steps = scenario.steps();
     let goal = scenario.stop_goal();
-    let mut u_applied = Vector3::zeros();
+    let layout = *plant.layout();
+    let mut u_applied = Shape::zeros();
     let mut flags = PlantFlags::NONE;
     let mut held = (0u64, 0u64);
     sprout_node::log::started(
@@ -128,10 +141,18 @@ fn plant_lockstep(
         let t = k as f64 * ts;
         sprout_node::log::set_sim_time(t);
         let q = plant.configuration();
-        let p = kinematics::forward(&q);
+        let p = plant.tip_position();
         let at_goal = goal.is_some_and(|g| (p - g).norm() < scenario.goal_tolerance);
         let last = at_goal || k == steps;
-        let mut state = PlantState::new(k as u64 + 1, t, &q, &p, &u_applied, flags | disturbed);
+        let mut state = PlantState::new(
+            k as u64 + 1,
+            t,
+            layout.sections(),
+            &q,
+            &p,
+            &u_applied,
+            flags | disturbed,
+        );
         (state.input_seq, state.input_received_ns) = held;
         if last {
             state.raise(PlantFlags::FINAL);
@@ -152,7 +173,7 @@ fn plant_lockstep(
             )
         })?;
         held = (input.seq, now_ns());
-        plant.set_input(&input.u_vector(), t);
+        plant.set_input(&commanded(&input, &layout), t);
         let tick = plant.advance(ts, t);
         u_applied = tick.u_applied;
         flags = tick.flags;

@@ -2,7 +2,7 @@
 //! moment they arrive, watchdog, shutdown.
 
 use anyhow::{Result, bail};
-use nalgebra::Vector3;
+use sprout_common::sections::{MAX_DOF, Shape};
 use sprout_common::{PlantFlags, Scenario};
 use sprout_ipc::link::{Link, LinkError, Loan, Publisher, Subscriber};
 use sprout_ipc::msg::{ControlInput, PlantState, now_ns};
@@ -10,7 +10,7 @@ use sprout_node::time::{sim_time_at, sleep_until, stamp_at, tight_timer_slack};
 use sprout_node::{ProcessArgs, open_role, sched};
 
 use super::episodes::Episodes;
-use super::{FIFO_REST_NS, PlantWait};
+use super::{FIFO_REST_NS, PlantWait, commanded};
 use crate::{Plant, Robot, Watchdog};
 
 /// Serve a robot in the plant role in realtime: the timing, the watchdog
@@ -32,6 +32,14 @@ pub fn serve_robot<R: Robot>(
     on_input: &mut dyn FnMut(&ControlInput, u64),
 ) -> Result<()> {
     let scenario = args.load_scenario()?;
+    if *robot.layout() != scenario.layout() {
+        bail!(
+            "{role}: the robot has {} section(s), scenario `{}` {} (proximal_lengths)",
+            robot.layout().sections(),
+            scenario.name,
+            scenario.layout().sections()
+        );
+    }
     let instance = args.instance()?;
     let link = open_role(role, &instance)?;
     let states = link.publisher::<PlantState>()?;
@@ -82,7 +90,8 @@ pub(super) fn plant_realtime<R: Robot>(
     let goal = scenario.stop_goal();
     let mut held = (0u64, 0u64);
     let mut tick_no: u64 = 0;
-    let mut u_applied = Vector3::zeros();
+    let layout = *plant.layout();
+    let mut u_applied = Shape::zeros();
     let mut flags = PlantFlags::NO_INPUT_YET;
     let tick_spin_ns = wait.tick_spin_us.saturating_mul(1000);
     let spin_always = wait.spins_always();
@@ -112,13 +121,21 @@ pub(super) fn plant_realtime<R: Robot>(
         episodes.device(stale, t);
         let at_goal = !stale && goal.is_some_and(|g| (p - g).norm() < scenario.goal_tolerance);
         let last = at_goal || t >= duration - 0.5 * dt;
-        let mut state = PlantState::new(tick_no + 1, t, &q, &p, &u_applied, flags | disturbed);
+        let mut state = PlantState::new(
+            tick_no + 1,
+            t,
+            layout.sections(),
+            &q,
+            &p,
+            &u_applied,
+            flags | disturbed,
+        );
         (state.input_seq, state.input_received_ns) = held;
         if stale {
             // A bridge without a current measurement: the device is stopped
             // (or unreachable); say so rather than pass old q off as new.
             state.raise(PlantFlags::DEVICE_STALE | PlantFlags::SAFE_INPUT);
-            state.u_applied = [0.0; 3];
+            state.u_applied = [0.0; MAX_DOF];
         }
         if last {
             state.raise(PlantFlags::FINAL);
@@ -137,7 +154,7 @@ pub(super) fn plant_realtime<R: Robot>(
         // the tick before it runs on the old input (exact ZOH either way).
         let end = t + dt;
         let mut now_t = t;
-        let mut moved = Vector3::zeros();
+        let mut moved = Shape::zeros();
         let mut tick_flags = PlantFlags::NONE;
         let end_ns = stamp_at(epoch, end);
         let tick_start_ns = stamp_at(epoch, t);
@@ -170,9 +187,10 @@ pub(super) fn plant_realtime<R: Robot>(
                 tick_flags |= part.flags;
                 now_t = t_in;
                 held = (input.seq, received);
-                episodes.input(&input, t_in);
+                let u = commanded(&input, &layout);
+                episodes.input(&input, &u, layout.sections(), t_in);
                 on_input(&input, received);
-                plant.set_input(&input.u_vector(), t_in);
+                plant.set_input(&u, t_in);
             }
         }
         let part = plant.advance(end - now_t, now_t);

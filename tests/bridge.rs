@@ -9,6 +9,7 @@
 
 mod support;
 
+use sprout_common::sections::{Shape, shape_from3};
 use std::io::{BufRead, BufReader, Write};
 use std::net::TcpStream;
 use std::process::Command;
@@ -97,7 +98,7 @@ fn assert_no_outage(rec: &Recording) {
 fn assert_stale_states_safe(rec: &Recording) {
     for s in rec.states.iter().filter(|s| stale(s)) {
         assert!(s.has(PlantFlags::SAFE_INPUT), "{s:?}");
-        assert_eq!(s.u_applied, [0.0; 3], "{s:?}");
+        assert_eq!(s.u_applied, [0.0; 9], "{s:?}");
     }
 }
 
@@ -121,7 +122,7 @@ fn bridge_reaches_the_goal_with_a_healthy_device() {
     assert!(err.contains("device says hello: `fake-kinematic`"), "{err}");
     assert!(err.contains("stopping: sent u = 0"), "{err}");
     // The last command the device got is the safe input.
-    assert_eq!(log.commands.last().map(|c| c.2), Some([0.0; 3]));
+    assert_eq!(log.commands.last().map(|c| c.2), Some(Shape::zeros()));
 }
 
 #[test]
@@ -221,7 +222,7 @@ fn bridge_commands_zero_while_the_device_is_silent_and_recovers() {
         "keep-alives during the silence: {}",
         during.len()
     );
-    assert!(during.iter().all(|c| c.2 == [0.0; 3]), "{during:?}");
+    assert!(during.iter().all(|c| c.2 == Shape::zeros()), "{during:?}");
     // The robot barely moved while nobody could see it.
     let before = rec.states.iter().rev().find(|s| s.sim_time < s0).unwrap();
     let after = rec.states.iter().find(|s| s.sim_time > s1).unwrap();
@@ -288,7 +289,7 @@ fn bridge_commands_zero_when_the_controller_dies() {
     std::thread::sleep(Duration::from_millis(300));
     let log = dev.log();
     let last = log.commands.last().expect("commands");
-    assert_eq!(last.2, [0.0; 3], "device still driven after the watchdog");
+    assert_eq!(last.2, Shape::zeros(), "device still driven after the watchdog");
     drop(bridge);
     drop(dev);
 }
@@ -358,9 +359,10 @@ fn fake_device_honours_the_device_watchdog() {
     let dev = FakeDevice::spawn(FakeConfig::default()).unwrap();
     let mut s = TcpStream::connect(dev.addr()).unwrap();
     s.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
-    s.write_all(protocol::encode_host_hello().as_bytes())
+    s.write_all(protocol::encode_host_hello(1).as_bytes())
         .unwrap();
-    s.write_all(protocol::encode_command(7, &[0.1, 0.0, 0.0]).as_bytes())
+    let u = shape_from3(&[0.1, 0.0, 0.0].into());
+    s.write_all(protocol::encode_command(7, 1, &u).as_bytes())
         .unwrap();
     let sent = Instant::now();
     let mut r = BufReader::new(s.try_clone().unwrap());
@@ -377,9 +379,9 @@ fn fake_device_honours_the_device_watchdog() {
         match protocol::decode_line(&line) {
             Ok(Frame::Hello { version, .. }) => saw_hello = version == protocol::VERSION,
             Ok(Frame::Measurement(m)) => {
-                if m.ack == 7 && m.u_applied == [0.1, 0.0, 0.0] {
+                if m.ack == 7 && m.u_applied == u {
                     saw_applied = true;
-                } else if saw_applied && m.ack == 0 && m.u_applied == [0.0; 3] {
+                } else if saw_applied && m.ack == 0 && m.u_applied == Shape::zeros() {
                     stopped_after = Some(sent.elapsed());
                 }
             }

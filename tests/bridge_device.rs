@@ -15,6 +15,7 @@ use std::process::{Command, ExitStatus};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use sprout_common::sections::Shape;
 use sprout_ipc::link::Link;
 use sprout_ipc::msg::{ControlInput, Instance, PlantFlags, PlantState};
 use sprout_plant::bridge::fake::{FakeConfig, FakeDevice, FakeLog};
@@ -229,7 +230,7 @@ fn a_stalled_bridge_never_sends_an_old_input() {
         .filter(|(_, t)| **t < stopped_ns)
         .collect();
     assert!(
-        before.iter().rev().take(5).any(|(c, _)| c.2 != [0.0; 3]),
+        before.iter().rev().take(5).any(|(c, _)| c.2 != Shape::zeros()),
         "robot idle before the stall: {:?}\n{r}",
         &before[before.len().saturating_sub(5)..]
     );
@@ -237,7 +238,7 @@ fn a_stalled_bridge_never_sends_an_old_input() {
     let mut nonzero = 0;
     let mut after_resume = 0;
     for (c, &t) in run.log.commands.iter().zip(&at) {
-        if c.2 == [0.0; 3] {
+        if c.2 == Shape::zeros() {
             continue;
         }
         nonzero += 1;
@@ -319,22 +320,46 @@ fn keepalive_interval_p99_keeps_the_promise() {
     );
 }
 
-/// Item 4: a device answering the hello with protocol v2. The bridge must
-/// back off as for any other bad connection (50 ms doubling to 1 s: within
-/// 3 s at most 7 connects), name the mismatch, and exit 1 at
-/// `--connect-timeout` (3 s) saying why.
+/// Item 4: a device answering the hello with protocol v1 (a one-section
+/// device of earlier builds). The bridge must back off as for any other
+/// bad connection (50 ms doubling to 1 s: within 3 s at most 7 connects),
+/// name the mismatch, and exit 1 at `--connect-timeout` (3 s) saying why.
 #[test]
 fn a_device_with_another_protocol_version_is_named_and_backed_off() {
+    refused_device(
+        "version",
+        FakeConfig {
+            version: 1,
+            ..FakeConfig::default()
+        },
+        "device speaks protocol v1, this bridge speaks v2",
+    );
+}
+
+/// A v2 device of two sections against a one-section scenario: refused
+/// like a version mismatch, naming both section counts.
+#[test]
+fn a_device_with_another_number_of_sections_is_refused() {
+    let mut q0 = sprout_common::sections::Shape::zeros();
+    q0[0] = 0.4;
+    refused_device(
+        "sections",
+        FakeConfig {
+            layout: sprout_common::sections::SectionLayout::new(&[0.3]).unwrap(),
+            q0,
+            ..FakeConfig::default()
+        },
+        "device `fake-kinematic` has 2 section(s), the scenario's robot 1 (proximal_lengths)",
+    );
+}
+
+fn refused_device(tag: &str, cfg: FakeConfig, msg: &str) {
     let _g = serial();
-    let dir = support::tmp("bd-version");
+    let dir = support::tmp(&format!("bd-{tag}"));
     let scenario = dir.join("bridge-device.toml");
     std::fs::write(&scenario, GOAL_SCENARIO).unwrap();
-    let dev = FakeDevice::spawn(FakeConfig {
-        version: 2,
-        ..FakeConfig::default()
-    })
-    .expect("fake device");
-    let inst = instance("version");
+    let dev = FakeDevice::spawn(cfg).expect("fake device");
+    let inst = instance(tag);
     let mut cmd = Command::new(support::bin("sprout-bridge"));
     cmd.args(process_args(&inst, &scenario)).args([
         "--tcp",
@@ -354,7 +379,6 @@ fn a_device_with_another_protocol_version_is_named_and_backed_off() {
     );
     assert_eq!(st.code(), Some(1), "{err}");
     assert!(took < Duration::from_secs(8), "took {took:?}\n{err}");
-    let msg = "device speaks protocol v2, this bridge speaks v1";
     assert!(err.contains(msg), "{err}");
     // The exit message names it too.
     let last = err.lines().last().unwrap_or("");
@@ -368,7 +392,7 @@ fn a_device_with_another_protocol_version_is_named_and_backed_off() {
         "{connections} connects\n{err}"
     );
     assert!(err.lines().count() <= 2 * 8 + 2, "{err}");
-    // Never a measurement from a device of another version.
+    // Never a measurement from a device of another version or robot.
     assert!(!err.contains("device says hello"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }

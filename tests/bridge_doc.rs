@@ -32,13 +32,13 @@ macro_rules! layout {
 
 fn plant_state() -> Layout {
     layout!(PlantState; seq, stamp_ns, sim_time, q, p, u_applied, input_seq,
-        input_received_ns, flags, _reserved)
+        input_received_ns, flags, sections)
 }
 
 fn control_input() -> Layout {
     layout!(ControlInput; seq, stamp_ns, state_seq, state_stamp_ns, state_received_ns,
         sim_time, u, solve_time_us, kkt_residual, status, sqp_iterations, qp_iterations,
-        _reserved)
+        sections)
 }
 
 fn cells(line: &str) -> Vec<String> {
@@ -170,7 +170,7 @@ fn example_frames_decode() {
         let r = protocol::decode_line(f.as_bytes());
         assert!(r.is_ok(), "example frame {f}: {r:?}");
     }
-    assert!(DOC.contains(&format!("`{}`", protocol::encode_host_hello().trim_end())));
+    assert!(DOC.contains(&format!("`{}`", protocol::encode_host_hello(1).trim_end())));
     assert!(DOC.contains(&format!("for {} ms", protocol::DEVICE_WATCHDOG_MS)));
     assert!(DOC.contains(&format!("every\n  {} ms", protocol::KEEPALIVE_MS)));
 }
@@ -220,39 +220,70 @@ fn readme_links_the_bridge_doc() {
 }
 
 /// The "Frames and baud rates" table is what the encoders write: worst-case
-/// lengths from `protocol::encode_*`, rates from the keep-alive schedule,
-/// and the smallest baud rate at which the worst case uses ≤ 90 %.
+/// lengths from `protocol::encode_*` for 1, 2 and 4 sections, rates from
+/// the keep-alive schedule, and the smallest baud rate at which the worst
+/// case uses ≤ 90 %.
 #[test]
 fn frame_length_and_baud_table_is_true() {
     use protocol::{Measurement, encode_command, encode_measurement};
+    use sprout_common::sections::{MAX_SECTIONS, Shape};
     let ack = 999_999_999_999u64; // 12 digits
     let v = -protocol::MEASUREMENT_LIMIT;
-    let q = |p: Option<[f64; 3]>| {
+    let q = |sections: usize, p: Option<[f64; 3]>| {
         // + 1: a device may end its lines with \r\n.
         encode_measurement(&Measurement {
             ack,
-            q: [v; 3],
-            u_applied: [v; 3],
+            sections,
+            q: Shape::repeat(v),
+            u_applied: Shape::repeat(v),
             p,
         })
         .len()
             + 1
     };
-    let u_len = encode_command(ack, &[-protocol::INPUT_LIMIT; 3]).len();
-    let (q8, q11) = (q(None), q(Some([v; 3])));
-    assert!(u_len <= protocol::MAX_LINE && q8 <= protocol::MAX_LINE);
+    let u_len = |n| encode_command(ack, n, &Shape::repeat(-protocol::INPUT_LIMIT)).len();
+    for n in 1..=MAX_SECTIONS {
+        assert!(u_len(n) <= protocol::MAX_LINE && q(n, None) <= protocol::MAX_LINE);
+    }
     assert_eq!(
-        q11,
+        q(MAX_SECTIONS, Some([v; 3])),
         protocol::MAX_LINE,
         "the longest Q is exactly the limit"
     );
     let u_rate = 1000.0 / protocol::KEEPALIVE_SEND_MS as f64 + 10.0;
-    let mut want = vec![("U".to_string(), u_rate, u_len)];
-    for (name, len) in [("Q, 8 fields", q8), ("Q, 11 fields", q11)] {
+    let mut want = vec![
+        ("U, 1 section".to_string(), u_rate, u_len(1)),
+        ("U, 4 sections".to_string(), u_rate, u_len(4)),
+    ];
+    for (name, len) in [
+        ("Q, 1 section", q(1, None)),
+        ("Q, 1 section + tip", q(1, Some([v; 3]))),
+        ("Q, 2 sections + tip", q(2, Some([v; 3]))),
+        ("Q, 4 sections + tip", q(4, Some([v; 3]))),
+    ] {
         for hz in [50.0, 100.0, 200.0] {
             want.push((name.to_string(), hz, len));
         }
     }
+    let baud_of = |bps: f64| {
+        sprout_plant::bridge::BAUD_RATES
+            .iter()
+            .copied()
+            .find(|b| bps * 10.0 <= 0.9 * f64::from(*b))
+            .expect("some baud rate fits")
+    };
+    // The table as it should read (printed to fix the doc).
+    let table: Vec<String> = want
+        .iter()
+        .map(|(name, rate, len)| {
+            let bps = rate * *len as f64;
+            format!(
+                "| {name} | {rate:.1} | {len} | {} | {} |",
+                bps.round(),
+                baud_of(bps)
+            )
+        })
+        .collect();
     let rows: Vec<Vec<String>> = DOC
         .lines()
         .skip_while(|l| !l.starts_with("| frames | per second | bytes (worst) |"))
@@ -260,14 +291,9 @@ fn frame_length_and_baud_table_is_true() {
         .skip(2)
         .map(cells)
         .collect();
-    assert_eq!(rows.len(), want.len(), "{rows:?}");
+    assert_eq!(rows.len(), want.len(), "{rows:?}\nshould be:\n{}", table.join("\n"));
     for (row, (name, rate, len)) in rows.iter().zip(want) {
         let bps = rate * len as f64;
-        let baud = sprout_plant::bridge::BAUD_RATES
-            .iter()
-            .copied()
-            .find(|b| bps * 10.0 <= 0.9 * f64::from(*b))
-            .expect("some baud rate fits");
         let got = (
             row[0].as_str(),
             row[1].parse::<f64>().unwrap(),
@@ -275,11 +301,12 @@ fn frame_length_and_baud_table_is_true() {
             row[3].parse::<f64>().unwrap(),
             row[4].parse::<u32>().unwrap(),
         );
-        assert_eq!(got.0, name);
-        assert!((got.1 - rate).abs() < 0.05, "{row:?}: rate {rate}");
-        assert_eq!(got.2, len, "{row:?}");
-        assert_eq!(got.3, bps.round(), "{row:?}: {bps} B/s");
-        assert_eq!(got.4, baud, "{row:?}");
+        let hint = table.join("\n");
+        assert_eq!(got.0, name, "should be:\n{hint}");
+        assert!((got.1 - rate).abs() < 0.05, "{row:?}: rate {rate}\n{hint}");
+        assert_eq!(got.2, len, "{row:?}\n{hint}");
+        assert_eq!(got.3, bps.round(), "{row:?}: {bps} B/s\n{hint}");
+        assert_eq!(got.4, baud_of(bps), "{row:?}\n{hint}");
     }
 }
 
@@ -293,7 +320,11 @@ fn negative_zero_parses_as_zero() {
         .find(|l| l.starts_with("$U,8,"))
         .expect("the -0.000000 example");
     match protocol::decode_line(line.as_bytes()) {
-        Ok(protocol::Frame::Command { seq: 8, u }) => assert_eq!(u, [0.1, 0.0, 0.0]),
+        Ok(protocol::Frame::Command {
+            seq: 8,
+            sections: 1,
+            u,
+        }) => assert_eq!(u.as_slice()[..3], [0.1, 0.0, 0.0]),
         other => panic!("{line}: {other:?}"),
     }
 }

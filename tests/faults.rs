@@ -95,7 +95,7 @@ fn controller_killed_plant_goes_safe_then_new_controller_takes_over() {
         &dir,
         |s| s.seq > safe.seq && s.has(PlantFlags::SAFE_INPUT),
     );
-    assert_eq!(still.u_applied, [0.0; 3], "safe input is u = 0");
+    assert_eq!(still.u_applied, [0.0; 9], "safe input is u = 0");
     let last_input = still.input_seq;
     let controller2 = start(&CONTROLLER, &inst, &sc, &[]);
     let deadline = Instant::now() + Duration::from_secs(15);
@@ -245,7 +245,7 @@ fn reference_killed_controller_follows_last_window_then_holds() {
     let held = wait_for(&inputs, Duration::from_secs(12), "the hold", &dir, |i| {
         i.sim_time > end + 0.15
     });
-    assert_eq!(held.u, [0.0; 3]);
+    assert_eq!(held.u, [0.0; 9]);
     assert_eq!(held.status, 4, "fallback_zero");
     assert_eq!(held.sqp_iterations, 0);
 }
@@ -322,9 +322,10 @@ fn bad_states_and_windows_get_the_safe_input() {
                     .publish(&PlantState::new(
                         seq,
                         t,
-                        &qv,
+                        1,
+                        &sprout_common::sections::shape_from3(&qv),
                         &p,
-                        &nalgebra::Vector3::zeros(),
+                        &sprout_common::sections::Shape::zeros(),
                         PlantFlags::NONE,
                     ))
                     .unwrap();
@@ -368,7 +369,7 @@ fn bad_states_and_windows_get_the_safe_input() {
             &|i| i.status == StepStatus::RejectedInput.code(),
             what,
         );
-        assert_eq!(i.u, [0.0; 3], "{what}");
+        assert_eq!(i.u, [0.0; 9], "{what}");
         assert_eq!(i.sqp_iterations, 0, "{what}: reached the solver");
     }
     let log = controller.kill_and_stderr();

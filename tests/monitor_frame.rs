@@ -3,6 +3,7 @@
 //! 5 s of a 1 kHz plant, a 10 Hz controller and a 20 Hz reference, then
 //! the controller goes silent and the watchdog fires.
 
+use sprout_common::sections::{Shape, shape_from3};
 use nalgebra::Vector3;
 use ratatui::Terminal;
 use ratatui::backend::TestBackend;
@@ -55,14 +56,14 @@ fn frame_shows_rates_solve_times_flags_and_the_watchdog_episode() {
         } else {
             PlantFlags::NONE
         };
-        let mut s = PlantState::new(k + 1, t, &q, &p, &Vector3::zeros(), flags);
+        let mut s = PlantState::new(k + 1, t, 1, &shape_from3(&q), &p, &Shape::zeros(), flags);
         s.stamp_ns = now;
         s.input_seq = input_seq;
         s.input_received_ns = now;
         m.state(&s, now);
         if k % 100 == 0 {
             input_seq += 1;
-            let mut i = ControlInput::answering(input_seq, &s, now + 20_000, &Vector3::zeros());
+            let mut i = ControlInput::answering(input_seq, &s, now + 20_000, &Shape::zeros());
             i.stamp_ns = now + 1_234_000;
             i.solve_time_us = if input_seq % 4 == 0 { 1500.0 } else { 1000.0 };
             m.input(&i, now + 1_234_000);
@@ -98,7 +99,15 @@ fn frame_shows_rates_solve_times_flags_and_the_watchdog_episode() {
     for k in 5000..5500u64 {
         let now = base + k * MS;
         let flags = PlantFlags::SAFE_INPUT | PlantFlags::STALE_INPUT;
-        let mut s = PlantState::new(k + 1, k as f64 * 1e-3, &q, &p, &Vector3::zeros(), flags);
+        let mut s = PlantState::new(
+            k + 1,
+            k as f64 * 1e-3,
+            1,
+            &shape_from3(&q),
+            &p,
+            &Shape::zeros(),
+            flags,
+        );
         s.stamp_ns = now;
         s.input_seq = input_seq;
         m.state(&s, now);

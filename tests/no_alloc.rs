@@ -24,7 +24,7 @@ use std::cell::Cell;
 
 use nalgebra::Vector3;
 use sprout_common::scenario::{ControllerKind, SolveMode};
-use sprout_common::{ReferencePoint, Scenario};
+use sprout_common::{ReferencePoint, Scenario, Shape};
 use sprout_controller::{GrowthController, StepInput};
 use sprout_plant::{PlantConfig, SimulatedPlant};
 use sprout_reference::Reference;
@@ -129,7 +129,7 @@ struct Loop {
     plant: SimulatedPlant,
     reference: Reference,
     window: Vec<ReferencePoint>,
-    u_prev: Vector3<f64>,
+    u_prev: Shape,
     k: usize,
 }
 
@@ -155,11 +155,11 @@ impl Loop {
             controller: sprout_controller::from_scenario(scenario).unwrap(),
             plant: SimulatedPlant::new(
                 &PlantConfig::from_scenario(scenario),
-                scenario.initial.to_vector(),
+                scenario.initial_shape(),
             ),
             reference: Reference::from_spec(&scenario.reference),
             window: vec![ReferencePoint::default(); scenario.controller.horizon],
-            u_prev: Vector3::zeros(),
+            u_prev: Shape::zeros(),
             k: 0,
         }
     }
@@ -288,9 +288,9 @@ fn plant_ticks_allocate_nothing() {
     assert!(scenario.plant.disturbance.is_some());
     let mut plant = SimulatedPlant::new(
         &PlantConfig::from_scenario(&scenario),
-        scenario.initial.to_vector(),
+        scenario.initial_shape(),
     );
-    let u = Vector3::new(0.05, 0.01, -0.02);
+    let u = sprout_common::sections::shape_from3(&Vector3::new(0.05, 0.01, -0.02));
     let dt = scenario.ts / TICKS_PER_STEP as f64;
     plant.set_input(&u, 0.0);
     plant.advance(dt, 0.0);

@@ -55,7 +55,7 @@ fn clearances(scenario: &Scenario, result: &SimResult) -> Vec<f64> {
         .iter()
         .map(|s| {
             sprout_common::body_clearance(
-                &s.q,
+                &sprout_common::sections::shape_head3(&s.q),
                 &scenario.obstacles,
                 scenario.body_radius(),
                 scenario.tip_radius,
@@ -171,7 +171,6 @@ static GLOBAL: Counting = Counting;
 /// spheres) allocate nothing per step, in SQP and RTI.
 #[test]
 fn whole_body_steps_allocate_nothing() {
-    use nalgebra::Vector3;
     use sprout_common::ReferencePoint;
     use sprout_controller::StepInput;
     use sprout_reference::Reference;
@@ -187,7 +186,10 @@ fn whole_body_steps_allocate_nothing() {
         let mut controller = build_controller(&scenario).unwrap();
         let reference = Reference::from_spec(&scenario.reference);
         let mut window = vec![ReferencePoint::default(); scenario.controller.horizon];
-        let (mut q, mut u_prev) = (scenario.initial.to_vector(), Vector3::zeros());
+        let (mut q, mut u_prev) = (
+            scenario.initial_shape(),
+            sprout_common::sections::Shape::zeros(),
+        );
         let ts = scenario.ts;
         for k in 0..160 {
             let t = k as f64 * ts;

@@ -11,8 +11,9 @@ use std::process::Command;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use sprout_common::sections::{self, SectionLayout, Shape};
 use sprout_ipc::link::Link;
-use sprout_ipc::msg::{Instance, PlantFlags, PlantState};
+use sprout_ipc::msg::{ControlInput, Instance, PlantFlags, PlantState};
 use support::*;
 
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -74,7 +75,8 @@ fn python_plant_reaches_the_goal() {
     rec.assert_goal_reached();
     let r = rec.report();
     let first = &rec.states[0];
-    assert_eq!(first.q, [0.4, 0.0, 0.0], "{r}");
+    assert_eq!(first.q[..3], [0.4, 0.0, 0.0], "{r}");
+    assert_eq!(first.sections, 1, "{r}");
     assert!(
         first.has(PlantFlags::NO_INPUT_YET | PlantFlags::SAFE_INPUT),
         "{r}"
@@ -142,6 +144,94 @@ fn python_plant_stops_when_the_controller_dies() {
     }
     let (a, b) = (stale[1], *stale.last().unwrap());
     assert_eq!(a.q, b.q, "robot moved after the watchdog fired");
-    assert_eq!(b.u_applied, [0.0; 3]);
+    assert_eq!(b.u_applied, [0.0; 9]);
+    drop(plant);
+}
+
+/// A two-section robot (`proximal_lengths = [0.5]`) in the Python plant:
+/// its states say 2 sections, carry q and u of 5 entries and a tip equal
+/// to the Rust kinematics (SPEC §7); it integrates every section's input;
+/// an input for a one-section robot is refused (safe input, no motion).
+#[test]
+fn python_plant_with_two_sections() {
+    if !python_ready() {
+        return;
+    }
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("python-two");
+    let scenario = dir.join("two.toml");
+    std::fs::write(
+        &scenario,
+        r#"
+name = "python-two"
+ts = 0.1
+duration = 30.0
+proximal_lengths = [0.5]
+initial = { s = 0.3, theta = [0.2, 0.1], phi = [0.0, 0.5] }
+[reference]
+kind = "goal"
+position = [0.1, 0.1, 0.7]
+[controller]
+weights = { q = [10.0, 10.0, 10.0, 0.0, 0.0, 0.0], r = [0.1, 0.1, 0.1] }
+"#,
+    )
+    .unwrap();
+    let layout = SectionLayout::new(&[0.5]).unwrap();
+    let inst = instance("pytwo");
+    let link = Link::open("controller", &Instance::new(&inst).unwrap()).unwrap();
+    let states = link.subscriber_with_buffer::<PlantState>(256).unwrap();
+    let inputs = link.publisher::<ControlInput>().unwrap();
+    let plant = Guard::spawn("python-plant", &mut python_plant(&inst, &scenario), &dir);
+    let first = {
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            if let Some(s) = states.wait(Duration::from_millis(50)).unwrap() {
+                break s;
+            }
+            assert!(Instant::now() < deadline, "no state\n{}", plant.stderr_text());
+        }
+    };
+    assert_eq!(first.sections, 2, "{first:?}");
+    assert_eq!(first.q[..5], [0.3, 0.2, 0.0, 0.1, 0.5], "{first:?}");
+    assert_eq!(first.q[5..], [0.0; 4]);
+    let tip = |s: &PlantState| sections::shape_tip(&layout, &s.q_shape());
+    assert!((tip(&first) - first.p_vector()).norm() < 1e-12, "{first:?}");
+    // Drive θ̇_2 for a while, answering states as a controller would.
+    let mut u = Shape::zeros();
+    u[0] = 0.02;
+    u[3] = 0.2;
+    let mut seq = 0;
+    let mut last = first;
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_millis(1500) {
+        if let Some(s) = states.wait(Duration::from_millis(20)).unwrap() {
+            last = s;
+            if s.seq % 10 == 0 {
+                seq += 1;
+                inputs
+                    .publish(&ControlInput::answering(seq, &s, sprout_ipc::msg::now_ns(), &u))
+                    .unwrap();
+            }
+        }
+    }
+    assert!(last.q[3] > 0.1 + 0.1, "θ_2 did not grow: {last:?}\n{}", plant.stderr_text());
+    assert!(last.q[0] > 0.3 && (last.q[1] - 0.2).abs() < 1e-12, "{last:?}");
+    assert!((tip(&last) - last.p_vector()).norm() < 1e-12, "{last:?}");
+    assert!(!last.has(PlantFlags::SAFE_INPUT), "{last:?}");
+    // An input for a one-section robot: refused.
+    let mut wrong = ControlInput::answering(seq + 1, &last, sprout_ipc::msg::now_ns(), &u);
+    wrong.sections = 1;
+    inputs.publish(&wrong).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(2);
+    let refused = loop {
+        if let Some(s) = states.wait(Duration::from_millis(20)).unwrap()
+            && s.input_seq == seq + 1
+            && s.has(PlantFlags::SAFE_INPUT)
+        {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "the wrong input was not refused");
+    };
+    assert_eq!(refused.u_applied, [0.0; 9], "{refused:?}");
     drop(plant);
 }

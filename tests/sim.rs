@@ -2,6 +2,7 @@
 
 mod support;
 
+use sprout_common::sections::{SectionLayout, shape_from3, shape_head3};
 use std::time::Duration;
 
 use nalgebra::Vector3;
@@ -55,7 +56,7 @@ fn jacobian_run_stays_inside_input_bounds() {
         s_prev = s.q[0];
         if let Some(step) = &s.step {
             assert_eq!(
-                b.input_violation(&step.u),
+                b.input_violation(&shape_head3(&step.u)),
                 0.0,
                 "u = {:?} at k = {k}",
                 step.u
@@ -127,7 +128,7 @@ fn goal_reaching_run_stops_before_the_controller_acts() {
 
 fn step(u: [f64; 3]) -> Option<StepReport> {
     Some(StepReport {
-        u: Vector3::from(u),
+        u: shape_from3(&Vector3::from(u)),
         status: StepStatus::Converged,
         solve_time: 1e-6,
         qp_iterations: 3,
@@ -139,7 +140,7 @@ fn step(u: [f64; 3]) -> Option<StepReport> {
 fn sample(t: f64, p: [f64; 3], p_ref: [f64; 3], step: Option<StepReport>) -> Sample {
     Sample {
         t,
-        q: Vector3::new(1.0, 0.0, 0.0),
+        q: shape_from3(&Vector3::new(1.0, 0.0, 0.0)),
         p: Vector3::from(p),
         p_ref: Vector3::from(p_ref),
         step,
@@ -162,7 +163,7 @@ fn synthetic() -> Vec<Sample> {
 fn rmse_and_cost_by_hand() {
     let samples = synthetic();
     assert!((metrics::tip_rmse(&samples) - 1.75_f64.sqrt()).abs() < 1e-15);
-    let cost = metrics::closed_loop_cost(&samples, [2.0, 1.0, 1.0], [0.5; 3]);
+    let cost = metrics::closed_loop_cost(&samples, &SectionLayout::SINGLE, [2.0, 1.0, 1.0], [0.5; 3]);
     assert!((cost - 7.0).abs() < 1e-15, "cost = {cost}");
     assert_eq!(metrics::tip_error(&samples[2]), 0.0);
 }
@@ -174,6 +175,7 @@ fn metrics_compute_uses_the_scenario_weights() {
     scenario.controller.weights.r = [0.5; 3];
     let run = SimResult {
         controller: "test",
+        layout: SectionLayout::SINGLE,
         samples: synthetic(),
         ended: Ended::Completed,
     };
@@ -191,13 +193,13 @@ fn metrics_compute_uses_the_scenario_weights() {
 
 #[test]
 fn bound_violation_by_group() {
-    let bounds = Bounds::default();
+    let bounds = Bounds::default().for_layout(&SectionLayout::SINGLE);
     let mut samples = synthetic();
-    samples[0].q = Vector3::new(-0.1, 0.0, 0.0);
+    samples[0].q = shape_from3(&Vector3::new(-0.1, 0.0, 0.0));
     samples[1].p = Vector3::new(0.0, 0.0, 4.5);
     samples[0].step = step([0.3, 0.0, 0.0]);
     samples[1].step = step([0.05, 0.0, 0.0]);
-    let v = metrics::bound_violation(&samples, &bounds);
+    let v = metrics::bound_violation(&samples, &SectionLayout::SINGLE, &bounds);
     assert!((v.configuration - 0.1).abs() < 1e-15);
     assert!((v.tip - 0.5).abs() < 1e-15);
     assert!((v.input - 0.2).abs() < 1e-15);

@@ -1,6 +1,7 @@
 /* Host shim: runs the portable device core (sprout_device.c) behind a TCP
  * port, with a kinematic robot q += dt*u, so the test suite can run it as
- * the device against sprout-bridge. Usage: posix_shim [s0 theta0 phi0]
+ * the device against sprout-bridge. Usage: posix_shim [n [q0_0 ... q0_2n]]
+ * (n sections, default 1; initial q default [0.4, 0, 0, ...])
  * Prints "PORT <n>" on stdout once listening on 127.0.0.1; logs watchdog
  * trips and rejected lines on stderr. */
 #define _POSIX_C_SOURCE 200809L
@@ -39,8 +40,14 @@ static void tcp_write(void *ctx, const char *b, size_t n) {
 }
 
 int main(int argc, char **argv) {
-    double q[3] = {0.4, 0.0, 0.0};
-    for (int i = 0; i < 3 && i + 1 < argc; i++) q[i] = atof(argv[i + 1]);
+    int sections = argc > 1 ? atoi(argv[1]) : 1;
+    if (sections < 1 || sections > SD_MAX_SECTIONS) {
+        fprintf(stderr, "sections must be 1..%d\n", SD_MAX_SECTIONS);
+        return 2;
+    }
+    const int dof = 2 * sections + 1;
+    double q[SD_MAX_DOF] = {0.4};
+    for (int i = 0; i < dof && i + 2 < argc; i++) q[i] = atof(argv[i + 2]);
     int ls = socket(AF_INET, SOCK_STREAM, 0);
     struct sockaddr_in a;
     memset(&a, 0, sizeof a);
@@ -55,10 +62,11 @@ int main(int argc, char **argv) {
     getsockname(ls, (struct sockaddr *)&a, &al);
     printf("PORT %d\n", ntohs(a.sin_port));
     fflush(stdout);
-    const double u_max[3] = {1.0, 1.0, 1.0};
+    double u_max[SD_MAX_DOF];
+    for (int i = 0; i < SD_MAX_DOF; i++) u_max[i] = 1.0;
     int fd = -1;
     sd_device d;
-    sd_init(&d, "posix-shim", u_max, tcp_write, &fd);
+    sd_init(&d, "posix-shim", sections, u_max, tcp_write, &fd);
     uint32_t trips = 0, rejected = 0;
     for (;;) {
         fd = accept(ls, NULL, NULL);
@@ -79,7 +87,7 @@ int main(int argc, char **argv) {
             }
             sd_tick(&d, now_ms());
             double t = now_s();
-            for (int i = 0; i < 3; i++) q[i] += (t - last) * d.u[i];
+            for (int i = 0; i < dof; i++) q[i] += (t - last) * d.u[i];
             last = t;
             if (t >= next_q) {
                 next_q = t + 0.010;

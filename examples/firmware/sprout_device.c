@@ -17,18 +17,21 @@ static void send_body(sd_device *d, const char *body) {
     if (n > 0 && n < (int)sizeof out) d->write(d->ctx, out, (size_t)n);
 }
 
+static int dof(const sd_device *d) { return 2 * d->sections + 1; }
+
 static void stop(sd_device *d) {
-    d->u[0] = d->u[1] = d->u[2] = 0.0;
+    for (int i = 0; i < SD_MAX_DOF; i++) d->u[i] = 0.0;
     d->ack = 0;
 }
 
-void sd_init(sd_device *d, const char *name, const double u_max[3],
+void sd_init(sd_device *d, const char *name, int sections, const double *u_max,
              void (*write)(void *, const char *, size_t), void *ctx) {
     memset(d, 0, sizeof *d);
     d->name = name;
     d->write = write;
     d->ctx = ctx;
-    for (int i = 0; i < 3; i++) d->u_max[i] = u_max[i];
+    d->sections = sections < 1 ? 1 : (sections > SD_MAX_SECTIONS ? SD_MAX_SECTIONS : sections);
+    for (int i = 0; i < dof(d); i++) d->u_max[i] = u_max[i];
     sd_reset(d);
 }
 
@@ -74,35 +77,39 @@ static void handle_line(sd_device *d, char *line, size_t n, uint32_t now_ms) {
     size_t blen = n - 4;
     if (sd_checksum(body, blen) != (uint8_t)(h * 16 + l)) { d->rejected++; return; }
     body[blen] = '\0';
-    char *f[8];
+    char *f[4 + SD_MAX_DOF];
     int nf = 0;
-    for (char *p = body; nf < 8;) {
+    for (char *p = body; nf < 4 + SD_MAX_DOF;) {
         f[nf++] = p;
         char *c = strchr(p, ',');
         if (!c) break;
         *c = '\0';
         p = c + 1;
     }
-    if (strcmp(f[0], "H") == 0 && nf == 2) {
+    /* Hello $H,2,<n>: answer with our version and our n (the host
+     * refuses a device of another n or version). */
+    if (strcmp(f[0], "H") == 0 && nf >= 2) {
         char out[64];
-        snprintf(out, sizeof out, "H,%d,%s", SD_VERSION, d->name);
+        snprintf(out, sizeof out, "H,%d,%d,%s", SD_VERSION, d->sections, d->name);
         send_body(d, out);
         return;
     }
-    if (strcmp(f[0], "U") == 0 && nf == 5) {
+    /* $U,<seq>,<u_0>,...,<u_2n>: one field per entry of u. */
+    if (strcmp(f[0], "U") == 0 && nf == 2 + dof(d)) {
         uint64_t seq;
-        double u[3];
-        if (!parse_u64(f[1], &seq) || !parse_num(f[2], &u[0]) ||
-            !parse_num(f[3], &u[1]) || !parse_num(f[4], &u[2])) {
+        double u[SD_MAX_DOF];
+        int ok = parse_u64(f[1], &seq);
+        for (int i = 0; ok && i < dof(d); i++) ok = parse_num(f[2 + i], &u[i]);
+        if (!ok) {
             d->rejected++;
             return;
         }
-        for (int i = 0; i < 3; i++) {
+        for (int i = 0; i < dof(d); i++) {
             if (u[i] > d->u_max[i]) u[i] = d->u_max[i];
             if (u[i] < -d->u_max[i]) u[i] = -d->u_max[i];
         }
         if (u[0] < 0.0) u[0] = 0.0;
-        for (int i = 0; i < 3; i++) d->u[i] = u[i];
+        for (int i = 0; i < dof(d); i++) d->u[i] = u[i];
         d->ack = seq; /* u = 0 is acked like any command */
         d->last_cmd_ms = now_ms;
         d->state = SD_RUNNING;
@@ -146,13 +153,18 @@ static double clampq(double v) {
     return v > 100.0 ? 100.0 : (v < -100.0 ? -100.0 : v);
 }
 
-void sd_send_measurement(sd_device *d, const double q[3], const double *p) {
+/* Append ",%.6f" of v to body (length *n). */
+static void put_num(char *body, int *n, double v) {
+    if (*n > 0 && *n < SD_MAX_LINE)
+        *n += snprintf(body + *n, SD_MAX_LINE - (size_t)*n, ",%.6f", clampq(v));
+}
+
+void sd_send_measurement(sd_device *d, const double *q, const double *p) {
     char body[SD_MAX_LINE];
-    int n = snprintf(body, sizeof body, "Q,%llu,%.6f,%.6f,%.6f,%.6f,%.6f,%.6f",
-                     (unsigned long long)d->ack, clampq(q[0]), clampq(q[1]),
-                     clampq(q[2]), clampq(d->u[0]), clampq(d->u[1]), clampq(d->u[2]));
-    if (p && n > 0)
-        snprintf(body + n, sizeof body - (size_t)n, ",%.6f,%.6f,%.6f", clampq(p[0]),
-                 clampq(p[1]), clampq(p[2]));
+    int n = snprintf(body, sizeof body, "Q,%llu", (unsigned long long)d->ack);
+    for (int i = 0; i < dof(d); i++) put_num(body, &n, q[i]);
+    for (int i = 0; i < dof(d); i++) put_num(body, &n, d->u[i]);
+    if (p)
+        for (int i = 0; i < 3; i++) put_num(body, &n, p[i]);
     send_body(d, body);
 }

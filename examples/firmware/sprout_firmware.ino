@@ -1,19 +1,26 @@
 // Thin Arduino/Teensy/ESP32 sketch around the portable core: Serial at
 // 115200 Bd (see the baud table of docs/bridge.md), Q every 10 ms. Replace
-// read_q() and drive() with your sensors and actuators.
+// read_q() and drive() with your sensors and actuators. SECTIONS is the
+// robot's n (q = [s, theta_1, phi_1, ..., theta_n, phi_n]); it must match
+// the scenario's proximal_lengths (n - 1 of them), or the bridge refuses it.
 #include "sprout_device.h"
 
+#define SECTIONS 1
+#define DOF (2 * SECTIONS + 1)
+
 static sd_device dev;
-static double q[3] = {0.4, 0.0, 0.0};
+static double q[DOF] = {0.4};
 
 static void serial_write(void *, const char *b, size_t n) { Serial.write((const uint8_t *)b, n); }
-static void read_q(double out[3]) { for (int i = 0; i < 3; i++) out[i] = q[i]; }
-static void drive(const double u[3], double dt) { for (int i = 0; i < 3; i++) q[i] += dt * u[i]; }
+static void read_q(double out[DOF]) { for (int i = 0; i < DOF; i++) out[i] = q[i]; }
+static void drive(const double *u, double dt) { for (int i = 0; i < DOF; i++) q[i] += dt * u[i]; }
 
 void setup() {
   Serial.begin(115200);
-  const double u_max[3] = {0.1, 0.5, 0.5};
-  sd_init(&dev, "arduino", u_max, serial_write, nullptr);
+  double u_max[DOF];
+  u_max[0] = 0.1;                          // growth (m/s)
+  for (int i = 1; i < DOF; i++) u_max[i] = 0.5; // bending rates (rad/s)
+  sd_init(&dev, "arduino", SECTIONS, u_max, serial_write, nullptr);
 }
 
 void loop() {
@@ -28,7 +35,7 @@ void loop() {
   last = now;
   if ((int32_t)(now - next_q) >= 0) {
     next_q = now + 10;
-    double m[3];
+    double m[DOF];
     read_q(m);
     sd_send_measurement(&dev, m, nullptr);
   }

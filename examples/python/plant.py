@@ -3,7 +3,8 @@
 
 Publishes PlantState on sprout/<instance>/state, takes ControlInput from
 sprout/<instance>/input, with the plant-role watchdog (no fresh input for
-watchdog_periods * ts -> u = 0, flagged). The contract is docs/bridge.md.
+watchdog_periods * ts -> u = 0, flagged). The contract is docs/bridge.md
+(wire v2: up to four sections, q = [s, theta_1, phi_1, ..., theta_n, phi_n]).
 Adapt `Robot` (apply a velocity for dt, read q) to your hardware.
 
     python3 -m pip install iceoryx2==0.10.0
@@ -22,31 +23,33 @@ import tomllib
 
 import iceoryx2 as iox2
 
-F3 = ctypes.c_double * 3
+MAX_SECTIONS = 4
+MAX_DOF = 2 * MAX_SECTIONS + 1
+F3, FD = ctypes.c_double * 3, ctypes.c_double * MAX_DOF
 
 
 class PlantState(ctypes.Structure):  # field order exactly as ipc/src/msg/state.rs
     _fields_ = [("seq", ctypes.c_uint64), ("stamp_ns", ctypes.c_uint64),
-                ("sim_time", ctypes.c_double), ("q", F3), ("p", F3), ("u_applied", F3),
+                ("sim_time", ctypes.c_double), ("q", FD), ("p", F3), ("u_applied", FD),
                 ("input_seq", ctypes.c_uint64), ("input_received_ns", ctypes.c_uint64),
-                ("flags", ctypes.c_uint32), ("_reserved", ctypes.c_uint32)]
+                ("flags", ctypes.c_uint32), ("sections", ctypes.c_uint32)]
 
     @staticmethod
     def type_name():
-        return "sprout::PlantState"
+        return "sprout::PlantState2"
 
 
 class ControlInput(ctypes.Structure):
     _fields_ = [("seq", ctypes.c_uint64), ("stamp_ns", ctypes.c_uint64),
                 ("state_seq", ctypes.c_uint64), ("state_stamp_ns", ctypes.c_uint64),
                 ("state_received_ns", ctypes.c_uint64), ("sim_time", ctypes.c_double),
-                ("u", F3), ("solve_time_us", ctypes.c_double), ("kkt_residual", ctypes.c_double),
+                ("u", FD), ("solve_time_us", ctypes.c_double), ("kkt_residual", ctypes.c_double),
                 ("status", ctypes.c_uint32), ("sqp_iterations", ctypes.c_uint32),
-                ("qp_iterations", ctypes.c_uint32), ("_reserved", ctypes.c_uint32)]
+                ("qp_iterations", ctypes.c_uint32), ("sections", ctypes.c_uint32)]
 
     @staticmethod
     def type_name():
-        return "sprout::ControlInput"
+        return "sprout::ControlInput2"
 
 
 SAFE_INPUT, STALE_INPUT, NO_INPUT_YET, FINAL = 1 << 0, 1 << 1, 1 << 2, 1 << 6
@@ -56,13 +59,30 @@ def now_ns():  # the clock every Sprout stamp uses
     return time.clock_gettime_ns(time.CLOCK_MONOTONIC)
 
 
-def fk(q):  # tip position p = fk(q), smooth through theta = 0
-    s, th, ph = q
+def c_sc(th):  # (1 - cos th)/th and sin th/th, smooth through th = 0
     if abs(th) < 1e-4:
-        c, sc = th / 2 - th**3 / 24, 1 - th**2 / 6
-    else:
-        c, sc = (1 - math.cos(th)) / th, math.sin(th) / th
-    return [s * math.cos(ph) * c, s * math.sin(ph) * c, s * sc]
+        return th / 2 - th**3 / 24, 1 - th**2 / 6
+    return 2 * math.sin(th / 2) ** 2 / th, math.sin(th) / th
+
+
+def matmul(a, b):
+    return [[sum(a[i][k] * b[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+
+
+def fk(q, proximal):  # tip p = fk(q) of n sections (SPEC section 7), q = [s, th1, ph1, ...]
+    rot, p = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], [0.0, 0.0, 0.0]
+    lengths = list(proximal) + [q[0]]  # the distal section grows
+    for i, ell in enumerate(lengths):
+        th, ph = q[1 + 2 * i], q[2 + 2 * i]
+        c, sc = c_sc(th)
+        t = [ell * math.cos(ph) * c, ell * math.sin(ph) * c, ell * sc]
+        p = [p[r] + sum(rot[r][k] * t[k] for k in range(3)) for r in range(3)]
+        cp, sp, ct, st = math.cos(ph), math.sin(ph), math.cos(th), math.sin(th)
+        rz = [[cp, -sp, 0.0], [sp, cp, 0.0], [0.0, 0.0, 1.0]]
+        ry = [[ct, 0.0, st], [0.0, 1.0, 0.0], [-st, 0.0, ct]]
+        rzt = [[cp, sp, 0.0], [-sp, cp, 0.0], [0.0, 0.0, 1.0]]
+        rot = matmul(rot, matmul(rz, matmul(ry, rzt)))  # R_i = Rz(ph) Ry(th) Rz(-ph)
+    return p
 
 
 class Robot:
@@ -72,12 +92,28 @@ class Robot:
         self.q = list(q0)
 
     def apply(self, u, dt):  # drive with u for dt; return the u realised
-        u = [max(u[0], 0.0), u[1], u[2]]  # it can only grow
+        u = [max(u[0], 0.0)] + list(u[1:len(self.q)])  # it can only grow
         self.q = [a + dt * b for a, b in zip(self.q, u)]
         return u
 
     def configuration(self):
         return list(self.q)
+
+
+def initial_q(sc, n):  # [s, th1, ph1, ...] from the scenario's `initial`
+    init = sc["initial"]
+    per = {k: init.get(k, 0.0) for k in ("theta", "phi")}
+    per = {k: (v if isinstance(v, list) else [v] * n) for k, v in per.items()}
+    if any(len(v) != n for v in per.values()):
+        sys.exit(f"plant.py: initial.theta/phi need {n} values (one per section)")
+    q = [init["s"]]
+    for i in range(n):
+        q += [per["theta"][i], per["phi"][i]]
+    return q
+
+
+def padded(v):  # a q or u of 2n + 1 entries as the message's MAX_DOF array
+    return FD(*(list(v) + [0.0] * (MAX_DOF - len(v))))
 
 
 def topic(node, name, payload):  # the settings of sprout_ipc::link::settings
@@ -115,7 +151,12 @@ def main():
     ref = sc.get("reference", {})
     goal = ref.get("position") if ref.get("kind") == "goal" and sc.get("stop_at_goal") else None
     tol = sc.get("goal_tolerance", 0.01)
-    robot = Robot([sc["initial"][k] for k in ("s", "theta", "phi")])
+    proximal = sc.get("proximal_lengths", [])
+    n = len(proximal) + 1
+    if n > MAX_SECTIONS:
+        sys.exit(f"plant.py: at most {MAX_SECTIONS} sections")
+    dof = 2 * n + 1
+    robot = Robot(initial_q(sc, n))
 
     iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
     node = (iox2.NodeBuilder.new().name(iox2.NodeName.new(f"sprout-pyplant-{a.instance}"))
@@ -126,15 +167,15 @@ def main():
     inputs, wakeup = input_svc.subscriber_builder().buffer_size(4).create(), input_ev.listener_builder().create()
 
     dt, t0 = 1.0 / a.rate_hz, now_ns()
-    held, held_seq, held_rx, u_applied, flags = [0.0] * 3, 0, 0, [0.0] * 3, NO_INPUT_YET | SAFE_INPUT
+    held, held_seq, held_rx, u_applied, flags = [0.0] * dof, 0, 0, [0.0] * dof, NO_INPUT_YET | SAFE_INPUT
     k = 0
     try:
         while True:
             t, q = k * dt, robot.configuration()
-            p = fk(q)
+            p = fk(q, proximal)
             last = (goal is not None and math.dist(p, goal) < tol) or t >= duration - dt / 2
-            publisher.send_copy(PlantState(k + 1, now_ns(), t, F3(*q), F3(*p), F3(*u_applied),
-                                           held_seq, held_rx, flags | (FINAL if last else 0), 0))
+            publisher.send_copy(PlantState(k + 1, now_ns(), t, padded(q), F3(*p), padded(u_applied),
+                                           held_seq, held_rx, flags | (FINAL if last else 0), n))
             notifier.notify()  # Rust subscribers sleep on the event service
             if last:
                 return
@@ -150,15 +191,18 @@ def main():
                     print(f"plant.py: listener wait interrupted ({e!r}), going on", file=sys.stderr)
                 while (sample := inputs.receive()) is not None:
                     msg = sample.payload().contents
-                    held, held_seq, held_rx = list(msg.u), msg.seq, now_ns()
+                    # An input for another robot (other n) is not finite for us.
+                    ok = msg.sections == n
+                    held = list(msg.u)[:dof] if ok else [math.nan] * dof
+                    held_seq, held_rx = msg.seq, now_ns()
                     sample.delete()
             age = (now_ns() - held_rx) * 1e-9
             if held_seq == 0:  # the watchdog rule of docs/bridge.md
-                u, flags = [0.0] * 3, NO_INPUT_YET | SAFE_INPUT
+                u, flags = [0.0] * dof, NO_INPUT_YET | SAFE_INPUT
             elif age > watchdog:
-                u, flags = [0.0] * 3, STALE_INPUT | SAFE_INPUT
+                u, flags = [0.0] * dof, STALE_INPUT | SAFE_INPUT
             elif not all(map(math.isfinite, held)):
-                u, flags = [0.0] * 3, SAFE_INPUT
+                u, flags = [0.0] * dof, SAFE_INPUT
             else:
                 u, flags = held, 0
             u_applied = robot.apply(u, dt)
@@ -166,7 +210,7 @@ def main():
     except (KeyboardInterrupt, iox2.ListenerWaitError) as e:  # SIGINT / SIGTERM
         print(f"plant.py: stopping ({e!r})", file=sys.stderr)
     finally:
-        robot.apply([0.0] * 3, 0.0)  # real hardware: stop the actuators here
+        robot.apply([0.0] * dof, 0.0)  # real hardware: stop the actuators here
 
 
 if __name__ == "__main__":

@@ -133,7 +133,7 @@ fn an_obstacle_that_contains_the_base_is_reported_not_run() {
     assert_eq!(m.status_counts.get("infeasible"), Some(&m.steps));
     assert_eq!(m.max_bound_violation, 0.0);
     for s in &result.samples {
-        assert_eq!(s.q, scenario.initial.to_vector());
+        assert_eq!(s.q, scenario.initial_shape());
     }
 }
 

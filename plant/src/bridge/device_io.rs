@@ -212,14 +212,14 @@ pub(super) fn session(
     // plus one whenever the value changes.
     let mut next_keepalive = Instant::now();
     let mut last_value: Option<Shape> = None;
-    let n = layout.sections();
+    let sections = layout.sections();
     let end = |why: String, last_valid: Option<Instant>, hello: Option<u32>| {
         Some(SessionEnd {
             why,
             healthy: last_valid.is_some() && hello == Some(protocol::VERSION),
         })
     };
-    let hello_frame = protocol::encode_host_hello(n);
+    let hello_frame = protocol::encode_host_hello(sections);
     if let Err(e) = conn.write_frame(hello_frame.as_bytes()) {
         return end(format!("write failed: {e}"), None, None);
     }
@@ -227,7 +227,7 @@ pub(super) fn session(
     loop {
         if stop.load(Ordering::SeqCst) {
             *seq += 1;
-            let _ = conn.write_frame(protocol::encode_command(*seq, n, &Shape::zeros()).as_bytes());
+            let _ = conn.write_frame(protocol::encode_command(*seq, sections, &Shape::zeros()).as_bytes());
             rejects.flush(true);
             info!("stopping: sent u = 0 to the device");
             return None;
@@ -265,7 +265,7 @@ pub(super) fn session(
         let keepalive_due = now >= next_keepalive;
         if keepalive_due || last_value != Some(target) {
             *seq += 1;
-            let frame = protocol::encode_command(*seq, n, &target);
+            let frame = protocol::encode_command(*seq, sections, &target);
             if let Err(e) = conn.write_frame(frame.as_bytes()) {
                 return end(format!("write failed: {e}"), last_valid, hello);
             }
@@ -307,7 +307,7 @@ pub(super) fn session(
                     }
                     // A measurement of another robot (field count) is a
                     // bad line, not a state.
-                    Ok(Frame::Measurement(m)) if m.sections != n => {
+                    Ok(Frame::Measurement(m)) if m.sections != sections => {
                         lock(shared).stats.rejected_lines += 1;
                         rejects.add(Reject::BadFields);
                     }
@@ -319,7 +319,7 @@ pub(super) fn session(
                     }
                     Ok(Frame::Hello {
                         version,
-                        sections,
+                        sections: theirs,
                         name,
                     }) => {
                         hello = Some(version);
@@ -328,16 +328,18 @@ pub(super) fn session(
                                 "device speaks protocol v{version}, this bridge speaks v{}",
                                 protocol::VERSION
                             ));
-                        } else if sections != Some(n as u32) {
+                        } else if theirs != Some(sections as u32) {
                             // Same protocol, another robot: refused like a
                             // version mismatch (and not counted healthy).
                             hello = None;
                             err = Some(format!(
-                                "device `{name}` has {} section(s), the scenario's robot {n} (proximal_lengths)",
-                                sections.unwrap_or(0)
+                                "device `{name}` has {} section(s), the scenario's robot {sections} (proximal_lengths)",
+                                theirs.unwrap_or(0)
                             ));
                         } else {
-                            info!("device says hello: `{name}`, protocol {version}, {n} section(s)");
+                            info!(
+                                "device says hello: `{name}`, protocol {version}, {sections} section(s)"
+                            );
                         }
                     }
                     Ok(Frame::DeviceError(text)) => warn!("device: {text}"),

@@ -45,7 +45,8 @@ pub fn from_scenario(s: &Scenario) -> Result<Box<dyn GrowthController + Send>, N
         ControllerKind::Nmpc => Box::new(Nmpc::new(NmpcConfig::from_scenario(s))?),
         ControllerKind::Jacobian => Box::new(JacobianController::new(
             s.controller.jacobian_gain,
-            s.effective_bounds(),
+            s.layout(),
+            s.shape_bounds(),
         )),
     })
 }

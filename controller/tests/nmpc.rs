@@ -4,7 +4,7 @@ use nalgebra::Vector3;
 use proptest::prelude::*;
 use sprout_common::scenario::{PredictionModel, SolveMode};
 use sprout_common::sections::{Shape, shape_from3, shape_head3};
-use sprout_common::{Bounds, Obstacle, ReferencePoint, Scenario, kinematics};
+use sprout_common::{Obstacle, ReferencePoint, Scenario, SectionLayout, ShapeBounds, kinematics};
 use sprout_controller::{GrowthController, Nmpc, NmpcConfig, StepInput, StepStatus};
 
 fn goal_window(goal: Vector3<f64>, n: usize) -> Vec<ReferencePoint> {
@@ -21,7 +21,7 @@ fn config(name: &str) -> NmpcConfig {
     NmpcConfig::from_scenario(&Scenario::load(name).unwrap())
 }
 
-fn assert_input_safe(u: &Shape, b: &Bounds) {
+fn assert_input_safe(u: &Shape, b: &ShapeBounds) {
     assert!(
         u.iter().skip(3).all(|&v| v == 0.0),
         "padding not zero: {u:?}"
@@ -29,7 +29,11 @@ fn assert_input_safe(u: &Shape, b: &Bounds) {
     let u = &shape_head3(u);
     assert!(u.iter().all(|v| v.is_finite()), "non-finite input {u:?}");
     assert!(u[0] >= 0.0, "ṡ < 0: {u:?}");
-    assert_eq!(b.input_violation(u), 0.0, "input {u:?} outside bounds");
+    assert_eq!(
+        b.input_violation(&SectionLayout::SINGLE, &shape_from3(u)),
+        0.0,
+        "input {u:?} outside bounds"
+    );
 }
 
 /// Closed loop with an ideal plant; returns the final tip error.

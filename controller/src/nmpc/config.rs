@@ -3,7 +3,8 @@
 
 use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder};
 use sprout_common::scenario::{AvoidMode, InputPenalty, PredictionModel, SolveMode};
-use sprout_common::{Bounds, Obstacle, Scenario, Weights};
+use sprout_common::sections::{MAX_SECTIONS, SectionLayout};
+use sprout_common::{Obstacle, Scenario, ShapeBounds, Weights};
 
 /// Hessian used in the QP.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -21,13 +22,17 @@ pub enum HessianApprox {
 #[derive(Debug, Clone)]
 pub struct NmpcConfig {
     pub horizon: usize,
+    /// The robot's sections (SPEC §7): the configuration has
+    /// `layout.dof() = 2n + 1` entries.
+    pub layout: SectionLayout,
     /// Sample time (s).
     pub ts: f64,
     pub model: PredictionModel,
     pub penalty: InputPenalty,
     pub weights: Weights,
-    /// Bounds the OCP enforces (use [`Bounds::unbounded`] for none).
-    pub bounds: Bounds,
+    /// Bounds the OCP enforces, per configuration entry (use
+    /// [`ShapeBounds::unbounded`] for none).
+    pub bounds: ShapeBounds,
     pub obstacles: Vec<Obstacle>,
     pub tip_radius: f64,
     /// What the obstacle rows keep out: the whole body (SPEC §6) or the tip.
@@ -50,11 +55,12 @@ impl NmpcConfig {
         let c = &s.controller;
         Self {
             horizon: c.horizon,
+            layout: s.layout(),
             ts: s.ts,
             model: c.model,
             penalty: c.penalty,
             weights: c.weights,
-            bounds: s.effective_bounds(),
+            bounds: s.shape_bounds(),
             obstacles: if c.constraints {
                 s.obstacles.clone()
             } else {
@@ -87,6 +93,21 @@ impl NmpcConfig {
         if self.model == PredictionModel::Euler6 && self.hessian == HessianApprox::Exact {
             return Err(NmpcError::ExactHessianEuler6);
         }
+        let n = self.layout.sections();
+        if !(1..=MAX_SECTIONS).contains(&n) {
+            return Err(NmpcError::Sections(n));
+        }
+        if n > 1 {
+            if self.model == PredictionModel::Euler6 {
+                return Err(NmpcError::Euler6MultiSection(n));
+            }
+            if let Some(i) = (3..6).find(|&i| self.weights.q[i] != 0.0) {
+                return Err(NmpcError::ConfigurationWeight {
+                    index: i,
+                    sections: n,
+                });
+            }
+        }
         Ok(())
     }
 
@@ -112,6 +133,16 @@ pub enum NmpcError {
         "the exact Hessian needs third derivatives of fk with the euler6 model; use Gauss-Newton"
     )]
     ExactHessianEuler6,
+    #[error("{0} sections: the NMPC supports 1 to {MAX_SECTIONS}")]
+    Sections(usize),
+    #[error(
+        "model = \"euler6\" is the report's one-section model; a robot of {0} sections needs model = \"exact\""
+    )]
+    Euler6MultiSection(usize),
+    #[error(
+        "weights.q[{index}] must be 0 for a robot of {sections} sections (a configuration reference exists for one section only)"
+    )]
+    ConfigurationWeight { index: usize, sections: usize },
     #[error("Clarabel rejected the QP set-up: {0}")]
     Solver(String),
 }

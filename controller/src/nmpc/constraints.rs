@@ -3,11 +3,12 @@
 //! terms in the Lagrangian Hessian.
 
 use nalgebra::{Matrix3, Vector3};
+use sprout_common::Obstacle;
 use sprout_common::scenario::AvoidMode;
-use sprout_common::{Obstacle, kinematics};
+use sprout_common::sections::{self, SectionClosest, SectionLayout};
 
 use super::NmpcConfig;
-use super::prediction::{Prediction, q_at};
+use super::prediction::{Block, Prediction, Q, q_at};
 use crate::sparse::{Pattern, PatternBuilder};
 
 /// One inequality row `a(x) ≤ b` of the QP, in the order of `A`'s rows.
@@ -20,7 +21,7 @@ pub(super) enum Row {
         sign: f64,
         bound: f64,
     },
-    /// `sign·q_k[axis] ≤ sign·bound` (k = 1..N).
+    /// `sign·q_k[axis] ≤ sign·bound` (k = 1..N; any of the 2n + 1 entries).
     State {
         k: usize,
         axis: usize,
@@ -37,9 +38,9 @@ pub(super) enum Row {
     /// `‖p_k − c_j‖ ≥ r_j + r_tip`, linearised to a half-space.
     Obstacle { k: usize, j: usize },
     /// `min_σ ‖b(σ; q_k) − c_j‖ ≥ r_j + r_body` (SPEC §6): the exact
-    /// distance of the body arc, linearised at its nearest point σ*
-    /// (Danskin: the gradient of a minimum over a fixed set is the gradient
-    /// at the minimiser).
+    /// distance of the body — the nearest point over every section's arc
+    /// (SPEC §7) — linearised at that point (Danskin: the gradient of a
+    /// minimum over a fixed set is the gradient at the minimiser).
     Body { k: usize, j: usize },
 }
 
@@ -58,43 +59,57 @@ fn obstacle_rows(cfg: &NmpcConfig, k: usize, j: usize, rows: &mut Vec<Row>) {
     }
 }
 
-/// `∇d(q)` of the body distance `d(q) = min_σ ‖b(σ; q) − c‖` (Danskin:
-/// the gradient at the minimiser σ*).
-pub(super) fn body_distance_gradient(q: &Vector3<f64>, o: &Obstacle) -> Vector3<f64> {
-    let (cl, nvec) = body_geometry(q, o);
-    kinematics::body_jacobian(q, cl.sigma).transpose() * nvec
+/// `∇d(q)` of the body distance `d(q) = min_{i,σ} ‖b_i(σ; q) − c‖`
+/// (Danskin: the gradient at the minimiser (i*, σ*)).
+pub(super) fn body_distance_gradient<const NQ: usize>(
+    layout: &SectionLayout,
+    q: &Q<NQ>,
+    o: &Obstacle,
+) -> Q<NQ> {
+    let (cl, nvec) = body_geometry(layout, q, o);
+    sections::body_jacobian(layout, q, cl.section, cl.sigma).transpose() * nvec
 }
 
 /// `∇²d(q)` of the body distance. At fixed σ, with `F = ‖b(σ; q) − c‖`:
 /// `∇²F = Bᵀ(I − nnᵀ)B/h + Σ n_i ∇²b_i`. An interior σ* moves with q and
 /// adds the envelope term `−v vᵀ/F_σσ`, `v = ∂²F/∂q∂σ = B_σᵀ n + Bᵀ b_σ/h`
-/// (`nᵀ b_σ = 0` there).
-pub(super) fn body_distance_hessian(q: &Vector3<f64>, o: &Obstacle) -> Matrix3<f64> {
-    let (cl, nvec) = body_geometry(q, o);
+/// (`nᵀ b_σ = 0` there). All at the nearest section i*; a nearest point
+/// at a joint between sections is an end of both (no envelope term), and
+/// the two sections' points agree there for every q, so either gives the
+/// same gradient.
+pub(super) fn body_distance_hessian<const NQ: usize>(
+    layout: &SectionLayout,
+    q: &Q<NQ>,
+    o: &Obstacle,
+) -> Block<NQ> {
+    let (cl, nvec) = body_geometry(layout, q, o);
+    let (i, sigma) = (cl.section, cl.sigma);
     let h = cl.distance.max(1e-9);
-    let bj = kinematics::body_jacobian(q, cl.sigma);
+    let bj = sections::body_jacobian(layout, q, i, sigma);
     let proj = Matrix3::identity() - nvec * nvec.transpose();
     let mut hess = bj.transpose() * proj * bj / h;
-    let bh = kinematics::body_hessians(q, cl.sigma);
+    let bh = sections::body_hessians(layout, q, i, sigma);
     for (i, hi) in bh.iter().enumerate() {
         hess += hi * nvec[i];
     }
     if cl.d2_sigma > 0.0 {
-        let bs = kinematics::body_tangent_jacobian(q, cl.sigma);
-        let v = bs.transpose() * nvec + bj.transpose() * kinematics::body_tangent(q, cl.sigma) / h;
+        let bs = sections::body_tangent_jacobian(layout, q, i, sigma);
+        let v = bs.transpose() * nvec
+            + bj.transpose() * sections::body_tangent(layout, q, i, sigma) / h;
         hess -= v * v.transpose() / cl.d2_sigma;
     }
     hess
 }
 
-/// Geometry of a body row at the plan: nearest point, unit normal from the
-/// centre, and the distance.
-pub(super) fn body_geometry(
-    q: &Vector3<f64>,
+/// Geometry of a body row at the plan: nearest point over every section,
+/// unit normal from the centre, and the distance.
+pub(super) fn body_geometry<const NQ: usize>(
+    layout: &SectionLayout,
+    q: &Q<NQ>,
     o: &Obstacle,
-) -> (kinematics::BodyClosest, Vector3<f64>) {
+) -> (SectionClosest, Vector3<f64>) {
     let c = o.center_vector();
-    let cl = kinematics::closest_body_point(q, &c);
+    let cl = sections::closest_body_point(layout, q, &c);
     let v = cl.point - c;
     (cl, v / v.norm().max(1e-12))
 }
@@ -116,10 +131,11 @@ pub(super) mod groups {
 /// obstacles that can matter (see `Nmpc::select_obstacles`).
 pub(super) fn build_rows(cfg: &NmpcConfig, mask: u8, n_slots: usize) -> Vec<Row> {
     let nh = cfg.horizon;
+    let nq = cfg.layout.dof();
     let bnd = cfg.bounds;
     let mut rows = Vec::new();
     for k in 0..nh {
-        for axis in 0..3 {
+        for axis in 0..nq {
             if bnd.u_max[axis].is_finite() {
                 rows.push(Row::Input {
                     k,
@@ -139,8 +155,9 @@ pub(super) fn build_rows(cfg: &NmpcConfig, mask: u8, n_slots: usize) -> Vec<Row>
         }
     }
     for k in 1..=nh {
-        for axis in 0..3 {
-            let group = [groups::S_UPPER, groups::THETA, groups::PHI][axis];
+        for axis in 0..nq {
+            // s, then θ_i (odd entries) and φ_i (even entries).
+            let group = [groups::S_UPPER, groups::THETA, groups::PHI][axis_kind(axis)];
             if bnd.q_max[axis].is_finite() && mask & group != 0 {
                 rows.push(Row::State {
                     k,
@@ -153,7 +170,7 @@ pub(super) fn build_rows(cfg: &NmpcConfig, mask: u8, n_slots: usize) -> Vec<Row>
             // and q̂ satisfies it (the plant guarantees that): a row that
             // can never be active only costs solve time.
             let implied = axis == 0 && bnd.u_min[0] >= 0.0;
-            let group = [0, groups::THETA, groups::PHI][axis];
+            let group = [0, groups::THETA, groups::PHI][axis_kind(axis)];
             if bnd.q_min[axis].is_finite() && !implied && (group == 0 || mask & group != 0) {
                 rows.push(Row::State {
                     k,
@@ -188,17 +205,35 @@ pub(super) fn build_rows(cfg: &NmpcConfig, mask: u8, n_slots: usize) -> Vec<Row>
     rows
 }
 
+/// 0 for `s`, 1 for a `θ_i`, 2 for a `φ_i` (index into `[s, θ, φ]`-style
+/// tables).
+pub(super) fn axis_kind(axis: usize) -> usize {
+    if axis == 0 { 0 } else { 2 - axis % 2 }
+}
+
+/// The largest distance from the base any body point can have when the
+/// distal length is within `s_abs`: the robot's length (chord ≤ arc), the
+/// fixed proximal lengths plus `s_abs`.
+fn length_bound(layout: &SectionLayout, s_abs: f64) -> f64 {
+    if layout.sections() == 1 {
+        s_abs
+    } else {
+        layout.proximal().iter().sum::<f64>() + s_abs
+    }
+}
+
 /// An obstacle `o` is out of reach over the horizon from `q_hat` when
 /// `‖c_o‖ − r_o` (its [`obstacle_key`]) exceeds this: every body point (and
-/// the tip) lies within `|s|` of the base (chord ≤ arc), and `s` moves at
-/// most `N·Ts·u_max` — the reasoning of the tip-bound rows — plus the
-/// largest tube radius. NaN when nothing is provably out of reach.
-pub(super) fn reach_threshold(cfg: &NmpcConfig, q_hat: &Vector3<f64>) -> f64 {
+/// the tip) lies within the robot's length of the base (chord ≤ arc; the
+/// proximal lengths plus `|s|`), and `s` moves at most `N·Ts·u_max` — the
+/// reasoning of the tip-bound rows — plus the largest tube radius. NaN
+/// when nothing is provably out of reach.
+pub(super) fn reach_threshold<const NQ: usize>(cfg: &NmpcConfig, q_hat: &Q<NQ>) -> f64 {
     let b = &cfg.bounds;
     let reach = cfg.horizon as f64 * cfg.ts;
     let hi = q_hat[0] + reach * b.u_max[0].max(0.0);
     let lo = q_hat[0] + reach * b.u_min[0].min(0.0);
-    let s_abs = hi.abs().max(lo.abs());
+    let s_abs = length_bound(&cfg.layout, hi.abs().max(lo.abs()));
     let r = match cfg.avoid {
         AvoidMode::Tip => cfg.tip_radius,
         AvoidMode::Body => cfg.tip_radius.max(cfg.body_radius),
@@ -215,16 +250,21 @@ pub(super) fn obstacle_key(o: &Obstacle) -> f64 {
 
 /// Row groups (within `nonempty`) that some plan within the input bounds
 /// could violate over the horizon, starting from q̂. Tip bounds use
-/// `|p_i| ≤ ‖p‖ ≤ |s|` (chord ≤ arc); configuration bounds the reach
-/// `N·Ts·u_max`.
+/// `|p_i| ≤ ‖p‖ ≤` the robot's length (chord ≤ arc); configuration bounds
+/// the reach `N·Ts·u_max` (a group is required when any section's entry
+/// can reach its bound).
 #[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(a < b)` is true on NaN, on purpose
-pub(super) fn required_groups(cfg: &NmpcConfig, nonempty: u8, q_hat: &Vector3<f64>) -> u8 {
+pub(super) fn required_groups<const NQ: usize>(
+    cfg: &NmpcConfig,
+    nonempty: u8,
+    q_hat: &Q<NQ>,
+) -> u8 {
     let b = &cfg.bounds;
     let reach = cfg.horizon as f64 * cfg.ts;
     let hi = |i: usize| q_hat[i] + reach * b.u_max[i].max(0.0);
     let lo = |i: usize| q_hat[i] + reach * b.u_min[i].min(0.0);
     let mut mask = 0;
-    let s_abs = hi(0).abs().max(lo(0).abs());
+    let s_abs = length_bound(&cfg.layout, hi(0).abs().max(lo(0).abs()));
     let tip_margin = (0..3)
         .map(|i| b.p_max[i].min(-b.p_min[i]))
         .fold(f64::INFINITY, f64::min);
@@ -232,7 +272,12 @@ pub(super) fn required_groups(cfg: &NmpcConfig, nonempty: u8, q_hat: &Vector3<f6
     if !(s_abs < tip_margin) {
         mask |= groups::TIP;
     }
-    for (axis, group) in [(1, groups::THETA), (2, groups::PHI)] {
+    for axis in 1..NQ {
+        let group = if axis_kind(axis) == 1 {
+            groups::THETA
+        } else {
+            groups::PHI
+        };
         if !(hi(axis) < b.q_max[axis] && lo(axis) > b.q_min[axis]) {
             mask |= group;
         }
@@ -245,11 +290,11 @@ pub(super) fn required_groups(cfg: &NmpcConfig, nonempty: u8, q_hat: &Vector3<f6
 
 /// The rows of one QP shape with the fixed pattern of their gradients `A`
 /// (linear rows' values set once, nonlinear rows' rewritten per iterate).
-pub(super) struct Constraints {
+pub(super) struct Constraints<const NQ: usize> {
     pub rows: Vec<Row>,
     pub a: Pattern,
     /// A positions of nonlinear rows: for row r, `row_pos[row_start[r]..]`
-    /// holds positions for columns of q_m, m in deps(k), 3 per m.
+    /// holds positions for columns of q_m, m in deps(k), NQ per m.
     row_start: Vec<usize>,
     row_pos: Vec<usize>,
     /// Input rows come first, `input_rows_per_stage` per stage; then
@@ -258,12 +303,12 @@ pub(super) struct Constraints {
     pub stage_rows: usize,
 }
 
-impl Constraints {
+impl<const NQ: usize> Constraints<NQ> {
     /// The rows of the groups in `mask` and `A`, with the constant part of
     /// `b` (linear rows for q̂ = 0; nonlinear rows 0).
     pub fn new(cfg: &NmpcConfig, mask: u8, n_slots: usize) -> (Self, Vec<f64>) {
         let nh = cfg.horizon;
-        let n = 3 * nh;
+        let n = NQ * nh;
         let rows = build_rows(cfg, mask, n_slots);
         let m = rows.len();
         let n_input = rows
@@ -279,21 +324,21 @@ impl Constraints {
         for (r, row) in rows.iter().enumerate() {
             match *row {
                 Row::Input { k, axis, .. } => {
-                    ab.add(r, 3 * k + axis); // q_{k+1}
+                    ab.add(r, NQ * k + axis); // q_{k+1}
                     if k >= 1 {
-                        ab.add(r, 3 * (k - 1) + axis); // q_k
+                        ab.add(r, NQ * (k - 1) + axis); // q_k
                     }
                 }
-                Row::State { k, axis, .. } => ab.add(r, 3 * (k - 1) + axis),
+                Row::State { k, axis, .. } => ab.add(r, NQ * (k - 1) + axis),
                 Row::Body { k, .. } => {
-                    for col in 0..3 {
-                        ab.add(r, 3 * (k - 1) + col);
+                    for col in 0..NQ {
+                        ab.add(r, NQ * (k - 1) + col);
                     }
                 }
                 Row::Tip { k, .. } | Row::Obstacle { k, .. } => {
                     for mstage in deps(k) {
-                        for col in 0..3 {
-                            ab.add(r, 3 * (mstage - 1) + col);
+                        for col in 0..NQ {
+                            ab.add(r, NQ * (mstage - 1) + col);
                         }
                     }
                 }
@@ -312,10 +357,10 @@ impl Constraints {
                     sign,
                     bound,
                 } => {
-                    let pos = a.pos(r, 3 * k + axis);
+                    let pos = a.pos(r, NQ * k + axis);
                     a.values_mut()[pos] = sign;
                     if k >= 1 {
-                        let pos = a.pos(r, 3 * (k - 1) + axis);
+                        let pos = a.pos(r, NQ * (k - 1) + axis);
                         a.values_mut()[pos] = -sign;
                     }
                     b[r] = sign * bound * cfg.ts;
@@ -326,19 +371,19 @@ impl Constraints {
                     sign,
                     bound,
                 } => {
-                    let pos = a.pos(r, 3 * (k - 1) + axis);
+                    let pos = a.pos(r, NQ * (k - 1) + axis);
                     a.values_mut()[pos] = sign;
                     b[r] = sign * bound;
                 }
                 Row::Body { k, .. } => {
-                    for col in 0..3 {
-                        row_pos.push(a.pos(r, 3 * (k - 1) + col));
+                    for col in 0..NQ {
+                        row_pos.push(a.pos(r, NQ * (k - 1) + col));
                     }
                 }
                 Row::Tip { k, .. } | Row::Obstacle { k, .. } => {
                     for mstage in deps(k) {
-                        for col in 0..3 {
-                            row_pos.push(a.pos(r, 3 * (mstage - 1) + col));
+                        for col in 0..NQ {
+                            row_pos.push(a.pos(r, NQ * (mstage - 1) + col));
                         }
                     }
                 }
@@ -361,30 +406,30 @@ impl Constraints {
     }
 
     /// The nonzero gradient entries of row r as (columns, values, count),
-    /// for rows with at most 3 entries (every row of the exact model);
+    /// for rows with at most NQ entries (every row of the exact model);
     /// count 0 for longer rows (euler6 tip rows).
-    pub fn row_entries(&self, r: usize) -> ([usize; 3], [f64; 3], usize) {
-        let mut cols = [0usize; 3];
-        let mut vals = [0.0f64; 3];
+    pub fn row_entries(&self, r: usize) -> ([usize; NQ], [f64; NQ], usize) {
+        let mut cols = [0usize; NQ];
+        let mut vals = [0.0f64; NQ];
         match self.rows[r] {
             Row::Input { k, axis, sign, .. } => {
-                cols[0] = 3 * k + axis;
+                cols[0] = NQ * k + axis;
                 vals[0] = sign;
                 if k >= 1 {
-                    cols[1] = 3 * (k - 1) + axis;
+                    cols[1] = NQ * (k - 1) + axis;
                     vals[1] = -sign;
                     return (cols, vals, 2);
                 }
                 (cols, vals, 1)
             }
             Row::State { k, axis, sign, .. } => {
-                cols[0] = 3 * (k - 1) + axis;
+                cols[0] = NQ * (k - 1) + axis;
                 vals[0] = sign;
                 (cols, vals, 1)
             }
             _ => {
                 let span = self.row_start[r]..self.row_start[r + 1];
-                if span.len() > 3 {
+                if span.len() > NQ {
                     return (cols, vals, 0);
                 }
                 let len = span.len();
@@ -404,7 +449,7 @@ impl Constraints {
         cfg: &NmpcConfig,
         obstacles: &[Obstacle],
         x: &[f64],
-        q_hat: &Vector3<f64>,
+        q_hat: &Q<NQ>,
         tips: &[Vector3<f64>],
         out: &mut [f64],
     ) {
@@ -424,7 +469,7 @@ impl Constraints {
                     axis,
                     sign,
                     bound,
-                } => sign * (x[3 * (k - 1) + axis] - bound),
+                } => sign * (x[NQ * (k - 1) + axis] - bound),
                 Row::Tip {
                     k,
                     axis,
@@ -438,7 +483,8 @@ impl Constraints {
                 Row::Body { k, j } => {
                     let o = &obstacles[j];
                     let q = q_at(x, q_hat, k);
-                    let d = kinematics::closest_body_point(&q, &o.center_vector()).distance;
+                    let d =
+                        sections::closest_body_point(&cfg.layout, &q, &o.center_vector()).distance;
                     o.radius + cfg.body_radius - d
                 }
             };
@@ -446,7 +492,7 @@ impl Constraints {
     }
 
     /// Rewrite A's nonlinear rows for the tips and Jacobians in `pred`.
-    pub fn refresh_nonlinear_rows(&mut self, obstacles: &[Obstacle], pred: &Prediction) {
+    pub fn refresh_nonlinear_rows(&mut self, obstacles: &[Obstacle], pred: &Prediction<NQ>) {
         for (ri, row) in self.rows.iter().enumerate() {
             let (k, dir) = match *row {
                 Row::Tip { k, axis, sign, .. } => {
@@ -460,9 +506,9 @@ impl Constraints {
                     (k, -(v / v.norm().max(1e-12)))
                 }
                 Row::Body { k, j } => {
-                    let rowv = -body_distance_gradient(&pred.q[k], &obstacles[j]);
+                    let rowv = -body_distance_gradient(&pred.layout, &pred.q[k], &obstacles[j]);
                     let start = self.row_start[ri];
-                    for col in 0..3 {
+                    for col in 0..NQ {
                         self.a.matrix.nzval[self.row_pos[start + col]] = rowv[col];
                     }
                     continue;
@@ -472,8 +518,8 @@ impl Constraints {
             let start = self.row_start[ri];
             for (idx, m) in pred.deps(k).enumerate() {
                 let rowv = pred.jac(k, m).transpose() * dir;
-                for col in 0..3 {
-                    self.a.matrix.nzval[self.row_pos[start + 3 * idx + col]] = rowv[col];
+                for col in 0..NQ {
+                    self.a.matrix.nzval[self.row_pos[start + NQ * idx + col]] = rowv[col];
                 }
             }
         }
@@ -482,7 +528,7 @@ impl Constraints {
     /// `b` of the QP linearised at `x` (A's nonlinear rows refreshed there,
     /// `g = g(x)`): `A x − g(x)` for nonlinear rows, the bounds for linear
     /// rows (input rows at k = 0 carry q̂).
-    pub fn linearised_b(&self, ts: f64, x: &[f64], q_hat: &Vector3<f64>, g: &[f64], b: &mut [f64]) {
+    pub fn linearised_b(&self, ts: f64, x: &[f64], q_hat: &Q<NQ>, g: &[f64], b: &mut [f64]) {
         for (ri, row) in self.rows.iter().enumerate() {
             if !matches!(
                 row,
@@ -514,7 +560,7 @@ impl Constraints {
     }
 
     /// Put a new q̂ into `b`: only the input rows at k = 0 depend on it.
-    pub fn measured_b(&self, ts: f64, q_hat: &Vector3<f64>, b: &mut [f64]) {
+    pub fn measured_b(&self, ts: f64, q_hat: &Q<NQ>, b: &mut [f64]) {
         for (ri, row) in self.rows.iter().enumerate() {
             if let Row::Input {
                 k: 0,
@@ -536,9 +582,9 @@ impl Constraints {
         &self,
         z: &[f64],
         obstacles: &[Obstacle],
-        pred: &Prediction,
+        pred: &Prediction<NQ>,
         weights: &mut [Vector3<f64>],
-        blocks: &mut [Matrix3<f64>],
+        blocks: &mut [Block<NQ>],
     ) {
         let nh = weights.len();
         for (ri, row) in self.rows.iter().enumerate() {
@@ -560,7 +606,7 @@ impl Constraints {
                     weights[k - 1] -= zr * nvec;
                 }
                 Row::Body { k, j } => {
-                    let hess = body_distance_hessian(&pred.q[k], &obstacles[j]);
+                    let hess = body_distance_hessian(&pred.layout, &pred.q[k], &obstacles[j]);
                     blocks[(k - 1) * nh + (k - 1)] -= zr * hess;
                 }
                 _ => {}

@@ -17,17 +17,24 @@
 
 use nalgebra::{Matrix3, Vector3};
 use sprout_common::scenario::InputPenalty;
-use sprout_common::{ReferencePoint, Weights, kinematics};
+use sprout_common::sections::{self, SectionLayout};
+use sprout_common::{ReferencePoint, Weights};
 
-use super::prediction::{Prediction, q_at};
+use super::prediction::{Block, Prediction, Q, q_at};
 use crate::sparse::{Pattern, PatternBuilder};
 
 /// Tracking cost with its input operator, built once; the reference window
 /// of the current step is its only per-step data.
-pub(super) struct TrackingCost {
+pub(super) struct TrackingCost<const NQ: usize> {
     nh: usize,
+    layout: SectionLayout,
     weights: Weights,
-    /// `Q`'s position block and configuration block (diagonal).
+    /// `R` per configuration entry: `r[0]` for `ṡ`, `r[1]` for every
+    /// `θ̇_i`, `r[2]` for every `φ̇_i` (as the bounds spread, SPEC §7).
+    r_dof: [f64; NQ],
+    /// `Q`'s position block and configuration block (diagonal). The
+    /// configuration block weighs `[s, θ_1, φ_1]` only: a configuration
+    /// reference exists for one section (its weights are 0 for n > 1).
     q_p: Matrix3<f64>,
     q_q: Matrix3<f64>,
     /// Input operator `d_k = Σ_m c_{k,m} q_m + α_k q̂ + β_k u₋₁`, per axis
@@ -39,8 +46,25 @@ pub(super) struct TrackingCost {
     window: Vec<ReferencePoint>,
 }
 
-impl TrackingCost {
-    pub fn new(weights: Weights, ts: f64, nh: usize, penalty: InputPenalty) -> Self {
+/// `R` spread over the configuration entries (`[ṡ, θ̇_1, φ̇_1, θ̇_2, …]`).
+pub(super) fn r_per_dof<const NQ: usize>(r: &[f64; 3]) -> [f64; NQ] {
+    std::array::from_fn(|i| if i == 0 { r[0] } else { r[2 - i % 2] })
+}
+
+/// The first three entries `[s, θ_1, φ_1]` of a configuration.
+#[inline]
+fn head<const NQ: usize>(q: &Q<NQ>) -> Vector3<f64> {
+    Vector3::new(q[0], q[1], q[2])
+}
+
+impl<const NQ: usize> TrackingCost<NQ> {
+    pub fn new(
+        layout: SectionLayout,
+        weights: Weights,
+        ts: f64,
+        nh: usize,
+        penalty: InputPenalty,
+    ) -> Self {
         let mut d_coef: Vec<Vec<(usize, f64)>> = Vec::with_capacity(nh);
         let mut d_alpha = vec![0.0; nh];
         let mut d_beta = vec![0.0; nh];
@@ -81,7 +105,9 @@ impl TrackingCost {
         let w = weights;
         Self {
             nh,
+            layout,
             weights,
+            r_dof: r_per_dof(&w.r),
             q_p: Matrix3::from_diagonal(&Vector3::new(w.q[0], w.q[1], w.q[2])),
             q_q: Matrix3::from_diagonal(&Vector3::new(w.q[3], w.q[4], w.q[5])),
             d_coef,
@@ -104,12 +130,12 @@ impl TrackingCost {
         k: usize,
         axis: usize,
         x: &[f64],
-        q_hat: &Vector3<f64>,
-        u_prev: &Vector3<f64>,
+        q_hat: &Q<NQ>,
+        u_prev: &Q<NQ>,
     ) -> f64 {
         let mut d = self.d_alpha[k] * q_hat[axis] + self.d_beta[k] * u_prev[axis];
         for &(s, cf) in &self.d_coef[k] {
-            d += cf * x[3 * (s - 1) + axis];
+            d += cf * x[NQ * (s - 1) + axis];
         }
         d
     }
@@ -121,13 +147,7 @@ impl TrackingCost {
     }
 
     /// `f(x)`, with `tips` the predicted tips at `x`.
-    pub fn value(
-        &self,
-        x: &[f64],
-        q_hat: &Vector3<f64>,
-        u_prev: &Vector3<f64>,
-        tips: &[Vector3<f64>],
-    ) -> f64 {
+    pub fn value(&self, x: &[f64], q_hat: &Q<NQ>, u_prev: &Q<NQ>, tips: &[Vector3<f64>]) -> f64 {
         let w = &self.weights;
         let mut f = 0.0;
         #[allow(clippy::needless_range_loop)] // k is the stage, not just an index
@@ -135,15 +155,15 @@ impl TrackingCost {
             let r = &self.window[k - 1];
             let e = tips[k] - r.p;
             let q = q_at(x, q_hat, k);
-            let eq = q - r.q;
+            let eq = head(&q) - r.q;
             for i in 0..3 {
                 f += w.q[i] * e[i] * e[i] + w.q[3 + i] * eq[i] * eq[i];
             }
         }
         for k in 0..self.nh {
-            for axis in 0..3 {
+            for axis in 0..NQ {
                 let d = self.input_residual(k, axis, x, q_hat, u_prev);
-                f += w.r[axis] * d * d;
+                f += self.r_dof[axis] * d * d;
             }
         }
         f
@@ -153,18 +173,18 @@ impl TrackingCost {
     pub fn gradient(
         &self,
         x: &[f64],
-        q_hat: &Vector3<f64>,
-        u_prev: &Vector3<f64>,
-        pred: &Prediction,
+        q_hat: &Q<NQ>,
+        u_prev: &Q<NQ>,
+        pred: &Prediction<NQ>,
         out: &mut [f64],
     ) {
         self.tracking_gradient(x, q_hat, pred, out);
-        let r_w = self.weights.r;
+        let r_w = self.r_dof;
         for (k, terms) in self.d_coef.iter().enumerate() {
-            for axis in 0..3 {
+            for axis in 0..NQ {
                 let d = self.input_residual(k, axis, x, q_hat, u_prev);
                 for &(s, cf) in terms {
-                    out[3 * (s - 1) + axis] += 2.0 * r_w[axis] * cf * d;
+                    out[NQ * (s - 1) + axis] += 2.0 * r_w[axis] * cf * d;
                 }
             }
         }
@@ -176,8 +196,8 @@ impl TrackingCost {
     pub fn tracking_gradient(
         &self,
         x: &[f64],
-        q_hat: &Vector3<f64>,
-        pred: &Prediction,
+        q_hat: &Q<NQ>,
+        pred: &Prediction<NQ>,
         out: &mut [f64],
     ) {
         out.fill(0.0);
@@ -185,14 +205,14 @@ impl TrackingCost {
             let r = self.window[k - 1];
             let we = self.tip_weight(k, &pred.tip);
             let q = q_at(x, q_hat, k);
-            let gq = 2.0 * (self.q_q * (q - r.q));
+            let gq = 2.0 * (self.q_q * (head(&q) - r.q));
             for i in 0..3 {
-                out[3 * (k - 1) + i] += gq[i];
+                out[NQ * (k - 1) + i] += gq[i];
             }
             for m in pred.deps(k) {
                 let gr = pred.jac(k, m).transpose() * we;
-                for i in 0..3 {
-                    out[3 * (m - 1) + i] += gr[i];
+                for i in 0..NQ {
+                    out[NQ * (m - 1) + i] += gr[i];
                 }
             }
         }
@@ -202,20 +222,20 @@ impl TrackingCost {
     /// does not depend on x.
     pub fn add_input_gradient_affine(
         &self,
-        q_hat: &Vector3<f64>,
-        u_prev: &Vector3<f64>,
+        q_hat: &Q<NQ>,
+        u_prev: &Q<NQ>,
         sign: f64,
         out: &mut [f64],
     ) {
-        let r_w = self.weights.r;
+        let r_w = self.r_dof;
         for (k, terms) in self.d_coef.iter().enumerate() {
-            for axis in 0..3 {
+            for axis in 0..NQ {
                 let e = self.d_alpha[k] * q_hat[axis] + self.d_beta[k] * u_prev[axis];
                 if e == 0.0 {
                     continue;
                 }
                 for &(s, cf) in terms {
-                    out[3 * (s - 1) + axis] += sign * 2.0 * r_w[axis] * cf * e;
+                    out[NQ * (s - 1) + axis] += sign * 2.0 * r_w[axis] * cf * e;
                 }
             }
         }
@@ -226,8 +246,8 @@ impl TrackingCost {
         for terms in &self.d_coef {
             for &(sa, _) in terms {
                 for &(sb, _) in terms {
-                    for axis in 0..3 {
-                        let (r, c) = (3 * (sa - 1) + axis, 3 * (sb - 1) + axis);
+                    for axis in 0..NQ {
+                        let (r, c) = (NQ * (sa - 1) + axis, NQ * (sb - 1) + axis);
                         if r <= c {
                             pb.add(r, c);
                         }
@@ -244,8 +264,8 @@ impl TrackingCost {
         for terms in &self.d_coef {
             for &(sa, ca) in terms {
                 for &(sb, cb) in terms {
-                    for (axis, rw) in self.weights.r.iter().enumerate() {
-                        let (r, c) = (3 * (sa - 1) + axis, 3 * (sb - 1) + axis);
+                    for (axis, rw) in self.r_dof.iter().enumerate() {
+                        let (r, c) = (NQ * (sa - 1) + axis, NQ * (sb - 1) + axis);
                         if r <= c {
                             vals[p.pos(r, c)] += 2.0 * rw * ca * cb;
                         }
@@ -259,10 +279,10 @@ impl TrackingCost {
     /// Gauss-Newton Hessian of the stage terms, `2 Σ_k (∂p_k)ᵀ Q_p ∂p_k +
     /// 2Q_q`, as stage-pair blocks (a ≤ b) `blocks[(a−1)·N + (b−1)]`,
     /// overwritten.
-    pub fn gauss_newton_blocks(&self, pred: &Prediction, blocks: &mut [Matrix3<f64>]) {
+    pub fn gauss_newton_blocks(&self, pred: &Prediction<NQ>, blocks: &mut [Block<NQ>]) {
         let nh = self.nh;
         for blk in blocks.iter_mut() {
-            *blk = Matrix3::zeros();
+            *blk = Block::<NQ>::zeros();
         }
         for k in 1..=nh {
             let ms = pred.deps(k);
@@ -276,7 +296,8 @@ impl TrackingCost {
                     blocks[(ma - 1) * nh + (mb - 1)] += 2.0 * ga.transpose() * self.q_p * gb;
                 }
             }
-            blocks[(k - 1) * nh + (k - 1)] += 2.0 * self.q_q;
+            let mut top = blocks[(k - 1) * nh + (k - 1)].fixed_view_mut::<3, 3>(0, 0);
+            top += 2.0 * self.q_q;
         }
     }
 
@@ -297,13 +318,13 @@ impl TrackingCost {
         &self,
         weights: &[Vector3<f64>],
         x: &[f64],
-        q_hat: &Vector3<f64>,
-        blocks: &mut [Matrix3<f64>],
+        q_hat: &Q<NQ>,
+        blocks: &mut [Block<NQ>],
     ) {
         let nh = self.nh;
         for k in 1..=nh {
             let q = q_at(x, q_hat, k);
-            let hs = kinematics::hessians(&q);
+            let hs = sections::tip_hessians(&self.layout, &q);
             let wk = weights[k - 1];
             let blk = &mut blocks[(k - 1) * nh + (k - 1)];
             for i in 0..3 {

@@ -20,15 +20,16 @@
 //!    row's multiplier moves, by `O(ρ‖d‖)`). This is the case where the
 //!    negative curvature lies along the active rows' normals (obstacles,
 //!    the tip's and the angles' bounds, the input bounds).
-//! 3. Each 3×3 stage block with its negative eigenvalues clipped to 0
+//! 3. Each NQ×NQ stage block with its negative eigenvalues clipped to 0
 //!    (the constant Δu part `2DᵀRD` is positive definite when every R
 //!    entry is > 0, so P is then too): curvature elsewhere (an
 //!    out-of-reach reference) is left out only where it is negative.
 //! 4. A diagonal shift ladder on top, should R have zero entries.
 
-use nalgebra::{Matrix3, SymmetricEigen};
+use nalgebra::{SMatrix, SymmetricEigen};
 
 use super::constraints::Constraints;
+use super::prediction::Block;
 use super::qp::QpObjective;
 
 /// Multiplier above which a row counts as active for step 2 (relative to
@@ -40,12 +41,12 @@ fn is_active(z: f64, zmax: f64) -> bool {
     z > ACTIVE_Z * (1.0 + zmax)
 }
 
-impl QpObjective {
+impl<const NQ: usize> QpObjective<NQ> {
     /// Make P positive definite (steps 1–4 of the module doc). Returns the
     /// step that succeeded (1–4, 5 if none did), for traces and tests.
     /// `z` are the multipliers P was built with; A's rows must be at the
     /// linearisation point. The ρ of step 2 is left in `aug_rho`.
-    pub fn regularise_p(&mut self, nh: usize, con: &Constraints, z: &[f64], trace: bool) -> u8 {
+    pub fn regularise_p(&mut self, nh: usize, con: &Constraints<NQ>, z: &[f64], trace: bool) -> u8 {
         self.aug_rho = 0.0;
         if self.banded_cholesky() {
             return 1;
@@ -99,10 +100,10 @@ impl QpObjective {
         for k in 1..=nh {
             let idx = (k - 1) * nh + (k - 1);
             let blk = project_psd(&self.blocks[idx]);
-            let posv = self.block_pos[idx];
-            for i in 0..3 {
-                for j in i..3 {
-                    self.p.matrix.nzval[posv[3 * i + j]] += blk[(i, j)];
+            let posv = &self.block_pos[idx * NQ * NQ..(idx + 1) * NQ * NQ];
+            for i in 0..NQ {
+                for j in i..NQ {
+                    self.p.matrix.nzval[posv[NQ * i + j]] += blk[(i, j)];
                 }
             }
         }
@@ -136,7 +137,7 @@ impl QpObjective {
 
     /// Add `â âᵀ` of row r (unit gradient) into `aug`; false when the row
     /// has no gradient or an entry falls outside P's pattern.
-    fn add_row_outer(&mut self, con: &Constraints, r: usize) -> bool {
+    fn add_row_outer(&mut self, con: &Constraints<NQ>, r: usize) -> bool {
         let (cols, vals, len) = con.row_entries(r);
         let norm2: f64 = vals[..len].iter().map(|v| v * v).sum();
         if norm2.is_nan() || norm2 <= 0.0 {
@@ -202,13 +203,42 @@ impl QpObjective {
     }
 }
 
-/// Nearest PSD matrix (eigenvalues clipped at 0) of a symmetric 3×3 block.
-fn project_psd(m: &Matrix3<f64>) -> Matrix3<f64> {
-    let sym = 0.5 * (m + m.transpose());
-    let eig = SymmetricEigen::new(sym);
-    if eig.eigenvalues.iter().all(|&l| l >= 0.0) {
-        return sym;
+/// Nearest PSD matrix (eigenvalues clipped at 0) of a symmetric NQ×NQ
+/// block. The eigen-decomposition needs a concrete dimension: the block
+/// is copied into one of the supported sizes (NQ = 3 runs on its own
+/// type, unchanged) and back.
+fn project_psd<const NQ: usize>(m: &Block<NQ>) -> Block<NQ> {
+    macro_rules! fixed {
+        ($name:ident, $d:literal) => {
+            fn $name(m: &SMatrix<f64, $d, $d>) -> SMatrix<f64, $d, $d> {
+                let sym = 0.5 * (m + m.transpose());
+                let eig = SymmetricEigen::new(sym);
+                if eig.eigenvalues.iter().all(|&l| l >= 0.0) {
+                    return sym;
+                }
+                let clipped = eig.eigenvalues.map(|l| l.max(0.0));
+                eig.eigenvectors
+                    * SMatrix::<f64, $d, $d>::from_diagonal(&clipped)
+                    * eig.eigenvectors.transpose()
+            }
+        };
     }
-    let clipped = eig.eigenvalues.map(|l| l.max(0.0));
-    eig.eigenvectors * Matrix3::from_diagonal(&clipped) * eig.eigenvectors.transpose()
+    fixed!(fixed3, 3);
+    fixed!(fixed5, 5);
+    fixed!(fixed7, 7);
+    fixed!(fixed9, 9);
+    fn via<const D: usize, const NQ: usize>(
+        m: &Block<NQ>,
+        f: fn(&SMatrix<f64, D, D>) -> SMatrix<f64, D, D>,
+    ) -> Block<NQ> {
+        let r = f(&SMatrix::from_fn(|i, j| m[(i, j)]));
+        Block::<NQ>::from_fn(|i, j| r[(i, j)])
+    }
+    match NQ {
+        3 => via::<3, NQ>(m, fixed3),
+        5 => via::<5, NQ>(m, fixed5),
+        7 => via::<7, NQ>(m, fixed7),
+        9 => via::<9, NQ>(m, fixed9),
+        _ => unreachable!("configuration dimensions are 2n + 1, n = 1..=4"),
+    }
 }

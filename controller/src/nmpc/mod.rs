@@ -3,7 +3,7 @@
 //! # Formulation
 //! The configuration dynamics are pure integrators, so the inputs are
 //! eliminated instead of the states: the decision vector is
-//! `x = [q_1, …, q_N]` (3N) and `u_k = (q_{k+1} − q_k)/Ts` with `q_0 = q̂`.
+//! `x = [q_1, …, q_N]` (NQ·N, NQ = 2n + 1 for n sections, SPEC §7) and `u_k = (q_{k+1} − q_k)/Ts` with `q_0 = q̂`.
 //! There are no equality constraints; input bounds become two-entry rows,
 //! the Δu penalty a banded quadratic. Only `fk` (cost, tip bounds, obstacle
 //! distance) is nonlinear; it is linearised at the current iterate each SQP
@@ -55,6 +55,18 @@
 //! "IP iteration" subtimer map, with no setting to avoid it). The
 //! root-package test `tests/no_alloc.rs` checks both and documents where.
 //!
+//! # Sections
+//! The internals are generic over the configuration dimension
+//! `const NQ: usize` (`NmpcCore<NQ>`: stage blocks NQ×NQ, task Jacobians
+//! 3×NQ, kinematics from `sprout_common::sections`), sized once at
+//! construction. [`Nmpc`] is one type over NQ = 3, 5, 7, 9 (an enum of
+//! boxed cores, chosen from the layout in [`Nmpc::new`]); for one section
+//! it is exactly the 3×3 code it was (the n = 1 kinematics are the
+//! one-section functions bit for bit). Every bound is per entry
+//! (`ShapeBounds`); the body rows take the nearest point over every
+//! section. `euler6` is the report's one-section model and is refused
+//! for n > 1.
+//!
 //! # Layout
 //! `config`: what to solve. `cost`: the objective and every derivative of
 //! it. `prediction`: the predicted tips and their Jacobians.
@@ -78,27 +90,28 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 use nalgebra::Vector3;
-use sprout_common::sections::{SectionLayout, Shape, shape_from3, shape_head3};
+use sprout_common::sections::{self, SectionLayout, Shape};
 
 pub use config::{HessianApprox, NmpcConfig, NmpcError};
 
 use constraints::{build_rows, groups};
 use cost::TrackingCost;
-use prediction::Prediction;
+use prediction::{Prediction, Q};
 use qp::{QpObjective, QpShape, SpareShapes};
 use sqp::Iterate;
 
 use crate::{GrowthController, StepInput, StepReport};
 
-/// The NMPC controller with its Clarabel workspace, built once.
-pub struct Nmpc {
+/// The NMPC of a robot with `NQ = 2n + 1` configuration entries and its
+/// Clarabel workspace, built once.
+pub(crate) struct NmpcCore<const NQ: usize> {
     cfg: NmpcConfig,
-    /// Number of decision variables, 3N.
+    /// Number of decision variables, NQ·N.
     n: usize,
     /// The objective of the OCP and the current reference window.
-    cost: TrackingCost,
+    cost: TrackingCost<NQ>,
     /// Predicted tips and their Jacobians at the last evaluated plan.
-    pred: Prediction,
+    pred: Prediction<NQ>,
     /// The plan being improved.
     iterate: Iterate,
     /// Obstacles of this step's slots (the active shape's obstacle rows),
@@ -108,15 +121,15 @@ pub struct Nmpc {
     obstacle_order: Vec<usize>,
     obstacle_keys: Vec<f64>,
     /// The QP shape in use this step, and the others.
-    qp: QpShape,
-    spare: SpareShapes,
+    qp: QpShape<NQ>,
+    spare: SpareShapes<NQ>,
     /// P, c and the workspace that fills them.
-    obj: QpObjective,
+    obj: QpObjective<NQ>,
     /// n-vectors of scratch.
     work_n: Vec<f64>,
     work_n2: Vec<f64>,
     /// (q̂, u₋₁) the current c and b were built with.
-    built_for: (Vector3<f64>, Vector3<f64>),
+    built_for: (Q<NQ>, Q<NQ>),
     /// Print SQP iteration traces to stderr (env `SPROUT_TRACE`, read once).
     trace: bool,
     /// [`NmpcConfig::base_blocked`]: every step reports `Infeasible`.
@@ -127,17 +140,17 @@ pub struct Nmpc {
     deadline: Arc<AtomicU64>,
     epoch: Instant,
     /// RTI preparation done for the next step ([`GrowthController::prepare`]).
-    prepared: Option<sqp::Prepared>,
+    prepared: Option<sqp::Prepared<NQ>>,
     /// The window the preparation was built with.
     prepared_window: Vec<sprout_common::ReferencePoint>,
 }
 
-impl Nmpc {
-    pub fn new(cfg: NmpcConfig) -> Result<Self, NmpcError> {
-        cfg.validate()?;
+impl<const NQ: usize> NmpcCore<NQ> {
+    fn new(cfg: NmpcConfig) -> Result<Self, NmpcError> {
+        debug_assert_eq!(NQ, cfg.layout.dof());
         let nh = cfg.horizon;
-        let n = 3 * nh;
-        let cost = TrackingCost::new(cfg.weights, cfg.ts, nh, cfg.penalty);
+        let n = NQ * nh;
+        let cost = TrackingCost::new(cfg.layout, cfg.weights, cfg.ts, nh, cfg.penalty);
         let obj = QpObjective::new(&cfg, &cost);
         let p_init = obj.initial_p(nh);
         // Every combination of row groups, built once.
@@ -170,14 +183,14 @@ impl Nmpc {
         Ok(Self {
             n,
             cost,
-            pred: Prediction::new(cfg.model, nh),
+            pred: Prediction::new(cfg.layout, cfg.model, nh),
             iterate: Iterate::new(n),
             qp,
             spare,
             obj,
             work_n: vec![0.0; n],
             work_n2: vec![0.0; n],
-            built_for: (Vector3::zeros(), Vector3::zeros()),
+            built_for: (Q::<NQ>::zeros(), Q::<NQ>::zeros()),
             trace: std::env::var_os("SPROUT_TRACE").is_some(),
             base_blocked: cfg.base_blocked(),
             slots: cfg.obstacles.clone(),
@@ -192,37 +205,15 @@ impl Nmpc {
         })
     }
 
-    pub fn config(&self) -> &NmpcConfig {
-        &self.cfg
+    /// The plan's q_k (k = 1..N) as a [`Shape`].
+    fn planned(&self, k: usize) -> Shape {
+        sqp::to_shape(&prediction::q_at(&self.iterate.x, &Q::<NQ>::zeros(), k))
     }
 
-    /// Predicted plan: q_k for k = 1..N (after the last step), as
-    /// [`Shape`]s (zero past `2n + 1`).
-    pub fn planned_configurations(&self) -> impl Iterator<Item = Shape> + '_ {
-        self.iterate
-            .x
-            .chunks_exact(3)
-            .map(|c| shape_from3(&Vector3::new(c[0], c[1], c[2])))
-    }
-
-    /// Predicted tip positions p_1..p_N of the current plan (fk of
-    /// [`Self::planned_configurations`]; computed on each call, N forward
-    /// kinematics, no allocation).
-    pub fn planned_tips(&self) -> impl Iterator<Item = Vector3<f64>> + '_ {
-        self.iterate
-            .x
-            .chunks_exact(3)
-            .map(|c| sprout_common::kinematics::forward(&Vector3::new(c[0], c[1], c[2])))
-    }
-
-    /// The robot's section layout (one section for now).
-    pub fn layout(&self) -> SectionLayout {
-        SectionLayout::SINGLE
-    }
-
-    /// Rows of the QP in use (they change with the row groups needed).
-    pub fn active_constraint_rows(&self) -> usize {
-        self.qp.con.len()
+    /// fk of the plan's q_k (k = 1..N).
+    fn planned_tip(&self, k: usize) -> Vector3<f64> {
+        let q = prediction::q_at(&self.iterate.x, &Q::<NQ>::zeros(), k);
+        sections::tip(&self.cfg.layout, &q)
     }
 
     /// Arm the QP deadline for a step that started at `start` (none
@@ -238,22 +229,132 @@ impl Nmpc {
     }
 
     /// Forget the previous plan (next step starts cold).
-    pub fn reset(&mut self) {
+    fn reset(&mut self) {
         self.prepared = None;
         self.iterate.has_plan = false;
         self.qp.z.fill(0.0);
     }
+
+    /// The first NQ entries of a [`Shape`]; a non-finite entry past them
+    /// (the padding must be zero) poisons the result, so a bad measurement
+    /// is rejected like any other.
+    fn from_shape(v: &Shape) -> Q<NQ> {
+        let mut q = Q::<NQ>::from_fn(|i, _| v[i]);
+        if v.iter().skip(NQ).any(|x| !x.is_finite()) {
+            q[0] = f64::NAN;
+        }
+        q
+    }
+}
+
+/// The cores by configuration dimension.
+enum Core {
+    N3(Box<NmpcCore<3>>),
+    N5(Box<NmpcCore<5>>),
+    N7(Box<NmpcCore<7>>),
+    N9(Box<NmpcCore<9>>),
+}
+
+/// `$body` with `$c` bound to the core, whatever its dimension.
+macro_rules! with_core {
+    ($self:expr, |$c:ident| $body:expr) => {
+        match $self {
+            Core::N3($c) => $body,
+            Core::N5($c) => $body,
+            Core::N7($c) => $body,
+            Core::N9($c) => $body,
+        }
+    };
+}
+
+/// The NMPC controller of SPEC §3 for a robot of any number of sections
+/// (SPEC §7), with its Clarabel workspace, built once.
+pub struct Nmpc {
+    core: Core,
+}
+
+impl Nmpc {
+    pub fn new(cfg: NmpcConfig) -> Result<Self, NmpcError> {
+        cfg.validate()?;
+        let core = match cfg.layout.sections() {
+            1 => Core::N3(Box::new(NmpcCore::new(cfg)?)),
+            2 => Core::N5(Box::new(NmpcCore::new(cfg)?)),
+            3 => Core::N7(Box::new(NmpcCore::new(cfg)?)),
+            4 => Core::N9(Box::new(NmpcCore::new(cfg)?)),
+            n => return Err(NmpcError::Sections(n)),
+        };
+        Ok(Self { core })
+    }
+
+    pub fn config(&self) -> &NmpcConfig {
+        with_core!(&self.core, |c| &c.cfg)
+    }
+
+    /// The robot's section layout.
+    pub fn layout(&self) -> SectionLayout {
+        self.config().layout
+    }
+
+    /// Predicted plan: q_k for k = 1..N (after the last step), as
+    /// [`Shape`]s (zero past `2n + 1`).
+    pub fn planned_configurations(&self) -> impl Iterator<Item = Shape> + '_ {
+        (1..=self.config().horizon).map(move |k| with_core!(&self.core, |c| c.planned(k)))
+    }
+
+    /// Predicted tip positions p_1..p_N of the current plan (fk of
+    /// [`Self::planned_configurations`]; computed on each call, N forward
+    /// kinematics, no allocation).
+    pub fn planned_tips(&self) -> impl Iterator<Item = Vector3<f64>> + '_ {
+        (1..=self.config().horizon).map(move |k| with_core!(&self.core, |c| c.planned_tip(k)))
+    }
+
+    /// Rows of the QP in use (they change with the row groups needed).
+    pub fn active_constraint_rows(&self) -> usize {
+        with_core!(&self.core, |c| c.qp.con.len())
+    }
+
+    /// Forget the previous plan (next step starts cold).
+    pub fn reset(&mut self) {
+        with_core!(&mut self.core, |c| c.reset())
+    }
+
+    /// One controller sample (see [`GrowthController::step`]): q̂ and u₋₁
+    /// as [`Shape`]s of the robot's layout.
+    pub fn solve_step(
+        &mut self,
+        q_hat: &Shape,
+        u_prev: &Shape,
+        window: &[sprout_common::ReferencePoint],
+    ) -> StepReport {
+        with_core!(&mut self.core, |c| {
+            let (q, u) = (from_shape(&**c, q_hat), from_shape(&**c, u_prev));
+            c.solve_step(&q, &u, window)
+        })
+    }
+
+    /// RTI preparation on the predicted state (see
+    /// [`GrowthController::prepare`]).
+    pub fn prepare_rti(
+        &mut self,
+        q_pred: &Shape,
+        u_pred: &Shape,
+        window: &[sprout_common::ReferencePoint],
+    ) {
+        with_core!(&mut self.core, |c| {
+            let (q, u) = (from_shape(&**c, q_pred), from_shape(&**c, u_pred));
+            c.prepare_rti(&q, &u, window)
+        })
+    }
+}
+
+/// [`NmpcCore::from_shape`] with NQ taken from the core.
+fn from_shape<const NQ: usize>(_: &NmpcCore<NQ>, v: &Shape) -> Q<NQ> {
+    NmpcCore::<NQ>::from_shape(v)
 }
 
 impl GrowthController for Nmpc {
     fn step(&mut self, input: &StepInput<'_>) -> StepReport {
-        let mut q = shape_head3(&input.q);
-        // Entries past 2n + 1 must be zero padding: a non-finite one is a
-        // bad measurement like any other.
-        if input.q.iter().skip(3).any(|v| !v.is_finite()) {
-            q[0] = f64::NAN;
-        }
-        self.solve_step(&q, &shape_head3(&input.u_prev), input.window)
+        self.solve_step(&input.q, &input.u_prev, input.window)
     }
     fn name(&self) -> &'static str {
         "nmpc"
@@ -262,11 +363,7 @@ impl GrowthController for Nmpc {
         Nmpc::reset(self);
     }
     fn prepare(&mut self, input: &StepInput<'_>) {
-        self.prepare_rti(
-            &shape_head3(&input.q),
-            &shape_head3(&input.u_prev),
-            input.window,
-        );
+        self.prepare_rti(&input.q, &input.u_prev, input.window);
     }
     fn planned_tips_into(&self, out: &mut [Vector3<f64>]) -> usize {
         let mut n = 0;

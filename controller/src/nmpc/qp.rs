@@ -6,19 +6,20 @@ use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultInfo, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT,
 };
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Vector3;
 use sprout_common::scenario::PredictionModel;
 
 use super::config::qp_settings;
 use super::constraints::Constraints;
 use super::cost::TrackingCost;
-use super::{HessianApprox, Nmpc, NmpcConfig, NmpcError};
+use super::prediction::{Block, Q};
+use super::{HessianApprox, NmpcConfig, NmpcCore, NmpcError};
 use crate::sparse::{Pattern, PatternBuilder};
 
 /// One QP shape: the rows of a set of row groups, with its own Clarabel
 /// workspace (fixed pattern, built once).
-pub(super) struct QpShape {
-    pub con: Constraints,
+pub(super) struct QpShape<const NQ: usize> {
+    pub con: Constraints<NQ>,
     pub b: Vec<f64>,
     /// Multipliers of the rows (the last accepted QP's, shifted by the warm
     /// start).
@@ -31,7 +32,7 @@ pub(super) struct QpShape {
     pub solver: DefaultSolver<f64>,
 }
 
-impl QpShape {
+impl<const NQ: usize> QpShape<NQ> {
     pub fn new<F: FnMut(&DefaultInfo<f64>) -> bool + Send + Sync + 'static>(
         cfg: &NmpcConfig,
         mask: u8,
@@ -39,7 +40,7 @@ impl QpShape {
         p_init: &CscMatrix<f64>,
         stop: F,
     ) -> Result<Self, NmpcError> {
-        let n = 3 * cfg.horizon;
+        let n = NQ * cfg.horizon;
         let (con, b) = Constraints::new(cfg, mask, n_slots);
         let m = con.len();
         let cones: Vec<SupportedConeT<f64>> = if m > 0 {
@@ -91,8 +92,8 @@ const ALL_MASKS_UP_TO: usize = 64;
 
 /// The QP shapes not in use, by (obstacle-slot level, row-group mask) (the
 /// active one is `None`; switching moves, never allocates).
-pub(super) struct SpareShapes {
-    parked: Vec<Option<QpShape>>,
+pub(super) struct SpareShapes<const NQ: usize> {
+    parked: Vec<Option<QpShape<NQ>>>,
     pub levels: Vec<usize>,
     /// (level index, mask) of the shape in use.
     active: (usize, u8),
@@ -100,7 +101,7 @@ pub(super) struct SpareShapes {
     pub nonempty: u8,
 }
 
-impl SpareShapes {
+impl<const NQ: usize> SpareShapes<NQ> {
     /// Every shape; returns the full one (every obstacle, every group; in
     /// use) and the others.
     pub fn build<F: FnMut(&DefaultInfo<f64>) -> bool + Send + Sync + 'static>(
@@ -108,11 +109,11 @@ impl SpareShapes {
         nonempty: u8,
         p_init: &CscMatrix<f64>,
         stop: &dyn Fn() -> F,
-    ) -> Result<(QpShape, Self), NmpcError> {
+    ) -> Result<(QpShape<NQ>, Self), NmpcError> {
         use super::constraints::groups;
         let levels = slot_levels(cfg.obstacles.len());
         let per = groups::ALL as usize + 1;
-        let mut parked: Vec<Option<QpShape>> = (0..per * levels.len()).map(|_| None).collect();
+        let mut parked: Vec<Option<QpShape<NQ>>> = (0..per * levels.len()).map(|_| None).collect();
         for (li, &level) in levels.iter().enumerate() {
             for mask in 0..=groups::ALL {
                 let wanted =
@@ -163,7 +164,7 @@ impl SpareShapes {
 
     /// Make the shape `key` the active `qp` (moves, no allocation). The
     /// multipliers of the incoming shape are stale: zero them.
-    pub fn swap_in(&mut self, qp: &mut QpShape, key: (usize, u8)) {
+    pub fn swap_in(&mut self, qp: &mut QpShape<NQ>, key: (usize, u8)) {
         if key == self.active {
             return;
         }
@@ -179,19 +180,20 @@ impl SpareShapes {
 }
 
 /// P and c of the QP with the workspace that fills them (fixed patterns).
-pub(super) struct QpObjective {
+pub(super) struct QpObjective<const NQ: usize> {
     pub p: Pattern,
     pub c: Vec<f64>,
     /// The cost's constant input Hessian `2DᵀRD` in P's pattern.
     pub p_input: Pattern,
-    /// P positions of each stage-pair block: `block_pos[(a,b)]`, 9 entries
-    /// row-major (usize::MAX where below the diagonal).
-    pub block_pos: Vec<[usize; 9]>,
+    /// P positions of each stage-pair block: block `(a,b)` at
+    /// `block_pos[((a−1)·N + (b−1))·NQ²..]`, NQ² entries row-major
+    /// (usize::MAX where below the diagonal).
+    pub block_pos: Vec<usize>,
     /// P positions of the diagonal.
     pub diag_pos: Vec<usize>,
     /// Stage-pair blocks of the Hessian of the stage terms (Lagrangian for
     /// the exact Hessian), `blocks[(a−1)·N + (b−1)]`, a ≤ b.
-    pub blocks: Vec<Matrix3<f64>>,
+    pub blocks: Vec<Block<NQ>>,
     /// Per-stage fk-curvature weights (exact Hessian).
     pub stage_weight: Vec<Vector3<f64>>,
     /// Gradient of the stage terms at the linearisation point.
@@ -208,10 +210,15 @@ pub(super) struct QpObjective {
     pub aug_rho: f64,
 }
 
-impl QpObjective {
-    pub fn new(cfg: &NmpcConfig, cost: &TrackingCost) -> Self {
+impl<const NQ: usize> QpObjective<NQ> {
+    /// The P positions of stage-pair block `idx = (a−1)·N + (b−1)`.
+    pub fn block_pos(&self, idx: usize) -> &[usize] {
+        &self.block_pos[idx * NQ * NQ..(idx + 1) * NQ * NQ]
+    }
+
+    pub fn new(cfg: &NmpcConfig, cost: &TrackingCost<NQ>) -> Self {
         let nh = cfg.horizon;
-        let n = 3 * nh;
+        let n = NQ * nh;
         // P pattern: stage blocks + input part (per axis).
         let mut pb = PatternBuilder::default();
         let mut block_pairs = Vec::new();
@@ -223,9 +230,9 @@ impl QpObjective {
                 };
                 if coupled {
                     block_pairs.push((ka, kb));
-                    for i in 0..3 {
-                        for j in 0..3 {
-                            let (r, c) = (3 * (ka - 1) + i, 3 * (kb - 1) + j);
+                    for i in 0..NQ {
+                        for j in 0..NQ {
+                            let (r, c) = (NQ * (ka - 1) + i, NQ * (kb - 1) + j);
                             if r <= c {
                                 pb.add(r, c);
                             }
@@ -240,18 +247,18 @@ impl QpObjective {
         p_input
             .values_mut()
             .copy_from_slice(&cost.input_hessian(&p));
-        let mut block_pos = vec![[usize::MAX; 9]; nh * nh];
+        let mut block_pos = vec![usize::MAX; nh * nh * NQ * NQ];
         for &(ka, kb) in &block_pairs {
-            let mut posv = [usize::MAX; 9];
-            for i in 0..3 {
-                for j in 0..3 {
-                    let (r, c) = (3 * (ka - 1) + i, 3 * (kb - 1) + j);
+            let idx = (ka - 1) * nh + (kb - 1);
+            let posv = &mut block_pos[idx * NQ * NQ..(idx + 1) * NQ * NQ];
+            for i in 0..NQ {
+                for j in 0..NQ {
+                    let (r, c) = (NQ * (ka - 1) + i, NQ * (kb - 1) + j);
                     if r <= c {
-                        posv[3 * i + j] = p.pos(r, c);
+                        posv[NQ * i + j] = p.pos(r, c);
                     }
                 }
             }
-            block_pos[(ka - 1) * nh + (kb - 1)] = posv;
         }
         let diag_pos: Vec<usize> = (0..n).map(|i| p.pos(i, i)).collect();
         let band_w = p
@@ -269,7 +276,7 @@ impl QpObjective {
             p_input,
             block_pos,
             diag_pos,
-            blocks: vec![Matrix3::zeros(); nh * nh],
+            blocks: vec![Block::<NQ>::zeros(); nh * nh],
             stage_weight: vec![Vector3::zeros(); nh],
             grad: vec![0.0; n],
             band_w,
@@ -286,9 +293,9 @@ impl QpObjective {
         let mut p_init = self.p.matrix.clone();
         p_init.nzval.copy_from_slice(&self.p_input.matrix.nzval);
         for k in 1..=nh {
-            let posv = self.block_pos[(k - 1) * nh + (k - 1)];
-            for i in 0..3 {
-                p_init.nzval[posv[4 * i]] += 1.0;
+            let posv = self.block_pos((k - 1) * nh + (k - 1));
+            for i in 0..NQ {
+                p_init.nzval[posv[(NQ + 1) * i]] += 1.0;
             }
         }
         p_init
@@ -301,15 +308,16 @@ impl QpObjective {
             .copy_from_slice(&self.p_input.matrix.nzval);
         for ka in 1..=nh {
             for kb in ka..=nh {
-                let posv = self.block_pos[(ka - 1) * nh + (kb - 1)];
-                if posv[0] == usize::MAX && posv[4] == usize::MAX {
+                let idx = (ka - 1) * nh + (kb - 1);
+                let posv = &self.block_pos[idx * NQ * NQ..(idx + 1) * NQ * NQ];
+                if posv[0] == usize::MAX && posv[NQ + 1] == usize::MAX {
                     continue;
                 }
-                let blk = self.blocks[(ka - 1) * nh + (kb - 1)];
-                let vals = self.p.values_mut();
-                for i in 0..3 {
-                    for j in 0..3 {
-                        let pos = posv[3 * i + j];
+                let blk = &self.blocks[idx];
+                let vals = &mut self.p.matrix.nzval;
+                for i in 0..NQ {
+                    for j in 0..NQ {
+                        let pos = posv[NQ * i + j];
                         if pos != usize::MAX {
                             vals[pos] += blk[(i, j)];
                         }
@@ -328,10 +336,10 @@ pub(super) struct QpOutcome {
     pub timed_out: bool,
 }
 
-impl Nmpc {
+impl<const NQ: usize> NmpcCore<NQ> {
     /// Linearise at the iterate and write the QP's P, A, c, b (for the given
     /// q̂ and u₋₁). Tips and Jacobians must be evaluated already.
-    pub(super) fn build_qp(&mut self, q_hat: &Vector3<f64>, u_prev: &Vector3<f64>) {
+    pub(super) fn build_qp(&mut self, q_hat: &Q<NQ>, u_prev: &Q<NQ>) {
         let nh = self.cfg.horizon;
         let x = &self.iterate.x;
         let obj = &mut self.obj;

@@ -4,14 +4,13 @@
 
 use std::time::Instant;
 
-use nalgebra::Vector3;
+use sprout_common::ReferencePoint;
 use sprout_common::scenario::{PredictionModel, SolveMode};
-use sprout_common::sections::shape_from3;
-use sprout_common::{ReferencePoint, kinematics};
+use sprout_common::sections::{self, Shape};
 
-use super::Nmpc;
+use super::NmpcCore;
 use super::constraints::{reach_threshold, required_groups};
-use super::prediction::q_at;
+use super::prediction::{Q, q_at};
 use super::qp::QpOutcome;
 use crate::{StepReport, StepStatus};
 
@@ -38,25 +37,27 @@ impl Iterate {
 
 /// An RTI preparation waiting for its feedback phase.
 #[derive(Debug, Clone, Copy)]
-pub(super) struct Prepared {
+pub(super) struct Prepared<const NQ: usize> {
     /// The QP shape (obstacle-slot level, row groups) chosen for `q_pred`.
     key: (usize, u8),
-    fallback: Option<Vector3<f64>>,
+    fallback: Option<Q<NQ>>,
 }
 
-impl Nmpc {
+/// `v`'s NQ entries as a [`Shape`] (zero past them).
+pub(super) fn to_shape<const NQ: usize>(v: &Q<NQ>) -> Shape {
+    let mut out = Shape::zeros();
+    out.fixed_rows_mut::<NQ>(0).copy_from(v);
+    out
+}
+
+impl<const NQ: usize> NmpcCore<NQ> {
     /// RTI preparation before the sampling instant (see
     /// [`crate::GrowthController::prepare`]): row groups and obstacle slots
     /// for `q_pred`, warm start, linearisation and QP build. Only in RTI
     /// mode with a plan. The step keeps it when the measured q̂ selects the
     /// same QP shape (the selection is exact, not widened) and the window
     /// is the same; q̂ and u₋₁ then enter by the exact feedback update.
-    pub fn prepare_rti(
-        &mut self,
-        q_pred: &Vector3<f64>,
-        u_pred: &Vector3<f64>,
-        window: &[ReferencePoint],
-    ) {
+    pub fn prepare_rti(&mut self, q_pred: &Q<NQ>, u_pred: &Q<NQ>, window: &[ReferencePoint]) {
         self.prepared = None;
         let finite = q_pred.iter().chain(u_pred.iter()).all(|v| v.is_finite());
         if self.cfg.mode != SolveMode::Rti
@@ -80,14 +81,14 @@ impl Nmpc {
     }
 
     /// The QP shape for q̂: the row groups and obstacles that can matter.
-    fn shape_for(&mut self, q_hat: &Vector3<f64>) -> (usize, u8) {
+    fn shape_for(&mut self, q_hat: &Q<NQ>) -> (usize, u8) {
         let mask = required_groups(&self.cfg, self.spare.nonempty, q_hat);
         let relevant = self.select_obstacles(q_hat);
         self.spare.pick(relevant, mask)
     }
 
     /// The previous plan's next input (the fallback candidate), if any.
-    fn fallback_input(&self, q_hat: &Vector3<f64>) -> Option<Vector3<f64>> {
+    fn fallback_input(&self, q_hat: &Q<NQ>) -> Option<Q<NQ>> {
         if self.iterate.has_plan && self.cfg.horizon >= 2 {
             let q1 = q_at(&self.iterate.x, q_hat, 1);
             let q2 = q_at(&self.iterate.x, q_hat, 2);
@@ -99,27 +100,22 @@ impl Nmpc {
 
     /// Preparation phase: warm start, linearise and build the QP, using the
     /// predicted q̂ and u₋₁ (the feedback phase corrects both).
-    pub fn prepare(
-        &mut self,
-        window: &[ReferencePoint],
-        q_pred: &Vector3<f64>,
-        u_pred: &Vector3<f64>,
-    ) {
+    pub fn prepare(&mut self, window: &[ReferencePoint], q_pred: &Q<NQ>, u_pred: &Q<NQ>) {
         self.cost.load_window(window);
         self.warm_start(q_pred);
-        self.pred.p_hat = kinematics::forward(q_pred);
+        self.pred.p_hat = sections::tip(&self.cfg.layout, q_pred);
         self.pred.eval(&self.iterate.x, q_pred, true);
         self.build_qp(q_pred, u_pred);
     }
 
     /// Warm start: the previous plan shifted by one stage (last stage
     /// repeated, i.e. zero final input), or q̂ held over the horizon.
-    fn warm_start(&mut self, q_hat: &Vector3<f64>) {
+    fn warm_start(&mut self, q_hat: &Q<NQ>) {
         let n = self.n;
         let nh = self.cfg.horizon;
         let x = &mut self.iterate.x;
         if self.iterate.has_plan {
-            x.copy_within(3..n, 0);
+            x.copy_within(NQ..n, 0);
             // Multipliers move with their stage (last stage keeps its own).
             let (ni, ns) = (self.qp.con.input_rows_per_stage, self.qp.con.stage_rows);
             let n_input = ni * nh;
@@ -128,7 +124,7 @@ impl Nmpc {
             self.qp.z.copy_within(n_input + ns..m, n_input);
         } else {
             for k in 0..nh {
-                x[3 * k..3 * k + 3].copy_from_slice(q_hat.as_slice());
+                x[NQ * k..NQ * k + NQ].copy_from_slice(q_hat.as_slice());
             }
             self.qp.z.fill(0.0);
         }
@@ -137,11 +133,11 @@ impl Nmpc {
     /// Feedback phase: plug in the measured q̂ and u₋₁ (exactly, since they
     /// enter the exact-model QP linearly) and solve one QP. Returns whether
     /// the QP solved and its iteration count.
-    fn feedback(&mut self, q_hat: &Vector3<f64>, u_prev: &Vector3<f64>) -> QpOutcome {
+    fn feedback(&mut self, q_hat: &Q<NQ>, u_prev: &Q<NQ>) -> QpOutcome {
         let (q_old, u_old) = self.built_for;
         if self.cfg.model == PredictionModel::Euler6 && q_old != *q_hat {
             // q̂ enters the Euler tip propagation nonlinearly: relinearise.
-            self.pred.p_hat = kinematics::forward(q_hat);
+            self.pred.p_hat = sections::tip(&self.cfg.layout, q_hat);
             self.pred.eval(&self.iterate.x, q_hat, true);
             self.build_qp(q_hat, u_prev);
         } else if q_old != *q_hat || u_old != *u_prev {
@@ -157,7 +153,7 @@ impl Nmpc {
     /// How many obstacles can matter this step: they are the first ones of
     /// `obstacle_order` (sorted once by `obstacle_key`), found by binary
     /// search — O(log n) per step, no allocation.
-    fn select_obstacles(&mut self, q_hat: &Vector3<f64>) -> usize {
+    fn select_obstacles(&mut self, q_hat: &Q<NQ>) -> usize {
         let thr = reach_threshold(&self.cfg, q_hat);
         // NaN-safe: `!(k > thr)` keeps everything when thr is NaN.
         #[allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -192,12 +188,7 @@ impl Nmpc {
     /// The full step's KKT residual (QP multipliers), with the iterate
     /// left at the full step when it is at most half of `last_kkt`
     /// (returns true), else restored.
-    fn full_step_contracts(
-        &mut self,
-        q_hat: &Vector3<f64>,
-        u_prev: &Vector3<f64>,
-        last_kkt: f64,
-    ) -> bool {
+    fn full_step_contracts(&mut self, q_hat: &Q<NQ>, u_prev: &Q<NQ>, last_kkt: f64) -> bool {
         let it = &mut self.iterate;
         let sol_x = &self.qp.solver.solution.x;
         it.x_trial.copy_from_slice(sol_x);
@@ -230,7 +221,7 @@ impl Nmpc {
     /// the NLP's KKT residual (`last_kkt`, the residual of the previous
     /// iteration; infinite on the first): the local quadratic-convergence
     /// test. Otherwise backtracking continues.
-    fn take_step(&mut self, q_hat: &Vector3<f64>, u_prev: &Vector3<f64>, last_kkt: f64) {
+    fn take_step(&mut self, q_hat: &Q<NQ>, u_prev: &Q<NQ>, last_kkt: f64) {
         let n = self.n;
         let zmax = self
             .qp
@@ -306,7 +297,7 @@ impl Nmpc {
     /// KKT residual of the NLP at the iterate with multipliers `qp.z`.
     /// Requires tips and Jacobians at the iterate; refreshes A's nonlinear
     /// rows there.
-    fn kkt_residual(&mut self, q_hat: &Vector3<f64>, u_prev: &Vector3<f64>) -> f64 {
+    fn kkt_residual(&mut self, q_hat: &Q<NQ>, u_prev: &Q<NQ>) -> f64 {
         let x = &self.iterate.x;
         self.cost
             .gradient(x, q_hat, u_prev, &self.pred, &mut self.work_n);
@@ -336,8 +327,8 @@ impl Nmpc {
     /// One controller sample: returns the input to apply over [t, t + Ts).
     pub fn solve_step(
         &mut self,
-        q_hat: &Vector3<f64>,
-        u_prev: &Vector3<f64>,
+        q_hat: &Q<NQ>,
+        u_prev: &Q<NQ>,
         window: &[ReferencePoint],
     ) -> StepReport {
         let start = Instant::now();
@@ -350,7 +341,7 @@ impl Nmpc {
                 .all(|r| r.p.iter().chain(r.q.iter()).all(|v| v.is_finite()));
         if !finite {
             return StepReport {
-                u: shape_from3(&bounds.saturate_input(&Vector3::zeros())),
+                u: bounds.saturate_input(&Shape::zeros()),
                 status: StepStatus::RejectedInput,
                 solve_time: start.elapsed().as_secs_f64(),
                 qp_iterations: 0,
@@ -361,7 +352,7 @@ impl Nmpc {
         if self.base_blocked {
             // SPEC §6: an obstacle contains the base; nothing can be solved.
             return StepReport {
-                u: shape_from3(&bounds.saturate_input(&Vector3::zeros())),
+                u: bounds.saturate_input(&Shape::zeros()),
                 status: StepStatus::Infeasible,
                 solve_time: start.elapsed().as_secs_f64(),
                 qp_iterations: 0,
@@ -392,7 +383,7 @@ impl Nmpc {
                 if taken.is_some() {
                     // The plan is already shifted: linearise it again here.
                     self.cost.load_window(window);
-                    self.pred.p_hat = kinematics::forward(q_hat);
+                    self.pred.p_hat = sections::tip(&self.cfg.layout, q_hat);
                     self.pred.eval(&self.iterate.x, q_hat, true);
                     self.build_qp(q_hat, u_prev);
                 } else {
@@ -456,7 +447,7 @@ impl Nmpc {
         let u = if failed {
             let (u, st) = match fallback {
                 Some(u) if u.iter().all(|v| v.is_finite()) => (u, StepStatus::FallbackShifted),
-                _ => (Vector3::zeros(), StepStatus::FallbackZero),
+                _ => (Q::<NQ>::zeros(), StepStatus::FallbackZero),
             };
             // Out of time in the first QP: the fallback input, reported as
             // what happened.
@@ -471,7 +462,7 @@ impl Nmpc {
             (q_at(&self.iterate.x, q_hat, 1) - q_hat) / ts
         };
         StepReport {
-            u: shape_from3(&bounds.saturate_input(&u)),
+            u: bounds.saturate_input(&to_shape(&u)),
             status,
             solve_time: start.elapsed().as_secs_f64(),
             qp_iterations,

@@ -1,15 +1,17 @@
 //! Finite-difference checks of [`TrackingCost`]: the value against the
 //! gradient, the gradient against the Hessian pieces, and the QP's split
 //! of the input gradient against the direct one — at seeded random points,
-//! a third of the stages (and q̂) with θ = 0 exactly, for both input
-//! penalties and both prediction models.
+//! a third of the bending angles (of q̂ and the stages) θ_i = 0 exactly,
+//! for both input penalties and both prediction models (one section), and
+//! for 2 and 3 sections (NQ = 5, 7; exact model).
 
 use nalgebra::{DMatrix, Vector3};
 use sprout_common::scenario::{InputPenalty, PredictionModel};
+use sprout_common::sections::{self, SectionLayout};
 use sprout_common::{ReferencePoint, Weights, kinematics};
 
 use super::cost::TrackingCost;
-use super::prediction::Prediction;
+use super::prediction::{Block, Prediction, Q};
 use crate::sparse::PatternBuilder;
 
 /// SplitMix64: a seeded, dependency-free source of test points.
@@ -30,7 +32,7 @@ impl Rng {
     fn chance(&mut self, p: f64) -> bool {
         self.uniform(0.0, 1.0) < p
     }
-    /// A configuration; θ = 0 exactly a third of the time.
+    /// A one-section configuration; θ = 0 exactly a third of the time.
     fn config(&mut self) -> Vector3<f64> {
         let theta = if self.chance(1.0 / 3.0) {
             0.0
@@ -38,6 +40,31 @@ impl Rng {
             self.uniform(-3.0, 3.0)
         };
         Vector3::new(self.uniform(0.2, 3.0), theta, self.uniform(-3.0, 3.0))
+    }
+    /// A configuration of NQ entries; each θ_i = 0 exactly a third of the
+    /// time (for NQ = 3 the draws of [`Self::config`]).
+    fn config_n<const NQ: usize>(&mut self) -> Q<NQ> {
+        if NQ == 3 {
+            let c = self.config();
+            return Q::<NQ>::from_fn(|i, _| c[i]);
+        }
+        let mut q = Q::<NQ>::zeros();
+        q[0] = self.uniform(0.2, 3.0);
+        for i in 0..(NQ - 1) / 2 {
+            q[SectionLayout::theta_index(i)] = if self.chance(1.0 / 3.0) {
+                0.0
+            } else {
+                self.uniform(-3.0, 3.0)
+            };
+            q[SectionLayout::phi_index(i)] = self.uniform(-3.0, 3.0);
+        }
+        q
+    }
+    /// A layout of `(NQ − 1)/2` sections with proximal lengths in [0.2, 1.5).
+    fn layout<const NQ: usize>(&mut self) -> SectionLayout {
+        let n = (NQ - 1) / 2;
+        let lengths: Vec<f64> = (1..n).map(|_| self.uniform(0.2, 1.5)).collect();
+        SectionLayout::new(&lengths).unwrap()
     }
     fn vec3(&mut self, lo: f64, hi: f64) -> Vector3<f64> {
         Vector3::new(
@@ -57,18 +84,20 @@ impl Rng {
 }
 
 /// One random problem instance: cost, prediction workspace and point.
-struct Case {
+struct Case<const NQ: usize> {
+    layout: SectionLayout,
     model: PredictionModel,
     weights: Weights,
-    cost: TrackingCost,
-    pred: Prediction,
-    q_hat: Vector3<f64>,
-    u_prev: Vector3<f64>,
+    cost: TrackingCost<NQ>,
+    pred: Prediction<NQ>,
+    q_hat: Q<NQ>,
+    u_prev: Q<NQ>,
     x: Vec<f64>,
 }
 
-impl Case {
+impl<const NQ: usize> Case<NQ> {
     fn random(rng: &mut Rng, model: PredictionModel, penalty: InputPenalty, nh: usize) -> Self {
+        let layout = rng.layout::<NQ>();
         let ts = [0.1, 0.05, 0.2][(rng.next_u64() % 3) as usize];
         let mut weights = Weights {
             q: [0.0; 6],
@@ -80,7 +109,11 @@ impl Case {
         for w in weights.r.iter_mut() {
             *w = rng.weight(2.0);
         }
-        let mut cost = TrackingCost::new(weights, ts, nh, penalty);
+        if NQ > 3 {
+            // No configuration reference for n > 1 (NmpcConfig::validate).
+            weights.q[3..6].fill(0.0);
+        }
+        let mut cost = TrackingCost::new(layout, weights, ts, nh, penalty);
         let window: Vec<ReferencePoint> = (0..nh)
             .map(|_| ReferencePoint {
                 p: rng.vec3(-2.0, 2.0),
@@ -88,31 +121,38 @@ impl Case {
             })
             .collect();
         cost.load_window(&window);
-        let q_hat = rng.config();
-        let mut x = Vec::with_capacity(3 * nh);
+        let q_hat = rng.config_n::<NQ>();
+        let mut x = Vec::with_capacity(NQ * nh);
         for _ in 0..nh {
-            x.extend_from_slice(rng.config().as_slice());
+            x.extend_from_slice(rng.config_n::<NQ>().as_slice());
         }
+        let u_prev = Q::<NQ>::from_fn(|_, _| rng.uniform(-0.5, 0.5));
         Self {
+            layout,
             model,
             weights,
             cost,
-            pred: Prediction::new(model, nh),
+            pred: Prediction::new(layout, model, nh),
             q_hat,
-            u_prev: rng.vec3(-0.5, 0.5),
+            u_prev,
             x,
         }
     }
 
+    /// fk(q̂), where the euler6 tips start.
+    fn p_hat(&self) -> Vector3<f64> {
+        sections::tip(&self.layout, &self.q_hat)
+    }
+
     fn value(&mut self, x: &[f64]) -> f64 {
-        self.pred.p_hat = kinematics::forward(&self.q_hat);
+        self.pred.p_hat = self.p_hat();
         self.pred.eval(x, &self.q_hat, false);
         self.cost
             .value(x, &self.q_hat, &self.u_prev, &self.pred.tip)
     }
 
     fn gradient(&mut self, x: &[f64]) -> Vec<f64> {
-        self.pred.p_hat = kinematics::forward(&self.q_hat);
+        self.pred.p_hat = self.p_hat();
         self.pred.eval(x, &self.q_hat, true);
         let mut g = vec![0.0; x.len()];
         self.cost
@@ -140,10 +180,10 @@ impl Case {
     /// The Hessian the cost's pieces give at `self.x`: Gauss-Newton blocks,
     /// with `curvature` the tip-curvature term (exact model), plus `2DᵀRD`.
     fn hessian(&mut self, curvature: bool) -> DMatrix<f64> {
-        let nh = self.x.len() / 3;
+        let nh = self.x.len() / NQ;
         let x = self.x.clone();
         self.gradient(&x); // tips and Jacobians at x
-        let mut blocks = vec![nalgebra::Matrix3::zeros(); nh * nh];
+        let mut blocks = vec![Block::<NQ>::zeros(); nh * nh];
         self.cost.gauss_newton_blocks(&self.pred, &mut blocks);
         if curvature {
             let mut w = vec![Vector3::zeros(); nh];
@@ -155,11 +195,11 @@ impl Case {
         for a in 0..nh {
             for b in a..nh {
                 let blk = blocks[a * nh + b];
-                for i in 0..3 {
-                    for j in 0..3 {
-                        h[(3 * a + i, 3 * b + j)] += blk[(i, j)];
+                for i in 0..NQ {
+                    for j in 0..NQ {
+                        h[(NQ * a + i, NQ * b + j)] += blk[(i, j)];
                         if a != b {
-                            h[(3 * b + j, 3 * a + i)] += blk[(i, j)];
+                            h[(NQ * b + j, NQ * a + i)] += blk[(i, j)];
                         }
                     }
                 }
@@ -203,12 +243,13 @@ impl Case {
         out
     }
 
-    /// Central differences of the predicted tips: `∂p_k/∂q_m`, dense 3N×3N.
+    /// Central differences of the predicted tips: `∂p_k/∂q_m`, dense 3N×NQ·N.
     fn fd_tip_jacobian(&mut self, h: f64) -> DMatrix<f64> {
         let n = self.x.len();
-        let mut out = DMatrix::zeros(n, n);
+        let nh = n / NQ;
+        let mut out = DMatrix::zeros(3 * nh, n);
         let mut xp = self.x.clone();
-        self.pred.p_hat = kinematics::forward(&self.q_hat);
+        self.pred.p_hat = self.p_hat();
         for j in 0..n {
             let xj = self.x[j];
             xp[j] = xj + h;
@@ -217,7 +258,7 @@ impl Case {
             xp[j] = xj - h;
             self.pred.eval(&xp, &self.q_hat, false);
             xp[j] = xj;
-            for k in 1..=n / 3 {
+            for k in 1..=nh {
                 for i in 0..3 {
                     out[(3 * (k - 1) + i, j)] = (tp[k][i] - self.pred.tip[k][i]) / (2.0 * h);
                 }
@@ -235,30 +276,36 @@ const CASES: u64 = 40;
 const MODELS: [PredictionModel; 2] = [PredictionModel::Exact, PredictionModel::Euler6];
 const PENALTIES: [InputPenalty; 2] = [InputPenalty::DeltaU, InputPenalty::U];
 
-/// Every (model, penalty) pair over `CASES` seeded points, horizons 1..=5.
-fn for_each_case(mut f: impl FnMut(&str, &mut Case)) {
-    let mut straight = 0; // configurations (q̂ or a stage) with θ = 0 exactly
-    for (mi, &model) in MODELS.iter().enumerate() {
+/// Every (model, penalty) pair over `CASES` seeded points, horizons 1..=5
+/// (for n > 1 sections the exact model only: euler6 is one-section).
+fn for_each_case<const NQ: usize>(mut f: impl FnMut(&str, &mut Case<NQ>)) {
+    let mut straight = 0; // bending angles (of q̂ or a stage) θ_i = 0 exactly
+    let models: &[PredictionModel] = if NQ == 3 { &MODELS } else { &MODELS[..1] };
+    for (mi, &model) in models.iter().enumerate() {
         for (pi, &penalty) in PENALTIES.iter().enumerate() {
-            let mut rng = Rng(0x5eed_0000 + 16 * mi as u64 + pi as u64);
+            let mut rng = Rng(0x5eed_0000 + 16 * mi as u64 + pi as u64 + 256 * NQ as u64);
             for seed in 0..CASES {
                 let nh = 1 + (seed % 5) as usize;
-                let mut case = Case::random(&mut rng, model, penalty, nh);
-                straight += usize::from(case.q_hat[1] == 0.0);
-                straight += case.x.chunks(3).filter(|q| q[1] == 0.0).count();
-                let name = format!("{model:?}/{penalty:?} case {seed} (N = {nh})");
+                let mut case = Case::<NQ>::random(&mut rng, model, penalty, nh);
+                let thetas = |q: &[f64]| (1..NQ).step_by(2).filter(|&i| q[i] == 0.0).count();
+                straight += thetas(case.q_hat.as_slice());
+                straight += case.x.chunks(NQ).map(thetas).sum::<usize>();
+                let name = format!("NQ = {NQ} {model:?}/{penalty:?} case {seed} (N = {nh})");
                 f(&name, &mut case);
             }
         }
     }
-    assert!(straight >= 100, "only {straight} configurations with θ = 0");
+    let want = if NQ == 3 { 100 } else { 50 };
+    assert!(
+        straight >= want,
+        "only {straight} bending angles with θ = 0"
+    );
 }
 
 /// The gradient is the derivative of the value: ‖∇f − ∇_FD f‖∞ ≤ 1e-6‖∇f‖∞.
-#[test]
-fn cost_gradient_matches_central_differences_of_the_value() {
+fn gradient_check<const NQ: usize>() -> f64 {
     let mut worst: f64 = 0.0;
-    for_each_case(|name, case| {
+    for_each_case::<NQ>(|name, case| {
         let x = case.x.clone();
         let g = case.gradient(&x);
         let fd = case.fd_gradient(1e-5);
@@ -267,7 +314,17 @@ fn cost_gradient_matches_central_differences_of_the_value() {
         worst = worst.max(err);
         assert!(err <= 1e-6, "{name}: relative gradient error {err:.3e}");
     });
-    eprintln!("worst relative gradient error {worst:.3e}");
+    worst
+}
+
+#[test]
+fn cost_gradient_matches_central_differences_of_the_value() {
+    let w = [
+        gradient_check::<3>(),
+        gradient_check::<5>(),
+        gradient_check::<7>(),
+    ];
+    eprintln!("worst relative gradient error (NQ = 3, 5, 7) {w:?}");
 }
 
 /// Exact model: Gauss-Newton blocks + tip curvature + 2DᵀRD is the Hessian
@@ -275,10 +332,9 @@ fn cost_gradient_matches_central_differences_of_the_value() {
 /// derivatives of fk and the QP uses Gauss-Newton: there the blocks must
 /// be `2JᵀQ_pJ + 2Q_q` with J the central-difference Jacobian of the
 /// Euler-propagated tips, which also checks that Jacobian.
-#[test]
-fn cost_hessian_pieces_match_central_differences() {
+fn hessian_check<const NQ: usize>() -> (f64, f64) {
     let (mut worst_h, mut worst_gn): (f64, f64) = (0.0, 0.0);
-    for_each_case(|name, case| {
+    for_each_case::<NQ>(|name, case| {
         let n = case.x.len();
         match case.model {
             PredictionModel::Exact => {
@@ -293,11 +349,16 @@ fn cost_hessian_pieces_match_central_differences() {
                 let h = case.hessian(false);
                 let j = case.fd_tip_jacobian(1e-5);
                 let w = case.weights;
-                let mut qp = DMatrix::zeros(n, n);
+                let nh = n / NQ;
+                let mut qp = DMatrix::zeros(3 * nh, 3 * nh);
                 let mut qq = DMatrix::zeros(n, n);
-                for i in 0..n {
+                for i in 0..3 * nh {
                     qp[(i, i)] = w.q[i % 3];
-                    qq[(i, i)] = w.q[3 + i % 3];
+                }
+                for i in 0..n {
+                    if i % NQ < 3 {
+                        qq[(i, i)] = w.q[3 + i % NQ];
+                    }
                 }
                 let gn = 2.0 * j.transpose() * qp * &j + 2.0 * qq + case.input_hessian();
                 let scale = max_abs(h.iter().copied()).max(1e-6);
@@ -307,15 +368,24 @@ fn cost_hessian_pieces_match_central_differences() {
             }
         }
     });
-    eprintln!("worst relative Hessian error {worst_h:.3e}, Gauss-Newton {worst_gn:.3e}");
+    (worst_h, worst_gn)
+}
+
+#[test]
+fn cost_hessian_pieces_match_central_differences() {
+    let w = [
+        hessian_check::<3>(),
+        hessian_check::<5>(),
+        hessian_check::<7>(),
+    ];
+    eprintln!("worst relative (Hessian, Gauss-Newton) error (NQ = 3, 5, 7) {w:?}");
 }
 
 /// The QP writes the input gradient as `2DᵀRD·x + 2DᵀR e` (P_input x plus
 /// the affine part the feedback phase updates); it must equal the direct
 /// `2DᵀR(Dx + e)` of [`TrackingCost::gradient`] up to roundoff.
-#[test]
-fn qp_split_of_the_input_gradient_matches_the_gradient() {
-    for_each_case(|name, case| {
+fn split_check<const NQ: usize>() {
+    for_each_case::<NQ>(|name, case| {
         let x = case.x.clone();
         let g = case.gradient(&x);
         let mut split = vec![0.0; x.len()];
@@ -333,22 +403,32 @@ fn qp_split_of_the_input_gradient_matches_the_gradient() {
     });
 }
 
-/// The body-distance row of SPEC §6: `d(q) = min_σ ‖b(σ; q) − c‖` is exact
-/// (no sample of the arc is nearer), its gradient (Danskin) matches central
-/// differences of `d`, and its Hessian (with the envelope term for an
-/// interior σ*) matches central differences of the gradient — at seeded
-/// random configurations (θ = 0 a third of the time) and obstacle centres
-/// near the arc, away from the switches between minimisers.
 #[test]
-fn body_distance_is_exact_and_its_derivatives_match_finite_differences() {
+fn qp_split_of_the_input_gradient_matches_the_gradient() {
+    split_check::<3>();
+    split_check::<5>();
+    split_check::<7>();
+}
+
+/// The body-distance row of SPEC §6 over every section (SPEC §7):
+/// `d(q) = min_{i,σ} ‖b_i(σ; q) − c‖` is exact (no sample of any section's
+/// arc is nearer), its gradient (Danskin) matches central differences of
+/// `d`, and its Hessian (with the envelope term for an interior σ*)
+/// matches central differences of the gradient — at seeded random
+/// configurations (each θ_i = 0 a third of the time) and obstacle centres
+/// near the body, away from the switches between minimisers.
+fn body_distance_check<const NQ: usize>(seed: u64) {
     use super::constraints::{body_distance_gradient, body_distance_hessian};
     use sprout_common::Obstacle;
-    let mut rng = Rng(0x0b57_ac1e);
+    let mut rng = Rng(seed);
     let (mut interior, mut checked) = (0, 0);
     for _ in 0..400 {
-        let q = rng.config();
+        let layout = rng.layout::<NQ>();
+        let n = layout.sections();
+        let q = rng.config_n::<NQ>();
+        let section0 = (rng.next_u64() % n as u64) as usize;
         let sigma0 = rng.uniform(0.0, 1.0);
-        let c = kinematics::body_point(&q, sigma0)
+        let c = sections::body_point(&layout, &q, section0, sigma0)
             + Vector3::new(
                 rng.uniform(-0.5, 0.5),
                 rng.uniform(-0.5, 0.5),
@@ -358,57 +438,62 @@ fn body_distance_is_exact_and_its_derivatives_match_finite_differences() {
             center: [c.x, c.y, c.z],
             radius: 0.0,
         };
-        let cl = kinematics::closest_body_point(&q, &c);
-        // Exact: no point of a dense grid is nearer (to rounding).
-        let dense = (0..=20_000)
-            .map(|i| (kinematics::body_point(&q, i as f64 / 20_000.0) - c).norm())
+        let cl = sections::closest_body_point(&layout, &q, &c);
+        // Exact: no point of a dense grid (every section) is nearer (to rounding).
+        let dense = (0..n)
+            .flat_map(|i| (0..=20_000).map(move |j| (i, j as f64 / 20_000.0)))
+            .map(|(i, sg)| (sections::body_point(&layout, &q, i, sg) - c).norm())
             .fold(f64::INFINITY, f64::min);
         assert!(cl.distance <= dense + 1e-12, "q {q:?} c {c:?}");
         assert!(dense - cl.distance < 1e-6, "q {q:?} c {c:?}");
         // Skip points near a switch of the minimiser (d is only C¹ there)
         // and near the base (gradient 0).
-        let d = |q: &Vector3<f64>| kinematics::closest_body_point(q, &c).distance;
+        let d = |q: &Q<NQ>| sections::closest_body_point(&layout, q, &c).distance;
+        let at_end = |s: f64| s == 0.0 || s == 1.0;
         let near_switch = {
             let e = 1e-4;
-            (0..3).any(|i| {
-                let mut dq = Vector3::zeros();
+            (0..NQ).any(|i| {
+                let mut dq = Q::<NQ>::zeros();
                 dq[i] = e;
                 let (a, b) = (
-                    kinematics::closest_body_point(&(q + dq), &c),
-                    kinematics::closest_body_point(&(q - dq), &c),
+                    sections::closest_body_point(&layout, &(q + dq), &c),
+                    sections::closest_body_point(&layout, &(q - dq), &c),
                 );
-                let moved = |s: f64| (s == 0.0 || s == 1.0) != (cl.sigma == 0.0 || cl.sigma == 1.0);
-                moved(a.sigma) || moved(b.sigma) || (a.sigma - b.sigma).abs() > 0.2
+                let moved = |x: &sections::SectionClosest| {
+                    at_end(x.sigma) != at_end(cl.sigma) || x.section != cl.section
+                };
+                moved(&a) || moved(&b) || (a.sigma - b.sigma).abs() > 0.2
             })
         };
-        if near_switch || cl.sigma < 0.05 || cl.distance < 1e-3 {
+        if near_switch || (cl.section == 0 && cl.sigma < 0.05) || cl.distance < 1e-3 {
             continue;
         }
         checked += 1;
         if cl.sigma > 0.0 && cl.sigma < 1.0 {
             interior += 1;
         }
-        let g = body_distance_gradient(&q, &o);
-        let h = body_distance_hessian(&q, &o);
+        let g = body_distance_gradient(&layout, &q, &o);
+        let h = body_distance_hessian(&layout, &q, &o);
         let e = 1e-6;
-        for i in 0..3 {
-            let mut dq = Vector3::zeros();
+        for i in 0..NQ {
+            let mut dq = Q::<NQ>::zeros();
             dq[i] = e;
             let fd = (d(&(q + dq)) - d(&(q - dq))) / (2.0 * e);
             assert!(
                 (fd - g[i]).abs() < 1e-6 * (1.0 + g[i].abs()),
-                "grad {i}: {fd} vs {}",
+                "NQ = {NQ} grad {i}: {fd} vs {}",
                 g[i]
             );
             let e2 = 1e-5;
             dq[i] = e2;
-            let fd_h = (body_distance_gradient(&(q + dq), &o)
-                - body_distance_gradient(&(q - dq), &o))
+            let fd_h = (body_distance_gradient(&layout, &(q + dq), &o)
+                - body_distance_gradient(&layout, &(q - dq), &o))
                 / (2.0 * e2);
-            for r in 0..3 {
+            for r in 0..NQ {
                 assert!(
                     (fd_h[r] - h[(r, i)]).abs() < 1e-5 * (1.0 + h[(r, i)].abs()),
-                    "hess ({r},{i}) q {q:?} σ* {}: fd {} vs {}",
+                    "NQ = {NQ} hess ({r},{i}) q {q:?} section {} σ* {}: fd {} vs {}",
+                    cl.section,
                     cl.sigma,
                     fd_h[r],
                     h[(r, i)]
@@ -418,6 +503,17 @@ fn body_distance_is_exact_and_its_derivatives_match_finite_differences() {
     }
     assert!(
         checked > 100 && interior > 50,
-        "checked {checked}, interior {interior}"
+        "NQ = {NQ}: checked {checked}, interior {interior}"
     );
+}
+
+#[test]
+fn body_distance_is_exact_and_its_derivatives_match_finite_differences() {
+    body_distance_check::<3>(0x0b57_ac1e);
+}
+
+#[test]
+fn body_distance_over_sections_is_exact_and_its_derivatives_match_finite_differences() {
+    body_distance_check::<5>(0x0b57_ac1f);
+    body_distance_check::<7>(0x0b57_ac20);
 }

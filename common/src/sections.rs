@@ -125,41 +125,222 @@ impl SectionLayout {
     }
 }
 
-/// Rotation `R_i = Rz(φ)·Ry(θ)·Rz(−φ)` of one section.
-fn section_rotation(theta: f64, phi: f64) -> Matrix3<f64> {
-    let (st, ct) = theta.sin_cos();
-    let (sp, cp) = phi.sin_cos();
-    let rz = Matrix3::new(cp, -sp, 0.0, sp, cp, 0.0, 0.0, 0.0, 1.0);
-    let ry = Matrix3::new(ct, 0.0, st, 0.0, 1.0, 0.0, -st, 0.0, ct);
-    rz * ry * rz.transpose()
+/// One section's own transform `T_i(ℓ, θ, φ)` and the pieces of its first
+/// and second partials that the chain rule needs, all in the section's
+/// base frame. Built from the Taylor-safe helpers of [`kinematics`]: finite
+/// for every finite input, θ = 0 included.
+#[derive(Debug, Clone, Copy)]
+struct Local {
+    /// `R_i = Rz(φ)·Ry(θ)·Rz(−φ)`.
+    r: Matrix3<f64>,
+    /// `t_i = kinematics::forward([ℓ, θ, φ])`.
+    t: Vector3<f64>,
+    /// `∂t/∂θ`, `∂t/∂φ`.
+    t_th: Vector3<f64>,
+    t_ph: Vector3<f64>,
+    /// `∂²t/∂θ²`, `∂²t/∂θ∂φ`, `∂²t/∂φ²`.
+    t_thth: Vector3<f64>,
+    t_thph: Vector3<f64>,
+    t_phph: Vector3<f64>,
+    /// Bending axis `e_φ = Rz(φ)·e_y`: `∂R/∂θ = [e_φ]×·R`.
+    e_phi: Vector3<f64>,
+    /// `e_ρ = Rz(φ)·e_x = −∂e_φ/∂φ`.
+    e_rho: Vector3<f64>,
 }
 
-/// Translation `t_i` of a section of length `l` (SPEC §7; the one-section
-/// tip of [`kinematics::forward`]).
-fn section_translation(l: f64, theta: f64, phi: f64) -> Vector3<f64> {
-    kinematics::forward(&Vector3::new(l, theta, phi))
+impl Local {
+    fn new(l: f64, theta: f64, phi: f64) -> Self {
+        let c = kinematics::versine_ratio(theta);
+        let sc = kinematics::sinc(theta);
+        let st = theta.sin();
+        let (sp, cp) = phi.sin_cos();
+        // 1 − cos θ = θ·c(θ), without the cancellation of `1.0 - cos`.
+        let v = c.value * theta;
+        let ct = 1.0 - v;
+        #[rustfmt::skip]
+        let r = Matrix3::new(
+            1.0 - cp * cp * v, -cp * sp * v,      cp * st,
+            -cp * sp * v,      1.0 - sp * sp * v, sp * st,
+            -cp * st,          -sp * st,          ct,
+        );
+        Self {
+            r,
+            // the expressions of `kinematics::forward`, operation for operation
+            t: Vector3::new(l * cp * c.value, l * sp * c.value, l * sc.value),
+            t_th: Vector3::new(l * cp * c.d1, l * sp * c.d1, l * sc.d1),
+            t_ph: Vector3::new(-l * sp * c.value, l * cp * c.value, 0.0),
+            t_thth: Vector3::new(l * cp * c.d2, l * sp * c.d2, l * sc.d2),
+            t_thph: Vector3::new(-l * sp * c.d1, l * cp * c.d1, 0.0),
+            t_phph: Vector3::new(-l * cp * c.value, -l * sp * c.value, 0.0),
+            e_phi: Vector3::new(-sp, cp, 0.0),
+            e_rho: Vector3::new(cp, sp, 0.0),
+        }
+    }
 }
 
-/// Base frame of section `i`: `(R, t)` of `T_1·…·T_{i−1}` (identity for
-/// the first section).
-fn section_base<const NQ: usize>(
+/// `[ℓ_i, θ_i, φ_i]` of section `i`.
+fn section_q<const NQ: usize>(
     layout: &SectionLayout,
     q: &SVector<f64, NQ>,
     i: usize,
-) -> (Matrix3<f64>, Vector3<f64>) {
-    let mut r = Matrix3::identity();
-    let mut t = Vector3::zeros();
-    for j in 0..i {
-        let (th, ph) = (
-            q[SectionLayout::theta_index(j)],
-            q[SectionLayout::phi_index(j)],
-        );
-        t += r * section_translation(layout.length(j, q[0]), th, ph);
-        r *= section_rotation(th, ph);
-    }
-    (r, t)
+) -> Vector3<f64> {
+    Vector3::new(
+        layout.length(i, q[0]),
+        q[SectionLayout::theta_index(i)],
+        q[SectionLayout::phi_index(i)],
+    )
 }
 
+/// The chain of base frames up to section `k`: `rot[j]`, `org[j]` are the
+/// rotation and origin of `T_1·…·T_{j−1}` (j = 0..=k), `local[j]` the
+/// sections' own transforms (j < k).
+struct Frames {
+    rot: [Matrix3<f64>; MAX_SECTIONS],
+    org: [Vector3<f64>; MAX_SECTIONS],
+    local: [Option<Local>; MAX_SECTIONS],
+}
+
+impl Frames {
+    fn new<const NQ: usize>(layout: &SectionLayout, q: &SVector<f64, NQ>, k: usize) -> Self {
+        debug_assert!(k < layout.sections());
+        let mut f = Frames {
+            rot: [Matrix3::identity(); MAX_SECTIONS],
+            org: [Vector3::zeros(); MAX_SECTIONS],
+            local: [None; MAX_SECTIONS],
+        };
+        for j in 0..k {
+            let qj = section_q(layout, q, j);
+            let loc = Local::new(qj[0], qj[1], qj[2]);
+            f.org[j + 1] = f.org[j] + f.rot[j] * loc.t;
+            f.rot[j + 1] = f.rot[j] * loc.r;
+            f.local[j] = Some(loc);
+        }
+        f
+    }
+
+    /// World "angular velocities" of section `j < k`'s two angles: every
+    /// world vector carried by the sections after `j` changes as
+    /// `∂v/∂θ_j = ω_θ × v`, `∂v/∂φ_j = ω_φ × v`, with `ω_θ = R·e_φ` and
+    /// `ω_φ = z_j − z_{j+1}` (`∂R/∂φ = [e_z − R e_z]×·R`).
+    fn omegas(&self, j: usize) -> (Vector3<f64>, Vector3<f64>) {
+        let loc = self.local[j].as_ref().expect("section before k");
+        let z = self.rot[j].column(2).into_owned();
+        let m = self.rot[j + 1].column(2).into_owned();
+        (self.rot[j] * loc.e_phi, z - m)
+    }
+}
+
+/// Where a pair's second derivative goes: both (a, b) and (b, a).
+fn set_pair<const NQ: usize>(
+    h: &mut [SMatrix<f64, NQ, NQ>; 3],
+    a: usize,
+    b: usize,
+    v: &Vector3<f64>,
+) {
+    for (c, hc) in h.iter_mut().enumerate() {
+        hc[(a, b)] = v[c];
+        hc[(b, a)] = v[c];
+    }
+}
+
+/// Point `b` of section `k` at σ, its Jacobian `∂b/∂q` and (when `hess`
+/// is given) its Hessians, exactly (SPEC §7).
+///
+/// With `o_j`, `R̄_j` the base frame of section j and `U_j = b − o_{j+1}`:
+/// for j < k, `∂b/∂θ_j = R̄_j ∂t_j/∂θ + ω_θ × U_j` and
+/// `∂b/∂φ_j = R̄_j ∂t_j/∂φ + ω_φ × U_j` ([`Frames::omegas`]); section k's
+/// own columns are `R̄_k` times [`kinematics::body_jacobian`]'s (`s` only
+/// when k is the distal section). Second derivatives: a pair from
+/// sections i < j is `ω_a × ∂b/∂b_j` (section i rotates everything after
+/// it rigidly); within a section j < k the closed forms below; within
+/// section k `R̄_k` times [`kinematics::body_hessians`]'s.
+fn point_derivatives<const NQ: usize>(
+    layout: &SectionLayout,
+    q: &SVector<f64, NQ>,
+    k: usize,
+    sigma: f64,
+    mut hess: Option<&mut [SMatrix<f64, NQ, NQ>; 3]>,
+) -> (Vector3<f64>, SMatrix<f64, 3, NQ>) {
+    let n = (NQ - 1) / 2;
+    debug_assert!(k < n);
+    let distal = k + 1 == n;
+    let fr = Frames::new(layout, q, k);
+    let ra = fr.rot[k];
+    let qk = section_q(layout, q, k);
+    let qs = Vector3::new(sigma * qk[0], sigma * qk[1], qk[2]);
+    let (f, jl) = kinematics::forward_jacobian(&qs);
+    let p = fr.org[k] + ra * f;
+
+    let mut jac = SMatrix::<f64, 3, NQ>::zeros();
+    let (ik_th, ik_ph) = (SectionLayout::theta_index(k), SectionLayout::phi_index(k));
+    // Section k's own columns (kinematics::body_jacobian: s, θ scaled by σ).
+    jac.set_column(ik_th, &(ra * jl.column(1) * sigma));
+    jac.set_column(ik_ph, &(ra * jl.column(2)));
+    if distal {
+        jac.set_column(0, &(ra * jl.column(0) * sigma));
+    }
+    if let Some(h) = hess.as_deref_mut() {
+        for hc in h.iter_mut() {
+            hc.fill(0.0);
+        }
+        // Section k's own block: R̄_k · kinematics::body_hessians.
+        let hl = kinematics::hessians(&qs);
+        let scale = [sigma, sigma, 1.0];
+        let index = [0, ik_th, ik_ph];
+        for a in 0..3 {
+            for b in a..3 {
+                if !distal && (a == 0 || b == 0) {
+                    continue;
+                }
+                let local = Vector3::new(hl[0][(a, b)], hl[1][(a, b)], hl[2][(a, b)]);
+                set_pair(h, index[a], index[b], &(ra * local * (scale[a] * scale[b])));
+            }
+        }
+    }
+    // ω of every upstream column (by q index).
+    let mut omega = [Vector3::zeros(); NQ];
+    for j in 0..k {
+        let loc = fr.local[j].as_ref().expect("upstream section");
+        let (w_th, w_ph) = fr.omegas(j);
+        let u = p - fr.org[j + 1];
+        let (it, ip) = (SectionLayout::theta_index(j), SectionLayout::phi_index(j));
+        let wu_th = w_th.cross(&u);
+        let wu_ph = w_ph.cross(&u);
+        jac.set_column(it, &(fr.rot[j] * loc.t_th + wu_th));
+        jac.set_column(ip, &(fr.rot[j] * loc.t_ph + wu_ph));
+        omega[it] = w_th;
+        omega[ip] = w_ph;
+        if let Some(h) = hess.as_deref_mut() {
+            // ∂²R/∂θ² = [e_φ]×²R, ∂²R/∂θ∂φ = ([−e_ρ]× + [e_φ]×[Ω]×)R and
+            // ∂²R/∂φ² = ([−e_z × m]× + [Ω]×²)R with Ω = e_z − m, m = R e_z,
+            // applied to the rest of the chain (R·w = U in the base frame),
+            // everything rotated to the world by R̄_j.
+            let z = fr.rot[j].column(2).into_owned();
+            let m = fr.rot[j + 1].column(2).into_owned();
+            let e_rho = fr.rot[j] * loc.e_rho;
+            let h_thth = fr.rot[j] * loc.t_thth + w_th.cross(&wu_th);
+            let h_thph = fr.rot[j] * loc.t_thph - e_rho.cross(&u) + w_th.cross(&wu_ph);
+            let h_phph = fr.rot[j] * loc.t_phph - z.cross(&m).cross(&u) + w_ph.cross(&wu_ph);
+            set_pair(h, it, it, &h_thth);
+            set_pair(h, it, ip, &h_thph);
+            set_pair(h, ip, ip, &h_phph);
+        }
+    }
+    if let Some(h) = hess {
+        // Pairs from different sections i < j ≤ k: ω_a × ∂b/∂q_b.
+        for a in 1..=2 * k {
+            let w = omega[a];
+            let after = 2 * ((a - 1) / 2) + 3; // first column of the next section
+            for b in after..=2 * k + 2 {
+                set_pair(h, a, b, &w.cross(&jac.column(b).into_owned()));
+            }
+            if distal {
+                set_pair(h, a, 0, &w.cross(&jac.column(0).into_owned()));
+            }
+        }
+    }
+    (p, jac)
+}
 /// Tip position `p = fk(q)` (m): the translation of `T_1·…·T_n`.
 pub fn tip<const NQ: usize>(layout: &SectionLayout, q: &SVector<f64, NQ>) -> Vector3<f64> {
     debug_assert_eq!(NQ, layout.dof());
@@ -182,10 +363,9 @@ pub fn body_point<const NQ: usize>(
     if NQ == 3 {
         return kinematics::body_point(&Vector3::new(q[0], q[1], q[2]), sigma);
     }
-    let (r, t) = section_base(layout, q, section);
-    let th = q[SectionLayout::theta_index(section)];
-    let ph = q[SectionLayout::phi_index(section)];
-    t + r * section_translation(sigma * layout.length(section, q[0]), sigma * th, ph)
+    let fr = Frames::new(layout, q, section);
+    let qk = section_q(layout, q, section);
+    fr.org[section] + fr.rot[section] * kinematics::body_point(&qk, sigma)
 }
 
 /// [`tip`] of a [`Shape`] (the layout says how many entries are used).
@@ -223,7 +403,7 @@ pub fn tip_jacobian<const NQ: usize>(
         let (p, j) = kinematics::forward_jacobian(&Vector3::new(q[0], q[1], q[2]));
         return (p, SMatrix::from_fn(|r, c| j[(r, c)]));
     }
-    todo!("multi-section tip Jacobian")
+    point_derivatives(layout, q, layout.sections() - 1, 1.0, None)
 }
 
 /// `[∇²x, ∇²y, ∇²z]` of the tip, each symmetric NQ × NQ.
@@ -236,7 +416,9 @@ pub fn tip_hessians<const NQ: usize>(
         let h = kinematics::hessians(&Vector3::new(q[0], q[1], q[2]));
         return h.map(|h| SMatrix::from_fn(|r, c| h[(r, c)]));
     }
-    todo!("multi-section tip Hessians")
+    let mut h = [SMatrix::zeros(); 3];
+    point_derivatives(layout, q, layout.sections() - 1, 1.0, Some(&mut h));
+    h
 }
 
 /// `∂b/∂q` of section `section`'s centreline point at fixed σ (3 × NQ;
@@ -253,7 +435,7 @@ pub fn body_jacobian<const NQ: usize>(
         let j = kinematics::body_jacobian(&Vector3::new(q[0], q[1], q[2]), sigma);
         return SMatrix::from_fn(|r, c| j[(r, c)]);
     }
-    todo!("multi-section body Jacobian")
+    point_derivatives(layout, q, section, sigma, None).1
 }
 
 /// `[∇²b_x, ∇²b_y, ∇²b_z]` of section `section`'s point at fixed σ, each
@@ -269,7 +451,9 @@ pub fn body_hessians<const NQ: usize>(
         let h = kinematics::body_hessians(&Vector3::new(q[0], q[1], q[2]), sigma);
         return h.map(|h| SMatrix::from_fn(|r, c| h[(r, c)]));
     }
-    todo!("multi-section body Hessians")
+    let mut h = [SMatrix::zeros(); 3];
+    point_derivatives(layout, q, section, sigma, Some(&mut h));
+    h
 }
 
 /// `∂b/∂σ` of section `section` at σ (world frame; length `ℓ_i`).
@@ -283,7 +467,8 @@ pub fn body_tangent<const NQ: usize>(
     if NQ == 3 {
         return kinematics::body_tangent(&Vector3::new(q[0], q[1], q[2]), sigma);
     }
-    todo!("multi-section body tangent")
+    let fr = Frames::new(layout, q, section);
+    fr.rot[section] * kinematics::body_tangent(&section_q(layout, q, section), sigma)
 }
 
 /// `∂/∂q (∂b/∂σ)` of section `section` at fixed σ (3 × NQ).
@@ -298,7 +483,27 @@ pub fn body_tangent_jacobian<const NQ: usize>(
         let j = kinematics::body_tangent_jacobian(&Vector3::new(q[0], q[1], q[2]), sigma);
         return SMatrix::from_fn(|r, c| j[(r, c)]);
     }
-    todo!("multi-section body tangent Jacobian")
+    // ∂b/∂σ = R̄_k·τ_k(σ): section k's own columns are R̄_k times
+    // kinematics::body_tangent_jacobian's, an upstream angle a turns it as
+    // ω_a × (∂b/∂σ) (see `Frames::omegas`).
+    let k = section;
+    let fr = Frames::new(layout, q, k);
+    let ra = fr.rot[k];
+    let qk = section_q(layout, q, k);
+    let tangent = ra * kinematics::body_tangent(&qk, sigma);
+    let jl = kinematics::body_tangent_jacobian(&qk, sigma);
+    let mut jac = SMatrix::<f64, 3, NQ>::zeros();
+    jac.set_column(SectionLayout::theta_index(k), &(ra * jl.column(1)));
+    jac.set_column(SectionLayout::phi_index(k), &(ra * jl.column(2)));
+    if k + 1 == layout.sections() {
+        jac.set_column(0, &(ra * jl.column(0)));
+    }
+    for j in 0..k {
+        let (w_th, w_ph) = fr.omegas(j);
+        jac.set_column(SectionLayout::theta_index(j), &w_th.cross(&tangent));
+        jac.set_column(SectionLayout::phi_index(j), &w_ph.cross(&tangent));
+    }
+    jac
 }
 
 /// The point of the whole body centreline (every section) nearest to a
@@ -337,7 +542,26 @@ pub fn closest_body_point<const NQ: usize>(
             d2_sigma: b.d2_sigma,
         };
     }
-    todo!("multi-section closest body point")
+    let n = layout.sections();
+    let fr = Frames::new(layout, q, n - 1);
+    let mut best: Option<SectionClosest> = None;
+    for i in 0..n {
+        let c_local = fr.rot[i].transpose() * (c - fr.org[i]);
+        let b = kinematics::closest_body_point(&section_q(layout, q, i), &c_local);
+        let point = fr.org[i] + fr.rot[i] * b.point;
+        let cand = SectionClosest {
+            section: i,
+            sigma: b.sigma,
+            point,
+            distance: (point - c).norm(),
+            // invariant under the section's rigid placement
+            d2_sigma: b.d2_sigma,
+        };
+        if best.is_none_or(|bst| cand.distance < bst.distance) {
+            best = Some(cand);
+        }
+    }
+    best.expect("at least one section")
 }
 
 /// Call `$f::<NQ>` on the first `2n + 1` entries of a [`Shape`].
@@ -408,5 +632,35 @@ pub fn shape_body_clearance(
     if layout.sections() == 1 {
         return crate::types::body_clearance(&shape_head3(q), obstacles, body_radius, tip_radius);
     }
-    todo!("multi-section body clearance")
+    if obstacles.is_empty() {
+        return None;
+    }
+    dispatch!(layout, q, |v| {
+        let n = layout.sections();
+        let fr = Frames::new(layout, v, n - 1);
+        let sections: [Vector3<f64>; MAX_SECTIONS] = std::array::from_fn(|i| {
+            if i < n {
+                section_q(layout, v, i)
+            } else {
+                Vector3::zeros()
+            }
+        });
+        let tip = fr.org[n - 1] + fr.rot[n - 1] * kinematics::forward(&sections[n - 1]);
+        let steps = crate::types::BODY_CLEARANCE_INTERVALS;
+        obstacles
+            .iter()
+            .map(|o| {
+                let c = o.center_vector();
+                let mut worst = o.clearance(&tip, tip_radius);
+                for i in 0..n {
+                    for m in 0..=steps {
+                        let sigma = m as f64 / steps as f64;
+                        let b = fr.org[i] + fr.rot[i] * kinematics::body_point(&sections[i], sigma);
+                        worst = worst.min((b - c).norm() - o.radius - body_radius);
+                    }
+                }
+                worst
+            })
+            .reduce(f64::min)
+    })
 }

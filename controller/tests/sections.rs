@@ -273,3 +273,61 @@ fn jacobian_baseline_reaches_a_goal_with_three_sections() {
     eprintln!("jacobian 3 sections: error {err:.2e}");
     assert!(err < 0.02, "tip error {err}");
 }
+
+/// A two-section scenario file (proximal length, per-section initial
+/// angles and bounds) builds both controllers; the NMPC keeps the
+/// per-section rate bound of the distal section and reaches the goal.
+#[test]
+fn a_two_section_scenario_file_builds_both_controllers() {
+    let text = r#"
+name = "two-sections"
+ts = 0.1
+duration = 20.0
+proximal_lengths = [0.5]
+initial = { s = 0.4, theta = [0.0, 0.0], phi = [0.0, 0.0] }
+avoid = "body"
+[[section_bounds]]
+[[section_bounds]]
+theta_rate = [-0.1, 0.1]
+[reference]
+kind = "goal"
+position = [0.5, 0.3, 0.9]
+[controller]
+horizon = 10
+"#;
+    let s = Scenario::from_toml(text, "two-sections").unwrap();
+    let layout = s.layout();
+    assert_eq!(layout.sections(), 2);
+    let bounds = s.shape_bounds();
+    assert_eq!(bounds.u_max[3], 0.1);
+    let goal = Vector3::new(0.5, 0.3, 0.9);
+    let window = goal_window(goal, s.controller.horizon);
+    for kind in ["nmpc", "jacobian"] {
+        let mut s = s.clone();
+        s.controller.kind = match kind {
+            "nmpc" => sprout_common::scenario::ControllerKind::Nmpc,
+            _ => sprout_common::scenario::ControllerKind::Jacobian,
+        };
+        let mut c = sprout_controller::build(&s).unwrap();
+        let (mut q, mut u_prev) = (s.initial_shape(), Shape::zeros());
+        let mut fastest_theta2: f64 = 0.0;
+        for k in 0..s.steps() {
+            let r = c.step(&StepInput {
+                t: k as f64 * s.ts,
+                q,
+                u_prev,
+                window: &window,
+            });
+            assert_safe(&layout, &r.u, &bounds);
+            fastest_theta2 = fastest_theta2.max(r.u[3].abs());
+            integrate(&mut q, &r.u, s.ts, &bounds);
+            u_prev = r.u;
+        }
+        let err = (sections::shape_tip(&layout, &q) - goal).norm();
+        eprintln!("{kind}: error {err:.2e}, |θ̇_2| ≤ {fastest_theta2:.3}");
+        assert!(fastest_theta2 <= 0.1);
+        if kind == "nmpc" {
+            assert!(err < 0.01, "{kind}: tip error {err}");
+        }
+    }
+}

@@ -5,46 +5,41 @@
 //! first, then criterion's means.
 
 use criterion::{BenchmarkId, Criterion};
-use nalgebra::Vector3;
 use sprout_common::scenario::{AvoidMode, SolveMode};
-use sprout_common::sections::{Shape, shape_from3, shape_head3};
+use sprout_common::sections::{self, Shape};
 use sprout_common::{ReferencePoint, Scenario};
 use sprout_controller::{StepInput, from_scenario};
 use sprout_reference::Reference;
 
 struct Recorded {
     t: f64,
-    q: Vector3<f64>,
-    u_prev: Vector3<f64>,
+    q: Shape,
+    u_prev: Shape,
     window: Vec<ReferencePoint>,
 }
 
 fn input<'a>(s: &'a Recorded) -> StepInput<'a> {
     StepInput {
         t: s.t,
-        q: shape_from3(&s.q),
-        u_prev: shape_from3(&s.u_prev),
+        q: s.q,
+        u_prev: s.u_prev,
         window: &s.window,
     }
-}
-
-fn output(u: &Shape) -> Vector3<f64> {
-    shape_head3(u)
 }
 
 fn record(s: &Scenario) -> Vec<Recorded> {
     let mut c = from_scenario(s).unwrap();
     let reference = Reference::from_spec(&s.reference);
-    let bounds = s.effective_bounds();
-    let mut q = s.initial.to_vector();
-    let mut u_prev = Vector3::zeros();
+    let layout = s.layout();
+    let bounds = s.shape_bounds();
+    let mut q = s.initial_shape();
+    let mut u_prev = Shape::zeros();
     let goal = s.stop_goal();
     let mut out = Vec::new();
     for k in 0..s.steps() {
         if s.stop_at_goal
-            && goal.is_some_and(|g| {
-                (sprout_common::kinematics::forward(&q) - g).norm() < s.goal_tolerance
-            })
+            && goal
+                .is_some_and(|g| (sections::shape_tip(&layout, &q) - g).norm() < s.goal_tolerance)
         {
             break;
         }
@@ -57,13 +52,39 @@ fn record(s: &Scenario) -> Vec<Recorded> {
             u_prev,
             window,
         };
-        let u = output(&c.step(&input(&rec)).u);
+        let u = c.step(&input(&rec)).u;
         out.push(rec);
         q += s.ts * u;
-        q[0] = q[0].clamp(bounds.q_min[0], bounds.q_max[0]);
+        for i in 0..layout.dof() {
+            q[i] = q[i].clamp(bounds.q_min[i], bounds.q_max[i]);
+        }
         u_prev = u;
     }
     out
+}
+
+/// A multi-section variant of the obstacle-avoidance scenario (whole-body
+/// avoidance, the goal moved within the robot's reach).
+fn sections_scenario(proximal: &str, n: usize) -> Scenario {
+    let zeros = vec!["0.0"; n].join(", ");
+    let text = format!(
+        r#"
+name = "sections-{n}"
+ts = 0.1
+duration = 30.0
+proximal_lengths = [{proximal}]
+initial = {{ s = 0.4, theta = [{zeros}], phi = [{zeros}] }}
+avoid = "body"
+tip_radius = 0.05
+obstacles = [{{ center = [0.25, 0.25, 0.75], radius = 0.12 }}]
+[reference]
+kind = "goal"
+position = [0.6, 0.4, 1.0]
+[controller]
+horizon = 10
+"#
+    );
+    Scenario::from_toml(&text, "bench").unwrap()
 }
 
 fn cases() -> Vec<(String, Scenario)> {
@@ -83,6 +104,14 @@ fn cases() -> Vec<(String, Scenario)> {
             let m = if mode == SolveMode::Sqp { "sqp" } else { "rti" };
             let b = if body { "-body" } else { "" };
             out.push((format!("{name}{b}/{m}"), s));
+        }
+    }
+    for (proximal, n) in [("0.5", 2), ("0.4, 0.4", 3)] {
+        for mode in [SolveMode::Sqp, SolveMode::Rti] {
+            let mut s = sections_scenario(proximal, n);
+            s.controller.mode = mode;
+            let m = if mode == SolveMode::Sqp { "sqp" } else { "rti" };
+            out.push((format!("{n}-sections-body/{m}"), s));
         }
     }
     out

@@ -46,7 +46,11 @@ fn assert_safe(layout: &SectionLayout, u: &Shape, b: &ShapeBounds) {
         "padding not zero: {u:?}"
     );
     assert!(u[0] >= 0.0, "ṡ < 0: {u:?}");
-    assert_eq!(b.input_violation(layout, u), 0.0, "input {u:?} outside bounds");
+    assert_eq!(
+        b.input_violation(layout, u),
+        0.0,
+        "input {u:?} outside bounds"
+    );
 }
 
 /// The plant: exact integrator, clamped to the configuration bounds.
@@ -168,10 +172,7 @@ fn three_sections_rti_reach_the_goal() {
 #[test]
 fn four_sections_sqp_reach_the_goal() {
     let cfg = config(&[0.3, 0.3, 0.3]);
-    let goal = reachable_goal(
-        &cfg.layout,
-        &[0.6, 0.4, 0.2, 0.4, 1.0, -0.3, 2.0, 0.3, 0.5],
-    );
+    let goal = reachable_goal(&cfg.layout, &[0.6, 0.4, 0.2, 0.4, 1.0, -0.3, 2.0, 0.3, 0.5]);
     let q0 = shape(&[0.4, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
     let run = closed_loop(cfg, q0, goal, 250);
     eprintln!(
@@ -206,8 +207,16 @@ fn two_sections_keep_the_whole_body_out_of_an_obstacle() {
         "2 sections body: error {:.2e}, {}/{} converged, min dense body clearance {:.2e} (tip-only avoidance: {:.2e})",
         run.final_error, run.converged, run.steps, run.min_clearance, tip_run.min_clearance
     );
-    assert!(tip_run.min_clearance < -0.01, "tip-only {}", tip_run.min_clearance);
-    assert!(run.min_clearance >= -1e-4, "clearance {}", run.min_clearance);
+    assert!(
+        tip_run.min_clearance < -0.01,
+        "tip-only {}",
+        tip_run.min_clearance
+    );
+    assert!(
+        run.min_clearance >= -1e-4,
+        "clearance {}",
+        run.min_clearance
+    );
     assert_eq!(run.converged, run.steps);
     assert!(run.final_error < 0.01, "tip error {}", run.final_error);
 }

@@ -31,13 +31,14 @@
 //! # Obstacles
 //! `avoid = "body"` (SPEC §6): per stage and obstacle one row
 //! `min_σ ‖b(σ; q_k) − c‖ ≥ r + r_body` with the exact nearest point of the
-//! arc (`kinematics::closest_body_point`), linearised at it (Danskin);
+//! body — over every section's arc for n > 1
+//! (`sections::closest_body_point`) — linearised at it (Danskin);
 //! `avoid = "tip"`: the tip row of SPEC §3. Per step, obstacles no plan
 //! within the input bounds can reach over the horizon leave the QP (QP
 //! shapes per obstacle-slot level, see `qp::slot_levels`).
 //!
 //! # Real time
-//! [`Nmpc::prepare`] linearises and builds the QP around the shifted previous
+//! `NmpcCore::prepare` linearises and builds the QP around the shifted previous
 //! plan; `Nmpc::feedback` inserts the measured q̂ and u₋₁ (they enter the
 //! exact-model QP linearly: only `q` and `b` change) and solves. RTI does one
 //! prepare + feedback per sample; with [`Nmpc::prepare_rti`] (the live

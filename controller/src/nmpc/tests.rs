@@ -8,7 +8,7 @@
 use nalgebra::{DMatrix, Vector3};
 use sprout_common::scenario::{InputPenalty, PredictionModel};
 use sprout_common::sections::{self, SectionLayout};
-use sprout_common::{ReferencePoint, Weights, kinematics};
+use sprout_common::{ReferencePoint, Weights};
 
 use super::cost::TrackingCost;
 use super::prediction::{Block, Prediction, Q};

@@ -81,7 +81,7 @@ impl GrowthController for JacobianController {
         let start = Instant::now();
         let finite = input.q.iter().all(|v| v.is_finite());
         let target = input.window.first().map(|r| r.p);
-        let (u, status) = match (finite, target) {
+        let (mut u, status) = match (finite, target) {
             (true, Some(p_ref)) if p_ref.iter().all(|v| v.is_finite()) => (
                 self.bounds
                     .saturate_input(&self.raw_input(&input.q, &p_ref)),
@@ -92,6 +92,8 @@ impl GrowthController for JacobianController {
                 StepStatus::RejectedInput,
             ),
         };
+        // Zero past the robot's entries whatever the bounds say there.
+        u.as_mut_slice()[self.layout.dof()..].fill(0.0);
         StepReport {
             u,
             status,

@@ -30,8 +30,10 @@ pub struct NmpcConfig {
     pub model: PredictionModel,
     pub penalty: InputPenalty,
     pub weights: Weights,
-    /// Bounds the OCP enforces, per configuration entry (use
-    /// [`ShapeBounds::unbounded`] for none).
+    /// Bounds the OCP enforces, per configuration entry, for `layout`
+    /// (e.g. `Bounds::for_layout(&layout)`, [`Scenario::shape_bounds`];
+    /// [`ShapeBounds::unbounded`] for none). Entries past `layout.dof()`
+    /// are ignored.
     pub bounds: ShapeBounds,
     pub obstacles: Vec<Obstacle>,
     pub tip_radius: f64,

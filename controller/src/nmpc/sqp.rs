@@ -50,6 +50,14 @@ pub(super) fn to_shape<const NQ: usize>(v: &Q<NQ>) -> Shape {
     out
 }
 
+/// `u` saturated to the input bounds as a [`Shape`], zero past NQ
+/// whatever the bounds say there.
+fn saturate<const NQ: usize>(bounds: &sprout_common::ShapeBounds, u: &Q<NQ>) -> Shape {
+    let mut out = bounds.saturate_input(&to_shape(u));
+    out.as_mut_slice()[NQ..].fill(0.0);
+    out
+}
+
 impl<const NQ: usize> NmpcCore<NQ> {
     /// RTI preparation before the sampling instant (see
     /// [`crate::GrowthController::prepare`]): row groups and obstacle slots
@@ -341,7 +349,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
                 .all(|r| r.p.iter().chain(r.q.iter()).all(|v| v.is_finite()));
         if !finite {
             return StepReport {
-                u: bounds.saturate_input(&Shape::zeros()),
+                u: saturate::<NQ>(&bounds, &Q::<NQ>::zeros()),
                 status: StepStatus::RejectedInput,
                 solve_time: start.elapsed().as_secs_f64(),
                 qp_iterations: 0,
@@ -352,7 +360,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         if self.base_blocked {
             // SPEC §6: an obstacle contains the base; nothing can be solved.
             return StepReport {
-                u: bounds.saturate_input(&Shape::zeros()),
+                u: saturate::<NQ>(&bounds, &Q::<NQ>::zeros()),
                 status: StepStatus::Infeasible,
                 solve_time: start.elapsed().as_secs_f64(),
                 qp_iterations: 0,
@@ -462,7 +470,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
             (q_at(&self.iterate.x, q_hat, 1) - q_hat) / ts
         };
         StepReport {
-            u: bounds.saturate_input(&to_shape(&u)),
+            u: saturate::<NQ>(&bounds, &u),
             status,
             solve_time: start.elapsed().as_secs_f64(),
             qp_iterations,

@@ -340,3 +340,115 @@ horizon = 10
         }
     }
 }
+
+/// RTI with the preparation run before each sample gives the inputs of
+/// RTI without it for a 2-section robot: exactly when the prediction is
+/// right, to the QP tolerance when it is off (q̂ and u₋₁ enter the QP
+/// linearly).
+#[test]
+fn two_section_rti_preparation_changes_nothing_but_when() {
+    let mut cfg = config(&[0.5]);
+    cfg.mode = SolveMode::Rti;
+    cfg.avoid = AvoidMode::Body;
+    cfg.body_radius = 0.05;
+    cfg.tip_radius = 0.05;
+    cfg.obstacles = vec![Obstacle {
+        center: [0.25, 0.25, 0.75],
+        radius: 0.12,
+    }];
+    let (layout, bounds, n, ts) = (cfg.layout, cfg.bounds, cfg.horizon, cfg.ts);
+    let goal = reachable_goal(&layout, &[0.8, 0.6, 0.8, 0.7, 0.8]);
+    let window = goal_window(goal, n);
+    for offset in [0.0, 1e-3] {
+        let mut plain = Nmpc::new(cfg.clone()).unwrap();
+        let mut split = Nmpc::new(cfg.clone()).unwrap();
+        let (mut q, mut u_prev) = (shape(&[0.4, 0.0, 0.0, 0.0, 0.0]), Shape::zeros());
+        let (mut worst, mut off): (f64, usize) = (0.0, 0);
+        for k in 0..150 {
+            let t = k as f64 * ts;
+            if k > 0 {
+                let mut q_pred = q;
+                q_pred[3] += offset;
+                q_pred[4] -= offset;
+                GrowthController::prepare(
+                    &mut split,
+                    &StepInput {
+                        t,
+                        q: q_pred,
+                        u_prev,
+                        window: &window,
+                    },
+                );
+            }
+            let input = StepInput {
+                t,
+                q,
+                u_prev,
+                window: &window,
+            };
+            let (a, b) = (plain.step(&input), split.step(&input));
+            assert_eq!(a.status, b.status, "step {k}");
+            worst = worst.max((a.u - b.u).amax());
+            if (a.u - b.u).amax() > 1e-9 {
+                off += 1;
+            }
+            integrate(&mut q, &a.u, ts, &bounds);
+            u_prev = a.u;
+        }
+        eprintln!("offset {offset}: worst input difference {worst:.2e}, {off} steps > 1e-9");
+        if offset == 0.0 {
+            assert_eq!(worst, 0.0);
+        } else {
+            assert!(off <= 3, "offset {offset}: {off} steps differ");
+            assert!(worst < 1e-4, "offset {offset}: input differs by {worst}");
+        }
+    }
+}
+
+mod props {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+        /// Whatever the (finite, in-bounds) 2- or 3-section state and goal
+        /// (reachable or not), every applied input is finite, inside its
+        /// per-entry bounds, ṡ ≥ 0 and zero past 2n + 1 — θ_i = 0 exactly
+        /// included.
+        #[test]
+        fn applied_input_always_inside_bounds(
+            three in any::<bool>(),
+            s in 0.05f64..3.0,
+            angles in proptest::collection::vec(
+                (prop_oneof![Just(0.0), -3.1f64..3.1], -3.1f64..3.1), 3),
+            gx in -2.0f64..2.0, gy in -2.0f64..2.0, gz in -1.0f64..3.0,
+            rti in any::<bool>(),
+            body in any::<bool>(),
+        ) {
+            let mut cfg = config(if three { &[0.4, 0.4] } else { &[0.5] });
+            cfg.mode = if rti { SolveMode::Rti } else { SolveMode::Sqp };
+            cfg.max_sqp_iterations = 8;
+            if body {
+                cfg.avoid = AvoidMode::Body;
+                cfg.body_radius = 0.05;
+                cfg.obstacles = vec![Obstacle { center: [0.3, 0.3, 0.8], radius: 0.15 }];
+            }
+            let (layout, bounds) = (cfg.layout, cfg.bounds);
+            let mut c = Nmpc::new(cfg).unwrap();
+            let window = goal_window(Vector3::new(gx, gy, gz), 10);
+            let mut q = Shape::zeros();
+            q[0] = s;
+            for i in 0..layout.sections() {
+                q[SectionLayout::theta_index(i)] = angles[i].0;
+                q[SectionLayout::phi_index(i)] = angles[i].1;
+            }
+            let mut u_prev = Shape::zeros();
+            for k in 0..3 {
+                let r = c.step(&StepInput { t: k as f64 * 0.1, q, u_prev, window: &window });
+                assert_safe(&layout, &r.u, &bounds);
+                integrate(&mut q, &r.u, 0.1, &bounds);
+                u_prev = r.u;
+            }
+        }
+    }
+}

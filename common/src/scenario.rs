@@ -29,9 +29,9 @@ pub struct Scenario {
     pub stop_at_goal: bool,
     #[serde(default = "default_goal_tolerance")]
     pub goal_tolerance: f64,
-    /// Lengths `ℓ_1 … ℓ_{n−1}` of the fixed proximal sections (m, each
-    /// > 0) of a multi-section robot (SPEC §7); absent or empty = one
-    /// section. At most `MAX_SECTIONS − 1` = 3 entries.
+    /// Lengths `ℓ_1 … ℓ_{n−1}` of the fixed proximal sections of a
+    /// multi-section robot (m, each finite and positive; SPEC §7); absent
+    /// or empty = one section. At most `MAX_SECTIONS − 1` = 3 entries.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub proximal_lengths: Vec<f64>,
     /// Initial configuration `{ s, theta, phi }`; for n sections `theta`

@@ -250,10 +250,12 @@ fn set_pair<const NQ: usize>(
 /// for j < k, `∂b/∂θ_j = R̄_j ∂t_j/∂θ + ω_θ × U_j` and
 /// `∂b/∂φ_j = R̄_j ∂t_j/∂φ + ω_φ × U_j` ([`Frames::omegas`]); section k's
 /// own columns are `R̄_k` times [`kinematics::body_jacobian`]'s (`s` only
-/// when k is the distal section). Second derivatives: a pair from
-/// sections i < j is `ω_a × ∂b/∂b_j` (section i rotates everything after
-/// it rigidly); within a section j < k the closed forms below; within
-/// section k `R̄_k` times [`kinematics::body_hessians`]'s.
+/// when k is the distal section). Second derivatives: a pair (a, b) with
+/// a of section i < j, b of section j, is `ω_a × ∂b/∂q_b` (angle a turns
+/// everything after section i rigidly); within a section j < k the closed
+/// forms below; within section k `R̄_k` times
+/// [`kinematics::body_hessians`]'s. No allocation: fixed-size arrays of
+/// [`MAX_SECTIONS`] frames.
 fn point_derivatives<const NQ: usize>(
     layout: &SectionLayout,
     q: &SVector<f64, NQ>,
@@ -328,8 +330,7 @@ fn point_derivatives<const NQ: usize>(
     }
     if let Some(h) = hess {
         // Pairs from different sections i < j ≤ k: ω_a × ∂b/∂q_b.
-        for a in 1..=2 * k {
-            let w = omega[a];
+        for (a, w) in omega.iter().enumerate().take(2 * k + 1).skip(1) {
             let after = 2 * ((a - 1) / 2) + 3; // first column of the next section
             for b in after..=2 * k + 2 {
                 set_pair(h, a, b, &w.cross(&jac.column(b).into_owned()));
@@ -401,7 +402,7 @@ pub fn tip_jacobian<const NQ: usize>(
     debug_assert_eq!(NQ, layout.dof());
     if NQ == 3 {
         let (p, j) = kinematics::forward_jacobian(&Vector3::new(q[0], q[1], q[2]));
-        return (p, SMatrix::from_fn(|r, c| j[(r, c)]));
+        return (p, SMatrix::from_column_slice(j.as_slice()));
     }
     point_derivatives(layout, q, layout.sections() - 1, 1.0, None)
 }
@@ -414,7 +415,7 @@ pub fn tip_hessians<const NQ: usize>(
     debug_assert_eq!(NQ, layout.dof());
     if NQ == 3 {
         let h = kinematics::hessians(&Vector3::new(q[0], q[1], q[2]));
-        return h.map(|h| SMatrix::from_fn(|r, c| h[(r, c)]));
+        return h.map(|h| SMatrix::from_column_slice(h.as_slice()));
     }
     let mut h = [SMatrix::zeros(); 3];
     point_derivatives(layout, q, layout.sections() - 1, 1.0, Some(&mut h));
@@ -433,7 +434,7 @@ pub fn body_jacobian<const NQ: usize>(
     debug_assert_eq!(NQ, layout.dof());
     if NQ == 3 {
         let j = kinematics::body_jacobian(&Vector3::new(q[0], q[1], q[2]), sigma);
-        return SMatrix::from_fn(|r, c| j[(r, c)]);
+        return SMatrix::from_column_slice(j.as_slice());
     }
     point_derivatives(layout, q, section, sigma, None).1
 }
@@ -449,7 +450,7 @@ pub fn body_hessians<const NQ: usize>(
     debug_assert_eq!(NQ, layout.dof());
     if NQ == 3 {
         let h = kinematics::body_hessians(&Vector3::new(q[0], q[1], q[2]), sigma);
-        return h.map(|h| SMatrix::from_fn(|r, c| h[(r, c)]));
+        return h.map(|h| SMatrix::from_column_slice(h.as_slice()));
     }
     let mut h = [SMatrix::zeros(); 3];
     point_derivatives(layout, q, section, sigma, Some(&mut h));
@@ -481,7 +482,7 @@ pub fn body_tangent_jacobian<const NQ: usize>(
     debug_assert_eq!(NQ, layout.dof());
     if NQ == 3 {
         let j = kinematics::body_tangent_jacobian(&Vector3::new(q[0], q[1], q[2]), sigma);
-        return SMatrix::from_fn(|r, c| j[(r, c)]);
+        return SMatrix::from_column_slice(j.as_slice());
     }
     // ∂b/∂σ = R̄_k·τ_k(σ): section k's own columns are R̄_k times
     // kinematics::body_tangent_jacobian's, an upstream angle a turns it as
@@ -652,10 +653,10 @@ pub fn shape_body_clearance(
             .map(|o| {
                 let c = o.center_vector();
                 let mut worst = o.clearance(&tip, tip_radius);
-                for i in 0..n {
+                for (i, qi) in sections.iter().enumerate().take(n) {
                     for m in 0..=steps {
                         let sigma = m as f64 / steps as f64;
-                        let b = fr.org[i] + fr.rot[i] * kinematics::body_point(&sections[i], sigma);
+                        let b = fr.org[i] + fr.rot[i] * kinematics::body_point(qi, sigma);
                         worst = worst.min((b - c).norm() - o.radius - body_radius);
                     }
                 }

@@ -288,3 +288,291 @@ position = [1.0, 1.0, 1.0]
     let e = with("body_radius = 0.8").unwrap_err().to_string();
     assert!(e.contains("obstacles[0]") && e.contains("base"), "{e}");
 }
+
+// ---------------------------------------------------------------------------
+// Multi-section robots (SPEC §7): `proximal_lengths`, per-section `initial`,
+// `section_bounds`
+// ---------------------------------------------------------------------------
+
+/// `doc` with `initial` replaced.
+fn with_initial(initial: &str, top: &str, tables: &str) -> String {
+    doc(top, tables).replace(
+        "initial = { s = 0.4, theta = 0.0, phi = 0.0 }",
+        &format!("initial = {initial}"),
+    )
+}
+
+fn parse_initial(initial: &str, top: &str, tables: &str) -> Result<Scenario, ScenarioError> {
+    Scenario::from_toml(&with_initial(initial, top, tables), "test.toml")
+}
+
+/// Expect `Invalid(key)` whose message also contains every `words`.
+fn assert_invalid_initial(initial: &str, top: &str, tables: &str, key: &str, words: &[&str]) {
+    match parse_initial(initial, top, tables) {
+        Err(e @ ScenarioError::Invalid { .. }) => {
+            let ScenarioError::Invalid { key: k, .. } = &e else {
+                unreachable!()
+            };
+            let text = e.to_string();
+            assert_eq!(k, key, "wrong key in {text}");
+            assert!(text.contains(key), "`{text}` does not name `{key}`");
+            for w in words {
+                assert!(text.contains(w), "`{text}` does not say `{w}`");
+            }
+        }
+        other => panic!("expected Invalid({key}) for {initial} / {top} / {tables}, got {other:?}"),
+    }
+}
+
+#[test]
+fn a_file_without_the_new_keys_is_one_section_as_before() {
+    use sprout_common::sections::{SectionLayout, shape_from3};
+    use sprout_common::types::ShapeBounds;
+    for text in [
+        doc("", ""),
+        with_initial("{ s = 0.7, theta = -0.3, phi = 1.2 }", "", ""),
+        with_initial("{ s = 0.7, theta = [-0.3], phi = [1.2] }", "", ""),
+    ] {
+        let s = Scenario::from_toml(&text, "test.toml").unwrap();
+        assert_eq!(s.layout(), SectionLayout::SINGLE);
+        assert_eq!(s.initial_shape(), shape_from3(&s.initial.to_vector()));
+        assert_eq!(
+            s.shape_bounds(),
+            s.effective_bounds().for_layout(&SectionLayout::SINGLE)
+        );
+        // Serialises without the new keys and parses back to the same.
+        let out = toml::to_string(&s).unwrap();
+        assert!(!out.contains("proximal_lengths") && !out.contains("section_bounds"));
+        assert_eq!(Scenario::from_toml(&out, "again").unwrap(), s);
+    }
+    let s = parse_initial("{ s = 0.7, theta = -0.3, phi = 1.2 }", "", "").unwrap();
+    assert_eq!(
+        s.initial.to_vector(),
+        nalgebra::Vector3::new(0.7, -0.3, 1.2)
+    );
+    let free = Scenario::from_toml(&doc("", "[controller]\nconstraints = false"), "t").unwrap();
+    assert_eq!(
+        free.shape_bounds(),
+        ShapeBounds::unbounded(&SectionLayout::SINGLE)
+    );
+    // Every built-in is one section.
+    for name in builtin::NAMES {
+        assert_eq!(
+            Scenario::load(name).unwrap().layout().sections(),
+            1,
+            "{name}"
+        );
+    }
+}
+
+#[test]
+fn a_three_section_robot() {
+    use std::f64::consts::PI;
+    let s = parse_initial(
+        "{ s = 0.4, theta = [0.1, 0.0, -0.2], phi = [0.0, 1.0, 2.0] }",
+        "proximal_lengths = [0.5, 0.3]",
+        "[[section_bounds]]\n\
+         [[section_bounds]]\ntheta = [-1.0, 1.0]\ntheta_rate = [-0.2, 0.1]\n\
+         [[section_bounds]]\nphi = [-2.5, 2.5]\nphi_rate = [-0.05, 0.05]\n",
+    )
+    .unwrap();
+    let layout = s.layout();
+    assert_eq!((layout.sections(), layout.proximal()), (3, &[0.5, 0.3][..]));
+    let q = s.initial_shape();
+    assert_eq!(
+        q.as_slice(),
+        &[0.4, 0.1, 0.0, 0.0, 1.0, -0.2, 2.0, 0.0, 0.0]
+    );
+    let b = s.shape_bounds();
+    let d = sprout_common::Bounds::default();
+    // s, section 0 (defaults), section 1 θ, section 2 φ overridden.
+    assert_eq!((b.q_min[0], b.q_max[0]), (d.q_min[0], d.q_max[0]));
+    assert_eq!((b.q_min[1], b.q_max[1], b.u_min[1]), (-PI, PI, -PI / 10.0));
+    assert_eq!((b.q_min[3], b.q_max[3]), (-1.0, 1.0));
+    assert_eq!((b.u_min[3], b.u_max[3]), (-0.2, 0.1));
+    assert_eq!((b.q_min[4], b.u_max[4]), (-PI, PI / 10.0));
+    assert_eq!((b.q_min[6], b.q_max[6]), (-2.5, 2.5));
+    assert_eq!((b.u_min[6], b.u_max[6]), (-0.05, 0.05));
+    assert_eq!((b.q_min[7], b.q_max[8], b.u_min[8]), (0.0, 0.0, 0.0));
+    assert_eq!(s.section_bounds(1)[0], [-1.0, 1.0]);
+    // Round trip through TOML keeps every new key.
+    let out = toml::to_string(&s).unwrap();
+    assert_eq!(Scenario::from_toml(&out, "again").unwrap(), s);
+    // Without constraints: no bounds on any of the 7 entries.
+    let free = parse_initial(
+        "{ s = 0.4, theta = [9.0, 0.0, 0.0], phi = [0.0, 0.0, 0.0] }",
+        "proximal_lengths = [0.5, 0.3]",
+        "[controller]\nconstraints = false",
+    )
+    .unwrap();
+    let fb = free.shape_bounds();
+    assert!(fb.q_max.rows(0, 7).iter().all(|v| *v == f64::INFINITY));
+    assert!(fb.q_max.rows(7, 2).iter().all(|v| *v == 0.0));
+}
+
+#[test]
+fn per_section_initial_values_must_match_the_section_count() {
+    let three = "proximal_lengths = [0.5, 0.3]";
+    assert_invalid_initial(
+        "{ s = 0.4, theta = [0.0, 0.0], phi = [0.0, 0.0, 0.0] }",
+        three,
+        "",
+        "initial.theta",
+        &["2 values for 3 sections (proximal_lengths has 2 entries)"],
+    );
+    assert_invalid_initial(
+        "{ s = 0.4, theta = [0.0, 0.0, 0.0], phi = [0.0, 0.0, 0.0, 0.0] }",
+        three,
+        "",
+        "initial.phi",
+        &["4 values for 3 sections"],
+    );
+    assert_invalid_initial(
+        "{ s = 0.4, theta = [0.0, 0.0, 0.0], phi = 0.0 }",
+        three,
+        "",
+        "initial.phi",
+        &["single number", "one section", "3 values"],
+    );
+    assert_invalid_initial(
+        "{ s = 0.4, theta = [0.0, 0.0], phi = [0.0, 0.0] }",
+        "",
+        "",
+        "initial.theta",
+        &["2 values for 1 section"],
+    );
+    assert_invalid_initial(
+        "{ s = 0.4, theta = [], phi = 0.0 }",
+        "",
+        "",
+        "initial.theta",
+        &["0 values"],
+    );
+    assert_invalid_initial(
+        "{ s = 0.4, theta = [0.0, nan], phi = [0.0, 0.0] }",
+        "proximal_lengths = [0.5]",
+        "",
+        "initial.theta",
+        &["finite"],
+    );
+    // Not a number or array: a parse error that says what is expected.
+    let e = parse_initial("{ s = 0.4, theta = \"x\", phi = 0.0 }", "", "").unwrap_err();
+    assert!(
+        matches!(e, ScenarioError::Parse { .. }) && e.to_string().contains("array of numbers"),
+        "{e}"
+    );
+}
+
+#[test]
+fn proximal_lengths_are_checked() {
+    let init = |n: usize| {
+        let v = vec!["0.0"; n].join(", ");
+        format!("{{ s = 0.4, theta = [{v}], phi = [{v}] }}")
+    };
+    // Four sections are fine, five are refused.
+    assert!(parse_initial(&init(4), "proximal_lengths = [0.1, 0.2, 0.3]", "").is_ok());
+    assert_invalid_initial(
+        &init(5),
+        "proximal_lengths = [0.1, 0.2, 0.3, 0.4]",
+        "",
+        "proximal_lengths",
+        &["5 sections", "4 supported"],
+    );
+    for bad in ["0.0", "-0.2", "nan", "inf"] {
+        assert_invalid_initial(
+            &init(3),
+            &format!("proximal_lengths = [0.5, {bad}]"),
+            "",
+            "proximal_lengths[1]",
+            &["> 0"],
+        );
+    }
+}
+
+#[test]
+fn configuration_weights_need_one_section() {
+    let two = "{ s = 0.4, theta = [0.0, 0.0], phi = [0.0, 0.0] }";
+    let weights = |q: &str| format!("[controller.weights]\nq = {q}\nr = [0.5, 0.5, 0.5]");
+    assert!(
+        parse_initial(
+            two,
+            "proximal_lengths = [0.5]",
+            &weights("[1.0, 1.0, 1.0, 0.0, 0.0, 0.0]")
+        )
+        .is_ok()
+    );
+    assert_invalid_initial(
+        two,
+        "proximal_lengths = [0.5]",
+        &weights("[1.0, 1.0, 1.0, 0.0, 0.1, 0.0]"),
+        "controller.weights.q[4]",
+        &["one section"],
+    );
+    // One section keeps its configuration reference.
+    assert!(parse("", &weights("[1.0, 1.0, 1.0, 0.0, 0.1, 0.0]")).is_ok());
+}
+
+#[test]
+fn initial_must_be_inside_every_sections_bounds() {
+    let two = "proximal_lengths = [0.5]";
+    assert_invalid_initial(
+        "{ s = 0.4, theta = [0.0, 4.0], phi = [0.0, 0.0] }",
+        two,
+        "",
+        "initial.theta[1]",
+        &["outside its bounds", "bounds.q_min[1]"],
+    );
+    assert_invalid_initial(
+        "{ s = 0.4, theta = [0.0, 0.0], phi = [-3.5, 0.0] }",
+        two,
+        "",
+        "initial.phi[0]",
+        &["outside its bounds"],
+    );
+    assert_invalid_initial(
+        "{ s = 0.4, theta = [0.0, 0.6], phi = [0.0, 0.0] }",
+        two,
+        "[[section_bounds]]\n[[section_bounds]]\ntheta = [-0.5, 0.5]",
+        "initial.theta[1]",
+        &["section_bounds[1].theta"],
+    );
+    assert_invalid_initial(
+        "{ s = -0.1, theta = [0.0, 0.0], phi = [0.0, 0.0] }",
+        two,
+        "",
+        "initial.s",
+        &["outside its bounds"],
+    );
+}
+
+#[test]
+fn section_bounds_are_checked() {
+    let two = "proximal_lengths = [0.5]";
+    let init = "{ s = 0.4, theta = [0.0, 0.0], phi = [0.0, 0.0] }";
+    assert_invalid_initial(
+        init,
+        two,
+        "[[section_bounds]]\ntheta = [-1.0, 1.0]",
+        "section_bounds",
+        &["1 entries for 2 sections"],
+    );
+    assert_invalid_initial(
+        init,
+        two,
+        "[[section_bounds]]\n[[section_bounds]]\nphi_rate = [0.1, -0.1]",
+        "section_bounds[1].phi_rate",
+        &["min 0.1 > max -0.1"],
+    );
+    assert_invalid_initial(
+        "{ s = 0.4, theta = 0.0, phi = 0.0 }",
+        "",
+        "[[section_bounds]]\ntheta = [-1.0, 1.0]",
+        "section_bounds",
+        &["multi-section"],
+    );
+    assert_unknown_key(
+        "proximal_lengths = [0.5]",
+        "[[section_bounds]]\nthetta = [-1.0, 1.0]",
+        "thetta",
+    );
+}

@@ -60,7 +60,7 @@ fn random_case<const NQ: usize>(rng: &mut Rng, zeros: usize) -> (SectionLayout, 
         q[SectionLayout::phi_index(i)] = rng.uniform(-PI, PI);
         let zero = match zeros {
             1 => true,
-            2 => rng.next_u64() % 2 == 0,
+            2 => rng.next_u64().is_multiple_of(2),
             3 => i == 0,
             4 => i + 1 == n,
             _ => false,

@@ -162,7 +162,7 @@ impl InitialShape {
 }
 
 /// Per-section angle bounds (`[[section_bounds]]`); every key optional,
-/// default from `bounds` (see [`Scenario::section_bounds`]).
+/// default from `bounds` (see [`Scenario::bounds_of_section`]).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SectionBounds {
@@ -492,7 +492,7 @@ impl Scenario {
 
     /// The configured bounds of section `i` (0-based): `[θ, φ, θ̇, φ̇]` as
     /// `[min, max]` pairs, `section_bounds[i]` where given, else `bounds`.
-    pub fn section_bounds(&self, i: usize) -> [[f64; 2]; 4] {
+    pub fn bounds_of_section(&self, i: usize) -> [[f64; 2]; 4] {
         let b = &self.bounds;
         let o = self.section_bounds.get(i).copied().unwrap_or_default();
         [
@@ -515,7 +515,7 @@ impl Scenario {
         }
         let mut out = self.bounds.for_layout(&layout);
         for i in 0..layout.sections() {
-            let [th, ph, dth, dph] = self.section_bounds(i);
+            let [th, ph, dth, dph] = self.bounds_of_section(i);
             let (it, ip) = (SectionLayout::theta_index(i), SectionLayout::phi_index(i));
             (out.q_min[it], out.q_max[it]) = (th[0], th[1]);
             (out.q_min[ip], out.q_max[ip]) = (ph[0], ph[1]);

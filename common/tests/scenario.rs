@@ -394,7 +394,7 @@ fn a_three_section_robot() {
     assert_eq!((b.q_min[6], b.q_max[6]), (-2.5, 2.5));
     assert_eq!((b.u_min[6], b.u_max[6]), (-0.05, 0.05));
     assert_eq!((b.q_min[7], b.q_max[8], b.u_min[8]), (0.0, 0.0, 0.0));
-    assert_eq!(s.section_bounds(1)[0], [-1.0, 1.0]);
+    assert_eq!(s.bounds_of_section(1)[0], [-1.0, 1.0]);
     // Round trip through TOML keeps every new key.
     let out = toml::to_string(&s).unwrap();
     assert_eq!(Scenario::from_toml(&out, "again").unwrap(), s);

@@ -1,5 +1,9 @@
 //! Growth controllers: the NMPC of SPEC §3 (Gauss-Newton / exact-Hessian SQP
-//! on Clarabel, converged or real-time iteration) and the Jacobian baseline.
+//! on Clarabel, converged or real-time iteration) and the Jacobian baseline,
+//! for robots of 1 to `MAX_SECTIONS` constant-curvature sections (SPEC §7).
+//! Configurations and inputs cross the API as [`Shape`]s
+//! (`[s, θ_1, φ_1, …, θ_n, φ_n]`, zero past `2n + 1`); the section layout
+//! comes from the scenario ([`Scenario::layout`]).
 //!
 //! Pure library: numbers in, numbers out. The clock is read only to report
 //! solve times and honour the time budget. The process around it

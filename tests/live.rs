@@ -109,6 +109,17 @@ fn lockstep_jacobian_unconstrained_equals_sim() {
     lockstep_equals_sim("jacobian-unconstrained");
 }
 
+/// Multi-section robots through the three processes (wire v2, SPEC §7).
+#[test]
+fn lockstep_two_section_around_equals_sim() {
+    lockstep_equals_sim("two-section-around");
+}
+
+#[test]
+fn lockstep_three_section_tracking_equals_sim() {
+    lockstep_equals_sim("three-section-tracking");
+}
+
 /// A short realtime run (plant 1 kHz, controller 10 Hz, wall clock) tracks
 /// as well as lockstep and reports latencies.
 #[test]

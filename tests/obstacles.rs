@@ -71,8 +71,12 @@ fn the_default_is_whole_body_avoidance_with_the_tip_radius() {
     assert_eq!(scenario.avoid, AvoidMode::Body);
     assert_eq!(scenario.body_radius(), 0.05);
     for name in sprout_common::builtin::NAMES {
+        let s = Scenario::load(name).unwrap();
+        if s.layout().sections() > 1 {
+            continue; // not the report's: two-section-around avoids with the body
+        }
         assert_eq!(
-            Scenario::load(name).unwrap().avoid,
+            s.avoid,
             AvoidMode::Tip,
             "{name}: the report's scenarios keep tip-only avoidance"
         );

@@ -235,3 +235,37 @@ weights = { q = [10.0, 10.0, 10.0, 0.0, 0.0, 0.0], r = [0.1, 0.1, 0.1] }
     assert_eq!(refused.u_applied, [0.0; 9], "{refused:?}");
     drop(plant);
 }
+
+/// The Python plant as a two-section robot with the real reference and
+/// controller on the wall clock: `two-section-around` (the goal behind the
+/// sphere) is reached through wire v2.
+#[test]
+fn python_plant_two_sections_reaches_the_goal_around_the_sphere() {
+    if !python_ready() {
+        return;
+    }
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("python-around");
+    let scenario =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/two-section-around.toml");
+    let inst = instance("pyaround");
+    let rec = run_scenario(
+        &dir,
+        &inst,
+        &scenario,
+        "python-plant",
+        &mut python_plant(&inst, &scenario),
+        Duration::from_secs(60),
+    );
+    let r = rec.report();
+    for (name, st, _) in &rec.exits {
+        assert!(st.is_some_and(|s| s.success()), "{name} did not exit 0\n{r}");
+    }
+    let last = rec.last();
+    assert!(last.has(PlantFlags::FINAL), "no FINAL state\n{r}");
+    assert_eq!(last.sections, 2, "{r}");
+    let goal = nalgebra::Vector3::new(0.05, 0.0, 1.15);
+    let e = (last.p_vector() - goal).norm();
+    assert!(e < 0.01, "tip error {e} at t = {}\n{r}", last.sim_time);
+    assert!(last.sim_time < 30.0, "took {} s\n{r}", last.sim_time);
+}

@@ -197,3 +197,107 @@ fn every_sqp_step_of_the_built_ins_converges() {
         }
     }
 }
+
+// ---------------------------------------------------------------------------
+// Multi-section built-ins (SPEC §7, issue 12)
+// ---------------------------------------------------------------------------
+
+/// `scenario` as a one-section robot: no proximal sections, one θ and φ.
+fn one_section(mut scenario: Scenario) -> Scenario {
+    use sprout_common::scenario::PerSection;
+    scenario.proximal_lengths.clear();
+    scenario.initial.theta = PerSection::One(0.0);
+    scenario.initial.phi = PerSection::One(0.0);
+    scenario.validate("one-section variant").unwrap();
+    scenario
+}
+
+fn simulate_scenario(scenario: &Scenario) -> (SimResult, Metrics) {
+    let mut controller = build_controller(scenario).unwrap();
+    let result = simulate(scenario, controller.as_mut());
+    let metrics = Metrics::compute(scenario, &result);
+    (result, metrics)
+}
+
+/// Every step converged to KKT ≤ 1e-6, every bound held.
+fn assert_converged(name: &str, r: &SimResult, m: &Metrics) {
+    assert_eq!(
+        m.status_counts.get("converged").copied(),
+        Some(r.steps()),
+        "{name}: {:?}",
+        m.status_counts
+    );
+    for s in r.samples.iter().filter_map(|s| s.step) {
+        assert!(s.kkt_residual <= 1e-6, "{name}: KKT {}", s.kkt_residual);
+    }
+    assert_eq!(m.max_bound_violation, 0.0, "{name}");
+}
+
+/// RMSE of the tip error over the samples at t ≥ `from` (m).
+fn rmse_from(r: &SimResult, from: f64) -> f64 {
+    let e: Vec<f64> = r
+        .samples
+        .iter()
+        .filter(|s| s.t >= from - 1e-9)
+        .map(|s| (s.p - s.p_ref).norm_squared())
+        .collect();
+    (e.iter().sum::<f64>() / e.len() as f64).sqrt()
+}
+
+/// Issue 12: the goal behind the sphere. Two sections reach it within
+/// 1 cm with the whole body clear (SQP: every step converged; RTI too);
+/// the same file with one section cannot (final error > 5 cm), body clear.
+#[test]
+fn two_section_around_reaches_what_one_section_cannot() {
+    let name = "two-section-around";
+    for mode in [SolveMode::Sqp, SolveMode::Rti] {
+        let (sc, r, m) = run(name, mode);
+        assert_eq!(sc.layout().sections(), 2);
+        assert_safe(name, &sc, &r, &m);
+        assert_eq!(r.ended, Ended::GoalReached, "{name} {mode:?}");
+        assert!(m.final_tip_error_m < 0.01, "{mode:?}: {}", m.final_tip_error_m);
+        let body = m.min_body_clearance_m.unwrap();
+        assert!(body >= -1e-4, "{mode:?}: body clearance {body}");
+        assert_eq!(m.max_bound_violation, 0.0);
+        if mode == SolveMode::Sqp {
+            assert_converged(name, &r, &m);
+        }
+    }
+    let one = one_section(Scenario::load(name).unwrap());
+    let (r, m) = simulate_scenario(&one);
+    assert_eq!(r.ended, Ended::Completed, "one section must not reach it");
+    assert!(
+        m.final_tip_error_m > 0.05,
+        "one section: final error {}",
+        m.final_tip_error_m
+    );
+    assert!(m.min_body_clearance_m.unwrap() >= -1e-4);
+}
+
+/// Issue 12: the circle off the axis. Three sections follow it to 1 mm
+/// after 20 s (every SQP step converged, bounds held); one section of the
+/// same initial and largest length (s = 1.2 m, s ≤ 1.35 m) cannot
+/// (more than 5 cm RMSE after 20 s, 10 cm overall).
+#[test]
+fn three_section_tracking_follows_what_one_section_cannot() {
+    let name = "three-section-tracking";
+    let (sc, r, m) = run(name, SolveMode::Sqp);
+    assert_eq!(sc.layout().sections(), 3);
+    assert_safe(name, &sc, &r, &m);
+    assert_converged(name, &r, &m);
+    let late = rmse_from(&r, 20.0);
+    assert!(late < 1e-3, "three sections: RMSE after 20 s {late}");
+    let (_, rti, rti_m) = run(name, SolveMode::Rti);
+    assert!(rmse_from(&rti, 20.0) < 1e-3, "RTI: {}", rmse_from(&rti, 20.0));
+    assert_eq!(rti_m.max_bound_violation, 0.0);
+
+    let mut one = one_section(Scenario::load(name).unwrap());
+    let total: f64 = sc.proximal_lengths.iter().sum();
+    one.initial.s += total;
+    one.bounds.q_max[0] += total;
+    one.validate("one-section variant").unwrap();
+    let (r1, m1) = simulate_scenario(&one);
+    assert!(m1.tip_rmse_m > 0.1, "one section: RMSE {}", m1.tip_rmse_m);
+    let late1 = rmse_from(&r1, 20.0);
+    assert!(late1 > 0.05, "one section: RMSE after 20 s {late1}");
+}

@@ -24,4 +24,6 @@ builtins!(
     "jacobian",
     "jacobian-unconstrained",
     "robustness",
+    "two-section-around",
+    "three-section-tracking",
 );

@@ -355,11 +355,17 @@ fn a_file_without_the_new_keys_is_one_section_as_before() {
         free.shape_bounds(),
         ShapeBounds::unbounded(&SectionLayout::SINGLE)
     );
-    // Every built-in is one section.
+    // Every built-in of the report is one section (the multi-section
+    // built-ins of issue 12 say so in their name).
     for name in builtin::NAMES {
+        let want = match *name {
+            "two-section-around" => 2,
+            "three-section-tracking" => 3,
+            _ => 1,
+        };
         assert_eq!(
             Scenario::load(name).unwrap().layout().sections(),
-            1,
+            want,
             "{name}"
         );
     }

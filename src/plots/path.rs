@@ -186,7 +186,7 @@ pub(super) fn path_figure(
         entries.push(("robot at start / end".to_string(), Mark::Line(C_GREY, 4)));
     } else {
         for (i, colour) in SECTION_COLOURS.iter().enumerate().take(data.body_start.len()) {
-            entries.push((format!("section {} (start / end)", i + 1), Mark::Line(*colour, 4)));
+            entries.push((format!("section {}", i + 1), Mark::Line(*colour, 4)));
         }
     }
     if !data.obstacles.is_empty() {

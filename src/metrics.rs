@@ -204,7 +204,8 @@ pub fn bound_violation(
             .configuration
             .max(over(&bounds.q_min, &bounds.q_max, &s.q));
         let tip = (0..3).fold(0.0_f64, |w, i| {
-            w.max(bounds.p_min[i] - s.p[i]).max(s.p[i] - bounds.p_max[i])
+            w.max(bounds.p_min[i] - s.p[i])
+                .max(s.p[i] - bounds.p_max[i])
         });
         worst.tip = worst.tip.max(tip);
         if let Some(step) = &s.step {

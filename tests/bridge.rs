@@ -289,7 +289,11 @@ fn bridge_commands_zero_when_the_controller_dies() {
     std::thread::sleep(Duration::from_millis(300));
     let log = dev.log();
     let last = log.commands.last().expect("commands");
-    assert_eq!(last.2, Shape::zeros(), "device still driven after the watchdog");
+    assert_eq!(
+        last.2,
+        Shape::zeros(),
+        "device still driven after the watchdog"
+    );
     drop(bridge);
     drop(dev);
 }

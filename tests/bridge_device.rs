@@ -230,7 +230,11 @@ fn a_stalled_bridge_never_sends_an_old_input() {
         .filter(|(_, t)| **t < stopped_ns)
         .collect();
     assert!(
-        before.iter().rev().take(5).any(|(c, _)| c.2 != Shape::zeros()),
+        before
+            .iter()
+            .rev()
+            .take(5)
+            .any(|(c, _)| c.2 != Shape::zeros()),
         "robot idle before the stall: {:?}\n{r}",
         &before[before.len().saturating_sub(5)..]
     );

@@ -291,7 +291,12 @@ fn frame_length_and_baud_table_is_true() {
         .skip(2)
         .map(cells)
         .collect();
-    assert_eq!(rows.len(), want.len(), "{rows:?}\nshould be:\n{}", table.join("\n"));
+    assert_eq!(
+        rows.len(),
+        want.len(),
+        "{rows:?}\nshould be:\n{}",
+        table.join("\n")
+    );
     for (row, (name, rate, len)) in rows.iter().zip(want) {
         let bps = rate * len as f64;
         let got = (

@@ -129,7 +129,8 @@ fn c_firmware_ignores_bad_frames_and_stops_on_silence() {
     };
     s.write_all(protocol::encode_host_hello(1).as_bytes())
         .unwrap();
-    let mut bad = protocol::encode_command(3, 1, &shape_from3(&[0.5, 0.0, 0.0].into())).into_bytes();
+    let mut bad =
+        protocol::encode_command(3, 1, &shape_from3(&[0.5, 0.0, 0.0].into())).into_bytes();
     let n = bad.len();
     bad[n - 2] = if bad[n - 2] == b'0' { b'1' } else { b'0' };
     s.write_all(b"\x00\xffgarbage\n$U,4,nan,0,0*00\n").unwrap();
@@ -202,17 +203,22 @@ fn c_firmware_speaks_two_sections() {
         line.pop();
         protocol::decode_line(&line).unwrap_or_else(|e| panic!("{line:?}: {e:?}"))
     };
-    s.write_all(protocol::encode_host_hello(2).as_bytes()).unwrap();
+    s.write_all(protocol::encode_host_hello(2).as_bytes())
+        .unwrap();
     let mut u = Shape::zeros();
     u.as_mut_slice()[..5].copy_from_slice(&[0.05, 0.0, 0.0, 0.25, -0.125]);
     // A one-section command: the wrong field count for this device.
-    s.write_all(protocol::encode_command(1, 1, &u).as_bytes()).unwrap();
-    s.write_all(protocol::encode_command(2, 2, &u).as_bytes()).unwrap();
+    s.write_all(protocol::encode_command(1, 1, &u).as_bytes())
+        .unwrap();
+    s.write_all(protocol::encode_command(2, 2, &u).as_bytes())
+        .unwrap();
     let t0 = Instant::now();
     let (mut hello, mut applied) = (false, false);
     while t0.elapsed() < Duration::from_millis(500) && !(hello && applied) {
         match next() {
-            Frame::Hello { version, sections, .. } => {
+            Frame::Hello {
+                version, sections, ..
+            } => {
                 hello = version == 2 && sections == Some(2);
             }
             Frame::Measurement(m) => {
@@ -231,5 +237,9 @@ fn c_firmware_speaks_two_sections() {
     assert!(applied, "the two-section command was not applied");
     drop(s);
     std::thread::sleep(Duration::from_millis(50));
-    assert!(device.stderr_text().contains("rejected lines: 1"), "{}", device.stderr_text());
+    assert!(
+        device.stderr_text().contains("rejected lines: 1"),
+        "{}",
+        device.stderr_text()
+    );
 }

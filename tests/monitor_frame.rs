@@ -3,11 +3,11 @@
 //! 5 s of a 1 kHz plant, a 10 Hz controller and a 20 Hz reference, then
 //! the controller goes silent and the watchdog fires.
 
-use sprout_common::sections::{Shape, shape_from3};
 use nalgebra::Vector3;
 use ratatui::Terminal;
 use ratatui::backend::TestBackend;
 use sprout::ops::monitor::{Monitor, buffer_text, render};
+use sprout_common::sections::{Shape, shape_from3};
 use sprout_ipc::msg::{ControlInput, PlantFlags, PlantState, ReferenceWindow};
 
 const MS: u64 = 1_000_000;

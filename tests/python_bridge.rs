@@ -188,7 +188,11 @@ weights = { q = [10.0, 10.0, 10.0, 0.0, 0.0, 0.0], r = [0.1, 0.1, 0.1] }
             if let Some(s) = states.wait(Duration::from_millis(50)).unwrap() {
                 break s;
             }
-            assert!(Instant::now() < deadline, "no state\n{}", plant.stderr_text());
+            assert!(
+                Instant::now() < deadline,
+                "no state\n{}",
+                plant.stderr_text()
+            );
         }
     };
     assert_eq!(first.sections, 2, "{first:?}");
@@ -209,13 +213,25 @@ weights = { q = [10.0, 10.0, 10.0, 0.0, 0.0, 0.0], r = [0.1, 0.1, 0.1] }
             if s.seq % 10 == 0 {
                 seq += 1;
                 inputs
-                    .publish(&ControlInput::answering(seq, &s, sprout_ipc::msg::now_ns(), &u))
+                    .publish(&ControlInput::answering(
+                        seq,
+                        &s,
+                        sprout_ipc::msg::now_ns(),
+                        &u,
+                    ))
                     .unwrap();
             }
         }
     }
-    assert!(last.q[3] > 0.1 + 0.1, "θ_2 did not grow: {last:?}\n{}", plant.stderr_text());
-    assert!(last.q[0] > 0.3 && (last.q[1] - 0.2).abs() < 1e-12, "{last:?}");
+    assert!(
+        last.q[3] > 0.1 + 0.1,
+        "θ_2 did not grow: {last:?}\n{}",
+        plant.stderr_text()
+    );
+    assert!(
+        last.q[0] > 0.3 && (last.q[1] - 0.2).abs() < 1e-12,
+        "{last:?}"
+    );
     assert!((tip(&last) - last.p_vector()).norm() < 1e-12, "{last:?}");
     assert!(!last.has(PlantFlags::SAFE_INPUT), "{last:?}");
     // An input for a one-section robot: refused.
@@ -259,7 +275,10 @@ fn python_plant_two_sections_reaches_the_goal_around_the_sphere() {
     );
     let r = rec.report();
     for (name, st, _) in &rec.exits {
-        assert!(st.is_some_and(|s| s.success()), "{name} did not exit 0\n{r}");
+        assert!(
+            st.is_some_and(|s| s.success()),
+            "{name} did not exit 0\n{r}"
+        );
     }
     let last = rec.last();
     assert!(last.has(PlantFlags::FINAL), "no FINAL state\n{r}");

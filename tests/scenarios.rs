@@ -255,7 +255,11 @@ fn two_section_around_reaches_what_one_section_cannot() {
         assert_eq!(sc.layout().sections(), 2);
         assert_safe(name, &sc, &r, &m);
         assert_eq!(r.ended, Ended::GoalReached, "{name} {mode:?}");
-        assert!(m.final_tip_error_m < 0.01, "{mode:?}: {}", m.final_tip_error_m);
+        assert!(
+            m.final_tip_error_m < 0.01,
+            "{mode:?}: {}",
+            m.final_tip_error_m
+        );
         let body = m.min_body_clearance_m.unwrap();
         assert!(body >= -1e-4, "{mode:?}: body clearance {body}");
         assert_eq!(m.max_bound_violation, 0.0);
@@ -288,7 +292,11 @@ fn three_section_tracking_follows_what_one_section_cannot() {
     let late = rmse_from(&r, 20.0);
     assert!(late < 1e-3, "three sections: RMSE after 20 s {late}");
     let (_, rti, rti_m) = run(name, SolveMode::Rti);
-    assert!(rmse_from(&rti, 20.0) < 1e-3, "RTI: {}", rmse_from(&rti, 20.0));
+    assert!(
+        rmse_from(&rti, 20.0) < 1e-3,
+        "RTI: {}",
+        rmse_from(&rti, 20.0)
+    );
     assert_eq!(rti_m.max_bound_violation, 0.0);
 
     let mut one = one_section(Scenario::load(name).unwrap());

@@ -163,7 +163,8 @@ fn synthetic() -> Vec<Sample> {
 fn rmse_and_cost_by_hand() {
     let samples = synthetic();
     assert!((metrics::tip_rmse(&samples) - 1.75_f64.sqrt()).abs() < 1e-15);
-    let cost = metrics::closed_loop_cost(&samples, &SectionLayout::SINGLE, [2.0, 1.0, 1.0], [0.5; 3]);
+    let cost =
+        metrics::closed_loop_cost(&samples, &SectionLayout::SINGLE, [2.0, 1.0, 1.0], [0.5; 3]);
     assert!((cost - 7.0).abs() < 1e-15, "cost = {cost}");
     assert_eq!(metrics::tip_error(&samples[2]), 0.0);
 }

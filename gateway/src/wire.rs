@@ -318,7 +318,11 @@ mod tests {
         let j = i.to_json();
         assert!(j["kkt_residual"].is_null());
         assert_eq!(j["u"][2], 3.0);
-        assert_eq!(j["u"].as_array().unwrap().len(), 3, "one section: 3 entries");
+        assert_eq!(
+            j["u"].as_array().unwrap().len(),
+            3,
+            "one section: 3 entries"
+        );
         let w = ReferenceWindow::EMPTY.to_json();
         assert_eq!(w["samples"].as_array().unwrap().len(), 0);
         let mut s = PlantState::ZERO;

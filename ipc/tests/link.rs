@@ -298,7 +298,10 @@ fn plant_flags_are_distinct_bits() {
 #[test]
 fn message_conversions() {
     let s = state(3, PlantFlags::NONE);
-    assert_eq!(s.q_shape(), shape_from3(&Vector3::new(0.1 * 3.0, 0.2, -0.3)));
+    assert_eq!(
+        s.q_shape(),
+        shape_from3(&Vector3::new(0.1 * 3.0, 0.2, -0.3))
+    );
     assert_eq!((s.sections(), s.dof()), (1, 3));
     assert_eq!(s.p_vector().z, 3.0);
     let mut s = s;
@@ -568,7 +571,9 @@ fn a_v1_peer_is_refused_naming_both_versions() {
         "{msg}"
     );
     assert!(
-        msg.contains("the existing service holds sprout::PlantState (size 120, align 8) of wire v1"),
+        msg.contains(
+            "the existing service holds sprout::PlantState (size 120, align 8) of wire v1"
+        ),
         "{msg}"
     );
     // The other way round: a v1 peer opening a v2 service fails in
@@ -653,8 +658,12 @@ fn child_controller(inst: &Instance) {
             last_seq = s.seq;
         }
         seq += 1;
-        let mut c =
-            ControlInput::answering(seq, &s, received, &shape_from3(&Vector3::new(s.seq as f64, 0.0, 0.0)));
+        let mut c = ControlInput::answering(
+            seq,
+            &s,
+            received,
+            &shape_from3(&Vector3::new(s.seq as f64, 0.0, 0.0)),
+        );
         c.status = 0;
         inputs.publish(&c).unwrap();
         if s.has(PlantFlags::FINAL) {

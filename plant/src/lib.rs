@@ -167,11 +167,7 @@ impl<R: Robot> Plant<R> {
                 PlantFlags::NO_INPUT_YET
             };
         }
-        let u_applied = if dt > 0.0 {
-            moved / dt
-        } else {
-            Shape::zeros()
-        };
+        let u_applied = if dt > 0.0 { moved / dt } else { Shape::zeros() };
         PlantTick {
             t: now + dt,
             q: self.robot.configuration(),

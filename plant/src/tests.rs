@@ -270,7 +270,10 @@ fn tip_is_exact_forward_kinematics() {
         let t = k as f64 * 0.1;
         plant.set_input(&v(0.1, 0.3, 0.2), t);
         let tick = plant.advance(0.1, t);
-        assert_eq!(tick.p, sprout_common::kinematics::forward(&shape_head3(&tick.q)));
+        assert_eq!(
+            tick.p,
+            sprout_common::kinematics::forward(&shape_head3(&tick.q))
+        );
     }
 }
 
@@ -315,7 +318,10 @@ fn two_sections_integrate_every_section() {
     plant.set_input(&u, 0.0);
     let tick = plant.advance(0.5, 0.0);
     for i in 0..5 {
-        assert!((tick.q[i] - (q0[i] + 0.5 * u[i])).abs() < 1e-15, "entry {i}");
+        assert!(
+            (tick.q[i] - (q0[i] + 0.5 * u[i])).abs() < 1e-15,
+            "entry {i}"
+        );
     }
     assert_eq!(tick.q[7], 0.0);
     assert_eq!(tick.u_applied[7], 0.0);

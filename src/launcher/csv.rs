@@ -81,11 +81,7 @@ impl CsvWriters {
         for v in &m.u_applied[..self.dof] {
             write!(out, ",{v}")?;
         }
-        writeln!(
-            out,
-            ",{},{},{}",
-            m.input_seq, m.input_received_ns, m.flags
-        )?;
+        writeln!(out, ",{},{},{}", m.input_seq, m.input_received_ns, m.flags)?;
         Ok(())
     }
 

@@ -82,9 +82,7 @@ impl PathData {
             _ => None,
         };
         let layout = scenario.layout();
-        let q0 = samples
-            .first()
-            .map_or(scenario.initial_shape(), |s| s.q);
+        let q0 = samples.first().map_or(scenario.initial_shape(), |s| s.q);
         let q1 = samples.last().map_or(q0, |s| s.q);
         let body_radius = scenario.body_radius();
         let near_bodies = scenario
@@ -185,7 +183,11 @@ pub(super) fn path_figure(
     if data.body_start.len() == 1 {
         entries.push(("robot at start / end".to_string(), Mark::Line(C_GREY, 4)));
     } else {
-        for (i, colour) in SECTION_COLOURS.iter().enumerate().take(data.body_start.len()) {
+        for (i, colour) in SECTION_COLOURS
+            .iter()
+            .enumerate()
+            .take(data.body_start.len())
+        {
             entries.push((format!("section {}", i + 1), Mark::Line(*colour, 4)));
         }
     }

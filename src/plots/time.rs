@@ -260,6 +260,7 @@ pub(super) fn tip_figure(
 /// three panels s, θ, φ (each with its bounds); for n sections a panel for
 /// s and one per section with its θ_i and φ_i (and θ_i's bounds).
 /// `value(sample, i)` is entry i of q or u, or `None` where there is none.
+#[allow(clippy::too_many_arguments)]
 fn dof_panels(
     scenario: &Scenario,
     samples: &[Sample],

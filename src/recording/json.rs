@@ -40,9 +40,18 @@ fn more_sections(props: &mut Map<String, Value>, unit: &str) {
 
 fn configuration_schema(description: &str) -> Value {
     let mut props = Map::new();
-    props.insert("s".into(), json!({"type": "number", "description": "arc length (m)"}));
-    props.insert("theta".into(), json!({"type": "number", "description": "bending angle (rad)"}));
-    props.insert("phi".into(), json!({"type": "number", "description": "bending plane (rad)"}));
+    props.insert(
+        "s".into(),
+        json!({"type": "number", "description": "arc length (m)"}),
+    );
+    props.insert(
+        "theta".into(),
+        json!({"type": "number", "description": "bending angle (rad)"}),
+    );
+    props.insert(
+        "phi".into(),
+        json!({"type": "number", "description": "bending plane (rad)"}),
+    );
     more_sections(&mut props, "rad");
     json!({
         "type": "object",
@@ -168,9 +177,18 @@ pub fn plan(
 pub fn schemas() -> [(&'static str, Value); 5] {
     let u = |d: &str| {
         let mut props = Map::new();
-        props.insert("s".into(), json!({"type": "number", "description": "growth speed ṡ (m/s)"}));
-        props.insert("theta".into(), json!({"type": "number", "description": "θ̇ (rad/s)"}));
-        props.insert("phi".into(), json!({"type": "number", "description": "φ̇ (rad/s)"}));
+        props.insert(
+            "s".into(),
+            json!({"type": "number", "description": "growth speed ṡ (m/s)"}),
+        );
+        props.insert(
+            "theta".into(),
+            json!({"type": "number", "description": "θ̇ (rad/s)"}),
+        );
+        props.insert(
+            "phi".into(),
+            json!({"type": "number", "description": "φ̇ (rad/s)"}),
+        );
         more_sections(&mut props, "rad/s");
         json!({
             "type": "object",

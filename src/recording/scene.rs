@@ -27,7 +27,11 @@ pub struct SceneSetup {
 /// The backbone of each section of configuration `q` (base at the
 /// origin), `points + 1` points per section, base to tip (the last point
 /// of section i is the first of section i + 1).
-pub fn section_backbones(layout: &SectionLayout, q: &Shape, points: usize) -> Vec<Vec<Vector3<f64>>> {
+pub fn section_backbones(
+    layout: &SectionLayout,
+    q: &Shape,
+    points: usize,
+) -> Vec<Vec<Vector3<f64>>> {
     (0..layout.sections())
         .map(|i| {
             (0..=points)

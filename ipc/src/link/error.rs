@@ -219,7 +219,10 @@ pub(super) fn with_retries<T, E>(
 /// What the existing pub/sub service `service` carries, for
 /// [`LinkError::LayoutMismatch`]: e.g. `sprout::PlantState (size 120, align
 /// 8) of wire v1`.
-pub(super) fn describe_existing_type(service: &ServiceName, config: &iceoryx2::config::Config) -> String {
+pub(super) fn describe_existing_type(
+    service: &ServiceName,
+    config: &iceoryx2::config::Config,
+) -> String {
     match ipc::Service::details(service, config, MessagingPattern::PublishSubscribe) {
         Ok(Some(details)) => {
             let payload = &details

@@ -5,7 +5,7 @@ use nalgebra::Vector3;
 use sprout_common::PlantFlags;
 use sprout_common::sections::{MAX_DOF, MAX_SECTIONS, Shape};
 
-use super::{Message, Topic, arr3, arr_dof, shape, vec3};
+use super::{Message, Topic, arr_dof, arr3, shape, vec3};
 
 /// The plant's measured state, published at the plant's own rate.
 ///

@@ -227,7 +227,8 @@ pub(super) fn session(
     loop {
         if stop.load(Ordering::SeqCst) {
             *seq += 1;
-            let _ = conn.write_frame(protocol::encode_command(*seq, sections, &Shape::zeros()).as_bytes());
+            let _ = conn
+                .write_frame(protocol::encode_command(*seq, sections, &Shape::zeros()).as_bytes());
             rejects.flush(true);
             info!("stopping: sent u = 0 to the device");
             return None;

@@ -67,11 +67,7 @@ pub enum Frame {
     },
     /// `$U,<seq>,<u_s>,<u_θ1>,<u_φ1>,…`: hold this input (`sections`
     /// sections, zero past `2n + 1`).
-    Command {
-        seq: u64,
-        sections: usize,
-        u: Shape,
-    },
+    Command { seq: u64, sections: usize, u: Shape },
     /// `$Q,…`: the device's measurement.
     Measurement(Measurement),
     /// `$E,<text>`: a message from the device, for the log.
@@ -281,7 +277,10 @@ pub fn decode_line(line: &[u8]) -> Result<Frame, Reject> {
                 1 if fields.len() <= 3 => (None, fields.get(2)),
                 1 => return Err(Reject::BadFields),
                 2 => {
-                    let n = fields.get(2).ok_or(Reject::BadFields).and_then(|f| int(f))?;
+                    let n = fields
+                        .get(2)
+                        .ok_or(Reject::BadFields)
+                        .and_then(|f| int(f))?;
                     if !(1..=MAX_SECTIONS as u64).contains(&n) {
                         return Err(Reject::BadFields);
                     }
@@ -514,7 +513,10 @@ mod tests {
         ));
         // Bad section counts are bad fields.
         for bad in ["H,2,0,x", "H,2,5,x", "H,2"] {
-            assert_eq!(decode_all(wrap(bad).as_bytes()), vec![Err(Reject::BadFields)]);
+            assert_eq!(
+                decode_all(wrap(bad).as_bytes()),
+                vec![Err(Reject::BadFields)]
+            );
         }
         assert_eq!(
             decode_all(encode_device_error("motor hot, stop").as_bytes()),
@@ -544,10 +546,10 @@ mod tests {
         let nan = wrap("Q,1,nan,0,0,0,0,0");
         assert_eq!(decode_all(nan.as_bytes()), vec![Err(Reject::BadFields)]);
         for bad in [
-            "Q,1,0,0",            // too short
+            "Q,1,0,0",             // too short
             "Q,1,0,0,0,0,0,0,0,0", // 10 fields: no d fits
-            "U,1,0,0,0,0",        // 4 inputs: even
-            "U,1,0",              // 1 input
+            "U,1,0,0,0,0",         // 4 inputs: even
+            "U,1,0",               // 1 input
             "U",
             "Q",
             "Z,1",
@@ -560,7 +562,10 @@ mod tests {
         }
         // More than MAX_SECTIONS sections: 11 inputs.
         let eleven = format!("U,1{}", ",0".repeat(11));
-        assert_eq!(decode_all(wrap(&eleven).as_bytes()), vec![Err(Reject::BadFields)]);
+        assert_eq!(
+            decode_all(wrap(&eleven).as_bytes()),
+            vec![Err(Reject::BadFields)]
+        );
     }
 
     #[test]

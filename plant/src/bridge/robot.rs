@@ -97,7 +97,11 @@ impl DeviceRobot {
     /// Start the I/O thread (it connects, and reconnects, by itself) for a
     /// robot of `layout` (a device that reports another number of sections
     /// is refused).
-    pub fn start(endpoint: Endpoint, timing: LinkTiming, layout: SectionLayout) -> io::Result<Self> {
+    pub fn start(
+        endpoint: Endpoint,
+        timing: LinkTiming,
+        layout: SectionLayout,
+    ) -> io::Result<Self> {
         let shared = Arc::new(Mutex::new(Shared::default()));
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {

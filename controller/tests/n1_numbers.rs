@@ -16,6 +16,9 @@ fn cases() -> Vec<(String, Scenario)> {
     let mut out = Vec::new();
     for name in builtin::NAMES {
         let base = Scenario::load(name).unwrap();
+        if base.layout().sections() > 1 {
+            continue; // the multi-section built-ins have no one-section baseline
+        }
         let modes: &[SolveMode] = if base.controller.kind == ControllerKind::Jacobian {
             &[SolveMode::Sqp]
         } else {

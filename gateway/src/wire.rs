@@ -288,7 +288,7 @@ mod tests {
         let text = e.to_string();
         assert!(
             text.contains("message layout mismatch on sprout/x/input")
-                && text.contains("sprout::ControlInput2 (size 152, align 8)")
+                && text.contains("speaks wire v2 (sprout::ControlInput2, size 152, align 8)")
                 && text.contains("holds sprout::PlantState2 (size 216, align 8) of wire v2"),
             "{text}"
         );

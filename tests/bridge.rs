@@ -401,3 +401,53 @@ fn fake_device_honours_the_device_watchdog() {
     );
     assert_eq!(dev.log().watchdog_trips, 1);
 }
+
+/// A two-section device (protocol v2, five fields per vector) behind
+/// sprout-bridge, with the real reference and controller: the built-in
+/// `two-section-around` reaches its goal behind the sphere; the device got
+/// five-entry commands and the states say two sections.
+#[test]
+fn bridge_drives_a_two_section_device_around_the_sphere() {
+    let _g = serial();
+    let dir = tmp("two-section");
+    let scenario =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/two-section-around.toml");
+    let mut q0 = Shape::zeros();
+    q0[0] = 0.05;
+    let dev = FakeDevice::spawn(FakeConfig {
+        layout: sprout_common::sections::SectionLayout::new(&[0.4]).unwrap(),
+        q0,
+        ..FakeConfig::default()
+    })
+    .expect("fake device");
+    let inst = instance("two-section");
+    let rec = run_scenario(
+        &dir,
+        &inst,
+        &scenario,
+        "bridge",
+        &mut bridge_cmd(&inst, &scenario, &dev),
+        Duration::from_secs(60),
+    );
+    let log = dev.log();
+    drop(dev);
+    let r = rec.report();
+    let last = rec.last();
+    assert!(last.has(PlantFlags::FINAL), "no FINAL state\n{r}");
+    assert_eq!(last.sections, 2, "{r}");
+    let goal = nalgebra::Vector3::new(0.05, 0.0, 1.15);
+    let e = (last.p_vector() - goal).norm();
+    assert!(e < 0.01, "tip error {e}\n{r}");
+    let err = rec.stderr_of("bridge");
+    assert!(
+        err.contains("device says hello: `fake-kinematic`, protocol 2, 2 section(s)"),
+        "{err}"
+    );
+    // The second section was really commanded.
+    assert!(log.commands.iter().any(|c| c.2[3].abs() > 0.01), "{r}");
+    assert!(
+        log.commands
+            .iter()
+            .all(|c| c.2.as_slice()[5..].iter().all(|v| *v == 0.0))
+    );
+}

@@ -6,17 +6,16 @@
 //! of one `step()`, averaged over the run's samples.
 
 use criterion::{BenchmarkId, Criterion, criterion_group};
-use nalgebra::Vector3;
 use sprout::{build_controller, simulate};
 use sprout_common::scenario::SolveMode;
-use sprout_common::{ReferencePoint, Scenario};
+use sprout_common::{ReferencePoint, Scenario, Shape};
 use sprout_controller::StepInput;
 use sprout_reference::Reference;
 
 struct Recorded {
     t: f64,
-    q: Vector3<f64>,
-    u_prev: Vector3<f64>,
+    q: Shape,
+    u_prev: Shape,
     window: Vec<ReferencePoint>,
 }
 
@@ -24,7 +23,7 @@ fn record(scenario: &Scenario) -> Vec<Recorded> {
     let mut controller = build_controller(scenario).unwrap();
     let result = simulate(scenario, controller.as_mut());
     let reference = Reference::from_spec(&scenario.reference);
-    let mut u_prev = Vector3::zeros();
+    let mut u_prev = Shape::zeros();
     let mut out = Vec::new();
     for s in &result.samples {
         let Some(step) = &s.step else { break };

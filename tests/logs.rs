@@ -117,13 +117,13 @@ fn end_lines_and_rust_log_filtering() {
     let end: Vec<_> = r.lines().filter(|l| l.contains("stopped:")).collect();
     assert_eq!(end.len(), 1, "{r}");
     assert!(
-        end[0].contains("stopped: run complete; published 0 states, 0 inputs, 20 windows"),
+        end[0].contains("stopped: run complete; published 0 states, 0 inputs, 20 windows, 0 plans"),
         "{r}"
     );
     let c = controller.stderr_text();
     assert!(c.contains("ignoring RUST_LOG"), "{c}");
     assert!(
-        c.contains("published 0 states, 20 inputs, 0 windows"),
+        c.contains("published 0 states, 20 inputs, 0 windows, 20 plans"),
         "{c}"
     );
 }

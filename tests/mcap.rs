@@ -202,8 +202,43 @@ fn run_mcap_counts_equal_the_csv_rows() {
     // 3 s at Ts = 0.1: 31 states, 30 inputs, 30 windows.
     assert_eq!(r.counts["/plant/state"], 31);
     assert_eq!(r.counts["/controller/input"], 30);
-    // The predicted path is not on the wire.
-    assert!(!r.counts.contains_key("/controller/plan"));
+    // The controller publishes its predicted path after every input, and
+    // each input's scene draws the path of the same step.
+    assert_eq!(r.counts["/controller/plan"], rows(&out.join("plans.csv")));
+    assert_eq!(r.counts["/controller/plan"], 30);
+    assert_eq!(r.schemas["/controller/plan"], "sprout.PredictedPath");
+    let bytes = std::fs::read(out.join("run.mcap")).unwrap();
+    let messages: Vec<_> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .collect();
+    let json_of = |m: &mcap::Message| -> Value { serde_json::from_slice(&m.data).unwrap() };
+    let plans: Vec<Value> = messages
+        .iter()
+        .filter(|m| m.channel.topic == "/controller/plan")
+        .map(json_of)
+        .collect();
+    // Tracking at horizon N = 20: a converged NMPC leaves a plan every step.
+    let horizon = support::scenario("tracking").controller.horizon;
+    for p in &plans {
+        assert_eq!(p["tips"].as_array().unwrap().len(), horizon, "{p}");
+    }
+    let scenes: Vec<Value> = messages
+        .iter()
+        .filter(|m| m.channel.topic == "/scene")
+        .map(json_of)
+        .collect();
+    let with_path = scenes
+        .iter()
+        .filter(|v| {
+            v["entities"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|e| e["id"] == "predicted_path")
+        })
+        .count();
+    assert_eq!(with_path, scenes.len(), "every scene shows its step's path");
     let s = support::summary(&out);
     assert_eq!(s["windows_received"], 30);
 }
@@ -256,4 +291,5 @@ print(json.dumps(counts))
     assert_eq!(counts["/controller/input"], rows(&out.join("inputs.csv")));
     assert_eq!(counts["/reference/window"], rows(&out.join("windows.csv")));
     assert_eq!(counts["/scene"], rows(&out.join("inputs.csv")));
+    assert_eq!(counts["/controller/plan"], rows(&out.join("plans.csv")));
 }

@@ -7,7 +7,7 @@ use nalgebra::Vector3;
 use ratatui::Terminal;
 use ratatui::backend::TestBackend;
 use sprout::ops::monitor::{Monitor, buffer_text, render};
-use sprout_ipc::msg::{ControlInput, PlantFlags, PlantState, ReferenceWindow};
+use sprout_ipc::msg::{ControlInput, PlantFlags, PlantState, PredictedPath, ReferenceWindow};
 
 const MS: u64 = 1_000_000;
 
@@ -66,6 +66,11 @@ fn frame_shows_rates_solve_times_flags_and_the_watchdog_episode() {
             i.stamp_ns = now + 1_234_000;
             i.solve_time_us = if input_seq % 4 == 0 { 1500.0 } else { 1000.0 };
             m.input(&i, now + 1_234_000);
+            let path = PredictedPath {
+                seq: input_seq,
+                ..PredictedPath::EMPTY
+            };
+            m.plan(&path, now + 1_240_000);
         }
     }
     let now = base + 5000 * MS;
@@ -81,6 +86,8 @@ fn frame_shows_rates_solve_times_flags_and_the_watchdog_episode() {
         "state {state} Hz\n{text}"
     );
     assert!((9.0..=11.0).contains(&input), "input {input} Hz\n{text}");
+    let plan = rate(&text, "plan");
+    assert!((9.0..=11.0).contains(&plan), "plan {plan} Hz\n{text}");
     assert!(
         (19.0..=21.0).contains(&reference),
         "reference {reference} Hz\n{text}"

@@ -109,6 +109,7 @@ fn record_hand_started_lockstep_run_loses_nothing() {
         "/reference/window",
         Some(30),
     );
+    assert_complete(&out, "plans", "plans.csv", "/controller/plan", Some(30));
     let log = recorder.stderr_text();
     assert!(log.contains(&format!("sprout[{inst}]")), "{log}");
     assert!(log.contains("recorded 31 states (0 lost)"), "{log}");
@@ -163,6 +164,7 @@ fn record_stops_cleanly_on_ctrl_c() {
         ("states", "states.csv", "/plant/state"),
         ("inputs", "inputs.csv", "/controller/input"),
         ("windows", "windows.csv", "/reference/window"),
+        ("plans", "plans.csv", "/controller/plan"),
     ] {
         assert_complete(&out, topic, csv, mcap, None);
     }
@@ -182,6 +184,7 @@ fn echo_prints_json_lines() {
         ("state", "flag_names"),
         ("input", "solve_us"),
         ("reference", "points"),
+        ("plan", "tips"),
     ] {
         let o = run(
             &dir,

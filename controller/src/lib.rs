@@ -172,4 +172,11 @@ pub trait GrowthController {
     /// within one period's actuator reach of the prediction (else it
     /// prepares itself). A no-op for controllers without one.
     fn prepare(&mut self, _input: &StepInput<'_>) {}
+    /// The tip positions `p_1..p_N` the plan of the last step predicts,
+    /// written into `out` (at most `out.len()`); returns how many. 0 when
+    /// there is no plan (a controller without one, a cold start, a step
+    /// that fell back to u = 0).
+    fn predicted_tips(&self, _out: &mut [Vector3<f64>]) -> usize {
+        0
+    }
 }

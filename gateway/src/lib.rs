@@ -33,7 +33,8 @@ use std::time::Duration;
 use anyhow::{Context, Result, anyhow, bail};
 use sprout_ipc::link::{Link, LinkError};
 use sprout_ipc::msg::{
-    ControlInput, Instance, PlantState, ReferenceWindow, Topic, elapsed_since_ns, now_ns,
+    ControlInput, Instance, PlantState, PredictedPath, ReferenceWindow, Topic, elapsed_since_ns,
+    now_ns,
 };
 use zenoh::Wait;
 use zenoh::bytes::Encoding;
@@ -83,7 +84,9 @@ pub fn parse_topics(s: &str) -> Result<Vec<Topic>> {
         let t = Topic::ALL
             .into_iter()
             .find(|t| t.as_str() == part)
-            .ok_or_else(|| anyhow!("unknown topic `{part}` (state, input, reference or all)"))?;
+            .ok_or_else(|| {
+                anyhow!("unknown topic `{part}` (state, input, reference, plan or all)")
+            })?;
         if !out.contains(&t) {
             out.push(t);
         }
@@ -232,9 +235,11 @@ pub fn run(opts: &Options) -> Result<()> {
                 (true, Topic::State) => export::<PlantState>(&ctx),
                 (true, Topic::Input) => export::<ControlInput>(&ctx),
                 (true, Topic::Reference) => export::<ReferenceWindow>(&ctx),
+                (true, Topic::Plan) => export::<PredictedPath>(&ctx),
                 (false, Topic::State) => import::<PlantState>(&ctx),
                 (false, Topic::Input) => import::<ControlInput>(&ctx),
                 (false, Topic::Reference) => import::<ReferenceWindow>(&ctx),
+                (false, Topic::Plan) => import::<PredictedPath>(&ctx),
             };
             let _ = done.send((name, r));
         }));
@@ -310,6 +315,7 @@ fn priority(topic: Topic) -> Priority {
     match topic {
         Topic::Input | Topic::State => Priority::RealTime,
         Topic::Reference => Priority::InteractiveHigh,
+        Topic::Plan => Priority::DataLow,
     }
 }
 

@@ -21,7 +21,9 @@
 
 use serde_json::{Value, json};
 use sprout_ipc::link::LinkError;
-use sprout_ipc::msg::{self, ControlInput, Message, PlantFlags, PlantState, ReferenceWindow};
+use sprout_ipc::msg::{
+    self, ControlInput, Message, PlantFlags, PlantState, PredictedPath, ReferenceWindow,
+};
 
 pub const MAGIC: [u8; 4] = *b"SPGW";
 pub const VERSION: u16 = 1;
@@ -109,6 +111,22 @@ unsafe impl Wire for ControlInput {
         shift(&mut self.state_stamp_ns, offset_ns);
         shift(&mut self.state_received_ns, offset_ns);
     }
+}
+
+// SAFETY: as above.
+unsafe impl Wire for PredictedPath {
+    fn to_json(&self) -> Value {
+        json!({
+            "seq": self.seq,
+            "stamp_ns": self.stamp_ns,
+            "state_seq": self.state_seq,
+            "sim_time": self.sim_time,
+            "dt": self.dt,
+            "len": self.len,
+            "tips": &self.tips[..(self.len as usize).min(self.tips.len())],
+        })
+    }
+    fn shift_clock(&mut self, _offset_ns: i128) {}
 }
 
 // SAFETY: as above.

@@ -22,7 +22,8 @@ use sprout_common::ReferencePoint;
 use sprout_common::scenario::MAX_HORIZON;
 use sprout_ipc::link::{self, Ipc, Link, LinkError, Liveness, NodeFilter, settings};
 use sprout_ipc::msg::{
-    ControlInput, Instance, Message, PlantFlags, PlantState, ReferenceWindow, Topic, now_ns,
+    ControlInput, Instance, Message, PlantFlags, PlantState, PredictedPath, ReferenceWindow, Topic,
+    now_ns,
 };
 
 // ---------------------------------------------------------------------------
@@ -259,6 +260,24 @@ fn reference_window_layout_is_pinned() {
     assert_eq!(
         unsafe { <ReferenceWindow as ZeroCopySend>::type_name() },
         "sprout::ReferenceWindow"
+    );
+}
+
+#[test]
+fn predicted_path_layout_is_pinned() {
+    assert_eq!(size_of::<PredictedPath>(), 1584);
+    assert_eq!(align_of::<PredictedPath>(), 8);
+    assert_eq!(offset_of!(PredictedPath, seq), 0);
+    assert_eq!(offset_of!(PredictedPath, stamp_ns), 8);
+    assert_eq!(offset_of!(PredictedPath, state_seq), 16);
+    assert_eq!(offset_of!(PredictedPath, sim_time), 24);
+    assert_eq!(offset_of!(PredictedPath, dt), 32);
+    assert_eq!(offset_of!(PredictedPath, len), 40);
+    assert_eq!(offset_of!(PredictedPath, _reserved), 44);
+    assert_eq!(offset_of!(PredictedPath, tips), 48);
+    assert_eq!(
+        unsafe { <PredictedPath as ZeroCopySend>::type_name() },
+        "sprout::PredictedPath"
     );
 }
 
@@ -740,4 +759,5 @@ fn message_topics_match_their_types() {
     assert_eq!(PlantState::TOPIC, Topic::State);
     assert_eq!(ControlInput::TOPIC, Topic::Input);
     assert_eq!(ReferenceWindow::TOPIC, Topic::Reference);
+    assert_eq!(PredictedPath::TOPIC, Topic::Plan);
 }

@@ -110,14 +110,16 @@ pub fn exit_code(
     }
 }
 
-/// `published 1234 states, 0 inputs, 0 windows`: this process's messages.
+/// `published 1234 states, 0 inputs, 0 windows, 0 plans`: this process's
+/// messages.
 fn published_summary() -> String {
     use sprout_ipc::link::published;
     use sprout_ipc::msg::Topic;
     format!(
-        "published {} states, {} inputs, {} windows",
+        "published {} states, {} inputs, {} windows, {} plans",
         published(Topic::State),
         published(Topic::Input),
-        published(Topic::Reference)
+        published(Topic::Reference),
+        published(Topic::Plan)
     )
 }

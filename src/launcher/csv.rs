@@ -1,5 +1,5 @@
-//! `states.csv`, `inputs.csv` and `windows.csv`: every message a run
-//! recorded, one row per message.
+//! `states.csv`, `inputs.csv`, `windows.csv` and `plans.csv`: every
+//! message a run recorded, one row per message.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -7,7 +7,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use sprout_controller::StepStatus;
-use sprout_ipc::msg::{ControlInput, PlantState, ReferenceWindow};
+use sprout_ipc::msg::{ControlInput, PlantState, PredictedPath, ReferenceWindow};
 
 use super::Recording;
 
@@ -15,12 +15,15 @@ pub const STATES_HEADER: &str = "seq,stamp_ns,sim_time,s,theta,phi,x,y,z,u_s_app
 pub const INPUTS_HEADER: &str = "seq,stamp_ns,state_seq,state_stamp_ns,state_received_ns,sim_time,u_s,u_theta,u_phi,solve_us,kkt_residual,status,sqp_iterations,qp_iterations";
 pub const WINDOWS_HEADER: &str =
     "seq,stamp_ns,t0,dt,len,x_first,y_first,z_first,x_last,y_last,z_last";
+pub const PLANS_HEADER: &str =
+    "seq,stamp_ns,state_seq,sim_time,dt,len,x_first,y_first,z_first,x_last,y_last,z_last";
 
-/// The three CSV files of a recording, written a row at a time.
+/// The CSV files of a recording, written a row at a time.
 pub struct CsvWriters {
     states: BufWriter<File>,
     inputs: BufWriter<File>,
     windows: BufWriter<File>,
+    plans: BufWriter<File>,
 }
 
 fn create(dir: &Path, name: &str, header: &str) -> Result<BufWriter<File>> {
@@ -33,13 +36,43 @@ fn create(dir: &Path, name: &str, header: &str) -> Result<BufWriter<File>> {
 }
 
 impl CsvWriters {
-    /// Create `states.csv`, `inputs.csv` and `windows.csv` in `dir`.
+    /// Create `states.csv`, `inputs.csv`, `windows.csv` and `plans.csv`
+    /// in `dir`.
     pub fn create(dir: &Path) -> Result<Self> {
         Ok(Self {
             states: create(dir, "states.csv", STATES_HEADER)?,
             inputs: create(dir, "inputs.csv", INPUTS_HEADER)?,
             windows: create(dir, "windows.csv", WINDOWS_HEADER)?,
+            plans: create(dir, "plans.csv", PLANS_HEADER)?,
         })
+    }
+
+    /// One predicted path: its timing and first and last predicted tip
+    /// (the whole path is in `run.mcap`'s `/controller/plan`).
+    pub fn plan(&mut self, m: &PredictedPath) -> Result<()> {
+        let n = (m.len as usize).min(m.tips.len());
+        let (first, last) = if n == 0 {
+            ([f64::NAN; 3], [f64::NAN; 3])
+        } else {
+            (m.tips[0], m.tips[n - 1])
+        };
+        writeln!(
+            self.plans,
+            "{},{},{},{},{},{},{},{},{},{},{},{}",
+            m.seq,
+            m.stamp_ns,
+            m.state_seq,
+            m.sim_time,
+            m.dt,
+            n,
+            first[0],
+            first[1],
+            first[2],
+            last[0],
+            last[1],
+            last[2]
+        )?;
+        Ok(())
     }
 
     pub fn state(&mut self, m: &PlantState) -> Result<()> {
@@ -114,14 +147,16 @@ impl CsvWriters {
         self.states.flush()?;
         self.inputs.flush()?;
         self.windows.flush()?;
+        self.plans.flush()?;
         Ok(())
     }
 }
 
 /// Every recorded message, one file per topic: `states.csv` (every plant
-/// state, 1 kHz in realtime), `inputs.csv` (every controller answer) and
+/// state, 1 kHz in realtime), `inputs.csv` (every controller answer),
 /// `windows.csv` (every reference window: its timing, first and last
-/// sample).
+/// sample) and `plans.csv` (every predicted path: its timing, first and
+/// last tip).
 pub fn write_messages_csv(dir: &Path, rec: &Recording) -> Result<()> {
     let mut out = CsvWriters::create(dir)?;
     for m in &rec.states {
@@ -132,6 +167,9 @@ pub fn write_messages_csv(dir: &Path, rec: &Recording) -> Result<()> {
     }
     for m in &rec.windows {
         out.window(m)?;
+    }
+    for m in &rec.plans {
+        out.plan(m)?;
     }
     out.flush()
 }

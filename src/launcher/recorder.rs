@@ -6,7 +6,9 @@ use std::time::{Duration, Instant};
 use anyhow::{Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use sprout_ipc::link::{self, Link, NodeFilter};
-use sprout_ipc::msg::{ControlInput, Instance, PlantFlags, PlantState, ReferenceWindow, now_ns};
+use sprout_ipc::msg::{
+    ControlInput, Instance, PlantFlags, PlantState, PredictedPath, ReferenceWindow, now_ns,
+};
 use sprout_node::Clock;
 use sprout_reference::Reference;
 
@@ -43,6 +45,8 @@ pub struct Recording {
     pub inputs: Vec<ControlInput>,
     /// Every reference window.
     pub windows: Vec<ReferenceWindow>,
+    /// Every predicted path (one per input).
+    pub plans: Vec<PredictedPath>,
     pub end: RunEnd,
     pub instance: String,
     pub memory: Vec<ResidentMemory>,
@@ -74,6 +78,8 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
         link.subscriber_with_buffer::<ControlInput>(link::settings::SUBSCRIBER_MAX_BUFFER_SIZE)?;
     let window_sub =
         link.subscriber_with_buffer::<ReferenceWindow>(link::settings::SUBSCRIBER_MAX_BUFFER_SIZE)?;
+    let plan_sub =
+        link.subscriber_with_buffer::<PredictedPath>(link::settings::SUBSCRIBER_MAX_BUFFER_SIZE)?;
 
     // Realtime: give the children a moment to start before t = 0.
     let epoch = now_ns()
@@ -116,6 +122,7 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
     let mut states: Vec<PlantState> = Vec::with_capacity(steps as usize + 1);
     let mut inputs: Vec<ControlInput> = Vec::with_capacity(steps as usize + 1);
     let mut windows: Vec<ReferenceWindow> = Vec::new();
+    let mut plans: Vec<PredictedPath> = Vec::with_capacity(steps as usize + 1);
     let silence = Duration::from_secs_f64(req.peer_timeout)
         + if req.clock == Clock::Realtime {
             Duration::from_secs_f64(req.scenario.duration)
@@ -141,6 +148,10 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
         while let Some(w) = window_sub.next()? {
             news = true;
             windows.push(w);
+        }
+        while let Some(p) = plan_sub.next()? {
+            news = true;
+            plans.push(p);
         }
         if news {
             last_news = Instant::now();
@@ -218,10 +229,14 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
     while let Some(w) = window_sub.next()? {
         windows.push(w);
     }
+    while let Some(p) = plan_sub.next()? {
+        plans.push(p);
+    }
     Ok(Recording {
         states,
         inputs,
         windows,
+        plans,
         end,
         instance: instance_name,
         memory,

@@ -7,15 +7,18 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use sprout_ipc::link::{self, Link, LinkError, Subscriber};
-use sprout_ipc::msg::{ControlInput, Instance, Message, PlantState, ReferenceWindow};
+use sprout_ipc::msg::{
+    ControlInput, Instance, Message, PlantState, PredictedPath, ReferenceWindow,
+};
 
 use crate::recording::json;
 
 /// Print one topic's messages as JSON lines.
 #[derive(Debug, Clone, clap::Args)]
 pub struct EchoArgs {
-    /// state | input | reference (also: window, or the MCAP topic names
-    /// /plant/state, /controller/input, /reference/window).
+    /// state | input | reference | plan (also: window, or the MCAP topic
+    /// names /plant/state, /controller/input, /reference/window,
+    /// /controller/plan).
     pub topic: String,
     /// The instance to listen to.
     #[arg(long)]
@@ -35,8 +38,18 @@ pub fn echo(args: &EchoArgs) -> Result<u64> {
         "reference" | "window" | "/reference/window" => {
             run::<ReferenceWindow>(&link, args, json::window)
         }
-        other => bail!("unknown topic `{other}` (state | input | reference)"),
+        "plan" | "/controller/plan" => run::<PredictedPath>(&link, args, plan_json),
+        other => bail!("unknown topic `{other}` (state | input | reference | plan)"),
     }
+}
+
+/// A predicted path as `run.mcap`'s `/controller/plan` JSON, plus its `seq`.
+fn plan_json(m: &PredictedPath) -> serde_json::Value {
+    let tips: Vec<_> = m.tips().collect();
+    let mut v = json::plan(m.sim_time, &tips, None);
+    v["seq"] = m.seq.into();
+    v["state_seq"] = m.state_seq.into();
+    v
 }
 
 fn run<M: Message>(

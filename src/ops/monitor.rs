@@ -19,7 +19,9 @@ use ratatui::text::Line;
 use ratatui::widgets::{Block, Borders, List, ListItem, Paragraph, Row, Table};
 use sprout_controller::StepStatus;
 use sprout_ipc::link::{self, Link};
-use sprout_ipc::msg::{ControlInput, Instance, PlantFlags, PlantState, ReferenceWindow, now_ns};
+use sprout_ipc::msg::{
+    ControlInput, Instance, PlantFlags, PlantState, PredictedPath, ReferenceWindow, now_ns,
+};
 
 /// Watch a running instance in the terminal.
 #[derive(Debug, Clone, clap::Args)]
@@ -85,7 +87,7 @@ impl TopicStats {
 pub struct Monitor {
     pub instance: String,
     window_ns: u64,
-    topics: [TopicStats; 3],
+    topics: [TopicStats; 4],
     state: Option<PlantState>,
     input: Option<ControlInput>,
     window: Option<ReferenceWindow>,
@@ -248,6 +250,11 @@ impl Monitor {
         self.window = Some(*m);
     }
 
+    /// A predicted path seen at `now`.
+    pub fn plan(&mut self, _m: &PredictedPath, now: u64) {
+        self.topics[3].see(now, self.window_ns);
+    }
+
     /// Forget receipts older than the window at `now` (rates decay when a
     /// topic goes silent).
     pub fn tick(&mut self, now: u64) {
@@ -270,13 +277,13 @@ fn fmt_pair(p: Option<(f64, f64)>, unit: &str) -> String {
 /// Draw the view of `m` at `now` into `f`.
 pub fn render(f: &mut Frame<'_>, m: &Monitor, now: u64) {
     let [top, middle, bottom] = Layout::vertical([
-        Constraint::Length(6),
+        Constraint::Length(7),
         Constraint::Length(8),
         Constraint::Min(4),
     ])
     .areas(f.area());
     let bold = Style::default().add_modifier(Modifier::BOLD);
-    let rows = [("state", 0), ("input", 1), ("reference", 2)].map(|(name, i)| {
+    let rows = [("state", 0), ("input", 1), ("reference", 2), ("plan", 3)].map(|(name, i)| {
         let t = &m.topics[i];
         let age = t.last_seen.map_or("never".to_string(), |s| {
             format!("{:.3} s", now.saturating_sub(s) as f64 * 1e-9)
@@ -382,6 +389,7 @@ struct Ports {
     states: sprout_ipc::link::Subscriber<PlantState>,
     inputs: sprout_ipc::link::Subscriber<ControlInput>,
     windows: sprout_ipc::link::Subscriber<ReferenceWindow>,
+    plans: sprout_ipc::link::Subscriber<PredictedPath>,
 }
 
 impl Ports {
@@ -393,6 +401,7 @@ impl Ports {
             states: link.subscriber_with_buffer(n)?,
             inputs: link.subscriber_with_buffer(n)?,
             windows: link.subscriber_with_buffer(n)?,
+            plans: link.subscriber_with_buffer(n)?,
             _link: link,
         })
     }
@@ -406,6 +415,9 @@ impl Ports {
         }
         while let Some(s) = self.states.next()? {
             m.state(&s, now_ns());
+        }
+        while let Some(s) = self.plans.next()? {
+            m.plan(&s, now_ns());
         }
         Ok(())
     }

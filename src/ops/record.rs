@@ -11,7 +11,9 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 use sprout_common::Scenario;
 use sprout_ipc::link::{self, Link};
-use sprout_ipc::msg::{ControlInput, Instance, PlantFlags, PlantState, ReferenceWindow};
+use sprout_ipc::msg::{
+    ControlInput, Instance, PlantFlags, PlantState, PredictedPath, ReferenceWindow,
+};
 use sprout_node::log::info;
 
 use crate::launcher::CsvWriters;
@@ -71,6 +73,7 @@ pub struct RecordSummary {
     pub states: SeqCount,
     pub inputs: SeqCount,
     pub windows: SeqCount,
+    pub plans: SeqCount,
 }
 
 /// How often the recorder drains its queues (each holds 256 messages:
@@ -95,10 +98,11 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
     let states = link.subscriber_with_buffer::<PlantState>(buffer)?;
     let inputs = link.subscriber_with_buffer::<ControlInput>(buffer)?;
     let windows = link.subscriber_with_buffer::<ReferenceWindow>(buffer)?;
+    let plans = link.subscriber_with_buffer::<PredictedPath>(buffer)?;
     let mut mcap = McapRecorder::create(
         &out.join("run.mcap"),
         scene,
-        false,
+        true,
         &[
             ("source", "sprout record".into()),
             ("instance", args.instance.clone()),
@@ -112,13 +116,18 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
     );
     let started = Instant::now();
     let limit = args.duration.map(Duration::from_secs_f64);
-    let mut counts = [SeqCount::default(); 3];
-    let (mut s, mut w, mut u) = (Vec::new(), Vec::new(), Vec::new());
+    let mut counts = [SeqCount::default(); 4];
+    let (mut s, mut w, mut u, mut p) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    // Inputs whose predicted path (published right after them) has not
+    // arrived yet wait one poll, so their scene shows the path.
+    let mut held: Vec<ControlInput> = Vec::new();
+    let mut plans_flow = false;
     let stopped = loop {
         let mut final_seen = false;
         drain(&states, &mut s)?;
         drain(&windows, &mut w)?;
         drain(&inputs, &mut u)?;
+        drain(&plans, &mut p)?;
         for m in &s {
             counts[0].see(m.seq);
             csv.state(m)?;
@@ -135,27 +144,48 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
             counts[2].see(m.seq);
             csv.window(m)?;
         }
-        write_merged(&mut mcap, &s, &w, &u)?;
+        for m in &p {
+            counts[3].see(m.seq);
+            csv.plan(m)?;
+        }
+        plans_flow |= !p.is_empty();
+        let mut batch: Vec<ControlInput> = held.drain(..).chain(u.drain(..)).collect();
+        if plans_flow && !final_seen {
+            let covered = p.last().map_or(0, |m| m.seq);
+            let split = batch.partition_point(|m| m.seq <= covered);
+            held.extend(batch.drain(split..));
+        }
+        write_merged(&mut mcap, &s, &w, &batch, &p)?;
         s.clear();
         w.clear();
-        u.clear();
+        p.clear();
         if final_seen {
             // The controller's answer to the state before FINAL may still
             // be in flight: one more short drain.
             std::thread::sleep(POLL);
             drain(&inputs, &mut u)?;
+            drain(&plans, &mut p)?;
             for m in &u {
                 counts[1].see(m.seq);
                 csv.input(m)?;
             }
-            write_merged(&mut mcap, &[], &[], &u)?;
+            for m in &p {
+                counts[3].see(m.seq);
+                csv.plan(m)?;
+            }
+            write_merged(&mut mcap, &[], &[], &u, &p)?;
             break "the plant's final state".to_string();
         }
-        if link.termination_requested() {
-            break "interrupted (SIGINT/SIGTERM)".to_string();
-        }
-        if limit.is_some_and(|l| started.elapsed() >= l) {
-            break format!("--duration {} s", args.duration.unwrap_or(0.0));
+        let stop = if link.termination_requested() {
+            Some("interrupted (SIGINT/SIGTERM)".to_string())
+        } else if limit.is_some_and(|l| started.elapsed() >= l) {
+            Some(format!("--duration {} s", args.duration.unwrap_or(0.0)))
+        } else {
+            None
+        };
+        if let Some(why) = stop {
+            write_merged(&mut mcap, &[], &[], &held, &[])?;
+            break why;
         }
         // Poll rather than wake per message: a 1 kHz wake-up would compete
         // with the loop it records for the cores.
@@ -169,10 +199,12 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
         states: counts[0],
         inputs: counts[1],
         windows: counts[2],
+        plans: counts[3],
     };
     write_summary(&out, &summary)?;
     info!(
-        "stopped: {}; recorded {} states ({} lost), {} inputs ({} lost), {} windows ({} lost) into {}",
+        "stopped: {}; recorded {} states ({} lost), {} inputs ({} lost), {} windows ({} lost), \
+         {} plans ({} lost) into {}",
         summary.stopped,
         summary.states.recorded,
         summary.states.lost,
@@ -180,6 +212,8 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
         summary.inputs.lost,
         summary.windows.recorded,
         summary.windows.lost,
+        summary.plans.recorded,
+        summary.plans.lost,
         path.display()
     );
     Ok(summary)

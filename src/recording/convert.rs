@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Result;
 use nalgebra::Vector3;
 use sprout_common::{PlantFlags, ReferencePoint, Scenario};
-use sprout_ipc::msg::{ControlInput, PlantState, ReferenceWindow};
+use sprout_ipc::msg::{ControlInput, PlantState, PredictedPath, ReferenceWindow};
 use sprout_reference::Reference;
 
 use super::{Counts, McapRecorder, SceneSetup};
@@ -74,32 +74,36 @@ pub fn write_sim(
 }
 
 /// `dir/run.mcap` of a `sprout run`: every recorded message, merged in
-/// publication order. The predicted path is not on the wire
-/// (`ControlInput` carries u and solver statistics only), so a live run's
-/// recording has no `/controller/plan` and its scene no predicted path.
+/// publication order, each predicted path right before its input.
 pub fn write_run(dir: &Path, scenario: &Scenario, rec: &Recording) -> Result<(PathBuf, Counts)> {
     let mut out = McapRecorder::create(
         &dir.join("run.mcap"),
         setup(scenario),
-        false,
+        true,
         &[
             ("source", "sprout run".into()),
             ("scenario", scenario.name.clone()),
             ("instance", rec.instance.clone()),
         ],
     )?;
-    write_merged(&mut out, &rec.states, &rec.windows, &rec.inputs)?;
+    write_merged(&mut out, &rec.states, &rec.windows, &rec.inputs, &rec.plans)?;
     out.finish()
 }
 
 /// Write states, windows and inputs in publication-stamp order (ties:
 /// state, window, input — so an input's scene shows the state it answers).
+/// A predicted path is published right after its input (same `seq`); it is
+/// written right before that input, so the input's scene shows it. Paths
+/// whose input is not among `inputs` are written at the end.
 pub fn write_merged(
     out: &mut McapRecorder,
     states: &[PlantState],
     windows: &[ReferenceWindow],
     inputs: &[ControlInput],
+    plans: &[PredictedPath],
 ) -> Result<()> {
+    let mut plan_used = vec![false; plans.len()];
+    let mut next_plan = 0;
     let (mut i, mut j, mut k) = (0, 0, 0);
     loop {
         let s = states.get(i).map(|m| m.stamp_ns);
@@ -114,8 +118,24 @@ pub fn write_merged(
             out.window(&windows[j])?;
             j += 1;
         } else {
+            let seq = inputs[k].seq;
+            // Plans come in input order (ascending seq): skip the ones
+            // without an input, take the one of this input.
+            while plans.get(next_plan).is_some_and(|p| p.seq < seq) {
+                next_plan += 1;
+            }
+            if plans.get(next_plan).is_some_and(|p| p.seq == seq) {
+                out.predicted_path(&plans[next_plan])?;
+                plan_used[next_plan] = true;
+                next_plan += 1;
+            }
             out.input(&inputs[k])?;
             k += 1;
+        }
+    }
+    for (p, used) in plans.iter().zip(plan_used) {
+        if !used {
+            out.predicted_path(p)?;
         }
     }
     Ok(())

@@ -112,14 +112,22 @@ pub fn tip_reference(t: f64, p: &Vector3<f64>) -> Value {
     json!({"t": num(t), "x": p[0], "y": p[1], "z": p[2]})
 }
 
-/// `sprout.PredictedPath`: the controller's plan made at `t`.
-pub fn plan(t: f64, configurations: &[Vector3<f64>], tips: &[Vector3<f64>]) -> Value {
-    json!({
+/// `sprout.PredictedPath`: the controller's plan made at `t`: its tips, and
+/// its configurations where known (`sprout sim`; the wire carries tips).
+pub fn plan(t: f64, tips: &[Vector3<f64>], configurations: Option<&[Vector3<f64>]>) -> Value {
+    let mut v = json!({
         "t": num(t),
         "dt_note": "sample k is the plan for t + k·Ts, k = 1..N",
-        "q": configurations.iter().map(|q| configuration(&[q[0], q[1], q[2]])).collect::<Vec<_>>(),
         "tips": tips.iter().map(|p| xyz(&[p[0], p[1], p[2]])).collect::<Vec<_>>(),
-    })
+    });
+    if let Some(qs) = configurations {
+        v["q"] = qs
+            .iter()
+            .map(|q| configuration(&[q[0], q[1], q[2]]))
+            .collect::<Vec<_>>()
+            .into();
+    }
+    v
 }
 
 /// The JSON Schema of each Sprout message: `(schema name, schema)`.
@@ -229,7 +237,7 @@ pub fn schemas() -> [(&'static str, Value); 5] {
             "sprout.PredictedPath",
             json!({
                 "title": "sprout.PredictedPath",
-                "description": "The NMPC's plan after the step at t: configurations and tips at t + k·Ts",
+                "description": "The NMPC's plan after the step at t: tips (and, from sprout sim, configurations) at t + k·Ts; empty when the step left no plan",
                 "type": "object",
                 "properties": {
                     "t": number_or_null("time of the step (s)"),
@@ -237,7 +245,7 @@ pub fn schemas() -> [(&'static str, Value); 5] {
                     "q": {"type": "array", "items": configuration_schema("planned configuration")},
                     "tips": {"type": "array", "items": point_schema("planned tip (m)")}
                 },
-                "required": ["t", "q", "tips"]
+                "required": ["t", "tips"]
             }),
         ),
     ]

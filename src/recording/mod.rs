@@ -8,7 +8,7 @@
 //! | `/controller/input` | `sprout.ControlInput` | controller answer (u, status, solve time) |
 //! | `/reference/window` | `sprout.ReferenceWindow` | reference window |
 //! | `/reference/tip` | `sprout.TipReference` | window: its first sample (t0 + dt) |
-//! | `/controller/plan` | `sprout.PredictedPath` | controller step (`sprout sim` only) |
+//! | `/controller/plan` | `sprout.PredictedPath` | controller step (the NMPC's predicted tips) |
 //! | `/scene` | `foxglove.SceneUpdate` | controller answer: body, obstacles, reference, plan |
 //!
 //! Log time is the simulated time (ns since t = 0), so a lockstep run
@@ -29,7 +29,7 @@ use anyhow::{Context, Result};
 use mcap::records::MessageHeader;
 use nalgebra::Vector3;
 use sprout_common::kinematics;
-use sprout_ipc::msg::{ControlInput, PlantState, ReferenceWindow};
+use sprout_ipc::msg::{ControlInput, PlantState, PredictedPath, ReferenceWindow};
 
 pub use scene::SceneSetup;
 
@@ -195,11 +195,28 @@ impl McapRecorder {
 
     /// The plan (configurations q_1..q_N) a controller made at `t`.
     pub fn plan(&mut self, seq: u64, t: f64, stamp: u64, plan: &[Vector3<f64>]) -> Result<()> {
+        let tips: Vec<_> = plan.iter().map(kinematics::forward).collect();
+        self.put_plan(seq, t, stamp, tips, Some(plan))
+    }
+
+    /// A predicted path from the wire; write it before the input with the
+    /// same `seq`, so that input's scene shows it.
+    pub fn predicted_path(&mut self, m: &PredictedPath) -> Result<()> {
+        self.put_plan(m.seq, m.sim_time, m.stamp_ns, m.tips().collect(), None)
+    }
+
+    fn put_plan(
+        &mut self,
+        seq: u64,
+        t: f64,
+        stamp: u64,
+        tips: Vec<Vector3<f64>>,
+        configurations: Option<&[Vector3<f64>]>,
+    ) -> Result<()> {
         let Some(ch) = self.ch.plan else {
             return Ok(());
         };
-        let tips: Vec<_> = plan.iter().map(kinematics::forward).collect();
-        self.put(ch, seq, t, stamp, &json::plan(t, plan, &tips))?;
+        self.put(ch, seq, t, stamp, &json::plan(t, &tips, configurations))?;
         self.last_plan = Some((t, tips));
         self.counts.plans += 1;
         Ok(())

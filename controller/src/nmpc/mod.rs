@@ -241,4 +241,15 @@ impl GrowthController for Nmpc {
     fn prepare(&mut self, input: &StepInput<'_>) {
         self.prepare_rti(&input.q, &input.u_prev, input.window);
     }
+    fn predicted_tips(&self, out: &mut [Vector3<f64>]) -> usize {
+        if !self.iterate.has_plan {
+            return 0;
+        }
+        let mut n = 0;
+        for (slot, q) in out.iter_mut().zip(self.planned_configurations()) {
+            *slot = sprout_common::kinematics::forward(&q);
+            n += 1;
+        }
+        n
+    }
 }

@@ -12,7 +12,9 @@ use std::time::{Duration, Instant};
 use anyhow::{Result, anyhow, bail};
 use nalgebra::Vector3;
 use sprout_common::{PlantFlags, ReferencePoint};
-use sprout_ipc::msg::{ControlInput, PlantState, ReferenceWindow, now_ns, window_at};
+use sprout_ipc::msg::{
+    ControlInput, PlantState, PredictedPath, ReferenceWindow, now_ns, window_at,
+};
 use sprout_node::time::{sim_now, sleep_until, stamp_at, tight_timer_slack};
 use sprout_node::wait::{spin_for, wait_matching};
 use sprout_node::{Clock, ProcessArgs, open_role};
@@ -47,6 +49,9 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
     let mut resubscribed = Instant::now();
     let windows = link.subscriber::<ReferenceWindow>()?;
     let inputs = link.publisher::<ControlInput>()?;
+    // The predicted tip path of each step, for recorders and viewers;
+    // published after the input, off the state → input path.
+    let plans = link.publisher::<PredictedPath>()?;
     let mut controller = crate::build(&scenario)?;
     sprout_node::log::started(
         args,
@@ -62,6 +67,11 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
     let ts = scenario.ts;
     let n = scenario.controller.horizon;
     let mut points = vec![ReferencePoint::default(); n];
+    let mut tips = vec![Vector3::zeros(); n];
+    let mut path = PredictedPath {
+        dt: ts,
+        ..PredictedPath::EMPTY
+    };
     let mut window = ReferenceWindow::EMPTY;
     let mut have_window = false;
     let mut u_prev = Vector3::zeros();
@@ -85,6 +95,7 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
     );
     let mut bad_state = Condition::new("rejected plant state, safe input");
     let mut bad_window = Condition::new("rejected reference window, safe input");
+    let mut plan_lost = Condition::new("cannot publish the predicted path");
     let mut reference_ended = Condition::new("reference window exhausted, holding u = 0").waiting(
         "waiting for the first reference window",
         "first reference window received",
@@ -215,6 +226,7 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
             Clock::Realtime => {} // taken in the preparation phase
         }
         seq += 1;
+        let mut planned = 0;
         let mut input = ControlInput::answering(seq, &state, received, &Vector3::zeros());
         let state_fault = state_problem(&state, &scenario);
         let window_fault = if have_window {
@@ -259,11 +271,22 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
                 window: &points,
             });
             fill_input(&mut input, &report);
+            planned = controller.predicted_tips(&mut tips);
         }
         match loan.take() {
             Some(slot) => slot.publish(&input)?,
             None => inputs.publish(&input)?,
         };
         u_prev = input.u_vector();
+        path.seq = seq;
+        path.state_seq = state.seq;
+        path.sim_time = t;
+        path.set_tips(&tips[..planned]);
+        // Nobody in the loop reads the path: losing it must not stop control.
+        if let Err(e) = plans.publish(&path) {
+            plan_lost.set(true, t, || format!("{e}"));
+        } else {
+            plan_lost.set(false, t, String::new);
+        }
     }
 }

@@ -131,14 +131,15 @@ impl<M: Message> Loan<'_, M> {
 }
 
 /// Messages this process sent, per topic (for the end-of-run log line).
-static PUBLISHED: [std::sync::atomic::AtomicU64; 3] =
-    [const { std::sync::atomic::AtomicU64::new(0) }; 3];
+static PUBLISHED: [std::sync::atomic::AtomicU64; Topic::ALL.len()] =
+    [const { std::sync::atomic::AtomicU64::new(0) }; Topic::ALL.len()];
 
 fn topic_index(topic: Topic) -> usize {
     match topic {
         Topic::State => 0,
         Topic::Input => 1,
         Topic::Reference => 2,
+        Topic::Plan => 3,
     }
 }
 

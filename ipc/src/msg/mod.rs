@@ -25,6 +25,7 @@
 //! | [`Topic::State`]     | `sprout/<instance>/state`   | `sprout/<instance>/state/event`   | plant      |
 //! | [`Topic::Input`]     | `sprout/<instance>/input`   | `sprout/<instance>/input/event`   | controller |
 //! | [`Topic::Reference`] | `sprout/<instance>/reference` | `sprout/<instance>/reference/event` | reference |
+//! | [`Topic::Plan`]      | `sprout/<instance>/plan`    | `sprout/<instance>/plan/event`    | controller |
 //!
 //! Why the pairing: an iceoryx2 `Subscriber` has no file descriptor and
 //! cannot block. The only iceoryx2 port a process can sleep on is an event
@@ -65,12 +66,14 @@ macro_rules! message_on_topic {
 mod clock;
 mod input;
 mod names;
+mod plan;
 mod state;
 mod window;
 
 pub use clock::{elapsed_since_ns, now_ns};
 pub use input::ControlInput;
 pub use names::*;
+pub use plan::PredictedPath;
 pub use sprout_common::PlantFlags;
 pub use state::PlantState;
 pub use window::{ReferenceWindow, UnusableWindow, WindowTooLong, window_at};
@@ -107,6 +110,10 @@ const _: () = {
     assert!(size_of::<ReferenceWindow>() == 40 + 48 * MAX_HORIZON);
     assert!(align_of::<ReferenceWindow>() == 8);
     assert!(offset_of!(ReferenceWindow, samples) == 40);
+    assert!(size_of::<PredictedPath>() == 48 + 24 * MAX_HORIZON);
+    assert!(align_of::<PredictedPath>() == 8);
+    assert!(offset_of!(PredictedPath, len) == 40);
+    assert!(offset_of!(PredictedPath, tips) == 48);
 };
 
 fn vec3(a: &[f64; 3]) -> Vector3<f64> {
@@ -156,6 +163,21 @@ mod tests {
         assert_eq!(n, "sprout-plant-demo-1");
         assert_eq!(parse_node_name(&n), Some(("plant", "demo-1")));
         assert!(node_name("pl-ant", &i).is_err());
+    }
+
+    #[test]
+    fn plan_round_trip() {
+        let tips: Vec<_> = (0..4).map(|k| Vector3::new(k as f64, -1.0, 0.5)).collect();
+        let mut p = PredictedPath::EMPTY;
+        p.set_tips(&tips);
+        assert_eq!(p.len, 4);
+        assert_eq!(p.tips().collect::<Vec<_>>(), tips);
+        assert_eq!(p.tips[4], [0.0; 3]);
+        let many = vec![Vector3::new(1.0, 2.0, 3.0); MAX_HORIZON + 5];
+        p.set_tips(&many);
+        assert_eq!(p.len as usize, MAX_HORIZON);
+        p.set_tips(&[]);
+        assert_eq!((p.len, p.tips[0]), (0, [0.0; 3]));
     }
 
     #[test]

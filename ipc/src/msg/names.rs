@@ -140,10 +140,13 @@ pub enum Topic {
     Input,
     /// [`ReferenceWindow`](super::ReferenceWindow), reference → controller, recorder.
     Reference,
+    /// [`PredictedPath`](super::PredictedPath), controller → recorder,
+    /// viewers (nobody in the loop reads it).
+    Plan,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 3] = [Topic::State, Topic::Input, Topic::Reference];
+    pub const ALL: [Topic; 4] = [Topic::State, Topic::Input, Topic::Reference, Topic::Plan];
 
     /// Last path segment of the service name.
     pub const fn as_str(self) -> &'static str {
@@ -151,6 +154,7 @@ impl Topic {
             Topic::State => "state",
             Topic::Input => "input",
             Topic::Reference => "reference",
+            Topic::Plan => "plan",
         }
     }
 

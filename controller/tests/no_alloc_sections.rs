@@ -76,7 +76,7 @@ fn count(cfg: NmpcConfig, q0: Shape, goal: Vector3<f64>, warmup: usize, steps: u
             c.prepare(&input);
         }
         let r = c.step(&input);
-        std::hint::black_box(c.planned_tips_into(&mut tips));
+        std::hint::black_box(c.predicted_tips(&mut tips));
         ENABLED.with(|e| e.set(false));
         total += ALLOCS.with(Cell::get);
         q += ts * r.u;

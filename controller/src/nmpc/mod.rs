@@ -309,6 +309,12 @@ impl Nmpc {
         (1..=self.config().horizon).map(move |k| with_core!(&self.core, |c| c.planned_tip(k)))
     }
 
+    /// Whether there is a plan (false before the first step, after a
+    /// reset, and after a step that fell back to u = 0).
+    pub fn has_plan(&self) -> bool {
+        with_core!(&self.core, |c| c.iterate.has_plan)
+    }
+
     /// Rows of the QP in use (they change with the row groups needed).
     pub fn active_constraint_rows(&self) -> usize {
         with_core!(&self.core, |c| c.qp.con.len())
@@ -366,7 +372,10 @@ impl GrowthController for Nmpc {
     fn prepare(&mut self, input: &StepInput<'_>) {
         self.prepare_rti(&input.q, &input.u_prev, input.window);
     }
-    fn planned_tips_into(&self, out: &mut [Vector3<f64>]) -> usize {
+    fn predicted_tips(&self, out: &mut [Vector3<f64>]) -> usize {
+        if !self.has_plan() {
+            return 0;
+        }
         let mut n = 0;
         for (slot, p) in out.iter_mut().zip(self.planned_tips()) {
             *slot = p;

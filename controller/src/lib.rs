@@ -180,10 +180,11 @@ pub trait GrowthController {
     /// within one period's actuator reach of the prediction (else it
     /// prepares itself). A no-op for controllers without one.
     fn prepare(&mut self, _input: &StepInput<'_>) {}
-    /// The predicted tip positions p_1..p_N of the current plan into
-    /// `out` (as many as fit); returns how many were written. 0 for
-    /// controllers without a plan (the default).
-    fn planned_tips_into(&self, _out: &mut [nalgebra::Vector3<f64>]) -> usize {
+    /// The tip positions `p_1..p_N` the plan of the last step predicts,
+    /// written into `out` (at most `out.len()`); returns how many. 0 when
+    /// there is no plan (a controller without one, a cold start, a step
+    /// that fell back to u = 0).
+    fn predicted_tips(&self, _out: &mut [nalgebra::Vector3<f64>]) -> usize {
         0
     }
 }

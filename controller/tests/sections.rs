@@ -106,6 +106,9 @@ fn closed_loop(cfg: NmpcConfig, q0: Shape, goal: Vector3<f64>, steps: usize) -> 
         let tips: Vec<_> = c.planned_tips().collect();
         let plan: Vec<_> = c.planned_configurations().collect();
         assert_eq!((tips.len(), plan.len()), (n, n));
+        let mut published = [Vector3::zeros(); 64];
+        assert_eq!(c.predicted_tips(&mut published), n);
+        assert_eq!(&published[..n], &tips[..]);
         for (p, qk) in tips.iter().zip(&plan) {
             assert!(qk.iter().skip(layout.dof()).all(|&v| v == 0.0));
             assert!((sections::shape_tip(&layout, qk) - p).norm() < 1e-12);

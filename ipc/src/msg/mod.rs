@@ -23,7 +23,7 @@
 //! `sprout::ControlInput2`. Version 1 (`sprout::PlantState`,
 //! `sprout::ControlInput`: one section, `[f64; 3]`) is refused by iceoryx2;
 //! the link names both versions in its error ([`wire_version`]).
-//! `ReferenceWindow` is the same in both versions.
+//! `ReferenceWindow` and `PredictedPath` are the same in both versions.
 //!
 //! # Topics and their event services
 //!
@@ -35,6 +35,7 @@
 //! | [`Topic::State`]     | `sprout/<instance>/state`   | `sprout/<instance>/state/event`   | plant      |
 //! | [`Topic::Input`]     | `sprout/<instance>/input`   | `sprout/<instance>/input/event`   | controller |
 //! | [`Topic::Reference`] | `sprout/<instance>/reference` | `sprout/<instance>/reference/event` | reference |
+//! | [`Topic::Plan`]      | `sprout/<instance>/plan`    | `sprout/<instance>/plan/event`    | controller |
 //!
 //! Why the pairing: an iceoryx2 `Subscriber` has no file descriptor and
 //! cannot block. The only iceoryx2 port a process can sleep on is an event
@@ -76,12 +77,14 @@ macro_rules! message_on_topic {
 mod clock;
 mod input;
 mod names;
+mod plan;
 mod state;
 mod window;
 
 pub use clock::{elapsed_since_ns, now_ns};
 pub use input::ControlInput;
 pub use names::*;
+pub use plan::PredictedPath;
 pub use sprout_common::PlantFlags;
 pub use state::PlantState;
 pub use window::{ReferenceWindow, UnusableWindow, WindowTooLong, window_at};
@@ -103,14 +106,15 @@ pub trait Message: ZeroCopySend + fmt::Debug + Copy + 'static {
 pub const WIRE_VERSION: u32 = 2;
 
 /// The wire version a Sprout message type name belongs to (`None`: not a
-/// Sprout type name). `sprout::ReferenceWindow` is in every version; it
-/// reports the current one.
+/// Sprout type name). `sprout::ReferenceWindow` and `sprout::PredictedPath`
+/// are in every version; they report the current one.
 pub fn wire_version(type_name: &str) -> Option<u32> {
     match type_name {
         "sprout::PlantState" | "sprout::ControlInput" => Some(1),
-        "sprout::PlantState2" | "sprout::ControlInput2" | "sprout::ReferenceWindow" => {
-            Some(WIRE_VERSION)
-        }
+        "sprout::PlantState2"
+        | "sprout::ControlInput2"
+        | "sprout::ReferenceWindow"
+        | "sprout::PredictedPath" => Some(WIRE_VERSION),
         _ => None,
     }
 }
@@ -146,6 +150,10 @@ const _: () = {
     assert!(size_of::<ReferenceWindow>() == 40 + 48 * MAX_HORIZON);
     assert!(align_of::<ReferenceWindow>() == 8);
     assert!(offset_of!(ReferenceWindow, samples) == 40);
+    assert!(size_of::<PredictedPath>() == 48 + 24 * MAX_HORIZON);
+    assert!(align_of::<PredictedPath>() == 8);
+    assert!(offset_of!(PredictedPath, len) == 40);
+    assert!(offset_of!(PredictedPath, tips) == 48);
 };
 
 fn vec3(a: &[f64; 3]) -> Vector3<f64> {
@@ -205,6 +213,21 @@ mod tests {
         assert_eq!(n, "sprout-plant-demo-1");
         assert_eq!(parse_node_name(&n), Some(("plant", "demo-1")));
         assert!(node_name("pl-ant", &i).is_err());
+    }
+
+    #[test]
+    fn plan_round_trip() {
+        let tips: Vec<_> = (0..4).map(|k| Vector3::new(k as f64, -1.0, 0.5)).collect();
+        let mut p = PredictedPath::EMPTY;
+        p.set_tips(&tips);
+        assert_eq!(p.len, 4);
+        assert_eq!(p.tips().collect::<Vec<_>>(), tips);
+        assert_eq!(p.tips[4], [0.0; 3]);
+        let many = vec![Vector3::new(1.0, 2.0, 3.0); MAX_HORIZON + 5];
+        p.set_tips(&many);
+        assert_eq!(p.len as usize, MAX_HORIZON);
+        p.set_tips(&[]);
+        assert_eq!((p.len, p.tips[0]), (0, [0.0; 3]));
     }
 
     #[test]

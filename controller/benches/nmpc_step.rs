@@ -114,6 +114,16 @@ fn cases() -> Vec<(String, Scenario)> {
             out.push((format!("{n}-sections-body/{m}"), s));
         }
     }
+    // The multi-section built-ins; three-section-tracking (n = 3, N = 20)
+    // is issue 12's speed target.
+    for name in ["two-section-around", "three-section-tracking"] {
+        for mode in [SolveMode::Sqp, SolveMode::Rti] {
+            let mut s = Scenario::load(name).unwrap();
+            s.controller.mode = mode;
+            let m = if mode == SolveMode::Sqp { "sqp" } else { "rti" };
+            out.push((format!("{name}/{m}"), s));
+        }
+    }
     out
 }
 

@@ -40,11 +40,12 @@ pub const TRAJECTORY_COLUMNS: [&str; 19] = [
     "body_clearance",
 ];
 
-/// The names of the entries of q for `layout`: `s, theta, phi` and, for
-/// more sections, `theta_2, phi_2, …, theta_n, phi_n`.
-pub fn dof_names(layout: &SectionLayout) -> Vec<String> {
+/// The names of the entries of q of a robot of `sections` sections:
+/// `s, theta, phi` and, for more sections, `theta_2, phi_2, …, theta_n,
+/// phi_n`.
+pub fn dof_names(sections: usize) -> Vec<String> {
     let mut names = vec!["s".to_string(), "theta".into(), "phi".into()];
-    for i in 2..=layout.sections() {
+    for i in 2..=sections {
         names.push(format!("theta_{i}"));
         names.push(format!("phi_{i}"));
     }
@@ -52,8 +53,8 @@ pub fn dof_names(layout: &SectionLayout) -> Vec<String> {
 }
 
 /// `{prefix}{name}{suffix}` for every entry of q (see [`dof_names`]).
-pub fn dof_columns(layout: &SectionLayout, prefix: &str, suffix: &str) -> Vec<String> {
-    dof_names(layout)
+pub fn dof_columns(sections: usize, prefix: &str, suffix: &str) -> Vec<String> {
+    dof_names(sections)
         .iter()
         .map(|n| format!("{prefix}{n}{suffix}"))
         .collect()
@@ -64,9 +65,9 @@ pub fn dof_columns(layout: &SectionLayout, prefix: &str, suffix: &str) -> Vec<St
 /// `u_theta_2, u_phi_2, …` follow `u_phi`.
 pub fn trajectory_columns(layout: &SectionLayout) -> Vec<String> {
     let mut cols = vec!["t".to_string()];
-    cols.extend(dof_columns(layout, "", ""));
+    cols.extend(dof_columns(layout.sections(), "", ""));
     cols.extend(TRAJECTORY_COLUMNS[4..10].iter().map(|c| c.to_string()));
-    cols.extend(dof_columns(layout, "u_", ""));
+    cols.extend(dof_columns(layout.sections(), "u_", ""));
     cols.extend(TRAJECTORY_COLUMNS[13..].iter().map(|c| c.to_string()));
     cols
 }

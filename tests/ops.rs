@@ -59,13 +59,17 @@ fn assert_complete(out: &Path, topic: &str, csv: &str, mcap_topic: &str, expect:
     );
 }
 
-/// `sprout record` started before three hand-started lockstep processes:
-/// stops at the final state with every message, by sequence number.
-#[test]
-fn record_hand_started_lockstep_run_loses_nothing() {
-    let dir = tmp("record-lockstep");
-    let sc = edit_scenario(&dir, "short.toml", "tracking", |s| s.duration = 3.0);
-    let inst = instance("rec");
+/// `sprout record` (no `--scenario`) started before three hand-started
+/// lockstep processes of `scenario` cut to `duration`; returns its output
+/// directory after checking it stopped at the final state.
+fn record_lockstep(
+    tag: &str,
+    scenario: &str,
+    duration: f64,
+) -> (support::TempDir, std::path::PathBuf, String) {
+    let dir = tmp(tag);
+    let sc = edit_scenario(&dir, "short.toml", scenario, |s| s.duration = duration);
+    let inst = instance(tag);
     let out = dir.join("rec");
     let mut recorder = spawn_sprout(
         "record",
@@ -99,6 +103,16 @@ fn record_hand_started_lockstep_run_loses_nothing() {
         json(&out.join("record.json"))["stopped"],
         "the plant's final state"
     );
+    let log = recorder.stderr_text();
+    assert!(log.contains(&format!("sprout[{inst}]")), "{log}");
+    (dir, out, log)
+}
+
+/// `sprout record` on hand-started lockstep processes: stops at the final
+/// state with every message, by sequence number.
+#[test]
+fn record_hand_started_lockstep_run_loses_nothing() {
+    let (_dir, out, log) = record_lockstep("rec", "tracking", 3.0);
     // 3 s at Ts = 0.1 s: 31 states, 30 inputs, 30 windows.
     assert_complete(&out, "states", "states.csv", "/plant/state", Some(31));
     assert_complete(&out, "inputs", "inputs.csv", "/controller/input", Some(30));
@@ -110,9 +124,38 @@ fn record_hand_started_lockstep_run_loses_nothing() {
         Some(30),
     );
     assert_complete(&out, "plans", "plans.csv", "/controller/plan", Some(30));
-    let log = recorder.stderr_text();
-    assert!(log.contains(&format!("sprout[{inst}]")), "{log}");
     assert!(log.contains("recorded 31 states (0 lost)"), "{log}");
+}
+
+/// A two-section robot recorded without `--scenario`: the CSV columns
+/// follow the section count the messages carry (every q and u entry kept).
+#[test]
+fn record_of_a_two_section_robot_keeps_every_entry() {
+    let (_dir, out, _log) = record_lockstep("rec2", "two-section-around", 2.0);
+    assert_complete(&out, "states", "states.csv", "/plant/state", Some(21));
+    assert_complete(&out, "inputs", "inputs.csv", "/controller/input", Some(20));
+    let text = std::fs::read_to_string(out.join("states.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<_> = lines.next().unwrap().split(',').collect();
+    assert_eq!(
+        &header[3..8],
+        ["s", "theta", "phi", "theta_2", "phi_2"],
+        "{header:?}"
+    );
+    let last: Vec<_> = lines.last().unwrap().split(',').collect();
+    assert_eq!(last.len(), header.len());
+    // By t = 2 s the distal section has bent (θ_2 ≠ 0).
+    let theta2: f64 = last[6].parse().unwrap();
+    assert!(theta2.abs() > 1e-3, "θ_2 = {theta2}");
+    let inputs = std::fs::read_to_string(out.join("inputs.csv")).unwrap();
+    assert!(
+        inputs
+            .lines()
+            .next()
+            .unwrap()
+            .contains(",u_s,u_theta,u_phi,u_theta_2,u_phi_2,"),
+        "{inputs}"
+    );
 }
 
 /// A realtime system (plant at 1 kHz): the recorder attaches, is stopped

@@ -24,23 +24,24 @@ pub const WINDOWS_HEADER: &str =
 pub const PLANS_HEADER: &str =
     "seq,stamp_ns,state_seq,sim_time,dt,len,x_first,y_first,z_first,x_last,y_last,z_last";
 
-/// `states.csv`'s header for `layout`: [`STATES_HEADER`] for one section,
+/// `states.csv`'s header for a robot of `sections` sections:
+/// [`STATES_HEADER`] for one section,
 /// `theta_2, phi_2, …` after `phi` and `u_theta_2_applied, …` after
 /// `u_phi_applied` for more.
-pub fn states_header(layout: &SectionLayout) -> String {
+pub fn states_header(sections: usize) -> String {
     format!(
         "seq,stamp_ns,sim_time,{},x,y,z,{},input_seq,input_received_ns,flags",
-        dof_columns(layout, "", "").join(","),
-        dof_columns(layout, "u_", "_applied").join(",")
+        dof_columns(sections, "", "").join(","),
+        dof_columns(sections, "u_", "_applied").join(",")
     )
 }
 
-/// `inputs.csv`'s header for `layout` (`u_theta_2, u_phi_2, …` after
+/// `inputs.csv`'s header for `sections` sections (`u_theta_2, u_phi_2, …` after
 /// `u_phi` for more than one section).
-pub fn inputs_header(layout: &SectionLayout) -> String {
+pub fn inputs_header(sections: usize) -> String {
     format!(
         "seq,stamp_ns,state_seq,state_stamp_ns,state_received_ns,sim_time,{},solve_us,kkt_residual,status,sqp_iterations,qp_iterations",
-        dof_columns(layout, "u_", "").join(",")
+        dof_columns(sections, "u_", "").join(",")
     )
 }
 
@@ -64,12 +65,13 @@ fn create(dir: &Path, name: &str, header: &str) -> Result<BufWriter<File>> {
 
 impl CsvWriters {
     /// Create `states.csv`, `inputs.csv`, `windows.csv` and `plans.csv`
-    /// in `dir`, with one column per entry of q and u of `layout`.
-    pub fn create(dir: &Path, layout: &SectionLayout) -> Result<Self> {
+    /// in `dir`, with one column per entry of q and u of a robot of
+    /// `sections` sections.
+    pub fn create(dir: &Path, sections: usize) -> Result<Self> {
         Ok(Self {
-            dof: layout.dof(),
-            states: create(dir, "states.csv", &states_header(layout))?,
-            inputs: create(dir, "inputs.csv", &inputs_header(layout))?,
+            dof: 2 * sections + 1,
+            states: create(dir, "states.csv", &states_header(sections))?,
+            inputs: create(dir, "inputs.csv", &inputs_header(sections))?,
             windows: create(dir, "windows.csv", WINDOWS_HEADER)?,
             plans: create(dir, "plans.csv", PLANS_HEADER)?,
         })
@@ -177,7 +179,7 @@ impl CsvWriters {
 /// sample) and `plans.csv` (every predicted path: its timing, first and
 /// last tip).
 pub fn write_messages_csv(dir: &Path, rec: &Recording, layout: &SectionLayout) -> Result<()> {
-    let mut out = CsvWriters::create(dir, layout)?;
+    let mut out = CsvWriters::create(dir, layout.sections())?;
     for m in &rec.states {
         out.state(m)?;
     }
@@ -199,14 +201,12 @@ mod tests {
 
     #[test]
     fn one_section_headers_are_unchanged_and_more_sections_add_columns() {
-        let one = SectionLayout::SINGLE;
-        assert_eq!(states_header(&one), STATES_HEADER);
-        assert_eq!(inputs_header(&one), INPUTS_HEADER);
-        let two = SectionLayout::new(&[0.5]).unwrap();
+        assert_eq!(states_header(1), STATES_HEADER);
+        assert_eq!(inputs_header(1), INPUTS_HEADER);
         assert!(
-            states_header(&two)
+            states_header(2)
                 .contains(",s,theta,phi,theta_2,phi_2,x,y,z,u_s_applied,u_theta_applied,u_phi_applied,u_theta_2_applied,u_phi_2_applied,")
         );
-        assert!(inputs_header(&two).contains(",u_s,u_theta,u_phi,u_theta_2,u_phi_2,solve_us,"));
+        assert!(inputs_header(2).contains(",u_s,u_theta,u_phi,u_theta_2,u_phi_2,solve_us,"));
     }
 }

@@ -10,11 +10,12 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use serde::Serialize;
 use sprout_common::Scenario;
+use sprout_common::sections::{MAX_SECTIONS, SectionLayout};
 use sprout_ipc::link::{self, Link};
 use sprout_ipc::msg::{
     ControlInput, Instance, PlantFlags, PlantState, PredictedPath, ReferenceWindow,
 };
-use sprout_node::log::info;
+use sprout_node::log::{info, warn};
 
 use crate::launcher::CsvWriters;
 use crate::recording::convert::{setup, write_merged};
@@ -109,7 +110,10 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
             ("instance", args.instance.clone()),
         ],
     )?;
-    let mut csv = CsvWriters::create(&out, &layout)?;
+    // The CSV columns follow the robot's section count, which the messages
+    // carry: the files are created at the first state or input (windows and
+    // paths wait in their queues until then).
+    let mut csv: Option<CsvWriters> = None;
     info!(
         "recording instance {} into {}",
         args.instance,
@@ -129,6 +133,22 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
         drain(&windows, &mut w)?;
         drain(&inputs, &mut u)?;
         drain(&plans, &mut p)?;
+        if csv.is_none() {
+            let seen = s
+                .first()
+                .map(|m| m.sections)
+                .or_else(|| u.first().map(|m| m.sections));
+            let stopping =
+                link.termination_requested() || limit.is_some_and(|l| started.elapsed() >= l);
+            if seen.is_none() && !stopping {
+                std::thread::sleep(POLL);
+                continue;
+            }
+            csv = Some(open_csv(&out, seen, &layout, args.scenario.is_some())?);
+        }
+        let Some(csv) = csv.as_mut() else {
+            unreachable!("created above")
+        };
         for m in &s {
             counts[0].see(m.seq);
             csv.state(m)?;
@@ -192,7 +212,9 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
         // with the loop it records for the cores.
         std::thread::sleep(POLL);
     };
-    csv.flush()?;
+    if let Some(csv) = csv.as_mut() {
+        csv.flush()?;
+    }
     let (path, _) = mcap.finish()?;
     let summary = RecordSummary {
         instance: args.instance.clone(),
@@ -218,6 +240,38 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
         path.display()
     );
     Ok(summary)
+}
+
+/// The CSV files for a robot of `seen` sections (the first message's
+/// count), else of the scenario's `layout`. A count outside 1..=4 or one
+/// that disagrees with `--scenario` is logged; the messages win.
+fn open_csv(
+    dir: &Path,
+    seen: Option<u32>,
+    layout: &SectionLayout,
+    from_scenario: bool,
+) -> Result<CsvWriters> {
+    let sections = match seen {
+        Some(n) if (1..=MAX_SECTIONS as u32).contains(&n) => {
+            if from_scenario && n as usize != layout.sections() {
+                warn!(
+                    "the instance's robot has {n} sections, --scenario {}: the CSV columns \
+                     follow the robot",
+                    layout.sections()
+                );
+            }
+            n as usize
+        }
+        Some(n) => {
+            warn!(
+                "the first message says {n} sections (not 1..={MAX_SECTIONS}): CSV columns for {}",
+                layout.sections()
+            );
+            layout.sections()
+        }
+        None => layout.sections(),
+    };
+    CsvWriters::create(dir, sections)
 }
 
 fn drain<M: sprout_ipc::msg::Message>(

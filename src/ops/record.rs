@@ -35,7 +35,7 @@ pub struct RecordArgs {
     #[arg(long)]
     pub duration: Option<f64>,
     /// The scenario the instance runs (built-in name or file): only for the
-    /// obstacles drawn in the 3-D scene.
+    /// 3-D scene (obstacles; the proximal lengths of a multi-section body).
     #[arg(long)]
     pub scenario: Option<String>,
 }

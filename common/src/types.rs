@@ -292,7 +292,9 @@ pub fn body_clearance(
 pub struct Weights {
     /// Stage weights over `[x, y, z, s, θ, φ]`.
     pub q: [f64; 6],
-    /// Input (or input-change) weights over `[ṡ, θ̇, φ̇]`.
+    /// Input (or input-change) weights over `[ṡ, θ̇, φ̇]`; for several
+    /// sections (SPEC §7) `r[1]` weights every `θ̇_i` and `r[2]` every
+    /// `φ̇_i`, as the bounds spread.
     pub r: [f64; 3],
 }
 

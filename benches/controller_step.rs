@@ -19,6 +19,18 @@ struct Recorded {
     window: Vec<ReferencePoint>,
 }
 
+impl Recorded {
+    /// The controller's input at this recorded sample.
+    fn input(&self) -> StepInput<'_> {
+        StepInput {
+            t: self.t,
+            q: self.q,
+            u_prev: self.u_prev,
+            window: &self.window,
+        }
+    }
+}
+
 fn record(scenario: &Scenario) -> Vec<Recorded> {
     let mut controller = build_controller(scenario).unwrap();
     let result = simulate(scenario, controller.as_mut());
@@ -84,12 +96,7 @@ fn controller_step(c: &mut Criterion) {
                 }
                 let s = &samples[k];
                 k += 1;
-                controller.step(&StepInput {
-                    t: s.t,
-                    q: s.q,
-                    u_prev: s.u_prev,
-                    window: &s.window,
-                })
+                controller.step(&s.input())
             });
         });
     }
@@ -112,12 +119,7 @@ fn per_step_table() {
         for _ in 0..REPEATS {
             controller.reset();
             for s in &samples {
-                let input = StepInput {
-                    t: s.t,
-                    q: s.q,
-                    u_prev: s.u_prev,
-                    window: &s.window,
-                };
+                let input = s.input();
                 let start = std::time::Instant::now();
                 std::hint::black_box(controller.step(&input));
                 times.push(start.elapsed().as_secs_f64() * 1e6);
@@ -132,12 +134,7 @@ fn per_step_table() {
             for _ in 0..REPEATS {
                 controller.reset();
                 for s in &samples {
-                    let input = StepInput {
-                        t: s.t,
-                        q: s.q,
-                        u_prev: s.u_prev,
-                        window: &s.window,
-                    };
+                    let input = s.input();
                     controller.prepare(&input);
                     let start = std::time::Instant::now();
                     std::hint::black_box(controller.step(&input));

@@ -157,18 +157,9 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
                 sprout_node::log::set_sim_time(t);
             }
         }
-        for m in &u {
-            counts[1].see(m.seq);
-            csv.input(m)?;
-        }
-        for m in &w {
-            counts[2].see(m.seq);
-            csv.window(m)?;
-        }
-        for m in &p {
-            counts[3].see(m.seq);
-            csv.plan(m)?;
-        }
+        rows(&mut counts[1], &u, |m| csv.input(m))?;
+        rows(&mut counts[2], &w, |m| csv.window(m))?;
+        rows(&mut counts[3], &p, |m| csv.plan(m))?;
         plans_flow |= !p.is_empty();
         let mut batch: Vec<ControlInput> = held.drain(..).chain(u.drain(..)).collect();
         if plans_flow && !final_seen {
@@ -186,14 +177,8 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
             std::thread::sleep(POLL);
             drain(&inputs, &mut u)?;
             drain(&plans, &mut p)?;
-            for m in &u {
-                counts[1].see(m.seq);
-                csv.input(m)?;
-            }
-            for m in &p {
-                counts[3].see(m.seq);
-                csv.plan(m)?;
-            }
+            rows(&mut counts[1], &u, |m| csv.input(m))?;
+            rows(&mut counts[3], &p, |m| csv.plan(m))?;
             write_merged(&mut mcap, &[], &[], &u, &p)?;
             break "the plant's final state".to_string();
         }
@@ -272,6 +257,19 @@ fn open_csv(
         None => layout.sections(),
     };
     CsvWriters::create(dir, sections)
+}
+
+/// Count each of `msgs` by its sequence number and write its CSV row.
+fn rows<M: sprout_ipc::msg::Message>(
+    count: &mut SeqCount,
+    msgs: &[M],
+    mut write: impl FnMut(&M) -> Result<()>,
+) -> Result<()> {
+    for m in msgs {
+        count.see(m.seq());
+        write(m)?;
+    }
+    Ok(())
 }
 
 fn drain<M: sprout_ipc::msg::Message>(

@@ -5,7 +5,7 @@
 //! first, then criterion's means.
 
 use criterion::{BenchmarkId, Criterion};
-use sprout_common::scenario::{AvoidMode, SolveMode};
+use sprout_common::scenario::{AvoidMode, QpSolver, SolveMode};
 use sprout_common::sections::{self, Shape};
 use sprout_common::{ReferencePoint, Scenario};
 use sprout_controller::{StepInput, from_scenario};
@@ -129,12 +129,44 @@ fn cases() -> Vec<(String, Scenario)> {
 
 const REPEATS: usize = 5;
 
+/// Percentiles of a sample (sorted in place).
+fn percentiles(times: &mut [f64]) -> [f64; 3] {
+    times.sort_by(f64::total_cmp);
+    let pct = |p: f64| times[((times.len() - 1) as f64 * p).round() as usize];
+    [pct(0.5), pct(0.9), pct(0.99)]
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let table_only = args.iter().any(|a| a == "table");
-    println!("per-step solve time (µs), {REPEATS} replays of each closed loop");
-    println!("{:<34} {:>9} {:>9} {:>9}", "case", "p50", "p90", "p99");
-    let all: Vec<_> = cases()
+    // `-- table <word>…`: only the cases whose label contains a word.
+    let words: Vec<&String> = args
+        .iter()
+        .skip(1)
+        .filter(|a| !a.starts_with('-') && *a != "table")
+        .collect();
+    println!("per-step solve time (µs), {REPEATS} replays of each closed loop;");
+    println!(
+        "RTI feedback: the step after `prepare` on the same state (the live controller's split)"
+    );
+    println!(
+        "{:<34} {:>8} {:>9} {:>9} {:>9} {:>10} {:>10}",
+        "case", "solver", "p50", "p90", "p99", "fb p50", "fb p99"
+    );
+    let mut all: Vec<_> = cases();
+    // Horizon scaling of the constrained tracking (issue 11: N = 60 within
+    // 3.3× of N = 20).
+    for n in [10, 40, 60] {
+        for mode in [SolveMode::Sqp, SolveMode::Rti] {
+            let mut s = Scenario::load("tracking").unwrap();
+            s.controller.mode = mode;
+            s.controller.horizon = n;
+            let m = if mode == SolveMode::Sqp { "sqp" } else { "rti" };
+            all.push((format!("tracking-N{n}/{m}"), s));
+        }
+    }
+    all.retain(|(l, _)| words.is_empty() || words.iter().any(|w| l.contains(w.as_str())));
+    let all: Vec<_> = all
         .into_iter()
         .map(|(l, s)| {
             let rec = record(&s);
@@ -142,24 +174,45 @@ fn main() {
         })
         .collect();
     for (label, s, rec) in &all {
-        let mut c = from_scenario(s).unwrap();
-        let mut times = Vec::new();
-        for _ in 0..REPEATS {
-            c.reset();
-            for r in rec {
-                let start = std::time::Instant::now();
-                std::hint::black_box(c.step(&input(r)));
-                times.push(start.elapsed().as_secs_f64() * 1e6);
+        for solver in [QpSolver::Banded, QpSolver::Clarabel] {
+            let mut s = s.clone();
+            s.controller.qp_solver = solver;
+            let mut c = from_scenario(&s).unwrap();
+            let mut times = Vec::new();
+            let mut feedback = Vec::new();
+            for _ in 0..REPEATS {
+                c.reset();
+                for r in rec {
+                    let start = std::time::Instant::now();
+                    std::hint::black_box(c.step(&input(r)));
+                    times.push(start.elapsed().as_secs_f64() * 1e6);
+                }
             }
+            let rti = s.controller.mode == SolveMode::Rti;
+            if rti {
+                for _ in 0..REPEATS {
+                    c.reset();
+                    for r in rec {
+                        c.prepare(&input(r));
+                        let start = std::time::Instant::now();
+                        std::hint::black_box(c.step(&input(r)));
+                        feedback.push(start.elapsed().as_secs_f64() * 1e6);
+                    }
+                }
+            }
+            let [p50, p90, p99] = percentiles(&mut times);
+            let name = match solver {
+                QpSolver::Banded => "banded",
+                QpSolver::Clarabel => "clarabel",
+            };
+            let fb = if rti {
+                let [f50, _, f99] = percentiles(&mut feedback);
+                format!("{f50:>10.1} {f99:>10.1}")
+            } else {
+                format!("{:>10} {:>10}", "–", "–")
+            };
+            println!("{label:<34} {name:>8} {p50:>9.1} {p90:>9.1} {p99:>9.1} {fb}");
         }
-        times.sort_by(f64::total_cmp);
-        let pct = |p: f64| times[((times.len() - 1) as f64 * p).round() as usize];
-        println!(
-            "{label:<34} {:>9.1} {:>9.1} {:>9.1}",
-            pct(0.5),
-            pct(0.9),
-            pct(0.99)
-        );
     }
     if table_only {
         return;

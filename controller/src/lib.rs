@@ -13,6 +13,7 @@
 use sprout_common::ReferencePoint;
 use sprout_common::sections::Shape;
 
+mod banded_qp;
 pub mod jacobian;
 pub mod nmpc;
 #[cfg(feature = "node")]
@@ -20,7 +21,7 @@ pub mod node;
 mod sparse;
 
 pub use jacobian::JacobianController;
-pub use nmpc::{HessianApprox, Nmpc, NmpcConfig, NmpcError};
+pub use nmpc::{HessianApprox, Nmpc, NmpcConfig, NmpcError, QpSolver};
 
 use sprout_common::Scenario;
 use sprout_common::scenario::ControllerKind;

@@ -5,7 +5,7 @@
 //! multi-section NMPC). `SPROUT_RECORD=1` prints the current table instead.
 
 use nalgebra::Vector3;
-use sprout_common::scenario::{AvoidMode, ControllerKind, PredictionModel, SolveMode};
+use sprout_common::scenario::{AvoidMode, ControllerKind, PredictionModel, QpSolver, SolveMode};
 use sprout_common::sections::{Shape, shape_from3, shape_head3};
 use sprout_common::{ReferencePoint, Scenario, builtin, kinematics};
 use sprout_controller::{StepInput, from_scenario};
@@ -116,7 +116,10 @@ fn one_section_numbers_match_the_recorded_baseline() {
     let baseline = include_str!("n1_baseline.txt");
     let record = std::env::var_os("SPROUT_RECORD").is_some();
     let mut failures = Vec::new();
-    for (label, s) in cases() {
+    for (label, mut s) in cases() {
+        // The baseline was recorded with Clarabel, the only QP solver then:
+        // the one-section path through it must not have moved a bit.
+        s.controller.qp_solver = QpSolver::Clarabel;
         let (hash, q, sum_u, steps) = run(&s);
         let line = format!(
             "{label} {hash:016x} {steps} {:?} {:?} {:?} {:?}",
@@ -144,5 +147,41 @@ fn one_section_numbers_match_the_recorded_baseline() {
             ));
         }
     }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+/// The banded QP solver (the default) closes the same loops as Clarabel to
+/// the solvers' tolerances: same step count, final configuration within
+/// `1e-6`, Σ|u| within `1e-6` relative. (Bitwise equality is not expected:
+/// two interior-point methods stop at different points inside 1e-11.)
+#[test]
+fn the_banded_qp_solver_closes_the_recorded_loops() {
+    let baseline = include_str!("n1_baseline.txt");
+    let mut failures = Vec::new();
+    let mut worst_q = 0.0f64;
+    let mut worst_u = 0.0f64;
+    for (label, mut s) in cases() {
+        s.controller.qp_solver = QpSolver::Banded;
+        let (_, q, sum_u, steps) = run(&s);
+        let want = baseline
+            .lines()
+            .find(|l| l.split(' ').next() == Some(&label))
+            .unwrap_or_else(|| panic!("{label}: not in the baseline"));
+        let w: Vec<&str> = want.split(' ').collect();
+        let want_steps: usize = w[2].parse().unwrap();
+        let qd: f64 = (0..3)
+            .map(|i| (w[3 + i].parse::<f64>().unwrap() - q[i]).abs())
+            .fold(0.0, f64::max);
+        let want_u: f64 = w[6].parse().unwrap();
+        let ud = (want_u - sum_u).abs() / want_u.abs().max(1.0);
+        worst_q = worst_q.max(qd);
+        worst_u = worst_u.max(ud);
+        if steps != want_steps || qd > 1e-6 || ud > 1e-6 {
+            failures.push(format!(
+                "{label}: {steps} steps (want {want_steps}), final q off by {qd:.3e}, Σ|u| off by {ud:.3e} (relative)"
+            ));
+        }
+    }
+    eprintln!("banded vs Clarabel baseline: worst final q {worst_q:.3e}, worst Σ|u| {worst_u:.3e}");
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }

@@ -314,6 +314,21 @@ pub struct ControllerSpec {
     pub kkt_tolerance: f64,
     /// Per-step time budget for the solver (s); 0 = no limit.
     pub time_budget: f64,
+    /// The QP solver of each SQP iteration.
+    pub qp_solver: QpSolver,
+}
+
+/// The QP solver of each SQP iteration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum QpSolver {
+    /// A banded interior-point solver (cost per iteration linear in the
+    /// horizon: the stage-ordered plan's normal matrix is banded), with
+    /// Clarabel for any QP it does not solve.
+    #[default]
+    Banded,
+    /// Clarabel only (general sparse LDLᵀ).
+    Clarabel,
 }
 
 impl Default for ControllerSpec {
@@ -330,6 +345,7 @@ impl Default for ControllerSpec {
             max_sqp_iterations: 20,
             kkt_tolerance: 1e-6,
             time_budget: 0.0,
+            qp_solver: QpSolver::Banded,
         }
     }
 }

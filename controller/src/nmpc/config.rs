@@ -2,6 +2,7 @@
 //! construction errors and the Clarabel settings every QP uses.
 
 use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder};
+pub use sprout_common::scenario::QpSolver;
 use sprout_common::scenario::{AvoidMode, InputPenalty, PredictionModel, SolveMode};
 use sprout_common::sections::{MAX_SECTIONS, SectionLayout};
 use sprout_common::{Obstacle, Scenario, ShapeBounds, Weights};
@@ -50,6 +51,8 @@ pub struct NmpcConfig {
     /// Clarabel gap / feasibility tolerance.
     pub qp_tolerance: f64,
     pub qp_max_iterations: u32,
+    /// Which QP solver runs first.
+    pub qp_solver: QpSolver,
 }
 
 impl NmpcConfig {
@@ -81,6 +84,7 @@ impl NmpcConfig {
             time_budget: c.time_budget,
             qp_tolerance: 1e-11,
             qp_max_iterations: 100,
+            qp_solver: c.qp_solver,
         }
     }
 

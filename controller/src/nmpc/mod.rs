@@ -93,7 +93,7 @@ use std::time::Instant;
 use nalgebra::Vector3;
 use sprout_common::sections::{self, SectionLayout, Shape};
 
-pub use config::{HessianApprox, NmpcConfig, NmpcError};
+pub use config::{HessianApprox, NmpcConfig, NmpcError, QpSolver};
 
 use constraints::{build_rows, groups};
 use cost::TrackingCost;

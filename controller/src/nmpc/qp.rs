@@ -13,8 +13,10 @@ use super::config::qp_settings;
 use super::constraints::Constraints;
 use super::cost::TrackingCost;
 use super::prediction::{Block, Q};
-use super::{HessianApprox, NmpcConfig, NmpcCore, NmpcError};
+use super::{HessianApprox, NmpcConfig, NmpcCore, NmpcError, QpSolver};
+use crate::banded_qp::{BandedQp, BandedStatus};
 use crate::sparse::{Pattern, PatternBuilder};
+use std::sync::atomic::Ordering;
 
 /// One QP shape: the rows of a set of row groups, with its own Clarabel
 /// workspace (fixed pattern, built once).
@@ -29,7 +31,12 @@ pub(super) struct QpShape<const NQ: usize> {
     pub work_m: Vec<f64>,
     /// Multipliers saved while a full step's KKT residual is tried.
     pub z_save: Vec<f64>,
+    /// The banded interior-point solver (the default) and Clarabel (the
+    /// fallback when it fails, or the only solver by configuration).
+    pub banded: BandedQp,
     pub solver: DefaultSolver<f64>,
+    /// Which of the two holds the last solution.
+    pub solved_by: QpSolver,
 }
 
 impl<const NQ: usize> QpShape<NQ> {
@@ -59,6 +66,7 @@ impl<const NQ: usize> QpShape<NQ> {
         // equilibration off), so this does not change any later solution.
         solver.solve();
         solver.set_termination_callback(stop);
+        let banded = BandedQp::new(p_init, &con.a);
         Ok(Self {
             con,
             b,
@@ -66,8 +74,34 @@ impl<const NQ: usize> QpShape<NQ> {
             g: vec![0.0; m],
             work_m: vec![0.0; m],
             z_save: vec![0.0; m],
+            banded,
             solver,
+            solved_by: QpSolver::Clarabel,
         })
+    }
+
+    /// The last QP solution's x.
+    pub fn sol_x(&self) -> &[f64] {
+        match self.solved_by {
+            QpSolver::Banded => &self.banded.x,
+            QpSolver::Clarabel => &self.solver.solution.x,
+        }
+    }
+
+    /// Take the last QP solution's multipliers as the iterate's.
+    pub fn accept_z(&mut self) {
+        match self.solved_by {
+            QpSolver::Banded => self.z.copy_from_slice(&self.banded.z),
+            QpSolver::Clarabel => self.z.copy_from_slice(&self.solver.solution.z),
+        }
+    }
+
+    /// The last QP solution's multipliers z ≥ 0 of `A x ≤ b`.
+    pub fn sol_z(&self) -> &[f64] {
+        match self.solved_by {
+            QpSolver::Banded => &self.banded.z,
+            QpSolver::Clarabel => &self.solver.solution.z,
+        }
     }
 }
 
@@ -398,9 +432,54 @@ impl<const NQ: usize> NmpcCore<NQ> {
         self.built_for = (*q_hat, *u_prev);
     }
 
-    /// Hand the current P, A, c, b to Clarabel and solve.
+    /// Solve the current QP: the banded solver first (unless configured
+    /// off), Clarabel when it does not solve it (Clarabel also certifies
+    /// infeasibility).
     pub(super) fn solve_qp(&mut self) -> QpOutcome {
+        let mut banded_iterations = 0;
+        if self.cfg.qp_solver == QpSolver::Banded {
+            let d = self.deadline.load(Ordering::Relaxed);
+            let epoch = self.epoch;
+            let expired = move || d != 0 && epoch.elapsed().as_nanos() as u64 > d;
+            let qp = &mut self.qp;
+            let st = qp.banded.solve(
+                &self.obj.p,
+                &self.obj.c,
+                &qp.con.a.matrix.nzval,
+                &qp.b,
+                &self.iterate.x,
+                self.cfg.qp_tolerance,
+                self.cfg.qp_max_iterations,
+                &expired,
+            );
+            banded_iterations = qp.banded.iterations;
+            match st {
+                BandedStatus::Solved | BandedStatus::AlmostSolved => {
+                    qp.solved_by = QpSolver::Banded;
+                    return QpOutcome {
+                        ok: true,
+                        iterations: banded_iterations,
+                        timed_out: false,
+                    };
+                }
+                BandedStatus::TimedOut => {
+                    return QpOutcome {
+                        ok: false,
+                        iterations: banded_iterations,
+                        timed_out: true,
+                    };
+                }
+                BandedStatus::Failed => {
+                    if self.trace {
+                        eprintln!(
+                            "   banded QP failed after {banded_iterations} iterations: Clarabel"
+                        );
+                    }
+                }
+            }
+        }
         let qp = &mut self.qp;
+        qp.solved_by = QpSolver::Clarabel;
         let upd = qp
             .solver
             .update_P(&self.obj.p.matrix.nzval)
@@ -422,7 +501,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         ) && sol.x.iter().all(|v| v.is_finite());
         QpOutcome {
             ok,
-            iterations: sol.iterations,
+            iterations: banded_iterations + sol.iterations,
             timed_out: sol.status == SolverStatus::CallbackTerminated,
         }
     }

@@ -198,11 +198,11 @@ impl<const NQ: usize> NmpcCore<NQ> {
     /// (returns true), else restored.
     fn full_step_contracts(&mut self, q_hat: &Q<NQ>, u_prev: &Q<NQ>, last_kkt: f64) -> bool {
         let it = &mut self.iterate;
-        let sol_x = &self.qp.solver.solution.x;
+        let sol_x = self.qp.sol_x();
         it.x_trial.copy_from_slice(sol_x);
         std::mem::swap(&mut it.x, &mut it.x_trial);
         self.qp.z_save.copy_from_slice(&self.qp.z);
-        self.qp.z.copy_from_slice(&self.qp.solver.solution.z);
+        self.qp.accept_z();
         self.pred.eval(&self.iterate.x, q_hat, true);
         let kkt = self.kkt_residual(q_hat, u_prev);
         if self.trace {
@@ -231,13 +231,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
     /// test. Otherwise backtracking continues.
     fn take_step(&mut self, q_hat: &Q<NQ>, u_prev: &Q<NQ>, last_kkt: f64) {
         let n = self.n;
-        let zmax = self
-            .qp
-            .solver
-            .solution
-            .z
-            .iter()
-            .fold(0.0f64, |a, v| a.max(v.abs()));
+        let zmax = self.qp.sol_z().iter().fold(0.0f64, |a, v| a.max(v.abs()));
         let it = &mut self.iterate;
         it.merit_penalty = it.merit_penalty.max(1.5 * zmax + 1e-3);
         // Merit at the current iterate (tips in workspace are at x).
@@ -252,7 +246,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         self.qp.work_m = g0;
         self.cost
             .gradient(x, q_hat, u_prev, &self.pred, &mut self.work_n);
-        let sol_x = &self.qp.solver.solution.x;
+        let sol_x = self.qp.sol_x();
         let mut dir_deriv = 0.0;
         for i in 0..n {
             dir_deriv += self.work_n[i] * (sol_x[i] - x[i]);
@@ -261,7 +255,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         let mut alpha = 1.0;
         for _ in 0..12 {
             let it = &mut self.iterate;
-            let sol_x = &self.qp.solver.solution.x;
+            let sol_x = self.qp.sol_x();
             for ((xt, &xi), &si) in it.x_trial.iter_mut().zip(&it.x).zip(sol_x) {
                 *xt = xi + alpha * (si - xi);
             }
@@ -299,7 +293,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         }
         let it = &mut self.iterate;
         it.x.copy_from_slice(&it.x_trial);
-        self.qp.z.copy_from_slice(&self.qp.solver.solution.z);
+        self.qp.accept_z();
     }
 
     /// KKT residual of the NLP at the iterate with multipliers `qp.z`.
@@ -439,8 +433,8 @@ impl<const NQ: usize> NmpcCore<NQ> {
             kkt = self.kkt_residual(q_hat, u_prev);
             if self.trace {
                 eprintln!(
-                    "it {it} qp_its {} kkt {kkt:.3e} status {:?}",
-                    out.iterations, self.qp.solver.solution.status
+                    "it {it} qp_its {} kkt {kkt:.3e} by {:?}",
+                    out.iterations, self.qp.solved_by
                 );
             }
             if kkt <= self.cfg.kkt_tolerance {

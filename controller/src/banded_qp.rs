@@ -1,0 +1,659 @@
+//! A primal-dual interior-point QP solver for the NMPC's banded QPs.
+//!
+//! `min ½xᵀPx + cᵀx  s.t.  A x + s = b, s ≥ 0` (Clarabel's form with one
+//! non-negative cone, same multipliers z ≥ 0: `Px + c + Aᵀz = 0`).
+//!
+//! Why a second solver next to Clarabel: the NMPC's decision vector is the
+//! stage-ordered plan, P is block-tridiagonal and every row of A touches one
+//! stage or two neighbouring ones, so the normal matrix `P + AᵀWA` of an
+//! interior-point step is banded (half-bandwidth `2·NQ − 1`). Its Cholesky
+//! costs `O(n·w²)` — linear in the horizon, as a Riccati recursion — where
+//! a general sparse LDLᵀ of the full KKT system costs several times more per
+//! iteration. The method is Mehrotra's predictor-corrector on the normal
+//! equations; the band is read off the patterns once, so any pattern is
+//! solved correctly (a wide one is only slower).
+//!
+//! It has no infeasibility certificate: a QP it cannot solve within its
+//! iterations returns [`BandedStatus::Failed`] and the caller hands the
+//! same data to Clarabel, which has one (homogeneous embedding).
+//!
+//! Everything is sized in [`BandedQp::new`]; a solve allocates nothing.
+
+use clarabel::algebra::CscMatrix;
+
+use crate::sparse::Pattern;
+
+/// How a solve ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum BandedStatus {
+    /// Residuals and gap within the tolerance.
+    Solved,
+    /// Gap and primal residual within the tolerance, stationarity within
+    /// 1000× of it, where the normal equations' conditioning stops progress.
+    AlmostSolved,
+    /// Out of iterations, no step possible or numerically stuck: unsolved.
+    Failed,
+    /// The deadline passed (checked once per iteration).
+    TimedOut,
+}
+
+/// Workspace of one QP shape (P's and A's patterns fixed).
+pub(crate) struct BandedQp {
+    n: usize,
+    m: usize,
+    /// Half-bandwidth of `P + AᵀA`.
+    w: usize,
+    /// A by rows: for row r, `a_pos[a_ptr[r]..a_ptr[r+1]]` are positions in
+    /// A's values and `a_col[..]` their columns (ascending).
+    a_ptr: Vec<usize>,
+    a_pos: Vec<usize>,
+    a_col: Vec<usize>,
+    /// Band storage of the normal matrix and its Cholesky factor U (UᵀU):
+    /// entry (i, j), i ≤ j ≤ i + w, at `band[i·(w+1) + j − i]`.
+    band: Vec<f64>,
+    pub x: Vec<f64>,
+    pub s: Vec<f64>,
+    pub z: Vec<f64>,
+    dx: Vec<f64>,
+    ds: Vec<f64>,
+    dz: Vec<f64>,
+    ds_aff: Vec<f64>,
+    dz_aff: Vec<f64>,
+    r_d: Vec<f64>,
+    r_p: Vec<f64>,
+    r_c: Vec<f64>,
+    wdiag: Vec<f64>,
+    tmp_m: Vec<f64>,
+    tmp_n: Vec<f64>,
+    /// A's values in row order.
+    avr: Vec<f64>,
+    /// Right-hand side and residual of the normal equations.
+    rhs: Vec<f64>,
+    res: Vec<f64>,
+    /// c and b of the step form.
+    c_s: Vec<f64>,
+    b_s: Vec<f64>,
+    /// Iterations of the last solve.
+    pub iterations: u32,
+    /// Print every iteration to stderr (env `SPROUT_TRACE_QP`, read once).
+    trace: bool,
+}
+
+/// `y = A x` over A's rows.
+fn mul_a(ptr: &[usize], col: &[usize], av: &[f64], x: &[f64], y: &mut [f64]) {
+    for (r, yr) in y.iter_mut().enumerate() {
+        let mut acc = 0.0;
+        for k in ptr[r]..ptr[r + 1] {
+            acc += av[k] * x[col[k]];
+        }
+        *yr = acc;
+    }
+}
+
+/// `y = Aᵀ v` over A's rows.
+fn mul_at(ptr: &[usize], col: &[usize], av: &[f64], v: &[f64], y: &mut [f64]) {
+    y.fill(0.0);
+    for (r, &vr) in v.iter().enumerate() {
+        if vr == 0.0 {
+            continue;
+        }
+        for k in ptr[r]..ptr[r + 1] {
+            y[col[k]] += av[k] * vr;
+        }
+    }
+}
+
+fn inf_norm(v: &[f64]) -> f64 {
+    v.iter().fold(0.0f64, |a, x| a.max(x.abs()))
+}
+
+/// Largest α ∈ (0, 1] with v + α dv ≥ 0 (v > 0).
+fn max_step(v: &[f64], dv: &[f64]) -> f64 {
+    let mut a = 1.0f64;
+    for (&vi, &di) in v.iter().zip(dv) {
+        if di < 0.0 {
+            a = a.min(-vi / di);
+        }
+    }
+    a
+}
+
+impl BandedQp {
+    /// Workspace for P (upper triangle, n × n) and A (m × n) of fixed
+    /// patterns.
+    pub fn new(p: &CscMatrix<f64>, a: &Pattern) -> Self {
+        let n = p.n;
+        let m = a.matrix.m;
+        let mut w = 0usize;
+        for c in 0..n {
+            for &r in &p.rowval[p.colptr[c]..p.colptr[c + 1]] {
+                w = w.max(c.abs_diff(r));
+            }
+        }
+        // Rows of A: counting sort of the CSC entries by row.
+        let mut a_ptr = vec![0usize; m + 1];
+        for &r in &a.matrix.rowval {
+            a_ptr[r + 1] += 1;
+        }
+        for r in 0..m {
+            a_ptr[r + 1] += a_ptr[r];
+        }
+        let nnz = a.matrix.rowval.len();
+        let mut a_pos = vec![0usize; nnz];
+        let mut a_col = vec![0usize; nnz];
+        let mut fill = a_ptr.clone();
+        // CSC is column-major, so each row's entries arrive by ascending column.
+        for (k, (&r, &c)) in a.matrix.rowval.iter().zip(&a.cols).enumerate() {
+            a_pos[fill[r]] = k;
+            a_col[fill[r]] = c;
+            fill[r] += 1;
+        }
+        for r in 0..m {
+            let cols = &a_col[a_ptr[r]..a_ptr[r + 1]];
+            if let (Some(&lo), Some(&hi)) = (cols.first(), cols.last()) {
+                w = w.max(hi - lo);
+            }
+        }
+        let w = w.min(n.saturating_sub(1));
+        if std::env::var_os("SPROUT_TRACE_QP").is_some() {
+            eprintln!("banded QP: n {n}, m {m}, half-bandwidth {w}, nnz(A) {nnz}");
+        }
+        Self {
+            n,
+            m,
+            w,
+            a_ptr,
+            a_pos,
+            a_col,
+            band: vec![0.0; n * (w + 1)],
+            x: vec![0.0; n],
+            s: vec![0.0; m],
+            z: vec![0.0; m],
+            dx: vec![0.0; n],
+            ds: vec![0.0; m],
+            dz: vec![0.0; m],
+            ds_aff: vec![0.0; m],
+            dz_aff: vec![0.0; m],
+            r_d: vec![0.0; n],
+            r_p: vec![0.0; m],
+            r_c: vec![0.0; m],
+            wdiag: vec![0.0; m],
+            tmp_m: vec![0.0; m],
+            tmp_n: vec![0.0; n],
+            avr: vec![0.0; nnz],
+            rhs: vec![0.0; n],
+            res: vec![0.0; n],
+            c_s: vec![0.0; n],
+            b_s: vec![0.0; m],
+            iterations: 0,
+            trace: std::env::var_os("SPROUT_TRACE_QP").is_some(),
+        }
+    }
+
+    /// Half-bandwidth of the normal matrix.
+    #[cfg(test)]
+    pub fn bandwidth(&self) -> usize {
+        self.w
+    }
+
+    /// Band of `P + Aᵀ diag(wdiag) A + δI`, factored in place (UᵀU).
+    /// False when a pivot is not positive (P not positive definite).
+    fn factor(&mut self, p: &Pattern, av: &[f64], delta: f64) -> bool {
+        let (n, w) = (self.n, self.w);
+        let ld = w + 1;
+        let band = &mut self.band;
+        band.fill(0.0);
+        for ((&r, &c), &v) in p.matrix.rowval.iter().zip(&p.cols).zip(&p.matrix.nzval) {
+            let (i, j) = if r <= c { (r, c) } else { (c, r) };
+            band[i * ld + j - i] += v;
+        }
+        for r in 0..self.m {
+            let wr = self.wdiag[r];
+            let (lo, hi) = (self.a_ptr[r], self.a_ptr[r + 1]);
+            for k1 in lo..hi {
+                let i = self.a_col[k1];
+                let vi = wr * av[k1];
+                for k2 in k1..hi {
+                    let j = self.a_col[k2];
+                    band[i * ld + j - i] += vi * av[k2];
+                }
+            }
+        }
+        for i in 0..n {
+            band[i * ld] += delta;
+        }
+        for i in 0..n {
+            let jmax = (i + w).min(n - 1);
+            let kmin = i.saturating_sub(w);
+            // Diagonal.
+            let mut d = band[i * ld];
+            for k in kmin..i {
+                let u = band[k * ld + i - k];
+                d -= u * u;
+            }
+            if !(d > 0.0 && d.is_finite()) {
+                return false;
+            }
+            let d = d.sqrt();
+            band[i * ld] = d;
+            for j in i + 1..=jmax {
+                let mut v = band[i * ld + j - i];
+                for k in j.saturating_sub(w)..i {
+                    v -= band[k * ld + i - k] * band[k * ld + j - k];
+                }
+                band[i * ld + j - i] = v / d;
+            }
+        }
+        true
+    }
+
+    /// Solve UᵀU y = r in place.
+    fn back_solve(&self, r: &mut [f64]) {
+        let (n, w) = (self.n, self.w);
+        let ld = w + 1;
+        let band = &self.band;
+        for i in 0..n {
+            let mut v = r[i];
+            for k in i.saturating_sub(w)..i {
+                v -= band[k * ld + i - k] * r[k];
+            }
+            r[i] = v / band[i * ld];
+        }
+        for i in (0..n).rev() {
+            let mut v = r[i];
+            for j in i + 1..=(i + w).min(n - 1) {
+                v -= band[i * ld + j - i] * r[j];
+            }
+            r[i] = v / band[i * ld];
+        }
+    }
+
+    /// The Newton direction for complementarity target `r_c` (in
+    /// `self.r_c`) with the factor of the current W: dx, ds, dz.
+    fn direction(&mut self, p: &Pattern, av: &[f64], refine: usize) {
+        // rhs = −r_d − Aᵀ(W r_p − r_c / s)
+        for i in 0..self.m {
+            self.tmp_m[i] = self.wdiag[i] * self.r_p[i] - self.r_c[i] / self.s[i];
+        }
+        mul_at(&self.a_ptr, &self.a_col, av, &self.tmp_m, &mut self.tmp_n);
+        for i in 0..self.n {
+            self.rhs[i] = -self.r_d[i] - self.tmp_n[i];
+        }
+        self.dx.copy_from_slice(&self.rhs);
+        let mut dx = std::mem::take(&mut self.dx);
+        self.back_solve(&mut dx);
+        // Iterative refinement against the unregularised matrix: as W
+        // spreads over many decades near the solution the factor loses
+        // digits, and the error of M·dx = rhs is exactly the stationarity
+        // residual of the next iterate.
+        let rn = inf_norm(&self.rhs);
+        let mut res = std::mem::take(&mut self.res);
+        for _ in 0..refine {
+            p.mul_symmetric_upper(&dx, &mut self.tmp_n);
+            mul_a(&self.a_ptr, &self.a_col, av, &dx, &mut self.tmp_m);
+            for (t, &w) in self.tmp_m.iter_mut().zip(&self.wdiag) {
+                *t *= w;
+            }
+            mul_at(&self.a_ptr, &self.a_col, av, &self.tmp_m, &mut res);
+            for i in 0..self.n {
+                res[i] = self.rhs[i] - self.tmp_n[i] - res[i];
+            }
+            if inf_norm(&res) <= 1e-15 * rn {
+                break;
+            }
+            self.back_solve(&mut res);
+            for (d, r) in dx.iter_mut().zip(&res) {
+                *d += r;
+            }
+        }
+        self.res = res;
+        self.dx = dx;
+        mul_a(&self.a_ptr, &self.a_col, av, &self.dx, &mut self.tmp_m);
+        for i in 0..self.m {
+            self.ds[i] = -self.r_p[i] - self.tmp_m[i];
+            self.dz[i] = self.wdiag[i] * (self.r_p[i] + self.tmp_m[i]) - self.r_c[i] / self.s[i];
+        }
+    }
+
+    /// Residuals at (x, s, z): r_d = Px + c + Aᵀz, r_p = Ax + s − b.
+    /// Returns (‖r_d‖∞, ‖r_p‖∞, ‖Px‖∞ + ‖Aᵀz‖∞ scale, xᵀPx).
+    fn residuals(&mut self, p: &Pattern, c: &[f64], av: &[f64], b: &[f64]) -> (f64, f64, f64, f64) {
+        p.mul_symmetric_upper(&self.x, &mut self.r_d);
+        let xpx: f64 = self.x.iter().zip(&self.r_d).map(|(a, b)| a * b).sum();
+        let px = inf_norm(&self.r_d);
+        mul_at(&self.a_ptr, &self.a_col, av, &self.z, &mut self.tmp_n);
+        let atz = inf_norm(&self.tmp_n);
+        for i in 0..self.n {
+            self.r_d[i] += c[i] + self.tmp_n[i];
+        }
+        mul_a(&self.a_ptr, &self.a_col, av, &self.x, &mut self.r_p);
+        let mut rp = 0.0f64;
+        for i in 0..self.m {
+            self.r_p[i] += self.s[i] - b[i];
+            rp = rp.max(self.r_p[i].abs());
+        }
+        (inf_norm(&self.r_d), rp, px.max(atz), xpx)
+    }
+
+    /// Solve with P (upper triangle, P's pattern), c, A's values `av` (A's
+    /// pattern) and b, in the step `d = x − origin` from a point near the
+    /// solution (the SQP's linearisation point): the objective and gap are
+    /// then the step's, whatever the size of x. `tol` is the relative
+    /// tolerance on the residuals and the duality gap; `expired` is asked
+    /// once per iteration. The solution is `self.x` (x, not d), `self.z`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn solve(
+        &mut self,
+        p: &Pattern,
+        c: &[f64],
+        av: &[f64],
+        b: &[f64],
+        origin: &[f64],
+        tol: f64,
+        max_iter: u32,
+        expired: &dyn Fn() -> bool,
+    ) -> BandedStatus {
+        // A's values in row order (the rows' loops read them contiguously).
+        let mut avr = std::mem::take(&mut self.avr);
+        for (v, &k) in avr.iter_mut().zip(&self.a_pos) {
+            *v = av[k];
+        }
+        let av = &avr[..];
+        let mut c_s = std::mem::take(&mut self.c_s);
+        let mut b_s = std::mem::take(&mut self.b_s);
+        p.mul_symmetric_upper(origin, &mut c_s);
+        for (ci, &c0) in c_s.iter_mut().zip(c) {
+            *ci += c0;
+        }
+        mul_a(&self.a_ptr, &self.a_col, av, origin, &mut b_s);
+        for (bi, &b0) in b_s.iter_mut().zip(b) {
+            *bi = b0 - *bi;
+        }
+        let st = self.solve_step(p, &c_s, av, &b_s, tol, max_iter, expired);
+        for (xi, &o) in self.x.iter_mut().zip(origin) {
+            *xi += o;
+        }
+        self.c_s = c_s;
+        self.b_s = b_s;
+        self.avr = avr;
+        st
+    }
+
+    /// [`Self::solve`] with origin 0.
+    #[allow(clippy::too_many_arguments)]
+    fn solve_step(
+        &mut self,
+        p: &Pattern,
+        c: &[f64],
+        av: &[f64],
+        b: &[f64],
+        tol: f64,
+        max_iter: u32,
+        expired: &dyn Fn() -> bool,
+    ) -> BandedStatus {
+        let (n, m) = (self.n, self.m);
+        self.iterations = 0;
+        // Regularisation of the normal matrix: relative to P's scale, far
+        // below the tolerance's effect on the step.
+        let pscale = inf_norm(&p.matrix.nzval).max(1.0);
+        let delta = 1e-13 * pscale;
+        let cn = inf_norm(c);
+        let bn = inf_norm(b);
+
+        // Start: (P + AᵀA) x = −c + Aᵀb, s = b − Ax, z = −s, both shifted
+        // into the interior (cvxopt's rule).
+        self.wdiag.fill(1.0);
+        if !self.factor(p, av, delta) {
+            return BandedStatus::Failed;
+        }
+        mul_at(&self.a_ptr, &self.a_col, av, b, &mut self.tmp_n);
+        for i in 0..n {
+            self.x[i] = self.tmp_n[i] - c[i];
+        }
+        let mut x = std::mem::take(&mut self.x);
+        self.back_solve(&mut x);
+        self.x = x;
+        if m == 0 {
+            self.iterations = 1;
+            return if self.x.iter().all(|v| v.is_finite()) {
+                BandedStatus::Solved
+            } else {
+                BandedStatus::Failed
+            };
+        }
+        mul_a(&self.a_ptr, &self.a_col, av, &self.x, &mut self.tmp_m);
+        let mut smin = f64::INFINITY;
+        for i in 0..m {
+            self.s[i] = b[i] - self.tmp_m[i];
+            smin = smin.min(self.s[i]);
+        }
+        let zmin = -self.s.iter().fold(f64::NEG_INFINITY, |a, &v| a.max(v));
+        let shift_s = if smin < 0.0 { 1.0 - smin } else { 1.0 };
+        let shift_z = if zmin < 0.0 { 1.0 - zmin } else { 1.0 };
+        for i in 0..m {
+            self.z[i] = -self.s[i] + shift_z;
+            self.s[i] += shift_s;
+        }
+        for _ in 0..max_iter {
+            if expired() {
+                return BandedStatus::TimedOut;
+            }
+            let (rd, rp, scale, xpx) = self.residuals(p, c, av, b);
+            let gap: f64 = self.s.iter().zip(&self.z).map(|(a, b)| a * b).sum();
+            let cx: f64 = c.iter().zip(&self.x).map(|(a, b)| a * b).sum();
+            let bz: f64 = b.iter().zip(&self.z).map(|(a, b)| a * b).sum();
+            // Primal and dual objectives; the gap is relative to the smaller
+            // (Clarabel's measure).
+            let pobj = 0.5 * xpx + cx;
+            let dobj = -0.5 * xpx - bz;
+            if !(rd.is_finite() && rp.is_finite() && gap.is_finite()) {
+                return BandedStatus::Failed;
+            }
+            let rp_ok = rp <= tol * (1.0 + bn);
+            let gap_ok = gap <= tol * pobj.abs().min(dobj.abs()).max(1.0);
+            let rd_tol = tol * (1.0 + cn.max(scale));
+            if rp_ok && gap_ok && rd <= rd_tol {
+                return BandedStatus::Solved;
+            }
+            if rp_ok && gap_ok && rd <= 1e3 * rd_tol {
+                // Complementarity is at the tolerance, so W already spans
+                // its final decades: further iterations lose stationarity
+                // digits to the normal equations' conditioning instead of
+                // gaining any (Clarabel's "almost solved").
+                return BandedStatus::AlmostSolved;
+            }
+            self.iterations += 1;
+            let mu = gap / m as f64;
+            for i in 0..m {
+                self.wdiag[i] = self.z[i] / self.s[i];
+            }
+            if !self.factor(p, av, delta) {
+                return BandedStatus::Failed;
+            }
+            // Predictor (affine scaling).
+            for i in 0..m {
+                self.r_c[i] = self.s[i] * self.z[i];
+            }
+            self.direction(p, av, 0);
+            let a_aff = max_step(&self.s, &self.ds).min(max_step(&self.z, &self.dz));
+            let mut gap_aff = 0.0;
+            for i in 0..m {
+                gap_aff += (self.s[i] + a_aff * self.ds[i]) * (self.z[i] + a_aff * self.dz[i]);
+            }
+            let sigma = (gap_aff / gap).clamp(0.0, 1.0).powi(3);
+            std::mem::swap(&mut self.ds, &mut self.ds_aff);
+            std::mem::swap(&mut self.dz, &mut self.dz_aff);
+            // Corrector: centring plus the second-order term.
+            for i in 0..m {
+                self.r_c[i] = self.s[i] * self.z[i] + self.ds_aff[i] * self.dz_aff[i] - sigma * mu;
+            }
+            self.direction(p, av, 1);
+            let alpha =
+                (0.99 * max_step(&self.s, &self.ds).min(max_step(&self.z, &self.dz))).min(1.0);
+            if self.trace {
+                eprintln!(
+                    "bqp it {} rd {rd:.2e} rp {rp:.2e} gap {gap:.2e} pobj {pobj:.3e} dobj {dobj:.3e} a_aff {a_aff:.3} sigma {sigma:.2e} alpha {alpha:.3}",
+                    self.iterations
+                );
+            }
+            if !(alpha > 1e-10) {
+                return BandedStatus::Failed;
+            }
+            for i in 0..n {
+                self.x[i] += alpha * self.dx[i];
+            }
+            for i in 0..m {
+                self.s[i] = (self.s[i] + alpha * self.ds[i]).max(f64::MIN_POSITIVE);
+                self.z[i] = (self.z[i] + alpha * self.dz[i]).max(f64::MIN_POSITIVE);
+            }
+        }
+        BandedStatus::Failed
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sparse::PatternBuilder;
+
+    /// A tridiagonal PD P and box rows plus difference rows, like the NMPC.
+    fn problem(n: usize) -> (Pattern, Pattern, Vec<f64>, Vec<f64>) {
+        let mut pb = PatternBuilder::default();
+        for i in 0..n {
+            pb.add(i, i);
+            if i + 1 < n {
+                pb.add(i, i + 1);
+            }
+        }
+        let mut p = pb.build(n, n);
+        for i in 0..n {
+            let k = p.pos(i, i);
+            p.values_mut()[k] = 2.0 + (i % 3) as f64;
+            if i + 1 < n {
+                let k = p.pos(i, i + 1);
+                p.values_mut()[k] = -0.5;
+            }
+        }
+        let m = 3 * n;
+        let mut ab = PatternBuilder::default();
+        for i in 0..n {
+            ab.add(i, i);
+            ab.add(n + i, i);
+            ab.add(2 * n + i, i);
+            if i > 0 {
+                ab.add(2 * n + i, i - 1);
+            }
+        }
+        let mut a = ab.build(m, n);
+        let mut b = vec![0.0; m];
+        for i in 0..n {
+            let k = a.pos(i, i);
+            a.values_mut()[k] = 1.0;
+            b[i] = 0.3;
+            let k = a.pos(n + i, i);
+            a.values_mut()[k] = -1.0;
+            b[n + i] = 0.2;
+            let k = a.pos(2 * n + i, i);
+            a.values_mut()[k] = 1.0;
+            if i > 0 {
+                let k = a.pos(2 * n + i, i - 1);
+                a.values_mut()[k] = -1.0;
+            }
+            b[2 * n + i] = 0.05;
+        }
+        let c: Vec<f64> = (0..n).map(|i| ((i * 7) % 5) as f64 - 2.0).collect();
+        (p, a, c, b)
+    }
+
+    #[test]
+    fn matches_clarabel_on_a_banded_qp_with_active_rows() {
+        use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT};
+        let n = 30;
+        let (p, a, c, b) = problem(n);
+        let mut qp = BandedQp::new(&p.matrix, &a);
+        assert_eq!(qp.bandwidth(), 1);
+        // The step form must not depend on where it starts.
+        let origin: Vec<f64> = (0..n).map(|i| 0.1 * i as f64 - 1.0).collect();
+        let st = qp.solve(&p, &c, &a.matrix.nzval, &b, &origin, 1e-11, 100, &|| false);
+        assert_eq!(st, BandedStatus::Solved);
+        let settings = DefaultSettingsBuilder::default()
+            .verbose(false)
+            .tol_gap_abs(1e-11)
+            .tol_gap_rel(1e-11)
+            .tol_feas(1e-11)
+            .build()
+            .unwrap();
+        let cones = [NonnegativeConeT(a.matrix.m)];
+        let mut cl = DefaultSolver::new(&p.matrix, &c, &a.matrix, &b, &cones, settings).unwrap();
+        cl.solve();
+        let mut active = 0;
+        for i in 0..n {
+            assert!((qp.x[i] - cl.solution.x[i]).abs() < 1e-8, "x[{i}]");
+        }
+        for r in 0..a.matrix.m {
+            assert!((qp.z[r] - cl.solution.z[r]).abs() < 1e-7, "z[{r}]");
+            if qp.z[r] > 1e-6 {
+                active += 1;
+            }
+        }
+        assert!(active > 5, "the test needs active rows, has {active}");
+        assert!(qp.iterations < 30, "{} iterations", qp.iterations);
+    }
+
+    #[test]
+    fn infeasible_rows_fail_instead_of_answering() {
+        let n = 5;
+        let (p, a, c, mut b) = problem(n);
+        // x_0 ≤ 0.3 and −x_0 ≤ −1 (x_0 ≥ 1): no solution.
+        b[n] = -1.0;
+        let mut qp = BandedQp::new(&p.matrix, &a);
+        let st = qp.solve(
+            &p,
+            &c,
+            &a.matrix.nzval,
+            &b,
+            &vec![0.0; p.matrix.n],
+            1e-11,
+            100,
+            &|| false,
+        );
+        assert_eq!(st, BandedStatus::Failed);
+    }
+
+    #[test]
+    fn an_expired_deadline_stops_before_the_first_iteration() {
+        let (p, a, c, b) = problem(10);
+        let mut qp = BandedQp::new(&p.matrix, &a);
+        let st = qp.solve(
+            &p,
+            &c,
+            &a.matrix.nzval,
+            &b,
+            &vec![0.0; p.matrix.n],
+            1e-11,
+            100,
+            &|| true,
+        );
+        assert_eq!(st, BandedStatus::TimedOut);
+        assert_eq!(qp.iterations, 0);
+    }
+
+    #[test]
+    fn a_matrix_that_is_not_positive_definite_fails() {
+        let (mut p, a, c, b) = problem(4);
+        let k = p.pos(2, 2);
+        p.values_mut()[k] = -50.0;
+        let mut qp = BandedQp::new(&p.matrix, &a);
+        let st = qp.solve(
+            &p,
+            &c,
+            &a.matrix.nzval,
+            &b,
+            &vec![0.0; p.matrix.n],
+            1e-11,
+            100,
+            &|| false,
+        );
+        assert_eq!(st, BandedStatus::Failed);
+    }
+}

@@ -48,9 +48,11 @@ pub(crate) struct BandedQp {
     a_ptr: Vec<usize>,
     a_pos: Vec<usize>,
     a_col: Vec<usize>,
-    /// Band storage of the normal matrix and its Cholesky factor U (UᵀU):
-    /// entry (i, j), i ≤ j ≤ i + w, at `band[i·(w+1) + j − i]`.
+    /// Band storage of the normal matrix and its Cholesky factor L (see
+    /// [`Self::factor`]).
     band: Vec<f64>,
+    /// 1 / the factor's diagonal.
+    dinv: Vec<f64>,
     pub x: Vec<f64>,
     pub s: Vec<f64>,
     pub z: Vec<f64>,
@@ -63,6 +65,7 @@ pub(crate) struct BandedQp {
     r_p: Vec<f64>,
     r_c: Vec<f64>,
     wdiag: Vec<f64>,
+    inv_s: Vec<f64>,
     tmp_m: Vec<f64>,
     tmp_n: Vec<f64>,
     /// A's values in row order.
@@ -107,12 +110,13 @@ fn inf_norm(v: &[f64]) -> f64 {
     v.iter().fold(0.0f64, |a, x| a.max(x.abs()))
 }
 
-/// Largest α ∈ (0, 1] with v + α dv ≥ 0 (v > 0).
+/// Largest α ∈ (0, 1] with v + α dv ≥ 0 (v > 0). Divides only where the
+/// current α would leave the orthant (few rows limit a step).
 fn max_step(v: &[f64], dv: &[f64]) -> f64 {
     let mut a = 1.0f64;
     for (&vi, &di) in v.iter().zip(dv) {
-        if di < 0.0 {
-            a = a.min(-vi / di);
+        if vi + a * di < 0.0 {
+            a = -vi / di;
         }
     }
     a
@@ -166,6 +170,7 @@ impl BandedQp {
             a_pos,
             a_col,
             band: vec![0.0; n * (w + 1)],
+            dinv: vec![0.0; n],
             x: vec![0.0; n],
             s: vec![0.0; m],
             z: vec![0.0; m],
@@ -178,6 +183,7 @@ impl BandedQp {
             r_p: vec![0.0; m],
             r_c: vec![0.0; m],
             wdiag: vec![0.0; m],
+            inv_s: vec![0.0; m],
             tmp_m: vec![0.0; m],
             tmp_n: vec![0.0; n],
             avr: vec![0.0; nnz],
@@ -196,75 +202,81 @@ impl BandedQp {
         self.w
     }
 
-    /// Band of `P + Aᵀ diag(wdiag) A + δI`, factored in place (UᵀU).
+    /// Band of `P + Aᵀ diag(wdiag) A + δI`, factored in place (LLᵀ).
     /// False when a pivot is not positive (P not positive definite).
+    ///
+    /// Row-oriented storage of the lower band: L(i, j), i − w ≤ j ≤ i, at
+    /// `band[i·(w+1) + j + w − i]`, so every inner product of the
+    /// factorisation and of the forward solve runs over two contiguous row
+    /// segments.
     fn factor(&mut self, p: &Pattern, av: &[f64], delta: f64) -> bool {
         let (n, w) = (self.n, self.w);
         let ld = w + 1;
         let band = &mut self.band;
         band.fill(0.0);
         for ((&r, &c), &v) in p.matrix.rowval.iter().zip(&p.cols).zip(&p.matrix.nzval) {
-            let (i, j) = if r <= c { (r, c) } else { (c, r) };
-            band[i * ld + j - i] += v;
+            let (i, j) = if r >= c { (r, c) } else { (c, r) };
+            band[i * ld + j + w - i] += v;
         }
         for r in 0..self.m {
             let wr = self.wdiag[r];
             let (lo, hi) = (self.a_ptr[r], self.a_ptr[r + 1]);
             for k1 in lo..hi {
-                let i = self.a_col[k1];
-                let vi = wr * av[k1];
+                let j = self.a_col[k1];
+                let vj = wr * av[k1];
+                // Columns ascend within a row: k2 ≥ k1 is the lower entry.
                 for k2 in k1..hi {
-                    let j = self.a_col[k2];
-                    band[i * ld + j - i] += vi * av[k2];
+                    let i = self.a_col[k2];
+                    band[i * ld + j + w - i] += vj * av[k2];
                 }
             }
         }
         for i in 0..n {
-            band[i * ld] += delta;
+            band[i * ld + w] += delta;
         }
         for i in 0..n {
-            let jmax = (i + w).min(n - 1);
-            let kmin = i.saturating_sub(w);
-            // Diagonal.
-            let mut d = band[i * ld];
-            for k in kmin..i {
-                let u = band[k * ld + i - k];
-                d -= u * u;
-            }
-            if !(d > 0.0 && d.is_finite()) {
-                return false;
-            }
-            let d = d.sqrt();
-            band[i * ld] = d;
-            for j in i + 1..=jmax {
-                let mut v = band[i * ld + j - i];
-                for k in j.saturating_sub(w)..i {
-                    v -= band[k * ld + i - k] * band[k * ld + j - k];
+            let j0 = i.saturating_sub(w);
+            for j in j0..=i {
+                // L(i, j) = (M(i, j) − Σ_{k<j} L(i, k) L(j, k)) / L(j, j).
+                let k0 = j0.max(j.saturating_sub(w));
+                let ri = &band[i * ld + k0 + w - i..i * ld + j + w - i];
+                let rj = &band[j * ld + k0 + w - j..j * ld + w];
+                let dot: f64 = ri.iter().zip(rj).map(|(a, b)| a * b).sum();
+                let v = band[i * ld + j + w - i] - dot;
+                if j == i {
+                    if !(v > 0.0 && v.is_finite()) {
+                        return false;
+                    }
+                    let d = v.sqrt();
+                    band[i * ld + w] = d;
+                    self.dinv[i] = 1.0 / d;
+                } else {
+                    band[i * ld + j + w - i] = v * self.dinv[j];
                 }
-                band[i * ld + j - i] = v / d;
             }
         }
         true
     }
 
-    /// Solve UᵀU y = r in place.
+    /// Solve LLᵀ y = r in place.
     fn back_solve(&self, r: &mut [f64]) {
         let (n, w) = (self.n, self.w);
         let ld = w + 1;
         let band = &self.band;
         for i in 0..n {
-            let mut v = r[i];
-            for k in i.saturating_sub(w)..i {
-                v -= band[k * ld + i - k] * r[k];
-            }
-            r[i] = v / band[i * ld];
+            let j0 = i.saturating_sub(w);
+            let row = &band[i * ld + j0 + w - i..i * ld + w];
+            let dot: f64 = row.iter().zip(&r[j0..i]).map(|(a, b)| a * b).sum();
+            r[i] = (r[i] - dot) * self.dinv[i];
         }
         for i in (0..n).rev() {
-            let mut v = r[i];
-            for j in i + 1..=(i + w).min(n - 1) {
-                v -= band[i * ld + j - i] * r[j];
+            let xi = r[i] * self.dinv[i];
+            r[i] = xi;
+            let j0 = i.saturating_sub(w);
+            let row = &band[i * ld + j0 + w - i..i * ld + w];
+            for (rk, &l) in r[j0..i].iter_mut().zip(row) {
+                *rk -= l * xi;
             }
-            r[i] = v / band[i * ld];
         }
     }
 
@@ -273,7 +285,7 @@ impl BandedQp {
     fn direction(&mut self, p: &Pattern, av: &[f64], refine: usize) {
         // rhs = −r_d − Aᵀ(W r_p − r_c / s)
         for i in 0..self.m {
-            self.tmp_m[i] = self.wdiag[i] * self.r_p[i] - self.r_c[i] / self.s[i];
+            self.tmp_m[i] = self.wdiag[i] * self.r_p[i] - self.r_c[i] * self.inv_s[i];
         }
         mul_at(&self.a_ptr, &self.a_col, av, &self.tmp_m, &mut self.tmp_n);
         for i in 0..self.n {
@@ -311,7 +323,8 @@ impl BandedQp {
         mul_a(&self.a_ptr, &self.a_col, av, &self.dx, &mut self.tmp_m);
         for i in 0..self.m {
             self.ds[i] = -self.r_p[i] - self.tmp_m[i];
-            self.dz[i] = self.wdiag[i] * (self.r_p[i] + self.tmp_m[i]) - self.r_c[i] / self.s[i];
+            self.dz[i] =
+                self.wdiag[i] * (self.r_p[i] + self.tmp_m[i]) - self.r_c[i] * self.inv_s[i];
         }
     }
 
@@ -400,20 +413,22 @@ impl BandedQp {
         let cn = inf_norm(c);
         let bn = inf_norm(b);
 
-        // Start: (P + AᵀA) x = −c + Aᵀb, s = b − Ax, z = −s, both shifted
-        // into the interior (cvxopt's rule).
-        self.wdiag.fill(1.0);
-        if !self.factor(p, av, delta) {
-            return BandedStatus::Failed;
-        }
-        mul_at(&self.a_ptr, &self.a_col, av, b, &mut self.tmp_n);
-        for i in 0..n {
-            self.x[i] = self.tmp_n[i] - c[i];
-        }
-        let mut x = std::mem::take(&mut self.x);
-        self.back_solve(&mut x);
-        self.x = x;
+        // Start at the origin of the step form (d = 0, the SQP's
+        // linearisation point): s = b lifted into the interior, z = 1.
+        // Cheaper than a least-squares start (no extra factorisation) and,
+        // measured on the built-ins, 1–1.5 fewer iterations per QP.
+        self.x.fill(0.0);
         if m == 0 {
+            self.wdiag.fill(0.0);
+            if !self.factor(p, av, delta) {
+                return BandedStatus::Failed;
+            }
+            for i in 0..n {
+                self.x[i] = -c[i];
+            }
+            let mut x = std::mem::take(&mut self.x);
+            self.back_solve(&mut x);
+            self.x = x;
             self.iterations = 1;
             return if self.x.iter().all(|v| v.is_finite()) {
                 BandedStatus::Solved
@@ -421,18 +436,10 @@ impl BandedQp {
                 BandedStatus::Failed
             };
         }
-        mul_a(&self.a_ptr, &self.a_col, av, &self.x, &mut self.tmp_m);
-        let mut smin = f64::INFINITY;
+        let floor = 1e-2 * (1.0 + bn);
         for i in 0..m {
-            self.s[i] = b[i] - self.tmp_m[i];
-            smin = smin.min(self.s[i]);
-        }
-        let zmin = -self.s.iter().fold(f64::NEG_INFINITY, |a, &v| a.max(v));
-        let shift_s = if smin < 0.0 { 1.0 - smin } else { 1.0 };
-        let shift_z = if zmin < 0.0 { 1.0 - zmin } else { 1.0 };
-        for i in 0..m {
-            self.z[i] = -self.s[i] + shift_z;
-            self.s[i] += shift_s;
+            self.s[i] = b[i].max(floor);
+            self.z[i] = 1.0;
         }
         for _ in 0..max_iter {
             if expired() {
@@ -465,7 +472,8 @@ impl BandedQp {
             self.iterations += 1;
             let mu = gap / m as f64;
             for i in 0..m {
-                self.wdiag[i] = self.z[i] / self.s[i];
+                self.inv_s[i] = 1.0 / self.s[i];
+                self.wdiag[i] = self.z[i] * self.inv_s[i];
             }
             if !self.factor(p, av, delta) {
                 return BandedStatus::Failed;

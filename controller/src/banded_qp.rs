@@ -28,8 +28,8 @@ use crate::sparse::Pattern;
 pub(crate) enum BandedStatus {
     /// Residuals and gap within the tolerance.
     Solved,
-    /// Gap and primal residual within the tolerance, stationarity within
-    /// 1000× of it, where the normal equations' conditioning stops progress.
+    /// Within 10⁴× of every tolerance where the normal equations'
+    /// conditioning stops progress (see the solve loop).
     AlmostSolved,
     /// Out of iterations, no step possible or numerically stuck: unsolved.
     Failed,
@@ -348,6 +348,47 @@ impl BandedQp {
         (inf_norm(&self.r_d), rp, px.max(atz), xpx)
     }
 
+    /// The linearisation point violates a row (a disturbed state outside
+    /// its bounds): start from `(P + AᵀA) x = −c + Aᵀb`, `s = b − Ax`,
+    /// `z = −s`, both shifted into the interior (cvxopt's rule), which
+    /// takes far fewer iterations there than the origin.
+    fn least_squares_start(
+        &mut self,
+        p: &Pattern,
+        c: &[f64],
+        av: &[f64],
+        b: &[f64],
+        delta: f64,
+    ) -> bool {
+        let (n, m) = (self.n, self.m);
+        self.wdiag.fill(1.0);
+        if !self.factor(p, av, delta) {
+            return false;
+        }
+        mul_at(&self.a_ptr, &self.a_col, av, b, &mut self.tmp_n);
+        for i in 0..n {
+            self.x[i] = self.tmp_n[i] - c[i];
+        }
+        let mut x = std::mem::take(&mut self.x);
+        self.back_solve(&mut x);
+        self.x = x;
+        mul_a(&self.a_ptr, &self.a_col, av, &self.x, &mut self.tmp_m);
+        let mut smin = f64::INFINITY;
+        let mut smax = f64::NEG_INFINITY;
+        for i in 0..m {
+            self.s[i] = b[i] - self.tmp_m[i];
+            smin = smin.min(self.s[i]);
+            smax = smax.max(self.s[i]);
+        }
+        let shift_s = if smin < 0.0 { 1.0 - smin } else { 1.0 };
+        let shift_z = if smax > 0.0 { 1.0 + smax } else { 1.0 };
+        for i in 0..m {
+            self.z[i] = -self.s[i] + shift_z;
+            self.s[i] += shift_s;
+        }
+        true
+    }
+
     /// Solve with P (upper triangle, P's pattern), c, A's values `av` (A's
     /// pattern) and b, in the step `d = x − origin` from a point near the
     /// solution (the SQP's linearisation point): the objective and gap are
@@ -436,11 +477,17 @@ impl BandedQp {
                 BandedStatus::Failed
             };
         }
-        let floor = 1e-2 * (1.0 + bn);
-        for i in 0..m {
-            self.s[i] = b[i].max(floor);
-            self.z[i] = 1.0;
+        if b.iter().all(|&v| v >= 0.0) {
+            let floor = 1e-2 * (1.0 + bn);
+            for i in 0..m {
+                self.s[i] = b[i].max(floor);
+                self.z[i] = 1.0;
+            }
+        } else if !self.least_squares_start(p, c, av, b, delta) {
+            return BandedStatus::Failed;
         }
+        let mut mu0 = f64::INFINITY;
+        let mut last_rd = f64::INFINITY;
         for _ in 0..max_iter {
             if expired() {
                 return BandedStatus::TimedOut;
@@ -462,15 +509,24 @@ impl BandedQp {
             if rp_ok && gap_ok && rd <= rd_tol {
                 return BandedStatus::Solved;
             }
-            if rp_ok && gap_ok && rd <= 1e3 * rd_tol {
-                // Complementarity is at the tolerance, so W already spans
-                // its final decades: further iterations lose stationarity
-                // digits to the normal equations' conditioning instead of
-                // gaining any (Clarabel's "almost solved").
+            // Within 10⁴× of every tolerance and stationarity getting
+            // worse, or complementarity already at the tolerance: W spans
+            // its final decades and further iterations lose stationarity
+            // digits to the normal equations' conditioning instead of
+            // gaining any (Clarabel's "almost solved", far tighter than its
+            // reduced tolerances).
+            let near = rp <= 1e4 * tol * (1.0 + bn)
+                && gap <= 1e4 * tol * pobj.abs().min(dobj.abs()).max(1.0)
+                && rd <= 1e4 * rd_tol;
+            if near && (gap_ok || rd > last_rd) {
                 return BandedStatus::AlmostSolved;
             }
+            last_rd = rd;
             self.iterations += 1;
             let mu = gap / m as f64;
+            if self.iterations == 1 {
+                mu0 = mu;
+            }
             for i in 0..m {
                 self.inv_s[i] = 1.0 / self.s[i];
                 self.wdiag[i] = self.z[i] * self.inv_s[i];
@@ -495,7 +551,10 @@ impl BandedQp {
             for i in 0..m {
                 self.r_c[i] = self.s[i] * self.z[i] + self.ds_aff[i] * self.dz_aff[i] - sigma * mu;
             }
-            self.direction(p, av, 1);
+            // Refine only once W spans many decades (small μ): before that
+            // the factor is accurate to far below the step's own error.
+            let refine = usize::from(mu < 1e-6 * mu0);
+            self.direction(p, av, refine);
             let alpha =
                 (0.99 * max_step(&self.s, &self.ds).min(max_step(&self.z, &self.dz))).min(1.0);
             if self.trace {

@@ -6,7 +6,7 @@
 //! Jacobian baseline and the refusals.
 
 use nalgebra::Vector3;
-use sprout_common::scenario::{AvoidMode, PredictionModel, SolveMode};
+use sprout_common::scenario::{AvoidMode, PredictionModel, QpSolver, SolveMode};
 use sprout_common::sections::{self, SectionLayout, Shape};
 use sprout_common::{Bounds, Obstacle, ReferencePoint, Scenario, ShapeBounds, kinematics};
 use sprout_controller::{
@@ -347,7 +347,7 @@ horizon = 10
 /// RTI with the preparation run before each sample gives the inputs of
 /// RTI without it for a 2-section robot: exactly when the prediction is
 /// right, to the QP tolerance when it is off (q̂ and u₋₁ enter the QP
-/// linearly).
+/// linearly), for both QP solvers.
 #[test]
 fn two_section_rti_preparation_changes_nothing_but_when() {
     let mut cfg = config(&[0.5]);
@@ -362,48 +362,59 @@ fn two_section_rti_preparation_changes_nothing_but_when() {
     let (layout, bounds, n, ts) = (cfg.layout, cfg.bounds, cfg.horizon, cfg.ts);
     let goal = reachable_goal(&layout, &[0.8, 0.6, 0.8, 0.7, 0.8]);
     let window = goal_window(goal, n);
-    for offset in [0.0, 1e-3] {
-        let mut plain = Nmpc::new(cfg.clone()).unwrap();
-        let mut split = Nmpc::new(cfg.clone()).unwrap();
-        let (mut q, mut u_prev) = (shape(&[0.4, 0.0, 0.0, 0.0, 0.0]), Shape::zeros());
-        let (mut worst, mut off): (f64, usize) = (0.0, 0);
-        for k in 0..150 {
-            let t = k as f64 * ts;
-            if k > 0 {
-                let mut q_pred = q;
-                q_pred[3] += offset;
-                q_pred[4] -= offset;
-                GrowthController::prepare(
-                    &mut split,
-                    &StepInput {
-                        t,
-                        q: q_pred,
-                        u_prev,
-                        window: &window,
-                    },
+    // The inputs' resolution of each QP solver: Clarabel solves to 1e-11;
+    // the banded solver may stop "almost solved" within 10⁴× of that
+    // (the normal equations' conditioning), and u = Δq/Ts scales by 10.
+    for (solver, eps) in [(QpSolver::Clarabel, 1e-9), (QpSolver::Banded, 1e-5)] {
+        cfg.qp_solver = solver;
+        for offset in [0.0, 1e-3] {
+            let mut plain = Nmpc::new(cfg.clone()).unwrap();
+            let mut split = Nmpc::new(cfg.clone()).unwrap();
+            let (mut q, mut u_prev) = (shape(&[0.4, 0.0, 0.0, 0.0, 0.0]), Shape::zeros());
+            let (mut worst, mut off): (f64, usize) = (0.0, 0);
+            for k in 0..150 {
+                let t = k as f64 * ts;
+                if k > 0 {
+                    let mut q_pred = q;
+                    q_pred[3] += offset;
+                    q_pred[4] -= offset;
+                    GrowthController::prepare(
+                        &mut split,
+                        &StepInput {
+                            t,
+                            q: q_pred,
+                            u_prev,
+                            window: &window,
+                        },
+                    );
+                }
+                let input = StepInput {
+                    t,
+                    q,
+                    u_prev,
+                    window: &window,
+                };
+                let (a, b) = (plain.step(&input), split.step(&input));
+                assert_eq!(a.status, b.status, "step {k}");
+                worst = worst.max((a.u - b.u).amax());
+                if (a.u - b.u).amax() > eps {
+                    off += 1;
+                }
+                integrate(&mut q, &a.u, ts, &bounds);
+                u_prev = a.u;
+            }
+            eprintln!(
+                "{solver:?}, offset {offset}: worst input difference {worst:.2e}, {off} steps > {eps:e}"
+            );
+            if offset == 0.0 {
+                assert_eq!(worst, 0.0);
+            } else {
+                assert!(off <= 3, "{solver:?}, offset {offset}: {off} steps differ");
+                assert!(
+                    worst < 1e-4,
+                    "{solver:?}, offset {offset}: input differs by {worst}"
                 );
             }
-            let input = StepInput {
-                t,
-                q,
-                u_prev,
-                window: &window,
-            };
-            let (a, b) = (plain.step(&input), split.step(&input));
-            assert_eq!(a.status, b.status, "step {k}");
-            worst = worst.max((a.u - b.u).amax());
-            if (a.u - b.u).amax() > 1e-9 {
-                off += 1;
-            }
-            integrate(&mut q, &a.u, ts, &bounds);
-            u_prev = a.u;
-        }
-        eprintln!("offset {offset}: worst input difference {worst:.2e}, {off} steps > 1e-9");
-        if offset == 0.0 {
-            assert_eq!(worst, 0.0);
-        } else {
-            assert!(off <= 3, "offset {offset}: {off} steps differ");
-            assert!(worst < 1e-4, "offset {offset}: input differs by {worst}");
         }
     }
 }

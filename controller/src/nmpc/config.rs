@@ -48,7 +48,7 @@ pub struct NmpcConfig {
     pub kkt_tolerance: f64,
     /// Wall-time budget per step (s); 0 = none.
     pub time_budget: f64,
-    /// Clarabel gap / feasibility tolerance.
+    /// Gap / feasibility tolerance of the QP solvers.
     pub qp_tolerance: f64,
     pub qp_max_iterations: u32,
     /// Which QP solver runs first.

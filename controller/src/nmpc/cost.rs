@@ -281,8 +281,17 @@ impl<const NQ: usize> TrackingCost<NQ> {
     /// overwritten.
     pub fn gauss_newton_blocks(&self, pred: &Prediction<NQ>, blocks: &mut [Block<NQ>]) {
         let nh = self.nh;
-        for blk in blocks.iter_mut() {
-            *blk = Block::<NQ>::zeros();
+        // Each stage's tip depends on its own q only (exact model): only
+        // the diagonal blocks are ever written, so only they are zeroed
+        // (zeroing all N² made the build O(N²)). Euler6's tips depend on
+        // every earlier stage: all of them.
+        let deps_n = pred.deps(nh);
+        if deps_n.start() == deps_n.end() {
+            for k in 1..=nh {
+                blocks[(k - 1) * nh + (k - 1)] = Block::<NQ>::zeros();
+            }
+        } else {
+            blocks.fill(Block::<NQ>::zeros());
         }
         for k in 1..=nh {
             let ms = pred.deps(k);

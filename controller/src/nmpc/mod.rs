@@ -1,4 +1,6 @@
-//! Nonlinear MPC of SPEC §3 as sequential quadratic programming on Clarabel.
+//! Nonlinear MPC of SPEC §3 as sequential quadratic programming; each QP on
+//! the banded interior-point solver of [`crate::banded_qp`], Clarabel when it
+//! does not solve one.
 //!
 //! # Formulation
 //! The configuration dynamics are pure integrators, so the inputs are
@@ -37,6 +39,19 @@
 //! within the input bounds can reach over the horizon leave the QP (QP
 //! shapes per obstacle-slot level, see `qp::slot_levels`).
 //!
+//! # QP solver
+//! The plan is stage-ordered and every row of A touches one stage or two
+//! neighbouring ones, so an interior-point step's normal matrix
+//! `P + AᵀWA` is banded (half-bandwidth 2·NQ): `controller.qp_solver =
+//! "banded"` (the default) factors it by a band Cholesky, `O(N·NQ²)` per
+//! iteration where Clarabel's general LDLᵀ of the whole KKT system costs
+//! 1.7–2.5× more per step at N = 20. A QP it does not solve (no
+//! infeasibility certificate, iteration cap) goes to Clarabel with the same
+//! data, which also certifies infeasibility; `"clarabel"` uses Clarabel
+//! only. Both solve to `qp_tolerance` (1e-11); the banded solver may stop
+//! "almost solved" within 10⁴× of it, where the normal equations'
+//! conditioning ends progress.
+//!
 //! # Real time
 //! `NmpcCore::prepare` linearises and builds the QP around the shifted previous
 //! plan; `Nmpc::feedback` inserts the measured q̂ and u₋₁ (they enter the
@@ -44,17 +59,18 @@
 //! prepare + feedback per sample; with [`Nmpc::prepare_rti`] (the live
 //! controller calls it before the sampling instant, on the predicted state)
 //! the step after the state arrives is the feedback phase only. A time
-//! budget reaches Clarabel as a deadline checked at every interior-point
-//! iteration (termination callback, no allocation); SQP iterates until the KKT residual of the
-//! NLP (stationarity, primal feasibility, complementarity; ∞-norm) is below
-//! the tolerance.
+//! budget reaches both QP solvers as a deadline checked at every
+//! interior-point iteration (no allocation); SQP iterates until the KKT
+//! residual of the NLP (stationarity, primal feasibility, complementarity;
+//! ∞-norm) is below the tolerance.
 //!
 //! # Allocation
 //! Everything is sized at construction, where every QP shape is also solved
-//! once. After that a step allocates nothing itself; Clarabel 0.11.1 makes
-//! exactly one allocation per QP solve (its timer tree re-creates the
-//! "IP iteration" subtimer map, with no setting to avoid it). The
-//! root-package test `tests/no_alloc.rs` checks both and documents where.
+//! once by Clarabel. After that a step allocates nothing itself, nor does
+//! the banded solver; Clarabel 0.11.1 (the fallback) makes exactly one
+//! allocation per QP solve as published (its timer tree), which the
+//! workspace's patched copy removes. The root-package test
+//! `tests/no_alloc.rs` checks it.
 //!
 //! # Sections
 //! The internals are generic over the configuration dimension
@@ -72,7 +88,8 @@
 //! `config`: what to solve. `cost`: the objective and every derivative of
 //! it. `prediction`: the predicted tips and their Jacobians.
 //! `constraints`: the inequality rows and their linearisation. `qp`: the
-//! QP data, its assembly and Clarabel. `hessian`: making P positive
+//! QP data, its assembly and the two solvers (`crate::banded_qp` is the
+//! banded one). `hessian`: making P positive
 //! definite. `sqp`: warm start, feedback, line search, KKT residual and
 //! the step driver. `tests`: finite-difference checks of the cost.
 

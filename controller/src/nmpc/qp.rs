@@ -225,6 +225,8 @@ pub(super) struct QpObjective<const NQ: usize> {
     pub block_pos: Vec<usize>,
     /// P positions of the diagonal.
     pub diag_pos: Vec<usize>,
+    /// The stage pairs (a ≤ b) with a block in P.
+    pub block_pairs: Vec<(usize, usize)>,
     /// Stage-pair blocks of the Hessian of the stage terms (Lagrangian for
     /// the exact Hessian), `blocks[(a−1)·N + (b−1)]`, a ≤ b.
     pub blocks: Vec<Block<NQ>>,
@@ -310,6 +312,7 @@ impl<const NQ: usize> QpObjective<NQ> {
             p_input,
             block_pos,
             diag_pos,
+            block_pairs,
             blocks: vec![Block::<NQ>::zeros(); nh * nh],
             stage_weight: vec![Vector3::zeros(); nh],
             grad: vec![0.0; n],
@@ -340,21 +343,16 @@ impl<const NQ: usize> QpObjective<NQ> {
         self.p
             .values_mut()
             .copy_from_slice(&self.p_input.matrix.nzval);
-        for ka in 1..=nh {
-            for kb in ka..=nh {
-                let idx = (ka - 1) * nh + (kb - 1);
-                let posv = &self.block_pos[idx * NQ * NQ..(idx + 1) * NQ * NQ];
-                if posv[0] == usize::MAX && posv[NQ + 1] == usize::MAX {
-                    continue;
-                }
-                let blk = &self.blocks[idx];
-                let vals = &mut self.p.matrix.nzval;
-                for i in 0..NQ {
-                    for j in 0..NQ {
-                        let pos = posv[NQ * i + j];
-                        if pos != usize::MAX {
-                            vals[pos] += blk[(i, j)];
-                        }
+        for &(ka, kb) in &self.block_pairs {
+            let idx = (ka - 1) * nh + (kb - 1);
+            let posv = &self.block_pos[idx * NQ * NQ..(idx + 1) * NQ * NQ];
+            let blk = &self.blocks[idx];
+            let vals = &mut self.p.matrix.nzval;
+            for i in 0..NQ {
+                for j in 0..NQ {
+                    let pos = posv[NQ * i + j];
+                    if pos != usize::MAX {
+                        vals[pos] += blk[(i, j)];
                     }
                 }
             }

@@ -171,8 +171,48 @@ pub struct MapRun {
     pub far_spheres: usize,
     pub solve_us: sprout::metrics::Percentiles,
     pub closed_loop_cost: f64,
-    /// p50 over the near set alone's p50.
+    /// Median per-step solve time of the near set's closed loop replayed
+    /// `MAP_REPEATS` times, alternately, through the near set's controller
+    /// and this map's, and their ratio.
+    pub near_p50_us: f64,
+    pub map_p50_us: f64,
     pub p50_ratio: f64,
+}
+
+/// Alternating replays through the near set's and each map's controller.
+const MAP_REPEATS: usize = 5;
+
+/// Time every step of `run`'s closed loop through `c` (reset first),
+/// appending µs to `out`.
+fn replay(
+    s: &Scenario,
+    run: &sprout::SimResult,
+    c: &mut dyn sprout_controller::GrowthController,
+    out: &mut Vec<f64>,
+) {
+    let reference = sprout_reference::Reference::from_spec(&s.reference);
+    let mut window = vec![sprout_common::ReferencePoint::default(); s.controller.horizon];
+    let mut u_prev = sprout_common::sections::Shape::zeros();
+    c.reset();
+    for sample in &run.samples {
+        let Some(step) = sample.step else { break };
+        reference.window_into(sample.t, s.ts, &mut window);
+        let input = sprout_controller::StepInput {
+            t: sample.t,
+            q: sample.q,
+            u_prev,
+            window: &window,
+        };
+        let start = std::time::Instant::now();
+        std::hint::black_box(c.step(&input));
+        out.push(start.elapsed().as_secs_f64() * 1e6);
+        u_prev = step.u;
+    }
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
 }
 
 #[derive(Debug, Serialize)]
@@ -244,7 +284,9 @@ pub fn run(req: &ObstacleBenchRequest) -> anyhow::Result<String> {
         });
     }
     let mut map_size = Vec::new();
-    if let Some((near, near_p50)) = &first {
+    if let Some((near, _)) = &first {
+        let near_scenario = write_field(&dir, "map-0", near)?.1;
+        let (near_run, _) = run_scenario(&near_scenario)?;
         for &extra in &req.map_sizes {
             let mut field = near.clone();
             let mut far = Rng(req.seed ^ 0x5eed_fa12);
@@ -257,12 +299,31 @@ pub fn run(req: &ObstacleBenchRequest) -> anyhow::Result<String> {
             }
             let name = format!("map-{extra}");
             let (_, scenario) = write_field(&dir, &name, &field)?;
+            // Per-step solve time of the near set's recorded closed loop
+            // replayed through the near-set controller and through the
+            // map's (each built once; far spheres never become relevant,
+            // so both see the same states), alternately MAP_REPEATS times:
+            // the ratio of the pooled medians. One run of each drifts by
+            // ±20 % on a shared machine.
             let (_, m) = run_scenario(&scenario)?;
+            let mut near_c = build_controller(&near_scenario)?;
+            let mut map_c = build_controller(&scenario)?;
+            let (mut near_us, mut map_us) = (Vec::new(), Vec::new());
+            // One untimed replay each first (caches, branch predictors).
+            replay(&near_scenario, &near_run, near_c.as_mut(), &mut Vec::new());
+            replay(&scenario, &near_run, map_c.as_mut(), &mut Vec::new());
+            for _ in 0..MAP_REPEATS {
+                replay(&near_scenario, &near_run, near_c.as_mut(), &mut near_us);
+                replay(&scenario, &near_run, map_c.as_mut(), &mut map_us);
+            }
+            let (near_p50, map_p50) = (median(&mut near_us), median(&mut map_us));
             map_size.push(MapRun {
                 far_spheres: extra,
                 solve_us: m.solve_us,
                 closed_loop_cost: m.closed_loop_cost,
-                p50_ratio: m.solve_us.p50 / near_p50,
+                near_p50_us: near_p50,
+                map_p50_us: map_p50,
+                p50_ratio: map_p50 / near_p50,
             });
         }
     }
@@ -319,8 +380,8 @@ fn table(b: &ObstacleBench, json: &Path) -> String {
     for m in &b.map_size {
         let _ = writeln!(
             out,
-            "  map +{:>6} far spheres: solve p50 {:>8.0} µs p99 {:>8.0} µs ({:.2}× the near set)",
-            m.far_spheres, m.solve_us.p50, m.solve_us.p99, m.p50_ratio
+            "  map +{:>6} far spheres: solve p50 {:>8.0} µs vs {:>6.0} µs near set alone ({:.2}×; replayed, medians over {MAP_REPEATS} alternating replays), p99 {:>8.0} µs",
+            m.far_spheres, m.map_p50_us, m.near_p50_us, m.p50_ratio, m.solve_us.p99
         );
     }
     let _ = writeln!(out, "  wrote {}", json.display());

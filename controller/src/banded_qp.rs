@@ -19,6 +19,10 @@
 //!
 //! Everything is sized in [`BandedQp::new`]; a solve allocates nothing.
 
+// The kernels walk several vectors of one length in lockstep by index
+// (residuals, slacks, multipliers, directions): clearer than zips of four.
+#![allow(clippy::needless_range_loop)]
+
 use clarabel::algebra::CscMatrix;
 
 use crate::sparse::Pattern;
@@ -563,7 +567,7 @@ impl BandedQp {
                     self.iterations
                 );
             }
-            if !(alpha > 1e-10) {
+            if alpha.is_nan() || alpha <= 1e-10 {
                 return BandedStatus::Failed;
             }
             for i in 0..n {

@@ -105,14 +105,23 @@ impl<const NQ: usize> QpShape<NQ> {
     }
 }
 
-/// Obstacle-slot counts with their own QP shapes: 0, the powers of two
-/// below the number of obstacles, and that number.
+/// Obstacle-slot counts with their own QP shapes: 0 to 8, then steps of
+/// ×1.5 up to [`ALL_MASKS_UP_TO`], then doubling, below the number of
+/// obstacles, and that number. A step pads its
+/// relevant obstacles up to the next level with rows that cannot be
+/// active: none for up to 8 near obstacles, at most half above (powers of
+/// two padded the 6 near obstacles of a large map to 8: +20 % solve time).
 pub(super) fn slot_levels(n_obstacles: usize) -> Vec<usize> {
     let mut levels = vec![0];
     let mut l = 1;
     while l < n_obstacles {
         levels.push(l);
-        l *= 2;
+        l = match l {
+            0..8 => l + 1,
+            8..ALL_MASKS_UP_TO => l + l.div_ceil(2),
+            // Large shapes (only the full row groups): few, as before.
+            _ => 2 * l,
+        };
     }
     if n_obstacles > 0 {
         levels.push(n_obstacles);

@@ -228,6 +228,7 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
         }
         seq += 1;
         let mut planned = 0;
+        let mut solved = false;
         let mut input = ControlInput::answering(seq, &state, received, &Shape::zeros());
         let state_fault = state_problem(&state, &scenario);
         let window_fault = if have_window {
@@ -272,12 +273,16 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
                 window: &points,
             });
             fill_input(&mut input, &report);
-            planned = controller.predicted_tips(&mut tips);
+            solved = true;
         }
         match loan.take() {
             Some(slot) => slot.publish(&input)?,
             None => inputs.publish(&input)?,
         };
+        // Off the state → input path from here on.
+        if solved {
+            planned = controller.predicted_tips(&mut tips);
+        }
         u_prev = input.u_shape();
         path.seq = seq;
         path.state_seq = state.seq;

@@ -1,5 +1,6 @@
 //! Growth controllers: the NMPC of SPEC §3 (Gauss-Newton / exact-Hessian SQP
-//! on Clarabel, converged or real-time iteration) and the Jacobian baseline,
+//! on a banded interior-point QP solver with Clarabel behind it, converged
+//! or real-time iteration) and the Jacobian baseline,
 //! for robots of 1 to `MAX_SECTIONS` constant-curvature sections (SPEC §7).
 //! Configurations and inputs cross the API as [`Shape`]s
 //! (`[s, θ_1, φ_1, …, θ_n, φ_n]`, zero past `2n + 1`); the section layout
@@ -82,7 +83,7 @@ pub enum StepStatus {
     /// SQP hit its iteration cap; the last iterate is used.
     MaxIterations,
     /// The step hit its time budget (checked before each SQP iteration and
-    /// by Clarabel at each interior-point iteration): the last iterate is
+    /// by the QP solver at each interior-point iteration): the last iterate is
     /// used, or, when not even the first QP finished, the fallback input
     /// (shifted previous plan, else u = 0).
     OutOfTime,
@@ -159,7 +160,8 @@ pub struct StepReport {
     pub status: StepStatus,
     /// Wall time spent in the step (s).
     pub solve_time: f64,
-    /// Total Clarabel iterations this step.
+    /// Total interior-point iterations this step (banded solver, plus
+    /// Clarabel's where it took over a QP).
     pub qp_iterations: u32,
     /// QPs solved this step (SQP iterations).
     pub sqp_iterations: u32,

@@ -2,7 +2,7 @@
 
 use nalgebra::Vector3;
 use proptest::prelude::*;
-use sprout_common::scenario::{PredictionModel, SolveMode};
+use sprout_common::scenario::{PredictionModel, QpSolver, SolveMode};
 use sprout_common::sections::{Shape, shape_from3, shape_head3};
 use sprout_common::{Obstacle, ReferencePoint, Scenario, SectionLayout, ShapeBounds, kinematics};
 use sprout_controller::{GrowthController, Nmpc, NmpcConfig, StepInput, StepStatus};
@@ -124,26 +124,39 @@ fn sqp_steps_report_kkt_below_tolerance_when_converged() {
     assert!(converged >= 95, "only {converged}/100 steps converged");
 }
 
+/// An infeasible first QP: the banded solver (no infeasibility
+/// certificate) gives up, Clarabel certifies it, and the step falls back to
+/// u = 0 — the same outcome with Clarabel alone. The interior-point
+/// iterations count both solvers' (the banded one ran first).
 #[test]
 fn tip_inside_keep_out_zone_falls_back_to_safe_input() {
-    let mut cfg = config("obstacle-avoidance");
-    // Keep-out zone around the starting tip [0, 0, 0.4]: stage 1 cannot leave it.
-    cfg.obstacles = vec![Obstacle {
-        center: [0.0, 0.0, 0.4],
-        radius: 0.2,
-    }];
-    let bounds = cfg.bounds;
-    let mut c = Nmpc::new(cfg).unwrap();
-    let window = goal_window(Vector3::new(1.0, 1.0, 1.0), 10);
-    let r = c.step(&StepInput {
-        t: 0.0,
-        q: shape_from3(&Vector3::new(0.4, 0.0, 0.0)),
-        u_prev: Shape::zeros(),
-        window: &window,
-    });
-    assert_eq!(r.status, StepStatus::FallbackZero);
-    assert_eq!(r.u, Shape::zeros());
-    assert_input_safe(&r.u, &bounds);
+    let mut iterations = Vec::new();
+    for solver in [QpSolver::Banded, QpSolver::Clarabel] {
+        let mut cfg = config("obstacle-avoidance");
+        cfg.qp_solver = solver;
+        // Keep-out zone around the starting tip [0, 0, 0.4]: stage 1 cannot leave it.
+        cfg.obstacles = vec![Obstacle {
+            center: [0.0, 0.0, 0.4],
+            radius: 0.2,
+        }];
+        let bounds = cfg.bounds;
+        let mut c = Nmpc::new(cfg).unwrap();
+        let window = goal_window(Vector3::new(1.0, 1.0, 1.0), 10);
+        let r = c.step(&StepInput {
+            t: 0.0,
+            q: shape_from3(&Vector3::new(0.4, 0.0, 0.0)),
+            u_prev: Shape::zeros(),
+            window: &window,
+        });
+        assert_eq!(r.status, StepStatus::FallbackZero, "{solver:?}");
+        assert_eq!(r.u, Shape::zeros());
+        assert_input_safe(&r.u, &bounds);
+        iterations.push(r.qp_iterations);
+    }
+    assert!(
+        iterations[0] > iterations[1],
+        "the banded solver ran before Clarabel: {iterations:?}"
+    );
 }
 
 #[test]

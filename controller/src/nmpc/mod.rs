@@ -1,5 +1,5 @@
 //! Nonlinear MPC of SPEC §3 as sequential quadratic programming; each QP on
-//! the banded interior-point solver of [`crate::banded_qp`], Clarabel when it
+//! the banded interior-point solver of `banded_qp.rs`, Clarabel when it
 //! does not solve one.
 //!
 //! # Formulation

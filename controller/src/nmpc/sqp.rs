@@ -86,6 +86,13 @@ impl<const NQ: usize> NmpcCore<NQ> {
         self.prepare(window, q_pred, u_pred);
         self.prepared_window.copy_from_slice(window);
         self.prepared = Some(Prepared { key, fallback });
+        // Solve the prepared QP once for the predicted state and drop the
+        // answer: the feedback phase then finds the QP's data, the band
+        // and the code in cache (measured live: 177 µs cold against 132 µs
+        // back to back). Nothing of it is kept — every solve starts from
+        // b, c and the linearisation point, and the iterate is untouched.
+        self.deadline.store(0, std::sync::atomic::Ordering::Relaxed);
+        let _ = self.solve_qp();
     }
 
     /// The QP shape for q̂: the row groups and obstacles that can matter.
@@ -367,6 +374,12 @@ impl<const NQ: usize> NmpcCore<NQ> {
         let taken = self.prepared.take();
         let key = self.shape_for(q_hat);
         let matches = taken.is_some_and(|p| p.key == key && self.prepared_window[..] == window[..]);
+        if self.trace && taken.is_some() {
+            eprintln!(
+                "rti preparation {}",
+                if matches { "used" } else { "discarded" }
+            );
+        }
         let fallback = match taken {
             Some(p) if matches => p.fallback,
             _ => {

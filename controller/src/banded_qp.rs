@@ -427,7 +427,7 @@ impl BandedQp {
         for (bi, &b0) in b_s.iter_mut().zip(b) {
             *bi = b0 - *bi;
         }
-        let st = self.solve_step(p, &c_s, av, &b_s, tol, max_iter, expired);
+        let st = self.solve_at_origin(p, &c_s, av, &b_s, tol, max_iter, expired);
         for (xi, &o) in self.x.iter_mut().zip(origin) {
             *xi += o;
         }
@@ -439,7 +439,7 @@ impl BandedQp {
 
     /// [`Self::solve`] with origin 0.
     #[allow(clippy::too_many_arguments)]
-    fn solve_step(
+    fn solve_at_origin(
         &mut self,
         p: &Pattern,
         c: &[f64],

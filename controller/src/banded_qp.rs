@@ -671,6 +671,19 @@ mod tests {
         assert!(qp.iterations < 30, "{} iterations", qp.iterations);
     }
 
+    /// Solve from the origin at tolerance 1e-11, 100 iterations.
+    fn solve(
+        qp: &mut BandedQp,
+        p: &Pattern,
+        a: &Pattern,
+        c: &[f64],
+        b: &[f64],
+        expired: &dyn Fn() -> bool,
+    ) -> BandedStatus {
+        let origin = vec![0.0; p.matrix.n];
+        qp.solve(p, c, &a.matrix.nzval, b, &origin, 1e-11, 100, expired)
+    }
+
     #[test]
     fn infeasible_rows_fail_instead_of_answering() {
         let n = 5;
@@ -678,16 +691,7 @@ mod tests {
         // x_0 ≤ 0.3 and −x_0 ≤ −1 (x_0 ≥ 1): no solution.
         b[n] = -1.0;
         let mut qp = BandedQp::new(&p.matrix, &a);
-        let st = qp.solve(
-            &p,
-            &c,
-            &a.matrix.nzval,
-            &b,
-            &vec![0.0; p.matrix.n],
-            1e-11,
-            100,
-            &|| false,
-        );
+        let st = solve(&mut qp, &p, &a, &c, &b, &|| false);
         assert_eq!(st, BandedStatus::Failed);
     }
 
@@ -695,16 +699,7 @@ mod tests {
     fn an_expired_deadline_stops_before_the_first_iteration() {
         let (p, a, c, b) = problem(10);
         let mut qp = BandedQp::new(&p.matrix, &a);
-        let st = qp.solve(
-            &p,
-            &c,
-            &a.matrix.nzval,
-            &b,
-            &vec![0.0; p.matrix.n],
-            1e-11,
-            100,
-            &|| true,
-        );
+        let st = solve(&mut qp, &p, &a, &c, &b, &|| true);
         assert_eq!(st, BandedStatus::TimedOut);
         assert_eq!(qp.iterations, 0);
     }
@@ -715,16 +710,7 @@ mod tests {
         let k = p.pos(2, 2);
         p.values_mut()[k] = -50.0;
         let mut qp = BandedQp::new(&p.matrix, &a);
-        let st = qp.solve(
-            &p,
-            &c,
-            &a.matrix.nzval,
-            &b,
-            &vec![0.0; p.matrix.n],
-            1e-11,
-            100,
-            &|| false,
-        );
+        let st = solve(&mut qp, &p, &a, &c, &b, &|| false);
         assert_eq!(st, BandedStatus::Failed);
     }
 }

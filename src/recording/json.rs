@@ -38,27 +38,32 @@ fn more_sections(props: &mut Map<String, Value>, unit: &str) {
     }
 }
 
-fn configuration_schema(description: &str) -> Value {
+/// An object `{s, theta, phi}` (entry descriptions `entries`) plus the
+/// optional entries of sections 2..n in `unit`.
+fn triple_schema(description: &str, entries: [&str; 3], unit: &str) -> Value {
     let mut props = Map::new();
-    props.insert(
-        "s".into(),
-        json!({"type": "number", "description": "arc length (m)"}),
-    );
-    props.insert(
-        "theta".into(),
-        json!({"type": "number", "description": "bending angle (rad)"}),
-    );
-    props.insert(
-        "phi".into(),
-        json!({"type": "number", "description": "bending plane (rad)"}),
-    );
-    more_sections(&mut props, "rad");
+    for (key, d) in ["s", "theta", "phi"].into_iter().zip(entries) {
+        props.insert(key.into(), json!({"type": "number", "description": d}));
+    }
+    more_sections(&mut props, unit);
     json!({
         "type": "object",
         "description": description,
         "properties": props,
         "required": ["s", "theta", "phi"]
     })
+}
+
+fn configuration_schema(description: &str) -> Value {
+    triple_schema(
+        description,
+        [
+            "arc length (m)",
+            "bending angle (rad)",
+            "bending plane (rad)",
+        ],
+        "rad",
+    )
 }
 
 /// `{s, theta, phi, theta_2, phi_2, …}` of the first `2n + 1` entries of
@@ -181,26 +186,11 @@ pub fn plan(
 /// The JSON Schema of each Sprout message: `(schema name, schema)`.
 pub fn schemas() -> [(&'static str, Value); 5] {
     let u = |d: &str| {
-        let mut props = Map::new();
-        props.insert(
-            "s".into(),
-            json!({"type": "number", "description": "growth speed ṡ (m/s)"}),
-        );
-        props.insert(
-            "theta".into(),
-            json!({"type": "number", "description": "θ̇ (rad/s)"}),
-        );
-        props.insert(
-            "phi".into(),
-            json!({"type": "number", "description": "φ̇ (rad/s)"}),
-        );
-        more_sections(&mut props, "rad/s");
-        json!({
-            "type": "object",
-            "description": d,
-            "properties": props,
-            "required": ["s", "theta", "phi"]
-        })
+        triple_schema(
+            d,
+            ["growth speed ṡ (m/s)", "θ̇ (rad/s)", "φ̇ (rad/s)"],
+            "rad/s",
+        )
     };
     let int = |d: &str| json!({"type": "integer", "minimum": 0, "description": d});
     let number_or_null = |d: &str| json!({"type": ["number", "null"], "description": d});

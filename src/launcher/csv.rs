@@ -86,23 +86,12 @@ impl CsvWriters {
         } else {
             (m.tips[0], m.tips[n - 1])
         };
-        writeln!(
+        write!(
             self.plans,
-            "{},{},{},{},{},{},{},{},{},{},{},{}",
-            m.seq,
-            m.stamp_ns,
-            m.state_seq,
-            m.sim_time,
-            m.dt,
-            n,
-            first[0],
-            first[1],
-            first[2],
-            last[0],
-            last[1],
-            last[2]
+            "{},{},{},{},{},{}",
+            m.seq, m.stamp_ns, m.state_seq, m.sim_time, m.dt, n
         )?;
-        Ok(())
+        first_and_last(&mut self.plans, &first, &last)
     }
 
     pub fn state(&mut self, m: &PlantState) -> Result<()> {
@@ -145,22 +134,12 @@ impl CsvWriters {
         let n = m.len();
         let first = m.samples[0];
         let last = m.samples[n.saturating_sub(1)];
-        writeln!(
+        write!(
             self.windows,
-            "{},{},{},{},{},{},{},{},{},{},{}",
-            m.seq,
-            m.stamp_ns,
-            m.t0,
-            m.dt,
-            n,
-            first[0],
-            first[1],
-            first[2],
-            last[0],
-            last[1],
-            last[2]
+            "{},{},{},{},{}",
+            m.seq, m.stamp_ns, m.t0, m.dt, n
         )?;
-        Ok(())
+        first_and_last(&mut self.windows, &first, &last)
     }
 
     /// Flush everything to disk.
@@ -209,4 +188,15 @@ mod tests {
         );
         assert!(inputs_header(2).contains(",u_s,u_theta,u_phi,u_theta_2,u_phi_2,solve_us,"));
     }
+}
+
+/// The row's end: `,x,y,z` of its first point and of its last (the first
+/// three entries of each), newline.
+fn first_and_last(out: &mut impl Write, first: &[f64], last: &[f64]) -> Result<()> {
+    writeln!(
+        out,
+        ",{},{},{},{},{},{}",
+        first[0], first[1], first[2], last[0], last[1], last[2]
+    )?;
+    Ok(())
 }

@@ -41,15 +41,27 @@ fn bridge_cmd(instance: &str, scenario: &std::path::Path, dev: &FakeDevice) -> C
 fn run_against(tag: &str, cfg: FakeConfig) -> (Recording, FakeLog) {
     let dir = tmp(tag);
     let scenario = write_goal_scenario(&dir);
+    run_device(&dir, tag, cfg, &scenario, Duration::from_secs(45))
+}
+
+/// The three processes with sprout-bridge against a fake device of `cfg`
+/// on `scenario`; the device's log once the run is over.
+fn run_device(
+    dir: &std::path::Path,
+    tag: &str,
+    cfg: FakeConfig,
+    scenario: &std::path::Path,
+    timeout: Duration,
+) -> (Recording, FakeLog) {
     let dev = FakeDevice::spawn(cfg).expect("fake device");
     let inst = instance(tag);
     let rec = run_scenario(
-        &dir,
+        dir,
         &inst,
-        &scenario,
+        scenario,
         "bridge",
-        &mut bridge_cmd(&inst, &scenario, &dev),
-        Duration::from_secs(45),
+        &mut bridge_cmd(&inst, scenario, &dev),
+        timeout,
     );
     let log = dev.log();
     drop(dev);
@@ -414,23 +426,12 @@ fn bridge_drives_a_two_section_device_around_the_sphere() {
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/two-section-around.toml");
     let mut q0 = Shape::zeros();
     q0[0] = 0.05;
-    let dev = FakeDevice::spawn(FakeConfig {
+    let cfg = FakeConfig {
         layout: sprout_common::sections::SectionLayout::new(&[0.4]).unwrap(),
         q0,
         ..FakeConfig::default()
-    })
-    .expect("fake device");
-    let inst = instance("two-section");
-    let rec = run_scenario(
-        &dir,
-        &inst,
-        &scenario,
-        "bridge",
-        &mut bridge_cmd(&inst, &scenario, &dev),
-        Duration::from_secs(60),
-    );
-    let log = dev.log();
-    drop(dev);
+    };
+    let (rec, log) = run_device(&dir, "two-section", cfg, &scenario, Duration::from_secs(60));
     let r = rec.report();
     let last = rec.last();
     assert!(last.has(PlantFlags::FINAL), "no FINAL state\n{r}");

@@ -251,7 +251,7 @@ pub fn run(req: &ObstacleBenchRequest) -> anyhow::Result<String> {
     let mut rng = Rng(req.seed);
     let mut runs = Vec::new();
     let mut all_us = Vec::new();
-    let mut first: Option<(Field, f64)> = None;
+    let mut first: Option<Field> = None;
     let (mut sqp_sum, mut steps) = (0.0, 0usize);
     for i in 0..req.fields {
         let field = draw_field(&mut rng);
@@ -266,7 +266,7 @@ pub fn run(req: &ObstacleBenchRequest) -> anyhow::Result<String> {
         let body = m.min_body_clearance_m.unwrap_or(f64::INFINITY);
         let success = run.ended == Ended::GoalReached && body >= -1e-4;
         if first.is_none() {
-            first = Some((field.clone(), m.solve_us.p50));
+            first = Some(field.clone());
         }
         runs.push(FieldRun {
             name,
@@ -284,7 +284,7 @@ pub fn run(req: &ObstacleBenchRequest) -> anyhow::Result<String> {
         });
     }
     let mut map_size = Vec::new();
-    if let Some((near, _)) = &first {
+    if let Some(near) = &first {
         let near_scenario = write_field(&dir, "map-0", near)?.1;
         let (near_run, _) = run_scenario(&near_scenario)?;
         for &extra in &req.map_sizes {

@@ -355,7 +355,8 @@ impl BandedQp {
     /// The linearisation point violates a row (a disturbed state outside
     /// its bounds): start from `(P + AᵀA) x = −c + Aᵀb`, `s = b − Ax`,
     /// `z = −s`, both shifted into the interior (cvxopt's rule), which
-    /// takes far fewer iterations there than the origin.
+    /// takes far fewer iterations there than the origin. Without rows it is
+    /// the solution.
     fn least_squares_start(
         &mut self,
         p: &Pattern,
@@ -464,16 +465,10 @@ impl BandedQp {
         // measured on the built-ins, 1–1.5 fewer iterations per QP.
         self.x.fill(0.0);
         if m == 0 {
-            self.wdiag.fill(0.0);
-            if !self.factor(p, av, delta) {
+            // No rows: the least-squares start is the solution, P x = −c.
+            if !self.least_squares_start(p, c, av, b, delta) {
                 return BandedStatus::Failed;
             }
-            for i in 0..n {
-                self.x[i] = -c[i];
-            }
-            let mut x = std::mem::take(&mut self.x);
-            self.back_solve(&mut x);
-            self.x = x;
             self.iterations = 1;
             return if self.x.iter().all(|v| v.is_finite()) {
                 BandedStatus::Solved

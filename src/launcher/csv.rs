@@ -174,6 +174,17 @@ pub fn write_messages_csv(dir: &Path, rec: &Recording, layout: &SectionLayout) -
     out.flush()
 }
 
+/// The row's end: `,x,y,z` of its first point and of its last (the first
+/// three entries of each), newline.
+fn first_and_last(out: &mut impl Write, first: &[f64], last: &[f64]) -> Result<()> {
+    writeln!(
+        out,
+        ",{},{},{},{},{},{}",
+        first[0], first[1], first[2], last[0], last[1], last[2]
+    )?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -188,15 +199,4 @@ mod tests {
         );
         assert!(inputs_header(2).contains(",u_s,u_theta,u_phi,u_theta_2,u_phi_2,solve_us,"));
     }
-}
-
-/// The row's end: `,x,y,z` of its first point and of its last (the first
-/// three entries of each), newline.
-fn first_and_last(out: &mut impl Write, first: &[f64], last: &[f64]) -> Result<()> {
-    writeln!(
-        out,
-        ",{},{},{},{},{},{}",
-        first[0], first[1], first[2], last[0], last[1], last[2]
-    )?;
-    Ok(())
 }

@@ -185,16 +185,38 @@ fn every_sqp_step_of_the_built_ins_converges() {
         "tracking-unconstrained",
     ] {
         let (_, r, m) = run(name, SolveMode::Sqp);
-        let steps = r.steps();
-        assert_eq!(
-            m.status_counts.get("converged").copied(),
-            Some(steps),
-            "{name}: {:?}",
-            m.status_counts
-        );
-        for s in r.samples.iter().filter_map(|s| s.step) {
-            assert!(s.kkt_residual <= 1e-6, "{name}: KKT {}", s.kkt_residual);
-        }
+        assert_every_step_converged(name, &r, &m);
+    }
+}
+
+/// The robustness helix under its input disturbance (its first run, and
+/// one of its grid's runs, R = 0.05 with seed 2) converges at every SQP
+/// step. The disturbed state sits on the φ ≤ π bound and the plan switches
+/// to driving θ through 0: before the augmented rows' multipliers were
+/// corrected (`QpShape::correct_augmented_z`) the first run capped 2
+/// steps, and with a ρ ladder of 12 rungs (`nmpc/hessian.rs`) the grid run
+/// capped one where every input bound of the plan is active.
+#[test]
+fn every_sqp_step_of_the_disturbed_helix_converges() {
+    let (_, r, m) = run("robustness", SolveMode::Sqp);
+    assert_every_step_converged("robustness", &r, &m);
+    let mut s = Scenario::load("robustness").unwrap();
+    s.controller.mode = SolveMode::Sqp;
+    s.controller.weights.r = [0.05; 3];
+    s.plant.disturbance.as_mut().unwrap().seed = 2;
+    let (r, m) = simulate_scenario(&s);
+    assert_every_step_converged("robustness R = 0.05, seed 2", &r, &m);
+}
+
+fn assert_every_step_converged(name: &str, r: &SimResult, m: &Metrics) {
+    assert_eq!(
+        m.status_counts.get("converged").copied(),
+        Some(r.steps()),
+        "{name}: {:?}",
+        m.status_counts
+    );
+    for s in r.samples.iter().filter_map(|s| s.step) {
+        assert!(s.kkt_residual <= 1e-6, "{name}: KKT {}", s.kkt_residual);
     }
 }
 

@@ -2,7 +2,11 @@
 //! closed loops of the built-in scenarios (and a few variants) through the
 //! pure API, with an exact-integrator plant, digested bit for bit and
 //! compared with `n1_baseline.txt` (recorded on the code before the
-//! multi-section NMPC). `SPROUT_RECORD=1` prints the current table instead.
+//! multi-section NMPC; re-recorded once, when the augmented rows'
+//! multipliers were corrected: SQP rows moved ≤ 3e-10 in final q, RTI rows
+//! up to 3.3e-4 in Σ|u|, tracking, since RTI builds each Hessian on the
+//! previous QP's multipliers). `SPROUT_RECORD=1` prints the current table
+//! instead.
 
 use nalgebra::Vector3;
 use sprout_common::scenario::{AvoidMode, ControllerKind, PredictionModel, QpSolver, SolveMode};

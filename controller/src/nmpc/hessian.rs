@@ -17,7 +17,10 @@
 //!    the NLP's KKT point unchanged, and where a row is active at x̄ and
 //!    stays active its term is zero on the linearised boundary — the
 //!    primal step is the Newton step on the active manifold (only the
-//!    row's multiplier moves, by `O(ρ‖d‖)`). This is the case where the
+//!    row's multiplier moves, by `ρ aᵀd/‖a‖²`; `QpShape::correct_augmented_z`
+//!    takes that back out, else the next Hessian and the KKT residual see
+//!    multipliers off by `O(ρ‖d‖)`, which alternated steps 2 and 3 and
+//!    capped steps on the robustness helix). This is the case where the
 //!    negative curvature lies along the active rows' normals (obstacles,
 //!    the tip's and the angles' bounds, the input bounds).
 //! 3. Each NQ×NQ stage block with its negative eigenvalues clipped to 0
@@ -36,6 +39,15 @@ use super::qp::QpObjective;
 /// `1 + max z`).
 const ACTIVE_Z: f64 = 1e-8;
 
+/// Rungs of step 2's ρ ladder, `1e-4·4^k` times P's largest diagonal
+/// entry. Sixteen reach `1.1e5×`: when every input bound of a plan is
+/// active (a helix the robot cannot follow), the active rows are a chain
+/// of stage differences whose unit normals have σ_min ≈ 0.055 at N = 20,
+/// and P + ρÂᵀÂ is positive definite only from ρ ≈ 10³× (measured on the
+/// robustness grid: 12 rungs stopped at 419× and left those steps to the
+/// clipping of step 3, which converges linearly).
+const AUG_RUNGS: usize = 16;
+
 /// Whether a row with multiplier `z` (largest `zmax`) is augmented.
 fn is_active(z: f64, zmax: f64) -> bool {
     z > ACTIVE_Z * (1.0 + zmax)
@@ -48,6 +60,7 @@ impl<const NQ: usize> QpObjective<NQ> {
     /// linearisation point. The ρ of step 2 is left in `aug_rho`.
     pub fn regularise_p(&mut self, nh: usize, con: &Constraints<NQ>, z: &[f64], trace: bool) -> u8 {
         self.aug_rho = 0.0;
+        self.aug_rows.clear();
         if self.banded_cholesky() {
             return 1;
         }
@@ -67,12 +80,13 @@ impl<const NQ: usize> QpObjective<NQ> {
                 continue;
             }
             if self.add_row_outer(con, r) {
+                self.aug_rows.push(r);
                 any = true;
             }
         }
         if any {
             let mut rho = 1e-4 * scale;
-            for _ in 0..12 {
+            for _ in 0..AUG_RUNGS {
                 for ((p, &e), &a) in self
                     .p
                     .matrix
@@ -93,7 +107,16 @@ impl<const NQ: usize> QpObjective<NQ> {
                 rho *= 4.0;
             }
         }
+        if trace {
+            let na = z.iter().filter(|&&v| is_active(v, zmax)).count();
+            eprintln!(
+                "   augment failed: {na} of {} rows active, {} augmented",
+                z.len(),
+                self.aug_rows.len()
+            );
+        }
         // Step 3: per-stage eigenvalue clipping.
+        self.aug_rows.clear();
         self.p
             .values_mut()
             .copy_from_slice(&self.p_input.matrix.nzval);

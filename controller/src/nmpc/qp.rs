@@ -103,7 +103,44 @@ impl<const NQ: usize> QpShape<NQ> {
             QpSolver::Clarabel => &self.solver.solution.z,
         }
     }
+
+    /// The proximal term `½ρ(âᵀd)²` of an augmented row adds `ρ â âᵀ d`
+    /// to the QP's stationarity, which its multiplier absorbs: the exact
+    /// Hessian's multiplier of a QP-active row is `z + ρ aᵀd / ‖a‖²`
+    /// (d the step from `origin`, a the row at the linearisation point).
+    /// Without it the next Hessian and the KKT residual see multipliers
+    /// off by `O(ρ‖d‖)`, large when ρ is and the step is long.
+    pub fn correct_augmented_z(&mut self, rows: &[usize], rho: f64, origin: &[f64]) {
+        if rho == 0.0 || rows.is_empty() {
+            return;
+        }
+        let (x, z) = match self.solved_by {
+            QpSolver::Banded => (&self.banded.x, &mut self.banded.z),
+            QpSolver::Clarabel => (&self.solver.solution.x, &mut self.solver.solution.z),
+        };
+        let zmax = z.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        for &r in rows {
+            if z[r] <= QP_ACTIVE_Z * (1.0 + zmax) {
+                continue;
+            }
+            let (cols, vals, len) = self.con.row_entries(r);
+            let mut ad = 0.0;
+            let mut norm2 = 0.0;
+            for i in 0..len {
+                ad += vals[i] * (x[cols[i]] - origin[cols[i]]);
+                norm2 += vals[i] * vals[i];
+            }
+            if norm2 > 0.0 {
+                z[r] = (z[r] + rho * ad / norm2).max(0.0);
+            }
+        }
+    }
 }
+
+/// A QP multiplier above this (relative to `1 + max z`) marks its row
+/// active in the QP's solution (an interior-point method leaves the
+/// inactive ones near its tolerance).
+const QP_ACTIVE_Z: f64 = 1e-6;
 
 /// Obstacle-slot counts with their own QP shapes: 0 to 8, then steps of
 /// ×1.5 up to [`ALL_MASKS_UP_TO`], then doubling, below the number of
@@ -251,8 +288,9 @@ pub(super) struct QpObjective<const NQ: usize> {
     /// `Σ ââᵀ` of the active rows, in P's pattern.
     pub p_exact: Vec<f64>,
     pub aug: Vec<f64>,
-    /// ρ of the augmentation (0: none this build).
+    /// ρ of the augmentation (0: none this build) and the rows it added.
     pub aug_rho: f64,
+    pub aug_rows: Vec<usize>,
 }
 
 impl<const NQ: usize> QpObjective<NQ> {
@@ -330,6 +368,7 @@ impl<const NQ: usize> QpObjective<NQ> {
             p_exact: vec![0.0; nnz],
             aug: vec![0.0; nnz],
             aug_rho: 0.0,
+            aug_rows: Vec::new(),
         }
     }
 
@@ -415,6 +454,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         }
         obj.write_p(nh);
         obj.aug_rho = 0.0;
+        obj.aug_rows.clear();
         if self.cfg.hessian == HessianApprox::Exact {
             // A's nonlinear rows at x̄ first: the augmentation uses them.
             self.qp.con.refresh_nonlinear_rows(&self.slots, &self.pred);
@@ -463,6 +503,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
             match st {
                 BandedStatus::Solved | BandedStatus::AlmostSolved => {
                     qp.solved_by = QpSolver::Banded;
+                    qp.correct_augmented_z(&self.obj.aug_rows, self.obj.aug_rho, &self.iterate.x);
                     return QpOutcome {
                         ok: true,
                         iterations: banded_iterations,
@@ -506,10 +547,15 @@ impl<const NQ: usize> NmpcCore<NQ> {
             sol.status,
             SolverStatus::Solved | SolverStatus::AlmostSolved
         ) && sol.x.iter().all(|v| v.is_finite());
+        let timed_out = sol.status == SolverStatus::CallbackTerminated;
+        let iterations = banded_iterations + sol.iterations;
+        if ok {
+            qp.correct_augmented_z(&self.obj.aug_rows, self.obj.aug_rho, &self.iterate.x);
+        }
         QpOutcome {
             ok,
-            iterations: banded_iterations + sol.iterations,
-            timed_out: sol.status == SolverStatus::CallbackTerminated,
+            iterations,
+            timed_out,
         }
     }
 }

@@ -150,8 +150,11 @@ fn main() {
         "RTI feedback: the step after `prepare` on the same state (the live controller's split)"
     );
     println!(
-        "{:<34} {:>8} {:>9} {:>9} {:>9} {:>10} {:>10}",
-        "case", "solver", "p50", "p90", "p99", "fb p50", "fb p99"
+        "RTI feedback ±σ: the same with the measured state off the prepared one by one disturbance sample"
+    );
+    println!(
+        "{:<34} {:>8} {:>9} {:>9} {:>9} {:>10} {:>10} {:>10} {:>10}",
+        "case", "solver", "p50", "p90", "p99", "fb p50", "fb p99", "fb±σ p50", "fb±σ p99"
     );
     let mut all: Vec<_> = cases();
     // Horizon scaling of the constrained tracking (issue 11: N = 60 within
@@ -189,6 +192,7 @@ fn main() {
                 }
             }
             let rti = s.controller.mode == SolveMode::Rti;
+            let mut disturbed = Vec::new();
             if rti {
                 for _ in 0..REPEATS {
                     c.reset();
@@ -199,6 +203,29 @@ fn main() {
                         feedback.push(start.elapsed().as_secs_f64() * 1e6);
                     }
                 }
+                // The measured state off the prediction, as on hardware:
+                // by one sample of the robustness scenario's input
+                // disturbance (σ = 0.02 m/s, 0.03 rad/s over Ts), signs
+                // from a fixed sequence.
+                let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+                for _ in 0..REPEATS {
+                    c.reset();
+                    for r in rec {
+                        c.prepare(&input(r));
+                        let mut measured = input(r);
+                        for i in 0..s.layout().dof() {
+                            seed ^= seed << 13;
+                            seed ^= seed >> 7;
+                            seed ^= seed << 17;
+                            let sign = if seed & 1 == 0 { 1.0 } else { -1.0 };
+                            let sigma = if i == 0 { 0.02 } else { 0.03 };
+                            measured.q[i] += sign * sigma * s.ts;
+                        }
+                        let start = std::time::Instant::now();
+                        std::hint::black_box(c.step(&measured));
+                        disturbed.push(start.elapsed().as_secs_f64() * 1e6);
+                    }
+                }
             }
             let [p50, p90, p99] = percentiles(&mut times);
             let name = match solver {
@@ -207,9 +234,10 @@ fn main() {
             };
             let fb = if rti {
                 let [f50, _, f99] = percentiles(&mut feedback);
-                format!("{f50:>10.1} {f99:>10.1}")
+                let [d50, _, d99] = percentiles(&mut disturbed);
+                format!("{f50:>10.1} {f99:>10.1} {d50:>10.1} {d99:>10.1}")
             } else {
-                format!("{:>10} {:>10}", "–", "–")
+                format!("{:>10} {:>10} {:>10} {:>10}", "–", "–", "–", "–")
             };
             println!("{label:<34} {name:>8} {p50:>9.1} {p90:>9.1} {p99:>9.1} {fb}");
         }

@@ -27,6 +27,15 @@ use clarabel::algebra::CscMatrix;
 
 use crate::sparse::Pattern;
 
+/// Slacks and multipliers of a warm start are at least this (relative to
+/// `1 + ‖b‖∞`).
+pub(crate) const WARM_FLOOR: f64 = 1e-3;
+
+/// A warm-started solve whose step falls below this fails at once (the
+/// caller starts cold). Tuned on the benchmark's RTI feedback phase with a
+/// disturbed state: 1e-3 / 0.1 against 1e-4 and 0.3, see the README.
+const WARM_MIN_STEP: f64 = 0.1;
+
 /// How a solve ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum BandedStatus {
@@ -80,6 +89,12 @@ pub(crate) struct BandedQp {
     /// c and b of the step form.
     c_s: Vec<f64>,
     b_s: Vec<f64>,
+    /// A warm start for the next solve (step d, s, z of an earlier solve
+    /// of the same P and A), used once: see [`Self::keep_warm_start`].
+    warm_d: Vec<f64>,
+    warm_s: Vec<f64>,
+    warm_z: Vec<f64>,
+    has_warm: bool,
     /// Iterations of the last solve.
     pub iterations: u32,
     /// Print every iteration to stderr (env `SPROUT_TRACE_QP`, read once).
@@ -195,9 +210,38 @@ impl BandedQp {
             res: vec![0.0; n],
             c_s: vec![0.0; n],
             b_s: vec![0.0; m],
+            warm_d: vec![0.0; n],
+            warm_s: vec![0.0; m],
+            warm_z: vec![0.0; m],
+            has_warm: false,
             iterations: 0,
             trace: std::env::var_os("SPROUT_TRACE_QP").is_some(),
         }
+    }
+
+    /// Keep the last solution (around `origin`) as the next solve's start.
+    /// For RTI's feedback phase: the preparation solves the QP for the
+    /// predicted state, the feedback QP differs from it only in b and c
+    /// (the measured state and input enter linearly), so its solution is
+    /// near. Slacks and multipliers are lifted off the boundary by
+    /// [`WARM_FLOOR`] so the interior-point method can move.
+    pub fn keep_warm_start(&mut self, origin: &[f64]) {
+        for ((d, &x), &o) in self.warm_d.iter_mut().zip(&self.x).zip(origin) {
+            *d = x - o;
+        }
+        self.warm_s.copy_from_slice(&self.s);
+        self.warm_z.copy_from_slice(&self.z);
+        self.has_warm = true;
+    }
+
+    /// Drop a kept warm start (P or A changed).
+    pub fn clear_warm_start(&mut self) {
+        self.has_warm = false;
+    }
+
+    /// Whether the next solve starts warm.
+    pub fn has_warm_start(&self) -> bool {
+        self.has_warm
     }
 
     /// Half-bandwidth of the normal matrix.
@@ -462,9 +506,18 @@ impl BandedQp {
         // Start at the origin of the step form (d = 0, the SQP's
         // linearisation point): s = b lifted into the interior, z = 1.
         // Cheaper than a least-squares start (no extra factorisation) and,
-        // measured on the built-ins, 1–1.5 fewer iterations per QP.
+        // measured on the built-ins, 1–1.5 fewer iterations per QP. A kept
+        // warm start (RTI's feedback phase) replaces it once.
         self.x.fill(0.0);
-        if m == 0 {
+        let warm = std::mem::replace(&mut self.has_warm, false);
+        if warm && m > 0 {
+            let floor = WARM_FLOOR * (1.0 + bn);
+            self.x.copy_from_slice(&self.warm_d);
+            for i in 0..m {
+                self.s[i] = self.warm_s[i].max(floor);
+                self.z[i] = self.warm_z[i].max(floor);
+            }
+        } else if m == 0 {
             // No rows: the least-squares start is the solution, P x = −c.
             if !self.least_squares_start(p, c, av, b, delta) {
                 return BandedStatus::Failed;
@@ -476,13 +529,13 @@ impl BandedQp {
                 BandedStatus::Failed
             };
         }
-        if b.iter().all(|&v| v >= 0.0) {
+        if !warm && b.iter().all(|&v| v >= 0.0) {
             let floor = 1e-2 * (1.0 + bn);
             for i in 0..m {
                 self.s[i] = b[i].max(floor);
                 self.z[i] = 1.0;
             }
-        } else if !self.least_squares_start(p, c, av, b, delta) {
+        } else if !warm && !self.least_squares_start(p, c, av, b, delta) {
             return BandedStatus::Failed;
         }
         let mut mu0 = f64::INFINITY;
@@ -524,7 +577,9 @@ impl BandedQp {
             self.iterations += 1;
             let mu = gap / m as f64;
             if self.iterations == 1 {
-                mu0 = mu;
+                // A warm start begins near the solution: refinement waits
+                // for the μ a cold start would have reached.
+                mu0 = if warm { mu.max(WARM_FLOOR) } else { mu };
             }
             for i in 0..m {
                 self.inv_s[i] = 1.0 / self.s[i];
@@ -563,6 +618,12 @@ impl BandedQp {
                 );
             }
             if alpha.is_nan() || alpha <= 1e-10 {
+                return BandedStatus::Failed;
+            }
+            if warm && alpha < WARM_MIN_STEP {
+                // A warm start that stalls does not recover (its slacks and
+                // multipliers are badly centred): hand back for a cold start
+                // after one or two iterations, not after many.
                 return BandedStatus::Failed;
             }
             for i in 0..n {
@@ -697,6 +758,55 @@ mod tests {
         let st = solve(&mut qp, &p, &a, &c, &b, &|| true);
         assert_eq!(st, BandedStatus::TimedOut);
         assert_eq!(qp.iterations, 0);
+    }
+
+    /// RTI's feedback phase: a QP whose b and c moved a little (the
+    /// measured state off the predicted one), started from the neighbour's
+    /// solution, ends where a cold start does, in fewer iterations; the
+    /// warm start is used once.
+    #[test]
+    fn a_warm_start_from_a_neighbouring_qp_reaches_the_same_solution() {
+        let n = 30;
+        let (p, a, c, b) = problem(n);
+        let origin: Vec<f64> = (0..n).map(|i| 0.05 * i as f64 - 0.5).collect();
+        let av = &a.matrix.nzval;
+        let mut qp = BandedQp::new(&p.matrix, &a);
+        assert_eq!(
+            qp.solve(&p, &c, av, &b, &origin, 1e-11, 100, &|| false),
+            BandedStatus::Solved
+        );
+        qp.keep_warm_start(&origin);
+        let c2: Vec<f64> = c
+            .iter()
+            .enumerate()
+            .map(|(i, v)| v + 1e-3 * (i % 5) as f64)
+            .collect();
+        let b2: Vec<f64> = b
+            .iter()
+            .enumerate()
+            .map(|(i, v)| v + 1e-3 * (i % 3) as f64)
+            .collect();
+        let warm = qp.solve(&p, &c2, av, &b2, &origin, 1e-11, 100, &|| false);
+        assert!(
+            matches!(warm, BandedStatus::Solved | BandedStatus::AlmostSolved),
+            "{warm:?}"
+        );
+        let (x_warm, its_warm) = (qp.x.clone(), qp.iterations);
+        assert!(!qp.has_warm_start());
+        let mut cold = BandedQp::new(&p.matrix, &a);
+        let st = cold.solve(&p, &c2, av, &b2, &origin, 1e-11, 100, &|| false);
+        assert_eq!(st, BandedStatus::Solved);
+        let dx = x_warm
+            .iter()
+            .zip(&cold.x)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(dx < 1e-7, "warm and cold solutions differ by {dx}");
+        assert!(
+            its_warm < cold.iterations,
+            "warm {its_warm} iterations, cold {}",
+            cold.iterations
+        );
     }
 
     #[test]

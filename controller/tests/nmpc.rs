@@ -339,9 +339,10 @@ fn a_time_budget_is_reported_when_it_ends_a_step() {
 
 /// RTI with the preparation phase run before each sample
 /// (`GrowthController::prepare` with a predicted state) gives the inputs
-/// of RTI without it: exactly when the prediction is right, and to the QP
-/// tolerance when it is off (q̂ and u₋₁ enter the exact-model QP linearly,
-/// so the feedback phase corrects them exactly, up to rounding).
+/// of RTI without it to the QP tolerance, whether the prediction is right
+/// or off (q̂ and u₋₁ enter the exact-model QP linearly, so the feedback
+/// phase corrects them exactly, up to rounding and where its warm-started
+/// solve ends inside the tolerance).
 #[test]
 fn rti_preparation_before_the_instant_changes_nothing_but_when() {
     let mut cfg = config("obstacle-avoidance");
@@ -384,14 +385,13 @@ fn rti_preparation_before_the_instant_changes_nothing_but_when() {
             q += ts * shape_head3(&a.u);
             u_prev = shape_head3(&a.u);
         }
-        if offset == 0.0 {
-            assert_eq!(worst, 0.0);
-        } else {
-            // Equal to rounding, except where the interior-point path of a
-            // nearly degenerate QP (here one step) ends elsewhere inside
-            // the QP tolerance.
-            assert!(off <= 2, "offset {offset}: {off} steps differ");
-            assert!(worst < 1e-4, "offset {offset}: input differs by {worst}");
-        }
+        // The feedback solve starts from the prepared QP's solution (a warm
+        // start), so it ends elsewhere inside the QP tolerance: equal to
+        // rounding, except where the interior-point path of a nearly
+        // degenerate QP (here one step at either offset; 4e-8 with the
+        // right prediction) ends elsewhere.
+        assert!(off <= 2, "offset {offset}: {off} steps differ");
+        let bound = if offset == 0.0 { 1e-6 } else { 1e-4 };
+        assert!(worst < bound, "offset {offset}: input differs by {worst}");
     }
 }

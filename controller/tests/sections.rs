@@ -345,9 +345,9 @@ horizon = 10
 }
 
 /// RTI with the preparation run before each sample gives the inputs of
-/// RTI without it for a 2-section robot: exactly when the prediction is
-/// right, to the QP tolerance when it is off (q̂ and u₋₁ enter the QP
-/// linearly), for both QP solvers.
+/// RTI without it for a 2-section robot, for both QP solvers: to the QP
+/// tolerance (q̂ and u₋₁ enter the QP linearly), and exactly with Clarabel
+/// when the prediction is right (no warm start there).
 #[test]
 fn two_section_rti_preparation_changes_nothing_but_when() {
     let mut cfg = config(&[0.5]);
@@ -406,9 +406,12 @@ fn two_section_rti_preparation_changes_nothing_but_when() {
             eprintln!(
                 "{solver:?}, offset {offset}: worst input difference {worst:.2e}, {off} steps > {eps:e}"
             );
-            if offset == 0.0 {
+            if offset == 0.0 && solver == QpSolver::Clarabel {
                 assert_eq!(worst, 0.0);
             } else {
+                // The banded solver's feedback solve starts warm from the
+                // prepared QP's solution and ends elsewhere inside its
+                // tolerance.
                 assert!(off <= 3, "{solver:?}, offset {offset}: {off} steps differ");
                 assert!(
                     worst < 1e-4,

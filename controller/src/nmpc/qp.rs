@@ -423,6 +423,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         let nh = self.cfg.horizon;
         let x = &self.iterate.x;
         let obj = &mut self.obj;
+        self.qp.banded.clear_warm_start();
 
         // Constraint values at the linearisation point.
         self.qp.con.values(
@@ -489,17 +490,28 @@ impl<const NQ: usize> NmpcCore<NQ> {
             let epoch = self.epoch;
             let expired = move || d != 0 && epoch.elapsed().as_nanos() as u64 > d;
             let qp = &mut self.qp;
-            let st = qp.banded.solve(
-                &self.obj.p,
-                &self.obj.c,
-                &qp.con.a.matrix.nzval,
-                &qp.b,
-                &self.iterate.x,
-                self.cfg.qp_tolerance,
-                self.cfg.qp_max_iterations,
-                &expired,
-            );
-            banded_iterations = qp.banded.iterations;
+            let mut st = BandedStatus::Failed;
+            for _ in 0..2 {
+                let warm = qp.banded.has_warm_start();
+                st = qp.banded.solve(
+                    &self.obj.p,
+                    &self.obj.c,
+                    &qp.con.a.matrix.nzval,
+                    &qp.b,
+                    &self.iterate.x,
+                    self.cfg.qp_tolerance,
+                    self.cfg.qp_max_iterations,
+                    &expired,
+                );
+                banded_iterations += qp.banded.iterations;
+                // A warm start that fails is retried cold.
+                if !(warm && st == BandedStatus::Failed) {
+                    break;
+                }
+                if self.trace {
+                    eprintln!("   warm-started banded QP failed: cold start");
+                }
+            }
             match st {
                 BandedStatus::Solved | BandedStatus::AlmostSolved => {
                     qp.solved_by = QpSolver::Banded;

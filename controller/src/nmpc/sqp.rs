@@ -9,6 +9,7 @@ use sprout_common::scenario::{PredictionModel, SolveMode};
 use sprout_common::sections::{self, Shape};
 
 use super::NmpcCore;
+use super::QpSolver;
 use super::constraints::{reach_threshold, required_groups};
 use super::prediction::{Q, q_at};
 use super::qp::QpOutcome;
@@ -86,13 +87,17 @@ impl<const NQ: usize> NmpcCore<NQ> {
         self.prepare(window, q_pred, u_pred);
         self.prepared_window.copy_from_slice(window);
         self.prepared = Some(Prepared { key, fallback });
-        // Solve the prepared QP once for the predicted state and drop the
-        // answer: the feedback phase then finds the QP's data, the band
-        // and the code in cache (measured live: 177 µs cold against 132 µs
-        // back to back). Nothing of it is kept — every solve starts from
-        // b, c and the linearisation point, and the iterate is untouched.
+        // Solve the prepared QP once for the predicted state: the feedback
+        // QP differs from it only in b and c (q̂ and u₋₁ enter linearly), so
+        // its solution is the feedback solve's warm start (kept in the
+        // banded solver; a warm start that stalls is retried cold), and the
+        // QP's data, the band and the code are in cache. The iterate is
+        // untouched.
         self.deadline.store(0, std::sync::atomic::Ordering::Relaxed);
-        let _ = self.solve_qp();
+        let out = self.solve_qp();
+        if out.ok && self.qp.solved_by == QpSolver::Banded {
+            self.qp.banded.keep_warm_start(&self.iterate.x);
+        }
     }
 
     /// The QP shape for q̂: the row groups and obstacles that can matter.

@@ -234,6 +234,16 @@ impl BandedQp {
         self.has_warm = true;
     }
 
+    /// Keep the last solution's slacks and multipliers (the step d = 0)
+    /// as the next solve's start: the next SQP iteration's QP, linearised
+    /// at the point this one's step reached.
+    pub fn keep_warm_duals(&mut self) {
+        self.warm_d.fill(0.0);
+        self.warm_s.copy_from_slice(&self.s);
+        self.warm_z.copy_from_slice(&self.z);
+        self.has_warm = true;
+    }
+
     /// Drop a kept warm start (P or A changed).
     pub fn clear_warm_start(&mut self) {
         self.has_warm = false;

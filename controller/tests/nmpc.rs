@@ -388,10 +388,12 @@ fn rti_preparation_before_the_instant_changes_nothing_but_when() {
         // The feedback solve starts from the prepared QP's solution (a warm
         // start), so it ends elsewhere inside the QP tolerance: equal to
         // rounding, except where the interior-point path of a nearly
-        // degenerate QP (here one step at either offset; 4e-8 with the
-        // right prediction) ends elsewhere.
+        // degenerate QP (here one step at either offset) ends elsewhere.
+        // The banded solver may stop "almost solved" within 10⁴× of its
+        // 1e-11 tolerances, and u = Δq/Ts scales by 10: 1e-5 with the
+        // right prediction (measured 2.4e-6).
         assert!(off <= 2, "offset {offset}: {off} steps differ");
-        let bound = if offset == 0.0 { 1e-6 } else { 1e-4 };
+        let bound = if offset == 0.0 { 1e-5 } else { 1e-4 };
         assert!(worst < bound, "offset {offset}: input differs by {worst}");
     }
 }

@@ -242,7 +242,7 @@ pub fn human_summary(summary: &Summary<'_>) -> String {
         for r in rows {
             let _ = writeln!(
                 out,
-                "    Q_p {:?} R {:?} {:<13} {:.6} ± {:.6} m ({} runs)",
+                "    Q_p {:?} R {:?} {:<13} {:.6} ± {:.6} m ({} runs{})",
                 r.q,
                 r.r,
                 if r.constraints {
@@ -252,8 +252,21 @@ pub fn human_summary(summary: &Summary<'_>) -> String {
                 },
                 r.rmse_mean,
                 r.rmse_std,
-                r.runs
+                r.runs,
+                unconverged(&r.status_counts)
             );
+        }
+    }
+    out
+}
+
+/// ", N steps <status>, …" for the steps of a grid point that did not
+/// converge (empty when all did, or the controller reports no status).
+fn unconverged(counts: &std::collections::BTreeMap<&'static str, usize>) -> String {
+    let mut out = String::new();
+    for (k, v) in counts {
+        if *k != "converged" && *k != "rti_step" {
+            let _ = write!(out, ", {v} steps {k}");
         }
     }
     out

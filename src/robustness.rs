@@ -1,6 +1,8 @@
 //! The robustness study (SPEC §4): each grid point of weights × each
 //! disturbance seed × with and (optionally) without constraints.
 
+use std::collections::BTreeMap;
+
 use serde::Serialize;
 use sprout_common::Scenario;
 use sprout_common::scenario::ScenarioError;
@@ -35,6 +37,9 @@ pub struct RobustnessRow {
     pub seeds: Vec<u64>,
     /// Tip RMSE of each seed, in `seeds` order (m).
     pub rmse: Vec<f64>,
+    /// Controller step statuses summed over the seeds' runs (the first
+    /// run's own are the summary's `status_counts`).
+    pub status_counts: BTreeMap<&'static str, usize>,
 }
 
 /// The study's result: one row per (grid point, constraints), and the first
@@ -98,12 +103,16 @@ pub fn run(base: &Scenario, planned: &[PlannedRun]) -> anyhow::Result<Robustness
     {
         let mut seeds = Vec::with_capacity(group.len());
         let mut rmse = Vec::with_capacity(group.len());
+        let mut status_counts = BTreeMap::new();
         for run in group {
             let mut controller = build_controller(&run.scenario)?;
             let result = simulate(&run.scenario, controller.as_mut());
             let metrics = Metrics::compute(&run.scenario, &result);
             seeds.push(run.seed);
             rmse.push(metrics.tip_rmse_m);
+            for (&k, &v) in &metrics.status_counts {
+                *status_counts.entry(k).or_insert(0) += v;
+            }
             if first.is_none() {
                 first = Some((run.scenario.clone(), result, metrics));
             }
@@ -119,6 +128,7 @@ pub fn run(base: &Scenario, planned: &[PlannedRun]) -> anyhow::Result<Robustness
             runs: rmse.len(),
             seeds,
             rmse,
+            status_counts,
         });
     }
     let (first_scenario, first_run, first_metrics) =

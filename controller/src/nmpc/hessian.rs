@@ -107,7 +107,7 @@ impl<const NQ: usize> QpObjective<NQ> {
                 rho *= 4.0;
             }
         }
-        if trace {
+        if trace && any {
             let na = z.iter().filter(|&&v| is_active(v, zmax)).count();
             eprintln!(
                 "   augment failed: {na} of {} rows active, {} augmented",

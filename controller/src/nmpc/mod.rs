@@ -21,8 +21,10 @@
 //! only as far as needed, tested by a banded Cholesky (`O(n·w²)`): as it
 //! is (Newton steps), else plus a proximal `ρ·ââᵀ` along the active rows
 //! (Newton steps on the active manifold: the negative curvature of active
-//! obstacles and bounds lies along their normals), else with each stage
-//! block's negative eigenvalues clipped, else a diagonal shift.
+//! obstacles and bounds lies along their normals; the share of the
+//! proximal term in those rows' QP multipliers is taken back out before
+//! they weight the next Hessian), else with each stage block's negative
+//! eigenvalues clipped, else a diagonal shift.
 //! Plain Gauss-Newton 2-cycles when the reference is out of reach; this
 //! does not. `euler6` (the report's model, tip propagated by explicit
 //! Euler) uses Gauss-Newton, unregularised: its exact Hessian needs third
@@ -50,7 +52,10 @@
 //! data, which also certifies infeasibility; `"clarabel"` uses Clarabel
 //! only. Both solve to `qp_tolerance` (1e-11); the banded solver may stop
 //! "almost solved" within 10⁴× of it, where the normal equations'
-//! conditioning ends progress.
+//! conditioning ends progress. The banded solver starts warm where a
+//! neighbouring QP's solution is at hand: the next SQP iteration from the
+//! previous QP's slacks and multipliers, RTI's feedback phase from the
+//! preparation's solve on the predicted state.
 //!
 //! # Real time
 //! `NmpcCore::prepare` linearises and builds the QP around the shifted previous
@@ -198,6 +203,10 @@ impl<const NQ: usize> NmpcCore<NQ> {
                 d != 0 && epoch.elapsed().as_nanos() as u64 > d
             }
         })?;
+        // The full shape has the most rows: the augmented-row list never
+        // grows in a step.
+        let mut obj = obj;
+        obj.aug_rows.reserve_exact(qp.z.len());
         Ok(Self {
             n,
             cost,

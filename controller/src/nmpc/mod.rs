@@ -54,8 +54,11 @@
 //! "almost solved" within 10⁴× of it, where the normal equations'
 //! conditioning ends progress. The banded solver starts warm where a
 //! neighbouring QP's solution is at hand: the next SQP iteration from the
-//! previous QP's slacks and multipliers, RTI's feedback phase from the
-//! preparation's solve on the predicted state.
+//! previous QP's slacks and multipliers, a step's first QP from the
+//! previous step's last one shifted by a stage (as the plan is; only in the
+//! same QP shape and for the same obstacles), RTI's feedback phase from
+//! the preparation's solve on the predicted state. A warm start that
+//! stalls is retried cold.
 //!
 //! # Real time
 //! `NmpcCore::prepare` linearises and builds the QP around the shifted previous
@@ -96,7 +99,8 @@
 //! QP data, its assembly and the two solvers (`crate::banded_qp` is the
 //! banded one). `hessian`: making P positive
 //! definite. `sqp`: warm start, feedback, line search, KKT residual and
-//! the step driver. `tests`: finite-difference checks of the cost.
+//! the step driver. `tests`: finite-difference checks of the cost;
+//! `warm_start_tests`: the shifted first QP against a cold one.
 
 mod config;
 mod constraints;
@@ -107,6 +111,8 @@ mod qp;
 mod sqp;
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod warm_start_tests;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -166,6 +172,9 @@ pub(crate) struct NmpcCore<const NQ: usize> {
     prepared: Option<sqp::Prepared<NQ>>,
     /// The window the preparation was built with.
     prepared_window: Vec<sprout_common::ReferencePoint>,
+    /// The shape (key) whose banded solver solved the last step's last QP:
+    /// the next step's first QP in that shape starts from it, shifted.
+    banded_key: Option<(usize, u8)>,
 }
 
 impl<const NQ: usize> NmpcCore<NQ> {
@@ -228,6 +237,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
             epoch,
             prepared: None,
             prepared_window: vec![sprout_common::ReferencePoint::default(); nh],
+            banded_key: None,
             cfg,
         })
     }

@@ -12,7 +12,7 @@ use super::NmpcCore;
 use super::QpSolver;
 use super::constraints::{reach_threshold, required_groups};
 use super::prediction::{Q, q_at};
-use super::qp::QpOutcome;
+use super::qp::{QpOutcome, QpShape};
 use crate::{StepReport, StepStatus};
 
 /// The SQP iterate: the plan `x = [q_1, …, q_N]` and its line-search trial.
@@ -137,11 +137,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         if self.iterate.has_plan {
             x.copy_within(NQ..n, 0);
             // Multipliers move with their stage (last stage keeps its own).
-            let (ni, ns) = (self.qp.con.input_rows_per_stage, self.qp.con.stage_rows);
-            let n_input = ni * nh;
-            self.qp.z.copy_within(ni..n_input, 0);
-            let m = self.qp.z.len();
-            self.qp.z.copy_within(n_input + ns..m, n_input);
+            QpShape::shift_stage_rows(&self.qp.con, nh, &mut self.qp.z);
         } else {
             for k in 0..nh {
                 x[NQ * k..NQ * k + NQ].copy_from_slice(q_hat.as_slice());
@@ -396,9 +392,13 @@ impl<const NQ: usize> NmpcCore<NQ> {
                 };
                 self.iterate.merit_penalty = 0.0;
                 self.spare.swap_in(&mut self.qp, key);
+                // The banded solver's last solution is this shape's, of the
+                // previous step, for the same obstacles.
+                let mut warm_rows = self.banded_key == Some(key);
                 if self.fill_slots() {
                     // Another obstacle behind a slot: its multipliers are stale.
                     self.qp.z.fill(0.0);
+                    warm_rows = false;
                 }
                 if taken.is_some() {
                     // The plan is already shifted: linearise it again here.
@@ -408,6 +408,12 @@ impl<const NQ: usize> NmpcCore<NQ> {
                     self.build_qp(q_hat, u_prev);
                 } else {
                     self.prepare(window, q_hat, u_prev);
+                    if warm_rows && self.cfg.qp_solver == QpSolver::Banded {
+                        // The previous step's last slacks and multipliers,
+                        // shifted with the plan, start its first QP (a
+                        // stalling warm start is retried cold).
+                        self.qp.warm_start_banded_shifted(self.cfg.horizon);
+                    }
                 }
                 fallback
             }
@@ -470,6 +476,10 @@ impl<const NQ: usize> NmpcCore<NQ> {
                 break;
             }
         }
+        // This shape's banded solver holds the step's last QP solution.
+        self.banded_key =
+            (status != StepStatus::OutOfTime && !failed && self.qp.solved_by == QpSolver::Banded)
+                .then_some(key);
         let u = if failed {
             let (u, st) = match fallback {
                 Some(u) if u.iter().all(|v| v.is_finite()) => (u, StepStatus::FallbackShifted),

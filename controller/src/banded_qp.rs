@@ -32,9 +32,12 @@ use crate::sparse::Pattern;
 pub(crate) const WARM_FLOOR: f64 = 1e-3;
 
 /// A warm-started solve whose step falls below this fails at once (the
-/// caller starts cold). Tuned on the benchmark's RTI feedback phase with a
-/// disturbed state: 1e-3 / 0.1 against 1e-4 and 0.3, see the README.
-const WARM_MIN_STEP: f64 = 0.1;
+/// caller starts cold): only a start that cannot move is dropped. Measured
+/// in total QP iterations of the built-ins (tracking N = 20 / 60, SQP and
+/// RTI, three-section-tracking): 0.2 > 0.1 > 0.05 > 0.02 > 0.01 ≈ 0; a
+/// warm start whose first step is short still ends sooner than a cold
+/// start from the origin (tracking at N = 60, RTI: 4836 → 3934).
+const WARM_MIN_STEP: f64 = 0.01;
 
 /// How a solve ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -72,9 +72,10 @@ enum BenchCommand {
 
 #[derive(clap::Args)]
 struct ObstaclesArgs {
-    /// Number of random fields.
-    #[arg(long, default_value_t = 20)]
-    fields: usize,
+    /// Number of random fields (at least 1: the map-size runs use the
+    /// first).
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u32).range(1..))]
+    fields: u32,
     /// Seed of the field generator.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -441,7 +442,7 @@ fn run(args: &RunArgs) -> Result<(), Failure> {
 
 fn bench_obstacles(args: &ObstaclesArgs) -> Result<(), Failure> {
     let req = bench_obstacles::ObstacleBenchRequest {
-        fields: args.fields,
+        fields: args.fields as usize,
         seed: args.seed,
         map_sizes: args.map_size.clone(),
         out: args.out.clone(),

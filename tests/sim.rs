@@ -401,6 +401,16 @@ fn cli_rejects_an_invalid_override_with_exit_code_2() {
 }
 
 #[test]
+fn an_obstacle_benchmark_without_fields_is_refused() {
+    let dir = tmp("cli-bench-no-fields");
+    let out = sprout(&dir, &["bench", "obstacles", "--fields", "0"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains("--fields"), "{err}");
+    assert!(!dir.join("out").exists(), "nothing may run");
+}
+
+#[test]
 fn old_spellings_of_mode_and_solve_fail_naming_the_new_flag() {
     for (args, expect) in [
         (

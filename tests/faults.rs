@@ -14,7 +14,7 @@ use sprout_ipc::link::{Link, NodeFilter, Subscriber, list_nodes};
 use sprout_ipc::msg::{ControlInput, Instance, PlantFlags, PlantState, ReferenceWindow};
 use support::{
     CONTROLLER, Guard, PLANT, REFERENCE, SPROUT, edit_scenario, instance, logs, run, run_ok,
-    scenario, scenario_text, start, summary, tmp,
+    scenario, scenario_text, start, summary, tmp, wait_stderr,
 };
 
 /// The built-in tracking scenario lasting `seconds` (a realtime run lasts
@@ -251,7 +251,12 @@ fn reference_killed_controller_follows_last_window_then_holds() {
 }
 
 /// A relaunch after SIGKILL works under the same instance: the dead nodes'
-/// resources are removed through iceoryx2's dead-node API.
+/// resources are removed through iceoryx2's dead-node API. Both are killed
+/// once running (the controller has logged `started`: every service it
+/// uses is open). A process killed while it is still creating a service
+/// leaves that service half-created (iceoryx2: `HangsInCreation`), which
+/// the dead-node cleanup does not remove — seen once in CI when the kill
+/// came before the controller had finished starting; not covered here.
 #[test]
 fn relaunch_after_sigkill_on_the_same_instance() {
     let dir = tmp("relaunch");
@@ -266,6 +271,7 @@ fn relaunch_after_sigkill_on_the_same_instance() {
         wait_for(&states, Duration::from_secs(15), "states", &dir, |s| {
             s.seq > 10
         });
+        wait_stderr(&controller, "started:", Duration::from_secs(15));
         plant.kill();
         controller.kill();
     }

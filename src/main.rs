@@ -74,8 +74,12 @@ enum BenchCommand {
 struct ObstaclesArgs {
     /// Number of random fields (at least 1: the map-size runs use the
     /// first).
-    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u32).range(1..))]
-    fields: u32,
+    #[arg(
+        long,
+        default_value_t = 20,
+        value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..)
+    )]
+    fields: usize,
     /// Seed of the field generator.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -442,7 +446,7 @@ fn run(args: &RunArgs) -> Result<(), Failure> {
 
 fn bench_obstacles(args: &ObstaclesArgs) -> Result<(), Failure> {
     let req = bench_obstacles::ObstacleBenchRequest {
-        fields: args.fields as usize,
+        fields: args.fields,
         seed: args.seed,
         map_sizes: args.map_size.clone(),
         out: args.out.clone(),

@@ -405,6 +405,17 @@ impl<const NQ: usize> Constraints<NQ> {
         self.rows.len()
     }
 
+    /// Move per-row values (multipliers, slacks) one stage earlier, as the
+    /// warm start moves the plan: the input rows and the stage rows of
+    /// stage k + 1 become those of stage k; the last stage keeps its own.
+    pub fn shift_stage_rows(&self, horizon: usize, v: &mut [f64]) {
+        let (ni, ns) = (self.input_rows_per_stage, self.stage_rows);
+        let n_input = ni * horizon;
+        v.copy_within(ni..n_input, 0);
+        let m = v.len();
+        v.copy_within(n_input + ns..m, n_input);
+    }
+
     /// The nonzero gradient entries of row r as (columns, values, count),
     /// for rows with at most NQ entries (every row of the exact model);
     /// count 0 for longer rows (euler6 tip rows).

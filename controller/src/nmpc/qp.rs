@@ -40,25 +40,13 @@ pub(super) struct QpShape<const NQ: usize> {
 }
 
 impl<const NQ: usize> QpShape<NQ> {
-    /// Move per-row values (multipliers, slacks) one stage earlier, as the
-    /// warm start moves the plan: the input rows (`input_rows_per_stage`
-    /// each) and the stage rows (`stage_rows` each) of stage k + 1 become
-    /// those of stage k; the last stage keeps its own.
-    pub fn shift_stage_rows(con: &Constraints<NQ>, horizon: usize, v: &mut [f64]) {
-        let (ni, ns) = (con.input_rows_per_stage, con.stage_rows);
-        let n_input = ni * horizon;
-        v.copy_within(ni..n_input, 0);
-        let m = v.len();
-        v.copy_within(n_input + ns..m, n_input);
-    }
-
     /// Start the next banded solve from this shape's last banded solution
     /// (slacks and multipliers) shifted by one stage, with the step d = 0:
     /// the first QP of an SQP step, linearised at the shifted plan.
     /// Only valid when the banded solver solved this shape's last QP.
     pub fn warm_start_banded_shifted(&mut self, horizon: usize) {
-        Self::shift_stage_rows(&self.con, horizon, &mut self.banded.s);
-        Self::shift_stage_rows(&self.con, horizon, &mut self.banded.z);
+        self.con.shift_stage_rows(horizon, &mut self.banded.s);
+        self.con.shift_stage_rows(horizon, &mut self.banded.z);
         self.banded.keep_warm_duals();
     }
 

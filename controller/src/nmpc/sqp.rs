@@ -12,7 +12,7 @@ use super::NmpcCore;
 use super::QpSolver;
 use super::constraints::{reach_threshold, required_groups};
 use super::prediction::{Q, q_at};
-use super::qp::{QpOutcome, QpShape};
+use super::qp::QpOutcome;
 use crate::{StepReport, StepStatus};
 
 /// The SQP iterate: the plan `x = [q_1, …, q_N]` and its line-search trial.
@@ -137,7 +137,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         if self.iterate.has_plan {
             x.copy_within(NQ..n, 0);
             // Multipliers move with their stage (last stage keeps its own).
-            QpShape::shift_stage_rows(&self.qp.con, nh, &mut self.qp.z);
+            self.qp.con.shift_stage_rows(nh, &mut self.qp.z);
         } else {
             for k in 0..nh {
                 x[NQ * k..NQ * k + NQ].copy_from_slice(q_hat.as_slice());
@@ -408,10 +408,11 @@ impl<const NQ: usize> NmpcCore<NQ> {
                     self.build_qp(q_hat, u_prev);
                 } else {
                     self.prepare(window, q_hat, u_prev);
-                    if warm_rows && self.cfg.qp_solver == QpSolver::Banded {
+                    if warm_rows {
                         // The previous step's last slacks and multipliers,
                         // shifted with the plan, start its first QP (a
-                        // stalling warm start is retried cold).
+                        // stalling warm start is retried cold; `banded_key`
+                        // is set only after a banded solve).
                         self.qp.warm_start_banded_shifted(self.cfg.horizon);
                     }
                 }

@@ -16,7 +16,10 @@
 //!   tell the gateway from a local peer.
 //! * **Safety**: an input older than the watchdog rule (`--max-input-age`,
 //!   or `plant.watchdog_periods · ts` of `--scenario`) is never forwarded,
-//!   on either side; zenoh samples are sent with congestion control `Drop`
+//!   on either side, and an input is as old as the state it answers
+//!   (`state_stamp_ns`): a late answer, or the newest input that the
+//!   controller's publisher replays from its history to a gateway that has
+//!   just restarted, does not cross; zenoh samples are sent with congestion control `Drop`
 //!   and no batching, so nothing queues behind a stall; a lost link simply
 //!   stops the inputs, and the plant's ordinary watchdog makes it safe.
 //! * **Link up/down**: every gateway declares a zenoh liveliness token
@@ -63,7 +66,7 @@ pub struct Options {
     pub import: Vec<Topic>,
     /// Also publish exported messages as JSON.
     pub json: bool,
-    /// Inputs older than this are never forwarded.
+    /// Inputs older than this (aged by the state they answer) are never forwarded.
     pub max_input_age: Duration,
     /// zenoh lease: a silent peer is declared lost after this long.
     pub lease: Duration,
@@ -347,7 +350,7 @@ fn export<M: Wire>(ctx: &Ctx) -> Result<()> {
         None
     };
     let mut stale = Episode::new(format!(
-        "export {topic}: dropping inputs older than the watchdog rule"
+        "export {topic}: dropping inputs older than the watchdog rule (aged by the state they answer)"
     ));
     let mut send_err = Episode::new(format!("export {topic}: zenoh put failing"));
     let mut buf = Vec::with_capacity(wire::FIXED_HEADER + 64 + size_of::<M>());
@@ -360,9 +363,14 @@ fn export<M: Wire>(ctx: &Ctx) -> Result<()> {
         };
         let age = elapsed_since_ns(m.stamp_ns());
         if topic == Topic::Input {
-            let old = age > ctx.max_age_ns;
+            let info_age = elapsed_since_ns(m.information_stamp_ns());
+            let old = info_age > ctx.max_age_ns;
             stale.set(old, || {
-                format!("input {} is {:.1} ms old", m.seq(), age as f64 / 1e6)
+                format!(
+                    "input {} answers a state {:.1} ms old",
+                    m.seq(),
+                    info_age as f64 / 1e6
+                )
             });
             if old {
                 continue;
@@ -418,7 +426,7 @@ fn import<M: Wire>(ctx: &Ctx) -> Result<()> {
         .map_err(|e| anyhow!("zenoh subscriber {key}: {e}"))?;
     let mut refused = Episode::new(format!("import {topic}: refusing samples"));
     let mut stale = Episode::new(format!(
-        "import {topic}: dropping inputs older than the watchdog rule"
+        "import {topic}: dropping inputs older than the watchdog rule (aged by the state they answer)"
     ));
     while !ctx.stopping(&link) {
         let Some(bytes) = mailbox.take(POLL) else {
@@ -433,21 +441,27 @@ fn import<M: Wire>(ctx: &Ctx) -> Result<()> {
         };
         refused.set(false, String::new);
         let age = wire::age_now(&h, wire::unix_ns());
+        // Keep the age: stamped as if published here `age` ago; the other
+        // CLOCK_MONOTONIC fields move by the same offset into this clock.
+        let now = now_ns();
+        let stamp = now.saturating_sub(age);
+        let offset = stamp as i128 - m.stamp_ns() as i128;
+        m.set_stamp_ns(stamp);
+        m.shift_clock(offset);
         if topic == Topic::Input {
-            let old = age > ctx.max_age_ns;
+            let info_age = now.saturating_sub(m.information_stamp_ns());
+            let old = info_age > ctx.max_age_ns;
             stale.set(old, || {
-                format!("input {} is {:.1} ms old", m.seq(), age as f64 / 1e6)
+                format!(
+                    "input {} answers a state {:.1} ms old",
+                    m.seq(),
+                    info_age as f64 / 1e6
+                )
             });
             if old {
                 continue;
             }
         }
-        // Keep the age: stamped as if published here `age` ago; the other
-        // CLOCK_MONOTONIC fields move by the same offset into this clock.
-        let stamp = now_ns().saturating_sub(age);
-        let offset = stamp as i128 - m.stamp_ns() as i128;
-        m.set_stamp_ns(stamp);
-        m.shift_clock(offset);
         match publisher.publish_stamped(&m) {
             Ok(()) | Err(LinkError::Notify { .. }) => {}
             Err(e) => return Err(e.into()),

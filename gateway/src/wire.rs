@@ -42,6 +42,14 @@ pub unsafe trait Wire: Message {
     /// Move the `CLOCK_MONOTONIC` fields other than `stamp_ns` by
     /// `offset_ns` into the receiving machine's clock (0 = "none" stays 0).
     fn shift_clock(&mut self, offset_ns: i128);
+    /// `CLOCK_MONOTONIC` (ns) the message's information dates from, by
+    /// which the watchdog rule ages inputs: an input is as old as the state
+    /// it answers, so an answer published late, or replayed from the
+    /// controller's history to a gateway that has just (re)started, is no
+    /// fresher than that state.
+    fn information_stamp_ns(&self) -> u64 {
+        self.stamp_ns()
+    }
 }
 
 fn shift(v: &mut u64, offset_ns: i128) {
@@ -112,6 +120,12 @@ unsafe impl Wire for ControlInput {
     fn shift_clock(&mut self, offset_ns: i128) {
         shift(&mut self.state_stamp_ns, offset_ns);
         shift(&mut self.state_received_ns, offset_ns);
+    }
+    fn information_stamp_ns(&self) -> u64 {
+        match self.state_stamp_ns {
+            0 => self.stamp_ns,
+            s => s.min(self.stamp_ns),
+        }
     }
 }
 
@@ -346,5 +360,26 @@ mod tests {
         let mut s = PlantState::ZERO;
         s.p = [0.25, 0.15, 0.75];
         assert_eq!(s.to_json()["p"][0], 0.25);
+    }
+
+    #[test]
+    fn an_input_is_as_old_as_the_state_it_answers() {
+        let mut i = ControlInput::ZERO;
+        i.stamp_ns = 5_000_000_000;
+        // Published now for a state stamped 400 ms earlier (a late answer,
+        // or a history replay after a link loss): aged from the state.
+        i.state_stamp_ns = 4_600_000_000;
+        assert_eq!(i.information_stamp_ns(), 4_600_000_000);
+        // The shift into another clock moves both stamps alike.
+        i.set_stamp_ns(9_000_000_000);
+        i.shift_clock(4_000_000_000);
+        assert_eq!(i.information_stamp_ns(), 8_600_000_000);
+        // No state stamp (0 = none): its own stamp.
+        i.state_stamp_ns = 0;
+        assert_eq!(i.information_stamp_ns(), 9_000_000_000);
+        // Other messages: their own stamp.
+        let mut s = PlantState::ZERO;
+        s.stamp_ns = 123;
+        assert_eq!(s.information_stamp_ns(), 123);
     }
 }

@@ -14,6 +14,7 @@ use sprout_common::sections::{self, SectionLayout};
 
 use crate::metrics::Metrics;
 use crate::robustness::RobustnessRow;
+use crate::sim::Ended;
 use crate::sim::SimResult;
 
 /// Column names of `trajectory.csv` of a one-section robot, in order (see
@@ -145,7 +146,7 @@ pub struct Summary<'a> {
     pub ts: f64,
     /// Scheduled run length (s).
     pub duration: f64,
-    /// "completed" or "goal_reached".
+    /// "completed", "goal_reached" or "stalled" (`Ended::Stalled`).
     pub ended: &'static str,
     #[serde(flatten)]
     pub metrics: &'a Metrics,
@@ -200,6 +201,18 @@ pub fn human_summary(summary: &Summary<'_>) -> String {
         m.steps,
         summary.ended.replace('_', " ")
     );
+    if summary.ended == Ended::Stalled.name() {
+        let _ = writeln!(
+            out,
+            "  stalled             u = 0 for {} steps ({:.1} s), the goal {:.3} m away: the closed \
+             loop is at a fixed point, a stationary point of the OCP away from the goal (e.g. \
+             the body against obstacles it cannot pass without retracting; the step statuses \
+             in trajectory.csv say how the controller got there)",
+            crate::sim::STALL_STEPS,
+            crate::sim::STALL_STEPS as f64 * summary.ts,
+            m.final_tip_error_m
+        );
+    }
     let _ = writeln!(out, "  tip RMSE            {:.6} m", m.tip_rmse_m);
     let _ = writeln!(out, "  final tip error     {:.6} m", m.final_tip_error_m);
     let _ = writeln!(out, "  closed-loop cost    {:.6}", m.closed_loop_cost);

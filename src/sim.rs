@@ -31,13 +31,26 @@ pub enum Ended {
     Completed,
     /// `stop_at_goal`: the tip came within `goal_tolerance` of the goal.
     GoalReached,
+    /// `stop_at_goal`: the goal not reached, the controller held u = 0
+    /// ([`STALL_INPUT`]) for [`STALL_STEPS`] steps in a row. The plant, the
+    /// goal and the controller are deterministic, so the closed loop is at
+    /// a fixed point: a stationary point of the OCP away from the goal
+    /// (e.g. a body jammed against obstacles it cannot pass without
+    /// retracting, or held on a symmetric saddle).
+    Stalled,
 }
+
+/// Consecutive held-still steps that end a goal run as [`Ended::Stalled`].
+pub const STALL_STEPS: usize = 20;
+/// ‖u‖∞ at or below which a step holds the robot still.
+pub const STALL_INPUT: f64 = 1e-9;
 
 impl Ended {
     pub fn name(self) -> &'static str {
         match self {
             Ended::Completed => "completed",
             Ended::GoalReached => "goal_reached",
+            Ended::Stalled => "stalled",
         }
     }
 }
@@ -65,7 +78,8 @@ impl SimResult {
 ///
 /// Per sample k: measure, record, stop if the goal is reached (checked
 /// before the controller acts, SPEC §5), read the reference window at
-/// `t_k`, step the controller, hold its input for one period.
+/// `t_k`, step the controller, hold its input for one period. A goal run
+/// that holds still away from the goal ends [`Ended::Stalled`].
 pub fn simulate(scenario: &Scenario, controller: &mut dyn GrowthController) -> SimResult {
     let ts = scenario.ts;
     let steps = scenario.steps();
@@ -83,6 +97,7 @@ pub fn simulate(scenario: &Scenario, controller: &mut dyn GrowthController) -> S
     let mut samples = Vec::with_capacity(steps + 1);
     let mut u_prev = Shape::zeros();
     let mut ended = Ended::Completed;
+    let mut still = 0usize;
 
     for k in 0..=steps {
         // k·Ts, not a running sum, so sample times do not drift.
@@ -105,6 +120,11 @@ pub fn simulate(scenario: &Scenario, controller: &mut dyn GrowthController) -> S
             samples.push(sample);
             break;
         }
+        if goal.is_some() && still >= STALL_STEPS {
+            ended = Ended::Stalled;
+            samples.push(sample);
+            break;
+        }
         reference.window_into(t, ts, &mut window);
         let report = controller.step(&StepInput {
             t,
@@ -117,6 +137,11 @@ pub fn simulate(scenario: &Scenario, controller: &mut dyn GrowthController) -> S
         plant.set_input(&report.u, t);
         plant.advance(ts, t);
         u_prev = report.u;
+        still = if report.u.amax() <= STALL_INPUT {
+            still + 1
+        } else {
+            0
+        };
     }
 
     SimResult {

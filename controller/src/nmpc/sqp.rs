@@ -128,14 +128,25 @@ impl<const NQ: usize> NmpcCore<NQ> {
         self.build_qp(q_pred, u_pred);
     }
 
-    /// Warm start: the previous plan shifted by one stage (last stage
-    /// repeated, i.e. zero final input), or q̂ held over the horizon.
-    fn warm_start(&mut self, q_hat: &Q<NQ>) {
+    /// Warm start: the previous plan shifted by one stage, its last input
+    /// held for the new last stage, or q̂ held over the horizon.
+    pub(super) fn warm_start(&mut self, q_hat: &Q<NQ>) {
         let n = self.n;
         let nh = self.cfg.horizon;
         let x = &mut self.iterate.x;
         if self.iterate.has_plan {
             x.copy_within(NQ..n, 0);
+            if nh >= 3 {
+                // The new last stage holds the plan's last input (within
+                // the configuration bounds) instead of stopping: closer to
+                // the solution where the reference moves, so the first
+                // SQP step is shorter and its quadratic error smaller.
+                let b = &self.cfg.bounds;
+                for i in 0..NQ {
+                    let held = 2.0 * x[n - 2 * NQ + i] - x[n - 3 * NQ + i];
+                    x[n - NQ + i] = held.clamp(b.q_min[i], b.q_max[i]);
+                }
+            }
             // Multipliers move with their stage (last stage keeps its own).
             self.qp.con.shift_stage_rows(nh, &mut self.qp.z);
         } else {

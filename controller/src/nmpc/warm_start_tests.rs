@@ -1,6 +1,6 @@
 //! The first QP of an SQP step starts from the previous step's last QP
 //! solution shifted by one stage: same closed loop to the tolerances,
-//! fewer interior-point iterations.
+//! fewer interior-point iterations; the shifted plan holds its last input.
 
 use nalgebra::Vector3;
 use sprout_common::{ReferencePoint, Scenario, kinematics};
@@ -12,7 +12,10 @@ use crate::StepStatus;
 /// A closed loop with an ideal plant on `name`'s goal, `shifted` or cold
 /// first QPs: the inputs and the total QP iterations.
 fn closed_loop(name: &str, goal: Vector3<f64>, steps: usize, shifted: bool) -> (Vec<Q<3>>, u32) {
-    let cfg = NmpcConfig::from_scenario(&Scenario::load(name).unwrap());
+    let mut cfg = NmpcConfig::from_scenario(&Scenario::load(name).unwrap());
+    // Both loops solved far past the default KKT tolerance (1e-6), so the
+    // comparison sees the starts, not where inside 1e-6 each SQP stopped.
+    cfg.kkt_tolerance = 1e-10;
     let ts = cfg.ts;
     let window = vec![
         ReferencePoint {
@@ -49,9 +52,9 @@ fn the_shifted_start_of_the_first_qp_keeps_the_closed_loop_and_saves_iterations(
         let goal = Vector3::new(1.0, 1.0, 1.0);
         let (warm, warm_its) = closed_loop(name, goal, 80, true);
         let (cold, cold_its) = closed_loop(name, goal, 80, false);
-        // Both solve every SQP step to the KKT tolerance (1e-6) and every QP
-        // to 1e-11; the converged plans agree far closer than the first
-        // (measured 1e-13 on both scenes).
+        // Both solve every SQP step to KKT 1e-10 and every QP to 1e-11;
+        // the converged plans agree far closer than the first (measured
+        // 1e-13 on both scenes).
         let worst = warm
             .iter()
             .zip(&cold)
@@ -66,4 +69,42 @@ fn the_shifted_start_of_the_first_qp_keeps_the_closed_loop_and_saves_iterations(
             "{name}: QP iterations {warm_its} shifted, {cold_its} cold, inputs within {worst:.1e}"
         );
     }
+}
+
+#[test]
+fn the_warm_start_holds_the_last_input_within_the_bounds() {
+    let cfg = NmpcConfig::from_scenario(&Scenario::load("tracking").unwrap());
+    let (nh, s_max) = (cfg.horizon, cfg.bounds.q_max[0]);
+    assert!(nh >= 3 && s_max.is_finite());
+    let mut core = NmpcCore::<3>::new(cfg).unwrap();
+    // A plan moving at a constant input: the shifted plan continues it.
+    let q0 = Q::<3>::new(0.5, 0.2, -0.3);
+    let d = Q::<3>::new(0.004, 0.01, -0.02);
+    let ramp = |core: &mut NmpcCore<3>, q0: Q<3>| {
+        for k in 0..nh {
+            let q = q0 + (k + 1) as f64 * d;
+            core.iterate.x[3 * k..3 * k + 3].copy_from_slice(q.as_slice());
+        }
+        core.iterate.has_plan = true;
+    };
+    ramp(&mut core, q0);
+    core.warm_start(&q0);
+    for k in 0..nh {
+        let want = q0 + (k + 2) as f64 * d;
+        let got = Q::<3>::from_column_slice(&core.iterate.x[3 * k..3 * k + 3]);
+        assert!(
+            (got - want).amax() < 1e-15,
+            "stage {}: {got} vs {want}",
+            k + 1
+        );
+    }
+    // Where holding the input would leave the bounds, the last stage stops
+    // at the bound (s here); the other entries still continue.
+    let q0 = Q::<3>::new(s_max - (nh as f64 + 0.5) * d[0], 0.2, -0.3);
+    ramp(&mut core, q0);
+    core.warm_start(&q0);
+    let last = &core.iterate.x[3 * (nh - 1)..3 * nh];
+    let want = q0 + (nh + 1) as f64 * d;
+    assert_eq!(last[0], s_max);
+    assert!((last[1] - want[1]).abs() < 1e-15 && (last[2] - want[2]).abs() < 1e-15);
 }

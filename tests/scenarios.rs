@@ -268,7 +268,8 @@ fn rmse_from(r: &SimResult, from: f64) -> f64 {
 
 /// Issue 12: the goal behind the sphere. Two sections reach it within
 /// 1 cm with the whole body clear (SQP: every step converged; RTI too);
-/// the same file with one section cannot (final error > 5 cm), body clear.
+/// the same file with one section cannot (it stalls against the sphere,
+/// final error > 5 cm), body clear.
 #[test]
 fn two_section_around_reaches_what_one_section_cannot() {
     let name = "two-section-around";
@@ -291,7 +292,8 @@ fn two_section_around_reaches_what_one_section_cannot() {
     }
     let one = one_section(Scenario::load(name).unwrap());
     let (r, m) = simulate_scenario(&one);
-    assert_eq!(r.ended, Ended::Completed, "one section must not reach it");
+    // It grows into the sphere and holds still there: the run ends stalled.
+    assert_eq!(r.ended, Ended::Stalled, "one section must not reach it");
     assert!(
         m.final_tip_error_m > 0.05,
         "one section: final error {}",

@@ -5,7 +5,11 @@
 //! multi-section NMPC; re-recorded once, when the augmented rows'
 //! multipliers were corrected: SQP rows moved ≤ 3e-10 in final q, RTI rows
 //! up to 3.3e-4 in Σ|u|, tracking, since RTI builds each Hessian on the
-//! previous QP's multipliers). `SPROUT_RECORD=1` prints the current table
+//! previous QP's multipliers; re-recorded again when the warm start began
+//! to hold the plan's last input: SQP rows moved ≤ 2.5e-9 in final q (each
+//! step ends elsewhere inside KKT ≤ 1e-6), RTI rows up to 6.9e-6 in final
+//! q and 9.1e-4 in Σ|u| (tracking, robustness), since RTI's one QP is
+//! linearised at the start). `SPROUT_RECORD=1` prints the current table
 //! instead.
 
 use nalgebra::Vector3;

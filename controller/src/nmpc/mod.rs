@@ -270,6 +270,8 @@ impl<const NQ: usize> NmpcCore<NQ> {
         self.prepared = None;
         self.iterate.has_plan = false;
         self.qp.z.fill(0.0);
+        // The banded solver's last solution belongs to the forgotten plan.
+        self.banded_key = None;
     }
 
     /// The first NQ entries of a [`Shape`]; a non-finite entry past them

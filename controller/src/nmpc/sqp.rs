@@ -137,14 +137,28 @@ impl<const NQ: usize> NmpcCore<NQ> {
         if self.iterate.has_plan {
             x.copy_within(NQ..n, 0);
             if nh >= 3 {
-                // The new last stage holds the plan's last input (within
-                // the configuration bounds) instead of stopping: closer to
-                // the solution where the reference moves, so the first
-                // SQP step is shorter and its quadratic error smaller.
+                // The new last stage holds the plan's last input instead
+                // of stopping: closer to the solution where the reference
+                // moves, so the first SQP step is shorter and its quadratic
+                // error smaller. Only where every entry stays inside its
+                // bounds (1e-9 of rounding put back on the bound); a plan
+                // running into a bound stops there as before. (Holding
+                // each entry on its own saves more on three-section-tracking,
+                // 1.46 against 2.03 SQP iterations per step, but the
+                // robustness grid's R = 0.05, seed 2 run then needs 21 at
+                // t = 16.9 s, where this rule and the stopping start need
+                // exactly the cap of 20: `tests/scenarios.rs`.)
                 let b = &self.cfg.bounds;
-                for i in 0..NQ {
-                    let held = 2.0 * x[n - 2 * NQ + i] - x[n - 3 * NQ + i];
-                    x[n - NQ + i] = held.clamp(b.q_min[i], b.q_max[i]);
+                let held = |i: usize| 2.0 * x[n - 2 * NQ + i] - x[n - 3 * NQ + i];
+                let inside = (0..NQ).all(|i| {
+                    let v = held(i);
+                    v >= b.q_min[i] - 1e-9 && v <= b.q_max[i] + 1e-9
+                });
+                if inside {
+                    for i in 0..NQ {
+                        let v = 2.0 * x[n - 2 * NQ + i] - x[n - 3 * NQ + i];
+                        x[n - NQ + i] = v.clamp(b.q_min[i], b.q_max[i]);
+                    }
                 }
             }
             // Multipliers move with their stage (last stage keeps its own).
@@ -405,7 +419,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
                 self.spare.swap_in(&mut self.qp, key);
                 // The banded solver's last solution is this shape's, of the
                 // previous step, for the same obstacles.
-                let mut warm_rows = self.banded_key == Some(key);
+                let mut warm_rows = self.iterate.has_plan && self.banded_key == Some(key);
                 if self.fill_slots() {
                     // Another obstacle behind a slot: its multipliers are stale.
                     self.qp.z.fill(0.0);

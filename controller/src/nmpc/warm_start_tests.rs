@@ -98,13 +98,61 @@ fn the_warm_start_holds_the_last_input_within_the_bounds() {
             k + 1
         );
     }
-    // Where holding the input would leave the bounds, the last stage stops
-    // at the bound (s here); the other entries still continue.
+    // Where holding the input would leave a bound (s here), the plan stops
+    // there as before: the last stage repeats the one before it.
     let q0 = Q::<3>::new(s_max - (nh as f64 + 0.5) * d[0], 0.2, -0.3);
     ramp(&mut core, q0);
+    core.warm_start(&q0);
+    let last = Q::<3>::from_column_slice(&core.iterate.x[3 * (nh - 1)..3 * nh]);
+    assert_eq!(last, q0 + nh as f64 * d);
+    // A plan on the bound, the held entry past it by rounding only: held,
+    // and put back on the bound.
+    let q0 = Q::<3>::new(s_max - nh as f64 * d[0], 0.2, -0.3);
+    ramp(&mut core, q0);
+    let k = 3 * (nh - 1);
+    core.iterate.x[k] = s_max;
+    core.iterate.x[k - 3] = s_max - 1e-10;
     core.warm_start(&q0);
     let last = &core.iterate.x[3 * (nh - 1)..3 * nh];
     let want = q0 + (nh + 1) as f64 * d;
     assert_eq!(last[0], s_max);
     assert!((last[1] - want[1]).abs() < 1e-15 && (last[2] - want[2]).abs() < 1e-15);
+}
+
+#[test]
+fn after_a_reset_the_first_step_is_a_fresh_controllers() {
+    for name in ["obstacle-avoidance", "tracking"] {
+        let cfg = NmpcConfig::from_scenario(&Scenario::load(name).unwrap());
+        let goal = Vector3::new(1.0, 1.0, 1.0);
+        let window = vec![
+            ReferencePoint {
+                p: goal,
+                q: kinematics::inverse(&goal),
+            };
+            cfg.horizon
+        ];
+        let ts = cfg.ts;
+        let q0 = Q::<3>::new(0.4, 0.0, 0.0);
+        let mut fresh = NmpcCore::<3>::new(cfg.clone()).unwrap();
+        let first = fresh.solve_step(&q0, &Q::<3>::zeros(), &window);
+        // A used controller: 30 steps towards the goal, then reset.
+        let mut used = NmpcCore::<3>::new(cfg).unwrap();
+        let (mut q, mut u_prev) = (q0, Q::<3>::zeros());
+        for _ in 0..30 {
+            let r = used.solve_step(&q, &u_prev, &window);
+            let u = Q::<3>::new(r.u[0], r.u[1], r.u[2]);
+            q += ts * u;
+            u_prev = u;
+        }
+        used.reset();
+        let again = used.solve_step(&q0, &Q::<3>::zeros(), &window);
+        // Nothing of the forgotten plan (nor the banded solver's last
+        // solution) starts the new one.
+        assert_eq!(again.u, first.u, "{name}");
+        assert_eq!(
+            (again.qp_iterations, again.sqp_iterations),
+            (first.qp_iterations, first.sqp_iterations),
+            "{name}"
+        );
+    }
 }

@@ -41,9 +41,9 @@ pub enum Ended {
 }
 
 /// Consecutive held-still steps that end a goal run as [`Ended::Stalled`].
-pub const STALL_STEPS: usize = 20;
+pub const STALL_STEPS: usize = Scenario::STALL_STEPS;
 /// ‖u‖∞ at or below which a step holds the robot still.
-pub const STALL_INPUT: f64 = 1e-9;
+pub const STALL_INPUT: f64 = Scenario::STALL_INPUT;
 
 impl Ended {
     pub fn name(self) -> &'static str {

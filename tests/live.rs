@@ -80,6 +80,59 @@ fn lockstep_equals_sim(scenario: &str) {
     let _ = out;
 }
 
+/// A goal behind a sphere on the growth axis: the live controller logs,
+/// once, that it holds still away from the goal (the sim ends such a run
+/// `stalled`; a live run goes on until its duration, the operator decides).
+#[test]
+fn the_live_controller_says_when_it_stalls() {
+    let dir = tmp("stall-live");
+    let file = dir.join("jam.toml");
+    std::fs::write(
+        &file,
+        r#"name = "jam-on-axis"
+ts = 0.1
+duration = 8.0
+stop_at_goal = true
+initial = { s = 0.4, theta = 0, phi = 0 }
+avoid = "body"
+obstacles = [ { center = [0.0, 0.0, 0.9], radius = 0.1 } ]
+
+[reference]
+kind = "goal"
+position = [0.0, 0.0, 1.3]
+"#,
+    )
+    .unwrap();
+    let run_dir = dir.join("run");
+    let out = run_ok(
+        &dir,
+        &[
+            "run",
+            file.to_str().unwrap(),
+            "--clock",
+            "lockstep",
+            "--no-plots",
+            "--instance",
+            &instance("stall-live"),
+            "--out",
+            run_dir.to_str().unwrap(),
+        ],
+        Duration::from_secs(120),
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<&str> = err
+        .lines()
+        .filter(|l| l.contains("stalled: holding u = 0 away from the goal"))
+        .collect();
+    assert_eq!(lines.len(), 1, "{err}");
+    assert!(
+        lines[0].starts_with("sprout-controller") && lines[0].contains("the goal 0.500 m away"),
+        "{}",
+        lines[0]
+    );
+    assert_eq!(summary(&run_dir)["ended"], "completed");
+}
+
 #[test]
 fn lockstep_point_stabilization_equals_sim() {
     lockstep_equals_sim("point-stabilization");

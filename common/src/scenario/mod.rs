@@ -463,6 +463,15 @@ impl Scenario {
         (self.duration / self.ts).round() as usize
     }
 
+    /// A goal run ([`Self::stop_goal`]) whose controller holds u = 0
+    /// (‖u‖∞ ≤ [`Self::STALL_INPUT`]) this many steps in a row away from
+    /// the goal is stalled: plant, goal and controller are deterministic,
+    /// so the closed loop is at a fixed point (`sprout sim` ends it, the
+    /// live controller logs it).
+    pub const STALL_STEPS: usize = 20;
+    /// ‖u‖∞ at or below which a step holds the robot still.
+    pub const STALL_INPUT: f64 = 1e-9;
+
     /// The goal of a goal-reaching scenario (SPEC §5 stop rule), if any.
     pub fn stop_goal(&self) -> Option<nalgebra::Vector3<f64>> {
         match (&self.reference, self.stop_at_goal) {

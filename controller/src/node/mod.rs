@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Result, anyhow, bail};
 use nalgebra::Vector3;
 use sprout_common::sections::Shape;
-use sprout_common::{PlantFlags, ReferencePoint};
+use sprout_common::{PlantFlags, ReferencePoint, Scenario};
 use sprout_ipc::msg::{
     ControlInput, PlantState, PredictedPath, ReferenceWindow, now_ns, window_at,
 };
@@ -97,6 +97,13 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
     let mut bad_state = Condition::new("rejected plant state, safe input");
     let mut bad_window = Condition::new("rejected reference window, safe input");
     let mut plan_lost = Condition::new("cannot publish the predicted path");
+    // A goal run holding u = 0 away from the goal (`Scenario::STALL_STEPS`).
+    let goal = scenario.stop_goal();
+    let mut still = 0usize;
+    let mut stalled = Condition::new(
+        "stalled: holding u = 0 away from the goal, a stationary point of the OCP \
+         (e.g. the body against obstacles it cannot pass without retracting)",
+    );
     let mut reference_ended = Condition::new("reference window exhausted, holding u = 0").waiting(
         "waiting for the first reference window",
         "first reference window received",
@@ -284,6 +291,19 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
             planned = controller.predicted_tips(&mut tips);
         }
         u_prev = input.u_shape();
+        if let Some(g) = goal {
+            still = if solved && u_prev.amax() <= Scenario::STALL_INPUT {
+                still + 1
+            } else {
+                0
+            };
+            let away = (Vector3::from(state.p) - g).norm();
+            stalled.set(
+                still >= Scenario::STALL_STEPS && away >= scenario.goal_tolerance,
+                t,
+                || format!("u = 0 for {still} steps, the goal {away:.3} m away"),
+            );
+        }
         path.seq = seq;
         path.state_seq = state.seq;
         path.sim_time = t;

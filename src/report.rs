@@ -208,8 +208,8 @@ pub fn human_summary(summary: &Summary<'_>) -> String {
              loop is at a fixed point, a stationary point of the OCP away from the goal (e.g. \
              the body against obstacles it cannot pass without retracting; the step statuses \
              in trajectory.csv say how the controller got there)",
-            crate::sim::STALL_STEPS,
-            crate::sim::STALL_STEPS as f64 * summary.ts,
+            Scenario::STALL_STEPS,
+            Scenario::STALL_STEPS as f64 * summary.ts,
             m.final_tip_error_m
         );
     }

@@ -2,7 +2,7 @@
 
 use nalgebra::Vector3;
 use sprout_common::sections::{SectionLayout, Shape};
-use sprout_common::{ReferencePoint, Scenario};
+use sprout_common::{ReferencePoint, Scenario, StallWatch};
 use sprout_controller::{GrowthController, StepInput, StepReport};
 use sprout_plant::{PlantConfig, SimulatedPlant};
 use sprout_reference::Reference;
@@ -32,18 +32,13 @@ pub enum Ended {
     /// `stop_at_goal`: the tip came within `goal_tolerance` of the goal.
     GoalReached,
     /// `stop_at_goal`: the goal not reached, the controller held u = 0
-    /// ([`STALL_INPUT`]) for [`STALL_STEPS`] steps in a row. The plant, the
+    /// for [`Scenario::STALL_STEPS`] steps in a row ([`StallWatch`]). The plant, the
     /// goal and the controller are deterministic, so the closed loop is at
     /// a fixed point: a stationary point of the OCP away from the goal
     /// (e.g. a body jammed against obstacles it cannot pass without
     /// retracting, or held on a symmetric saddle).
     Stalled,
 }
-
-/// Consecutive held-still steps that end a goal run as [`Ended::Stalled`].
-pub const STALL_STEPS: usize = Scenario::STALL_STEPS;
-/// ‖u‖∞ at or below which a step holds the robot still.
-pub const STALL_INPUT: f64 = Scenario::STALL_INPUT;
 
 impl Ended {
     pub fn name(self) -> &'static str {
@@ -97,7 +92,7 @@ pub fn simulate(scenario: &Scenario, controller: &mut dyn GrowthController) -> S
     let mut samples = Vec::with_capacity(steps + 1);
     let mut u_prev = Shape::zeros();
     let mut ended = Ended::Completed;
-    let mut still = 0usize;
+    let mut stall = StallWatch::default();
 
     for k in 0..=steps {
         // k·Ts, not a running sum, so sample times do not drift.
@@ -120,7 +115,7 @@ pub fn simulate(scenario: &Scenario, controller: &mut dyn GrowthController) -> S
             samples.push(sample);
             break;
         }
-        if goal.is_some() && still >= STALL_STEPS {
+        if goal.is_some() && stall.stalled() {
             ended = Ended::Stalled;
             samples.push(sample);
             break;
@@ -137,11 +132,7 @@ pub fn simulate(scenario: &Scenario, controller: &mut dyn GrowthController) -> S
         plant.set_input(&report.u, t);
         plant.advance(ts, t);
         u_prev = report.u;
-        still = if report.u.amax() <= STALL_INPUT {
-            still + 1
-        } else {
-            0
-        };
+        stall.record(&report.u);
     }
 
     SimResult {

@@ -86,23 +86,7 @@ fn lockstep_equals_sim(scenario: &str) {
 #[test]
 fn the_live_controller_says_when_it_stalls() {
     let dir = tmp("stall-live");
-    let file = dir.join("jam.toml");
-    std::fs::write(
-        &file,
-        r#"name = "jam-on-axis"
-ts = 0.1
-duration = 8.0
-stop_at_goal = true
-initial = { s = 0.4, theta = 0, phi = 0 }
-avoid = "body"
-obstacles = [ { center = [0.0, 0.0, 0.9], radius = 0.1 } ]
-
-[reference]
-kind = "goal"
-position = [0.0, 0.0, 1.3]
-"#,
-    )
-    .unwrap();
+    let file = support::jam_on_axis(&dir, 8.0);
     let run_dir = dir.join("run");
     let out = run_ok(
         &dir,

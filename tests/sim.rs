@@ -132,23 +132,7 @@ fn goal_reaching_run_stops_before_the_controller_acts() {
 #[test]
 fn a_goal_run_that_holds_still_away_from_the_goal_ends_stalled() {
     let dir = tmp("stall");
-    let path = dir.join("jam.toml");
-    std::fs::write(
-        &path,
-        r#"name = "jam-on-axis"
-ts = 0.1
-duration = 30.0
-stop_at_goal = true
-initial = { s = 0.4, theta = 0, phi = 0 }
-avoid = "body"
-obstacles = [ { center = [0.0, 0.0, 0.9], radius = 0.1 } ]
-
-[reference]
-kind = "goal"
-position = [0.0, 0.0, 1.3]
-"#,
-    )
-    .unwrap();
+    let path = support::jam_on_axis(&dir, 30.0);
     let scenario = Scenario::load(path.to_str().unwrap()).unwrap();
     let mut controller = build_controller(&scenario).unwrap();
     let result = simulate(&scenario, controller.as_mut());
@@ -157,9 +141,9 @@ position = [0.0, 0.0, 1.3]
     // steps of u = 0, in contact and not in collision.
     let steps: Vec<_> = result.samples.iter().filter_map(|s| s.step).collect();
     assert!(steps.len() < 100, "{} steps", steps.len());
-    let tail = &steps[steps.len() - sprout::sim::STALL_STEPS..];
-    assert!(tail.iter().all(|r| r.u.amax() <= sprout::sim::STALL_INPUT));
-    assert!(steps[steps.len() - sprout::sim::STALL_STEPS - 1].u.amax() > sprout::sim::STALL_INPUT);
+    let tail = &steps[steps.len() - Scenario::STALL_STEPS..];
+    assert!(tail.iter().all(|r| r.u.amax() <= Scenario::STALL_INPUT));
+    assert!(steps[steps.len() - Scenario::STALL_STEPS - 1].u.amax() > Scenario::STALL_INPUT);
     let m = Metrics::compute(&scenario, &result);
     assert!(m.final_tip_error_m > 0.4, "{}", m.final_tip_error_m);
     let body = m.min_body_clearance_m.unwrap();

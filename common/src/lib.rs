@@ -10,6 +10,6 @@ pub mod sections;
 pub mod types;
 
 pub use flags::PlantFlags;
-pub use scenario::Scenario;
+pub use scenario::{Scenario, StallWatch};
 pub use sections::{MAX_DOF, MAX_SECTIONS, SectionLayout, Shape};
 pub use types::*;

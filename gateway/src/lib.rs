@@ -323,6 +323,27 @@ fn priority(topic: Topic) -> Priority {
 }
 
 /// iceoryx2 → zenoh for `M`'s topic.
+impl Ctx {
+    /// An input older than the watchdog rule at `now`, aged by the state it
+    /// answers ([`Wire::information_stamp_ns`]); `stale` logs when dropping
+    /// starts and ends. Other topics are never too old.
+    fn input_too_old<M: Wire>(&self, m: &M, now: u64, stale: &mut Episode) -> bool {
+        if M::TOPIC != Topic::Input {
+            return false;
+        }
+        let info_age = now.saturating_sub(m.information_stamp_ns());
+        let old = info_age > self.max_age_ns;
+        stale.set(old, || {
+            format!(
+                "input {} answers a state {:.1} ms old",
+                m.seq(),
+                info_age as f64 / 1e6
+            )
+        });
+        old
+    }
+}
+
 fn export<M: Wire>(ctx: &Ctx) -> Result<()> {
     let topic = M::TOPIC;
     let link = Link::open(&format!("gwx_{topic}"), &ctx.instance)?;
@@ -362,19 +383,8 @@ fn export<M: Wire>(ctx: &Ctx) -> Result<()> {
             Err(e) => return Err(e.into()),
         };
         let age = elapsed_since_ns(m.stamp_ns());
-        if topic == Topic::Input {
-            let info_age = elapsed_since_ns(m.information_stamp_ns());
-            let old = info_age > ctx.max_age_ns;
-            stale.set(old, || {
-                format!(
-                    "input {} answers a state {:.1} ms old",
-                    m.seq(),
-                    info_age as f64 / 1e6
-                )
-            });
-            if old {
-                continue;
-            }
+        if ctx.input_too_old(&m, now_ns(), &mut stale) {
+            continue;
         }
         wire::encode(&m, age, wire::unix_ns(), &mut buf);
         let r = publisher.put(buf.clone()).wait();
@@ -448,19 +458,8 @@ fn import<M: Wire>(ctx: &Ctx) -> Result<()> {
         let offset = stamp as i128 - m.stamp_ns() as i128;
         m.set_stamp_ns(stamp);
         m.shift_clock(offset);
-        if topic == Topic::Input {
-            let info_age = now.saturating_sub(m.information_stamp_ns());
-            let old = info_age > ctx.max_age_ns;
-            stale.set(old, || {
-                format!(
-                    "input {} answers a state {:.1} ms old",
-                    m.seq(),
-                    info_age as f64 / 1e6
-                )
-            });
-            if old {
-                continue;
-            }
+        if ctx.input_too_old(&m, now, &mut stale) {
+            continue;
         }
         match publisher.publish_stamped(&m) {
             Ok(()) | Err(LinkError::Notify { .. }) => {}

@@ -347,6 +347,30 @@ pub fn scenario_text(scenario: &Scenario) -> String {
     text
 }
 
+/// `dir/jam.toml`: a sphere on the growth axis between the straight robot
+/// and its goal, whole-body avoidance, `duration` s. The body grows into
+/// contact and holds still there (θ = 0 is a stationary point by symmetry,
+/// and the robot cannot retract): a run that stalls.
+pub fn jam_on_axis(dir: &Path, duration: f64) -> PathBuf {
+    let path = dir.join("jam.toml");
+    let text = format!(
+        r#"name = "jam-on-axis"
+ts = 0.1
+duration = {duration:?}
+stop_at_goal = true
+initial = {{ s = 0.4, theta = 0, phi = 0 }}
+avoid = "body"
+obstacles = [ {{ center = [0.0, 0.0, 0.9], radius = 0.1 }} ]
+
+[reference]
+kind = "goal"
+position = [0.0, 0.0, 1.3]
+"#
+    );
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
 /// [`scenario_text`] written to `dir/file`.
 pub fn write_scenario(dir: &Path, file: &str, scenario: &Scenario) -> PathBuf {
     let path = dir.join(file);

@@ -563,3 +563,38 @@ impl Scenario {
         }
     }
 }
+
+/// Consecutive steps of held-still input in a goal run (see
+/// [`Scenario::STALL_STEPS`]); shared by the sim loop and the live
+/// controller, so both call the same run stalled.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct StallWatch {
+    still: usize,
+}
+
+impl StallWatch {
+    /// Record the input of one step.
+    pub fn record(&mut self, u: &Shape) {
+        self.still = if u.amax() <= Scenario::STALL_INPUT {
+            self.still + 1
+        } else {
+            0
+        };
+    }
+
+    /// A step that gave no input of its own (rejected, no window): the count
+    /// starts again.
+    pub fn clear(&mut self) {
+        self.still = 0;
+    }
+
+    /// Held-still steps in a row.
+    pub fn steps(&self) -> usize {
+        self.still
+    }
+
+    /// At least [`Scenario::STALL_STEPS`] held-still steps in a row.
+    pub fn stalled(&self) -> bool {
+        self.still >= Scenario::STALL_STEPS
+    }
+}

@@ -149,15 +149,12 @@ impl<const NQ: usize> NmpcCore<NQ> {
                 // t = 16.9 s, where this rule and the stopping start need
                 // exactly the cap of 20: `tests/scenarios.rs`.)
                 let b = &self.cfg.bounds;
-                let held = |i: usize| 2.0 * x[n - 2 * NQ + i] - x[n - 3 * NQ + i];
-                let inside = (0..NQ).all(|i| {
-                    let v = held(i);
-                    v >= b.q_min[i] - 1e-9 && v <= b.q_max[i] + 1e-9
-                });
+                let held = Q::<NQ>::from_fn(|i, _| 2.0 * x[n - 2 * NQ + i] - x[n - 3 * NQ + i]);
+                let inside =
+                    (0..NQ).all(|i| held[i] >= b.q_min[i] - 1e-9 && held[i] <= b.q_max[i] + 1e-9);
                 if inside {
                     for i in 0..NQ {
-                        let v = 2.0 * x[n - 2 * NQ + i] - x[n - 3 * NQ + i];
-                        x[n - NQ + i] = v.clamp(b.q_min[i], b.q_max[i]);
+                        x[n - NQ + i] = held[i].clamp(b.q_min[i], b.q_max[i]);
                     }
                 }
             }
@@ -419,7 +416,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
                 self.spare.swap_in(&mut self.qp, key);
                 // The banded solver's last solution is this shape's, of the
                 // previous step, for the same obstacles.
-                let mut warm_rows = self.iterate.has_plan && self.banded_key == Some(key);
+                let mut warm_rows = self.banded_key == Some(key);
                 if self.fill_slots() {
                     // Another obstacle behind a slot: its multipliers are stale.
                     self.qp.z.fill(0.0);

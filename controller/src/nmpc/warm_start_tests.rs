@@ -9,6 +9,17 @@ use super::prediction::Q;
 use super::{NmpcConfig, NmpcCore};
 use crate::StepStatus;
 
+/// The reference window of a goal: the goal at every stage.
+fn goal_window(goal: Vector3<f64>, horizon: usize) -> Vec<ReferencePoint> {
+    vec![
+        ReferencePoint {
+            p: goal,
+            q: kinematics::inverse(&goal),
+        };
+        horizon
+    ]
+}
+
 /// A closed loop with an ideal plant on `name`'s goal, `shifted` or cold
 /// first QPs: the inputs and the total QP iterations.
 fn closed_loop(name: &str, goal: Vector3<f64>, steps: usize, shifted: bool) -> (Vec<Q<3>>, u32) {
@@ -17,13 +28,7 @@ fn closed_loop(name: &str, goal: Vector3<f64>, steps: usize, shifted: bool) -> (
     // comparison sees the starts, not where inside 1e-6 each SQP stopped.
     cfg.kkt_tolerance = 1e-10;
     let ts = cfg.ts;
-    let window = vec![
-        ReferencePoint {
-            p: goal,
-            q: kinematics::inverse(&goal),
-        };
-        cfg.horizon
-    ];
+    let window = goal_window(goal, cfg.horizon);
     let mut core = NmpcCore::<3>::new(cfg).unwrap();
     let (mut q, mut u_prev) = (Q::<3>::new(0.4, 0.0, 0.0), Q::<3>::zeros());
     let (mut inputs, mut qp_iterations) = (Vec::new(), 0);
@@ -123,14 +128,7 @@ fn the_warm_start_holds_the_last_input_within_the_bounds() {
 fn after_a_reset_the_first_step_is_a_fresh_controllers() {
     for name in ["obstacle-avoidance", "tracking"] {
         let cfg = NmpcConfig::from_scenario(&Scenario::load(name).unwrap());
-        let goal = Vector3::new(1.0, 1.0, 1.0);
-        let window = vec![
-            ReferencePoint {
-                p: goal,
-                q: kinematics::inverse(&goal),
-            };
-            cfg.horizon
-        ];
+        let window = goal_window(Vector3::new(1.0, 1.0, 1.0), cfg.horizon);
         let ts = cfg.ts;
         let q0 = Q::<3>::new(0.4, 0.0, 0.0);
         let mut fresh = NmpcCore::<3>::new(cfg.clone()).unwrap();

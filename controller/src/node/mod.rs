@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Result, anyhow, bail};
 use nalgebra::Vector3;
 use sprout_common::sections::Shape;
-use sprout_common::{PlantFlags, ReferencePoint, Scenario};
+use sprout_common::{PlantFlags, ReferencePoint, StallWatch};
 use sprout_ipc::msg::{
     ControlInput, PlantState, PredictedPath, ReferenceWindow, now_ns, window_at,
 };
@@ -97,9 +97,9 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
     let mut bad_state = Condition::new("rejected plant state, safe input");
     let mut bad_window = Condition::new("rejected reference window, safe input");
     let mut plan_lost = Condition::new("cannot publish the predicted path");
-    // A goal run holding u = 0 away from the goal (`Scenario::STALL_STEPS`).
+    // A goal run holding u = 0 away from the goal (`StallWatch`).
     let goal = scenario.stop_goal();
-    let mut still = 0usize;
+    let mut stall = StallWatch::default();
     let mut stalled = Condition::new(
         "stalled: holding u = 0 away from the goal, a stationary point of the OCP \
          (e.g. the body against obstacles it cannot pass without retracting)",
@@ -292,16 +292,21 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
         }
         u_prev = input.u_shape();
         if let Some(g) = goal {
-            still = if solved && u_prev.amax() <= Scenario::STALL_INPUT {
-                still + 1
+            if solved {
+                stall.record(&u_prev);
             } else {
-                0
-            };
+                stall.clear();
+            }
             let away = (Vector3::from(state.p) - g).norm();
             stalled.set(
-                still >= Scenario::STALL_STEPS && away >= scenario.goal_tolerance,
+                stall.stalled() && away >= scenario.goal_tolerance,
                 t,
-                || format!("u = 0 for {still} steps, the goal {away:.3} m away"),
+                || {
+                    format!(
+                        "u = 0 for {} steps, the goal {away:.3} m away",
+                        stall.steps()
+                    )
+                },
             );
         }
         path.seq = seq;

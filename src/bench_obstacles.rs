@@ -159,6 +159,9 @@ pub struct FieldRun {
     pub ended: &'static str,
     pub final_tip_error_m: f64,
     pub min_body_clearance_m: f64,
+    /// Between the samples, where no constraint holds the body
+    /// (`metrics::min_swept_body_clearance`); not part of `success`.
+    pub min_swept_body_clearance_m: f64,
     pub closed_loop_cost: f64,
     pub steps: usize,
     pub capped_steps: usize,
@@ -276,6 +279,7 @@ pub fn run(req: &ObstacleBenchRequest) -> anyhow::Result<String> {
             ended: run.ended.name(),
             final_tip_error_m: m.final_tip_error_m,
             min_body_clearance_m: body,
+            min_swept_body_clearance_m: m.min_swept_body_clearance_m.unwrap_or(f64::INFINITY),
             closed_loop_cost: m.closed_loop_cost,
             steps: m.steps,
             capped_steps: m.status_counts.get("max_iterations").copied().unwrap_or(0),
@@ -373,8 +377,14 @@ fn table(b: &ObstacleBench, json: &Path) -> String {
     for r in &b.runs {
         let _ = writeln!(
             out,
-            "    {} {} spheres: {:<12} cost {:>10.6} body clearance {:>10.2e} m, capped {}",
-            r.name, r.spheres, r.ended, r.closed_loop_cost, r.min_body_clearance_m, r.capped_steps
+            "    {} {} spheres: {:<12} cost {:>10.6} body clearance {:>10.2e} m (between samples {:>10.2e} m), capped {}",
+            r.name,
+            r.spheres,
+            r.ended,
+            r.closed_loop_cost,
+            r.min_body_clearance_m,
+            r.min_swept_body_clearance_m,
+            r.capped_steps
         );
     }
     for m in &b.map_size {

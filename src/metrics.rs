@@ -36,6 +36,9 @@ pub struct Metrics {
     /// all samples (m);
     /// `None` without obstacles. Reported in both `avoid` modes.
     pub min_body_clearance_m: Option<f64>,
+    /// The same measure between the samples, where the constraints are
+    /// not imposed ([`min_swept_body_clearance`]); `None` without obstacles.
+    pub min_swept_body_clearance_m: Option<f64>,
     /// `avoid` mode of the scenario ("body" or "tip").
     pub avoid: &'static str,
     /// Controller wall time per step (µs).
@@ -111,6 +114,13 @@ impl Metrics {
                 scenario.tip_radius,
             ),
             min_body_clearance_m: min_body_clearance(
+                samples,
+                &layout,
+                &scenario.obstacles,
+                scenario.body_radius(),
+                scenario.tip_radius,
+            ),
+            min_swept_body_clearance_m: min_swept_body_clearance(
                 samples,
                 &layout,
                 &scenario.obstacles,
@@ -242,6 +252,38 @@ pub fn min_body_clearance(
         .iter()
         .filter_map(|s| {
             sections::shape_body_clearance(layout, &s.q, obstacles, body_radius, tip_radius)
+        })
+        .reduce(f64::min)
+}
+
+/// Points per sampling period at which [`min_swept_body_clearance`]
+/// evaluates the motion between two samples (the samples excluded).
+pub const SWEPT_POINTS: usize = 7;
+
+/// Smallest dense body clearance along the motion between consecutive
+/// samples (m, < 0 inside; `None` without obstacles): at
+/// `q_k + j/8·(q_{k+1} − q_k)`, j = 1..=7. The plant holds the input over
+/// the period, so q moves on that segment (exactly, unless `s` reaches
+/// its clamp). The OCP bounds the body only at the samples: sliding along
+/// a sphere, the body's points move on chords that cut into it between
+/// two samples by about (v·Ts)²/(8R), v the contact point's speed, R the
+/// sphere's radius plus the body radius — the margin to add to
+/// `body_radius` where that matters.
+pub fn min_swept_body_clearance(
+    samples: &[Sample],
+    layout: &SectionLayout,
+    obstacles: &[Obstacle],
+    body_radius: f64,
+    tip_radius: f64,
+) -> Option<f64> {
+    let parts = (SWEPT_POINTS + 1) as f64;
+    samples
+        .windows(2)
+        .flat_map(|w| {
+            (1..=SWEPT_POINTS).filter_map(move |j| {
+                let q = w[0].q + (w[1].q - w[0].q) * (j as f64 / parts);
+                sections::shape_body_clearance(layout, &q, obstacles, body_radius, tip_radius)
+            })
         })
         .reduce(f64::min)
 }

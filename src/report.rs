@@ -234,6 +234,13 @@ pub fn human_summary(summary: &Summary<'_>) -> String {
             m.avoid
         );
     }
+    if let Some(c) = m.min_swept_body_clearance_m {
+        let _ = writeln!(
+            out,
+            "  between samples     {c:.6} m (the same, {} points per period; not constrained)",
+            crate::metrics::SWEPT_POINTS
+        );
+    }
     if let Some(n) = m.status_counts.get("infeasible") {
         let _ = writeln!(
             out,

@@ -257,3 +257,54 @@ fn body_clearance_is_in_the_trajectory_and_the_summary() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The body is bounded only at the samples: a sphere the tip passes
+/// halfway through a sampling period, 1 mm inside it at the midpoint,
+/// is missed by the sampled clearance and found by the swept one.
+#[test]
+fn the_swept_clearance_sees_a_cut_between_two_clear_samples() {
+    use nalgebra::Vector3;
+    use sprout::Sample;
+    use sprout::metrics::{min_body_clearance, min_swept_body_clearance};
+    use sprout_common::sections::{SectionLayout, Shape};
+    use sprout_common::{Obstacle, kinematics};
+
+    let layout = SectionLayout::new(&[]).unwrap();
+    let (radius, tip_radius) = (0.05, 0.05);
+    let q = |phi: f64| Vector3::new(1.0, 0.6, phi);
+    let mid = q(std::f64::consts::FRAC_PI_4);
+    // Centre on the tangent past the tip: the tip is the body's nearest
+    // point, 1 mm inside (r + r_tip − 1 mm from the centre).
+    let tip = kinematics::forward(&mid);
+    let tangent = (tip - kinematics::forward(&Vector3::new(1.0 - 1e-6, 0.6 * (1.0 - 1e-6), mid.z)))
+        .normalize();
+    let c = tip + tangent * (radius + tip_radius - 1e-3);
+    let obstacles = [Obstacle {
+        center: [c.x, c.y, c.z],
+        radius,
+    }];
+    let sample = |t: f64, qv: Vector3<f64>| {
+        let mut shape = Shape::zeros();
+        shape.fixed_rows_mut::<3>(0).copy_from(&qv);
+        Sample {
+            t,
+            q: shape,
+            p: kinematics::forward(&qv),
+            p_ref: Vector3::zeros(),
+            step: None,
+        }
+    };
+    // φ from 0 to π/2 in one period: the midpoint (j = 4 of 8) is `mid`.
+    let samples = [
+        sample(0.0, q(0.0)),
+        sample(0.1, q(std::f64::consts::FRAC_PI_2)),
+    ];
+    let at_samples = min_body_clearance(&samples, &layout, &obstacles, radius, tip_radius).unwrap();
+    let between =
+        min_swept_body_clearance(&samples, &layout, &obstacles, radius, tip_radius).unwrap();
+    assert!(at_samples > 0.1, "the samples are clear: {at_samples}");
+    assert!(
+        (between + 1e-3).abs() < 1e-6,
+        "1 mm inside at the midpoint: {between}"
+    );
+}

@@ -28,8 +28,28 @@ use clarabel::algebra::CscMatrix;
 use crate::sparse::Pattern;
 
 /// Slacks and multipliers of a warm start are at least this (relative to
-/// `1 + ‖b‖∞`).
-pub(crate) const WARM_FLOOR: f64 = 1e-3;
+/// `1 + ‖b‖∞`): barely off the boundary, so a start at the solution of a
+/// neighbouring QP begins almost complementary and the predictor takes
+/// nearly full steps. A start whose active set changed stalls instead; it
+/// is tried again at [`WARM_FLOOR_WIDE`] (the floor before), then cold
+/// ([`WARM_MIN_STEP`]). Interior-point iterations per step of the
+/// built-ins, retries included (`sprout sim X --mode M`, floor 1e-3 →
+/// 1e-9 with the wider retry): tracking SQP 10.27 → 6.08, RTI 8.02 →
+/// 4.82; at N = 60 RTI 9.77 → 5.54; three-section-tracking SQP 17.84 →
+/// 10.45, RTI 9.28 → 8.13; two-section-around SQP 14.74 → 8.89;
+/// point-stabilization SQP 6.56 → 4.02. Without the wider retry 1e-9 gave
+/// 6.36, 4.93, 5.87, 12.10, 9.00, 9.38, 4.02; 1e-11 was no better, 1e-13
+/// worse (two-section-around 15.07).
+pub(crate) const WARM_FLOOR: f64 = 1e-9;
+
+/// The floor of a second warm attempt when the first stalls
+/// ([`BandedQp::widen_warm_start`]).
+pub(crate) const WARM_FLOOR_WIDE: f64 = 1e-3;
+
+/// A warm start's μ for the refinement rule: refinement waits for
+/// `μ < 1e-6·max(μ₁, this)`, the μ a cold start would have reached (the
+/// first μ of a warm start is near the floor's, far below a cold start's).
+const WARM_REFINE_MU: f64 = 1e-3;
 
 /// A warm-started solve whose step falls below this fails at once (the
 /// caller starts cold): only a start that cannot move is dropped. Measured
@@ -98,6 +118,8 @@ pub(crate) struct BandedQp {
     warm_s: Vec<f64>,
     warm_z: Vec<f64>,
     has_warm: bool,
+    /// The floor the kept warm start is lifted to.
+    warm_floor: f64,
     /// Iterations of the last solve.
     pub iterations: u32,
     /// Print every iteration to stderr (env `SPROUT_TRACE_QP`, read once).
@@ -217,6 +239,7 @@ impl BandedQp {
             warm_s: vec![0.0; m],
             warm_z: vec![0.0; m],
             has_warm: false,
+            warm_floor: WARM_FLOOR,
             iterations: 0,
             trace: std::env::var_os("SPROUT_TRACE_QP").is_some(),
         }
@@ -226,8 +249,12 @@ impl BandedQp {
     /// For RTI's feedback phase: the preparation solves the QP for the
     /// predicted state, the feedback QP differs from it only in b and c
     /// (the measured state and input enter linearly), so its solution is
-    /// near. Slacks and multipliers are lifted off the boundary by
-    /// [`WARM_FLOOR`] so the interior-point method can move.
+    /// near — but the measured state is off the predicted one on a real
+    /// robot, and its active set may differ: slacks and multipliers are
+    /// lifted off the boundary by [`WARM_FLOOR_WIDE`], not the tight
+    /// [`WARM_FLOOR`] (with it the bench's disturbed feedback, `fb±σ`, took
+    /// p50 839–1034 against 520–871 µs on three-section-tracking, its
+    /// tight starts stalling and being retried).
     pub fn keep_warm_start(&mut self, origin: &[f64]) {
         for ((d, &x), &o) in self.warm_d.iter_mut().zip(&self.x).zip(origin) {
             *d = x - o;
@@ -235,6 +262,7 @@ impl BandedQp {
         self.warm_s.copy_from_slice(&self.s);
         self.warm_z.copy_from_slice(&self.z);
         self.has_warm = true;
+        self.warm_floor = WARM_FLOOR_WIDE;
     }
 
     /// Keep the last solution's slacks and multipliers (the step d = 0)
@@ -245,11 +273,24 @@ impl BandedQp {
         self.warm_s.copy_from_slice(&self.s);
         self.warm_z.copy_from_slice(&self.z);
         self.has_warm = true;
+        self.warm_floor = WARM_FLOOR;
     }
 
     /// Drop a kept warm start (P or A changed).
     pub fn clear_warm_start(&mut self) {
         self.has_warm = false;
+    }
+
+    /// After a warm start that stalled: start again from the same one,
+    /// lifted to [`WARM_FLOOR_WIDE`] (better centred, more iterations),
+    /// once; false when that was tried (the caller starts cold).
+    pub fn widen_warm_start(&mut self) -> bool {
+        if self.warm_floor >= WARM_FLOOR_WIDE {
+            return false;
+        }
+        self.warm_floor = WARM_FLOOR_WIDE;
+        self.has_warm = true;
+        true
     }
 
     /// Whether the next solve starts warm.
@@ -524,7 +565,7 @@ impl BandedQp {
         self.x.fill(0.0);
         let warm = std::mem::replace(&mut self.has_warm, false);
         if warm && m > 0 {
-            let floor = WARM_FLOOR * (1.0 + bn);
+            let floor = self.warm_floor * (1.0 + bn);
             self.x.copy_from_slice(&self.warm_d);
             for i in 0..m {
                 self.s[i] = self.warm_s[i].max(floor);
@@ -592,7 +633,7 @@ impl BandedQp {
             if self.iterations == 1 {
                 // A warm start begins near the solution: refinement waits
                 // for the μ a cold start would have reached.
-                mu0 = if warm { mu.max(WARM_FLOOR) } else { mu };
+                mu0 = if warm { mu.max(WARM_REFINE_MU) } else { mu };
             }
             for i in 0..m {
                 self.inv_s[i] = 1.0 / self.s[i];
@@ -820,6 +861,68 @@ mod tests {
             "warm {its_warm} iterations, cold {}",
             cold.iterations
         );
+    }
+
+    /// The SQP's next QP: the same rows and P with c moved (a new
+    /// linearisation point), started from the last slacks and multipliers
+    /// at the tight floor — the same solution as a cold start in fewer
+    /// iterations; widened once, it still gets there, and a second widening
+    /// is refused (the caller starts cold). The feedback start is wide
+    /// already.
+    #[test]
+    fn a_tight_warm_start_reaches_the_same_solution_and_widens_once() {
+        let n = 30;
+        let (p, a, c, b) = problem(n);
+        let origin = vec![0.0; n];
+        let av = &a.matrix.nzval;
+        let c2: Vec<f64> = c
+            .iter()
+            .enumerate()
+            .map(|(i, v)| v + 1e-3 * (i % 4) as f64)
+            .collect();
+        let mut cold = BandedQp::new(&p.matrix, &a);
+        assert_eq!(
+            cold.solve(&p, &c2, av, &b, &origin, 1e-11, 100, &|| false),
+            BandedStatus::Solved
+        );
+        let dist = |x: &[f64]| {
+            x.iter()
+                .zip(&cold.x)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max)
+        };
+        let mut qp = BandedQp::new(&p.matrix, &a);
+        assert_eq!(
+            qp.solve(&p, &c, av, &b, &origin, 1e-11, 100, &|| false),
+            BandedStatus::Solved
+        );
+        qp.keep_warm_duals();
+        let tight = qp.solve(&p, &c2, av, &b, &origin, 1e-11, 100, &|| false);
+        assert!(
+            matches!(tight, BandedStatus::Solved | BandedStatus::AlmostSolved),
+            "{tight:?}"
+        );
+        assert!(dist(&qp.x) < 1e-7, "tight start: {}", dist(&qp.x));
+        let its_tight = qp.iterations;
+        assert!(
+            its_tight < cold.iterations,
+            "tight {its_tight} iterations, cold {}",
+            cold.iterations
+        );
+        // The same start, widened: used once, then refused.
+        qp.keep_warm_duals();
+        let _ = qp.solve(&p, &c2, av, &b, &origin, 1e-11, 100, &|| false);
+        assert!(qp.widen_warm_start());
+        assert!(qp.has_warm_start());
+        let wide = qp.solve(&p, &c2, av, &b, &origin, 1e-11, 100, &|| false);
+        assert!(
+            matches!(wide, BandedStatus::Solved | BandedStatus::AlmostSolved),
+            "{wide:?}"
+        );
+        assert!(dist(&qp.x) < 1e-7, "wide start: {}", dist(&qp.x));
+        assert!(!qp.widen_warm_start());
+        qp.keep_warm_start(&origin);
+        assert!(!qp.widen_warm_start());
     }
 
     #[test]

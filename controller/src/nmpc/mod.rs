@@ -58,7 +58,8 @@
 //! previous step's last one shifted by a stage (as the plan is; only in the
 //! same QP shape and for the same obstacles), RTI's feedback phase from
 //! the preparation's solve on the predicted state. A warm start that
-//! stalls is retried cold.
+//! stalls is retried from the same start lifted further off the
+//! boundary, then cold (`banded_qp::WARM_FLOOR`).
 //!
 //! # Real time
 //! `NmpcCore::prepare` linearises and builds the QP around the shifted previous

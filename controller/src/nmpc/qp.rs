@@ -501,7 +501,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
             let expired = move || d != 0 && epoch.elapsed().as_nanos() as u64 > d;
             let qp = &mut self.qp;
             let mut st = BandedStatus::Failed;
-            for _ in 0..2 {
+            for _ in 0..3 {
                 let warm = qp.banded.has_warm_start();
                 st = qp.banded.solve(
                     &self.obj.p,
@@ -514,9 +514,16 @@ impl<const NQ: usize> NmpcCore<NQ> {
                     &expired,
                 );
                 banded_iterations += qp.banded.iterations;
-                // A warm start that fails is retried cold.
+                // A warm start that fails is retried better centred, then
+                // cold.
                 if !(warm && st == BandedStatus::Failed) {
                     break;
+                }
+                if qp.banded.widen_warm_start() {
+                    if self.trace {
+                        eprintln!("   warm-started banded QP failed: wider warm start");
+                    }
+                    continue;
                 }
                 if self.trace {
                     eprintln!("   warm-started banded QP failed: cold start");

@@ -90,7 +90,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         // Solve the prepared QP once for the predicted state: the feedback
         // QP differs from it only in b and c (q̂ and u₋₁ enter linearly), so
         // its solution is the feedback solve's warm start (kept in the
-        // banded solver; a warm start that stalls is retried cold), and the
+        // banded solver; a warm start that stalls is retried wider, then cold), and the
         // QP's data, the band and the code are in cache. The iterate is
         // untouched.
         self.deadline.store(0, std::sync::atomic::Ordering::Relaxed);
@@ -433,7 +433,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
                     if warm_rows {
                         // The previous step's last slacks and multipliers,
                         // shifted with the plan, start its first QP (a
-                        // stalling warm start is retried cold; `banded_key`
+                        // stalling warm start is retried wider, then cold; `banded_key`
                         // is set only after a banded solve).
                         self.qp.warm_start_banded_shifted(self.cfg.horizon);
                     }

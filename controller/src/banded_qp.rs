@@ -281,6 +281,14 @@ impl BandedQp {
         self.has_warm = false;
     }
 
+    /// The kept start solved this very QP (RTI feedback with the measured
+    /// state exactly the predicted one): lift it only to [`WARM_FLOOR`].
+    pub fn tighten_warm_start(&mut self) {
+        if self.has_warm {
+            self.warm_floor = WARM_FLOOR;
+        }
+    }
+
     /// After a warm start that stalled: start again from the same one,
     /// lifted to [`WARM_FLOOR_WIDE`] (better centred, more iterations),
     /// once; false when that was tried (the caller starts cold).

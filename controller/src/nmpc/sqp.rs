@@ -184,6 +184,9 @@ impl<const NQ: usize> NmpcCore<NQ> {
             self.cost.add_input_gradient_affine(q_hat, u_prev, 1.0, c);
             self.qp.con.measured_b(self.cfg.ts, q_hat, &mut self.qp.b);
             self.built_for = (*q_hat, *u_prev);
+        } else {
+            // The QP the warm start (if any) solved: it needs no margin.
+            self.qp.banded.tighten_warm_start();
         }
         self.solve_qp()
     }

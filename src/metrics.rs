@@ -248,10 +248,27 @@ pub fn min_body_clearance(
     body_radius: f64,
     tip_radius: f64,
 ) -> Option<f64> {
-    samples
-        .iter()
-        .filter_map(|s| {
-            sections::shape_body_clearance(layout, &s.q, obstacles, body_radius, tip_radius)
+    min_clearance_of(
+        samples.iter().map(|s| s.q),
+        layout,
+        obstacles,
+        body_radius,
+        tip_radius,
+    )
+}
+
+/// Smallest [`sections::shape_body_clearance`] over `shapes`; `None`
+/// without obstacles.
+fn min_clearance_of(
+    shapes: impl Iterator<Item = Shape>,
+    layout: &SectionLayout,
+    obstacles: &[Obstacle],
+    body_radius: f64,
+    tip_radius: f64,
+) -> Option<f64> {
+    shapes
+        .filter_map(|q| {
+            sections::shape_body_clearance(layout, &q, obstacles, body_radius, tip_radius)
         })
         .reduce(f64::min)
 }
@@ -277,15 +294,10 @@ pub fn min_swept_body_clearance(
     tip_radius: f64,
 ) -> Option<f64> {
     let parts = (SWEPT_POINTS + 1) as f64;
-    samples
-        .windows(2)
-        .flat_map(|w| {
-            (1..=SWEPT_POINTS).filter_map(move |j| {
-                let q = w[0].q + (w[1].q - w[0].q) * (j as f64 / parts);
-                sections::shape_body_clearance(layout, &q, obstacles, body_radius, tip_radius)
-            })
-        })
-        .reduce(f64::min)
+    let between = samples.windows(2).flat_map(|w| {
+        (1..=SWEPT_POINTS).map(move |j| w[0].q + (w[1].q - w[0].q) * (j as f64 / parts))
+    });
+    min_clearance_of(between, layout, obstacles, body_radius, tip_radius)
 }
 
 /// Nearest-rank p50 / p99 / max (sorts `values` in place).

@@ -185,7 +185,9 @@ impl<const NQ: usize> NmpcCore<NQ> {
             self.qp.con.measured_b(self.cfg.ts, q_hat, &mut self.qp.b);
             self.built_for = (*q_hat, *u_prev);
         } else {
-            // The QP the warm start (if any) solved: it needs no margin.
+            // Nothing moved since the QP was built: a start kept by the RTI
+            // preparation solved this very QP and needs no margin (a
+            // shifted start is tight already; no start, nothing to do).
             self.qp.banded.tighten_warm_start();
         }
         self.solve_qp()

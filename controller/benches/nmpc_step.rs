@@ -140,10 +140,25 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let table_only = args.iter().any(|a| a == "table");
     // `-- table <word>…`: only the cases whose label contains a word.
+    // `banded` / `clarabel` among the words: only that QP solver (for a
+    // profile of one solver).
+    let solvers: Vec<QpSolver> = [
+        ("banded", QpSolver::Banded),
+        ("clarabel", QpSolver::Clarabel),
+    ]
+    .into_iter()
+    .filter(|(w, _)| args.iter().any(|a| a == w))
+    .map(|(_, s)| s)
+    .collect();
+    let solvers = if solvers.is_empty() {
+        vec![QpSolver::Banded, QpSolver::Clarabel]
+    } else {
+        solvers
+    };
     let words: Vec<&String> = args
         .iter()
         .skip(1)
-        .filter(|a| !a.starts_with('-') && *a != "table")
+        .filter(|a| !a.starts_with('-') && !matches!(a.as_str(), "table" | "banded" | "clarabel"))
         .collect();
     println!("per-step solve time (µs), {REPEATS} replays of each closed loop;");
     println!(
@@ -177,7 +192,7 @@ fn main() {
         })
         .collect();
     for (label, s, rec) in &all {
-        for solver in [QpSolver::Banded, QpSolver::Clarabel] {
+        for &solver in &solvers {
             let mut s = s.clone();
             s.controller.qp_solver = solver;
             let mut c = from_scenario(&s).unwrap();

@@ -59,6 +59,21 @@ const WARM_REFINE_MU: f64 = 1e-3;
 /// start from the origin (tracking at N = 60, RTI: 4836 → 3934).
 const WARM_MIN_STEP: f64 = 0.01;
 
+/// The least fraction of the largest step to the boundary of s, z ≥ 0
+/// that an iteration takes (far from the solution).
+const STEP_TO_BOUNDARY: f64 = 0.99;
+
+/// The fraction never comes closer to 1 than this: a slack or multiplier
+/// falls by at most 10⁸ per iteration. Without the limit (μ down to
+/// 1e-21) degenerate QPs drive W = z/s past the normal equations'
+/// precision: stationarity grew to 0.3 and the direction became NaN in
+/// three-section-tracking QPs (s on its upper bound at every stage, ṡ ≥ 0
+/// active too) when τ applied to every step, and one QP of the robustness
+/// grid (RTI) fell back to Clarabel with the rule as it is. With 1e-8:
+/// none in the built-ins, the robustness grid or tracking at N = 60, and
+/// iterations within 1 % of no limit.
+const STEP_TO_BOUNDARY_GAP: f64 = 1e-8;
+
 /// How a solve ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum BandedStatus {
@@ -150,14 +165,22 @@ fn mul_at(ptr: &[usize], col: &[usize], av: &[f64], v: &[f64], y: &mut [f64]) {
     }
 }
 
+/// ‖v‖∞, NaN when any entry is NaN (`f64::max` drops NaN: a NaN iterate
+/// then had residuals 0 and passed as solved).
 fn inf_norm(v: &[f64]) -> f64 {
-    v.iter().fold(0.0f64, |a, x| a.max(x.abs()))
+    v.iter().fold(0.0f64, |a, x| {
+        if a.is_nan() || x.is_nan() {
+            f64::NAN
+        } else {
+            a.max(x.abs())
+        }
+    })
 }
 
-/// Largest α ∈ (0, 1] with v + α dv ≥ 0 (v > 0). Divides only where the
-/// current α would leave the orthant (few rows limit a step).
-fn max_step(v: &[f64], dv: &[f64]) -> f64 {
-    let mut a = 1.0f64;
+/// Largest α ∈ (0, cap] with v + α dv ≥ 0 (v > 0). Divides only where
+/// the current α would leave the orthant (few rows limit a step).
+fn max_step(v: &[f64], dv: &[f64], cap: f64) -> f64 {
+    let mut a = cap;
     for (&vi, &di) in v.iter().zip(dv) {
         if vi + a * di < 0.0 {
             a = -vi / di;
@@ -450,12 +473,10 @@ impl BandedQp {
             self.r_d[i] += c[i] + self.tmp_n[i];
         }
         mul_a(&self.a_ptr, &self.a_col, av, &self.x, &mut self.r_p);
-        let mut rp = 0.0f64;
         for i in 0..self.m {
             self.r_p[i] += self.s[i] - b[i];
-            rp = rp.max(self.r_p[i].abs());
         }
-        (inf_norm(&self.r_d), rp, px.max(atz), xpx)
+        (inf_norm(&self.r_d), inf_norm(&self.r_p), px.max(atz), xpx)
     }
 
     /// The linearisation point violates a row (a disturbed state outside
@@ -624,7 +645,10 @@ impl BandedQp {
                 return BandedStatus::Solved;
             }
             // Within 10⁴× of every tolerance and stationarity getting
-            // worse, or complementarity already at the tolerance: W spans
+            // worse (above its tolerance: below it, a full step leaves
+            // rounding that rises and falls, while the gap still has
+            // digits to gain), or complementarity already at the
+            // tolerance: W spans
             // its final decades and further iterations lose stationarity
             // digits to the normal equations' conditioning instead of
             // gaining any (Clarabel's "almost solved", far tighter than its
@@ -632,7 +656,7 @@ impl BandedQp {
             let near = rp <= 1e4 * tol * (1.0 + bn)
                 && gap <= 1e4 * tol * pobj.abs().min(dobj.abs()).max(1.0)
                 && rd <= 1e4 * rd_tol;
-            if near && (gap_ok || rd > last_rd) {
+            if near && (gap_ok || (rd > last_rd && rd > rd_tol)) {
                 return BandedStatus::AlmostSolved;
             }
             last_rd = rd;
@@ -655,7 +679,7 @@ impl BandedQp {
                 self.r_c[i] = self.s[i] * self.z[i];
             }
             self.direction(p, av, 0);
-            let a_aff = max_step(&self.s, &self.ds).min(max_step(&self.z, &self.dz));
+            let a_aff = max_step(&self.s, &self.ds, 1.0).min(max_step(&self.z, &self.dz, 1.0));
             let mut gap_aff = 0.0;
             for i in 0..m {
                 gap_aff += (self.s[i] + a_aff * self.ds[i]) * (self.z[i] + a_aff * self.dz[i]);
@@ -671,8 +695,30 @@ impl BandedQp {
             // the factor is accurate to far below the step's own error.
             let refine = usize::from(mu < 1e-6 * mu0);
             self.direction(p, av, refine);
-            let alpha =
-                (0.99 * max_step(&self.s, &self.ds).min(max_step(&self.z, &self.dz))).min(1.0);
+            // The largest step that keeps s, z ≥ 0: where it is well short
+            // of the full step (< 0.99), 0.99 of it; where it is about the
+            // full step or longer (near the solution) τ of it, at most the
+            // full step, with τ = max(0.99, 1 − μ) (IPOPT's fraction to
+            // the boundary). A fixed 0.99 there (of a step capped at 1)
+            // left 1 % of the linear residuals every iteration: ×100 per
+            // iteration, two or three iterations more per QP. τ near 1 on
+            // a step blocked far short of 1 instead puts the blocking
+            // slack or multiplier on the boundary, and the next iterations
+            // zig-zag (a three-section-tracking QP took 29 iterations, 13
+            // with 0.99). Iterations per step (`sprout sim X --mode M`),
+            // 0.99 capped → this rule: tracking SQP 6.08 → 3.56, RTI
+            // 4.82 → 2.98, N = 60 RTI 5.54 → 3.58; two-section-around SQP
+            // 8.89 → 4.58; three-section-tracking SQP 10.45 → 7.23, RTI
+            // 8.13 → 6.88 (its p99 16 → 23; τ on every step: 5.71, p99 22,
+            // SQP 8.22 with p99 52).
+            let full = 1.0 / STEP_TO_BOUNDARY;
+            let a_max = max_step(&self.s, &self.ds, full).min(max_step(&self.z, &self.dz, full));
+            let alpha = if a_max < STEP_TO_BOUNDARY {
+                STEP_TO_BOUNDARY * a_max
+            } else {
+                let tau = STEP_TO_BOUNDARY.max(1.0 - mu.max(STEP_TO_BOUNDARY_GAP));
+                (tau * a_max).min(1.0)
+            };
             if self.trace {
                 eprintln!(
                     "bqp it {} rd {rd:.2e} rp {rp:.2e} gap {gap:.2e} pobj {pobj:.3e} dobj {dobj:.3e} a_aff {a_aff:.3} sigma {sigma:.2e} alpha {alpha:.3}",
@@ -691,9 +737,17 @@ impl BandedQp {
             for i in 0..n {
                 self.x[i] += alpha * self.dx[i];
             }
+            // Kept off zero, NaN kept (the next residuals fail on it).
+            let floor = |v: f64| {
+                if v < f64::MIN_POSITIVE {
+                    f64::MIN_POSITIVE
+                } else {
+                    v
+                }
+            };
             for i in 0..m {
-                self.s[i] = (self.s[i] + alpha * self.ds[i]).max(f64::MIN_POSITIVE);
-                self.z[i] = (self.z[i] + alpha * self.dz[i]).max(f64::MIN_POSITIVE);
+                self.s[i] = floor(self.s[i] + alpha * self.ds[i]);
+                self.z[i] = floor(self.z[i] + alpha * self.dz[i]);
             }
         }
         BandedStatus::Failed
@@ -811,6 +865,26 @@ mod tests {
         let mut qp = BandedQp::new(&p.matrix, &a);
         let st = solve(&mut qp, &p, &a, &c, &b, &|| false);
         assert_eq!(st, BandedStatus::Failed);
+    }
+
+    #[test]
+    fn a_nan_in_the_data_fails_instead_of_passing_as_solved() {
+        // `f64::max` drops NaN: residual norms built on it read a NaN
+        // iterate as 0 and called it solved.
+        let n = 6;
+        for entry in 0..3 {
+            let (p, a, mut c, mut b) = problem(n);
+            let mut av = a.matrix.nzval.clone();
+            match entry {
+                0 => c[2] = f64::NAN,
+                1 => b[n + 3] = f64::NAN,
+                _ => av[4] = f64::NAN,
+            }
+            let mut qp = BandedQp::new(&p.matrix, &a);
+            let origin = vec![0.0; n];
+            let st = qp.solve(&p, &c, &av, &b, &origin, 1e-11, 100, &|| false);
+            assert_eq!(st, BandedStatus::Failed, "NaN in entry kind {entry}");
+        }
     }
 
     #[test]

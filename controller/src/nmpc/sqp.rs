@@ -44,6 +44,16 @@ pub(super) struct Prepared<const NQ: usize> {
     fallback: Option<Q<NQ>>,
 }
 
+/// The larger of a and b, NaN when either is (`f64::max` drops NaN: a
+/// NaN plan then had KKT residual 0 and was reported converged).
+fn nan_max(a: f64, b: f64) -> f64 {
+    if a.is_nan() || b.is_nan() {
+        f64::NAN
+    } else {
+        a.max(b)
+    }
+}
+
 /// `v`'s NQ entries as a [`Shape`] (zero past them).
 pub(super) fn to_shape<const NQ: usize>(v: &Q<NQ>) -> Shape {
     let mut out = Shape::zeros();
@@ -343,7 +353,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         self.qp.con.a.mul_transpose(&self.qp.z, &mut self.work_n2);
         let mut stat: f64 = 0.0;
         for (gi, ai) in self.work_n.iter().zip(&self.work_n2) {
-            stat = stat.max((gi + ai).abs());
+            stat = nan_max(stat, (gi + ai).abs());
         }
         let g = &mut self.qp.work_m;
         self.qp
@@ -352,13 +362,13 @@ impl<const NQ: usize> NmpcCore<NQ> {
         let mut prim: f64 = 0.0;
         let mut comp: f64 = 0.0;
         for (gi, zi) in g.iter().zip(&self.qp.z) {
-            prim = prim.max(gi.max(0.0));
-            comp = comp.max((gi * zi).abs());
+            prim = nan_max(prim, if gi.is_nan() { f64::NAN } else { gi.max(0.0) });
+            comp = nan_max(comp, (gi * zi).abs());
         }
         if self.trace {
             eprintln!("   kkt stat {stat:.3e} prim {prim:.3e} comp {comp:.3e}");
         }
-        stat.max(prim).max(comp)
+        nan_max(nan_max(stat, prim), comp)
     }
 
     /// One controller sample: returns the input to apply over [t, t + Ts).
@@ -503,6 +513,12 @@ impl<const NQ: usize> NmpcCore<NQ> {
                 status = StepStatus::RtiStep;
                 break;
             }
+        }
+        // A plan that is not finite (the model or a solver broke down) is
+        // never applied nor kept: the step falls back as on a failed QP.
+        if !failed && !self.iterate.x.iter().all(|v| v.is_finite()) {
+            failed = true;
+            status = StepStatus::MaxIterations;
         }
         // This shape's banded solver holds the step's last QP solution.
         self.banded_key =

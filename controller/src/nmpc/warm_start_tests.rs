@@ -25,8 +25,10 @@ fn goal_window(goal: Vector3<f64>, horizon: usize) -> Vec<ReferencePoint> {
 fn closed_loop(name: &str, goal: Vector3<f64>, steps: usize, shifted: bool) -> (Vec<Q<3>>, u32) {
     let mut cfg = NmpcConfig::from_scenario(&Scenario::load(name).unwrap());
     // Both loops solved far past the default KKT tolerance (1e-6), so the
-    // comparison sees the starts, not where inside 1e-6 each SQP stopped.
-    cfg.kkt_tolerance = 1e-10;
+    // comparison sees the starts, not where inside it each SQP stopped.
+    // 1e-10 is not far enough on obstacle-avoidance: near the goal (step
+    // 72) KKT 2e-11 and 4e-11 left θ̇ 1e-7 apart, a flat direction.
+    cfg.kkt_tolerance = 1e-12;
     let ts = cfg.ts;
     let window = goal_window(goal, cfg.horizon);
     let mut core = NmpcCore::<3>::new(cfg).unwrap();
@@ -57,9 +59,8 @@ fn the_shifted_start_of_the_first_qp_keeps_the_closed_loop_and_saves_iterations(
         let goal = Vector3::new(1.0, 1.0, 1.0);
         let (warm, warm_its) = closed_loop(name, goal, 80, true);
         let (cold, cold_its) = closed_loop(name, goal, 80, false);
-        // Both solve every SQP step to KKT 1e-10 and every QP to 1e-11;
-        // the converged plans agree far closer than the first (measured
-        // 1e-13 on both scenes).
+        // Both solve every SQP step to KKT 1e-12; the converged plans
+        // agree far closer than the bound (measured 2.4e-12 and 1e-13).
         let worst = warm
             .iter()
             .zip(&cold)

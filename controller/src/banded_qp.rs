@@ -91,11 +91,21 @@ pub(crate) enum BandedStatus {
 /// Workspace of one QP shape (P's and A's patterns fixed).
 pub(crate) struct BandedQp {
     n: usize,
+    /// Rows the solve holds (see [`Self::set_rows`]); A has `m_all`.
     m: usize,
+    m_all: usize,
     /// Half-bandwidth of `P + AᵀA`.
     w: usize,
-    /// A by rows: for row r, `a_pos[a_ptr[r]..a_ptr[r+1]]` are positions in
-    /// A's values and `a_col[..]` their columns (ascending).
+    /// All of A by rows: for row r, `all_pos[all_ptr[r]..all_ptr[r+1]]`
+    /// are positions in A's values and `all_col[..]` their columns
+    /// (ascending).
+    all_ptr: Vec<usize>,
+    all_pos: Vec<usize>,
+    all_col: Vec<usize>,
+    /// The rows held, ascending, and whether each row of A is held.
+    rows: Vec<usize>,
+    held: Vec<bool>,
+    /// The held rows by rows, as `all_*` (the solve's row i is `rows[i]`).
     a_ptr: Vec<usize>,
     a_pos: Vec<usize>,
     a_col: Vec<usize>,
@@ -105,8 +115,13 @@ pub(crate) struct BandedQp {
     /// 1 / the factor's diagonal.
     dinv: Vec<f64>,
     pub x: Vec<f64>,
+    /// Slacks and multipliers of every row of A (a row not held: its
+    /// slack at x, multiplier 0), written at the end of a solve.
     pub s: Vec<f64>,
     pub z: Vec<f64>,
+    /// Slacks and multipliers of the held rows, during a solve.
+    sh: Vec<f64>,
+    zh: Vec<f64>,
     dx: Vec<f64>,
     ds: Vec<f64>,
     dz: Vec<f64>,
@@ -232,7 +247,13 @@ impl BandedQp {
         Self {
             n,
             m,
+            m_all: m,
             w,
+            all_ptr: a_ptr.clone(),
+            all_pos: a_pos.clone(),
+            all_col: a_col.clone(),
+            rows: (0..m).collect(),
+            held: vec![true; m],
             a_ptr,
             a_pos,
             a_col,
@@ -241,6 +262,8 @@ impl BandedQp {
             x: vec![0.0; n],
             s: vec![0.0; m],
             z: vec![0.0; m],
+            sh: vec![0.0; m],
+            zh: vec![0.0; m],
             dx: vec![0.0; n],
             ds: vec![0.0; m],
             dz: vec![0.0; m],
@@ -265,6 +288,50 @@ impl BandedQp {
             warm_floor: WARM_FLOOR,
             iterations: 0,
             trace: std::env::var_os("SPROUT_TRACE_QP").is_some(),
+        }
+    }
+
+    /// Hold only the rows with `keep[r]` in the next solves (all rows at
+    /// first): a row that no plan within the input bounds can make active
+    /// costs iterations' work and nothing else. A row left out reports
+    /// multiplier 0 and its slack at the solution. No allocation (every
+    /// buffer has room for all rows).
+    pub fn set_rows(&mut self, keep: &[bool]) {
+        if keep == &self.held[..] {
+            return;
+        }
+        self.held.copy_from_slice(keep);
+        self.rows.clear();
+        self.rows.extend((0..self.m_all).filter(|&r| keep[r]));
+        let m = self.rows.len();
+        self.m = m;
+        self.a_ptr.clear();
+        self.a_pos.clear();
+        self.a_col.clear();
+        self.a_ptr.push(0);
+        for &r in &self.rows {
+            let span = self.all_ptr[r]..self.all_ptr[r + 1];
+            self.a_pos.extend_from_slice(&self.all_pos[span.clone()]);
+            self.a_col.extend_from_slice(&self.all_col[span]);
+            self.a_ptr.push(self.a_pos.len());
+        }
+        let nnz = self.a_pos.len();
+        self.avr.resize(nnz, 0.0);
+        for v in [
+            &mut self.sh,
+            &mut self.zh,
+            &mut self.ds,
+            &mut self.dz,
+            &mut self.ds_aff,
+            &mut self.dz_aff,
+            &mut self.r_p,
+            &mut self.r_c,
+            &mut self.wdiag,
+            &mut self.inv_s,
+            &mut self.tmp_m,
+            &mut self.b_s,
+        ] {
+            v.resize(m, 0.0);
         }
     }
 
@@ -467,14 +534,14 @@ impl BandedQp {
         p.mul_symmetric_upper(&self.x, &mut self.r_d);
         let xpx: f64 = self.x.iter().zip(&self.r_d).map(|(a, b)| a * b).sum();
         let px = inf_norm(&self.r_d);
-        mul_at(&self.a_ptr, &self.a_col, av, &self.z, &mut self.tmp_n);
+        mul_at(&self.a_ptr, &self.a_col, av, &self.zh, &mut self.tmp_n);
         let atz = inf_norm(&self.tmp_n);
         for i in 0..self.n {
             self.r_d[i] += c[i] + self.tmp_n[i];
         }
         mul_a(&self.a_ptr, &self.a_col, av, &self.x, &mut self.r_p);
         for i in 0..self.m {
-            self.r_p[i] += self.s[i] - b[i];
+            self.r_p[i] += self.sh[i] - b[i];
         }
         (inf_norm(&self.r_d), inf_norm(&self.r_p), px.max(atz), xpx)
     }
@@ -508,15 +575,15 @@ impl BandedQp {
         let mut smin = f64::INFINITY;
         let mut smax = f64::NEG_INFINITY;
         for i in 0..m {
-            self.s[i] = b[i] - self.tmp_m[i];
-            smin = smin.min(self.s[i]);
-            smax = smax.max(self.s[i]);
+            self.sh[i] = b[i] - self.tmp_m[i];
+            smin = smin.min(self.sh[i]);
+            smax = smax.max(self.sh[i]);
         }
         let shift_s = if smin < 0.0 { 1.0 - smin } else { 1.0 };
         let shift_z = if smax > 0.0 { 1.0 + smax } else { 1.0 };
         for i in 0..m {
-            self.z[i] = -self.s[i] + shift_z;
-            self.s[i] += shift_s;
+            self.zh[i] = -self.sh[i] + shift_z;
+            self.sh[i] += shift_s;
         }
         true
     }
@@ -539,6 +606,7 @@ impl BandedQp {
         max_iter: u32,
         expired: &dyn Fn() -> bool,
     ) -> BandedStatus {
+        let av_all = av;
         // A's values in row order (the rows' loops read them contiguously).
         let mut avr = std::mem::take(&mut self.avr);
         for (v, &k) in avr.iter_mut().zip(&self.a_pos) {
@@ -552,8 +620,8 @@ impl BandedQp {
             *ci += c0;
         }
         mul_a(&self.a_ptr, &self.a_col, av, origin, &mut b_s);
-        for (bi, &b0) in b_s.iter_mut().zip(b) {
-            *bi = b0 - *bi;
+        for (bi, &r) in b_s.iter_mut().zip(&self.rows) {
+            *bi = b[r] - *bi;
         }
         let st = self.solve_at_origin(p, &c_s, av, &b_s, tol, max_iter, expired);
         for (xi, &o) in self.x.iter_mut().zip(origin) {
@@ -562,7 +630,34 @@ impl BandedQp {
         self.c_s = c_s;
         self.b_s = b_s;
         self.avr = avr;
+        self.scatter_rows(av_all, b);
         st
+    }
+
+    /// Slacks and multipliers of every row from the held rows' (rows
+    /// not held: multiplier 0, slack `b − a·x`).
+    fn scatter_rows(&mut self, av: &[f64], b: &[f64]) {
+        if self.m == self.m_all {
+            self.s.copy_from_slice(&self.sh);
+            self.z.copy_from_slice(&self.zh);
+            return;
+        }
+        for r in 0..self.m_all {
+            if !self.held[r] {
+                let span = self.all_ptr[r]..self.all_ptr[r + 1];
+                let ax: f64 = self.all_pos[span.clone()]
+                    .iter()
+                    .zip(&self.all_col[span])
+                    .map(|(&k, &c)| av[k] * self.x[c])
+                    .sum();
+                self.s[r] = b[r] - ax;
+                self.z[r] = 0.0;
+            }
+        }
+        for (i, &r) in self.rows.iter().enumerate() {
+            self.s[r] = self.sh[i];
+            self.z[r] = self.zh[i];
+        }
     }
 
     /// [`Self::solve`] with origin 0.
@@ -596,9 +691,9 @@ impl BandedQp {
         if warm && m > 0 {
             let floor = self.warm_floor * (1.0 + bn);
             self.x.copy_from_slice(&self.warm_d);
-            for i in 0..m {
-                self.s[i] = self.warm_s[i].max(floor);
-                self.z[i] = self.warm_z[i].max(floor);
+            for (i, &r) in self.rows.iter().enumerate() {
+                self.sh[i] = self.warm_s[r].max(floor);
+                self.zh[i] = self.warm_z[r].max(floor);
             }
         } else if m == 0 {
             // No rows: the least-squares start is the solution, P x = −c.
@@ -615,8 +710,8 @@ impl BandedQp {
         if !warm && b.iter().all(|&v| v >= 0.0) {
             let floor = 1e-2 * (1.0 + bn);
             for i in 0..m {
-                self.s[i] = b[i].max(floor);
-                self.z[i] = 1.0;
+                self.sh[i] = b[i].max(floor);
+                self.zh[i] = 1.0;
             }
         } else if !warm && !self.least_squares_start(p, c, av, b, delta) {
             return BandedStatus::Failed;
@@ -628,9 +723,9 @@ impl BandedQp {
                 return BandedStatus::TimedOut;
             }
             let (rd, rp, scale, xpx) = self.residuals(p, c, av, b);
-            let gap: f64 = self.s.iter().zip(&self.z).map(|(a, b)| a * b).sum();
+            let gap: f64 = self.sh.iter().zip(&self.zh).map(|(a, b)| a * b).sum();
             let cx: f64 = c.iter().zip(&self.x).map(|(a, b)| a * b).sum();
-            let bz: f64 = b.iter().zip(&self.z).map(|(a, b)| a * b).sum();
+            let bz: f64 = b.iter().zip(&self.zh).map(|(a, b)| a * b).sum();
             // Primal and dual objectives; the gap is relative to the smaller
             // (Clarabel's measure).
             let pobj = 0.5 * xpx + cx;
@@ -668,28 +763,29 @@ impl BandedQp {
                 mu0 = if warm { mu.max(WARM_REFINE_MU) } else { mu };
             }
             for i in 0..m {
-                self.inv_s[i] = 1.0 / self.s[i];
-                self.wdiag[i] = self.z[i] * self.inv_s[i];
+                self.inv_s[i] = 1.0 / self.sh[i];
+                self.wdiag[i] = self.zh[i] * self.inv_s[i];
             }
             if !self.factor(p, av, delta) {
                 return BandedStatus::Failed;
             }
             // Predictor (affine scaling).
             for i in 0..m {
-                self.r_c[i] = self.s[i] * self.z[i];
+                self.r_c[i] = self.sh[i] * self.zh[i];
             }
             self.direction(p, av, 0);
-            let a_aff = max_step(&self.s, &self.ds, 1.0).min(max_step(&self.z, &self.dz, 1.0));
+            let a_aff = max_step(&self.sh, &self.ds, 1.0).min(max_step(&self.zh, &self.dz, 1.0));
             let mut gap_aff = 0.0;
             for i in 0..m {
-                gap_aff += (self.s[i] + a_aff * self.ds[i]) * (self.z[i] + a_aff * self.dz[i]);
+                gap_aff += (self.sh[i] + a_aff * self.ds[i]) * (self.zh[i] + a_aff * self.dz[i]);
             }
             let sigma = (gap_aff / gap).clamp(0.0, 1.0).powi(3);
             std::mem::swap(&mut self.ds, &mut self.ds_aff);
             std::mem::swap(&mut self.dz, &mut self.dz_aff);
             // Corrector: centring plus the second-order term.
             for i in 0..m {
-                self.r_c[i] = self.s[i] * self.z[i] + self.ds_aff[i] * self.dz_aff[i] - sigma * mu;
+                self.r_c[i] =
+                    self.sh[i] * self.zh[i] + self.ds_aff[i] * self.dz_aff[i] - sigma * mu;
             }
             // Refine only once W spans many decades (small μ): before that
             // the factor is accurate to far below the step's own error.
@@ -712,7 +808,7 @@ impl BandedQp {
             // 8.13 → 6.88 (its p99 16 → 23; τ on every step: 5.71, p99 22,
             // SQP 8.22 with p99 52).
             let full = 1.0 / STEP_TO_BOUNDARY;
-            let a_max = max_step(&self.s, &self.ds, full).min(max_step(&self.z, &self.dz, full));
+            let a_max = max_step(&self.sh, &self.ds, full).min(max_step(&self.zh, &self.dz, full));
             let alpha = if a_max < STEP_TO_BOUNDARY {
                 STEP_TO_BOUNDARY * a_max
             } else {
@@ -746,8 +842,8 @@ impl BandedQp {
                 }
             };
             for i in 0..m {
-                self.s[i] = floor(self.s[i] + alpha * self.ds[i]);
-                self.z[i] = floor(self.z[i] + alpha * self.dz[i]);
+                self.sh[i] = floor(self.sh[i] + alpha * self.ds[i]);
+                self.zh[i] = floor(self.zh[i] + alpha * self.dz[i]);
             }
         }
         BandedStatus::Failed
@@ -865,6 +961,44 @@ mod tests {
         let mut qp = BandedQp::new(&p.matrix, &a);
         let st = solve(&mut qp, &p, &a, &c, &b, &|| false);
         assert_eq!(st, BandedStatus::Failed);
+    }
+
+    #[test]
+    fn rows_left_out_that_cannot_bind_change_nothing() {
+        let n = 30;
+        let (p, a, c, b) = problem(n);
+        let mut full = BandedQp::new(&p.matrix, &a);
+        assert_eq!(
+            solve(&mut full, &p, &a, &c, &b, &|| false),
+            BandedStatus::Solved
+        );
+        // Leave out every row far from binding at the solution.
+        let keep: Vec<bool> = full.s.iter().map(|&s| s < 0.05).collect();
+        let out = keep.iter().filter(|&&k| !k).count();
+        assert!(out > 10, "the test needs rows to leave out, has {out}");
+        let mut part = BandedQp::new(&p.matrix, &a);
+        part.set_rows(&keep);
+        assert_eq!(
+            solve(&mut part, &p, &a, &c, &b, &|| false),
+            BandedStatus::Solved
+        );
+        for i in 0..n {
+            assert!((part.x[i] - full.x[i]).abs() < 1e-9, "x[{i}]");
+        }
+        for r in 0..a.matrix.m {
+            assert!((part.z[r] - full.z[r]).abs() < 1e-8, "z[{r}]");
+            assert!((part.s[r] - full.s[r]).abs() < 1e-8, "s[{r}]");
+            if !keep[r] {
+                assert_eq!(part.z[r], 0.0, "a row left out has no multiplier");
+            }
+        }
+        // And back to every row.
+        part.set_rows(&vec![true; a.matrix.m]);
+        assert_eq!(
+            solve(&mut part, &p, &a, &c, &b, &|| false),
+            BandedStatus::Solved
+        );
+        assert!((0..n).all(|i| (part.x[i] - full.x[i]).abs() < 1e-9));
     }
 
     #[test]

@@ -241,6 +241,36 @@ pub(super) fn reach_threshold<const NQ: usize>(cfg: &NmpcConfig, q_hat: &Q<NQ>) 
     s_abs + r
 }
 
+/// Whether `row` could be active in a QP from q̂: a configuration bound
+/// `sign·q_k[axis] ≤ sign·bound` binds only if stage k can reach it, and
+/// the QP's input rows (exact: they are linear) keep q_k within `k·Ts·u`
+/// of q̂ — [`required_groups`]' reasoning per row and stage, on its own
+/// side. Every other row is held: a tip row is linearised, and its
+/// linearisation can bind in the QP where the tip itself cannot (left out
+/// per stage, the RTI closed loop on tracking moved by 1.2e-5 in Σ|u|:
+/// another QP than Clarabel's); obstacles have their own selection
+/// (`Nmpc::select_obstacles`).
+#[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(a < b)` is true on NaN, on purpose
+pub(super) fn row_reachable<const NQ: usize>(cfg: &NmpcConfig, row: &Row, q_hat: &Q<NQ>) -> bool {
+    let b = &cfg.bounds;
+    match *row {
+        Row::State {
+            k,
+            axis,
+            sign,
+            bound,
+        } => {
+            let reach = k as f64 * cfg.ts;
+            if sign > 0.0 {
+                !(q_hat[axis] + reach * b.u_max[axis].max(0.0) < bound)
+            } else {
+                !(q_hat[axis] + reach * b.u_min[axis].min(0.0) > bound)
+            }
+        }
+        Row::Input { .. } | Row::Tip { .. } | Row::Obstacle { .. } | Row::Body { .. } => true,
+    }
+}
+
 /// `‖c_o‖ − r_o`: the distance from the base to the obstacle's surface;
 /// −∞ for a non-finite one (then it is always kept).
 pub(super) fn obstacle_key(o: &Obstacle) -> f64 {
@@ -403,6 +433,13 @@ impl<const NQ: usize> Constraints<NQ> {
 
     pub fn len(&self) -> usize {
         self.rows.len()
+    }
+
+    /// [`row_reachable`] of every row into `keep`.
+    pub fn reachable_rows(&self, cfg: &NmpcConfig, q_hat: &Q<NQ>, keep: &mut [bool]) {
+        for (k, row) in keep.iter_mut().zip(&self.rows) {
+            *k = row_reachable(cfg, row, q_hat);
+        }
     }
 
     /// Move per-row values (multipliers, slacks) one stage earlier, as the

@@ -37,6 +37,10 @@ pub(super) struct QpShape<const NQ: usize> {
     pub solver: DefaultSolver<f64>,
     /// Which of the two holds the last solution.
     pub solved_by: QpSolver,
+    /// The rows the banded solver holds ([`Constraints::reachable_rows`]),
+    /// and scratch of the same length.
+    pub held: Vec<bool>,
+    pub needed: Vec<bool>,
 }
 
 impl<const NQ: usize> QpShape<NQ> {
@@ -87,7 +91,24 @@ impl<const NQ: usize> QpShape<NQ> {
             banded,
             solver,
             solved_by: QpSolver::Clarabel,
+            held: vec![true; m],
+            needed: vec![true; m],
         })
+    }
+
+    /// Let the banded solver hold only the rows that can be active in a QP
+    /// from q̂ (Clarabel, the fallback, keeps every row: the others cannot
+    /// bind, so both solve the same QP).
+    pub fn hold_reachable_rows(&mut self, cfg: &NmpcConfig, q_hat: &Q<NQ>) {
+        self.con.reachable_rows(cfg, q_hat, &mut self.held);
+        self.banded.set_rows(&self.held);
+    }
+
+    /// Whether every row q̂ needs is held (an RTI preparation made for
+    /// another state may be kept).
+    pub fn holds_rows_for(&mut self, cfg: &NmpcConfig, q_hat: &Q<NQ>) -> bool {
+        self.con.reachable_rows(cfg, q_hat, &mut self.needed);
+        self.needed.iter().zip(&self.held).all(|(&n, &h)| h || !n)
     }
 
     /// The last QP solution's x.

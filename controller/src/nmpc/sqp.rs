@@ -91,6 +91,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         self.iterate.merit_penalty = 0.0;
         let key = self.shape_for(q_pred);
         self.spare.swap_in(&mut self.qp, key);
+        self.qp.hold_reachable_rows(&self.cfg, q_pred);
         if self.fill_slots() {
             self.qp.z.fill(0.0);
         }
@@ -411,7 +412,8 @@ impl<const NQ: usize> NmpcCore<NQ> {
         // An RTI preparation for this state and window: feedback only.
         let taken = self.prepared.take();
         let key = self.shape_for(q_hat);
-        let matches = taken.is_some_and(|p| p.key == key && self.prepared_window[..] == window[..]);
+        let matches = taken.is_some_and(|p| p.key == key && self.prepared_window[..] == window[..])
+            && self.qp.holds_rows_for(&self.cfg, q_hat);
         if self.trace && taken.is_some() {
             eprintln!(
                 "rti preparation {}",
@@ -429,6 +431,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
                 };
                 self.iterate.merit_penalty = 0.0;
                 self.spare.swap_in(&mut self.qp, key);
+                self.qp.hold_reachable_rows(&self.cfg, q_hat);
                 // The banded solver's last solution is this shape's, of the
                 // previous step, for the same obstacles.
                 let mut warm_rows = self.banded_key == Some(key);

@@ -517,3 +517,74 @@ fn body_distance_over_sections_is_exact_and_its_derivatives_match_finite_differe
     body_distance_check::<5>(0x0b57_ac1f);
     body_distance_check::<7>(0x0b57_ac20);
 }
+
+/// A configuration-bound row the step leaves out of the banded QP is one
+/// no plan within the input bounds can reach: walk random input
+/// sequences (at their bounds half the time) from random q̂ near the
+/// bounds and check every row left out stays strictly satisfied.
+#[test]
+fn a_configuration_row_left_out_cannot_bind() {
+    use super::NmpcConfig;
+    use super::constraints::{Row, build_rows, groups, row_reachable};
+    use sprout_common::Scenario;
+    let cfg = NmpcConfig::from_scenario(&Scenario::load("tracking").unwrap());
+    let b = cfg.bounds;
+    let rows = build_rows(&cfg, groups::ALL, 0);
+    let mut rng = Rng(11);
+    let (mut left_out, mut kept) = (0usize, 0usize);
+    for _ in 0..300 {
+        let q_hat = Q::<3>::from_fn(|i, _| {
+            let (lo, hi) = (b.q_min[i], b.q_max[i].min(5.0));
+            if rng.chance(0.5) {
+                // Near a bound, either side.
+                if rng.chance(0.5) {
+                    lo + rng.uniform(0.0, 0.5)
+                } else {
+                    hi - rng.uniform(0.0, 0.5)
+                }
+            } else {
+                rng.uniform(lo, hi)
+            }
+        });
+        let mut plan = vec![q_hat; cfg.horizon + 1];
+        for k in 1..=cfg.horizon {
+            let u = Q::<3>::from_fn(|i, _| {
+                if rng.chance(0.5) {
+                    if rng.chance(0.5) {
+                        b.u_min[i]
+                    } else {
+                        b.u_max[i]
+                    }
+                } else {
+                    rng.uniform(b.u_min[i], b.u_max[i])
+                }
+            });
+            plan[k] = plan[k - 1] + cfg.ts * u;
+        }
+        for row in &rows {
+            let Row::State {
+                k,
+                axis,
+                sign,
+                bound,
+            } = *row
+            else {
+                continue;
+            };
+            if row_reachable(&cfg, row, &q_hat) {
+                kept += 1;
+            } else {
+                left_out += 1;
+                assert!(
+                    sign * plan[k][axis] < sign * bound,
+                    "row {row:?} left out at q̂ {q_hat:?} but reached: {}",
+                    plan[k][axis]
+                );
+            }
+        }
+    }
+    assert!(
+        left_out > 1000 && kept > 1000,
+        "left out {left_out}, kept {kept}"
+    );
+}

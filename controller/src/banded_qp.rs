@@ -79,8 +79,9 @@ const STEP_TO_BOUNDARY_GAP: f64 = 1e-8;
 pub(crate) enum BandedStatus {
     /// Residuals and gap within the tolerance.
     Solved,
-    /// Within 10⁴× of every tolerance where the normal equations'
-    /// conditioning stops progress (see the solve loop).
+    /// Residuals within 10⁴× of their tolerances, the gap within 10×,
+    /// where the normal equations' conditioning stops progress (see the
+    /// solve loop).
     AlmostSolved,
     /// Out of iterations, no step possible or numerically stuck: unsolved.
     Failed,
@@ -739,19 +740,24 @@ impl BandedQp {
             if rp_ok && gap_ok && rd <= rd_tol {
                 return BandedStatus::Solved;
             }
-            // Within 10⁴× of every tolerance and stationarity getting
-            // worse (above its tolerance: below it, a full step leaves
-            // rounding that rises and falls, while the gap still has
-            // digits to gain), or complementarity already at the
-            // tolerance: W spans
-            // its final decades and further iterations lose stationarity
-            // digits to the normal equations' conditioning instead of
-            // gaining any (Clarabel's "almost solved", far tighter than its
-            // reduced tolerances).
+            // Within 10⁴× of every tolerance, complementarity within 10×
+            // of its own and stationarity getting worse (above its
+            // tolerance: below it, a full step leaves rounding that rises
+            // and falls), or complementarity already at the tolerance: W
+            // spans its final decades and further iterations lose
+            // stationarity digits to the normal equations' conditioning
+            // instead of gaining any (Clarabel's "almost solved", far
+            // tighter than its reduced tolerances). Complementarity may not
+            // stop 10⁴× off: with full steps stationarity reaches its
+            // rounding floor while the gap still has digits to gain, and
+            // such an exit (gap 1e-8 at t = 29.6 s) left tracking's RTI
+            // input 1.8e-5 off Clarabel's, where the loop branches (at 10⁴×
+            // and 10² its cost went to 5036.0497 from Clarabel's 5036.3301).
             let near = rp <= 1e4 * tol * (1.0 + bn)
                 && gap <= 1e4 * tol * pobj.abs().min(dobj.abs()).max(1.0)
                 && rd <= 1e4 * rd_tol;
-            if near && (gap_ok || (rd > last_rd && rd > rd_tol)) {
+            let gap_almost = gap <= 10.0 * tol * pobj.abs().min(dobj.abs()).max(1.0);
+            if near && (gap_ok || (rd > last_rd && rd > rd_tol && gap_almost)) {
                 return BandedStatus::AlmostSolved;
             }
             last_rd = rd;

@@ -241,36 +241,6 @@ pub(super) fn reach_threshold<const NQ: usize>(cfg: &NmpcConfig, q_hat: &Q<NQ>) 
     s_abs + r
 }
 
-/// Whether `row` could be active in a QP from q̂: a configuration bound
-/// `sign·q_k[axis] ≤ sign·bound` binds only if stage k can reach it, and
-/// the QP's input rows (exact: they are linear) keep q_k within `k·Ts·u`
-/// of q̂ — [`required_groups`]' reasoning per row and stage, on its own
-/// side. Every other row is held: a tip row is linearised, and its
-/// linearisation can bind in the QP where the tip itself cannot (left out
-/// per stage, the RTI closed loop on tracking moved by 1.2e-5 in Σ|u|:
-/// another QP than Clarabel's); obstacles have their own selection
-/// (`Nmpc::select_obstacles`).
-#[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(a < b)` is true on NaN, on purpose
-pub(super) fn row_reachable<const NQ: usize>(cfg: &NmpcConfig, row: &Row, q_hat: &Q<NQ>) -> bool {
-    let b = &cfg.bounds;
-    match *row {
-        Row::State {
-            k,
-            axis,
-            sign,
-            bound,
-        } => {
-            let reach = k as f64 * cfg.ts;
-            if sign > 0.0 {
-                !(q_hat[axis] + reach * b.u_max[axis].max(0.0) < bound)
-            } else {
-                !(q_hat[axis] + reach * b.u_min[axis].min(0.0) > bound)
-            }
-        }
-        Row::Input { .. } | Row::Tip { .. } | Row::Obstacle { .. } | Row::Body { .. } => true,
-    }
-}
-
 /// `‖c_o‖ − r_o`: the distance from the base to the obstacle's surface;
 /// −∞ for a non-finite one (then it is always kept).
 pub(super) fn obstacle_key(o: &Obstacle) -> f64 {
@@ -435,10 +405,42 @@ impl<const NQ: usize> Constraints<NQ> {
         self.rows.len()
     }
 
-    /// [`row_reachable`] of every row into `keep`.
-    pub fn reachable_rows(&self, cfg: &NmpcConfig, q_hat: &Q<NQ>, keep: &mut [bool]) {
-        for (k, row) in keep.iter_mut().zip(&self.rows) {
-            *k = row_reachable(cfg, row, q_hat);
+    /// Which rows `a·x ≤ b_r` of the QP (A and `b` as built) some point
+    /// of the QP's feasible set could make active, into `keep`. The input
+    /// rows (always kept, and exact: they are linear) hold stage k's
+    /// configuration in the box `q̂ + k·Ts·[u_min, u_max]`, so a row whose
+    /// largest `a·x` over that box is below `b_r` cannot bind — for a
+    /// configuration bound, a stage that cannot reach it on that side; for
+    /// a linearised row (tip, obstacle), a linearisation that cannot reach
+    /// its bound, which is exact for the QP (the tip itself may get nearer
+    /// than its linearisation says). `required_groups`' reasoning, per
+    /// row and stage. Rows of more than one stage (euler6 tip rows) and
+    /// anything not finite are kept.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(a < b)` is true on NaN, on purpose
+    pub fn reachable_rows(&self, cfg: &NmpcConfig, q_hat: &Q<NQ>, b: &[f64], keep: &mut [bool]) {
+        let (lo, hi) = (&cfg.bounds.u_min, &cfg.bounds.u_max);
+        for (r, k) in keep.iter_mut().enumerate() {
+            if matches!(self.rows[r], Row::Input { .. }) {
+                *k = true;
+                continue;
+            }
+            let (cols, vals, len) = self.row_entries(r);
+            if len == 0 {
+                *k = true;
+                continue;
+            }
+            let mut most = 0.0;
+            for i in 0..len {
+                let (stage, axis) = (cols[i] / NQ + 1, cols[i] % NQ);
+                let reach = stage as f64 * cfg.ts;
+                let q = if vals[i] >= 0.0 {
+                    q_hat[axis] + reach * hi[axis]
+                } else {
+                    q_hat[axis] + reach * lo[axis]
+                };
+                most += vals[i] * q;
+            }
+            *k = !(most < b[r] - 1e-9 * (1.0 + b[r].abs()));
         }
     }
 

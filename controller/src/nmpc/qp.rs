@@ -100,14 +100,15 @@ impl<const NQ: usize> QpShape<NQ> {
     /// from q̂ (Clarabel, the fallback, keeps every row: the others cannot
     /// bind, so both solve the same QP).
     pub fn hold_reachable_rows(&mut self, cfg: &NmpcConfig, q_hat: &Q<NQ>) {
-        self.con.reachable_rows(cfg, q_hat, &mut self.held);
+        self.con.reachable_rows(cfg, q_hat, &self.b, &mut self.held);
         self.banded.set_rows(&self.held);
     }
 
     /// Whether every row q̂ needs is held (an RTI preparation made for
     /// another state may be kept).
     pub fn holds_rows_for(&mut self, cfg: &NmpcConfig, q_hat: &Q<NQ>) -> bool {
-        self.con.reachable_rows(cfg, q_hat, &mut self.needed);
+        self.con
+            .reachable_rows(cfg, q_hat, &self.b, &mut self.needed);
         self.needed.iter().zip(&self.held).all(|(&n, &h)| h || !n)
     }
 
@@ -498,6 +499,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         self.qp
             .con
             .linearised_b(self.cfg.ts, x, q_hat, &self.qp.g, &mut self.qp.b);
+        self.qp.hold_reachable_rows(&self.cfg, q_hat);
 
         // c = ∇f(x̄) − P x̄. The input penalty's gradient is P_input x̄ + 2DᵀR e,
         // so c = grad_fk − (P − P_input) x̄ + 2DᵀR e.

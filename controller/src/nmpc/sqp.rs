@@ -91,7 +91,6 @@ impl<const NQ: usize> NmpcCore<NQ> {
         self.iterate.merit_penalty = 0.0;
         let key = self.shape_for(q_pred);
         self.spare.swap_in(&mut self.qp, key);
-        self.qp.hold_reachable_rows(&self.cfg, q_pred);
         if self.fill_slots() {
             self.qp.z.fill(0.0);
         }
@@ -431,7 +430,6 @@ impl<const NQ: usize> NmpcCore<NQ> {
                 };
                 self.iterate.merit_penalty = 0.0;
                 self.spare.swap_in(&mut self.qp, key);
-                self.qp.hold_reachable_rows(&self.cfg, q_hat);
                 // The banded solver's last solution is this shape's, of the
                 // previous step, for the same obstacles.
                 let mut warm_rows = self.banded_key == Some(key);

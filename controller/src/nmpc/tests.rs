@@ -519,17 +519,18 @@ fn body_distance_over_sections_is_exact_and_its_derivatives_match_finite_differe
 }
 
 /// A configuration-bound row the step leaves out of the banded QP is one
-/// no plan within the input bounds can reach: walk random input
+/// no plan within the input bounds can reach (`Constraints::reachable_rows`): walk random input
 /// sequences (at their bounds half the time) from random q̂ near the
 /// bounds and check every row left out stays strictly satisfied.
 #[test]
 fn a_configuration_row_left_out_cannot_bind() {
     use super::NmpcConfig;
-    use super::constraints::{Row, build_rows, groups, row_reachable};
+    use super::constraints::{Constraints, Row, groups};
     use sprout_common::Scenario;
     let cfg = NmpcConfig::from_scenario(&Scenario::load("tracking").unwrap());
     let b = cfg.bounds;
-    let rows = build_rows(&cfg, groups::ALL, 0);
+    let (con, b_rows) = Constraints::<3>::new(&cfg, groups::ALL, 0);
+    let mut keep = vec![true; con.len()];
     let mut rng = Rng(11);
     let (mut left_out, mut kept) = (0usize, 0usize);
     for _ in 0..300 {
@@ -561,7 +562,8 @@ fn a_configuration_row_left_out_cannot_bind() {
             });
             plan[k] = plan[k - 1] + cfg.ts * u;
         }
-        for row in &rows {
+        con.reachable_rows(&cfg, &q_hat, &b_rows, &mut keep);
+        for (row, &kept_row) in con.rows.iter().zip(&keep) {
             let Row::State {
                 k,
                 axis,
@@ -571,7 +573,7 @@ fn a_configuration_row_left_out_cannot_bind() {
             else {
                 continue;
             };
-            if row_reachable(&cfg, row, &q_hat) {
+            if kept_row {
                 kept += 1;
             } else {
                 left_out += 1;

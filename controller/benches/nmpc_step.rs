@@ -136,10 +136,69 @@ fn percentiles(times: &mut [f64]) -> [f64; 3] {
     [pct(0.5), pct(0.9), pct(0.99)]
 }
 
+/// `-- ratio [rounds]`: the horizon target (N = 60 within 3.3× of N = 20)
+/// measured with the two horizons' replays interleaved, one replay each in
+/// turn, so a slow spell of a shared machine lands on both: a table runs
+/// each case's replays in a block, and this VM's speed swings ×2 within
+/// minutes (ratios of one table run: 2.8–4.6×). Per round, the p50 of
+/// each horizon's steps and their ratio; then the median ratio.
+fn horizon_ratio(rounds: usize) {
+    println!("tracking, banded QP: per-step p50 (µs) at N = 20 and N = 60, replays interleaved");
+    for mode in [SolveMode::Sqp, SolveMode::Rti] {
+        let m = if mode == SolveMode::Sqp { "sqp" } else { "rti" };
+        let runs: Vec<_> = [20, 60]
+            .into_iter()
+            .map(|n| {
+                let mut s = Scenario::load("tracking").unwrap();
+                s.controller.mode = mode;
+                s.controller.horizon = n;
+                let rec = record(&s);
+                (from_scenario(&s).unwrap(), rec)
+            })
+            .collect();
+        let mut runs = runs;
+        let mut ratios = Vec::new();
+        for round in 0..rounds {
+            let mut p50 = [0.0; 2];
+            let mut times: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+            for _ in 0..REPEATS {
+                for (i, (c, rec)) in runs.iter_mut().enumerate() {
+                    c.reset();
+                    for r in rec.iter() {
+                        let start = std::time::Instant::now();
+                        std::hint::black_box(c.step(&input(r)));
+                        times[i].push(start.elapsed().as_secs_f64() * 1e6);
+                    }
+                }
+            }
+            for i in 0..2 {
+                p50[i] = percentiles(&mut times[i])[0];
+            }
+            let ratio = p50[1] / p50[0];
+            ratios.push(ratio);
+            println!(
+                "{m} round {round}: N = 20 p50 {:.1}, N = 60 p50 {:.1}, ratio {ratio:.2}",
+                p50[0], p50[1]
+            );
+        }
+        ratios.sort_by(f64::total_cmp);
+        println!(
+            "{m}: median ratio {:.2} over {rounds} rounds",
+            ratios[rounds / 2]
+        );
+    }
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
+    if let Some(i) = args.iter().position(|a| a == "ratio") {
+        let rounds = args.get(i + 1).and_then(|v| v.parse().ok()).unwrap_or(5);
+        horizon_ratio(rounds);
+        return;
+    }
     let table_only = args.iter().any(|a| a == "table");
-    // `-- table <word>…`: only the cases whose label contains a word.
+    // `-- table <word>…`: only the cases whose label contains a word
+    // (`=<label>`: is it).
     // `banded` / `clarabel` among the words: only that QP solver (for a
     // profile of one solver).
     let solvers: Vec<QpSolver> = [
@@ -183,7 +242,14 @@ fn main() {
             all.push((format!("tracking-N{n}/{m}"), s));
         }
     }
-    all.retain(|(l, _)| words.is_empty() || words.iter().any(|w| l.contains(w.as_str())));
+    // `=label`: that case only.
+    all.retain(|(l, _)| {
+        words.is_empty()
+            || words.iter().any(|w| match w.strip_prefix('=') {
+                Some(exact) => l == exact,
+                None => l.contains(w.as_str()),
+            })
+    });
     let all: Vec<_> = all
         .into_iter()
         .map(|(l, s)| {

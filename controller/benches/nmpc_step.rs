@@ -146,7 +146,7 @@ fn horizon_ratio(rounds: usize) {
     println!("tracking, banded QP: per-step p50 (µs) at N = 20 and N = 60, replays interleaved");
     for mode in [SolveMode::Sqp, SolveMode::Rti] {
         let m = if mode == SolveMode::Sqp { "sqp" } else { "rti" };
-        let runs: Vec<_> = [20, 60]
+        let mut runs: Vec<_> = [20, 60]
             .into_iter()
             .map(|n| {
                 let mut s = Scenario::load("tracking").unwrap();
@@ -156,10 +156,8 @@ fn horizon_ratio(rounds: usize) {
                 (from_scenario(&s).unwrap(), rec)
             })
             .collect();
-        let mut runs = runs;
         let mut ratios = Vec::new();
         for round in 0..rounds {
-            let mut p50 = [0.0; 2];
             let mut times: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
             for _ in 0..REPEATS {
                 for (i, (c, rec)) in runs.iter_mut().enumerate() {
@@ -171,9 +169,7 @@ fn horizon_ratio(rounds: usize) {
                     }
                 }
             }
-            for i in 0..2 {
-                p50[i] = percentiles(&mut times[i])[0];
-            }
+            let p50 = times.each_mut().map(|t| percentiles(t)[0]);
             let ratio = p50[1] / p50[0];
             ratios.push(ratio);
             println!(

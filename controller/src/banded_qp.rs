@@ -25,6 +25,7 @@
 
 use clarabel::algebra::CscMatrix;
 
+use crate::num::nan_max;
 use crate::sparse::Pattern;
 
 /// Slacks and multipliers of a warm start are at least this (relative to
@@ -92,9 +93,8 @@ pub(crate) enum BandedStatus {
 /// Workspace of one QP shape (P's and A's patterns fixed).
 pub(crate) struct BandedQp {
     n: usize,
-    /// Rows the solve holds (see [`Self::set_rows`]); A has `m_all`.
+    /// Rows the solve holds (see [`Self::set_rows`]; A has `held.len()`).
     m: usize,
-    m_all: usize,
     /// Half-bandwidth of `P + AᵀA`.
     w: usize,
     /// All of A by rows: for row r, `all_pos[all_ptr[r]..all_ptr[r+1]]`
@@ -181,16 +181,9 @@ fn mul_at(ptr: &[usize], col: &[usize], av: &[f64], v: &[f64], y: &mut [f64]) {
     }
 }
 
-/// ‖v‖∞, NaN when any entry is NaN (`f64::max` drops NaN: a NaN iterate
-/// then had residuals 0 and passed as solved).
+/// ‖v‖∞, NaN when any entry is NaN ([`nan_max`]).
 fn inf_norm(v: &[f64]) -> f64 {
-    v.iter().fold(0.0f64, |a, x| {
-        if a.is_nan() || x.is_nan() {
-            f64::NAN
-        } else {
-            a.max(x.abs())
-        }
-    })
+    v.iter().fold(0.0f64, |a, x| nan_max(a, x.abs()))
 }
 
 /// Largest α ∈ (0, cap] with v + α dv ≥ 0 (v > 0). Divides only where
@@ -248,7 +241,6 @@ impl BandedQp {
         Self {
             n,
             m,
-            m_all: m,
             w,
             all_ptr: a_ptr.clone(),
             all_pos: a_pos.clone(),
@@ -303,7 +295,7 @@ impl BandedQp {
         }
         self.held.copy_from_slice(keep);
         self.rows.clear();
-        self.rows.extend((0..self.m_all).filter(|&r| keep[r]));
+        self.rows.extend((0..keep.len()).filter(|&r| keep[r]));
         let m = self.rows.len();
         self.m = m;
         self.a_ptr.clear();
@@ -390,6 +382,11 @@ impl BandedQp {
         self.warm_floor = WARM_FLOOR_WIDE;
         self.has_warm = true;
         true
+    }
+
+    /// Which rows of A the solves hold.
+    pub fn held_rows(&self) -> &[bool] {
+        &self.held
     }
 
     /// Whether the next solve starts warm.
@@ -638,12 +635,12 @@ impl BandedQp {
     /// Slacks and multipliers of every row from the held rows' (rows
     /// not held: multiplier 0, slack `b − a·x`).
     fn scatter_rows(&mut self, av: &[f64], b: &[f64]) {
-        if self.m == self.m_all {
+        if self.m == self.held.len() {
             self.s.copy_from_slice(&self.sh);
             self.z.copy_from_slice(&self.zh);
             return;
         }
-        for r in 0..self.m_all {
+        for r in 0..self.held.len() {
             if !self.held[r] {
                 let span = self.all_ptr[r]..self.all_ptr[r + 1];
                 let ax: f64 = self.all_pos[span.clone()]

@@ -19,6 +19,7 @@ pub mod jacobian;
 pub mod nmpc;
 #[cfg(feature = "node")]
 pub mod node;
+mod num;
 mod sparse;
 
 pub use jacobian::JacobianController;

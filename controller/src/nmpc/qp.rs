@@ -37,9 +37,8 @@ pub(super) struct QpShape<const NQ: usize> {
     pub solver: DefaultSolver<f64>,
     /// Which of the two holds the last solution.
     pub solved_by: QpSolver,
-    /// The rows the banded solver holds ([`Constraints::reachable_rows`]),
-    /// and scratch of the same length.
-    pub held: Vec<bool>,
+    /// Scratch of [`Constraints::reachable_rows`] (the rows held are the
+    /// banded solver's, `BandedQp::held_rows`).
     pub needed: Vec<bool>,
 }
 
@@ -91,7 +90,6 @@ impl<const NQ: usize> QpShape<NQ> {
             banded,
             solver,
             solved_by: QpSolver::Clarabel,
-            held: vec![true; m],
             needed: vec![true; m],
         })
     }
@@ -100,8 +98,9 @@ impl<const NQ: usize> QpShape<NQ> {
     /// from q̂ (Clarabel, the fallback, keeps every row: the others cannot
     /// bind, so both solve the same QP).
     pub fn hold_reachable_rows(&mut self, cfg: &NmpcConfig, q_hat: &Q<NQ>) {
-        self.con.reachable_rows(cfg, q_hat, &self.b, &mut self.held);
-        self.banded.set_rows(&self.held);
+        self.con
+            .reachable_rows(cfg, q_hat, &self.b, &mut self.needed);
+        self.banded.set_rows(&self.needed);
     }
 
     /// Whether every row q̂ needs is held (an RTI preparation made for
@@ -109,7 +108,8 @@ impl<const NQ: usize> QpShape<NQ> {
     pub fn holds_rows_for(&mut self, cfg: &NmpcConfig, q_hat: &Q<NQ>) -> bool {
         self.con
             .reachable_rows(cfg, q_hat, &self.b, &mut self.needed);
-        self.needed.iter().zip(&self.held).all(|(&n, &h)| h || !n)
+        let held = self.banded.held_rows();
+        self.needed.iter().zip(held).all(|(&n, &h)| h || !n)
     }
 
     /// The last QP solution's x.

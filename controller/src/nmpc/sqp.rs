@@ -13,6 +13,7 @@ use super::QpSolver;
 use super::constraints::{reach_threshold, required_groups};
 use super::prediction::{Q, q_at};
 use super::qp::QpOutcome;
+use crate::num::nan_max;
 use crate::{StepReport, StepStatus};
 
 /// The SQP iterate: the plan `x = [q_1, …, q_N]` and its line-search trial.
@@ -42,16 +43,6 @@ pub(super) struct Prepared<const NQ: usize> {
     /// The QP shape (obstacle-slot level, row groups) chosen for `q_pred`.
     key: (usize, u8),
     fallback: Option<Q<NQ>>,
-}
-
-/// The larger of a and b, NaN when either is (`f64::max` drops NaN: a
-/// NaN plan then had KKT residual 0 and was reported converged).
-fn nan_max(a: f64, b: f64) -> f64 {
-    if a.is_nan() || b.is_nan() {
-        f64::NAN
-    } else {
-        a.max(b)
-    }
 }
 
 /// `v`'s NQ entries as a [`Shape`] (zero past them).
@@ -362,7 +353,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         let mut prim: f64 = 0.0;
         let mut comp: f64 = 0.0;
         for (gi, zi) in g.iter().zip(&self.qp.z) {
-            prim = nan_max(prim, if gi.is_nan() { f64::NAN } else { gi.max(0.0) });
+            prim = nan_max(prim, nan_max(*gi, 0.0));
             comp = nan_max(comp, (gi * zi).abs());
         }
         if self.trace {

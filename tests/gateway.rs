@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+use sprout_controller::StepStatus;
 use sprout_ipc::link::{DOMAIN_ENV, Link};
 use sprout_ipc::msg::{ControlInput, Instance, PlantFlags, PlantState, now_ns};
 use support::{
@@ -108,6 +109,9 @@ struct Loss {
 
 struct Run {
     states: Vec<PlantState>,
+    /// Status code of the controller's first input (seq 1), as it reached
+    /// the plant's domain.
+    first_input_status: Option<u32>,
     loss: Loss,
     exits: Vec<(String, bool, String)>,
     dir_logs: String,
@@ -133,6 +137,13 @@ impl Run {
         }
         let last = self.states.last().expect("no states");
         assert!(last.has(PlantFlags::FINAL), "no FINAL state\n{r}");
+        // The first state is answered with a plan, not u = 0 for want of
+        // the reference's first window (a start-up race once).
+        assert_eq!(
+            self.first_input_status,
+            Some(StepStatus::Converged.code()),
+            "first input\n{r}"
+        );
         let e = tip_error(last);
         assert!(e < support::GOAL_TOLERANCE, "tip error {e}\n{r}");
     }
@@ -215,6 +226,7 @@ fn goal_run(tag: &str, split: bool, kill_at: Option<f64>) -> (Run, support::Temp
     let deadline = Instant::now() + Duration::from_secs(60);
     let mut states: Vec<PlantState> = Vec::new();
     let mut loss = Loss::default();
+    let mut first_input_status = None;
     while Instant::now() < deadline {
         let Some(s) = sub.wait_next(Duration::from_millis(50)).expect("receive") else {
             continue;
@@ -238,6 +250,9 @@ fn goal_run(tag: &str, split: bool, kill_at: Option<f64>) -> (Run, support::Temp
             }
         }
         while let Some(i) = inputs.next().expect("receive input") {
+            if i.seq == 1 {
+                first_input_status = Some(i.status);
+            }
             if loss.restarted_at.is_some() {
                 loss.answered_after_restart.push(i.state_seq);
             }
@@ -269,6 +284,7 @@ fn goal_run(tag: &str, split: bool, kill_at: Option<f64>) -> (Run, support::Temp
     (
         Run {
             states,
+            first_input_status,
             loss,
             exits,
             dir_logs,

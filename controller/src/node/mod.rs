@@ -231,7 +231,19 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
                     have_window = true;
                 }
             }
-            Clock::Realtime => {} // taken in the preparation phase
+            // Taken in the preparation phase; but the reference publishes
+            // its first window only once it has seen the plant's first
+            // state, after the first preparation looked. Wait for it (at
+            // most Ts/2) instead of answering that state with u = 0: which
+            // of the two happened was a race, and the u = 0 lost a period.
+            Clock::Realtime if !have_window => {
+                let first = Duration::from_secs_f64(0.5 * ts);
+                if let Some(w) = wait_matching(&windows, first, &refresh, |_| true)? {
+                    window = w;
+                    have_window = true;
+                }
+            }
+            Clock::Realtime => {}
         }
         seq += 1;
         let mut planned = 0;

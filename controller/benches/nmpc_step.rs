@@ -137,50 +137,58 @@ fn percentiles(times: &mut [f64]) -> [f64; 3] {
 }
 
 /// `-- ratio [rounds]`: the horizon target (N = 60 within 3.3× of N = 20)
-/// measured with the two horizons' replays interleaved, one replay each in
+/// measured with the replays interleaved (SQP and RTI, N = 20 and 60), one replay each in
 /// turn, so a slow spell of a shared machine lands on both: a table runs
 /// each case's replays in a block, and this VM's speed swings ×2 within
 /// minutes (ratios of one table run: 2.8–4.6×). Per round, the p50 of
 /// each horizon's steps and their ratio; then the median ratio.
 fn horizon_ratio(rounds: usize) {
-    println!("tracking, banded QP: per-step p50 (µs) at N = 20 and N = 60, replays interleaved");
-    for mode in [SolveMode::Sqp, SolveMode::Rti] {
-        let m = if mode == SolveMode::Sqp { "sqp" } else { "rti" };
-        let mut runs: Vec<_> = [20, 60]
-            .into_iter()
-            .map(|n| {
+    println!(
+        "tracking, banded QP: per-step p50 (µs) at N = 20 and N = 60, SQP and RTI replays interleaved"
+    );
+    let modes = [(SolveMode::Sqp, "sqp"), (SolveMode::Rti, "rti")];
+    // Replays in the order sqp N = 20, sqp N = 60, rti N = 20, rti N = 60.
+    let mut runs: Vec<_> = modes
+        .iter()
+        .flat_map(|&(mode, _)| {
+            [20, 60].into_iter().map(move |n| {
                 let mut s = Scenario::load("tracking").unwrap();
                 s.controller.mode = mode;
                 s.controller.horizon = n;
                 let rec = record(&s);
                 (from_scenario(&s).unwrap(), rec)
             })
-            .collect();
-        let mut ratios = Vec::new();
-        for round in 0..rounds {
-            let mut times: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
-            for _ in 0..REPEATS {
-                for (i, (c, rec)) in runs.iter_mut().enumerate() {
-                    c.reset();
-                    for r in rec.iter() {
-                        let start = std::time::Instant::now();
-                        std::hint::black_box(c.step(&input(r)));
-                        times[i].push(start.elapsed().as_secs_f64() * 1e6);
-                    }
+        })
+        .collect();
+    let mut ratios = [Vec::new(), Vec::new()];
+    for round in 0..rounds {
+        let mut times: [Vec<f64>; 4] = Default::default();
+        for _ in 0..REPEATS {
+            for (i, (c, rec)) in runs.iter_mut().enumerate() {
+                c.reset();
+                for r in rec.iter() {
+                    let start = std::time::Instant::now();
+                    std::hint::black_box(c.step(&input(r)));
+                    times[i].push(start.elapsed().as_secs_f64() * 1e6);
                 }
             }
-            let p50 = times.each_mut().map(|t| percentiles(t)[0]);
-            let ratio = p50[1] / p50[0];
-            ratios.push(ratio);
+        }
+        let p50 = times.each_mut().map(|t| percentiles(t)[0]);
+        for (j, &(_, m)) in modes.iter().enumerate() {
+            let ratio = p50[2 * j + 1] / p50[2 * j];
+            ratios[j].push(ratio);
             println!(
                 "{m} round {round}: N = 20 p50 {:.1}, N = 60 p50 {:.1}, ratio {ratio:.2}",
-                p50[0], p50[1]
+                p50[2 * j],
+                p50[2 * j + 1]
             );
         }
-        ratios.sort_by(f64::total_cmp);
+    }
+    for (j, &(_, m)) in modes.iter().enumerate() {
+        ratios[j].sort_by(f64::total_cmp);
         println!(
             "{m}: median ratio {:.2} over {rounds} rounds",
-            ratios[rounds / 2]
+            ratios[j][rounds / 2]
         );
     }
 }

@@ -820,7 +820,7 @@ impl BandedQp {
             };
             if self.trace {
                 eprintln!(
-                    "bqp it {} rd {rd:.2e} rp {rp:.2e} gap {gap:.2e} pobj {pobj:.3e} dobj {dobj:.3e} a_aff {a_aff:.3} sigma {sigma:.2e} alpha {alpha:.3}",
+                    "bqp it {} rows {m} rd {rd:.2e} rp {rp:.2e} gap {gap:.2e} pobj {pobj:.3e} dobj {dobj:.3e} a_aff {a_aff:.3} sigma {sigma:.2e} alpha {alpha:.3}",
                     self.iterations
                 );
             }

@@ -161,34 +161,54 @@ fn horizon_ratio(rounds: usize) {
         })
         .collect();
     let mut ratios = [Vec::new(), Vec::new()];
+    let mut same_work = [Vec::new(), Vec::new()];
     for round in 0..rounds {
         let mut times: [Vec<f64>; 4] = Default::default();
+        // The steps of the most common kind (one QP of two interior-point
+        // iterations, ~70–90 % of them): the same work at both horizons,
+        // so their p50 ratio is the per-stage cost's, without the shift of
+        // the overall p50 between step kinds (their shares differ by mode
+        // and horizon).
+        let mut two: [Vec<f64>; 4] = Default::default();
         for _ in 0..REPEATS {
             for (i, (c, rec)) in runs.iter_mut().enumerate() {
                 c.reset();
                 for r in rec.iter() {
                     let start = std::time::Instant::now();
-                    std::hint::black_box(c.step(&input(r)));
-                    times[i].push(start.elapsed().as_secs_f64() * 1e6);
+                    let report = std::hint::black_box(c.step(&input(r)));
+                    let us = start.elapsed().as_secs_f64() * 1e6;
+                    times[i].push(us);
+                    if report.sqp_iterations == 1 && report.qp_iterations == 2 {
+                        two[i].push(us);
+                    }
                 }
             }
         }
         let p50 = times.each_mut().map(|t| percentiles(t)[0]);
+        let p50_two = two.each_mut().map(|t| percentiles(t)[0]);
         for (j, &(_, m)) in modes.iter().enumerate() {
             let ratio = p50[2 * j + 1] / p50[2 * j];
+            let ratio_two = p50_two[2 * j + 1] / p50_two[2 * j];
             ratios[j].push(ratio);
+            same_work[j].push(ratio_two);
             println!(
-                "{m} round {round}: N = 20 p50 {:.1}, N = 60 p50 {:.1}, ratio {ratio:.2}",
+                "{m} round {round}: N = 20 p50 {:.1}, N = 60 p50 {:.1}, ratio {ratio:.2}; two-iteration steps ({:.0} %, {:.0} %) {:.1}, {:.1}, ratio {ratio_two:.2}",
                 p50[2 * j],
-                p50[2 * j + 1]
+                p50[2 * j + 1],
+                100.0 * two[2 * j].len() as f64 / times[2 * j].len() as f64,
+                100.0 * two[2 * j + 1].len() as f64 / times[2 * j + 1].len() as f64,
+                p50_two[2 * j],
+                p50_two[2 * j + 1]
             );
         }
     }
     for (j, &(_, m)) in modes.iter().enumerate() {
         ratios[j].sort_by(f64::total_cmp);
+        same_work[j].sort_by(f64::total_cmp);
         println!(
-            "{m}: median ratio {:.2} over {rounds} rounds",
-            ratios[j][rounds / 2]
+            "{m}: median ratio {:.2} over {rounds} rounds; two-iteration steps {:.2}",
+            ratios[j][rounds / 2],
+            same_work[j][rounds / 2]
         );
     }
 }

@@ -87,6 +87,20 @@ horizon = 10
     Scenario::from_toml(&text, "bench").unwrap()
 }
 
+/// A case label's mode part.
+fn mode_name(mode: SolveMode) -> &'static str {
+    if mode == SolveMode::Sqp { "sqp" } else { "rti" }
+}
+
+/// The built-in constrained tracking in `mode` at horizon `n` (the
+/// horizon-scaling cases).
+fn tracking_at(mode: SolveMode, n: usize) -> Scenario {
+    let mut s = Scenario::load("tracking").unwrap();
+    s.controller.mode = mode;
+    s.controller.horizon = n;
+    s
+}
+
 fn cases() -> Vec<(String, Scenario)> {
     let mut out = Vec::new();
     for (name, body) in [
@@ -101,7 +115,7 @@ fn cases() -> Vec<(String, Scenario)> {
             if body {
                 s.avoid = AvoidMode::Body;
             }
-            let m = if mode == SolveMode::Sqp { "sqp" } else { "rti" };
+            let m = mode_name(mode);
             let b = if body { "-body" } else { "" };
             out.push((format!("{name}{b}/{m}"), s));
         }
@@ -110,7 +124,7 @@ fn cases() -> Vec<(String, Scenario)> {
         for mode in [SolveMode::Sqp, SolveMode::Rti] {
             let mut s = sections_scenario(proximal, n);
             s.controller.mode = mode;
-            let m = if mode == SolveMode::Sqp { "sqp" } else { "rti" };
+            let m = mode_name(mode);
             out.push((format!("{n}-sections-body/{m}"), s));
         }
     }
@@ -120,7 +134,7 @@ fn cases() -> Vec<(String, Scenario)> {
         for mode in [SolveMode::Sqp, SolveMode::Rti] {
             let mut s = Scenario::load(name).unwrap();
             s.controller.mode = mode;
-            let m = if mode == SolveMode::Sqp { "sqp" } else { "rti" };
+            let m = mode_name(mode);
             out.push((format!("{name}/{m}"), s));
         }
     }
@@ -146,15 +160,13 @@ fn horizon_ratio(rounds: usize) {
     println!(
         "tracking, banded QP: per-step p50 (µs) at N = 20 and N = 60, SQP and RTI replays interleaved"
     );
-    let modes = [(SolveMode::Sqp, "sqp"), (SolveMode::Rti, "rti")];
+    let modes = [SolveMode::Sqp, SolveMode::Rti];
     // Replays in the order sqp N = 20, sqp N = 60, rti N = 20, rti N = 60.
     let mut runs: Vec<_> = modes
         .iter()
-        .flat_map(|&(mode, _)| {
+        .flat_map(|&mode| {
             [20, 60].into_iter().map(move |n| {
-                let mut s = Scenario::load("tracking").unwrap();
-                s.controller.mode = mode;
-                s.controller.horizon = n;
+                let s = tracking_at(mode, n);
                 let rec = record(&s);
                 (from_scenario(&s).unwrap(), rec)
             })
@@ -186,7 +198,7 @@ fn horizon_ratio(rounds: usize) {
         }
         let p50 = times.each_mut().map(|t| percentiles(t)[0]);
         let p50_two = two.each_mut().map(|t| percentiles(t)[0]);
-        for (j, &(_, m)) in modes.iter().enumerate() {
+        for (j, m) in modes.map(mode_name).into_iter().enumerate() {
             let ratio = p50[2 * j + 1] / p50[2 * j];
             let ratio_two = p50_two[2 * j + 1] / p50_two[2 * j];
             ratios[j].push(ratio);
@@ -202,7 +214,7 @@ fn horizon_ratio(rounds: usize) {
             );
         }
     }
-    for (j, &(_, m)) in modes.iter().enumerate() {
+    for (j, m) in modes.map(mode_name).into_iter().enumerate() {
         ratios[j].sort_by(f64::total_cmp);
         same_work[j].sort_by(f64::total_cmp);
         println!(
@@ -259,11 +271,8 @@ fn main() {
     // 3.3× of N = 20).
     for n in [10, 40, 60] {
         for mode in [SolveMode::Sqp, SolveMode::Rti] {
-            let mut s = Scenario::load("tracking").unwrap();
-            s.controller.mode = mode;
-            s.controller.horizon = n;
-            let m = if mode == SolveMode::Sqp { "sqp" } else { "rti" };
-            all.push((format!("tracking-N{n}/{m}"), s));
+            let m = mode_name(mode);
+            all.push((format!("tracking-N{n}/{m}"), tracking_at(mode, n)));
         }
     }
     // `=label`: that case only.

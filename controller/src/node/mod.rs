@@ -75,10 +75,6 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
     };
     let mut window = ReferenceWindow::EMPTY;
     let mut have_window = false;
-    // The start-up wait for the reference's first window (below) is taken
-    // once: without a reference at all, every later state is answered at
-    // once (u = 0, `fallback_zero`), not Ts/2 late.
-    let mut awaited_first_window = false;
     let mut u_prev = Shape::zeros();
     // RTI's preparation phase runs before the sampling instant, on the
     // state predicted from the last one and the input applied since; the
@@ -240,8 +236,10 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
             // state, after the first preparation looked. Wait for it (at
             // most Ts/2) instead of answering that state with u = 0: which
             // of the two happened was a race, and the u = 0 lost a period.
-            Clock::Realtime if !have_window && !awaited_first_window => {
-                awaited_first_window = true;
+            // Only for the first state answered (`seq` 0): without a
+            // reference at all, every later state is answered at once
+            // (u = 0, `fallback_zero`), not Ts/2 late.
+            Clock::Realtime if !have_window && seq == 0 => {
                 let first = Duration::from_secs_f64(0.5 * ts);
                 if let Some(w) = wait_matching(&windows, first, &refresh, |_| true)? {
                     window = w;

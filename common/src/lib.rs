@@ -5,6 +5,7 @@
 pub mod builtin;
 pub mod flags;
 pub mod kinematics;
+pub mod rng;
 pub mod scenario;
 pub mod sections;
 pub mod types;

@@ -10,6 +10,7 @@ pub mod bench_latency;
 pub use plots::latency as latency_plot;
 pub mod launcher;
 pub mod metrics;
+pub mod numbers;
 pub mod ops;
 pub mod plots;
 pub mod recording;

@@ -68,6 +68,27 @@ enum BenchCommand {
     /// with `--map-size` the cost of far obstacle maps. Prints a table and
     /// writes DIR/obstacles.json and the field files DIR/fields/*.toml.
     Obstacles(ObstaclesArgs),
+    /// Every built-in scenario in closed loop (SQP and RTI), reduced to the
+    /// numbers that define its behaviour (cost, tip RMSE, final error,
+    /// steps, bound violation, clearance, capped steps) and compared with a
+    /// saved baseline: a refactor moves none.
+    Numbers(NumbersArgs),
+}
+
+#[derive(clap::Args)]
+struct NumbersArgs {
+    /// Write the numbers to FILE as a new baseline (JSON).
+    #[arg(long, value_name = "FILE")]
+    save: Option<PathBuf>,
+    /// Compare with the baseline in FILE (each row: same, MOVED or new).
+    #[arg(long, value_name = "FILE")]
+    baseline: Option<PathBuf>,
+    /// Leave out the robustness grid (the slowest built-in).
+    #[arg(long)]
+    quick: bool,
+    /// Only the scenarios whose name contains this.
+    #[arg(long)]
+    only: Option<String>,
 }
 
 #[derive(clap::Args)]
@@ -258,6 +279,9 @@ fn main() -> ExitCode {
         Command::Bench {
             which: BenchCommand::Obstacles(args),
         } => bench_obstacles(&args),
+        Command::Bench {
+            which: BenchCommand::Numbers(args),
+        } => bench_numbers(&args),
         Command::BenchPeer(args) => sprout::bench_latency::run_peer(&args).map_err(Failure::Run),
     };
     match result {
@@ -452,6 +476,25 @@ fn bench_obstacles(args: &ObstaclesArgs) -> Result<(), Failure> {
         out: args.out.clone(),
     };
     print!("{}", bench_obstacles::run(&req)?);
+    Ok(())
+}
+
+fn bench_numbers(args: &NumbersArgs) -> Result<(), Failure> {
+    // Read the baseline first: a wrong path fails before minutes of runs.
+    let base = match &args.baseline {
+        Some(path) => Some(sprout::numbers::load(path).map_err(Failure::Usage)?),
+        None => None,
+    };
+    let req = sprout::numbers::NumbersRequest {
+        quick: args.quick,
+        only: args.only.clone(),
+    };
+    let now = sprout::numbers::measure(&req)?;
+    print!("{}", sprout::numbers::table(&now, base.as_ref()));
+    if let Some(path) = &args.save {
+        sprout::numbers::save(path, &now)?;
+        println!("saved {} rows to {}", now.len(), path.display());
+    }
     Ok(())
 }
 

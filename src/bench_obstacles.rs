@@ -1,5 +1,5 @@
 //! `sprout bench obstacles`: goal reaching through random obstacle fields
-//! with whole-body avoidance (SPEC §6), and the cost of large obstacle maps.
+//! with whole-body avoidance (docs/model.md §6), and the cost of large obstacle maps.
 //!
 //! # The field generator (seeded, deterministic)
 //! Every field starts from the straight robot `q₀ = [0.4, 0, 0]` (tip
@@ -12,7 +12,7 @@
 //! A field is kept only if it is **feasible** with a margin: along the
 //! straight configuration-space path `q(λ) = q₀ + λ(q_g − q₀)`, λ on 101
 //! points (s grows monotonically: a path the robot can follow), the dense
-//! body clearance of SPEC §6 is ≥ 0.02 m for every sphere; otherwise goal
+//! body clearance of docs/model.md §6 is ≥ 0.02 m for every sphere; otherwise goal
 //! and spheres are drawn again (the count stays). The path's existence proves feasibility; the controller
 //! need not follow it.
 //!
@@ -30,6 +30,7 @@ use nalgebra::Vector3;
 use serde::Serialize;
 use sprout::metrics::{Metrics, percentiles};
 use sprout::{Ended, build_controller, simulate};
+use sprout_common::rng::SplitMix64;
 use sprout_common::{Obstacle, Scenario, kinematics};
 
 /// What `sprout bench obstacles` was asked for.
@@ -38,36 +39,6 @@ pub struct ObstacleBenchRequest {
     pub seed: u64,
     pub map_sizes: Vec<usize>,
     pub out: PathBuf,
-}
-
-/// SplitMix64.
-struct Rng(u64);
-
-impl Rng {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-    fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    /// A direction uniform on the sphere.
-    fn direction(&mut self) -> Vector3<f64> {
-        loop {
-            let v = Vector3::new(
-                self.uniform(-1.0, 1.0),
-                self.uniform(-1.0, 1.0),
-                self.uniform(-1.0, 1.0),
-            );
-            let n = v.norm();
-            if n > 1e-3 && n <= 1.0 {
-                return v / n;
-            }
-        }
-    }
 }
 
 const Q0: [f64; 3] = [0.4, 0.0, 0.0];
@@ -81,7 +52,7 @@ pub struct Field {
 }
 
 /// Draw one feasible field (see the module doc).
-fn draw_field(rng: &mut Rng) -> Field {
+fn draw_field(rng: &mut SplitMix64) -> Field {
     let q0 = Vector3::from(Q0);
     let start_tip = kinematics::forward(&q0);
     let count = 1 + (rng.next_u64() % 6) as usize;
@@ -251,7 +222,7 @@ fn write_field(dir: &Path, name: &str, field: &Field) -> anyhow::Result<(PathBuf
 pub fn run(req: &ObstacleBenchRequest) -> anyhow::Result<String> {
     let dir = req.out.join("fields");
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let mut rng = Rng(req.seed);
+    let mut rng = SplitMix64::new(req.seed);
     let mut runs = Vec::new();
     let mut all_us = Vec::new();
     let mut first: Option<Field> = None;
@@ -293,7 +264,7 @@ pub fn run(req: &ObstacleBenchRequest) -> anyhow::Result<String> {
         let (near_run, _) = run_scenario(&near_scenario)?;
         for &extra in &req.map_sizes {
             let mut field = near.clone();
-            let mut far = Rng(req.seed ^ 0x5eed_fa12);
+            let mut far = SplitMix64::new(req.seed ^ 0x5eed_fa12);
             for _ in 0..extra {
                 let c = far.direction() * far.uniform(4.5, 6.0);
                 field.obstacles.push(Obstacle {

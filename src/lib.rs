@@ -1,5 +1,5 @@
 //! The `sprout` runner: closes the loop between a controller, the plant and
-//! a reference, records the run and computes the metrics of SPEC §5.
+//! a reference, records the run and computes the metrics of docs/model.md §5.
 //!
 //! The library part exists so the tests and the benches call the same
 //! closed loop, launcher, recorder, metrics and plots as the CLI. The

@@ -1,4 +1,4 @@
-//! The metrics of SPEC §5, as plain functions of a recorded run so every
+//! The metrics of docs/model.md §5, as plain functions of a recorded run so every
 //! tool computes them the same way.
 //!
 //! "Applied input" `u_k` is the input the controller sent for
@@ -31,7 +31,7 @@ pub struct Metrics {
     /// Smallest signed clearance to any obstacle over all samples (m);
     /// `None` without obstacles.
     pub min_obstacle_clearance_m: Option<f64>,
-    /// Smallest dense body clearance (SPEC §6: 257 arc points of every
+    /// Smallest dense body clearance (docs/model.md §6: 257 arc points of every
     /// section with the body radius, plus the tip with the tip radius) over
     /// all samples (m);
     /// `None` without obstacles. Reported in both `avoid` modes.
@@ -172,7 +172,7 @@ pub fn per_dof(v: &[f64; 3], i: usize) -> f64 {
 }
 
 /// Closed-loop cost Σ_{k=0..K−1} e(t_{k+1})ᵀ Q_p e(t_{k+1}) + Δu_kᵀ R Δu_k
-/// with Δu_k = u_k − u_{k−1}, u₋₁ = 0 (SPEC §5); R's `[ṡ, θ̇, φ̇]` weights
+/// with Δu_k = u_k − u_{k−1}, u₋₁ = 0 (docs/model.md §5); R's `[ṡ, θ̇, φ̇]` weights
 /// apply to every section.
 pub fn closed_loop_cost(
     samples: &[Sample],

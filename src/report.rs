@@ -75,7 +75,7 @@ pub fn trajectory_columns(layout: &SectionLayout) -> Vec<String> {
 
 /// Write one row per sample; the final sample's step columns are empty.
 /// Floats use Rust's shortest round-trip form, so the file is exact.
-/// `body_clearance` is the dense body clearance of SPEC §6 over every
+/// `body_clearance` is the dense body clearance of docs/model.md §6 over every
 /// section (smallest over the scenario's obstacles, m); empty without
 /// obstacles.
 pub fn write_trajectory_csv(
@@ -230,7 +230,7 @@ pub fn human_summary(summary: &Summary<'_>) -> String {
     if let Some(c) = m.min_body_clearance_m {
         let _ = writeln!(
             out,
-            "  min body clearance  {c:.6} m (dense, SPEC §6; avoid = {})",
+            "  min body clearance  {c:.6} m (dense; avoid = {})",
             m.avoid
         );
     }

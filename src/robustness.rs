@@ -1,4 +1,4 @@
-//! The robustness study (SPEC §4): each grid point of weights × each
+//! The robustness study (docs/model.md §4): each grid point of weights × each
 //! disturbance seed × with and (optionally) without constraints.
 
 use std::collections::BTreeMap;

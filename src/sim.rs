@@ -72,7 +72,7 @@ impl SimResult {
 /// (no clock in the loop; solve times are only recorded).
 ///
 /// Per sample k: measure, record, stop if the goal is reached (checked
-/// before the controller acts, SPEC §5), read the reference window at
+/// before the controller acts, docs/model.md §5), read the reference window at
 /// `t_k`, step the controller, hold its input for one period. A goal run
 /// that holds still away from the goal ends [`Ended::Stalled`].
 pub fn simulate(scenario: &Scenario, controller: &mut dyn GrowthController) -> SimResult {

@@ -11,7 +11,7 @@ use super::Recording;
 use crate::metrics::{Percentiles, percentiles};
 use crate::sim::Sample;
 
-/// Message latencies of SPEC §5 (µs).
+/// Message latencies of docs/model.md §5 (µs).
 #[derive(Debug, Clone, Serialize)]
 pub struct Latencies {
     /// State publication → controller read.

@@ -53,7 +53,7 @@ pub(super) struct PathData {
     /// `(centre, r, r + tip radius)`.
     pub(super) obstacles: Vec<(Vector3<f64>, f64, f64)>,
     /// Per obstacle, the body centreline at the sample of its smallest
-    /// dense body clearance (SPEC §6), drawn as a tube of `body_radius`.
+    /// dense body clearance (docs/model.md §6), drawn as a tube of `body_radius`.
     pub(super) near_bodies: Vec<Vec<Vector3<f64>>>,
     pub(super) body_radius: f64,
 }
@@ -296,11 +296,27 @@ fn draw_top(area: &Area, d: &PathData) -> anyhow::Result<()> {
             ))
             .map_err(err)?;
     }
+    draw_tip_marks(&mut chart, d, flat)
+}
+
+/// The goal (a cross) or else the reference (dashed), the tip's path and its
+/// first and last point: the same marks in the top view and the 3-D view,
+/// `to` mapping a world point into the chart's coordinates.
+pub(super) fn draw_tip_marks<'a, DB, CT, C>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    d: &PathData,
+    to: impl Fn(&Vector3<f64>) -> C,
+) -> anyhow::Result<()>
+where
+    DB: DrawingBackend + 'a,
+    CT: CoordTranslate<From = C>,
+    C: Clone + 'static,
+{
     match d.goal {
         Some(g) => {
             chart
                 .draw_series(std::iter::once(Cross::new(
-                    flat(&g),
+                    to(&g),
                     8,
                     C_DARK.stroke_width(3),
                 )))
@@ -309,7 +325,7 @@ fn draw_top(area: &Area, d: &PathData) -> anyhow::Result<()> {
         None => {
             chart
                 .draw_series(DashedLineSeries::new(
-                    d.reference.iter().map(flat),
+                    d.reference.iter().map(&to),
                     9,
                     6,
                     C_DARK.stroke_width(2),
@@ -319,16 +335,16 @@ fn draw_top(area: &Area, d: &PathData) -> anyhow::Result<()> {
     }
     chart
         .draw_series(LineSeries::new(
-            d.tip.iter().map(flat),
+            d.tip.iter().map(&to),
             C_BLUE.stroke_width(3),
         ))
         .map_err(err)?;
     if let (Some(a), Some(b)) = (d.tip.first(), d.tip.last()) {
         chart
-            .draw_series(std::iter::once(Circle::new(flat(a), 6, C_GREEN.filled())))
+            .draw_series(std::iter::once(Circle::new(to(a), 6, C_GREEN.filled())))
             .map_err(err)?;
         chart
-            .draw_series(std::iter::once(Circle::new(flat(b), 6, C_ORANGE.filled())))
+            .draw_series(std::iter::once(Circle::new(to(b), 6, C_ORANGE.filled())))
             .map_err(err)?;
     }
     Ok(())

@@ -8,10 +8,9 @@ use nalgebra::Vector3;
 use plotters::prelude::*;
 
 use super::axes::fmt_tick;
-use super::path::{PathData, circle3};
+use super::path::{PathData, circle3, draw_tip_marks};
 use super::style::{
-    Area, C_BLUE, C_DARK, C_GREEN, C_GREY, C_ORANGE, C_PURPLE, C_RED, CAPTION_SIZE, DESC_SIZE,
-    SECTION_COLOURS, TICK_SIZE, err, font,
+    Area, C_GREY, C_PURPLE, C_RED, CAPTION_SIZE, DESC_SIZE, SECTION_COLOURS, TICK_SIZE, err, font,
 };
 
 /// View angles of the 3-D panel (rad).
@@ -177,42 +176,7 @@ pub(super) fn draw_3d(area: &Area, d: &PathData) -> anyhow::Result<()> {
             ))
             .map_err(err)?;
     }
-    match d.goal {
-        Some(g) => {
-            chart
-                .draw_series(std::iter::once(Cross::new(
-                    to(&g),
-                    8,
-                    C_DARK.stroke_width(3),
-                )))
-                .map_err(err)?;
-        }
-        None => {
-            chart
-                .draw_series(DashedLineSeries::new(
-                    d.reference.iter().map(to),
-                    9,
-                    6,
-                    C_DARK.stroke_width(2),
-                ))
-                .map_err(err)?;
-        }
-    }
-    chart
-        .draw_series(LineSeries::new(
-            d.tip.iter().map(to),
-            C_BLUE.stroke_width(3),
-        ))
-        .map_err(err)?;
-    if let (Some(a), Some(b)) = (d.tip.first(), d.tip.last()) {
-        chart
-            .draw_series(std::iter::once(Circle::new(to(a), 6, C_GREEN.filled())))
-            .map_err(err)?;
-        chart
-            .draw_series(std::iter::once(Circle::new(to(b), 6, C_ORANGE.filled())))
-            .map_err(err)?;
-    }
-    Ok(())
+    draw_tip_marks(&mut chart, d, to)
 }
 
 /// Whether one common span for all axes keeps each at least a third full.

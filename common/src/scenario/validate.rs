@@ -289,6 +289,9 @@ impl Scenario {
                 ));
             }
         }
+        self.planner
+            .validate()
+            .map_err(|(key, problem)| bad(&key, problem))?;
         finite_pos("plant.rate_hz", self.plant.rate_hz)?;
         finite_pos("plant.watchdog_periods", self.plant.watchdog_periods)?;
         if let Some(d) = &self.plant.disturbance {

@@ -1,0 +1,206 @@
+//! The scenario's `[planner]` table: whether a growth planner looks past
+//! the NMPC's horizon, and how long and how carefully it may plan.
+//!
+//! ```toml
+//! [planner]
+//! enabled = "auto"      # "auto" (on when there are obstacles), true or false
+//! time_budget_ms = 20   # wall-clock limit of one plan (ms)
+//! margin = 0.005        # clearance the plan keeps beyond the body radius (m)
+//! replan_distance = 0.05  # re-plan when the tip is this far from the plan (m)
+//! ```
+
+use serde::{Deserialize, Serialize};
+
+/// `planner.enabled`: `"auto"`, `true` or `false`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PlannerEnabled {
+    /// On when the scenario has obstacles: without them the straight goal
+    /// reference has nothing to plan around.
+    #[default]
+    Auto,
+    /// Always on.
+    On,
+    /// Never: the reference goes straight to the NMPC.
+    Off,
+}
+
+impl Serialize for PlannerEnabled {
+    fn serialize<S: serde::Serializer>(&self, ser: S) -> Result<S::Ok, S::Error> {
+        match self {
+            PlannerEnabled::Auto => ser.serialize_str("auto"),
+            PlannerEnabled::On => ser.serialize_bool(true),
+            PlannerEnabled::Off => ser.serialize_bool(false),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for PlannerEnabled {
+    fn deserialize<D: serde::Deserializer<'de>>(de: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl serde::de::Visitor<'_> for Visitor {
+            type Value = PlannerEnabled;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str(r#""auto", true or false"#)
+            }
+            fn visit_bool<E: serde::de::Error>(self, v: bool) -> Result<PlannerEnabled, E> {
+                Ok(if v {
+                    PlannerEnabled::On
+                } else {
+                    PlannerEnabled::Off
+                })
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<PlannerEnabled, E> {
+                match v {
+                    "auto" => Ok(PlannerEnabled::Auto),
+                    _ => Err(E::invalid_value(serde::de::Unexpected::Str(v), &self)),
+                }
+            }
+        }
+        de.deserialize_any(Visitor)
+    }
+}
+
+/// The `[planner]` table (every key optional).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlannerConfig {
+    /// Whether the reference follows a plan.
+    pub enabled: PlannerEnabled,
+    /// Wall-clock limit of one plan (ms).
+    pub time_budget_ms: f64,
+    /// Clearance every point of the plan keeps from every obstacle, beyond
+    /// the body and tip radii (m): room for the NMPC's tracking error.
+    pub margin: f64,
+    /// Distance of the measured tip from the plan's tip (m) beyond which
+    /// the plan no longer describes the robot and is made again.
+    pub replan_distance: f64,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        Self {
+            enabled: PlannerEnabled::Auto,
+            time_budget_ms: 20.0,
+            margin: 0.005,
+            replan_distance: 0.05,
+        }
+    }
+}
+
+impl PlannerConfig {
+    /// Whether a scenario with (`has_obstacles`) or without obstacles plans.
+    pub fn active(&self, has_obstacles: bool) -> bool {
+        match self.enabled {
+            PlannerEnabled::Auto => has_obstacles,
+            PlannerEnabled::On => true,
+            PlannerEnabled::Off => false,
+        }
+    }
+
+    /// The default table (left out when a scenario is written back).
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+
+    /// Check the values: `Err((key, problem))` names the offending key.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let positive = |key: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err((format!("planner.{key}"), format!("must be > 0, got {v}")))
+            }
+        };
+        positive("time_budget_ms", self.time_budget_ms)?;
+        positive("replan_distance", self.replan_distance)?;
+        if !(self.margin.is_finite() && self.margin >= 0.0) {
+            return Err((
+                "planner.margin".into(),
+                format!("must be ≥ 0 (m), got {}", self.margin),
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<PlannerConfig, String> {
+        #[derive(Deserialize)]
+        struct Doc {
+            planner: PlannerConfig,
+        }
+        toml::from_str::<Doc>(text)
+            .map(|d| d.planner)
+            .map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn enabled_takes_auto_true_or_false() {
+        assert_eq!(parse("[planner]\n").unwrap(), PlannerConfig::default());
+        let on = parse("[planner]\nenabled = true\n").unwrap();
+        assert_eq!(on.enabled, PlannerEnabled::On);
+        assert!(on.active(false));
+        let off = parse("[planner]\nenabled = false\n").unwrap();
+        assert!(!off.active(true));
+        let auto = parse("[planner]\nenabled = \"auto\"\n").unwrap();
+        assert!(auto.active(true) && !auto.active(false));
+        assert!(parse("[planner]\nenabled = \"yes\"\n").is_err());
+        assert!(parse("[planner]\nenabled = 1\n").is_err());
+    }
+
+    #[test]
+    fn unknown_keys_are_rejected() {
+        let err = parse("[planner]\nbudget = 3\n").unwrap_err();
+        assert!(err.contains("budget"), "{err}");
+    }
+
+    #[test]
+    fn values_are_checked_by_key() {
+        let p = parse("[planner]\ntime_budget_ms = 5\nmargin = 0.01\n").unwrap();
+        assert_eq!((p.time_budget_ms, p.margin), (5.0, 0.01));
+        assert_eq!(p.validate(), Ok(()));
+        for (text, key) in [
+            ("time_budget_ms = 0", "planner.time_budget_ms"),
+            ("time_budget_ms = -1", "planner.time_budget_ms"),
+            ("time_budget_ms = nan", "planner.time_budget_ms"),
+            ("margin = -0.001", "planner.margin"),
+            ("margin = inf", "planner.margin"),
+            ("replan_distance = 0", "planner.replan_distance"),
+        ] {
+            let p = parse(&format!("[planner]\n{text}\n")).unwrap();
+            assert_eq!(p.validate().unwrap_err().0, key, "{text}");
+        }
+    }
+
+    #[test]
+    fn a_scenario_names_the_planner_key() {
+        let mut s = crate::Scenario::load("obstacle-avoidance").unwrap();
+        assert!(s.planner.active(!s.obstacles.is_empty()));
+        s.planner.time_budget_ms = 0.0;
+        let err = s.validate("test").unwrap_err().to_string();
+        assert!(err.contains("planner.time_budget_ms"), "{err}");
+    }
+
+    #[test]
+    fn a_written_table_reads_back() {
+        for enabled in [
+            PlannerEnabled::Auto,
+            PlannerEnabled::On,
+            PlannerEnabled::Off,
+        ] {
+            let p = PlannerConfig {
+                enabled,
+                ..PlannerConfig::default()
+            };
+            #[derive(Serialize)]
+            struct Doc {
+                planner: PlannerConfig,
+            }
+            let text = toml::to_string(&Doc { planner: p }).unwrap();
+            assert_eq!(parse(&text).unwrap(), p);
+        }
+    }
+}

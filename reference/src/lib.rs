@@ -16,6 +16,7 @@ use sprout_common::scenario::{ReferenceSpec, TimedPoint};
 
 #[cfg(feature = "node")]
 pub mod node;
+pub mod plan;
 
 /// Sample times are `k·Ts` in floating point (`250·0.1` may land a hair
 /// below 25 s); a switch time this close (s) counts as reached, so a set

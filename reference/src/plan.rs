@@ -1,0 +1,216 @@
+//! Following a growth plan (`[planner]`): with the planner on, the tip
+//! reference of the windows is the plan's timed tip path instead of the
+//! goal itself, so the NMPC tracks a path that is known to get past the
+//! obstacles; past the plan's end (or without a plan) it is the goal.
+//!
+//! The plan is followed by progress, not by the clock: each update moves
+//! the plan's time forward to the point of the path nearest the measured
+//! tip (searched ahead of the last one, no farther than twice the elapsed
+//! time), so a robot that lags behind the plan's rate-limited timing is
+//! waited for instead of chased. The plan is made again when the tip is
+//! farther than `replan_distance` from that point, or when the obstacles
+//! change; after a failed plan the goal is the reference and planning is
+//! tried again only every [`RETRY_INTERVAL`].
+
+use nalgebra::Vector3;
+use sprout_common::scenario::{PlannerConfig, ReferenceSpec};
+use sprout_common::sections::{self, SectionLayout, Shape};
+use sprout_common::{Obstacle, ReferencePoint, Scenario, ShapeBounds, kinematics};
+use sprout_planner::{GrowthPlanner, Plan, PlanOutcome, PlannerSettings, PlanningProblem};
+
+/// Time between two planning attempts after one failed (s).
+pub const RETRY_INTERVAL: f64 = 1.0;
+/// Points tried when the progress along the plan is searched.
+const PROGRESS_POINTS: usize = 16;
+
+/// What [`PlanFollower::update`] did.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FollowEvent {
+    /// The plan in use still describes the robot (or a retry is not due).
+    Kept,
+    /// A new plan was made from the measured configuration.
+    Planned,
+    /// Planning failed; the reference is the goal until the next retry.
+    Failed(PlanOutcome),
+}
+
+/// The robot and world a follower plans in.
+#[derive(Debug, Clone)]
+pub struct PlanWorld {
+    /// The robot's sections.
+    pub layout: SectionLayout,
+    /// The bounds the controller uses.
+    pub bounds: ShapeBounds,
+    /// Spheres to keep the body out of.
+    pub obstacles: Vec<Obstacle>,
+    /// Body tube radius (m).
+    pub body_radius: f64,
+    /// Tip radius (m).
+    pub tip_radius: f64,
+    /// Goal tip position (m).
+    pub goal: Vector3<f64>,
+}
+
+/// A plan being followed: plan time `progress` reached at clock `t`.
+#[derive(Debug, Clone)]
+struct Active {
+    plan: Plan,
+    progress: f64,
+    t: f64,
+}
+
+/// The reference's plan follower (see the module doc).
+#[derive(Debug, Clone)]
+pub struct PlanFollower {
+    planner: GrowthPlanner,
+    world: PlanWorld,
+    replan_distance: f64,
+    active: Option<Active>,
+    stale: bool,
+    failed_at: Option<f64>,
+}
+
+impl PlanFollower {
+    /// A follower for `world` with the `[planner]` settings `config`.
+    pub fn new(world: PlanWorld, config: &PlannerConfig) -> Self {
+        let settings = PlannerSettings::default()
+            .time_budget(std::time::Duration::from_secs_f64(
+                config.time_budget_ms * 1e-3,
+            ))
+            .margin(config.margin);
+        Self {
+            planner: GrowthPlanner::new(settings),
+            world,
+            replan_distance: config.replan_distance,
+            active: None,
+            stale: true,
+            failed_at: None,
+        }
+    }
+
+    /// The follower of a scenario whose planner is on (`planner.enabled`,
+    /// "auto": with obstacles) and whose reference is one goal; `None`
+    /// otherwise (the reference is then the spec's own).
+    pub fn from_scenario(s: &Scenario) -> Option<Self> {
+        let ReferenceSpec::Goal { position } = s.reference else {
+            return None;
+        };
+        if !s.planner.active(!s.obstacles.is_empty()) {
+            return None;
+        }
+        let world = PlanWorld {
+            layout: s.layout(),
+            bounds: s.shape_bounds(),
+            obstacles: s.obstacles.clone(),
+            body_radius: s.body_radius(),
+            tip_radius: s.tip_radius,
+            goal: Vector3::from(position),
+        };
+        Some(Self::new(world, &s.planner))
+    }
+
+    /// The plan in use, if any.
+    pub fn plan(&self) -> Option<&Plan> {
+        self.active.as_ref().map(|a| &a.plan)
+    }
+
+    /// Replace the obstacles; a change makes the next update plan again.
+    pub fn set_obstacles(&mut self, obstacles: &[Obstacle]) {
+        if self.world.obstacles != obstacles {
+            self.world.obstacles = obstacles.to_vec();
+            self.stale = true;
+            self.failed_at = None;
+        }
+    }
+
+    /// Take the measured configuration `q` at clock time `t` (s): advance
+    /// along the plan, plan again where the module doc says.
+    pub fn update(&mut self, t: f64, q: &Shape) -> FollowEvent {
+        let tip = sections::shape_tip(&self.world.layout, q);
+        let strayed = match &mut self.active {
+            Some(a) => advance(a, t, &tip) > self.replan_distance,
+            None => true,
+        };
+        if !(self.stale || strayed) {
+            return FollowEvent::Kept;
+        }
+        let retry_due = self.failed_at.is_none_or(|f| t - f >= RETRY_INTERVAL);
+        if !self.stale && self.active.is_none() && !retry_due {
+            return FollowEvent::Kept;
+        }
+        self.stale = false;
+        let b = &self.world.bounds;
+        // A measured configuration a rounding error outside its bounds is
+        // planned from the nearest one inside.
+        let start = Shape::from_fn(|i, _| q[i].clamp(b.q_min[i], b.q_max[i]));
+        let problem = PlanningProblem {
+            layout: self.world.layout,
+            bounds: *b,
+            obstacles: &self.world.obstacles,
+            body_radius: self.world.body_radius,
+            tip_radius: self.world.tip_radius,
+            start,
+            goal: self.world.goal,
+        };
+        match self.planner.plan(&problem) {
+            PlanOutcome::Found(plan) => {
+                self.active = Some(Active {
+                    plan,
+                    progress: 0.0,
+                    t,
+                });
+                self.failed_at = None;
+                FollowEvent::Planned
+            }
+            other => {
+                self.active = None;
+                self.failed_at = Some(t);
+                FollowEvent::Failed(other)
+            }
+        }
+    }
+
+    /// Tip reference `k·ts` after the last update's time: the plan's tip
+    /// at its progress plus that, the goal past its end or without a plan.
+    fn position_ahead(&self, dt: f64) -> Vector3<f64> {
+        match &self.active {
+            Some(a) if a.progress + dt < a.plan.duration() => a.plan.tip_at(a.progress + dt),
+            _ => self.world.goal,
+        }
+    }
+
+    /// The window at time `t`: `out[k-1]` is the reference `k·ts` ahead
+    /// (as [`crate::Reference::window_into`]), `q` its closed-form IK.
+    pub fn window_into(&self, t: f64, ts: f64, out: &mut [ReferencePoint]) {
+        let since = self.active.as_ref().map_or(0.0, |a| (t - a.t).max(0.0));
+        for (i, slot) in out.iter_mut().enumerate() {
+            let p = self.position_ahead(since + (i + 1) as f64 * ts);
+            *slot = ReferencePoint {
+                p,
+                q: kinematics::inverse(&p),
+            };
+        }
+    }
+}
+
+/// Move `a`'s progress to the plan time nearest the measured `tip`, at
+/// most twice the clock time since the last update ahead; the distance
+/// from there (m).
+fn advance(a: &mut Active, t: f64, tip: &Vector3<f64>) -> f64 {
+    let reach = (2.0 * (t - a.t)).max(0.0);
+    let end = (a.progress + reach).min(a.plan.duration());
+    let mut best = ((a.plan.tip_at(a.progress) - tip).norm(), a.progress);
+    for k in 1..=PROGRESS_POINTS {
+        let tau = a.progress + (end - a.progress) * k as f64 / PROGRESS_POINTS as f64;
+        let d = (a.plan.tip_at(tau) - tip).norm();
+        if d < best.0 {
+            best = (d, tau);
+        }
+    }
+    a.progress = best.1;
+    a.t = t;
+    best.0
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,20 +1,19 @@
 //! `sprout bench obstacles`: goal reaching through random obstacle fields
 //! with whole-body avoidance (docs/model.md §6), and the cost of large obstacle maps.
 //!
-//! # The field generator (seeded, deterministic)
-//! Every field starts from the straight robot `q₀ = [0.4, 0, 0]` (tip
-//! `[0, 0, 0.4]`). Its goal is the tip of a random configuration
-//! `q_g = [s, θ, φ]`, `s ∈ [1.0, 2.2]`, `θ ∈ [0.4, 2.0]`, `φ ∈ [−π, π)`.
-//! Then 1–6 spheres (count uniform, drawn once per field), radius `∈ [0.05, 0.12]` m, each centred
-//! at a uniform point of the segment from the start tip to the goal
-//! (parameter `∈ [0.15, 0.85]`) moved by a random offset of length
-//! `∈ [0, 0.25]` m: they sit between start and goal, where the body sweeps.
-//! A field is kept only if it is **feasible** with a margin: along the
-//! straight configuration-space path `q(λ) = q₀ + λ(q_g − q₀)`, λ on 101
-//! points (s grows monotonically: a path the robot can follow), the dense
-//! body clearance of docs/model.md §6 is ≥ 0.02 m for every sphere; otherwise goal
-//! and spheres are drawn again (the count stays). The path's existence proves feasibility; the controller
-//! need not follow it.
+//! # Fields (seeded, deterministic: `sprout_planner::fields`)
+//! Every field starts from the straight robot (`s = 0.4`, every angle 0)
+//! and its goal is the tip of a random configuration. `--kind random`:
+//! 1–6 spheres (radius 0.05–0.12 m) near the straight start → goal tip
+//! line, kept only when the straight configuration-space path to the goal
+//! configuration keeps ≥ 2 cm dense body clearance (s grows monotonically
+//! along it: a path the robot can follow). `--kind wall`: 3–6 spheres
+//! across the middle of that path, which they block, kept only when a
+//! detour through one intermediate configuration is clear by 2 cm. Either
+//! way a growth path exists; the controller need not follow it.
+//!
+//! Each field runs with the planner off (the NMPC alone, straight at the
+//! goal) and on (the NMPC tracking the plan's tip path), on the same field.
 //!
 //! # Map size
 //! `--map-size M1,M2,…` adds, to the first field (the fixed near set), M
@@ -26,71 +25,45 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use nalgebra::Vector3;
 use serde::Serialize;
 use sprout::metrics::{Metrics, percentiles};
+use sprout::sim::{PlanningEvent, simulate_planned};
 use sprout::{Ended, build_controller, simulate};
+use sprout_common::Obstacle;
+use sprout_common::Scenario;
 use sprout_common::rng::SplitMix64;
-use sprout_common::{Obstacle, Scenario, kinematics};
+use sprout_common::scenario::PlannerEnabled;
+use sprout_common::sections::SectionLayout;
+use sprout_planner::fields::{self, TIP_RADIUS};
+use sprout_reference::plan::FollowEvent;
+
+/// Which fields `sprout bench obstacles` draws.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FieldKind {
+    /// Spheres near the straight path, which stays clear.
+    Random,
+    /// A wall across the straight path; a detour is clear.
+    Wall,
+}
 
 /// What `sprout bench obstacles` was asked for.
 pub struct ObstacleBenchRequest {
     pub fields: usize,
     pub seed: u64,
+    pub sections: usize,
+    pub kind: FieldKind,
     pub map_sizes: Vec<usize>,
     pub out: PathBuf,
 }
 
-const Q0: [f64; 3] = [0.4, 0.0, 0.0];
-const TIP_RADIUS: f64 = 0.05;
+/// Success: the goal within 1 cm and the body no deeper than this in any
+/// sphere at the samples (m).
+const SUCCESS_CLEARANCE: f64 = -1e-4;
 
-/// One generated field: its goal and spheres.
-#[derive(Debug, Clone, Serialize)]
-pub struct Field {
-    pub goal: [f64; 3],
-    pub obstacles: Vec<Obstacle>,
-}
-
-/// Draw one feasible field (see the module doc).
-fn draw_field(rng: &mut SplitMix64) -> Field {
-    let q0 = Vector3::from(Q0);
-    let start_tip = kinematics::forward(&q0);
-    let count = 1 + (rng.next_u64() % 6) as usize;
-    loop {
-        let qg = Vector3::new(
-            rng.uniform(1.0, 2.2),
-            rng.uniform(0.4, 2.0),
-            rng.uniform(-std::f64::consts::PI, std::f64::consts::PI),
-        );
-        let goal = kinematics::forward(&qg);
-        let obstacles: Vec<Obstacle> = (0..count)
-            .map(|_| {
-                let radius = rng.uniform(0.05, 0.12);
-                let lambda = rng.uniform(0.15, 0.85);
-                let offset = rng.direction() * rng.uniform(0.0, 0.25);
-                let c = start_tip + lambda * (goal - start_tip) + offset;
-                Obstacle {
-                    center: [c.x, c.y, c.z],
-                    radius,
-                }
-            })
-            .collect();
-        let feasible = (0..=100).all(|i| {
-            let q = q0 + (i as f64 / 100.0) * (qg - q0);
-            sprout_common::body_clearance(&q, &obstacles, TIP_RADIUS, TIP_RADIUS)
-                .is_some_and(|c| c >= 0.02)
-        });
-        if feasible {
-            return Field {
-                goal: [goal.x, goal.y, goal.z],
-                obstacles,
-            };
-        }
-    }
-}
-
-/// The scenario file of a field (body avoidance, goal within 1 cm).
-fn field_toml(name: &str, field: &Field) -> String {
+/// The scenario file of a field (body avoidance, goal within 1 cm; the
+/// planner on, "auto" with obstacles).
+fn field_toml(name: &str, field: &fields::Field) -> String {
     let mut obstacles = String::new();
     for o in &field.obstacles {
         let _ = writeln!(
@@ -99,6 +72,29 @@ fn field_toml(name: &str, field: &Field) -> String {
             o.center[0], o.center[1], o.center[2], o.radius
         );
     }
+    let layout = &field.layout;
+    let n = layout.sections();
+    let list = |f: &dyn Fn(usize) -> f64| {
+        let v: Vec<String> = (0..n).map(|i| format!("{}", f(i))).collect();
+        v.join(", ")
+    };
+    let q = &field.start;
+    let shape = if n == 1 {
+        format!(
+            "initial = {{ s = {}, theta = {}, phi = {} }}\n",
+            q[0], q[1], q[2]
+        )
+    } else {
+        let proximal: Vec<String> = layout.proximal().iter().map(|l| format!("{l}")).collect();
+        format!(
+            "proximal_lengths = [{}]\ninitial = {{ s = {}, theta = [{}], phi = [{}] }}\n",
+            proximal.join(", "),
+            q[0],
+            list(&|i| q[SectionLayout::theta_index(i)]),
+            list(&|i| q[SectionLayout::phi_index(i)]),
+        )
+    };
+    let g = field.goal;
     format!(
         "name = \"{name}\"\n\
          description = \"sprout bench obstacles field\"\n\
@@ -106,7 +102,7 @@ fn field_toml(name: &str, field: &Field) -> String {
          duration = 60.0\n\
          stop_at_goal = true\n\
          goal_tolerance = 0.01\n\
-         initial = {{ s = {}, theta = {}, phi = {} }}\n\
+         {shape}\
          tip_radius = {TIP_RADIUS}\n\
          avoid = \"body\"\n\
          obstacles = [\n{obstacles}]\n\n\
@@ -116,28 +112,39 @@ fn field_toml(name: &str, field: &Field) -> String {
          [controller]\n\
          horizon = 10\n\
          weights = {{ q = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0], r = [0.5, 0.5, 0.5] }}\n",
-        Q0[0], Q0[1], Q0[2], field.goal[0], field.goal[1], field.goal[2]
+        g.x, g.y, g.z
     )
 }
 
-/// One field's run.
+/// One field's closed loop, planner off or on.
 #[derive(Debug, Clone, Serialize)]
 pub struct FieldRun {
-    pub name: String,
-    pub file: String,
-    pub spheres: usize,
     pub success: bool,
+    /// `success` and the body also clear between the samples.
+    pub success_swept: bool,
     pub ended: &'static str,
     pub final_tip_error_m: f64,
     pub min_body_clearance_m: f64,
-    /// Between the samples, where no constraint holds the body
-    /// (`metrics::min_swept_body_clearance`); not part of `success`.
+    /// Between the samples (`metrics::min_swept_body_clearance`).
     pub min_swept_body_clearance_m: f64,
     pub closed_loop_cost: f64,
     pub steps: usize,
     pub capped_steps: usize,
     pub fallback_steps: usize,
     pub sqp_iterations_mean: f64,
+    /// Planning attempts that found a plan / failed (planner on).
+    pub plans: usize,
+    pub plan_failures: usize,
+}
+
+/// One field: its file and its two closed loops.
+#[derive(Debug, Clone, Serialize)]
+pub struct FieldResult {
+    pub name: String,
+    pub file: String,
+    pub spheres: usize,
+    pub planner_off: FieldRun,
+    pub planner_on: FieldRun,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -189,33 +196,116 @@ fn median(v: &mut [f64]) -> f64 {
     v[v.len() / 2]
 }
 
+/// Totals over the fields of one planner setting.
 #[derive(Debug, Serialize)]
-pub struct ObstacleBench {
-    pub seed: u64,
-    pub fields: usize,
+pub struct Totals {
     pub success_rate: f64,
+    pub success_swept_rate: f64,
     pub steps: usize,
     pub capped_steps: usize,
     pub fallback_steps: usize,
     pub solve_us: sprout::metrics::Percentiles,
     pub sqp_iterations_mean: f64,
-    pub runs: Vec<FieldRun>,
+    pub min_body_clearance_m: f64,
+    pub min_swept_body_clearance_m: f64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct ObstacleBench {
+    pub seed: u64,
+    pub sections: usize,
+    pub kind: FieldKind,
+    pub fields: usize,
+    pub planner_off: Totals,
+    pub planner_on: Totals,
+    /// Wall-clock time of every planning attempt (ms).
+    pub planning_ms: sprout::metrics::Percentiles,
+    pub planning_attempts: usize,
+    pub runs: Vec<FieldResult>,
     pub map_size: Vec<MapRun>,
 }
 
-fn run_scenario(s: &Scenario) -> anyhow::Result<(sprout::SimResult, Metrics)> {
-    let mut controller = build_controller(s)?;
-    let run = simulate(s, controller.as_mut());
-    let m = Metrics::compute(s, &run);
-    Ok((run, m))
+/// Solve times (µs) and SQP iterations of a run's steps, appended.
+#[derive(Default)]
+struct StepPool {
+    solve_us: Vec<f64>,
+    sqp_iterations: f64,
 }
 
-fn write_field(dir: &Path, name: &str, field: &Field) -> anyhow::Result<(PathBuf, Scenario)> {
-    let text = field_toml(name, field);
+fn run_field(
+    s: &Scenario,
+    pool: &mut StepPool,
+    planning: &mut Vec<PlanningEvent>,
+) -> anyhow::Result<FieldRun> {
+    let mut controller = build_controller(s)?;
+    let (run, events) = simulate_planned(s, controller.as_mut());
+    let m = Metrics::compute(s, &run);
+    for step in run.samples.iter().filter_map(|x| x.step) {
+        pool.solve_us.push(step.solve_time * 1e6);
+        pool.sqp_iterations += f64::from(step.sqp_iterations);
+    }
+    let body = m.min_body_clearance_m.unwrap_or(f64::INFINITY);
+    let swept = m.min_swept_body_clearance_m.unwrap_or(f64::INFINITY);
+    let success = run.ended == Ended::GoalReached && body >= SUCCESS_CLEARANCE;
+    let plans = events
+        .iter()
+        .filter(|e| e.event == FollowEvent::Planned)
+        .count();
+    let failures = events.len() - plans;
+    planning.extend(events);
+    Ok(FieldRun {
+        success,
+        success_swept: success && swept >= SUCCESS_CLEARANCE,
+        ended: run.ended.name(),
+        final_tip_error_m: m.final_tip_error_m,
+        min_body_clearance_m: body,
+        min_swept_body_clearance_m: swept,
+        closed_loop_cost: m.closed_loop_cost,
+        steps: m.steps,
+        capped_steps: m.status_counts.get("max_iterations").copied().unwrap_or(0),
+        fallback_steps: m.fallback_steps,
+        sqp_iterations_mean: m.sqp_iterations_mean,
+        plans,
+        plan_failures: failures,
+    })
+}
+
+fn totals<'a>(runs: impl Iterator<Item = &'a FieldRun>, pool: &mut StepPool) -> Totals {
+    let runs: Vec<&FieldRun> = runs.collect();
+    let n = runs.len().max(1) as f64;
+    let steps: usize = runs.iter().map(|r| r.steps).sum();
+    Totals {
+        success_rate: runs.iter().filter(|r| r.success).count() as f64 / n,
+        success_swept_rate: runs.iter().filter(|r| r.success_swept).count() as f64 / n,
+        steps,
+        capped_steps: runs.iter().map(|r| r.capped_steps).sum(),
+        fallback_steps: runs.iter().map(|r| r.fallback_steps).sum(),
+        solve_us: percentiles(&mut pool.solve_us),
+        sqp_iterations_mean: pool.sqp_iterations / steps.max(1) as f64,
+        min_body_clearance_m: runs
+            .iter()
+            .map(|r| r.min_body_clearance_m)
+            .fold(f64::INFINITY, f64::min),
+        min_swept_body_clearance_m: runs
+            .iter()
+            .map(|r| r.min_swept_body_clearance_m)
+            .fold(f64::INFINITY, f64::min),
+    }
+}
+
+fn write_field(dir: &Path, name: &str, text: &str) -> anyhow::Result<(PathBuf, Scenario)> {
     let path = dir.join(format!("{name}.toml"));
-    std::fs::write(&path, &text).with_context(|| format!("cannot write {}", path.display()))?;
-    let scenario = Scenario::from_toml(&text, name)?;
+    std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
+    let scenario = Scenario::from_toml(text, name)?;
     Ok((path, scenario))
+}
+
+fn draw(rng: &mut SplitMix64, req: &ObstacleBenchRequest) -> fields::Field {
+    let layout = fields::layout(req.sections);
+    match req.kind {
+        FieldKind::Random => fields::random_field(rng, &layout),
+        FieldKind::Wall => fields::wall_field(rng, &layout),
+    }
 }
 
 /// Run the benchmark; returns the text table (also written as JSON).
@@ -224,94 +314,40 @@ pub fn run(req: &ObstacleBenchRequest) -> anyhow::Result<String> {
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let mut rng = SplitMix64::new(req.seed);
     let mut runs = Vec::new();
-    let mut all_us = Vec::new();
-    let mut first: Option<Field> = None;
-    let (mut sqp_sum, mut steps) = (0.0, 0usize);
+    let (mut off_pool, mut on_pool) = (StepPool::default(), StepPool::default());
+    let mut planning = Vec::new();
+    let mut first: Option<fields::Field> = None;
     for i in 0..req.fields {
-        let field = draw_field(&mut rng);
-        let name = format!("field-{:03}", i);
-        let (path, scenario) = write_field(&dir, &name, &field)?;
-        let (run, m) = run_scenario(&scenario)?;
-        for s in run.samples.iter().filter_map(|s| s.step) {
-            all_us.push(s.solve_time * 1e6);
-            sqp_sum += f64::from(s.sqp_iterations);
-        }
-        steps += m.steps;
-        let body = m.min_body_clearance_m.unwrap_or(f64::INFINITY);
-        let success = run.ended == Ended::GoalReached && body >= -1e-4;
-        if first.is_none() {
-            first = Some(field.clone());
-        }
-        runs.push(FieldRun {
+        let field = draw(&mut rng, req);
+        let name = format!("field-{i:03}");
+        let (path, mut scenario) = write_field(&dir, &name, &field_toml(&name, &field))?;
+        scenario.planner.enabled = PlannerEnabled::Off;
+        let planner_off = run_field(&scenario, &mut off_pool, &mut Vec::new())?;
+        scenario.planner.enabled = PlannerEnabled::On;
+        let planner_on = run_field(&scenario, &mut on_pool, &mut planning)?;
+        runs.push(FieldResult {
             name,
             file: path.display().to_string(),
             spheres: field.obstacles.len(),
-            success,
-            ended: run.ended.name(),
-            final_tip_error_m: m.final_tip_error_m,
-            min_body_clearance_m: body,
-            min_swept_body_clearance_m: m.min_swept_body_clearance_m.unwrap_or(f64::INFINITY),
-            closed_loop_cost: m.closed_loop_cost,
-            steps: m.steps,
-            capped_steps: m.status_counts.get("max_iterations").copied().unwrap_or(0),
-            fallback_steps: m.fallback_steps,
-            sqp_iterations_mean: m.sqp_iterations_mean,
+            planner_off,
+            planner_on,
         });
+        first.get_or_insert(field);
     }
-    let mut map_size = Vec::new();
-    if let Some(near) = &first {
-        let near_scenario = write_field(&dir, "map-0", near)?.1;
-        let (near_run, _) = run_scenario(&near_scenario)?;
-        for &extra in &req.map_sizes {
-            let mut field = near.clone();
-            let mut far = SplitMix64::new(req.seed ^ 0x5eed_fa12);
-            for _ in 0..extra {
-                let c = far.direction() * far.uniform(4.5, 6.0);
-                field.obstacles.push(Obstacle {
-                    center: [c.x, c.y, c.z],
-                    radius: 0.02,
-                });
-            }
-            let name = format!("map-{extra}");
-            let (_, scenario) = write_field(&dir, &name, &field)?;
-            // Per-step solve time of the near set's recorded closed loop
-            // replayed through the near-set controller and through the
-            // map's (each built once; far spheres never become relevant,
-            // so both see the same states), alternately MAP_REPEATS times:
-            // the ratio of the pooled medians. One run of each drifts by
-            // ±20 % on a shared machine.
-            let (_, m) = run_scenario(&scenario)?;
-            let mut near_c = build_controller(&near_scenario)?;
-            let mut map_c = build_controller(&scenario)?;
-            let (mut near_us, mut map_us) = (Vec::new(), Vec::new());
-            // One untimed replay each first (caches, branch predictors).
-            replay(&near_scenario, &near_run, near_c.as_mut(), &mut Vec::new());
-            replay(&scenario, &near_run, map_c.as_mut(), &mut Vec::new());
-            for _ in 0..MAP_REPEATS {
-                replay(&near_scenario, &near_run, near_c.as_mut(), &mut near_us);
-                replay(&scenario, &near_run, map_c.as_mut(), &mut map_us);
-            }
-            let (near_p50, map_p50) = (median(&mut near_us), median(&mut map_us));
-            map_size.push(MapRun {
-                far_spheres: extra,
-                solve_us: m.solve_us,
-                closed_loop_cost: m.closed_loop_cost,
-                near_p50_us: near_p50,
-                map_p50_us: map_p50,
-                p50_ratio: map_p50 / near_p50,
-            });
-        }
-    }
-    let n = runs.len().max(1) as f64;
+    let map_size = match &first {
+        Some(near) => map_runs(req, &dir, near)?,
+        None => Vec::new(),
+    };
+    let mut planning_ms: Vec<f64> = planning.iter().map(|e| e.elapsed * 1e3).collect();
     let bench = ObstacleBench {
         seed: req.seed,
+        sections: req.sections,
+        kind: req.kind,
         fields: runs.len(),
-        success_rate: runs.iter().filter(|r| r.success).count() as f64 / n,
-        steps,
-        capped_steps: runs.iter().map(|r| r.capped_steps).sum(),
-        fallback_steps: runs.iter().map(|r| r.fallback_steps).sum(),
-        solve_us: percentiles(&mut all_us),
-        sqp_iterations_mean: sqp_sum / steps.max(1) as f64,
+        planner_off: totals(runs.iter().map(|r| &r.planner_off), &mut off_pool),
+        planner_on: totals(runs.iter().map(|r| &r.planner_on), &mut on_pool),
+        planning_attempts: planning_ms.len(),
+        planning_ms: percentiles(&mut planning_ms),
         runs,
         map_size,
     };
@@ -321,41 +357,120 @@ pub fn run(req: &ObstacleBenchRequest) -> anyhow::Result<String> {
     Ok(table(&bench, &json))
 }
 
+/// The map-size runs on the first field, planner off (the per-step cost of
+/// obstacles that cannot matter).
+fn map_runs(
+    req: &ObstacleBenchRequest,
+    dir: &Path,
+    near: &fields::Field,
+) -> anyhow::Result<Vec<MapRun>> {
+    let mut out = Vec::new();
+    if req.map_sizes.is_empty() {
+        return Ok(out);
+    }
+    let mut near_scenario = write_field(dir, "map-0", &field_toml("map-0", near))?.1;
+    near_scenario.planner.enabled = PlannerEnabled::Off;
+    let near_run = simulate(&near_scenario, build_controller(&near_scenario)?.as_mut());
+    for &extra in &req.map_sizes {
+        let mut field = near.clone();
+        let mut far = SplitMix64::new(req.seed ^ 0x5eed_fa12);
+        for _ in 0..extra {
+            let c = far.direction() * far.uniform(4.5, 6.0);
+            field.obstacles.push(Obstacle {
+                center: [c.x, c.y, c.z],
+                radius: 0.02,
+            });
+        }
+        let name = format!("map-{extra}");
+        let mut scenario = write_field(dir, &name, &field_toml(&name, &field))?.1;
+        scenario.planner.enabled = PlannerEnabled::Off;
+        // The near set's recorded closed loop replayed through the near-set
+        // controller and through the map's (far spheres never become
+        // relevant, so both see the same states), alternately: one run of
+        // each drifts by ±20 % on a shared machine.
+        let run = simulate(&scenario, build_controller(&scenario)?.as_mut());
+        let m = Metrics::compute(&scenario, &run);
+        let mut near_c = build_controller(&near_scenario)?;
+        let mut map_c = build_controller(&scenario)?;
+        let (mut near_us, mut map_us) = (Vec::new(), Vec::new());
+        // One untimed replay each first (caches, branch predictors).
+        replay(&near_scenario, &near_run, near_c.as_mut(), &mut Vec::new());
+        replay(&scenario, &near_run, map_c.as_mut(), &mut Vec::new());
+        for _ in 0..MAP_REPEATS {
+            replay(&near_scenario, &near_run, near_c.as_mut(), &mut near_us);
+            replay(&scenario, &near_run, map_c.as_mut(), &mut map_us);
+        }
+        let (near_p50, map_p50) = (median(&mut near_us), median(&mut map_us));
+        out.push(MapRun {
+            far_spheres: extra,
+            solve_us: m.solve_us,
+            closed_loop_cost: m.closed_loop_cost,
+            near_p50_us: near_p50,
+            map_p50_us: map_p50,
+            p50_ratio: map_p50 / near_p50,
+        });
+    }
+    Ok(out)
+}
+
+fn totals_lines(out: &mut String, label: &str, t: &Totals) {
+    let _ = writeln!(
+        out,
+        "  {label}: success {:.1} % (also clear between samples {:.1} %); body clearance ≥ {:.2e} m at the samples, ≥ {:.2e} m between them",
+        100.0 * t.success_rate,
+        100.0 * t.success_swept_rate,
+        t.min_body_clearance_m,
+        t.min_swept_body_clearance_m
+    );
+    let _ = writeln!(
+        out,
+        "    {} steps, capped {}, fallback {}; solve p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs; SQP iterations {:.2} per step",
+        t.steps,
+        t.capped_steps,
+        t.fallback_steps,
+        t.solve_us.p50,
+        t.solve_us.p99,
+        t.solve_us.max,
+        t.sqp_iterations_mean
+    );
+}
+
 fn table(b: &ObstacleBench, json: &Path) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "obstacle fields (seed {}): {} fields, {} steps, whole-body avoidance, SQP, N = 10",
-        b.seed, b.fields, b.steps
+        "obstacle fields (seed {}, {:?}, {} section{}): {} fields, whole-body avoidance, SQP, N = 10",
+        b.seed,
+        b.kind,
+        b.sections,
+        if b.sections == 1 { "" } else { "s" },
+        b.fields
     );
     let _ = writeln!(
         out,
-        "  success (goal within 1 cm, body clearance ≥ −1e-4 m)  {:.1} %",
-        100.0 * b.success_rate
+        "  success: goal within 1 cm, body clearance ≥ {SUCCESS_CLEARANCE:e} m at the samples"
     );
+    totals_lines(&mut out, "planner off", &b.planner_off);
+    totals_lines(&mut out, "planner on ", &b.planner_on);
     let _ = writeln!(
         out,
-        "  capped steps {} ({:.2} %), fallback steps {}",
-        b.capped_steps,
-        100.0 * b.capped_steps as f64 / b.steps.max(1) as f64,
-        b.fallback_steps
-    );
-    let _ = writeln!(
-        out,
-        "  solve p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs; SQP iterations {:.2} per step",
-        b.solve_us.p50, b.solve_us.p99, b.solve_us.max, b.sqp_iterations_mean
+        "  planning: {} attempts, p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+        b.planning_attempts, b.planning_ms.p50, b.planning_ms.p99, b.planning_ms.max
     );
     for r in &b.runs {
         let _ = writeln!(
             out,
-            "    {} {} spheres: {:<12} cost {:>10.6} body clearance {:>10.2e} m (between samples {:>10.2e} m), capped {}",
+            "    {} {} spheres: off {:<12} cost {:>10.4} swept {:>9.2e} m | on {:<12} cost {:>10.4} swept {:>9.2e} m, {} plans, {} failed",
             r.name,
             r.spheres,
-            r.ended,
-            r.closed_loop_cost,
-            r.min_body_clearance_m,
-            r.min_swept_body_clearance_m,
-            r.capped_steps
+            r.planner_off.ended,
+            r.planner_off.closed_loop_cost,
+            r.planner_off.min_swept_body_clearance_m,
+            r.planner_on.ended,
+            r.planner_on.closed_loop_cost,
+            r.planner_on.min_swept_body_clearance_m,
+            r.planner_on.plans,
+            r.planner_on.plan_failures,
         );
     }
     for m in &b.map_size {

@@ -63,10 +63,11 @@ enum BenchCommand {
     /// the latencies and jitter of a live realtime run. Prints a table and
     /// writes DIR/latency.json and DIR/latency.png.
     Latency(LatencyArgs),
-    /// Goal reaching through random feasible fields of 1–6 spheres with
-    /// whole-body avoidance (the generator: `src/bench_obstacles.rs`), and
-    /// with `--map-size` the cost of far obstacle maps. Prints a table and
-    /// writes DIR/obstacles.json and the field files DIR/fields/*.toml.
+    /// Goal reaching through random feasible obstacle fields with
+    /// whole-body avoidance, each with the growth planner off and on (the
+    /// generator: `sprout_planner::fields`), and with `--map-size` the cost
+    /// of far obstacle maps. Prints a table and writes DIR/obstacles.json
+    /// and the field files DIR/fields/*.toml.
     Obstacles(ObstaclesArgs),
     /// Every built-in scenario in closed loop (SQP and RTI), reduced to the
     /// numbers that define its behaviour (cost, tip RMSE, final error,
@@ -104,6 +105,16 @@ struct ObstaclesArgs {
     /// Seed of the field generator.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Sections of the robot (1–4).
+    #[arg(
+        long,
+        default_value_t = 1,
+        value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=4)
+    )]
+    sections: usize,
+    /// Fields: spheres near the straight path (random) or a wall across it.
+    #[arg(long, value_enum, default_value_t = bench_obstacles::FieldKind::Random)]
+    kind: bench_obstacles::FieldKind,
     /// Far-sphere counts added to the first field, comma-separated
     /// (e.g. 10,100,1000,10000).
     #[arg(long, value_delimiter = ',')]
@@ -472,6 +483,8 @@ fn bench_obstacles(args: &ObstaclesArgs) -> Result<(), Failure> {
     let req = bench_obstacles::ObstacleBenchRequest {
         fields: args.fields,
         seed: args.seed,
+        sections: args.sections,
+        kind: args.kind,
         map_sizes: args.map_size.clone(),
         out: args.out.clone(),
     };

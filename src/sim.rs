@@ -6,6 +6,7 @@ use sprout_common::{ReferencePoint, Scenario, StallWatch};
 use sprout_controller::{GrowthController, StepInput, StepReport};
 use sprout_plant::{PlantConfig, SimulatedPlant};
 use sprout_reference::Reference;
+use sprout_reference::plan::{FollowEvent, PlanFollower};
 
 /// One recorded sample `t_k = k·Ts`.
 #[derive(Debug, Clone, Copy)]
@@ -76,6 +77,27 @@ impl SimResult {
 /// `t_k`, step the controller, hold its input for one period. A goal run
 /// that holds still away from the goal ends [`Ended::Stalled`].
 pub fn simulate(scenario: &Scenario, controller: &mut dyn GrowthController) -> SimResult {
+    simulate_planned(scenario, controller).0
+}
+
+/// One planning attempt of a run whose `[planner]` is on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanningEvent {
+    /// Sample time (s).
+    pub t: f64,
+    /// What the follower did.
+    pub event: FollowEvent,
+    /// Wall-clock time of the attempt (s).
+    pub elapsed: f64,
+}
+
+/// [`simulate`], also returning every planning attempt (none when the
+/// scenario's planner is off). A failed attempt leaves that step's
+/// reference at the goal, as without a planner.
+pub fn simulate_planned(
+    scenario: &Scenario,
+    controller: &mut dyn GrowthController,
+) -> (SimResult, Vec<PlanningEvent>) {
     let ts = scenario.ts;
     let steps = scenario.steps();
     let reference = Reference::from_spec(&scenario.reference);
@@ -93,6 +115,8 @@ pub fn simulate(scenario: &Scenario, controller: &mut dyn GrowthController) -> S
     let mut u_prev = Shape::zeros();
     let mut ended = Ended::Completed;
     let mut stall = StallWatch::default();
+    let mut follower = PlanFollower::from_scenario(scenario);
+    let mut planning = Vec::new();
 
     for k in 0..=steps {
         // k·Ts, not a running sum, so sample times do not drift.
@@ -120,7 +144,21 @@ pub fn simulate(scenario: &Scenario, controller: &mut dyn GrowthController) -> S
             samples.push(sample);
             break;
         }
-        reference.window_into(t, ts, &mut window);
+        match follower.as_mut() {
+            Some(f) => {
+                let start = std::time::Instant::now();
+                let event = f.update(t, &q);
+                if event != FollowEvent::Kept {
+                    planning.push(PlanningEvent {
+                        t,
+                        event,
+                        elapsed: start.elapsed().as_secs_f64(),
+                    });
+                }
+                f.window_into(t, ts, &mut window);
+            }
+            None => reference.window_into(t, ts, &mut window),
+        }
         let report = controller.step(&StepInput {
             t,
             q,
@@ -135,12 +173,13 @@ pub fn simulate(scenario: &Scenario, controller: &mut dyn GrowthController) -> S
         stall.record(&report.u);
     }
 
-    SimResult {
+    let run = SimResult {
         controller: controller.name(),
         layout: *plant.layout(),
         samples,
         ended,
-    }
+    };
+    (run, planning)
 }
 
 /// An NMPC that keeps the plan (q_1..q_N) of every step, for recordings

@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Result, anyhow, bail};
 use sprout_common::scenario::MAX_HORIZON;
+use sprout_common::sections::Shape;
 use sprout_common::{PlantFlags, ReferencePoint};
 use sprout_ipc::msg::{PlantState, ReferenceWindow, now_ns};
 use sprout_node::wait::wait_matching;
@@ -14,6 +15,7 @@ use sprout_node::{Clock, ProcessArgs, open_role};
 use sprout_node::log::{info, warn};
 
 use crate::Reference;
+use crate::plan::{FollowEvent, PlanFollower};
 
 /// The reference process: publishes reference windows.
 pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
@@ -24,6 +26,8 @@ pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
     let mut states = link.subscriber::<PlantState>()?;
     let mut resubscribed = Instant::now();
     let reference = Reference::from_spec(&scenario.reference);
+    let mut follower = PlanFollower::from_scenario(&scenario);
+    let mut last_failure: Option<String> = None;
     let ts = scenario.ts;
     let mut points = [ReferencePoint::default(); MAX_HORIZON];
     let mut window = ReferenceWindow::EMPTY;
@@ -40,10 +44,39 @@ pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
             scenario.controller.horizon, ts
         ),
     );
-    let mut publish = |t0: f64, window: &mut ReferenceWindow| -> Result<()> {
+    let mut publish = |t0: f64, q: &Shape, window: &mut ReferenceWindow| -> Result<()> {
         sprout_node::log::set_sim_time(t0);
         seq += 1;
-        reference.window_into(t0, ts, &mut points);
+        match follower.as_mut() {
+            Some(f) => {
+                match f.update(t0, q) {
+                    FollowEvent::Kept => {}
+                    FollowEvent::Planned => {
+                        last_failure = None;
+                        if let Some(plan) = f.plan() {
+                            info!(
+                                "growth plan: {} knots, {:.2} s of motion",
+                                plan.knots().len(),
+                                plan.duration()
+                            );
+                        }
+                    }
+                    // A failure is logged when it first happens, not at
+                    // every retry: the reference is the goal meanwhile.
+                    FollowEvent::Failed(outcome) => {
+                        let why = format!("{outcome:?}");
+                        if last_failure.as_deref() != Some(why.as_str()) {
+                            warn!(
+                                "growth planner: {why}; the reference is the goal until a plan is found"
+                            );
+                            last_failure = Some(why);
+                        }
+                    }
+                }
+                f.window_into(t0, ts, &mut points);
+            }
+            None => reference.window_into(t0, ts, &mut points),
+        }
         window.seq = seq;
         window.t0 = t0;
         window.dt = ts;
@@ -63,7 +96,7 @@ pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
             if state.has(PlantFlags::FINAL) {
                 return Ok(());
             }
-            publish(state.sim_time, &mut window)?;
+            publish(state.sim_time, &state.q_shape(), &mut window)?;
         },
         Clock::Realtime => {
             if !(rate_hz.is_finite() && rate_hz > 0.0) {
@@ -108,7 +141,7 @@ pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
                     states = link.subscriber::<PlantState>()?;
                     resubscribed = Instant::now();
                 }
-                publish(newest.sim_time + age, &mut window)?;
+                publish(newest.sim_time + age, &newest.q_shape(), &mut window)?;
                 next += period;
                 std::thread::sleep(next.saturating_duration_since(Instant::now()));
             }

@@ -12,6 +12,18 @@ use sprout_planner::{GrowthPlanner, PlanOutcome, PlannerSettings};
 
 const FIELDS: usize = 100;
 
+/// CPU time of this thread (s): unlike the wall clock, not stretched
+/// when other processes share the cores.
+fn thread_cpu() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec for the call.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
+
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
     sorted[i.min(sorted.len() - 1)]
@@ -23,12 +35,12 @@ enum Kind {
     Random,
     Wall,
     /// Wall fields where no straight segment to a goal candidate is clear
-    /// (a 1 ns budget stops the planner before its tree search).
+    /// (a planner allowed no tree samples finds nothing).
     Hard,
 }
 
 /// Most wall fields drawn to find [`FIELDS`] hard ones.
-const HARD_DRAWS: usize = 300;
+const HARD_DRAWS: usize = 200;
 
 fn run(label: &str, sections: usize, kind: Kind, seed: u64) {
     let layout = fields::layout(sections);
@@ -36,8 +48,11 @@ fn run(label: &str, sections: usize, kind: Kind, seed: u64) {
     let mut rng = SplitMix64::new(seed);
     let made = Instant::now();
     let mut list = Vec::new();
-    let mut probe =
-        GrowthPlanner::new(PlannerSettings::default().time_budget(Duration::from_nanos(1)));
+    let mut probe = GrowthPlanner::new(
+        PlannerSettings::default()
+            .time_budget(Duration::from_secs(10))
+            .max_samples(0),
+    );
     for _ in 0..if kind == Kind::Hard {
         HARD_DRAWS
     } else {
@@ -62,14 +77,16 @@ fn run(label: &str, sections: usize, kind: Kind, seed: u64) {
     );
     let n = list.len();
     let mut planner = GrowthPlanner::new(PlannerSettings::default());
+    let mut cpu_ms = Vec::new();
     let (mut ms, mut found, mut knots, mut budget) = (Vec::new(), 0, 0, 0);
     let (mut evals, mut samples) = (0usize, 0usize);
     let mut other = std::collections::BTreeMap::new();
     for field in &list {
         let problem = field.problem(&bounds);
-        let start = Instant::now();
+        let (start, cpu) = (Instant::now(), thread_cpu());
         let outcome = planner.plan(&problem);
         ms.push(start.elapsed().as_secs_f64() * 1e3);
+        cpu_ms.push((thread_cpu() - cpu) * 1e3);
         evals += planner.stats().evaluations;
         samples += planner.stats().samples;
         match outcome {
@@ -82,13 +99,17 @@ fn run(label: &str, sections: usize, kind: Kind, seed: u64) {
         }
     }
     ms.sort_by(f64::total_cmp);
+    cpu_ms.sort_by(f64::total_cmp);
     println!(
         "{label:<28} {found:>3}/{n} found ({:.1} %), out of budget {budget}, \
-         time p50 {:.2} ms p99 {:.2} ms max {:.2} ms; knots {:.1}, samples {:.0}, evaluations {:.0} per plan {}",
+         time p50 {:.2} ms p99 {:.2} ms max {:.2} ms (CPU p50 {:.2} p99 {:.2} max {:.2}); knots {:.1}, samples {:.0}, evaluations {:.0} per plan {}",
         100.0 * found as f64 / n as f64,
         percentile(&ms, 0.5),
         percentile(&ms, 0.99),
         ms[ms.len() - 1],
+        percentile(&cpu_ms, 0.5),
+        percentile(&cpu_ms, 0.99),
+        cpu_ms[cpu_ms.len() - 1],
         knots as f64 / found.max(1) as f64,
         samples as f64 / n as f64,
         evals as f64 / n as f64,

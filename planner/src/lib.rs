@@ -284,7 +284,7 @@ fn validate(p: &PlanningProblem, s: &PlannerSettings) -> Result<(), String> {
             return Err(format!("start[{i}] is outside the configuration bounds"));
         }
     }
-    if !(b.u_max[0] > 0.0) {
+    if b.u_max[0].is_nan() || b.u_max[0] <= 0.0 {
         return Err("the growth rate bound u_max[0] must be > 0".into());
     }
     if !p.goal.iter().all(|v| v.is_finite()) {
@@ -309,7 +309,11 @@ fn validate(p: &PlanningProblem, s: &PlannerSettings) -> Result<(), String> {
     if !(s.resolution.is_finite() && s.resolution > 0.0) {
         return Err("settings: resolution must be finite and > 0".into());
     }
-    if !(s.step.is_finite() && s.step > 0.0) || !(s.goal_tolerance > 0.0) {
+    if !(s.step.is_finite()
+        && s.step > 0.0
+        && s.goal_tolerance.is_finite()
+        && s.goal_tolerance > 0.0)
+    {
         return Err("settings: step and goal_tolerance must be > 0".into());
     }
     Ok(())

@@ -169,14 +169,17 @@ pub(crate) fn plan(
         clock,
     };
     let mut rng = SplitMix64::new(settings.seed);
-    if let Err(why) = goal_candidates(&q, &mut rng, work, stats) {
-        return PlanOutcome::GoalUnreachable(why);
+    if let Err(outcome) = goal_candidates(&q, &mut rng, work, stats) {
+        return outcome;
     }
     // Fastest candidate first; the first clear straight segment is the plan.
     let start = problem.start;
     work.candidates
         .sort_by(|a, c| q.cost(&(a - start)).total_cmp(&q.cost(&(c - start))));
-    for c in &work.candidates {
+    for (k, c) in work.candidates.iter().enumerate() {
+        if k > 0 && q.out_of_time() {
+            return PlanOutcome::NoPathWithinBudget;
+        }
         let d = c - start;
         if q.admissible(&d) != d {
             continue;
@@ -207,19 +210,21 @@ fn found(q: &Query, work: &Workspace, margin: f64) -> PlanOutcome {
     ))
 }
 
-/// Fill `work.candidates` with clear goal configurations, or say why none.
+/// Fill `work.candidates` with clear goal configurations, or say why none
+/// (out of time before any IK solution: no path within the budget).
 fn goal_candidates(
     q: &Query,
     rng: &mut SplitMix64,
     work: &mut Workspace,
     stats: &mut PlanStats,
-) -> Result<(), Unreachable> {
+) -> Result<(), PlanOutcome> {
+    let unreachable = |why| Err(PlanOutcome::GoalUnreachable(why));
     let p = q.problem;
     let b = &p.bounds;
     work.candidates.clear();
     let tol = q.settings.goal_tolerance;
     if p.goal.norm() > goal::reach(&p.layout, b.q_max[0]) + tol {
-        return Err(Unreachable::BeyondReach);
+        return unreachable(Unreachable::BeyondReach);
     }
     let bx = GoalBox::new(&p.layout, b, p.start[0]);
     let mut solved = Vec::new();
@@ -227,7 +232,7 @@ fn goal_candidates(
         solved = goal::single_section(&p.goal, &bx, p.start[2]);
         if solved.is_empty() {
             let free = GoalBox::new(&p.layout, b, f64::NEG_INFINITY);
-            return Err(
+            return unreachable(
                 if goal::single_section(&p.goal, &free, p.start[2]).is_empty() {
                     Unreachable::OutsideBounds
                 } else {
@@ -237,6 +242,12 @@ fn goal_candidates(
         }
     } else {
         for k in 0..2 * q.settings.ik_seeds.max(1) {
+            if k > 0 && q.out_of_time() {
+                if !solved.iter().any(|c| clear_goal(q, c)) {
+                    return Err(PlanOutcome::NoPathWithinBudget);
+                }
+                break;
+            }
             let seed = if k == 0 {
                 p.start
             } else {
@@ -252,7 +263,7 @@ fn goal_candidates(
         if solved.is_empty() {
             let free = GoalBox::new(&p.layout, b, f64::NEG_INFINITY);
             let retract = goal::solve_from(&p.layout, &p.goal, &free, &p.start, tol);
-            return Err(match retract {
+            return unreachable(match retract {
                 Some(c) if c[0] < p.start[0] => Unreachable::NeedsRetraction,
                 _ => Unreachable::OutsideBounds,
             });
@@ -265,7 +276,7 @@ fn goal_candidates(
         }
     }
     if work.candidates.is_empty() {
-        return Err(Unreachable::GoalBlocked);
+        return unreachable(Unreachable::GoalBlocked);
     }
     Ok(())
 }
@@ -498,25 +509,14 @@ fn build_path(work: &mut Workspace) {
 }
 
 /// Shorten `work.path`: drop each knot whose neighbours see each other,
-/// then join random points of two different segments where clear.
+/// join random points of two different segments where clear and faster by
+/// [`MIN_SAVING`], then drop knots once more.
 fn shortcut(q: &Query, rng: &mut SplitMix64, work: &mut Workspace, stats: &mut PlanStats) {
     let path = &mut work.path;
-    let mut i = 1;
-    while i + 1 < path.len() {
-        if q.out_of_time() {
-            return;
-        }
-        let cert = q.checker.certify(&path[i - 1], &path[i + 1]);
-        stats.evaluations += cert.evaluations;
-        if cert.clear {
-            path.remove(i);
-        } else {
-            i += 1;
-        }
-    }
+    drop_knots(q, path, stats);
     for _ in 0..q.settings.shortcuts {
         if path.len() < 3 || q.out_of_time() {
-            return;
+            break;
         }
         let edges = path.len() - 1;
         let a = (rng.next_u64() % edges as u64) as usize;
@@ -532,10 +532,43 @@ fn shortcut(q: &Query, rng: &mut SplitMix64, work: &mut Workspace, stats: &mut P
             x
         };
         let (pa, pc) = (on(a, fa), on(c, fc));
+        let time = |x: &Shape, y: &Shape| {
+            crate::segment_duration(&q.problem.layout, &q.problem.bounds, x, y)
+        };
+        let along = time(&pa, &path[a + 1])
+            + (a + 1..c)
+                .map(|k| time(&path[k], &path[k + 1]))
+                .sum::<f64>()
+            + time(&path[c], &pc);
+        if time(&pa, &pc) > along - MIN_SAVING {
+            continue;
+        }
         let cert = q.checker.certify(&pa, &pc);
         stats.evaluations += cert.evaluations;
         if cert.clear {
             path.splice(a + 1..=c, [pa, pc]);
+        }
+    }
+    drop_knots(q, path, stats);
+}
+
+/// Least time (s) a shortcut must save to be taken: smaller ones only
+/// add knots.
+const MIN_SAVING: f64 = 0.05;
+
+/// Remove every knot whose neighbours are joined by a clear segment.
+fn drop_knots(q: &Query, path: &mut Vec<Shape>, stats: &mut PlanStats) {
+    let mut i = 1;
+    while i + 1 < path.len() {
+        if q.out_of_time() {
+            return;
+        }
+        let cert = q.checker.certify(&path[i - 1], &path[i + 1]);
+        stats.evaluations += cert.evaluations;
+        if cert.clear {
+            path.remove(i);
+        } else {
+            i += 1;
         }
     }
 }

@@ -76,6 +76,10 @@ fn run(label: &str, sections: usize, kind: Kind, seed: u64) {
         made.elapsed().as_secs_f64()
     );
     let n = list.len();
+    if n == 0 {
+        println!("{label:<28} no such field drawn");
+        return;
+    }
     let mut planner = GrowthPlanner::new(PlannerSettings::default());
     let mut cpu_ms = Vec::new();
     let (mut ms, mut found, mut knots, mut budget) = (Vec::new(), 0, 0, 0);

@@ -13,7 +13,7 @@
 //! tried again only every [`RETRY_INTERVAL`].
 
 use nalgebra::Vector3;
-use sprout_common::scenario::{PlannerConfig, ReferenceSpec};
+use sprout_common::scenario::{AvoidMode, PlannerConfig, ReferenceSpec};
 use sprout_common::sections::{self, SectionLayout, Shape};
 use sprout_common::{Obstacle, ReferencePoint, Scenario, ShapeBounds, kinematics};
 use sprout_planner::{GrowthPlanner, Plan, PlanOutcome, PlannerSettings, PlanningProblem};
@@ -88,14 +88,17 @@ impl PlanFollower {
         }
     }
 
-    /// The follower of a scenario whose planner is on (`planner.enabled`,
-    /// "auto": with obstacles) and whose reference is one goal; `None`
-    /// otherwise (the reference is then the spec's own).
+    /// The follower of a scenario whose planner is on (`planner.enabled`;
+    /// "auto": obstacles and `avoid = "body"`) and whose reference is one
+    /// goal; `None` otherwise (the reference is then the spec's own).
     pub fn from_scenario(s: &Scenario) -> Option<Self> {
         let ReferenceSpec::Goal { position } = s.reference else {
             return None;
         };
-        if !s.planner.active(!s.obstacles.is_empty()) {
+        if !s
+            .planner
+            .active(!s.obstacles.is_empty() && s.avoid == AvoidMode::Body)
+        {
             return None;
         }
         let world = PlanWorld {

@@ -3,7 +3,7 @@
 //!
 //! ```toml
 //! [planner]
-//! enabled = "auto"      # "auto" (on when there are obstacles), true or false
+//! enabled = "auto"      # "auto" (on with obstacles and avoid = "body"), true or false
 //! time_budget_ms = 20   # wall-clock limit of one plan (ms)
 //! margin = 0.005        # clearance the plan keeps beyond the body radius (m)
 //! replan_distance = 0.05  # re-plan when the tip is this far from the plan (m)
@@ -14,8 +14,10 @@ use serde::{Deserialize, Serialize};
 /// `planner.enabled`: `"auto"`, `true` or `false`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum PlannerEnabled {
-    /// On when the scenario has obstacles: without them the straight goal
-    /// reference has nothing to plan around.
+    /// On when the scenario has obstacles and keeps the whole body out of
+    /// them (`avoid = "body"`): without obstacles the straight goal
+    /// reference has nothing to plan around, and `avoid = "tip"` runs
+    /// reproduce the report's formulation, which has no planner.
     #[default]
     Auto,
     /// Always on.
@@ -88,10 +90,11 @@ impl Default for PlannerConfig {
 }
 
 impl PlannerConfig {
-    /// Whether a scenario with (`has_obstacles`) or without obstacles plans.
-    pub fn active(&self, has_obstacles: bool) -> bool {
+    /// Whether a scenario plans; `body_obstacles`: it has obstacles and
+    /// `avoid = "body"` (what "auto" asks for).
+    pub fn active(&self, body_obstacles: bool) -> bool {
         match self.enabled {
-            PlannerEnabled::Auto => has_obstacles,
+            PlannerEnabled::Auto => body_obstacles,
             PlannerEnabled::On => true,
             PlannerEnabled::Off => false,
         }
@@ -178,7 +181,7 @@ mod tests {
     #[test]
     fn a_scenario_names_the_planner_key() {
         let mut s = crate::Scenario::load("obstacle-avoidance").unwrap();
-        assert!(s.planner.active(!s.obstacles.is_empty()));
+        assert!(s.planner.active(true));
         s.planner.time_budget_ms = 0.0;
         let err = s.validate("test").unwrap_err().to_string();
         assert!(err.contains("planner.time_budget_ms"), "{err}");

@@ -1,7 +1,7 @@
 use super::*;
 use sprout_common::Bounds;
 use sprout_common::rng::SplitMix64;
-use sprout_common::scenario::PlannerEnabled;
+use sprout_common::scenario::{AvoidMode, PlannerEnabled};
 use sprout_planner::fields::{self, Field, TIP_RADIUS};
 
 fn world_of(field: &Field) -> PlanWorld {
@@ -36,6 +36,11 @@ fn window(f: &PlanFollower, t: f64) -> [ReferencePoint; 10] {
 #[test]
 fn the_planner_follows_the_scenario_switch() {
     let mut s = Scenario::load("obstacle-avoidance").unwrap();
+    assert!(
+        PlanFollower::from_scenario(&s).is_none(),
+        "auto: the report's tip-only scenario has no planner"
+    );
+    s.avoid = AvoidMode::Body;
     assert!(
         PlanFollower::from_scenario(&s).is_some(),
         "auto with obstacles"

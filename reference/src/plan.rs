@@ -13,7 +13,8 @@
 //! tried again only every [`RETRY_INTERVAL`].
 
 use nalgebra::Vector3;
-use sprout_common::scenario::{AvoidMode, PlannerConfig, ReferenceSpec};
+use sprout_common::scenario::planner::PlannerConfig;
+use sprout_common::scenario::{AvoidMode, ReferenceSpec};
 use sprout_common::sections::{self, SectionLayout, Shape};
 use sprout_common::{Obstacle, ReferencePoint, Scenario, ShapeBounds, kinematics};
 use sprout_planner::{GrowthPlanner, Plan, PlanOutcome, PlannerSettings, PlanningProblem};

@@ -9,10 +9,8 @@ use serde::{Deserialize, Serialize};
 use crate::sections::{MAX_SECTIONS, SectionLayout, Shape};
 use crate::types::{Bounds, Obstacle, ShapeBounds, Weights};
 
-mod planner;
+pub mod planner;
 mod validate;
-
-pub use planner::{PlannerConfig, PlannerEnabled};
 
 /// Largest horizon a [`ReferenceWindow`](crate) can carry over IPC.
 pub const MAX_HORIZON: usize = 64;
@@ -74,9 +72,8 @@ pub struct Scenario {
     pub controller: ControllerSpec,
     #[serde(default)]
     pub plant: PlantSpec,
-    /// Growth planner ahead of the NMPC (`[planner]`, see [`PlannerConfig`]).
-    #[serde(default, skip_serializing_if = "PlannerConfig::is_default")]
-    pub planner: PlannerConfig,
+    #[serde(default, skip_serializing_if = "planner::PlannerConfig::is_default")]
+    pub planner: planner::PlannerConfig,
     /// Optional weight/seed grid (robustness study).
     #[serde(default)]
     pub robustness: Option<RobustnessSpec>,

@@ -1,7 +1,8 @@
 use super::*;
 use sprout_common::Bounds;
 use sprout_common::rng::SplitMix64;
-use sprout_common::scenario::{AvoidMode, PlannerEnabled};
+use sprout_common::scenario::AvoidMode;
+use sprout_common::scenario::planner::PlannerEnabled;
 use sprout_planner::fields::{self, Field, TIP_RADIUS};
 
 fn world_of(field: &Field) -> PlanWorld {

@@ -1,5 +1,5 @@
 //! The `sprout` runner: closes the loop between a controller, the plant and
-//! a reference, records the run and computes the metrics of SPEC §5.
+//! a reference, records the run and computes the metrics of docs/model.md §5.
 //!
 //! The library part exists so the tests and the benches call the same
 //! closed loop, launcher, recorder, metrics and plots as the CLI. The
@@ -10,6 +10,7 @@ pub mod bench_latency;
 pub use plots::latency as latency_plot;
 pub mod launcher;
 pub mod metrics;
+pub mod numbers;
 pub mod ops;
 pub mod plots;
 pub mod recording;

@@ -63,11 +63,33 @@ enum BenchCommand {
     /// the latencies and jitter of a live realtime run. Prints a table and
     /// writes DIR/latency.json and DIR/latency.png.
     Latency(LatencyArgs),
-    /// Goal reaching through random feasible fields of 1–6 spheres with
-    /// whole-body avoidance (the generator: `src/bench_obstacles.rs`), and
-    /// with `--map-size` the cost of far obstacle maps. Prints a table and
-    /// writes DIR/obstacles.json and the field files DIR/fields/*.toml.
+    /// Goal reaching through random feasible obstacle fields with
+    /// whole-body avoidance, each with the growth planner off and on (the
+    /// generator: `sprout_planner::fields`), and with `--map-size` the cost
+    /// of far obstacle maps. Prints a table and writes DIR/obstacles.json
+    /// and the field files DIR/fields/*.toml.
     Obstacles(ObstaclesArgs),
+    /// Every built-in scenario in closed loop (SQP and RTI), reduced to the
+    /// numbers that define its behaviour (cost, tip RMSE, final error,
+    /// steps, bound violation, clearance, capped steps) and compared with a
+    /// saved baseline: a refactor moves none.
+    Numbers(NumbersArgs),
+}
+
+#[derive(clap::Args)]
+struct NumbersArgs {
+    /// Write the numbers to FILE as a new baseline (JSON).
+    #[arg(long, value_name = "FILE")]
+    save: Option<PathBuf>,
+    /// Compare with the baseline in FILE (each row: same, MOVED or new).
+    #[arg(long, value_name = "FILE")]
+    baseline: Option<PathBuf>,
+    /// Leave out the robustness grid (the slowest built-in).
+    #[arg(long)]
+    quick: bool,
+    /// Only the scenarios whose name contains this.
+    #[arg(long)]
+    only: Option<String>,
 }
 
 #[derive(clap::Args)]
@@ -83,6 +105,16 @@ struct ObstaclesArgs {
     /// Seed of the field generator.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Sections of the robot (1–4).
+    #[arg(
+        long,
+        default_value_t = 1,
+        value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=4)
+    )]
+    sections: usize,
+    /// Fields: spheres near the straight path (random) or a wall across it.
+    #[arg(long, value_enum, default_value_t = bench_obstacles::FieldKind::Random)]
+    kind: bench_obstacles::FieldKind,
     /// Far-sphere counts added to the first field, comma-separated
     /// (e.g. 10,100,1000,10000).
     #[arg(long, value_delimiter = ',')]
@@ -258,6 +290,9 @@ fn main() -> ExitCode {
         Command::Bench {
             which: BenchCommand::Obstacles(args),
         } => bench_obstacles(&args),
+        Command::Bench {
+            which: BenchCommand::Numbers(args),
+        } => bench_numbers(&args),
         Command::BenchPeer(args) => sprout::bench_latency::run_peer(&args).map_err(Failure::Run),
     };
     match result {
@@ -448,10 +483,31 @@ fn bench_obstacles(args: &ObstaclesArgs) -> Result<(), Failure> {
     let req = bench_obstacles::ObstacleBenchRequest {
         fields: args.fields,
         seed: args.seed,
+        sections: args.sections,
+        kind: args.kind,
         map_sizes: args.map_size.clone(),
         out: args.out.clone(),
     };
     print!("{}", bench_obstacles::run(&req)?);
+    Ok(())
+}
+
+fn bench_numbers(args: &NumbersArgs) -> Result<(), Failure> {
+    // Read the baseline first: a wrong path fails before minutes of runs.
+    let base = match &args.baseline {
+        Some(path) => Some(sprout::numbers::load(path).map_err(Failure::Usage)?),
+        None => None,
+    };
+    let req = sprout::numbers::NumbersRequest {
+        quick: args.quick,
+        only: args.only.clone(),
+    };
+    let now = sprout::numbers::measure(&req)?;
+    print!("{}", sprout::numbers::table(&now, base.as_ref()));
+    if let Some(path) = &args.save {
+        sprout::numbers::save(path, &now)?;
+        println!("saved {} rows to {}", now.len(), path.display());
+    }
     Ok(())
 }
 

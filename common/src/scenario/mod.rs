@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 use crate::sections::{MAX_SECTIONS, SectionLayout, Shape};
 use crate::types::{Bounds, Obstacle, ShapeBounds, Weights};
 
+pub mod planner;
 mod validate;
 
 /// Largest horizon a [`ReferenceWindow`](crate) can carry over IPC.
@@ -71,6 +72,8 @@ pub struct Scenario {
     pub controller: ControllerSpec,
     #[serde(default)]
     pub plant: PlantSpec,
+    #[serde(default, skip_serializing_if = "planner::PlannerConfig::is_default")]
+    pub planner: planner::PlannerConfig,
     /// Optional weight/seed grid (robustness study).
     #[serde(default)]
     pub robustness: Option<RobustnessSpec>,

@@ -1,9 +1,10 @@
 //! A controller step allocates nothing after construction, for any number
-//! of sections (SPEC §7): a counting `#[global_allocator]` (per thread,
-//! only while a flag is on) over closed-loop steps of 1-, 2- and 3-section
-//! robots, SQP and RTI, whole-body avoidance with an obstacle in the way.
-//! (The workspace's patched Clarabel resets its solve timers in place; see
-//! the root test `tests/no_alloc.rs`, which also covers the plant.)
+//! of sections (`docs/model.md` §7): a counting `#[global_allocator]` (per
+//! thread, only while a flag is on) over closed-loop steps of 1-, 2- and
+//! 3-section robots, SQP and RTI, whole-body avoidance with an obstacle in
+//! the way. (The workspace's patched Clarabel resets its solve timers in
+//! place; see the root test binary `tests/no_alloc/`, which also covers the
+//! plant.)
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;

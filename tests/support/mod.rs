@@ -421,16 +421,22 @@ pub fn require_tool(what: &str, probe: impl FnOnce() -> Result<(), String>) -> b
     false
 }
 
-/// A [`require_tool`] probe: `program args` starts and exits 0.
+/// A [`require_tool`] probe: `program args` starts and exits 0. Its
+/// reason is the last line of stderr (a Python traceback ends with the
+/// error itself).
 pub fn runs(program: &str, args: &[&str]) -> Result<(), String> {
     match Command::new(program).args(args).output() {
         Ok(o) if o.status.success() => Ok(()),
-        Ok(o) => Err(format!(
-            "`{program} {}` exited with {}: {}",
-            args.join(" "),
-            o.status,
-            String::from_utf8_lossy(&o.stderr).trim()
-        )),
+        Ok(o) => {
+            let stderr = String::from_utf8_lossy(&o.stderr);
+            let last = stderr.lines().rev().find(|l| !l.trim().is_empty());
+            Err(format!(
+                "`{program} {}` exited with {}: {}",
+                args.join(" "),
+                o.status,
+                last.unwrap_or("").trim()
+            ))
+        }
         Err(e) => Err(format!("{program}: {e}")),
     }
 }

@@ -26,6 +26,8 @@
 //!   `sprout/<instance>/gateway/<zid>` and watches the others' tokens; one
 //!   `sprout-gateway:` line on stderr per change.
 
+#![warn(missing_docs)]
+
 pub mod wire;
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -55,6 +57,7 @@ const POLL: Duration = Duration::from_millis(100);
 /// What one gateway does.
 #[derive(Debug, Clone)]
 pub struct Options {
+    /// The instance whose topics are forwarded.
     pub instance: Instance,
     /// zenoh endpoints to connect to (`tcp/127.0.0.1:7447`).
     pub connect: Vec<String>,
@@ -187,66 +190,11 @@ pub fn run(opts: &Options) -> Result<()> {
         .map_err(|e| anyhow!("cannot open the zenoh session: {e}"))?;
     let zid = session.zid().to_string();
     let inst = opts.instance.clone();
-
-    // Link up/down: the other gateways' liveliness tokens.
-    let token_key = format!("sprout/{inst}/gateway/{zid}");
-    let _token = session
-        .liveliness()
-        .declare_token(token_key)
-        .wait()
-        .map_err(|e| anyhow!("zenoh liveliness token: {e}"))?;
-    let own = zid.clone();
-    let _peers = session
-        .liveliness()
-        .declare_subscriber(format!("sprout/{inst}/gateway/*"))
-        .history(true)
-        .callback(move |sample| {
-            let key = sample.key_expr().as_str();
-            let peer = key.rsplit('/').next().unwrap_or(key);
-            if peer == own {
-                return;
-            }
-            match sample.kind() {
-                SampleKind::Put => eprintln!("{LOG} link up: gateway {peer} reachable"),
-                SampleKind::Delete => eprintln!(
-                    "{LOG} link down: gateway {peer} lost (nothing is forwarded to or from it; \
-                     the plant's watchdog stops a plant without inputs)"
-                ),
-            }
-        })
-        .wait()
-        .map_err(|e| anyhow!("zenoh liveliness subscriber: {e}"))?;
+    let (token, peers) = watch_gateways(&session, &inst, &zid)?;
 
     let stop = Arc::new(AtomicBool::new(false));
     let (done_tx, done_rx) = mpsc::channel::<(String, Result<()>)>();
-    let mut threads = Vec::new();
-    let max_age_ns = u64::try_from(opts.max_input_age.as_nanos()).unwrap_or(u64::MAX);
-    let directions = opts.export.iter().map(|&t| (true, t));
-    for (export_it, topic) in directions.chain(opts.import.iter().map(|&t| (false, t))) {
-        let ctx = Ctx {
-            session: session.clone(),
-            instance: inst.clone(),
-            // The JSON mirror is published by the exporting side only.
-            json: export_it && opts.json,
-            max_age_ns,
-            stop: stop.clone(),
-        };
-        let done = done_tx.clone();
-        let name = format!("{} {topic}", if export_it { "export" } else { "import" });
-        threads.push(std::thread::spawn(move || {
-            let r = match (export_it, topic) {
-                (true, Topic::State) => export::<PlantState>(&ctx),
-                (true, Topic::Input) => export::<ControlInput>(&ctx),
-                (true, Topic::Reference) => export::<ReferenceWindow>(&ctx),
-                (true, Topic::Plan) => export::<PredictedPath>(&ctx),
-                (false, Topic::State) => import::<PlantState>(&ctx),
-                (false, Topic::Input) => import::<ControlInput>(&ctx),
-                (false, Topic::Reference) => import::<ReferenceWindow>(&ctx),
-                (false, Topic::Plan) => import::<PredictedPath>(&ctx),
-            };
-            let _ = done.send((name, r));
-        }));
-    }
+    let threads = spawn_forwarders(opts, &session, &stop, &done_tx);
     drop(done_tx);
     let names = |ts: &[Topic]| {
         if ts.is_empty() {
@@ -279,11 +227,91 @@ pub fn run(opts: &Options) -> Result<()> {
             result = Err(e.context(name));
         }
     }
-    drop(_peers);
-    drop(_token);
+    drop(peers);
+    drop(token);
     let _ = session.close().wait();
     eprintln!("{LOG} stopped");
     result
+}
+
+/// Link up/down: declare this gateway's liveliness token and log the other
+/// gateways' tokens appearing and going. Both live as long as the returned
+/// handles.
+fn watch_gateways(
+    session: &zenoh::Session,
+    inst: &Instance,
+    zid: &str,
+) -> Result<(
+    zenoh::liveliness::LivelinessToken,
+    zenoh::pubsub::Subscriber<()>,
+)> {
+    let token_key = format!("sprout/{inst}/gateway/{zid}");
+    let token = session
+        .liveliness()
+        .declare_token(token_key)
+        .wait()
+        .map_err(|e| anyhow!("zenoh liveliness token: {e}"))?;
+    let own = zid.to_string();
+    let peers = session
+        .liveliness()
+        .declare_subscriber(format!("sprout/{inst}/gateway/*"))
+        .history(true)
+        .callback(move |sample| {
+            let key = sample.key_expr().as_str();
+            let peer = key.rsplit('/').next().unwrap_or(key);
+            if peer == own {
+                return;
+            }
+            match sample.kind() {
+                SampleKind::Put => eprintln!("{LOG} link up: gateway {peer} reachable"),
+                SampleKind::Delete => eprintln!(
+                    "{LOG} link down: gateway {peer} lost (nothing is forwarded to or from it; \
+                     the plant's watchdog stops a plant without inputs)"
+                ),
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow!("zenoh liveliness subscriber: {e}"))?;
+    Ok((token, peers))
+}
+
+/// One thread per forwarded topic and direction; each sends its name and
+/// result on `done` when it ends.
+fn spawn_forwarders(
+    opts: &Options,
+    session: &zenoh::Session,
+    stop: &Arc<AtomicBool>,
+    done: &mpsc::Sender<(String, Result<()>)>,
+) -> Vec<std::thread::JoinHandle<()>> {
+    let max_age_ns = u64::try_from(opts.max_input_age.as_nanos()).unwrap_or(u64::MAX);
+    let directions = opts.export.iter().map(|&t| (true, t));
+    let mut threads = Vec::new();
+    for (export_it, topic) in directions.chain(opts.import.iter().map(|&t| (false, t))) {
+        let ctx = Ctx {
+            session: session.clone(),
+            instance: opts.instance.clone(),
+            // The JSON mirror is published by the exporting side only.
+            json: export_it && opts.json,
+            max_age_ns,
+            stop: stop.clone(),
+        };
+        let done = done.clone();
+        let name = format!("{} {topic}", if export_it { "export" } else { "import" });
+        threads.push(std::thread::spawn(move || {
+            let r = match (export_it, topic) {
+                (true, Topic::State) => export::<PlantState>(&ctx),
+                (true, Topic::Input) => export::<ControlInput>(&ctx),
+                (true, Topic::Reference) => export::<ReferenceWindow>(&ctx),
+                (true, Topic::Plan) => export::<PredictedPath>(&ctx),
+                (false, Topic::State) => import::<PlantState>(&ctx),
+                (false, Topic::Input) => import::<ControlInput>(&ctx),
+                (false, Topic::Reference) => import::<ReferenceWindow>(&ctx),
+                (false, Topic::Plan) => import::<PredictedPath>(&ctx),
+            };
+            let _ = done.send((name, r));
+        }));
+    }
+    threads
 }
 
 fn endpoints(opts: &Options) -> String {

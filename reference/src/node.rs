@@ -6,7 +6,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Result, anyhow, bail};
 use sprout_common::scenario::MAX_HORIZON;
-use sprout_common::{PlantFlags, ReferencePoint};
+use sprout_common::{PlantFlags, ReferencePoint, Scenario};
+use sprout_ipc::link::{Link, Publisher, Subscriber};
 use sprout_ipc::msg::{PlantState, ReferenceWindow, now_ns};
 use sprout_node::wait::wait_matching;
 use sprout_node::{Clock, ProcessArgs, open_role};
@@ -21,13 +22,7 @@ pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
     let instance = args.instance()?;
     let link = open_role("reference", &instance)?;
     let windows = link.publisher::<ReferenceWindow>()?;
-    let mut states = link.subscriber::<PlantState>()?;
-    let mut resubscribed = Instant::now();
-    let reference = Reference::from_spec(&scenario.reference);
-    let ts = scenario.ts;
-    let mut points = [ReferencePoint::default(); MAX_HORIZON];
-    let mut window = ReferenceWindow::EMPTY;
-    let mut seq = 0u64;
+    let states = link.subscriber::<PlantState>()?;
     let rate = match args.clock {
         Clock::Lockstep => "one window per plant state".to_string(),
         Clock::Realtime => format!("windows at {rate_hz} Hz"),
@@ -37,81 +32,131 @@ pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
         &scenario.name,
         format_args!(
             "{rate}, {} samples of {} s",
-            scenario.controller.horizon, ts
+            scenario.controller.horizon, scenario.ts
         ),
     );
-    let mut publish = |t0: f64, window: &mut ReferenceWindow| -> Result<()> {
-        sprout_node::log::set_sim_time(t0);
-        seq += 1;
-        reference.window_into(t0, ts, &mut points);
-        window.seq = seq;
-        window.t0 = t0;
-        window.dt = ts;
-        window.set_points(&points)?;
-        windows.publish(window)?;
-        Ok(())
-    };
+    let mut out = Windows::new(&scenario, &windows);
     match args.clock {
-        Clock::Lockstep => loop {
-            if link.termination_requested() {
-                bail!("reference: terminated");
-            }
-            let refresh = || Ok(windows.update_connections()?);
-            let Some(state) = wait_matching(&states, args.timeout(), &refresh, |_| true)? else {
-                bail!("reference: no plant state within {:?}", args.timeout());
-            };
-            if state.has(PlantFlags::FINAL) {
-                return Ok(());
-            }
-            publish(state.sim_time, &mut window)?;
-        },
-        Clock::Realtime => {
-            if !(rate_hz.is_finite() && rate_hz > 0.0) {
-                bail!("reference: rate must be > 0 Hz, got {rate_hz}");
-            }
-            // Time comes from the plant (the master clock): the newest
-            // state's sim time plus its age, so the windows line up with the
-            // plant's time however the processes were started.
-            let period = Duration::from_secs_f64(1.0 / rate_hz);
-            let refresh = || Ok(windows.update_connections()?);
-            let mut newest = wait_matching(&states, args.timeout(), &refresh, |_| true)?
-                .ok_or_else(|| anyhow!("reference: no plant state within {:?}", args.timeout()))?;
-            let mut next = Instant::now();
-            let mut plant_quiet = false;
-            loop {
-                if link.termination_requested() {
-                    bail!("reference: terminated");
-                }
-                if let Some(state) = states.latest()? {
-                    newest = state;
-                }
-                if newest.has(PlantFlags::FINAL) {
-                    return Ok(());
-                }
-                let age = now_ns().saturating_sub(newest.stamp_ns) as f64 * 1e-9;
-                if (age > 1.0) != plant_quiet {
-                    plant_quiet = age > 1.0;
-                    if plant_quiet {
-                        warn!(
-                            "no plant state for {age:.1} s: windows follow the wall clock from the last one"
-                        );
-                    } else {
-                        info!("plant states again: no plant state cleared");
-                    }
-                }
-                if age > args.peer_timeout {
-                    bail!("reference: no plant state for {age:.1} s");
-                }
-                // See the controller: a restarted plant may need a fresh
-                // subscription to be seen.
-                if age > 1.0 && resubscribed.elapsed() > Duration::from_secs(1) {
-                    states = link.subscriber::<PlantState>()?;
-                    resubscribed = Instant::now();
-                }
-                publish(newest.sim_time + age, &mut window)?;
-                next += period;
-                std::thread::sleep(next.saturating_duration_since(Instant::now()));
+        Clock::Lockstep => reference_lockstep(args, &link, &states, &mut out),
+        Clock::Realtime => reference_realtime(args, &link, states, &mut out, rate_hz),
+    }
+}
+
+/// The windows this process publishes: numbered 1, 2, … and sampled every
+/// `ts` from the time they start at.
+struct Windows<'a> {
+    reference: Reference,
+    ts: f64,
+    points: [ReferencePoint; MAX_HORIZON],
+    window: ReferenceWindow,
+    seq: u64,
+    publisher: &'a Publisher<ReferenceWindow>,
+}
+
+impl<'a> Windows<'a> {
+    fn new(scenario: &Scenario, publisher: &'a Publisher<ReferenceWindow>) -> Self {
+        Self {
+            reference: Reference::from_spec(&scenario.reference),
+            ts: scenario.ts,
+            points: [ReferencePoint::default(); MAX_HORIZON],
+            window: ReferenceWindow::EMPTY,
+            seq: 0,
+            publisher,
+        }
+    }
+
+    /// Publish the window that starts at `t0` (s).
+    fn publish(&mut self, t0: f64) -> Result<()> {
+        sprout_node::log::set_sim_time(t0);
+        self.seq += 1;
+        self.reference.window_into(t0, self.ts, &mut self.points);
+        self.window.seq = self.seq;
+        self.window.t0 = t0;
+        self.window.dt = self.ts;
+        self.window.set_points(&self.points)?;
+        self.publisher.publish(&self.window)?;
+        Ok(())
+    }
+
+    fn refresh(&self) -> Result<()> {
+        Ok(self.publisher.update_connections()?)
+    }
+}
+
+/// One window per plant state, starting at its time, until the final state.
+fn reference_lockstep(
+    args: &ProcessArgs,
+    link: &Link,
+    states: &Subscriber<PlantState>,
+    out: &mut Windows,
+) -> Result<()> {
+    loop {
+        if link.termination_requested() {
+            bail!("reference: terminated");
+        }
+        let refresh = || out.refresh();
+        let Some(state) = wait_matching(states, args.timeout(), &refresh, |_| true)? else {
+            bail!("reference: no plant state within {:?}", args.timeout());
+        };
+        if state.has(PlantFlags::FINAL) {
+            return Ok(());
+        }
+        out.publish(state.sim_time)?;
+    }
+}
+
+/// Windows at `rate_hz` on the wall clock. Time comes from the plant (the
+/// master clock): the newest state's sim time plus its age, so the windows
+/// line up with the plant's time however the processes were started.
+fn reference_realtime(
+    args: &ProcessArgs,
+    link: &Link,
+    mut states: Subscriber<PlantState>,
+    out: &mut Windows,
+    rate_hz: f64,
+) -> Result<()> {
+    if !(rate_hz.is_finite() && rate_hz > 0.0) {
+        bail!("reference: rate must be > 0 Hz, got {rate_hz}");
+    }
+    let period = Duration::from_secs_f64(1.0 / rate_hz);
+    let mut resubscribed = Instant::now();
+    let refresh = || out.refresh();
+    let mut newest = wait_matching(&states, args.timeout(), &refresh, |_| true)?
+        .ok_or_else(|| anyhow!("reference: no plant state within {:?}", args.timeout()))?;
+    let mut next = Instant::now();
+    let mut plant_quiet = false;
+    loop {
+        if link.termination_requested() {
+            bail!("reference: terminated");
+        }
+        if let Some(state) = states.latest()? {
+            newest = state;
+        }
+        if newest.has(PlantFlags::FINAL) {
+            return Ok(());
+        }
+        let age = now_ns().saturating_sub(newest.stamp_ns) as f64 * 1e-9;
+        if (age > 1.0) != plant_quiet {
+            plant_quiet = age > 1.0;
+            if plant_quiet {
+                warn!(
+                    "no plant state for {age:.1} s: windows follow the wall clock from the last one"
+                );
+            } else {
+                info!("plant states again: no plant state cleared");
             }
         }
+        if age > args.peer_timeout {
+            bail!("reference: no plant state for {age:.1} s");
+        }
+        // A restarted plant may need a fresh subscription to be seen (as in
+        // the controller).
+        if age > 1.0 && resubscribed.elapsed() > Duration::from_secs(1) {
+            states = link.subscriber::<PlantState>()?;
+            resubscribed = Instant::now();
+        }
+        out.publish(newest.sim_time + age)?;
+        next += period;
+        std::thread::sleep(next.saturating_duration_since(Instant::now()));
     }
 }

@@ -7,18 +7,28 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use crate::sections::{MAX_SECTIONS, SectionLayout, Shape};
-use crate::types::{Bounds, Obstacle, ShapeBounds, Weights};
+use crate::types::{Bounds, Obstacle, ShapeBounds};
 
+mod controller;
+mod initial;
 mod validate;
+
+pub use controller::{
+    ControllerKind, ControllerSpec, InputPenalty, PredictionModel, QpSolver, SolveMode,
+};
+pub use initial::{InitialShape, PerSection};
 
 /// Largest horizon a [`ReferenceWindow`](crate) can carry over IPC.
 pub const MAX_HORIZON: usize = 64;
 
+/// One experiment: robot, obstacles, reference, controller and plant, as
+/// read from a scenario file and checked by [`Scenario::validate`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Scenario {
     /// Short identifier (used in output and service names).
     pub name: String,
+    /// One line for `sprout list` and reports.
     #[serde(default)]
     pub description: String,
     /// Controller sample time `Ts` (s).
@@ -26,13 +36,14 @@ pub struct Scenario {
     pub ts: f64,
     /// Run length (s). Goal-reaching runs may stop earlier.
     pub duration: f64,
-    /// Stop at the first sample where ‖p − goal‖ < tolerance (SPEC §5).
+    /// Stop at the first sample where ‖p − goal‖ < tolerance (docs/model.md §5).
     #[serde(default)]
     pub stop_at_goal: bool,
+    /// The goal distance (m) that counts as reached (stop rule, metrics).
     #[serde(default = "default_goal_tolerance")]
     pub goal_tolerance: f64,
     /// Lengths `ℓ_1 … ℓ_{n−1}` of the fixed proximal sections of a
-    /// multi-section robot (m, each finite and positive; SPEC §7); absent
+    /// multi-section robot (m, each finite and positive; docs/model.md §7); absent
     /// or empty = one section. At most `MAX_SECTIONS − 1` = 3 entries.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub proximal_lengths: Vec<f64>,
@@ -42,10 +53,11 @@ pub struct Scenario {
     /// Radius of the tip for obstacle clearance (m).
     #[serde(default)]
     pub tip_radius: f64,
+    /// Spherical keep-out zones.
     #[serde(default)]
     pub obstacles: Vec<Obstacle>,
-    /// What the OCP keeps out of the obstacles (SPEC §6): the whole body
-    /// (default) or only the tip (SPEC §3, the report's formulation).
+    /// What the OCP keeps out of the obstacles (docs/model.md §6): the whole body
+    /// (default) or only the tip (docs/model.md §3, the report's formulation).
     #[serde(default)]
     pub avoid: AvoidMode,
     /// Radius of the body tube around the centreline (m); default
@@ -66,101 +78,17 @@ pub struct Scenario {
     /// `proximal_lengths` (one section: use `bounds`).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub section_bounds: Vec<SectionBounds>,
+    /// What the tip follows.
     pub reference: ReferenceSpec,
+    /// The controller and its solver.
     #[serde(default)]
     pub controller: ControllerSpec,
+    /// The plant process: rate, watchdog, disturbance.
     #[serde(default)]
     pub plant: PlantSpec,
     /// Optional weight/seed grid (robustness study).
     #[serde(default)]
     pub robustness: Option<RobustnessSpec>,
-}
-
-/// `initial.theta` / `initial.phi`: one number (one section only) or an
-/// array with one value per section.
-#[derive(Debug, Clone, PartialEq)]
-pub enum PerSection {
-    One(f64),
-    Each(Vec<f64>),
-}
-
-impl PerSection {
-    /// The values as given.
-    pub fn values(&self) -> &[f64] {
-        match self {
-            PerSection::One(v) => std::slice::from_ref(v),
-            PerSection::Each(v) => v,
-        }
-    }
-}
-
-impl From<f64> for PerSection {
-    fn from(v: f64) -> Self {
-        PerSection::One(v)
-    }
-}
-
-impl Serialize for PerSection {
-    fn serialize<S: serde::Serializer>(&self, ser: S) -> Result<S::Ok, S::Error> {
-        match self {
-            PerSection::One(v) => ser.serialize_f64(*v),
-            PerSection::Each(v) => v.serialize(ser),
-        }
-    }
-}
-
-impl<'de> Deserialize<'de> for PerSection {
-    fn deserialize<D: serde::Deserializer<'de>>(de: D) -> Result<Self, D::Error> {
-        struct Visitor;
-        impl<'de> serde::de::Visitor<'de> for Visitor {
-            type Value = PerSection;
-            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-                f.write_str("a number or an array of numbers (one per section)")
-            }
-            fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<PerSection, E> {
-                Ok(PerSection::One(v))
-            }
-            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<PerSection, E> {
-                Ok(PerSection::One(v as f64))
-            }
-            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<PerSection, E> {
-                Ok(PerSection::One(v as f64))
-            }
-            fn visit_seq<A: serde::de::SeqAccess<'de>>(
-                self,
-                mut seq: A,
-            ) -> Result<PerSection, A::Error> {
-                let mut out = Vec::new();
-                while let Some(v) = seq.next_element::<f64>()? {
-                    out.push(v);
-                }
-                Ok(PerSection::Each(out))
-            }
-        }
-        de.deserialize_any(Visitor)
-    }
-}
-
-/// The scenario's `initial = { s, theta, phi }`: arc length of the distal
-/// (growing) section and every section's bending angles (SPEC §7).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct InitialShape {
-    /// Distal arc length `s` (m).
-    pub s: f64,
-    /// `θ_1 … θ_n` (rad).
-    pub theta: PerSection,
-    /// `φ_1 … φ_n` (rad).
-    pub phi: PerSection,
-}
-
-impl InitialShape {
-    /// One section's `[s, θ, φ]` (the old `Configuration::to_vector`); for
-    /// several sections the first section's angles — use
-    /// [`Scenario::initial_shape`] there.
-    pub fn to_vector(&self) -> Vector3<f64> {
-        Vector3::new(self.s, self.theta.values()[0], self.phi.values()[0])
-    }
 }
 
 /// Per-section angle bounds (`[[section_bounds]]`); every key optional,
@@ -186,15 +114,16 @@ pub struct SectionBounds {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum AvoidMode {
-    /// The whole body: `min_σ ‖b(σ; q_k) − c_j‖ ≥ r_j + r_body` (SPEC §6),
+    /// The whole body: `min_σ ‖b(σ; q_k) − c_j‖ ≥ r_j + r_body` (docs/model.md §6),
     /// and the tip with `r_tip` where that is larger.
     #[default]
     Body,
-    /// Only the tip: `‖fk(q_k) − c_j‖ ≥ r_j + r_tip` (SPEC §3).
+    /// Only the tip: `‖fk(q_k) − c_j‖ ≥ r_j + r_tip` (docs/model.md §3).
     Tip,
 }
 
 impl AvoidMode {
+    /// The scenario file's spelling, for output.
     pub fn name(self) -> &'static str {
         match self {
             AvoidMode::Body => "body",
@@ -215,25 +144,39 @@ fn default_goal_tolerance() -> f64 {
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum ReferenceSpec {
     /// One goal for the whole run (m).
-    Goal { position: [f64; 3] },
+    Goal {
+        /// The goal (m).
+        position: [f64; 3],
+    },
     /// Piecewise-constant goals: each holds from its `t` until the next one.
-    Setpoints { points: Vec<TimedPoint> },
+    Setpoints {
+        /// The goals, in increasing time.
+        points: Vec<TimedPoint>,
+    },
     /// `x = cx + a cos(ωt)`, `y = cy + a sin(ωt)`, `z = z0 + vz t`.
     Helix {
+        /// `a` (m).
         #[serde(default = "one")]
         radius: f64,
+        /// `ω` (rad/s).
         #[serde(default = "quarter")]
         omega: f64,
+        /// `[cx, cy]` (m).
         #[serde(default)]
         center: [f64; 2],
+        /// Height at t = 0 (m).
         #[serde(default = "two")]
         z0: f64,
+        /// Climb rate (m/s).
         #[serde(default = "fifth")]
         vz: f64,
     },
     /// A user path: tip positions at times, linearly interpolated, held at
     /// both ends.
-    Path { points: Vec<TimedPoint> },
+    Path {
+        /// The path's points, in increasing time.
+        points: Vec<TimedPoint>,
+    },
 }
 
 fn one() -> f64 {
@@ -249,6 +192,7 @@ fn fifth() -> f64 {
     0.2
 }
 
+/// A tip position at a time: one set point or one path point.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TimedPoint {
@@ -258,98 +202,7 @@ pub struct TimedPoint {
     pub position: [f64; 3],
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
-pub enum ControllerKind {
-    #[default]
-    Nmpc,
-    Jacobian,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
-pub enum SolveMode {
-    /// Iterate SQP to the KKT tolerance each sample.
-    #[default]
-    Sqp,
-    /// Real-time iteration: one QP per sample.
-    Rti,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
-pub enum PredictionModel {
-    /// `q⁺ = q + Ts u`, `p = fk(q)`: consistent with the plant.
-    #[default]
-    Exact,
-    /// The report's 6-state model with explicit Euler on p.
-    Euler6,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
-pub enum InputPenalty {
-    /// Penalise `u_k − u_{k−1}`.
-    #[default]
-    DeltaU,
-    /// Penalise `u_k`.
-    U,
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ControllerSpec {
-    pub kind: ControllerKind,
-    pub horizon: usize,
-    pub mode: SolveMode,
-    pub model: PredictionModel,
-    pub penalty: InputPenalty,
-    /// `false` drops every bound in controller and plant (SPEC §3).
-    pub constraints: bool,
-    pub weights: Weights,
-    /// Diagonal gain K of the Jacobian baseline.
-    pub jacobian_gain: [f64; 3],
-    pub max_sqp_iterations: usize,
-    /// KKT residual (∞-norm) that counts as converged.
-    pub kkt_tolerance: f64,
-    /// Per-step time budget for the solver (s); 0 = no limit.
-    pub time_budget: f64,
-    /// The QP solver of each SQP iteration.
-    pub qp_solver: QpSolver,
-}
-
-/// The QP solver of each SQP iteration.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
-pub enum QpSolver {
-    /// A banded interior-point solver (cost per iteration linear in the
-    /// horizon: the stage-ordered plan's normal matrix is banded), with
-    /// Clarabel for any QP it does not solve.
-    #[default]
-    Banded,
-    /// Clarabel only (general sparse LDLᵀ).
-    Clarabel,
-}
-
-impl Default for ControllerSpec {
-    fn default() -> Self {
-        Self {
-            kind: ControllerKind::Nmpc,
-            horizon: 10,
-            mode: SolveMode::Sqp,
-            model: PredictionModel::Exact,
-            penalty: InputPenalty::DeltaU,
-            constraints: true,
-            weights: Weights::default(),
-            jacobian_gain: [1.0; 3],
-            max_sqp_iterations: 20,
-            kkt_tolerance: 1e-6,
-            time_budget: 0.0,
-            qp_solver: QpSolver::Banded,
-        }
-    }
-}
-
+/// The `[plant]` table; every key optional.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PlantSpec {
@@ -357,6 +210,7 @@ pub struct PlantSpec {
     pub rate_hz: f64,
     /// No fresh input for this many controller periods → safe input.
     pub watchdog_periods: f64,
+    /// An input disturbance (robustness runs); none by default.
     pub disturbance: Option<DisturbanceSpec>,
 }
 
@@ -375,9 +229,12 @@ impl Default for PlantSpec {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DisturbanceSpec {
+    /// Standard deviation per input `[ṡ, θ̇, φ̇]` (≥ 0).
     pub sigma: [f64; 3],
+    /// Mean per input.
     #[serde(default)]
     pub bias: [f64; 3],
+    /// Seed of the draws: the same seed, the same run.
     #[serde(default = "default_seed")]
     pub seed: u64,
 }
@@ -390,37 +247,50 @@ fn default_seed() -> u64 {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RobustnessSpec {
+    /// Disturbance seeds every grid point runs with.
     pub seeds: Vec<u64>,
+    /// The weights to compare.
     pub grid: Vec<GridPoint>,
     /// Also run each point without constraints.
     #[serde(default)]
     pub with_unconstrained: bool,
 }
 
+/// One weight setting of a robustness study.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GridPoint {
     /// Position weights `[x, y, z]`.
     pub q: [f64; 3],
+    /// Input weights `[ṡ, θ̇, φ̇]`.
     pub r: [f64; 3],
 }
 
 /// A scenario that failed to load or validate.
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
+    /// Not TOML, or not the schema (an unknown key, a wrong type).
     #[error("{source_name}: {message}")]
     Parse {
+        /// The file or built-in the text came from.
         source_name: String,
+        /// The parser's message (names the key).
         message: String,
     },
+    /// A value out of its range; `key` is the scenario key as written.
     #[error("{source_name}: `{key}`: {problem}")]
     Invalid {
+        /// The file or built-in the scenario came from.
         source_name: String,
+        /// The offending key, e.g. `controller.weights.r[1]`.
         key: String,
+        /// What is wrong with its value.
         problem: String,
     },
+    /// The file (named first) could not be read.
     #[error("{0}: cannot read: {1}")]
     Io(String, std::io::Error),
+    /// Neither a built-in name nor a path.
     #[error(
         "unknown scenario `{0}` (built-in: {builtins}); give a name or a path to a .toml file",
         builtins = crate::builtin::NAMES.join(", ")
@@ -472,10 +342,10 @@ impl Scenario {
     /// ‖u‖∞ at or below which a step holds the robot still.
     pub const STALL_INPUT: f64 = 1e-9;
 
-    /// The goal of a goal-reaching scenario (SPEC §5 stop rule), if any.
-    pub fn stop_goal(&self) -> Option<nalgebra::Vector3<f64>> {
+    /// The goal of a goal-reaching scenario (docs/model.md §5 stop rule), if any.
+    pub fn stop_goal(&self) -> Option<Vector3<f64>> {
         match (&self.reference, self.stop_at_goal) {
-            (ReferenceSpec::Goal { position }, true) => Some(nalgebra::Vector3::from(*position)),
+            (ReferenceSpec::Goal { position }, true) => Some(Vector3::from(*position)),
             _ => None,
         }
     }
@@ -485,7 +355,7 @@ impl Scenario {
         self.body_radius.unwrap_or(self.tip_radius)
     }
 
-    /// The robot's geometry (SPEC §7) from `proximal_lengths`.
+    /// The robot's geometry (docs/model.md §7) from `proximal_lengths`.
     ///
     /// # Panics
     /// If `proximal_lengths` is invalid; [`Scenario::validate`] (run by every

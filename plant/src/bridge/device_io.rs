@@ -201,166 +201,228 @@ pub(super) fn session(
     seq: &mut u64,
 ) -> Option<SessionEnd> {
     let mut decoder = Decoder::new();
-    let mut rejects = RejectLog::new();
     let mut buf = [0u8; 512];
-    let started = Instant::now();
-    let mut last_valid: Option<Instant> = None;
-    let mut hello: Option<u32> = None;
-    let mut traffic = Traffic::new();
-    let mut silent_logged = false;
-    // Frames go out on a deadline grid (next = previous deadline + period),
-    // plus one whenever the value changes.
-    let mut next_keepalive = Instant::now();
-    let mut last_value: Option<Shape> = None;
-    let sections = layout.sections();
-    let end = |why: String, last_valid: Option<Instant>, hello: Option<u32>| {
-        Some(SessionEnd {
-            why,
-            healthy: last_valid.is_some() && hello == Some(protocol::VERSION),
-        })
-    };
-    let hello_frame = protocol::encode_host_hello(sections);
-    if let Err(e) = conn.write_frame(hello_frame.as_bytes()) {
-        return end(format!("write failed: {e}"), None, None);
+    let mut session = Session::new(t, layout, shared);
+    if let Err(e) = conn.write_frame(session.hello_frame.as_bytes()) {
+        return session.end(format!("write failed: {e}"));
     }
-    traffic.tx += hello_frame.len() as u64;
+    session.traffic.tx += session.hello_frame.len() as u64;
     loop {
         if stop.load(Ordering::SeqCst) {
             *seq += 1;
-            let _ = conn
-                .write_frame(protocol::encode_command(*seq, sections, &Shape::zeros()).as_bytes());
-            rejects.flush(true);
+            let _ = conn.write_frame(
+                protocol::encode_command(*seq, session.sections, &Shape::zeros()).as_bytes(),
+            );
+            session.rejects.flush(true);
             info!("stopping: sent u = 0 to the device");
             return None;
         }
-        // Silence bookkeeping.
-        let quiet_for = last_valid.unwrap_or(started).elapsed();
-        let fresh = quiet_for <= t.stale && last_valid.is_some();
-        if !fresh && !silent_logged && last_valid.is_some() {
-            warn!(
-                "device silent for {} ms: commanding u = 0, states flagged DEVICE_STALE",
-                quiet_for.as_millis()
-            );
-            silent_logged = true;
-        }
-        if quiet_for >= t.silence_reconnect {
-            let why = match hello {
-                None => format!(
-                    "no answer to the hello `{}` in {:.1} s",
-                    hello_frame.trim_end(),
-                    quiet_for.as_secs_f64()
-                ),
-                Some(_) => format!("silent for {:.1} s", quiet_for.as_secs_f64()),
-            };
-            return end(why, last_valid, hello);
-        }
-        // Command: the held input while measurements are fresh and the input
-        // is young enough (checked again right before each write), else 0.
-        let target = if fresh {
-            let s = lock(shared);
-            gated(s.command, s.input, t.max_input_age, now_ns())
-        } else {
-            Shape::zeros()
+        let fresh = match session.freshness() {
+            Ok(fresh) => fresh,
+            Err(why) => return session.end(why),
         };
-        let now = Instant::now();
-        let keepalive_due = now >= next_keepalive;
-        if keepalive_due || last_value != Some(target) {
-            *seq += 1;
-            let frame = protocol::encode_command(*seq, sections, &target);
-            if let Err(e) = conn.write_frame(frame.as_bytes()) {
-                return end(format!("write failed: {e}"), last_valid, hello);
-            }
-            traffic.tx += frame.len() as u64;
-            let mut s = lock(shared);
-            s.stats.frames_sent += 1;
-            if s.sent.is_none_or(|(v, _)| v != target) {
-                s.sent = Some((target, *seq));
-            }
-            drop(s);
-            last_value = Some(target);
-            if keepalive_due {
-                next_keepalive += t.keepalive;
-                if next_keepalive <= now {
-                    // Fell behind by a whole period (the process was not
-                    // running): restart the grid rather than burst.
-                    next_keepalive = now + t.keepalive;
-                }
-            }
+        if let Err(why) = session.command(conn, fresh, seq) {
+            return session.end(why);
         }
         // Read until the next keep-alive, at most COMMAND_POLL (a new held
         // command is sent within that).
-        let wait = next_keepalive
+        let wait = session
+            .next_keepalive
             .saturating_duration_since(Instant::now())
             .min(COMMAND_POLL);
         match conn.read_for(&mut buf, wait) {
             Ok(ReadOutcome::Closed) => {
-                return end("device closed the connection".into(), last_valid, hello);
+                return session.end("device closed the connection".into());
             }
             Ok(ReadOutcome::Idle) => {}
             Ok(ReadOutcome::Data(n)) => {
-                traffic.rx += n as u64;
+                session.traffic.rx += n as u64;
                 let mut err = None;
-                decoder.feed(&buf[..n], &mut |r| match r {
-                    // Measurements count only once the device has said it
-                    // speaks our version.
-                    Ok(Frame::Measurement(_)) if hello != Some(protocol::VERSION) => {
-                        lock(shared).stats.before_hello += 1;
-                    }
-                    // A measurement of another robot (field count) is a
-                    // bad line, not a state.
-                    Ok(Frame::Measurement(m)) if m.sections != sections => {
-                        lock(shared).stats.rejected_lines += 1;
-                        rejects.add(Reject::BadFields);
-                    }
-                    Ok(Frame::Measurement(m)) => {
-                        let mut s = lock(shared);
-                        s.measurement = Some((m, Instant::now()));
-                        s.stats.measurements += 1;
-                        last_valid = Some(Instant::now());
-                    }
-                    Ok(Frame::Hello {
-                        version,
-                        sections: theirs,
-                        name,
-                    }) => {
-                        hello = Some(version);
-                        if version != protocol::VERSION {
-                            err = Some(format!(
-                                "device speaks protocol v{version}, this bridge speaks v{}",
-                                protocol::VERSION
-                            ));
-                        } else if theirs != Some(sections as u32) {
-                            // Same protocol, another robot: refused like a
-                            // version mismatch (and not counted healthy).
-                            hello = None;
-                            err = Some(format!(
-                                "device `{name}` has {} section(s), the scenario's robot {sections} (proximal_lengths)",
-                                theirs.unwrap_or(0)
-                            ));
-                        } else {
-                            info!(
-                                "device says hello: `{name}`, protocol {version}, {sections} section(s)"
-                            );
-                        }
-                    }
-                    Ok(Frame::DeviceError(text)) => warn!("device: {text}"),
-                    Ok(Frame::Command { .. }) => rejects.add(Reject::BadFields),
-                    Err(r) => {
-                        lock(shared).stats.rejected_lines += 1;
-                        rejects.add(r);
+                decoder.feed(&buf[..n], &mut |r| {
+                    if let Some(e) = session.frame(r) {
+                        err = Some(e);
                     }
                 });
                 if let Some(e) = err {
-                    return end(e, last_valid, hello);
+                    return session.end(e);
                 }
-                if silent_logged && last_valid.is_some_and(|at| at.elapsed() <= t.stale) {
+                if session.silent_logged
+                    && session.last_valid.is_some_and(|at| at.elapsed() <= t.stale)
+                {
                     info!("device answering again");
-                    silent_logged = false;
+                    session.silent_logged = false;
                 }
             }
-            Err(e) => return end(format!("read failed: {e}"), last_valid, hello),
+            Err(e) => return session.end(format!("read failed: {e}")),
         }
-        rejects.flush(false);
-        traffic.check(t.baud);
+        session.rejects.flush(false);
+        session.traffic.check(t.baud);
+    }
+}
+
+/// What one connection knows: whether the device said hello in our
+/// version, when it last sent a valid measurement, what was last written.
+struct Session<'a> {
+    t: &'a LinkTiming,
+    shared: &'a Mutex<Shared>,
+    sections: usize,
+    hello_frame: String,
+    started: Instant,
+    last_valid: Option<Instant>,
+    /// The version of the device's hello answer (`None`: none yet, or a
+    /// robot of another section count).
+    hello: Option<u32>,
+    silent_logged: bool,
+    /// Frames go out on a deadline grid (next = previous deadline +
+    /// period), plus one whenever the value changes.
+    next_keepalive: Instant,
+    last_value: Option<Shape>,
+    rejects: RejectLog,
+    traffic: Traffic,
+}
+
+impl<'a> Session<'a> {
+    fn new(t: &'a LinkTiming, layout: &SectionLayout, shared: &'a Mutex<Shared>) -> Self {
+        let sections = layout.sections();
+        Self {
+            t,
+            shared,
+            sections,
+            hello_frame: protocol::encode_host_hello(sections),
+            started: Instant::now(),
+            last_valid: None,
+            hello: None,
+            silent_logged: false,
+            next_keepalive: Instant::now(),
+            last_value: None,
+            rejects: RejectLog::new(),
+            traffic: Traffic::new(),
+        }
+    }
+
+    /// The connection ends `why`; it was healthy (the backoff starts over)
+    /// if the device answered in our version and sent a valid measurement.
+    fn end(&self, why: String) -> Option<SessionEnd> {
+        Some(SessionEnd {
+            why,
+            healthy: self.last_valid.is_some() && self.hello == Some(protocol::VERSION),
+        })
+    }
+
+    /// Whether the newest measurement is fresh; `Err(why)` when the device
+    /// stayed silent long enough to reopen the connection.
+    fn freshness(&mut self) -> Result<bool, String> {
+        let quiet_for = self.last_valid.unwrap_or(self.started).elapsed();
+        let fresh = quiet_for <= self.t.stale && self.last_valid.is_some();
+        if !fresh && !self.silent_logged && self.last_valid.is_some() {
+            warn!(
+                "device silent for {} ms: commanding u = 0, states flagged DEVICE_STALE",
+                quiet_for.as_millis()
+            );
+            self.silent_logged = true;
+        }
+        if quiet_for >= self.t.silence_reconnect {
+            return Err(match self.hello {
+                None => format!(
+                    "no answer to the hello `{}` in {:.1} s",
+                    self.hello_frame.trim_end(),
+                    quiet_for.as_secs_f64()
+                ),
+                Some(_) => format!("silent for {:.1} s", quiet_for.as_secs_f64()),
+            });
+        }
+        Ok(fresh)
+    }
+
+    /// Write a `U` frame when the value changes or a keep-alive is due: the
+    /// held input while measurements are fresh and the input is young
+    /// enough (checked again right before each write), else 0.
+    fn command(&mut self, conn: &mut dyn Conn, fresh: bool, seq: &mut u64) -> Result<(), String> {
+        let target = if fresh {
+            let s = lock(self.shared);
+            gated(s.command, s.input, self.t.max_input_age, now_ns())
+        } else {
+            Shape::zeros()
+        };
+        let now = Instant::now();
+        let keepalive_due = now >= self.next_keepalive;
+        if !keepalive_due && self.last_value == Some(target) {
+            return Ok(());
+        }
+        *seq += 1;
+        let frame = protocol::encode_command(*seq, self.sections, &target);
+        conn.write_frame(frame.as_bytes())
+            .map_err(|e| format!("write failed: {e}"))?;
+        self.traffic.tx += frame.len() as u64;
+        let mut s = lock(self.shared);
+        s.stats.frames_sent += 1;
+        if s.sent.is_none_or(|(v, _)| v != target) {
+            s.sent = Some((target, *seq));
+        }
+        drop(s);
+        self.last_value = Some(target);
+        if keepalive_due {
+            self.next_keepalive += self.t.keepalive;
+            if self.next_keepalive <= now {
+                // Fell behind by a whole period (the process was not
+                // running): restart the grid rather than burst.
+                self.next_keepalive = now + self.t.keepalive;
+            }
+        }
+        Ok(())
+    }
+
+    /// Take one decoded line; `Some(why)` when the device is refused
+    /// (another protocol version or robot).
+    fn frame(&mut self, r: Result<Frame, Reject>) -> Option<String> {
+        let sections = self.sections;
+        match r {
+            // Measurements count only once the device has said it speaks
+            // our version.
+            Ok(Frame::Measurement(_)) if self.hello != Some(protocol::VERSION) => {
+                lock(self.shared).stats.before_hello += 1;
+            }
+            // A measurement of another robot (field count) is a bad line,
+            // not a state.
+            Ok(Frame::Measurement(m)) if m.sections != sections => {
+                lock(self.shared).stats.rejected_lines += 1;
+                self.rejects.add(Reject::BadFields);
+            }
+            Ok(Frame::Measurement(m)) => {
+                let mut s = lock(self.shared);
+                s.measurement = Some((m, Instant::now()));
+                s.stats.measurements += 1;
+                self.last_valid = Some(Instant::now());
+            }
+            Ok(Frame::Hello {
+                version,
+                sections: theirs,
+                name,
+            }) => {
+                self.hello = Some(version);
+                if version != protocol::VERSION {
+                    return Some(format!(
+                        "device speaks protocol v{version}, this bridge speaks v{}",
+                        protocol::VERSION
+                    ));
+                } else if theirs != Some(sections as u32) {
+                    // Same protocol, another robot: refused like a version
+                    // mismatch (and not counted healthy).
+                    self.hello = None;
+                    return Some(format!(
+                        "device `{name}` has {} section(s), the scenario's robot {sections} (proximal_lengths)",
+                        theirs.unwrap_or(0)
+                    ));
+                }
+                info!("device says hello: `{name}`, protocol {version}, {sections} section(s)");
+            }
+            Ok(Frame::DeviceError(text)) => warn!("device: {text}"),
+            Ok(Frame::Command { .. }) => self.rejects.add(Reject::BadFields),
+            Err(r) => {
+                lock(self.shared).stats.rejected_lines += 1;
+                self.rejects.add(r);
+            }
+        }
+        None
     }
 }

@@ -9,6 +9,7 @@ mod realtime;
 
 use anyhow::{Result, anyhow, bail};
 use clap::Args;
+use nalgebra::Vector3;
 use sprout_common::sections::{SectionLayout, Shape};
 use sprout_common::{PlantFlags, Scenario};
 use sprout_ipc::link::{Link, Publisher, Subscriber};
@@ -24,10 +25,10 @@ pub use realtime::serve_robot;
 /// How the realtime plant waits between ticks and for inputs.
 ///
 /// Sleeping costs no CPU, but a virtual CPU woken by a timer or an event runs
-/// 5–80 µs late, now and then over 100 µs (more when the core is busy), and
-/// that lateness is plant tick jitter and input latency. So by default the
-/// plant sleeps most of a tick and busy-polls only the last `tick_spin_us`
-/// before it (≈ 10 % of a core at 1 kHz). Pinned to a core of its own
+/// tens of microseconds late (more when the core is busy), and that lateness
+/// is plant tick jitter and input latency. So by default the plant sleeps
+/// most of a tick and busy-polls only the last `tick_spin_us` before it (a
+/// small share of a core at 1 kHz). Pinned to a core of its own
 /// (`--cpu`, `sprout run --pin`) it busy-polls all the time: the core is its
 /// own, and nothing else then stands between it and a tick or an input.
 #[derive(Debug, Clone, Copy, Args)]
@@ -43,6 +44,7 @@ pub struct PlantWait {
 }
 
 impl PlantWait {
+    /// Sleep to 100 µs before each tick, then busy-poll.
     pub const DEFAULT: PlantWait = PlantWait {
         spin: false,
         tick_spin_us: 100,
@@ -74,6 +76,52 @@ pub(crate) fn commanded(input: &ControlInput, layout: &SectionLayout) -> Shape {
         input.u_shape()
     } else {
         Shape::repeat(f64::NAN)
+    }
+}
+
+/// What a published state says about the step that led to it: the mean
+/// input realised and the plant's flags over it, and the input held
+/// (`seq`, receipt stamp; zeros before the first).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct LastStep {
+    pub(crate) u_applied: Shape,
+    pub(crate) flags: PlantFlags,
+    pub(crate) held: (u64, u64),
+}
+
+impl LastStep {
+    /// Before the first step: no input realised or held, `flags` raised.
+    pub(crate) fn new(flags: PlantFlags) -> Self {
+        Self {
+            u_applied: Shape::zeros(),
+            flags,
+            held: (0, 0),
+        }
+    }
+
+    /// State number `seq` at time `t` of the robot at `q` with its tip at
+    /// `p`: the one construction both clocks publish (`disturbed` is
+    /// raised with the step's flags).
+    pub(crate) fn state(
+        &self,
+        seq: u64,
+        t: f64,
+        layout: &SectionLayout,
+        q: &Shape,
+        p: &Vector3<f64>,
+        disturbed: PlantFlags,
+    ) -> PlantState {
+        let mut state = PlantState::new(
+            seq,
+            t,
+            layout.sections(),
+            q,
+            p,
+            &self.u_applied,
+            self.flags | disturbed,
+        );
+        (state.input_seq, state.input_received_ns) = self.held;
+        state
     }
 }
 
@@ -126,9 +174,7 @@ fn plant_lockstep(
     let steps = scenario.steps();
     let goal = scenario.stop_goal();
     let layout = *plant.layout();
-    let mut u_applied = Shape::zeros();
-    let mut flags = PlantFlags::NONE;
-    let mut held = (0u64, 0u64);
+    let mut step = LastStep::new(PlantFlags::NONE);
     sprout_node::log::started(
         args,
         &scenario.name,
@@ -144,16 +190,7 @@ fn plant_lockstep(
         let p = plant.tip_position();
         let at_goal = goal.is_some_and(|g| (p - g).norm() < scenario.goal_tolerance);
         let last = at_goal || k == steps;
-        let mut state = PlantState::new(
-            k as u64 + 1,
-            t,
-            layout.sections(),
-            &q,
-            &p,
-            &u_applied,
-            flags | disturbed,
-        );
-        (state.input_seq, state.input_received_ns) = held;
+        let mut state = step.state(k as u64 + 1, t, &layout, &q, &p, disturbed);
         if last {
             state.raise(PlantFlags::FINAL);
         }
@@ -172,11 +209,11 @@ fn plant_lockstep(
                 args.timeout()
             )
         })?;
-        held = (input.seq, now_ns());
+        step.held = (input.seq, now_ns());
         plant.set_input(&commanded(&input, &layout), t);
         let tick = plant.advance(ts, t);
-        u_applied = tick.u_applied;
-        flags = tick.flags;
+        step.u_applied = tick.u_applied;
+        step.flags = tick.flags;
     }
     Ok(())
 }

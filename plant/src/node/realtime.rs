@@ -10,7 +10,7 @@ use sprout_node::time::{sim_time_at, sleep_until, stamp_at, tight_timer_slack};
 use sprout_node::{ProcessArgs, open_role, sched};
 
 use super::episodes::Episodes;
-use super::{FIFO_REST_NS, PlantWait, commanded};
+use super::{FIFO_REST_NS, LastStep, PlantWait, commanded};
 use crate::{Plant, Robot, Watchdog};
 
 /// Serve a robot in the plant role in realtime: the timing, the watchdog
@@ -84,18 +84,19 @@ pub(super) fn plant_realtime<R: Robot>(
     if !(rate_hz.is_finite() && rate_hz > 0.0) {
         bail!("plant: rate must be > 0 Hz, got {rate_hz}");
     }
-    let epoch = args.epoch();
-    let dt = 1.0 / rate_hz;
+    let clock = TickClock {
+        epoch: args.epoch(),
+        dt: 1.0 / rate_hz,
+        tick_spin_ns: wait.tick_spin_us.saturating_mul(1000),
+        spin_always: wait.spins_always(),
+        fifo: sched::at_fifo(),
+    };
+    let dt = clock.dt;
     let duration = scenario.duration;
     let goal = scenario.stop_goal();
-    let mut held = (0u64, 0u64);
     let mut tick_no: u64 = 0;
     let layout = *plant.layout();
-    let mut u_applied = Shape::zeros();
-    let mut flags = PlantFlags::NO_INPUT_YET;
-    let tick_spin_ns = wait.tick_spin_us.saturating_mul(1000);
-    let spin_always = wait.spins_always();
-    let fifo = sched::at_fifo();
+    let mut step = LastStep::new(PlantFlags::NO_INPUT_YET);
     let mut next_slot: Option<Loan<'_, PlantState>> = None;
     sprout_node::log::started(
         args,
@@ -109,7 +110,7 @@ pub(super) fn plant_realtime<R: Robot>(
     );
     let mut episodes = Episodes::new(plant.watchdog().timeout());
     tight_timer_slack();
-    sleep_until(epoch, 0.0);
+    sleep_until(clock.epoch, 0.0);
     loop {
         if link.termination_requested() {
             bail!("plant: terminated");
@@ -121,16 +122,7 @@ pub(super) fn plant_realtime<R: Robot>(
         episodes.device(stale, t);
         let at_goal = !stale && goal.is_some_and(|g| (p - g).norm() < scenario.goal_tolerance);
         let last = at_goal || t >= duration - 0.5 * dt;
-        let mut state = PlantState::new(
-            tick_no + 1,
-            t,
-            layout.sections(),
-            &q,
-            &p,
-            &u_applied,
-            flags | disturbed,
-        );
-        (state.input_seq, state.input_received_ns) = held;
+        let mut state = step.state(tick_no + 1, t, &layout, &q, &p, disturbed);
         if stale {
             // A bridge without a current measurement: the device is stopped
             // (or unreachable); say so rather than pass old q off as new.
@@ -149,56 +141,90 @@ pub(super) fn plant_realtime<R: Robot>(
         }
         // The next state's slot, loaned now rather than at the tick.
         next_slot = Some(states.loan()?);
-        // Integrate [t, t + dt). Sleep on the input event rather than the
-        // clock, so a new input is taken the moment it arrives: the part of
-        // the tick before it runs on the old input (exact ZOH either way).
-        let end = t + dt;
-        let mut now_t = t;
-        let mut moved = Shape::zeros();
-        let mut tick_flags = PlantFlags::NONE;
-        let end_ns = stamp_at(epoch, end);
-        let tick_start_ns = stamp_at(epoch, t);
-        loop {
-            let now = now_ns();
-            if now >= end_ns {
-                break;
-            }
-            // Pinned or --spin: busy-poll throughout (at SCHED_FIFO after a
-            // short rest, see FIFO_REST); else sleep to just before the tick.
-            let spin_from = if !spin_always {
-                end_ns.saturating_sub(tick_spin_ns)
-            } else if fifo {
-                tick_start_ns + FIFO_REST_NS
-            } else {
-                0
-            };
-            let input = match inputs.latest_until(end_ns, spin_from) {
-                Err(LinkError::Interrupted { .. }) => bail!("plant: terminated"),
-                other => other?,
-            };
-            if let Some(input) = input {
-                // Received = applied: the simulated robot takes the input at
-                // this instant (t_in), the integration below only catches up
-                // with the old one.
-                let received = now_ns();
-                let t_in = sim_time_at(received, epoch).clamp(now_t, end);
-                let part = plant.advance(t_in - now_t, now_t);
-                moved += part.u_applied * (t_in - now_t);
-                tick_flags |= part.flags;
-                now_t = t_in;
-                held = (input.seq, received);
-                let u = commanded(&input, &layout);
-                episodes.input(&input, &u, layout.sections(), t_in);
-                on_input(&input, received);
-                plant.set_input(&u, t_in);
-            }
-        }
-        let part = plant.advance(end - now_t, now_t);
-        moved += part.u_applied * (end - now_t);
-        tick_flags |= part.flags;
-        u_applied = moved / dt;
-        flags = tick_flags;
+        integrate_tick(&clock, t, inputs, plant, &mut step, &mut episodes, on_input)?;
         tick_no += 1;
-        episodes.tick(flags, end);
+        episodes.tick(step.flags, t + dt);
     }
+}
+
+/// The realtime loop's tick grid and how it waits within a tick (see
+/// [`PlantWait`]).
+struct TickClock {
+    /// CLOCK_MONOTONIC (ns) of simulated time 0.
+    epoch: u64,
+    /// Tick length (s).
+    dt: f64,
+    tick_spin_ns: u64,
+    spin_always: bool,
+    fifo: bool,
+}
+
+impl TickClock {
+    /// When the wait for an input in the tick starting at `t` turns from
+    /// sleeping to busy-polling (ns). Pinned or --spin: busy-poll
+    /// throughout (at SCHED_FIFO after a short rest, see [`FIFO_REST_NS`]);
+    /// else sleep to just before the tick's end `end_ns`.
+    fn spin_from(&self, t: f64, end_ns: u64) -> u64 {
+        if !self.spin_always {
+            end_ns.saturating_sub(self.tick_spin_ns)
+        } else if self.fifo {
+            stamp_at(self.epoch, t) + FIFO_REST_NS
+        } else {
+            0
+        }
+    }
+}
+
+/// Integrate `[t, t + dt)` and record it in `step`. Sleeps on the input
+/// event rather than the clock, so a new input is taken the moment it
+/// arrives: the part of the tick before it runs on the old input (exact
+/// ZOH either way).
+fn integrate_tick<R: Robot>(
+    clock: &TickClock,
+    t: f64,
+    inputs: &Subscriber<ControlInput>,
+    plant: &mut Plant<R>,
+    step: &mut LastStep,
+    episodes: &mut Episodes,
+    on_input: &mut dyn FnMut(&ControlInput, u64),
+) -> Result<()> {
+    let (epoch, dt) = (clock.epoch, clock.dt);
+    let layout = *plant.layout();
+    let end = t + dt;
+    let mut now_t = t;
+    let mut moved = Shape::zeros();
+    let mut tick_flags = PlantFlags::NONE;
+    let end_ns = stamp_at(epoch, end);
+    loop {
+        let now = now_ns();
+        if now >= end_ns {
+            break;
+        }
+        let input = match inputs.latest_until(end_ns, clock.spin_from(t, end_ns)) {
+            Err(LinkError::Interrupted { .. }) => bail!("plant: terminated"),
+            other => other?,
+        };
+        if let Some(input) = input {
+            // Received = applied: the simulated robot takes the input at
+            // this instant (t_in), the integration below only catches up
+            // with the old one.
+            let received = now_ns();
+            let t_in = sim_time_at(received, epoch).clamp(now_t, end);
+            let part = plant.advance(t_in - now_t, now_t);
+            moved += part.u_applied * (t_in - now_t);
+            tick_flags |= part.flags;
+            now_t = t_in;
+            step.held = (input.seq, received);
+            let u = commanded(&input, &layout);
+            episodes.input(&input, &u, layout.sections(), t_in);
+            on_input(&input, received);
+            plant.set_input(&u, t_in);
+        }
+    }
+    let part = plant.advance(end - now_t, now_t);
+    moved += part.u_applied * (end - now_t);
+    tick_flags |= part.flags;
+    step.u_applied = moved / dt;
+    step.flags = tick_flags;
+    Ok(())
 }

@@ -1,0 +1,113 @@
+//! The scenario's `[controller]` table: which controller, its OCP and its
+//! solver.
+
+use serde::{Deserialize, Serialize};
+
+use crate::types::Weights;
+
+/// Which controller closes the loop (`controller.kind`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerKind {
+    /// The NMPC of docs/model.md §3.
+    #[default]
+    Nmpc,
+    /// The Jacobian-transpose baseline it is compared against.
+    Jacobian,
+}
+
+/// How much of the OCP is solved each sample (`controller.mode`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum SolveMode {
+    /// Iterate SQP to the KKT tolerance each sample.
+    #[default]
+    Sqp,
+    /// Real-time iteration: one QP per sample.
+    Rti,
+}
+
+/// The model the OCP predicts with (`controller.model`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum PredictionModel {
+    /// `q⁺ = q + Ts u`, `p = fk(q)`: consistent with the plant.
+    #[default]
+    Exact,
+    /// The report's 6-state model with explicit Euler on p.
+    Euler6,
+}
+
+/// What the input weights `R` penalise (`controller.penalty`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum InputPenalty {
+    /// Penalise `u_k − u_{k−1}`.
+    #[default]
+    DeltaU,
+    /// Penalise `u_k`.
+    U,
+}
+
+/// The `[controller]` table; every key optional (see the defaults).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerSpec {
+    /// Which controller.
+    pub kind: ControllerKind,
+    /// Prediction horizon N (samples), at most the reference window's
+    /// `MAX_HORIZON`.
+    pub horizon: usize,
+    /// SQP to convergence or one real-time iteration per sample.
+    pub mode: SolveMode,
+    /// The prediction model.
+    pub model: PredictionModel,
+    /// What the input weights penalise.
+    pub penalty: InputPenalty,
+    /// `false` drops every bound in controller and plant (docs/model.md §3).
+    pub constraints: bool,
+    /// The OCP's diagonal weights.
+    pub weights: Weights,
+    /// Diagonal gain K of the Jacobian baseline.
+    pub jacobian_gain: [f64; 3],
+    /// SQP iterations at most per sample (SQP mode).
+    pub max_sqp_iterations: usize,
+    /// KKT residual (∞-norm) that counts as converged.
+    pub kkt_tolerance: f64,
+    /// Per-step time budget for the solver (s); 0 = no limit.
+    pub time_budget: f64,
+    /// The QP solver of each SQP iteration.
+    pub qp_solver: QpSolver,
+}
+
+/// The QP solver of each SQP iteration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum QpSolver {
+    /// A banded interior-point solver (cost per iteration linear in the
+    /// horizon: the stage-ordered plan's normal matrix is banded), with
+    /// Clarabel for any QP it does not solve.
+    #[default]
+    Banded,
+    /// Clarabel only (general sparse LDLᵀ).
+    Clarabel,
+}
+
+impl Default for ControllerSpec {
+    fn default() -> Self {
+        Self {
+            kind: ControllerKind::Nmpc,
+            horizon: 10,
+            mode: SolveMode::Sqp,
+            model: PredictionModel::Exact,
+            penalty: InputPenalty::DeltaU,
+            constraints: true,
+            weights: Weights::default(),
+            jacobian_gain: [1.0; 3],
+            max_sqp_iterations: 20,
+            kkt_tolerance: 1e-6,
+            time_budget: 0.0,
+            qp_solver: QpSolver::Banded,
+        }
+    }
+}

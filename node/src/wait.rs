@@ -22,10 +22,8 @@ pub fn wait_matching<M: msg::Message>(
     const POLL: Duration = Duration::from_millis(10);
     let deadline = Instant::now() + timeout;
     loop {
-        while let Some(m) = sub.next()? {
-            if accept(&m) {
-                return Ok(Some(m));
-            }
+        if let Some(m) = first_queued(sub, &mut accept)? {
+            return Ok(Some(m));
         }
         let left = deadline.saturating_duration_since(Instant::now());
         if left.is_zero() {
@@ -48,14 +46,26 @@ pub fn spin_for<M: msg::Message>(
 ) -> Result<Option<M>> {
     let deadline = Instant::now() + limit;
     loop {
-        while let Some(m) = sub.next()? {
-            if accept(&m) {
-                return Ok(Some(m));
-            }
+        if let Some(m) = first_queued(sub, &mut accept)? {
+            return Ok(Some(m));
         }
         if Instant::now() >= deadline {
             return Ok(None);
         }
         spin_round_for_peer();
     }
+}
+
+/// The oldest queued message matching `accept`; the ones before it are
+/// consumed, the ones after it stay queued.
+fn first_queued<M: msg::Message>(
+    sub: &Subscriber<M>,
+    accept: &mut impl FnMut(&M) -> bool,
+) -> Result<Option<M>> {
+    while let Some(m) = sub.next()? {
+        if accept(&m) {
+            return Ok(Some(m));
+        }
+    }
+    Ok(None)
 }

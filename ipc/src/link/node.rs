@@ -26,8 +26,7 @@ pub fn quiet_iceoryx2_logs() {
 }
 
 /// Environment variable naming the iceoryx2 *domain* a process lives in.
-/// Unset or empty: iceoryx2's own configuration (its global config), as
-/// before. Set to `NAME`: the same configuration with the file prefix
+/// Unset or empty: iceoryx2's own configuration (its global config). Set to `NAME`: the same configuration with the file prefix
 /// `iox2_NAME_` instead of `iox2_`, so every service, node and shared-memory
 /// file of the process is separate from those of other domains — two
 /// domains on one host behave like two machines (a gateway pair joins them,
@@ -111,6 +110,7 @@ impl Link {
         })
     }
 
+    /// The instance this process serves.
     pub fn instance(&self) -> &Instance {
         &self.instance
     }
@@ -195,15 +195,20 @@ impl Link {
         })
     }
 
+    /// A port of `M`'s topic that could not be created.
+    fn port_error<M: Message>(&self, port: &'static str, detail: String) -> LinkError {
+        LinkError::Port {
+            service: M::TOPIC.service_name(&self.instance),
+            port,
+            detail,
+        }
+    }
+
     /// A publisher on `M`'s topic (plus the notifier that wakes subscribers).
     pub fn publisher<M: Message>(&self) -> Result<Publisher<M>, LinkError> {
         let service = self.open_pubsub::<M>()?;
         let event = self.open_event(M::TOPIC)?;
-        let port_err = |port: &'static str, detail: String| LinkError::Port {
-            service: M::TOPIC.service_name(&self.instance),
-            port,
-            detail,
-        };
+        let port_err = |port, detail| self.port_error::<M>(port, detail);
         let publisher = service
             .publisher_builder()
             .create()
@@ -234,11 +239,7 @@ impl Link {
     ) -> Result<Subscriber<M>, LinkError> {
         let service = self.open_pubsub::<M>()?;
         let event = self.open_event(M::TOPIC)?;
-        let port_err = |port: &'static str, detail: String| LinkError::Port {
-            service: M::TOPIC.service_name(&self.instance),
-            port,
-            detail,
-        };
+        let port_err = |port, detail| self.port_error::<M>(port, detail);
         let subscriber = service
             .subscriber_builder()
             .buffer_size(buffer.clamp(1, settings::SUBSCRIBER_MAX_BUFFER_SIZE))

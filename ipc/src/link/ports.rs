@@ -10,6 +10,7 @@ use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::{ReceiveError, SendError};
 use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
 use iceoryx2::sample_mut_uninit::SampleMutUninit;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
@@ -57,9 +58,8 @@ impl<M: Message> Publisher<M> {
 
     /// Take a shared-memory slot now and fill and send it later: a control
     /// loop loans in its preparation phase, so its feedback phase (state in
-    /// → input out) does not pay for the allocation (≈ 8 µs measured
-    /// after a 100 ms sleep, with cold caches). Dropping the loan returns
-    /// the slot unsent.
+    /// → input out) does not pay for the allocation (slow with cold caches,
+    /// after a sleep). Dropping the loan returns the slot unsent.
     pub fn loan(&self) -> Result<Loan<'_, M>, LinkError> {
         let sample = self
             .publisher
@@ -170,34 +170,29 @@ impl<M: Message> fmt::Debug for Subscriber<M> {
 }
 
 impl<M: Message> Subscriber<M> {
-    /// The oldest unread message, if any (FIFO; for recorders that want
-    /// every message). Does not allocate.
-    pub fn next(&self) -> Result<Option<M>, LinkError> {
-        let sample = self
-            .subscriber
+    /// The oldest unread sample, still in shared memory.
+    fn receive(&self) -> Result<Option<Sample<Ipc, M, ()>>, LinkError> {
+        self.subscriber
             .receive()
             .map_err(|source| LinkError::Receive {
                 topic: M::TOPIC,
                 source,
-            })?;
-        Ok(sample.map(|s| *s.payload()))
+            })
+    }
+
+    /// The oldest unread message, if any (FIFO; for recorders that want
+    /// every message). Does not allocate.
+    pub fn next(&self) -> Result<Option<M>, LinkError> {
+        Ok(self.receive()?.map(|s| *s.payload()))
     }
 
     /// Drain the queue and return the newest message (`None` if nothing new
-    /// arrived since the last call). Does not allocate.
+    /// arrived since the last call). Does not allocate; only the newest
+    /// sample is copied out.
     pub fn latest(&self) -> Result<Option<M>, LinkError> {
         let mut newest = None;
-        loop {
-            match self.subscriber.receive() {
-                Ok(Some(sample)) => newest = Some(sample),
-                Ok(None) => break,
-                Err(source) => {
-                    return Err(LinkError::Receive {
-                        topic: M::TOPIC,
-                        source,
-                    });
-                }
-            }
+        while let Some(sample) = self.receive()? {
+            newest = Some(sample);
         }
         Ok(newest.map(|s| *s.payload()))
     }
@@ -248,8 +243,8 @@ impl<M: Message> Subscriber<M> {
     /// It sleeps in `ppoll` on the listener's descriptor (an hrtimer, ns
     /// resolution), not in iceoryx2 0.10's `Listener::timed_wait`: that
     /// sleeps in a socket receive whose timeout (`SO_RCVTIMEO`) the kernel
-    /// rounds up to whole jiffies (a 1 ms wait lasted ≈ 8 ms with
-    /// `CONFIG_HZ=250`) and reads a timeout under 1 µs as "forever".
+    /// rounds up to whole jiffies and reads a timeout under 1 µs as
+    /// "forever".
     pub fn latest_until(
         &self,
         deadline_ns: u64,
@@ -347,7 +342,3 @@ impl<M: Message> FileDescriptorBased for Subscriber<M> {
 }
 
 impl<M: Message> SynchronousMultiplexing for Subscriber<M> {}
-
-// ---------------------------------------------------------------------------
-// Dead nodes
-// ---------------------------------------------------------------------------

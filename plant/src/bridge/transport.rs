@@ -23,8 +23,8 @@ pub(super) trait Conn: Send {
 
 /// Wait up to `timeout` for `events` on `fd`, with nanosecond resolution:
 /// `ppoll` sleeps on an hrtimer, whereas a socket's `SO_RCVTIMEO` is rounded
-/// up to whole jiffies (a 1 ms read timeout lasts 4–8 ms), which made the
-/// keep-alives late. `Ok(0)` on timeout or EINTR.
+/// up to whole jiffies (several ms), which would make the keep-alives late.
+/// `Ok(0)` on timeout or EINTR.
 pub(super) fn poll_fd(
     fd: libc::c_int,
     events: libc::c_short,
@@ -58,6 +58,15 @@ pub(super) struct FdConn<T> {
     pub(super) write_timeout: Duration,
 }
 
+/// A non-blocking read or write that found nothing to do yet, or a signal
+/// that interrupted it: not a fault of the link.
+fn try_again(e: &io::Error) -> bool {
+    matches!(
+        e.kind(),
+        io::ErrorKind::WouldBlock | io::ErrorKind::Interrupted
+    )
+}
+
 impl<T: Read + Write + std::os::unix::io::AsRawFd + Send> Conn for FdConn<T> {
     fn read_for(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<ReadOutcome> {
         let rev = poll_fd(self.io.as_raw_fd(), libc::POLLIN, timeout)?;
@@ -70,14 +79,7 @@ impl<T: Read + Write + std::os::unix::io::AsRawFd + Send> Conn for FdConn<T> {
         match self.io.read(buf) {
             Ok(0) => Ok(ReadOutcome::Closed),
             Ok(n) => Ok(ReadOutcome::Data(n)),
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    io::ErrorKind::WouldBlock | io::ErrorKind::Interrupted
-                ) =>
-            {
-                Ok(ReadOutcome::Idle)
-            }
+            Err(e) if try_again(&e) => Ok(ReadOutcome::Idle),
             Err(e) if e.raw_os_error() == Some(libc::EIO) => Ok(ReadOutcome::Closed),
             Err(e) => Err(e),
         }
@@ -89,12 +91,7 @@ impl<T: Read + Write + std::os::unix::io::AsRawFd + Send> Conn for FdConn<T> {
             match self.io.write(bytes) {
                 Ok(0) => return Err(io::Error::new(io::ErrorKind::WriteZero, "wrote 0 bytes")),
                 Ok(n) => bytes = &bytes[n..],
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        io::ErrorKind::WouldBlock | io::ErrorKind::Interrupted
-                    ) =>
-                {
+                Err(e) if try_again(&e) => {
                     let left = deadline.saturating_duration_since(Instant::now());
                     if left.is_zero() {
                         return Err(io::Error::new(io::ErrorKind::TimedOut, "write timed out"));

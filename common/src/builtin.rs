@@ -1,4 +1,4 @@
-//! The built-in scenarios of SPEC §4, embedded from `scenarios/*.toml`.
+//! The built-in scenarios of docs/model.md §4, embedded from `scenarios/*.toml`.
 
 macro_rules! builtins {
     ($($name:literal),* $(,)?) => {

@@ -7,12 +7,12 @@
 /// The plant sets them; the controller, the recorder and the summary read
 /// them. Unknown bits must be ignored by readers (forward compatible) and are
 /// never set by this build (see [`PlantFlags::KNOWN`]). Bit 4 is reserved
-/// (never set; it once meant "s held at a limit", which
-/// [`PlantFlags::INPUT_SATURATED`] covers).
+/// and never set.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Hash)]
 pub struct PlantFlags(pub u32);
 
 impl PlantFlags {
+    /// No bit set: a plant driven by the controller's input, nothing to report.
     pub const NONE: Self = Self(0);
     /// The plant is applying the safe input `u = 0` instead of a controller
     /// input (watchdog fired, no input received yet, or the last input was
@@ -20,7 +20,7 @@ impl PlantFlags {
     /// names the last input received (0 if none).
     pub const SAFE_INPUT: Self = Self(1 << 0);
     /// The watchdog fired: no fresh `ControlInput` arrived within the
-    /// watchdog time (SPEC §2, default 3 controller periods). Always set
+    /// watchdog time (docs/model.md §2, default 3 controller periods). Always set
     /// together with [`Self::SAFE_INPUT`]; cleared by the next fresh input.
     pub const STALE_INPUT: Self = Self(1 << 1);
     /// No `ControlInput` has been received since the plant started (set
@@ -73,6 +73,7 @@ impl PlantFlags {
             .map(|(_, n)| n)
     }
 
+    /// The raw bits, as a message carries them.
     pub const fn bits(self) -> u32 {
         self.0
     }
@@ -80,6 +81,7 @@ impl PlantFlags {
     pub const fn contains(self, other: Self) -> bool {
         self.0 & other.0 == other.0
     }
+    /// No bit set.
     pub const fn is_empty(self) -> bool {
         self.0 == 0
     }

@@ -1,4 +1,4 @@
-//! Constant-curvature kinematics of one growing section (SPEC §1).
+//! Constant-curvature kinematics of one growing section (docs/model.md §1).
 //!
 //! Convention (Webster & Jones 2010): `x = s cosφ c(θ)`, `y = s sinφ c(θ)`,
 //! `z = s sc(θ)` with `c(θ) = (1 − cos θ)/θ` and `sc(θ) = sin θ / θ`. The
@@ -21,8 +21,11 @@ const TERMS: usize = 8;
 /// `c(θ) = (1 − cos θ)/θ` and its first two derivatives.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Helper {
+    /// The function's value.
     pub value: f64,
+    /// Its first derivative in θ.
     pub d1: f64,
+    /// Its second derivative in θ.
     pub d2: f64,
 }
 
@@ -183,7 +186,7 @@ pub fn inverse(p: &Vector3<f64>) -> Vector3<f64> {
     Vector3::new(s, theta, phi)
 }
 
-/// Point `b(σ; q) = fk([σ·s, σ·θ, φ])` of the body centreline (SPEC §6);
+/// Point `b(σ; q) = fk([σ·s, σ·θ, φ])` of the body centreline (docs/model.md §6);
 /// `σ = 0` is the fixed base (the origin), `σ = 1` the tip.
 pub fn body_point(q: &Vector3<f64>, sigma: f64) -> Vector3<f64> {
     forward(&Vector3::new(sigma * q[0], sigma * q[1], q[2]))
@@ -217,7 +220,7 @@ fn arc_frame(q: &Vector3<f64>, sigma: f64) -> (Vector3<f64>, Vector3<f64>) {
     )
 }
 
-/// The point of the body centreline nearest to a point `c` (SPEC §6).
+/// The point of the body centreline nearest to a point `c` (docs/model.md §6).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BodyClosest {
     /// Arc parameter of the nearest point, σ* ∈ [0, 1].

@@ -2,6 +2,8 @@
 //! kinematics, the domain types every process speaks, the plant's status
 //! bits and the scenario schema. The wire format lives in `sprout-ipc`.
 
+#![warn(missing_docs)]
+
 pub mod builtin;
 pub mod flags;
 pub mod kinematics;

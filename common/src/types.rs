@@ -10,6 +10,7 @@ macro_rules! vec3_type {
         $(#[$doc])*
         #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
         #[serde(deny_unknown_fields)]
+        #[allow(missing_docs)] // the components are named by the type's doc
         pub struct $name {
             pub $a: f64,
             pub $b: f64,
@@ -17,18 +18,23 @@ macro_rules! vec3_type {
         }
 
         impl $name {
+            /// From the three components, in order.
             pub const fn new($a: f64, $b: f64, $c: f64) -> Self {
                 Self { $a, $b, $c }
             }
+            /// As the `Vector3` the math works on.
             pub fn to_vector(&self) -> Vector3<f64> {
                 Vector3::new(self.$a, self.$b, self.$c)
             }
+            /// From the `Vector3` the math works on.
             pub fn from_vector(v: &Vector3<f64>) -> Self {
                 Self { $a: v[0], $b: v[1], $c: v[2] }
             }
+            /// As a plain array (messages, JSON).
             pub fn to_array(&self) -> [f64; 3] {
                 [self.$a, self.$b, self.$c]
             }
+            /// Every component finite.
             pub fn is_finite(&self) -> bool {
                 self.$a.is_finite() && self.$b.is_finite() && self.$c.is_finite()
             }
@@ -67,12 +73,15 @@ pub fn clamp_input(u: &Vector3<f64>, lo: &[f64; 3], hi: &[f64; 3]) -> Vector3<f6
 pub struct Bounds {
     /// Lower input bound `[ṡ, θ̇, φ̇]`; `ṡ ≥ 0` is the robot's growth rule.
     pub u_min: [f64; 3],
+    /// Upper input bound `[ṡ, θ̇, φ̇]`.
     pub u_max: [f64; 3],
-    /// Configuration bounds `[s, θ, φ]`.
+    /// Lower configuration bound `[s, θ, φ]`.
     pub q_min: [f64; 3],
+    /// Upper configuration bound `[s, θ, φ]`.
     pub q_max: [f64; 3],
-    /// Tip workspace bounds `[x, y, z]`.
+    /// Lower tip workspace bound `[x, y, z]`.
     pub p_min: [f64; 3],
+    /// Upper tip workspace bound `[x, y, z]`.
     pub p_max: [f64; 3],
 }
 
@@ -130,7 +139,7 @@ impl Bounds {
 }
 
 impl Bounds {
-    /// These bounds for a robot of `layout` (SPEC §7): `s`/`ṡ` from entry
+    /// These bounds for a robot of `layout` (docs/model.md §7): `s`/`ṡ` from entry
     /// `[0]`, every section's `θ_i`, `θ̇_i` from `[1]` and `φ_i`, `φ̇_i` from
     /// `[2]`; entries past `2n + 1` are `0..0`.
     pub fn for_layout(&self, layout: &SectionLayout) -> ShapeBounds {
@@ -152,19 +161,24 @@ impl Bounds {
     }
 }
 
-/// Box bounds of a robot of any [`SectionLayout`] (SPEC §7): inputs and
+/// Box bounds of a robot of any [`SectionLayout`] (docs/model.md §7): inputs and
 /// configuration as [`Shape`]s (`[s, θ_1, φ_1, …]`; entries past `2n + 1`
 /// are `0..0`, so saturation keeps the padding zero), tip workspace as in
 /// [`Bounds`]. Built by [`Bounds::for_layout`] or
 /// [`crate::Scenario::shape_bounds`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ShapeBounds {
+    /// Lower input bound `[ṡ, θ̇_1, φ̇_1, …]`.
     pub u_min: Shape,
+    /// Upper input bound.
     pub u_max: Shape,
+    /// Lower configuration bound `[s, θ_1, φ_1, …]`.
     pub q_min: Shape,
+    /// Upper configuration bound.
     pub q_max: Shape,
-    /// Tip workspace bounds `[x, y, z]`.
+    /// Lower tip workspace bound `[x, y, z]`.
     pub p_min: [f64; 3],
+    /// Upper tip workspace bound `[x, y, z]`.
     pub p_max: [f64; 3],
 }
 
@@ -242,6 +256,7 @@ pub struct Obstacle {
 }
 
 impl Obstacle {
+    /// The centre as the math's vector.
     pub fn center_vector(&self) -> Vector3<f64> {
         Vector3::from(self.center)
     }
@@ -251,7 +266,7 @@ impl Obstacle {
         (p - self.center_vector()).norm() - self.radius - tip_radius
     }
 
-    /// Dense body clearance of SPEC §6 for configuration `q`: the smallest
+    /// Dense body clearance of docs/model.md §6 for configuration `q`: the smallest
     /// `‖b(σ) − c‖ − (r + r_body)` over σ = i/[`BODY_CLEARANCE_INTERVALS`]
     /// (i = 0..=256, base and tip included), and the tip's own
     /// `‖p − c‖ − (r + r_tip)` (m; < 0 inside). A measure, independent of
@@ -269,7 +284,7 @@ impl Obstacle {
 }
 
 /// Grid intervals of the dense body clearance ([`Obstacle::body_clearance`]):
-/// 257 points along the arc (SPEC §6 asks for ≥ 200), plus the tip.
+/// 257 points along the arc (docs/model.md §6 asks for ≥ 200), plus the tip.
 pub const BODY_CLEARANCE_INTERVALS: usize = 256;
 
 /// Smallest dense body clearance of `q` over `obstacles` (m); `None`
@@ -286,14 +301,14 @@ pub fn body_clearance(
         .reduce(f64::min)
 }
 
-/// Diagonal weights of the OCP (SPEC §3).
+/// Diagonal weights of the OCP (docs/model.md §3).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Weights {
     /// Stage weights over `[x, y, z, s, θ, φ]`.
     pub q: [f64; 6],
     /// Input (or input-change) weights over `[ṡ, θ̇, φ̇]`; for several
-    /// sections (SPEC §7) `r[1]` weights every `θ̇_i` and `r[2]` every
+    /// sections (docs/model.md §7) `r[1]` weights every `θ̇_i` and `r[2]` every
     /// `φ̇_i`, as the bounds spread.
     pub r: [f64; 3],
 }
@@ -310,7 +325,9 @@ impl Default for Weights {
 /// One reference sample `r = [p_ref; q_ref]`.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ReferencePoint {
+    /// Tip position `p_ref` (m).
     pub p: Vector3<f64>,
+    /// Configuration `q_ref = inverse(p_ref)`, for configuration weights.
     pub q: Vector3<f64>,
 }
 

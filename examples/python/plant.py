@@ -69,7 +69,7 @@ def matmul(a, b):
     return [[sum(a[i][k] * b[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
 
 
-def fk(q, proximal):  # tip p = fk(q) of n sections (SPEC section 7), q = [s, th1, ph1, ...]
+def fk(q, proximal):  # tip p = fk(q) of n sections (docs/model.md §7), q = [s, th1, ph1, ...]
     rot, p = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], [0.0, 0.0, 0.0]
     lengths = list(proximal) + [q[0]]  # the distal section grows
     for i, ell in enumerate(lengths):

@@ -25,7 +25,9 @@ use sprout_ipc::msg::{
     self, ControlInput, Message, PlantFlags, PlantState, PredictedPath, ReferenceWindow,
 };
 
+/// First bytes of every sample: what is not a gateway sample is refused.
 pub const MAGIC: [u8; 4] = *b"SPGW";
+/// Version of this header; another version is refused.
 pub const VERSION: u16 = 1;
 /// Bytes before the type name.
 pub const FIXED_HEADER: usize = 32;
@@ -163,18 +165,30 @@ unsafe impl Wire for ReferenceWindow {
 /// The header fields of a received sample.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Header<'a> {
+    /// The iceoryx2 type name of the payload.
     pub type_name: &'a str,
+    /// Payload size (bytes), checked against the local type.
     pub size: usize,
+    /// Payload alignment, checked against the local type.
     pub align: usize,
+    /// Age of the message when it was sent (ns).
     pub age_ns: u64,
+    /// `CLOCK_REALTIME` (ns since 1970) when it was sent.
     pub sent_unix_ns: u64,
 }
 
 /// Why a received sample was refused.
 #[derive(Debug, thiserror::Error)]
 pub enum DecodeError {
+    /// Not a gateway sample of this version.
     #[error("malformed gateway sample on {key}: {why}")]
-    Malformed { key: String, why: &'static str },
+    Malformed {
+        /// The zenoh key it came on.
+        key: String,
+        /// What is wrong with it.
+        why: &'static str,
+    },
+    /// Another message layout: the link's own `LayoutMismatch` message.
     #[error(transparent)]
     Layout(#[from] LinkError),
 }

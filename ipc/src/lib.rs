@@ -4,5 +4,7 @@
 //! ([`link`]). The only crate that names iceoryx2; the math crates never
 //! depend on it.
 
+#![warn(missing_docs)]
+
 pub mod link;
 pub mod msg;

@@ -19,6 +19,7 @@ pub enum Clock {
 }
 
 impl Clock {
+    /// The command line's spelling, for logs.
     pub fn as_str(self) -> &'static str {
         match self {
             Clock::Lockstep => "lockstep",
@@ -84,19 +85,25 @@ impl ProcessArgs {
         Ok(s)
     }
 
+    /// `--instance`, checked.
     pub fn instance(&self) -> Result<Instance> {
         Ok(Instance::new(&self.instance)?)
     }
 
+    /// `--peer-timeout` as a wait bound (at least 1 ms).
     pub fn timeout(&self) -> Duration {
         Duration::from_secs_f64(self.peer_timeout.max(0.001))
     }
 
+    /// CLOCK_MONOTONIC (ns) of simulated time 0: the launcher's, so every
+    /// process shares it, else now.
     pub fn epoch(&self) -> u64 {
         self.epoch_ns.unwrap_or_else(now_ns)
     }
 }
 
+/// `--mode`: the solve mode, with a hint for the clock names people mix
+/// it up with.
 pub fn parse_mode(m: &str) -> Result<SolveMode> {
     match m {
         "sqp" => Ok(SolveMode::Sqp),

@@ -5,6 +5,8 @@
 //! with their roles (`sprout-plant`, `sprout-reference`, `sprout-controller`,
 //! each behind its `node` feature).
 
+#![warn(missing_docs)]
+
 pub mod args;
 pub mod log;
 pub mod peers;

@@ -14,8 +14,11 @@ use crate::sched::{lower_priority, pin_to_cpu, run_fifo};
 #[derive(Debug, thiserror::Error)]
 #[error("instance `{instance}` already has a running {role} ({node}); use another --instance")]
 pub struct RoleInUse {
+    /// The instance asked for.
     pub instance: String,
+    /// The role already taken.
     pub role: String,
+    /// The live node that holds it.
     pub node: String,
 }
 

@@ -79,9 +79,9 @@ pub fn lower_priority(nice: i32) {
 /// One round of the controller's busy-poll for the plant's state. Unpinned,
 /// it gives the core away whenever anything else is ready to run there: on
 /// two cores the plant and the controller can land on the same one, and a
-/// plain spin then holds it for a whole scheduler slice (1.5–3 ms measured)
-/// while the plant it waits for cannot run (`sched_yield` costs ≈ 0.3 µs
-/// when nothing else is runnable). Pinned to a core of its own, it spins.
+/// plain spin then holds it for a whole scheduler slice (milliseconds) while
+/// the plant it waits for cannot run (`sched_yield` is cheap when nothing
+/// else is runnable). Pinned to a core of its own, it spins.
 pub fn spin_round_for_peer() {
     if PINNED.load(Ordering::Relaxed) {
         std::hint::spin_loop();

@@ -31,7 +31,7 @@ impl Disturbance {
     /// The next disturbance `w = [w_ṡ, w_θ̇_1, w_φ̇_1, …]` of a robot of
     /// `layout` (m/s, rad/s, …; zero past `2n + 1`): the scenario's σ and
     /// bias `[ṡ, θ̇, φ̇]` apply to every section's `θ̇_i`, `φ̇_i`, drawn in
-    /// the order of q (one section: the three draws of SPEC §2).
+    /// the order of q (one section: the three draws of docs/model.md §2).
     pub fn draw(&mut self, layout: &SectionLayout) -> Shape {
         let rng = &mut self.rng;
         let mut w = Shape::zeros();

@@ -1,4 +1,4 @@
-//! The plant of SPEC §2: an exact zero-order-hold kinematic robot
+//! The plant of docs/model.md §2: an exact zero-order-hold kinematic robot
 //! `q(t+dt) = q(t) + dt·sat(u + w)`, `p = fk(q)`, with actuator limits, an
 //! optional seeded input disturbance `w` and a watchdog that stops the robot
 //! when inputs stop arriving.
@@ -14,6 +14,8 @@
 //! Behind the `node` feature: the plant's process (`node`, `sprout-plant`)
 //! and the hardware bridge (`bridge`, `sprout-bridge`), which serves a real
 //! robot in the same role.
+
+#![warn(missing_docs)]
 
 use nalgebra::Vector3;
 pub use sprout_common::PlantFlags;
@@ -36,7 +38,7 @@ pub use watchdog::Watchdog;
 /// What the plant needs from a scenario.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlantConfig {
-    /// The robot's sections (SPEC §7).
+    /// The robot's sections (docs/model.md §7).
     pub layout: SectionLayout,
     /// Actuator limits; unlimited when the scenario has `constraints = false`.
     pub limits: ActuatorLimits,
@@ -44,6 +46,7 @@ pub struct PlantConfig {
     pub watchdog: f64,
     /// Integration rate of a free-running plant process (Hz).
     pub rate_hz: f64,
+    /// The scenario's input disturbance, if any.
     pub disturbance: Option<DisturbanceSpec>,
 }
 
@@ -81,6 +84,7 @@ pub struct PlantTick {
     /// disturbance, the actuator limits, the arc-length clamp and the
     /// watchdog).
     pub u_applied: Shape,
+    /// What happened over the tick (saturation, safe input, …).
     pub flags: PlantFlags,
 }
 
@@ -96,7 +100,7 @@ pub struct Plant<R: Robot> {
     invalid: bool,
 }
 
-/// The simulated plant of SPEC §2.
+/// The simulated plant of docs/model.md §2.
 pub type SimulatedPlant = Plant<KinematicRobot>;
 
 impl Plant<KinematicRobot> {
@@ -113,6 +117,8 @@ impl Plant<KinematicRobot> {
 }
 
 impl<R: Robot> Plant<R> {
+    /// The same input hold, disturbance and watchdog around any robot (a
+    /// device bridge), so it behaves as the simulated plant does.
     pub fn with_robot(robot: R, watchdog: Watchdog, disturbance: Option<Disturbance>) -> Self {
         Self {
             robot,
@@ -192,10 +198,12 @@ impl<R: Robot> Plant<R> {
         self.robot.tip_position()
     }
 
+    /// The robot driven.
     pub fn robot(&self) -> &R {
         &self.robot
     }
 
+    /// The input watchdog.
     pub fn watchdog(&self) -> &Watchdog {
         &self.watchdog
     }

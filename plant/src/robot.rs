@@ -1,6 +1,6 @@
 //! The thing being driven: a [`Robot`] turns a held input into motion.
 //!
-//! [`KinematicRobot`] is the exact simulation of SPEC §2; a hardware bridge
+//! [`KinematicRobot`] is the exact simulation of docs/model.md §2; a hardware bridge
 //! implements the same trait so the hold/watchdog logic in
 //! [`Plant`](crate::Plant) is shared.
 
@@ -11,7 +11,7 @@ use sprout_common::sections::{self, SectionLayout, Shape};
 /// A robot that can be driven with a constant input for a while and asked
 /// where it is.
 pub trait Robot {
-    /// The robot's sections (SPEC §7): how many entries of a [`Shape`]
+    /// The robot's sections (docs/model.md §7): how many entries of a [`Shape`]
     /// are used, and the fixed proximal lengths.
     fn layout(&self) -> &SectionLayout;
 
@@ -70,7 +70,7 @@ impl ActuatorLimits {
         }
     }
 
-    /// No limits at all on the robot's `2n + 1` entries: SPEC §3's "without
+    /// No limits at all on the robot's `2n + 1` entries: docs/model.md §3's "without
     /// constraints" reference mode.
     pub fn unlimited(layout: &SectionLayout) -> Self {
         let b = ShapeBounds::unbounded(layout);
@@ -118,6 +118,7 @@ impl KinematicRobot {
         Self { layout, limits, q }
     }
 
+    /// The limits every input is saturated to.
     pub fn limits(&self) -> &ActuatorLimits {
         &self.limits
     }

@@ -295,7 +295,7 @@ fn watchdog_of_one_period_does_not_clip_periods_by_rounding() {
     assert!(tick.flags.contains(PlantFlags::STALE_INPUT));
 }
 
-/// Two sections (SPEC §7): every θ_i, φ_i integrates, the proximal length
+/// Two sections (docs/model.md §7): every θ_i, φ_i integrates, the proximal length
 /// is fixed, the padding stays zero, and the tip is the chained `fk`.
 #[test]
 fn two_sections_integrate_every_section() {

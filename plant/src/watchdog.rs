@@ -1,5 +1,5 @@
 //! Input freshness: after `timeout` seconds without a new input the plant
-//! must stop (SPEC §2), whatever rate it integrates at.
+//! must stop (docs/model.md §2), whatever rate it integrates at.
 
 /// A deadline this close (s) to the end of a tick counts as covering it:
 /// `(t + T) − t` is not exactly `T` in floating point, and a watchdog of
@@ -22,6 +22,7 @@ impl Watchdog {
         }
     }
 
+    /// How long (s) an input stays fresh.
     pub fn timeout(&self) -> f64 {
         self.timeout
     }

@@ -1,4 +1,4 @@
-//! Tip references of SPEC §4 and the reference windows the controller reads.
+//! Tip references of docs/model.md §4 and the reference windows the controller reads.
 //!
 //! A [`Reference`] is built once from a scenario's [`ReferenceSpec`]; after
 //! that [`Reference::at`] and [`Reference::window_into`] are pure functions
@@ -8,6 +8,8 @@
 //!
 //! Behind the `node` feature: the reference's process (`node`,
 //! `sprout-reference`).
+
+#![warn(missing_docs)]
 
 use nalgebra::Vector3;
 use sprout_common::ReferencePoint;
@@ -32,10 +34,15 @@ pub enum Reference {
     Setpoints(Vec<TimedPoint>),
     /// `x = cx + a cos ωt`, `y = cy + a sin ωt`, `z = z0 + vz t`.
     Helix {
+        /// `a` (m).
         radius: f64,
+        /// `ω` (rad/s).
         omega: f64,
+        /// `[cx, cy]` (m).
         center: [f64; 2],
+        /// Height at t = 0 (m).
         z0: f64,
+        /// Climb rate (m/s).
         vz: f64,
     },
     /// Linear interpolation between timed points, held at both ends.
@@ -106,7 +113,7 @@ impl Reference {
     }
 
     /// The window a controller sees at time `t`: `out[k-1] = at(t + k·ts)`
-    /// for k = 1..=out.len() (SPEC §5: stage k is the reference at t + k·Ts).
+    /// for k = 1..=out.len() (docs/model.md §5: stage k is the reference at t + k·Ts).
     pub fn window_into(&self, t: f64, ts: f64, out: &mut [ReferencePoint]) {
         for (i, slot) in out.iter_mut().enumerate() {
             *slot = self.at(t + (i + 1) as f64 * ts);

@@ -19,12 +19,17 @@ use super::*;
 /// Everything that can go wrong in the link.
 ///
 /// Errors of the hot path (`publish`, `latest`, `wait`) carry only the
-/// [`Topic`], so building them does not allocate.
+/// [`Topic`], so building them does not allocate. Each variant's message
+/// says what its fields are.
 #[derive(Debug, thiserror::Error)]
+#[allow(missing_docs)] // the fields: see each variant's message
 pub enum LinkError {
+    /// An instance, role or domain name that would not make a valid
+    /// service or node name.
     #[error(transparent)]
     Name(#[from] NameError),
 
+    /// iceoryx2 refused to create this process's node.
     #[error("cannot create iceoryx2 node {node:?}: {source}")]
     Node {
         node: String,
@@ -49,6 +54,8 @@ pub enum LinkError {
         found: String,
     },
 
+    /// A topic's pub/sub service could not be opened or created; `hint`
+    /// names the likely fix.
     #[error("cannot open or create pub/sub service {service}: {source}{hint}")]
     PubSubService {
         service: String,
@@ -56,6 +63,7 @@ pub enum LinkError {
         hint: &'static str,
     },
 
+    /// A topic's event service could not be opened or created.
     #[error("cannot open or create event service {service}: {source}{hint}")]
     EventService {
         service: String,
@@ -63,6 +71,8 @@ pub enum LinkError {
         hint: &'static str,
     },
 
+    /// A publisher, subscriber, notifier or listener could not be created
+    /// (e.g. the service's port limit is reached).
     #[error("cannot create the {port} port on {service}: {detail}")]
     Port {
         service: String,
@@ -70,21 +80,27 @@ pub enum LinkError {
         detail: String,
     },
 
+    /// No shared-memory slot to publish into.
     #[error("cannot loan a sample on topic {topic}: {source}")]
     Loan { topic: Topic, source: LoanError },
 
+    /// The message was not sent.
     #[error("cannot send on topic {topic}: {source}")]
     Send { topic: Topic, source: SendError },
 
+    /// The message was sent; readers asleep in a wait may see it only at
+    /// their timeout.
     #[error("sent on topic {topic}, but the wake-up notification failed: {source}")]
     Notify {
         topic: Topic,
         source: NotifierNotifyError,
     },
 
+    /// Reading the queue failed.
     #[error("cannot receive on topic {topic}: {source}")]
     Receive { topic: Topic, source: ReceiveError },
 
+    /// Consuming the wake-up notifications failed.
     #[error("waiting on topic {topic} failed: {source}")]
     Wait {
         topic: Topic,
@@ -96,12 +112,14 @@ pub enum LinkError {
     #[error("interrupted by a signal while waiting on topic {topic}")]
     Interrupted { topic: Topic },
 
+    /// The sleep on the listener's descriptor failed.
     #[error("waiting on topic {topic}: {source}")]
     Poll {
         topic: Topic,
         source: std::io::Error,
     },
 
+    /// The node listing (dead-node cleanup, peer watch) failed.
     #[error("cannot list iceoryx2 nodes: {0}")]
     ListNodes(NodeListFailure),
 }

@@ -35,6 +35,7 @@ impl NodeFilter<'_> {
 /// What iceoryx2 knows about a node's process.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Liveness {
+    /// Its process runs.
     Alive,
     /// The process died without cleaning up; [`cleanup_dead_nodes`] removes
     /// its resources.
@@ -54,6 +55,7 @@ pub struct NodeInfo {
     pub name: Option<String>,
     /// Process id of the owner.
     pub pid: Option<i32>,
+    /// Whether its process is alive.
     pub liveness: Liveness,
 }
 

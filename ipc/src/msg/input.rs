@@ -8,7 +8,7 @@ use super::{Message, PlantState, Topic, arr_dof, shape};
 /// A controller's answer to one `PlantState`.
 ///
 /// Carries the stamps of the state it answers, so any reader (the plant, the
-/// recorder) gets the three latencies of SPEC §5 from one message and its own
+/// recorder) gets the three latencies of docs/model.md §5 from one message and its own
 /// receive time `t_rx`:
 /// state → controller = `state_received_ns − state_stamp_ns`,
 /// controller → plant = `t_rx − stamp_ns`,
@@ -93,6 +93,7 @@ impl ControlInput {
     pub fn sections(&self) -> usize {
         self.sections as usize
     }
+    /// The input `[ṡ, θ̇_1, φ̇_1, …]` for the math.
     pub fn u_shape(&self) -> Shape {
         shape(&self.u)
     }

@@ -17,7 +17,7 @@
 //!
 //! # Wire versions
 //!
-//! [`WIRE_VERSION`] 2 (multi-section robots, SPEC §7): `PlantState` and
+//! [`WIRE_VERSION`] 2 (multi-section robots, docs/model.md §7): `PlantState` and
 //! `ControlInput` carry `sections: u32` and `[f64; MAX_DOF]` arrays for `q`
 //! and `u`, under the new type names `sprout::PlantState2` and
 //! `sprout::ControlInput2`. Version 1 (`sprout::PlantState`,

@@ -12,17 +12,22 @@ pub const SERVICE_PREFIX: &str = "sprout";
 /// Prefix of every Sprout node name.
 pub const NODE_PREFIX: &str = "sprout-";
 
-/// A bad instance or role name.
+/// A bad instance or role name. `what` says which kind of name, `name` is
+/// the name as given; the message says the rest.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[allow(missing_docs)] // the fields: see each variant's message
 pub enum NameError {
+    /// Nothing to name a service with.
     #[error("invalid {what} name {name:?}: it is empty")]
     Empty { what: &'static str, name: String },
+    /// Longer than the service and node names leave room for.
     #[error("invalid {what} name {name:?}: longer than {max} bytes")]
     TooLong {
         what: &'static str,
         name: String,
         max: usize,
     },
+    /// A character iceoryx2 names (or file names) cannot carry.
     #[error(
         "invalid {what} name {name:?}: character {found:?} is not allowed (use ASCII letters, digits{extra})"
     )]
@@ -32,6 +37,7 @@ pub enum NameError {
         found: char,
         extra: &'static str,
     },
+    /// Starts with a separator, which would blur the name's parts.
     #[error("invalid {what} name {name:?}: it must start with an ASCII letter or digit")]
     BadStart { what: &'static str, name: String },
 }
@@ -82,11 +88,13 @@ fn validate(what: &'static str, name: &str, max: usize, allow_dash: bool) -> Res
 }
 
 impl Instance {
+    /// A checked name: it becomes part of every service and node name.
     pub fn new(name: &str) -> Result<Self, NameError> {
         validate("instance", name, MAX_INSTANCE_LEN, true)?;
         Ok(Self(name.to_string()))
     }
 
+    /// The name as given.
     pub fn as_str(&self) -> &str {
         &self.0
     }
@@ -146,6 +154,7 @@ pub enum Topic {
 }
 
 impl Topic {
+    /// Every topic, in the order of `--export all`.
     pub const ALL: [Topic; 4] = [Topic::State, Topic::Input, Topic::Reference, Topic::Plan];
 
     /// Last path segment of the service name.

@@ -91,12 +91,15 @@ impl PlantState {
     pub fn dof(&self) -> usize {
         (2 * self.sections() + 1).min(MAX_DOF)
     }
+    /// The configuration for the math.
     pub fn q_shape(&self) -> Shape {
         shape(&self.q)
     }
+    /// The tip position for the math.
     pub fn p_vector(&self) -> Vector3<f64> {
         vec3(&self.p)
     }
+    /// The applied input for the math.
     pub fn u_applied_shape(&self) -> Shape {
         shape(&self.u_applied)
     }
@@ -104,6 +107,7 @@ impl PlantState {
     pub fn has(&self, flag: PlantFlags) -> bool {
         self.flags().contains(flag)
     }
+    /// The status bits, unknown ones kept.
     pub fn flags(&self) -> PlantFlags {
         PlantFlags(self.flags)
     }

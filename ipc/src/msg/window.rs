@@ -39,6 +39,7 @@ pub struct ReferenceWindow {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 #[error("reference window of {len} samples exceeds the largest window ({MAX_HORIZON})")]
 pub struct WindowTooLong {
+    /// The samples offered.
     pub len: usize,
 }
 
@@ -89,6 +90,7 @@ impl ReferenceWindow {
         (self.len as usize).min(MAX_HORIZON)
     }
 
+    /// No samples: nothing to track yet.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
@@ -140,7 +142,9 @@ message_on_topic!(ReferenceWindow, Topic::Reference);
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 #[error("reference window {seq} is empty or has dt = {dt}")]
 pub struct UnusableWindow {
+    /// The window's sequence number.
     pub seq: u64,
+    /// Its sample spacing (s).
     pub dt: f64,
 }
 

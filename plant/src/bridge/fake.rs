@@ -22,6 +22,7 @@ use super::protocol::{self, Decoder, Frame, Measurement};
 /// Knobs of the fake device.
 #[derive(Debug, Clone)]
 pub struct FakeConfig {
+    /// The name in the hello answer.
     pub name: String,
     /// The robot's sections (the hello answer says how many).
     pub layout: SectionLayout,
@@ -43,6 +44,7 @@ pub struct FakeConfig {
     /// After this many command frames, interleave garbage with the
     /// measurements for `garbage_for`.
     pub garbage_after_frames: Option<u64>,
+    /// How long the garbage goes on.
     pub garbage_for: Duration,
     /// After this many command frames, send nothing for the duration (still
     /// reading and obeying commands, watchdog included).
@@ -79,14 +81,17 @@ pub struct FakeLog {
     /// t = 0: `start_ns + t·1e9` puts the times below on the clock of the
     /// other processes.
     pub start_ns: u64,
+    /// Connections accepted.
     pub connections: u64,
     /// Valid command frames: (t, seq, u).
     pub commands: Vec<(f64, u64, Shape)>,
     /// Lines from the host that did not decode.
     pub rejected: u64,
-    /// When the fault windows happened: (start, end).
+    /// When the configured disconnect happened.
     pub disconnected_at: Option<f64>,
+    /// When garbage was sent: (start, end).
     pub garbage_window: Option<(f64, f64)>,
+    /// When the device stayed silent: (start, end).
     pub silence_window: Option<(f64, f64)>,
     /// Times the device watchdog stopped the robot.
     pub watchdog_trips: u64,
@@ -131,10 +136,12 @@ impl FakeDevice {
         })
     }
 
+    /// Where it listens (`--tcp` of the bridge).
     pub fn addr(&self) -> SocketAddr {
         self.addr
     }
 
+    /// A copy of what it saw so far.
     pub fn log(&self) -> FakeLog {
         self.log.lock().unwrap_or_else(|e| e.into_inner()).clone()
     }

@@ -19,8 +19,8 @@
 //!   (50 ms … 1 s); a connection silent for `silence_reconnect` is dropped
 //!   and reopened; garbage is counted and logged at most once a second.
 //!
-//! Nothing here panics on device input; logs go to stderr, prefixed
-//! `sprout-bridge:`.
+//! Nothing here panics on device input; logs go to stderr through
+//! `sprout_node::log`, each line starting `sprout-bridge[<instance>]`.
 
 pub mod fake;
 pub mod protocol;
@@ -43,7 +43,12 @@ pub enum Endpoint {
     /// `HOST:PORT`.
     Tcp(String),
     /// A tty device path and its baud rate (8N1, raw, no flow control).
-    Serial { path: PathBuf, baud: u32 },
+    Serial {
+        /// The tty device, e.g. `/dev/ttyUSB0`.
+        path: PathBuf,
+        /// Its baud rate (one of [`BAUD_RATES`]).
+        baud: u32,
+    },
 }
 
 impl std::fmt::Display for Endpoint {

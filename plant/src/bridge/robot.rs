@@ -62,10 +62,15 @@ pub(super) struct Shared {
 /// Counters of the device link.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct BridgeStats {
+    /// Connections opened to the device.
     pub connects: u64,
+    /// Connections that ended (lost, refused, silent), not by stopping.
     pub disconnects: u64,
+    /// `U` frames written.
     pub frames_sent: u64,
+    /// Valid `Q` frames taken.
     pub measurements: u64,
+    /// Lines from the device that did not decode, or were of another robot.
     pub rejected_lines: u64,
     /// `Q` frames ignored because the device had not answered the hello.
     pub before_hello: u64,
@@ -133,6 +138,7 @@ impl DeviceRobot {
         }
     }
 
+    /// The link's counters so far.
     pub fn stats(&self) -> BridgeStats {
         lock(&self.shared).stats
     }
@@ -200,6 +206,7 @@ impl DeviceMonitor {
         })
     }
 
+    /// The link's counters so far.
     pub fn stats(&self) -> BridgeStats {
         lock(&self.shared).stats
     }

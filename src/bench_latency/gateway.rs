@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use hdrhistogram::Histogram;
 use serde::Serialize;
-use sprout_ipc::link::{DOMAIN_ENV, Link};
+use sprout_ipc::link::{DOMAIN_ENV, Link, Publisher, Subscriber};
 use sprout_ipc::msg::{ControlInput, Instance, PlantState, now_ns};
 
 use super::report::Dist;
@@ -85,31 +85,66 @@ fn echo_test(req: &LatencyRequest, gateway: Option<&Path>) -> Result<GatewayEntr
 
     let mut kids = Vec::new();
     if let (Some(gw), Some(domain)) = (gateway, &domain_b) {
-        let port = std::net::TcpListener::bind("127.0.0.1:0")?
-            .local_addr()?
-            .port();
-        let endpoint = format!("tcp/127.0.0.1:{port}");
-        let common = ["--instance", &name, "--max-input-age", "1"];
-        kids.push(spawn(
-            Command::new(gw).env_remove(DOMAIN_ENV).args(common).args([
-                "--listen", &endpoint, "--export", "state", "--import", "input",
-            ]),
-            "sprout-gateway (A)",
-        )?);
-        // Let A listen first (B retries anyway).
-        std::thread::sleep(Duration::from_millis(300));
-        kids.push(spawn(
-            Command::new(gw).env(DOMAIN_ENV, domain).args(common).args([
-                "--connect",
-                &endpoint,
-                "--export",
-                "input",
-                "--import",
-                "state",
-            ]),
-            "sprout-gateway (B)",
-        )?);
+        kids = start_gateway_pair(gw, &name, domain)?;
     }
+    kids.push(start_echo(req, &name, count, domain_b.as_deref())?);
+
+    let link = Link::open("benchgw", &instance)?;
+    let states = link.publisher::<PlantState>()?;
+    let inputs = link.subscriber::<ControlInput>()?;
+    wait_for_echo(&states, &inputs, tag)?;
+    let measured = exchange(&states, &inputs, count)?;
+    drop(kids);
+    Ok(GatewayEntry {
+        setup: if gateway.is_some() {
+            "gateway pair (zenoh, TCP on 127.0.0.1)"
+        } else {
+            "local (one iceoryx2 domain)"
+        },
+        exchanges: samples,
+        lost: measured.lost,
+        one_way_us: Dist::of(&measured.one_way),
+        loop_us: Dist::of(&measured.round),
+    })
+}
+
+/// Gateway A in this domain (exports states, imports inputs) listening on
+/// a free local port, gateway B in `domain` connecting to it.
+fn start_gateway_pair(gw: &Path, instance: &str, domain: &str) -> Result<Vec<Kid>> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let common = ["--instance", instance, "--max-input-age", "1"];
+    let a = spawn(
+        Command::new(gw).env_remove(DOMAIN_ENV).args(common).args([
+            "--listen", &endpoint, "--export", "state", "--import", "input",
+        ]),
+        "sprout-gateway (A)",
+    )?;
+    // Let A listen first (B retries anyway).
+    std::thread::sleep(Duration::from_millis(300));
+    let b = spawn(
+        Command::new(gw).env(DOMAIN_ENV, domain).args(common).args([
+            "--connect",
+            &endpoint,
+            "--export",
+            "input",
+            "--import",
+            "state",
+        ]),
+        "sprout-gateway (B)",
+    )?;
+    Ok(vec![a, b])
+}
+
+/// The echo peer, in `domain` (through the pair) or in this one (local).
+fn start_echo(
+    req: &LatencyRequest,
+    instance: &str,
+    count: u64,
+    domain: Option<&str>,
+) -> Result<Kid> {
     let mut echo = Command::new(&req.exe);
     echo.args([
         "bench-peer",
@@ -120,17 +155,21 @@ fn echo_test(req: &LatencyRequest, gateway: Option<&Path>) -> Result<GatewayEntr
         "state",
     ])
     .args(["--count", &count.to_string(), "--interval-us", "0"])
-    .args(["--instance", &name]);
-    match &domain_b {
+    .args(["--instance", instance]);
+    match domain {
         Some(d) => echo.env(DOMAIN_ENV, d),
         None => echo.env_remove(DOMAIN_ENV),
     };
-    kids.push(spawn(&mut echo, "sprout bench-peer --echo")?);
+    spawn(&mut echo, "sprout bench-peer --echo")
+}
 
-    let link = Link::open("benchgw", &instance)?;
-    let states = link.publisher::<PlantState>()?;
-    let inputs = link.subscriber::<ControlInput>()?;
-    // Until the first answer: the gateways connect, the echo subscribes.
+/// Publish until the first answer (the gateways connect, the echo
+/// subscribes), then drop whatever answers are still on their way.
+fn wait_for_echo(
+    states: &Publisher<PlantState>,
+    inputs: &Subscriber<ControlInput>,
+    tag: &str,
+) -> Result<()> {
     let ready_by = Instant::now() + Duration::from_secs(30);
     loop {
         states.publish(&PlantState {
@@ -146,10 +185,28 @@ fn echo_test(req: &LatencyRequest, gateway: Option<&Path>) -> Result<GatewayEntr
     }
     std::thread::sleep(Duration::from_millis(50));
     while inputs.latest()?.is_some() {}
+    Ok(())
+}
 
-    let mut one_way = Histogram::<u64>::new(3)?;
-    let mut round = Histogram::<u64>::new(3)?;
-    let mut lost = 0;
+/// The latencies of the measured exchanges.
+struct Exchanged {
+    one_way: Histogram<u64>,
+    round: Histogram<u64>,
+    lost: u64,
+}
+
+/// `count` paced exchanges, each waiting up to 100 ms for its answer; the
+/// first `WARMUP` are not recorded.
+fn exchange(
+    states: &Publisher<PlantState>,
+    inputs: &Subscriber<ControlInput>,
+    count: u64,
+) -> Result<Exchanged> {
+    let mut out = Exchanged {
+        one_way: Histogram::<u64>::new(3)?,
+        round: Histogram::<u64>::new(3)?,
+        lost: 0,
+    };
     let start = Instant::now();
     for seq in 1..=count {
         let due = start + Duration::from_micros(INTERVAL_US * seq);
@@ -171,27 +228,16 @@ fn echo_test(req: &LatencyRequest, gateway: Option<&Path>) -> Result<GatewayEntr
             }
         };
         let Some(a) = answer else {
-            lost += 1;
+            out.lost += 1;
             continue;
         };
         let t1 = now_ns();
         if seq > WARMUP {
-            round.record((t1 - t0).max(1))?;
-            one_way.record((a.kkt_residual.max(1.0)) as u64)?;
+            out.round.record((t1 - t0).max(1))?;
+            out.one_way.record((a.kkt_residual.max(1.0)) as u64)?;
         }
     }
-    drop(kids);
-    Ok(GatewayEntry {
-        setup: if gateway.is_some() {
-            "gateway pair (zenoh, TCP on 127.0.0.1)"
-        } else {
-            "local (one iceoryx2 domain)"
-        },
-        exchanges: samples,
-        lost,
-        one_way_us: Dist::of(&one_way),
-        loop_us: Dist::of(&round),
-    })
+    Ok(out)
 }
 
 /// The echo side (`sprout bench-peer --echo`): answer each state with an

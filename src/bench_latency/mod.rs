@@ -35,6 +35,7 @@ mod peer;
 mod raw;
 mod report;
 
+use std::collections::HashMap;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -46,7 +47,7 @@ pub use peer::{MsgKind, PeerArgs, Transport, run_peer};
 pub use report::{Dist, Series};
 
 use host::{read_trim, set_fifo, try_sched_fifo};
-use live::live_run;
+use live::{LiveReport, live_run};
 use raw::{Wake, raw_test};
 use report::{RawEntry, Report, Speedup, table, targets};
 
@@ -93,97 +94,24 @@ pub fn run(req: &LatencyRequest) -> Result<String> {
     let started = Instant::now();
 
     let raw_mark = InterferenceMark::now();
-    let mut raw = Vec::new();
-    let mut series = Vec::new();
-    let mut rows = Vec::new();
-    let mut p50 = std::collections::HashMap::new();
-    for (transport, wake) in [
-        (Transport::Iceoryx2, Wake::BusyPoll),
-        (Transport::Iceoryx2, Wake::Event),
-        (Transport::Uds, Wake::BusyPoll),
-        (Transport::Uds, Wake::Event),
-    ] {
-        // A spinning SCHED_FIFO receiver is throttled by the kernel (RT
-        // bandwidth, 950 ms per s) and loses samples: spin at SCHED_OTHER.
-        if req.sched_fifo {
-            set_fifo(wake == Wake::Event);
-        }
-        for msg in MsgKind::ALL {
-            let r = raw_test(req, transport, msg, wake).with_context(|| {
-                format!("raw test {transport:?} {} {}", msg.type_name(), wake.name())
-            })?;
-            let dist = Dist::of(&r.hist);
-            let tname = match transport {
-                Transport::Iceoryx2 => "iceoryx2",
-                Transport::Uds => "unix socket",
-            };
-            let label = format!(
-                "{tname} {} {} ({} B)",
-                wake.name(),
-                msg.type_name(),
-                msg.bytes()
-            );
-            p50.insert((transport, msg, wake), dist.p50);
-            rows.push((label.clone(), dist));
-            raw.push(RawEntry {
-                transport: tname,
-                wake: wake.name(),
-                message: msg.type_name(),
-                bytes: msg.bytes(),
-                lost: r.lost,
-                latency_us: dist,
-            });
-            series.push(Series {
-                group: match (transport, wake) {
-                    (Transport::Iceoryx2, Wake::BusyPoll) => "iceoryx2 busy-poll",
-                    (Transport::Iceoryx2, Wake::Event) => "iceoryx2 event-woken",
-                    (Transport::Uds, Wake::BusyPoll) => "unix socket spin",
-                    (Transport::Uds, Wake::Event) => "unix socket blocking",
-                },
-                label,
-                hist: r.hist,
-            });
-        }
-    }
-    let mut speedups = Vec::new();
-    for wake in [Wake::BusyPoll, Wake::Event] {
-        for msg in MsgKind::ALL {
-            let i = p50[&(Transport::Iceoryx2, msg, wake)];
-            let u = p50[&(Transport::Uds, msg, wake)];
-            speedups.push(Speedup {
-                message: msg.type_name(),
-                wake: wake.name(),
-                iceoryx2_p50_us: i,
-                uds_p50_us: u,
-                ratio: u / i,
-            });
-        }
-    }
+    let mut table = Collected::default();
+    let (raw, p50) = raw_tests(req, &mut table)?;
+    let speedups = speedups(&p50);
 
     if req.sched_fifo {
         set_fifo(true);
     }
     let raw_interference = InterferenceMark::now().since(&raw_mark);
-    let mut live = Vec::new();
-    if req.live_seconds > 0.0 {
-        for setup in LiveSetup::ALL {
-            let (report, s) = live_run(req, setup)
-                .with_context(|| format!("live realtime run ({})", setup.name()))?;
-            for x in s {
-                rows.push((format!("live {}", x.label), Dist::of(&x.hist)));
-                // The plot keeps the four latencies of the loop itself.
-                if PLOTTED_LIVE.iter().any(|k| x.label.ends_with(k)) {
-                    series.push(x);
-                }
-            }
-            live.push(report);
-        }
-    }
+    let live = live_runs(req, &mut table)?;
 
     let gateway = gateway::gateway_test(req).context("gateway latency")?;
     for g in gateway.iter().flatten() {
-        rows.push((format!("{}: one-way PlantState", g.setup), g.one_way_us));
-        rows.push((format!("{}: loop state → input", g.setup), g.loop_us));
+        table
+            .rows
+            .push((format!("{}: one-way PlantState", g.setup), g.one_way_us));
+        table
+            .rows
+            .push((format!("{}: loop state → input", g.setup), g.loop_us));
     }
 
     machine.loadavg_end = read_trim("/proc/loadavg");
@@ -205,8 +133,132 @@ pub fn run(req: &LatencyRequest) -> Result<String> {
     std::fs::write(&json, serde_json::to_string_pretty(&report)? + "\n")
         .with_context(|| format!("cannot write {}", json.display()))?;
     let png = req.out.join("latency.png");
-    crate::latency_plot::render(&png, &series, &machine)?;
+    crate::latency_plot::render(&png, &table.series, &machine)?;
 
+    let mut text = summary(req, &report, &table.rows);
+    text.push_str(&format!(
+        "\nwrote {} and {} in {:.0} s\n",
+        json.display(),
+        png.display(),
+        started.elapsed().as_secs_f64()
+    ));
+    Ok(text)
+}
+
+/// What goes into the printed table and into latency.png, in order.
+#[derive(Default)]
+struct Collected {
+    rows: Vec<(String, Dist)>,
+    series: Vec<Series>,
+}
+
+/// The p50 of each raw test, keyed by what it measured.
+type P50s = HashMap<(Transport, MsgKind, Wake), f64>;
+
+fn transport_name(transport: Transport) -> &'static str {
+    match transport {
+        Transport::Iceoryx2 => "iceoryx2",
+        Transport::Uds => "unix socket",
+    }
+}
+
+/// Every transport × wake × message raw test, in the table's order.
+fn raw_tests(req: &LatencyRequest, table: &mut Collected) -> Result<(Vec<RawEntry>, P50s)> {
+    let mut raw = Vec::new();
+    let mut p50 = HashMap::new();
+    for (transport, wake) in [
+        (Transport::Iceoryx2, Wake::BusyPoll),
+        (Transport::Iceoryx2, Wake::Event),
+        (Transport::Uds, Wake::BusyPoll),
+        (Transport::Uds, Wake::Event),
+    ] {
+        // A spinning SCHED_FIFO receiver is throttled by the kernel (RT
+        // bandwidth, 950 ms per s) and loses samples: spin at SCHED_OTHER.
+        if req.sched_fifo {
+            set_fifo(wake == Wake::Event);
+        }
+        for msg in MsgKind::ALL {
+            let r = raw_test(req, transport, msg, wake).with_context(|| {
+                format!("raw test {transport:?} {} {}", msg.type_name(), wake.name())
+            })?;
+            let dist = Dist::of(&r.hist);
+            let tname = transport_name(transport);
+            let label = format!(
+                "{tname} {} {} ({} B)",
+                wake.name(),
+                msg.type_name(),
+                msg.bytes()
+            );
+            p50.insert((transport, msg, wake), dist.p50);
+            table.rows.push((label.clone(), dist));
+            raw.push(RawEntry {
+                transport: tname,
+                wake: wake.name(),
+                message: msg.type_name(),
+                bytes: msg.bytes(),
+                lost: r.lost,
+                latency_us: dist,
+            });
+            table.series.push(Series {
+                group: match (transport, wake) {
+                    (Transport::Iceoryx2, Wake::BusyPoll) => "iceoryx2 busy-poll",
+                    (Transport::Iceoryx2, Wake::Event) => "iceoryx2 event-woken",
+                    (Transport::Uds, Wake::BusyPoll) => "unix socket spin",
+                    (Transport::Uds, Wake::Event) => "unix socket blocking",
+                },
+                label,
+                hist: r.hist,
+            });
+        }
+    }
+    Ok((raw, p50))
+}
+
+/// Unix socket p50 over iceoryx2 p50 for each message and wake mode.
+fn speedups(p50: &P50s) -> Vec<Speedup> {
+    let mut speedups = Vec::new();
+    for wake in [Wake::BusyPoll, Wake::Event] {
+        for msg in MsgKind::ALL {
+            let i = p50[&(Transport::Iceoryx2, msg, wake)];
+            let u = p50[&(Transport::Uds, msg, wake)];
+            speedups.push(Speedup {
+                message: msg.type_name(),
+                wake: wake.name(),
+                iceoryx2_p50_us: i,
+                uds_p50_us: u,
+                ratio: u / i,
+            });
+        }
+    }
+    speedups
+}
+
+/// One live realtime run per setup (none with `--live-seconds 0`).
+fn live_runs(req: &LatencyRequest, table: &mut Collected) -> Result<Vec<LiveReport>> {
+    let mut live = Vec::new();
+    if req.live_seconds > 0.0 {
+        for setup in LiveSetup::ALL {
+            let (report, s) = live_run(req, setup)
+                .with_context(|| format!("live realtime run ({})", setup.name()))?;
+            for x in s {
+                table
+                    .rows
+                    .push((format!("live {}", x.label), Dist::of(&x.hist)));
+                // The plot keeps the four latencies of the loop itself.
+                if PLOTTED_LIVE.iter().any(|k| x.label.ends_with(k)) {
+                    table.series.push(x);
+                }
+            }
+            live.push(report);
+        }
+    }
+    Ok(live)
+}
+
+/// The printed text up to the "wrote" line: machine, table, ratios,
+/// interference, gateway losses and targets.
+fn summary(req: &LatencyRequest, report: &Report, rows: &[(String, Dist)]) -> String {
+    let machine = report.machine;
     let mut text = format!(
         "machine: {} × {} ({}), kernel {}, clocksource {}, {}\n",
         machine.nproc,
@@ -228,7 +280,7 @@ pub fn run(req: &LatencyRequest) -> Result<String> {
         "raw tests: {} messages each after {} warm-up, one every {} µs, sender in a separate process\n\n",
         req.samples, WARMUP, req.interval_us
     ));
-    text.push_str(&table(&rows));
+    text.push_str(&table(rows));
     text.push('\n');
     for s in &report.p50_speedup_vs_uds {
         text.push_str(&format!(
@@ -273,13 +325,7 @@ pub fn run(req: &LatencyRequest) -> Result<String> {
             t.measured
         ));
     }
-    text.push_str(&format!(
-        "\nwrote {} and {} in {:.0} s\n",
-        json.display(),
-        png.display(),
-        started.elapsed().as_secs_f64()
-    ));
-    Ok(text)
+    text
 }
 
 /// The live series drawn in latency.png (all are in the table and JSON).

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, anyhow, bail};
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder};
-use sprout_ipc::link::{self, Ipc, Link};
+use sprout_ipc::link::{self, Ipc, Link, Subscriber};
 use sprout_ipc::msg::{ControlInput, Instance, PlantState, ReferenceWindow, now_ns};
 
 use super::peer::{BenchMsg, MsgKind, Peer, Transport, from_bytes};
@@ -126,7 +126,7 @@ fn iox_test<M: BenchMsg>(req: &LatencyRequest, msg: MsgKind, wake: Wake) -> Resu
     let mut peer = Peer::spawn(&req.exe, &args)?;
     let deadline = Instant::now() + test_timeout(req);
     let mut tally = Tally::new(WARMUP, req.samples);
-    let check = |peer: &mut Peer, tally: &Tally| -> Result<()> {
+    let mut check = |tally: &Tally| -> Result<()> {
         if Instant::now() > deadline {
             bail!("{} {}: timed out", msg.type_name(), wake.name());
         }
@@ -142,72 +142,89 @@ fn iox_test<M: BenchMsg>(req: &LatencyRequest, msg: MsgKind, wake: Wake) -> Resu
         Ok(())
     };
     match wake {
-        Wake::BusyPoll => {
-            let mut spins = 0u32;
-            while !tally.done() {
-                match sub.next()? {
-                    Some(m) => {
-                        let now = now_ns();
-                        tally.take(m.seq(), m.stamp_ns(), now);
-                    }
-                    None => {
-                        spins = spins.wrapping_add(1);
-                        if spins.is_multiple_of(8192) {
-                            check(&mut peer, &tally)?;
-                        }
-                        std::hint::spin_loop();
-                    }
-                }
-            }
-        }
-        Wake::Event => {
-            let waitset = WaitSetBuilder::new()
-                .create::<Ipc>()
-                .map_err(|e| anyhow!("cannot create a WaitSet: {e:?}"))?;
-            let _guard = waitset
-                .attach_notification(&sub)
-                .map_err(|e| anyhow!("cannot attach the listener: {e:?}"))?;
-            let mut failure = None;
-            while !tally.done() {
-                waitset
-                    .wait_and_process_once_with_timeout(
-                        |_| {
-                            if let Err(e) = sub.clear_wakeups() {
-                                failure = Some(e);
-                                return CallbackProgression::Stop;
-                            }
-                            loop {
-                                match sub.next() {
-                                    Ok(Some(m)) => {
-                                        let now = now_ns();
-                                        tally.take(m.seq(), m.stamp_ns(), now);
-                                    }
-                                    Ok(None) => break,
-                                    Err(e) => {
-                                        failure = Some(e);
-                                        return CallbackProgression::Stop;
-                                    }
-                                }
-                            }
-                            CallbackProgression::Continue
-                        },
-                        Duration::from_millis(100),
-                    )
-                    .map_err(|e| anyhow!("WaitSet failed: {e:?}"))?;
-                if let Some(e) = failure.take() {
-                    return Err(e.into());
-                }
-                // Woken by the timeout: never leave a sample behind.
-                while let Some(m) = sub.next()? {
-                    let now = now_ns();
-                    tally.take(m.seq(), m.stamp_ns(), now);
-                }
-                check(&mut peer, &tally)?;
-            }
-        }
+        Wake::BusyPoll => iox_busy_poll(&sub, &mut tally, &mut check)?,
+        Wake::Event => iox_event_woken(&sub, &mut tally, &mut check)?,
     }
     peer.finish(Duration::from_secs(5))?;
     Ok(tally.finish())
+}
+
+/// Spin on `next`, checking the deadline and the sender every 8192 empty
+/// polls (often enough to notice, rarely enough not to disturb the spin).
+fn iox_busy_poll<M: BenchMsg>(
+    sub: &Subscriber<M>,
+    tally: &mut Tally,
+    check: &mut dyn FnMut(&Tally) -> Result<()>,
+) -> Result<()> {
+    let mut spins = 0u32;
+    while !tally.done() {
+        match sub.next()? {
+            Some(m) => {
+                let now = now_ns();
+                tally.take(m.seq(), m.stamp_ns(), now);
+            }
+            None => {
+                spins = spins.wrapping_add(1);
+                if spins.is_multiple_of(8192) {
+                    check(tally)?;
+                }
+                std::hint::spin_loop();
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Sleep in a WaitSet on the topic's listener, drain on each wake-up.
+fn iox_event_woken<M: BenchMsg>(
+    sub: &Subscriber<M>,
+    tally: &mut Tally,
+    check: &mut dyn FnMut(&Tally) -> Result<()>,
+) -> Result<()> {
+    let waitset = WaitSetBuilder::new()
+        .create::<Ipc>()
+        .map_err(|e| anyhow!("cannot create a WaitSet: {e:?}"))?;
+    let _guard = waitset
+        .attach_notification(sub)
+        .map_err(|e| anyhow!("cannot attach the listener: {e:?}"))?;
+    let mut failure = None;
+    while !tally.done() {
+        waitset
+            .wait_and_process_once_with_timeout(
+                |_| {
+                    if let Err(e) = sub.clear_wakeups() {
+                        failure = Some(e);
+                        return CallbackProgression::Stop;
+                    }
+                    loop {
+                        match sub.next() {
+                            Ok(Some(m)) => {
+                                let now = now_ns();
+                                tally.take(m.seq(), m.stamp_ns(), now);
+                            }
+                            Ok(None) => break,
+                            Err(e) => {
+                                failure = Some(e);
+                                return CallbackProgression::Stop;
+                            }
+                        }
+                    }
+                    CallbackProgression::Continue
+                },
+                Duration::from_millis(100),
+            )
+            .map_err(|e| anyhow!("WaitSet failed: {e:?}"))?;
+        if let Some(e) = failure.take() {
+            return Err(e.into());
+        }
+        // Woken by the timeout: never leave a sample behind.
+        while let Some(m) = sub.next()? {
+            let now = now_ns();
+            tally.take(m.seq(), m.stamp_ns(), now);
+        }
+        check(tally)?;
+    }
+    Ok(())
 }
 
 fn uds_test<M: BenchMsg>(req: &LatencyRequest, msg: MsgKind, wake: Wake) -> Result<Received> {

@@ -25,6 +25,7 @@ use sprout_node::Clock;
 pub use children::{PinnedCpus, RT_PRIORITY, ResidentMemory, pinned_cpus};
 pub use csv::{CsvWriters, write_messages_csv};
 pub use recorder::{Recording, record};
+pub(crate) use recorder::{Taps, drain};
 pub use samples::{Latencies, input_taken_ns, latencies, samples, states_lost};
 
 /// What `sprout run` was asked to do.

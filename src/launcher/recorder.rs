@@ -5,9 +5,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
-use sprout_ipc::link::{self, Link, NodeFilter};
+use sprout_ipc::link::{self, Link, NodeFilter, Subscriber};
 use sprout_ipc::msg::{
-    ControlInput, Instance, PlantFlags, PlantState, PredictedPath, ReferenceWindow, now_ns,
+    ControlInput, Instance, Message, PlantFlags, PlantState, PredictedPath, ReferenceWindow, now_ns,
 };
 use sprout_node::Clock;
 use sprout_reference::Reference;
@@ -67,20 +67,81 @@ pub fn record(req: &RunRequest) -> Result<Recording> {
     })
 }
 
+/// The four topics a recorder listens to, each with the largest queue so a
+/// poll every few milliseconds loses nothing.
+pub(crate) struct Taps {
+    pub(crate) states: Subscriber<PlantState>,
+    pub(crate) inputs: Subscriber<ControlInput>,
+    pub(crate) windows: Subscriber<ReferenceWindow>,
+    pub(crate) plans: Subscriber<PredictedPath>,
+}
+
+impl Taps {
+    pub(crate) fn open(link: &Link) -> Result<Self> {
+        let buffer = link::settings::SUBSCRIBER_MAX_BUFFER_SIZE;
+        Ok(Self {
+            states: link.subscriber_with_buffer(buffer)?,
+            inputs: link.subscriber_with_buffer(buffer)?,
+            windows: link.subscriber_with_buffer(buffer)?,
+            plans: link.subscriber_with_buffer(buffer)?,
+        })
+    }
+}
+
+/// Append everything queued on `sub` to `into`; true when anything came.
+pub(crate) fn drain<M: Message>(sub: &Subscriber<M>, into: &mut Vec<M>) -> Result<bool> {
+    let mut any = false;
+    while let Some(m) = sub.next()? {
+        into.push(m);
+        any = true;
+    }
+    Ok(any)
+}
+
 fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
     let instance_name = req.instance.clone().unwrap_or_else(fresh_instance);
     let instance = Instance::new(&instance_name)?;
     claim_instance(&instance)?;
     let link = Link::open("recorder", &instance)?;
-    let state_sub =
-        link.subscriber_with_buffer::<PlantState>(link::settings::SUBSCRIBER_MAX_BUFFER_SIZE)?;
-    let input_sub =
-        link.subscriber_with_buffer::<ControlInput>(link::settings::SUBSCRIBER_MAX_BUFFER_SIZE)?;
-    let window_sub =
-        link.subscriber_with_buffer::<ReferenceWindow>(link::settings::SUBSCRIBER_MAX_BUFFER_SIZE)?;
-    let plan_sub =
-        link.subscriber_with_buffer::<PredictedPath>(link::settings::SUBSCRIBER_MAX_BUFFER_SIZE)?;
+    let taps = Taps::open(&link)?;
+    let children = start_children(req, &instance_name)?;
+    let steps = req.scenario.steps() as u64;
+    let mut run = LiveRecording {
+        req,
+        taps: &taps,
+        children,
+        bar: progress_bar(req.progress, steps),
+        reference: Reference::from_spec(&req.scenario.reference),
+        steps,
+        states: Vec::with_capacity(steps as usize + 1),
+        inputs: Vec::with_capacity(steps as usize + 1),
+        windows: Vec::new(),
+        plans: Vec::with_capacity(steps as usize + 1),
+        memory: Vec::new(),
+        rss_start_done: false,
+        rss_end_done: false,
+    };
+    let end = run.until_end(&link)?;
+    run.bar.finish_and_clear();
+    drop(run.children);
+    // Anything still queued.
+    drain(&taps.inputs, &mut run.inputs)?;
+    drain(&taps.windows, &mut run.windows)?;
+    drain(&taps.plans, &mut run.plans)?;
+    Ok(Recording {
+        states: run.states,
+        inputs: run.inputs,
+        windows: run.windows,
+        plans: run.plans,
+        end,
+        instance: instance_name,
+        memory: run.memory,
+    })
+}
 
+/// Spawn the three processes on a shared epoch; in realtime, then move
+/// this process out of their way (nice, CPUs).
+fn start_children(req: &RunRequest, instance_name: &str) -> Result<Children> {
     // Realtime: give the children a moment to start before t = 0.
     let epoch = now_ns()
         + if req.clock == Clock::Realtime {
@@ -94,10 +155,9 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
     // Controller and reference first, so they are subscribed when the plant
     // publishes its first state (history covers a late start anyway).
     for name in ["sprout-controller", "sprout-reference", "sprout-plant"] {
-        children.0.push((
-            name,
-            spawn(req, cpus.as_ref(), &instance_name, epoch, name)?,
-        ));
+        children
+            .0
+            .push((name, spawn(req, cpus.as_ref(), instance_name, epoch, name)?));
     }
 
     if req.clock == Clock::Realtime {
@@ -107,138 +167,149 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
             sprout_node::sched::run_on_cpus(&cpus.all_but_plant())?;
         }
     }
-    let steps = req.scenario.steps() as u64;
-    let bar = if req.progress {
-        let bar = ProgressBar::new(steps);
-        bar.set_style(
-            ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} t = {msg}")
-                .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        );
-        bar
-    } else {
-        ProgressBar::hidden()
-    };
-    let reference = Reference::from_spec(&req.scenario.reference);
-    let mut states: Vec<PlantState> = Vec::with_capacity(steps as usize + 1);
-    let mut inputs: Vec<ControlInput> = Vec::with_capacity(steps as usize + 1);
-    let mut windows: Vec<ReferenceWindow> = Vec::new();
-    let mut plans: Vec<PredictedPath> = Vec::with_capacity(steps as usize + 1);
-    let silence = Duration::from_secs_f64(req.peer_timeout)
-        + if req.clock == Clock::Realtime {
-            Duration::from_secs_f64(req.scenario.duration)
-        } else {
-            Duration::ZERO
-        };
-    let mut last_news = Instant::now();
-    let mut memory = Vec::new();
-    let (mut rss_start_done, mut rss_end_done) = (false, false);
-    let end = loop {
-        if link.termination_requested() {
-            break RunEnd::Interrupted;
-        }
-        let mut news = false;
-        while let Some(s) = state_sub.next()? {
-            news = true;
-            states.push(s);
-        }
-        while let Some(i) = input_sub.next()? {
-            news = true;
-            inputs.push(i);
-        }
-        while let Some(w) = window_sub.next()? {
-            news = true;
-            windows.push(w);
-        }
-        while let Some(p) = plan_sub.next()? {
-            news = true;
-            plans.push(p);
-        }
-        if news {
-            last_news = Instant::now();
-            let progress = states
-                .last()
-                .map_or(0.0, |s| s.sim_time / req.scenario.duration);
-            if !rss_start_done && progress >= 0.1 {
-                children.sample_rss(&mut memory, false);
-                rss_start_done = true;
-            }
-            if !rss_end_done && progress >= 0.99 {
-                children.sample_rss(&mut memory, true);
-                rss_end_done = true;
-            }
-            if let Some(s) = states.last() {
-                let err = (s.p_vector() - reference.position(s.sim_time)).norm();
-                bar.set_position((s.sim_time / req.scenario.ts).round() as u64);
-                bar.set_message(format!("{:.1} s, tip error {:.3} m", s.sim_time, err));
-            }
-        }
-        if states.last().is_some_and(|s| s.has(PlantFlags::FINAL)) {
-            children.finish(Duration::from_secs(5));
-            if let Some(f) = children.failed() {
-                break RunEnd::ChildFailed(f);
-            }
-            let s = states.last().expect("final state");
-            let goal_reached =
-                req.scenario.stop_at_goal && (s.sim_time / req.scenario.ts).round() < steps as f64;
-            break if goal_reached {
-                RunEnd::GoalReached
+    Ok(children)
+}
+
+fn progress_bar(shown: bool, steps: u64) -> ProgressBar {
+    if !shown {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(steps);
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} t = {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar
+}
+
+/// A run being recorded: the children, what came so far and the progress
+/// shown.
+struct LiveRecording<'a> {
+    req: &'a RunRequest,
+    taps: &'a Taps,
+    children: Children,
+    bar: ProgressBar,
+    reference: Reference,
+    steps: u64,
+    states: Vec<PlantState>,
+    inputs: Vec<ControlInput>,
+    windows: Vec<ReferenceWindow>,
+    plans: Vec<PredictedPath>,
+    memory: Vec<ResidentMemory>,
+    rss_start_done: bool,
+    rss_end_done: bool,
+}
+
+impl LiveRecording<'_> {
+    /// Record until the plant's final state, a failure, silence or Ctrl-C.
+    fn until_end(&mut self, link: &Link) -> Result<RunEnd> {
+        let req = self.req;
+        let silence = Duration::from_secs_f64(req.peer_timeout)
+            + if req.clock == Clock::Realtime {
+                Duration::from_secs_f64(req.scenario.duration)
             } else {
-                RunEnd::Completed
+                Duration::ZERO
             };
-        }
-        if let Some(f) = children.failed() {
-            break RunEnd::ChildFailed(f);
-        }
-        if children.all_exited() {
-            // Exited without failure but before the final state: drain once more.
-            while let Some(s) = state_sub.next()? {
-                states.push(s);
+        let mut last_news = Instant::now();
+        loop {
+            if link.termination_requested() {
+                return Ok(RunEnd::Interrupted);
             }
-            if !states.last().is_some_and(|s| s.has(PlantFlags::FINAL)) {
-                break RunEnd::ChildFailed("the processes exited before the final state".into());
-            }
-            continue;
-        }
-        if last_news.elapsed() > silence {
-            break RunEnd::Timeout(format!("no message for {:?}", silence));
-        }
-        if req.clock == Clock::Realtime {
-            // Poll, not woken per state: a 1 kHz wake-up of the recorder
-            // would compete for the cores with the control loop it records
-            // (the queues hold 256 messages, 0.25 s of plant ticks).
-            std::thread::sleep(REALTIME_POLL);
-            continue;
-        }
-        match state_sub.wait_next(Duration::from_millis(20)) {
-            Ok(Some(s)) => {
-                states.push(s);
+            if self.drain_all()? {
                 last_news = Instant::now();
+                self.on_news();
             }
-            Ok(None) => {}
-            // Ctrl-C lands here while waiting: end the run, keep the recording.
-            Err(link::LinkError::Interrupted { .. }) => break RunEnd::Interrupted,
-            Err(e) => break RunEnd::ChildFailed(format!("recorder: {e}")),
+            if self.final_seen() {
+                return Ok(self.at_final_state());
+            }
+            if let Some(f) = self.children.failed() {
+                return Ok(RunEnd::ChildFailed(f));
+            }
+            if self.children.all_exited() {
+                // Exited without failure but before the final state: drain once more.
+                drain(&self.taps.states, &mut self.states)?;
+                if !self.final_seen() {
+                    return Ok(RunEnd::ChildFailed(
+                        "the processes exited before the final state".into(),
+                    ));
+                }
+                continue;
+            }
+            if last_news.elapsed() > silence {
+                return Ok(RunEnd::Timeout(format!("no message for {:?}", silence)));
+            }
+            if req.clock == Clock::Realtime {
+                // Poll, not woken per state: a 1 kHz wake-up of the recorder
+                // would compete for the cores with the control loop it records
+                // (the queues hold 256 messages, 0.25 s of plant ticks).
+                std::thread::sleep(REALTIME_POLL);
+                continue;
+            }
+            match self.taps.states.wait_next(Duration::from_millis(20)) {
+                Ok(Some(s)) => {
+                    self.states.push(s);
+                    last_news = Instant::now();
+                }
+                Ok(None) => {}
+                // Ctrl-C lands here while waiting: end the run, keep the recording.
+                Err(link::LinkError::Interrupted { .. }) => return Ok(RunEnd::Interrupted),
+                Err(e) => return Ok(RunEnd::ChildFailed(format!("recorder: {e}"))),
+            }
         }
-    };
-    bar.finish_and_clear();
-    drop(children);
-    // Anything still queued.
-    while let Some(i) = input_sub.next()? {
-        inputs.push(i);
     }
-    while let Some(w) = window_sub.next()? {
-        windows.push(w);
+
+    /// Everything queued on the four topics; true when anything came.
+    fn drain_all(&mut self) -> Result<bool> {
+        let mut news = drain(&self.taps.states, &mut self.states)?;
+        news |= drain(&self.taps.inputs, &mut self.inputs)?;
+        news |= drain(&self.taps.windows, &mut self.windows)?;
+        news |= drain(&self.taps.plans, &mut self.plans)?;
+        Ok(news)
     }
-    while let Some(p) = plan_sub.next()? {
-        plans.push(p);
+
+    /// Memory samples at 10 % and 99 % of the run, and the progress bar.
+    fn on_news(&mut self) {
+        let scenario = &self.req.scenario;
+        let progress = self
+            .states
+            .last()
+            .map_or(0.0, |s| s.sim_time / scenario.duration);
+        if !self.rss_start_done && progress >= 0.1 {
+            self.children.sample_rss(&mut self.memory, false);
+            self.rss_start_done = true;
+        }
+        if !self.rss_end_done && progress >= 0.99 {
+            self.children.sample_rss(&mut self.memory, true);
+            self.rss_end_done = true;
+        }
+        if let Some(s) = self.states.last() {
+            let err = (s.p_vector() - self.reference.position(s.sim_time)).norm();
+            self.bar
+                .set_position((s.sim_time / scenario.ts).round() as u64);
+            self.bar
+                .set_message(format!("{:.1} s, tip error {:.3} m", s.sim_time, err));
+        }
     }
-    Ok(Recording {
-        states,
-        inputs,
-        windows,
-        plans,
-        end,
-        instance: instance_name,
-        memory,
-    })
+
+    fn final_seen(&self) -> bool {
+        self.states.last().is_some_and(|s| s.has(PlantFlags::FINAL))
+    }
+
+    /// The final state came: let the children exit, then say whether the
+    /// run stopped early at the goal.
+    fn at_final_state(&mut self) -> RunEnd {
+        self.children.finish(Duration::from_secs(5));
+        if let Some(f) = self.children.failed() {
+            return RunEnd::ChildFailed(f);
+        }
+        let scenario = &self.req.scenario;
+        let s = self.states.last().expect("final state");
+        let goal_reached =
+            scenario.stop_at_goal && (s.sim_time / scenario.ts).round() < self.steps as f64;
+        if goal_reached {
+            RunEnd::GoalReached
+        } else {
+            RunEnd::Completed
+        }
+    }
 }

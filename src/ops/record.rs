@@ -11,13 +11,13 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 use sprout_common::Scenario;
 use sprout_common::sections::{MAX_SECTIONS, SectionLayout};
-use sprout_ipc::link::{self, Link};
+use sprout_ipc::link::Link;
 use sprout_ipc::msg::{
     ControlInput, Instance, PlantFlags, PlantState, PredictedPath, ReferenceWindow,
 };
 use sprout_node::log::{info, warn};
 
-use crate::launcher::CsvWriters;
+use crate::launcher::{CsvWriters, Taps, drain};
 use crate::recording::convert::{setup, write_merged};
 use crate::recording::{McapRecorder, SceneSetup};
 
@@ -95,13 +95,9 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     sprout_node::log::set_instance(&args.instance);
     let link = Link::open("record", &instance)?;
-    let buffer = link::settings::SUBSCRIBER_MAX_BUFFER_SIZE;
-    let states = link.subscriber_with_buffer::<PlantState>(buffer)?;
-    let inputs = link.subscriber_with_buffer::<ControlInput>(buffer)?;
-    let windows = link.subscriber_with_buffer::<ReferenceWindow>(buffer)?;
+    let taps = Taps::open(&link)?;
     let layout = scene.layout;
-    let plans = link.subscriber_with_buffer::<PredictedPath>(buffer)?;
-    let mut mcap = McapRecorder::create(
+    let mcap = McapRecorder::create(
         &out.join("run.mcap"),
         scene,
         true,
@@ -110,104 +106,41 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
             ("instance", args.instance.clone()),
         ],
     )?;
-    // The CSV columns follow the robot's section count, which the messages
-    // carry: the files are created at the first state or input (windows and
-    // paths wait in their queues until then).
-    let mut csv: Option<CsvWriters> = None;
     info!(
         "recording instance {} into {}",
         args.instance,
         out.display()
     );
-    let started = Instant::now();
-    let limit = args.duration.map(Duration::from_secs_f64);
-    let mut counts = [SeqCount::default(); 4];
-    let (mut s, mut w, mut u, mut p) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    // Inputs whose predicted path (published right after them) has not
-    // arrived yet wait one poll, so their scene shows the path.
-    let mut held: Vec<ControlInput> = Vec::new();
-    let mut plans_flow = false;
-    let stopped = loop {
-        let mut final_seen = false;
-        drain(&states, &mut s)?;
-        drain(&windows, &mut w)?;
-        drain(&inputs, &mut u)?;
-        drain(&plans, &mut p)?;
-        if csv.is_none() {
-            let seen = s
-                .first()
-                .map(|m| m.sections)
-                .or_else(|| u.first().map(|m| m.sections));
-            let stopping =
-                link.termination_requested() || limit.is_some_and(|l| started.elapsed() >= l);
-            if seen.is_none() && !stopping {
-                std::thread::sleep(POLL);
-                continue;
-            }
-            csv = Some(open_csv(&out, seen, &layout, args.scenario.is_some())?);
-        }
-        let Some(csv) = csv.as_mut() else {
-            unreachable!("created above")
-        };
-        for m in &s {
-            counts[0].see(m.seq);
-            csv.state(m)?;
-            final_seen |= m.has(PlantFlags::FINAL);
-            if let Some(t) = Some(m.sim_time).filter(|t| t.is_finite()) {
-                sprout_node::log::set_sim_time(t);
-            }
-        }
-        rows(&mut counts[1], &u, |m| csv.input(m))?;
-        rows(&mut counts[2], &w, |m| csv.window(m))?;
-        rows(&mut counts[3], &p, |m| csv.plan(m))?;
-        plans_flow |= !p.is_empty();
-        let mut batch: Vec<ControlInput> = held.drain(..).chain(u.drain(..)).collect();
-        if plans_flow && !final_seen {
-            let covered = p.last().map_or(0, |m| m.seq);
-            let split = batch.partition_point(|m| m.seq <= covered);
-            held.extend(batch.drain(split..));
-        }
-        write_merged(&mut mcap, &s, &w, &batch, &p)?;
-        s.clear();
-        w.clear();
-        p.clear();
-        if final_seen {
-            // The controller's answer to the state before FINAL may still
-            // be in flight: one more short drain.
-            std::thread::sleep(POLL);
-            drain(&inputs, &mut u)?;
-            drain(&plans, &mut p)?;
-            rows(&mut counts[1], &u, |m| csv.input(m))?;
-            rows(&mut counts[3], &p, |m| csv.plan(m))?;
-            write_merged(&mut mcap, &[], &[], &u, &p)?;
-            break "the plant's final state".to_string();
-        }
-        let stop = if link.termination_requested() {
-            Some("interrupted (SIGINT/SIGTERM)".to_string())
-        } else if limit.is_some_and(|l| started.elapsed() >= l) {
-            Some(format!("--duration {} s", args.duration.unwrap_or(0.0)))
-        } else {
-            None
-        };
-        if let Some(why) = stop {
-            write_merged(&mut mcap, &[], &[], &held, &[])?;
-            break why;
-        }
-        // Poll rather than wake per message: a 1 kHz wake-up would compete
-        // with the loop it records for the cores.
-        std::thread::sleep(POLL);
+    let mut rec = Attached {
+        args,
+        out: &out,
+        layout,
+        taps: &taps,
+        mcap,
+        csv: None,
+        started: Instant::now(),
+        limit: args.duration.map(Duration::from_secs_f64),
+        counts: [SeqCount::default(); 4],
+        s: Vec::new(),
+        w: Vec::new(),
+        u: Vec::new(),
+        p: Vec::new(),
+        held: Vec::new(),
+        plans_flow: false,
     };
-    if let Some(csv) = csv.as_mut() {
+    let stopped = rec.until_stopped(&link)?;
+    if let Some(csv) = rec.csv.as_mut() {
         csv.flush()?;
     }
-    let (path, _) = mcap.finish()?;
+    let (path, _) = rec.mcap.finish()?;
+    let [states, inputs, windows, plans] = rec.counts;
     let summary = RecordSummary {
         instance: args.instance.clone(),
         stopped,
-        states: counts[0],
-        inputs: counts[1],
-        windows: counts[2],
-        plans: counts[3],
+        states,
+        inputs,
+        windows,
+        plans,
     };
     write_summary(&out, &summary)?;
     info!(
@@ -225,6 +158,134 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
         path.display()
     );
     Ok(summary)
+}
+
+/// A recording attached to a running instance: its outputs, the counts
+/// per topic and the messages of the current poll.
+struct Attached<'a> {
+    args: &'a RecordArgs,
+    out: &'a Path,
+    layout: SectionLayout,
+    taps: &'a Taps,
+    mcap: McapRecorder,
+    /// The CSV columns follow the robot's section count, which the messages
+    /// carry: the files are created at the first state or input (windows
+    /// and paths wait in their queues until then).
+    csv: Option<CsvWriters>,
+    started: Instant,
+    limit: Option<Duration>,
+    /// States, inputs, windows, plans.
+    counts: [SeqCount; 4],
+    s: Vec<PlantState>,
+    w: Vec<ReferenceWindow>,
+    u: Vec<ControlInput>,
+    p: Vec<PredictedPath>,
+    /// Inputs whose predicted path (published right after them) has not
+    /// arrived yet wait one poll, so their scene shows the path.
+    held: Vec<ControlInput>,
+    plans_flow: bool,
+}
+
+impl Attached<'_> {
+    /// Poll until the final state, `--duration` or Ctrl-C; returns why it
+    /// stopped.
+    fn until_stopped(&mut self, link: &Link) -> Result<String> {
+        loop {
+            drain(&self.taps.states, &mut self.s)?;
+            drain(&self.taps.windows, &mut self.w)?;
+            drain(&self.taps.inputs, &mut self.u)?;
+            drain(&self.taps.plans, &mut self.p)?;
+            if self.csv.is_none() {
+                let seen = self
+                    .s
+                    .first()
+                    .map(|m| m.sections)
+                    .or_else(|| self.u.first().map(|m| m.sections));
+                let stopping = self.stop_reason(link).is_some();
+                if seen.is_none() && !stopping {
+                    std::thread::sleep(POLL);
+                    continue;
+                }
+                self.csv = Some(open_csv(
+                    self.out,
+                    seen,
+                    &self.layout,
+                    self.args.scenario.is_some(),
+                )?);
+            }
+            if self.write_poll()? {
+                self.after_final_state()?;
+                return Ok("the plant's final state".to_string());
+            }
+            if let Some(why) = self.stop_reason(link) {
+                write_merged(&mut self.mcap, &[], &[], &self.held, &[])?;
+                return Ok(why);
+            }
+            // Poll rather than wake per message: a 1 kHz wake-up would compete
+            // with the loop it records for the cores.
+            std::thread::sleep(POLL);
+        }
+    }
+
+    fn stop_reason(&self, link: &Link) -> Option<String> {
+        if link.termination_requested() {
+            Some("interrupted (SIGINT/SIGTERM)".to_string())
+        } else if self.limit.is_some_and(|l| self.started.elapsed() >= l) {
+            Some(format!(
+                "--duration {} s",
+                self.args.duration.unwrap_or(0.0)
+            ))
+        } else {
+            None
+        }
+    }
+
+    /// Count, write to CSV and to the MCAP what this poll drained; true
+    /// when it held the plant's final state.
+    fn write_poll(&mut self) -> Result<bool> {
+        let Some(csv) = self.csv.as_mut() else {
+            unreachable!("created before the first write")
+        };
+        let mut final_seen = false;
+        for m in &self.s {
+            self.counts[0].see(m.seq);
+            csv.state(m)?;
+            final_seen |= m.has(PlantFlags::FINAL);
+            if let Some(t) = Some(m.sim_time).filter(|t| t.is_finite()) {
+                sprout_node::log::set_sim_time(t);
+            }
+        }
+        rows(&mut self.counts[1], &self.u, |m| csv.input(m))?;
+        rows(&mut self.counts[2], &self.w, |m| csv.window(m))?;
+        rows(&mut self.counts[3], &self.p, |m| csv.plan(m))?;
+        self.plans_flow |= !self.p.is_empty();
+        let mut batch: Vec<ControlInput> = self.held.drain(..).chain(self.u.drain(..)).collect();
+        if self.plans_flow && !final_seen {
+            let covered = self.p.last().map_or(0, |m| m.seq);
+            let split = batch.partition_point(|m| m.seq <= covered);
+            self.held.extend(batch.drain(split..));
+        }
+        write_merged(&mut self.mcap, &self.s, &self.w, &batch, &self.p)?;
+        self.s.clear();
+        self.w.clear();
+        self.p.clear();
+        Ok(final_seen)
+    }
+
+    /// The controller's answer to the state before FINAL may still be in
+    /// flight: one more short drain.
+    fn after_final_state(&mut self) -> Result<()> {
+        std::thread::sleep(POLL);
+        drain(&self.taps.inputs, &mut self.u)?;
+        drain(&self.taps.plans, &mut self.p)?;
+        let Some(csv) = self.csv.as_mut() else {
+            unreachable!("created before the first write")
+        };
+        rows(&mut self.counts[1], &self.u, |m| csv.input(m))?;
+        rows(&mut self.counts[3], &self.p, |m| csv.plan(m))?;
+        write_merged(&mut self.mcap, &[], &[], &self.u, &self.p)?;
+        Ok(())
+    }
 }
 
 /// The CSV files for a robot of `seen` sections (the first message's
@@ -268,16 +329,6 @@ fn rows<M: sprout_ipc::msg::Message>(
     for m in msgs {
         count.see(m.seq());
         write(m)?;
-    }
-    Ok(())
-}
-
-fn drain<M: sprout_ipc::msg::Message>(
-    sub: &sprout_ipc::link::Subscriber<M>,
-    into: &mut Vec<M>,
-) -> Result<()> {
-    while let Some(m) = sub.next()? {
-        into.push(m);
     }
     Ok(())
 }

@@ -60,7 +60,7 @@ pub(super) struct PathData {
 
 /// Cross-sections of the body tube along a centreline: circles of radius
 /// `r` in the plane spanned by `a` and `b`, at every other backbone point.
-pub(super) fn tube_rings(
+fn tube_rings(
     centreline: &[Vector3<f64>],
     r: f64,
     a: Vector3<f64>,
@@ -270,32 +270,7 @@ fn draw_top(area: &Area, d: &PathData) -> anyhow::Result<()> {
             ))
             .map_err(err)?;
     }
-    for body in [&d.body_start, &d.body_end] {
-        for (section, colour) in body.iter().zip(SECTION_COLOURS) {
-            chart
-                .draw_series(LineSeries::new(
-                    section.iter().map(flat),
-                    colour.stroke_width(4),
-                ))
-                .map_err(err)?;
-        }
-    }
-    for body in &d.near_bodies {
-        for ring in tube_rings(body, d.body_radius, Vector3::x(), Vector3::y()) {
-            chart
-                .draw_series(std::iter::once(PathElement::new(
-                    ring.iter().map(flat).collect::<Vec<_>>(),
-                    C_PURPLE.mix(0.45).stroke_width(1),
-                )))
-                .map_err(err)?;
-        }
-        chart
-            .draw_series(LineSeries::new(
-                body.iter().map(flat),
-                C_PURPLE.stroke_width(2),
-            ))
-            .map_err(err)?;
-    }
+    draw_bodies(&mut chart, d, flat, Vector3::x(), Vector3::y())?;
     draw_tip_marks(&mut chart, d, flat)
 }
 
@@ -345,6 +320,50 @@ where
             .map_err(err)?;
         chart
             .draw_series(std::iter::once(Circle::new(to(b), 6, C_ORANGE.filled())))
+            .map_err(err)?;
+    }
+    Ok(())
+}
+
+/// The robot at start and end, one line per section in its colour, and
+/// each obstacle's nearest body as a tube of rings in the plane of `a`,
+/// `b`: the same in the top view and the 3-D view.
+pub(super) fn draw_bodies<'a, DB, CT, C>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    d: &PathData,
+    to: impl Fn(&Vector3<f64>) -> C,
+    a: Vector3<f64>,
+    b: Vector3<f64>,
+) -> anyhow::Result<()>
+where
+    DB: DrawingBackend + 'a,
+    CT: CoordTranslate<From = C>,
+    C: Clone + 'static,
+{
+    for body in [&d.body_start, &d.body_end] {
+        for (section, colour) in body.iter().zip(SECTION_COLOURS) {
+            chart
+                .draw_series(LineSeries::new(
+                    section.iter().map(&to),
+                    colour.stroke_width(4),
+                ))
+                .map_err(err)?;
+        }
+    }
+    for body in &d.near_bodies {
+        for ring in tube_rings(body, d.body_radius, a, b) {
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    ring.iter().map(&to).collect::<Vec<_>>(),
+                    C_PURPLE.mix(0.45).stroke_width(1),
+                )))
+                .map_err(err)?;
+        }
+        chart
+            .draw_series(LineSeries::new(
+                body.iter().map(&to),
+                C_PURPLE.stroke_width(2),
+            ))
             .map_err(err)?;
     }
     Ok(())

@@ -141,6 +141,18 @@ fn draw_panel(
         }
     }
 
+    bound_legend(panel, &bounds, &places, &mut entries);
+    legend_column(legend, (4, 26), &entries)
+}
+
+/// The legend entries of a panel's bounds: their values, a note when one
+/// lies off the scale, "no bounds" when constraints are off.
+fn bound_legend(
+    panel: &Panel,
+    bounds: &[f64; 2],
+    places: &[Option<BoundPlace>; 2],
+    entries: &mut Vec<(String, Mark)>,
+) {
     let finite: Vec<f64> = bounds.iter().copied().filter(|b| b.is_finite()).collect();
     if panel.bounds.is_none() {
         // Not part of this figure.
@@ -175,7 +187,6 @@ fn draw_panel(
         // Configuration and input bounds are all ±∞ only with constraints off.
         entries.push(("no bounds".to_string(), Mark::Line(WHITE, 1)));
     }
-    legend_column(legend, (4, 26), &entries)
 }
 
 /// `(t_k, value_k)` for every sample.

@@ -185,118 +185,132 @@ pub fn plan(
 
 /// The JSON Schema of each Sprout message: `(schema name, schema)`.
 pub fn schemas() -> [(&'static str, Value); 5] {
-    let u = |d: &str| {
-        triple_schema(
-            d,
-            ["growth speed ṡ (m/s)", "θ̇ (rad/s)", "φ̇ (rad/s)"],
-            "rad/s",
-        )
-    };
-    let int = |d: &str| json!({"type": "integer", "minimum": 0, "description": d});
-    let number_or_null = |d: &str| json!({"type": ["number", "null"], "description": d});
     [
-        (
-            "sprout.PlantState",
-            json!({
-                "title": "sprout.PlantState",
-                "description": "The plant's state, published every plant tick (1 kHz realtime)",
-                "type": "object",
-                "properties": {
-                    "seq": int("publication counter, from 1"),
-                    "stamp_ns": int("CLOCK_MONOTONIC at publication (ns)"),
-                    "t": number_or_null("simulated time (s)"),
-                    "sections": int("number of sections n of the robot"),
-                    "q": configuration_schema("configuration [s, θ, φ] (θ_i, φ_i of sections 2..n as theta_i, phi_i)"),
-                    "p": point_schema("tip position (m)"),
-                    "u_applied": u("input applied over the last tick"),
-                    "input_seq": int("seq of the input held (0: none)"),
-                    "input_received_ns": int("when the plant took it (ns)"),
-                    "flags": int("PlantFlags bits"),
-                    "flag_names": {"type": "array", "items": {"type": "string"}},
-                    "safe_input": {"type": "boolean", "description": "SAFE_INPUT is set"}
-                },
-                "required": ["seq", "stamp_ns", "t", "q", "p", "u_applied", "flags", "flag_names"]
-            }),
-        ),
-        (
-            "sprout.ControlInput",
-            json!({
-                "title": "sprout.ControlInput",
-                "description": "The controller's answer to one sampled state, with its solver statistics",
-                "type": "object",
-                "properties": {
-                    "seq": int("publication counter, from 1"),
-                    "stamp_ns": int("CLOCK_MONOTONIC at publication (ns)"),
-                    "state_seq": int("seq of the state answered"),
-                    "state_stamp_ns": int("its publication stamp (ns)"),
-                    "state_received_ns": int("when the controller read it (ns)"),
-                    "t": number_or_null("sim time of the state answered (s)"),
-                    "sections": int("number of sections n of the robot"),
-                    "u": u("the input"),
-                    "solve_us": number_or_null("controller step time (µs)"),
-                    "kkt_residual": number_or_null("KKT residual (∞-norm), null if not computed"),
-                    "status": {"type": "string", "enum": [
-                        "converged", "max_iterations", "out_of_time",
-                        "fallback_shifted", "fallback_zero", "rejected_input"]},
-                    "status_code": int("StepStatus code"),
-                    "sqp_iterations": int("QPs solved"),
-                    "qp_iterations": int("Clarabel iterations"),
-                    "state_to_controller_us": {"type": "number"}
-                },
-                "required": ["seq", "stamp_ns", "state_seq", "t", "u", "solve_us", "status"]
-            }),
-        ),
-        (
-            "sprout.ReferenceWindow",
-            json!({
-                "title": "sprout.ReferenceWindow",
-                "description": "The reference at t0 + (i + 1)·dt, i = 0..len",
-                "type": "object",
-                "properties": {
-                    "seq": int("publication counter, from 1"),
-                    "stamp_ns": int("CLOCK_MONOTONIC at publication (ns)"),
-                    "t0": number_or_null("window start (s)"),
-                    "dt": number_or_null("sample spacing (s)"),
-                    "points": {"type": "array", "items": {
-                        "type": "object",
-                        "properties": {
-                            "t": number_or_null("sample time (s)"),
-                            "p": point_schema("reference tip (m)"),
-                            "q": configuration_schema("reference configuration")
-                        },
-                        "required": ["t", "p", "q"]
-                    }}
-                },
-                "required": ["seq", "stamp_ns", "t0", "dt", "points"]
-            }),
-        ),
-        (
-            "sprout.TipReference",
-            json!({
-                "title": "sprout.TipReference",
-                "description": "The reference tip position at t (for plots against /plant/state.p)",
-                "type": "object",
-                "properties": {
-                    "t": number_or_null("time (s)"),
-                    "x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}
-                },
-                "required": ["t", "x", "y", "z"]
-            }),
-        ),
-        (
-            "sprout.PredictedPath",
-            json!({
-                "title": "sprout.PredictedPath",
-                "description": "The NMPC's plan after the step at t: tips (and, from sprout sim, configurations) at t + k·Ts; empty when the step left no plan",
-                "type": "object",
-                "properties": {
-                    "t": number_or_null("time of the step (s)"),
-                    "dt_note": {"type": "string"},
-                    "q": {"type": "array", "items": configuration_schema("planned configuration")},
-                    "tips": {"type": "array", "items": point_schema("planned tip (m)")}
-                },
-                "required": ["t", "tips"]
-            }),
-        ),
+        ("sprout.PlantState", plant_state_schema()),
+        ("sprout.ControlInput", control_input_schema()),
+        ("sprout.ReferenceWindow", reference_window_schema()),
+        ("sprout.TipReference", tip_reference_schema()),
+        ("sprout.PredictedPath", predicted_path_schema()),
     ]
+}
+
+/// An input triple (ṡ, θ̇, φ̇ and the other sections' rates).
+fn input_schema(description: &str) -> Value {
+    triple_schema(
+        description,
+        ["growth speed ṡ (m/s)", "θ̇ (rad/s)", "φ̇ (rad/s)"],
+        "rad/s",
+    )
+}
+
+fn int(description: &str) -> Value {
+    json!({"type": "integer", "minimum": 0, "description": description})
+}
+
+/// A number that is null when not finite (JSON has no NaN).
+fn number_or_null(description: &str) -> Value {
+    json!({"type": ["number", "null"], "description": description})
+}
+
+fn plant_state_schema() -> Value {
+    json!({
+        "title": "sprout.PlantState",
+        "description": "The plant's state, published every plant tick (1 kHz realtime)",
+        "type": "object",
+        "properties": {
+            "seq": int("publication counter, from 1"),
+            "stamp_ns": int("CLOCK_MONOTONIC at publication (ns)"),
+            "t": number_or_null("simulated time (s)"),
+            "sections": int("number of sections n of the robot"),
+            "q": configuration_schema("configuration [s, θ, φ] (θ_i, φ_i of sections 2..n as theta_i, phi_i)"),
+            "p": point_schema("tip position (m)"),
+            "u_applied": input_schema("input applied over the last tick"),
+            "input_seq": int("seq of the input held (0: none)"),
+            "input_received_ns": int("when the plant took it (ns)"),
+            "flags": int("PlantFlags bits"),
+            "flag_names": {"type": "array", "items": {"type": "string"}},
+            "safe_input": {"type": "boolean", "description": "SAFE_INPUT is set"}
+        },
+        "required": ["seq", "stamp_ns", "t", "q", "p", "u_applied", "flags", "flag_names"]
+    })
+}
+
+fn control_input_schema() -> Value {
+    json!({
+        "title": "sprout.ControlInput",
+        "description": "The controller's answer to one sampled state, with its solver statistics",
+        "type": "object",
+        "properties": {
+            "seq": int("publication counter, from 1"),
+            "stamp_ns": int("CLOCK_MONOTONIC at publication (ns)"),
+            "state_seq": int("seq of the state answered"),
+            "state_stamp_ns": int("its publication stamp (ns)"),
+            "state_received_ns": int("when the controller read it (ns)"),
+            "t": number_or_null("sim time of the state answered (s)"),
+            "sections": int("number of sections n of the robot"),
+            "u": input_schema("the input"),
+            "solve_us": number_or_null("controller step time (µs)"),
+            "kkt_residual": number_or_null("KKT residual (∞-norm), null if not computed"),
+            "status": {"type": "string", "enum": [
+                "converged", "max_iterations", "out_of_time",
+                "fallback_shifted", "fallback_zero", "rejected_input"]},
+            "status_code": int("StepStatus code"),
+            "sqp_iterations": int("QPs solved"),
+            "qp_iterations": int("Clarabel iterations"),
+            "state_to_controller_us": {"type": "number"}
+        },
+        "required": ["seq", "stamp_ns", "state_seq", "t", "u", "solve_us", "status"]
+    })
+}
+
+fn reference_window_schema() -> Value {
+    json!({
+        "title": "sprout.ReferenceWindow",
+        "description": "The reference at t0 + (i + 1)·dt, i = 0..len",
+        "type": "object",
+        "properties": {
+            "seq": int("publication counter, from 1"),
+            "stamp_ns": int("CLOCK_MONOTONIC at publication (ns)"),
+            "t0": number_or_null("window start (s)"),
+            "dt": number_or_null("sample spacing (s)"),
+            "points": {"type": "array", "items": {
+                "type": "object",
+                "properties": {
+                    "t": number_or_null("sample time (s)"),
+                    "p": point_schema("reference tip (m)"),
+                    "q": configuration_schema("reference configuration")
+                },
+                "required": ["t", "p", "q"]
+            }}
+        },
+        "required": ["seq", "stamp_ns", "t0", "dt", "points"]
+    })
+}
+
+fn tip_reference_schema() -> Value {
+    json!({
+        "title": "sprout.TipReference",
+        "description": "The reference tip position at t (for plots against /plant/state.p)",
+        "type": "object",
+        "properties": {
+            "t": number_or_null("time (s)"),
+            "x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}
+        },
+        "required": ["t", "x", "y", "z"]
+    })
+}
+
+fn predicted_path_schema() -> Value {
+    json!({
+        "title": "sprout.PredictedPath",
+        "description": "The NMPC's plan after the step at t: tips (and, from sprout sim, configurations) at t + k·Ts; empty when the step left no plan",
+        "type": "object",
+        "properties": {
+            "t": number_or_null("time of the step (s)"),
+            "dt_note": {"type": "string"},
+            "q": {"type": "array", "items": configuration_schema("planned configuration")},
+            "tips": {"type": "array", "items": point_schema("planned tip (m)")}
+        },
+        "required": ["t", "tips"]
+    })
 }

@@ -6,16 +6,20 @@
 //! process loops live with their roles (`sprout-plant`, `sprout-reference`,
 //! `sprout-controller`, each behind its `node` feature).
 
+#![warn(missing_docs)]
+
 pub mod bench_latency;
 pub use plots::latency as latency_plot;
 pub mod launcher;
 pub mod metrics;
+#[allow(missing_docs)]
 pub mod numbers;
 pub mod ops;
 pub mod plots;
 pub mod recording;
 pub mod report;
 pub mod robustness;
+#[allow(missing_docs)]
 pub mod sim;
 
 pub use metrics::Metrics;

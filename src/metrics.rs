@@ -27,6 +27,7 @@ pub struct Metrics {
     pub closed_loop_cost: f64,
     /// Largest violation of any of the scenario's bounds (absolute).
     pub max_bound_violation: f64,
+    /// The same, per group of bounds.
     pub bound_violation: BoundViolation,
     /// Smallest signed clearance to any obstacle over all samples (m);
     /// `None` without obstacles.
@@ -43,7 +44,9 @@ pub struct Metrics {
     pub avoid: &'static str,
     /// Controller wall time per step (µs).
     pub solve_us: Percentiles,
+    /// Clarabel iterations per step, mean.
     pub qp_iterations_mean: f64,
+    /// QPs per step (SQP iterations), mean.
     pub sqp_iterations_mean: f64,
     /// Steps whose status is a fallback (shifted plan, zero, rejected).
     pub fallback_steps: usize,
@@ -66,6 +69,7 @@ pub struct BoundViolation {
 }
 
 impl BoundViolation {
+    /// The largest of the three groups.
     pub fn max(&self) -> f64 {
         self.input.max(self.configuration).max(self.tip)
     }
@@ -74,8 +78,11 @@ impl BoundViolation {
 /// Nearest-rank percentiles; NaN when there are no values.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Percentiles {
+    /// Median.
     pub p50: f64,
+    /// 99th percentile.
     pub p99: f64,
+    /// Largest value.
     pub max: f64,
 }
 

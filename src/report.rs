@@ -135,12 +135,15 @@ pub fn write_trajectory_csv(
 /// The content of `summary.json`.
 #[derive(Debug, Serialize)]
 pub struct Summary<'a> {
+    /// Scenario name.
     pub scenario: &'a str,
+    /// Controller name ("nmpc" or "jacobian").
     pub controller: &'a str,
     /// NMPC solve mode; `null` for the Jacobian baseline, which has none.
     pub mode: Option<&'static str>,
     /// Reference window length N given to the controller.
     pub horizon: usize,
+    /// Whether the controller imposed the bounds and obstacles.
     pub constraints: bool,
     /// Sample time Ts (s).
     pub ts: f64,
@@ -149,12 +152,15 @@ pub struct Summary<'a> {
     /// "completed", "goal_reached" or "stalled" (`Ended::Stalled`).
     pub ended: &'static str,
     #[serde(flatten)]
+    /// Every metric of docs/model.md §5, flattened into the summary.
     pub metrics: &'a Metrics,
     #[serde(skip_serializing_if = "Option::is_none")]
+    /// The robustness study's rows, when the scenario asks for one.
     pub robustness: Option<&'a [RobustnessRow]>,
 }
 
 impl<'a> Summary<'a> {
+    /// The summary of one run of `scenario`.
     pub fn new(
         scenario: &'a Scenario,
         run: &'a SimResult,
@@ -182,6 +188,7 @@ impl<'a> Summary<'a> {
     }
 }
 
+/// Write `summary` as pretty JSON (what scripts and the tests read).
 pub fn write_summary_json(path: &Path, summary: &Summary<'_>) -> anyhow::Result<()> {
     let text = serde_json::to_string_pretty(summary)?;
     std::fs::write(path, text + "\n").with_context(|| format!("cannot write {}", path.display()))

@@ -16,8 +16,11 @@ use crate::sim::{SimResult, simulate};
 pub struct PlannedRun {
     /// Index into the scenario's `robustness.grid`.
     pub grid_index: usize,
+    /// Whether this run imposes the bounds.
     pub constraints: bool,
+    /// The seed of its noise and disturbance.
     pub seed: u64,
+    /// The scenario with this grid point's weights and seed.
     pub scenario: Scenario,
 }
 
@@ -28,12 +31,15 @@ pub struct RobustnessRow {
     pub q: [f64; 3],
     /// Input weights R.
     pub r: [f64; 3],
+    /// Whether the bounds were imposed.
     pub constraints: bool,
     /// Mean tip RMSE over the seeds (m).
     pub rmse_mean: f64,
     /// Sample standard deviation (n − 1) of the tip RMSE over the seeds (m).
     pub rmse_std: f64,
+    /// Runs averaged (one per seed).
     pub runs: usize,
+    /// The seeds, in run order.
     pub seeds: Vec<u64>,
     /// Tip RMSE of each seed, in `seeds` order (m).
     pub rmse: Vec<f64>,
@@ -46,9 +52,13 @@ pub struct RobustnessRow {
 /// run in full (its trajectory is what gets written).
 #[derive(Debug, Clone)]
 pub struct RobustnessOutcome {
+    /// One row per (grid point, constraints).
     pub rows: Vec<RobustnessRow>,
+    /// The first run's scenario.
     pub first_scenario: Scenario,
+    /// The first run, in full.
     pub first_run: SimResult,
+    /// The first run's metrics.
     pub first_metrics: Metrics,
 }
 

@@ -4,16 +4,24 @@
 use serde::Serialize;
 
 #[derive(Debug, Serialize)]
+/// The machine the bench ran on: the figures mean little without it.
 pub struct Machine {
+    /// Online CPUs.
     pub nproc: usize,
+    /// `model name` from /proc/cpuinfo.
     pub cpu_model: String,
+    /// `uname -r`.
     pub kernel: String,
+    /// The kernel's clock source, which sets what a `now_ns()` costs.
     pub clocksource: String,
+    /// Under a hypervisor, whose steal time shows in the tails.
     pub virtualised: bool,
+    /// The bench's scheduling policy (SCHED_FIFO or the default).
     pub scheduling: String,
     /// /proc/loadavg when the bench started and when it ended (the machine
     /// is shared: other work on it shows up in the tails).
     pub loadavg_start: String,
+    /// /proc/loadavg when the bench ended.
     pub loadavg_end: String,
 }
 
@@ -43,6 +51,7 @@ pub struct InterferenceMark {
 }
 
 impl InterferenceMark {
+    /// Host steal and kdamond CPU time so far, to subtract from a later mark.
     pub fn now() -> Self {
         let steal_ticks = std::fs::read_to_string("/proc/stat").ok().and_then(|s| {
             let line = s.lines().find(|l| l.starts_with("cpu "))?;
@@ -70,6 +79,7 @@ impl InterferenceMark {
         }
     }
 
+    /// What the host and kdamond took since `start`.
     pub fn since(&self, start: &InterferenceMark) -> Interference {
         // SAFETY: sysconf has no memory effects.
         let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as f64;
@@ -84,6 +94,7 @@ impl InterferenceMark {
     }
 }
 
+/// Describe this machine, with the `scheduling` the bench runs at.
 pub fn machine(scheduling: String) -> Machine {
     let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
     let cpu_model = cpuinfo

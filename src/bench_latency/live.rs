@@ -28,6 +28,7 @@ pub enum LiveSetup {
 }
 
 impl LiveSetup {
+    /// Every setup, in the order they run.
     pub const ALL: [LiveSetup; 2] = [LiveSetup::Default, LiveSetup::Pinned];
     pub(super) fn name(self) -> &'static str {
         match self {

@@ -64,6 +64,7 @@ pub struct LatencyRequest {
     pub interval_us: u64,
     /// Length of the live realtime run (s); 0 skips it.
     pub live_seconds: f64,
+    /// Directory of `latency.json` and `latency.png`.
     pub out: PathBuf,
     /// Run everything (this process and its children) under SCHED_FIFO.
     pub sched_fifo: bool,

@@ -17,14 +17,19 @@ use sprout_ipc::msg::{ControlInput, Instance, Message, PlantState, ReferenceWind
 /// Which message a raw test sends.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, ValueEnum)]
 pub enum MsgKind {
+    /// `PlantState` (120 B).
     State,
+    /// `ControlInput` (104 B).
     Input,
+    /// `ReferenceWindow` (3112 B).
     Reference,
 }
 
 impl MsgKind {
+    /// Every message type, in the table's order.
     pub const ALL: [MsgKind; 3] = [MsgKind::State, MsgKind::Input, MsgKind::Reference];
 
+    /// The message's type name, for labels.
     pub fn type_name(self) -> &'static str {
         match self {
             MsgKind::State => "PlantState",
@@ -99,7 +104,9 @@ pub(super) fn from_bytes<M: BenchMsg>(b: &[u8]) -> M {
 /// The transport a raw test uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, ValueEnum)]
 pub enum Transport {
+    /// Sprout's own transport (`sprout_ipc::link`).
     Iceoryx2,
+    /// A Unix domain socket, the baseline it is compared with.
     Uds,
 }
 
@@ -107,13 +114,16 @@ pub enum Transport {
 #[derive(Debug, Clone, clap::Args)]
 pub struct PeerArgs {
     #[arg(long, value_enum)]
+    /// The transport the receiver listens on.
     pub transport: Transport,
     #[arg(long, value_enum)]
+    /// The message type sent (its size is what varies).
     pub msg: MsgKind,
     /// Messages to send (warm-up included).
     #[arg(long)]
     pub count: u64,
     #[arg(long)]
+    /// Gap between two sends (µs), so the receiver measures latency, not queueing.
     pub interval_us: u64,
     /// iceoryx2 instance name.
     #[arg(long)]

@@ -11,12 +11,19 @@ use super::live::LiveReport;
 /// Percentiles of one distribution (µs).
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct Dist {
+    /// Values recorded.
     pub count: u64,
+    /// Median.
     pub p50: f64,
+    /// 90th percentile.
     pub p90: f64,
+    /// 99th percentile.
     pub p99: f64,
+    /// 99.9th percentile: the tail a 1 kHz loop meets every second.
     pub p99_9: f64,
+    /// Largest value.
     pub max: f64,
+    /// Mean.
     pub mean: f64,
 }
 
@@ -48,8 +55,11 @@ impl Dist {
 
 /// One distribution with its label and histogram (for the table and plot).
 pub struct Series {
+    /// The plot's group (one colour per transport and wake mode).
     pub group: &'static str,
+    /// The table row's name.
     pub label: String,
+    /// The latencies (ns).
     pub hist: Histogram<u64>,
 }
 

@@ -24,6 +24,7 @@ fn rss_kib(pid: u32) -> Option<u64> {
 /// A child's resident memory early in the run and near its end (KiB).
 #[derive(Debug, Clone, Serialize)]
 pub struct ResidentMemory {
+    /// The child's binary name.
     pub process: &'static str,
     /// At 10 % of the run (after warm-up).
     pub start_kib: Option<u64>,
@@ -120,10 +121,13 @@ pub const RT_PRIORITY: i32 = 50;
 /// before (with the reference and the recorder at a lower priority when
 /// there are only two).
 pub struct PinnedCpus {
+    /// The plant's CPU (the last).
     pub plant: usize,
+    /// The controller's CPU (the one before).
     pub controller: usize,
 }
 
+/// Which CPU is whose for `--pin`; fails on a machine with one CPU.
 pub fn pinned_cpus() -> Result<PinnedCpus> {
     let n = std::thread::available_parallelism().map_or(1, |n| n.get());
     if n < 2 {

@@ -94,6 +94,7 @@ impl CsvWriters {
         first_and_last(&mut self.plans, &first, &last)
     }
 
+    /// One row of `states.csv`.
     pub fn state(&mut self, m: &PlantState) -> Result<()> {
         let out = &mut self.states;
         write!(out, "{},{},{}", m.seq, m.stamp_ns, m.sim_time)?;
@@ -108,6 +109,7 @@ impl CsvWriters {
         Ok(())
     }
 
+    /// One row of `inputs.csv`.
     pub fn input(&mut self, m: &ControlInput) -> Result<()> {
         let out = &mut self.inputs;
         write!(
@@ -130,6 +132,7 @@ impl CsvWriters {
         Ok(())
     }
 
+    /// One row of `windows.csv` per window sample.
     pub fn window(&mut self, m: &ReferenceWindow) -> Result<()> {
         let n = m.len();
         let first = m.samples[0];

@@ -33,12 +33,19 @@ pub use samples::{Latencies, input_taken_ns, latencies, samples, states_lost};
 pub struct RunRequest {
     /// Built-in name or path, passed on to the children.
     pub scenario_arg: String,
+    /// The scenario itself (the launcher needs its duration, Ts, reference).
     pub scenario: Scenario,
+    /// Simulated (as fast as possible) or realtime.
     pub clock: Clock,
+    /// Output directory.
     pub out: PathBuf,
+    /// Instance name; `None` picks a fresh one.
     pub instance: Option<String>,
+    /// Override of the horizon N, passed on to the controller.
     pub horizon: Option<usize>,
+    /// Override of the solve mode, passed on to the controller.
     pub solve_mode: Option<String>,
+    /// Override of the plant's rate (Hz).
     pub plant_rate_hz: Option<f64>,
     /// Realtime plant busy-polls (`sprout-plant --spin`).
     pub plant_spin: bool,
@@ -46,8 +53,11 @@ pub struct RunRequest {
     pub pin: bool,
     /// Run the controller at SCHED_FIFO (`--fifo`).
     pub rt: bool,
+    /// Rate of the reference windows (Hz).
     pub reference_rate_hz: f64,
+    /// Seconds without any message before the run is given up.
     pub peer_timeout: f64,
+    /// Show a progress bar.
     pub progress: bool,
     /// Render PNG plots next to the recording.
     pub plots: bool,
@@ -60,10 +70,15 @@ pub struct RunRequest {
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum RunEnd {
+    /// The plant reached the scenario's duration.
     Completed,
+    /// The run stopped early at the goal (`stop_at_goal`).
     GoalReached,
+    /// SIGINT or SIGTERM; the recording is kept.
     Interrupted,
+    /// A child exited with failure (which, and how).
     ChildFailed(String),
+    /// No message for longer than the peer timeout.
     Timeout(String),
 }
 

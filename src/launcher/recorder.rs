@@ -41,14 +41,19 @@ fn claim_instance(instance: &Instance) -> Result<()> {
 
 /// Everything a run recorded.
 pub struct Recording {
+    /// Every plant state, in arrival order.
     pub states: Vec<PlantState>,
+    /// Every control input, in arrival order.
     pub inputs: Vec<ControlInput>,
     /// Every reference window.
     pub windows: Vec<ReferenceWindow>,
     /// Every predicted path (one per input).
     pub plans: Vec<PredictedPath>,
+    /// How the run ended.
     pub end: RunEnd,
+    /// The instance the processes ran under.
     pub instance: String,
+    /// Each child's resident memory early and late in the run.
     pub memory: Vec<ResidentMemory>,
 }
 

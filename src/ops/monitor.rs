@@ -85,6 +85,7 @@ impl TopicStats {
 /// Everything the view shows, digested from messages.
 #[derive(Debug)]
 pub struct Monitor {
+    /// The instance watched.
     pub instance: String,
     window_ns: u64,
     topics: [TopicStats; 4],
@@ -149,6 +150,7 @@ fn reference_at(w: &ReferenceWindow, t: f64) -> Option<[f64; 3]> {
 }
 
 impl Monitor {
+    /// An empty view of `instance`, rates over the last `window_s` seconds.
     pub fn new(instance: &str, window_s: f64) -> Self {
         Self {
             instance: instance.to_string(),

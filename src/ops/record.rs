@@ -47,6 +47,7 @@ pub struct SeqCount {
     pub recorded: u64,
     /// First and last sequence number seen.
     pub first: Option<u64>,
+    /// Last sequence number seen.
     pub last: Option<u64>,
     /// Sequence numbers skipped (gaps): messages published and not recorded.
     pub lost: u64,
@@ -55,6 +56,7 @@ pub struct SeqCount {
 }
 
 impl SeqCount {
+    /// Count one message numbered `seq`: a gap is lost messages, a step back a restart.
     pub fn see(&mut self, seq: u64) {
         match self.last {
             Some(last) if seq <= last => self.restarts += 1,
@@ -69,11 +71,17 @@ impl SeqCount {
 /// `record.json`: why the recording stopped and what it holds.
 #[derive(Debug, Clone, Serialize)]
 pub struct RecordSummary {
+    /// The instance recorded.
     pub instance: String,
+    /// Why the recording stopped.
     pub stopped: String,
+    /// Plant states.
     pub states: SeqCount,
+    /// Control inputs.
     pub inputs: SeqCount,
+    /// Reference windows.
     pub windows: SeqCount,
+    /// Predicted paths.
     pub plans: SeqCount,
 }
 

@@ -33,20 +33,31 @@ use sprout_ipc::msg::{ControlInput, PlantState, PredictedPath, ReferenceWindow};
 
 pub use scene::SceneSetup;
 
+/// MCAP topic of the plant's states.
 pub const STATE_TOPIC: &str = "/plant/state";
+/// MCAP topic of the controller's inputs.
 pub const INPUT_TOPIC: &str = "/controller/input";
+/// MCAP topic of the reference windows.
 pub const WINDOW_TOPIC: &str = "/reference/window";
+/// MCAP topic of the reference tip at each state's time (to plot against the tip).
 pub const TIP_REFERENCE_TOPIC: &str = "/reference/tip";
+/// MCAP topic of the controller's predicted paths.
 pub const PLAN_TOPIC: &str = "/controller/plan";
+/// MCAP topic of the 3-D scene (robot, reference, plan, obstacles).
 pub const SCENE_TOPIC: &str = "/scene";
 
 /// Messages written per topic.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Counts {
+    /// Plant states.
     pub states: u64,
+    /// Control inputs.
     pub inputs: u64,
+    /// Reference windows.
     pub windows: u64,
+    /// Predicted paths.
     pub plans: u64,
+    /// Scene updates.
     pub scenes: u64,
 }
 
@@ -163,6 +174,7 @@ impl McapRecorder {
             .with_context(|| format!("cannot write {}", self.path.display()))
     }
 
+    /// Record a state; its configuration is the one the next scene draws.
     pub fn state(&mut self, m: &PlantState) -> Result<()> {
         self.put(
             self.ch.state,
@@ -177,6 +189,7 @@ impl McapRecorder {
         Ok(())
     }
 
+    /// Record a window; its points are the reference the next scene draws.
     pub fn window(&mut self, m: &ReferenceWindow) -> Result<()> {
         self.put(self.ch.window, m.seq, m.t0, m.stamp_ns, &json::window(m))?;
         self.last_window = m.points().map(|r| r.p).collect();
@@ -251,6 +264,7 @@ impl McapRecorder {
         Ok(())
     }
 
+    /// Messages written so far, per topic.
     pub fn counts(&self) -> Counts {
         self.counts
     }

@@ -19,6 +19,7 @@ pub const FRAME: &str = "world";
 pub struct SceneSetup {
     /// The robot's sections (to draw the body of a configuration).
     pub layout: SectionLayout,
+    /// The obstacles (docs/model.md §6), drawn as spheres.
     pub obstacles: Vec<Obstacle>,
     /// Tip radius (m): the obstacles' keep-out margin.
     pub tip_radius: f64,

@@ -32,7 +32,7 @@ use sprout::{Ended, build_controller, simulate};
 use sprout_common::Obstacle;
 use sprout_common::Scenario;
 use sprout_common::rng::SplitMix64;
-use sprout_common::scenario::PlannerEnabled;
+use sprout_common::scenario::planner::PlannerEnabled;
 use sprout_common::sections::SectionLayout;
 use sprout_planner::fields::{self, TIP_RADIUS};
 use sprout_reference::plan::FollowEvent;

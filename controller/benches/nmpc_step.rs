@@ -8,7 +8,7 @@ use criterion::{BenchmarkId, Criterion};
 use sprout_common::scenario::{AvoidMode, QpSolver, SolveMode};
 use sprout_common::sections::{self, Shape};
 use sprout_common::{ReferencePoint, Scenario};
-use sprout_controller::{StepInput, from_scenario};
+use sprout_controller::{GrowthController, StepInput, from_scenario};
 use sprout_reference::Reference;
 
 struct Recorded {
@@ -129,7 +129,7 @@ fn cases() -> Vec<(String, Scenario)> {
         }
     }
     // The multi-section built-ins; three-section-tracking (n = 3, N = 20)
-    // is issue 12's speed target.
+    // is the multi-section speed target.
     for name in ["two-section-around", "three-section-tracking"] {
         for mode in [SolveMode::Sqp, SolveMode::Rti] {
             let mut s = Scenario::load(name).unwrap();
@@ -151,11 +151,11 @@ fn percentiles(times: &mut [f64]) -> [f64; 3] {
 }
 
 /// `-- ratio [rounds]`: the horizon target (N = 60 within 3.3× of N = 20)
-/// measured with the replays interleaved (SQP and RTI, N = 20 and 60), one replay each in
-/// turn, so a slow spell of a shared machine lands on both: a table runs
-/// each case's replays in a block, and this VM's speed swings ×2 within
-/// minutes (ratios of one table run: 2.8–4.6×). Per round, the p50 of
-/// each horizon's steps and their ratio; then the median ratio.
+/// measured with the replays interleaved (SQP and RTI, N = 20 and 60), one
+/// replay each in turn, so a slow spell of a shared machine lands on both
+/// (a table runs each case's replays in a block, and a virtual machine's
+/// speed can swing within minutes). Per round, the p50 of each horizon's
+/// steps and their ratio; then the median ratio.
 fn horizon_ratio(rounds: usize) {
     println!(
         "tracking, banded QP: per-step p50 (µs) at N = 20 and N = 60, SQP and RTI replays interleaved"
@@ -177,7 +177,7 @@ fn horizon_ratio(rounds: usize) {
     for round in 0..rounds {
         let mut times: [Vec<f64>; 4] = Default::default();
         // The steps of the most common kind (one QP of two interior-point
-        // iterations, ~70–90 % of them): the same work at both horizons,
+        // iterations): the same work at both horizons,
         // so their p50 ratio is the per-stage cost's, without the shift of
         // the overall p50 between step kinds (their shares differ by mode
         // and horizon).
@@ -225,19 +225,10 @@ fn horizon_ratio(rounds: usize) {
     }
 }
 
-fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    if let Some(i) = args.iter().position(|a| a == "ratio") {
-        let rounds = args.get(i + 1).and_then(|v| v.parse().ok()).unwrap_or(5);
-        horizon_ratio(rounds);
-        return;
-    }
-    let table_only = args.iter().any(|a| a == "table");
-    // `-- table <word>…`: only the cases whose label contains a word
-    // (`=<label>`: is it).
-    // `banded` / `clarabel` among the words: only that QP solver (for a
-    // profile of one solver).
-    let solvers: Vec<QpSolver> = [
+/// The QP solvers named among the words (`banded`, `clarabel`: a profile
+/// of one solver), both when none is.
+fn solvers(args: &[String]) -> Vec<QpSolver> {
+    let named: Vec<QpSolver> = [
         ("banded", QpSolver::Banded),
         ("clarabel", QpSolver::Clarabel),
     ]
@@ -245,37 +236,25 @@ fn main() {
     .filter(|(w, _)| args.iter().any(|a| a == w))
     .map(|(_, s)| s)
     .collect();
-    let solvers = if solvers.is_empty() {
+    if named.is_empty() {
         vec![QpSolver::Banded, QpSolver::Clarabel]
     } else {
-        solvers
-    };
-    let words: Vec<&String> = args
-        .iter()
-        .skip(1)
-        .filter(|a| !a.starts_with('-') && !matches!(a.as_str(), "table" | "banded" | "clarabel"))
-        .collect();
-    println!("per-step solve time (µs), {REPEATS} replays of each closed loop;");
-    println!(
-        "RTI feedback: the step after `prepare` on the same state (the live controller's split)"
-    );
-    println!(
-        "RTI feedback ±σ: the same with the measured state off the prepared one by one disturbance sample"
-    );
-    println!(
-        "{:<34} {:>8} {:>9} {:>9} {:>9} {:>10} {:>10} {:>10} {:>10}",
-        "case", "solver", "p50", "p90", "p99", "fb p50", "fb p99", "fb±σ p50", "fb±σ p99"
-    );
+        named
+    }
+}
+
+/// The cases whose label contains one of `words` (`=<label>`: is it),
+/// every case without words, each with its recorded closed loop.
+fn selected_cases(words: &[&String]) -> Vec<(String, Scenario, Vec<Recorded>)> {
     let mut all: Vec<_> = cases();
-    // Horizon scaling of the constrained tracking (issue 11: N = 60 within
-    // 3.3× of N = 20).
+    // Horizon scaling of the constrained tracking: the step time should grow
+    // about linearly with N (the banded solver's O(N·NQ²) per iteration).
     for n in [10, 40, 60] {
         for mode in [SolveMode::Sqp, SolveMode::Rti] {
             let m = mode_name(mode);
             all.push((format!("tracking-N{n}/{m}"), tracking_at(mode, n)));
         }
     }
-    // `=label`: that case only.
     all.retain(|(l, _)| {
         words.is_empty()
             || words.iter().any(|w| match w.strip_prefix('=') {
@@ -283,89 +262,90 @@ fn main() {
                 None => l.contains(w.as_str()),
             })
     });
-    let all: Vec<_> = all
-        .into_iter()
+    all.into_iter()
         .map(|(l, s)| {
             let rec = record(&s);
             (l, s, rec)
         })
-        .collect();
-    for (label, s, rec) in &all {
-        for &solver in &solvers {
-            let mut s = s.clone();
-            s.controller.qp_solver = solver;
-            let mut c = from_scenario(&s).unwrap();
-            let mut times = Vec::new();
-            let mut feedback = Vec::new();
-            for _ in 0..REPEATS {
-                c.reset();
-                for r in rec {
-                    let start = std::time::Instant::now();
-                    std::hint::black_box(c.step(&input(r)));
-                    times.push(start.elapsed().as_secs_f64() * 1e6);
-                }
+        .collect()
+}
+
+type Controller = Box<dyn GrowthController + Send>;
+
+/// Every step of `REPEATS` replays of `rec` (µs), each replay from a cold
+/// start; `measured` turns a recorded step into the one the controller is
+/// given, after `prepare` on the recorded one when `prepare` is set.
+fn replay_times(
+    c: &mut Controller,
+    rec: &[Recorded],
+    prepare: bool,
+    measured: &mut dyn FnMut(StepInput<'_>) -> StepInput<'_>,
+) -> Vec<f64> {
+    let mut times = Vec::new();
+    for _ in 0..REPEATS {
+        c.reset();
+        for r in rec {
+            if prepare {
+                c.prepare(&input(r));
             }
-            let rti = s.controller.mode == SolveMode::Rti;
-            let mut disturbed = Vec::new();
-            if rti {
-                for _ in 0..REPEATS {
-                    c.reset();
-                    for r in rec {
-                        c.prepare(&input(r));
-                        let start = std::time::Instant::now();
-                        std::hint::black_box(c.step(&input(r)));
-                        feedback.push(start.elapsed().as_secs_f64() * 1e6);
-                    }
-                }
-                // The measured state off the prediction, as on hardware:
-                // by one sample of the robustness scenario's input
-                // disturbance (σ = 0.02 m/s, 0.03 rad/s over Ts), signs
-                // from a fixed sequence.
-                let mut seed = 0x9e37_79b9_7f4a_7c15u64;
-                for _ in 0..REPEATS {
-                    c.reset();
-                    for r in rec {
-                        c.prepare(&input(r));
-                        let mut measured = input(r);
-                        for i in 0..s.layout().dof() {
-                            seed ^= seed << 13;
-                            seed ^= seed >> 7;
-                            seed ^= seed << 17;
-                            let sign = if seed & 1 == 0 { 1.0 } else { -1.0 };
-                            let sigma = if i == 0 { 0.02 } else { 0.03 };
-                            measured.q[i] += sign * sigma * s.ts;
-                        }
-                        let start = std::time::Instant::now();
-                        std::hint::black_box(c.step(&measured));
-                        disturbed.push(start.elapsed().as_secs_f64() * 1e6);
-                    }
-                }
-            }
-            let [p50, p90, p99] = percentiles(&mut times);
-            let name = match solver {
-                QpSolver::Banded => "banded",
-                QpSolver::Clarabel => "clarabel",
-            };
-            let fb = if rti {
-                let [f50, _, f99] = percentiles(&mut feedback);
-                let [d50, _, d99] = percentiles(&mut disturbed);
-                format!("{f50:>10.1} {f99:>10.1} {d50:>10.1} {d99:>10.1}")
-            } else {
-                format!("{:>10} {:>10} {:>10} {:>10}", "–", "–", "–", "–")
-            };
-            println!("{label:<34} {name:>8} {p50:>9.1} {p90:>9.1} {p99:>9.1} {fb}");
+            let step = measured(input(r));
+            let start = std::time::Instant::now();
+            std::hint::black_box(c.step(&step));
+            times.push(start.elapsed().as_secs_f64() * 1e6);
         }
     }
-    if table_only {
-        return;
-    }
+    times
+}
+
+/// One row of the table: the case's per-step percentiles with `solver`,
+/// and for RTI those of the feedback steps.
+fn table_row(label: &str, s: &Scenario, rec: &[Recorded], solver: QpSolver) {
+    let mut s = s.clone();
+    s.controller.qp_solver = solver;
+    let mut c = from_scenario(&s).unwrap();
+    let mut times = replay_times(&mut c, rec, false, &mut |i| i);
+    let fb = if s.controller.mode == SolveMode::Rti {
+        let mut feedback = replay_times(&mut c, rec, true, &mut |i| i);
+        // The measured state off the prediction, as on hardware: by one
+        // sample of the robustness scenario's input disturbance
+        // (σ = 0.02 m/s, 0.03 rad/s over Ts), signs from a fixed sequence.
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let (dof, ts) = (s.layout().dof(), s.ts);
+        let mut disturbed = replay_times(&mut c, rec, true, &mut |mut measured| {
+            for i in 0..dof {
+                seed ^= seed << 13;
+                seed ^= seed >> 7;
+                seed ^= seed << 17;
+                let sign = if seed & 1 == 0 { 1.0 } else { -1.0 };
+                let sigma = if i == 0 { 0.02 } else { 0.03 };
+                measured.q[i] += sign * sigma * ts;
+            }
+            measured
+        });
+        let [f50, _, f99] = percentiles(&mut feedback);
+        let [d50, _, d99] = percentiles(&mut disturbed);
+        format!("{f50:>10.1} {f99:>10.1} {d50:>10.1} {d99:>10.1}")
+    } else {
+        format!("{:>10} {:>10} {:>10} {:>10}", "–", "–", "–", "–")
+    };
+    let [p50, p90, p99] = percentiles(&mut times);
+    let name = match solver {
+        QpSolver::Banded => "banded",
+        QpSolver::Clarabel => "clarabel",
+    };
+    println!("{label:<34} {name:>8} {p50:>9.1} {p90:>9.1} {p99:>9.1} {fb}");
+}
+
+/// Criterion's means of every case, the controller stepping through its
+/// recorded loop and starting over at its end.
+fn criterion_means(all: &[(String, Scenario, Vec<Recorded>)]) {
     let mut crit = Criterion::default()
         .sample_size(20)
         .warm_up_time(std::time::Duration::from_millis(500))
         .measurement_time(std::time::Duration::from_secs(2))
         .configure_from_args();
     let mut group = crit.benchmark_group("nmpc_step");
-    for (label, s, rec) in &all {
+    for (label, s, rec) in all {
         let mut c = from_scenario(s).unwrap();
         group.bench_with_input(BenchmarkId::from_parameter(label), rec, |b, rec| {
             let mut k = 0;
@@ -382,4 +362,44 @@ fn main() {
     }
     group.finish();
     crit.final_summary();
+}
+
+/// `-- ratio [rounds]`: the horizon ratio. `-- table [word…]`: the table
+/// only, of the cases whose label contains a word (`=<label>`: that case),
+/// with the QP solver named (`banded`, `clarabel`) or both. Without
+/// `table`, criterion's means follow the table.
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    if let Some(i) = args.iter().position(|a| a == "ratio") {
+        let rounds = args.get(i + 1).and_then(|v| v.parse().ok()).unwrap_or(5);
+        horizon_ratio(rounds);
+        return;
+    }
+    let table_only = args.iter().any(|a| a == "table");
+    let solvers = solvers(&args);
+    let words: Vec<&String> = args
+        .iter()
+        .skip(1)
+        .filter(|a| !a.starts_with('-') && !matches!(a.as_str(), "table" | "banded" | "clarabel"))
+        .collect();
+    println!("per-step solve time (µs), {REPEATS} replays of each closed loop;");
+    println!(
+        "RTI feedback: the step after `prepare` on the same state (the live controller's split)"
+    );
+    println!(
+        "RTI feedback ±σ: the same with the measured state off the prepared one by one disturbance sample"
+    );
+    println!(
+        "{:<34} {:>8} {:>9} {:>9} {:>9} {:>10} {:>10} {:>10} {:>10}",
+        "case", "solver", "p50", "p90", "p99", "fb p50", "fb p99", "fb±σ p50", "fb±σ p99"
+    );
+    let all = selected_cases(&words);
+    for (label, s, rec) in &all {
+        for &solver in &solvers {
+            table_row(label, s, rec, solver);
+        }
+    }
+    if !table_only {
+        criterion_means(&all);
+    }
 }

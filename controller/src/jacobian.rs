@@ -21,7 +21,7 @@
 //! (a straight robot: every φ column vanishes at θ_i = 0, and with all
 //! φ_i equal `J` has rank 2). `J Jᵀ + λ²I` is 3×3 symmetric positive
 //! definite for λ > 0, so it is always solvable (Cholesky), no allocation.
-//! For one section the report's transpose law is kept exactly (SPEC §3).
+//! For one section the report's transpose law is kept exactly (docs/model.md §3).
 //! Both saturate to the per-entry input bounds (`ShapeBounds`) and know
 //! nothing of state, tip or obstacle bounds.
 
@@ -47,6 +47,8 @@ pub struct JacobianController {
 }
 
 impl JacobianController {
+    /// `gain` is K's diagonal (per tip axis, 1/s); the input saturates to
+    /// `bounds`' input rates, the only bounds the baseline knows.
     pub fn new(gain: [f64; 3], layout: SectionLayout, bounds: ShapeBounds) -> Self {
         Self {
             gain: Matrix3::from_diagonal(&Vector3::from(gain)),

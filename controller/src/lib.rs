@@ -1,7 +1,7 @@
-//! Growth controllers: the NMPC of SPEC §3 (Gauss-Newton / exact-Hessian SQP
+//! Growth controllers: the NMPC of docs/model.md §3 (Gauss-Newton / exact-Hessian SQP
 //! on a banded interior-point QP solver with Clarabel behind it, converged
 //! or real-time iteration) and the Jacobian baseline,
-//! for robots of 1 to `MAX_SECTIONS` constant-curvature sections (SPEC §7).
+//! for robots of 1 to `MAX_SECTIONS` constant-curvature sections (docs/model.md §7).
 //! Configurations and inputs cross the API as [`Shape`]s
 //! (`[s, θ_1, φ_1, …, θ_n, φ_n]`, zero past `2n + 1`); the section layout
 //! comes from the scenario ([`Scenario::layout`]).
@@ -10,6 +10,8 @@
 //! solve times and honour the time budget. The process around it
 //! (`sprout-controller`, iceoryx2) is the `node` module, behind the `node`
 //! feature, so the solver builds and tests without IPC.
+
+#![warn(missing_docs)]
 
 use sprout_common::ReferencePoint;
 use sprout_common::sections::Shape;
@@ -32,7 +34,9 @@ use sprout_common::scenario::ControllerKind;
 #[derive(Debug, thiserror::Error)]
 #[error("scenario `{scenario}`: cannot build the controller: {source}")]
 pub struct BuildError {
+    /// The scenario's name, so the message says which file to fix.
     pub scenario: String,
+    /// What the NMPC refused.
     #[source]
     pub source: NmpcError,
 }
@@ -46,7 +50,8 @@ pub fn build(s: &Scenario) -> Result<Box<dyn GrowthController + Send>, BuildErro
     })
 }
 
-/// The controller a scenario asks for.
+/// The controller a scenario asks for, with the NMPC's own error (for
+/// callers that name the scenario themselves; [`build`] adds it).
 pub fn from_scenario(s: &Scenario) -> Result<Box<dyn GrowthController + Send>, NmpcError> {
     Ok(match s.controller.kind {
         ControllerKind::Nmpc => Box::new(Nmpc::new(NmpcConfig::from_scenario(s))?),
@@ -98,11 +103,13 @@ pub enum StepStatus {
     /// residual above the tolerance (one iteration is not convergence).
     RtiStep,
     /// No plan is feasible: an obstacle contains the fixed base with
-    /// whole-body avoidance (SPEC §6); u = 0 (clamped) is applied.
+    /// whole-body avoidance (docs/model.md §6); u = 0 (clamped) is applied.
     Infeasible,
 }
 
 impl StepStatus {
+    /// The input is a safe fallback, not a plan's (for counting fallbacks
+    /// in metrics and logs).
     pub fn is_fallback(self) -> bool {
         matches!(
             self,
@@ -138,6 +145,7 @@ impl StepStatus {
             _ => StepStatus::RejectedInput,
         }
     }
+    /// Stable snake_case name for logs and reports (the serde name).
     pub fn name(self) -> &'static str {
         match self {
             StepStatus::Converged => "converged",
@@ -158,6 +166,7 @@ pub struct StepReport {
     /// Input to apply over [t, t + Ts); always inside the input bounds;
     /// zero past `2n + 1`.
     pub u: Shape,
+    /// How the step ended (a fallback input says so here).
     pub status: StepStatus,
     /// Wall time spent in the step (s).
     pub solve_time: f64,
@@ -172,6 +181,9 @@ pub struct StepReport {
 
 /// Anything that turns a measurement and a reference window into an input.
 pub trait GrowthController {
+    /// One sample: the input to apply over [t, t + Ts). Never fails: a
+    /// controller that cannot solve falls back to a safe input and says so
+    /// in [`StepReport::status`].
     fn step(&mut self, input: &StepInput<'_>) -> StepReport;
     /// Short name for reports ("nmpc", "jacobian").
     fn name(&self) -> &'static str;

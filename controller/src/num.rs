@@ -10,3 +10,8 @@ pub(crate) fn nan_max(a: f64, b: f64) -> f64 {
         a.max(b)
     }
 }
+
+/// ‖v‖∞ (0 for an empty v), NaN when any entry is NaN.
+pub(crate) fn inf_norm(v: &[f64]) -> f64 {
+    v.iter().fold(0.0f64, |a, x| nan_max(a, x.abs()))
+}

@@ -22,40 +22,54 @@ pub enum HessianApprox {
 /// Everything the NMPC needs, decoupled from the scenario file.
 #[derive(Debug, Clone)]
 pub struct NmpcConfig {
+    /// Stages N of the OCP (inputs planned ahead).
     pub horizon: usize,
-    /// The robot's sections (SPEC §7): the configuration has
+    /// The robot's sections (docs/model.md §7): the configuration has
     /// `layout.dof() = 2n + 1` entries.
     pub layout: SectionLayout,
     /// Sample time (s).
     pub ts: f64,
+    /// How the tip is predicted (`exact` kinematics, or the report's
+    /// `euler6`).
     pub model: PredictionModel,
+    /// Whether the cost penalises u or Δu.
     pub penalty: InputPenalty,
+    /// The tracking and input weights of the cost.
     pub weights: Weights,
     /// Bounds the OCP enforces, per configuration entry, for `layout`
     /// (e.g. `Bounds::for_layout(&layout)`, [`Scenario::shape_bounds`];
     /// [`ShapeBounds::unbounded`] for none). Entries past `layout.dof()`
     /// are ignored.
     pub bounds: ShapeBounds,
+    /// Spheres the robot keeps out of (none when constraints are off).
     pub obstacles: Vec<Obstacle>,
+    /// Radius around the tip kept clear of obstacles (m).
     pub tip_radius: f64,
-    /// What the obstacle rows keep out: the whole body (SPEC §6) or the tip.
+    /// What the obstacle rows keep out: the whole body (docs/model.md §6) or the tip.
     pub avoid: AvoidMode,
     /// Radius of the body tube (m), for `avoid = body`.
     pub body_radius: f64,
+    /// Converged SQP or real-time iteration.
     pub mode: SolveMode,
+    /// The QP's Hessian (exact only with the exact model).
     pub hessian: HessianApprox,
+    /// SQP iterations a step may take before it stops unconverged.
     pub max_sqp_iterations: usize,
+    /// KKT residual (∞-norm) at which a plan counts as converged.
     pub kkt_tolerance: f64,
     /// Wall-time budget per step (s); 0 = none.
     pub time_budget: f64,
     /// Gap / feasibility tolerance of the QP solvers.
     pub qp_tolerance: f64,
+    /// Interior-point iterations of each QP solver per QP.
     pub qp_max_iterations: u32,
     /// Which QP solver runs first.
     pub qp_solver: QpSolver,
 }
 
 impl NmpcConfig {
+    /// The scenario's controller settings and effective bounds (obstacles
+    /// only with `constraints = true`), the Hessian chosen by the model.
     pub fn from_scenario(s: &Scenario) -> Self {
         let c = &s.controller;
         Self {
@@ -118,7 +132,7 @@ impl NmpcConfig {
     }
 
     /// Whole-body avoidance is asked for and an obstacle contains the fixed
-    /// base (σ = 0): no plan is feasible (SPEC §6).
+    /// base (σ = 0): no plan is feasible (docs/model.md §6).
     pub fn base_blocked(&self) -> bool {
         self.avoid == AvoidMode::Body
             && self
@@ -131,26 +145,38 @@ impl NmpcConfig {
 /// Why the NMPC could not be built.
 #[derive(Debug, thiserror::Error)]
 pub enum NmpcError {
+    /// There is no plan without a stage.
     #[error("horizon must be ≥ 1")]
     ZeroHorizon,
+    /// The inputs are rates over `Ts`: it must be positive and finite.
     #[error("sample time must be > 0, got {0}")]
     BadSampleTime(f64),
+    /// `euler6`'s exact Hessian needs third derivatives of fk.
     #[error(
         "the exact Hessian needs third derivatives of fk with the euler6 model; use Gauss-Newton"
     )]
     ExactHessianEuler6,
+    /// The cores exist for 1 to `MAX_SECTIONS` sections.
     #[error("{0} sections: the NMPC supports 1 to {MAX_SECTIONS}")]
     Sections(usize),
+    /// `euler6` is the report's one-section model.
     #[error(
         "model = \"euler6\" is the report's one-section model; a robot of {0} sections needs model = \"exact\""
     )]
     Euler6MultiSection(usize),
+    /// A configuration reference exists for one section only.
     #[error(
         "weights.q[{index}] must be 0 for a robot of {sections} sections (a configuration reference exists for one section only)"
     )]
-    ConfigurationWeight { index: usize, sections: usize },
+    ConfigurationWeight {
+        /// The entry of `weights.q` that is not 0.
+        index: usize,
+        /// The robot's sections.
+        sections: usize,
+    },
+    /// Clarabel refused a QP shape's set-up (its dimensions or settings).
     #[error("Clarabel rejected the QP set-up: {0}")]
-    Solver(String),
+    Solver(#[from] clarabel::solver::SolverError),
 }
 
 /// Clarabel settings of every QP: no presolve, equilibration or refinement

@@ -9,6 +9,7 @@ use sprout_common::sections::{self, SectionClosest, SectionLayout};
 
 use super::NmpcConfig;
 use super::prediction::{Block, Prediction, Q, q_at};
+use super::reach::RowGroups;
 use crate::sparse::{Pattern, PatternBuilder};
 
 /// One inequality row `a(x) ≤ b` of the QP, in the order of `A`'s rows.
@@ -37,9 +38,9 @@ pub(super) enum Row {
     },
     /// `‖p_k − c_j‖ ≥ r_j + r_tip`, linearised to a half-space.
     Obstacle { k: usize, j: usize },
-    /// `min_σ ‖b(σ; q_k) − c_j‖ ≥ r_j + r_body` (SPEC §6): the exact
+    /// `min_σ ‖b(σ; q_k) − c_j‖ ≥ r_j + r_body` (docs/model.md §6): the exact
     /// distance of the body — the nearest point over every section's arc
-    /// (SPEC §7) — linearised at that point (Danskin: the gradient of a
+    /// (docs/model.md §7) — linearised at that point (Danskin: the gradient of a
     /// minimum over a fixed set is the gradient at the minimiser).
     Body { k: usize, j: usize },
 }
@@ -114,22 +115,12 @@ pub(super) fn body_geometry<const NQ: usize>(
     (cl, v / v.norm().max(1e-12))
 }
 
-/// Row groups that can be left out of a step's QP when no plan within the
-/// input bounds can reach them (see [`required_groups`]).
-pub(super) mod groups {
-    pub const TIP: u8 = 1;
-    pub const THETA: u8 = 2;
-    pub const PHI: u8 = 4;
-    pub const S_UPPER: u8 = 8;
-    pub const ALL: u8 = 15;
-}
-
 /// The QP rows for the row groups in `mask`, in a fixed order: input rows
 /// for k = 0..N−1 first, then per stage k = 1..N state, tip, obstacle rows.
 ///
 /// Obstacle rows are per slot `j < n_slots`: the step maps slots to the
 /// obstacles that can matter (see `Nmpc::select_obstacles`).
-pub(super) fn build_rows(cfg: &NmpcConfig, mask: u8, n_slots: usize) -> Vec<Row> {
+pub(super) fn build_rows(cfg: &NmpcConfig, mask: RowGroups, n_slots: usize) -> Vec<Row> {
     let nh = cfg.horizon;
     let nq = cfg.layout.dof();
     let bnd = cfg.bounds;
@@ -157,8 +148,8 @@ pub(super) fn build_rows(cfg: &NmpcConfig, mask: u8, n_slots: usize) -> Vec<Row>
     for k in 1..=nh {
         for axis in 0..nq {
             // s, then θ_i (odd entries) and φ_i (even entries).
-            let group = [groups::S_UPPER, groups::THETA, groups::PHI][axis_kind(axis)];
-            if bnd.q_max[axis].is_finite() && mask & group != 0 {
+            let group = [RowGroups::S_UPPER, RowGroups::THETA, RowGroups::PHI][axis_kind(axis)];
+            if bnd.q_max[axis].is_finite() && mask.includes(group) {
                 rows.push(Row::State {
                     k,
                     axis,
@@ -170,8 +161,8 @@ pub(super) fn build_rows(cfg: &NmpcConfig, mask: u8, n_slots: usize) -> Vec<Row>
             // and q̂ satisfies it (the plant guarantees that): a row that
             // can never be active only costs solve time.
             let implied = axis == 0 && bnd.u_min[0] >= 0.0;
-            let group = [0, groups::THETA, groups::PHI][axis_kind(axis)];
-            if bnd.q_min[axis].is_finite() && !implied && (group == 0 || mask & group != 0) {
+            let group = [RowGroups::NONE, RowGroups::THETA, RowGroups::PHI][axis_kind(axis)];
+            if bnd.q_min[axis].is_finite() && !implied && mask.includes(group) {
                 rows.push(Row::State {
                     k,
                     axis,
@@ -181,7 +172,7 @@ pub(super) fn build_rows(cfg: &NmpcConfig, mask: u8, n_slots: usize) -> Vec<Row>
             }
         }
         for axis in 0..3 {
-            if bnd.p_max[axis].is_finite() && mask & groups::TIP != 0 {
+            if bnd.p_max[axis].is_finite() && mask.includes(RowGroups::TIP) {
                 rows.push(Row::Tip {
                     k,
                     axis,
@@ -189,7 +180,7 @@ pub(super) fn build_rows(cfg: &NmpcConfig, mask: u8, n_slots: usize) -> Vec<Row>
                     bound: bnd.p_max[axis],
                 });
             }
-            if bnd.p_min[axis].is_finite() && mask & groups::TIP != 0 {
+            if bnd.p_min[axis].is_finite() && mask.includes(RowGroups::TIP) {
                 rows.push(Row::Tip {
                     k,
                     axis,
@@ -211,83 +202,6 @@ pub(super) fn axis_kind(axis: usize) -> usize {
     if axis == 0 { 0 } else { 2 - axis % 2 }
 }
 
-/// The largest distance from the base any body point can have when the
-/// distal length is within `s_abs`: the robot's length (chord ≤ arc), the
-/// fixed proximal lengths plus `s_abs`.
-fn length_bound(layout: &SectionLayout, s_abs: f64) -> f64 {
-    if layout.sections() == 1 {
-        s_abs
-    } else {
-        layout.proximal().iter().sum::<f64>() + s_abs
-    }
-}
-
-/// An obstacle `o` is out of reach over the horizon from `q_hat` when
-/// `‖c_o‖ − r_o` (its [`obstacle_key`]) exceeds this: every body point (and
-/// the tip) lies within the robot's length of the base (chord ≤ arc; the
-/// proximal lengths plus `|s|`), and `s` moves at most `N·Ts·u_max` — the
-/// reasoning of the tip-bound rows — plus the largest tube radius. NaN
-/// when nothing is provably out of reach.
-pub(super) fn reach_threshold<const NQ: usize>(cfg: &NmpcConfig, q_hat: &Q<NQ>) -> f64 {
-    let b = &cfg.bounds;
-    let reach = cfg.horizon as f64 * cfg.ts;
-    let hi = q_hat[0] + reach * b.u_max[0].max(0.0);
-    let lo = q_hat[0] + reach * b.u_min[0].min(0.0);
-    let s_abs = length_bound(&cfg.layout, hi.abs().max(lo.abs()));
-    let r = match cfg.avoid {
-        AvoidMode::Tip => cfg.tip_radius,
-        AvoidMode::Body => cfg.tip_radius.max(cfg.body_radius),
-    };
-    s_abs + r
-}
-
-/// `‖c_o‖ − r_o`: the distance from the base to the obstacle's surface;
-/// −∞ for a non-finite one (then it is always kept).
-pub(super) fn obstacle_key(o: &Obstacle) -> f64 {
-    let k = o.center_vector().norm() - o.radius;
-    if k.is_nan() { f64::NEG_INFINITY } else { k }
-}
-
-/// Row groups (within `nonempty`) that some plan within the input bounds
-/// could violate over the horizon, starting from q̂. Tip bounds use
-/// `|p_i| ≤ ‖p‖ ≤` the robot's length (chord ≤ arc); configuration bounds
-/// the reach `N·Ts·u_max` (a group is required when any section's entry
-/// can reach its bound).
-#[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(a < b)` is true on NaN, on purpose
-pub(super) fn required_groups<const NQ: usize>(
-    cfg: &NmpcConfig,
-    nonempty: u8,
-    q_hat: &Q<NQ>,
-) -> u8 {
-    let b = &cfg.bounds;
-    let reach = cfg.horizon as f64 * cfg.ts;
-    let hi = |i: usize| q_hat[i] + reach * b.u_max[i].max(0.0);
-    let lo = |i: usize| q_hat[i] + reach * b.u_min[i].min(0.0);
-    let mut mask = 0;
-    let s_abs = length_bound(&cfg.layout, hi(0).abs().max(lo(0).abs()));
-    let tip_margin = (0..3)
-        .map(|i| b.p_max[i].min(-b.p_min[i]))
-        .fold(f64::INFINITY, f64::min);
-    // NaN-safe: anything not provably out of reach is required.
-    if !(s_abs < tip_margin) {
-        mask |= groups::TIP;
-    }
-    for axis in 1..NQ {
-        let group = if axis_kind(axis) == 1 {
-            groups::THETA
-        } else {
-            groups::PHI
-        };
-        if !(hi(axis) < b.q_max[axis] && lo(axis) > b.q_min[axis]) {
-            mask |= group;
-        }
-    }
-    if !(hi(0) < b.q_max[0]) {
-        mask |= groups::S_UPPER;
-    }
-    mask & nonempty
-}
-
 /// The rows of one QP shape with the fixed pattern of their gradients `A`
 /// (linear rows' values set once, nonlinear rows' rewritten per iterate).
 pub(super) struct Constraints<const NQ: usize> {
@@ -306,7 +220,7 @@ pub(super) struct Constraints<const NQ: usize> {
 impl<const NQ: usize> Constraints<NQ> {
     /// The rows of the groups in `mask` and `A`, with the constant part of
     /// `b` (linear rows for q̂ = 0; nonlinear rows 0).
-    pub fn new(cfg: &NmpcConfig, mask: u8, n_slots: usize) -> (Self, Vec<f64>) {
+    pub fn new(cfg: &NmpcConfig, mask: RowGroups, n_slots: usize) -> (Self, Vec<f64>) {
         let nh = cfg.horizon;
         let n = NQ * nh;
         let rows = build_rows(cfg, mask, n_slots);

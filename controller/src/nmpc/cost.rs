@@ -1,4 +1,4 @@
-//! The one home of the OCP objective (SPEC §3) and its derivatives, in the
+//! The one home of the OCP objective (docs/model.md §3) and its derivatives, in the
 //! decision vector `x = [q_1, …, q_N]`:
 //!
 //! ```text
@@ -30,7 +30,7 @@ pub(super) struct TrackingCost<const NQ: usize> {
     layout: SectionLayout,
     weights: Weights,
     /// `R` per configuration entry: `r[0]` for `ṡ`, `r[1]` for every
-    /// `θ̇_i`, `r[2]` for every `φ̇_i` (as the bounds spread, SPEC §7).
+    /// `θ̇_i`, `r[2]` for every `φ̇_i` (as the bounds spread, docs/model.md §7).
     r_dof: [f64; NQ],
     /// `Q`'s position block and configuration block (diagonal). The
     /// configuration block weighs `[s, θ_1, φ_1]` only: a configuration

@@ -1,4 +1,4 @@
-//! Making the exact-Hessian P positive definite before Clarabel sees it.
+//! Making the exact-Hessian P positive definite before a QP solver sees it.
 //!
 //! The exact Lagrangian Hessian is indefinite away from a strict local
 //! minimum: active obstacle and body rows with large multipliers carry
@@ -19,8 +19,8 @@
 //!    primal step is the Newton step on the active manifold (only the
 //!    row's multiplier moves, by `ρ aᵀd/‖a‖²`; `QpShape::correct_augmented_z`
 //!    takes that back out, else the next Hessian and the KKT residual see
-//!    multipliers off by `O(ρ‖d‖)`, which alternated steps 2 and 3 and
-//!    capped steps on the robustness helix). This is the case where the
+//!    multipliers off by `O(ρ‖d‖)`, and the steps alternate between 2 and
+//!    3). This is the case where the
 //!    negative curvature lies along the active rows' normals (obstacles,
 //!    the tip's and the angles' bounds, the input bounds).
 //! 3. Each NQ×NQ stage block with its negative eigenvalues clipped to 0
@@ -34,6 +34,7 @@ use nalgebra::{SMatrix, SymmetricEigen};
 use super::constraints::Constraints;
 use super::prediction::Block;
 use super::qp::QpObjective;
+use crate::num::{inf_norm, nan_max};
 
 /// Multiplier above which a row counts as active for step 2 (relative to
 /// `1 + max z`).
@@ -42,11 +43,26 @@ const ACTIVE_Z: f64 = 1e-8;
 /// Rungs of step 2's ρ ladder, `1e-4·4^k` times P's largest diagonal
 /// entry. Sixteen reach `1.1e5×`: when every input bound of a plan is
 /// active (a helix the robot cannot follow), the active rows are a chain
-/// of stage differences whose unit normals have σ_min ≈ 0.055 at N = 20,
-/// and P + ρÂᵀÂ is positive definite only from ρ ≈ 10³× (measured on the
-/// robustness grid: 12 rungs stopped at 419× and left those steps to the
-/// clipping of step 3, which converges linearly).
+/// of stage differences whose unit normals are nearly dependent
+/// (σ_min ≈ 0.055 at N = 20), and P + ρÂᵀÂ is positive definite only from
+/// ρ ≈ 10³×; a shorter ladder leaves those steps to step 3's clipping,
+/// which converges linearly.
 const AUG_RUNGS: usize = 16;
+
+/// Which step of [`QpObjective::regularise_p`] made P positive definite.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Regularised {
+    /// Step 1: P as it is.
+    AsIs,
+    /// Step 2: the proximal term along the active rows.
+    Augmented,
+    /// Step 3: the stage blocks' negative eigenvalues clipped.
+    Clipped,
+    /// Step 4: clipped plus a diagonal shift.
+    Shifted,
+    /// None did: P is left shifted, and the QP solvers find out.
+    NotPositiveDefinite,
+}
 
 /// Whether a row with multiplier `z` (largest `zmax`) is augmented.
 fn is_active(z: f64, zmax: f64) -> bool {
@@ -55,25 +71,31 @@ fn is_active(z: f64, zmax: f64) -> bool {
 
 impl<const NQ: usize> QpObjective<NQ> {
     /// Make P positive definite (steps 1–4 of the module doc). Returns the
-    /// step that succeeded (1–4, 5 if none did), for traces and tests.
+    /// step that succeeded, for traces and tests.
     /// `z` are the multipliers P was built with; A's rows must be at the
     /// linearisation point. The ρ of step 2 is left in `aug_rho`.
-    pub fn regularise_p(&mut self, nh: usize, con: &Constraints<NQ>, z: &[f64], trace: bool) -> u8 {
+    pub fn regularise_p(
+        &mut self,
+        nh: usize,
+        con: &Constraints<NQ>,
+        z: &[f64],
+        trace: bool,
+    ) -> Regularised {
         self.aug_rho = 0.0;
         self.aug_rows.clear();
         if self.banded_cholesky() {
-            return 1;
+            return Regularised::AsIs;
         }
         let scale = self
             .diag_pos
             .iter()
             .map(|&k| self.p.matrix.nzval[k].abs())
-            .fold(0.0f64, f64::max)
+            .fold(0.0f64, nan_max)
             .max(1e-12);
         // Step 2: augmentation along the active rows' normals.
         self.p_exact.copy_from_slice(&self.p.matrix.nzval);
         self.aug.fill(0.0);
-        let zmax = z.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let zmax = inf_norm(z);
         let mut any = false;
         for (r, &zr) in z.iter().enumerate() {
             if !is_active(zr, zmax) {
@@ -102,7 +124,7 @@ impl<const NQ: usize> QpObjective<NQ> {
                         eprintln!("   augment rho {rho:.3e} scale {scale:.3e}");
                     }
                     self.aug_rho = rho;
-                    return 2;
+                    return Regularised::Augmented;
                 }
                 rho *= 4.0;
             }
@@ -134,7 +156,7 @@ impl<const NQ: usize> QpObjective<NQ> {
             if trace {
                 eprintln!("   clipped stage blocks");
             }
-            return 3;
+            return Regularised::Clipped;
         }
         // Step 4: diagonal shift ladder.
         let mut shift = 0.0;
@@ -152,10 +174,10 @@ impl<const NQ: usize> QpObjective<NQ> {
                 if trace {
                     eprintln!("   clipped + shift {shift:.3e}");
                 }
-                return 4;
+                return Regularised::Shifted;
             }
         }
-        5
+        Regularised::NotPositiveDefinite
     }
 
     /// Add `â âᵀ` of row r (unit gradient) into `aug`; false when the row

@@ -1,11 +1,11 @@
-//! Nonlinear MPC of SPEC §3 as sequential quadratic programming; each QP on
+//! Nonlinear MPC of docs/model.md §3 as sequential quadratic programming; each QP on
 //! the banded interior-point solver of `banded_qp.rs`, Clarabel when it
 //! does not solve one.
 //!
 //! # Formulation
 //! The configuration dynamics are pure integrators, so the inputs are
 //! eliminated instead of the states: the decision vector is
-//! `x = [q_1, …, q_N]` (NQ·N, NQ = 2n + 1 for n sections, SPEC §7) and `u_k = (q_{k+1} − q_k)/Ts` with `q_0 = q̂`.
+//! `x = [q_1, …, q_N]` (NQ·N, NQ = 2n + 1 for n sections, docs/model.md §7) and `u_k = (q_{k+1} − q_k)/Ts` with `q_0 = q̂`.
 //! There are no equality constraints; input bounds become two-entry rows,
 //! the Δu penalty a banded quadratic. Only `fk` (cost, tip bounds, obstacle
 //! distance) is nonlinear; it is linearised at the current iterate each SQP
@@ -33,38 +33,39 @@
 //! active nonlinear rows) is still taken when it halves the KKT residual.
 //!
 //! # Obstacles
-//! `avoid = "body"` (SPEC §6): per stage and obstacle one row
+//! `avoid = "body"` (docs/model.md §6): per stage and obstacle one row
 //! `min_σ ‖b(σ; q_k) − c‖ ≥ r + r_body` with the exact nearest point of the
 //! body — over every section's arc for n > 1
 //! (`sections::closest_body_point`) — linearised at it (Danskin);
-//! `avoid = "tip"`: the tip row of SPEC §3. Per step, obstacles no plan
+//! `avoid = "tip"`: the tip row of docs/model.md §3. Per step, obstacles no plan
 //! within the input bounds can reach over the horizon leave the QP (QP
-//! shapes per obstacle-slot level, see `qp::slot_levels`).
+//! shapes per obstacle-slot level, see `shapes::slot_levels`).
 //!
 //! # QP solver
 //! The plan is stage-ordered and every row of A touches one stage or two
 //! neighbouring ones, so an interior-point step's normal matrix
-//! `P + AᵀWA` is banded (half-bandwidth 2·NQ): `controller.qp_solver =
-//! "banded"` (the default) factors it by a band Cholesky, `O(N·NQ²)` per
-//! iteration where Clarabel's general LDLᵀ of the whole KKT system costs
-//! 1.7–2.5× more per step at N = 20. A QP it does not solve (no
+//! `P + AᵀWA` is banded: its half-bandwidth is 2·NQ (the Δu penalty
+//! couples stages two apart; with the exact model nothing couples more).
+//! `controller.qp_solver = "banded"` (the default) factors it by a band
+//! Cholesky, `O(N·NQ²)` per iteration, where Clarabel's general LDLᵀ of
+//! the whole KKT system costs more per step. A QP it does not solve (no
 //! infeasibility certificate, iteration cap) goes to Clarabel with the same
 //! data, which also certifies infeasibility; `"clarabel"` uses Clarabel
 //! only. Both solve to `qp_tolerance` (1e-11); the banded solver may stop
-//! "almost solved" within 10⁴× of it, where the normal equations'
-//! conditioning ends progress. The banded solver starts warm where a
-//! neighbouring QP's solution is at hand: the next SQP iteration from the
-//! previous QP's slacks and multipliers, a step's first QP from the
-//! previous step's last one shifted by a stage (as the plan is; only in the
-//! same QP shape and for the same obstacles), RTI's feedback phase from
-//! the preparation's solve on the predicted state. A warm start that
-//! stalls is retried from the same start lifted further off the
-//! boundary, then cold (`banded_qp::WARM_FLOOR`).
+//! "almost solved" with its residuals within 10⁴× of it and the gap within
+//! 10×, where the normal equations' conditioning ends progress. The banded
+//! solver starts warm where a neighbouring QP's solution is at hand: the
+//! next SQP iteration from the previous QP's slacks and multipliers, a
+//! step's first QP from the previous step's last one shifted by a stage (as
+//! the plan is; only in the same QP shape and for the same obstacles), RTI's
+//! feedback phase from the preparation's solve on the predicted state. A
+//! warm start that stalls is retried from the same start lifted further
+//! off the boundary, then cold (`banded_qp::warm`).
 //!
 //! # Real time
-//! `NmpcCore::prepare` linearises and builds the QP around the shifted previous
-//! plan; `Nmpc::feedback` inserts the measured q̂ and u₋₁ (they enter the
-//! exact-model QP linearly: only `q` and `b` change) and solves. RTI does one
+//! `NmpcCore::prepare` linearises and builds the QP around the shifted
+//! previous plan; `NmpcCore::feedback` inserts the measured q̂ and u₋₁ (they
+//! enter the exact-model QP linearly: only `c` and `b` change) and solves. RTI does one
 //! prepare + feedback per sample; with [`Nmpc::prepare_rti`] (the live
 //! controller calls it before the sampling instant, on the predicted state)
 //! the step after the state arrives is the feedback phase only. A time
@@ -87,8 +88,8 @@
 //! 3×NQ, kinematics from `sprout_common::sections`), sized once at
 //! construction. [`Nmpc`] is one type over NQ = 3, 5, 7, 9 (an enum of
 //! boxed cores, chosen from the layout in [`Nmpc::new`]); for one section
-//! it is exactly the 3×3 code it was (the n = 1 kinematics are the
-//! one-section functions bit for bit). Every bound is per entry
+//! it is the 3×3 code (the n = 1 kinematics are the one-section functions
+//! bit for bit). Every bound is per entry
 //! (`ShapeBounds`); the body rows take the nearest point over every
 //! section. `euler6` is the report's one-section model and is refused
 //! for n > 1.
@@ -96,11 +97,13 @@
 //! # Layout
 //! `config`: what to solve. `cost`: the objective and every derivative of
 //! it. `prediction`: the predicted tips and their Jacobians.
-//! `constraints`: the inequality rows and their linearisation. `qp`: the
-//! QP data, its assembly and the two solvers (`crate::banded_qp` is the
-//! banded one). `hessian`: making P positive
-//! definite. `sqp`: warm start, feedback, line search, KKT residual and
-//! the step driver. `tests`: finite-difference checks of the cost;
+//! `constraints`: the inequality rows and their linearisation. `reach`:
+//! the row groups and obstacles a step's QP can leave out. `shapes`: the
+//! QP shapes built at construction. `qp`: the QP data, its assembly and
+//! the two solvers (`crate::banded_qp` is the banded one). `hessian`:
+//! making P positive definite. `sqp`: warm start, line search and KKT
+//! residual. `step`: one controller step, RTI's preparation and feedback
+//! phases. `tests`: finite-difference checks of the cost;
 //! `warm_start_tests`: the shifted first QP against a cold one.
 
 mod config;
@@ -109,7 +112,10 @@ mod cost;
 mod hessian;
 mod prediction;
 mod qp;
+mod reach;
+mod shapes;
 mod sqp;
+mod step;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]
@@ -119,18 +125,73 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
+use clarabel::solver::DefaultInfo;
 use nalgebra::Vector3;
 use sprout_common::sections::{self, SectionLayout, Shape};
 
 pub use config::{HessianApprox, NmpcConfig, NmpcError, QpSolver};
 
-use constraints::{build_rows, groups};
+use constraints::build_rows;
 use cost::TrackingCost;
 use prediction::{Prediction, Q};
-use qp::{QpObjective, QpShape, SpareShapes};
+use qp::{QpObjective, QpShape};
+use reach::{ObstacleSlots, RowGroups};
+use shapes::{ShapeKey, SpareShapes};
 use sqp::Iterate;
+use step::RtiPreparation;
 
 use crate::{GrowthController, StepInput, StepReport};
+
+/// The time budget of a step as a deadline every QP solver checks at each
+/// interior-point iteration, so a QP stops within one iteration of it: in
+/// ns after `epoch` (0: none), shared with every Clarabel solver's
+/// termination callback.
+struct Deadline {
+    at_ns: Arc<AtomicU64>,
+    epoch: Instant,
+}
+
+impl Deadline {
+    fn new() -> Self {
+        Self {
+            at_ns: Arc::new(AtomicU64::new(0)),
+            epoch: Instant::now(),
+        }
+    }
+
+    /// Arm it `budget` seconds after `start` (disarmed when `budget` is 0).
+    fn arm(&self, start: Instant, budget: f64) {
+        let ns = if budget > 0.0 {
+            let at = start.duration_since(self.epoch).as_secs_f64() + budget;
+            ((at * 1e9) as u64).max(1)
+        } else {
+            0
+        };
+        self.at_ns.store(ns, Ordering::Relaxed);
+    }
+
+    /// No deadline until the next [`Self::arm`].
+    fn disarm(&self) {
+        self.at_ns.store(0, Ordering::Relaxed);
+    }
+
+    /// Whether the deadline as armed now has passed, for the banded solver.
+    fn expiry(&self) -> impl Fn() -> bool + use<> {
+        let d = self.at_ns.load(Ordering::Relaxed);
+        let epoch = self.epoch;
+        move || d != 0 && epoch.elapsed().as_nanos() as u64 > d
+    }
+
+    /// Clarabel's termination callback: reads the deadline at every call.
+    fn callback(&self) -> impl FnMut(&DefaultInfo<f64>) -> bool + Send + Sync + 'static {
+        let at_ns = Arc::clone(&self.at_ns);
+        let epoch = self.epoch;
+        move |_: &_| {
+            let d = at_ns.load(Ordering::Relaxed);
+            d != 0 && epoch.elapsed().as_nanos() as u64 > d
+        }
+    }
+}
 
 /// The NMPC of a robot with `NQ = 2n + 1` configuration entries and its
 /// Clarabel workspace, built once.
@@ -144,12 +205,8 @@ pub(crate) struct NmpcCore<const NQ: usize> {
     pred: Prediction<NQ>,
     /// The plan being improved.
     iterate: Iterate,
-    /// Obstacles of this step's slots (the active shape's obstacle rows),
-    /// their indices, the obstacles by ascending `‖c‖ − r` and those keys.
-    slots: Vec<sprout_common::Obstacle>,
-    slot_ids: Vec<usize>,
-    obstacle_order: Vec<usize>,
-    obstacle_keys: Vec<f64>,
+    /// The obstacles behind this step's obstacle rows.
+    obstacles: ObstacleSlots,
     /// The QP shape in use this step, and the others.
     qp: QpShape<NQ>,
     spare: SpareShapes<NQ>,
@@ -164,18 +221,12 @@ pub(crate) struct NmpcCore<const NQ: usize> {
     trace: bool,
     /// [`NmpcConfig::base_blocked`]: every step reports `Infeasible`.
     base_blocked: bool,
-    /// The step's deadline in ns after `epoch` (0: none), read by every
-    /// Clarabel solver's termination callback at each interior-point
-    /// iteration: a QP stops within one iteration of the time budget.
-    deadline: Arc<AtomicU64>,
-    epoch: Instant,
+    deadline: Deadline,
     /// RTI preparation done for the next step ([`GrowthController::prepare`]).
-    prepared: Option<sqp::Prepared<NQ>>,
-    /// The window the preparation was built with.
-    prepared_window: Vec<sprout_common::ReferencePoint>,
-    /// The shape (key) whose banded solver solved the last step's last QP:
-    /// the next step's first QP in that shape starts from it, shifted.
-    banded_key: Option<(usize, u8)>,
+    rti: RtiPreparation<NQ>,
+    /// The shape whose banded solver solved the last step's last QP: the
+    /// next step's first QP in that shape starts from it, shifted.
+    banded_key: Option<ShapeKey>,
 }
 
 impl<const NQ: usize> NmpcCore<NQ> {
@@ -184,38 +235,13 @@ impl<const NQ: usize> NmpcCore<NQ> {
         let nh = cfg.horizon;
         let n = NQ * nh;
         let cost = TrackingCost::new(cfg.layout, cfg.weights, cfg.ts, nh, cfg.penalty);
-        let obj = QpObjective::new(&cfg, &cost);
+        let mut obj = QpObjective::new(&cfg, &cost);
         let p_init = obj.initial_p(nh);
-        // Every combination of row groups, built once.
-        let n_obs = cfg.obstacles.len();
-        let full = build_rows(&cfg, groups::ALL, n_obs);
-        let mut nonempty_groups = 0u8;
-        for g in [groups::TIP, groups::THETA, groups::PHI, groups::S_UPPER] {
-            if build_rows(&cfg, groups::ALL & !g, n_obs).len() < full.len() {
-                nonempty_groups |= g;
-            }
-        }
-        let mut obstacle_order: Vec<usize> = (0..n_obs).collect();
-        obstacle_order.sort_by(|&a, &b| {
-            constraints::obstacle_key(&cfg.obstacles[a])
-                .total_cmp(&constraints::obstacle_key(&cfg.obstacles[b]))
-        });
-        let obstacle_keys: Vec<f64> = obstacle_order
-            .iter()
-            .map(|&j| constraints::obstacle_key(&cfg.obstacles[j]))
-            .collect();
-        let deadline = Arc::new(AtomicU64::new(0));
-        let epoch = Instant::now();
-        let (qp, spare) = SpareShapes::build(&cfg, nonempty_groups, &p_init, &|| {
-            let deadline = Arc::clone(&deadline);
-            move |_: &_| {
-                let d = deadline.load(Ordering::Relaxed);
-                d != 0 && epoch.elapsed().as_nanos() as u64 > d
-            }
-        })?;
+        let nonempty = nonempty_groups(&cfg);
+        let deadline = Deadline::new();
+        let (qp, spare) = SpareShapes::build(&cfg, nonempty, &p_init, &|| deadline.callback())?;
         // The full shape has the most rows: the augmented-row list never
         // grows in a step.
-        let mut obj = obj;
         obj.aug_rows.reserve_exact(qp.z.len());
         Ok(Self {
             n,
@@ -230,14 +256,9 @@ impl<const NQ: usize> NmpcCore<NQ> {
             built_for: (Q::<NQ>::zeros(), Q::<NQ>::zeros()),
             trace: std::env::var_os("SPROUT_TRACE").is_some(),
             base_blocked: cfg.base_blocked(),
-            slots: cfg.obstacles.clone(),
-            slot_ids: (0..n_obs).collect(),
-            obstacle_order,
-            obstacle_keys,
+            obstacles: ObstacleSlots::new(&cfg.obstacles),
             deadline,
-            epoch,
-            prepared: None,
-            prepared_window: vec![sprout_common::ReferencePoint::default(); nh],
+            rti: RtiPreparation::new(nh),
             banded_key: None,
             cfg,
         })
@@ -254,21 +275,9 @@ impl<const NQ: usize> NmpcCore<NQ> {
         sections::tip(&self.cfg.layout, &q)
     }
 
-    /// Arm the QP deadline for a step that started at `start` (none
-    /// without a time budget).
-    fn arm_deadline(&self, start: Instant) {
-        let ns = if self.cfg.time_budget > 0.0 {
-            let at = start.duration_since(self.epoch).as_secs_f64() + self.cfg.time_budget;
-            ((at * 1e9) as u64).max(1)
-        } else {
-            0
-        };
-        self.deadline.store(ns, Ordering::Relaxed);
-    }
-
     /// Forget the previous plan (next step starts cold).
     fn reset(&mut self) {
-        self.prepared = None;
+        self.rti.discard();
         self.iterate.has_plan = false;
         self.qp.z.fill(0.0);
         // The banded solver's last solution belongs to the forgotten plan.
@@ -285,6 +294,19 @@ impl<const NQ: usize> NmpcCore<NQ> {
         }
         q
     }
+}
+
+/// The row groups that have rows at all: leaving one out removes rows.
+fn nonempty_groups(cfg: &NmpcConfig) -> RowGroups {
+    let n_obs = cfg.obstacles.len();
+    let full = build_rows(cfg, RowGroups::ALL, n_obs).len();
+    let mut nonempty = RowGroups::NONE;
+    for g in RowGroups::EACH {
+        if build_rows(cfg, RowGroups::ALL.without(g), n_obs).len() < full {
+            nonempty = nonempty | g;
+        }
+    }
+    nonempty
 }
 
 /// The cores by configuration dimension.
@@ -307,13 +329,15 @@ macro_rules! with_core {
     };
 }
 
-/// The NMPC controller of SPEC §3 for a robot of any number of sections
-/// (SPEC §7), with its Clarabel workspace, built once.
+/// The NMPC controller of docs/model.md §3 for a robot of any number of sections
+/// (docs/model.md §7), with its Clarabel workspace, built once.
 pub struct Nmpc {
     core: Core,
 }
 
 impl Nmpc {
+    /// Sizes everything and sets up every QP shape now, so that a step
+    /// allocates nothing; fails on a configuration it cannot solve.
     pub fn new(cfg: NmpcConfig) -> Result<Self, NmpcError> {
         cfg.validate()?;
         let core = match cfg.layout.sections() {
@@ -326,6 +350,8 @@ impl Nmpc {
         Ok(Self { core })
     }
 
+    /// What it was built with (horizon, bounds, obstacles: for callers that
+    /// size buffers or draw the plan).
     pub fn config(&self) -> &NmpcConfig {
         with_core!(&self.core, |c| &c.cfg)
     }

@@ -13,10 +13,11 @@ use super::config::qp_settings;
 use super::constraints::Constraints;
 use super::cost::TrackingCost;
 use super::prediction::{Block, Q};
+use super::reach::RowGroups;
 use super::{HessianApprox, NmpcConfig, NmpcCore, NmpcError, QpSolver};
-use crate::banded_qp::{BandedQp, BandedStatus};
+use crate::banded_qp::{BandedQp, BandedStatus, FailReason};
+use crate::num::inf_norm;
 use crate::sparse::{Pattern, PatternBuilder};
-use std::sync::atomic::Ordering;
 
 /// One QP shape: the rows of a set of row groups, with its own Clarabel
 /// workspace (fixed pattern, built once).
@@ -55,7 +56,7 @@ impl<const NQ: usize> QpShape<NQ> {
 
     pub fn new<F: FnMut(&DefaultInfo<f64>) -> bool + Send + Sync + 'static>(
         cfg: &NmpcConfig,
-        mask: u8,
+        mask: RowGroups,
         n_slots: usize,
         p_init: &CscMatrix<f64>,
         stop: F,
@@ -70,8 +71,7 @@ impl<const NQ: usize> QpShape<NQ> {
         };
         let c = vec![0.0; n];
         let mut solver =
-            DefaultSolver::new(p_init, &c, &con.a.matrix, &b, &cones, qp_settings(cfg))
-                .map_err(|e| NmpcError::Solver(e.to_string()))?;
+            DefaultSolver::new(p_init, &c, &con.a.matrix, &b, &cones, qp_settings(cfg))?;
         // Solve the set-up QP once so Clarabel's first-solve allocations
         // (its timer tree gains the "solve" subtree) happen here, not in
         // the first control step that switches to this shape. Clarabel
@@ -150,7 +150,7 @@ impl<const NQ: usize> QpShape<NQ> {
             QpSolver::Banded => (&self.banded.x, &mut self.banded.z),
             QpSolver::Clarabel => (&self.solver.solution.x, &mut self.solver.solution.z),
         };
-        let zmax = z.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let zmax = inf_norm(z);
         for &r in rows {
             if z[r] <= QP_ACTIVE_Z * (1.0 + zmax) {
                 continue;
@@ -173,123 +173,6 @@ impl<const NQ: usize> QpShape<NQ> {
 /// active in the QP's solution (an interior-point method leaves the
 /// inactive ones near its tolerance).
 const QP_ACTIVE_Z: f64 = 1e-6;
-
-/// Obstacle-slot counts with their own QP shapes: 0 to 8, then steps of
-/// ×1.5 up to [`ALL_MASKS_UP_TO`], then doubling, below the number of
-/// obstacles, and that number. A step pads its
-/// relevant obstacles up to the next level with rows that cannot be
-/// active: none for up to 8 near obstacles, at most half above (powers of
-/// two padded the 6 near obstacles of a large map to 8: +20 % solve time).
-pub(super) fn slot_levels(n_obstacles: usize) -> Vec<usize> {
-    let mut levels = vec![0];
-    let mut l = 1;
-    while l < n_obstacles {
-        levels.push(l);
-        l = match l {
-            0..8 => l + 1,
-            8..ALL_MASKS_UP_TO => l + l.div_ceil(2),
-            // Large shapes (only the full row groups): few, as before.
-            _ => 2 * l,
-        };
-    }
-    if n_obstacles > 0 {
-        levels.push(n_obstacles);
-    }
-    levels
-}
-
-/// Slot levels above this get only the full row-group shape (fewer large
-/// Clarabel workspaces; extra rows are always safe).
-const ALL_MASKS_UP_TO: usize = 64;
-
-/// The QP shapes not in use, by (obstacle-slot level, row-group mask) (the
-/// active one is `None`; switching moves, never allocates).
-pub(super) struct SpareShapes<const NQ: usize> {
-    parked: Vec<Option<QpShape<NQ>>>,
-    pub levels: Vec<usize>,
-    /// (level index, mask) of the shape in use.
-    active: (usize, u8),
-    /// Row groups that have rows at all (others are never needed).
-    pub nonempty: u8,
-}
-
-impl<const NQ: usize> SpareShapes<NQ> {
-    /// Every shape; returns the full one (every obstacle, every group; in
-    /// use) and the others.
-    pub fn build<F: FnMut(&DefaultInfo<f64>) -> bool + Send + Sync + 'static>(
-        cfg: &NmpcConfig,
-        nonempty: u8,
-        p_init: &CscMatrix<f64>,
-        stop: &dyn Fn() -> F,
-    ) -> Result<(QpShape<NQ>, Self), NmpcError> {
-        use super::constraints::groups;
-        let levels = slot_levels(cfg.obstacles.len());
-        let per = groups::ALL as usize + 1;
-        let mut parked: Vec<Option<QpShape<NQ>>> = (0..per * levels.len()).map(|_| None).collect();
-        for (li, &level) in levels.iter().enumerate() {
-            for mask in 0..=groups::ALL {
-                let wanted =
-                    mask & !nonempty == 0 && (level <= ALL_MASKS_UP_TO || mask == nonempty);
-                if wanted {
-                    parked[li * per + mask as usize] =
-                        Some(QpShape::new(cfg, mask, level, p_init, stop())?);
-                }
-            }
-        }
-        let top = levels.len() - 1;
-        let qp = parked[top * per + nonempty as usize]
-            .take()
-            .expect("full shape built");
-        Ok((
-            qp,
-            Self {
-                parked,
-                levels,
-                active: (top, nonempty),
-                nonempty,
-            },
-        ))
-    }
-
-    /// The (level index, mask) to use for `relevant` obstacles and the row
-    /// groups `mask`: the least level that holds them, and the full mask
-    /// where that level has no shape for `mask`.
-    pub fn pick(&self, relevant: usize, mask: u8) -> (usize, u8) {
-        let li = self
-            .levels
-            .iter()
-            .position(|&l| l >= relevant)
-            .unwrap_or(self.levels.len() - 1);
-        let per = super::constraints::groups::ALL as usize + 1;
-        let have = |m: u8| (li, m) == self.active || self.parked[li * per + m as usize].is_some();
-        if have(mask) {
-            (li, mask)
-        } else {
-            (li, self.nonempty)
-        }
-    }
-
-    /// Obstacle slots of the shape in use.
-    pub fn active_slots(&self) -> usize {
-        self.levels[self.active.0]
-    }
-
-    /// Make the shape `key` the active `qp` (moves, no allocation). The
-    /// multipliers of the incoming shape are stale: zero them.
-    pub fn swap_in(&mut self, qp: &mut QpShape<NQ>, key: (usize, u8)) {
-        if key == self.active {
-            return;
-        }
-        let per = super::constraints::groups::ALL as usize + 1;
-        let incoming = self.parked[key.0 * per + key.1 as usize]
-            .take()
-            .expect("every shape is built at construction");
-        let outgoing = std::mem::replace(qp, incoming);
-        self.parked[self.active.0 * per + self.active.1 as usize] = Some(outgoing);
-        self.active = key;
-        qp.z.fill(0.0);
-    }
-}
 
 /// P and c of the QP with the workspace that fills them (fixed patterns).
 pub(super) struct QpObjective<const NQ: usize> {
@@ -460,7 +343,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         // Constraint values at the linearisation point.
         self.qp.con.values(
             &self.cfg,
-            &self.slots,
+            self.obstacles.slots(),
             x,
             q_hat,
             &self.pred.tip,
@@ -477,7 +360,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
             self.cost.tip_weights(&self.pred.tip, &mut obj.stage_weight);
             self.qp.con.add_multiplier_curvature(
                 &self.qp.z,
-                &self.slots,
+                self.obstacles.slots(),
                 &self.pred,
                 &mut obj.stage_weight,
                 &mut obj.blocks,
@@ -490,12 +373,16 @@ impl<const NQ: usize> NmpcCore<NQ> {
         obj.aug_rows.clear();
         if self.cfg.hessian == HessianApprox::Exact {
             // A's nonlinear rows at x̄ first: the augmentation uses them.
-            self.qp.con.refresh_nonlinear_rows(&self.slots, &self.pred);
+            self.qp
+                .con
+                .refresh_nonlinear_rows(self.obstacles.slots(), &self.pred);
             obj.regularise_p(nh, &self.qp.con, &self.qp.z, self.trace);
         }
 
         // A values of nonlinear rows, then b.
-        self.qp.con.refresh_nonlinear_rows(&self.slots, &self.pred);
+        self.qp
+            .con
+            .refresh_nonlinear_rows(self.obstacles.slots(), &self.pred);
         self.qp
             .con
             .linearised_b(self.cfg.ts, x, q_hat, &self.qp.g, &mut self.qp.b);
@@ -519,41 +406,11 @@ impl<const NQ: usize> NmpcCore<NQ> {
     pub(super) fn solve_qp(&mut self) -> QpOutcome {
         let mut banded_iterations = 0;
         if self.cfg.qp_solver == QpSolver::Banded {
-            let d = self.deadline.load(Ordering::Relaxed);
-            let epoch = self.epoch;
-            let expired = move || d != 0 && epoch.elapsed().as_nanos() as u64 > d;
-            let qp = &mut self.qp;
-            let mut st = BandedStatus::Failed;
-            for _ in 0..3 {
-                let warm = qp.banded.has_warm_start();
-                st = qp.banded.solve(
-                    &self.obj.p,
-                    &self.obj.c,
-                    &qp.con.a.matrix.nzval,
-                    &qp.b,
-                    &self.iterate.x,
-                    self.cfg.qp_tolerance,
-                    self.cfg.qp_max_iterations,
-                    &expired,
-                );
-                banded_iterations += qp.banded.iterations;
-                // A warm start that fails is retried better centred, then
-                // cold.
-                if !(warm && st == BandedStatus::Failed) {
-                    break;
-                }
-                if qp.banded.widen_warm_start() {
-                    if self.trace {
-                        eprintln!("   warm-started banded QP failed: wider warm start");
-                    }
-                    continue;
-                }
-                if self.trace {
-                    eprintln!("   warm-started banded QP failed: cold start");
-                }
-            }
+            let st;
+            (st, banded_iterations) = self.solve_banded();
             match st {
                 BandedStatus::Solved | BandedStatus::AlmostSolved => {
+                    let qp = &mut self.qp;
                     qp.solved_by = QpSolver::Banded;
                     qp.correct_augmented_z(&self.obj.aug_rows, self.obj.aug_rho, &self.iterate.x);
                     return QpOutcome {
@@ -569,15 +426,58 @@ impl<const NQ: usize> NmpcCore<NQ> {
                         timed_out: true,
                     };
                 }
-                BandedStatus::Failed => {
+                BandedStatus::Failed(why) => {
                     if self.trace {
                         eprintln!(
-                            "   banded QP failed after {banded_iterations} iterations: Clarabel"
+                            "   banded QP failed ({why:?}) after {banded_iterations} iterations: Clarabel"
                         );
                     }
                 }
             }
         }
+        self.solve_clarabel(banded_iterations)
+    }
+
+    /// The banded solver on the current QP, a warm start that fails
+    /// retried better centred, then cold: how it ended and its iterations
+    /// (retries included).
+    fn solve_banded(&mut self) -> (BandedStatus, u32) {
+        let expired = self.deadline.expiry();
+        let qp = &mut self.qp;
+        let mut iterations = 0;
+        let mut st = BandedStatus::Failed(FailReason::IterationLimit);
+        for _ in 0..3 {
+            let warm = qp.banded.has_warm_start();
+            st = qp.banded.solve(
+                &self.obj.p,
+                &self.obj.c,
+                &qp.con.a.matrix.nzval,
+                &qp.b,
+                &self.iterate.x,
+                self.cfg.qp_tolerance,
+                self.cfg.qp_max_iterations,
+                &expired,
+            );
+            iterations += qp.banded.iterations;
+            if !(warm && matches!(st, BandedStatus::Failed(_))) {
+                break;
+            }
+            if qp.banded.widen_warm_start() {
+                if self.trace {
+                    eprintln!("   warm-started banded QP failed ({st:?}): wider warm start");
+                }
+                continue;
+            }
+            if self.trace {
+                eprintln!("   warm-started banded QP failed ({st:?}): cold start");
+            }
+        }
+        (st, iterations)
+    }
+
+    /// Clarabel on the current QP (after `banded_iterations` of the banded
+    /// solver that did not solve it, or alone).
+    fn solve_clarabel(&mut self, banded_iterations: u32) -> QpOutcome {
         let qp = &mut self.qp;
         qp.solved_by = QpSolver::Clarabel;
         let upd = qp

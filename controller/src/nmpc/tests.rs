@@ -6,80 +6,67 @@
 //! for 2 and 3 sections (NQ = 5, 7; exact model).
 
 use nalgebra::{DMatrix, Vector3};
+use sprout_common::rng::SplitMix64;
 use sprout_common::scenario::{InputPenalty, PredictionModel};
 use sprout_common::sections::{self, SectionLayout};
 use sprout_common::{ReferencePoint, Weights};
 
 use super::cost::TrackingCost;
 use super::prediction::{Block, Prediction, Q};
+use crate::num::nan_max;
 use crate::sparse::PatternBuilder;
 
-/// SplitMix64: a seeded, dependency-free source of test points.
-struct Rng(u64);
+/// A one-section configuration; θ = 0 exactly a third of the time.
+fn config(rng: &mut SplitMix64) -> Vector3<f64> {
+    let theta = if rng.chance(1.0 / 3.0) {
+        0.0
+    } else {
+        rng.uniform(-3.0, 3.0)
+    };
+    Vector3::new(rng.uniform(0.2, 3.0), theta, rng.uniform(-3.0, 3.0))
+}
 
-impl Rng {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
+/// A configuration of NQ entries; each θ_i = 0 exactly a third of the
+/// time (for NQ = 3 the draws of [`config`]).
+fn config_n<const NQ: usize>(rng: &mut SplitMix64) -> Q<NQ> {
+    if NQ == 3 {
+        let c = config(rng);
+        return Q::<NQ>::from_fn(|i, _| c[i]);
     }
-    /// Uniform in [lo, hi).
-    fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn chance(&mut self, p: f64) -> bool {
-        self.uniform(0.0, 1.0) < p
-    }
-    /// A one-section configuration; θ = 0 exactly a third of the time.
-    fn config(&mut self) -> Vector3<f64> {
-        let theta = if self.chance(1.0 / 3.0) {
+    let mut q = Q::<NQ>::zeros();
+    q[0] = rng.uniform(0.2, 3.0);
+    for i in 0..(NQ - 1) / 2 {
+        q[SectionLayout::theta_index(i)] = if rng.chance(1.0 / 3.0) {
             0.0
         } else {
-            self.uniform(-3.0, 3.0)
+            rng.uniform(-3.0, 3.0)
         };
-        Vector3::new(self.uniform(0.2, 3.0), theta, self.uniform(-3.0, 3.0))
+        q[SectionLayout::phi_index(i)] = rng.uniform(-3.0, 3.0);
     }
-    /// A configuration of NQ entries; each θ_i = 0 exactly a third of the
-    /// time (for NQ = 3 the draws of [`Self::config`]).
-    fn config_n<const NQ: usize>(&mut self) -> Q<NQ> {
-        if NQ == 3 {
-            let c = self.config();
-            return Q::<NQ>::from_fn(|i, _| c[i]);
-        }
-        let mut q = Q::<NQ>::zeros();
-        q[0] = self.uniform(0.2, 3.0);
-        for i in 0..(NQ - 1) / 2 {
-            q[SectionLayout::theta_index(i)] = if self.chance(1.0 / 3.0) {
-                0.0
-            } else {
-                self.uniform(-3.0, 3.0)
-            };
-            q[SectionLayout::phi_index(i)] = self.uniform(-3.0, 3.0);
-        }
-        q
-    }
-    /// A layout of `(NQ − 1)/2` sections with proximal lengths in [0.2, 1.5).
-    fn layout<const NQ: usize>(&mut self) -> SectionLayout {
-        let n = (NQ - 1) / 2;
-        let lengths: Vec<f64> = (1..n).map(|_| self.uniform(0.2, 1.5)).collect();
-        SectionLayout::new(&lengths).unwrap()
-    }
-    fn vec3(&mut self, lo: f64, hi: f64) -> Vector3<f64> {
-        Vector3::new(
-            self.uniform(lo, hi),
-            self.uniform(lo, hi),
-            self.uniform(lo, hi),
-        )
-    }
-    /// A weight; zero a quarter of the time (so each term is also seen alone).
-    fn weight(&mut self, hi: f64) -> f64 {
-        if self.chance(0.25) {
-            0.0
-        } else {
-            self.uniform(0.05, hi)
-        }
+    q
+}
+
+/// A layout of `(NQ − 1)/2` sections with proximal lengths in [0.2, 1.5).
+fn layout<const NQ: usize>(rng: &mut SplitMix64) -> SectionLayout {
+    let n = (NQ - 1) / 2;
+    let lengths: Vec<f64> = (1..n).map(|_| rng.uniform(0.2, 1.5)).collect();
+    SectionLayout::new(&lengths).unwrap()
+}
+
+fn vec3(rng: &mut SplitMix64, lo: f64, hi: f64) -> Vector3<f64> {
+    Vector3::new(
+        rng.uniform(lo, hi),
+        rng.uniform(lo, hi),
+        rng.uniform(lo, hi),
+    )
+}
+
+/// A weight; zero a quarter of the time (so each term is also seen alone).
+fn weight(rng: &mut SplitMix64, hi: f64) -> f64 {
+    if rng.chance(0.25) {
+        0.0
+    } else {
+        rng.uniform(0.05, hi)
     }
 }
 
@@ -96,18 +83,23 @@ struct Case<const NQ: usize> {
 }
 
 impl<const NQ: usize> Case<NQ> {
-    fn random(rng: &mut Rng, model: PredictionModel, penalty: InputPenalty, nh: usize) -> Self {
-        let layout = rng.layout::<NQ>();
+    fn random(
+        rng: &mut SplitMix64,
+        model: PredictionModel,
+        penalty: InputPenalty,
+        nh: usize,
+    ) -> Self {
+        let layout = layout::<NQ>(rng);
         let ts = [0.1, 0.05, 0.2][(rng.next_u64() % 3) as usize];
         let mut weights = Weights {
             q: [0.0; 6],
             r: [0.0; 3],
         };
         for w in weights.q.iter_mut() {
-            *w = rng.weight(10.0);
+            *w = weight(rng, 10.0);
         }
         for w in weights.r.iter_mut() {
-            *w = rng.weight(2.0);
+            *w = weight(rng, 2.0);
         }
         if NQ > 3 {
             // No configuration reference for n > 1 (NmpcConfig::validate).
@@ -116,15 +108,15 @@ impl<const NQ: usize> Case<NQ> {
         let mut cost = TrackingCost::new(layout, weights, ts, nh, penalty);
         let window: Vec<ReferencePoint> = (0..nh)
             .map(|_| ReferencePoint {
-                p: rng.vec3(-2.0, 2.0),
-                q: rng.config(),
+                p: vec3(rng, -2.0, 2.0),
+                q: config(rng),
             })
             .collect();
         cost.load_window(&window);
-        let q_hat = rng.config_n::<NQ>();
+        let q_hat = config_n::<NQ>(rng);
         let mut x = Vec::with_capacity(NQ * nh);
         for _ in 0..nh {
-            x.extend_from_slice(rng.config_n::<NQ>().as_slice());
+            x.extend_from_slice(config_n::<NQ>(rng).as_slice());
         }
         let u_prev = Q::<NQ>::from_fn(|_, _| rng.uniform(-0.5, 0.5));
         Self {
@@ -269,7 +261,7 @@ impl<const NQ: usize> Case<NQ> {
 }
 
 fn max_abs(v: impl IntoIterator<Item = f64>) -> f64 {
-    v.into_iter().fold(0.0, |a, b| a.max(b.abs()))
+    v.into_iter().fold(0.0, |a, b| nan_max(a, b.abs()))
 }
 
 const CASES: u64 = 40;
@@ -283,7 +275,8 @@ fn for_each_case<const NQ: usize>(mut f: impl FnMut(&str, &mut Case<NQ>)) {
     let models: &[PredictionModel] = if NQ == 3 { &MODELS } else { &MODELS[..1] };
     for (mi, &model) in models.iter().enumerate() {
         for (pi, &penalty) in PENALTIES.iter().enumerate() {
-            let mut rng = Rng(0x5eed_0000 + 16 * mi as u64 + pi as u64 + 256 * NQ as u64);
+            let mut rng =
+                SplitMix64::new(0x5eed_0000 + 16 * mi as u64 + pi as u64 + 256 * NQ as u64);
             for seed in 0..CASES {
                 let nh = 1 + (seed % 5) as usize;
                 let mut case = Case::<NQ>::random(&mut rng, model, penalty, nh);
@@ -410,7 +403,7 @@ fn qp_split_of_the_input_gradient_matches_the_gradient() {
     split_check::<7>();
 }
 
-/// The body-distance row of SPEC §6 over every section (SPEC §7):
+/// The body-distance row of docs/model.md §6 over every section (docs/model.md §7):
 /// `d(q) = min_{i,σ} ‖b_i(σ; q) − c‖` is exact (no sample of any section's
 /// arc is nearer), its gradient (Danskin) matches central differences of
 /// `d`, and its Hessian (with the envelope term for an interior σ*)
@@ -420,12 +413,12 @@ fn qp_split_of_the_input_gradient_matches_the_gradient() {
 fn body_distance_check<const NQ: usize>(seed: u64) {
     use super::constraints::{body_distance_gradient, body_distance_hessian};
     use sprout_common::Obstacle;
-    let mut rng = Rng(seed);
+    let mut rng = SplitMix64::new(seed);
     let (mut interior, mut checked) = (0, 0);
     for _ in 0..400 {
-        let layout = rng.layout::<NQ>();
+        let layout = layout::<NQ>(&mut rng);
         let n = layout.sections();
-        let q = rng.config_n::<NQ>();
+        let q = config_n::<NQ>(&mut rng);
         let section0 = (rng.next_u64() % n as u64) as usize;
         let sigma0 = rng.uniform(0.0, 1.0);
         let c = sections::body_point(&layout, &q, section0, sigma0)
@@ -525,13 +518,14 @@ fn body_distance_over_sections_is_exact_and_its_derivatives_match_finite_differe
 #[test]
 fn a_configuration_row_left_out_cannot_bind() {
     use super::NmpcConfig;
-    use super::constraints::{Constraints, Row, groups};
+    use super::constraints::{Constraints, Row};
+    use super::reach::RowGroups;
     use sprout_common::Scenario;
     let cfg = NmpcConfig::from_scenario(&Scenario::load("tracking").unwrap());
     let b = cfg.bounds;
-    let (con, b_rows) = Constraints::<3>::new(&cfg, groups::ALL, 0);
+    let (con, b_rows) = Constraints::<3>::new(&cfg, RowGroups::ALL, 0);
     let mut keep = vec![true; con.len()];
-    let mut rng = Rng(11);
+    let mut rng = SplitMix64::new(11);
     let (mut left_out, mut kept) = (0usize, 0usize);
     for _ in 0..300 {
         let q_hat = Q::<3>::from_fn(|i, _| {

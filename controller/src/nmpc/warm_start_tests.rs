@@ -8,6 +8,7 @@ use sprout_common::{ReferencePoint, Scenario, kinematics};
 use super::prediction::Q;
 use super::{NmpcConfig, NmpcCore};
 use crate::StepStatus;
+use crate::num::nan_max;
 
 /// The reference window of a goal: the goal at every stage.
 fn goal_window(goal: Vector3<f64>, horizon: usize) -> Vec<ReferencePoint> {
@@ -65,7 +66,7 @@ fn the_shifted_start_of_the_first_qp_keeps_the_closed_loop_and_saves_iterations(
             .iter()
             .zip(&cold)
             .map(|(a, b)| (a - b).amax())
-            .fold(0.0, f64::max);
+            .fold(0.0, nan_max);
         assert!(worst < 1e-8, "{name}: inputs differ by {worst}");
         assert!(
             warm_its < cold_its,
@@ -105,7 +106,7 @@ fn the_warm_start_holds_the_last_input_within_the_bounds() {
         );
     }
     // Where holding the input would leave a bound (s here), the plan stops
-    // there as before: the last stage repeats the one before it.
+    // there: the last stage repeats the one before it.
     let q0 = Q::<3>::new(s_max - (nh as f64 + 0.5) * d[0], 0.2, -0.3);
     ramp(&mut core, q0);
     core.warm_start(&q0);

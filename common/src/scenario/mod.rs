@@ -87,6 +87,7 @@ pub struct Scenario {
     /// The plant process: rate, watchdog, disturbance.
     #[serde(default)]
     pub plant: PlantSpec,
+    /// The growth planner ahead of the NMPC (`[planner]`).
     #[serde(default, skip_serializing_if = "planner::PlannerConfig::is_default")]
     pub planner: planner::PlannerConfig,
     /// Optional weight/seed grid (robustness study).

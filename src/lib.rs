@@ -12,14 +12,12 @@ pub mod bench_latency;
 pub use plots::latency as latency_plot;
 pub mod launcher;
 pub mod metrics;
-#[allow(missing_docs)]
 pub mod numbers;
 pub mod ops;
 pub mod plots;
 pub mod recording;
 pub mod report;
 pub mod robustness;
-#[allow(missing_docs)]
 pub mod sim;
 
 pub use metrics::Metrics;

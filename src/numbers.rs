@@ -28,15 +28,23 @@ pub const SAME_REL_TOL: f64 = 1e-9;
 /// solve-time percentiles.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct NumbersRow {
+    /// Closed-loop cost (docs/model.md §5).
     pub closed_loop_cost: Option<f64>,
+    /// Tip RMSE against the reference (m).
     pub tip_rmse_m: Option<f64>,
+    /// Tip error at the last sample (m).
     pub final_tip_error_m: Option<f64>,
+    /// Controller steps taken.
     pub steps: Option<f64>,
+    /// Largest bound violation over the run.
     pub max_bound_violation: Option<f64>,
+    /// Smallest obstacle clearance (m); `None` without obstacles.
     pub min_obstacle_clearance_m: Option<f64>,
     /// Steps that ended at the SQP iteration cap.
     pub capped: Option<f64>,
+    /// Median solve time (µs); printed, never compared.
     pub solve_p50_us: Option<f64>,
+    /// 99th-percentile solve time (µs); printed, never compared.
     pub solve_p99_us: Option<f64>,
 }
 

@@ -1,4 +1,6 @@
-//! The deterministic in-process closed loop (plant step = Ts).
+//! The in-process closed loop (plant step = Ts): deterministic, as the
+//! three-process lockstep run, unless a growth plan runs out of its
+//! wall-clock budget.
 
 use nalgebra::Vector3;
 use sprout_common::sections::{SectionLayout, Shape};
@@ -42,6 +44,7 @@ pub enum Ended {
 }
 
 impl Ended {
+    /// The name `summary.json` and the logs use.
     pub fn name(self) -> &'static str {
         match self {
             Ended::Completed => "completed",
@@ -58,7 +61,9 @@ pub struct SimResult {
     pub controller: &'static str,
     /// The robot's sections (how many entries of each `q`, `u` are used).
     pub layout: SectionLayout,
+    /// Samples k = 0..K, the last one without a step.
     pub samples: Vec<Sample>,
+    /// Why the run stopped.
     pub ended: Ended,
 }
 
@@ -185,6 +190,7 @@ pub fn simulate_planned(
 /// An NMPC that keeps the plan (q_1..q_N) of every step, for recordings
 /// (`run.mcap`'s `/controller/plan`); steps exactly as the NMPC alone.
 pub struct PlanKeeping {
+    /// The controller that steps.
     pub nmpc: sprout_controller::Nmpc,
     /// One plan per step, in order.
     pub plans: Vec<Vec<Shape>>,

@@ -381,7 +381,8 @@ fn controller(
 /// `[plant]`: a positive rate and watchdog, a disturbance with σ ≥ 0.
 /// `[planner]`.
 fn planner(p: &planner::PlannerConfig, check: &Check) -> Result<(), ScenarioError> {
-    p.validate().map_err(|(key, problem)| check.bad(&key, problem))
+    p.validate()
+        .map_err(|(key, problem)| check.bad(&key, problem))
 }
 
 fn plant(p: &PlantSpec, check: &Check) -> Result<(), ScenarioError> {

@@ -317,6 +317,7 @@ pub fn run(req: &ObstacleBenchRequest) -> anyhow::Result<String> {
     let (mut off_pool, mut on_pool) = (StepPool::default(), StepPool::default());
     let mut planning = Vec::new();
     let mut first: Option<fields::Field> = None;
+    // Each field with the planner off, then on: the same field both ways.
     for i in 0..req.fields {
         let field = draw(&mut rng, req);
         let name = format!("field-{i:03}");

@@ -14,7 +14,7 @@ use anyhow::Context;
 use serde::{Deserialize, Serialize};
 use sprout_common::Scenario;
 use sprout_common::builtin;
-use sprout_common::scenario::{ScenarioError, SolveMode};
+use sprout_common::scenario::SolveMode;
 
 use crate::metrics::Metrics;
 use crate::{build_controller, robustness, simulate};
@@ -117,12 +117,10 @@ fn mode_name(mode: SolveMode) -> &'static str {
 /// One closed loop as `sprout sim NAME --mode MODE` runs it (for the
 /// robustness grid: its first run, as `sprout sim` reports).
 pub fn run_case(name: &str, mode: SolveMode) -> anyhow::Result<NumbersRow> {
-    let mut scenario = Scenario::load(name).map_err(scenario_error)?;
+    let mut scenario = Scenario::load(name)?;
     scenario.controller.mode = mode;
-    scenario
-        .validate(&format!("{name} (with --mode {})", mode_name(mode)))
-        .map_err(scenario_error)?;
-    let planned = robustness::plan(&scenario, name).map_err(scenario_error)?;
+    scenario.validate(&format!("{name} (with --mode {})", mode_name(mode)))?;
+    let planned = robustness::plan(&scenario, name)?;
     let metrics = if planned.is_empty() {
         let mut controller = build_controller(&scenario)?;
         let run = simulate(&scenario, controller.as_mut());
@@ -131,10 +129,6 @@ pub fn run_case(name: &str, mode: SolveMode) -> anyhow::Result<NumbersRow> {
         robustness::run(&scenario, &planned)?.first_metrics
     };
     Ok(NumbersRow::from_metrics(&metrics))
-}
-
-fn scenario_error(e: ScenarioError) -> anyhow::Error {
-    anyhow::anyhow!("{e}")
 }
 
 /// Every case of `req`, in order.

@@ -316,7 +316,7 @@ fn recording_survives_interrupt_and_child_death() {
         ]),
         &dir,
     );
-    std::thread::sleep(Duration::from_secs(3));
+    wait_until_inputs_applied(&inst, &dir);
     g.signal(libc::SIGINT);
     let o = g.output(Duration::from_secs(20));
     assert!(!o.status.success());
@@ -341,16 +341,7 @@ fn recording_survives_interrupt_and_child_death() {
         ]),
         &dir,
     );
-    // Find the controller by its command line and kill it.
-    let deadline = Instant::now() + Duration::from_secs(20);
-    let pid = loop {
-        assert!(Instant::now() < deadline, "controller never started");
-        if let Some(pid) = find_process("sprout-controller", &inst) {
-            break pid;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    std::thread::sleep(Duration::from_millis(500));
+    let pid = wait_until_inputs_applied(&inst, &dir);
     unsafe {
         libc::kill(pid, libc::SIGKILL);
     }
@@ -366,6 +357,36 @@ fn recording_survives_interrupt_and_child_death() {
         "{s}"
     );
     check_csv(&out.join("trajectory.csv"));
+}
+
+/// Wait until the launcher's controller runs and the plant has applied a
+/// few of its inputs, so the recording has rows however slow the start-up
+/// is; returns the controller's pid.
+fn wait_until_inputs_applied(inst: &str, dir: &Path) -> i32 {
+    // The tester joins only after the launcher has claimed the instance
+    // (a live node before that would make the launcher refuse it).
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let pid = loop {
+        assert!(
+            Instant::now() < deadline,
+            "controller never started\n{}",
+            logs(dir)
+        );
+        if let Some(pid) = find_process("sprout-controller", inst) {
+            break pid;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let link = Link::open("tester", &Instance::new(inst).unwrap()).unwrap();
+    let states = link.subscriber_with_buffer::<PlantState>(256).unwrap();
+    wait_for(
+        &states,
+        Duration::from_secs(30),
+        "inputs applied",
+        dir,
+        |s| s.input_seq > 2,
+    );
+    pid
 }
 
 fn check_csv(path: &Path) {

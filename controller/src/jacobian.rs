@@ -103,6 +103,7 @@ impl GrowthController for JacobianController {
             qp_iterations: 0,
             sqp_iterations: 0,
             kkt_residual: f64::NAN,
+            switched_basin: false,
         }
     }
 

@@ -177,6 +177,9 @@ pub struct StepReport {
     pub sqp_iterations: u32,
     /// KKT residual (∞-norm) of the returned plan; NaN when not computed.
     pub kkt_residual: f64,
+    /// The plan came from another start than the shifted warm start (the
+    /// step left the previous plan's basin; see `controller.multi_start`).
+    pub switched_basin: bool,
 }
 
 /// Anything that turns a measurement and a reference window into an input.

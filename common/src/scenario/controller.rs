@@ -3,6 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::planner::PlannerEnabled;
 use crate::types::Weights;
 
 /// Which controller closes the loop (`controller.kind`).
@@ -78,6 +79,44 @@ pub struct ControllerSpec {
     pub time_budget: f64,
     /// The QP solver of each SQP iteration.
     pub qp_solver: QpSolver,
+    /// Whether an SQP step is also solved from other starts than the
+    /// shifted warm start (docs/controller.md, "Multi-start").
+    pub multi_start: MultiStart,
+}
+
+/// `controller.multi_start`: `"auto"`, `true` or `false`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum MultiStart {
+    /// Where the OCP is nonconvex in a way a start can change: an obstacle
+    /// within reach of the horizon, or some φ on its bound in the plan.
+    #[default]
+    Auto,
+    /// Every SQP step.
+    On,
+    /// Never: the shifted warm start only.
+    Off,
+}
+
+impl Serialize for MultiStart {
+    fn serialize<S: serde::Serializer>(&self, ser: S) -> Result<S::Ok, S::Error> {
+        let same = match self {
+            MultiStart::Auto => PlannerEnabled::Auto,
+            MultiStart::On => PlannerEnabled::On,
+            MultiStart::Off => PlannerEnabled::Off,
+        };
+        same.serialize(ser)
+    }
+}
+
+impl<'de> Deserialize<'de> for MultiStart {
+    fn deserialize<D: serde::Deserializer<'de>>(de: D) -> Result<Self, D::Error> {
+        // The same "auto" / true / false values as `planner.enabled`.
+        Ok(match PlannerEnabled::deserialize(de)? {
+            PlannerEnabled::Auto => MultiStart::Auto,
+            PlannerEnabled::On => MultiStart::On,
+            PlannerEnabled::Off => MultiStart::Off,
+        })
+    }
 }
 
 /// The QP solver of each SQP iteration.
@@ -108,6 +147,7 @@ impl Default for ControllerSpec {
             kkt_tolerance: 1e-6,
             time_budget: 0.0,
             qp_solver: QpSolver::Banded,
+            multi_start: MultiStart::Auto,
         }
     }
 }

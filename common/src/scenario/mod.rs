@@ -15,7 +15,7 @@ pub mod planner;
 mod validate;
 
 pub use controller::{
-    ControllerKind, ControllerSpec, InputPenalty, PredictionModel, QpSolver, SolveMode,
+    ControllerKind, ControllerSpec, InputPenalty, MultiStart, PredictionModel, QpSolver, SolveMode,
 };
 pub use initial::{InitialShape, PerSection};
 

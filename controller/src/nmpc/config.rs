@@ -3,7 +3,7 @@
 
 use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder};
 pub use sprout_common::scenario::QpSolver;
-use sprout_common::scenario::{AvoidMode, InputPenalty, PredictionModel, SolveMode};
+use sprout_common::scenario::{AvoidMode, InputPenalty, MultiStart, PredictionModel, SolveMode};
 use sprout_common::sections::{MAX_SECTIONS, SectionLayout};
 use sprout_common::{Obstacle, Scenario, ShapeBounds, Weights};
 
@@ -65,6 +65,9 @@ pub struct NmpcConfig {
     pub qp_max_iterations: u32,
     /// Which QP solver runs first.
     pub qp_solver: QpSolver,
+    /// Whether SQP steps also try other starts than the shifted warm start
+    /// ([`crate::nmpc`], "Multi-start").
+    pub multi_start: MultiStart,
 }
 
 impl NmpcConfig {
@@ -99,6 +102,7 @@ impl NmpcConfig {
             qp_tolerance: 1e-11,
             qp_max_iterations: 100,
             qp_solver: c.qp_solver,
+            multi_start: c.multi_start,
         }
     }
 

@@ -115,6 +115,7 @@ mod qp;
 mod reach;
 mod shapes;
 mod sqp;
+mod starts;
 mod step;
 #[cfg(test)]
 mod tests;
@@ -138,6 +139,7 @@ use qp::{QpObjective, QpShape};
 use reach::{ObstacleSlots, RowGroups};
 use shapes::{ShapeKey, SpareShapes};
 use sqp::Iterate;
+use starts::Starts;
 use step::RtiPreparation;
 
 use crate::{GrowthController, StepInput, StepReport};
@@ -227,6 +229,8 @@ pub(crate) struct NmpcCore<const NQ: usize> {
     /// The shape whose banded solver solved the last step's last QP: the
     /// next step's first QP in that shape starts from it, shifted.
     banded_key: Option<ShapeKey>,
+    /// The other starts of a step and the best plan among them.
+    starts: Starts,
 }
 
 impl<const NQ: usize> NmpcCore<NQ> {
@@ -243,6 +247,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         // The full shape has the most rows: the augmented-row list never
         // grows in a step.
         obj.aug_rows.reserve_exact(qp.z.len());
+        let starts = Starts::new(n, qp.z.len());
         Ok(Self {
             n,
             cost,
@@ -260,6 +265,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
             deadline,
             rti: RtiPreparation::new(nh),
             banded_key: None,
+            starts,
             cfg,
         })
     }

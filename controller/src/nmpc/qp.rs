@@ -426,6 +426,13 @@ impl<const NQ: usize> NmpcCore<NQ> {
                         timed_out: true,
                     };
                 }
+                BandedStatus::Failed(_) if self.starts.trying => {
+                    return QpOutcome {
+                        ok: false,
+                        iterations: banded_iterations,
+                        timed_out: false,
+                    };
+                }
                 BandedStatus::Failed(why) => {
                     if self.trace {
                         eprintln!(

@@ -48,13 +48,18 @@ impl<const NQ: usize> RtiPreparation<NQ> {
 }
 
 /// What the SQP iterations of one step did.
-struct SqpRun {
-    qp_iterations: u32,
-    sqp_iterations: u32,
-    status: StepStatus,
-    kkt: f64,
+pub(super) struct SqpRun {
+    pub qp_iterations: u32,
+    pub sqp_iterations: u32,
+    pub status: StepStatus,
+    pub kkt: f64,
     /// The first QP failed (or the plan is not finite): the step falls back.
-    failed: bool,
+    pub failed: bool,
+    /// The QP solvers hold the last QP solution of this plan (the next
+    /// step's first QP may start from it).
+    pub plan_in_solver: bool,
+    /// The plan kept came from another start than the shifted one.
+    pub switched_basin: bool,
 }
 
 impl<const NQ: usize> NmpcCore<NQ> {
@@ -101,6 +106,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
     fn shape_for(&mut self, q_hat: &Q<NQ>) -> ShapeKey {
         let groups = required_groups(&self.cfg, self.spare.nonempty, q_hat);
         let relevant = self.obstacles.relevant(reach_threshold(&self.cfg, q_hat));
+        self.starts.obstacles_near = relevant > 0;
         self.spare.pick(relevant, groups)
     }
 
@@ -183,7 +189,13 @@ impl<const NQ: usize> NmpcCore<NQ> {
         }
         self.deadline.arm(start, self.cfg.time_budget);
         let (key, fallback) = self.set_up(q_hat, u_prev, window);
+        self.remember_shifted_start();
         let run = self.iterate_sqp(q_hat, u_prev, start);
+        let run = if self.cfg.mode == SolveMode::Sqp {
+            self.try_other_starts(q_hat, u_prev, run, start)
+        } else {
+            run
+        };
         self.finish(q_hat, key, fallback, run, start)
     }
 
@@ -196,6 +208,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
             qp_iterations: 0,
             sqp_iterations: 0,
             kkt_residual: f64::NAN,
+            switched_basin: false,
         }
     }
 
@@ -258,16 +271,26 @@ impl<const NQ: usize> NmpcCore<NQ> {
     /// further one linearised at the last step. RTI does one QP per sample
     /// once it has a plan to track; its very first sample (cold start, no
     /// plan) is solved to convergence, as RTI schemes are initialised.
-    fn iterate_sqp(&mut self, q_hat: &Q<NQ>, u_prev: &Q<NQ>, start: Instant) -> SqpRun {
+    pub(super) fn iterate_sqp(&mut self, q_hat: &Q<NQ>, u_prev: &Q<NQ>, start: Instant) -> SqpRun {
         let mut run = SqpRun {
             qp_iterations: 0,
             sqp_iterations: 0,
             status: StepStatus::MaxIterations,
             kkt: f64::NAN,
             failed: false,
+            plan_in_solver: true,
+            switched_basin: false,
         };
         let rti = self.cfg.mode == SolveMode::Rti && self.iterate.has_plan;
-        let max_it = if rti { 1 } else { self.cfg.max_sqp_iterations };
+        let max_it = if rti {
+            1
+        } else if self.starts.trying {
+            self.cfg
+                .max_sqp_iterations
+                .min(super::starts::EXTRA_START_ITERATIONS)
+        } else {
+            self.cfg.max_sqp_iterations
+        };
         for it in 0..max_it {
             if it > 0 {
                 if self.cfg.time_budget > 0.0
@@ -338,6 +361,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         // This shape's banded solver holds the step's last QP solution.
         self.banded_key = (run.status != StepStatus::OutOfTime
             && !run.failed
+            && run.plan_in_solver
             && self.qp.solved_by == QpSolver::Banded)
             .then_some(key);
         let u = if run.failed {
@@ -364,6 +388,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
             qp_iterations: run.qp_iterations,
             sqp_iterations: run.sqp_iterations,
             kkt_residual: run.kkt,
+            switched_basin: run.switched_basin,
         }
     }
 }

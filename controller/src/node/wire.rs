@@ -23,5 +23,6 @@ pub fn step_report(input: &ControlInput) -> StepReport {
         qp_iterations: input.qp_iterations,
         sqp_iterations: input.sqp_iterations,
         kkt_residual: input.kkt_residual,
+        switched_basin: false,
     }
 }

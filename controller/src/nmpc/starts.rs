@@ -1,0 +1,540 @@
+//! Escape from poor local minima: a step's SQP solved from more than the
+//! shifted warm start, the best converged plan kept.
+//!
+//! The OCP is nonconvex where obstacles or the φ bound are in play, and
+//! the shifted warm start keeps the basin the last plan was in: a plan
+//! whose last stages stopped growing in front of an obstacle stays in the
+//! "stop growing, keep bending" basin, a plan with φ on its ±π bound keeps
+//! it there. So such a step is also solved from
+//! - **the bound-pushed start**: the shifted plan with every input and
+//!   configuration moved off its bounds by [`BOUND_PUSH`] of the range
+//!   (what an interior-point NLP solver does with its initial point);
+//! - **the same-body mirror**: every section's `(θ, φ)` → `(−θ, φ ∓ π)`
+//!   describes the same body, so the mirrored plan is an equally good start
+//!   in the other chart of the parametrisation; it is reached from q̂ within
+//!   the input bounds (each stage moves toward the mirrored stage as far as
+//!   the rate limits allow);
+//! - **straight growth**: the bending held at q̂, s growing at half its
+//!   largest rate ("keep growing" when the plan stopped).
+//!
+//! Every start is solved from scratch (no multipliers); a converged plan
+//! replaces the incumbent only when its NLP objective is lower by more than
+//! [`SWITCH_MARGIN`] (relative), so the choice is deterministic and does not
+//! flip between two equally good plans. The starts run while the step's
+//! time budget lasts; the shifted start always runs first.
+
+use std::time::Instant;
+
+use sprout_common::ShapeBounds;
+use sprout_common::scenario::MultiStart;
+use sprout_common::sections::SectionLayout;
+
+use super::NmpcCore;
+use super::prediction::Q;
+use super::step::SqpRun;
+use crate::StepStatus;
+
+/// Share of a bound's range a pushed start keeps from it.
+pub const BOUND_PUSH: f64 = 0.01;
+/// Relative objective decrease a start needs to replace the incumbent.
+pub const SWITCH_MARGIN: f64 = 1e-6;
+/// SQP iterations an extra start may take to converge.
+pub const EXTRA_START_ITERATIONS: usize = 10;
+/// Distance (in units of the bound's range) within which an entry counts
+/// as on its bound.
+const ON_BOUND: f64 = 1e-9;
+
+/// The starts tried after the shifted warm start, in order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StartKind {
+    /// The shifted plan pushed off its bounds.
+    BoundPushed,
+    /// The same-body mirror of the shifted plan, reached within the rates.
+    Mirrored,
+    /// Bending held, s growing at half its largest rate.
+    StraightGrowth,
+}
+
+impl StartKind {
+    /// Every extra start, in the order they are tried.
+    pub const EACH: [StartKind; 3] = [
+        StartKind::BoundPushed,
+        StartKind::Mirrored,
+        StartKind::StraightGrowth,
+    ];
+}
+
+/// The multi-start's workspace, sized once.
+pub(super) struct Starts {
+    /// The step's shifted warm start (before the first SQP iteration).
+    shifted: Vec<f64>,
+    /// The best plan so far and its multipliers.
+    best_x: Vec<f64>,
+    best_z: Vec<f64>,
+    /// An obstacle can matter this step (set with the QP shape).
+    pub obstacles_near: bool,
+    /// An extra start is being solved: it gets [`EXTRA_START_ITERATIONS`]
+    /// SQP iterations and no Clarabel fallback (a QP the banded solver
+    /// does not solve ends the start, which is only a candidate).
+    pub trying: bool,
+    /// The NLP objective of the shifted start's plan and of the plan kept,
+    /// in the last step that tried other starts (NaN before; infinite
+    /// when unconverged).
+    pub objectives: (f64, f64),
+}
+
+impl Starts {
+    pub fn new(n: usize, max_rows: usize) -> Self {
+        Self {
+            shifted: vec![0.0; n],
+            best_x: vec![0.0; n],
+            best_z: Vec::with_capacity(max_rows),
+            obstacles_near: false,
+            trying: false,
+            objectives: (f64::NAN, f64::NAN),
+        }
+    }
+}
+
+/// `lo..hi` narrowed by `push` of its width on both sides (unchanged when
+/// a side is infinite or the range is empty).
+fn pushed(lo: f64, hi: f64, push: f64) -> (f64, f64) {
+    let w = hi - lo;
+    if w.is_finite() && w > 0.0 {
+        (lo + push * w, hi - push * w)
+    } else {
+        (lo, hi)
+    }
+}
+
+/// Write into `out` the plan that starts at `q_hat` and moves each stage
+/// toward `target(k, i)` (stage k + 1, entry i) as far as the input bounds
+/// allow, every entry clamped into the configuration bounds; `push`
+/// narrows every bound by that share of its range.
+fn rate_limited_path<const NQ: usize>(
+    q_hat: &Q<NQ>,
+    bounds: &ShapeBounds,
+    ts: f64,
+    push: f64,
+    target: impl Fn(usize, usize) -> f64,
+    out: &mut [f64],
+) {
+    let nh = out.len() / NQ;
+    let mut prev = *q_hat;
+    for k in 0..nh {
+        for i in 0..NQ {
+            let (ulo, uhi) = pushed(bounds.u_min[i], bounds.u_max[i], push);
+            let (qlo, qhi) = pushed(bounds.q_min[i], bounds.q_max[i], push);
+            let step = (target(k, i) - prev[i]).clamp(ulo * ts, uhi * ts);
+            let v = (prev[i] + step).clamp(qlo, qhi);
+            out[NQ * k + i] = v;
+            prev[i] = v;
+        }
+    }
+}
+
+/// The bound-pushed copy of `plan` (stages 1..N after `q_hat`): it follows
+/// the plan with every input and configuration [`BOUND_PUSH`] inside its
+/// bounds.
+pub fn bound_pushed<const NQ: usize>(
+    plan: &[f64],
+    q_hat: &Q<NQ>,
+    bounds: &ShapeBounds,
+    ts: f64,
+    out: &mut [f64],
+) {
+    rate_limited_path::<NQ>(q_hat, bounds, ts, BOUND_PUSH, |k, i| plan[NQ * k + i], out);
+}
+
+/// Entry `i` of the same-body mirror: s kept, `θ → −θ`, `φ → φ ∓ π` (kept
+/// in `[−π, π]`).
+fn mirror_entry(i: usize, v: f64) -> f64 {
+    use std::f64::consts::PI;
+    match i {
+        0 => v,
+        i if i % 2 == 1 => -v,
+        _ if v > 0.0 => v - PI,
+        _ => v + PI,
+    }
+}
+
+/// `q` with every section's `(θ, φ)` replaced by `(−θ, φ ∓ π)`: the same
+/// body in the other chart of the constant-curvature parametrisation.
+#[cfg(test)]
+fn mirror(q: &mut [f64]) {
+    for (i, v) in q.iter_mut().enumerate() {
+        *v = mirror_entry(i, *v);
+    }
+}
+
+/// The start heading from `q_hat` to the same-body mirror of `plan`.
+pub fn mirrored<const NQ: usize>(
+    plan: &[f64],
+    q_hat: &Q<NQ>,
+    bounds: &ShapeBounds,
+    ts: f64,
+    out: &mut [f64],
+) {
+    rate_limited_path::<NQ>(
+        q_hat,
+        bounds,
+        ts,
+        0.0,
+        |k, i| mirror_entry(i, plan[NQ * k + i]),
+        out,
+    );
+}
+
+/// Bending held at `q_hat`, s growing at half its largest rate.
+pub fn straight_growth<const NQ: usize>(
+    q_hat: &Q<NQ>,
+    bounds: &ShapeBounds,
+    ts: f64,
+    out: &mut [f64],
+) {
+    let rate = if bounds.u_max[0].is_finite() {
+        0.5 * bounds.u_max[0]
+    } else {
+        0.0
+    };
+    rate_limited_path::<NQ>(
+        q_hat,
+        bounds,
+        ts,
+        0.0,
+        |k, i| {
+            if i == 0 {
+                q_hat[0] + rate * ts * (k + 1) as f64
+            } else {
+                q_hat[i]
+            }
+        },
+        out,
+    );
+}
+
+/// Whether entry `i` of some stage of `plan` sits on a bound.
+fn on_bound<const NQ: usize>(plan: &[f64], bounds: &ShapeBounds, i: usize) -> bool {
+    let tol = ON_BOUND * (1.0 + (bounds.q_max[i] - bounds.q_min[i]).abs().min(1e3));
+    plan.chunks_exact(NQ)
+        .any(|q| q[i] <= bounds.q_min[i] + tol || q[i] >= bounds.q_max[i] - tol)
+}
+
+/// Whether some section's φ sits on a bound at some stage of `plan`.
+fn phi_on_bound<const NQ: usize>(plan: &[f64], bounds: &ShapeBounds) -> bool {
+    (0..(NQ - 1) / 2).any(|sec| on_bound::<NQ>(plan, bounds, SectionLayout::phi_index(sec)))
+}
+
+/// Whether some section's θ or φ sits on a bound at some stage of `plan`.
+fn angle_on_bound<const NQ: usize>(plan: &[f64], bounds: &ShapeBounds) -> bool {
+    phi_on_bound::<NQ>(plan, bounds)
+        || (0..(NQ - 1) / 2)
+            .any(|sec| on_bound::<NQ>(plan, bounds, SectionLayout::theta_index(sec)))
+}
+
+/// Whether `plan` (after `q_hat`) holds ṡ on its lower bound at some stage.
+fn stops_growing<const NQ: usize>(
+    plan: &[f64],
+    q_hat: &Q<NQ>,
+    bounds: &ShapeBounds,
+    ts: f64,
+) -> bool {
+    let lo = bounds.u_min[0] * ts;
+    let tol = ON_BOUND * (1.0 + lo.abs() + bounds.u_max[0].abs().min(1e3) * ts);
+    let mut before = q_hat[0];
+    plan.chunks_exact(NQ).any(|q| {
+        let stopped = q[0] - before <= lo + tol;
+        before = q[0];
+        stopped
+    })
+}
+
+impl<const NQ: usize> NmpcCore<NQ> {
+    /// Keep the step's shifted warm start for the other starts.
+    pub(super) fn remember_shifted_start(&mut self) {
+        self.starts.shifted.copy_from_slice(&self.iterate.x);
+    }
+
+    /// The NLP objective at the iterate (tips evaluated here).
+    fn objective(&mut self, q_hat: &Q<NQ>, u_prev: &Q<NQ>) -> f64 {
+        self.pred.eval(&self.iterate.x, q_hat, false);
+        self.cost
+            .value(&self.iterate.x, q_hat, u_prev, &self.pred.tip)
+    }
+
+    /// Whether `kind` can lead elsewhere than the shifted start, judged on
+    /// the shifted start and the plan it converged to (in the iterate);
+    /// with `multi_start = true` every start is tried.
+    fn applies(&self, kind: StartKind, q_hat: &Q<NQ>) -> bool {
+        if self.cfg.multi_start == MultiStart::On {
+            return true;
+        }
+        let b = &self.cfg.bounds;
+        let plans = [&self.starts.shifted[..], &self.iterate.x[..]];
+        match kind {
+            // The "stop growing" basin: in front of an obstacle a plan that
+            // stops growing stays stopped from the shifted start.
+            StartKind::BoundPushed | StartKind::StraightGrowth => {
+                self.starts.obstacles_near
+                    && plans
+                        .iter()
+                        .any(|p| stops_growing::<NQ>(p, q_hat, b, self.cfg.ts))
+            }
+            // The mirrored chart describes the same bodies; it can hold a
+            // better plan only where a bound of this chart (θ or φ) limits
+            // the plan.
+            StartKind::Mirrored => plans.iter().any(|p| angle_on_bound::<NQ>(p, b)),
+        }
+    }
+
+    /// Load `kind`'s start into the iterate; false when it is the shifted
+    /// start itself (nothing new to try).
+    fn load_start(&mut self, kind: StartKind, q_hat: &Q<NQ>) -> bool {
+        let (b, ts) = (&self.cfg.bounds, self.cfg.ts);
+        let plan = &self.starts.shifted;
+        let x = &mut self.iterate.x;
+        match kind {
+            StartKind::BoundPushed => bound_pushed::<NQ>(plan, q_hat, b, ts, x),
+            StartKind::Mirrored => mirrored::<NQ>(plan, q_hat, b, ts, x),
+            StartKind::StraightGrowth => straight_growth::<NQ>(q_hat, b, ts, x),
+        }
+        x.iter()
+            .zip(plan)
+            .any(|(a, b)| (a - b).abs() > 1e-12 * (1.0 + b.abs()))
+    }
+
+    /// After the shifted start's SQP (`primary`): the other starts while
+    /// the time budget lasts, the best converged plan left in the iterate.
+    /// The returned run is the kept plan's, with every start's iterations.
+    pub(super) fn try_other_starts(
+        &mut self,
+        q_hat: &Q<NQ>,
+        u_prev: &Q<NQ>,
+        primary: SqpRun,
+        start: Instant,
+    ) -> SqpRun {
+        let applies = StartKind::EACH.map(|kind| self.applies(kind, q_hat));
+        if primary.failed || self.cfg.multi_start == MultiStart::Off || !applies.contains(&true) {
+            return primary;
+        }
+        let converged = |r: &SqpRun| r.status == StepStatus::Converged && !r.failed;
+        let mut best = primary;
+        let mut best_f = if converged(&best) {
+            self.objective(q_hat, u_prev)
+        } else {
+            f64::INFINITY
+        };
+        let primary_f = best_f;
+        let mut best_by = self.qp.solved_by;
+        self.starts.best_x.copy_from_slice(&self.iterate.x);
+        self.starts.best_z.clear();
+        self.starts.best_z.extend_from_slice(&self.qp.z);
+        let (mut qp_its, mut sqp_its) = (best.qp_iterations, best.sqp_iterations);
+        let mut last_is_best = true;
+        let mut switched = false;
+        for (kind, applies) in StartKind::EACH.into_iter().zip(applies) {
+            let budget = self.cfg.time_budget;
+            if budget > 0.0 && start.elapsed().as_secs_f64() > 0.5 * budget {
+                break;
+            }
+            if !applies || !self.load_start(kind, q_hat) {
+                continue;
+            }
+            self.qp.z.fill(0.0);
+            self.iterate.merit_penalty = 0.0;
+            self.pred.eval(&self.iterate.x, q_hat, true);
+            self.build_qp(q_hat, u_prev);
+            self.starts.trying = true;
+            let run = self.iterate_sqp(q_hat, u_prev, start);
+            self.starts.trying = false;
+            qp_its += run.qp_iterations;
+            sqp_its += run.sqp_iterations;
+            let finite = self.iterate.x.iter().all(|v| v.is_finite());
+            let f = if converged(&run) && finite {
+                self.objective(q_hat, u_prev)
+            } else {
+                f64::INFINITY
+            };
+            if self.trace {
+                eprintln!(
+                    "start {kind:?}: {:?} objective {f:.9e} (best {best_f:.9e})",
+                    run.status
+                );
+            }
+            last_is_best = f < best_f - SWITCH_MARGIN * (1.0 + best_f.abs());
+            if last_is_best {
+                best = run;
+                best_f = f;
+                best_by = self.qp.solved_by;
+                switched = true;
+                self.starts.best_x.copy_from_slice(&self.iterate.x);
+                self.starts.best_z.clear();
+                self.starts.best_z.extend_from_slice(&self.qp.z);
+            }
+        }
+        if !last_is_best {
+            self.iterate.x.copy_from_slice(&self.starts.best_x);
+            self.qp.z.copy_from_slice(&self.starts.best_z);
+            self.pred.eval(&self.iterate.x, q_hat, true);
+            // The QP solvers hold the last start's solution, not the plan's.
+            best.plan_in_solver = false;
+        }
+        self.qp.solved_by = best_by;
+        self.starts.objectives = (primary_f, best_f);
+        best.qp_iterations = qp_its;
+        best.sqp_iterations = sqp_its;
+        best.switched_basin = switched;
+        best
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::StepStatus;
+    use sprout_common::Bounds;
+    use sprout_common::sections;
+
+    fn bounds() -> ShapeBounds {
+        Bounds::default().for_layout(&SectionLayout::SINGLE)
+    }
+
+    #[test]
+    fn mirror_is_the_same_body_and_an_involution() {
+        let layout = SectionLayout::new(&[0.3]).unwrap();
+        for &(t1, p1, t2, p2) in &[
+            (0.4, 0.3, -0.7, -2.0),
+            (0.0, 0.0, 1e-9, 3.0),
+            (-1.2, -3.1, 2.5, 0.5),
+        ] {
+            let q = [0.6, t1, p1, t2, p2];
+            let mut m = q;
+            mirror(&mut m);
+            let shape = |v: &[f64; 5]| {
+                let mut s = sections::Shape::zeros();
+                s.as_mut_slice()[..5].copy_from_slice(v);
+                s
+            };
+            for sigma in [0.1, 0.45, 0.8, 1.0] {
+                for sec in 0..2 {
+                    let a = sections::shape_body_point(&layout, &shape(&q), sec, sigma);
+                    let b = sections::shape_body_point(&layout, &shape(&m), sec, sigma);
+                    assert!((a - b).norm() < 1e-12, "σ {sigma}: {a} vs {b}");
+                }
+            }
+            assert!(m[2].abs() <= std::f64::consts::PI && m[4].abs() <= std::f64::consts::PI);
+            let mut back = m;
+            mirror(&mut back);
+            for (x, y) in back.iter().zip(&q) {
+                assert!((x - y).abs() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn every_start_keeps_the_bounds() {
+        let b = bounds();
+        let ts = 0.1;
+        let q_hat = Q::<3>::new(0.5, 0.02, 3.1);
+        // A plan on ṡ = 0 and φ = π at its end.
+        let mut plan = vec![0.0; 30];
+        for k in 0..10 {
+            plan[3 * k] = 0.5 + 0.005 * (k.min(4) as f64);
+            plan[3 * k + 1] = 0.02 + 0.01 * k as f64;
+            plan[3 * k + 2] = (3.1 + 0.02 * k as f64).min(std::f64::consts::PI);
+        }
+        let mut out = vec![0.0; 30];
+        for kind in StartKind::EACH {
+            match kind {
+                StartKind::BoundPushed => bound_pushed::<3>(&plan, &q_hat, &b, ts, &mut out),
+                StartKind::Mirrored => mirrored::<3>(&plan, &q_hat, &b, ts, &mut out),
+                StartKind::StraightGrowth => straight_growth::<3>(&q_hat, &b, ts, &mut out),
+            }
+            let mut prev = [q_hat[0], q_hat[1], q_hat[2]];
+            for k in 0..10 {
+                for i in 0..3 {
+                    let v = out[3 * k + i];
+                    let u = (v - prev[i]) / ts;
+                    assert!(
+                        v >= b.q_min[i] - 1e-12 && v <= b.q_max[i] + 1e-12,
+                        "{kind:?}"
+                    );
+                    assert!(
+                        u >= b.u_min[i] - 1e-9 && u <= b.u_max[i] + 1e-9,
+                        "{kind:?} stage {k} entry {i}: u {u}"
+                    );
+                    prev[i] = v;
+                }
+            }
+        }
+        // The pushed start grows where the plan stopped, and leaves φ = π.
+        bound_pushed::<3>(&plan, &q_hat, &b, ts, &mut out);
+        assert!(out[27] > out[24], "s still grows at the end");
+        assert!(out[29] < std::f64::consts::PI - 1e-3);
+        // The straight start grows at half the largest rate.
+        straight_growth::<3>(&q_hat, &b, ts, &mut out);
+        assert!((out[27] - (0.5 + 10.0 * 0.05 * ts)).abs() < 1e-12);
+        assert_eq!(out[28], q_hat[1]);
+    }
+
+    /// `name`'s closed loop with an ideal plant: the tip's squared
+    /// tracking error summed over the steps and the basin switches; every
+    /// step must keep a plan no worse than its shifted start's.
+    fn closed_loop(name: &str, multi_start: MultiStart, steps: usize) -> (f64, usize) {
+        use sprout_common::{ReferencePoint, Scenario};
+        let scenario = Scenario::load(name).unwrap();
+        let reference = sprout_reference::Reference::from_spec(&scenario.reference);
+        let mut cfg = super::super::NmpcConfig::from_scenario(&scenario);
+        cfg.multi_start = multi_start;
+        let ts = cfg.ts;
+        let nh = cfg.horizon;
+        let mut core = NmpcCore::<3>::new(cfg).unwrap();
+        let init = scenario.initial_shape();
+        let mut q = Q::<3>::new(init[0], init[1], init[2]);
+        let mut u_prev = Q::<3>::zeros();
+        let (mut cost, mut switches) = (0.0, 0);
+        for k in 0..steps {
+            let mut window = vec![ReferencePoint::default(); nh];
+            reference.window_into(k as f64 * ts, ts, &mut window);
+            core.starts.objectives = (f64::NAN, f64::NAN);
+            let r = core.solve_step(&q, &u_prev, &window);
+            assert_eq!(r.status, StepStatus::Converged, "{name} step {k}");
+            let (primary, kept) = core.starts.objectives;
+            if !primary.is_nan() {
+                assert!(
+                    kept <= primary,
+                    "{name} step {k}: kept {kept} > shifted {primary}"
+                );
+            }
+            switches += usize::from(r.switched_basin);
+            let u = Q::<3>::new(r.u[0], r.u[1], r.u[2]);
+            let p = sections::tip(&SectionLayout::SINGLE, &q);
+            cost += (p - window[0].p).norm_squared();
+            q += ts * u;
+            u_prev = u;
+        }
+        (cost, switches)
+    }
+
+    #[test]
+    fn the_kept_plan_is_never_worse_than_the_shifted_start() {
+        // tracking's helix drives φ onto its ±π bound: the mirror wins
+        // there.
+        let (off, none) = closed_loop("tracking", MultiStart::Off, 200);
+        let (auto, switches) = closed_loop("tracking", MultiStart::Auto, 200);
+        assert_eq!(none, 0);
+        assert!(switches > 0, "no basin switch on tracking");
+        assert!(auto <= off * (1.0 + 1e-3), "auto {auto} vs off {off}");
+        // Every start on an obstacle scene: never worse, step by step.
+        closed_loop("obstacle-avoidance", MultiStart::On, 60);
+    }
+
+    #[test]
+    fn phi_on_its_bound_is_seen() {
+        let b = bounds();
+        let mut plan = vec![0.3, 0.1, 0.5, 0.3, 0.1, std::f64::consts::PI];
+        assert!(phi_on_bound::<3>(&plan, &b));
+        plan[5] = 3.0;
+        assert!(!phi_on_bound::<3>(&plan, &b));
+    }
+}

@@ -53,9 +53,9 @@ pub struct Metrics {
     /// Steps whose solve took longer than Ts.
     pub missed_deadlines: usize,
     /// Steps whose plan came from another start than the shifted warm
-    /// start (`controller.multi_start`); 0 over IPC, whose input message
-    /// does not carry it.
-    pub basin_switches: usize,
+    /// start (`controller.multi_start`); `None` where the steps came over
+    /// IPC, whose input message does not carry it.
+    pub basin_switches: Option<usize>,
     /// Steps per status name.
     pub status_counts: BTreeMap<&'static str, usize>,
 }
@@ -144,7 +144,7 @@ impl Metrics {
             sqp_iterations_mean: mean(&|r| f64::from(r.sqp_iterations)),
             fallback_steps: steps.iter().filter(|r| r.status.is_fallback()).count(),
             missed_deadlines: steps.iter().filter(|r| r.solve_time > scenario.ts).count(),
-            basin_switches: steps.iter().filter(|r| r.switched_basin).count(),
+            basin_switches: Some(steps.iter().filter(|r| r.switched_basin).count()),
             status_counts,
         }
     }

@@ -261,12 +261,14 @@ pub fn human_summary(summary: &Summary<'_>) -> String {
     );
     let _ = writeln!(
         out,
-        "  iterations          QP {:.2}, SQP {:.2} per step; {} fallback steps, {} missed deadlines, {} basin switches",
+        "  iterations          QP {:.2}, SQP {:.2} per step; {} fallback steps, {} missed deadlines{}",
         m.qp_iterations_mean,
         m.sqp_iterations_mean,
         m.fallback_steps,
         m.missed_deadlines,
         m.basin_switches
+            .map(|n| format!(", {n} basin switches"))
+            .unwrap_or_default()
     );
     if let Some(rows) = summary.robustness {
         let _ = writeln!(out, "  robustness (tip RMSE over seeds, mean ± std):");

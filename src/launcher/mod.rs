@@ -123,7 +123,9 @@ pub fn run(req: &RunRequest) -> Result<(RunEnd, String)> {
         samples,
         ended,
     };
-    let metrics = Metrics::compute(&req.scenario, &result);
+    let mut metrics = Metrics::compute(&req.scenario, &result);
+    // The input message does not say which start a plan came from.
+    metrics.basin_switches = None;
     let lat = if req.clock == Clock::Realtime {
         latencies(&rec)
     } else {

@@ -164,6 +164,7 @@ fn step(u: [f64; 3]) -> Option<StepReport> {
         qp_iterations: 3,
         sqp_iterations: 1,
         kkt_residual: 0.0,
+        switched_basin: false,
     })
 }
 

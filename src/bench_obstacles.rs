@@ -14,6 +14,10 @@
 //!
 //! Each field runs with the planner off (the NMPC alone, straight at the
 //! goal) and on (the NMPC tracking the plan's tip path), on the same field.
+//! Every field is written to OUT/fields/field-NNN.toml (planner "auto");
+//! `--write-fields DIR` also writes DIR/field-NNN.toml with the planner
+//! off, the exact scene of the planner-off run (checked on writing), so
+//! another solver can be run on the same fields.
 //!
 //! # Map size
 //! `--map-size M1,M2,…` adds, to the first field (the fixed near set), M
@@ -55,6 +59,8 @@ pub struct ObstacleBenchRequest {
     pub kind: FieldKind,
     pub map_sizes: Vec<usize>,
     pub out: PathBuf,
+    /// Also write each field, planner off, as a scenario file here.
+    pub write_fields: Option<PathBuf>,
 }
 
 /// Success: the goal within 1 cm and the body no deeper than this in any
@@ -64,6 +70,18 @@ const SUCCESS_CLEARANCE: f64 = -1e-4;
 /// The scenario file of a field (body avoidance, goal within 1 cm; the
 /// planner on, "auto" with obstacles).
 fn field_toml(name: &str, field: &fields::Field) -> String {
+    field_toml_with(name, field, "")
+}
+
+/// The scenario file of a field with the planner off: the scene the
+/// "planner off" run of the bench solves (every number written in full
+/// precision), for running the same fields through another solver.
+fn field_toml_planner_off(name: &str, field: &fields::Field) -> String {
+    field_toml_with(name, field, "\n[planner]\nenabled = false\n")
+}
+
+/// [`field_toml`] with `tail` (more tables) appended.
+fn field_toml_with(name: &str, field: &fields::Field, tail: &str) -> String {
     let mut obstacles = String::new();
     for o in &field.obstacles {
         let _ = writeln!(
@@ -111,7 +129,8 @@ fn field_toml(name: &str, field: &fields::Field) -> String {
          position = [{}, {}, {}]\n\n\
          [controller]\n\
          horizon = 10\n\
-         weights = {{ q = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0], r = [0.5, 0.5, 0.5] }}\n",
+         weights = {{ q = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0], r = [0.5, 0.5, 0.5] }}\n\
+         {tail}",
         g.x, g.y, g.z
     )
 }
@@ -312,6 +331,9 @@ fn draw(rng: &mut SplitMix64, req: &ObstacleBenchRequest) -> fields::Field {
 pub fn run(req: &ObstacleBenchRequest) -> anyhow::Result<String> {
     let dir = req.out.join("fields");
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    if let Some(d) = &req.write_fields {
+        std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
+    }
     let mut rng = SplitMix64::new(req.seed);
     let mut runs = Vec::new();
     let (mut off_pool, mut on_pool) = (StepPool::default(), StepPool::default());
@@ -323,6 +345,13 @@ pub fn run(req: &ObstacleBenchRequest) -> anyhow::Result<String> {
         let name = format!("field-{i:03}");
         let (path, mut scenario) = write_field(&dir, &name, &field_toml(&name, &field))?;
         scenario.planner.enabled = PlannerEnabled::Off;
+        if let Some(d) = &req.write_fields {
+            let off = write_field(d, &name, &field_toml_planner_off(&name, &field))?.1;
+            anyhow::ensure!(
+                off == scenario,
+                "{name}: the written field differs from the run"
+            );
+        }
         let planner_off = run_field(&scenario, &mut off_pool, &mut Vec::new())?;
         scenario.planner.enabled = PlannerEnabled::On;
         let planner_on = run_field(&scenario, &mut on_pool, &mut planning)?;
@@ -355,7 +384,16 @@ pub fn run(req: &ObstacleBenchRequest) -> anyhow::Result<String> {
     let json = req.out.join("obstacles.json");
     std::fs::write(&json, serde_json::to_string_pretty(&bench)? + "\n")
         .with_context(|| format!("cannot write {}", json.display()))?;
-    Ok(table(&bench, &json))
+    let mut text = table(&bench, &json);
+    if let Some(d) = &req.write_fields {
+        let _ = writeln!(
+            text,
+            "  wrote {} field files (planner off) to {}",
+            bench.fields,
+            d.display()
+        );
+    }
+    Ok(text)
 }
 
 /// The map-size runs on the first field, planner off (the per-step cost of

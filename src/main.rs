@@ -122,6 +122,11 @@ struct ObstaclesArgs {
     /// Output directory.
     #[arg(long, default_value = "out/bench-obstacles")]
     out: PathBuf,
+    /// Also write each field as a scenario file DIR/field-NNN.toml with
+    /// the planner off: the scene the planner-off run solved, for running
+    /// the same fields through another solver.
+    #[arg(long, value_name = "DIR")]
+    write_fields: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -487,6 +492,7 @@ fn bench_obstacles(args: &ObstaclesArgs) -> Result<(), Failure> {
         kind: args.kind,
         map_sizes: args.map_size.clone(),
         out: args.out.clone(),
+        write_fields: args.write_fields.clone(),
     };
     print!("{}", bench_obstacles::run(&req)?);
     Ok(())

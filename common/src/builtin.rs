@@ -26,4 +26,6 @@ builtins!(
     "robustness",
     "two-section-around",
     "three-section-tracking",
+    "cluttered",
+    "two-section-cluttered",
 );

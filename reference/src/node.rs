@@ -95,8 +95,9 @@ impl<'a> Windows<'a> {
         Ok(())
     }
 
-    /// A new plan is logged; a failure when it first happens, not at every
-    /// retry (the reference is the goal meanwhile).
+    /// A new plan is logged; a failure once when an episode of failed
+    /// attempts begins, not at every retry nor when a retry fails for
+    /// another reason (the reference is the goal until a plan is found).
     fn log_planning(&mut self, event: &FollowEvent) {
         match event {
             FollowEvent::Kept => {}
@@ -111,8 +112,8 @@ impl<'a> Windows<'a> {
                 }
             }
             FollowEvent::Failed(outcome) => {
-                let why = format!("{outcome:?}");
-                if self.last_failure.as_deref() != Some(why.as_str()) {
+                if self.last_failure.is_none() {
+                    let why = format!("{outcome:?}");
                     warn!("growth planner: {why}; the reference is the goal until a plan is found");
                     self.last_failure = Some(why);
                 }

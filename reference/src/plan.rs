@@ -13,8 +13,8 @@
 //! tried again only every [`RETRY_INTERVAL`].
 
 use nalgebra::Vector3;
+use sprout_common::scenario::ReferenceSpec;
 use sprout_common::scenario::planner::PlannerConfig;
-use sprout_common::scenario::{AvoidMode, ReferenceSpec};
 use sprout_common::sections::{self, SectionLayout, Shape};
 use sprout_common::{Obstacle, ReferencePoint, Scenario, ShapeBounds, kinematics};
 use sprout_planner::{GrowthPlanner, Plan, PlanOutcome, PlannerSettings, PlanningProblem};
@@ -96,10 +96,7 @@ impl PlanFollower {
         let ReferenceSpec::Goal { position } = s.reference else {
             return None;
         };
-        if !s
-            .planner
-            .active(!s.obstacles.is_empty() && s.avoid == AvoidMode::Body)
-        {
+        if !s.plans() {
             return None;
         }
         let world = PlanWorld {

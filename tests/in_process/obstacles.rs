@@ -48,8 +48,8 @@ fn the_default_is_whole_body_avoidance_with_the_tip_radius() {
     assert_eq!(scenario.body_radius(), 0.05);
     for name in sprout_common::builtin::NAMES {
         let s = Scenario::load(name).unwrap();
-        if s.layout().sections() > 1 {
-            continue; // not the report's: two-section-around avoids with the body
+        if s.layout().sections() > 1 || *name == "cluttered" {
+            continue; // not the report's: the planner scenes avoid with the body
         }
         assert_eq!(
             s.avoid,
@@ -208,4 +208,101 @@ fn the_swept_clearance_sees_a_cut_between_two_clear_samples() {
         (between + 1e-3).abs() < 1e-6,
         "1 mm inside at the midpoint: {between}"
     );
+}
+
+// ---- the growth planner's scenes (docs/planner.md) ----
+
+/// `name` in closed loop with its `[planner]` as written or switched off.
+fn planned_run(name: &str, planner_off: bool) -> (SimResult, Metrics) {
+    let mut s = Scenario::load(name).unwrap();
+    if planner_off {
+        s.planner.enabled = sprout_common::scenario::planner::PlannerEnabled::Off;
+    }
+    let mut controller = build_controller(&s).unwrap();
+    let result = simulate(&s, controller.as_mut());
+    let metrics = Metrics::compute(&s, &result);
+    (result, metrics)
+}
+
+/// The cluttered built-ins are pockets the NMPC alone grows into and
+/// stalls in, short of the goal; with the planner (on by "auto") the robot
+/// reaches the goal with the body clear at the samples.
+#[test]
+fn the_cluttered_scenes_trap_the_nmpc_alone_and_the_planner_gets_out() {
+    for name in ["cluttered", "two-section-cluttered"] {
+        let (off, m_off) = planned_run(name, true);
+        assert_eq!(off.ended, Ended::Stalled, "{name}, planner off");
+        assert!(m_off.final_tip_error_m > 0.3, "{name}: {m_off:?}");
+        let (on, m_on) = planned_run(name, false);
+        assert_eq!(on.ended, Ended::GoalReached, "{name}, planner on");
+        let body = m_on.min_body_clearance_m.unwrap();
+        assert!(body >= -1e-6, "{name}: body clearance {body}");
+    }
+}
+
+/// A goal beyond the robot's reach: every attempt (the first, then one a
+/// second) says unreachable, and the closed loop is the planner-free one.
+#[test]
+fn an_unreachable_goal_leaves_the_nmpc_as_without_the_planner() {
+    use sprout_planner::{PlanOutcome, Unreachable};
+    use sprout_reference::plan::FollowEvent;
+    let mut s = Scenario::load("cluttered").unwrap();
+    s.reference = sprout_common::scenario::ReferenceSpec::Goal {
+        position: [0.0, 0.0, 20.0],
+    };
+    s.duration = 3.5;
+    let (on, events) = sprout::sim::simulate_planned(&s, build_controller(&s).unwrap().as_mut());
+    let times: Vec<f64> = events.iter().map(|e| e.t).collect();
+    assert_eq!(times.len(), 4, "{times:?}");
+    for (k, e) in events.iter().enumerate() {
+        assert!((e.t - k as f64).abs() < 1e-9, "{times:?}");
+        assert_eq!(
+            e.event,
+            FollowEvent::Failed(PlanOutcome::GoalUnreachable(Unreachable::BeyondReach))
+        );
+    }
+    s.planner.enabled = sprout_common::scenario::planner::PlannerEnabled::Off;
+    let off = simulate(&s, build_controller(&s).unwrap().as_mut());
+    assert_eq!(on.samples.len(), off.samples.len());
+    for (a, b) in on.samples.iter().zip(&off.samples) {
+        assert_eq!(a.q, b.q, "t = {}", a.t);
+    }
+}
+
+/// `sprout bench obstacles --write-fields DIR` writes every field with the
+/// planner off, and each file runs as the bench's planner-off run did.
+#[test]
+fn bench_obstacles_writes_the_fields_it_ran() {
+    let dir = crate::support::tmp("bench-fields");
+    let (out, fields) = (dir.join("bench"), dir.join("fields"));
+    crate::support::run_ok(
+        &dir,
+        &[
+            "bench",
+            "obstacles",
+            "--fields",
+            "2",
+            "--out",
+            out.to_str().unwrap(),
+            "--write-fields",
+            fields.to_str().unwrap(),
+        ],
+        std::time::Duration::from_secs(120),
+    );
+    let bench: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("obstacles.json")).unwrap())
+            .unwrap();
+    for run in bench["runs"].as_array().unwrap() {
+        let name = run["name"].as_str().unwrap();
+        let path = fields.join(format!("{name}.toml"));
+        let s = Scenario::load(path.to_str().unwrap()).unwrap();
+        assert!(!s.plans(), "{name}: the planner is on");
+        let result = simulate(&s, build_controller(&s).unwrap().as_mut());
+        let m = Metrics::compute(&s, &result);
+        let want = &run["planner_off"];
+        assert_eq!(result.ended.name(), want["ended"], "{name}");
+        assert_eq!(m.steps as u64, want["steps"].as_u64().unwrap(), "{name}");
+        let cost = want["closed_loop_cost"].as_f64().unwrap();
+        assert!((m.closed_loop_cost - cost).abs() <= 1e-9 * cost, "{name}");
+    }
 }

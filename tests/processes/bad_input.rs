@@ -14,8 +14,8 @@ use sprout_ipc::msg::{ControlInput, Instance, PlantFlags, PlantState, ReferenceW
 
 use super::faults::{long_tracking, wait_for};
 use crate::support::{
-    CONTROLLER, Guard, PLANT, edit_scenario, instance, run, run_ok, scenario, scenario_text, start,
-    summary, tmp,
+    CONTROLLER, Guard, PLANT, REFERENCE, edit_scenario, instance, run, run_ok, scenario,
+    scenario_text, start, summary, tmp,
 };
 
 /// Bad messages never reach the solver: a NaN state or window, or an arc
@@ -180,6 +180,17 @@ fn invalid_configurations_exit_2_and_start_nothing() {
             "controller.horizon",
         ),
         ("ts", edited(|s| s.ts = -0.1), "ts"),
+        // TOML reads `nan`; raw text, since a NaN does not compare equal
+        // after the round trip `scenario_text` checks.
+        (
+            "nancenter",
+            sprout_common::builtin::get("cluttered").unwrap().replacen(
+                "center = [0.211, 0.0, 0.434]",
+                "center = [nan, 0, 0.3]",
+                1,
+            ),
+            "obstacles[0].center",
+        ),
         (
             "radius",
             edited(|s| s.obstacles[0].radius = -0.1),
@@ -285,4 +296,167 @@ fn infeasible_start_falls_back_without_violating_bounds() {
         "{s}"
     );
     assert!(s["max_bound_violation"].as_f64().unwrap() <= 1e-6, "{s}");
+}
+
+// ---- the growth planner's bad input (docs/planner.md) ----
+
+/// `sprout run NAME --out DIR` in lockstep on its own instance; the output
+/// with the children's log lines on stderr.
+fn run_lockstep(dir: &Path, path: &Path, tag: &str) -> (std::process::Output, std::path::PathBuf) {
+    let out = dir.join(tag);
+    let inst = instance(tag);
+    let o = run_ok(
+        dir,
+        &[
+            "run",
+            path.to_str().unwrap(),
+            "--quiet",
+            "--no-plots",
+            "--instance",
+            &inst,
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        Duration::from_secs(90),
+    );
+    (o, out)
+}
+
+/// The growth-planner warnings of a run's log.
+fn planner_warnings(stderr: &[u8]) -> Vec<String> {
+    String::from_utf8_lossy(stderr)
+        .lines()
+        .filter(|l| l.contains("growth planner:"))
+        .map(str::to_string)
+        .collect()
+}
+
+/// A goal beyond the robot's reach: the planner says unreachable, the
+/// reference is the goal (the run is the planner-free one, number for
+/// number), and the failure is logged once although it is retried every
+/// second.
+#[test]
+fn an_unreachable_goal_runs_without_the_plan_and_is_logged_once() {
+    let dir = tmp("unreachable");
+    let far = |s: &mut Scenario| {
+        s.reference = sprout_common::scenario::ReferenceSpec::Goal {
+            position: [0.0, 0.0, 20.0],
+        };
+        s.duration = 3.5;
+    };
+    let path = edit_scenario(&dir, "far.toml", "cluttered", far);
+    let (o, out) = run_lockstep(&dir, &path, "unreach");
+    let warnings = planner_warnings(&o.stderr);
+    assert_eq!(warnings.len(), 1, "{warnings:?}");
+    assert!(
+        warnings[0].contains("GoalUnreachable(BeyondReach)"),
+        "{warnings:?}"
+    );
+    let on = summary(&out);
+    assert_eq!(on["steps"], 35, "{on}");
+    let off = edit_scenario(&dir, "far-off.toml", "cluttered", |s| {
+        far(s);
+        s.planner.enabled = sprout_common::scenario::planner::PlannerEnabled::Off;
+    });
+    let off_out = dir.join("off");
+    run_ok(
+        &dir,
+        &[
+            "sim",
+            off.to_str().unwrap(),
+            "--no-plots",
+            "--out",
+            off_out.to_str().unwrap(),
+        ],
+        Duration::from_secs(60),
+    );
+    let off = summary(&off_out);
+    for key in ["closed_loop_cost", "final_tip_error_m", "steps"] {
+        let (a, b) = (on[key].as_f64().unwrap(), off[key].as_f64().unwrap());
+        assert!(
+            (a - b).abs() <= 1e-9 * b.abs().max(1.0),
+            "{key}: {a} vs {b}"
+        );
+    }
+}
+
+/// A planner time budget that no plan fits in: each attempt fails, the
+/// step runs with the goal as its reference, one warning for the whole
+/// episode, and the run completes.
+#[test]
+fn a_planner_budget_too_small_runs_without_the_plan_and_completes() {
+    let dir = tmp("tiny-budget");
+    let path = edit_scenario(&dir, "tiny.toml", "two-section-cluttered", |s| {
+        s.planner.time_budget_ms = 0.001;
+        s.duration = 6.0;
+    });
+    let (o, out) = run_lockstep(&dir, &path, "tinybudget");
+    let warnings = planner_warnings(&o.stderr);
+    assert_eq!(warnings.len(), 1, "once per episode: {warnings:?}");
+    assert!(warnings[0].contains("NoPathWithinBudget"), "{warnings:?}");
+    let s = summary(&out);
+    assert_eq!(s["steps"], 60, "{s}");
+}
+
+/// A start inside an obstacle with the planner on is refused at
+/// validation, naming the obstacle and its centre, by `sprout run`,
+/// `sprout sim` and the reference process, before anything starts. With
+/// the planner off the same start runs (the NMPC falls back).
+#[test]
+fn a_start_inside_an_obstacle_with_the_planner_on_exits_2() {
+    let dir = tmp("start-inside");
+    let inside = |s: &mut Scenario| {
+        s.initial.s = 0.5;
+        s.initial.theta = sprout_common::scenario::PerSection::One(0.9);
+        s.duration = 1.0;
+    };
+    let path = edit_scenario(&dir, "inside.toml", "cluttered", inside);
+    let p = path.to_str().unwrap();
+    let inst = instance("inside");
+    let reference = Guard::spawn(
+        "reference",
+        Command::new(&*REFERENCE).args(["--scenario", p, "--instance", &inst]),
+        &dir,
+    )
+    .output(Duration::from_secs(20));
+    for (what, out) in [
+        (
+            "run",
+            run(
+                &dir,
+                &["run", p, "--quiet", "--instance", &inst],
+                Duration::from_secs(20),
+            ),
+        ),
+        (
+            "sim",
+            run(&dir, &["sim", p, "--no-plots"], Duration::from_secs(20)),
+        ),
+        ("sprout-reference", reference),
+    ] {
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{what}: {err}");
+        assert!(
+            err.contains("`obstacles[0]`") && err.contains("[0.211, 0, 0.434]"),
+            "{what}: obstacle or centre not named: {err}"
+        );
+    }
+    let nodes = list_nodes(NodeFilter::Instance(&Instance::new(&inst).unwrap())).unwrap();
+    assert!(nodes.is_empty(), "something started: {nodes:?}");
+    let off = edit_scenario(&dir, "inside-off.toml", "cluttered", |s| {
+        inside(s);
+        s.planner.enabled = sprout_common::scenario::planner::PlannerEnabled::Off;
+    });
+    let off_out = dir.join("off");
+    run_ok(
+        &dir,
+        &[
+            "sim",
+            off.to_str().unwrap(),
+            "--no-plots",
+            "--out",
+            off_out.to_str().unwrap(),
+        ],
+        Duration::from_secs(60),
+    );
 }

@@ -354,6 +354,16 @@ impl Scenario {
         }
     }
 
+    /// Whether the reference follows a growth plan (docs/planner.md):
+    /// `planner.enabled` ("auto": obstacles and `avoid = "body"`) and a
+    /// goal reference, the only kind the planner plans for.
+    pub fn plans(&self) -> bool {
+        matches!(self.reference, ReferenceSpec::Goal { .. })
+            && self
+                .planner
+                .active(!self.obstacles.is_empty() && self.avoid == AvoidMode::Body)
+    }
+
     /// Radius of the body tube (m): `body_radius`, else the tip radius.
     pub fn body_radius(&self) -> f64 {
         self.body_radius.unwrap_or(self.tip_radius)

@@ -20,6 +20,7 @@ impl Scenario {
         bounds(self, &layout, &check)?;
         controller(&self.controller, &layout, &check)?;
         planner(&self.planner, &check)?;
+        planned_start(self, &layout, &check)?;
         plant(&self.plant, &check)?;
         reference(&self.reference, &check)?;
         stop_at_goal(self, &check)?;
@@ -378,13 +379,48 @@ fn controller(
     Ok(())
 }
 
-/// `[plant]`: a positive rate and watchdog, a disturbance with σ ≥ 0.
 /// `[planner]`.
 fn planner(p: &planner::PlannerConfig, check: &Check) -> Result<(), ScenarioError> {
     p.validate()
         .map_err(|(key, problem)| check.bad(&key, problem))
 }
 
+/// With the planner on, the start configuration clear of every obstacle
+/// (dense body clearance ≥ 0, docs/model.md §6): a growth path cannot
+/// begin inside a sphere, and the robot cannot retract out of it.
+fn planned_start(s: &Scenario, layout: &SectionLayout, check: &Check) -> Result<(), ScenarioError> {
+    if !s.plans() {
+        return Ok(());
+    }
+    let q0 = s.initial_shape();
+    for (i, o) in s.obstacles.iter().enumerate() {
+        let c = crate::sections::shape_body_clearance(
+            layout,
+            &q0,
+            std::slice::from_ref(o),
+            s.body_radius(),
+            s.tip_radius,
+        );
+        if let Some(c) = c
+            && c < 0.0
+        {
+            let [x, y, z] = o.center;
+            return Err(check.bad(
+                &format!("obstacles[{i}]"),
+                format!(
+                    "the start configuration (initial) is inside this obstacle (centre \
+                     [{x}, {y}, {z}], radius {}): body clearance {c:.6} m; the growth \
+                     planner (planner.enabled, docs/planner.md) cannot plan out of it, \
+                     since the robot cannot retract",
+                    o.radius
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// `[plant]`: a positive rate and watchdog, a disturbance with σ ≥ 0.
 fn plant(p: &PlantSpec, check: &Check) -> Result<(), ScenarioError> {
     check.finite_pos("plant.rate_hz", p.rate_hz)?;
     check.finite_pos("plant.watchdog_periods", p.watchdog_periods)?;

@@ -359,7 +359,7 @@ fn a_file_without_the_section_keys_is_one_section() {
     // built-ins say so in their name).
     for name in builtin::NAMES {
         let want = match *name {
-            "two-section-around" => 2,
+            "two-section-around" | "two-section-cluttered" => 2,
             "three-section-tracking" => 3,
             _ => 1,
         };

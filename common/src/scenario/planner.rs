@@ -188,6 +188,20 @@ mod tests {
     }
 
     #[test]
+    fn a_planned_start_inside_an_obstacle_is_refused_naming_it() {
+        let mut s = crate::Scenario::load("cluttered").unwrap();
+        s.initial.s = 0.5;
+        s.initial.theta = crate::scenario::PerSection::One(0.9);
+        let err = s.validate("test").unwrap_err().to_string();
+        assert!(
+            err.contains("`obstacles[0]`") && err.contains("[0.211, 0, 0.434]"),
+            "{err}"
+        );
+        s.planner.enabled = PlannerEnabled::Off;
+        assert!(s.validate("test").is_ok(), "without the planner it runs");
+    }
+
+    #[test]
     fn a_written_table_reads_back() {
         for enabled in [
             PlannerEnabled::Auto,

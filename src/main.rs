@@ -12,7 +12,8 @@ use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
 use sprout::metrics::Metrics;
 use sprout::report::{Summary, human_summary, write_summary_json, write_trajectory_csv};
-use sprout::{build_controller, plots, robustness, simulate};
+use sprout::sim::simulate_planned;
+use sprout::{build_controller, plots, robustness};
 use sprout_common::Scenario;
 use sprout_common::builtin;
 use sprout_common::scenario::{ControllerKind, ScenarioError, SolveMode};
@@ -353,6 +354,7 @@ fn sim(args: &SimArgs) -> Result<(), Failure> {
         .unwrap_or_else(|| PathBuf::from("out").join(&scenario.name));
 
     let mut plans = None;
+    let mut growth = Vec::new();
     let (run_scenario, run, metrics, rows) = if planned.is_empty() {
         let run = if scenario.controller.kind == ControllerKind::Nmpc {
             // Keep each step's plan for run.mcap (the predicted path).
@@ -367,12 +369,15 @@ fn sim(args: &SimArgs) -> Result<(), Failure> {
                 nmpc,
                 plans: Vec::new(),
             };
-            let run = simulate(&scenario, &mut keeping);
+            let (run, events) = simulate_planned(&scenario, &mut keeping);
             plans = Some(keeping.plans);
+            growth = events.into_iter().map(|e| e.message).collect();
             run
         } else {
             let mut controller = build_controller(&scenario)?;
-            simulate(&scenario, controller.as_mut())
+            let (run, events) = simulate_planned(&scenario, controller.as_mut());
+            growth = events.into_iter().map(|e| e.message).collect();
+            run
         };
         let metrics = Metrics::compute(&scenario, &run);
         (scenario, run, metrics, None)
@@ -387,13 +392,19 @@ fn sim(args: &SimArgs) -> Result<(), Failure> {
     };
 
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
-    let summary = Summary::new(&run_scenario, &run, &metrics, rows.as_deref());
+    let summary =
+        Summary::new(&run_scenario, &run, &metrics, rows.as_deref()).with_planner(&growth);
     let csv = out.join("trajectory.csv");
     let json = out.join("summary.json");
     write_trajectory_csv(&csv, &run, &run_scenario)?;
     write_summary_json(&json, &summary)?;
-    let (mcap, _) =
-        sprout::recording::convert::write_sim(&out, &run_scenario, &run, plans.as_deref())?;
+    let (mcap, _) = sprout::recording::convert::write_sim(
+        &out,
+        &run_scenario,
+        &run,
+        plans.as_deref(),
+        &growth,
+    )?;
     print!("{}", human_summary(&summary));
     if rows.is_some() {
         println!("  (trajectory and metrics above: the first run)");
@@ -405,7 +416,11 @@ fn sim(args: &SimArgs) -> Result<(), Failure> {
         mcap.display()
     );
     if !args.no_plots {
-        let pngs = plots::render_all(&out, &run_scenario, &run.samples)?;
+        let figures = plots::Figures {
+            samples: &run.samples,
+            growth_plans: &growth,
+        };
+        let pngs = plots::render_run(&out, &run_scenario, &figures)?;
         for png in &pngs {
             println!("  wrote {}", png.display());
         }

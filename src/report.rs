@@ -11,6 +11,7 @@ use serde::Serialize;
 use sprout_common::Scenario;
 use sprout_common::scenario::{ControllerKind, SolveMode};
 use sprout_common::sections::{self, SectionLayout};
+use sprout_ipc::msg::{GrowthPlan, PlannerStatus};
 
 use crate::metrics::Metrics;
 use crate::robustness::RobustnessRow;
@@ -157,6 +158,51 @@ pub struct Summary<'a> {
     #[serde(skip_serializing_if = "Option::is_none")]
     /// The robustness study's rows, when the scenario asks for one.
     pub robustness: Option<&'a [RobustnessRow]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    /// The growth planner's attempts, when the planner ran.
+    pub planner: Option<PlannerFigures>,
+}
+
+/// `summary.json`'s `planner`: what the growth planner did over a run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlannerFigures {
+    /// Attempts (plans made and failures).
+    pub attempts: usize,
+    /// Plans made (status `found`).
+    pub plans_made: usize,
+    /// Failed attempts by status name (`no_path_within_budget`, …).
+    pub failures: std::collections::BTreeMap<&'static str, usize>,
+    /// Wall-clock time of one attempt (ms), median and largest.
+    pub planning_ms_p50: f64,
+    /// See `planning_ms_p50`.
+    pub planning_ms_max: f64,
+}
+
+impl PlannerFigures {
+    /// The figures of the attempts `messages`; `None` when there were none
+    /// (the planner was off).
+    pub fn of(messages: &[GrowthPlan]) -> Option<Self> {
+        if messages.is_empty() {
+            return None;
+        }
+        let mut failures = std::collections::BTreeMap::new();
+        let mut plans_made = 0;
+        for m in messages {
+            match m.status() {
+                PlannerStatus::Found => plans_made += 1,
+                other => *failures.entry(other.name()).or_insert(0) += 1,
+            }
+        }
+        let mut ms: Vec<f64> = messages.iter().map(|m| m.planning_time * 1e3).collect();
+        let p = crate::metrics::percentiles(&mut ms);
+        Some(Self {
+            attempts: messages.len(),
+            plans_made,
+            failures,
+            planning_ms_p50: p.p50,
+            planning_ms_max: p.max,
+        })
+    }
 }
 
 impl<'a> Summary<'a> {
@@ -184,7 +230,14 @@ impl<'a> Summary<'a> {
             ended: run.ended.name(),
             metrics,
             robustness,
+            planner: None,
         }
+    }
+
+    /// The same with the planner's figures of the attempts `messages`.
+    pub fn with_planner(mut self, messages: &[GrowthPlan]) -> Self {
+        self.planner = PlannerFigures::of(messages);
+        self
     }
 }
 
@@ -264,6 +317,22 @@ pub fn human_summary(summary: &Summary<'_>) -> String {
         "  iterations          QP {:.2}, SQP {:.2} per step; {} fallback steps, {} missed deadlines",
         m.qp_iterations_mean, m.sqp_iterations_mean, m.fallback_steps, m.missed_deadlines
     );
+    if let Some(p) = &summary.planner {
+        let failed: Vec<String> = p.failures.iter().map(|(k, n)| format!("{n} {k}")).collect();
+        let _ = writeln!(
+            out,
+            "  growth planner      {} plans made, {} failed attempts{}; planning p50 {:.1} ms, max {:.1} ms",
+            p.plans_made,
+            p.attempts - p.plans_made,
+            if failed.is_empty() {
+                String::new()
+            } else {
+                format!(" ({})", failed.join(", "))
+            },
+            p.planning_ms_p50,
+            p.planning_ms_max
+        );
+    }
     if let Some(rows) = summary.robustness {
         let _ = writeln!(out, "  robustness (tip RMSE over seeds, mean ± std):");
         for r in rows {

@@ -6,9 +6,11 @@ use nalgebra::Vector3;
 use sprout_common::sections::{SectionLayout, Shape};
 use sprout_common::{ReferencePoint, Scenario, StallWatch};
 use sprout_controller::{GrowthController, StepInput, StepReport};
+use sprout_ipc::msg::GrowthPlan;
 use sprout_plant::{PlantConfig, SimulatedPlant};
 use sprout_reference::Reference;
 use sprout_reference::plan::{FollowEvent, PlanFollower};
+use sprout_reference::wire::growth_plan;
 
 /// One recorded sample `t_k = k·Ts`.
 #[derive(Debug, Clone, Copy)]
@@ -94,6 +96,10 @@ pub struct PlanningEvent {
     pub event: FollowEvent,
     /// Wall-clock time of the attempt (s).
     pub elapsed: f64,
+    /// The attempt as the reference process publishes it (seq = the
+    /// attempt's number from 1, `window_seq` = the sample's k + 1), so
+    /// recordings and figures of `sprout sim` and `sprout run` agree.
+    pub message: GrowthPlan,
 }
 
 /// [`simulate`], also returning every planning attempt (none when the
@@ -153,11 +159,15 @@ pub fn simulate_planned(
             Some(f) => {
                 let start = std::time::Instant::now();
                 let event = f.update(t, &q);
-                if event != FollowEvent::Kept {
+                let elapsed = start.elapsed().as_secs_f64();
+                if let Some(mut message) = growth_plan(&event, f.plan(), t, elapsed) {
+                    message.seq = planning.len() as u64 + 1;
+                    message.window_seq = k as u64 + 1;
                     planning.push(PlanningEvent {
                         t,
                         event,
-                        elapsed: start.elapsed().as_secs_f64(),
+                        elapsed,
+                        message,
                     });
                 }
                 f.window_into(t, ts, &mut window);

@@ -38,8 +38,8 @@ use std::time::Duration;
 use anyhow::{Context, Result, anyhow, bail};
 use sprout_ipc::link::{Link, LinkError};
 use sprout_ipc::msg::{
-    ControlInput, Instance, PlantState, PredictedPath, ReferenceWindow, Topic, elapsed_since_ns,
-    now_ns,
+    ControlInput, GrowthPlan, Instance, PlantState, PredictedPath, ReferenceWindow, Topic,
+    elapsed_since_ns, now_ns,
 };
 use zenoh::Wait;
 use zenoh::bytes::Encoding;
@@ -75,7 +75,8 @@ pub struct Options {
     pub lease: Duration,
 }
 
-/// `state,input,reference` (or `all`, or empty) as topics.
+/// `state,input,reference` (or `all`, or empty) as topics
+/// ([`Topic::as_str`] names them).
 pub fn parse_topics(s: &str) -> Result<Vec<Topic>> {
     let mut out = Vec::new();
     for part in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
@@ -91,7 +92,9 @@ pub fn parse_topics(s: &str) -> Result<Vec<Topic>> {
             .into_iter()
             .find(|t| t.as_str() == part)
             .ok_or_else(|| {
-                anyhow!("unknown topic `{part}` (state, input, reference, plan or all)")
+                anyhow!(
+                    "unknown topic `{part}` (state, input, reference, plan, growth_plan or all)"
+                )
             })?;
         if !out.contains(&t) {
             out.push(t);
@@ -303,10 +306,12 @@ fn spawn_forwarders(
                 (true, Topic::Input) => export::<ControlInput>(&ctx),
                 (true, Topic::Reference) => export::<ReferenceWindow>(&ctx),
                 (true, Topic::Plan) => export::<PredictedPath>(&ctx),
+                (true, Topic::GrowthPlan) => export::<GrowthPlan>(&ctx),
                 (false, Topic::State) => import::<PlantState>(&ctx),
                 (false, Topic::Input) => import::<ControlInput>(&ctx),
                 (false, Topic::Reference) => import::<ReferenceWindow>(&ctx),
                 (false, Topic::Plan) => import::<PredictedPath>(&ctx),
+                (false, Topic::GrowthPlan) => import::<GrowthPlan>(&ctx),
             };
             let _ = done.send((name, r));
         }));
@@ -346,7 +351,7 @@ fn priority(topic: Topic) -> Priority {
     match topic {
         Topic::Input | Topic::State => Priority::RealTime,
         Topic::Reference => Priority::InteractiveHigh,
-        Topic::Plan => Priority::DataLow,
+        Topic::Plan | Topic::GrowthPlan => Priority::DataLow,
     }
 }
 

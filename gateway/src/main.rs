@@ -27,8 +27,8 @@ struct Cli {
     /// zenoh endpoint to listen on (`tcp/HOST:PORT`); repeatable.
     #[arg(long, value_name = "ENDPOINT")]
     listen: Vec<String>,
-    /// Topics forwarded from iceoryx2 to zenoh: state, input, reference
-    /// (comma-separated) or all.
+    /// Topics forwarded from iceoryx2 to zenoh: state, input, reference,
+    /// plan, growth_plan (comma-separated) or all.
     #[arg(long, value_name = "TOPICS", default_value = "")]
     export: String,
     /// Topics forwarded from zenoh into iceoryx2.

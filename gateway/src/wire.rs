@@ -22,7 +22,7 @@
 use serde_json::{Value, json};
 use sprout_ipc::link::LinkError;
 use sprout_ipc::msg::{
-    self, ControlInput, Message, PlantFlags, PlantState, PredictedPath, ReferenceWindow,
+    self, ControlInput, GrowthPlan, Message, PlantFlags, PlantState, PredictedPath, ReferenceWindow,
 };
 
 /// First bytes of every sample: what is not a gateway sample is refused.
@@ -142,6 +142,29 @@ unsafe impl Wire for PredictedPath {
             "dt": self.dt,
             "len": self.len,
             "tips": &self.tips[..(self.len as usize).min(self.tips.len())],
+        })
+    }
+    fn shift_clock(&mut self, _offset_ns: i128) {}
+}
+
+// SAFETY: as above (the status and reason are plain integers and bytes;
+// readers decode them and tolerate unknown codes).
+unsafe impl Wire for GrowthPlan {
+    fn to_json(&self) -> Value {
+        let n = self.points();
+        json!({
+            "seq": self.seq,
+            "stamp_ns": self.stamp_ns,
+            "window_seq": self.window_seq,
+            "made_at": self.made_at,
+            "planning_time": self.planning_time,
+            "duration": self.duration,
+            "status": self.status().name(),
+            "detail": self.detail,
+            "reason": self.reason(),
+            "len": self.len,
+            "times": &self.times[..n],
+            "tips": &self.tips[..n],
         })
     }
     fn shift_clock(&mut self, _offset_ns: i128) {}

@@ -114,15 +114,20 @@ pub fn exit_code(
 }
 
 /// `published 1234 states, 0 inputs, 0 windows, 0 plans`: this process's
-/// messages.
+/// messages (`, 2 growth plans` added by a reference that planned).
 fn published_summary() -> String {
     use sprout_ipc::link::published;
     use sprout_ipc::msg::Topic;
-    format!(
+    let mut text = format!(
         "published {} states, {} inputs, {} windows, {} plans",
         published(Topic::State),
         published(Topic::Input),
         published(Topic::Reference),
         published(Topic::Plan)
-    )
+    );
+    let growth = published(Topic::GrowthPlan);
+    if growth > 0 {
+        text.push_str(&format!(", {growth} growth plans"));
+    }
+    text
 }

@@ -7,7 +7,7 @@
 //! controller can weight configuration errors too.
 //!
 //! Behind the `node` feature: the reference's process (`node`,
-//! `sprout-reference`).
+//! `sprout-reference`) and the growth plan as a message (`wire`).
 
 #![warn(missing_docs)]
 
@@ -19,6 +19,8 @@ use sprout_common::scenario::{ReferenceSpec, TimedPoint};
 #[cfg(feature = "node")]
 pub mod node;
 pub mod plan;
+#[cfg(feature = "node")]
+pub mod wire;
 
 /// Sample times are `k·Ts` in floating point (`250·0.1` may land a hair
 /// below 25 s); a switch time this close (s) counts as reached, so a set

@@ -1,6 +1,7 @@
 //! The reference's process (`sprout-reference`): publishes reference
 //! windows, one per plant state in lockstep, at its own rate in realtime
-//! with time taken from the plant's clock.
+//! with time taken from the plant's clock; with the planner on, each
+//! planning attempt on `growth_plan` right after the window it shaped.
 
 use std::time::{Duration, Instant};
 
@@ -9,7 +10,7 @@ use sprout_common::scenario::MAX_HORIZON;
 use sprout_common::sections::Shape;
 use sprout_common::{PlantFlags, ReferencePoint, Scenario};
 use sprout_ipc::link::{Link, Publisher, Subscriber};
-use sprout_ipc::msg::{PlantState, ReferenceWindow, now_ns};
+use sprout_ipc::msg::{GrowthPlan, PlantState, ReferenceWindow, now_ns};
 use sprout_node::wait::wait_matching;
 use sprout_node::{Clock, ProcessArgs, open_role};
 
@@ -17,13 +18,14 @@ use sprout_node::log::{info, warn};
 
 use crate::Reference;
 use crate::plan::{FollowEvent, PlanFollower};
+use crate::wire::growth_plan;
 
-/// The reference process: publishes reference windows.
+/// The reference process: publishes reference windows (and, with the
+/// planner on, each planning attempt as a `GrowthPlan`).
 pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
     let scenario = args.load_scenario()?;
     let instance = args.instance()?;
     let link = open_role("reference", &instance)?;
-    let windows = link.publisher::<ReferenceWindow>()?;
     let states = link.subscriber::<PlantState>()?;
     let rate = match args.clock {
         Clock::Lockstep => "one window per plant state".to_string(),
@@ -37,7 +39,7 @@ pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
             scenario.controller.horizon, scenario.ts
         ),
     );
-    let mut out = Windows::new(&scenario, &windows);
+    let mut out = Windows::new(&scenario, &link)?;
     match args.clock {
         Clock::Lockstep => reference_lockstep(args, &link, &states, &mut out),
         Clock::Realtime => reference_realtime(args, &link, states, &mut out, rate_hz),
@@ -46,7 +48,7 @@ pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
 
 /// The windows this process publishes: numbered 1, 2, … and sampled every
 /// `ts` from the time they start at.
-struct Windows<'a> {
+struct Windows {
     reference: Reference,
     /// With the scenario's planner on: the windows follow the growth plan.
     follower: Option<PlanFollower>,
@@ -56,30 +58,45 @@ struct Windows<'a> {
     points: [ReferencePoint; MAX_HORIZON],
     window: ReferenceWindow,
     seq: u64,
-    publisher: &'a Publisher<ReferenceWindow>,
+    publisher: Publisher<ReferenceWindow>,
+    /// Each planning attempt, for recorders and viewers (only with a follower).
+    growth: Option<Publisher<GrowthPlan>>,
+    growth_seq: u64,
 }
 
-impl<'a> Windows<'a> {
-    fn new(scenario: &Scenario, publisher: &'a Publisher<ReferenceWindow>) -> Self {
-        Self {
+impl Windows {
+    fn new(scenario: &Scenario, link: &Link) -> Result<Self> {
+        let follower = PlanFollower::from_scenario(scenario);
+        let growth = match follower {
+            Some(_) => Some(link.publisher::<GrowthPlan>()?),
+            None => None,
+        };
+        Ok(Self {
             reference: Reference::from_spec(&scenario.reference),
-            follower: PlanFollower::from_scenario(scenario),
+            follower,
             last_failure: None,
             ts: scenario.ts,
             points: [ReferencePoint::default(); MAX_HORIZON],
             window: ReferenceWindow::EMPTY,
             seq: 0,
-            publisher,
-        }
+            publisher: link.publisher::<ReferenceWindow>()?,
+            growth,
+            growth_seq: 0,
+        })
     }
 
-    /// Publish the window that starts at `t0` (s), the plant then at `q`.
+    /// Publish the window that starts at `t0` (s), the plant then at `q`;
+    /// after it, the planning attempt this window made, if any.
     fn publish(&mut self, t0: f64, q: &Shape) -> Result<()> {
         sprout_node::log::set_sim_time(t0);
         self.seq += 1;
+        let mut attempt = None;
         match self.follower.as_mut() {
             Some(f) => {
+                let start = Instant::now();
                 let event = f.update(t0, q);
+                let took = start.elapsed().as_secs_f64();
+                attempt = growth_plan(&event, f.plan(), t0, took);
                 self.log_planning(&event);
                 if let Some(f) = &self.follower {
                     f.window_into(t0, self.ts, &mut self.points);
@@ -92,6 +109,18 @@ impl<'a> Windows<'a> {
         self.window.dt = self.ts;
         self.window.set_points(&self.points)?;
         self.publisher.publish(&self.window)?;
+        if let Some(growth) = &self.growth {
+            match attempt.as_mut() {
+                Some(m) => {
+                    self.growth_seq += 1;
+                    m.seq = self.growth_seq;
+                    m.window_seq = self.seq;
+                    growth.publish(m)?;
+                }
+                // A viewer that came since gets the newest attempt (history).
+                None => growth.update_connections()?,
+            }
+        }
         Ok(())
     }
 
@@ -121,7 +150,11 @@ impl<'a> Windows<'a> {
     }
 
     fn refresh(&self) -> Result<()> {
-        Ok(self.publisher.update_connections()?)
+        self.publisher.update_connections()?;
+        if let Some(g) = &self.growth {
+            g.update_connections()?;
+        }
+        Ok(())
     }
 }
 

@@ -197,6 +197,56 @@ impl PlanFollower {
     }
 }
 
+/// At most `max` plan times showing a plan whose knots are at `knot_times`
+/// (ascending): every knot, and the points left over spread evenly in time
+/// over the segments (each gets a share by its duration), since between
+/// knots the tip moves on a curve, not the chord. A plan of `max` knots or
+/// more is shown at `max` times evenly over its duration instead.
+pub fn display_times(knot_times: &[f64], max: usize) -> Vec<f64> {
+    let k = knot_times.len();
+    let (Some(&first), Some(&last)) = (knot_times.first(), knot_times.last()) else {
+        return Vec::new();
+    };
+    let total = last - first;
+    if max < 2 || k < 2 || !(total > 0.0) {
+        return knot_times.iter().copied().take(max).collect();
+    }
+    if k >= max {
+        return (0..max)
+            .map(|i| first + total * i as f64 / (max - 1) as f64)
+            .collect();
+    }
+    // Largest-remainder shares of the spare points by segment duration.
+    let extra = max - k;
+    let spans: Vec<f64> = knot_times.windows(2).map(|w| w[1] - w[0]).collect();
+    let exact: Vec<f64> = spans.iter().map(|d| extra as f64 * d / total).collect();
+    let mut share: Vec<usize> = exact.iter().map(|x| x.floor() as usize).collect();
+    let mut order: Vec<usize> = (0..spans.len()).collect();
+    order.sort_by(|&a, &b| (exact[b] - exact[b].floor()).total_cmp(&(exact[a] - exact[a].floor())));
+    let left = extra - share.iter().sum::<usize>();
+    for &j in order.iter().take(left) {
+        share[j] += 1;
+    }
+    let mut out = Vec::with_capacity(max);
+    for (j, (&t, &m)) in knot_times.iter().zip(&share).enumerate() {
+        out.push(t);
+        for i in 1..=m {
+            out.push(t + spans[j] * i as f64 / (m + 1) as f64);
+        }
+    }
+    out.push(last);
+    out
+}
+
+/// `plan` at its [`display_times`]: (plan time, tip, configuration).
+pub fn display_points(plan: &Plan, max: usize) -> Vec<(f64, Vector3<f64>, Shape)> {
+    let times: Vec<f64> = plan.knots().iter().map(|k| k.t).collect();
+    display_times(&times, max)
+        .into_iter()
+        .map(|t| (t, plan.tip_at(t), plan.configuration_at(t)))
+        .collect()
+}
+
 /// Move `a`'s progress to the plan time nearest the measured `tip`, at
 /// most twice the clock time since the last update ahead; the distance
 /// from there (m).

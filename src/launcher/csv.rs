@@ -1,5 +1,5 @@
-//! `states.csv`, `inputs.csv`, `windows.csv` and `plans.csv`: every
-//! message a run recorded, one row per message.
+//! `states.csv`, `inputs.csv`, `windows.csv`, `plans.csv` and
+//! `growth_plans.csv`: every message a run recorded, one row per message.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -8,7 +8,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use sprout_common::sections::SectionLayout;
 use sprout_controller::StepStatus;
-use sprout_ipc::msg::{ControlInput, PlantState, PredictedPath, ReferenceWindow};
+use sprout_ipc::msg::{ControlInput, GrowthPlan, PlantState, PredictedPath, ReferenceWindow};
 
 use super::Recording;
 use crate::report::dof_columns;
@@ -23,6 +23,7 @@ pub const WINDOWS_HEADER: &str =
     "seq,stamp_ns,t0,dt,len,x_first,y_first,z_first,x_last,y_last,z_last";
 pub const PLANS_HEADER: &str =
     "seq,stamp_ns,state_seq,sim_time,dt,len,x_first,y_first,z_first,x_last,y_last,z_last";
+pub const GROWTH_PLANS_HEADER: &str = "seq,stamp_ns,window_seq,made_at,status,detail,reason,planning_ms,duration,knots,len,x_first,y_first,z_first,x_last,y_last,z_last";
 
 /// `states.csv`'s header for a robot of `sections` sections:
 /// [`STATES_HEADER`] for one section,
@@ -52,6 +53,7 @@ pub struct CsvWriters {
     inputs: BufWriter<File>,
     windows: BufWriter<File>,
     plans: BufWriter<File>,
+    growth_plans: BufWriter<File>,
 }
 
 fn create(dir: &Path, name: &str, header: &str) -> Result<BufWriter<File>> {
@@ -64,9 +66,9 @@ fn create(dir: &Path, name: &str, header: &str) -> Result<BufWriter<File>> {
 }
 
 impl CsvWriters {
-    /// Create `states.csv`, `inputs.csv`, `windows.csv` and `plans.csv`
-    /// in `dir`, with one column per entry of q and u of a robot of
-    /// `sections` sections.
+    /// Create `states.csv`, `inputs.csv`, `windows.csv`, `plans.csv` and
+    /// `growth_plans.csv` in `dir`, with one column per entry of q and u of
+    /// a robot of `sections` sections.
     pub fn create(dir: &Path, sections: usize) -> Result<Self> {
         Ok(Self {
             dof: 2 * sections + 1,
@@ -74,7 +76,36 @@ impl CsvWriters {
             inputs: create(dir, "inputs.csv", &inputs_header(sections))?,
             windows: create(dir, "windows.csv", WINDOWS_HEADER)?,
             plans: create(dir, "plans.csv", PLANS_HEADER)?,
+            growth_plans: create(dir, "growth_plans.csv", GROWTH_PLANS_HEADER)?,
         })
+    }
+
+    /// One growth-planning attempt: its status, timing and first and last
+    /// planned tip (the whole path is in `run.mcap`'s
+    /// `/reference/growth_plan`).
+    pub fn growth_plan(&mut self, m: &GrowthPlan) -> Result<()> {
+        let n = m.points();
+        let (first, last) = if n == 0 {
+            ([f64::NAN; 3], [f64::NAN; 3])
+        } else {
+            (m.tips[0], m.tips[n - 1])
+        };
+        write!(
+            self.growth_plans,
+            "{},{},{},{},{},{},\"{}\",{},{},{},{}",
+            m.seq,
+            m.stamp_ns,
+            m.window_seq,
+            m.made_at,
+            m.status().name(),
+            m.detail,
+            m.reason().replace('"', "\"\""),
+            m.planning_time * 1e3,
+            m.duration,
+            m.knots,
+            n
+        )?;
+        first_and_last(&mut self.growth_plans, &first, &last)
     }
 
     /// One predicted path: its timing and first and last predicted tip
@@ -151,6 +182,7 @@ impl CsvWriters {
         self.inputs.flush()?;
         self.windows.flush()?;
         self.plans.flush()?;
+        self.growth_plans.flush()?;
         Ok(())
     }
 }
@@ -158,8 +190,8 @@ impl CsvWriters {
 /// Every recorded message, one file per topic: `states.csv` (every plant
 /// state, 1 kHz in realtime), `inputs.csv` (every controller answer),
 /// `windows.csv` (every reference window: its timing, first and last
-/// sample) and `plans.csv` (every predicted path: its timing, first and
-/// last tip).
+/// sample), `plans.csv` (every predicted path: its timing, first and
+/// last tip) and `growth_plans.csv` (every growth-planning attempt).
 pub fn write_messages_csv(dir: &Path, rec: &Recording, layout: &SectionLayout) -> Result<()> {
     let mut out = CsvWriters::create(dir, layout.sections())?;
     for m in &rec.states {
@@ -173,6 +205,9 @@ pub fn write_messages_csv(dir: &Path, rec: &Recording, layout: &SectionLayout) -
     }
     for m in &rec.plans {
         out.plan(m)?;
+    }
+    for m in &rec.growth_plans {
+        out.growth_plan(m)?;
     }
     out.flush()
 }

@@ -92,6 +92,8 @@ struct RunSummary<'a> {
     states_received: usize,
     inputs_received: usize,
     windows_received: usize,
+    /// Growth-planning attempts recorded (`growth_plan` topic).
+    growth_plans_received: usize,
     /// Plant states missing from the recording (sequence gaps).
     states_lost: u64,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -133,13 +135,14 @@ pub fn run(req: &RunRequest) -> Result<(RunEnd, String)> {
     std::fs::create_dir_all(&req.out)
         .with_context(|| format!("cannot create {}", req.out.display()))?;
     let summary = RunSummary {
-        base: Summary::new(&req.scenario, &result, &metrics, None),
+        base: Summary::new(&req.scenario, &result, &metrics, None).with_planner(&rec.growth_plans),
         clock: req.clock.as_str(),
         instance: &rec.instance,
         run_end: &rec.end,
         states_received: rec.states.len(),
         inputs_received: rec.inputs.len(),
         windows_received: rec.windows.len(),
+        growth_plans_received: rec.growth_plans.len(),
         states_lost,
         latency_us: lat.as_ref(),
         resident_memory: &rec.memory,
@@ -180,7 +183,11 @@ pub fn run(req: &RunRequest) -> Result<(RunEnd, String)> {
         mcap.display()
     ));
     if req.plots {
-        for png in crate::plots::render_all(&req.out, &req.scenario, &result.samples)? {
+        let plots = crate::plots::Figures {
+            samples: &result.samples,
+            growth_plans: &rec.growth_plans,
+        };
+        for png in crate::plots::render_run(&req.out, &req.scenario, &plots)? {
             text.push_str(&format!("  wrote {}\n", png.display()));
         }
     }

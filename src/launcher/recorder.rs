@@ -7,7 +7,8 @@ use anyhow::{Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use sprout_ipc::link::{self, Link, NodeFilter, Subscriber};
 use sprout_ipc::msg::{
-    ControlInput, Instance, Message, PlantFlags, PlantState, PredictedPath, ReferenceWindow, now_ns,
+    ControlInput, GrowthPlan, Instance, Message, PlantFlags, PlantState, PredictedPath,
+    ReferenceWindow, now_ns,
 };
 use sprout_node::Clock;
 use sprout_reference::Reference;
@@ -49,6 +50,9 @@ pub struct Recording {
     pub windows: Vec<ReferenceWindow>,
     /// Every predicted path (one per input).
     pub plans: Vec<PredictedPath>,
+    /// Every growth-planning attempt of the reference (none with the
+    /// planner off).
+    pub growth_plans: Vec<GrowthPlan>,
     /// How the run ended.
     pub end: RunEnd,
     /// The instance the processes ran under.
@@ -72,13 +76,14 @@ pub fn record(req: &RunRequest) -> Result<Recording> {
     })
 }
 
-/// The four topics a recorder listens to, each with the largest queue so a
+/// The five topics a recorder listens to, each with the largest queue so a
 /// poll every few milliseconds loses nothing.
 pub(crate) struct Taps {
     pub(crate) states: Subscriber<PlantState>,
     pub(crate) inputs: Subscriber<ControlInput>,
     pub(crate) windows: Subscriber<ReferenceWindow>,
     pub(crate) plans: Subscriber<PredictedPath>,
+    pub(crate) growth_plans: Subscriber<GrowthPlan>,
 }
 
 impl Taps {
@@ -89,6 +94,7 @@ impl Taps {
             inputs: link.subscriber_with_buffer(buffer)?,
             windows: link.subscriber_with_buffer(buffer)?,
             plans: link.subscriber_with_buffer(buffer)?,
+            growth_plans: link.subscriber_with_buffer(buffer)?,
         })
     }
 }
@@ -122,6 +128,7 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
         inputs: Vec::with_capacity(steps as usize + 1),
         windows: Vec::new(),
         plans: Vec::with_capacity(steps as usize + 1),
+        growth_plans: Vec::new(),
         memory: Vec::new(),
         rss_start_done: false,
         rss_end_done: false,
@@ -133,11 +140,13 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
     drain(&taps.inputs, &mut run.inputs)?;
     drain(&taps.windows, &mut run.windows)?;
     drain(&taps.plans, &mut run.plans)?;
+    drain(&taps.growth_plans, &mut run.growth_plans)?;
     Ok(Recording {
         states: run.states,
         inputs: run.inputs,
         windows: run.windows,
         plans: run.plans,
+        growth_plans: run.growth_plans,
         end,
         instance: instance_name,
         memory: run.memory,
@@ -200,6 +209,7 @@ struct LiveRecording<'a> {
     inputs: Vec<ControlInput>,
     windows: Vec<ReferenceWindow>,
     plans: Vec<PredictedPath>,
+    growth_plans: Vec<GrowthPlan>,
     memory: Vec<ResidentMemory>,
     rss_start_done: bool,
     rss_end_done: bool,
@@ -263,12 +273,13 @@ impl LiveRecording<'_> {
         }
     }
 
-    /// Everything queued on the four topics; true when anything came.
+    /// Everything queued on the five topics; true when anything came.
     fn drain_all(&mut self) -> Result<bool> {
         let mut news = drain(&self.taps.states, &mut self.states)?;
         news |= drain(&self.taps.inputs, &mut self.inputs)?;
         news |= drain(&self.taps.windows, &mut self.windows)?;
         news |= drain(&self.taps.plans, &mut self.plans)?;
+        news |= drain(&self.taps.growth_plans, &mut self.growth_plans)?;
         Ok(news)
     }
 

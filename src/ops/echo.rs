@@ -8,7 +8,7 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use sprout_ipc::link::{self, Link, LinkError, Subscriber};
 use sprout_ipc::msg::{
-    ControlInput, Instance, Message, PlantState, PredictedPath, ReferenceWindow,
+    ControlInput, GrowthPlan, Instance, Message, PlantState, PredictedPath, ReferenceWindow,
 };
 
 use crate::recording::json;
@@ -16,9 +16,12 @@ use crate::recording::json;
 /// Print one topic's messages as JSON lines.
 #[derive(Debug, Clone, clap::Args)]
 pub struct EchoArgs {
-    /// state | input | reference | plan (also: window, or the MCAP topic
-    /// names /plant/state, /controller/input, /reference/window,
-    /// /controller/plan).
+    /// state | input | reference | plan | growth_plan (also: window, or the
+    /// MCAP topic names /plant/state, /controller/input, /reference/window,
+    /// /controller/plan, /reference/growth_plan).
+    ///
+    /// A growth plan is published only when the reference plans; the
+    /// newest one is printed on attaching.
     pub topic: String,
     /// The instance to listen to.
     #[arg(long)]
@@ -39,7 +42,10 @@ pub fn echo(args: &EchoArgs) -> Result<u64> {
             run::<ReferenceWindow>(&link, args, json::window)
         }
         "plan" | "/controller/plan" => run::<PredictedPath>(&link, args, plan_json),
-        other => bail!("unknown topic `{other}` (state | input | reference | plan)"),
+        "growth_plan" | "/reference/growth_plan" => {
+            run::<GrowthPlan>(&link, args, json::growth_plan)
+        }
+        other => bail!("unknown topic `{other}` (state | input | reference | plan | growth_plan)"),
     }
 }
 

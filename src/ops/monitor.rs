@@ -1,7 +1,8 @@
 //! `sprout monitor`: a live terminal view of a running instance — per topic
 //! the rate and the age of the last message, the plant's flags, the tip
 //! error, the solve time p50/p99 and the loop latencies over the last
-//! seconds, and the last safety episodes. A listener only.
+//! seconds, the growth planner's status and the age of its plan, and the
+//! last safety episodes. A listener only.
 //!
 //! [`Monitor`] digests messages with the time they were seen (so a test
 //! feeds it recorded messages and a clock of its own); [`render`] draws it
@@ -20,7 +21,8 @@ use ratatui::widgets::{Block, Borders, List, ListItem, Paragraph, Row, Table};
 use sprout_controller::StepStatus;
 use sprout_ipc::link::{self, Link};
 use sprout_ipc::msg::{
-    ControlInput, Instance, PlantFlags, PlantState, PredictedPath, ReferenceWindow, now_ns,
+    ControlInput, GrowthPlan, Instance, PlannerStatus, PlantFlags, PlantState, PredictedPath,
+    ReferenceWindow, now_ns,
 };
 
 /// Watch a running instance in the terminal.
@@ -88,8 +90,10 @@ pub struct Monitor {
     /// The instance watched.
     pub instance: String,
     window_ns: u64,
-    topics: [TopicStats; 4],
+    topics: [TopicStats; 5],
     state: Option<PlantState>,
+    /// The newest growth-planning attempt (history delivers it on attach).
+    growth: Option<GrowthPlan>,
     input: Option<ControlInput>,
     window: Option<ReferenceWindow>,
     /// (receipt ns, value) of solve times (µs) and latencies (µs).
@@ -157,6 +161,7 @@ impl Monitor {
             window_ns: (window_s.max(0.1) * 1e9) as u64,
             topics: Default::default(),
             state: None,
+            growth: None,
             input: None,
             window: None,
             solve: VecDeque::new(),
@@ -257,6 +262,42 @@ impl Monitor {
         self.topics[3].see(now, self.window_ns);
     }
 
+    /// A growth-planning attempt seen at `now`.
+    pub fn growth_plan(&mut self, m: &GrowthPlan, now: u64) {
+        self.topics[4].see(now, self.window_ns);
+        self.growth = Some(*m);
+    }
+
+    /// The planner line: the last attempt's status and how long ago it was
+    /// made, on the run clock (the plant's time) when a state was seen,
+    /// else by the message's stamp.
+    fn planner_line(&self, now: u64) -> String {
+        let Some(g) = &self.growth else {
+            return "growth planner – (no attempt seen: planner off or not started)".into();
+        };
+        let age = match self.state.map(|s| s.sim_time).filter(|t| t.is_finite()) {
+            Some(t) => (t - g.made_at).max(0.0),
+            None => now.saturating_sub(g.stamp_ns) as f64 * 1e-9,
+        };
+        let status = g.status();
+        let timing = format!("planned in {:.1} ms", g.planning_time * 1e3);
+        match status {
+            PlannerStatus::Found => format!(
+                "growth planner found  plan age {age:.2} s (made at t {:.2} s, {:.2} s of motion, {timing})",
+                g.made_at, g.duration
+            ),
+            _ => format!(
+                "growth planner {}{}  {age:.2} s ago ({timing}); reference = goal",
+                status.name(),
+                if g.reason().is_empty() {
+                    String::new()
+                } else {
+                    format!(" ({})", g.reason())
+                }
+            ),
+        }
+    }
+
     /// Forget receipts older than the window at `now` (rates decay when a
     /// topic goes silent).
     pub fn tick(&mut self, now: u64) {
@@ -279,13 +320,20 @@ fn fmt_pair(p: Option<(f64, f64)>, unit: &str) -> String {
 /// Draw the view of `m` at `now` into `f`.
 pub fn render(f: &mut Frame<'_>, m: &Monitor, now: u64) {
     let [top, middle, bottom] = Layout::vertical([
-        Constraint::Length(7),
         Constraint::Length(8),
+        Constraint::Length(9),
         Constraint::Min(4),
     ])
     .areas(f.area());
     let bold = Style::default().add_modifier(Modifier::BOLD);
-    let rows = [("state", 0), ("input", 1), ("reference", 2), ("plan", 3)].map(|(name, i)| {
+    let rows = [
+        ("state", 0),
+        ("input", 1),
+        ("reference", 2),
+        ("plan", 3),
+        ("growth plan", 4),
+    ]
+    .map(|(name, i)| {
         let t = &m.topics[i];
         let age = t.last_seen.map_or("never".to_string(), |s| {
             format!("{:.3} s", now.saturating_sub(s) as f64 * 1e-9)
@@ -350,6 +398,7 @@ pub fn render(f: &mut Frame<'_>, m: &Monitor, now: u64) {
             "input → plant {}",
             fmt_pair(p50_p99(&m.to_plant), "µs")
         )),
+        Line::from(m.planner_line(now)),
     ];
     f.render_widget(
         Paragraph::new(lines).block(Block::default().borders(Borders::ALL).title(" loop ")),
@@ -394,6 +443,7 @@ struct Ports {
     inputs: sprout_ipc::link::Subscriber<ControlInput>,
     windows: sprout_ipc::link::Subscriber<ReferenceWindow>,
     plans: sprout_ipc::link::Subscriber<PredictedPath>,
+    growth_plans: sprout_ipc::link::Subscriber<GrowthPlan>,
 }
 
 impl Ports {
@@ -406,6 +456,7 @@ impl Ports {
             inputs: link.subscriber_with_buffer(n)?,
             windows: link.subscriber_with_buffer(n)?,
             plans: link.subscriber_with_buffer(n)?,
+            growth_plans: link.subscriber_with_buffer(n)?,
             _link: link,
         })
     }
@@ -422,6 +473,9 @@ impl Ports {
         }
         while let Some(s) = self.plans.next()? {
             m.plan(&s, now_ns());
+        }
+        while let Some(s) = self.growth_plans.next()? {
+            m.growth_plan(&s, now_ns());
         }
         Ok(())
     }

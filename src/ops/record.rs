@@ -13,12 +13,12 @@ use sprout_common::Scenario;
 use sprout_common::sections::{MAX_SECTIONS, SectionLayout};
 use sprout_ipc::link::Link;
 use sprout_ipc::msg::{
-    ControlInput, Instance, PlantFlags, PlantState, PredictedPath, ReferenceWindow,
+    ControlInput, GrowthPlan, Instance, PlantFlags, PlantState, PredictedPath, ReferenceWindow,
 };
 use sprout_node::log::{info, warn};
 
 use crate::launcher::{CsvWriters, Taps, drain};
-use crate::recording::convert::{setup, write_merged};
+use crate::recording::convert::{Messages, setup, write_merged};
 use crate::recording::{McapRecorder, SceneSetup};
 
 /// Record a running instance.
@@ -83,6 +83,8 @@ pub struct RecordSummary {
     pub windows: SeqCount,
     /// Predicted paths.
     pub plans: SeqCount,
+    /// Growth-planning attempts (none with the planner off).
+    pub growth_plans: SeqCount,
 }
 
 /// How often the recorder drains its queues (each holds 256 messages:
@@ -128,11 +130,12 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
         csv: None,
         started: Instant::now(),
         limit: args.duration.map(Duration::from_secs_f64),
-        counts: [SeqCount::default(); 4],
+        counts: [SeqCount::default(); 5],
         s: Vec::new(),
         w: Vec::new(),
         u: Vec::new(),
         p: Vec::new(),
+        g: Vec::new(),
         held: Vec::new(),
         plans_flow: false,
     };
@@ -141,7 +144,7 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
         csv.flush()?;
     }
     let (path, _) = rec.mcap.finish()?;
-    let [states, inputs, windows, plans] = rec.counts;
+    let [states, inputs, windows, plans, growth_plans] = rec.counts;
     let summary = RecordSummary {
         instance: args.instance.clone(),
         stopped,
@@ -149,11 +152,12 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
         inputs,
         windows,
         plans,
+        growth_plans,
     };
     write_summary(&out, &summary)?;
     info!(
         "stopped: {}; recorded {} states ({} lost), {} inputs ({} lost), {} windows ({} lost), \
-         {} plans ({} lost) into {}",
+         {} plans ({} lost), {} growth plans ({} lost) into {}",
         summary.stopped,
         summary.states.recorded,
         summary.states.lost,
@@ -163,6 +167,8 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
         summary.windows.lost,
         summary.plans.recorded,
         summary.plans.lost,
+        summary.growth_plans.recorded,
+        summary.growth_plans.lost,
         path.display()
     );
     Ok(summary)
@@ -182,12 +188,13 @@ struct Attached<'a> {
     csv: Option<CsvWriters>,
     started: Instant,
     limit: Option<Duration>,
-    /// States, inputs, windows, plans.
-    counts: [SeqCount; 4],
+    /// States, inputs, windows, plans, growth plans.
+    counts: [SeqCount; 5],
     s: Vec<PlantState>,
     w: Vec<ReferenceWindow>,
     u: Vec<ControlInput>,
     p: Vec<PredictedPath>,
+    g: Vec<GrowthPlan>,
     /// Inputs whose predicted path (published right after them) has not
     /// arrived yet wait one poll, so their scene shows the path.
     held: Vec<ControlInput>,
@@ -203,6 +210,7 @@ impl Attached<'_> {
             drain(&self.taps.windows, &mut self.w)?;
             drain(&self.taps.inputs, &mut self.u)?;
             drain(&self.taps.plans, &mut self.p)?;
+            drain(&self.taps.growth_plans, &mut self.g)?;
             if self.csv.is_none() {
                 let seen = self
                     .s
@@ -226,7 +234,11 @@ impl Attached<'_> {
                 return Ok("the plant's final state".to_string());
             }
             if let Some(why) = self.stop_reason(link) {
-                write_merged(&mut self.mcap, &[], &[], &self.held, &[])?;
+                let rest = Messages {
+                    inputs: &self.held,
+                    ..Messages::default()
+                };
+                write_merged(&mut self.mcap, &rest)?;
                 return Ok(why);
             }
             // Poll rather than wake per message: a 1 kHz wake-up would compete
@@ -266,6 +278,7 @@ impl Attached<'_> {
         rows(&mut self.counts[1], &self.u, |m| csv.input(m))?;
         rows(&mut self.counts[2], &self.w, |m| csv.window(m))?;
         rows(&mut self.counts[3], &self.p, |m| csv.plan(m))?;
+        rows(&mut self.counts[4], &self.g, |m| csv.growth_plan(m))?;
         self.plans_flow |= !self.p.is_empty();
         let mut batch: Vec<ControlInput> = self.held.drain(..).chain(self.u.drain(..)).collect();
         if self.plans_flow && !final_seen {
@@ -273,10 +286,18 @@ impl Attached<'_> {
             let split = batch.partition_point(|m| m.seq <= covered);
             self.held.extend(batch.drain(split..));
         }
-        write_merged(&mut self.mcap, &self.s, &self.w, &batch, &self.p)?;
+        let poll = Messages {
+            states: &self.s,
+            windows: &self.w,
+            growth_plans: &self.g,
+            inputs: &batch,
+            plans: &self.p,
+        };
+        write_merged(&mut self.mcap, &poll)?;
         self.s.clear();
         self.w.clear();
         self.p.clear();
+        self.g.clear();
         Ok(final_seen)
     }
 
@@ -286,12 +307,20 @@ impl Attached<'_> {
         std::thread::sleep(POLL);
         drain(&self.taps.inputs, &mut self.u)?;
         drain(&self.taps.plans, &mut self.p)?;
+        drain(&self.taps.growth_plans, &mut self.g)?;
         let Some(csv) = self.csv.as_mut() else {
             unreachable!("created before the first write")
         };
         rows(&mut self.counts[1], &self.u, |m| csv.input(m))?;
         rows(&mut self.counts[3], &self.p, |m| csv.plan(m))?;
-        write_merged(&mut self.mcap, &[], &[], &self.u, &self.p)?;
+        rows(&mut self.counts[4], &self.g, |m| csv.growth_plan(m))?;
+        let last = Messages {
+            growth_plans: &self.g,
+            inputs: &self.u,
+            plans: &self.p,
+            ..Messages::default()
+        };
+        write_merged(&mut self.mcap, &last)?;
         Ok(())
     }
 }

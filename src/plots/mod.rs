@@ -25,6 +25,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use sprout_common::Scenario;
+use sprout_ipc::msg::GrowthPlan;
 
 use self::path::path_figure;
 use self::style::ensure_font;
@@ -38,13 +39,37 @@ pub const PATH_PLOT_SIZE: (u32, u32) = (1600, 820);
 /// File names [`render_all`] writes, in order.
 pub const PLOT_FILES: [&str; 4] = ["tip.png", "configuration.png", "inputs.png", "path.png"];
 
-/// Render every figure of a run into `dir` (which must exist) and return
-/// the paths written, in the order of [`PLOT_FILES`].
+/// What the figures of one run draw.
+#[derive(Debug, Clone, Copy)]
+pub struct Figures<'a> {
+    /// The run's samples.
+    pub samples: &'a [Sample],
+    /// Its growth-planning attempts (`path.png` draws each plan found);
+    /// `sprout sim` and `sprout run` give the same ones.
+    pub growth_plans: &'a [GrowthPlan],
+}
+
+/// Render every figure of a run without growth plans: [`render_run`].
 pub fn render_all(
     dir: &Path,
     scenario: &Scenario,
     samples: &[Sample],
 ) -> anyhow::Result<Vec<PathBuf>> {
+    let run = Figures {
+        samples,
+        growth_plans: &[],
+    };
+    render_run(dir, scenario, &run)
+}
+
+/// Render every figure of a run into `dir` (which must exist) and return
+/// the paths written, in the order of [`PLOT_FILES`].
+pub fn render_run(
+    dir: &Path,
+    scenario: &Scenario,
+    run: &Figures<'_>,
+) -> anyhow::Result<Vec<PathBuf>> {
+    let samples = run.samples;
     ensure_font()?;
     let paths: Vec<PathBuf> = PLOT_FILES.iter().map(|f| dir.join(f)).collect();
     let wrap =
@@ -55,6 +80,9 @@ pub fn render_all(
         configuration_figure(&paths[1], scenario, samples),
     )?;
     wrap(&paths[2], inputs_figure(&paths[2], scenario, samples))?;
-    wrap(&paths[3], path_figure(&paths[3], scenario, samples))?;
+    wrap(
+        &paths[3],
+        path_figure(&paths[3], scenario, samples, run.growth_plans),
+    )?;
     Ok(paths)
 }

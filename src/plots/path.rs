@@ -1,5 +1,6 @@
-//! `path.png`: the tip path, reference, robot body and obstacles, as a 3-D
-//! view ([`super::view3d`]) beside a top view, over one legend row.
+//! `path.png`: the tip path, reference, growth plans, robot body and
+//! obstacles, as a 3-D view ([`super::view3d`]) beside a top view, over one
+//! legend row.
 
 use std::f64::consts::PI;
 use std::path::Path;
@@ -8,12 +9,13 @@ use nalgebra::Vector3;
 use plotters::prelude::*;
 use sprout_common::Scenario;
 use sprout_common::sections::{self, SectionLayout, Shape};
+use sprout_ipc::msg::{GrowthPlan, PlannerStatus};
 
 use super::PATH_PLOT_SIZE;
 use super::axes::{extent, fmt_tick, fmt_value};
 use super::style::{
-    Area, C_BLUE, C_DARK, C_GREEN, C_GREY, C_ORANGE, C_PURPLE, C_RED, CAPTION_SIZE, DESC_SIZE,
-    Mark, SECTION_COLOURS, TICK_SIZE, TITLE_SIZE, err, font, legend_row,
+    Area, C_BLUE, C_DARK, C_GREEN, C_GREY, C_MAGENTA, C_ORANGE, C_PURPLE, C_RED, CAPTION_SIZE,
+    DESC_SIZE, Mark, SECTION_COLOURS, TICK_SIZE, TITLE_SIZE, err, font, legend_row,
 };
 use super::view3d::draw_3d;
 use crate::sim::Sample;
@@ -56,6 +58,11 @@ pub(super) struct PathData {
     /// dense body clearance (docs/model.md §6), drawn as a tube of `body_radius`.
     pub(super) near_bodies: Vec<Vec<Vector3<f64>>>,
     pub(super) body_radius: f64,
+    /// The tip path of every growth plan found, in the order made (from
+    /// the tip where it was made to the goal).
+    pub(super) growth: Vec<Vec<Vector3<f64>>>,
+    /// Failed planning attempts.
+    pub(super) growth_failures: usize,
 }
 
 /// Cross-sections of the body tube along a centreline: circles of radius
@@ -74,7 +81,7 @@ fn tube_rings(
 }
 
 impl PathData {
-    fn new(scenario: &Scenario, samples: &[Sample]) -> Self {
+    fn new(scenario: &Scenario, samples: &[Sample], growth_plans: &[GrowthPlan]) -> Self {
         let tip: Vec<_> = samples.iter().map(|s| s.p).collect();
         let reference: Vec<_> = samples.iter().map(|s| s.p_ref).collect();
         let goal = match (reference.first(), reference.last()) {
@@ -118,6 +125,15 @@ impl PathData {
                 .collect(),
             near_bodies,
             body_radius,
+            growth: growth_plans
+                .iter()
+                .filter(|m| m.status() == PlannerStatus::Found && m.points() > 0)
+                .map(|m| m.tips().collect())
+                .collect(),
+            growth_failures: growth_plans
+                .iter()
+                .filter(|m| m.status() != PlannerStatus::Found)
+                .count(),
         }
     }
 
@@ -127,6 +143,7 @@ impl PathData {
             .tip
             .iter()
             .chain(&self.reference)
+            .chain(self.growth.iter().flatten())
             .chain(self.body_start.iter().flatten())
             .chain(self.body_end.iter().flatten())
             .map(|p| p[i]);
@@ -142,8 +159,9 @@ pub(super) fn path_figure(
     path: &Path,
     scenario: &Scenario,
     samples: &[Sample],
+    growth_plans: &[GrowthPlan],
 ) -> anyhow::Result<()> {
-    let data = PathData::new(scenario, samples);
+    let data = PathData::new(scenario, samples, growth_plans);
     let root = BitMapBackend::new(path, PATH_PLOT_SIZE).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let title = if data.obstacles.is_empty() {
@@ -180,6 +198,18 @@ pub(super) fn path_figure(
         ("start".to_string(), Mark::Dot(C_GREEN)),
         ("end".to_string(), Mark::Dot(C_ORANGE)),
     ];
+    if !data.growth.is_empty() || data.growth_failures > 0 {
+        let n = data.growth.len();
+        let mut label = format!("growth plan{}", if n == 1 { "" } else { "s" });
+        if n != 1 || data.growth_failures > 0 {
+            label.push_str(&format!(" ({n} made"));
+            if data.growth_failures > 0 {
+                label.push_str(&format!(", {} failed", data.growth_failures));
+            }
+            label.push(')');
+        }
+        entries.push((label, Mark::Dashed(C_MAGENTA, 3)));
+    }
     if data.body_start.len() == 1 {
         entries.push(("robot at start / end".to_string(), Mark::Line(C_GREY, 4)));
     } else {
@@ -274,8 +304,9 @@ fn draw_top(area: &Area, d: &PathData) -> anyhow::Result<()> {
     draw_tip_marks(&mut chart, d, flat)
 }
 
-/// The goal (a cross) or else the reference (dashed), the tip's path and its
-/// first and last point: the same marks in the top view and the 3-D view,
+/// The goal (a cross) or else the reference (dashed), the tip's path, the
+/// growth plans (dashed) and the tip's first and last point: the same marks
+/// in the top view and the 3-D view,
 /// `to` mapping a world point into the chart's coordinates.
 pub(super) fn draw_tip_marks<'a, DB, CT, C>(
     chart: &mut ChartContext<'a, DB, CT>,
@@ -314,6 +345,24 @@ where
             C_BLUE.stroke_width(3),
         ))
         .map_err(err)?;
+    // Growth plans over the tip path (which follows them closely): earlier
+    // (replaced) plans faint, the last one full.
+    let plans = d.growth.len();
+    for (i, plan) in d.growth.iter().enumerate() {
+        let colour = if i + 1 == plans {
+            C_MAGENTA.mix(1.0)
+        } else {
+            C_MAGENTA.mix(0.35)
+        };
+        chart
+            .draw_series(DashedLineSeries::new(
+                plan.iter().map(&to),
+                10,
+                5,
+                colour.stroke_width(2),
+            ))
+            .map_err(err)?;
+    }
     if let (Some(a), Some(b)) = (d.tip.first(), d.tip.last()) {
         chart
             .draw_series(std::iter::once(Circle::new(to(a), 6, C_GREEN.filled())))

@@ -25,6 +25,8 @@ pub(super) const C_GREY: RGBColor = RGBColor(110, 110, 110);
 pub(super) const C_DARK: RGBColor = RGBColor(30, 30, 30);
 /// The body tube near obstacles.
 pub(super) const C_PURPLE: RGBColor = RGBColor(148, 103, 189);
+/// The growth plan's tip path (the 3-D scene's colour for it too).
+pub(super) const C_MAGENTA: RGBColor = RGBColor(204, 38, 191);
 pub(super) const AXIS_COLOURS: [RGBColor; 3] = [C_BLUE, C_ORANGE, C_GREEN];
 /// The robot's sections in `path.png`, base to tip (one section: grey, as
 /// ever).
@@ -141,11 +143,16 @@ pub(super) fn legend_row(area: &Area, entries: &[(String, Mark)]) -> anyhow::Res
             let (w, _) = area
                 .estimate_text_size(&shaped(label), &style)
                 .unwrap_or((100, 0));
-            46 + w as i32 + 34
+            46 + w as i32
         })
         .collect();
-    let total: i32 = widths.iter().sum();
     let (w, h) = area.dim_in_pixel();
+    // 34 px between entries, less when a long legend would not fit.
+    let labels: i32 = widths.iter().sum();
+    let n = entries.len().max(1) as i32;
+    let gap = ((w as i32 - 20 - labels) / n).clamp(8, 34);
+    let widths: Vec<i32> = widths.iter().map(|x| x + gap).collect();
+    let total: i32 = widths.iter().sum();
     let mut x = ((w as i32 - total) / 2).max(10);
     let y = h as i32 / 2;
     for ((label, mark), width) in entries.iter().zip(widths) {

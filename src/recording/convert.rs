@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Result;
 use sprout_common::sections::Shape;
 use sprout_common::{PlantFlags, ReferencePoint, Scenario};
-use sprout_ipc::msg::{ControlInput, PlantState, PredictedPath, ReferenceWindow};
+use sprout_ipc::msg::{ControlInput, GrowthPlan, PlantState, PredictedPath, ReferenceWindow};
 use sprout_reference::Reference;
 
 use super::{Counts, McapRecorder, SceneSetup};
@@ -22,14 +22,17 @@ pub fn setup(scenario: &Scenario) -> SceneSetup {
 }
 
 /// `dir/run.mcap` of an in-process run: per sample k a state (seq k + 1),
-/// and per step the window the controller saw, its plan (when `plans`
-/// holds one per step) and its input (seq k + 1, answering state k + 1).
-/// Stamps are the sample times (there is no wire).
+/// and per step the window of the scenario's reference, the growth-planning
+/// attempts of that step (`growth`, by `window_seq` = k + 1), the
+/// controller's plan (when `plans` holds one per step) and its input (seq
+/// k + 1, answering state k + 1). Stamps are the sample times (there is no
+/// wire).
 pub fn write_sim(
     dir: &Path,
     scenario: &Scenario,
     run: &SimResult,
     plans: Option<&[Vec<Shape>]>,
+    growth: &[GrowthPlan],
 ) -> Result<(PathBuf, Counts)> {
     let mut rec = McapRecorder::create(
         &dir.join("run.mcap"),
@@ -63,6 +66,11 @@ pub fn write_sim(
         let mut window = ReferenceWindow::from_points(seq, s.t, scenario.ts, &points)?;
         window.stamp_ns = stamp;
         rec.window(&window)?;
+        for m in growth.iter().filter(|m| m.window_seq == seq) {
+            let mut m = *m;
+            m.stamp_ns = stamp;
+            rec.growth_plan(&m)?;
+        }
         if let Some(plan) = plans.and_then(|p| p.get(k)) {
             rec.plan(seq, s.t, stamp, plan)?;
         }
@@ -88,30 +96,55 @@ pub fn write_run(dir: &Path, scenario: &Scenario, rec: &Recording) -> Result<(Pa
             ("instance", rec.instance.clone()),
         ],
     )?;
-    write_merged(&mut out, &rec.states, &rec.windows, &rec.inputs, &rec.plans)?;
+    let messages = Messages {
+        states: &rec.states,
+        windows: &rec.windows,
+        growth_plans: &rec.growth_plans,
+        inputs: &rec.inputs,
+        plans: &rec.plans,
+    };
+    write_merged(&mut out, &messages)?;
     out.finish()
 }
 
-/// Write states, windows and inputs in publication-stamp order (ties:
-/// state, window, input — so an input's scene shows the state it answers).
-/// A predicted path is published right after its input (same `seq`); it is
+/// Recorded messages of every topic, each in arrival order.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Messages<'a> {
+    /// Plant states.
+    pub states: &'a [PlantState],
+    /// Reference windows.
+    pub windows: &'a [ReferenceWindow],
+    /// Growth-planning attempts.
+    pub growth_plans: &'a [GrowthPlan],
+    /// Controller inputs.
+    pub inputs: &'a [ControlInput],
+    /// Predicted paths.
+    pub plans: &'a [PredictedPath],
+}
+
+/// Write states, windows, growth plans and inputs in publication-stamp
+/// order (ties: state, window, growth plan, input — so an input's scene
+/// shows the state it answers and the plan its window follows). A
+/// predicted path is published right after its input (same `seq`); it is
 /// written right before that input, so the input's scene shows it. Paths
 /// whose input is not among `inputs` are written at the end.
-pub fn write_merged(
-    out: &mut McapRecorder,
-    states: &[PlantState],
-    windows: &[ReferenceWindow],
-    inputs: &[ControlInput],
-    plans: &[PredictedPath],
-) -> Result<()> {
+pub fn write_merged(out: &mut McapRecorder, m: &Messages<'_>) -> Result<()> {
+    let Messages {
+        states,
+        windows,
+        growth_plans,
+        inputs,
+        plans,
+    } = *m;
     let mut plan_used = vec![false; plans.len()];
     let mut next_plan = 0;
-    let (mut i, mut j, mut k) = (0, 0, 0);
+    let (mut i, mut j, mut g, mut k) = (0, 0, 0, 0);
     loop {
         let s = states.get(i).map(|m| m.stamp_ns);
         let w = windows.get(j).map(|m| m.stamp_ns);
+        let p = growth_plans.get(g).map(|m| m.stamp_ns);
         let u = inputs.get(k).map(|m| m.stamp_ns);
-        let min = [s, w, u].into_iter().flatten().min();
+        let min = [s, w, p, u].into_iter().flatten().min();
         let Some(min) = min else { break };
         if s == Some(min) {
             out.state(&states[i])?;
@@ -119,6 +152,9 @@ pub fn write_merged(
         } else if w == Some(min) {
             out.window(&windows[j])?;
             j += 1;
+        } else if p == Some(min) {
+            out.growth_plan(&growth_plans[g])?;
+            g += 1;
         } else {
             let seq = inputs[k].seq;
             // Plans come in input order (ascending seq): skip the ones

@@ -5,7 +5,10 @@ use nalgebra::Vector3;
 use serde_json::{Map, Value, json};
 use sprout_common::sections::{MAX_SECTIONS, SectionLayout, Shape};
 use sprout_controller::StepStatus;
-use sprout_ipc::msg::{ControlInput, PlantFlags, PlantState, ReferenceWindow};
+use sprout_ipc::msg::{
+    ControlInput, GrowthPlan, PlannerStatus, PlantFlags, PlantState, ReferenceWindow,
+    UnreachableReason,
+};
 
 fn xyz(v: &[f64; 3]) -> Value {
     json!({"x": v[0], "y": v[1], "z": v[2]})
@@ -183,14 +186,52 @@ pub fn plan(
     v
 }
 
+/// `sprout.GrowthPlan`: one growth-planning attempt, its status and the
+/// planned path (tips, configurations and their plan times).
+pub fn growth_plan(m: &GrowthPlan) -> Value {
+    let sections = m.sections as usize;
+    let status = m.status();
+    let mut v = json!({
+        "seq": m.seq,
+        "stamp_ns": m.stamp_ns,
+        "window_seq": m.window_seq,
+        "t": num(m.made_at),
+        "status": status.name(),
+        "status_code": m.status,
+        "detail": m.detail,
+        "reason": m.reason(),
+        "planning_ms": num(m.planning_time * 1e3),
+        "duration": num(m.duration),
+        "knots": m.knots,
+        "sections": m.sections,
+        "times": m.times[..m.points()].iter().map(|t| num(*t)).collect::<Vec<_>>(),
+        "tips": m.tips().map(|p| xyz(&[p[0], p[1], p[2]])).collect::<Vec<_>>(),
+        "q": m.configurations[..m.points()]
+            .iter()
+            .map(|q| configuration(q, sections))
+            .collect::<Vec<_>>(),
+    });
+    match status {
+        PlannerStatus::GoalUnreachable => {
+            v["unreachable"] = UnreachableReason::from_code(m.detail)
+                .map_or("unknown", UnreachableReason::name)
+                .into();
+        }
+        PlannerStatus::StartInCollision => v["obstacle"] = m.detail.into(),
+        _ => {}
+    }
+    v
+}
+
 /// The JSON Schema of each Sprout message: `(schema name, schema)`.
-pub fn schemas() -> [(&'static str, Value); 5] {
+pub fn schemas() -> [(&'static str, Value); 6] {
     [
         ("sprout.PlantState", plant_state_schema()),
         ("sprout.ControlInput", control_input_schema()),
         ("sprout.ReferenceWindow", reference_window_schema()),
         ("sprout.TipReference", tip_reference_schema()),
         ("sprout.PredictedPath", predicted_path_schema()),
+        ("sprout.GrowthPlan", growth_plan_schema()),
     ]
 }
 
@@ -312,5 +353,34 @@ fn predicted_path_schema() -> Value {
             "tips": {"type": "array", "items": point_schema("planned tip (m)")}
         },
         "required": ["t", "tips"]
+    })
+}
+
+fn growth_plan_schema() -> Value {
+    let statuses: Vec<&str> = PlannerStatus::ALL.iter().map(|s| s.name()).collect();
+    json!({
+        "title": "sprout.GrowthPlan",
+        "description": "One attempt of the reference's growth planner (docs/planner.md): a plan made at t, or a failure (the windows then lead to the goal)",
+        "type": "object",
+        "properties": {
+            "seq": int("attempt counter, from 1"),
+            "stamp_ns": int("CLOCK_MONOTONIC at publication (ns)"),
+            "window_seq": int("seq of the reference window published with it"),
+            "t": number_or_null("run clock of the attempt (s); plan time 0"),
+            "status": {"type": "string", "enum": statuses},
+            "status_code": int("PlannerStatus code"),
+            "detail": int("unreachable reason code, or the obstacle the start penetrates"),
+            "reason": {"type": "string", "description": "why the attempt failed (empty when found)"},
+            "unreachable": {"type": "string", "enum": ["beyond_reach", "needs_retraction", "outside_bounds", "goal_blocked", "unknown"]},
+            "obstacle": int("index of the obstacle the start penetrates"),
+            "planning_ms": number_or_null("wall-clock time of the attempt (ms)"),
+            "duration": number_or_null("the plan's motion time (s), 0 without a plan"),
+            "knots": int("knots of the plan before sampling"),
+            "sections": int("number of sections n of the robot"),
+            "times": {"type": "array", "items": number_or_null("plan time of the point (s after t)")},
+            "tips": {"type": "array", "items": point_schema("planned tip (m)")},
+            "q": {"type": "array", "items": configuration_schema("planned configuration")}
+        },
+        "required": ["seq", "stamp_ns", "t", "status", "planning_ms", "duration", "tips"]
     })
 }

@@ -9,7 +9,8 @@
 //! | `/reference/window` | `sprout.ReferenceWindow` | reference window |
 //! | `/reference/tip` | `sprout.TipReference` | window: its first sample (t0 + dt) |
 //! | `/controller/plan` | `sprout.PredictedPath` | controller step (the NMPC's predicted tips) |
-//! | `/scene` | `foxglove.SceneUpdate` | controller answer: body, obstacles, reference, plan |
+//! | `/reference/growth_plan` | `sprout.GrowthPlan` | growth-planning attempt (status, planned path) |
+//! | `/scene` | `foxglove.SceneUpdate` | controller answer: body, obstacles, reference, plan, growth plan |
 //!
 //! Log time is the simulated time (ns since t = 0), so a lockstep run
 //! replays at its robot speed; publish time is the message's
@@ -29,7 +30,9 @@ use anyhow::{Context, Result};
 use mcap::records::MessageHeader;
 use nalgebra::Vector3;
 use sprout_common::sections::{self, SectionLayout, Shape};
-use sprout_ipc::msg::{ControlInput, PlantState, PredictedPath, ReferenceWindow};
+use sprout_ipc::msg::{
+    ControlInput, GrowthPlan, PlannerStatus, PlantState, PredictedPath, ReferenceWindow,
+};
 
 pub use scene::SceneSetup;
 
@@ -43,6 +46,8 @@ pub const WINDOW_TOPIC: &str = "/reference/window";
 pub const TIP_REFERENCE_TOPIC: &str = "/reference/tip";
 /// MCAP topic of the controller's predicted paths.
 pub const PLAN_TOPIC: &str = "/controller/plan";
+/// MCAP topic of the reference's growth-planning attempts.
+pub const GROWTH_PLAN_TOPIC: &str = "/reference/growth_plan";
 /// MCAP topic of the 3-D scene (robot, reference, plan, obstacles).
 pub const SCENE_TOPIC: &str = "/scene";
 
@@ -57,6 +62,8 @@ pub struct Counts {
     pub windows: u64,
     /// Predicted paths.
     pub plans: u64,
+    /// Growth-planning attempts.
+    pub growth_plans: u64,
     /// Scene updates.
     pub scenes: u64,
 }
@@ -76,6 +83,7 @@ struct Channels {
     window: u16,
     tip: u16,
     plan: Option<u16>,
+    growth_plan: u16,
     scene: u16,
 }
 
@@ -90,6 +98,8 @@ pub struct McapRecorder {
     last_q: Option<Shape>,
     last_window: Vec<Vector3<f64>>,
     last_plan: Option<(f64, Vec<Vector3<f64>>)>,
+    /// The tip path of the growth plan in use (none after a failure).
+    growth_path: Vec<Vector3<f64>>,
 }
 
 impl McapRecorder {
@@ -132,6 +142,7 @@ impl McapRecorder {
             } else {
                 None
             },
+            growth_plan: channel(&mut w, ids["sprout.GrowthPlan"], GROWTH_PLAN_TOPIC)?,
             scene: channel(&mut w, scene_schema, SCENE_TOPIC)?,
         };
         let metadata = info
@@ -151,6 +162,7 @@ impl McapRecorder {
             last_q: None,
             last_window: Vec::new(),
             last_plan: None,
+            growth_path: Vec::new(),
         })
     }
 
@@ -240,6 +252,24 @@ impl McapRecorder {
         Ok(())
     }
 
+    /// A growth-planning attempt; a plan found is the growth plan the next
+    /// scenes draw, a failure clears it (the windows lead to the goal).
+    pub fn growth_plan(&mut self, m: &GrowthPlan) -> Result<()> {
+        self.put(
+            self.ch.growth_plan,
+            m.seq,
+            m.made_at,
+            m.stamp_ns,
+            &json::growth_plan(m),
+        )?;
+        self.growth_path = match m.status() {
+            PlannerStatus::Found => m.tips().collect(),
+            _ => Vec::new(),
+        };
+        self.counts.growth_plans += 1;
+        Ok(())
+    }
+
     /// An input, and the scene at its time.
     pub fn input(&mut self, m: &ControlInput) -> Result<()> {
         self.put(
@@ -257,7 +287,12 @@ impl McapRecorder {
                 .filter(|(t, _)| (t - m.sim_time).abs() < 1e-9)
                 .map(|(_, p)| p.as_slice());
             let t = log_time(m.sim_time);
-            let v = scene::scene_update(&self.setup, t, &q, &self.last_window, plan);
+            let paths = scene::Paths {
+                reference: &self.last_window,
+                predicted: plan,
+                growth: &self.growth_path,
+            };
+            let v = scene::scene_update(&self.setup, t, &q, &paths);
             self.put(self.ch.scene, m.seq, m.sim_time, m.stamp_ns, &v)?;
             self.counts.scenes += 1;
         }

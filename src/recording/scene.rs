@@ -1,7 +1,7 @@
 //! `foxglove.SceneUpdate` messages: what Foxglove's 3-D panel draws — the
-//! body as a line strip, the obstacles as spheres, the reference window
-//! and the predicted tip path as line strips, all in frame `world` (the
-//! robot's base at the origin, z up).
+//! body as a line strip, the obstacles as spheres, the reference window,
+//! the predicted tip path and the growth plan's tip path as line strips,
+//! all in frame `world` (the robot's base at the origin, z up).
 
 use nalgebra::Vector3;
 use serde_json::{Value, json};
@@ -100,15 +100,30 @@ fn entity(id: &str, stamp_ns: u64, lines: Vec<Value>, spheres: Vec<Value>) -> Va
     })
 }
 
+/// The lines a scene draws besides the body; an empty one is left out.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Paths<'a> {
+    /// The reference window's tips.
+    pub reference: &'a [Vector3<f64>],
+    /// The controller's predicted tips of this step.
+    pub predicted: Option<&'a [Vector3<f64>]>,
+    /// The tip path of the growth plan in use (start to goal).
+    pub growth: &'a [Vector3<f64>],
+}
+
+/// The colour of the growth plan's tip path (magenta: apart from the body's
+/// green, the obstacles' red, the reference's blue and the prediction's
+/// orange).
+pub const GROWTH_PLAN_RGB: (f64, f64, f64) = (0.8, 0.15, 0.75);
+
 /// The scene at log time `stamp_ns`: the body of `q`, the obstacles, the
-/// reference points (a line) and the predicted tips (a line), when given.
-pub fn scene_update(
-    setup: &SceneSetup,
-    stamp_ns: u64,
-    q: &Shape,
-    reference: &[Vector3<f64>],
-    plan: Option<&[Vector3<f64>]>,
-) -> Value {
+/// reference points, the predicted tips and the growth plan (lines).
+pub fn scene_update(setup: &SceneSetup, stamp_ns: u64, q: &Shape, paths: &Paths<'_>) -> Value {
+    let Paths {
+        reference,
+        predicted: plan,
+        growth,
+    } = *paths;
     let body = backbone(&setup.layout, q);
     let tip = body.last().copied().unwrap_or_default();
     let mut entities = vec![entity(
@@ -154,6 +169,15 @@ pub fn scene_update(
             "predicted_path",
             stamp_ns,
             vec![line_strip(&path, 0.008, color(1.0, 0.55, 0.0, 1.0))],
+            Vec::new(),
+        ));
+    }
+    if !growth.is_empty() {
+        let (r, g, b) = GROWTH_PLAN_RGB;
+        entities.push(entity(
+            "growth_plan",
+            stamp_ns,
+            vec![line_strip(growth, 0.005, color(r, g, b, 0.9))],
             Vec::new(),
         ));
     }

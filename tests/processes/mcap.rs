@@ -2,7 +2,8 @@
 //! crate and with the official Python reader (`pip install mcap`), message
 //! counts equal to the CSV rows, every schema valid JSON and every message
 //! carrying its schema's required fields; the Foxglove layout in `docs/`
-//! names only topics a recording has.
+//! names only topics a recording has; a run with the growth planner records
+//! its plans.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -240,6 +241,83 @@ fn run_mcap_counts_equal_the_csv_rows() {
     assert_eq!(with_path, scenes.len(), "every scene shows its step's path");
     let s = crate::support::summary(&out);
     assert_eq!(s["windows_received"], 30);
+}
+
+/// A lockstep `sprout run` of `two-section-around` (planner on; the budget
+/// raised so a loaded machine still plans): every planning attempt is in
+/// `growth_plans.csv`, `summary.json` and `run.mcap`'s
+/// `/reference/growth_plan` (the same count), the first one found with a
+/// path that ends at the goal, and the scenes after it draw the plan.
+#[test]
+fn run_records_the_growth_plans() {
+    let dir = tmp("mcap-growth");
+    let sc = edit_scenario(&dir, "short.toml", "two-section-around", |s| {
+        s.duration = 2.0;
+        s.planner.time_budget_ms = 2000.0;
+    });
+    let goal = match crate::support::scenario("two-section-around").reference {
+        sprout_common::scenario::ReferenceSpec::Goal { position } => position,
+        other => panic!("two-section-around has a goal, not {other:?}"),
+    };
+    let out = dir.join("out");
+    run_ok(
+        &dir,
+        &[
+            "run",
+            sc.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+            "--no-plots",
+            "--instance",
+            &crate::support::instance("mcapg"),
+        ],
+        Duration::from_secs(120),
+    );
+    let r = read(&out.join("run.mcap"));
+    let n = rows(&out.join("growth_plans.csv"));
+    assert!(n >= 1, "no growth plan recorded");
+    assert_eq!(r.counts["/reference/growth_plan"], n);
+    assert_eq!(r.schemas["/reference/growth_plan"], "sprout.GrowthPlan");
+    let s = crate::support::summary(&out);
+    assert_eq!(s["growth_plans_received"], n as u64, "{s}");
+    assert_eq!(s["planner"]["attempts"], n as u64, "{s}");
+    assert!(s["planner"]["plans_made"].as_u64().unwrap() >= 1, "{s}");
+    let bytes = std::fs::read(out.join("run.mcap")).unwrap();
+    let messages: Vec<_> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .collect();
+    let json_of = |m: &mcap::Message| -> Value { serde_json::from_slice(&m.data).unwrap() };
+    let first = messages
+        .iter()
+        .find(|m| m.channel.topic == "/reference/growth_plan")
+        .map(json_of)
+        .unwrap();
+    assert_eq!(first["status"], "found", "{first}");
+    assert_eq!(first["seq"], 1, "{first}");
+    let tips = first["tips"].as_array().unwrap();
+    assert!(tips.len() >= 2, "{first}");
+    assert_eq!(tips.len(), first["times"].as_array().unwrap().len());
+    let end = tips.last().unwrap();
+    let miss = (0..3)
+        .map(|i| (end[["x", "y", "z"][i]].as_f64().unwrap() - goal[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(miss < 0.02, "the plan ends {miss} m from the goal: {first}");
+    let drawn = messages
+        .iter()
+        .filter(|m| m.channel.topic == "/scene")
+        .map(json_of)
+        .filter(|v| {
+            v["entities"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|e| e["id"] == "growth_plan")
+        })
+        .count();
+    assert!(drawn >= 1, "no scene draws the growth plan");
 }
 
 /// The official Python reader (`pip install mcap`), skipped as

@@ -67,7 +67,11 @@ fn record_lockstep(
     duration: f64,
 ) -> (crate::support::TempDir, std::path::PathBuf, String) {
     let dir = tmp(tag);
-    let sc = edit_scenario(&dir, "short.toml", scenario, |s| s.duration = duration);
+    // A growth planner's budget raised, so a loaded machine still plans.
+    let sc = edit_scenario(&dir, "short.toml", scenario, |s| {
+        s.duration = duration;
+        s.planner.time_budget_ms = 2000.0;
+    });
     let inst = instance(tag);
     let out = dir.join("rec");
     let mut recorder = spawn_sprout(
@@ -127,12 +131,24 @@ fn record_hand_started_lockstep_run_loses_nothing() {
 }
 
 /// A two-section robot recorded without `--scenario`: the CSV columns
-/// follow the section count the messages carry (every q and u entry kept).
+/// follow the section count the messages carry (every q and u entry kept),
+/// and the reference's growth plans are recorded, the first one found.
 #[test]
 fn record_of_a_two_section_robot_keeps_every_entry() {
-    let (_dir, out, _log) = record_lockstep("rec2", "two-section-around", 2.0);
+    let (_dir, out, log) = record_lockstep("rec2", "two-section-around", 2.0);
     assert_complete(&out, "states", "states.csv", "/plant/state", Some(21));
     assert_complete(&out, "inputs", "inputs.csv", "/controller/input", Some(20));
+    assert_complete(
+        &out,
+        "growth_plans",
+        "growth_plans.csv",
+        "/reference/growth_plan",
+        None,
+    );
+    let growth = std::fs::read_to_string(out.join("growth_plans.csv")).unwrap();
+    let first: Vec<_> = growth.lines().nth(1).unwrap().split(',').collect();
+    assert_eq!((first[0], first[4]), ("1", "found"), "{growth}");
+    assert!(log.contains(" growth plans (0 lost)"), "{log}");
     let text = std::fs::read_to_string(out.join("states.csv")).unwrap();
     let mut lines = text.lines();
     let header: Vec<_> = lines.next().unwrap().split(',').collect();
@@ -254,6 +270,96 @@ fn echo_prints_json_lines() {
     // The plant kept running meanwhile and saw the listeners come.
     let log = plant.kill_and_stderr();
     assert!(!log.contains("watchdog: no fresh input"), "{log}");
+}
+
+/// A realtime `two-section-around` (planner on): `sprout monitor` shows the
+/// planner's status and the age of its plan, and `sprout echo growth_plan`
+/// prints the newest attempt (history: it was made before they attached).
+#[test]
+fn monitor_and_echo_show_the_growth_plan() {
+    let dir = tmp("monitor-growth");
+    let sc = edit_scenario(&dir, "long.toml", "two-section-around", |s| {
+        s.duration = 60.0;
+        s.planner.time_budget_ms = 2000.0;
+    });
+    let inst = instance("mong");
+    let link = Link::open("tester", &Instance::new(&inst).unwrap()).unwrap();
+    let states = link.subscriber_with_buffer::<PlantState>(256).unwrap();
+    let _p = start(&PLANT, &inst, &sc, &[]);
+    let _r = start(&REFERENCE, &inst, &sc, &[]);
+    let _c = start(&CONTROLLER, &inst, &sc, &[]);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        if let Some(s) = states.wait_next(Duration::from_millis(50)).unwrap()
+            && s.input_seq > 3
+        {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no inputs
+{}",
+            logs(&dir)
+        );
+    }
+    let path = dir.join("snap.txt");
+    let o = run(
+        &dir,
+        &[
+            "monitor",
+            "--instance",
+            &inst,
+            "--snapshot",
+            "1.0",
+            "--snapshot-out",
+            path.to_str().unwrap(),
+        ],
+        Duration::from_secs(30),
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let snap = std::fs::read_to_string(&path).unwrap();
+    let line = snap
+        .lines()
+        .find(|l| l.contains("growth planner"))
+        .unwrap_or_else(|| {
+            panic!(
+                "no planner line:
+{snap}"
+            )
+        });
+    assert!(
+        line.contains("growth planner found  plan age "),
+        "{line}
+{snap}"
+    );
+    let row = snap
+        .lines()
+        .find(|l| {
+            l.trim_start_matches('│')
+                .trim_start()
+                .starts_with("growth plan ")
+        })
+        .unwrap_or_else(|| {
+            panic!(
+                "no growth plan row:
+{snap}"
+            )
+        });
+    assert!(
+        !row.contains("never"),
+        "{row}
+{snap}"
+    );
+    let o = run(
+        &dir,
+        &["echo", "growth_plan", "--instance", &inst, "--count", "1"],
+        Duration::from_secs(30),
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    let m: Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
+    assert_eq!(m["status"], "found", "{m}");
+    assert!(m["tips"].as_array().unwrap().len() >= 2, "{m}");
 }
 
 /// `sprout monitor --snapshot` on a live system shows every topic; after

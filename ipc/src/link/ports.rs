@@ -140,6 +140,7 @@ fn topic_index(topic: Topic) -> usize {
         Topic::Input => 1,
         Topic::Reference => 2,
         Topic::Plan => 3,
+        Topic::GrowthPlan => 4,
     }
 }
 

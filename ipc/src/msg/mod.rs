@@ -23,7 +23,9 @@
 //! `sprout::ControlInput2`. Version 1 (`sprout::PlantState`,
 //! `sprout::ControlInput`: one section, `[f64; 3]`) is refused by iceoryx2;
 //! the link names both versions in its error ([`wire_version`]).
-//! `ReferenceWindow` and `PredictedPath` are the same in both versions.
+//! `ReferenceWindow` and `PredictedPath` are the same in both versions;
+//! `GrowthPlan` (the reference's growth plan) came with version 2 and has no
+//! older form.
 //!
 //! # Topics and their event services
 //!
@@ -36,6 +38,7 @@
 //! | [`Topic::Input`]     | `sprout/<instance>/input`   | `sprout/<instance>/input/event`   | controller |
 //! | [`Topic::Reference`] | `sprout/<instance>/reference` | `sprout/<instance>/reference/event` | reference |
 //! | [`Topic::Plan`]      | `sprout/<instance>/plan`    | `sprout/<instance>/plan/event`    | controller |
+//! | [`Topic::GrowthPlan`] | `sprout/<instance>/growth_plan` | `sprout/<instance>/growth_plan/event` | reference |
 //!
 //! Why the pairing: an iceoryx2 `Subscriber` has no file descriptor and
 //! cannot block. The only iceoryx2 port a process can sleep on is an event
@@ -75,6 +78,7 @@ macro_rules! message_on_topic {
 }
 
 mod clock;
+mod growth;
 mod input;
 mod names;
 mod plan;
@@ -82,6 +86,9 @@ mod state;
 mod window;
 
 pub use clock::{elapsed_since_ns, now_ns};
+pub use growth::{
+    GROWTH_PLAN_POINTS, GROWTH_PLAN_REASON_LEN, GrowthPlan, PlannerStatus, UnreachableReason,
+};
 pub use input::ControlInput;
 pub use names::*;
 pub use plan::PredictedPath;
@@ -107,14 +114,16 @@ pub const WIRE_VERSION: u32 = 2;
 
 /// The wire version a Sprout message type name belongs to (`None`: not a
 /// Sprout type name). `sprout::ReferenceWindow` and `sprout::PredictedPath`
-/// are in every version; they report the current one.
+/// are in every version; they report the current one, as does
+/// `sprout::GrowthPlan`.
 pub fn wire_version(type_name: &str) -> Option<u32> {
     match type_name {
         "sprout::PlantState" | "sprout::ControlInput" => Some(1),
         "sprout::PlantState2"
         | "sprout::ControlInput2"
         | "sprout::ReferenceWindow"
-        | "sprout::PredictedPath" => Some(WIRE_VERSION),
+        | "sprout::PredictedPath"
+        | "sprout::GrowthPlan" => Some(WIRE_VERSION),
         _ => None,
     }
 }
@@ -154,6 +163,14 @@ const _: () = {
     assert!(align_of::<PredictedPath>() == 8);
     assert!(offset_of!(PredictedPath, len) == 40);
     assert!(offset_of!(PredictedPath, tips) == 48);
+    assert!(GROWTH_PLAN_POINTS == 64 && GROWTH_PLAN_REASON_LEN == 64);
+    assert!(size_of::<GrowthPlan>() == 6792 && align_of::<GrowthPlan>() == 8);
+    assert!(offset_of!(GrowthPlan, status) == 48);
+    assert!(offset_of!(GrowthPlan, len) == 64);
+    assert!(offset_of!(GrowthPlan, reason) == 72);
+    assert!(offset_of!(GrowthPlan, times) == 136);
+    assert!(offset_of!(GrowthPlan, tips) == 648);
+    assert!(offset_of!(GrowthPlan, configurations) == 2184);
 };
 
 fn vec3(a: &[f64; 3]) -> Vector3<f64> {
@@ -228,6 +245,39 @@ mod tests {
         assert_eq!(p.len as usize, MAX_HORIZON);
         p.set_tips(&[]);
         assert_eq!((p.len, p.tips[0]), (0, [0.0; 3]));
+    }
+
+    #[test]
+    fn growth_plan_round_trip() {
+        let mut m = GrowthPlan::EMPTY;
+        assert_eq!(m.status(), PlannerStatus::None);
+        let q = Shape::from_fn(|i, _| i as f64);
+        let points: Vec<_> = (0..3)
+            .map(|k| (k as f64 * 0.5, Vector3::new(k as f64, 0.0, 1.0), q))
+            .collect();
+        m.set_path(points.clone());
+        assert_eq!(m.points(), 3);
+        assert_eq!(m.tips().nth(2), Some(points[2].1));
+        assert_eq!(m.configurations().next(), Some(q));
+        assert_eq!((m.times[1], m.times[3]), (0.5, 0.0));
+        m.set_path(std::iter::repeat_n(points[0], GROWTH_PLAN_POINTS + 3));
+        assert_eq!(m.points(), GROWTH_PLAN_POINTS);
+        m.set_path([]);
+        assert_eq!((m.len, m.tips[0]), (0, [0.0; 3]));
+        m.set_reason("start penetrates obstacle 2");
+        assert_eq!(m.reason(), "start penetrates obstacle 2");
+        let long = "é".repeat(40);
+        m.set_reason(&long);
+        assert_eq!(m.reason(), "é".repeat(32));
+        assert_eq!(PlannerStatus::from_code(4), PlannerStatus::StartInCollision);
+        assert_eq!(PlannerStatus::from_code(99), PlannerStatus::InvalidInput);
+        assert_eq!(
+            UnreachableReason::from_code(4),
+            Some(UnreachableReason::GoalBlocked)
+        );
+        for s in PlannerStatus::ALL {
+            assert_eq!(PlannerStatus::from_code(s as u32), s);
+        }
     }
 
     #[test]

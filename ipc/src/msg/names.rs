@@ -151,11 +151,20 @@ pub enum Topic {
     /// [`PredictedPath`](super::PredictedPath), controller → recorder,
     /// viewers (nobody in the loop reads it).
     Plan,
+    /// [`GrowthPlan`](super::GrowthPlan), reference → recorder, viewers: each
+    /// growth-planning attempt (nobody in the loop reads it).
+    GrowthPlan,
 }
 
 impl Topic {
     /// Every topic, in the order of `--export all`.
-    pub const ALL: [Topic; 4] = [Topic::State, Topic::Input, Topic::Reference, Topic::Plan];
+    pub const ALL: [Topic; 5] = [
+        Topic::State,
+        Topic::Input,
+        Topic::Reference,
+        Topic::Plan,
+        Topic::GrowthPlan,
+    ];
 
     /// Last path segment of the service name.
     pub const fn as_str(self) -> &'static str {
@@ -164,6 +173,7 @@ impl Topic {
             Topic::Input => "input",
             Topic::Reference => "reference",
             Topic::Plan => "plan",
+            Topic::GrowthPlan => "growth_plan",
         }
     }
 

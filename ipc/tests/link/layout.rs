@@ -7,7 +7,8 @@ use nalgebra::Vector3;
 use sprout_common::scenario::MAX_HORIZON;
 use sprout_common::sections::{Shape, shape_from3};
 use sprout_ipc::msg::{
-    ControlInput, Message, PlantFlags, PlantState, PredictedPath, ReferenceWindow, Topic,
+    ControlInput, GROWTH_PLAN_POINTS, GrowthPlan, Message, PlantFlags, PlantState, PredictedPath,
+    ReferenceWindow, Topic,
 };
 
 use crate::state;
@@ -96,6 +97,37 @@ fn predicted_path_layout_is_pinned() {
 }
 
 #[test]
+fn growth_plan_layout_is_pinned() {
+    assert_eq!(GROWTH_PLAN_POINTS, 64);
+    assert_eq!(size_of::<GrowthPlan>(), 6792);
+    assert_eq!(align_of::<GrowthPlan>(), 8);
+    assert_eq!(offset_of!(GrowthPlan, seq), 0);
+    assert_eq!(offset_of!(GrowthPlan, stamp_ns), 8);
+    assert_eq!(offset_of!(GrowthPlan, window_seq), 16);
+    assert_eq!(offset_of!(GrowthPlan, made_at), 24);
+    assert_eq!(offset_of!(GrowthPlan, planning_time), 32);
+    assert_eq!(offset_of!(GrowthPlan, duration), 40);
+    assert_eq!(offset_of!(GrowthPlan, status), 48);
+    assert_eq!(offset_of!(GrowthPlan, detail), 52);
+    assert_eq!(offset_of!(GrowthPlan, sections), 56);
+    assert_eq!(offset_of!(GrowthPlan, knots), 60);
+    assert_eq!(offset_of!(GrowthPlan, len), 64);
+    assert_eq!(offset_of!(GrowthPlan, _reserved), 68);
+    assert_eq!(offset_of!(GrowthPlan, reason), 72);
+    assert_eq!(offset_of!(GrowthPlan, times), 136);
+    assert_eq!(offset_of!(GrowthPlan, tips), 648);
+    assert_eq!(offset_of!(GrowthPlan, configurations), 2184);
+    assert_eq!(
+        unsafe { <GrowthPlan as ZeroCopySend>::type_name() },
+        "sprout::GrowthPlan"
+    );
+    assert_eq!(
+        sprout_ipc::msg::wire_version("sprout::GrowthPlan"),
+        Some(sprout_ipc::msg::WIRE_VERSION)
+    );
+}
+
+#[test]
 fn plant_flags_are_distinct_bits() {
     let all = [
         PlantFlags::SAFE_INPUT,
@@ -148,4 +180,10 @@ fn message_topics_match_their_types() {
     assert_eq!(ControlInput::TOPIC, Topic::Input);
     assert_eq!(ReferenceWindow::TOPIC, Topic::Reference);
     assert_eq!(PredictedPath::TOPIC, Topic::Plan);
+    assert_eq!(GrowthPlan::TOPIC, Topic::GrowthPlan);
+    let names: Vec<_> = Topic::ALL.iter().map(|t| t.as_str()).collect();
+    assert_eq!(
+        names,
+        ["state", "input", "reference", "plan", "growth_plan"]
+    );
 }

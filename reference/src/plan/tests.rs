@@ -132,3 +132,33 @@ fn without_a_plan_the_goal_is_the_reference_and_retries_wait() {
         FollowEvent::Failed(_)
     ));
 }
+
+#[test]
+fn display_times_keep_every_knot_and_share_the_rest_by_duration() {
+    let t = display_times(&[0.0, 1.0, 4.0], 10);
+    assert_eq!(t.len(), 10);
+    for knot in [0.0, 1.0, 4.0] {
+        assert!(t.contains(&knot), "{t:?}");
+    }
+    assert!(t.windows(2).all(|w| w[1] > w[0]), "{t:?}");
+    // 7 spare points: 1.75 and 5.25 by duration → 2 and 5.
+    assert_eq!(t.iter().filter(|&&x| x < 1.0).count(), 3, "{t:?}");
+    let many: Vec<f64> = (0..100).map(f64::from).collect();
+    let u = display_times(&many, 5);
+    assert_eq!(u, [0.0, 24.75, 49.5, 74.25, 99.0]);
+    assert_eq!(display_times(&[0.0], 8), [0.0]);
+    assert!(display_times(&[], 8).is_empty());
+    assert_eq!(display_times(&[0.0, 0.0], 8), [0.0, 0.0]);
+}
+
+#[test]
+fn display_points_follow_the_plan() {
+    let (_field, f) = planned();
+    let plan = f.plan().unwrap();
+    let pts = display_points(plan, 64);
+    assert_eq!(pts.len(), 64.max(plan.knots().len().min(64)));
+    let (t_end, tip_end, _) = pts[pts.len() - 1];
+    assert_eq!(t_end, plan.duration());
+    assert!((tip_end - plan.tip_at(plan.duration())).norm() < 1e-12);
+    assert_eq!(pts[0].2, plan.knots()[0].q);
+}

@@ -208,7 +208,8 @@ pub fn display_times(knot_times: &[f64], max: usize) -> Vec<f64> {
         return Vec::new();
     };
     let total = last - first;
-    if max < 2 || k < 2 || !(total > 0.0) {
+    // A zero or NaN duration has nothing between its knots to show.
+    if max < 2 || k < 2 || total.is_nan() || total <= 0.0 {
         return knot_times.iter().copied().take(max).collect();
     }
     if k >= max {

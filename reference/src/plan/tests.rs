@@ -156,7 +156,7 @@ fn display_points_follow_the_plan() {
     let (_field, f) = planned();
     let plan = f.plan().unwrap();
     let pts = display_points(plan, 64);
-    assert_eq!(pts.len(), 64.max(plan.knots().len().min(64)));
+    assert_eq!(pts.len(), 64);
     let (t_end, tip_end, _) = pts[pts.len() - 1];
     assert_eq!(t_end, plan.duration());
     assert!((tip_end - plan.tip_at(plan.duration())).norm() < 1e-12);

@@ -8,18 +8,16 @@
 //! never larger than the grid measure of `shape_body_clearance`.
 //!
 //! Along a segment `q(λ) = q_a + λ(q_b − q_a)` every body point moves at
-//! most `M = Σ_i L_i |Δq_i|` per unit λ ([`Segment::speed_bound`]), hence
+//! most `M = Σ_i L_i |Δq_i|` per unit λ ([`Segment::speed_bound`], the
+//! bound of `sprout_common::sections::segment_speed_bound`), hence
 //! `g(q(λ))` is `M`-Lipschitz in λ. [`Checker::certify`] walks the segment
 //! with steps `(g(q_k) − target)/M`: each step stays inside the region
 //! where `g ≥ target` is proven, so the whole segment is certified, with no
 //! sampling gap, once the walk passes λ = 1.
 
 use nalgebra::{Matrix3, Vector3};
-use sprout_common::sections::{MAX_SECTIONS, SectionLayout, Shape};
+use sprout_common::sections::{self, MAX_SECTIONS, SectionLayout, Shape};
 use sprout_common::{Obstacle, ShapeBounds, kinematics};
-
-/// Largest value of `c(θ) = (1 − cos θ)/θ` (at θ ≈ 2.3311), rounded up.
-const VERSINE_RATIO_MAX: f64 = 0.7247;
 
 /// One section placed in the world: its base frame and own `[ℓ, θ, φ]`.
 #[derive(Debug, Clone, Copy)]
@@ -182,30 +180,10 @@ pub(crate) struct Segment<'a> {
 
 impl Segment<'_> {
     /// `M`: a bound on `‖∂b(σ; q(λ))/∂λ‖` for every body point (tip
-    /// included) and every λ ∈ [0, 1]. With `ℓ_j` the section lengths (the
-    /// distal one at the larger end's `s`), `A_j = Σ_{i>j} ℓ_i` the body
-    /// beyond section j and `θ̄_j = max(|θ_j(a)|, |θ_j(b)|)`:
-    /// `‖∂b/∂s‖ ≤ 1`, `‖∂b/∂θ_j‖ ≤ ℓ_j/2 + A_j` (the section's own arc
-    /// moves ≤ ℓ/2, the rest turns about a unit axis) and
-    /// `‖∂b/∂φ_j‖ ≤ ℓ_j·min(θ̄_j/2, c_max) + min(θ̄_j, 2)·A_j` (the arc's
-    /// distance from its base axis; the rest turns at `‖z_j − z_{j+1}‖ =
-    /// 2|sin(θ_j/2)|`).
+    /// included) and every λ ∈ [0, 1]
+    /// ([`sections::segment_speed_bound`], exact: no smoothing).
     pub(crate) fn speed_bound(&self, layout: &SectionLayout) -> f64 {
-        let n = layout.sections();
-        let s = self.a[0].max(self.b[0]);
-        let mut m = (self.b[0] - self.a[0]).abs();
-        let mut beyond = 0.0;
-        for j in (0..n).rev() {
-            let len = layout.length(j, s);
-            let (it, ip) = (SectionLayout::theta_index(j), SectionLayout::phi_index(j));
-            let th = self.a[it].abs().max(self.b[it].abs());
-            let l_theta = 0.5 * len + beyond;
-            let l_phi = len * (0.5 * th).min(VERSINE_RATIO_MAX) + th.min(2.0) * beyond;
-            m +=
-                l_theta * (self.b[it] - self.a[it]).abs() + l_phi * (self.b[ip] - self.a[ip]).abs();
-            beyond += len;
-        }
-        m
+        sections::segment_speed_bound(layout, self.a, self.b, 0.0).value
     }
 
     /// `q(λ)`.
@@ -288,7 +266,6 @@ impl Checker<'_> {
 mod tests {
     use super::*;
     use sprout_common::rng::SplitMix64;
-    use sprout_common::sections;
 
     fn random_shape(rng: &mut SplitMix64, layout: &SectionLayout) -> Shape {
         Shape::from_fn(|i, _| match i {

@@ -13,7 +13,8 @@
 //! The layout is here; `frames` chains the sections' transforms,
 //! `derivatives` differentiates a body point through that chain, `forward`
 //! is the public kinematics and Jacobians built on it, `clearance` the
-//! nearest body point and the dense clearance to obstacles.
+//! nearest body point and the dense clearance to obstacles, `speed` the
+//! bound on the body's motion along a configuration segment.
 
 use nalgebra::{SVector, Vector3};
 
@@ -45,6 +46,7 @@ mod clearance;
 mod derivatives;
 mod forward;
 mod frames;
+mod speed;
 
 pub use clearance::{
     SectionClosest, closest_body_point, shape_body_clearance, shape_closest_body_point,
@@ -53,6 +55,7 @@ pub use forward::{
     body_hessians, body_jacobian, body_point, body_tangent, body_tangent_jacobian,
     shape_body_point, shape_tip, shape_tip_jacobian, tip, tip_hessians, tip_jacobian,
 };
+pub use speed::{SpeedBound, VERSINE_RATIO_MAX, segment_speed_bound};
 
 /// Most sections a robot may have (messages carry this many).
 pub const MAX_SECTIONS: usize = 4;

@@ -10,6 +10,7 @@ use sprout_common::sections::{self, SectionClosest, SectionLayout};
 use super::NmpcConfig;
 use super::prediction::{Block, Prediction, Q, q_at};
 use super::reach::RowGroups;
+use super::swept::{self, Part};
 use crate::sparse::{Pattern, PatternBuilder};
 
 /// One inequality row `a(x) ≤ b` of the QP, in the order of `A`'s rows.
@@ -43,21 +44,47 @@ pub(super) enum Row {
     /// (docs/model.md §7) — linearised at that point (Danskin: the gradient of a
     /// minimum over a fixed set is the gradient at the minimiser).
     Body { k: usize, j: usize },
+    /// The segment `q_{k−1} → q_k` keeps the body (or the tip) clear of
+    /// obstacle j (`swept`): rows of stages k − 1 and k (q_0 = q̂).
+    Swept { k: usize, j: usize, part: Part },
 }
 
 /// The obstacle rows of one stage for obstacle j: the tip row in tip mode;
 /// in body mode the body row, plus the tip row when `r_tip > r_body` (the
-/// body row covers σ = 1 with `r_body` otherwise).
+/// body row covers σ = 1 with `r_body` otherwise). At stage 1 they are the
+/// swept rows of the segment `q̂ → q_1` (`swept`), which imply the stage's
+/// own: that segment is the motion the step applies, and every later one
+/// is planned again, as the first, before it runs.
 fn obstacle_rows(cfg: &NmpcConfig, k: usize, j: usize, rows: &mut Vec<Row>) {
     match cfg.avoid {
         AvoidMode::Tip => rows.push(Row::Obstacle { k, j }),
-        AvoidMode::Body => {
+        AvoidMode::Body if k > 1 => {
             rows.push(Row::Body { k, j });
             if cfg.tip_radius > cfg.body_radius {
                 rows.push(Row::Obstacle { k, j });
             }
         }
+        AvoidMode::Body => {
+            rows.push(Row::Swept {
+                k,
+                j,
+                part: Part::Body,
+            });
+            if cfg.tip_radius > cfg.body_radius {
+                rows.push(Row::Swept {
+                    k,
+                    j,
+                    part: Part::Tip,
+                });
+            }
+        }
     }
+}
+
+/// The stages whose configurations a swept row ending at stage k depends
+/// on: k − 1 (unless it is q̂) and k.
+fn swept_stages(k: usize) -> std::ops::RangeInclusive<usize> {
+    k.saturating_sub(1).max(1)..=k
 }
 
 /// `∇d(q)` of the body distance `d(q) = min_{i,σ} ‖b_i(σ; q) − c‖`
@@ -249,6 +276,13 @@ impl<const NQ: usize> Constraints<NQ> {
                         ab.add(r, NQ * (k - 1) + col);
                     }
                 }
+                Row::Swept { k, .. } => {
+                    for mstage in swept_stages(k) {
+                        for col in 0..NQ {
+                            ab.add(r, NQ * (mstage - 1) + col);
+                        }
+                    }
+                }
                 Row::Tip { k, .. } | Row::Obstacle { k, .. } => {
                     for mstage in deps(k) {
                         for col in 0..NQ {
@@ -292,6 +326,13 @@ impl<const NQ: usize> Constraints<NQ> {
                 Row::Body { k, .. } => {
                     for col in 0..NQ {
                         row_pos.push(a.pos(r, NQ * (k - 1) + col));
+                    }
+                }
+                Row::Swept { k, .. } => {
+                    for mstage in swept_stages(k) {
+                        for col in 0..NQ {
+                            row_pos.push(a.pos(r, NQ * (mstage - 1) + col));
+                        }
                     }
                 }
                 Row::Tip { k, .. } | Row::Obstacle { k, .. } => {
@@ -339,20 +380,29 @@ impl<const NQ: usize> Constraints<NQ> {
                 continue;
             }
             let (cols, vals, len) = self.row_entries(r);
-            if len == 0 {
-                *k = true;
-                continue;
-            }
-            let mut most = 0.0;
-            for i in 0..len {
-                let (stage, axis) = (cols[i] / NQ + 1, cols[i] % NQ);
+            let largest = |col: usize, val: f64| {
+                let (stage, axis) = (col / NQ + 1, col % NQ);
                 let reach = stage as f64 * cfg.ts;
-                let q = if vals[i] >= 0.0 {
+                let q = if val >= 0.0 {
                     q_hat[axis] + reach * hi[axis]
                 } else {
                     q_hat[axis] + reach * lo[axis]
                 };
-                most += vals[i] * q;
+                val * q
+            };
+            let mut most = 0.0;
+            if len == 0 {
+                // A swept row of two stages: each stage has its own box.
+                if !matches!(self.rows[r], Row::Swept { .. }) {
+                    *k = true;
+                    continue;
+                }
+                for &pos in &self.row_pos[self.row_start[r]..self.row_start[r + 1]] {
+                    most += largest(self.a.cols[pos], self.a.matrix.nzval[pos]);
+                }
+            }
+            for i in 0..len {
+                most += largest(cols[i], vals[i]);
             }
             *k = !(most < b[r] - 1e-9 * (1.0 + b[r].abs()));
         }
@@ -451,6 +501,10 @@ impl<const NQ: usize> Constraints<NQ> {
                         sections::closest_body_point(&cfg.layout, &q, &o.center_vector()).distance;
                     o.radius + cfg.body_radius - d
                 }
+                Row::Swept { k, j, part } => {
+                    let (qa, qb) = (q_at(x, q_hat, k - 1), q_at(x, q_hat, k));
+                    swept::value(cfg, part, &qa, &qb, &obstacles[j])
+                }
             };
         }
     }
@@ -477,6 +531,21 @@ impl<const NQ: usize> Constraints<NQ> {
                     }
                     continue;
                 }
+                Row::Swept { k, j, part } => {
+                    let (qa, qb) = (&pred.q[k - 1], &pred.q[k]);
+                    let (ga, gb) = swept::gradient(&pred.layout, part, qa, qb, &obstacles[j]);
+                    let mut pos = self.row_start[ri];
+                    for (stage, g) in [(k - 1, ga), (k, gb)] {
+                        if stage == 0 {
+                            continue;
+                        }
+                        for col in 0..NQ {
+                            self.a.matrix.nzval[self.row_pos[pos]] = g[col];
+                            pos += 1;
+                        }
+                    }
+                    continue;
+                }
                 _ => continue,
             };
             let start = self.row_start[ri];
@@ -496,7 +565,7 @@ impl<const NQ: usize> Constraints<NQ> {
         for (ri, row) in self.rows.iter().enumerate() {
             if !matches!(
                 row,
-                Row::Tip { .. } | Row::Obstacle { .. } | Row::Body { .. }
+                Row::Tip { .. } | Row::Obstacle { .. } | Row::Body { .. } | Row::Swept { .. }
             ) {
                 continue;
             }
@@ -572,6 +641,20 @@ impl<const NQ: usize> Constraints<NQ> {
                 Row::Body { k, j } => {
                     let hess = body_distance_hessian(&pred.layout, &pred.q[k], &obstacles[j]);
                     blocks[(k - 1) * nh + (k - 1)] -= zr * hess;
+                }
+                Row::Swept { k, j, part } => {
+                    // Both distances' curvature, and M's as `swept` says.
+                    for stage in swept_stages(k) {
+                        let q = &pred.q[stage];
+                        let hess = part.hessian(&pred.layout, q, &obstacles[j]);
+                        blocks[(stage - 1) * nh + (stage - 1)] -= zr * hess;
+                    }
+                    if k == 1 {
+                        let kink = swept::kink_curvature(&pred.layout, &pred.q[0], &pred.q[1]);
+                        for i in 0..NQ {
+                            blocks[0][(i, i)] += zr * kink[i];
+                        }
+                    }
                 }
                 _ => {}
             }

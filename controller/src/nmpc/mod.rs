@@ -116,8 +116,11 @@ mod reach;
 mod shapes;
 mod sqp;
 mod step;
+mod swept;
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_swept;
 #[cfg(test)]
 mod warm_start_tests;
 

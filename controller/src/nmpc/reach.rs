@@ -11,6 +11,7 @@ use sprout_common::sections::SectionLayout;
 use super::NmpcConfig;
 use super::constraints::axis_kind;
 use super::prediction::Q;
+use super::swept;
 
 /// A set of row groups that can be left out of a step's QP when no plan
 /// within the input bounds can reach them (see [`required_groups`]).
@@ -83,8 +84,11 @@ fn length_bound(layout: &SectionLayout, s_abs: f64) -> f64 {
 /// `‖c_o‖ − r_o` (its [`obstacle_key`]) exceeds this: every body point (and
 /// the tip) lies within the robot's length of the base (chord ≤ arc; the
 /// proximal lengths plus `|s|`), and `s` moves at most `N·Ts·u_max` — the
-/// reasoning of the tip-bound rows — plus the largest tube radius. NaN
-/// when nothing is provably out of reach.
+/// reasoning of the tip-bound rows — plus the largest tube radius. In body
+/// mode the swept rows ask `g(q_{k−1}) + g(q_k) ≥ M`, so the clearance
+/// beyond the reach must also cover half of the largest M of a step
+/// ([`swept::step_motion_bound`]). NaN when nothing is provably out of
+/// reach.
 pub(super) fn reach_threshold<const NQ: usize>(cfg: &NmpcConfig, q_hat: &Q<NQ>) -> f64 {
     let b = &cfg.bounds;
     let reach = cfg.horizon as f64 * cfg.ts;
@@ -93,7 +97,9 @@ pub(super) fn reach_threshold<const NQ: usize>(cfg: &NmpcConfig, q_hat: &Q<NQ>) 
     let s_abs = length_bound(&cfg.layout, hi.abs().max(lo.abs()));
     let r = match cfg.avoid {
         AvoidMode::Tip => cfg.tip_radius,
-        AvoidMode::Body => cfg.tip_radius.max(cfg.body_radius),
+        AvoidMode::Body => {
+            cfg.tip_radius.max(cfg.body_radius) + 0.5 * swept::step_motion_bound(cfg, q_hat)
+        }
     };
     s_abs + r
 }

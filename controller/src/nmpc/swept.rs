@@ -1,0 +1,179 @@
+//! The obstacle rows between consecutive stages (docs/model.md §6): the
+//! body swept along the straight configuration segment `q_{k−1} → q_k`
+//! (the plant holds the input over a period, so q moves on that segment)
+//! keeps clear of every obstacle, not only at the stages.
+//!
+//! Along the segment every body point moves at most `M(q_{k−1}, q_k)` per
+//! unit λ ([`sections::segment_speed_bound`]), so the clearance
+//! `g(λ) = d(q(λ)) − R` (body distance `d`, a minimum over the body of
+//! `M`-Lipschitz distances, is `M`-Lipschitz itself) stays above
+//! `(g(0) + g(1) − M)/2`. The row
+//! `2R − d(q_{k−1}) − d(q_k) + M(q_{k−1}, q_k) ≤ 0` therefore clears the
+//! whole segment; it also implies `g ≥ 0` at both ends
+//! (`|g(1) − g(0)| ≤ M`), so it replaces the stage rows. M is smoothed by
+//! [`SMOOTHING`] (still an upper bound). The same row with the tip
+//! distance and `r_tip` covers a tip radius larger than the body's.
+//!
+//! The controller puts this row on the segment `q̂ → q_1` only, the
+//! motion a step applies (`constraints::obstacle_rows`); later stages
+//! keep the stage rows, and are planned again as a first segment before
+//! they run. Stopping keeps the row feasible (M(q̂, q̂) is of order ε).
+//!
+//! Derivatives: the distances' gradients and curvature are the stage
+//! rows' (exact, Danskin with the envelope term); M's gradient is exact.
+//! Of M's curvature the Lagrangian Hessian takes the smoothed `|Δq_i|`
+//! terms' own (`SpeedBound::kink_b`: where M bends fastest, and without
+//! which SQP steps zigzag across `Δq_i = 0`); the coefficients' curvature
+//! through `s̄` and `θ̄` is left out (Gauss-Newton in them). A row of two
+//! stages would couple different entries of both, which P's pattern
+//! (stage blocks and the per-entry Δu coupling) does not hold.
+
+use nalgebra::Matrix3;
+use sprout_common::Obstacle;
+use sprout_common::sections::{self, SectionLayout, VERSINE_RATIO_MAX};
+
+use super::NmpcConfig;
+use super::constraints::{body_distance_gradient, body_distance_hessian};
+use super::prediction::{Block, Q};
+
+/// ε of the smoothed speed bound (m, rad): entries moving more than ε in
+/// a step count exactly; slower ones as `(Δ² + ε²)/(2ε)`, at most ε/2 too
+/// much (a step at rest keeps ε/2 per unit coefficient, about a
+/// millimetre for a metre-long robot). Smaller ε bends M sharply at
+/// `Δq_i = 0`, and the SQP steps zigzag across it.
+pub(super) const SMOOTHING: f64 = 2e-3;
+
+/// Which distance a swept row keeps: the body's (radius `r_body`) or the
+/// tip's (radius `r_tip`, when it is the larger).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Part {
+    Body,
+    Tip,
+}
+
+impl Part {
+    /// `r_j + r_part`.
+    pub fn radius(self, cfg: &NmpcConfig, o: &Obstacle) -> f64 {
+        o.radius
+            + match self {
+                Part::Body => cfg.body_radius,
+                Part::Tip => cfg.tip_radius,
+            }
+    }
+
+    /// The distance of `q`'s body (or tip) to the obstacle's centre.
+    pub fn distance<const NQ: usize>(self, layout: &SectionLayout, q: &Q<NQ>, o: &Obstacle) -> f64 {
+        let c = o.center_vector();
+        match self {
+            Part::Body => sections::closest_body_point(layout, q, &c).distance,
+            Part::Tip => (sections::tip(layout, q) - c).norm(),
+        }
+    }
+
+    /// `∇d(q)`.
+    pub fn gradient<const NQ: usize>(
+        self,
+        layout: &SectionLayout,
+        q: &Q<NQ>,
+        o: &Obstacle,
+    ) -> Q<NQ> {
+        match self {
+            Part::Body => body_distance_gradient(layout, q, o),
+            Part::Tip => {
+                let (p, j) = sections::tip_jacobian(layout, q);
+                let v = p - o.center_vector();
+                j.transpose() * (v / v.norm().max(1e-12))
+            }
+        }
+    }
+
+    /// `∇²d(q)`; for the tip `Jᵀ(I − nnᵀ)J/h + Σ n_i ∇²p_i`.
+    pub fn hessian<const NQ: usize>(
+        self,
+        layout: &SectionLayout,
+        q: &Q<NQ>,
+        o: &Obstacle,
+    ) -> Block<NQ> {
+        match self {
+            Part::Body => body_distance_hessian(layout, q, o),
+            Part::Tip => {
+                let (p, j) = sections::tip_jacobian(layout, q);
+                let v = p - o.center_vector();
+                let h = v.norm().max(1e-9);
+                let n = v / h;
+                let proj = Matrix3::identity() - n * n.transpose();
+                let mut hess = j.transpose() * proj * j / h;
+                for (i, hi) in sections::tip_hessians(layout, q).iter().enumerate() {
+                    hess += hi * n[i];
+                }
+                hess
+            }
+        }
+    }
+}
+
+/// The row's value `2R − d(q_a) − d(q_b) + M(q_a, q_b)` (≤ 0: the segment
+/// is clear).
+pub(super) fn value<const NQ: usize>(
+    cfg: &NmpcConfig,
+    part: Part,
+    qa: &Q<NQ>,
+    qb: &Q<NQ>,
+    o: &Obstacle,
+) -> f64 {
+    let l = &cfg.layout;
+    let m = sections::segment_speed_bound(l, qa, qb, SMOOTHING).value;
+    2.0 * part.radius(cfg, o) - part.distance(l, qa, o) - part.distance(l, qb, o) + m
+}
+
+/// The row's gradient with respect to `q_a` and `q_b`.
+pub(super) fn gradient<const NQ: usize>(
+    layout: &SectionLayout,
+    part: Part,
+    qa: &Q<NQ>,
+    qb: &Q<NQ>,
+    o: &Obstacle,
+) -> (Q<NQ>, Q<NQ>) {
+    let m = sections::segment_speed_bound(layout, qa, qb, SMOOTHING);
+    (
+        m.d_a - part.gradient(layout, qa, o),
+        m.d_b - part.gradient(layout, qb, o),
+    )
+}
+
+/// The part of `∂²M/∂q_b²` the Lagrangian Hessian takes (see the module
+/// doc), a diagonal.
+pub(super) fn kink_curvature<const NQ: usize>(
+    layout: &SectionLayout,
+    qa: &Q<NQ>,
+    qb: &Q<NQ>,
+) -> Q<NQ> {
+    sections::segment_speed_bound(layout, qa, qb, SMOOTHING).kink_b
+}
+
+/// A bound on M over every segment a step can plan from `q_hat` within the
+/// input bounds (∞ when they are unbounded): per stage `|Δq_i| ≤ Ts·ū_i`,
+/// the distal length at most its reach over the horizon and every angle
+/// factor at its cap, each inflated by the smoothing.
+pub(super) fn step_motion_bound<const NQ: usize>(cfg: &NmpcConfig, q_hat: &Q<NQ>) -> f64 {
+    let b = &cfg.bounds;
+    let e = SMOOTHING;
+    let step = |i: usize| cfg.ts * b.u_min[i].abs().max(b.u_max[i].abs()) + e;
+    let reach = cfg.horizon as f64 * cfg.ts;
+    let s_hi = (q_hat[0] + reach * b.u_max[0].max(0.0))
+        .abs()
+        .max((q_hat[0] + reach * b.u_min[0].min(0.0)).abs())
+        + e;
+    let layout = &cfg.layout;
+    let mut m = step(0);
+    let mut beyond = 0.0;
+    for j in (0..layout.sections()).rev() {
+        let len = layout.length(j, s_hi);
+        let l_theta = 0.5 * len + beyond;
+        let l_phi = len * (VERSINE_RATIO_MAX + e) + (2.0 + e) * beyond;
+        m += l_theta * step(SectionLayout::theta_index(j))
+            + l_phi * step(SectionLayout::phi_index(j));
+        beyond += len;
+    }
+    if m.is_nan() { f64::INFINITY } else { m }
+}

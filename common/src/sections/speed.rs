@@ -25,7 +25,7 @@
 //! by `O(ε)` (at most ε/2 per unit coefficient for a step at rest);
 //! ε = 0 is the exact (non-smooth) bound.
 
-use nalgebra::SVector;
+use nalgebra::{SMatrix, SVector};
 
 use super::SectionLayout;
 
@@ -42,10 +42,9 @@ pub struct SpeedBound<const NQ: usize> {
     pub d_a: SVector<f64, NQ>,
     /// `∂M/∂b`.
     pub d_b: SVector<f64, NQ>,
-    /// `∂²M/∂b_i²` of the smoothed `|Δq_i|` terms alone, their
-    /// coefficients held (the diagonal where M bends fastest: `L_i/ε`
-    /// within ε of `Δq_i = 0`, else 0); zero at ε = 0.
-    pub kink_b: SVector<f64, NQ>,
+    /// `∂²M/∂b²` (symmetric; where M is twice differentiable, which for
+    /// ε > 0 is everywhere but `|Δq_i| = ε`).
+    pub hess_b: SMatrix<f64, NQ, NQ>,
 }
 
 /// `|x|` smoothed by ε, with its derivative (the sign at ε = 0).
@@ -62,6 +61,15 @@ fn soft_abs(x: f64, eps: f64) -> (f64, f64) {
     }
     let v = (x * x + eps * eps).sqrt();
     (v, x / v)
+}
+
+/// `∂²/∂x²` of [`soft_abs`] (0 at ε = 0, where it is not defined at 0).
+fn soft_abs_dd(x: f64, eps: f64) -> f64 {
+    if eps == 0.0 {
+        return 0.0;
+    }
+    let v = (x * x + eps * eps).sqrt();
+    eps * eps / (v * v * v)
 }
 
 /// `|x|` from above, exact beyond ε and quadratic within (the Huber
@@ -110,13 +118,17 @@ pub fn segment_speed_bound<const NQ: usize>(
     let n = layout.sections();
     let mut d_a = SVector::<f64, NQ>::zeros();
     let mut d_b = SVector::<f64, NQ>::zeros();
-    let mut kink_b = SVector::<f64, NQ>::zeros();
+    let mut hess_b = SMatrix::<f64, NQ, NQ>::zeros();
     let (s, ds_a, ds_b) = soft_max(a[0], b[0], eps);
-    let (m_s, dm_s, kink_s) = step_abs(b[0] - a[0], eps);
+    // soft_max's ∂²/∂b², and the smoothed mins' ∂²/∂x².
+    let max_dd = |x: f64, y: f64| 0.25 * soft_abs_dd(0.5 * (x - y), eps);
+    let min_dd = |x: f64, c: f64| -0.25 * soft_abs_dd(0.5 * (x - c), eps);
+    let s_bb = max_dd(a[0], b[0]);
+    let (m_s, dm_s, dd_s) = step_abs(b[0] - a[0], eps);
     let mut m = m_s;
     d_a[0] -= dm_s;
     d_b[0] += dm_s;
-    kink_b[0] = kink_s;
+    hess_b[(0, 0)] += dd_s;
     // ∂M/∂s̄, through the lengths (only the distal one depends on s).
     let mut dm_dsbar = 0.0;
     let (mut beyond, mut dbeyond) = (0.0, 0.0);
@@ -131,20 +143,35 @@ pub fn segment_speed_bound<const NQ: usize>(
         let (m2, dm2) = soft_min(th, 2.0, eps);
         let l_theta = 0.5 * len + beyond;
         let l_phi = len * m1 + m2 * beyond;
-        let (w_theta, dw_theta, kink_theta) = step_abs(b[it] - a[it], eps);
-        let (w_phi, dw_phi, kink_phi) = step_abs(b[ip] - a[ip], eps);
+        let (w_theta, dw_theta, dd_theta) = step_abs(b[it] - a[it], eps);
+        let (w_phi, dw_phi, dd_phi) = step_abs(b[ip] - a[ip], eps);
         m += l_theta * w_theta + l_phi * w_phi;
         d_a[it] -= l_theta * dw_theta;
         d_b[it] += l_theta * dw_theta;
         d_a[ip] -= l_phi * dw_phi;
         d_b[ip] += l_phi * dw_phi;
-        kink_b[it] = l_theta * kink_theta;
-        kink_b[ip] = l_phi * kink_phi;
         // l_φ through θ̄.
         let dlphi_dth = (len * dm1 * 0.5 + dm2 * beyond) * w_phi;
         d_a[it] += dlphi_dth * dth_a * dta;
         d_b[it] += dlphi_dth * dth_b * dtb;
-        dm_dsbar += (0.5 * dlen + dbeyond) * w_theta + (dlen * m1 + m2 * dbeyond) * w_phi;
+        let (c_theta, c_phi) = (0.5 * dlen + dbeyond, dlen * m1 + m2 * dbeyond);
+        dm_dsbar += c_theta * w_theta + c_phi * w_phi;
+        // ∂²/∂b²: l_θ and l_φ are linear in s̄; l_φ's derivatives in θ̄.
+        let p_t = len * dm1 * 0.5 + dm2 * beyond;
+        let p_tt = len * min_dd(0.5 * th, VERSINE_RATIO_MAX) * 0.25 + min_dd(th, 2.0) * beyond;
+        let p_st = dlen * dm1 * 0.5 + dm2 * dbeyond;
+        let th_b = dth_b * dtb;
+        let th_bb = max_dd(ta, tb) * dtb * dtb + dth_b * soft_abs_dd(b[it], eps);
+        hess_b[(0, 0)] += (c_theta * w_theta + c_phi * w_phi) * s_bb;
+        let h_s_theta = (c_theta * dw_theta + p_st * th_b * w_phi) * ds_b;
+        let h_s_phi = c_phi * dw_phi * ds_b;
+        let h_theta_phi = p_t * th_b * dw_phi;
+        for (i, j, v) in [(0, it, h_s_theta), (0, ip, h_s_phi), (it, ip, h_theta_phi)] {
+            hess_b[(i, j)] += v;
+            hess_b[(j, i)] += v;
+        }
+        hess_b[(it, it)] += l_theta * dd_theta + (p_tt * th_b * th_b + p_t * th_bb) * w_phi;
+        hess_b[(ip, ip)] += l_phi * dd_phi;
         beyond += len;
         dbeyond += dlen;
     }
@@ -154,7 +181,7 @@ pub fn segment_speed_bound<const NQ: usize>(
         value: m,
         d_a,
         d_b,
-        kink_b,
+        hess_b,
     }
 }
 
@@ -219,37 +246,52 @@ mod tests {
         }
     }
 
-    /// For a φ entry the coefficient does not depend on it: `kink_b` is
-    /// the whole second derivative there.
-    fn check_phi_curvature<const NQ: usize>(layout: &SectionLayout, rng: &mut SplitMix64) {
+    /// `hess_b` against central differences of `d_b`.
+    fn check_curvature<const NQ: usize>(layout: &SectionLayout, rng: &mut SplitMix64) {
         let eps = 1e-2;
-        for _ in 0..100 {
+        let mut checked = 0;
+        for _ in 0..200 {
             let a = config::<NQ>(rng);
             let mut b = a + (config::<NQ>(rng) - a) * 0.01;
-            for j in 0..layout.sections() {
-                let ip = SectionLayout::phi_index(j);
-                if rng.chance(0.3) {
-                    b[ip] = a[ip];
+            for i in 0..NQ {
+                if rng.chance(0.2) {
+                    b[i] = a[i];
                 }
-                let h = 1e-5;
+            }
+            let hess = segment_speed_bound(layout, &a, &b, eps).hess_b;
+            let g = |b: &SVector<f64, NQ>| segment_speed_bound(layout, &a, b, eps).d_b;
+            for i in 0..NQ {
                 let mut e = SVector::<f64, NQ>::zeros();
-                e[ip] = h;
-                let g = |b: &SVector<f64, NQ>| segment_speed_bound(layout, &a, b, eps).d_b[ip];
-                let fd = (g(&(b + e)) - g(&(b - e))) / (2.0 * h);
-                let k = segment_speed_bound(layout, &a, &b, eps).kink_b[ip];
-                assert!((fd - k).abs() < 1e-5 * (1.0 + k.abs()), "{fd} vs {k}");
+                // Two steps: where they disagree |Δq_i| = ε lies within.
+                e[i] = 1e-6;
+                let fd1 = (g(&(b + e)) - g(&(b - e))) / 2e-6;
+                e[i] = 2e-6;
+                let fd2 = (g(&(b + e)) - g(&(b - e))) / 4e-6;
+                if (fd1 - fd2).norm() > 1e-4 * (1.0 + fd1.norm()) {
+                    continue;
+                }
+                checked += 1;
+                for r in 0..NQ {
+                    let h = hess[(r, i)];
+                    assert!(
+                        (fd1[r] - h).abs() < 1e-4 * (1.0 + h.abs()),
+                        "({r},{i}) {} vs {h}",
+                        fd1[r]
+                    );
+                }
             }
         }
+        assert!(checked > 150 * NQ, "checked {checked}");
     }
 
     #[test]
-    fn phi_curvature_matches_finite_differences() {
+    fn curvature_matches_finite_differences() {
         let mut rng = SplitMix64::new(14);
         let l = layouts();
-        check_phi_curvature::<3>(&l[0], &mut rng);
-        check_phi_curvature::<5>(&l[1], &mut rng);
-        check_phi_curvature::<7>(&l[2], &mut rng);
-        check_phi_curvature::<9>(&l[3], &mut rng);
+        check_curvature::<3>(&l[0], &mut rng);
+        check_curvature::<5>(&l[1], &mut rng);
+        check_curvature::<7>(&l[2], &mut rng);
+        check_curvature::<9>(&l[3], &mut rng);
     }
 
     #[test]

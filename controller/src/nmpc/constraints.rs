@@ -5,9 +5,10 @@
 use nalgebra::{Matrix3, Vector3};
 use sprout_common::Obstacle;
 use sprout_common::scenario::AvoidMode;
-use sprout_common::sections::{self, SectionClosest, SectionLayout};
+use sprout_common::sections;
 
 use super::NmpcConfig;
+pub(super) use super::distance::{body_distance_gradient, body_distance_hessian};
 use super::prediction::{Block, Prediction, Q, q_at};
 use super::reach::RowGroups;
 use super::swept::{self, Part};
@@ -58,88 +59,22 @@ pub(super) enum Row {
 fn obstacle_rows(cfg: &NmpcConfig, k: usize, j: usize, rows: &mut Vec<Row>) {
     match cfg.avoid {
         AvoidMode::Tip => rows.push(Row::Obstacle { k, j }),
-        AvoidMode::Body if k > 1 => {
-            rows.push(Row::Body { k, j });
-            if cfg.tip_radius > cfg.body_radius {
-                rows.push(Row::Obstacle { k, j });
-            }
-        }
         AvoidMode::Body => {
-            rows.push(Row::Swept {
-                k,
-                j,
-                part: Part::Body,
-            });
-            if cfg.tip_radius > cfg.body_radius {
+            let tip = cfg.tip_radius > cfg.body_radius;
+            if k > 1 {
+                rows.push(Row::Body { k, j });
+                rows.extend(tip.then_some(Row::Obstacle { k, j }));
+            } else {
                 rows.push(Row::Swept {
                     k,
                     j,
-                    part: Part::Tip,
+                    part: Part::Body,
                 });
+                let part = Part::Tip;
+                rows.extend(tip.then_some(Row::Swept { k, j, part }));
             }
         }
     }
-}
-
-/// The stages whose configurations a swept row ending at stage k depends
-/// on: k − 1 (unless it is q̂) and k.
-fn swept_stages(k: usize) -> std::ops::RangeInclusive<usize> {
-    k.saturating_sub(1).max(1)..=k
-}
-
-/// `∇d(q)` of the body distance `d(q) = min_{i,σ} ‖b_i(σ; q) − c‖`
-/// (Danskin: the gradient at the minimiser (i*, σ*)).
-pub(super) fn body_distance_gradient<const NQ: usize>(
-    layout: &SectionLayout,
-    q: &Q<NQ>,
-    o: &Obstacle,
-) -> Q<NQ> {
-    let (cl, nvec) = body_geometry(layout, q, o);
-    sections::body_jacobian(layout, q, cl.section, cl.sigma).transpose() * nvec
-}
-
-/// `∇²d(q)` of the body distance. At fixed σ, with `F = ‖b(σ; q) − c‖`:
-/// `∇²F = Bᵀ(I − nnᵀ)B/h + Σ n_i ∇²b_i`. An interior σ* moves with q and
-/// adds the envelope term `−v vᵀ/F_σσ`, `v = ∂²F/∂q∂σ = B_σᵀ n + Bᵀ b_σ/h`
-/// (`nᵀ b_σ = 0` there). All at the nearest section i*; a nearest point
-/// at a joint between sections is an end of both (no envelope term), and
-/// the two sections' points agree there for every q, so either gives the
-/// same gradient.
-pub(super) fn body_distance_hessian<const NQ: usize>(
-    layout: &SectionLayout,
-    q: &Q<NQ>,
-    o: &Obstacle,
-) -> Block<NQ> {
-    let (cl, nvec) = body_geometry(layout, q, o);
-    let (i, sigma) = (cl.section, cl.sigma);
-    let h = cl.distance.max(1e-9);
-    let bj = sections::body_jacobian(layout, q, i, sigma);
-    let proj = Matrix3::identity() - nvec * nvec.transpose();
-    let mut hess = bj.transpose() * proj * bj / h;
-    let bh = sections::body_hessians(layout, q, i, sigma);
-    for (i, hi) in bh.iter().enumerate() {
-        hess += hi * nvec[i];
-    }
-    if cl.d2_sigma > 0.0 {
-        let bs = sections::body_tangent_jacobian(layout, q, i, sigma);
-        let v = bs.transpose() * nvec
-            + bj.transpose() * sections::body_tangent(layout, q, i, sigma) / h;
-        hess -= v * v.transpose() / cl.d2_sigma;
-    }
-    hess
-}
-
-/// Geometry of a body row at the plan: nearest point over every section,
-/// unit normal from the centre, and the distance.
-pub(super) fn body_geometry<const NQ: usize>(
-    layout: &SectionLayout,
-    q: &Q<NQ>,
-    o: &Obstacle,
-) -> (SectionClosest, Vector3<f64>) {
-    let c = o.center_vector();
-    let cl = sections::closest_body_point(layout, q, &c);
-    let v = cl.point - c;
-    (cl, v / v.norm().max(1e-12))
 }
 
 /// The QP rows for the row groups in `mask`, in a fixed order: input rows
@@ -277,7 +212,7 @@ impl<const NQ: usize> Constraints<NQ> {
                     }
                 }
                 Row::Swept { k, .. } => {
-                    for mstage in swept_stages(k) {
+                    for mstage in swept::stages(k) {
                         for col in 0..NQ {
                             ab.add(r, NQ * (mstage - 1) + col);
                         }
@@ -329,7 +264,7 @@ impl<const NQ: usize> Constraints<NQ> {
                     }
                 }
                 Row::Swept { k, .. } => {
-                    for mstage in swept_stages(k) {
+                    for mstage in swept::stages(k) {
                         for col in 0..NQ {
                             row_pos.push(a.pos(r, NQ * (mstage - 1) + col));
                         }
@@ -644,16 +579,14 @@ impl<const NQ: usize> Constraints<NQ> {
                 }
                 Row::Swept { k, j, part } => {
                     // Both distances' curvature, and M's as `swept` says.
-                    for stage in swept_stages(k) {
+                    for stage in swept::stages(k) {
                         let q = &pred.q[stage];
                         let hess = part.hessian(&pred.layout, q, &obstacles[j]);
                         blocks[(stage - 1) * nh + (stage - 1)] -= zr * hess;
                     }
                     if k == 1 {
-                        let kink = swept::kink_curvature(&pred.layout, &pred.q[0], &pred.q[1]);
-                        for i in 0..NQ {
-                            blocks[0][(i, i)] += zr * kink[i];
-                        }
+                        blocks[0] +=
+                            zr * swept::speed_curvature(&pred.layout, &pred.q[0], &pred.q[1]);
                     }
                 }
                 _ => {}

@@ -18,6 +18,8 @@
 //! motion a step applies (`constraints::obstacle_rows`); later stages
 //! keep the stage rows, and are planned again as a first segment before
 //! they run. Stopping keeps the row feasible (M(q̂, q̂) is of order ε).
+//! q̂ enters the row nonlinearly (d(q̂), M): RTI's feedback phase keeps the
+//! row as the preparation linearised it for the predicted q̂.
 //!
 //! Derivatives: the distances' gradients and curvature are the stage
 //! rows' (exact, Danskin with the envelope term); M's gradient is exact.
@@ -112,6 +114,12 @@ impl Part {
     }
 }
 
+/// The stages whose configurations a row ending at stage k depends on:
+/// k − 1 (unless it is q̂) and k.
+pub(super) fn stages(k: usize) -> std::ops::RangeInclusive<usize> {
+    k.saturating_sub(1).max(1)..=k
+}
+
 /// The row's value `2R − d(q_a) − d(q_b) + M(q_a, q_b)` (≤ 0: the segment
 /// is clear).
 pub(super) fn value<const NQ: usize>(
@@ -141,14 +149,14 @@ pub(super) fn gradient<const NQ: usize>(
     )
 }
 
-/// The part of `∂²M/∂q_b²` the Lagrangian Hessian takes (see the module
-/// doc), a diagonal.
-pub(super) fn kink_curvature<const NQ: usize>(
+/// `∂²M/∂q_b²`, the curvature of the row of `q̂ → q_1` beyond the
+/// distances'.
+pub(super) fn speed_curvature<const NQ: usize>(
     layout: &SectionLayout,
     qa: &Q<NQ>,
     qb: &Q<NQ>,
-) -> Q<NQ> {
-    sections::segment_speed_bound(layout, qa, qb, SMOOTHING).kink_b
+) -> Block<NQ> {
+    sections::segment_speed_bound(layout, qa, qb, SMOOTHING).hess_b
 }
 
 /// A bound on M over every segment a step can plan from `q_hat` within the

@@ -49,6 +49,10 @@ pub struct NmpcConfig {
     pub avoid: AvoidMode,
     /// Radius of the body tube (m), for `avoid = body`.
     pub body_radius: f64,
+    /// In body mode, make stage 1's obstacle rows the swept rows of the
+    /// applied segment q̂ → q_1 (docs/model.md §6, `swept`). Off by default:
+    /// sound, but SQP converges worse with it on (see docs/controller.md).
+    pub swept_rows: bool,
     /// Converged SQP or real-time iteration.
     pub mode: SolveMode,
     /// The QP's Hessian (exact only with the exact model).
@@ -88,6 +92,7 @@ impl NmpcConfig {
             tip_radius: s.tip_radius,
             avoid: s.avoid,
             body_radius: s.body_radius(),
+            swept_rows: false,
             mode: c.mode,
             hessian: match c.model {
                 PredictionModel::Exact => HessianApprox::Exact,

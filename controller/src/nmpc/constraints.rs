@@ -52,7 +52,8 @@ pub(super) enum Row {
 
 /// The obstacle rows of one stage for obstacle j: the tip row in tip mode;
 /// in body mode the body row, plus the tip row when `r_tip > r_body` (the
-/// body row covers σ = 1 with `r_body` otherwise). At stage 1 they are the
+/// body row covers σ = 1 with `r_body` otherwise). With
+/// [`NmpcConfig::swept_rows`], at stage 1 they are the
 /// swept rows of the segment `q̂ → q_1` (`swept`), which imply the stage's
 /// own: that segment is the motion the step applies, and every later one
 /// is planned again, as the first, before it runs.
@@ -61,7 +62,7 @@ fn obstacle_rows(cfg: &NmpcConfig, k: usize, j: usize, rows: &mut Vec<Row>) {
         AvoidMode::Tip => rows.push(Row::Obstacle { k, j }),
         AvoidMode::Body => {
             let tip = cfg.tip_radius > cfg.body_radius;
-            if k > 1 {
+            if k > 1 || !cfg.swept_rows {
                 rows.push(Row::Body { k, j });
                 rows.extend(tip.then_some(Row::Obstacle { k, j }));
             } else {

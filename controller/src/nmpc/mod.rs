@@ -37,8 +37,8 @@
 //! `min_σ ‖b(σ; q_k) − c‖ ≥ r + r_body` with the exact nearest point of the
 //! body — over every section's arc for n > 1
 //! (`sections::closest_body_point`) — linearised at it (Danskin);
-//! at stage 1 the swept row of `swept` instead, which keeps the body clear
-//! over the whole applied segment q̂ → q_1;
+//! with `NmpcConfig::swept_rows`, at stage 1 the swept row of `swept`
+//! instead, which keeps the body clear over the applied segment q̂ → q_1;
 //! `avoid = "tip"`: the tip row of docs/model.md §3. Per step, obstacles no plan
 //! within the input bounds can reach over the horizon leave the QP (QP
 //! shapes per obstacle-slot level, see `shapes::slot_levels`).

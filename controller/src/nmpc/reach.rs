@@ -85,7 +85,7 @@ fn length_bound(layout: &SectionLayout, s_abs: f64) -> f64 {
 /// the tip) lies within the robot's length of the base (chord ≤ arc; the
 /// proximal lengths plus `|s|`), and `s` moves at most `N·Ts·u_max` — the
 /// reasoning of the tip-bound rows — plus the largest tube radius. In body
-/// mode the swept rows ask `g(q_{k−1}) + g(q_k) ≥ M`, so the clearance
+/// mode with swept rows they ask `g(q_{k−1}) + g(q_k) ≥ M`, so the clearance
 /// beyond the reach must also cover half of the largest M of a step
 /// ([`swept::step_motion_bound`]). NaN when nothing is provably out of
 /// reach.
@@ -97,9 +97,10 @@ pub(super) fn reach_threshold<const NQ: usize>(cfg: &NmpcConfig, q_hat: &Q<NQ>) 
     let s_abs = length_bound(&cfg.layout, hi.abs().max(lo.abs()));
     let r = match cfg.avoid {
         AvoidMode::Tip => cfg.tip_radius,
-        AvoidMode::Body => {
+        AvoidMode::Body if cfg.swept_rows => {
             cfg.tip_radius.max(cfg.body_radius) + 0.5 * swept::step_motion_bound(cfg, q_hat)
         }
+        AvoidMode::Body => cfg.tip_radius.max(cfg.body_radius),
     };
     s_abs + r
 }

@@ -14,7 +14,8 @@
 //! [`SMOOTHING`] (still an upper bound). The same row with the tip
 //! distance and `r_tip` covers a tip radius larger than the body's.
 //!
-//! The controller puts this row on the segment `q̂ → q_1` only, the
+//! With `NmpcConfig::swept_rows` the controller puts this row on the
+//! segment `q̂ → q_1` only, the
 //! motion a step applies (`constraints::obstacle_rows`); later stages
 //! keep the stage rows, and are planned again as a first segment before
 //! they run. Stopping keeps the row feasible (M(q̂, q̂) is of order ε).

@@ -78,6 +78,7 @@ fn config_for(layout: SectionLayout, tip_radius: f64, body_radius: f64) -> NmpcC
     cfg.tip_radius = tip_radius;
     cfg.body_radius = body_radius;
     cfg.avoid = AvoidMode::Body;
+    cfg.swept_rows = true;
     cfg
 }
 

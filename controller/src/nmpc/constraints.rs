@@ -5,11 +5,13 @@
 use nalgebra::{Matrix3, Vector3};
 use sprout_common::Obstacle;
 use sprout_common::scenario::AvoidMode;
-use sprout_common::sections::{self, SectionClosest, SectionLayout};
+use sprout_common::sections;
 
 use super::NmpcConfig;
+pub(super) use super::distance::{body_distance_gradient, body_distance_hessian};
 use super::prediction::{Block, Prediction, Q, q_at};
 use super::reach::RowGroups;
+use super::swept::{self, Part};
 use crate::sparse::{Pattern, PatternBuilder};
 
 /// One inequality row `a(x) ≤ b` of the QP, in the order of `A`'s rows.
@@ -43,76 +45,37 @@ pub(super) enum Row {
     /// (docs/model.md §7) — linearised at that point (Danskin: the gradient of a
     /// minimum over a fixed set is the gradient at the minimiser).
     Body { k: usize, j: usize },
+    /// The segment `q_{k−1} → q_k` keeps the body (or the tip) clear of
+    /// obstacle j (`swept`): rows of stages k − 1 and k (q_0 = q̂).
+    Swept { k: usize, j: usize, part: Part },
 }
 
 /// The obstacle rows of one stage for obstacle j: the tip row in tip mode;
 /// in body mode the body row, plus the tip row when `r_tip > r_body` (the
-/// body row covers σ = 1 with `r_body` otherwise).
+/// body row covers σ = 1 with `r_body` otherwise). With
+/// [`NmpcConfig::swept_rows`], at stage 1 they are the
+/// swept rows of the segment `q̂ → q_1` (`swept`), which imply the stage's
+/// own: that segment is the motion the step applies, and every later one
+/// is planned again, as the first, before it runs.
 fn obstacle_rows(cfg: &NmpcConfig, k: usize, j: usize, rows: &mut Vec<Row>) {
     match cfg.avoid {
         AvoidMode::Tip => rows.push(Row::Obstacle { k, j }),
         AvoidMode::Body => {
-            rows.push(Row::Body { k, j });
-            if cfg.tip_radius > cfg.body_radius {
-                rows.push(Row::Obstacle { k, j });
+            let tip = cfg.tip_radius > cfg.body_radius;
+            if k > 1 || !cfg.swept_rows {
+                rows.push(Row::Body { k, j });
+                rows.extend(tip.then_some(Row::Obstacle { k, j }));
+            } else {
+                rows.push(Row::Swept {
+                    k,
+                    j,
+                    part: Part::Body,
+                });
+                let part = Part::Tip;
+                rows.extend(tip.then_some(Row::Swept { k, j, part }));
             }
         }
     }
-}
-
-/// `∇d(q)` of the body distance `d(q) = min_{i,σ} ‖b_i(σ; q) − c‖`
-/// (Danskin: the gradient at the minimiser (i*, σ*)).
-pub(super) fn body_distance_gradient<const NQ: usize>(
-    layout: &SectionLayout,
-    q: &Q<NQ>,
-    o: &Obstacle,
-) -> Q<NQ> {
-    let (cl, nvec) = body_geometry(layout, q, o);
-    sections::body_jacobian(layout, q, cl.section, cl.sigma).transpose() * nvec
-}
-
-/// `∇²d(q)` of the body distance. At fixed σ, with `F = ‖b(σ; q) − c‖`:
-/// `∇²F = Bᵀ(I − nnᵀ)B/h + Σ n_i ∇²b_i`. An interior σ* moves with q and
-/// adds the envelope term `−v vᵀ/F_σσ`, `v = ∂²F/∂q∂σ = B_σᵀ n + Bᵀ b_σ/h`
-/// (`nᵀ b_σ = 0` there). All at the nearest section i*; a nearest point
-/// at a joint between sections is an end of both (no envelope term), and
-/// the two sections' points agree there for every q, so either gives the
-/// same gradient.
-pub(super) fn body_distance_hessian<const NQ: usize>(
-    layout: &SectionLayout,
-    q: &Q<NQ>,
-    o: &Obstacle,
-) -> Block<NQ> {
-    let (cl, nvec) = body_geometry(layout, q, o);
-    let (i, sigma) = (cl.section, cl.sigma);
-    let h = cl.distance.max(1e-9);
-    let bj = sections::body_jacobian(layout, q, i, sigma);
-    let proj = Matrix3::identity() - nvec * nvec.transpose();
-    let mut hess = bj.transpose() * proj * bj / h;
-    let bh = sections::body_hessians(layout, q, i, sigma);
-    for (i, hi) in bh.iter().enumerate() {
-        hess += hi * nvec[i];
-    }
-    if cl.d2_sigma > 0.0 {
-        let bs = sections::body_tangent_jacobian(layout, q, i, sigma);
-        let v = bs.transpose() * nvec
-            + bj.transpose() * sections::body_tangent(layout, q, i, sigma) / h;
-        hess -= v * v.transpose() / cl.d2_sigma;
-    }
-    hess
-}
-
-/// Geometry of a body row at the plan: nearest point over every section,
-/// unit normal from the centre, and the distance.
-pub(super) fn body_geometry<const NQ: usize>(
-    layout: &SectionLayout,
-    q: &Q<NQ>,
-    o: &Obstacle,
-) -> (SectionClosest, Vector3<f64>) {
-    let c = o.center_vector();
-    let cl = sections::closest_body_point(layout, q, &c);
-    let v = cl.point - c;
-    (cl, v / v.norm().max(1e-12))
 }
 
 /// The QP rows for the row groups in `mask`, in a fixed order: input rows
@@ -249,6 +212,13 @@ impl<const NQ: usize> Constraints<NQ> {
                         ab.add(r, NQ * (k - 1) + col);
                     }
                 }
+                Row::Swept { k, .. } => {
+                    for mstage in swept::stages(k) {
+                        for col in 0..NQ {
+                            ab.add(r, NQ * (mstage - 1) + col);
+                        }
+                    }
+                }
                 Row::Tip { k, .. } | Row::Obstacle { k, .. } => {
                     for mstage in deps(k) {
                         for col in 0..NQ {
@@ -292,6 +262,13 @@ impl<const NQ: usize> Constraints<NQ> {
                 Row::Body { k, .. } => {
                     for col in 0..NQ {
                         row_pos.push(a.pos(r, NQ * (k - 1) + col));
+                    }
+                }
+                Row::Swept { k, .. } => {
+                    for mstage in swept::stages(k) {
+                        for col in 0..NQ {
+                            row_pos.push(a.pos(r, NQ * (mstage - 1) + col));
+                        }
                     }
                 }
                 Row::Tip { k, .. } | Row::Obstacle { k, .. } => {
@@ -339,20 +316,29 @@ impl<const NQ: usize> Constraints<NQ> {
                 continue;
             }
             let (cols, vals, len) = self.row_entries(r);
-            if len == 0 {
-                *k = true;
-                continue;
-            }
-            let mut most = 0.0;
-            for i in 0..len {
-                let (stage, axis) = (cols[i] / NQ + 1, cols[i] % NQ);
+            let largest = |col: usize, val: f64| {
+                let (stage, axis) = (col / NQ + 1, col % NQ);
                 let reach = stage as f64 * cfg.ts;
-                let q = if vals[i] >= 0.0 {
+                let q = if val >= 0.0 {
                     q_hat[axis] + reach * hi[axis]
                 } else {
                     q_hat[axis] + reach * lo[axis]
                 };
-                most += vals[i] * q;
+                val * q
+            };
+            let mut most = 0.0;
+            if len == 0 {
+                // A swept row of two stages: each stage has its own box.
+                if !matches!(self.rows[r], Row::Swept { .. }) {
+                    *k = true;
+                    continue;
+                }
+                for &pos in &self.row_pos[self.row_start[r]..self.row_start[r + 1]] {
+                    most += largest(self.a.cols[pos], self.a.matrix.nzval[pos]);
+                }
+            }
+            for i in 0..len {
+                most += largest(cols[i], vals[i]);
             }
             *k = !(most < b[r] - 1e-9 * (1.0 + b[r].abs()));
         }
@@ -451,6 +437,10 @@ impl<const NQ: usize> Constraints<NQ> {
                         sections::closest_body_point(&cfg.layout, &q, &o.center_vector()).distance;
                     o.radius + cfg.body_radius - d
                 }
+                Row::Swept { k, j, part } => {
+                    let (qa, qb) = (q_at(x, q_hat, k - 1), q_at(x, q_hat, k));
+                    swept::value(cfg, part, &qa, &qb, &obstacles[j])
+                }
             };
         }
     }
@@ -477,6 +467,21 @@ impl<const NQ: usize> Constraints<NQ> {
                     }
                     continue;
                 }
+                Row::Swept { k, j, part } => {
+                    let (qa, qb) = (&pred.q[k - 1], &pred.q[k]);
+                    let (ga, gb) = swept::gradient(&pred.layout, part, qa, qb, &obstacles[j]);
+                    let mut pos = self.row_start[ri];
+                    for (stage, g) in [(k - 1, ga), (k, gb)] {
+                        if stage == 0 {
+                            continue;
+                        }
+                        for col in 0..NQ {
+                            self.a.matrix.nzval[self.row_pos[pos]] = g[col];
+                            pos += 1;
+                        }
+                    }
+                    continue;
+                }
                 _ => continue,
             };
             let start = self.row_start[ri];
@@ -496,7 +501,7 @@ impl<const NQ: usize> Constraints<NQ> {
         for (ri, row) in self.rows.iter().enumerate() {
             if !matches!(
                 row,
-                Row::Tip { .. } | Row::Obstacle { .. } | Row::Body { .. }
+                Row::Tip { .. } | Row::Obstacle { .. } | Row::Body { .. } | Row::Swept { .. }
             ) {
                 continue;
             }
@@ -572,6 +577,18 @@ impl<const NQ: usize> Constraints<NQ> {
                 Row::Body { k, j } => {
                     let hess = body_distance_hessian(&pred.layout, &pred.q[k], &obstacles[j]);
                     blocks[(k - 1) * nh + (k - 1)] -= zr * hess;
+                }
+                Row::Swept { k, j, part } => {
+                    // Both distances' curvature, and M's as `swept` says.
+                    for stage in swept::stages(k) {
+                        let q = &pred.q[stage];
+                        let hess = part.hessian(&pred.layout, q, &obstacles[j]);
+                        blocks[(stage - 1) * nh + (stage - 1)] -= zr * hess;
+                    }
+                    if k == 1 {
+                        blocks[0] +=
+                            zr * swept::speed_curvature(&pred.layout, &pred.q[0], &pred.q[1]);
+                    }
                 }
                 _ => {}
             }

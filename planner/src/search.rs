@@ -115,6 +115,9 @@ impl Query<'_> {
     }
 }
 
+/// Clearance (m) above which a start counts as touching, not inside.
+const TOUCHING: f64 = 1e-6;
+
 /// Plan one query (validated by the caller).
 pub(crate) fn plan(
     settings: &PlannerSettings,
@@ -132,7 +135,9 @@ pub(crate) fn plan(
         problem.tip_radius,
     );
     let (g0, nearest) = world.clearance(&problem.start);
-    if g0 < 0.0 {
+    // A start that only touches an obstacle (the NMPC slides along spheres
+    // at round-off distance) still plans.
+    if g0 < -TOUCHING {
         return PlanOutcome::StartInCollision {
             obstacle: nearest.unwrap_or(0),
         };

@@ -21,6 +21,12 @@ fn cases() -> Vec<(String, Scenario)> {
         if base.layout().sections() > 1 {
             continue; // the multi-section built-ins have no one-section baseline
         }
+        if base.plans() {
+            // A scene built for the growth planner is a trap for the
+            // controller alone, at a fork where solver round-off picks the
+            // branch: not one loop two QP solvers can be held to.
+            continue;
+        }
         let modes: &[SolveMode] = if base.controller.kind == ControllerKind::Jacobian {
             &[SolveMode::Sqp]
         } else {

@@ -282,8 +282,12 @@ impl<const NQ: usize> NmpcCore<NQ> {
             }
             // The mirrored chart describes the same bodies; it can hold a
             // better plan only where a bound of this chart (θ or φ) limits
-            // the plan.
-            StartKind::Mirrored => plans.iter().any(|p| angle_on_bound::<NQ>(p, b)),
+            // the plan. Without obstacles the gain is small (a helix with
+            // φ on ±π: 0.04 % of the cost) against several times the
+            // iterations, so "auto" asks for an obstacle too.
+            StartKind::Mirrored => {
+                self.starts.obstacles_near && plans.iter().any(|p| angle_on_bound::<NQ>(p, b))
+            }
         }
     }
 
@@ -519,12 +523,17 @@ mod tests {
     #[test]
     fn the_kept_plan_is_never_worse_than_the_shifted_start() {
         // tracking's helix drives φ onto its ±π bound: the mirror wins
-        // there.
+        // there (tried with `true`; "auto" needs an obstacle as well).
         let (off, none) = closed_loop("tracking", MultiStart::Off, 200);
-        let (auto, switches) = closed_loop("tracking", MultiStart::Auto, 200);
-        assert_eq!(none, 0);
+        let (auto, no_switch) = closed_loop("tracking", MultiStart::Auto, 200);
+        let (every, switches) = closed_loop("tracking", MultiStart::On, 200);
+        assert_eq!(none + no_switch, 0);
+        assert_eq!(auto, off);
         assert!(switches > 0, "no basin switch on tracking");
-        assert!(auto <= off * (1.0 + 1e-3), "auto {auto} vs off {off}");
+        assert!(
+            every <= off * (1.0 + 1e-3),
+            "every start {every} vs off {off}"
+        );
         // Every start on an obstacle scene: never worse, step by step.
         closed_loop("obstacle-avoidance", MultiStart::On, 60);
     }

@@ -307,8 +307,9 @@ impl<const NQ: usize> NmpcCore<NQ> {
             .any(|(a, b)| (a - b).abs() > 1e-12 * (1.0 + b.abs()))
     }
 
-    /// After the shifted start's SQP (`primary`): the other starts while
-    /// the time budget lasts, the best converged plan left in the iterate.
+    /// After the shifted start's SQP (`primary`, multi-start not off): the
+    /// other starts while the time budget lasts, the best converged plan
+    /// left in the iterate.
     /// The returned run is the kept plan's, with every start's iterations.
     pub(super) fn try_other_starts(
         &mut self,
@@ -318,7 +319,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         start: Instant,
     ) -> SqpRun {
         let applies = StartKind::EACH.map(|kind| self.applies(kind, q_hat));
-        if primary.failed || self.cfg.multi_start == MultiStart::Off || !applies.contains(&true) {
+        if primary.failed || !applies.contains(&true) {
             return primary;
         }
         let converged = |r: &SqpRun| r.status == StepStatus::Converged && !r.failed;
@@ -346,8 +347,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
             }
             self.qp.z.fill(0.0);
             self.iterate.merit_penalty = 0.0;
-            self.pred.eval(&self.iterate.x, q_hat, true);
-            self.build_qp(q_hat, u_prev);
+            self.linearise(q_hat, u_prev);
             self.starts.trying = true;
             let run = self.iterate_sqp(q_hat, u_prev, start);
             self.starts.trying = false;

@@ -5,7 +5,7 @@
 use std::time::Instant;
 
 use sprout_common::ReferencePoint;
-use sprout_common::scenario::{PredictionModel, SolveMode};
+use sprout_common::scenario::{MultiStart, PredictionModel, SolveMode};
 use sprout_common::sections;
 
 use super::NmpcCore;
@@ -138,7 +138,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
     }
 
     /// Linearise the plan as it stands at q̂ and build the QP.
-    fn linearise(&mut self, q_hat: &Q<NQ>, u_prev: &Q<NQ>) {
+    pub(super) fn linearise(&mut self, q_hat: &Q<NQ>, u_prev: &Q<NQ>) {
         self.pred.p_hat = sections::tip(&self.cfg.layout, q_hat);
         self.pred.eval(&self.iterate.x, q_hat, true);
         self.build_qp(q_hat, u_prev);
@@ -189,9 +189,13 @@ impl<const NQ: usize> NmpcCore<NQ> {
         }
         self.deadline.arm(start, self.cfg.time_budget);
         let (key, fallback) = self.set_up(q_hat, u_prev, window);
-        self.remember_shifted_start();
+        let multi_start =
+            self.cfg.mode == SolveMode::Sqp && self.cfg.multi_start != MultiStart::Off;
+        if multi_start {
+            self.remember_shifted_start();
+        }
         let run = self.iterate_sqp(q_hat, u_prev, start);
-        let run = if self.cfg.mode == SolveMode::Sqp {
+        let run = if multi_start {
             self.try_other_starts(q_hat, u_prev, run, start)
         } else {
             run

@@ -14,8 +14,8 @@ use sprout_ipc::msg::{ControlInput, Instance, PlantFlags, PlantState, ReferenceW
 
 use super::faults::{long_tracking, wait_for};
 use crate::support::{
-    CONTROLLER, Guard, PLANT, REFERENCE, edit_scenario, instance, run, run_ok, scenario,
-    scenario_text, start, summary, tmp,
+    CONTROLLER, Guard, PLANT, REFERENCE, edit_scenario, instance, run, run_lockstep_ok, run_ok,
+    scenario, scenario_text, sim_ok, start, summary, tmp,
 };
 
 /// Bad messages never reach the solver: a NaN state or window, or an arc
@@ -305,20 +305,7 @@ fn infeasible_start_falls_back_without_violating_bounds() {
 fn run_lockstep(dir: &Path, path: &Path, tag: &str) -> (std::process::Output, std::path::PathBuf) {
     let out = dir.join(tag);
     let inst = instance(tag);
-    let o = run_ok(
-        dir,
-        &[
-            "run",
-            path.to_str().unwrap(),
-            "--quiet",
-            "--no-plots",
-            "--instance",
-            &inst,
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        Duration::from_secs(90),
-    );
+    let o = run_lockstep_ok(dir, path, &inst, &out, Duration::from_secs(90));
     (o, out)
 }
 
@@ -359,15 +346,10 @@ fn an_unreachable_goal_runs_without_the_plan_and_is_logged_once() {
         s.planner.enabled = sprout_common::scenario::planner::PlannerEnabled::Off;
     });
     let off_out = dir.join("off");
-    run_ok(
+    sim_ok(
         &dir,
-        &[
-            "sim",
-            off.to_str().unwrap(),
-            "--no-plots",
-            "--out",
-            off_out.to_str().unwrap(),
-        ],
+        off.to_str().unwrap(),
+        &off_out,
         Duration::from_secs(60),
     );
     let off = summary(&off_out);
@@ -448,15 +430,10 @@ fn a_start_inside_an_obstacle_with_the_planner_on_exits_2() {
         s.planner.enabled = sprout_common::scenario::planner::PlannerEnabled::Off;
     });
     let off_out = dir.join("off");
-    run_ok(
+    sim_ok(
         &dir,
-        &[
-            "sim",
-            off.to_str().unwrap(),
-            "--no-plots",
-            "--out",
-            off_out.to_str().unwrap(),
-        ],
+        off.to_str().unwrap(),
+        &off_out,
         Duration::from_secs(60),
     );
 }

@@ -12,7 +12,7 @@ use std::time::Duration;
 
 use serde_json::Value;
 
-use crate::support::{Guard, edit_scenario, require_tool, run_ok, runs, tmp};
+use crate::support::{Guard, edit_scenario, require_tool, run_lockstep_ok, run_ok, runs, tmp};
 
 /// Per topic: message count, schema name, and every message parsed.
 struct Read {
@@ -169,18 +169,11 @@ fn sim_mcap_has_every_topic_with_counts_equal_to_the_trajectory() {
 fn lockstep_run(dir: &Path) -> std::path::PathBuf {
     let sc = edit_scenario(dir, "short.toml", "tracking", |s| s.duration = 3.0);
     let out = dir.join("out");
-    run_ok(
+    run_lockstep_ok(
         dir,
-        &[
-            "run",
-            sc.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--quiet",
-            "--no-plots",
-            "--instance",
-            &crate::support::instance("mcap"),
-        ],
+        &sc,
+        crate::support::instance("mcap").as_str(),
+        &out,
         Duration::from_secs(120),
     );
     out
@@ -260,18 +253,11 @@ fn run_records_the_growth_plans() {
         other => panic!("two-section-around has a goal, not {other:?}"),
     };
     let out = dir.join("out");
-    run_ok(
+    run_lockstep_ok(
         &dir,
-        &[
-            "run",
-            sc.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--quiet",
-            "--no-plots",
-            "--instance",
-            &crate::support::instance("mcapg"),
-        ],
+        &sc,
+        crate::support::instance("mcapg").as_str(),
+        &out,
         Duration::from_secs(120),
     );
     let r = read(&out.join("run.mcap"));

@@ -302,22 +302,7 @@ fn monitor_and_echo_show_the_growth_plan() {
             logs(&dir)
         );
     }
-    let path = dir.join("snap.txt");
-    let o = run(
-        &dir,
-        &[
-            "monitor",
-            "--instance",
-            &inst,
-            "--snapshot",
-            "1.0",
-            "--snapshot-out",
-            path.to_str().unwrap(),
-        ],
-        Duration::from_secs(30),
-    );
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let snap = std::fs::read_to_string(&path).unwrap();
+    let snap = monitor_snapshot(&dir, &inst, "1.0", "snap.txt");
     let line = snap
         .lines()
         .find(|l| l.contains("growth planner"))
@@ -386,24 +371,7 @@ fn monitor_snapshot_shows_rates_and_the_watchdog_episode() {
         }
     };
     wait_state("inputs", &|s| s.input_seq > 3);
-    let snap = |name: &str| {
-        let path = dir.join(name);
-        let o = run(
-            &dir,
-            &[
-                "monitor",
-                "--instance",
-                &inst,
-                "--snapshot",
-                "1.5",
-                "--snapshot-out",
-                path.to_str().unwrap(),
-            ],
-            Duration::from_secs(30),
-        );
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        std::fs::read_to_string(path).unwrap()
-    };
+    let snap = |name: &str| monitor_snapshot(&dir, &inst, "1.5", name);
     let live = snap("live.txt");
     for topic in ["state", "input", "reference"] {
         let row = live
@@ -424,4 +392,25 @@ fn monitor_snapshot_shows_rates_and_the_watchdog_episode() {
     let safe = snap("safe.txt");
     assert!(safe.contains("watchdog: safe input u = 0"), "{safe}");
     assert!(safe.contains("SAFE_INPUT | STALE_INPUT"), "{safe}");
+}
+
+/// `sprout monitor --snapshot SECONDS` of `inst` into `dir/name`, asserting
+/// exit 0: the snapshot's text.
+fn monitor_snapshot(dir: &Path, inst: &str, seconds: &str, name: &str) -> String {
+    let path = dir.join(name);
+    let o = run(
+        dir,
+        &[
+            "monitor",
+            "--instance",
+            inst,
+            "--snapshot",
+            seconds,
+            "--snapshot-out",
+            path.to_str().unwrap(),
+        ],
+        Duration::from_secs(30),
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    std::fs::read_to_string(path).unwrap()
 }

@@ -7,7 +7,7 @@ mod support;
 
 use std::time::Duration;
 
-use support::{edit_scenario, instance, run_ok, summary, tmp};
+use support::{edit_scenario, instance, run_lockstep_ok, summary, tmp};
 
 /// One hour of robot time in lockstep (36,000 steps): resident memory flat,
 /// no NaN.
@@ -19,20 +19,7 @@ fn soak_one_hour_lockstep_memory_flat() {
     });
     let out = dir.join("out");
     let inst = instance("soak");
-    run_ok(
-        &dir,
-        &[
-            "run",
-            path.to_str().unwrap(),
-            "--quiet",
-            "--no-plots",
-            "--instance",
-            &inst,
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        Duration::from_secs(600),
-    );
+    run_lockstep_ok(&dir, &path, &inst, &out, Duration::from_secs(600));
     let s = summary(&out);
     assert_eq!(s["steps"], 36000);
     assert_eq!(s["states_lost"], 0);

@@ -327,6 +327,46 @@ pub fn run_ok(dir: &Path, args: &[&str], timeout: Duration) -> Output {
     out
 }
 
+/// `sprout sim SCENARIO --no-plots --out OUT`, asserting exit 0.
+pub fn sim_ok(dir: &Path, scenario: &str, out: &Path, timeout: Duration) -> Output {
+    run_ok(
+        dir,
+        &[
+            "sim",
+            scenario,
+            "--no-plots",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        timeout,
+    )
+}
+
+/// A quiet lockstep `sprout run` of `scenario` on instance `inst` into
+/// `out`, without plots, asserting exit 0.
+pub fn run_lockstep_ok(
+    dir: &Path,
+    scenario: &Path,
+    inst: &str,
+    out: &Path,
+    timeout: Duration,
+) -> Output {
+    run_ok(
+        dir,
+        &[
+            "run",
+            scenario.to_str().unwrap(),
+            "--quiet",
+            "--no-plots",
+            "--instance",
+            inst,
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        timeout,
+    )
+}
+
 /// The `summary.json` of a run's output directory.
 pub fn summary(dir: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");

@@ -260,6 +260,32 @@ impl<const NQ: usize> Case<NQ> {
     }
 }
 
+/// A plan `[q̂, q_1, …, q_N]` reached from `q_hat` by random inputs within
+/// the bounds, half of them on a bound.
+pub(super) fn random_rate_plan<const NQ: usize>(
+    rng: &mut SplitMix64,
+    cfg: &super::NmpcConfig,
+    q_hat: &Q<NQ>,
+) -> Vec<Q<NQ>> {
+    let b = &cfg.bounds;
+    let mut plan = vec![*q_hat; cfg.horizon + 1];
+    for k in 1..=cfg.horizon {
+        let u = Q::<NQ>::from_fn(|i, _| {
+            if rng.chance(0.5) {
+                if rng.chance(0.5) {
+                    b.u_min[i]
+                } else {
+                    b.u_max[i]
+                }
+            } else {
+                rng.uniform(b.u_min[i], b.u_max[i])
+            }
+        });
+        plan[k] = plan[k - 1] + cfg.ts * u;
+    }
+    plan
+}
+
 fn max_abs(v: impl IntoIterator<Item = f64>) -> f64 {
     v.into_iter().fold(0.0, |a, b| nan_max(a, b.abs()))
 }
@@ -541,21 +567,7 @@ fn a_configuration_row_left_out_cannot_bind() {
                 rng.uniform(lo, hi)
             }
         });
-        let mut plan = vec![q_hat; cfg.horizon + 1];
-        for k in 1..=cfg.horizon {
-            let u = Q::<3>::from_fn(|i, _| {
-                if rng.chance(0.5) {
-                    if rng.chance(0.5) {
-                        b.u_min[i]
-                    } else {
-                        b.u_max[i]
-                    }
-                } else {
-                    rng.uniform(b.u_min[i], b.u_max[i])
-                }
-            });
-            plan[k] = plan[k - 1] + cfg.ts * u;
-        }
+        let plan = random_rate_plan(&mut rng, &cfg, &q_hat);
         con.reachable_rows(&cfg, &q_hat, &b_rows, &mut keep);
         for (row, &kept_row) in con.rows.iter().zip(&keep) {
             let Row::State {

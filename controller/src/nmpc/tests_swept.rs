@@ -15,6 +15,7 @@ use super::NmpcConfig;
 use super::prediction::Q;
 use super::reach::{obstacle_key, reach_threshold};
 use super::swept::{self, Part, SMOOTHING};
+use super::tests::random_rate_plan;
 
 /// A layout of `(NQ − 1)/2` sections with proximal lengths in [0.2, 0.6).
 fn layout<const NQ: usize>(rng: &mut SplitMix64) -> SectionLayout {
@@ -222,26 +223,11 @@ fn relevance_check<const NQ: usize>(seed: u64) {
     for _ in 0..100 {
         let layout = layout::<NQ>(&mut rng);
         let cfg = config_for(layout, 0.05, 0.03);
-        let b = cfg.bounds;
         let q_hat = config::<NQ>(&mut rng);
         let m_max = swept::step_motion_bound(&cfg, &q_hat);
         let thr = reach_threshold(&cfg, &q_hat);
         assert!(m_max.is_finite() && thr.is_finite());
-        let mut plan = vec![q_hat; cfg.horizon + 1];
-        for k in 1..=cfg.horizon {
-            let u = Q::<NQ>::from_fn(|i, _| {
-                if rng.chance(0.5) {
-                    if rng.chance(0.5) {
-                        b.u_min[i]
-                    } else {
-                        b.u_max[i]
-                    }
-                } else {
-                    rng.uniform(b.u_min[i], b.u_max[i])
-                }
-            });
-            plan[k] = plan[k - 1] + cfg.ts * u;
-        }
+        let plan = random_rate_plan(&mut rng, &cfg, &q_hat);
         // Obstacles just beyond the threshold, in random directions.
         let obstacles: Vec<Obstacle> = (0..5)
             .map(|_| {

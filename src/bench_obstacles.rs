@@ -61,6 +61,8 @@ pub struct ObstacleBenchRequest {
     pub out: PathBuf,
     /// Also write each field, planner off, as a scenario file here.
     pub write_fields: Option<PathBuf>,
+    /// `controller.swept_rows` of every run.
+    pub swept_rows: bool,
 }
 
 /// Success: the goal within 1 cm and the body no deeper than this in any
@@ -352,6 +354,7 @@ pub fn run(req: &ObstacleBenchRequest) -> anyhow::Result<String> {
                 "{name}: the written field differs from the run"
             );
         }
+        scenario.controller.swept_rows = req.swept_rows;
         let planner_off = run_field(&scenario, &mut off_pool, &mut Vec::new())?;
         scenario.planner.enabled = PlannerEnabled::On;
         let planner_on = run_field(&scenario, &mut on_pool, &mut planning)?;

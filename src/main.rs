@@ -128,6 +128,10 @@ struct ObstaclesArgs {
     /// the same fields through another solver.
     #[arg(long, value_name = "DIR")]
     write_fields: Option<PathBuf>,
+    /// Solve every field with `controller.swept_rows = true` (the body kept
+    /// clear along the applied segment, not only at the stages).
+    #[arg(long)]
+    swept_rows: bool,
 }
 
 #[derive(clap::Args)]
@@ -508,6 +512,7 @@ fn bench_obstacles(args: &ObstaclesArgs) -> Result<(), Failure> {
         map_sizes: args.map_size.clone(),
         out: args.out.clone(),
         write_fields: args.write_fields.clone(),
+        swept_rows: args.swept_rows,
     };
     print!("{}", bench_obstacles::run(&req)?);
     Ok(())

@@ -82,6 +82,10 @@ pub struct ControllerSpec {
     /// Whether an SQP step is also solved from other starts than the
     /// shifted warm start (docs/controller.md, "Multi-start").
     pub multi_start: MultiStart,
+    /// In body mode, keep the body clear along the applied segment
+    /// q̂ → q_1 as well as at the stages (docs/controller.md, "The swept
+    /// row"); ignored in tip mode.
+    pub swept_rows: bool,
 }
 
 /// `controller.multi_start`: `"auto"`, `true` or `false`.
@@ -148,6 +152,7 @@ impl Default for ControllerSpec {
             time_budget: 0.0,
             qp_solver: QpSolver::Banded,
             multi_start: MultiStart::Auto,
+            swept_rows: false,
         }
     }
 }

@@ -49,9 +49,10 @@ pub struct NmpcConfig {
     pub avoid: AvoidMode,
     /// Radius of the body tube (m), for `avoid = body`.
     pub body_radius: f64,
-    /// In body mode, make stage 1's obstacle rows the swept rows of the
-    /// applied segment q̂ → q_1 (docs/model.md §6, `swept`). Off by default:
-    /// sound, but SQP converges worse with it on (see docs/controller.md).
+    /// In body mode, keep the applied segment q̂ → q_1 clear with the swept
+    /// rows (docs/model.md §6, `swept`) and every stage a rest margin
+    /// clear. Off by default: with the planner off the SQP reaches its
+    /// iteration cap on some obstacle fields (docs/benchmarks.md).
     pub swept_rows: bool,
     /// Converged SQP or real-time iteration.
     pub mode: SolveMode,
@@ -95,7 +96,7 @@ impl NmpcConfig {
             tip_radius: s.tip_radius,
             avoid: s.avoid,
             body_radius: s.body_radius(),
-            swept_rows: false,
+            swept_rows: c.swept_rows,
             mode: c.mode,
             hessian: match c.model {
                 PredictionModel::Exact => HessianApprox::Exact,

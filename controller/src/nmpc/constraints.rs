@@ -4,166 +4,15 @@
 
 use nalgebra::{Matrix3, Vector3};
 use sprout_common::Obstacle;
-use sprout_common::scenario::AvoidMode;
 use sprout_common::sections;
 
 use super::NmpcConfig;
 pub(super) use super::distance::{body_distance_gradient, body_distance_hessian};
 use super::prediction::{Block, Prediction, Q, q_at};
 use super::reach::RowGroups;
-use super::swept::{self, Part};
+pub(super) use super::rows::{Row, axis_kind, build_rows};
+use super::swept;
 use crate::sparse::{Pattern, PatternBuilder};
-
-/// One inequality row `a(x) ≤ b` of the QP, in the order of `A`'s rows.
-#[derive(Debug, Clone, Copy)]
-pub(super) enum Row {
-    /// `sign·(q_{k+1} − q_k)[axis] ≤ bound·Ts` (k = 0..N−1, q_0 = q̂).
-    Input {
-        k: usize,
-        axis: usize,
-        sign: f64,
-        bound: f64,
-    },
-    /// `sign·q_k[axis] ≤ sign·bound` (k = 1..N; any of the 2n + 1 entries).
-    State {
-        k: usize,
-        axis: usize,
-        sign: f64,
-        bound: f64,
-    },
-    /// `sign·p_k[axis] ≤ sign·bound`.
-    Tip {
-        k: usize,
-        axis: usize,
-        sign: f64,
-        bound: f64,
-    },
-    /// `‖p_k − c_j‖ ≥ r_j + r_tip`, linearised to a half-space.
-    Obstacle { k: usize, j: usize },
-    /// `min_σ ‖b(σ; q_k) − c_j‖ ≥ r_j + r_body` (docs/model.md §6): the exact
-    /// distance of the body — the nearest point over every section's arc
-    /// (docs/model.md §7) — linearised at that point (Danskin: the gradient of a
-    /// minimum over a fixed set is the gradient at the minimiser).
-    Body { k: usize, j: usize },
-    /// The segment `q_{k−1} → q_k` keeps the body (or the tip) clear of
-    /// obstacle j (`swept`): rows of stages k − 1 and k (q_0 = q̂).
-    Swept { k: usize, j: usize, part: Part },
-}
-
-/// The obstacle rows of one stage for obstacle j: the tip row in tip mode;
-/// in body mode the body row, plus the tip row when `r_tip > r_body` (the
-/// body row covers σ = 1 with `r_body` otherwise). With
-/// [`NmpcConfig::swept_rows`], at stage 1 they are the
-/// swept rows of the segment `q̂ → q_1` (`swept`), which imply the stage's
-/// own: that segment is the motion the step applies, and every later one
-/// is planned again, as the first, before it runs.
-fn obstacle_rows(cfg: &NmpcConfig, k: usize, j: usize, rows: &mut Vec<Row>) {
-    match cfg.avoid {
-        AvoidMode::Tip => rows.push(Row::Obstacle { k, j }),
-        AvoidMode::Body => {
-            let tip = cfg.tip_radius > cfg.body_radius;
-            if k > 1 || !cfg.swept_rows {
-                rows.push(Row::Body { k, j });
-                rows.extend(tip.then_some(Row::Obstacle { k, j }));
-            } else {
-                rows.push(Row::Swept {
-                    k,
-                    j,
-                    part: Part::Body,
-                });
-                let part = Part::Tip;
-                rows.extend(tip.then_some(Row::Swept { k, j, part }));
-            }
-        }
-    }
-}
-
-/// The QP rows for the row groups in `mask`, in a fixed order: input rows
-/// for k = 0..N−1 first, then per stage k = 1..N state, tip, obstacle rows.
-///
-/// Obstacle rows are per slot `j < n_slots`: the step maps slots to the
-/// obstacles that can matter (see `Nmpc::select_obstacles`).
-pub(super) fn build_rows(cfg: &NmpcConfig, mask: RowGroups, n_slots: usize) -> Vec<Row> {
-    let nh = cfg.horizon;
-    let nq = cfg.layout.dof();
-    let bnd = cfg.bounds;
-    let mut rows = Vec::new();
-    for k in 0..nh {
-        for axis in 0..nq {
-            if bnd.u_max[axis].is_finite() {
-                rows.push(Row::Input {
-                    k,
-                    axis,
-                    sign: 1.0,
-                    bound: bnd.u_max[axis],
-                });
-            }
-            if bnd.u_min[axis].is_finite() {
-                rows.push(Row::Input {
-                    k,
-                    axis,
-                    sign: -1.0,
-                    bound: bnd.u_min[axis],
-                });
-            }
-        }
-    }
-    for k in 1..=nh {
-        for axis in 0..nq {
-            // s, then θ_i (odd entries) and φ_i (even entries).
-            let group = [RowGroups::S_UPPER, RowGroups::THETA, RowGroups::PHI][axis_kind(axis)];
-            if bnd.q_max[axis].is_finite() && mask.includes(group) {
-                rows.push(Row::State {
-                    k,
-                    axis,
-                    sign: 1.0,
-                    bound: bnd.q_max[axis],
-                });
-            }
-            // s ≥ s_min is implied when the robot only grows (ṡ_min ≥ 0)
-            // and q̂ satisfies it (the plant guarantees that): a row that
-            // can never be active only costs solve time.
-            let implied = axis == 0 && bnd.u_min[0] >= 0.0;
-            let group = [RowGroups::NONE, RowGroups::THETA, RowGroups::PHI][axis_kind(axis)];
-            if bnd.q_min[axis].is_finite() && !implied && mask.includes(group) {
-                rows.push(Row::State {
-                    k,
-                    axis,
-                    sign: -1.0,
-                    bound: bnd.q_min[axis],
-                });
-            }
-        }
-        for axis in 0..3 {
-            if bnd.p_max[axis].is_finite() && mask.includes(RowGroups::TIP) {
-                rows.push(Row::Tip {
-                    k,
-                    axis,
-                    sign: 1.0,
-                    bound: bnd.p_max[axis],
-                });
-            }
-            if bnd.p_min[axis].is_finite() && mask.includes(RowGroups::TIP) {
-                rows.push(Row::Tip {
-                    k,
-                    axis,
-                    sign: -1.0,
-                    bound: bnd.p_min[axis],
-                });
-            }
-        }
-        for j in 0..n_slots {
-            obstacle_rows(cfg, k, j, &mut rows);
-        }
-    }
-    rows
-}
-
-/// 0 for `s`, 1 for a `θ_i`, 2 for a `φ_i` (index into `[s, θ, φ]`-style
-/// tables).
-pub(super) fn axis_kind(axis: usize) -> usize {
-    if axis == 0 { 0 } else { 2 - axis % 2 }
-}
 
 /// The rows of one QP shape with the fixed pattern of their gradients `A`
 /// (linear rows' values set once, nonlinear rows' rewritten per iterate).
@@ -175,9 +24,13 @@ pub(super) struct Constraints<const NQ: usize> {
     row_start: Vec<usize>,
     row_pos: Vec<usize>,
     /// Input rows come first, `input_rows_per_stage` per stage; then
-    /// `stage_rows` rows per stage k = 1..N (for shifting multipliers).
+    /// `stage_rows` rows per stage k = 1..N (for shifting multipliers);
+    /// then the swept rows, if any.
     pub input_rows_per_stage: usize,
     pub stage_rows: usize,
+    /// `(a, b)`: `a + b·s_k` is added to stage k's obstacle rows' radius
+    /// (`swept::rest_margin` with swept rows, else 0).
+    rest_margin: (f64, f64),
 }
 
 impl<const NQ: usize> Constraints<NQ> {
@@ -192,8 +45,17 @@ impl<const NQ: usize> Constraints<NQ> {
             .iter()
             .filter(|r| matches!(r, Row::Input { .. }))
             .count();
+        let n_swept = rows
+            .iter()
+            .filter(|r| matches!(r, Row::Swept { .. }))
+            .count();
         let input_rows_per_stage = n_input / nh;
-        let stage_rows = (m - n_input) / nh;
+        let stage_rows = (m - n_input - n_swept) / nh;
+        let rest_margin = if n_swept > 0 {
+            swept::rest_margin(&cfg.layout)
+        } else {
+            (0.0, 0.0)
+        };
 
         let deps = |k: usize| super::prediction::stage_deps(cfg.model, k);
 
@@ -288,12 +150,24 @@ impl<const NQ: usize> Constraints<NQ> {
             row_pos,
             input_rows_per_stage,
             stage_rows,
+            rest_margin,
         };
         (con, b)
     }
 
     pub fn len(&self) -> usize {
         self.rows.len()
+    }
+
+    /// Row r's kind and stage.
+    #[cfg(test)]
+    pub fn row(&self, r: usize) -> Row {
+        self.rows[r]
+    }
+
+    /// The rest margin of a stage of length `s`.
+    fn margin_at(&self, s: f64) -> f64 {
+        self.rest_margin.0 + self.rest_margin.1 * s
     }
 
     /// Which rows `a·x ≤ b_r` of the QP (A and `b` as built) some point
@@ -346,13 +220,13 @@ impl<const NQ: usize> Constraints<NQ> {
 
     /// Move per-row values (multipliers, slacks) one stage earlier, as the
     /// warm start moves the plan: the input rows and the stage rows of
-    /// stage k + 1 become those of stage k; the last stage keeps its own.
+    /// stage k + 1 become those of stage k; the last stage and the swept
+    /// rows keep their own.
     pub fn shift_stage_rows(&self, horizon: usize, v: &mut [f64]) {
         let (ni, ns) = (self.input_rows_per_stage, self.stage_rows);
         let n_input = ni * horizon;
         v.copy_within(ni..n_input, 0);
-        let m = v.len();
-        v.copy_within(n_input + ns..m, n_input);
+        v.copy_within(n_input + ns..n_input + ns * horizon, n_input);
     }
 
     /// The nonzero gradient entries of row r as (columns, values, count),
@@ -428,14 +302,15 @@ impl<const NQ: usize> Constraints<NQ> {
                 } => sign * (tips[k][axis] - bound),
                 Row::Obstacle { k, j } => {
                     let o = &obstacles[j];
-                    o.radius + cfg.tip_radius - (tips[k] - o.center_vector()).norm()
+                    o.radius + cfg.tip_radius + self.margin_at(x[NQ * (k - 1)])
+                        - (tips[k] - o.center_vector()).norm()
                 }
                 Row::Body { k, j } => {
                     let o = &obstacles[j];
                     let q = q_at(x, q_hat, k);
                     let d =
                         sections::closest_body_point(&cfg.layout, &q, &o.center_vector()).distance;
-                    o.radius + cfg.body_radius - d
+                    o.radius + cfg.body_radius + self.margin_at(q[0]) - d
                 }
                 Row::Swept { k, j, part } => {
                     let (qa, qb) = (q_at(x, q_hat, k - 1), q_at(x, q_hat, k));
@@ -460,7 +335,8 @@ impl<const NQ: usize> Constraints<NQ> {
                     (k, -(v / v.norm().max(1e-12)))
                 }
                 Row::Body { k, j } => {
-                    let rowv = -body_distance_gradient(&pred.layout, &pred.q[k], &obstacles[j]);
+                    let mut rowv = -body_distance_gradient(&pred.layout, &pred.q[k], &obstacles[j]);
+                    rowv[0] += self.rest_margin.1;
                     let start = self.row_start[ri];
                     for col in 0..NQ {
                         self.a.matrix.nzval[self.row_pos[start + col]] = rowv[col];
@@ -485,8 +361,16 @@ impl<const NQ: usize> Constraints<NQ> {
                 _ => continue,
             };
             let start = self.row_start[ri];
+            let margin_slope = if matches!(row, Row::Obstacle { .. }) {
+                self.rest_margin.1
+            } else {
+                0.0
+            };
             for (idx, m) in pred.deps(k).enumerate() {
-                let rowv = pred.jac(k, m).transpose() * dir;
+                let mut rowv = pred.jac(k, m).transpose() * dir;
+                if m == k {
+                    rowv[0] += margin_slope;
+                }
                 for col in 0..NQ {
                     self.a.matrix.nzval[self.row_pos[start + NQ * idx + col]] = rowv[col];
                 }

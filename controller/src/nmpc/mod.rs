@@ -99,7 +99,9 @@
 //! # Layout
 //! `config`: what to solve. `cost`: the objective and every derivative of
 //! it. `prediction`: the predicted tips and their Jacobians.
-//! `constraints`: the inequality rows and their linearisation. `reach`:
+//! `rows`: the inequality rows and their order. `constraints`: their
+//! values, linearisation and curvature. `swept`: the row of the applied
+//! segment. `starts`: the multi-start. `reach`:
 //! the row groups and obstacles a step's QP can leave out. `shapes`: the
 //! QP shapes built at construction. `qp`: the QP data, its assembly and
 //! the two solvers (`crate::banded_qp` is the banded one). `hessian`:
@@ -116,6 +118,7 @@ mod hessian;
 mod prediction;
 mod qp;
 mod reach;
+mod rows;
 mod shapes;
 mod sqp;
 mod starts;

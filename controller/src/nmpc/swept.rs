@@ -10,15 +10,17 @@
 //! `(g(0) + g(1) − M)/2`. The row
 //! `2R − d(q_{k−1}) − d(q_k) + M(q_{k−1}, q_k) ≤ 0` therefore clears the
 //! whole segment; it also implies `g ≥ 0` at both ends
-//! (`|g(1) − g(0)| ≤ M`), so it replaces the stage rows. M is smoothed by
-//! [`SMOOTHING`] (still an upper bound). The same row with the tip
-//! distance and `r_tip` covers a tip radius larger than the body's.
+//! (`|g(1) − g(0)| ≤ M`). M is smoothed by [`SMOOTHING`] (still an upper
+//! bound). The same row with the tip distance and `r_tip` covers a tip
+//! radius larger than the body's.
 //!
 //! With `NmpcConfig::swept_rows` the controller puts this row on the
-//! segment `q̂ → q_1` only, the
-//! motion a step applies (`constraints::obstacle_rows`); later stages
-//! keep the stage rows, and are planned again as a first segment before
-//! they run. Stopping keeps the row feasible (M(q̂, q̂) is of order ε).
+//! segment `q̂ → q_1` only, the motion a step applies
+//! (`rows::build_rows`, after every stage's rows); every stage
+//! keeps its stage rows with [`rest_margin`] (affine in the stage's s)
+//! added to the radius, and is planned again as a first segment before it
+//! runs. The margin makes stopping feasible at the next step: at rest the
+//! smoothed M is not 0 but up to twice the margin, which `g(q̂)` pays.
 //! q̂ enters the row nonlinearly (d(q̂), M): RTI's feedback phase keeps the
 //! row as the preparation linearised it for the predicted q̂.
 //!
@@ -158,6 +160,45 @@ pub(super) fn speed_curvature<const NQ: usize>(
     qb: &Q<NQ>,
 ) -> Block<NQ> {
     sections::segment_speed_bound(layout, qa, qb, SMOOTHING).hess_b
+}
+
+/// How many times the rest need the rest margin is. At exactly the need a
+/// robot stopped at the margin holds its swept row at its bound as well
+/// as the stage row, a degenerate pair the SQP converges on slowly; with
+/// twice the need the stage row binds first.
+const REST_SLACK: f64 = 2.0;
+
+/// The clearance beyond its radius a stage keeps when the swept rows are
+/// on, `a + b·s` for the stage's length s: the largest `M(q, q)/2` over
+/// the configurations of that length (the smoothed bound of a segment at
+/// rest, [`SMOOTHING`]/2 per unit coefficient, every angle factor at its
+/// cap), times [`REST_SLACK`]. A stage that keeps it can start a step that stops
+/// (`2g(q̂) ≥ M(q̂, q̂)`), so the next step's swept row is feasible: without
+/// it a robot touching an obstacle (`g = 0`, which the swept row alone
+/// allows at q_1) meets an infeasible QP at the next step. The margin is
+/// the stage's own (its s), not the longest reachable one: a step that
+/// stops plans q̂ at every stage, which the last step's stage 1 cleared by
+/// exactly this margin. M's coefficients are affine in the distal length
+/// s, so the margin is too.
+pub(super) fn rest_margin(layout: &SectionLayout) -> (f64, f64) {
+    const _: () = assert!(REST_SLACK >= 1.0);
+    let e = SMOOTHING;
+    let coefficients = |s: f64| {
+        let mut c = 1.0;
+        let mut beyond = 0.0;
+        for j in (0..layout.sections()).rev() {
+            let len = layout.length(j, s + e);
+            c += 0.5 * len + beyond;
+            c += len * (VERSINE_RATIO_MAX + e) + (2.0 + e) * beyond;
+            beyond += len;
+        }
+        c
+    };
+    let (c0, c1) = (coefficients(0.0), coefficients(1.0));
+    (
+        REST_SLACK * 0.25 * e * c0,
+        REST_SLACK * 0.25 * e * (c1 - c0),
+    )
 }
 
 /// A bound on M over every segment a step can plan from `q_hat` within the

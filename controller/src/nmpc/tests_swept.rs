@@ -12,7 +12,9 @@ use sprout_common::sections::{self, SectionLayout};
 use sprout_common::{Bounds, Obstacle, Scenario};
 
 use super::NmpcConfig;
-use super::prediction::Q;
+use super::constraints::{Constraints, Row};
+use super::prediction::{Prediction, Q};
+use super::reach::RowGroups;
 use super::reach::{obstacle_key, reach_threshold};
 use super::swept::{self, Part, SMOOTHING};
 use super::tests::random_rate_plan;
@@ -265,4 +267,106 @@ fn obstacles_out_of_reach_cannot_bind_a_swept_row() {
     relevance_check::<5>(62);
     relevance_check::<7>(63);
     relevance_check::<9>(64);
+}
+
+/// A segment at rest (`a = b`) has `M(q, q)/2` at most the rest margin for
+/// every configuration within the bounds: a stage that keeps the margin
+/// can start a step that stops.
+fn rest_margin_check<const NQ: usize>(seed: u64) {
+    let mut rng = SplitMix64::new(seed);
+    for _ in 0..300 {
+        let layout = layout::<NQ>(&mut rng);
+        let mut q = config::<NQ>(&mut rng);
+        q[0] = rng.uniform(0.0, 10.0);
+        let (a, b) = swept::rest_margin(&layout);
+        let margin = a + b * q[0];
+        let m = sections::segment_speed_bound(&layout, &q, &q, SMOOTHING).value;
+        assert!(m > 0.0, "NQ {NQ}: the smoothed bound at rest is {m}");
+        assert!(
+            0.5 * m <= margin,
+            "NQ {NQ}: M(q, q)/2 = {} above the rest margin {margin}",
+            0.5 * m
+        );
+    }
+}
+
+#[test]
+fn a_stage_with_the_rest_margin_can_stop() {
+    rest_margin_check::<3>(71);
+    rest_margin_check::<5>(72);
+    rest_margin_check::<7>(73);
+    rest_margin_check::<9>(74);
+}
+
+/// The stage rows' gradients in A (the rest margin's slope in s included)
+/// match central differences of the rows' values, at plans within the
+/// rate limits near obstacles; rows whose nearest point switches within
+/// the difference step are skipped, and counted.
+fn stage_row_gradient_check<const NQ: usize>(seed: u64) {
+    let mut rng = SplitMix64::new(seed);
+    let (mut checked, mut kinks) = (0, 0);
+    for _ in 0..40 {
+        let layout = layout::<NQ>(&mut rng);
+        // r_tip > r_body: both the body and the tip rows are built.
+        let mut cfg = config_for(layout, 0.05, 0.03);
+        let q_hat = config::<NQ>(&mut rng);
+        let obstacles: Vec<Obstacle> = (0..2)
+            .map(|_| obstacle_near(&mut rng, &layout, &q_hat))
+            .collect();
+        cfg.obstacles = obstacles.clone();
+        let (mut con, _) = Constraints::<NQ>::new(&cfg, RowGroups::ALL, obstacles.len());
+        let plan = random_rate_plan(&mut rng, &cfg, &q_hat);
+        let mut x: Vec<f64> = plan[1..].iter().flat_map(|q| q.iter().copied()).collect();
+        let mut pred = Prediction::<NQ>::new(layout, cfg.model, cfg.horizon);
+        pred.eval(&x, &q_hat, true);
+        con.refresh_nonlinear_rows(&obstacles, &pred);
+        let m = con.len();
+        let values = |x: &[f64], pred: &mut Prediction<NQ>| {
+            pred.eval(x, &q_hat, false);
+            let mut g = vec![0.0; m];
+            con.values(&cfg, &obstacles, x, &q_hat, &pred.tip, &mut g);
+            g
+        };
+        for r in 0..m {
+            let (cols, vals, len) = con.row_entries(r);
+            if !matches!(con.row(r), Row::Body { .. } | Row::Obstacle { .. }) || len == 0 {
+                continue;
+            }
+            for (&col, &g) in cols[..len].iter().zip(&vals[..len]) {
+                let fd = |h: f64, x: &mut Vec<f64>, pred: &mut Prediction<NQ>| {
+                    let x0 = x[col];
+                    x[col] = x0 + h;
+                    let up = values(x, pred)[r];
+                    x[col] = x0 - h;
+                    let down = values(x, pred)[r];
+                    x[col] = x0;
+                    (up - down) / (2.0 * h)
+                };
+                let (f1, f2) = (fd(1e-7, &mut x, &mut pred), fd(2e-7, &mut x, &mut pred));
+                let scale = 1.0 + g.abs();
+                if (f1 - f2).abs() > 1e-5 * scale {
+                    kinks += 1;
+                    continue;
+                }
+                checked += 1;
+                assert!(
+                    (f1 - g).abs() < 1e-5 * scale,
+                    "NQ {NQ} row {r} {:?} column {col}: fd {f1} vs {g}",
+                    con.row(r)
+                );
+            }
+        }
+    }
+    assert!(
+        checked > 20 * kinks.max(1),
+        "checked {checked}, kinks {kinks}"
+    );
+}
+
+#[test]
+fn stage_rows_with_the_rest_margin_match_finite_differences() {
+    stage_row_gradient_check::<3>(81);
+    stage_row_gradient_check::<5>(82);
+    stage_row_gradient_check::<7>(83);
+    stage_row_gradient_check::<9>(84);
 }

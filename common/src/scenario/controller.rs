@@ -79,8 +79,9 @@ pub struct ControllerSpec {
     pub time_budget: f64,
     /// The QP solver of each SQP iteration.
     pub qp_solver: QpSolver,
-    /// Whether an SQP step is also solved from other starts than the
-    /// shifted warm start (docs/controller.md, "Multi-start").
+    /// Whether a step is also solved from other starts than the shifted
+    /// warm start (SQP; RTI with one QP per start before the sample;
+    /// docs/controller.md, "Multi-start").
     pub multi_start: MultiStart,
     /// In body mode, keep the body clear along the applied segment
     /// q̂ → q_1 as well as at the stages (docs/controller.md, "The swept

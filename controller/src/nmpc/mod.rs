@@ -70,7 +70,9 @@
 //! enter the exact-model QP linearly: only `c` and `b` change) and solves. RTI does one
 //! prepare + feedback per sample; with [`Nmpc::prepare_rti`] (the live
 //! controller calls it before the sampling instant, on the predicted state)
-//! the step after the state arrives is the feedback phase only. A time
+//! the step after the state arrives is the feedback phase only. Multi-start
+//! in RTI (`starts`) happens in the preparation: one QP per start, the
+//! feedback phase solving from the winner. A time
 //! budget reaches both QP solvers as a deadline checked at every
 //! interior-point iteration (no allocation); SQP iterates until the KKT
 //! residual of the NLP (stationarity, primal feasibility, complementarity;

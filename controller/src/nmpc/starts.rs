@@ -22,6 +22,13 @@
 //! [`SWITCH_MARGIN`] (relative), so the choice is deterministic and does not
 //! flip between two equally good plans. The starts run while the step's
 //! time budget lasts; the shifted start always runs first.
+//!
+//! RTI does one QP per sample, so it compares starts by what one QP makes
+//! of each: in the preparation phase (before the sampling instant, for the
+//! predicted state) each applicable start is linearised and its QP solved,
+//! and the start whose full QP step has the least constraint violation,
+//! then the lowest NLP objective (by [`SWITCH_MARGIN`]), is the one the
+//! feedback phase solves from; its QP is built again for it.
 
 use std::time::Instant;
 
@@ -40,6 +47,9 @@ pub const BOUND_PUSH: f64 = 0.01;
 pub const SWITCH_MARGIN: f64 = 1e-6;
 /// SQP iterations an extra start may take to converge.
 pub const EXTRA_START_ITERATIONS: usize = 10;
+/// Total constraint violation (m, rad) below which RTI counts a start's
+/// QP step as feasible when it compares starts.
+const RTI_FEASIBLE: f64 = 1e-6;
 /// Distance (in units of the bound's range) within which an entry counts
 /// as on its bound.
 const ON_BOUND: f64 = 1e-9;
@@ -392,11 +402,132 @@ impl<const NQ: usize> NmpcCore<NQ> {
     }
 }
 
+/// What one QP makes of an RTI start: the total violation and the NLP
+/// objective of its full step.
+#[derive(Debug, Clone, Copy)]
+struct OneQp {
+    violation: f64,
+    objective: f64,
+}
+
+impl OneQp {
+    /// Better than `other`: feasible where it is not, less violation where
+    /// neither is, else a lower objective by [`SWITCH_MARGIN`].
+    fn beats(&self, other: &OneQp) -> bool {
+        let (mine, theirs) = (
+            self.violation <= RTI_FEASIBLE,
+            other.violation <= RTI_FEASIBLE,
+        );
+        match (mine, theirs) {
+            (true, false) => true,
+            (false, true) => false,
+            (false, false) => self.violation < other.violation,
+            (true, true) => {
+                self.objective < other.objective - SWITCH_MARGIN * (1.0 + other.objective.abs())
+            }
+        }
+    }
+}
+
+impl<const NQ: usize> NmpcCore<NQ> {
+    /// The full step of the QP just solved, judged as [`OneQp`] (the
+    /// iterate itself is not moved).
+    fn one_qp(&mut self, q_hat: &Q<NQ>, u_prev: &Q<NQ>) -> OneQp {
+        let it = &mut self.iterate;
+        it.x_trial.copy_from_slice(self.qp.sol_x());
+        self.pred.eval(&it.x_trial, q_hat, false);
+        let objective = self.cost.value(&it.x_trial, q_hat, u_prev, &self.pred.tip);
+        let g = &mut self.qp.work_m;
+        self.qp.con.values(
+            &self.cfg,
+            self.obstacles.slots(),
+            &it.x_trial,
+            q_hat,
+            &self.pred.tip,
+            g,
+        );
+        let violation: f64 = g.iter().map(|v| v.max(0.0)).sum();
+        let finite = objective.is_finite() && violation.is_finite();
+        OneQp {
+            violation: if finite { violation } else { f64::INFINITY },
+            objective: if finite { objective } else { f64::INFINITY },
+        }
+    }
+
+    /// The extra starts RTI tries at `q_hat` from the shifted plan in the
+    /// iterate (remembered for them), or None when multi-start is off or
+    /// none applies.
+    pub(super) fn rti_starts(&mut self, q_hat: &Q<NQ>) -> Option<[bool; 3]> {
+        if self.cfg.multi_start == MultiStart::Off {
+            return None;
+        }
+        self.remember_shifted_start();
+        let applies = StartKind::EACH.map(|kind| self.applies(kind, q_hat));
+        applies.contains(&true).then_some(applies)
+    }
+
+    /// RTI with multi-start: the shifted start's QP has just been built
+    /// and solved successfully for `q_hat`, `u_prev` ([`Self::rti_starts`]
+    /// said which starts apply). Tries each with one QP, leaves the winner
+    /// in the iterate with its QP built and solved, and returns whether it
+    /// is another start than the shifted one and whether the winner's QP
+    /// solved.
+    pub(super) fn choose_rti_start(
+        &mut self,
+        q_hat: &Q<NQ>,
+        u_prev: &Q<NQ>,
+        applies: [bool; 3],
+    ) -> (bool, bool) {
+        let shifted = self.one_qp(q_hat, u_prev);
+        // The shifted start's multipliers (the last plan's, shifted).
+        self.starts.best_z.clear();
+        self.starts.best_z.extend_from_slice(&self.qp.z);
+        let mut best = (shifted, None);
+        for (kind, applies) in StartKind::EACH.into_iter().zip(applies) {
+            if !applies || !self.load_start(kind, q_hat) {
+                continue;
+            }
+            self.qp.z.fill(0.0);
+            self.iterate.merit_penalty = 0.0;
+            self.linearise(q_hat, u_prev);
+            self.starts.trying = true;
+            let out = self.solve_qp();
+            self.starts.trying = false;
+            if !out.ok {
+                continue;
+            }
+            let candidate = self.one_qp(q_hat, u_prev);
+            if self.trace {
+                eprintln!("rti start {kind:?}: {candidate:?} (best {:?})", best.0);
+            }
+            if candidate.beats(&best.0) {
+                best = (candidate, Some(kind));
+            }
+        }
+        self.starts.objectives = (shifted.objective, best.0.objective);
+        match best.1 {
+            Some(kind) => {
+                self.load_start(kind, q_hat);
+                self.qp.z.fill(0.0);
+            }
+            None => {
+                self.iterate.x.copy_from_slice(&self.starts.shifted);
+                self.qp.z.copy_from_slice(&self.starts.best_z);
+            }
+        }
+        self.iterate.merit_penalty = 0.0;
+        self.linearise(q_hat, u_prev);
+        let out = self.solve_qp();
+        (best.1.is_some(), out.ok)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::StepStatus;
     use sprout_common::Bounds;
+    use sprout_common::scenario::SolveMode;
     use sprout_common::sections;
 
     fn bounds() -> ShapeBounds {
@@ -485,11 +616,24 @@ mod tests {
     /// tracking error summed over the steps and the basin switches; every
     /// step must keep a plan no worse than its shifted start's.
     fn closed_loop(name: &str, multi_start: MultiStart, steps: usize) -> (f64, usize) {
+        closed_loop_in(name, SolveMode::Sqp, multi_start, steps)
+    }
+
+    /// [`closed_loop`] in `mode`; in RTI every step is prepared for the
+    /// state it will measure (the ideal plant's), as the controller
+    /// process does, so the preparation's start choice runs.
+    fn closed_loop_in(
+        name: &str,
+        mode: SolveMode,
+        multi_start: MultiStart,
+        steps: usize,
+    ) -> (f64, usize) {
         use sprout_common::{ReferencePoint, Scenario};
         let scenario = Scenario::load(name).unwrap();
         let reference = sprout_reference::Reference::from_spec(&scenario.reference);
         let mut cfg = super::super::NmpcConfig::from_scenario(&scenario);
         cfg.multi_start = multi_start;
+        cfg.mode = mode;
         let ts = cfg.ts;
         let nh = cfg.horizon;
         let mut core = NmpcCore::<3>::new(cfg).unwrap();
@@ -502,7 +646,16 @@ mod tests {
             reference.window_into(k as f64 * ts, ts, &mut window);
             core.starts.objectives = (f64::NAN, f64::NAN);
             let r = core.solve_step(&q, &u_prev, &window);
-            assert_eq!(r.status, StepStatus::Converged, "{name} step {k}");
+            let expected = if mode == SolveMode::Rti && k > 0 {
+                StepStatus::RtiStep
+            } else {
+                StepStatus::Converged
+            };
+            assert!(
+                r.status == expected || r.status == StepStatus::Converged,
+                "{name} step {k}: {:?}",
+                r.status
+            );
             let (primary, kept) = core.starts.objectives;
             if !primary.is_nan() {
                 assert!(
@@ -516,6 +669,16 @@ mod tests {
             cost += (p - window[0].p).norm_squared();
             q += ts * u;
             u_prev = u;
+            if mode == SolveMode::Rti {
+                core.starts.objectives = (f64::NAN, f64::NAN);
+                reference.window_into((k + 1) as f64 * ts, ts, &mut window);
+                core.prepare_rti(&q, &u_prev, &window);
+                let (primary, kept) = core.starts.objectives;
+                assert!(
+                    primary.is_nan() || kept <= primary,
+                    "{name} preparation {k}: kept {kept} > shifted {primary}"
+                );
+            }
         }
         (cost, switches)
     }
@@ -536,6 +699,24 @@ mod tests {
         );
         // Every start on an obstacle scene: never worse, step by step.
         closed_loop("obstacle-avoidance", MultiStart::On, 60);
+    }
+
+    #[test]
+    fn rti_takes_the_better_start_in_its_preparation() {
+        // The helix's φ bound: the mirror, prepared as one QP per start,
+        // lowers RTI's closed-loop error; "auto" (no obstacle) changes
+        // nothing.
+        let (off, none) = closed_loop_in("tracking", SolveMode::Rti, MultiStart::Off, 200);
+        let (auto, no_switch) = closed_loop_in("tracking", SolveMode::Rti, MultiStart::Auto, 200);
+        let (every, switches) = closed_loop_in("tracking", SolveMode::Rti, MultiStart::On, 200);
+        assert_eq!(none + no_switch, 0);
+        assert_eq!(auto, off);
+        assert!(switches > 0, "no basin switch on RTI tracking");
+        assert!(every < off, "every start {every} vs off {off}");
+        eprintln!("tracking RTI: off {off:.6}, every start {every:.6}, {switches} switches");
+        let (_, switches) =
+            closed_loop_in("obstacle-avoidance", SolveMode::Rti, MultiStart::On, 60);
+        eprintln!("obstacle-avoidance RTI: {switches} switches");
     }
 
     #[test]

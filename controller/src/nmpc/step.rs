@@ -24,6 +24,8 @@ struct Prepared<const NQ: usize> {
     key: ShapeKey,
     /// The previous plan's next input, computed before the plan's shift.
     fallback: Option<Q<NQ>>,
+    /// The plan starts from another start than the shifted one.
+    switched: bool,
 }
 
 /// The RTI preparation done for the next step, if any, and the window it
@@ -89,17 +91,36 @@ impl<const NQ: usize> NmpcCore<NQ> {
         }
         self.prepare(window, q_pred, u_pred);
         self.rti.window.copy_from_slice(window);
-        self.rti.prepared = Some(Prepared { key, fallback });
         // Solve the prepared QP once for the predicted state: the feedback
         // QP differs from it only in b and c (q̂ and u₋₁ enter linearly), so
         // its solution is the feedback solve's warm start (kept in the
         // banded solver), and the QP's data, the band and the code are in
-        // cache. The iterate is untouched.
+        // cache. The iterate is untouched, unless multi-start picks
+        // another start (with its QP built and solved instead).
         self.deadline.disarm();
+        let starts = self.rti_starts(q_pred);
+        let switched = self.solve_prepared(q_pred, u_pred, starts);
+        self.rti.prepared = Some(Prepared {
+            key,
+            fallback,
+            switched,
+        });
+    }
+
+    /// Solve the QP just built for `q_hat`, `u_prev` once, the extra
+    /// `starts` (`Self::rti_starts`) choosing the start; the banded solver
+    /// keeps the solution as the next solve's warm start. Whether another
+    /// start than the shifted plan won.
+    fn solve_prepared(&mut self, q_hat: &Q<NQ>, u_prev: &Q<NQ>, starts: Option<[bool; 3]>) -> bool {
         let out = self.solve_qp();
-        if out.ok && self.qp.solved_by == QpSolver::Banded {
+        let (switched, solved) = match starts {
+            Some(applies) if out.ok => self.choose_rti_start(q_hat, u_prev, applies),
+            _ => (false, out.ok),
+        };
+        if solved && self.qp.solved_by == QpSolver::Banded {
             self.qp.banded.keep_warm_start(&self.iterate.x);
         }
+        switched
     }
 
     /// The QP shape for q̂: the row groups and obstacles that can matter.
@@ -188,18 +209,19 @@ impl<const NQ: usize> NmpcCore<NQ> {
             return self.unsolved(start, StepStatus::Infeasible);
         }
         self.deadline.arm(start, self.cfg.time_budget);
-        let (key, fallback) = self.set_up(q_hat, u_prev, window);
+        let (key, fallback, prepared_switch) = self.set_up(q_hat, u_prev, window);
         let multi_start =
             self.cfg.mode == SolveMode::Sqp && self.cfg.multi_start != MultiStart::Off;
         if multi_start {
             self.remember_shifted_start();
         }
         let run = self.iterate_sqp(q_hat, u_prev, start);
-        let run = if multi_start {
+        let mut run = if multi_start {
             self.try_other_starts(q_hat, u_prev, run, start)
         } else {
             run
         };
+        run.switched_basin |= prepared_switch;
         self.finish(q_hat, key, fallback, run, start)
     }
 
@@ -218,14 +240,16 @@ impl<const NQ: usize> NmpcCore<NQ> {
 
     /// The QP shape and the first QP of the step: an RTI preparation for
     /// this state and window is kept (feedback only), else the plan is
-    /// shifted, linearised and the QP built here. Returns the shape and the
-    /// fallback input.
+    /// shifted, linearised and the QP built here. Returns the shape, the
+    /// fallback input and whether the preparation took another start than
+    /// the shifted plan (it stays in the iterate when the preparation is
+    /// discarded).
     fn set_up(
         &mut self,
         q_hat: &Q<NQ>,
         u_prev: &Q<NQ>,
         window: &[ReferencePoint],
-    ) -> (ShapeKey, Option<Q<NQ>>) {
+    ) -> (ShapeKey, Option<Q<NQ>>, bool) {
         let taken = self.rti.prepared.take();
         let key = self.shape_for(q_hat);
         let matches = taken.is_some_and(|p| p.key == key && self.rti.window[..] == window[..])
@@ -236,8 +260,9 @@ impl<const NQ: usize> NmpcCore<NQ> {
                 if matches { "used" } else { "discarded" }
             );
         }
+        let mut switched = taken.is_some_and(|p| p.switched);
         if let Some(p) = taken.filter(|_| matches) {
-            return (key, p.fallback);
+            return (key, p.fallback, switched);
         }
         // Fallback candidate: the previous plan's next input (a discarded
         // preparation computed it before its shift).
@@ -267,8 +292,16 @@ impl<const NQ: usize> NmpcCore<NQ> {
                 // only after a banded solve).
                 self.qp.warm_start_banded_shifted(self.cfg.horizon);
             }
+            // RTI without a preparation (lockstep runs) chooses its start
+            // here, as the preparation would have.
+            if self.cfg.mode == SolveMode::Rti
+                && self.iterate.has_plan
+                && let Some(starts) = self.rti_starts(q_hat)
+            {
+                switched = self.solve_prepared(q_hat, u_prev, Some(starts));
+            }
         }
-        (key, fallback)
+        (key, fallback, switched)
     }
 
     /// The SQP iterations: the first QP is the feedback phase's, each

@@ -129,6 +129,8 @@ mod swept;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]
+mod tests_starts;
+#[cfg(test)]
 mod tests_swept;
 #[cfg(test)]
 mod warm_start_tests;

@@ -324,6 +324,56 @@ fn keepalive_intervals_follow_the_grid_and_never_trip_the_device_watchdog() {
     );
 }
 
+/// Zero frames between two nonzero ones less than `gap_ms` apart: a
+/// command that drops to u = 0 and comes back within a few frames (a
+/// stutter on the motors), not a stop.
+fn zero_pulses(log: &FakeLog, gap_ms: f64) -> Vec<(f64, usize)> {
+    let zero = |u: &Shape| u.iter().all(|v| *v == 0.0);
+    let mut pulses = Vec::new();
+    let mut last_nonzero: Option<f64> = None;
+    let mut zeros_since = 0;
+    for (t, _, u) in &log.commands {
+        if zero(u) {
+            zeros_since += 1;
+            continue;
+        }
+        if let Some(before) = last_nonzero
+            && zeros_since > 0
+            && (t - before) * 1e3 < gap_ms
+        {
+            pulses.push((*t, zeros_since));
+        }
+        last_nonzero = Some(*t);
+        zeros_since = 0;
+    }
+    pulses
+}
+
+/// A new input replaces the held one without a u = 0 frame in between:
+/// the frame written between the controller's publish and the plant
+/// loop's next tick carries the old input (still young enough), not 0.
+#[test]
+fn a_new_input_follows_the_held_one_without_a_zero_frame() {
+    let _g = serial();
+    let run = run("nopulse", FakeConfig::default(), &[], |_, _| {});
+    let r = run.report();
+    run.assert_goal_reached();
+    let nonzero = run
+        .log
+        .commands
+        .iter()
+        .filter(|c| c.2.iter().any(|v| *v != 0.0))
+        .count();
+    assert!(nonzero > 50, "{nonzero} nonzero frames\n{r}");
+    let pulses = zero_pulses(&run.log, 30.0);
+    assert!(
+        pulses.is_empty(),
+        "{} zero pulses between nonzero frames < 30 ms apart (t, frames): {:?}\n{r}",
+        pulses.len(),
+        &pulses[..pulses.len().min(10)]
+    );
+}
+
 /// A device answering the hello with protocol v1 (a one-section
 /// device of earlier builds). The bridge must back off as for any other
 /// bad connection (50 ms doubling to 1 s: within 3 s at most 7 connects),

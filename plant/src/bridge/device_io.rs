@@ -340,7 +340,7 @@ impl<'a> Session<'a> {
     fn command(&mut self, conn: &mut dyn Conn, fresh: bool, seq: &mut u64) -> Result<(), String> {
         let target = if fresh {
             let s = lock(self.shared);
-            gated(s.command, s.input, self.t.max_input_age, now_ns())
+            gated(s.command, s.inputs, self.t.max_input_age, now_ns())
         } else {
             Shape::zeros()
         };

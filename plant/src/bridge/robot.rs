@@ -26,17 +26,22 @@ pub(super) struct TakenInput {
 /// The watchdog rule at the moment a frame is written: the held command
 /// only while it is the value of an input no older than `max_age`, else
 /// u = 0. (After a stall the plant loop may replay the held input for a
-/// while; the age, not the replay, decides.)
+/// while; the age, not the replay, decides.) The inputs are the newest
+/// taken and the one before it: between taking a new input and its next
+/// tick the plant loop still holds the previous one, which stays what the
+/// device gets while it is young enough, rather than a u = 0 frame.
 pub(super) fn gated(
     command: Shape,
-    input: Option<TakenInput>,
+    inputs: [Option<TakenInput>; 2],
     max_age: Duration,
     now: u64,
 ) -> Shape {
     let max_age_ns = u64::try_from(max_age.as_nanos()).unwrap_or(u64::MAX);
-    match input {
-        Some(i) if i.u == command && now.saturating_sub(i.origin_ns) <= max_age_ns => command,
-        _ => Shape::zeros(),
+    let young = |i: &TakenInput| i.u == command && now.saturating_sub(i.origin_ns) <= max_age_ns;
+    if inputs.iter().flatten().any(young) {
+        command
+    } else {
+        Shape::zeros()
     }
 }
 
@@ -45,8 +50,8 @@ pub(super) fn gated(
 pub(super) struct Shared {
     /// The input the plant role holds (what to send while fresh).
     pub(super) command: Shape,
-    /// The newest input taken, for the age gate.
-    pub(super) input: Option<TakenInput>,
+    /// The newest input taken and the one before it, for the age gate.
+    pub(super) inputs: [Option<TakenInput>; 2],
     /// The value currently on the wire and the first `seq` that carried it.
     pub(super) sent: Option<(Shape, u64)>,
     /// The newest valid measurement and when it arrived.
@@ -168,7 +173,9 @@ impl DeviceRobot {
             } else {
                 received_ns
             };
-            lock(&shared).input = Some(TakenInput {
+            let mut s = lock(&shared);
+            s.inputs[1] = s.inputs[0];
+            s.inputs[0] = Some(TakenInput {
                 u: input.u_shape(),
                 origin_ns,
             });
@@ -230,7 +237,7 @@ impl Robot for DeviceRobot {
         let mut s = lock(&self.shared);
         s.command = *u;
         // What the I/O thread may send of it now (u = 0 for an old input).
-        let u = gated(s.command, s.input, self.timing.max_input_age, now_ns());
+        let u = gated(s.command, s.inputs, self.timing.max_input_age, now_ns());
         let Some(m) = self.fresh(&s) else {
             // Stale: the device is (by its watchdog) or will be (by our zero
             // command) stopped.

@@ -374,19 +374,59 @@ fn a_new_input_follows_the_held_one_without_a_zero_frame() {
     );
 }
 
-/// A device answering the hello with protocol v1 (a one-section
-/// device of earlier builds). The bridge must back off as for any other
-/// bad connection (50 ms doubling to 1 s: within 3 s at most 7 connects),
-/// name the mismatch, and exit 1 at `--connect-timeout` (3 s) saying why.
+/// A device answering the hello with a protocol version the bridge does
+/// not speak. The bridge must back off as for any other bad connection
+/// (50 ms doubling to 1 s: within 3 s at most 7 connects), name the
+/// mismatch, and exit 1 at `--connect-timeout` (3 s) saying why.
 #[test]
 fn a_device_with_another_protocol_version_is_named_and_backed_off() {
     refused_device(
         "version",
+        GOAL_SCENARIO,
         FakeConfig {
-            version: 1,
+            version: 3,
             ..FakeConfig::default()
         },
-        "device speaks protocol v1, this bridge speaks v2",
+        "device speaks protocol v3, this bridge speaks v2",
+    );
+}
+
+/// A v1 device (firmware of earlier builds: one section, a hello without
+/// the section count) drives a one-section robot: its frames are v2's.
+#[test]
+fn a_v1_device_of_one_section_reaches_the_goal() {
+    let _g = serial();
+    let cfg = FakeConfig {
+        version: 1,
+        ..FakeConfig::default()
+    };
+    let run = run("v1", cfg, &[], |_, _| {});
+    run.assert_goal_reached();
+    let err = run.stderr_of("bridge");
+    assert_eq!(err.matches("protocol v1").count(), 1, "{err}");
+}
+
+/// A v1 device cannot drive a robot of two sections: refused, naming
+/// both versions and the scenario's section count.
+#[test]
+fn a_v1_device_is_refused_for_two_sections() {
+    let scenario = GOAL_SCENARIO.replace(
+        "initial = { s = 0.4, theta = 0.0, phi = 0.0 }",
+        "proximal_lengths = [0.3]\ninitial = { s = 0.4, theta = [0.0, 0.0], phi = [0.0, 0.0] }",
+    );
+    assert_ne!(scenario, GOAL_SCENARIO);
+    let mut q0 = sprout_common::sections::Shape::zeros();
+    q0[0] = 0.4;
+    refused_device(
+        "v1-two",
+        &scenario,
+        FakeConfig {
+            version: 1,
+            layout: sprout_common::sections::SectionLayout::new(&[0.3]).unwrap(),
+            q0,
+            ..FakeConfig::default()
+        },
+        "device speaks protocol v1, this bridge speaks v2 (v1 devices have one section, the scenario's robot 2)",
     );
 }
 
@@ -398,6 +438,7 @@ fn a_device_with_another_number_of_sections_is_refused() {
     q0[0] = 0.4;
     refused_device(
         "sections",
+        GOAL_SCENARIO,
         FakeConfig {
             layout: sprout_common::sections::SectionLayout::new(&[0.3]).unwrap(),
             q0,
@@ -407,11 +448,11 @@ fn a_device_with_another_number_of_sections_is_refused() {
     );
 }
 
-fn refused_device(tag: &str, cfg: FakeConfig, msg: &str) {
+fn refused_device(tag: &str, scenario_toml: &str, cfg: FakeConfig, msg: &str) {
     let _g = serial();
     let dir = crate::support::tmp(&format!("bd-{tag}"));
     let scenario = dir.join("bridge-device.toml");
-    std::fs::write(&scenario, GOAL_SCENARIO).unwrap();
+    std::fs::write(&scenario, scenario_toml).unwrap();
     let dev = FakeDevice::spawn(cfg).expect("fake device");
     let inst = instance(tag);
     let mut cmd = Command::new(crate::support::bin("sprout-bridge"));

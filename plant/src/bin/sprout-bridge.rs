@@ -1,6 +1,6 @@
 //! `sprout-bridge`: the plant role served by a real robot. Talks to the
-//! robot's microcontroller over TCP or a serial port (protocol v1 of
-//! `docs/bridge.md`), publishes its measured state as `PlantState` on
+//! robot's microcontroller over TCP or a serial port (protocol v2 of
+//! `docs/bridge.md`; v1 for one section), publishes its measured state as `PlantState` on
 //! `sprout/<instance>/state` and forwards the newest `ControlInput` from
 //! `sprout/<instance>/input` — with the plant's watchdog, timing and
 //! shutdown (`sprout_plant::node::serve_robot`).
@@ -17,9 +17,10 @@ use sprout_plant::node::{PlantWait, serve_robot};
 
 /// Serve a real robot in the plant role (realtime only).
 ///
-/// Exactly one of --tcp or --serial. The device must speak protocol v1
-/// (docs/bridge.md): `$U` command frames in, `$Q` measurement frames out,
-/// and stop by itself when no `$U` arrives for 100 ms.
+/// Exactly one of --tcp or --serial. The device must speak protocol v2
+/// (v1 for a one-section robot; docs/bridge.md): `$U` command frames in,
+/// `$Q` measurement frames out, and stop by itself when no `$U` arrives for
+/// 100 ms.
 #[derive(Parser)]
 #[command(version)]
 struct Cli {

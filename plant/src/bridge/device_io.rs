@@ -305,8 +305,19 @@ impl<'a> Session<'a> {
     fn end(&self, why: String) -> Option<SessionEnd> {
         Some(SessionEnd {
             why,
-            healthy: self.last_valid.is_some() && self.hello == Some(protocol::VERSION),
+            healthy: self.last_valid.is_some() && self.speaks_our_frames(),
         })
+    }
+
+    /// The device answered the hello in a version whose frames this robot
+    /// shares: v2, or v1 for one section (v1 is v2 without the section
+    /// count, so a one-section v1 device's frames are v2's).
+    fn speaks_our_frames(&self) -> bool {
+        match self.hello {
+            Some(protocol::VERSION) => true,
+            Some(1) => self.sections == 1,
+            _ => false,
+        }
     }
 
     /// Whether the newest measurement is fresh; `Err(why)` when the device
@@ -379,7 +390,7 @@ impl<'a> Session<'a> {
         match r {
             // Measurements count only once the device has said it speaks
             // our version.
-            Ok(Frame::Measurement(_)) if self.hello != Some(protocol::VERSION) => {
+            Ok(Frame::Measurement(_)) if !self.speaks_our_frames() => {
                 lock(self.shared).stats.before_hello += 1;
             }
             // A measurement of another robot (field count) is a bad line,
@@ -400,9 +411,20 @@ impl<'a> Session<'a> {
                 name,
             }) => {
                 self.hello = Some(version);
+                if version == 1 && sections == 1 {
+                    info!(
+                        "device says hello: `{name}`, protocol v1 (a one-section device: its frames are v2's, accepted)"
+                    );
+                    return None;
+                }
                 if version != protocol::VERSION {
+                    let v1 = if version == 1 {
+                        format!(" (v1 devices have one section, the scenario's robot {sections})")
+                    } else {
+                        String::new()
+                    };
                     return Some(format!(
-                        "device speaks protocol v{version}, this bridge speaks v{}",
+                        "device speaks protocol v{version}, this bridge speaks v{}{v1}",
                         protocol::VERSION
                     ));
                 } else if theirs != Some(sections as u32) {

@@ -16,8 +16,9 @@
 //! The number of sections is in the hello (a device of another n is
 //! refused) and follows from every frame's field count (`U`: 2 + d, `Q`:
 //! 2 + 2d, + 3 with a tip), so frames decode without context. Version 1
-//! (one section, `$H,1`) is refused by the bridge with a message naming
-//! both versions.
+//! (`$H,1,<name>`, one section, no section count) has v2's frames for
+//! n = 1: the bridge accepts it for a one-section robot and refuses it,
+//! naming both versions, for more sections.
 //!
 //! Pure: no I/O, no clock. [`Decoder`] turns any byte stream — including
 //! garbage, partial lines, overlong lines and invalid UTF-8 — into frames and

@@ -4,7 +4,7 @@
 Publishes PlantState on sprout/<instance>/state, takes ControlInput from
 sprout/<instance>/input, with the plant-role watchdog (no fresh input for
 watchdog_periods * ts -> u = 0, flagged). The contract is docs/bridge.md
-(wire v2: up to four sections, q = [s, theta_1, phi_1, ..., theta_n, phi_n]).
+(wire v3: up to four sections, q = [s, theta_1, phi_1, ..., theta_n, phi_n]).
 Adapt `Robot` (apply a velocity for dt, read q) to your hardware.
 
     python3 -m pip install iceoryx2==0.10.0
@@ -45,11 +45,12 @@ class ControlInput(ctypes.Structure):
                 ("state_received_ns", ctypes.c_uint64), ("sim_time", ctypes.c_double),
                 ("u", FD), ("solve_time_us", ctypes.c_double), ("kkt_residual", ctypes.c_double),
                 ("status", ctypes.c_uint32), ("sqp_iterations", ctypes.c_uint32),
-                ("qp_iterations", ctypes.c_uint32), ("sections", ctypes.c_uint32)]
+                ("qp_iterations", ctypes.c_uint32), ("sections", ctypes.c_uint32),
+                ("controller_id", ctypes.c_uint64)]
 
     @staticmethod
     def type_name():
-        return "sprout::ControlInput2"
+        return "sprout::ControlInput3"
 
 
 SAFE_INPUT, STALE_INPUT, NO_INPUT_YET, FINAL = 1 << 0, 1 << 1, 1 << 2, 1 << 6

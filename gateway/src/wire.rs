@@ -357,8 +357,8 @@ mod tests {
         let text = e.to_string();
         assert!(
             text.contains("message layout mismatch on sprout/x/input")
-                && text.contains("speaks wire v2 (sprout::ControlInput2, size 152, align 8)")
-                && text.contains("holds sprout::PlantState2 (size 216, align 8) of wire v2"),
+                && text.contains("speaks wire v3 (sprout::ControlInput3, size 160, align 8)")
+                && text.contains("holds sprout::PlantState2 (size 216, align 8) of wire v3"),
             "{text}"
         );
         // Same name, other size (an older build).

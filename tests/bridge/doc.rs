@@ -38,7 +38,7 @@ fn plant_state() -> Layout {
 fn control_input() -> Layout {
     layout!(ControlInput; seq, stamp_ns, state_seq, state_stamp_ns, state_received_ns,
         sim_time, u, solve_time_us, kkt_residual, status, sqp_iterations, qp_iterations,
-        sections)
+        sections, controller_id)
 }
 
 fn cells(line: &str) -> Vec<String> {

@@ -239,7 +239,7 @@ weights = { q = [10.0, 10.0, 10.0, 0.0, 0.0, 0.0], r = [0.1, 0.1, 0.1] }
 
 /// The Python plant as a two-section robot with the real reference and
 /// controller on the wall clock: `two-section-around` (the goal behind the
-/// sphere) is reached through wire v2.
+/// sphere) is reached through wire v3.
 #[test]
 fn python_plant_two_sections_reaches_the_goal_around_the_sphere() {
     if !python_ready() {

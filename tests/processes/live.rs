@@ -144,7 +144,7 @@ fn lockstep_jacobian_unconstrained_equals_sim() {
     lockstep_equals_sim("jacobian-unconstrained");
 }
 
-/// Multi-section robots through the three processes (wire v2,
+/// Multi-section robots through the three processes (wire v3,
 /// `docs/model.md` §7).
 #[test]
 fn lockstep_two_section_around_equals_sim() {

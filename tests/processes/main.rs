@@ -18,3 +18,4 @@ mod live;
 mod logs;
 mod mcap;
 mod ops;
+mod takeover;

@@ -116,6 +116,8 @@ struct ControllerLoop<'a> {
     /// Inputs answered so far, and the sequence number of the last state.
     seq: u64,
     last_state_seq: u64,
+    /// This run's identity in every input ([`run_identity`]).
+    controller_id: u64,
     /// Realtime: the clock's epoch (ns) and the next sampling instant's
     /// index (t_k = k·Ts after it).
     epoch: u64,
@@ -128,6 +130,18 @@ struct ControllerLoop<'a> {
     episodes: Episodes,
 }
 
+/// A random nonzero 64-bit identity for this controller run (std's
+/// randomly keyed hasher over the process id and the clock): the plant
+/// tells two controllers on one instance apart by it, not by their
+/// sequence numbers, which both start at 1.
+fn run_identity() -> u64 {
+    use std::hash::{BuildHasher, Hasher};
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u32(std::process::id());
+    h.write_u64(sprout_ipc::msg::now_ns());
+    h.finish().max(1)
+}
+
 impl<'a> ControllerLoop<'a> {
     fn new(
         args: &'a ProcessArgs,
@@ -136,11 +150,12 @@ impl<'a> ControllerLoop<'a> {
         ports: Ports<'a>,
         controller: Box<dyn GrowthController + Send>,
     ) -> Self {
+        let controller_id = run_identity();
         sprout_node::log::started(
             args,
             &scenario.name,
             format_args!(
-                "controller {} every {} s, horizon {}, mode {:?}",
+                "controller {} every {} s, horizon {}, mode {:?}, id {controller_id:016x}",
                 controller.name(),
                 scenario.ts,
                 scenario.controller.horizon,
@@ -170,6 +185,7 @@ impl<'a> ControllerLoop<'a> {
             loan: None,
             seq: 0,
             last_state_seq: 0,
+            controller_id,
             epoch: args.epoch(),
             k: 0,
             stale_after_ns: (0.5 * ts * 1e9) as u64,
@@ -307,6 +323,7 @@ impl<'a> ControllerLoop<'a> {
     fn input_for(&mut self, state: &PlantState, received: u64) -> Result<(ControlInput, bool)> {
         let t = state.sim_time;
         let mut input = ControlInput::answering(self.seq, state, received, &Shape::zeros());
+        input.controller_id = self.controller_id;
         let reference = &self.reference;
         let state_fault = state_problem(state, self.scenario);
         let window_fault = if reference.have {

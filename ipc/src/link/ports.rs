@@ -227,7 +227,7 @@ impl<M: Message> Subscriber<M> {
             } else {
                 deadline_ns
             };
-            match self.wait_until(until, u64::MAX, &take)? {
+            match self.wait_until(until, u64::MAX, &mut |s: &Self| take(s))? {
                 Some(m) => return Ok(Some(m)),
                 None if timeout != Duration::MAX => return Ok(None),
                 None => {}
@@ -251,14 +251,35 @@ impl<M: Message> Subscriber<M> {
         deadline_ns: u64,
         spin_from_ns: u64,
     ) -> Result<Option<M>, LinkError> {
-        self.wait_until(deadline_ns, spin_from_ns, &Self::latest)
+        self.wait_until(deadline_ns, spin_from_ns, &mut Self::latest)
+    }
+
+    /// Like [`Subscriber::latest_until`], but every queued message is shown
+    /// to `admit` in order and the newest it admits is returned: a reader
+    /// that must not lose a peer's message to a later one it will refuse
+    /// (the plant's takeover rule) sees them all. Does not allocate.
+    pub fn latest_admitted_until(
+        &self,
+        deadline_ns: u64,
+        spin_from_ns: u64,
+        admit: &mut impl FnMut(&M) -> bool,
+    ) -> Result<Option<M>, LinkError> {
+        self.wait_until(deadline_ns, spin_from_ns, &mut |s: &Self| {
+            let mut newest = None;
+            while let Some(sample) = s.receive()? {
+                if admit(sample.payload()) {
+                    newest = Some(*sample.payload());
+                }
+            }
+            Ok(newest)
+        })
     }
 
     fn wait_until(
         &self,
         deadline_ns: u64,
         spin_from_ns: u64,
-        take: &impl Fn(&Self) -> Result<Option<M>, LinkError>,
+        take: &mut impl FnMut(&Self) -> Result<Option<M>, LinkError>,
     ) -> Result<Option<M>, LinkError> {
         let topic = M::TOPIC;
         // SAFETY: the descriptor stays owned by the listener, which

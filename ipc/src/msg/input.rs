@@ -14,14 +14,15 @@ use super::{Message, PlantState, Topic, arr_dof, shape};
 /// controller → plant = `t_rx − stamp_ns`,
 /// full loop = `t_rx − state_stamp_ns`.
 ///
-/// Wire v2 (`sprout::ControlInput2`): `u` holds up to
+/// Wire v3 (`sprout::ControlInput3`): `u` holds up to
 /// [`sprout_common::sections::MAX_SECTIONS`] sections, `sections` says how
-/// many (the entries past `2·sections + 1` are zero).
+/// many (the entries past `2·sections + 1` are zero); `controller_id`
+/// names the controller run that sent it (the plant's takeover rule).
 ///
-/// Layout (bytes): size 152, align 8.
+/// Layout (bytes): size 160, align 8.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("sprout::ControlInput2")]
+#[type_name("sprout::ControlInput3")]
 pub struct ControlInput {
     /// Sequence number, 1, 2, … per controller run.
     pub seq: u64,
@@ -52,6 +53,11 @@ pub struct ControlInput {
     pub qp_iterations: u32,
     /// Number of sections n the input is for (that of the state answered).
     pub sections: u32,
+    /// A random 64-bit identity of the controller run, the same in every
+    /// input it sends (0: none). The plant takes inputs of another
+    /// identity only once the current controller has been silent for its
+    /// watchdog span (docs/bridge.md, "Who commands the robot").
+    pub controller_id: u64,
 }
 
 impl ControlInput {
@@ -70,6 +76,7 @@ impl ControlInput {
         sqp_iterations: 0,
         qp_iterations: 0,
         sections: 1,
+        controller_id: 0,
     };
 
     /// An input answering `state` (copies its `seq`, `stamp_ns`, `sim_time`

@@ -27,6 +27,10 @@
 //! `GrowthPlan` (the reference's growth plan) came with version 2 and has no
 //! older form.
 //!
+//! Version 3: `ControlInput` carries `controller_id: u64` (the controller
+//! run's identity, for the plant's takeover rule) as
+//! `sprout::ControlInput3`; every other message is version 2's.
+//!
 //! # Topics and their event services
 //!
 //! Each topic is one iceoryx2 publish/subscribe service plus one *paired event
@@ -110,17 +114,18 @@ pub trait Message: ZeroCopySend + fmt::Debug + Copy + 'static {
 
 /// The version of the message layouts this build speaks (see the module
 /// documentation).
-pub const WIRE_VERSION: u32 = 2;
+pub const WIRE_VERSION: u32 = 3;
 
 /// The wire version a Sprout message type name belongs to (`None`: not a
 /// Sprout type name). `sprout::ReferenceWindow` and `sprout::PredictedPath`
-/// are in every version; they report the current one, as does
-/// `sprout::GrowthPlan`.
+/// are in every version; they report the current one, as do
+/// `sprout::GrowthPlan` and `sprout::PlantState2` (versions 2 and 3).
 pub fn wire_version(type_name: &str) -> Option<u32> {
     match type_name {
         "sprout::PlantState" | "sprout::ControlInput" => Some(1),
+        "sprout::ControlInput2" => Some(2),
         "sprout::PlantState2"
-        | "sprout::ControlInput2"
+        | "sprout::ControlInput3"
         | "sprout::ReferenceWindow"
         | "sprout::PredictedPath"
         | "sprout::GrowthPlan" => Some(WIRE_VERSION),
@@ -152,10 +157,11 @@ const _: () = {
     assert!(offset_of!(PlantState, u_applied) == 120);
     assert!(offset_of!(PlantState, flags) == 208);
     assert!(offset_of!(PlantState, sections) == 212);
-    assert!(size_of::<ControlInput>() == 152 && align_of::<ControlInput>() == 8);
+    assert!(size_of::<ControlInput>() == 160 && align_of::<ControlInput>() == 8);
     assert!(offset_of!(ControlInput, u) == 48);
     assert!(offset_of!(ControlInput, status) == 136);
     assert!(offset_of!(ControlInput, sections) == 148);
+    assert!(offset_of!(ControlInput, controller_id) == 152);
     assert!(size_of::<ReferenceWindow>() == 40 + 48 * MAX_HORIZON);
     assert!(align_of::<ReferenceWindow>() == 8);
     assert!(offset_of!(ReferenceWindow, samples) == 40);

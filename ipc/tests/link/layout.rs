@@ -39,7 +39,7 @@ fn plant_state_layout_is_pinned() {
 
 #[test]
 fn control_input_layout_is_pinned() {
-    assert_eq!(size_of::<ControlInput>(), 152);
+    assert_eq!(size_of::<ControlInput>(), 160);
     assert_eq!(align_of::<ControlInput>(), 8);
     assert_eq!(offset_of!(ControlInput, seq), 0);
     assert_eq!(offset_of!(ControlInput, stamp_ns), 8);
@@ -54,9 +54,10 @@ fn control_input_layout_is_pinned() {
     assert_eq!(offset_of!(ControlInput, sqp_iterations), 140);
     assert_eq!(offset_of!(ControlInput, qp_iterations), 144);
     assert_eq!(offset_of!(ControlInput, sections), 148);
+    assert_eq!(offset_of!(ControlInput, controller_id), 152);
     assert_eq!(
         unsafe { <ControlInput as ZeroCopySend>::type_name() },
-        "sprout::ControlInput2"
+        "sprout::ControlInput3"
     );
 }
 

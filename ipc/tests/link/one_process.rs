@@ -265,7 +265,7 @@ fn a_v1_peer_is_refused_naming_both_versions() {
         "{msg}"
     );
     assert!(
-        msg.contains("this build speaks wire v2 (sprout::PlantState2, size 216, align 8)"),
+        msg.contains("this build speaks wire v3 (sprout::PlantState2, size 216, align 8)"),
         "{msg}"
     );
     assert!(
@@ -292,6 +292,7 @@ fn a_v1_peer_is_refused_naming_both_versions() {
     assert!(late.is_err(), "a v1 peer must not open a v2 service");
     assert_eq!(wire_version("sprout::ControlInput"), Some(1));
     assert_eq!(wire_version("sprout::ControlInput2"), Some(2));
+    assert_eq!(wire_version("sprout::ControlInput3"), Some(3));
     assert_eq!(wire_version("other::Thing"), None);
 }
 

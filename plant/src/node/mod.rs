@@ -6,6 +6,7 @@
 
 mod episodes;
 mod realtime;
+pub mod takeover;
 
 use anyhow::{Result, anyhow, bail};
 use clap::Args;

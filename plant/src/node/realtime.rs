@@ -10,6 +10,7 @@ use sprout_node::time::{sim_time_at, sleep_until, stamp_at, tight_timer_slack};
 use sprout_node::{ProcessArgs, open_role, sched};
 
 use super::episodes::Episodes;
+use super::takeover::{Admission, InputGate};
 use super::{FIFO_REST_NS, LastStep, PlantWait, commanded};
 use crate::{Plant, Robot, Watchdog};
 
@@ -108,7 +109,10 @@ pub(super) fn plant_realtime<R: Robot>(
             scenario.duration
         ),
     );
-    let mut episodes = Episodes::new(plant.watchdog().timeout());
+    let mut taking = Taking {
+        episodes: Episodes::new(plant.watchdog().timeout()),
+        gate: InputGate::new(plant.watchdog().timeout()),
+    };
     tight_timer_slack();
     sleep_until(clock.epoch, 0.0);
     loop {
@@ -119,7 +123,7 @@ pub(super) fn plant_realtime<R: Robot>(
         let q = plant.configuration();
         let p = plant.tip_position();
         let stale = plant.robot().measurement_stale();
-        episodes.device(stale, t);
+        taking.episodes.device(stale, t);
         let at_goal = !stale && goal.is_some_and(|g| (p - g).norm() < scenario.goal_tolerance);
         let last = at_goal || t >= duration - 0.5 * dt;
         let mut state = step.state(tick_no + 1, t, &layout, &q, &p, disturbed);
@@ -141,9 +145,9 @@ pub(super) fn plant_realtime<R: Robot>(
         }
         // The next state's slot, loaned now rather than at the tick.
         next_slot = Some(states.loan()?);
-        integrate_tick(&clock, t, inputs, plant, &mut step, &mut episodes, on_input)?;
+        integrate_tick(&clock, t, inputs, plant, &mut step, &mut taking, on_input)?;
         tick_no += 1;
-        episodes.tick(step.flags, t + dt);
+        taking.episodes.tick(step.flags, t + dt);
     }
 }
 
@@ -175,6 +179,12 @@ impl TickClock {
     }
 }
 
+/// How the loop takes inputs: the takeover rule and the episodes it logs.
+struct Taking {
+    episodes: Episodes,
+    gate: InputGate,
+}
+
 /// Integrate `[t, t + dt)` and record it in `step`. Sleeps on the input
 /// event rather than the clock, so a new input is taken the moment it
 /// arrives: the part of the tick before it runs on the old input (exact
@@ -185,7 +195,7 @@ fn integrate_tick<R: Robot>(
     inputs: &Subscriber<ControlInput>,
     plant: &mut Plant<R>,
     step: &mut LastStep,
-    episodes: &mut Episodes,
+    taking: &mut Taking,
     on_input: &mut dyn FnMut(&ControlInput, u64),
 ) -> Result<()> {
     let (epoch, dt) = (clock.epoch, clock.dt);
@@ -200,10 +210,23 @@ fn integrate_tick<R: Robot>(
         if now >= end_ns {
             break;
         }
-        let input = match inputs.latest_until(end_ns, clock.spin_from(t, end_ns)) {
-            Err(LinkError::Interrupted { .. }) => bail!("plant: terminated"),
-            other => other?,
+        // Every queued input goes through the takeover rule in order, so a
+        // refused one published after the controller's cannot hide it.
+        let mut how = Admission::First;
+        let mut admit = |i: &ControlInput| {
+            let at = sim_time_at(now_ns(), epoch).clamp(now_t, end);
+            let verdict = taking.gate.admit(i.controller_id, i.seq, at);
+            match verdict {
+                Admission::Dropped(why) => taking.episodes.dropped(i, why, at),
+                _ => how = verdict,
+            }
+            verdict.taken()
         };
+        let input =
+            match inputs.latest_admitted_until(end_ns, clock.spin_from(t, end_ns), &mut admit) {
+                Err(LinkError::Interrupted { .. }) => bail!("plant: terminated"),
+                other => other?,
+            };
         if let Some(input) = input {
             // Received = applied: the simulated robot takes the input at
             // this instant (t_in), the integration below only catches up
@@ -216,7 +239,9 @@ fn integrate_tick<R: Robot>(
             now_t = t_in;
             step.held = (input.seq, received);
             let u = commanded(&input, &layout);
-            episodes.input(&input, &u, layout.sections(), t_in);
+            taking
+                .episodes
+                .input(&input, how, &u, layout.sections(), t_in);
             on_input(&input, received);
             plant.set_input(&u, t_in);
         }

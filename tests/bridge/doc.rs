@@ -175,6 +175,33 @@ fn example_frames_decode() {
     assert!(DOC.contains(&format!("every\n  {} ms", protocol::KEEPALIVE_MS)));
 }
 
+/// The field counts the doc states (after TYPE: `1 + d` for `U`, `1 + 2d`
+/// for `Q`, `+ 3` with a tip) are the codec's, for 1 to 4 sections.
+#[test]
+fn field_counts_are_the_codecs() {
+    use sprout_common::sections::{MAX_SECTIONS, Shape};
+    assert!(DOC.contains("`U` frame has `1 + d` fields (seq, then u) and a `Q` frame `1 + 2d`"));
+    assert!(DOC.contains("one section gives 4 and 7 (10 with a\ntip)"));
+    // Fields after TYPE: commas in the body (before `*HH`).
+    let fields = |frame: &str| frame[..frame.find('*').unwrap()].matches(',').count();
+    for n in 1..=MAX_SECTIONS {
+        let d = 2 * n + 1;
+        let u = protocol::encode_command(7, n, &Shape::zeros());
+        assert_eq!(fields(&u), 1 + d, "{u}");
+        for (tip, extra) in [(None, 0), (Some([0.1, 0.2, 0.3]), 3)] {
+            let m = protocol::Measurement {
+                ack: 7,
+                sections: n,
+                q: Shape::zeros(),
+                u_applied: Shape::zeros(),
+                p: tip,
+            };
+            let q = protocol::encode_measurement(&m);
+            assert_eq!(fields(&q), 1 + 2 * d + extra, "{q}");
+        }
+    }
+}
+
 /// The ctypes Structures of the Python plant list the fields in order.
 #[test]
 fn python_mirrors_match() {

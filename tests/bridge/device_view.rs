@@ -430,6 +430,49 @@ fn a_v1_device_is_refused_for_two_sections() {
     );
 }
 
+/// A device refused again and again (another version) for 12 s: the
+/// backoff reaches 1 s, and the log keeps the first connections and every
+/// 10th, not two lines per retry.
+#[test]
+fn a_device_refused_again_and_again_is_logged_thinly() {
+    let _g = serial();
+    let dir = crate::support::tmp("bd-thin");
+    let scenario = dir.join("bridge-device.toml");
+    std::fs::write(&scenario, GOAL_SCENARIO).unwrap();
+    let dev = FakeDevice::spawn(FakeConfig {
+        version: 3,
+        ..FakeConfig::default()
+    })
+    .expect("fake device");
+    let inst = instance("thin");
+    let mut cmd = Command::new(crate::support::bin("sprout-bridge"));
+    cmd.args(process_args(&inst, &scenario)).args([
+        "--tcp",
+        &dev.addr().to_string(),
+        "--connect-timeout",
+        "12",
+    ]);
+    let mut b = Guard::spawn("bridge", &mut cmd, &dir);
+    let st = b.wait(Duration::from_secs(30)).expect("bridge hung");
+    let err = b.stderr_text();
+    assert_eq!(st.code(), Some(1), "{err}");
+    let connections = dev.log().connections;
+    let connected = err.matches("connected to device at").count() as u64;
+    let lost = err.matches("device link lost").count() as u64;
+    eprintln!("{connections} connections, {connected} connected lines, {lost} lost lines");
+    assert!(connections >= 12, "{connections} connections\n{err}");
+    // Logged: refusals 1, 2, 3 and 10 (and the connections before them).
+    assert!(
+        lost <= 4 && connected <= 5,
+        "{lost} lost, {connected} connected lines for {connections} connections\n{err}"
+    );
+    assert!(
+        err.contains("connections in a row without a healthy link"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// A v2 device of two sections against a one-section scenario: refused
 /// like a version mismatch, naming both section counts.
 #[test]

@@ -37,11 +37,18 @@ pub(super) fn io_thread(
 ) {
     let mut backoff = t.backoff.0;
     let mut failures = 0u64;
+    // Connections in a row that ended unhealthy (the device refused).
+    let mut refused = 0u64;
     let mut seq = 0u64;
+    // The first failures are logged, then every 10th: a device refused
+    // again and again (another version) or missing must not flood the log.
+    let worth_logging = |n: u64| n <= 3 || n.is_multiple_of(10);
     while !stop.load(Ordering::SeqCst) {
         match connect(ep, t) {
             Ok(mut conn) => {
-                info!("connected to device at {ep}");
+                if worth_logging(refused) {
+                    info!("connected to device at {ep}");
+                }
                 {
                     let mut s = lock(shared);
                     s.connected = true;
@@ -64,23 +71,30 @@ pub(super) fn io_thread(
                             // A connection that worked: start over with the
                             // shortest delay.
                             failures = 0;
+                            refused = 0;
                             backoff = t.backoff.0;
                         } else {
                             failures += 1;
+                            refused += 1;
                             lock(shared).problem = Some(why.clone());
                         }
-                        warn!(
-                            "device link lost ({why}); states flagged DEVICE_STALE, reconnecting in {} ms",
-                            backoff.as_millis()
-                        );
+                        if refused <= 1 {
+                            warn!(
+                                "device link lost ({why}); states flagged DEVICE_STALE, reconnecting in {} ms",
+                                backoff.as_millis()
+                            );
+                        } else if worth_logging(refused) {
+                            warn!(
+                                "device link lost again ({why}; {refused} connections in a row without a healthy link), reconnecting in {} ms",
+                                backoff.as_millis()
+                            );
+                        }
                     }
                 }
             }
             Err(e) => {
                 failures += 1;
-                // Log the first failures, then every 10th: a missing device
-                // must not flood the log.
-                if failures <= 3 || failures.is_multiple_of(10) {
+                if worth_logging(failures) {
                     warn!(
                         "cannot connect to device at {ep}: {e} (attempt {failures}, next in {} ms)",
                         backoff.as_millis()

@@ -169,6 +169,7 @@ def main():
 
     dt, t0 = 1.0 / a.rate_hz, now_ns()
     held, held_seq, held_rx, u_applied, flags = [0.0] * dof, 0, 0, [0.0] * dof, NO_INPUT_YET | SAFE_INPUT
+    held_id, dropped = 0, 0  # the controller whose inputs are taken; inputs the takeover rule dropped
     k = 0
     try:
         while True:
@@ -192,10 +193,19 @@ def main():
                     print(f"plant.py: listener wait interrupted ({e!r}), going on", file=sys.stderr)
                 while (sample := inputs.receive()) is not None:
                     msg = sample.payload().contents
-                    # An input for another robot (other n) is not finite for us.
-                    ok = msg.sections == n
-                    held = list(msg.u)[:dof] if ok else [math.nan] * dof
-                    held_seq, held_rx = msg.seq, now_ns()
+                    # The takeover rule of docs/bridge.md: one controller at
+                    # a time, each input newer than the last; another only
+                    # after the current one was silent for the watchdog span.
+                    rx = now_ns()
+                    same = msg.controller_id == held_id
+                    if held_seq == 0 or (same and msg.seq > held_seq) or \
+                            (not same and (rx - held_rx) * 1e-9 >= watchdog):
+                        # An input for another robot (other n) is not finite for us.
+                        ok = msg.sections == n
+                        held = list(msg.u)[:dof] if ok else [math.nan] * dof
+                        held_seq, held_rx, held_id = msg.seq, rx, msg.controller_id
+                    else:
+                        dropped += 1
                     sample.delete()
             age = (now_ns() - held_rx) * 1e-9
             if held_seq == 0:  # the watchdog rule of docs/bridge.md
@@ -212,6 +222,8 @@ def main():
         print(f"plant.py: stopping ({e!r})", file=sys.stderr)
     finally:
         robot.apply([0.0] * dof, 0.0)  # real hardware: stop the actuators here
+        if dropped:
+            print(f"plant.py: {dropped} input(s) dropped by the takeover rule", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ pub mod kinematics;
 pub mod rng;
 pub mod scenario;
 pub mod sections;
+pub mod takeover;
 pub mod types;
 
 pub use flags::PlantFlags;

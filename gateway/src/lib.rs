@@ -30,12 +30,13 @@
 
 pub mod wire;
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Condvar, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
+use sprout_common::takeover::InputGate;
 use sprout_ipc::link::{Link, LinkError};
 use sprout_ipc::msg::{
     ControlInput, GrowthPlan, Instance, PlantState, PredictedPath, ReferenceWindow, Topic,
@@ -453,6 +454,26 @@ impl Mailbox {
     }
 }
 
+/// Whether an imported sample may go on to the mailbox: an input must
+/// pass the takeover rule (`sprout_common::takeover`) here, before the
+/// one-sample mailbox, so that another publisher's samples (a replay, a
+/// forger, a flood) cannot overwrite the controller's input there. Other
+/// topics, and bytes that do not decode (reported by the forwarding
+/// loop), pass.
+fn admit_sample<M: Wire>(key: &str, bytes: &[u8], gate: &Mutex<InputGate>, now_s: f64) -> bool {
+    let Ok((m, _)) = wire::decode::<M>(key, bytes) else {
+        return true;
+    };
+    match m.command_source() {
+        Some((id, seq)) => lock(gate).admit(id, seq, now_s).taken(),
+        None => true,
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// zenoh → iceoryx2 for `M`'s topic.
 fn import<M: Wire>(ctx: &Ctx) -> Result<()> {
     let topic = M::TOPIC;
@@ -461,18 +482,43 @@ fn import<M: Wire>(ctx: &Ctx) -> Result<()> {
     let key = ctx.key(topic);
     let mailbox = Arc::new(Mailbox::default());
     let mb = mailbox.clone();
+    let gate = Mutex::new(InputGate::new(ctx.max_age_ns as f64 * 1e-9));
+    let dropped = Arc::new(AtomicU64::new(0));
+    let dropped_cb = dropped.clone();
+    let cb_key = key.clone();
     let _sub = ctx
         .session
         .declare_subscriber(key.clone())
-        .callback(move |sample| mb.put(sample.payload().to_bytes().into_owned()))
+        .callback(move |sample| {
+            let bytes = sample.payload().to_bytes();
+            if admit_sample::<M>(&cb_key, &bytes, &gate, now_ns() as f64 * 1e-9) {
+                mb.put(bytes.into_owned());
+            } else {
+                dropped_cb.fetch_add(1, Ordering::Relaxed);
+            }
+        })
         .wait()
         .map_err(|e| anyhow!("zenoh subscriber {key}: {e}"))?;
+    let mut gated = Episode::new(format!(
+        "import {topic}: dropping samples the takeover rule refuses (another publisher, or not newer)"
+    ));
+    let (mut dropped_seen, mut last_drop) = (0u64, Instant::now());
     let mut refused = Episode::new(format!("import {topic}: refusing samples"));
     let mut stale = Episode::new(format!(
         "import {topic}: dropping inputs older than the watchdog rule (aged by the state they answer)"
     ));
     while !ctx.stopping(&link) {
-        let Some(bytes) = mailbox.take(POLL) else {
+        let taken = mailbox.take(POLL);
+        let now_dropped = dropped.load(Ordering::Relaxed);
+        if now_dropped != dropped_seen {
+            let n = now_dropped - dropped_seen;
+            gated.set(true, || format!("{n} so far"));
+            dropped_seen = now_dropped;
+            last_drop = Instant::now();
+        } else if last_drop.elapsed() >= Duration::from_secs(1) {
+            gated.set(false, String::new);
+        }
+        let Some(bytes) = taken else {
             continue;
         };
         let (mut m, h) = match wire::decode::<M>(&key, &bytes) {
@@ -510,5 +556,53 @@ pub fn exit_code(r: Result<()>, config_error: bool) -> std::process::ExitCode {
             eprintln!("{LOG} {e:#}");
             std::process::ExitCode::from(if config_error { 2 } else { 1 })
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn input(id: u64, seq: u64) -> Vec<u8> {
+        let mut m = ControlInput::ZERO;
+        m.controller_id = id;
+        m.seq = seq;
+        let mut buf = Vec::new();
+        wire::encode(&m, 0, 0, &mut buf);
+        buf
+    }
+
+    /// Inputs pass the takeover rule before the mailbox: the controller's
+    /// newer inputs pass, its replays and another publisher's do not until
+    /// the controller has been silent for the watchdog span; states and
+    /// undecodable bytes pass (the loop reports the latter).
+    #[test]
+    fn imported_inputs_pass_the_takeover_rule_before_the_mailbox() {
+        let gate = Mutex::new(InputGate::new(0.3));
+        let k = "sprout/x/input";
+        assert!(admit_sample::<ControlInput>(k, &input(7, 1), &gate, 10.0));
+        assert!(admit_sample::<ControlInput>(k, &input(7, 2), &gate, 10.1));
+        assert!(!admit_sample::<ControlInput>(k, &input(7, 2), &gate, 10.15));
+        assert!(!admit_sample::<ControlInput>(
+            k,
+            &input(9, 1_000),
+            &gate,
+            10.2
+        ));
+        assert!(admit_sample::<ControlInput>(
+            k,
+            &input(9, 1_001),
+            &gate,
+            10.45
+        ));
+        assert!(admit_sample::<ControlInput>(k, b"garbage", &gate, 10.5));
+        let mut state = Vec::new();
+        wire::encode(&PlantState::default(), 0, 0, &mut state);
+        assert!(admit_sample::<PlantState>(
+            "sprout/x/state",
+            &state,
+            &gate,
+            10.6
+        ));
     }
 }

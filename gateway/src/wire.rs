@@ -52,6 +52,11 @@ pub unsafe trait Wire: Message {
     fn information_stamp_ns(&self) -> u64 {
         self.stamp_ns()
     }
+    /// `(controller_id, seq)` of a message the takeover rule judges (an
+    /// input); `None` for every other topic.
+    fn command_source(&self) -> Option<(u64, u64)> {
+        None
+    }
 }
 
 fn shift(v: &mut u64, offset_ns: i128) {
@@ -117,11 +122,15 @@ unsafe impl Wire for ControlInput {
             "status": self.status,
             "sqp_iterations": self.sqp_iterations,
             "qp_iterations": self.qp_iterations,
+            "controller_id": format!("{:016x}", self.controller_id),
         })
     }
     fn shift_clock(&mut self, offset_ns: i128) {
         shift(&mut self.state_stamp_ns, offset_ns);
         shift(&mut self.state_received_ns, offset_ns);
+    }
+    fn command_source(&self) -> Option<(u64, u64)> {
+        Some((self.controller_id, self.seq))
     }
     fn information_stamp_ns(&self) -> u64 {
         match self.state_stamp_ns {

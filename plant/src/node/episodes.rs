@@ -9,7 +9,7 @@ use sprout_common::sections::Shape;
 use sprout_ipc::msg::ControlInput;
 use sprout_node::log::{info, set_sim_time, warn};
 
-use super::takeover::{Admission, Dropped};
+use sprout_common::takeover::{Admission, Dropped};
 
 /// An episode of inputs dropped by the takeover rule ends after this long
 /// (s) without one.

@@ -6,7 +6,6 @@
 
 mod episodes;
 mod realtime;
-pub mod takeover;
 
 use anyhow::{Result, anyhow, bail};
 use clap::Args;

@@ -10,9 +10,9 @@ use sprout_node::time::{sim_time_at, sleep_until, stamp_at, tight_timer_slack};
 use sprout_node::{ProcessArgs, open_role, sched};
 
 use super::episodes::Episodes;
-use super::takeover::{Admission, InputGate};
 use super::{FIFO_REST_NS, LastStep, PlantWait, commanded};
 use crate::{Plant, Robot, Watchdog};
+use sprout_common::takeover::{Admission, InputGate};
 
 /// Serve a robot in the plant role in realtime: the timing, the watchdog
 /// (safe input u = 0 after `plant.watchdog_periods · Ts` without a fresh

@@ -1,4 +1,5 @@
-//! Who commands the plant: the takeover rule for inputs of a realtime run.
+//! Who commands the robot: the takeover rule for the inputs of a realtime
+//! run, applied by the plant roles and by a gateway importing inputs.
 //!
 //! Every input names the controller run that sent it
 //! (`ControlInput::controller_id`). The plant takes the inputs of one
@@ -8,7 +9,7 @@
 //! enough that the plant is on its safe input anyway). So a replayed or
 //! forged input cannot interleave with the live controller's, and a
 //! restarted controller takes over as soon as the watchdog would stop the
-//! robot. Pure: the caller passes the sim time.
+//! robot. Pure: the caller passes the time (any clock, in seconds).
 
 /// Why an input was not taken.
 #[derive(Debug, Clone, Copy, PartialEq)]

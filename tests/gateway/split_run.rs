@@ -90,7 +90,58 @@ impl Run {
 /// One realtime goal run: local (all in domain A) or split across the
 /// gateway pair; with `kill_at = Some(t)`, gateway B is SIGKILLed once the
 /// plant reaches sim time `t` and restarted once the plant is safe.
+/// A zenoh client, not a gateway, on gateway A's port: it subscribes to
+/// the instance's inputs and, as fast as it can for `argv[3]` seconds,
+/// publishes copies of the newest one with `u` rewritten, alternately as
+/// a replay (the controller's identity and seq) and under another identity
+/// (0xbad) with ever newer seqs from 1,000,000. Scouting off: loopback only.
+const ROGUE_PY: &str = r#"
+import json, struct, sys, time, zenoh
+instance, endpoint, seconds = sys.argv[1], sys.argv[2], float(sys.argv[3])
+conf = zenoh.Config()
+conf.insert_json5("mode", '"client"')
+conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+conf.insert_json5("scouting/multicast/enabled", "false")
+key = f"sprout/{instance}/input"
+BAD, newest = 0xBAD, [None]
+def on_sample(sample):
+    b = bytes(sample.payload.to_bytes())
+    m = 32 + struct.unpack_from("<H", b, 6)[0]
+    if struct.unpack_from("<Q", b, m + 152)[0] != BAD and struct.unpack_from("<d", b, m + 56)[0] != -0.31:
+        newest[0] = (b, m)
+with zenoh.open(conf) as s:
+    sub = s.declare_subscriber(key, on_sample)
+    pub = s.declare_publisher(key)
+    print("subscribed", flush=True)
+    sent, end = 0, time.time() + seconds
+    while time.time() < end:
+        if newest[0] is None:
+            time.sleep(0.001)
+            continue
+        b, m = newest[0]
+        f = bytearray(b)
+        struct.pack_into("<d", f, m + 56, -0.31)
+        if sent % 2:
+            struct.pack_into("<Q", f, m + 152, BAD)
+            struct.pack_into("<Q", f, m, 1_000_000 + sent)
+        pub.put(bytes(f))
+        sent += 1
+    print(f"sent {sent} in {seconds} s", flush=True)
+"#;
+
 fn goal_run(tag: &str, split: bool, kill_at: Option<f64>) -> (Run, support::TempDir) {
+    goal_run_with(tag, split, kill_at, None)
+}
+
+/// [`goal_run`], with the rogue of [`ROGUE_PY`] flooding gateway A for
+/// `rogue_s` seconds from the start of the run (its stdout is in the
+/// exits as `rogue`).
+fn goal_run_with(
+    tag: &str,
+    split: bool,
+    kill_at: Option<f64>,
+    rogue_s: Option<f64>,
+) -> (Run, support::TempDir) {
     let dir = tmp(tag);
     let inst = instance(tag);
     let scenario = write_goal_scenario(&dir);
@@ -111,6 +162,31 @@ fn goal_run(tag: &str, split: bool, kill_at: Option<f64>) -> (Run, support::Temp
         wait_for_log(&a, "link up", 1, Duration::from_secs(20));
         wait_for_log(&b, "link up", 1, Duration::from_secs(20));
         gateways = vec![a, b];
+    }
+    let mut rogue = None;
+    if let Some(seconds) = rogue_s {
+        let script = dir.join("rogue.py");
+        std::fs::write(&script, ROGUE_PY).unwrap();
+        let g = Guard::spawn(
+            "rogue",
+            Command::new("python3")
+                .arg(&script)
+                .arg(&inst)
+                .arg(format!("tcp/127.0.0.1:{port}"))
+                .arg(seconds.to_string()),
+            &dir,
+        );
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while !g.stdout_text().contains("subscribed") {
+            assert!(
+                Instant::now() < deadline,
+                "the rogue never subscribed
+{}",
+                logs(&dir)
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        rogue = Some(g);
     }
     let epoch = now_ns() + 1_500_000_000;
     let args = role_args(&inst, &scenario, epoch);
@@ -184,6 +260,14 @@ fn goal_run(tag: &str, split: bool, kill_at: Option<f64>) -> (Run, support::Temp
             g.stderr_text(),
         ));
     }
+    if let Some(mut g) = rogue {
+        let st = g.wait(Duration::from_secs(30));
+        exits.push((
+            "rogue".to_string(),
+            st.is_some_and(|s| s.success()),
+            g.stdout_text() + &g.stderr_text(),
+        ));
+    }
     // The gateways run until stopped: SIGTERM, a clean exit 0.
     for mut g in gateways {
         g.signal(libc::SIGTERM);
@@ -227,6 +311,56 @@ fn split_run_reaches_the_goal_with_the_local_rmse() {
     assert!(
         gw_a.contains("link up") && gw_a.contains("import input"),
         "{gw_a}"
+    );
+}
+
+/// The rogue of [`ROGUE_PY`] on gateway A's plain-TCP port floods forged
+/// inputs through the whole run: the importing gateway drops them before
+/// its one-sample slot (the takeover rule), so the plant applies only the
+/// controller's inputs and reaches the goal as in a quiet split run.
+#[test]
+fn forged_inputs_at_the_gateway_never_reach_the_plant() {
+    if !support::require_tool(
+        "python3 with the eclipse-zenoh package (python3 -m pip install eclipse-zenoh==1.10.2)",
+        || support::runs("python3", &["-c", "import zenoh"]),
+    ) {
+        return;
+    }
+    let (run, _d) = goal_run_with("gw-rogue", true, None, Some(6.0));
+    let r = run.report();
+    let rogue = &run.exits.iter().find(|e| e.0 == "rogue").unwrap().2;
+    let sent: u64 = rogue
+        .split("sent ")
+        .nth(1)
+        .and_then(|s| s.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no count from the rogue\n{r}"));
+    eprintln!("the rogue sent {sent} forged inputs in 6 s");
+    assert!(sent >= 1000, "{sent} forged inputs\n{r}");
+    run.assert_goal();
+    let mut last = 0;
+    for s in &run.states {
+        assert!(
+            s.input_seq < 1_000_000,
+            "a forged input was applied: {s:?}\n{r}"
+        );
+        assert!(s.input_seq >= last, "the input seq went back: {s:?}\n{r}");
+        last = s.input_seq;
+    }
+    let gw_a = &run.exits.iter().find(|e| e.0 == "gateway-a").unwrap().2;
+    assert!(
+        gw_a.contains("dropping samples the takeover rule refuses"),
+        "{gw_a}"
+    );
+    let plant = &run.exits.iter().find(|e| e.0 == "plant").unwrap().2;
+    assert!(!plant.contains("took over"), "{plant}");
+    let mut applied: Vec<u64> = run.states.iter().map(|s| s.input_seq).collect();
+    applied.dedup();
+    eprintln!(
+        "goal at t = {:.3} s, tip RMSE {:.6} m, {} inputs applied (last seq {last})",
+        run.states.last().unwrap().sim_time,
+        run.rmse(0.1),
+        applied.len()
     );
 }
 

@@ -70,6 +70,27 @@ impl Run {
         assert!(e < support::GOAL_TOLERANCE, "tip error {e}\n{r}");
     }
 
+    /// The plant's tick period (ms) at the median and the 99th percentile,
+    /// from the stamps of consecutive states, and how many states the
+    /// recorder missed (gaps in `seq`): printed, not asserted (a timed
+    /// tail is a benchmark's business).
+    fn tick_figures(&self) -> (f64, f64, u64) {
+        let mut dt: Vec<f64> = self
+            .states
+            .windows(2)
+            .filter(|w| w[1].seq == w[0].seq + 1)
+            .map(|w| (w[1].stamp_ns - w[0].stamp_ns) as f64 * 1e-6)
+            .collect();
+        dt.sort_by(f64::total_cmp);
+        let q = |p: f64| dt[((dt.len() - 1) as f64 * p).round() as usize];
+        let missed = self
+            .states
+            .windows(2)
+            .map(|w| w[1].seq - w[0].seq - 1)
+            .sum();
+        (q(0.5), q(0.99), missed)
+    }
+
     /// Tip RMSE (m) against the goal over the states at the controller's
     /// sampling instants k·ts, up to FINAL.
     fn rmse(&self, ts: f64) -> f64 {
@@ -300,6 +321,10 @@ fn split_run_reaches_the_goal_with_the_local_rmse() {
     split.assert_goal();
     let (r_local, r_split) = (local.rmse(ts), split.rmse(ts));
     eprintln!("tip RMSE: local {r_local:.6} m, split {r_split:.6} m");
+    let (p50, p99, missed) = split.tick_figures();
+    eprintln!(
+        "split run: plant tick p50 {p50:.3} ms, p99 {p99:.3} ms, {missed} states missed by the recorder"
+    );
     assert!(
         (r_split - r_local).abs() <= 0.02 * r_local,
         "split RMSE {r_split} vs local {r_local} (more than 2 % apart)\n{}",
@@ -356,8 +381,9 @@ fn forged_inputs_at_the_gateway_never_reach_the_plant() {
     assert!(!plant.contains("took over"), "{plant}");
     let mut applied: Vec<u64> = run.states.iter().map(|s| s.input_seq).collect();
     applied.dedup();
+    let (p50, p99, missed) = run.tick_figures();
     eprintln!(
-        "goal at t = {:.3} s, tip RMSE {:.6} m, {} inputs applied (last seq {last})",
+        "goal at t = {:.3} s, tip RMSE {:.6} m, {} inputs applied (last seq {last}); plant tick p50 {p50:.3} ms, p99 {p99:.3} ms, {missed} states missed by the recorder",
         run.states.last().unwrap().sim_time,
         run.rmse(0.1),
         applied.len()

@@ -6,7 +6,7 @@
 //! enabled = "auto"      # "auto" (on with obstacles and avoid = "body"), true or false
 //! time_budget_ms = 20   # wall-clock limit of one plan (ms)
 //! margin = 0.005        # clearance the plan keeps beyond the body radius (m)
-//! replan_distance = 0.05  # re-plan when the tip is this far from the plan (m)
+//! replan_distance = 0.1   # re-plan when the tip is this far from the plan (m)
 //! ```
 
 use serde::{Deserialize, Serialize};
@@ -84,7 +84,7 @@ impl Default for PlannerConfig {
             enabled: PlannerEnabled::Auto,
             time_budget_ms: 20.0,
             margin: 0.005,
-            replan_distance: 0.05,
+            replan_distance: 0.1,
         }
     }
 }

@@ -106,7 +106,12 @@ fn a_lagging_robot_is_waited_for() {
 fn a_robot_off_the_plan_or_new_obstacles_make_a_new_plan() {
     let (field, mut f) = planned();
     let mut q = field.start;
-    q[1] = 0.5;
+    q[1] = 1.0;
+    // Farther from the plan's start than the re-plan distance.
+    let layout = SectionLayout::SINGLE;
+    let off =
+        (sections::shape_tip(&layout, &q) - sections::shape_tip(&layout, &field.start)).norm();
+    assert!(off > PlannerConfig::default().replan_distance, "{off}");
     assert_eq!(f.update(0.1, &q), FollowEvent::Planned);
     assert_eq!(f.plan().unwrap().knots()[0].q, q);
     let same = field.obstacles.clone();

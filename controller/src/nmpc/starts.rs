@@ -504,7 +504,14 @@ impl<const NQ: usize> NmpcCore<NQ> {
                 best = (candidate, Some(kind));
             }
         }
-        self.starts.objectives = (shifted.objective, best.0.objective);
+        // Objectives compare only between feasible steps; a choice made on
+        // the violation records none.
+        let feasible = |s: &OneQp| s.violation <= RTI_FEASIBLE;
+        self.starts.objectives = if feasible(&shifted) && feasible(&best.0) {
+            (shifted.objective, best.0.objective)
+        } else {
+            (f64::NAN, f64::NAN)
+        };
         match best.1 {
             Some(kind) => {
                 self.load_start(kind, q_hat);

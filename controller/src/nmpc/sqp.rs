@@ -82,6 +82,23 @@ impl<const NQ: usize> NmpcCore<NQ> {
         }
     }
 
+    /// The NLP objective at `iterate.x_trial` (tips evaluated there), with
+    /// the constraint values there left in `qp.work_m`.
+    pub(super) fn trial_values(&mut self, q_hat: &Q<NQ>, u_prev: &Q<NQ>) -> f64 {
+        let x = &self.iterate.x_trial;
+        self.pred.eval(x, q_hat, false);
+        let f = self.cost.value(x, q_hat, u_prev, &self.pred.tip);
+        self.qp.con.values(
+            &self.cfg,
+            self.obstacles.slots(),
+            x,
+            q_hat,
+            &self.pred.tip,
+            &mut self.qp.work_m,
+        );
+        f
+    }
+
     /// ℓ1 merit `f + μ Σ max(g, 0)`.
     fn merit(&self, f: f64, g: &[f64]) -> f64 {
         f + self.iterate.merit_penalty * g.iter().map(|v| v.max(0.0)).sum::<f64>()
@@ -158,19 +175,8 @@ impl<const NQ: usize> NmpcCore<NQ> {
             for ((xt, &xi), &si) in it.x_trial.iter_mut().zip(&it.x).zip(sol_x) {
                 *xt = xi + alpha * (si - xi);
             }
-            self.pred.eval(&it.x_trial, q_hat, false);
-            let f = self.cost.value(&it.x_trial, q_hat, u_prev, &self.pred.tip);
-            let mut g = std::mem::take(&mut self.qp.work_m);
-            self.qp.con.values(
-                &self.cfg,
-                self.obstacles.slots(),
-                &it.x_trial,
-                q_hat,
-                &self.pred.tip,
-                &mut g,
-            );
-            let phi = self.merit(f, &g);
-            self.qp.work_m = g;
+            let f = self.trial_values(q_hat, u_prev);
+            let phi = self.merit(f, &self.qp.work_m);
             if self.trace {
                 eprintln!("   ls alpha {alpha} phi {phi:.9e} phi0 {phi0:.9e} dd {dir_deriv:.3e}");
             }

@@ -317,6 +317,28 @@ impl<const NQ: usize> NmpcCore<NQ> {
             .any(|(a, b)| (a - b).abs() > 1e-12 * (1.0 + b.abs()))
     }
 
+    /// `solve` run from `kind`'s start, cold (no multipliers, a fresh merit
+    /// penalty), linearised at q̂ and marked as a candidate (no Clarabel
+    /// fallback); None when the start is the shifted one itself.
+    fn solve_from_start<T>(
+        &mut self,
+        kind: StartKind,
+        q_hat: &Q<NQ>,
+        u_prev: &Q<NQ>,
+        solve: impl FnOnce(&mut Self) -> T,
+    ) -> Option<T> {
+        if !self.load_start(kind, q_hat) {
+            return None;
+        }
+        self.qp.z.fill(0.0);
+        self.iterate.merit_penalty = 0.0;
+        self.linearise(q_hat, u_prev);
+        self.starts.trying = true;
+        let out = solve(self);
+        self.starts.trying = false;
+        Some(out)
+    }
+
     /// After the shifted start's SQP (`primary`, multi-start not off): the
     /// other starts while the time budget lasts, the best converged plan
     /// left in the iterate.
@@ -352,15 +374,14 @@ impl<const NQ: usize> NmpcCore<NQ> {
             if budget > 0.0 && start.elapsed().as_secs_f64() > 0.5 * budget {
                 break;
             }
-            if !applies || !self.load_start(kind, q_hat) {
+            if !applies {
                 continue;
             }
-            self.qp.z.fill(0.0);
-            self.iterate.merit_penalty = 0.0;
-            self.linearise(q_hat, u_prev);
-            self.starts.trying = true;
-            let run = self.iterate_sqp(q_hat, u_prev, start);
-            self.starts.trying = false;
+            let Some(run) =
+                self.solve_from_start(kind, q_hat, u_prev, |c| c.iterate_sqp(q_hat, u_prev, start))
+            else {
+                continue;
+            };
             qp_its += run.qp_iterations;
             sqp_its += run.sqp_iterations;
             let finite = self.iterate.x.iter().all(|v| v.is_finite());
@@ -433,20 +454,9 @@ impl<const NQ: usize> NmpcCore<NQ> {
     /// The full step of the QP just solved, judged as [`OneQp`] (the
     /// iterate itself is not moved).
     fn one_qp(&mut self, q_hat: &Q<NQ>, u_prev: &Q<NQ>) -> OneQp {
-        let it = &mut self.iterate;
-        it.x_trial.copy_from_slice(self.qp.sol_x());
-        self.pred.eval(&it.x_trial, q_hat, false);
-        let objective = self.cost.value(&it.x_trial, q_hat, u_prev, &self.pred.tip);
-        let g = &mut self.qp.work_m;
-        self.qp.con.values(
-            &self.cfg,
-            self.obstacles.slots(),
-            &it.x_trial,
-            q_hat,
-            &self.pred.tip,
-            g,
-        );
-        let violation: f64 = g.iter().map(|v| v.max(0.0)).sum();
+        self.iterate.x_trial.copy_from_slice(self.qp.sol_x());
+        let objective = self.trial_values(q_hat, u_prev);
+        let violation: f64 = self.qp.work_m.iter().map(|v| v.max(0.0)).sum();
         let finite = objective.is_finite() && violation.is_finite();
         OneQp {
             violation: if finite { violation } else { f64::INFINITY },
@@ -484,16 +494,13 @@ impl<const NQ: usize> NmpcCore<NQ> {
         self.starts.best_z.extend_from_slice(&self.qp.z);
         let mut best = (shifted, None);
         for (kind, applies) in StartKind::EACH.into_iter().zip(applies) {
-            if !applies || !self.load_start(kind, q_hat) {
+            if !applies {
                 continue;
             }
-            self.qp.z.fill(0.0);
-            self.iterate.merit_penalty = 0.0;
-            self.linearise(q_hat, u_prev);
-            self.starts.trying = true;
-            let out = self.solve_qp();
-            self.starts.trying = false;
-            if !out.ok {
+            if !self
+                .solve_from_start(kind, q_hat, u_prev, Self::solve_qp)
+                .is_some_and(|out| out.ok)
+            {
                 continue;
             }
             let candidate = self.one_qp(q_hat, u_prev);

@@ -440,12 +440,12 @@ struct Mailbox {
 
 impl Mailbox {
     fn put(&self, bytes: Vec<u8>) {
-        *self.slot.lock().unwrap_or_else(|e| e.into_inner()) = Some(bytes);
+        *lock(&self.slot) = Some(bytes);
         self.ready.notify_one();
     }
 
     fn take(&self, timeout: Duration) -> Option<Vec<u8>> {
-        let guard = self.slot.lock().unwrap_or_else(|e| e.into_inner());
+        let guard = lock(&self.slot);
         let (mut guard, _) = self
             .ready
             .wait_timeout_while(guard, timeout, |s| s.is_none())
@@ -470,6 +470,8 @@ fn admit_sample<M: Wire>(key: &str, bytes: &[u8], gate: &Mutex<InputGate>, now_s
     }
 }
 
+/// The mutex's guard; a panicked holder's data is still usable (a slot or
+/// a counter state, never left half-written).
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }

@@ -76,7 +76,7 @@ fn gateway_refuses_bad_configurations_with_exit_2() {
                 "--max-input-age",
                 "0.3",
             ],
-            "TCP only",
+            "TCP and TLS only",
         ),
     ] {
         let out = Guard::spawn(

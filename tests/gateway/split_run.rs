@@ -11,7 +11,9 @@ use sprout_ipc::msg::{ControlInput, Instance, PlantFlags, PlantState, now_ns};
 use crate::support::{
     self, CONTROLLER, Guard, PLANT, REFERENCE, instance, logs, tmp, write_goal_scenario,
 };
-use crate::{domain_b, free_port, gateway_a, gateway_b, role_args, tip_error, wait_for_log};
+use crate::{
+    Net, domain_b, free_port, gateway_a_on, gateway_b, role_args, tip_error, wait_for_log,
+};
 
 /// What happened mid-run in the link-loss test.
 #[derive(Default)]
@@ -29,18 +31,18 @@ struct Loss {
     answered_after_restart: Vec<u64>,
 }
 
-struct Run {
-    states: Vec<PlantState>,
+pub(crate) struct Run {
+    pub(crate) states: Vec<PlantState>,
     /// Status code of the controller's first input (seq 1), as it reached
     /// the plant's domain.
     first_input_status: Option<u32>,
     loss: Loss,
-    exits: Vec<(String, bool, String)>,
+    pub(crate) exits: Vec<(String, bool, String)>,
     dir_logs: String,
 }
 
 impl Run {
-    fn report(&self) -> String {
+    pub(crate) fn report(&self) -> String {
         let mut s = String::new();
         for (n, ok, e) in &self.exits {
             s += &format!("--- {n}: exit ok {ok}\n{e}\n");
@@ -52,7 +54,7 @@ impl Run {
     }
 
     /// The goal was reached (FINAL, within tolerance) and every role exited 0.
-    fn assert_goal(&self) {
+    pub(crate) fn assert_goal(&self) {
         let r = self.report();
         for (n, ok, _) in &self.exits {
             assert!(ok, "{n} did not exit 0\n{r}");
@@ -74,7 +76,7 @@ impl Run {
     /// from the stamps of consecutive states, and how many states the
     /// recorder missed (gaps in `seq`): printed, not asserted (a timed
     /// tail is a benchmark's business).
-    fn tick_figures(&self) -> (f64, f64, u64) {
+    pub(crate) fn tick_figures(&self) -> (f64, f64, u64) {
         let mut dt: Vec<f64> = self
             .states
             .windows(2)
@@ -93,7 +95,7 @@ impl Run {
 
     /// Tip RMSE (m) against the goal over the states at the controller's
     /// sampling instants k·ts, up to FINAL.
-    fn rmse(&self, ts: f64) -> f64 {
+    pub(crate) fn rmse(&self, ts: f64) -> f64 {
         let mut next = 0.0;
         let mut sum = 0.0;
         let mut n = 0usize;
@@ -116,6 +118,7 @@ impl Run {
 /// publishes copies of the newest one with `u` rewritten, alternately as
 /// a replay (the controller's identity and seq) and under another identity
 /// (0xbad) with ever newer seqs from 1,000,000. Scouting off: loopback only.
+/// With `argv[4..7]` = CA, certificate, key it connects over mutual TLS.
 const ROGUE_PY: &str = r#"
 import json, struct, sys, time, zenoh
 instance, endpoint, seconds = sys.argv[1], sys.argv[2], float(sys.argv[3])
@@ -123,12 +126,17 @@ conf = zenoh.Config()
 conf.insert_json5("mode", '"client"')
 conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
 conf.insert_json5("scouting/multicast/enabled", "false")
+if len(sys.argv) > 4:
+    ca, crt, key = sys.argv[4:7]
+    conf.insert_json5("transport/link/tls", json.dumps({"root_ca_certificate": ca,
+        "enable_mtls": True, "connect_certificate": crt, "connect_private_key": key}))
 key = f"sprout/{instance}/input"
-BAD, newest = 0xBAD, [None]
+BAD, newest, received = 0xBAD, [None], [0]
 def on_sample(sample):
     b = bytes(sample.payload.to_bytes())
     m = 32 + struct.unpack_from("<H", b, 6)[0]
     if struct.unpack_from("<Q", b, m + 152)[0] != BAD and struct.unpack_from("<d", b, m + 56)[0] != -0.31:
+        received[0] += 1  # the controller's (a session also gets its own puts)
         newest[0] = (b, m)
 with zenoh.open(conf) as s:
     sub = s.declare_subscriber(key, on_sample)
@@ -147,22 +155,41 @@ with zenoh.open(conf) as s:
             struct.pack_into("<Q", f, m, 1_000_000 + sent)
         pub.put(bytes(f))
         sent += 1
-    print(f"sent {sent} in {seconds} s", flush=True)
+    print(f"sent {sent} in {seconds} s, received {received[0]}", flush=True)
 "#;
 
 fn goal_run(tag: &str, split: bool, kill_at: Option<f64>) -> (Run, support::TempDir) {
-    goal_run_with(tag, split, kill_at, None)
+    let setup = Setup {
+        kill_at,
+        ..Setup::default()
+    };
+    goal_run_with(tag, split, setup)
 }
 
-/// [`goal_run`], with the rogue of [`ROGUE_PY`] flooding gateway A for
-/// `rogue_s` seconds from the start of the run (its stdout is in the
-/// exits as `rogue`).
-fn goal_run_with(
-    tag: &str,
-    split: bool,
-    kill_at: Option<f64>,
-    rogue_s: Option<f64>,
-) -> (Run, support::TempDir) {
+/// What a split run adds to the plain goal run.
+#[derive(Default, Clone, Copy)]
+pub(crate) struct Setup<'a> {
+    /// Gateway B is SIGKILLed at this sim time and restarted once the
+    /// plant is safe.
+    pub(crate) kill_at: Option<f64>,
+    /// The rogue of [`ROGUE_PY`] floods gateway A this long from the
+    /// start of the run (its stdout is in the exits as `rogue`).
+    pub(crate) rogue_s: Option<f64>,
+    /// The pair's link.
+    pub(crate) net: Option<Net<'a>>,
+    /// The rogue's certificate (a name in the TLS directory).
+    pub(crate) rogue_cert: Option<&'a str>,
+}
+
+/// [`goal_run`] with a [`Setup`].
+pub(crate) fn goal_run_with(tag: &str, split: bool, setup: Setup) -> (Run, support::TempDir) {
+    let Setup {
+        kill_at,
+        rogue_s,
+        net,
+        rogue_cert,
+    } = setup;
+    let net = net.unwrap_or(Net::Plain);
     let dir = tmp(tag);
     let inst = instance(tag);
     let scenario = write_goal_scenario(&dir);
@@ -177,9 +204,9 @@ fn goal_run_with(
 
     let mut gateways: Vec<Guard> = Vec::new();
     if split {
-        let a = gateway_a(&dir, &inst, port, &scenario, &[]);
+        let a = gateway_a_on(net, &dir, &inst, port, &scenario, &[]);
         wait_for_log(&a, "listening on", 1, Duration::from_secs(20));
-        let b = gateway_b(&dir, &inst, port, &scenario);
+        let b = gateway_b(net, &dir, &inst, port, &scenario);
         wait_for_log(&a, "link up", 1, Duration::from_secs(20));
         wait_for_log(&b, "link up", 1, Duration::from_secs(20));
         gateways = vec![a, b];
@@ -188,15 +215,17 @@ fn goal_run_with(
     if let Some(seconds) = rogue_s {
         let script = dir.join("rogue.py");
         std::fs::write(&script, ROGUE_PY).unwrap();
-        let g = Guard::spawn(
-            "rogue",
-            Command::new("python3")
-                .arg(&script)
-                .arg(&inst)
-                .arg(format!("tcp/127.0.0.1:{port}"))
-                .arg(seconds.to_string()),
-            &dir,
-        );
+        let mut cmd = Command::new("python3");
+        cmd.arg(&script)
+            .arg(&inst)
+            .arg(net.endpoint(port))
+            .arg(seconds.to_string());
+        if let (Net::Tls(certs), Some(name)) = (net, rogue_cert) {
+            cmd.arg(certs.join("ca.pem"))
+                .arg(certs.join(format!("{name}.pem")))
+                .arg(certs.join(format!("{name}-key.pem")));
+        }
+        let g = Guard::spawn("rogue", &mut cmd, &dir);
         let deadline = Instant::now() + Duration::from_secs(30);
         while !g.stdout_text().contains("subscribed") {
             assert!(
@@ -253,7 +282,7 @@ fn goal_run_with(
             } else if loss.killed_at.is_some() && loss.restarted_at.is_none() {
                 if s.has(PlantFlags::STALE_INPUT | PlantFlags::SAFE_INPUT) {
                     loss.went_safe = true;
-                    gateways[1] = gateway_b(&dir, &inst, port, &scenario);
+                    gateways[1] = gateway_b(net, &dir, &inst, port, &scenario);
                     loss.restarted_at = Some(s.sim_time);
                 }
             } else if loss.restarted_at.is_some() && !s.has(PlantFlags::SAFE_INPUT) {
@@ -351,7 +380,11 @@ fn forged_inputs_at_the_gateway_never_reach_the_plant() {
     ) {
         return;
     }
-    let (run, _d) = goal_run_with("gw-rogue", true, None, Some(6.0));
+    let setup = Setup {
+        rogue_s: Some(6.0),
+        ..Setup::default()
+    };
+    let (run, _d) = goal_run_with("gw-rogue", true, setup);
     let r = run.report();
     let rogue = &run.exits.iter().find(|e| e.0 == "rogue").unwrap().2;
     let sent: u64 = rogue

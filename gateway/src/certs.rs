@@ -41,7 +41,11 @@ pub fn write_certs(req: &CertsRequest) -> Result<Vec<PathBuf>> {
     let mut names: Vec<&str> = req.gateways.iter().map(String::as_str).collect();
     names.push(&req.viewer);
     for (i, n) in names.iter().enumerate() {
-        if n.is_empty() || !n.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)) {
+        if n.is_empty()
+            || !n
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+        {
             bail!("certificate name `{n}`: use letters, digits, `-`, `_` or `.`");
         }
         if n == &"ca" || names[..i].contains(n) {

@@ -21,7 +21,11 @@ use sprout_ipc::msg::Instance;
 /// and the shared `--tls-ca` (`sprout-gateway certs DIR` writes them).
 /// Set SPROUT_IOX2_DOMAIN to choose the iceoryx2 domain on this host.
 #[derive(Parser, Debug)]
-#[command(version, args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+#[command(
+    version,
+    args_conflicts_with_subcommands = true,
+    subcommand_negates_reqs = true
+)]
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,
@@ -102,7 +106,12 @@ struct CertsArgs {
     #[arg(long, value_name = "HOST", default_values_t = ["localhost".to_string(), "127.0.0.1".to_string()])]
     host: Vec<String>,
     /// Common names of the gateway certificates.
-    #[arg(long, value_name = "NAME", value_delimiter = ',', default_value = "gateway-a,gateway-b")]
+    #[arg(
+        long,
+        value_name = "NAME",
+        value_delimiter = ',',
+        default_value = "gateway-a,gateway-b"
+    )]
     gateways: Vec<String>,
     /// Common name of the viewer's certificate.
     #[arg(long, value_name = "NAME", default_value = "viewer")]

@@ -62,7 +62,8 @@ impl Tls {
     pub fn check(&self) -> Result<()> {
         let certs = read_certs("--tls-cert", &self.cert)?;
         let cas = read_certs("--tls-ca", &self.ca)?;
-        std::fs::metadata(&self.key).map_err(|e| anyhow!("--tls-key {}: {e}", self.key.display()))?;
+        std::fs::metadata(&self.key)
+            .map_err(|e| anyhow!("--tls-key {}: {e}", self.key.display()))?;
         let key = PrivateKeyDer::from_pem_file(&self.key).map_err(|e| {
             anyhow!(
                 "--tls-key {}: not a PEM private key: {e}",
@@ -144,14 +145,17 @@ impl Tls {
                     "messages": ["put"], "key_exprs": [all] }),
         ];
         let mut subjects = vec![json!({ "id": "certified", "link_protocols": ["tls"] })];
-        let mut policies = vec![json!({ "rules": ["observe", "receive"], "subjects": ["certified"] })];
+        let mut policies =
+            vec![json!({ "rules": ["observe", "receive"], "subjects": ["certified"] })];
         if !import.is_empty() && !self.peers.is_empty() {
             let keys: Vec<String> = import
                 .iter()
                 .map(|t| format!("sprout/{inst}/{}", t.as_str()))
                 .collect();
-            rules.push(json!({ "id": "publish", "permission": "allow", "flows": ["ingress"],
-                               "messages": ["put"], "key_exprs": keys }));
+            rules.push(
+                json!({ "id": "publish", "permission": "allow", "flows": ["ingress"],
+                               "messages": ["put"], "key_exprs": keys }),
+            );
             subjects.push(json!({ "id": "peers", "cert_common_names": self.peers }));
             policies.push(json!({ "rules": ["publish"], "subjects": ["peers"] }));
         }

@@ -17,6 +17,7 @@
 mod support;
 
 mod config;
+mod flood;
 mod python;
 mod split_run;
 mod tls;

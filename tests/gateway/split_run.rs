@@ -179,6 +179,10 @@ pub(crate) struct Setup<'a> {
     pub(crate) net: Option<Net<'a>>,
     /// The rogue's certificate (a name in the TLS directory).
     pub(crate) rogue_cert: Option<&'a str>,
+    /// A scenario instead of the goal scenario (TOML text).
+    pub(crate) scenario: Option<&'a str>,
+    /// Extra flags of the plant.
+    pub(crate) plant_args: &'a [&'a str],
 }
 
 /// [`goal_run`] with a [`Setup`].
@@ -188,11 +192,20 @@ pub(crate) fn goal_run_with(tag: &str, split: bool, setup: Setup) -> (Run, suppo
         rogue_s,
         net,
         rogue_cert,
+        scenario,
+        plant_args,
     } = setup;
     let net = net.unwrap_or(Net::Plain);
     let dir = tmp(tag);
     let inst = instance(tag);
-    let scenario = write_goal_scenario(&dir);
+    let scenario = match scenario {
+        Some(text) => {
+            let p = dir.join("scenario.toml");
+            std::fs::write(&p, text).unwrap();
+            p
+        }
+        None => write_goal_scenario(&dir),
+    };
     let port = free_port();
     let link = Link::open("recorder", &Instance::new(&inst).unwrap()).expect("recorder link");
     let sub = link
@@ -250,7 +263,10 @@ pub(crate) fn goal_run_with(tag: &str, split: bool, setup: Setup) -> (Run, suppo
     let mut roles = vec![
         Guard::spawn(
             "plant",
-            Command::new(&*PLANT).env_remove(DOMAIN_ENV).args(&args),
+            Command::new(&*PLANT)
+                .env_remove(DOMAIN_ENV)
+                .args(&args)
+                .args(plant_args),
             &dir,
         ),
         Guard::spawn(

@@ -156,8 +156,7 @@ fn a_viewers_inputs_never_reach_the_plant() {
 /// A CA and a leaf signed by it whose validity ended yesterday.
 fn write_expired(dir: &Path) {
     use rcgen::{
-        BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer,
-        KeyPair,
+        BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair,
     };
     std::fs::create_dir_all(dir).unwrap();
     let now = time::OffsetDateTime::now_utc();

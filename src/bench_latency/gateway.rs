@@ -1,8 +1,10 @@
-//! The gateway row of `sprout bench latency`: one-way and loop latency of a
-//! `PlantState` → `ControlInput` exchange, locally (both ends in one
+//! The gateway rows of `sprout bench latency`: one-way and loop latency of
+//! a `PlantState` → `ControlInput` exchange, locally (both ends in one
 //! iceoryx2 domain) and through a `sprout-gateway` pair over zenoh on
-//! 127.0.0.1 (the echo in a second iceoryx2 domain, `SPROUT_IOX2_DOMAIN`:
-//! two machines simulated on one).
+//! 127.0.0.1, plain TCP and mutually authenticated TLS (certificates from
+//! `sprout-gateway certs` in a temporary directory); the echo runs in a
+//! second iceoryx2 domain (`SPROUT_IOX2_DOMAIN`: two machines simulated on
+//! one).
 //!
 //! This process publishes a state stamped `t0` (CLOCK_MONOTONIC, carried in
 //! the state's `input_seq`, a field no gateway touches); the echo peer
@@ -31,7 +33,7 @@ const MAX_SAMPLES: u64 = 5000;
 
 #[derive(Debug, Serialize)]
 pub(super) struct GatewayEntry {
-    /// "local" or "gateway pair (zenoh, TCP on 127.0.0.1)".
+    /// "local", "gateway pair (zenoh, TCP on 127.0.0.1)" or "… TLS …".
     pub(super) setup: &'static str,
     pub(super) exchanges: u64,
     /// Exchanges without an answer within 100 ms.
@@ -61,31 +63,57 @@ fn spawn(cmd: &mut Command, what: &str) -> Result<Kid> {
         .with_context(|| format!("cannot start {what}"))
 }
 
-/// Both setups; `None` when `sprout-gateway` is not built next to the
-/// other binaries.
+/// The three setups; `None` when `sprout-gateway` is not built next to
+/// the other binaries.
 pub(super) fn gateway_test(req: &LatencyRequest) -> Result<Option<Vec<GatewayEntry>>> {
     let gw = req.bin_dir.join("sprout-gateway");
     if !gw.exists() {
         return Ok(None);
     }
-    Ok(Some(vec![
-        echo_test(req, None)?,
-        echo_test(req, Some(&gw))?,
-    ]))
+    let certs = std::env::temp_dir().join(format!("sprout-bench-certs-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&certs);
+    let made = Command::new(&gw)
+        .arg("certs")
+        .arg(&certs)
+        .stdout(Stdio::null())
+        .output()
+        .context("sprout-gateway certs")?;
+    if !made.status.success() {
+        bail!(
+            "sprout-gateway certs: {}",
+            String::from_utf8_lossy(&made.stderr)
+        );
+    }
+    let entries = [
+        echo_test(req, None),
+        echo_test(req, Some((&gw, None))),
+        echo_test(req, Some((&gw, Some(&certs)))),
+    ];
+    let _ = std::fs::remove_dir_all(&certs);
+    Ok(Some(entries.into_iter().collect::<Result<_>>()?))
 }
 
-fn echo_test(req: &LatencyRequest, gateway: Option<&Path>) -> Result<GatewayEntry> {
+/// Through the pair `gateway` (its binary, and the certificates' directory
+/// for TLS), or local.
+fn echo_test(
+    req: &LatencyRequest,
+    gateway: Option<(&Path, Option<&Path>)>,
+) -> Result<GatewayEntry> {
     let pid = std::process::id();
-    let tag = if gateway.is_some() { "pair" } else { "local" };
+    let tag = match gateway {
+        None => "local",
+        Some((_, None)) => "tcp",
+        Some((_, Some(_))) => "tls",
+    };
     let name = format!("bench-gw-{pid}-{tag}");
     let instance = Instance::new(&name)?;
-    let domain_b = gateway.map(|_| format!("benchgw{pid}"));
+    let domain_b = gateway.map(|_| format!("benchgw{pid}{tag}"));
     let samples = req.samples.min(MAX_SAMPLES);
     let count = samples + WARMUP;
 
     let mut kids = Vec::new();
-    if let (Some(gw), Some(domain)) = (gateway, &domain_b) {
-        kids = start_gateway_pair(gw, &name, domain)?;
+    if let (Some((gw, certs)), Some(domain)) = (gateway, &domain_b) {
+        kids = start_gateway_pair(gw, certs, &name, domain)?;
     }
     kids.push(start_echo(req, &name, count, domain_b.as_deref())?);
 
@@ -96,10 +124,10 @@ fn echo_test(req: &LatencyRequest, gateway: Option<&Path>) -> Result<GatewayEntr
     let measured = exchange(&states, &inputs, count)?;
     drop(kids);
     Ok(GatewayEntry {
-        setup: if gateway.is_some() {
-            "gateway pair (zenoh, TCP on 127.0.0.1)"
-        } else {
-            "local (one iceoryx2 domain)"
+        setup: match tag {
+            "local" => "local (one iceoryx2 domain)",
+            "tcp" => "gateway pair (zenoh, TCP on 127.0.0.1)",
+            _ => "gateway pair (zenoh, mutual TLS on 127.0.0.1)",
         },
         exchanges: samples,
         lost: measured.lost,
@@ -108,31 +136,65 @@ fn echo_test(req: &LatencyRequest, gateway: Option<&Path>) -> Result<GatewayEntr
     })
 }
 
+/// The TLS flags of gateway `me` (a name `sprout-gateway certs` wrote)
+/// that imports from `peer`.
+fn tls_args(certs: &Path, me: &str, peer: &str) -> Vec<String> {
+    let f = |n: String| certs.join(n).to_string_lossy().into_owned();
+    vec![
+        "--tls-cert".into(),
+        f(format!("{me}.pem")),
+        "--tls-key".into(),
+        f(format!("{me}-key.pem")),
+        "--tls-ca".into(),
+        f("ca.pem".into()),
+        "--tls-peer".into(),
+        peer.into(),
+    ]
+}
+
 /// Gateway A in this domain (exports states, imports inputs) listening on
-/// a free local port, gateway B in `domain` connecting to it.
-fn start_gateway_pair(gw: &Path, instance: &str, domain: &str) -> Result<Vec<Kid>> {
+/// a free local port, gateway B in `domain` connecting to it; over TLS
+/// with the certificates in `certs`.
+fn start_gateway_pair(
+    gw: &Path,
+    certs: Option<&Path>,
+    instance: &str,
+    domain: &str,
+) -> Result<Vec<Kid>> {
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let endpoint = match certs {
+        Some(_) => format!("tls/127.0.0.1:{port}"),
+        None => format!("tcp/127.0.0.1:{port}"),
+    };
+    let tls = |me: &str, peer: &str| certs.map(|c| tls_args(c, me, peer)).unwrap_or_default();
     let common = ["--instance", instance, "--max-input-age", "1"];
     let a = spawn(
-        Command::new(gw).env_remove(DOMAIN_ENV).args(common).args([
-            "--listen", &endpoint, "--export", "state", "--import", "input",
-        ]),
+        Command::new(gw)
+            .env_remove(DOMAIN_ENV)
+            .args(common)
+            .args([
+                "--listen", &endpoint, "--export", "state", "--import", "input",
+            ])
+            .args(tls("gateway-a", "gateway-b")),
         "sprout-gateway (A)",
     )?;
     // Let A listen first (B retries anyway).
     std::thread::sleep(Duration::from_millis(300));
     let b = spawn(
-        Command::new(gw).env(DOMAIN_ENV, domain).args(common).args([
-            "--connect",
-            &endpoint,
-            "--export",
-            "input",
-            "--import",
-            "state",
-        ]),
+        Command::new(gw)
+            .env(DOMAIN_ENV, domain)
+            .args(common)
+            .args([
+                "--connect",
+                &endpoint,
+                "--export",
+                "input",
+                "--import",
+                "state",
+            ])
+            .args(tls("gateway-b", "gateway-a")),
         "sprout-gateway (B)",
     )?;
     Ok(vec![a, b])

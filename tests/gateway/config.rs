@@ -129,14 +129,18 @@ fn bench_latency_has_the_gateway_rows() {
         Duration::from_secs(300),
     );
     let text = String::from_utf8_lossy(&o.stdout);
-    assert!(
-        text.contains("gateway pair (zenoh, TCP on 127.0.0.1): loop state → input"),
-        "{text}"
-    );
+    for setup in ["TCP", "mutual TLS"] {
+        assert!(
+            text.contains(&format!(
+                "gateway pair (zenoh, {setup} on 127.0.0.1): loop state → input"
+            )),
+            "{text}"
+        );
+    }
     let j: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("latency.json")).unwrap()).unwrap();
     let g = j["gateway"].as_array().expect("gateway section");
-    assert_eq!(g.len(), 2, "local and through the pair");
+    assert_eq!(g.len(), 3, "local and through the pair, TCP and TLS");
     for e in g {
         for key in ["one_way_us", "loop_us"] {
             let d = &e[key];

@@ -340,4 +340,71 @@ mod tests {
             assert!(!is_loopback(h), "{h}");
         }
     }
+
+    fn opts(listen: &str) -> Options {
+        Options {
+            instance: Instance::new("cfg").unwrap(),
+            connect: Vec::new(),
+            listen: vec![listen.to_string()],
+            export: vec![Topic::State],
+            import: vec![Topic::Input],
+            json: false,
+            max_input_age: Duration::from_millis(300),
+            lease: Duration::from_secs(1),
+            tls: None,
+            zenoh_config: None,
+            insecure: false,
+            rate_limit: RateLimits::for_rates(1000.0, 10.0),
+        }
+    }
+
+    /// Plain TCP beyond loopback only with `--insecure`; loopback always.
+    #[test]
+    fn plain_tcp_beyond_loopback_needs_insecure() {
+        assert!(opts("tcp/127.0.0.1:7447").validate().is_ok());
+        let e = opts("tcp/0.0.0.0:7447").validate().unwrap_err().to_string();
+        assert!(e.contains("--insecure") && e.contains("certs"), "{e}");
+        let mut o = opts("tcp/0.0.0.0:7447");
+        o.insecure = true;
+        assert!(o.validate().is_ok());
+        assert_eq!(o.rate_limit.of(Topic::State), 4000.0);
+        assert_eq!(o.rate_limit.of(Topic::Input), 40.0);
+    }
+
+    /// A lab's file underneath: its choices stay where the gateway would
+    /// only set a default, the flags' endpoints replace its own, and its
+    /// access rules replace the gateway's.
+    #[test]
+    fn a_labs_file_goes_underneath_the_flags() {
+        let dir = std::env::temp_dir().join(format!("sprout-zcfg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("lab.json5");
+        std::fs::write(
+            &file,
+            r#"{ mode: "peer", listen: { endpoints: ["tcp/127.0.0.1:9000"] },
+                 scouting: { multicast: { enabled: true } },
+                 transport: { link: { tx: { lease: 5000 } } } }"#,
+        )
+        .unwrap();
+        let mut o = opts("tcp/127.0.0.1:7447");
+        o.zenoh_config = Some(file.clone());
+        let c = o.zenoh_config().unwrap();
+        let get = |k: &str| c.get_json(k).unwrap();
+        assert_eq!(get("listen/endpoints"), r#"["tcp/127.0.0.1:7447"]"#);
+        assert_eq!(get("scouting/multicast/enabled"), "true");
+        assert_eq!(get("transport/link/tx/lease"), "5000");
+        assert_eq!(get("scouting/gossip/enabled"), "false");
+        // Without --listen the file's endpoints are the ones.
+        o.listen.clear();
+        assert!(o.validate().is_ok());
+        let c = o.zenoh_config().unwrap();
+        assert_eq!(
+            c.get_json("listen/endpoints").unwrap(),
+            r#"["tcp/127.0.0.1:9000"]"#
+        );
+        std::fs::write(&file, "{ listen: { endpoints: [\"tcp/0.0.0.0:9000\"] } }").unwrap();
+        let e = o.validate().unwrap_err().to_string();
+        assert!(e.contains("tcp/0.0.0.0:9000"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

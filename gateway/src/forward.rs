@@ -383,6 +383,28 @@ mod tests {
     /// newer inputs pass, its replays and another publisher's do not until
     /// the controller has been silent for the watchdog span; states and
     /// undecodable bytes pass (the loop reports the latter).
+    /// Bursts of BURST, then one token per 1/hz; never more than the rate
+    /// over a long span.
+    #[test]
+    fn the_rate_limiter_admits_its_rate() {
+        let t0 = Instant::now();
+        let mut l = RateLimiter::new(100.0);
+        l.last = t0;
+        for _ in 0..4 {
+            assert_eq!(l.take(t0), None);
+        }
+        let wait = l.take(t0).expect("empty after the burst");
+        assert!((wait.as_secs_f64() - 0.01).abs() < 1e-9, "{wait:?}");
+        let mut admitted = 0;
+        for k in 1..=10_000 {
+            // 10 kHz of arrivals for 1 s.
+            if l.take(t0 + Duration::from_micros(100 * k)).is_none() {
+                admitted += 1;
+            }
+        }
+        assert!((99..=101).contains(&admitted), "{admitted}");
+    }
+
     #[test]
     fn imported_inputs_pass_the_takeover_rule_before_the_mailbox() {
         let gate = Mutex::new(InputGate::new(0.3));

@@ -166,6 +166,13 @@ impl Guard {
         c.wait().expect("reap");
     }
 
+    /// The exit status if the child has exited, without waiting.
+    pub fn exited(&mut self) -> Option<ExitStatus> {
+        let st = self.child.as_mut()?.try_wait().ok()??;
+        self.child = None;
+        Some(st)
+    }
+
     /// Exit status within `timeout`, or `None` (then killed and reaped).
     pub fn wait(&mut self, timeout: Duration) -> Option<ExitStatus> {
         let deadline = Instant::now() + timeout;

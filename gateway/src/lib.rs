@@ -22,6 +22,12 @@
 //!   just restarted, does not cross; zenoh samples are sent with congestion control `Drop`
 //!   and no batching, so nothing queues behind a stall; a lost link simply
 //!   stops the inputs, and the plant's ordinary watchdog makes it safe.
+//! * **Who may publish**: between machines the links are TLS with mutual
+//!   authentication ([`tls`]), and zenoh's access rules let any certificate
+//!   of the CA subscribe but only the `--tls-peer` certificates publish the
+//!   imported keys; plain TCP is for loopback (or `--insecure`). Imported
+//!   inputs also pass the takeover rule, and every imported topic a rate
+//!   limit, before they reach the local processes.
 //! * **Link up/down**: every gateway declares a zenoh liveliness token
 //!   `sprout/<instance>/gateway/<zid>` and watches the others' tokens; one
 //!   `sprout-gateway:` line on stderr per change.
@@ -78,8 +84,17 @@ pub fn run(opts: &Options) -> Result<()> {
             ts.iter().map(|t| t.as_str()).collect::<Vec<_>>().join(",")
         }
     };
+    let security = match &opts.tls {
+        Some(t) if t.peers.is_empty() => "mutual TLS".to_string(),
+        Some(t) => format!(
+            "mutual TLS, imports published only by {}",
+            t.peers.join(",")
+        ),
+        None if opts.zenoh_config.is_some() => "security from --zenoh-config".to_string(),
+        None => "plain TCP (no authentication)".to_string(),
+    };
     eprintln!(
-        "{LOG} instance {inst}, zenoh id {zid}, {}, export {}, import {}{}, inputs older than {:.1} ms dropped",
+        "{LOG} instance {inst}, zenoh id {zid}, {}, {security}, export {}, import {}{}, inputs older than {:.1} ms dropped",
         endpoints(opts),
         names(&opts.export),
         names(&opts.import),

@@ -310,6 +310,27 @@ fn bad_tls_configurations_exit_2_naming_the_file() {
             ],
             vec![bad_json.to_str().unwrap().into(), "nonsense_key".into()],
         ),
+        (
+            vec!["--zenoh-config".into(), missing.clone()],
+            vec![missing.clone(), "cannot read it".into()],
+        ),
+        (
+            {
+                let mut v = a("gateway-a");
+                v.extend(["--tls-peer".into(), String::new()]);
+                v
+            },
+            vec!["--tls-peer".into(), "empty common name".into()],
+        ),
+        (
+            vec![
+                "--listen".into(),
+                "tcp/127.0.0.1:1".into(),
+                "--rate-limit".into(),
+                "0".into(),
+            ],
+            vec!["rate limit must be > 0".into()],
+        ),
     ];
     for (extra, says) in cases {
         let out = Guard::spawn(

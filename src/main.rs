@@ -47,6 +47,9 @@ enum Command {
     /// Live terminal view of a running instance: rates, ages, flags, tip
     /// error, solve time, latencies, safety episodes.
     Monitor(sprout::ops::monitor::MonitorArgs),
+    /// Send a running instance's reference a new tip goal (checked against
+    /// the scenario's robot first).
+    Goal(sprout::ops::goal::GoalArgs),
     /// Benchmarks of this machine.
     Bench {
         #[command(subcommand)]
@@ -294,6 +297,17 @@ fn main() -> ExitCode {
             .map(|_| ())
             .map_err(Failure::Run),
         Command::Monitor(args) => sprout::ops::monitor::monitor(&args).map_err(Failure::Run),
+        Command::Goal(args) => match sprout::ops::goal::goal(&args) {
+            Ok(end) => {
+                println!(
+                    "goal sent; the reference's window now ends at [{:.3}, {:.3}, {:.3}] m",
+                    end[0], end[1], end[2]
+                );
+                Ok(())
+            }
+            Err(sprout::ops::goal::GoalError::Refused(e)) => Err(Failure::Usage(e)),
+            Err(sprout::ops::goal::GoalError::Failed(e)) => Err(Failure::Run(e)),
+        },
         Command::Bench {
             which: BenchCommand::Latency(args),
         } => bench_latency(&args),

@@ -102,7 +102,7 @@ pub fn parse_topics(s: &str) -> Result<Vec<Topic>> {
             .find(|t| t.as_str() == part)
             .ok_or_else(|| {
                 anyhow!(
-                    "unknown topic `{part}` (state, input, reference, plan, growth_plan or all)"
+                    "unknown topic `{part}` (state, input, reference, plan, growth_plan, goal or all)"
                 )
             })?;
         if !out.contains(&t) {

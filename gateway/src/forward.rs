@@ -10,7 +10,7 @@ use anyhow::{Result, anyhow};
 use sprout_common::takeover::InputGate;
 use sprout_ipc::link::{Link, LinkError};
 use sprout_ipc::msg::{
-    ControlInput, GrowthPlan, Instance, PlantState, PredictedPath, ReferenceWindow, Topic,
+    ControlInput, Goal, GrowthPlan, Instance, PlantState, PredictedPath, ReferenceWindow, Topic,
     elapsed_since_ns, now_ns,
 };
 use zenoh::Wait;
@@ -70,11 +70,13 @@ pub(crate) fn spawn_forwarders(
                 (true, Topic::Reference) => export::<ReferenceWindow>(&ctx),
                 (true, Topic::Plan) => export::<PredictedPath>(&ctx),
                 (true, Topic::GrowthPlan) => export::<GrowthPlan>(&ctx),
+                (true, Topic::Goal) => export::<Goal>(&ctx),
                 (false, Topic::State) => import::<PlantState>(&ctx),
                 (false, Topic::Input) => import::<ControlInput>(&ctx),
                 (false, Topic::Reference) => import::<ReferenceWindow>(&ctx),
                 (false, Topic::Plan) => import::<PredictedPath>(&ctx),
                 (false, Topic::GrowthPlan) => import::<GrowthPlan>(&ctx),
+                (false, Topic::Goal) => import::<Goal>(&ctx),
             };
             let _ = done.send((name, r));
         }));
@@ -105,6 +107,7 @@ fn priority(topic: Topic) -> Priority {
         Topic::Input | Topic::State => Priority::RealTime,
         Topic::Reference => Priority::InteractiveHigh,
         Topic::Plan | Topic::GrowthPlan => Priority::DataLow,
+        Topic::Goal => Priority::InteractiveLow,
     }
 }
 

@@ -67,7 +67,7 @@ struct Cli {
     #[arg(long, value_name = "HZ")]
     rate_limit: Option<f64>,
     /// Topics forwarded from iceoryx2 to zenoh: state, input, reference,
-    /// plan, growth_plan (comma-separated) or all.
+    /// plan, growth_plan, goal (comma-separated) or all.
     #[arg(long, value_name = "TOPICS", default_value = "")]
     export: String,
     /// Topics forwarded from zenoh into iceoryx2.

@@ -22,7 +22,8 @@
 use serde_json::{Value, json};
 use sprout_ipc::link::LinkError;
 use sprout_ipc::msg::{
-    self, ControlInput, GrowthPlan, Message, PlantFlags, PlantState, PredictedPath, ReferenceWindow,
+    self, ControlInput, Goal, GrowthPlan, Message, PlantFlags, PlantState, PredictedPath,
+    ReferenceWindow,
 };
 
 /// First bytes of every sample: what is not a gateway sample is refused.
@@ -174,6 +175,19 @@ unsafe impl Wire for GrowthPlan {
             "len": self.len,
             "times": &self.times[..n],
             "tips": &self.tips[..n],
+        })
+    }
+    fn shift_clock(&mut self, _offset_ns: i128) {}
+}
+
+// SAFETY: as above.
+unsafe impl Wire for Goal {
+    fn to_json(&self) -> Value {
+        json!({
+            "seq": self.seq,
+            "stamp_ns": self.stamp_ns,
+            "position": self.position,
+            "sender_id": self.sender_id,
         })
     }
     fn shift_clock(&mut self, _offset_ns: i128) {}

@@ -110,3 +110,48 @@ pub(crate) fn solve_from(
 pub(crate) fn reach(layout: &SectionLayout, s_max: f64) -> f64 {
     layout.proximal().iter().sum::<f64>() + s_max
 }
+
+/// Whether the model can put its tip at `goal` at all, obstacles aside:
+/// within the longest robot's reach and, for one section, with an
+/// inverse-kinematics solution inside the configuration bounds (several
+/// sections: a solution from the straight robot at full length, else
+/// [`Unreachable::OutsideBounds`]). What a goal sent at run time is
+/// checked against before it replaces the reference.
+pub fn within_reach(
+    layout: &SectionLayout,
+    bounds: &ShapeBounds,
+    goal: &Vector3<f64>,
+) -> Result<(), crate::Unreachable> {
+    const TOLERANCE: f64 = 1e-3;
+    if !goal.iter().all(|v| v.is_finite()) {
+        return Err(crate::Unreachable::OutsideBounds);
+    }
+    if goal.norm() > reach(layout, bounds.q_max[0]) + TOLERANCE {
+        return Err(crate::Unreachable::BeyondReach);
+    }
+    let free = GoalBox::new(layout, bounds, f64::NEG_INFINITY);
+    let found = if layout.sections() == 1 {
+        !single_section(goal, &free, 0.0).is_empty()
+    } else {
+        let mut seeds = Vec::new();
+        for k in 0..8 {
+            let mut q = Shape::zeros();
+            q[0] = bounds.q_max[0];
+            for s in 0..layout.sections() {
+                // Straight and a few bent starts around the axis.
+                q[1 + 2 * s] = if k == 0 { 0.0 } else { 0.3 };
+                q[2 + 2 * s] = -PI + k as f64 * PI / 4.0;
+            }
+            free.clamp(&mut q);
+            seeds.push(q);
+        }
+        seeds
+            .iter()
+            .any(|s| solve_from(layout, goal, &free, s, TOLERANCE).is_some())
+    };
+    if found {
+        Ok(())
+    } else {
+        Err(crate::Unreachable::OutsideBounds)
+    }
+}

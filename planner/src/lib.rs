@@ -64,6 +64,7 @@ use nalgebra::Vector3;
 use sprout_common::sections::{SectionLayout, Shape};
 use sprout_common::{Obstacle, ShapeBounds};
 
+pub use goal::within_reach;
 pub use plan::{Knot, Plan, segment_duration};
 
 /// How the planner searches. A plain struct: set fields directly or chain

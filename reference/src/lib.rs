@@ -16,6 +16,7 @@ use sprout_common::ReferencePoint;
 use sprout_common::kinematics;
 use sprout_common::scenario::{ReferenceSpec, TimedPoint};
 
+pub mod goals;
 #[cfg(feature = "node")]
 pub mod node;
 pub mod plan;

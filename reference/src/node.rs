@@ -10,13 +10,14 @@ use sprout_common::scenario::MAX_HORIZON;
 use sprout_common::sections::Shape;
 use sprout_common::{PlantFlags, ReferencePoint, Scenario};
 use sprout_ipc::link::{Link, Publisher, Subscriber};
-use sprout_ipc::msg::{GrowthPlan, PlantState, ReferenceWindow, now_ns};
+use sprout_ipc::msg::{Goal, GrowthPlan, PlantState, ReferenceWindow, now_ns};
 use sprout_node::wait::wait_matching;
 use sprout_node::{Clock, ProcessArgs, open_role};
 
 use sprout_node::log::{info, warn};
 
 use crate::Reference;
+use crate::goals::{GoalInbox, GoalVerdict};
 use crate::plan::{FollowEvent, PlanFollower};
 use crate::wire::growth_plan;
 
@@ -40,11 +41,21 @@ pub fn run_reference(args: &ProcessArgs, rate_hz: f64) -> Result<()> {
         ),
     );
     let mut out = Windows::new(&scenario, &link)?;
-    match args.clock {
+    let r = match args.clock {
         Clock::Lockstep => reference_lockstep(args, &link, &states, &mut out),
         Clock::Realtime => reference_realtime(args, &link, states, &mut out, rate_hz),
-    }
+    };
+    let c = out.inbox.counts();
+    info!(
+        "stopped after {} windows; goals at run time: {} taken, {} refused, {} dropped by the rate limit",
+        out.seq, c.taken, c.refused, c.dropped
+    );
+    r
 }
+
+/// Goals queued between two windows (a sender faster than the windows
+/// loses the oldest; the reference counts them by their seq).
+const GOAL_BUFFER: usize = 16;
 
 /// The windows this process publishes: numbered 1, 2, … and sampled every
 /// `ts` from the time they start at.
@@ -62,6 +73,11 @@ struct Windows {
     /// Each planning attempt, for recorders and viewers (only with a follower).
     growth: Option<Publisher<GrowthPlan>>,
     growth_seq: u64,
+    /// Goals sent at run time (`sprout goal`).
+    goals: Subscriber<Goal>,
+    inbox: GoalInbox,
+    /// The refusal last logged (a repeated one is not logged again).
+    last_refusal: Option<String>,
 }
 
 impl Windows {
@@ -82,13 +98,52 @@ impl Windows {
             publisher: link.publisher::<ReferenceWindow>()?,
             growth,
             growth_seq: 0,
+            goals: link.subscriber_with_buffer::<Goal>(GOAL_BUFFER)?,
+            inbox: GoalInbox::new(scenario),
+            last_refusal: None,
         })
+    }
+
+    /// Take the goals sent since the last window: the newest one the rate
+    /// limit lets through replaces the reference (and the plan's goal).
+    fn take_goals(&mut self) -> Result<()> {
+        let now = now_ns() as f64 * 1e-9;
+        while let Some(g) = self.goals.next()? {
+            if self.inbox.receive(g.position, g.sender_id, g.seq, now) {
+                warn!(
+                    "goals arrive faster than {} per second: only the newest is taken, the rest dropped",
+                    GoalInbox::RATE_HZ
+                );
+            }
+        }
+        match self.inbox.take(now) {
+            Some(GoalVerdict::Taken(p)) => {
+                info!(
+                    "new goal [{:.3}, {:.3}, {:.3}] m: the reference goes there from this window",
+                    p.x, p.y, p.z
+                );
+                self.last_refusal = None;
+                self.reference = Reference::Goal(p);
+                if let Some(f) = self.follower.as_mut() {
+                    f.set_goal(p);
+                }
+            }
+            Some(GoalVerdict::Refused(why)) => {
+                if self.last_refusal.as_ref() != Some(&why) {
+                    warn!("refused {why}; the reference keeps its goal");
+                    self.last_refusal = Some(why);
+                }
+            }
+            None => {}
+        }
+        Ok(())
     }
 
     /// Publish the window that starts at `t0` (s), the plant then at `q`;
     /// after it, the planning attempt this window made, if any.
     fn publish(&mut self, t0: f64, q: &Shape) -> Result<()> {
         sprout_node::log::set_sim_time(t0);
+        self.take_goals()?;
         self.seq += 1;
         let mut attempt = None;
         match self.follower.as_mut() {

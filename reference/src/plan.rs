@@ -115,6 +115,16 @@ impl PlanFollower {
         self.active.as_ref().map(|a| &a.plan)
     }
 
+    /// A new goal (sent at run time): the next update plans for it.
+    pub fn set_goal(&mut self, goal: Vector3<f64>) {
+        if self.world.goal != goal {
+            self.world.goal = goal;
+            self.active = None;
+            self.stale = true;
+            self.failed_at = None;
+        }
+    }
+
     /// Replace the obstacles; a change makes the next update plan again.
     pub fn set_obstacles(&mut self, obstacles: &[Obstacle]) {
         if self.world.obstacles != obstacles {

@@ -8,7 +8,7 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use sprout_ipc::link::{self, Link, LinkError, Subscriber};
 use sprout_ipc::msg::{
-    ControlInput, GrowthPlan, Instance, Message, PlantState, PredictedPath, ReferenceWindow,
+    ControlInput, Goal, GrowthPlan, Instance, Message, PlantState, PredictedPath, ReferenceWindow,
 };
 
 use crate::recording::json;
@@ -16,7 +16,7 @@ use crate::recording::json;
 /// Print one topic's messages as JSON lines.
 #[derive(Debug, Clone, clap::Args)]
 pub struct EchoArgs {
-    /// state | input | reference | plan | growth_plan (also: window, or the
+    /// state | input | reference | plan | growth_plan | goal (also: window, or the
     /// MCAP topic names /plant/state, /controller/input, /reference/window,
     /// /controller/plan, /reference/growth_plan).
     ///
@@ -45,8 +45,17 @@ pub fn echo(args: &EchoArgs) -> Result<u64> {
         "growth_plan" | "/reference/growth_plan" => {
             run::<GrowthPlan>(&link, args, json::growth_plan)
         }
-        other => bail!("unknown topic `{other}` (state | input | reference | plan | growth_plan)"),
+        "goal" => run::<Goal>(&link, args, goal_json),
+        other => {
+            bail!("unknown topic `{other}` (state | input | reference | plan | growth_plan | goal)")
+        }
     }
+}
+
+/// A goal sent at run time.
+fn goal_json(m: &Goal) -> serde_json::Value {
+    serde_json::json!({ "seq": m.seq, "stamp_ns": m.stamp_ns, "position": m.position,
+                        "sender_id": m.sender_id })
 }
 
 /// A predicted path as `run.mcap`'s `/controller/plan` JSON, plus its `seq`.

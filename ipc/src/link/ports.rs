@@ -141,6 +141,7 @@ fn topic_index(topic: Topic) -> usize {
         Topic::Reference => 2,
         Topic::Plan => 3,
         Topic::GrowthPlan => 4,
+        Topic::Goal => 5,
     }
 }
 

@@ -29,7 +29,8 @@
 //!
 //! Version 3: `ControlInput` carries `controller_id: u64` (the controller
 //! run's identity, for the plant's takeover rule) as
-//! `sprout::ControlInput3`; every other message is version 2's.
+//! `sprout::ControlInput3`; every other message is version 2's. `Goal`
+//! (a tip goal at run time) came with version 3 and has no older form.
 //!
 //! # Topics and their event services
 //!
@@ -43,6 +44,7 @@
 //! | [`Topic::Reference`] | `sprout/<instance>/reference` | `sprout/<instance>/reference/event` | reference |
 //! | [`Topic::Plan`]      | `sprout/<instance>/plan`    | `sprout/<instance>/plan/event`    | controller |
 //! | [`Topic::GrowthPlan`] | `sprout/<instance>/growth_plan` | `sprout/<instance>/growth_plan/event` | reference |
+//! | [`Topic::Goal`]      | `sprout/<instance>/goal`    | `sprout/<instance>/goal/event`    | `sprout goal`, any client |
 //!
 //! Why the pairing: an iceoryx2 `Subscriber` has no file descriptor and
 //! cannot block. The only iceoryx2 port a process can sleep on is an event
@@ -82,6 +84,7 @@ macro_rules! message_on_topic {
 }
 
 mod clock;
+mod goal;
 mod growth;
 mod input;
 mod names;
@@ -90,6 +93,7 @@ mod state;
 mod window;
 
 pub use clock::{elapsed_since_ns, now_ns};
+pub use goal::Goal;
 pub use growth::{
     GROWTH_PLAN_POINTS, GROWTH_PLAN_REASON_LEN, GrowthPlan, PlannerStatus, UnreachableReason,
 };
@@ -128,7 +132,8 @@ pub fn wire_version(type_name: &str) -> Option<u32> {
         | "sprout::ControlInput3"
         | "sprout::ReferenceWindow"
         | "sprout::PredictedPath"
-        | "sprout::GrowthPlan" => Some(WIRE_VERSION),
+        | "sprout::GrowthPlan"
+        | "sprout::Goal" => Some(WIRE_VERSION),
         _ => None,
     }
 }
@@ -177,6 +182,9 @@ const _: () = {
     assert!(offset_of!(GrowthPlan, times) == 136);
     assert!(offset_of!(GrowthPlan, tips) == 648);
     assert!(offset_of!(GrowthPlan, configurations) == 2184);
+    assert!(size_of::<Goal>() == 48 && align_of::<Goal>() == 8);
+    assert!(offset_of!(Goal, position) == 16);
+    assert!(offset_of!(Goal, sender_id) == 40);
 };
 
 fn vec3(a: &[f64; 3]) -> Vector3<f64> {

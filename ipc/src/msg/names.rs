@@ -154,16 +154,20 @@ pub enum Topic {
     /// [`GrowthPlan`](super::GrowthPlan), reference → recorder, viewers: each
     /// growth-planning attempt (nobody in the loop reads it).
     GrowthPlan,
+    /// [`Goal`](super::Goal), any sender (`sprout goal`) → reference: a new
+    /// tip goal at run time.
+    Goal,
 }
 
 impl Topic {
     /// Every topic, in the order of `--export all`.
-    pub const ALL: [Topic; 5] = [
+    pub const ALL: [Topic; 6] = [
         Topic::State,
         Topic::Input,
         Topic::Reference,
         Topic::Plan,
         Topic::GrowthPlan,
+        Topic::Goal,
     ];
 
     /// Last path segment of the service name.
@@ -174,6 +178,7 @@ impl Topic {
             Topic::Reference => "reference",
             Topic::Plan => "plan",
             Topic::GrowthPlan => "growth_plan",
+            Topic::Goal => "goal",
         }
     }
 

@@ -213,6 +213,14 @@ struct RunArgs {
     /// hold a core the plant may need.
     #[arg(long, requires = "pin")]
     rt: bool,
+    /// Serve the run live to Foxglove (WebSocket, the channels of
+    /// run.mcap) on HOST:PORT [default 127.0.0.1:8765].
+    #[arg(long, value_name = "HOST:PORT", num_args = 0..=1, default_missing_value = sprout::recording::live::DEFAULT_ADDR)]
+    foxglove: Option<String>,
+    /// With --foxglove: wait up to this long (s) for a viewer to subscribe
+    /// before the run starts.
+    #[arg(long, value_name = "SECONDS", requires = "foxglove")]
+    foxglove_wait: Option<f64>,
 }
 
 #[derive(clap::Args)]
@@ -506,6 +514,8 @@ fn run(args: &RunArgs) -> Result<(), Failure> {
         progress: !args.quiet,
         plots: !args.no_plots,
         bin_dir: sprout::launcher::default_bin_dir()?,
+        foxglove: args.foxglove.clone(),
+        foxglove_wait: args.foxglove_wait,
     };
     let (end, text) = sprout::launcher::run(&req)?;
     print!("{text}");

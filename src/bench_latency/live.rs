@@ -190,6 +190,8 @@ pub(super) fn live_run(
         progress: false,
         plots: false,
         bin_dir: req.bin_dir.clone(),
+        foxglove: None,
+        foxglove_wait: None,
     };
     let mark = InterferenceMark::now();
     let rec = launcher::record(&run)?;

@@ -64,6 +64,13 @@ pub struct RunRequest {
     /// Directory holding the `sprout-plant`, `sprout-reference` and
     /// `sprout-controller` binaries.
     pub bin_dir: PathBuf,
+    /// Serve the run live to Foxglove on this `HOST:PORT` (a `sprout
+    /// record --foxglove` beside the roles, its recording in
+    /// `out/foxglove-live/`).
+    pub foxglove: Option<String>,
+    /// With `foxglove`: wait up to this long (s) for a viewer before the
+    /// roles start.
+    pub foxglove_wait: Option<f64>,
 }
 
 /// How a live run ended.

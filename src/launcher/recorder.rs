@@ -3,7 +3,7 @@
 
 use std::time::{Duration, Instant};
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use sprout_ipc::link::{self, Link, NodeFilter, Subscriber};
 use sprout_ipc::msg::{
@@ -115,6 +115,11 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
     claim_instance(&instance)?;
     let link = Link::open("recorder", &instance)?;
     let taps = Taps::open(&link)?;
+    // Not one of the children: a viewer that fails does not end the run.
+    let mut live_view = match &req.foxglove {
+        Some(addr) => Some(LiveViewChild(spawn_live_view(req, &instance_name, addr)?)),
+        None => None,
+    };
     let children = start_children(req, &instance_name)?;
     let steps = req.scenario.steps() as u64;
     let mut run = LiveRecording {
@@ -136,6 +141,9 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
     let end = run.until_end(&link)?;
     run.bar.finish_and_clear();
     drop(run.children);
+    if let Some(v) = live_view.as_mut() {
+        v.finish(Duration::from_secs(5));
+    }
     // Anything still queued.
     drain(&taps.inputs, &mut run.inputs)?;
     drain(&taps.windows, &mut run.windows)?;
@@ -151,6 +159,80 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
         instance: instance_name,
         memory: run.memory,
     })
+}
+
+/// The live view's process: it stops at the plant's final state by
+/// itself; killed and reaped if it has not.
+struct LiveViewChild(std::process::Child);
+
+impl LiveViewChild {
+    fn finish(&mut self, timeout: Duration) {
+        let deadline = Instant::now() + timeout;
+        while matches!(self.0.try_wait(), Ok(None)) && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+impl Drop for LiveViewChild {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            let _ = self.0.kill();
+        }
+        let _ = self.0.wait();
+    }
+}
+
+/// `sprout record --foxglove ADDR` on the instance, into
+/// `out/foxglove-live/`: the live view runs in a process of its own, off
+/// the loop and off this recorder. Returns once it records (and, with
+/// `foxglove_wait`, once a viewer subscribed or the wait ran out).
+fn spawn_live_view(req: &RunRequest, instance: &str, addr: &str) -> Result<std::process::Child> {
+    use std::io::BufRead;
+    let exe = std::env::current_exe().context("the sprout executable")?;
+    let mut cmd = std::process::Command::new(exe);
+    cmd.args([
+        "record",
+        "--instance",
+        instance,
+        "--scenario",
+        &req.scenario_arg,
+    ])
+    .arg("--out")
+    .arg(req.out.join("foxglove-live"))
+    .args(["--foxglove", addr]);
+    if let Some(w) = req.foxglove_wait {
+        cmd.args(["--foxglove-wait", &w.to_string()]);
+    }
+    let mut child = cmd
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .context("cannot start sprout record --foxglove")?;
+    let stderr = child.stderr.take().context("its stderr")?;
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    // Its log lines go on to this terminal; one says it records.
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            if line.contains("recording instance") {
+                let _ = ready_tx.send(());
+            }
+            if line.contains("WARN") || line.contains("ERROR") || line.contains("Foxglove") {
+                eprintln!("{line}");
+            }
+        }
+    });
+    let wait = std::time::Duration::from_secs_f64(req.foxglove_wait.unwrap_or(0.0).max(0.0) + 20.0);
+    if ready_rx.recv_timeout(wait).is_err() {
+        let _ = child.kill();
+        let _ = child.wait();
+        bail!("sprout record --foxglove {addr} did not start recording within {wait:?}");
+    }
+    Ok(child)
 }
 
 /// Spawn the three processes on a shared epoch; in realtime, then move

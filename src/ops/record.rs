@@ -19,7 +19,8 @@ use sprout_node::log::{info, warn};
 
 use crate::launcher::{CsvWriters, Taps, drain};
 use crate::recording::convert::{Messages, setup, write_merged};
-use crate::recording::{McapRecorder, SceneSetup};
+use crate::recording::live::LiveView;
+use crate::recording::{McapRecorder, STATE_TOPIC, SceneSetup};
 
 /// Record a running instance.
 #[derive(Debug, Clone, clap::Args)]
@@ -38,6 +39,14 @@ pub struct RecordArgs {
     /// 3-D scene (obstacles; the proximal lengths of a multi-section body).
     #[arg(long)]
     pub scenario: Option<String>,
+    /// Also serve every recorded message live to Foxglove (WebSocket, the
+    /// channels of run.mcap) on HOST:PORT.
+    #[arg(long, value_name = "HOST:PORT", num_args = 0..=1, default_missing_value = crate::recording::live::DEFAULT_ADDR)]
+    pub foxglove: Option<String>,
+    /// With --foxglove: wait up to this long (s) for a viewer to subscribe
+    /// to /plant/state before recording starts.
+    #[arg(long, value_name = "SECONDS", requires = "foxglove")]
+    pub foxglove_wait: Option<f64>,
 }
 
 /// What one topic's sequence numbers say about a recording.
@@ -107,7 +116,7 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
     let link = Link::open("record", &instance)?;
     let taps = Taps::open(&link)?;
     let layout = scene.layout;
-    let mcap = McapRecorder::create(
+    let mut mcap = McapRecorder::create(
         &out.join("run.mcap"),
         scene,
         true,
@@ -116,6 +125,24 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
             ("instance", args.instance.clone()),
         ],
     )?;
+    if let Some(addr) = &args.foxglove {
+        mcap.attach_live(LiveView::start(addr)?)?;
+        let at = mcap
+            .live()
+            .map(|l| l.addr().to_string())
+            .unwrap_or_default();
+        info!("Foxglove live view on ws://{at} (Open connection → Foxglove WebSocket)");
+        if let Some(wait) = args.foxglove_wait {
+            let seen = mcap.live().is_some_and(|l| {
+                l.wait_for_viewer(STATE_TOPIC, Duration::from_secs_f64(wait.max(0.0)))
+            });
+            if seen {
+                info!("a Foxglove viewer subscribed");
+            } else {
+                warn!("no Foxglove viewer subscribed within {wait} s; recording anyway");
+            }
+        }
+    }
     info!(
         "recording instance {} into {}",
         args.instance,

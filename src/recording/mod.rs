@@ -12,6 +12,11 @@
 //! | `/reference/growth_plan` | `sprout.GrowthPlan` | growth-planning attempt (status, planned path) |
 //! | `/scene` | `foxglove.SceneUpdate` | controller answer: body, obstacles, reference, plan, growth plan |
 //!
+//! [`live::LiveView`] serves the same channels live over the Foxglove
+//! WebSocket protocol (`sprout record --foxglove`, `sprout run
+//! --foxglove`): attached to a recorder, it gets every message the file
+//! gets.
+//!
 //! Log time is the simulated time (ns since t = 0), so a lockstep run
 //! replays at its robot speed; publish time is the message's
 //! `CLOCK_MONOTONIC` stamp. Chunks are uncompressed (the pure-Rust build
@@ -19,6 +24,7 @@
 
 pub mod convert;
 pub mod json;
+pub mod live;
 pub mod scene;
 
 use std::collections::BTreeMap;
@@ -100,6 +106,10 @@ pub struct McapRecorder {
     last_plan: Option<(f64, Vec<Vector3<f64>>)>,
     /// The tip path of the growth plan in use (none after a failure).
     growth_path: Vec<Vector3<f64>>,
+    /// The live view every message also goes to.
+    live: Option<live::LiveView>,
+    /// Each channel's topic, schema name and schema, for a live view.
+    advertised: Vec<(u16, &'static str, &'static str, Vec<u8>)>,
 }
 
 impl McapRecorder {
@@ -129,21 +139,38 @@ impl McapRecorder {
             scene::SCENE_UPDATE_SCHEMA.as_bytes(),
         )?;
         let none = BTreeMap::new();
-        let channel = |w: &mut mcap::Writer<_>, schema: u16, topic: &str| {
-            w.add_channel(schema, topic, "json", &none)
-        };
+        let schemas: BTreeMap<&str, Vec<u8>> = json::schemas()
+            .into_iter()
+            .map(|(n, v)| (n, v.to_string().into_bytes()))
+            .chain([(
+                "foxglove.SceneUpdate",
+                scene::SCENE_UPDATE_SCHEMA.as_bytes().to_vec(),
+            )])
+            .collect();
+        let mut advertised = Vec::new();
+        let mut channel =
+            |w: &mut mcap::Writer<_>, name: &'static str, topic: &'static str| -> Result<u16> {
+                let schema = if name == "foxglove.SceneUpdate" {
+                    scene_schema
+                } else {
+                    ids[name]
+                };
+                let id = w.add_channel(schema, topic, "json", &none)?;
+                advertised.push((id, topic, name, schemas[name].clone()));
+                Ok(id)
+            };
         let ch = Channels {
-            state: channel(&mut w, ids["sprout.PlantState"], STATE_TOPIC)?,
-            input: channel(&mut w, ids["sprout.ControlInput"], INPUT_TOPIC)?,
-            window: channel(&mut w, ids["sprout.ReferenceWindow"], WINDOW_TOPIC)?,
-            tip: channel(&mut w, ids["sprout.TipReference"], TIP_REFERENCE_TOPIC)?,
+            state: channel(&mut w, "sprout.PlantState", STATE_TOPIC)?,
+            input: channel(&mut w, "sprout.ControlInput", INPUT_TOPIC)?,
+            window: channel(&mut w, "sprout.ReferenceWindow", WINDOW_TOPIC)?,
+            tip: channel(&mut w, "sprout.TipReference", TIP_REFERENCE_TOPIC)?,
             plan: if plans {
-                Some(channel(&mut w, ids["sprout.PredictedPath"], PLAN_TOPIC)?)
+                Some(channel(&mut w, "sprout.PredictedPath", PLAN_TOPIC)?)
             } else {
                 None
             },
-            growth_plan: channel(&mut w, ids["sprout.GrowthPlan"], GROWTH_PLAN_TOPIC)?,
-            scene: channel(&mut w, scene_schema, SCENE_TOPIC)?,
+            growth_plan: channel(&mut w, "sprout.GrowthPlan", GROWTH_PLAN_TOPIC)?,
+            scene: channel(&mut w, "foxglove.SceneUpdate", SCENE_TOPIC)?,
         };
         let metadata = info
             .iter()
@@ -163,7 +190,24 @@ impl McapRecorder {
             last_window: Vec::new(),
             last_plan: None,
             growth_path: Vec::new(),
+            live: None,
+            advertised,
         })
+    }
+
+    /// Also send every message from now on to `live` (its channels are
+    /// this recording's).
+    pub fn attach_live(&mut self, mut live: live::LiveView) -> Result<()> {
+        for (id, topic, name, schema) in &self.advertised {
+            live.add_channel(*id, topic, name, schema)?;
+        }
+        self.live = Some(live);
+        Ok(())
+    }
+
+    /// The attached live view, if any.
+    pub fn live(&self) -> Option<&live::LiveView> {
+        self.live.as_ref()
     }
 
     fn put(
@@ -181,6 +225,9 @@ impl McapRecorder {
             publish_time: stamp,
         };
         let data = serde_json::to_vec(v)?;
+        if let Some(live) = &self.live {
+            live.log(channel, header.log_time, &data);
+        }
         self.w
             .write_to_known_channel(&header, &data)
             .with_context(|| format!("cannot write {}", self.path.display()))

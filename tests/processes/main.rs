@@ -13,6 +13,7 @@ mod support;
 mod bad_input;
 mod doc_commands;
 mod faults;
+mod foxglove;
 mod goal;
 mod latency;
 mod live;

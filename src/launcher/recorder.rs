@@ -204,6 +204,10 @@ fn spawn_live_view(req: &RunRequest, instance: &str, addr: &str) -> Result<std::
     if let Some(w) = req.foxglove_wait {
         cmd.args(["--foxglove-wait", &w.to_string()]);
     }
+    if req.clock == Clock::Realtime {
+        // An observer, like this recorder: never ahead of the loop.
+        cmd.args(["--nice", &BACKGROUND_NICE.to_string()]);
+    }
     let mut child = cmd
         .stdin(std::process::Stdio::null())
         .stdout(std::process::Stdio::null())

@@ -47,6 +47,10 @@ pub struct RecordArgs {
     /// to /plant/state before recording starts.
     #[arg(long, value_name = "SECONDS", requires = "foxglove")]
     pub foxglove_wait: Option<f64>,
+    /// Lower this process's priority (nice 0–19), so that a recorder or
+    /// live view on the robot's machine never preempts the loop.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(i32).range(0..=19))]
+    pub nice: Option<i32>,
 }
 
 /// What one topic's sequence numbers say about a recording.
@@ -103,6 +107,10 @@ const POLL: Duration = Duration::from_millis(10);
 /// Run `sprout record`; returns the summary (also in `record.json`).
 pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
     let instance = Instance::new(&args.instance).context("--instance")?;
+    // Before any thread starts (the live view's too): they inherit it.
+    if let Some(n) = args.nice {
+        sprout_node::sched::lower_priority(n);
+    }
     let scene = match &args.scenario {
         Some(s) => setup(&Scenario::load(s)?),
         None => SceneSetup::default(),

@@ -19,12 +19,20 @@ pub const DEFAULT_ADDR: &str = "127.0.0.1:8765";
 /// Messages queued per client before the oldest are dropped.
 const BACKLOG: usize = 4096;
 
+/// Plant states go out at most this often (run time, ns): 100 per second
+/// of run time, more than a viewer draws, a tenth of a 1 kHz plant's.
+/// Serialising and sending all of them live costs the loop's machine
+/// what the loop needs; the recording keeps every one.
+pub const STATE_INTERVAL_NS: u64 = 10_000_000;
+
 /// The server and its channels, keyed by the recording's channel ids.
 pub struct LiveView {
     ctx: Arc<foxglove::Context>,
     server: Option<foxglove::WebSocketServerHandle>,
     channels: HashMap<u16, Arc<RawChannel>>,
     addr: SocketAddr,
+    /// The channel thinned to [`STATE_INTERVAL_NS`] and its last log time.
+    thinned: Option<(u16, Option<u64>)>,
 }
 
 impl LiveView {
@@ -47,6 +55,7 @@ impl LiveView {
             server: Some(server),
             channels: HashMap::new(),
             addr,
+            thinned: None,
         })
     }
 
@@ -74,8 +83,21 @@ impl LiveView {
         Ok(())
     }
 
+    /// Thin channel `id` (the plant states) to [`STATE_INTERVAL_NS`].
+    pub(super) fn thin(&mut self, id: u16) {
+        self.thinned = Some((id, None));
+    }
+
     /// Send one message of channel `id` (JSON bytes) stamped `log_time`.
-    pub(super) fn log(&self, id: u16, log_time: u64, data: &[u8]) {
+    pub(super) fn log(&mut self, id: u16, log_time: u64, data: &[u8]) {
+        if let Some((thin, last)) = &mut self.thinned
+            && *thin == id
+        {
+            if last.is_some_and(|l| log_time < l + STATE_INTERVAL_NS) {
+                return;
+            }
+            *last = Some(log_time);
+        }
         if let Some(ch) = self.channels.get(&id) {
             ch.log_with_meta(
                 data,

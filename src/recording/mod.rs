@@ -201,6 +201,7 @@ impl McapRecorder {
         for (id, topic, name, schema) in &self.advertised {
             live.add_channel(*id, topic, name, schema)?;
         }
+        live.thin(self.ch.state);
         self.live = Some(live);
         Ok(())
     }
@@ -225,7 +226,7 @@ impl McapRecorder {
             publish_time: stamp,
         };
         let data = serde_json::to_vec(v)?;
-        if let Some(live) = &self.live {
+        if let Some(live) = &mut self.live {
             live.log(channel, header.log_time, &data);
         }
         self.w

@@ -7,8 +7,8 @@ use nalgebra::Vector3;
 use sprout_common::scenario::MAX_HORIZON;
 use sprout_common::sections::{Shape, shape_from3};
 use sprout_ipc::msg::{
-    ControlInput, GROWTH_PLAN_POINTS, GrowthPlan, Message, PlantFlags, PlantState, PredictedPath,
-    ReferenceWindow, Topic,
+    ControlInput, GROWTH_PLAN_POINTS, Goal, GrowthPlan, Message, PlantFlags, PlantState,
+    PredictedPath, ReferenceWindow, Topic,
 };
 
 use crate::state;
@@ -129,6 +129,24 @@ fn growth_plan_layout_is_pinned() {
 }
 
 #[test]
+fn goal_layout_is_pinned() {
+    assert_eq!(size_of::<Goal>(), 48);
+    assert_eq!(align_of::<Goal>(), 8);
+    assert_eq!(offset_of!(Goal, seq), 0);
+    assert_eq!(offset_of!(Goal, stamp_ns), 8);
+    assert_eq!(offset_of!(Goal, position), 16);
+    assert_eq!(offset_of!(Goal, sender_id), 40);
+    assert_eq!(
+        unsafe { <Goal as ZeroCopySend>::type_name() },
+        "sprout::Goal"
+    );
+    assert_eq!(
+        sprout_ipc::msg::wire_version("sprout::Goal"),
+        Some(sprout_ipc::msg::WIRE_VERSION)
+    );
+}
+
+#[test]
 fn plant_flags_are_distinct_bits() {
     let all = [
         PlantFlags::SAFE_INPUT,
@@ -182,9 +200,10 @@ fn message_topics_match_their_types() {
     assert_eq!(ReferenceWindow::TOPIC, Topic::Reference);
     assert_eq!(PredictedPath::TOPIC, Topic::Plan);
     assert_eq!(GrowthPlan::TOPIC, Topic::GrowthPlan);
+    assert_eq!(Goal::TOPIC, Topic::Goal);
     let names: Vec<_> = Topic::ALL.iter().map(|t| t.as_str()).collect();
     assert_eq!(
         names,
-        ["state", "input", "reference", "plan", "growth_plan"]
+        ["state", "input", "reference", "plan", "growth_plan", "goal"]
     );
 }

@@ -115,7 +115,7 @@ pub(crate) fn reach(layout: &SectionLayout, s_max: f64) -> f64 {
 /// within the longest robot's reach and, for one section, with an
 /// inverse-kinematics solution inside the configuration bounds (several
 /// sections: a solution from the straight robot at full length, else
-/// [`Unreachable::OutsideBounds`]). What a goal sent at run time is
+/// [`crate::Unreachable::OutsideBounds`]). What a goal sent at run time is
 /// checked against before it replaces the reference.
 pub fn within_reach(
     layout: &SectionLayout,

@@ -128,13 +128,11 @@ impl Windows {
                     f.set_goal(p);
                 }
             }
-            Some(GoalVerdict::Refused(why)) => {
-                if self.last_refusal.as_ref() != Some(&why) {
-                    warn!("refused {why}; the reference keeps its goal");
-                    self.last_refusal = Some(why);
-                }
+            Some(GoalVerdict::Refused(why)) if self.last_refusal.as_ref() != Some(&why) => {
+                warn!("refused {why}; the reference keeps its goal");
+                self.last_refusal = Some(why);
             }
-            None => {}
+            Some(GoalVerdict::Refused(_)) | None => {}
         }
         Ok(())
     }

@@ -66,12 +66,19 @@ pub fn goal(args: &GoalArgs) -> Result<[f64; 3], GoalError> {
 }
 
 fn send(instance: &Instance, position: [f64; 3], timeout: f64) -> Result<[f64; 3]> {
-    let reference = node_name("reference", instance)?;
-    let running = list_nodes(NodeFilter::Instance(instance))?
-        .iter()
-        .any(|n| n.name.as_deref() == Some(reference.as_str()) && n.liveness == Liveness::Alive);
+    // The reference here, or a gateway that carries goals to it.
+    let takers = [
+        node_name("reference", instance)?,
+        node_name("gwx_goal", instance)?,
+    ];
+    let running = list_nodes(NodeFilter::Instance(instance))?.iter().any(|n| {
+        n.liveness == Liveness::Alive && takers.iter().any(|t| n.name.as_deref() == Some(t))
+    });
     if !running {
-        bail!("no reference process of instance `{instance}` is running; nothing sent");
+        bail!(
+            "no reference process of instance `{instance}` is running here (nor a gateway \
+             exporting `goal` to one); nothing sent"
+        );
     }
     let link = Link::open("goal", instance)?;
     let windows = link.subscriber::<ReferenceWindow>()?;

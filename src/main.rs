@@ -227,6 +227,11 @@ struct RunArgs {
 struct SimArgs {
     /// Built-in scenario name or path to a .toml file.
     scenario: String,
+    /// Also print the N slowest steps with their interior-point
+    /// iterations, warm-start retries, cold starts, Clarabel QPs and
+    /// Hessian repairs (the columns of trajectory.csv).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    slowest: usize,
     /// Output directory [default: out/<scenario>].
     #[arg(long)]
     out: Option<PathBuf>,
@@ -437,6 +442,10 @@ fn sim(args: &SimArgs) -> Result<(), Failure> {
         &growth,
     )?;
     print!("{}", human_summary(&summary));
+    if args.slowest > 0 {
+        println!("  slowest steps:");
+        print!("{}", sprout::report::slowest_steps(&run, args.slowest));
+    }
     if rows.is_some() {
         println!("  (trajectory and metrics above: the first run)");
     }

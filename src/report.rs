@@ -20,7 +20,7 @@ use crate::sim::SimResult;
 
 /// Column names of `trajectory.csv` of a one-section robot, in order (see
 /// [`trajectory_columns`] for n sections).
-pub const TRAJECTORY_COLUMNS: [&str; 19] = [
+pub const TRAJECTORY_COLUMNS: [&str; 23] = [
     "t",
     "s",
     "theta",
@@ -40,6 +40,10 @@ pub const TRAJECTORY_COLUMNS: [&str; 19] = [
     "kkt_residual",
     "status",
     "body_clearance",
+    "warm_retries",
+    "cold_starts",
+    "clarabel_qps",
+    "hessian_repairs",
 ];
 
 /// The names of the entries of q of a robot of `sections` sections:
@@ -124,8 +128,16 @@ pub fn write_trajectory_csv(
             scenario.tip_radius,
         );
         match clearance {
-            Some(c) => writeln!(out, ",{c}")?,
-            None => writeln!(out, ",")?,
+            Some(c) => write!(out, ",{c}")?,
+            None => write!(out, ",")?,
+        }
+        match s.step.and_then(|r| r.tally) {
+            Some(t) => writeln!(
+                out,
+                ",{},{},{},{}",
+                t.warm_retries, t.cold_starts, t.clarabel_qps, t.hessian_repairs
+            )?,
+            None => writeln!(out, ",,,,")?,
         }
     }
     out.flush()
@@ -245,6 +257,38 @@ impl<'a> Summary<'a> {
 pub fn write_summary_json(path: &Path, summary: &Summary<'_>) -> anyhow::Result<()> {
     let text = serde_json::to_string_pretty(summary)?;
     std::fs::write(path, text + "\n").with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// The `n` slowest steps of `run`, slowest first: where a solve-time tail
+/// comes from (interior-point iterations, warm-start retries, cold starts,
+/// Clarabel, Hessian repairs), one line each.
+pub fn slowest_steps(run: &SimResult, n: usize) -> String {
+    let mut steps: Vec<_> = run
+        .samples
+        .iter()
+        .filter_map(|s| s.step.map(|r| (s.t, r)))
+        .collect();
+    steps.sort_by(|a, b| b.1.solve_time.total_cmp(&a.1.solve_time));
+    let mut out = String::new();
+    for (t, r) in steps.iter().take(n) {
+        let tally = r
+            .tally
+            .map(|c| {
+                format!(
+                    ", {} warm retries, {} cold, {} Clarabel, {} Hessian repairs",
+                    c.warm_retries, c.cold_starts, c.clarabel_qps, c.hessian_repairs
+                )
+            })
+            .unwrap_or_default();
+        let _ = writeln!(
+            out,
+            "    t = {t:7.2} s  {:7.1} µs  {} QP iterations, {} SQP{tally}",
+            r.solve_time * 1e6,
+            r.qp_iterations,
+            r.sqp_iterations
+        );
+    }
+    out
 }
 
 /// A few lines for a human.

@@ -104,6 +104,7 @@ impl GrowthController for JacobianController {
             sqp_iterations: 0,
             kkt_residual: f64::NAN,
             switched_basin: false,
+            tally: None,
         }
     }
 

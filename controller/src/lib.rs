@@ -160,6 +160,21 @@ impl StepStatus {
     }
 }
 
+/// What a step's QPs and Hessians needed beyond the plain path: where the
+/// time of a slow step goes. Counted from the previous step's report, so an
+/// RTI step includes its own preparation.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StepTally {
+    /// Warm starts retried better centred after stalling.
+    pub warm_retries: u32,
+    /// QPs restarted cold after their warm starts failed.
+    pub cold_starts: u32,
+    /// QPs the banded solver left to Clarabel.
+    pub clarabel_qps: u32,
+    /// Hessians made convex (augmented, clipped or shifted).
+    pub hessian_repairs: u32,
+}
+
 /// What a controller returns for one sample.
 #[derive(Debug, Clone, Copy)]
 pub struct StepReport {
@@ -180,6 +195,9 @@ pub struct StepReport {
     /// The plan came from another start than the shifted warm start (the
     /// step left the previous plan's basin; see `controller.multi_start`).
     pub switched_basin: bool,
+    /// The NMPC's retries and repairs this step (`None`: not an NMPC step,
+    /// or one received over the wire, which does not carry them).
+    pub tally: Option<StepTally>,
 }
 
 /// Anything that turns a measurement and a reference window into an input.

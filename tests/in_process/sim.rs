@@ -165,6 +165,7 @@ fn step(u: [f64; 3]) -> Option<StepReport> {
         sqp_iterations: 1,
         kkt_residual: 0.0,
         switched_basin: false,
+        tally: None,
     })
 }
 

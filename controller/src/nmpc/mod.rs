@@ -234,6 +234,8 @@ pub(crate) struct NmpcCore<const NQ: usize> {
     built_for: (Q<NQ>, Q<NQ>),
     /// Print SQP iteration traces to stderr (env `SPROUT_TRACE`, read once).
     trace: bool,
+    /// Retries and repairs since the last report.
+    tally: crate::StepTally,
     /// [`NmpcConfig::base_blocked`]: every step reports `Infeasible`.
     base_blocked: bool,
     deadline: Deadline,
@@ -273,6 +275,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
             work_n2: vec![0.0; n],
             built_for: (Q::<NQ>::zeros(), Q::<NQ>::zeros()),
             trace: std::env::var_os("SPROUT_TRACE").is_some(),
+            tally: crate::StepTally::default(),
             base_blocked: cfg.base_blocked(),
             obstacles: ObstacleSlots::new(&cfg.obstacles),
             deadline,
@@ -419,7 +422,9 @@ impl Nmpc {
     ) -> StepReport {
         with_core!(&mut self.core, |c| {
             let (q, u) = (from_shape(&**c, q_hat), from_shape(&**c, u_prev));
-            c.solve_step(&q, &u, window)
+            let mut report = c.solve_step(&q, &u, window);
+            report.tally = Some(std::mem::take(&mut c.tally));
+            report
         })
     }
 

@@ -12,6 +12,7 @@ use sprout_common::scenario::PredictionModel;
 use super::config::qp_settings;
 use super::constraints::Constraints;
 use super::cost::TrackingCost;
+use super::hessian::Regularised;
 use super::prediction::{Block, Q};
 use super::reach::RowGroups;
 use super::{HessianApprox, NmpcConfig, NmpcCore, NmpcError, QpSolver};
@@ -376,7 +377,9 @@ impl<const NQ: usize> NmpcCore<NQ> {
             self.qp
                 .con
                 .refresh_nonlinear_rows(self.obstacles.slots(), &self.pred);
-            obj.regularise_p(nh, &self.qp.con, &self.qp.z, self.trace);
+            if obj.regularise_p(nh, &self.qp.con, &self.qp.z, self.trace) != Regularised::AsIs {
+                self.tally.hessian_repairs += 1;
+            }
         }
 
         // A values of nonlinear rows, then b.
@@ -470,11 +473,13 @@ impl<const NQ: usize> NmpcCore<NQ> {
                 break;
             }
             if qp.banded.widen_warm_start() {
+                self.tally.warm_retries += 1;
                 if self.trace {
                     eprintln!("   warm-started banded QP failed ({st:?}): wider warm start");
                 }
                 continue;
             }
+            self.tally.cold_starts += 1;
             if self.trace {
                 eprintln!("   warm-started banded QP failed ({st:?}): cold start");
             }
@@ -485,6 +490,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
     /// Clarabel on the current QP (after `banded_iterations` of the banded
     /// solver that did not solve it, or alone).
     fn solve_clarabel(&mut self, banded_iterations: u32) -> QpOutcome {
+        self.tally.clarabel_qps += 1;
         let qp = &mut self.qp;
         qp.solved_by = QpSolver::Clarabel;
         let upd = qp

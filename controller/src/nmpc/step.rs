@@ -235,6 +235,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
             sqp_iterations: 0,
             kkt_residual: f64::NAN,
             switched_basin: false,
+            tally: None,
         }
     }
 
@@ -426,6 +427,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
             sqp_iterations: run.sqp_iterations,
             kkt_residual: run.kkt,
             switched_basin: run.switched_basin,
+            tally: None,
         }
     }
 }

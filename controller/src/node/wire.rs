@@ -24,5 +24,6 @@ pub fn step_report(input: &ControlInput) -> StepReport {
         sqp_iterations: input.sqp_iterations,
         kkt_residual: input.kkt_residual,
         switched_basin: false,
+        tally: None,
     }
 }

@@ -13,8 +13,8 @@ use std::time::{Duration, Instant};
 use serde_json::Value;
 
 use crate::support::{
-    CONTROLLER, Guard, PLANT, REFERENCE, edit_scenario, instance, logs, require_tool, runs,
-    spawn_sprout, start_clock, tmp, wait_stderr,
+    Guard, edit_scenario, instance, logs, require_tool, run_lockstep_roles, runs, spawn_sprout,
+    tmp, wait_stderr,
 };
 
 #[test]
@@ -75,20 +75,7 @@ fn a_foxglove_client_receives_what_the_recording_holds() {
         std::thread::sleep(Duration::from_millis(20));
     }
     wait_stderr(&recorder, "recording instance", Duration::from_secs(30));
-    let mut procs = [
-        start_clock(&PLANT, &inst, &sc, "lockstep", &[]),
-        start_clock(&REFERENCE, &inst, &sc, "lockstep", &[]),
-        start_clock(&CONTROLLER, &inst, &sc, "lockstep", &[]),
-    ];
-    for p in &mut procs {
-        let st = p.wait(Duration::from_secs(60));
-        assert!(
-            st.is_some_and(|s| s.success()),
-            "{}\n{}",
-            p.name,
-            logs(&dir)
-        );
-    }
+    run_lockstep_roles(&inst, &sc, &dir);
     let st = recorder.wait(Duration::from_secs(20));
     assert!(st.is_some_and(|s| s.success()), "recorder\n{}", logs(&dir));
     // The server closed with the recording: the client ends by itself.

@@ -9,7 +9,8 @@ use sprout_ipc::link::Link;
 use sprout_ipc::msg::{Instance, PlantState};
 
 use crate::support::{
-    CONTROLLER, Guard, PLANT, REFERENCE, edit_scenario, instance, logs, start, tmp, wait_stderr,
+    CONTROLLER, Guard, PLANT, REFERENCE, edit_scenario, instance, logs, start, tmp, wait_all_ok,
+    wait_stderr,
 };
 
 /// Controller first, then the plant, then the reference: the controller
@@ -101,15 +102,7 @@ fn end_lines_and_rust_log_filtering() {
         Guard::spawn("reference", &mut args(&REFERENCE), &dir),
         Guard::spawn("controller", &mut controller, &dir),
     ];
-    for p in &mut procs {
-        let st = p.wait(Duration::from_secs(60));
-        assert!(
-            st.is_some_and(|s| s.success()),
-            "{}\n{}",
-            p.name,
-            logs(&dir)
-        );
-    }
+    wait_all_ok(&mut procs, Duration::from_secs(60), &dir);
     let [plant, reference, controller] = procs;
     assert_eq!(plant.stderr_text(), "", "RUST_LOG=warn: nothing at info");
     let r = reference.stderr_text();

@@ -11,8 +11,8 @@ use sprout_ipc::link::Link;
 use sprout_ipc::msg::{Instance, PlantFlags, PlantState};
 
 use crate::support::{
-    CONTROLLER, PLANT, REFERENCE, edit_scenario, instance, logs, run, spawn_sprout, start,
-    start_clock, tmp, wait_stderr,
+    CONTROLLER, PLANT, REFERENCE, edit_scenario, instance, logs, run, run_lockstep_roles,
+    spawn_sprout, start, tmp, wait_stderr,
 };
 
 /// Messages per topic of an MCAP file (mcap crate).
@@ -86,20 +86,7 @@ fn record_lockstep(
         ],
     );
     wait_stderr(&recorder, "recording instance", Duration::from_secs(20));
-    let mut procs = [
-        start_clock(&PLANT, &inst, &sc, "lockstep", &[]),
-        start_clock(&REFERENCE, &inst, &sc, "lockstep", &[]),
-        start_clock(&CONTROLLER, &inst, &sc, "lockstep", &[]),
-    ];
-    for p in &mut procs {
-        let st = p.wait(Duration::from_secs(60));
-        assert!(
-            st.is_some_and(|s| s.success()),
-            "{} failed\n{}",
-            p.name,
-            logs(&dir)
-        );
-    }
+    run_lockstep_roles(&inst, &sc, &dir);
     let st = recorder.wait(Duration::from_secs(20));
     assert!(st.is_some_and(|s| s.success()), "recorder\n{}", logs(&dir));
     assert_eq!(

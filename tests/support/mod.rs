@@ -258,6 +258,31 @@ pub fn start(bin: &str, inst: &str, scenario: &Path, extra: &[&str]) -> Guard {
     start_clock(bin, inst, scenario, "realtime", extra)
 }
 
+/// Wait up to `timeout` for each of `procs` to exit 0; panics naming the
+/// first that did not, with the logs of `dir`.
+pub fn wait_all_ok(procs: &mut [Guard], timeout: Duration, dir: &Path) {
+    for p in procs {
+        let st = p.wait(timeout);
+        assert!(
+            st.is_some_and(|s| s.success()),
+            "{} failed\n{}",
+            p.name,
+            logs(dir)
+        );
+    }
+}
+
+/// Plant, reference and controller of `inst` in lockstep on `scenario`,
+/// run to their end: each must exit 0 within 60 s.
+pub fn run_lockstep_roles(inst: &str, scenario: &Path, dir: &Path) {
+    let mut procs = [
+        start_clock(&PLANT, inst, scenario, "lockstep", &[]),
+        start_clock(&REFERENCE, inst, scenario, "lockstep", &[]),
+        start_clock(&CONTROLLER, inst, scenario, "lockstep", &[]),
+    ];
+    wait_all_ok(&mut procs, Duration::from_secs(60), dir);
+}
+
 /// [`start`] with the clock `clock` (lockstep | realtime).
 pub fn start_clock(bin: &str, inst: &str, scenario: &Path, clock: &str, extra: &[&str]) -> Guard {
     let name = Path::new(bin).file_name().unwrap().to_string_lossy();

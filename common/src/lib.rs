@@ -7,6 +7,7 @@
 pub mod builtin;
 pub mod flags;
 pub mod kinematics;
+pub mod rate;
 pub mod rng;
 pub mod scenario;
 pub mod sections;

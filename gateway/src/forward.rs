@@ -7,6 +7,7 @@ use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, anyhow};
+use sprout_common::rate::TokenBucket;
 use sprout_common::takeover::InputGate;
 use sprout_ipc::link::{Link, LinkError};
 use sprout_ipc::msg::{
@@ -216,9 +217,9 @@ impl Mailbox {
 /// newest sample, so a flood only overwrites the mailbox and the newest
 /// sample is still the one forwarded.
 struct RateLimiter {
-    hz: f64,
-    tokens: f64,
-    last: Instant,
+    bucket: TokenBucket,
+    /// The bucket's clock starts here.
+    epoch: Instant,
 }
 
 impl RateLimiter {
@@ -226,24 +227,16 @@ impl RateLimiter {
 
     fn new(hz: f64) -> Self {
         Self {
-            hz,
-            tokens: Self::BURST,
-            last: Instant::now(),
+            bucket: TokenBucket::new(hz, Self::BURST),
+            epoch: Instant::now(),
         }
     }
 
     /// Refill to `now`; `None` if a token is there (and taken), else how
     /// long until the next one.
     fn take(&mut self, now: Instant) -> Option<Duration> {
-        let dt = now.saturating_duration_since(self.last).as_secs_f64();
-        self.tokens = (self.tokens + dt * self.hz).min(Self::BURST);
-        self.last = now;
-        if self.tokens >= 1.0 {
-            self.tokens -= 1.0;
-            None
-        } else {
-            Some(Duration::from_secs_f64((1.0 - self.tokens) / self.hz))
-        }
+        let now_s = now.saturating_duration_since(self.epoch).as_secs_f64();
+        self.bucket.take(now_s).err().map(Duration::from_secs_f64)
     }
 }
 
@@ -392,7 +385,7 @@ mod tests {
     fn the_rate_limiter_admits_its_rate() {
         let t0 = Instant::now();
         let mut l = RateLimiter::new(100.0);
-        l.last = t0;
+        l.epoch = t0;
         for _ in 0..4 {
             assert_eq!(l.take(t0), None);
         }

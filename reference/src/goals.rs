@@ -5,6 +5,7 @@
 //! the clock is passed in.
 
 use nalgebra::Vector3;
+use sprout_common::rate::TokenBucket;
 use sprout_common::sections::SectionLayout;
 use sprout_common::{Scenario, ShapeBounds};
 use sprout_planner::Unreachable;
@@ -35,8 +36,7 @@ pub struct GoalInbox {
     layout: SectionLayout,
     bounds: ShapeBounds,
     pending: Option<[f64; 3]>,
-    tokens: f64,
-    last_s: Option<f64>,
+    bucket: TokenBucket,
     /// An episode of dropped goals is on (it ends after a quiet second).
     limiting: bool,
     last_drop_s: f64,
@@ -58,8 +58,7 @@ impl GoalInbox {
             layout: scenario.layout(),
             bounds: scenario.shape_bounds(),
             pending: None,
-            tokens: Self::BURST,
-            last_s: None,
+            bucket: TokenBucket::new(Self::RATE_HZ, Self::BURST),
             limiting: false,
             last_drop_s: f64::NEG_INFINITY,
             last_sender: None,
@@ -95,17 +94,13 @@ impl GoalInbox {
     /// At clock `now_s` (s): the waiting goal's verdict if the rate lets
     /// one through now; `None` if none waits or it must wait.
     pub fn take(&mut self, now_s: f64) -> Option<GoalVerdict> {
-        if let Some(last) = self.last_s {
-            self.tokens = (self.tokens + (now_s - last).max(0.0) * Self::RATE_HZ).min(Self::BURST);
-        }
-        self.last_s = Some(now_s);
+        self.bucket.refill(now_s);
         if now_s - self.last_drop_s > 1.0 {
             self.limiting = false;
         }
-        if self.pending.is_none() || self.tokens < 1.0 {
+        if self.pending.is_none() || self.bucket.take(now_s).is_err() {
             return None;
         }
-        self.tokens -= 1.0;
         let goal = self.pending.take()?;
         let verdict = self.check(&goal);
         match verdict {

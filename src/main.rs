@@ -221,6 +221,15 @@ struct RunArgs {
     /// before the run starts.
     #[arg(long, value_name = "SECONDS", requires = "foxglove")]
     foxglove_wait: Option<f64>,
+    /// Show the run on ROS 2: `sprout-ros2` beside the roles (domain
+    /// ROS_DOMAIN_ID, namespace /sprout, DDS on 127.0.0.1; start
+    /// sprout-ros2 by hand for other settings).
+    #[arg(long)]
+    ros2: bool,
+    /// With --ros2: wait up to this long (s) for a ROS 2 subscriber of
+    /// joint_states before the run starts.
+    #[arg(long, value_name = "SECONDS", requires = "ros2")]
+    ros2_wait: Option<f64>,
 }
 
 #[derive(clap::Args)]
@@ -525,6 +534,8 @@ fn run(args: &RunArgs) -> Result<(), Failure> {
         bin_dir: sprout::launcher::default_bin_dir()?,
         foxglove: args.foxglove.clone(),
         foxglove_wait: args.foxglove_wait,
+        ros2: args.ros2,
+        ros2_wait: args.ros2_wait,
     };
     let (end, text) = sprout::launcher::run(&req)?;
     print!("{text}");

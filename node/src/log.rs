@@ -36,6 +36,13 @@ static SIM_TIME: AtomicU64 = AtomicU64::new(f64::NAN.to_bits());
 /// `sprout_plant=debug`), default `info`; an unparsable `RUST_LOG` falls
 /// back to `info` and says so.
 pub fn init(name: &str) {
+    init_with_default(name, "info");
+}
+
+/// [`init`] with another filter than `info` when `RUST_LOG` is unset (a
+/// process whose libraries log their internals at info, e.g. a DDS stack:
+/// `info,rustdds=error`).
+pub fn init_with_default(name: &str, default: &str) {
     if PROCESS.set(name.to_string()).is_err() {
         return;
     }
@@ -43,9 +50,9 @@ pub fn init(name: &str) {
     let (filter, bad) = match std::env::var("RUST_LOG") {
         Ok(v) if !v.trim().is_empty() => match EnvFilter::try_new(&v) {
             Ok(f) => (f, None),
-            Err(e) => (EnvFilter::new("info"), Some(format!("{v:?}: {e}"))),
+            Err(e) => (EnvFilter::new(default), Some(format!("{v:?}: {e}"))),
         },
-        _ => (EnvFilter::new("info"), None),
+        _ => (EnvFilter::new(default), None),
     };
     let installed = tracing_subscriber::fmt()
         .with_env_filter(filter)
@@ -54,7 +61,7 @@ pub fn init(name: &str) {
         .try_init()
         .is_ok();
     if let (true, Some(bad)) = (installed, bad) {
-        warn!("ignoring RUST_LOG {bad}; logging at info");
+        warn!("ignoring RUST_LOG {bad}; logging at {default}");
     }
 }
 

@@ -192,6 +192,8 @@ pub(super) fn live_run(
         bin_dir: req.bin_dir.clone(),
         foxglove: None,
         foxglove_wait: None,
+        ros2: false,
+        ros2_wait: None,
     };
     let mark = InterferenceMark::now();
     let rec = launcher::record(&run)?;

@@ -71,6 +71,11 @@ pub struct RunRequest {
     /// With `foxglove`: wait up to this long (s) for a viewer before the
     /// roles start.
     pub foxglove_wait: Option<f64>,
+    /// Show the run on ROS 2 (`sprout-ros2` beside the roles).
+    pub ros2: bool,
+    /// With `ros2`: wait up to this long (s) for a ROS 2 subscriber before
+    /// the roles start.
+    pub ros2_wait: Option<f64>,
 }
 
 /// How a live run ended.

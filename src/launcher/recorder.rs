@@ -117,8 +117,12 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
     let taps = Taps::open(&link)?;
     // Not one of the children: a viewer that fails does not end the run.
     let mut live_view = match &req.foxglove {
-        Some(addr) => Some(LiveViewChild(spawn_live_view(req, &instance_name, addr)?)),
+        Some(addr) => Some(Observer(spawn_live_view(req, &instance_name, addr)?)),
         None => None,
+    };
+    let mut ros2 = match req.ros2 {
+        true => Some(Observer(spawn_ros2(req, &instance_name)?)),
+        false => None,
     };
     let children = start_children(req, &instance_name)?;
     let steps = req.scenario.steps() as u64;
@@ -141,8 +145,8 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
     let end = run.until_end(&link)?;
     run.bar.finish_and_clear();
     drop(run.children);
-    if let Some(v) = live_view.as_mut() {
-        v.finish(Duration::from_secs(5));
+    for o in [live_view.as_mut(), ros2.as_mut()].into_iter().flatten() {
+        o.finish(Duration::from_secs(5));
     }
     // Anything still queued.
     drain(&taps.inputs, &mut run.inputs)?;
@@ -161,11 +165,11 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
     })
 }
 
-/// The live view's process: it stops at the plant's final state by
-/// itself; killed and reaped if it has not.
-struct LiveViewChild(std::process::Child);
+/// An observer's process (live view, ROS 2 bridge): it stops at the
+/// plant's final state by itself; killed and reaped if it has not.
+struct Observer(std::process::Child);
 
-impl LiveViewChild {
+impl Observer {
     fn finish(&mut self, timeout: Duration) {
         let deadline = Instant::now() + timeout;
         while matches!(self.0.try_wait(), Ok(None)) && Instant::now() < deadline {
@@ -174,7 +178,7 @@ impl LiveViewChild {
     }
 }
 
-impl Drop for LiveViewChild {
+impl Drop for Observer {
     fn drop(&mut self) {
         if let Ok(None) = self.0.try_wait() {
             let _ = self.0.kill();
@@ -188,7 +192,6 @@ impl Drop for LiveViewChild {
 /// the loop and off this recorder. Returns once it records (and, with
 /// `foxglove_wait`, once a viewer subscribed or the wait ran out).
 fn spawn_live_view(req: &RunRequest, instance: &str, addr: &str) -> Result<std::process::Child> {
-    use std::io::BufRead;
     let exe = std::env::current_exe().context("the sprout executable")?;
     let mut cmd = std::process::Command::new(exe);
     cmd.args([
@@ -204,8 +207,35 @@ fn spawn_live_view(req: &RunRequest, instance: &str, addr: &str) -> Result<std::
     if let Some(w) = req.foxglove_wait {
         cmd.args(["--foxglove-wait", &w.to_string()]);
     }
+    let what = format!("sprout record --foxglove {addr}");
+    spawn_observer(req, cmd, &what, "recording instance", req.foxglove_wait)
+}
+
+/// `sprout-ros2` on the instance (its defaults: domain `ROS_DOMAIN_ID`,
+/// namespace `/sprout`, DDS on loopback). Returns once it is ready (and,
+/// with `ros2_wait`, once a ROS 2 subscriber appeared or the wait ran out).
+fn spawn_ros2(req: &RunRequest, instance: &str) -> Result<std::process::Child> {
+    let mut cmd = std::process::Command::new(req.bin_dir.join("sprout-ros2"));
+    cmd.args(["--instance", instance, "--scenario", &req.scenario_arg]);
+    if let Some(w) = req.ros2_wait {
+        cmd.args(["--wait-subscribers", &w.to_string()]);
+    }
+    spawn_observer(req, cmd, "sprout-ros2", "INFO ready:", req.ros2_wait)
+}
+
+/// Start an observer of the run (a live view, a ROS 2 bridge) and wait
+/// until its log says `ready` (within `wait` plus 20 s). In realtime it
+/// runs niced, never ahead of the loop; its warnings and errors go on to
+/// this terminal.
+fn spawn_observer(
+    req: &RunRequest,
+    mut cmd: std::process::Command,
+    what: &str,
+    ready: &'static str,
+    wait: Option<f64>,
+) -> Result<std::process::Child> {
+    use std::io::BufRead;
     if req.clock == Clock::Realtime {
-        // An observer, like this recorder: never ahead of the loop.
         cmd.args(["--nice", &BACKGROUND_NICE.to_string()]);
     }
     let mut child = cmd
@@ -213,16 +243,15 @@ fn spawn_live_view(req: &RunRequest, instance: &str, addr: &str) -> Result<std::
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())
         .spawn()
-        .context("cannot start sprout record --foxglove")?;
+        .with_context(|| format!("cannot start {what}"))?;
     let stderr = child.stderr.take().context("its stderr")?;
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-    // Its log lines go on to this terminal; one says it records.
     std::thread::spawn(move || {
         for line in std::io::BufReader::new(stderr)
             .lines()
             .map_while(Result::ok)
         {
-            if line.contains("recording instance") {
+            if line.contains(ready) {
                 let _ = ready_tx.send(());
             }
             if line.contains("WARN") || line.contains("ERROR") || line.contains("Foxglove") {
@@ -230,11 +259,11 @@ fn spawn_live_view(req: &RunRequest, instance: &str, addr: &str) -> Result<std::
             }
         }
     });
-    let wait = std::time::Duration::from_secs_f64(req.foxglove_wait.unwrap_or(0.0).max(0.0) + 20.0);
+    let wait = Duration::from_secs_f64(wait.unwrap_or(0.0).max(0.0) + 20.0);
     if ready_rx.recv_timeout(wait).is_err() {
         let _ = child.kill();
         let _ = child.wait();
-        bail!("sprout record --foxglove {addr} did not start recording within {wait:?}");
+        bail!("{what} did not get ready within {wait:?}");
     }
     Ok(child)
 }

@@ -20,4 +20,5 @@ mod live;
 mod logs;
 mod mcap;
 mod ops;
+mod ros2;
 mod takeover;

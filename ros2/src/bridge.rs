@@ -35,6 +35,9 @@ pub struct Options {
     pub namespace: String,
     /// `frame_id` of every message (the robot's base).
     pub frame_id: String,
+    /// The subscribed goal topic: relative to the namespace (`goal`), or
+    /// absolute (`/clicked_point`: RViz's Publish Point tool).
+    pub goal_topic: String,
     /// The only networks DDS uses (discovery and data); empty: every
     /// interface, with multicast discovery.
     pub networks: Vec<IpAddr>,
@@ -115,12 +118,22 @@ fn name(namespace: &str, base: &str) -> Result<Name> {
     Name::new(namespace, base).with_context(|| format!("bad ROS 2 name {namespace}/{base}"))
 }
 
+/// The goal topic's name: `topic` under `namespace`, or `topic` itself
+/// when absolute.
+fn goal_name(namespace: &str, topic: &str) -> Result<Name> {
+    if topic.starts_with('/') {
+        Name::parse(topic).with_context(|| format!("bad ROS 2 name {topic}"))
+    } else {
+        name(namespace, topic)
+    }
+}
+
 impl Ports {
-    fn open(node: &mut Node, namespace: &str) -> Result<Self> {
+    fn open(node: &mut Node, namespace: &str, goal: &str) -> Result<Self> {
         let q = qos();
         let goal_topic = node
             .create_topic(
-                &name(namespace, "goal")?,
+                &goal_name(namespace, goal)?,
                 MessageTypeName::new("geometry_msgs", "PointStamped"),
                 &q,
             )
@@ -160,6 +173,7 @@ pub fn validate(opts: &Options) -> Result<()> {
         );
     }
     name(&opts.namespace, "joint_states").context("--namespace")?;
+    goal_name(&opts.namespace, &opts.goal_topic).context("--goal-topic")?;
     NodeName::new(&opts.namespace, &node_name(&opts.instance)).context("--namespace")?;
     if opts.frame_id.trim().is_empty() {
         bail!("--frame-id must not be empty");
@@ -218,7 +232,7 @@ pub fn run(opts: &Options) -> Result<()> {
                 .start_parameter_services(false),
         )
         .context("cannot create the ROS 2 node")?;
-    let mut ports = Ports::open(&mut node, &opts.namespace)?;
+    let mut ports = Ports::open(&mut node, &opts.namespace, &opts.goal_topic)?;
     // ROS graph discovery (who subscribes) runs in the node's spinner.
     let spinner = node.spinner().context("cannot start the ROS 2 spinner")?;
     std::thread::Builder::new()
@@ -471,6 +485,15 @@ mod tests {
                 .unwrap_err()
                 .contains("`map`")
         );
+    }
+
+    #[test]
+    fn the_goal_topic_is_relative_to_the_namespace_or_absolute() {
+        let n = |t: &str| goal_name("/sprout", t).map(|n| n.to_string());
+        assert_eq!(n("goal").unwrap(), "/sprout/goal");
+        assert_eq!(n("/clicked_point").unwrap(), "/clicked_point");
+        assert!(n("bad name").is_err());
+        assert!(n("/").is_err());
     }
 
     #[test]

@@ -34,6 +34,10 @@ struct Cli {
     /// `frame_id` of every message: the robot's base.
     #[arg(long, default_value = "sprout_base")]
     frame_id: String,
+    /// The goal topic (geometry_msgs/PointStamped): under the namespace,
+    /// or absolute (`/clicked_point`: RViz's Publish Point tool).
+    #[arg(long, default_value = "goal")]
+    goal_topic: String,
     /// Address of the interface DDS may use (discovery and data),
     /// repeatable; `all`: every interface with multicast discovery (what
     /// a lab's RViz on another machine needs).
@@ -116,6 +120,7 @@ fn options(cli: &Cli) -> Result<Options> {
         domain_id,
         namespace: cli.namespace.clone(),
         frame_id: cli.frame_id.clone(),
+        goal_topic: cli.goal_topic.clone(),
         networks: networks(&cli.network)?,
         scene,
         state_rate: cli.state_rate,

@@ -76,6 +76,20 @@ pub fn lower_priority(nice: i32) {
     }
 }
 
+/// Switch the calling thread (and the threads it starts later) to
+/// SCHED_IDLE: it runs only when a core has nothing else to do, and any
+/// ordinary task that wakes preempts it at once. For observers on the
+/// robot's machine (recorders, viewers, bridges to other middleware): the
+/// loop never waits for them. Never needs a privilege.
+pub fn idle_policy() -> Result<()> {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: a valid sched_param; pid 0 = the calling thread.
+    if unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) } != 0 {
+        bail!("SCHED_IDLE refused: {}", std::io::Error::last_os_error());
+    }
+    Ok(())
+}
+
 /// One round of the controller's busy-poll for the plant's state. Unpinned,
 /// it gives the core away whenever anything else is ready to run there: on
 /// two cores the plant and the controller can land on the same one, and a

@@ -14,7 +14,7 @@ use ros2_client::{
     Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, QosProfile,
     Subscription,
 };
-use sprout_ipc::link::{Link, Subscriber, settings};
+use sprout_ipc::link::{Link, Tap, settings};
 use sprout_ipc::msg::{
     ControlInput, Goal, GrowthPlan, Instance, PlantFlags, PlantState, PredictedPath,
     ReferenceWindow,
@@ -187,13 +187,14 @@ pub fn validate(opts: &Options) -> Result<()> {
     Ok(())
 }
 
-/// The iceoryx2 side: taps on the loop's topics, a publisher of goals.
+/// The iceoryx2 side: taps on the loop's topics (polled: no wake-up added
+/// to the loop's publishes).
 struct Taps {
-    states: Subscriber<PlantState>,
-    inputs: Subscriber<ControlInput>,
-    windows: Subscriber<ReferenceWindow>,
-    plans: Subscriber<PredictedPath>,
-    growth_plans: Subscriber<GrowthPlan>,
+    states: Tap<PlantState>,
+    inputs: Tap<ControlInput>,
+    windows: Tap<ReferenceWindow>,
+    plans: Tap<PredictedPath>,
+    growth_plans: Tap<GrowthPlan>,
 }
 
 /// What the bridge has seen and done.
@@ -243,11 +244,11 @@ pub fn run(opts: &Options) -> Result<()> {
     let link = Link::open("ros2", &opts.instance)?;
     let buffer = settings::SUBSCRIBER_MAX_BUFFER_SIZE;
     let taps = Taps {
-        states: link.subscriber_with_buffer(buffer)?,
-        inputs: link.subscriber_with_buffer(buffer)?,
-        windows: link.subscriber_with_buffer(buffer)?,
-        plans: link.subscriber_with_buffer(buffer)?,
-        growth_plans: link.subscriber_with_buffer(buffer)?,
+        states: link.tap(buffer)?,
+        inputs: link.tap(buffer)?,
+        windows: link.tap(buffer)?,
+        plans: link.tap(buffer)?,
+        growth_plans: link.tap(buffer)?,
     };
     let goal_out = link.publisher::<Goal>()?;
     let networks = if opts.networks.is_empty() {

@@ -63,6 +63,11 @@ struct Cli {
     /// the bridge never preempts the loop.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(i32).range(0..=19))]
     nice: Option<i32>,
+    /// Run at SCHED_IDLE: only when a core has nothing else to do (the
+    /// loop's processes preempt it at once; it may fall behind and lose
+    /// old messages under load).
+    #[arg(long, conflicts_with = "nice")]
+    background: bool,
 }
 
 fn networks(given: &[String]) -> Result<Vec<IpAddr>> {
@@ -139,6 +144,12 @@ fn main() -> ExitCode {
     // Before any thread starts (DDS's, the spinner's): they inherit it.
     if let Some(n) = cli.nice {
         sprout_node::sched::lower_priority(n);
+    }
+    if cli.background
+        && let Err(e) = sprout_node::sched::idle_policy()
+    {
+        error!("--background: {e:#}");
+        return ExitCode::from(2);
     }
     let opts = match options(&cli) {
         Ok(o) => o,

@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
-use sprout_ipc::link::{self, Link, NodeFilter, Subscriber};
+use sprout_ipc::link::{self, Link, NodeFilter, Reader, Subscriber, Tap};
 use sprout_ipc::msg::{
     ControlInput, GrowthPlan, Instance, Message, PlantFlags, PlantState, PredictedPath,
     ReferenceWindow, now_ns,
@@ -77,32 +77,75 @@ pub fn record(req: &RunRequest) -> Result<Recording> {
 }
 
 /// The five topics a recorder listens to, each with the largest queue so a
-/// poll every few milliseconds loses nothing.
+/// poll every few milliseconds loses nothing. Taps, not subscribers: a
+/// polling reader adds no wake-up to the loop's publishes. Only a lockstep
+/// run's recorder is woken by each state (it paces nothing, it just does not
+/// lag behind a run that is over in a second).
 pub(crate) struct Taps {
-    pub(crate) states: Subscriber<PlantState>,
-    pub(crate) inputs: Subscriber<ControlInput>,
-    pub(crate) windows: Subscriber<ReferenceWindow>,
-    pub(crate) plans: Subscriber<PredictedPath>,
-    pub(crate) growth_plans: Subscriber<GrowthPlan>,
+    pub(crate) states: StateFeed,
+    pub(crate) inputs: Tap<ControlInput>,
+    pub(crate) windows: Tap<ReferenceWindow>,
+    pub(crate) plans: Tap<PredictedPath>,
+    pub(crate) growth_plans: Tap<GrowthPlan>,
+}
+
+/// The recorder's states: woken per state (lockstep) or polled.
+pub(crate) enum StateFeed {
+    Woken(Box<Subscriber<PlantState>>),
+    Polled(Tap<PlantState>),
+}
+
+impl StateFeed {
+    /// The oldest unread state, waiting up to `timeout` (polled: one short
+    /// sleep when none is queued).
+    pub(crate) fn wait_next(
+        &self,
+        timeout: Duration,
+    ) -> Result<Option<PlantState>, link::LinkError> {
+        match self {
+            StateFeed::Woken(s) => s.wait_next(timeout),
+            StateFeed::Polled(t) => match t.next()? {
+                Some(m) => Ok(Some(m)),
+                None => {
+                    std::thread::sleep(timeout.min(Duration::from_millis(1)));
+                    t.next()
+                }
+            },
+        }
+    }
+}
+
+impl Reader<PlantState> for StateFeed {
+    fn next_message(&self) -> Result<Option<PlantState>, link::LinkError> {
+        match self {
+            StateFeed::Woken(s) => s.next(),
+            StateFeed::Polled(t) => t.next(),
+        }
+    }
 }
 
 impl Taps {
-    pub(crate) fn open(link: &Link) -> Result<Self> {
+    /// `woken`: the states wake [`StateFeed::wait_next`] (a lockstep recorder).
+    pub(crate) fn open(link: &Link, woken: bool) -> Result<Self> {
         let buffer = link::settings::SUBSCRIBER_MAX_BUFFER_SIZE;
         Ok(Self {
-            states: link.subscriber_with_buffer(buffer)?,
-            inputs: link.subscriber_with_buffer(buffer)?,
-            windows: link.subscriber_with_buffer(buffer)?,
-            plans: link.subscriber_with_buffer(buffer)?,
-            growth_plans: link.subscriber_with_buffer(buffer)?,
+            states: if woken {
+                StateFeed::Woken(Box::new(link.subscriber_with_buffer(buffer)?))
+            } else {
+                StateFeed::Polled(link.tap(buffer)?)
+            },
+            inputs: link.tap(buffer)?,
+            windows: link.tap(buffer)?,
+            plans: link.tap(buffer)?,
+            growth_plans: link.tap(buffer)?,
         })
     }
 }
 
 /// Append everything queued on `sub` to `into`; true when anything came.
-pub(crate) fn drain<M: Message>(sub: &Subscriber<M>, into: &mut Vec<M>) -> Result<bool> {
+pub(crate) fn drain<M: Message>(sub: &impl Reader<M>, into: &mut Vec<M>) -> Result<bool> {
     let mut any = false;
-    while let Some(m) = sub.next()? {
+    while let Some(m) = sub.next_message()? {
         into.push(m);
         any = true;
     }
@@ -114,7 +157,7 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
     let instance = Instance::new(&instance_name)?;
     claim_instance(&instance)?;
     let link = Link::open("recorder", &instance)?;
-    let taps = Taps::open(&link)?;
+    let taps = Taps::open(&link, req.clock == Clock::Lockstep)?;
     // Not one of the children: a viewer that fails does not end the run.
     let mut live_view = match &req.foxglove {
         Some(addr) => Some(Observer(spawn_live_view(req, &instance_name, addr)?)),
@@ -225,8 +268,8 @@ fn spawn_ros2(req: &RunRequest, instance: &str) -> Result<std::process::Child> {
 
 /// Start an observer of the run (a live view, a ROS 2 bridge) and wait
 /// until its log says `ready` (within `wait` plus 20 s). In realtime it
-/// runs niced, never ahead of the loop; its warnings and errors go on to
-/// this terminal.
+/// runs at SCHED_IDLE (`--background`): the loop's processes preempt it at
+/// once. Its warnings and errors go on to this terminal.
 fn spawn_observer(
     req: &RunRequest,
     mut cmd: std::process::Command,
@@ -236,7 +279,7 @@ fn spawn_observer(
 ) -> Result<std::process::Child> {
     use std::io::BufRead;
     if req.clock == Clock::Realtime {
-        cmd.args(["--nice", &BACKGROUND_NICE.to_string()]);
+        cmd.arg("--background");
     }
     let mut child = cmd
         .stdin(std::process::Stdio::null())

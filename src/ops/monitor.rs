@@ -439,11 +439,12 @@ pub fn buffer_text(buf: &ratatui::buffer::Buffer) -> String {
 /// The subscribers of a monitor (or an echo): a listener only.
 struct Ports {
     _link: Link,
-    states: sprout_ipc::link::Subscriber<PlantState>,
-    inputs: sprout_ipc::link::Subscriber<ControlInput>,
-    windows: sprout_ipc::link::Subscriber<ReferenceWindow>,
-    plans: sprout_ipc::link::Subscriber<PredictedPath>,
-    growth_plans: sprout_ipc::link::Subscriber<GrowthPlan>,
+    // Taps: the monitor polls, and adds no wake-up to the loop's publishes.
+    states: sprout_ipc::link::Tap<PlantState>,
+    inputs: sprout_ipc::link::Tap<ControlInput>,
+    windows: sprout_ipc::link::Tap<ReferenceWindow>,
+    plans: sprout_ipc::link::Tap<PredictedPath>,
+    growth_plans: sprout_ipc::link::Tap<GrowthPlan>,
 }
 
 impl Ports {
@@ -452,11 +453,11 @@ impl Ports {
         let link = Link::open("monitor", &instance)?;
         let n = link::settings::SUBSCRIBER_MAX_BUFFER_SIZE;
         Ok(Self {
-            states: link.subscriber_with_buffer(n)?,
-            inputs: link.subscriber_with_buffer(n)?,
-            windows: link.subscriber_with_buffer(n)?,
-            plans: link.subscriber_with_buffer(n)?,
-            growth_plans: link.subscriber_with_buffer(n)?,
+            states: link.tap(n)?,
+            inputs: link.tap(n)?,
+            windows: link.tap(n)?,
+            plans: link.tap(n)?,
+            growth_plans: link.tap(n)?,
             _link: link,
         })
     }

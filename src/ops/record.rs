@@ -51,6 +51,11 @@ pub struct RecordArgs {
     /// live view on the robot's machine never preempts the loop.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(i32).range(0..=19))]
     pub nice: Option<i32>,
+    /// Run at SCHED_IDLE: only when a core has nothing else to do (the
+    /// loop's processes preempt it at once; under load it may fall behind
+    /// and lose old messages, counted in record.json).
+    #[arg(long, conflicts_with = "nice")]
+    pub background: bool,
 }
 
 /// What one topic's sequence numbers say about a recording.
@@ -111,6 +116,9 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
     if let Some(n) = args.nice {
         sprout_node::sched::lower_priority(n);
     }
+    if args.background {
+        sprout_node::sched::idle_policy().context("--background")?;
+    }
     let scene = match &args.scenario {
         Some(s) => setup(&Scenario::load(s)?),
         None => SceneSetup::default(),
@@ -122,7 +130,7 @@ pub fn record(args: &RecordArgs) -> Result<RecordSummary> {
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     sprout_node::log::set_instance(&args.instance);
     let link = Link::open("record", &instance)?;
-    let taps = Taps::open(&link)?;
+    let taps = Taps::open(&link, false)?;
     let layout = scene.layout;
     let mut mcap = McapRecorder::create(
         &out.join("run.mcap"),

@@ -35,6 +35,10 @@
 //!   A counting-allocator test pins both facts.
 //!   To wait on several topics at once, attach the subscribers to an iceoryx2
 //!   `WaitSet` (they implement `SynchronousMultiplexing`).
+//! * [`Link::tap`] opens a [`Tap`]: a subscriber without an event listener,
+//!   for readers that poll (recorders, viewers, bridges to other
+//!   middleware). A publish notifies every listener of its topic, one
+//!   datagram each on the publisher's path; a tap adds none.
 //! * [`cleanup_dead_nodes`] removes what crashed processes left behind, using
 //!   iceoryx2's dead-node API; never delete `/dev/shm/iox2_*` or
 //!   `/tmp/iceoryx2` by hand while anything may be running.

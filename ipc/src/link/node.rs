@@ -225,6 +225,25 @@ impl Link {
         })
     }
 
+    /// A [`Tap`] on `M`'s topic keeping up to `buffer` unread messages
+    /// (clamped like [`Link::subscriber_with_buffer`]): for readers that
+    /// poll and never wait.
+    pub fn tap<M: Message>(&self, buffer: usize) -> Result<Tap<M>, LinkError> {
+        let service = self.open_pubsub::<M>()?;
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(buffer.clamp(1, settings::SUBSCRIBER_MAX_BUFFER_SIZE))
+            .create()
+            .map_err(|e| self.port_error::<M>("subscriber", e.to_string()))?;
+        subscriber
+            .update_connections()
+            .map_err(|e| self.port_error::<M>("subscriber", e.to_string()))?;
+        Ok(Tap {
+            subscriber,
+            _service: service,
+        })
+    }
+
     /// A subscriber on `M`'s topic with the default queue
     /// ([`settings::DEFAULT_SUBSCRIBER_BUFFER`]).
     pub fn subscriber<M: Message>(&self) -> Result<Subscriber<M>, LinkError> {

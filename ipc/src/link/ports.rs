@@ -365,3 +365,63 @@ impl<M: Message> FileDescriptorBased for Subscriber<M> {
 }
 
 impl<M: Message> SynchronousMultiplexing for Subscriber<M> {}
+
+/// A subscriber for a reader that polls (a recorder, a viewer, a bridge to
+/// another middleware): no event listener, so a publisher's notification
+/// goes only to the loop's own waiting readers. Every listener is one more
+/// datagram the publisher sends on the loop's path, per message; a tap
+/// costs the publisher only its queue.
+pub struct Tap<M: Message> {
+    pub(super) subscriber: IoxSubscriber<Ipc, M, ()>,
+    pub(super) _service: PubSubFactory<Ipc, M, ()>,
+}
+
+impl<M: Message> fmt::Debug for Tap<M> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Tap")
+            .field("topic", &M::TOPIC)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<M: Message> Tap<M> {
+    /// The oldest unread message, if any. Does not allocate.
+    pub fn next(&self) -> Result<Option<M>, LinkError> {
+        let sample = self
+            .subscriber
+            .receive()
+            .map_err(|source| LinkError::Receive {
+                topic: M::TOPIC,
+                source,
+            })?;
+        Ok(sample.map(|s| *s.payload()))
+    }
+
+    /// Drain the queue and return the newest message. Does not allocate.
+    pub fn latest(&self) -> Result<Option<M>, LinkError> {
+        let mut newest = None;
+        while let Some(m) = self.next()? {
+            newest = Some(m);
+        }
+        Ok(newest)
+    }
+}
+
+/// What a [`Subscriber`] and a [`Tap`] share: reading the queue in order,
+/// for code that drains either.
+pub trait Reader<M: Message> {
+    /// The oldest unread message, if any. Does not allocate.
+    fn next_message(&self) -> Result<Option<M>, LinkError>;
+}
+
+impl<M: Message> Reader<M> for Subscriber<M> {
+    fn next_message(&self) -> Result<Option<M>, LinkError> {
+        self.next()
+    }
+}
+
+impl<M: Message> Reader<M> for Tap<M> {
+    fn next_message(&self) -> Result<Option<M>, LinkError> {
+        self.next()
+    }
+}

@@ -120,6 +120,46 @@ fn reference_and_input_round_trip() {
     assert_eq!(got.u[..3], [0.1, 0.0, 0.0]);
 }
 
+/// Listeners of `topic`'s event service: each is one datagram per publish.
+fn listeners(link: &Link, topic: Topic) -> usize {
+    let name = topic.event_service_name(link.instance());
+    link.node()
+        .service_builder(&name.as_str().try_into().unwrap())
+        .event()
+        .max_notifiers(settings::EVENT_MAX_NOTIFIERS)
+        .max_listeners(settings::EVENT_MAX_LISTENERS)
+        .max_nodes(settings::EVENT_MAX_NODES)
+        .open()
+        .unwrap()
+        .dynamic_config()
+        .number_of_listeners()
+}
+
+#[test]
+fn a_tap_reads_every_message_in_order_and_adds_no_listener() {
+    let inst = instance("tap");
+    let plant = Link::open("plant", &inst).unwrap();
+    let rec = Link::open("record", &inst).unwrap();
+    let publisher = plant.publisher::<PlantState>().unwrap();
+    let waiting = rec.subscriber::<PlantState>().unwrap();
+    assert_eq!(listeners(&rec, Topic::State), 1);
+    let tap = rec
+        .tap::<PlantState>(settings::SUBSCRIBER_MAX_BUFFER_SIZE)
+        .unwrap();
+    assert_eq!(listeners(&rec, Topic::State), 1, "a tap opens no listener");
+    for seq in 1..=5 {
+        publisher.publish(&state(seq, PlantFlags::NONE)).unwrap();
+    }
+    let got: Vec<u64> = std::iter::from_fn(|| tap.next().unwrap().map(|s| s.seq)).collect();
+    assert_eq!(got, [1, 2, 3, 4, 5]);
+    assert_eq!(tap.next().unwrap(), None);
+    publisher.publish(&state(6, PlantFlags::NONE)).unwrap();
+    publisher.publish(&state(7, PlantFlags::NONE)).unwrap();
+    assert_eq!(tap.latest().unwrap().map(|s| s.seq), Some(7));
+    // The waiting subscriber is woken as before.
+    assert_eq!(waiting.wait(SHORT).unwrap().map(|s| s.seq), Some(7));
+}
+
 #[test]
 fn late_subscriber_gets_the_newest_message_from_history() {
     let inst = instance("late");

@@ -20,9 +20,10 @@
 use nalgebra::Vector3;
 pub use sprout_common::PlantFlags;
 use sprout_common::Scenario;
-use sprout_common::scenario::DisturbanceSpec;
+use sprout_common::scenario::{ActuatorSpec, DisturbanceSpec};
 use sprout_common::sections::{SectionLayout, Shape};
 
+pub mod actuators;
 #[cfg(feature = "node")]
 pub mod bridge;
 pub mod disturbance;
@@ -31,6 +32,7 @@ pub mod node;
 pub mod robot;
 pub mod watchdog;
 
+pub use actuators::Actuators;
 pub use disturbance::Disturbance;
 pub use robot::{ActuatorLimits, KinematicRobot, Robot};
 pub use watchdog::Watchdog;
@@ -48,6 +50,8 @@ pub struct PlantConfig {
     pub rate_hz: f64,
     /// The scenario's input disturbance, if any.
     pub disturbance: Option<DisturbanceSpec>,
+    /// How the actuators follow a command (ideal by default).
+    pub actuators: ActuatorSpec,
 }
 
 impl PlantConfig {
@@ -67,6 +71,7 @@ impl PlantConfig {
             watchdog: scenario.plant.watchdog_periods * scenario.ts,
             rate_hz: scenario.plant.rate_hz,
             disturbance: scenario.plant.disturbance,
+            actuators: scenario.plant.actuators.clone(),
         }
     }
 }
@@ -98,6 +103,9 @@ pub struct Plant<R: Robot> {
     held: Shape,
     /// The last command was not finite; the safe input is held instead.
     invalid: bool,
+    /// Lag and delay between the command and the robot's rates; None:
+    /// ideal (the command drives the robot at once).
+    actuators: Option<Actuators>,
 }
 
 /// The simulated plant of docs/model.md §2.
@@ -112,7 +120,9 @@ impl Plant<KinematicRobot> {
         let disturbance = config.disturbance.as_ref().map(|d| {
             Disturbance::new(d).expect("disturbance σ must be finite and ≥ 0 (validated)")
         });
-        Self::with_robot(robot, Watchdog::new(config.watchdog), disturbance)
+        let mut plant = Self::with_robot(robot, Watchdog::new(config.watchdog), disturbance);
+        plant.actuators = Actuators::new(&config.actuators, config.layout.dof());
+        plant
     }
 }
 
@@ -126,6 +136,7 @@ impl<R: Robot> Plant<R> {
             disturbance,
             held: Shape::zeros(),
             invalid: false,
+            actuators: None,
         }
     }
 
@@ -143,6 +154,9 @@ impl<R: Robot> Plant<R> {
         self.invalid = !sprout_common::valid_shape_input(u);
         self.held = if self.invalid { Shape::zeros() } else { u + w };
         self.watchdog.feed(now);
+        if let Some(a) = self.actuators.as_mut() {
+            a.command(self.held, now);
+        }
     }
 
     /// Integrate over `[now, now + dt)` (s). The held input drives the robot
@@ -150,6 +164,9 @@ impl<R: Robot> Plant<R> {
     /// input `u = 0` does.
     pub fn advance(&mut self, dt: f64, now: f64) -> PlantTick {
         let dt = dt.max(0.0);
+        if self.actuators.is_some() {
+            return self.advance_actuated(dt, now);
+        }
         let mut flags = PlantFlags::NONE;
         let mut moved = Shape::zeros();
         let fresh = self.watchdog.fresh_span(now, dt);
@@ -181,6 +198,49 @@ impl<R: Robot> Plant<R> {
             u_applied,
             flags,
         }
+    }
+
+    /// [`Plant::advance`] through the actuators' delay and lag: the robot
+    /// moves at their output, which follows the held input (and, past the
+    /// watchdog deadline, the safe input) as slowly as they do.
+    fn advance_actuated(&mut self, dt: f64, now: f64) -> PlantTick {
+        let mut flags = PlantFlags::NONE;
+        let mut moved = Shape::zeros();
+        let fresh = self.watchdog.fresh_span(now, dt);
+        if fresh < dt {
+            flags |= PlantFlags::SAFE_INPUT;
+            flags |= if self.watchdog.has_input() {
+                PlantFlags::STALE_INPUT
+            } else {
+                PlantFlags::NO_INPUT_YET
+            };
+        }
+        if self.invalid && fresh > 0.0 {
+            flags |= PlantFlags::SAFE_INPUT;
+        }
+        let robot = &mut self.robot;
+        if let Some(a) = self.actuators.as_mut() {
+            a.advance(dt, now, now + fresh, |rate, h| {
+                let realised = robot.apply(rate, h);
+                if realised != *rate {
+                    flags |= PlantFlags::INPUT_SATURATED;
+                }
+                moved += realised * h;
+            });
+        }
+        let u_applied = if dt > 0.0 { moved / dt } else { Shape::zeros() };
+        PlantTick {
+            t: now + dt,
+            q: self.robot.configuration(),
+            p: self.robot.tip_position(),
+            u_applied,
+            flags,
+        }
+    }
+
+    /// The actuators' model, if not ideal.
+    pub fn actuators(&self) -> Option<&Actuators> {
+        self.actuators.as_ref()
     }
 
     /// Current configuration `[s, θ_1, φ_1, …]`.

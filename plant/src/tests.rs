@@ -1,5 +1,5 @@
 use sprout_common::Scenario;
-use sprout_common::scenario::DisturbanceSpec;
+use sprout_common::scenario::{ActuatorSpec, DisturbanceSpec};
 use sprout_common::sections::{self, SectionLayout, Shape, shape_from3, shape_head3};
 
 /// A one-section `[s, θ, φ]` as a [`Shape`].
@@ -333,4 +333,73 @@ fn two_sections_integrate_every_section() {
     plant.set_input(&u, 0.5);
     let tick = plant.advance(0.1, 0.5);
     assert!((tick.u_applied[3] - std::f64::consts::PI / 10.0).abs() < 1e-15);
+}
+
+fn lagged(delay: f64) -> PlantConfig {
+    let mut scenario = tracking();
+    scenario.plant.actuators = ActuatorSpec {
+        lag: vec![0.1],
+        delay,
+    };
+    PlantConfig::from_scenario(&scenario)
+}
+
+#[test]
+fn lagged_actuators_move_the_same_however_finely_a_period_is_integrated() {
+    let config = lagged(0.03);
+    let mut coarse = SimulatedPlant::new(&config, v(1.0, 0.2, 0.1));
+    let mut fine = coarse.clone();
+    for k in 0..20 {
+        let t = k as f64 * 0.1;
+        let u = v(0.05, 0.3 * (t).sin(), -0.2);
+        coarse.set_input(&u, t);
+        coarse.advance(0.1, t);
+        fine.set_input(&u, t);
+        for j in 0..100 {
+            fine.advance(0.001, t + j as f64 * 0.001);
+        }
+    }
+    let (a, b) = (coarse.configuration(), fine.configuration());
+    assert!((a - b).amax() < 1e-9, "{a} vs {b}");
+}
+
+#[test]
+fn a_lagged_robot_starts_late_and_slowly_and_an_ideal_one_at_once() {
+    let ideal = PlantConfig::from_scenario(&tracking());
+    let mut plant = SimulatedPlant::new(&lagged(0.05), v(1.0, 0.0, 0.0));
+    let mut at_once = SimulatedPlant::new(&ideal, v(1.0, 0.0, 0.0));
+    let u = v(0.1, 0.0, 0.0);
+    plant.set_input(&u, 0.0);
+    at_once.set_input(&u, 0.0);
+    let a = plant.advance(0.05, 0.0);
+    let b = at_once.advance(0.05, 0.0);
+    assert_eq!(a.u_applied[0], 0.0, "within the delay nothing moves");
+    assert!((b.u_applied[0] - 0.1).abs() < 1e-15);
+    // After the delay: 1 − e^{−t/τ} of the command, exactly.
+    let c = plant.advance(0.1, 0.05);
+    let exact = 0.1 * (1.0 - 0.1 / 0.1 * (1.0 - (-1.0f64).exp()));
+    assert!((c.u_applied[0] - exact).abs() < 1e-12, "{}", c.u_applied[0]);
+}
+
+#[test]
+fn past_the_watchdog_a_lagged_robot_slows_to_a_stop() {
+    let config = lagged(0.0);
+    let mut plant = SimulatedPlant::new(&config, v(1.0, 0.0, 0.0));
+    plant.set_input(&v(0.1, 0.0, 0.0), 0.0);
+    let mut t = 0.0;
+    let mut last = None;
+    while t < config.watchdog + 1.0 {
+        last = Some(plant.advance(0.01, t));
+        t += 0.01;
+    }
+    let last = last.unwrap();
+    assert!(
+        last.flags
+            .contains(PlantFlags::SAFE_INPUT | PlantFlags::STALE_INPUT)
+    );
+    assert!(
+        last.u_applied[0] >= 0.0 && last.u_applied[0] < 1e-5,
+        "{}",
+        last.u_applied[0]
+    );
 }

@@ -6,6 +6,7 @@
 #[path = "../support/mod.rs"]
 mod support;
 
+mod actuators;
 mod monitor_frame;
 mod obstacles;
 mod plots;

@@ -87,6 +87,9 @@ pub struct ControllerSpec {
     /// q̂ → q_1 as well as at the stages (docs/controller.md, "The swept
     /// row"); ignored in tip mode.
     pub swept_rows: bool,
+    /// Start the OCP from the state predicted over `plant.actuators.delay`
+    /// with the input already sent (it still drives the robot that long).
+    pub compensate_delay: bool,
 }
 
 /// `controller.multi_start`: `"auto"`, `true` or `false`.
@@ -154,6 +157,7 @@ impl Default for ControllerSpec {
             qp_solver: QpSolver::Banded,
             multi_start: MultiStart::Auto,
             swept_rows: false,
+            compensate_delay: true,
         }
     }
 }

@@ -216,6 +216,8 @@ pub struct PlantSpec {
     pub watchdog_periods: f64,
     /// An input disturbance (robustness runs); none by default.
     pub disturbance: Option<DisturbanceSpec>,
+    /// How the actuators follow a command (lag, delay); ideal by default.
+    pub actuators: ActuatorSpec,
 }
 
 impl Default for PlantSpec {
@@ -224,9 +226,42 @@ impl Default for PlantSpec {
             rate_hz: 1000.0,
             watchdog_periods: 3.0,
             disturbance: None,
+            actuators: ActuatorSpec::default(),
         }
     }
 }
+
+/// `[plant.actuators]`: a pneumatic chamber or a tendon follows its command
+/// late and slowly. Every key optional; the default is the ideal actuator
+/// (the command is the rate, at once).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActuatorSpec {
+    /// First-order lag time constant τ (s) per input `[ṡ, θ̇_1, φ̇_1, …]`:
+    /// one value for every input, or one per input; 0: no lag.
+    pub lag: Vec<f64>,
+    /// Pure delay (s) between a command's arrival and its effect.
+    pub delay: f64,
+}
+
+impl ActuatorSpec {
+    /// Whether the actuators are ideal (no lag, no delay).
+    pub fn is_ideal(&self) -> bool {
+        self.delay == 0.0 && self.lag.iter().all(|&t| t == 0.0)
+    }
+
+    /// The lag τ of input `i` (0 when none is given).
+    pub fn lag_of(&self, i: usize) -> f64 {
+        match self.lag.as_slice() {
+            [] => 0.0,
+            [all] => *all,
+            each => each.get(i).copied().unwrap_or(0.0),
+        }
+    }
+}
+
+/// The longest actuator delay a scenario may set (s).
+pub const MAX_ACTUATOR_DELAY: f64 = 1.0;
 
 /// Additive input disturbance `w ~ N(bias, diag(σ²))`, resampled each
 /// controller period.

@@ -22,6 +22,7 @@ impl Scenario {
         planner(&self.planner, &check)?;
         planned_start(self, &layout, &check)?;
         plant(&self.plant, &check)?;
+        actuators(&self.plant.actuators, layout.dof(), &check)?;
         reference(&self.reference, &check)?;
         stop_at_goal(self, &check)?;
         robustness(self.robustness.as_ref(), &check)?;
@@ -431,6 +432,33 @@ fn plant(p: &PlantSpec, check: &Check) -> Result<(), ScenarioError> {
         if d.bias.iter().any(|s| !s.is_finite()) {
             return Err(check.bad("plant.disturbance.bias", "must be finite"));
         }
+    }
+    Ok(())
+}
+
+/// `[plant.actuators]`: lags ≥ 0, one or one per input; a delay in
+/// `[0, MAX_ACTUATOR_DELAY]`.
+fn actuators(a: &ActuatorSpec, dof: usize, check: &Check) -> Result<(), ScenarioError> {
+    if !(a.lag.len() <= 1 || a.lag.len() == dof) {
+        return Err(check.bad(
+            "plant.actuators.lag",
+            format!(
+                "give one time constant for every input or one per input ({dof}), got {}",
+                a.lag.len()
+            ),
+        ));
+    }
+    if let Some(t) = a.lag.iter().find(|t| !(t.is_finite() && **t >= 0.0)) {
+        return Err(check.bad(
+            "plant.actuators.lag",
+            format!("must be finite numbers ≥ 0 s, got {t}"),
+        ));
+    }
+    if !(a.delay.is_finite() && (0.0..=MAX_ACTUATOR_DELAY).contains(&a.delay)) {
+        return Err(check.bad(
+            "plant.actuators.delay",
+            format!("must be 0–{MAX_ACTUATOR_DELAY} s, got {}", a.delay),
+        ));
     }
     Ok(())
 }

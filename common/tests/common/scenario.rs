@@ -582,3 +582,17 @@ fn section_bounds_are_checked() {
         "thetta",
     );
 }
+
+#[test]
+fn actuator_keys_are_checked_and_named() {
+    let a = |body: &str| format!("[plant.actuators]\n{body}");
+    assert!(parse("", &a("lag = [0.1]\ndelay = 0.05")).is_ok());
+    assert!(parse("", &a("lag = [0.1, 0.2, 0.0]")).is_ok());
+    assert_invalid("", &a("lag = [0.1, 0.2]"), "plant.actuators.lag");
+    assert_invalid("", &a("lag = [-0.1]"), "plant.actuators.lag");
+    assert_invalid("", &a("delay = -0.01"), "plant.actuators.delay");
+    assert_invalid("", &a("delay = 2.0"), "plant.actuators.delay");
+    assert_unknown_key("", &a("tau = 0.1"), "tau");
+    let ideal = parse("", "").unwrap();
+    assert!(ideal.plant.actuators.is_ideal());
+}

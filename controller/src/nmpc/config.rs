@@ -73,6 +73,9 @@ pub struct NmpcConfig {
     /// Whether SQP steps also try other starts than the shifted warm start
     /// ([`crate::nmpc`], "Multi-start").
     pub multi_start: MultiStart,
+    /// The actuators' known delay (s) the OCP's start is predicted over
+    /// (0: none).
+    pub actuation_delay: f64,
 }
 
 impl NmpcConfig {
@@ -109,6 +112,11 @@ impl NmpcConfig {
             qp_max_iterations: 100,
             qp_solver: c.qp_solver,
             multi_start: c.multi_start,
+            actuation_delay: if c.compensate_delay {
+                s.plant.actuators.delay
+            } else {
+                0.0
+            },
         }
     }
 

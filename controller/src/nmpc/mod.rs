@@ -355,6 +355,9 @@ macro_rules! with_core {
 /// (docs/model.md §7), with its Clarabel workspace, built once.
 pub struct Nmpc {
     core: Core,
+    /// `NmpcConfig::actuation_delay`, and the bounds its prediction stays in.
+    delay: f64,
+    bounds: sprout_common::ShapeBounds,
 }
 
 impl Nmpc {
@@ -362,6 +365,7 @@ impl Nmpc {
     /// allocates nothing; fails on a configuration it cannot solve.
     pub fn new(cfg: NmpcConfig) -> Result<Self, NmpcError> {
         cfg.validate()?;
+        let (delay, bounds) = (cfg.actuation_delay, cfg.bounds);
         let core = match cfg.layout.sections() {
             1 => Core::N3(Box::new(NmpcCore::new(cfg)?)),
             2 => Core::N5(Box::new(NmpcCore::new(cfg)?)),
@@ -369,7 +373,11 @@ impl Nmpc {
             4 => Core::N9(Box::new(NmpcCore::new(cfg)?)),
             n => return Err(NmpcError::Sections(n)),
         };
-        Ok(Self { core })
+        Ok(Self {
+            core,
+            delay,
+            bounds,
+        })
     }
 
     /// What it was built with (horizon, bounds, obstacles: for callers that
@@ -443,6 +451,23 @@ impl Nmpc {
     }
 }
 
+/// Where the robot will be when a command sent now takes effect: `delay`
+/// s later, moved meanwhile by the input already sent (`u_prev`), kept in
+/// the configuration bounds. `q` itself without a delay.
+pub fn delay_compensated(
+    q: &Shape,
+    u_prev: &Shape,
+    delay: f64,
+    bounds: &sprout_common::ShapeBounds,
+) -> Shape {
+    if delay <= 0.0 {
+        return *q;
+    }
+    let p = q + delay * u_prev;
+    // max/min, not clamp: never panics on an unused entry's bounds.
+    Shape::from_fn(|i, _| p[i].max(bounds.q_min[i]).min(bounds.q_max[i]))
+}
+
 /// [`NmpcCore::from_shape`] with NQ taken from the core.
 fn from_shape<const NQ: usize>(_: &NmpcCore<NQ>, v: &Shape) -> Q<NQ> {
     NmpcCore::<NQ>::from_shape(v)
@@ -450,7 +475,8 @@ fn from_shape<const NQ: usize>(_: &NmpcCore<NQ>, v: &Shape) -> Q<NQ> {
 
 impl GrowthController for Nmpc {
     fn step(&mut self, input: &StepInput<'_>) -> StepReport {
-        self.solve_step(&input.q, &input.u_prev, input.window)
+        let q0 = delay_compensated(&input.q, &input.u_prev, self.delay, &self.bounds);
+        self.solve_step(&q0, &input.u_prev, input.window)
     }
     fn name(&self) -> &'static str {
         "nmpc"

@@ -217,17 +217,13 @@ struct RunArgs {
     /// run.mcap) on HOST:PORT [default 127.0.0.1:8765].
     #[arg(long, value_name = "HOST:PORT", num_args = 0..=1, default_missing_value = sprout::recording::live::DEFAULT_ADDR)]
     foxglove: Option<String>,
-    /// With --foxglove: wait up to this long (s) for a viewer to subscribe
-    /// before the run starts.
+    /// With --foxglove: wait up to this long (s) for a viewer first.
     #[arg(long, value_name = "SECONDS", requires = "foxglove")]
     foxglove_wait: Option<f64>,
-    /// Show the run on ROS 2: `sprout-ros2` beside the roles (domain
-    /// ROS_DOMAIN_ID, namespace /sprout, DDS on 127.0.0.1; start
-    /// sprout-ros2 by hand for other settings).
+    /// Show the run on ROS 2 (`sprout-ros2` beside the roles, its defaults).
     #[arg(long)]
     ros2: bool,
-    /// With --ros2: wait up to this long (s) for a ROS 2 subscriber of
-    /// joint_states before the run starts.
+    /// With --ros2: wait up to this long (s) for a ROS 2 subscriber first.
     #[arg(long, value_name = "SECONDS", requires = "ros2")]
     ros2_wait: Option<f64>,
 }
@@ -564,10 +560,8 @@ fn bench_obstacles(args: &ObstaclesArgs) -> Result<(), Failure> {
 
 fn bench_numbers(args: &NumbersArgs) -> Result<(), Failure> {
     // Read the baseline first: a wrong path fails before minutes of runs.
-    let base = match &args.baseline {
-        Some(path) => Some(sprout::numbers::load(path).map_err(Failure::Usage)?),
-        None => None,
-    };
+    let base = args.baseline.as_ref().map(|p| sprout::numbers::load(p));
+    let base = base.transpose().map_err(Failure::Usage)?;
     let req = sprout::numbers::NumbersRequest {
         quick: args.quick,
         only: args.only.clone(),
@@ -600,7 +594,6 @@ fn bench_latency(args: &LatencyArgs) -> Result<(), Failure> {
         bin_dir: sprout::launcher::default_bin_dir()?,
         command: std::env::args().collect::<Vec<_>>().join(" "),
     };
-    let text = sprout::bench_latency::run(&req)?;
-    print!("{text}");
+    print!("{}", sprout::bench_latency::run(&req)?);
     Ok(())
 }

@@ -281,6 +281,9 @@ fn spawn_observer(
     if req.clock == Clock::Realtime {
         cmd.arg("--background");
     }
+    // Its ready line is at info: whatever RUST_LOG says here (this process
+    // passes on only its warnings and errors), with the DDS stack quiet.
+    cmd.env("RUST_LOG", "info,rustdds=error,ros2_client=error");
     let mut child = cmd
         .stdin(std::process::Stdio::null())
         .stdout(std::process::Stdio::null())

@@ -6,37 +6,57 @@ use sprout::{Ended, build_controller, simulate};
 use sprout_common::Scenario;
 use sprout_common::scenario::ActuatorSpec;
 use sprout_common::sections::shape_from3;
-use sprout_controller::nmpc::delay_compensated;
+use sprout_controller::nmpc::{SentInputs, delay_compensated};
 use sprout_plant::{PlantConfig, SimulatedPlant};
 
 #[test]
 fn the_compensated_start_is_where_a_delayed_robot_is_when_the_command_acts() {
-    let mut scenario = Scenario::load("point-stabilization").unwrap();
-    let delay = 0.04;
-    scenario.plant.actuators = ActuatorSpec {
-        lag: Vec::new(),
-        delay,
-    };
-    let config = PlantConfig::from_scenario(&scenario);
-    let bounds = scenario.shape_bounds();
-    let mut plant = SimulatedPlant::new(&config, shape_from3(&[0.5, 0.2, 0.1].into()));
-    // Within the actuator limits (the plant saturates, the prediction
-    // trusts the controller's inputs, which the OCP keeps within them).
-    let inputs = [[0.02, 0.1, -0.1], [0.01, -0.05, 0.1], [0.03, 0.0, 0.05]];
-    let mut u_prev = shape_from3(&[0.0, 0.0, 0.0].into());
-    for (k, u) in inputs.iter().enumerate() {
-        let t = k as f64 * scenario.ts;
-        let predicted = delay_compensated(&plant.configuration(), &u_prev, delay, &bounds);
-        let u = shape_from3(&(*u).into());
-        plant.set_input(&u, t);
-        plant.advance(delay, t);
-        let actual = plant.configuration();
-        assert!(
-            (predicted - actual).amax() < 1e-12,
-            "step {k}: {predicted} vs {actual}"
-        );
-        plant.advance(scenario.ts - delay, t + delay);
-        u_prev = u;
+    // Shorter than a period, and longer than two.
+    for delay in [0.04, 0.25] {
+        let mut scenario = Scenario::load("point-stabilization").unwrap();
+        scenario.plant.actuators = ActuatorSpec {
+            lag: Vec::new(),
+            delay,
+        };
+        let ts = scenario.ts;
+        let config = PlantConfig::from_scenario(&scenario);
+        let bounds = scenario.shape_bounds();
+        let mut plant = SimulatedPlant::new(&config, shape_from3(&[0.5, 0.2, 0.1].into()));
+        // Within the actuator limits (the plant saturates, the prediction
+        // trusts the controller's inputs, which the OCP keeps within them).
+        let inputs = [
+            [0.02, 0.1, -0.1],
+            [0.01, -0.05, 0.1],
+            [0.03, 0.0, 0.05],
+            [0.0, 0.08, 0.0],
+            [0.02, -0.02, -0.06],
+        ];
+        let mut sent = SentInputs::new(ts);
+        let mut u_prev = shape_from3(&[0.0, 0.0, 0.0].into());
+        for (k, u) in inputs.iter().enumerate() {
+            let t = k as f64 * ts;
+            if k > 0 {
+                sent.push(u_prev);
+            }
+            let predicted = delay_compensated(&plant.configuration(), &sent, delay, &bounds);
+            let u = shape_from3(&(*u).into());
+            plant.set_input(&u, t);
+            // Where the plant is when this command takes effect.
+            let mut probe = plant.clone();
+            let mut at = t;
+            while at + ts <= t + delay + 1e-12 {
+                probe.advance(ts, at);
+                at += ts;
+            }
+            probe.advance(t + delay - at, at);
+            let actual = probe.configuration();
+            assert!(
+                (predicted - actual).amax() < 1e-12,
+                "delay {delay}, step {k}: {predicted} vs {actual}"
+            );
+            plant.advance(ts, t);
+            u_prev = u;
+        }
     }
 }
 
@@ -66,4 +86,28 @@ fn a_robot_with_lag_and_delay_reaches_its_goal_with_and_without_compensation() {
             run.ended
         );
     }
+}
+
+#[test]
+fn delay_compensation_keeps_a_delayed_tip_out_of_the_obstacle() {
+    let clearance = |compensate: bool| {
+        let mut scenario = Scenario::load("obstacle-avoidance").unwrap();
+        scenario.plant.actuators = ActuatorSpec {
+            lag: Vec::new(),
+            delay: 0.25,
+        };
+        scenario.controller.compensate_delay = compensate;
+        let mut controller = build_controller(&scenario).unwrap();
+        let run = simulate(&scenario, controller.as_mut());
+        assert_eq!(run.ended, Ended::GoalReached, "compensation {compensate}");
+        sprout::metrics::Metrics::compute(&scenario, &run)
+            .min_obstacle_clearance_m
+            .expect("a scenario with obstacles")
+    };
+    let (with, without) = (clearance(true), clearance(false));
+    eprintln!("delay 0.25 s: tip clearance {with:.6} m compensated, {without:.6} m not");
+    // The OCP keeps the clearance of the state it starts from: the
+    // compensated start is where the robot is when the command acts.
+    assert!(with >= -1e-4, "{with}");
+    assert!(without < -0.01, "{without}");
 }

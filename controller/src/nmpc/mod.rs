@@ -358,6 +358,9 @@ pub struct Nmpc {
     /// `NmpcConfig::actuation_delay`, and the bounds its prediction stays in.
     delay: f64,
     bounds: sprout_common::ShapeBounds,
+    /// The inputs sent before this step, newest first (`u_prev` of the
+    /// steps so far): a delay longer than Ts still has older ones acting.
+    sent: SentInputs,
 }
 
 impl Nmpc {
@@ -365,7 +368,7 @@ impl Nmpc {
     /// allocates nothing; fails on a configuration it cannot solve.
     pub fn new(cfg: NmpcConfig) -> Result<Self, NmpcError> {
         cfg.validate()?;
-        let (delay, bounds) = (cfg.actuation_delay, cfg.bounds);
+        let (delay, bounds, ts) = (cfg.actuation_delay, cfg.bounds, cfg.ts);
         let core = match cfg.layout.sections() {
             1 => Core::N3(Box::new(NmpcCore::new(cfg)?)),
             2 => Core::N5(Box::new(NmpcCore::new(cfg)?)),
@@ -377,6 +380,7 @@ impl Nmpc {
             core,
             delay,
             bounds,
+            sent: SentInputs::new(ts),
         })
     }
 
@@ -417,6 +421,7 @@ impl Nmpc {
 
     /// Forget the previous plan (next step starts cold).
     pub fn reset(&mut self) {
+        self.sent.clear();
         with_core!(&mut self.core, |c| c.reset())
     }
 
@@ -451,19 +456,80 @@ impl Nmpc {
     }
 }
 
+/// Inputs remembered for the delay compensation.
+pub const SENT_INPUTS: usize = 16;
+
+/// The inputs sent at the last steps, newest first, one every `ts`.
+#[derive(Debug, Clone)]
+pub struct SentInputs {
+    ts: f64,
+    inputs: [Shape; SENT_INPUTS],
+    len: usize,
+}
+
+impl SentInputs {
+    /// None sent yet (the robot was still before the first).
+    pub fn new(ts: f64) -> Self {
+        Self {
+            ts,
+            inputs: [Shape::zeros(); SENT_INPUTS],
+            len: 0,
+        }
+    }
+
+    /// The input sent one period before the current step.
+    pub fn push(&mut self, u: Shape) {
+        self.inputs.copy_within(0..SENT_INPUTS - 1, 1);
+        self.inputs[0] = u;
+        self.len = (self.len + 1).min(SENT_INPUTS);
+    }
+
+    /// Forget them (a new run).
+    pub fn clear(&mut self) {
+        self.len = 0;
+    }
+
+    /// The input sent `j` periods back (j ≥ 1), zero before the first;
+    /// older than remembered: the oldest remembered.
+    fn back(&self, j: usize) -> Shape {
+        match self.len {
+            0 => Shape::zeros(),
+            n if j > n => {
+                if n == SENT_INPUTS {
+                    self.inputs[n - 1]
+                } else {
+                    Shape::zeros()
+                }
+            }
+            _ => self.inputs[j - 1],
+        }
+    }
+}
+
 /// Where the robot will be when a command sent now takes effect: `delay`
-/// s later, moved meanwhile by the input already sent (`u_prev`), kept in
-/// the configuration bounds. `q` itself without a delay.
+/// s later, moved meanwhile by the inputs already sent — the one sent j
+/// periods back acts from `−j·Ts + delay` until the next one does —, kept
+/// in the configuration bounds. Exact for a pure delay and inputs sent every
+/// Ts; `q` itself without a delay.
 pub fn delay_compensated(
     q: &Shape,
-    u_prev: &Shape,
+    sent: &SentInputs,
     delay: f64,
     bounds: &sprout_common::ShapeBounds,
 ) -> Shape {
     if delay <= 0.0 {
         return *q;
     }
-    let p = q + delay * u_prev;
+    let ts = sent.ts;
+    let mut p = *q;
+    let periods = (delay / ts).ceil() as usize;
+    for j in 1..=periods + 1 {
+        let start = (delay - j as f64 * ts).max(0.0);
+        let end = (delay - (j as f64 - 1.0) * ts).min(delay);
+        if end > start {
+            p += (end - start) * sent.back(j);
+        }
+    }
     // max/min, not clamp: never panics on an unused entry's bounds.
     Shape::from_fn(|i, _| p[i].max(bounds.q_min[i]).min(bounds.q_max[i]))
 }
@@ -475,7 +541,12 @@ fn from_shape<const NQ: usize>(_: &NmpcCore<NQ>, v: &Shape) -> Q<NQ> {
 
 impl GrowthController for Nmpc {
     fn step(&mut self, input: &StepInput<'_>) -> StepReport {
-        let q0 = delay_compensated(&input.q, &input.u_prev, self.delay, &self.bounds);
+        let q0 = if self.delay > 0.0 {
+            self.sent.push(input.u_prev);
+            delay_compensated(&input.q, &self.sent, self.delay, &self.bounds)
+        } else {
+            input.q
+        };
         self.solve_step(&q0, &input.u_prev, input.window)
     }
     fn name(&self) -> &'static str {

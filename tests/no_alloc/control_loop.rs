@@ -105,7 +105,11 @@ impl Loop {
 
 /// Warm up, then count over `STEPS` steps; prints and returns the counts.
 fn measure(name: &str, mode: Option<SolveMode>) -> (Counts, Work) {
-    let mut scenario = Scenario::load(name).unwrap();
+    measure_scenario(name, Scenario::load(name).unwrap(), mode)
+}
+
+/// [`measure`] of a scenario edited by the test.
+fn measure_scenario(name: &str, mut scenario: Scenario, mode: Option<SolveMode>) -> (Counts, Work) {
     if let Some(mode) = mode {
         scenario.controller.mode = mode;
     }
@@ -137,7 +141,11 @@ fn measure(name: &str, mode: Option<SolveMode>) -> (Counts, Work) {
 
 /// NMPC: nothing allocated, reallocated or freed over the counted steps.
 fn assert_nmpc(name: &str, mode: SolveMode) {
-    let (counts, work) = measure(name, Some(mode));
+    assert_nmpc_of(name, Scenario::load(name).unwrap(), mode);
+}
+
+fn assert_nmpc_of(name: &str, scenario: Scenario, mode: SolveMode) {
+    let (counts, work) = measure_scenario(name, scenario, Some(mode));
     assert!(work.qp_solves >= STEPS as u64);
     assert_eq!(work.odd_steps, 0, "{name} {mode:?}: steps that allocated");
     assert_eq!(
@@ -166,6 +174,23 @@ fn nmpc_sqp_obstacle_avoidance_allocates_nothing() {
 #[test]
 fn nmpc_rti_obstacle_avoidance_allocates_nothing() {
     assert_nmpc("obstacle-avoidance", SolveMode::Rti);
+}
+
+/// Delayed, lagging actuators in the plant and the controller's delay
+/// compensation over the inputs sent.
+#[test]
+fn nmpc_with_delayed_lagging_actuators_allocates_nothing() {
+    let mut scenario = Scenario::load("tracking").unwrap();
+    scenario.plant.actuators = sprout_common::scenario::ActuatorSpec {
+        lag: vec![0.1],
+        delay: 0.25,
+    };
+    assert!(scenario.controller.compensate_delay);
+    assert_nmpc_of(
+        "tracking (delay 0.25 s, lag 0.1 s)",
+        scenario,
+        SolveMode::Sqp,
+    );
 }
 
 #[test]

@@ -282,7 +282,7 @@ pub fn run(opts: &Options) -> Result<()> {
     let mut next_diagnostics = Instant::now();
     let mut seen = Seen::default();
     let mut goal_seq = 0;
-    let sender_id = sender_identity();
+    let sender_id = sprout_ipc::msg::run_identity();
     let mut final_at = None;
     let stopped = loop {
         poll(opts, &taps, &mut ports, &mut seen)?;
@@ -440,15 +440,6 @@ pub fn check_goal(g: &PointStamped, frame: &str) -> Result<[f64; 3], String> {
         ));
     }
     Ok(p)
-}
-
-/// A random nonzero identity for this bridge run (the reference logs it).
-fn sender_identity() -> u64 {
-    use std::hash::{BuildHasher, Hasher};
-    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
-    h.write_u32(std::process::id());
-    h.write_u64(sprout_ipc::msg::now_ns());
-    h.finish().max(1)
 }
 
 #[cfg(test)]

@@ -86,7 +86,7 @@ fn send(instance: &Instance, position: [f64; 3], timeout: f64) -> Result<[f64; 3
     let goal = Goal {
         seq: 1,
         position,
-        sender_id: sender_identity(),
+        sender_id: sprout_ipc::msg::run_identity(),
         ..Goal::ZERO
     };
     let sent = now_ns();
@@ -107,13 +107,4 @@ fn send(instance: &Instance, position: [f64; 3], timeout: f64) -> Result<[f64; 3
     end.ok_or_else(|| {
         anyhow!("goal sent, but the reference published no window within {timeout} s")
     })
-}
-
-/// A random nonzero identity for this sender (as the controller's).
-fn sender_identity() -> u64 {
-    use std::hash::{BuildHasher, Hasher};
-    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
-    h.write_u32(std::process::id());
-    h.write_u64(now_ns());
-    h.finish().max(1)
 }

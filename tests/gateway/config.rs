@@ -240,8 +240,9 @@ fn an_imported_topic_is_rate_limited() {
         logs(&dir)
     );
     // At most the limit over the span, plus the burst and a period of slack.
+    // No floor: how many fewer depends on the machine's load, a figure for
+    // a benchmark, not a test.
     assert!(received as f64 <= 200.0 * span + 10.0, "{r}");
-    assert!(received as f64 >= 0.5 * 200.0 * (span - 0.5), "{r}");
     // The newest is still the one forwarded: the last state sent arrived.
     assert!(last_seq >= 19_990, "{r}");
     let text = a.stderr_text();

@@ -116,7 +116,7 @@ struct ControllerLoop<'a> {
     /// Inputs answered so far, and the sequence number of the last state.
     seq: u64,
     last_state_seq: u64,
-    /// This run's identity in every input ([`run_identity`]).
+    /// This run's identity in every input ([`sprout_ipc::msg::run_identity`]).
     controller_id: u64,
     /// Realtime: the clock's epoch (ns) and the next sampling instant's
     /// index (t_k = k·Ts after it).
@@ -130,18 +130,6 @@ struct ControllerLoop<'a> {
     episodes: Episodes,
 }
 
-/// A random nonzero 64-bit identity for this controller run (std's
-/// randomly keyed hasher over the process id and the clock): the plant
-/// tells two controllers on one instance apart by it, not by their
-/// sequence numbers, which both start at 1.
-fn run_identity() -> u64 {
-    use std::hash::{BuildHasher, Hasher};
-    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
-    h.write_u32(std::process::id());
-    h.write_u64(sprout_ipc::msg::now_ns());
-    h.finish().max(1)
-}
-
 impl<'a> ControllerLoop<'a> {
     fn new(
         args: &'a ProcessArgs,
@@ -150,7 +138,7 @@ impl<'a> ControllerLoop<'a> {
         ports: Ports<'a>,
         controller: Box<dyn GrowthController + Send>,
     ) -> Self {
-        let controller_id = run_identity();
+        let controller_id = sprout_ipc::msg::run_identity();
         sprout_node::log::started(
             args,
             &scenario.name,

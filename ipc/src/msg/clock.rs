@@ -24,3 +24,15 @@ pub fn now_ns() -> u64 {
 pub fn elapsed_since_ns(stamp_ns: u64) -> u64 {
     now_ns().saturating_sub(stamp_ns)
 }
+
+/// A random nonzero 64-bit identity for one run of a sender (std's
+/// randomly keyed hasher over the process id and the clock): what tells
+/// two controllers, or two goal senders, on one instance apart, since
+/// their sequence numbers all start at 1.
+pub fn run_identity() -> u64 {
+    use std::hash::{BuildHasher, Hasher};
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u32(std::process::id());
+    h.write_u64(now_ns());
+    h.finish().max(1)
+}

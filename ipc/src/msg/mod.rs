@@ -92,7 +92,7 @@ mod plan;
 mod state;
 mod window;
 
-pub use clock::{elapsed_since_ns, now_ns};
+pub use clock::{elapsed_since_ns, now_ns, run_identity};
 pub use goal::Goal;
 pub use growth::{
     GROWTH_PLAN_POINTS, GROWTH_PLAN_REASON_LEN, GrowthPlan, PlannerStatus, UnreachableReason,

@@ -9,6 +9,7 @@
 #![warn(missing_docs)]
 
 pub mod bench_latency;
+pub mod estimation;
 pub use plots::latency as latency_plot;
 pub mod launcher;
 pub mod metrics;

@@ -58,6 +58,9 @@ pub struct Metrics {
     pub basin_switches: Option<usize>,
     /// Steps per status name.
     pub status_counts: BTreeMap<&'static str, usize>,
+    /// With `[plant.sensors]`: the estimator's accuracy and counts.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub estimation: Option<crate::estimation::EstimationMetrics>,
 }
 
 /// Largest violation of each group of bounds (absolute; 0 when inside),
@@ -146,6 +149,7 @@ impl Metrics {
             missed_deadlines: steps.iter().filter(|r| r.solve_time > scenario.ts).count(),
             basin_switches: Some(steps.iter().filter(|r| r.switched_basin).count()),
             status_counts,
+            estimation: crate::estimation::EstimationMetrics::compute(run),
         }
     }
 }

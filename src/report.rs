@@ -92,7 +92,13 @@ pub fn write_trajectory_csv(
     let mut out = BufWriter::new(file);
     let layout = run.layout;
     let dof = layout.dof();
-    writeln!(out, "{}", trajectory_columns(&layout).join(","))?;
+    let mut columns = trajectory_columns(&layout);
+    // A sensed run: the estimate the controller was given, after the rest.
+    let sensed = run.sensing.is_some();
+    if sensed {
+        columns.extend(dof_columns(layout.sections(), "est_", ""));
+    }
+    writeln!(out, "{}", columns.join(","))?;
     for s in &run.samples {
         write!(out, "{}", s.t)?;
         for v in &s.q.as_slice()[..dof] {
@@ -132,13 +138,20 @@ pub fn write_trajectory_csv(
             None => write!(out, ",")?,
         }
         match s.step.and_then(|r| r.tally) {
-            Some(t) => writeln!(
+            Some(t) => write!(
                 out,
                 ",{},{},{},{}",
                 t.warm_retries, t.cold_starts, t.clarabel_qps, t.hessian_repairs
             )?,
-            None => writeln!(out, ",,,,")?,
+            None => write!(out, ",,,,")?,
         }
+        if sensed {
+            let q_hat = s.estimate.unwrap_or(s.q);
+            for v in &q_hat.as_slice()[..dof] {
+                write!(out, ",{v}")?;
+            }
+        }
+        writeln!(out)?;
     }
     out.flush()
         .with_context(|| format!("cannot write {}", path.display()))?;
@@ -367,6 +380,26 @@ pub fn human_summary(summary: &Summary<'_>) -> String {
             .map(|n| format!(", {n} basin switches"))
             .unwrap_or_default()
     );
+    if let Some(e) = &m.estimation {
+        let _ = writeln!(
+            out,
+            "  estimator           tip error p50 {:.2} mm, p99 {:.2} mm, max {:.2} mm; {} frames fused, {} rejected, {} dropped, {} lost",
+            e.tip_error_m.p50 * 1e3,
+            e.tip_error_m.p99 * 1e3,
+            e.tip_error_m.max * 1e3,
+            e.tips_fused,
+            e.rejected,
+            e.dropped,
+            e.tip_frames_lost
+        );
+        if e.hold_episodes > 0 {
+            let _ = writeln!(
+                out,
+                "  SAFETY HOLDS        {} (tracker lost: u = 0 held for {} steps)",
+                e.hold_episodes, e.held_steps
+            );
+        }
+    }
     if let Some(p) = &summary.planner {
         let failed: Vec<String> = p.failures.iter().map(|(k, n)| format!("{n} {k}")).collect();
         let _ = writeln!(

@@ -5,9 +5,10 @@
 use nalgebra::Vector3;
 use sprout_common::sections::{SectionLayout, Shape};
 use sprout_common::{ReferencePoint, Scenario, StallWatch};
-use sprout_controller::{GrowthController, StepInput, StepReport};
+use sprout_controller::{GrowthController, StepInput, StepReport, UncertaintyHold};
 use sprout_ipc::msg::GrowthPlan;
-use sprout_plant::{PlantConfig, SimulatedPlant};
+use sprout_plant::sensors::SensorCounts;
+use sprout_plant::{EstimatorCounts, PlantConfig, SensedPlant, SimulatedPlant};
 use sprout_reference::Reference;
 use sprout_reference::plan::{FollowEvent, PlanFollower};
 use sprout_reference::wire::growth_plan;
@@ -17,11 +18,13 @@ use sprout_reference::wire::growth_plan;
 pub struct Sample {
     /// Time (s).
     pub t: f64,
-    /// Measured configuration `[s, θ_1, φ_1, …, θ_n, φ_n]` (zero past
-    /// `2n + 1`).
+    /// The robot's configuration `[s, θ_1, φ_1, …, θ_n, φ_n]` (zero past
+    /// `2n + 1`): exact, also when the controller is given an estimate.
     pub q: Shape,
     /// Tip position `fk(q)` (m).
     pub p: Vector3<f64>,
+    /// With `[plant.sensors]`: the estimate the controller was given.
+    pub estimate: Option<Shape>,
     /// Tip reference at `t` (m).
     pub p_ref: Vector3<f64>,
     /// The controller step taken at this sample (its `u` is applied over
@@ -67,6 +70,68 @@ pub struct SimResult {
     pub samples: Vec<Sample>,
     /// Why the run stopped.
     pub ended: Ended,
+    /// With `[plant.sensors]`: what the sensors and the estimator did.
+    pub sensing: Option<Sensing>,
+}
+
+/// What the sensors delivered and the estimator made of it over a run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sensing {
+    /// Delivered, lost and wrong frames.
+    pub sensors: SensorCounts,
+    /// Fused, rejected and dropped measurements.
+    pub estimator: EstimatorCounts,
+    /// Times the controller began holding still on an uncertain estimate.
+    pub hold_episodes: u64,
+    /// Steps held.
+    pub held_steps: u64,
+}
+
+/// The plant of a run: exact, or seen through its sensors.
+enum RunPlant {
+    Exact(SimulatedPlant),
+    Sensed(Box<SensedPlant>),
+}
+
+impl RunPlant {
+    fn new(scenario: &Scenario) -> Self {
+        match SensedPlant::from_scenario(scenario) {
+            Some(p) => RunPlant::Sensed(Box::new(p)),
+            None => RunPlant::Exact(SimulatedPlant::new(
+                &PlantConfig::from_scenario(scenario),
+                scenario.initial_shape(),
+            )),
+        }
+    }
+    fn exact(&self) -> &SimulatedPlant {
+        match self {
+            RunPlant::Exact(p) => p,
+            RunPlant::Sensed(p) => p.plant(),
+        }
+    }
+    /// What the controller is given, and whether it is too uncertain.
+    fn measured(&self) -> (Shape, bool) {
+        match self {
+            RunPlant::Exact(p) => (p.configuration(), false),
+            RunPlant::Sensed(p) => (p.estimate().q, p.estimate().uncertain),
+        }
+    }
+    fn set_input(&mut self, u: &Shape, now: f64) {
+        match self {
+            RunPlant::Exact(p) => p.set_input(u, now),
+            RunPlant::Sensed(p) => p.set_input(u, now),
+        }
+    }
+    fn advance(&mut self, dt: f64, now: f64) {
+        match self {
+            RunPlant::Exact(p) => {
+                p.advance(dt, now);
+            }
+            RunPlant::Sensed(p) => {
+                p.advance(dt, now);
+            }
+        }
+    }
 }
 
 impl SimResult {
@@ -117,10 +182,8 @@ pub fn simulate_planned(
     } else {
         None
     };
-    let mut plant = SimulatedPlant::new(
-        &PlantConfig::from_scenario(scenario),
-        scenario.initial_shape(),
-    );
+    let mut plant = RunPlant::new(scenario);
+    let mut hold = UncertaintyHold::default();
     let mut window = vec![ReferencePoint::default(); scenario.controller.horizon];
     let mut samples = Vec::with_capacity(steps + 1);
     let mut u_prev = Shape::zeros();
@@ -132,12 +195,14 @@ pub fn simulate_planned(
     for k in 0..=steps {
         // k·Ts, not a running sum, so sample times do not drift.
         let t = k as f64 * ts;
-        let q = plant.configuration();
-        let p = plant.tip_position();
+        let q_true = plant.exact().configuration();
+        let p = plant.exact().tip_position();
+        let (q, uncertain) = plant.measured();
         let mut sample = Sample {
             t,
-            q,
+            q: q_true,
             p,
+            estimate: matches!(plant, RunPlant::Sensed(_)).then_some(q),
             p_ref: reference.position(t),
             step: None,
         };
@@ -174,25 +239,42 @@ pub fn simulate_planned(
             }
             None => reference.window_into(t, ts, &mut window),
         }
-        let report = controller.step(&StepInput {
-            t,
-            q,
-            u_prev,
-            window: &window,
-        });
+        let report = hold.step(
+            controller,
+            uncertain,
+            &StepInput {
+                t,
+                q,
+                u_prev,
+                window: &window,
+            },
+        );
         sample.step = Some(report);
         samples.push(sample);
         plant.set_input(&report.u, t);
         plant.advance(ts, t);
         u_prev = report.u;
-        stall.record(&report.u);
+        // Holding still on a lost tracker is not a stall of the OCP.
+        if report.status != sprout_controller::StepStatus::HeldUncertain {
+            stall.record(&report.u);
+        }
     }
 
+    let sensing = match &plant {
+        RunPlant::Exact(_) => None,
+        RunPlant::Sensed(p) => Some(Sensing {
+            sensors: p.sensor_counts(),
+            estimator: p.estimator_counts(),
+            hold_episodes: hold.episodes(),
+            held_steps: hold.held_steps(),
+        }),
+    };
     let run = SimResult {
         controller: controller.name(),
-        layout: *plant.layout(),
+        layout: *plant.exact().layout(),
         samples,
         ended,
+        sensing,
     };
     (run, planning)
 }

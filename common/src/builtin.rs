@@ -28,4 +28,6 @@ builtins!(
     "three-section-tracking",
     "cluttered",
     "two-section-cluttered",
+    "tracking-camera",
+    "obstacle-camera",
 );

@@ -43,6 +43,15 @@ impl PlantFlags {
     /// zero while it can). Set together with [`Self::SAFE_INPUT`]; cleared by
     /// the next valid measurement. See `docs/bridge.md`.
     pub const DEVICE_STALE: Self = Self(1 << 7);
+    /// `q` and `p` are an estimate from the plant's sensors
+    /// (`[plant.sensors]`: tip tracker, length encoder), not the exact
+    /// configuration.
+    pub const ESTIMATED: Self = Self(1 << 8);
+    /// The estimate is too uncertain to act on: the newest accepted tip
+    /// frame is older than the estimator's `lost_after`, or the tip's σ
+    /// exceeds its `max_tip_sigma`. The controller holds `u = 0` (no
+    /// growth, bending held) until it clears. Set with [`Self::ESTIMATED`].
+    pub const ESTIMATE_UNCERTAIN: Self = Self(1 << 9);
     /// All bits this build knows.
     pub const KNOWN: Self = Self(
         Self::SAFE_INPUT.0
@@ -51,11 +60,13 @@ impl PlantFlags {
             | Self::INPUT_SATURATED.0
             | Self::DISTURBED.0
             | Self::FINAL.0
-            | Self::DEVICE_STALE.0,
+            | Self::DEVICE_STALE.0
+            | Self::ESTIMATED.0
+            | Self::ESTIMATE_UNCERTAIN.0,
     );
 
     /// Every known flag with its name (`SAFE_INPUT`, …), in bit order.
-    pub const NAMED: [(Self, &'static str); 7] = [
+    pub const NAMED: [(Self, &'static str); 9] = [
         (Self::SAFE_INPUT, "SAFE_INPUT"),
         (Self::STALE_INPUT, "STALE_INPUT"),
         (Self::NO_INPUT_YET, "NO_INPUT_YET"),
@@ -63,6 +74,8 @@ impl PlantFlags {
         (Self::DISTURBED, "DISTURBED"),
         (Self::FINAL, "FINAL"),
         (Self::DEVICE_STALE, "DEVICE_STALE"),
+        (Self::ESTIMATED, "ESTIMATED"),
+        (Self::ESTIMATE_UNCERTAIN, "ESTIMATE_UNCERTAIN"),
     ];
 
     /// The names of the known flags that are set.

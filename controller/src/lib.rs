@@ -17,6 +17,7 @@ use sprout_common::ReferencePoint;
 use sprout_common::sections::Shape;
 
 mod banded_qp;
+pub mod hold;
 pub mod jacobian;
 pub mod nmpc;
 #[cfg(feature = "node")]
@@ -24,6 +25,7 @@ pub mod node;
 mod num;
 mod sparse;
 
+pub use hold::UncertaintyHold;
 pub use jacobian::JacobianController;
 pub use nmpc::{HessianApprox, Nmpc, NmpcConfig, NmpcError, QpSolver};
 
@@ -105,6 +107,11 @@ pub enum StepStatus {
     /// No plan is feasible: an obstacle contains the fixed base with
     /// whole-body avoidance (docs/model.md §6); u = 0 (clamped) is applied.
     Infeasible,
+    /// The plant's estimate was flagged too uncertain to act on
+    /// (`ESTIMATE_UNCERTAIN`: tracker lost): u = 0 is held (no growth,
+    /// bending held), solver untouched; it starts afresh when the flag
+    /// clears.
+    HeldUncertain,
 }
 
 impl StepStatus {
@@ -117,6 +124,7 @@ impl StepStatus {
                 | StepStatus::FallbackZero
                 | StepStatus::RejectedInput
                 | StepStatus::Infeasible
+                | StepStatus::HeldUncertain
         )
     }
     /// Stable numeric code for messages and CSV.
@@ -130,6 +138,7 @@ impl StepStatus {
             StepStatus::RejectedInput => 5,
             StepStatus::RtiStep => 6,
             StepStatus::Infeasible => 7,
+            StepStatus::HeldUncertain => 8,
         }
     }
     /// Inverse of [`StepStatus::code`]; unknown codes read as rejected.
@@ -142,6 +151,7 @@ impl StepStatus {
             4 => StepStatus::FallbackZero,
             6 => StepStatus::RtiStep,
             7 => StepStatus::Infeasible,
+            8 => StepStatus::HeldUncertain,
             _ => StepStatus::RejectedInput,
         }
     }
@@ -156,6 +166,7 @@ impl StepStatus {
             StepStatus::RejectedInput => "rejected_input",
             StepStatus::RtiStep => "rti_step",
             StepStatus::Infeasible => "infeasible",
+            StepStatus::HeldUncertain => "held_uncertain",
         }
     }
 }

@@ -11,6 +11,10 @@
 //! code runs in a deterministic in-process simulation and in real time.
 //! [`Plant::set_input`] and [`Plant::advance`] do not allocate.
 //!
+//! With `[plant.sensors]`, [`SensedPlant`] adds what a lab measures (a
+//! late, noisy tip tracker and a length encoder, [`sensors`]) and the
+//! [`estimator`] that turns it into the state the controller is given.
+//!
 //! Behind the `node` feature: the plant's process (`node`, `sprout-plant`)
 //! and the hardware bridge (`bridge`, `sprout-bridge`), which serves a real
 //! robot in the same role.
@@ -27,14 +31,20 @@ pub mod actuators;
 #[cfg(feature = "node")]
 pub mod bridge;
 pub mod disturbance;
+pub mod estimator;
 #[cfg(feature = "node")]
 pub mod node;
 pub mod robot;
+pub mod sensed;
+pub mod sensors;
 pub mod watchdog;
 
 pub use actuators::Actuators;
 pub use disturbance::Disturbance;
+pub use estimator::{Estimate, Estimator, EstimatorCounts};
 pub use robot::{ActuatorLimits, KinematicRobot, Robot};
+pub use sensed::SensedPlant;
+pub use sensors::{Measurement, Sensors};
 pub use watchdog::Watchdog;
 
 /// What the plant needs from a scenario.

@@ -136,6 +136,7 @@ pub fn run(req: &RunRequest) -> Result<(RunEnd, String)> {
         layout: req.scenario.layout(),
         samples,
         ended,
+        sensing: None,
     };
     let mut metrics = Metrics::compute(&req.scenario, &result);
     // The input message does not say which start a plan came from.

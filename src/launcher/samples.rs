@@ -47,6 +47,7 @@ pub fn samples(scenario: &Scenario, rec: &Recording) -> Vec<Sample> {
             q: state.q_shape(),
             p: state.p_vector(),
             p_ref: reference.position(t),
+            estimate: None,
             step: Some(step_report(input)),
         });
     }
@@ -64,6 +65,7 @@ pub fn samples(scenario: &Scenario, rec: &Recording) -> Vec<Sample> {
                 q: last.q_shape(),
                 p: last.p_vector(),
                 p_ref: reference.position(t),
+                estimate: None,
                 step: None,
             });
         }

@@ -11,4 +11,5 @@ mod monitor_frame;
 mod obstacles;
 mod plots;
 mod scenarios;
+mod sensing;
 mod sim;

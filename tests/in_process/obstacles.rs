@@ -48,8 +48,8 @@ fn the_default_is_whole_body_avoidance_with_the_tip_radius() {
     assert_eq!(scenario.body_radius(), 0.05);
     for name in sprout_common::builtin::NAMES {
         let s = Scenario::load(name).unwrap();
-        if s.layout().sections() > 1 || *name == "cluttered" {
-            continue; // not the report's: the planner scenes avoid with the body
+        if s.layout().sections() > 1 || ["cluttered", "obstacle-camera"].contains(name) {
+            continue; // not the report's: the planner and lab scenes avoid with the body
         }
         assert_eq!(
             s.avoid,
@@ -192,6 +192,7 @@ fn the_swept_clearance_sees_a_cut_between_two_clear_samples() {
             q: shape,
             p: kinematics::forward(&qv),
             p_ref: Vector3::zeros(),
+            estimate: None,
             step: None,
         }
     };

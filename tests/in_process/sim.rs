@@ -175,6 +175,7 @@ fn sample(t: f64, p: [f64; 3], p_ref: [f64; 3], step: Option<StepReport>) -> Sam
         q: shape_from3(&Vector3::new(1.0, 0.0, 0.0)),
         p: Vector3::from(p),
         p_ref: Vector3::from(p_ref),
+        estimate: None,
         step,
     }
 }
@@ -211,6 +212,7 @@ fn metrics_compute_uses_the_scenario_weights() {
         layout: SectionLayout::SINGLE,
         samples: synthetic(),
         ended: Ended::Completed,
+        sensing: None,
     };
     let m = Metrics::compute(&scenario, &run);
     assert_eq!(m.steps, 2);

@@ -12,12 +12,16 @@ use crate::types::{Bounds, Obstacle, ShapeBounds};
 mod controller;
 mod initial;
 pub mod planner;
+mod sensors;
 mod validate;
 
 pub use controller::{
     ControllerKind, ControllerSpec, InputPenalty, MultiStart, PredictionModel, QpSolver, SolveMode,
 };
 pub use initial::{InitialShape, PerSection};
+pub use sensors::{
+    EncoderSpec, EstimatorSpec, MAX_MEASUREMENT_AGE, SensorSpec, TrackerSpec,
+};
 
 /// Largest horizon a [`ReferenceWindow`](crate) can carry over IPC.
 pub const MAX_HORIZON: usize = 64;
@@ -218,6 +222,9 @@ pub struct PlantSpec {
     pub disturbance: Option<DisturbanceSpec>,
     /// How the actuators follow a command (lag, delay); ideal by default.
     pub actuators: ActuatorSpec,
+    /// What the plant measures and how it is estimated; none: the exact
+    /// configuration is published.
+    pub sensors: Option<SensorSpec>,
 }
 
 impl Default for PlantSpec {
@@ -227,6 +234,7 @@ impl Default for PlantSpec {
             watchdog_periods: 3.0,
             disturbance: None,
             actuators: ActuatorSpec::default(),
+            sensors: None,
         }
     }
 }

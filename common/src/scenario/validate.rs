@@ -433,6 +433,11 @@ fn plant(p: &PlantSpec, check: &Check) -> Result<(), ScenarioError> {
             return Err(check.bad("plant.disturbance.bias", "must be finite"));
         }
     }
+    if let Some(sensors) = &p.sensors {
+        sensors
+            .validate()
+            .map_err(|(key, problem)| check.bad(&key, problem))?;
+    }
     Ok(())
 }
 

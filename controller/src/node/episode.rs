@@ -76,6 +76,8 @@ pub(super) struct Episodes {
     pub bad_window: Condition,
     pub plan_lost: Condition,
     pub reference_ended: Condition,
+    /// The plant's estimate is too uncertain: holding u = 0.
+    pub uncertain: Condition,
     /// A goal run holding u = 0 away from the goal ([`StallWatch`]).
     stalled: Condition,
     stall: StallWatch,
@@ -100,6 +102,9 @@ impl Episodes {
             reference_ended: Condition::new("reference window exhausted, holding u = 0").waiting(
                 "waiting for the first reference window",
                 "first reference window received",
+            ),
+            uncertain: Condition::new(
+                "safety: the plant's estimate is too uncertain (tracker lost), holding u = 0",
             ),
             stall: StallWatch::default(),
             goal: scenario.stop_goal(),

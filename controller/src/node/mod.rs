@@ -26,7 +26,7 @@ use sprout_node::time::tight_timer_slack;
 use sprout_node::wait::wait_matching;
 use sprout_node::{Clock, ProcessArgs, open_role};
 
-use crate::{GrowthController, StepInput, StepStatus};
+use crate::{GrowthController, StepInput, StepStatus, UncertaintyHold};
 use episode::Episodes;
 pub use guard::{state_problem, window_problem};
 use wire::fill_input;
@@ -128,6 +128,8 @@ struct ControllerLoop<'a> {
     tips: Vec<Vector3<f64>>,
     path: PredictedPath,
     episodes: Episodes,
+    /// Holds u = 0 while the plant's estimate is uncertain.
+    hold: UncertaintyHold,
 }
 
 impl<'a> ControllerLoop<'a> {
@@ -183,6 +185,7 @@ impl<'a> ControllerLoop<'a> {
                 ..PredictedPath::EMPTY
             },
             episodes: Episodes::new(scenario),
+            hold: UncertaintyHold::default(),
         }
     }
 
@@ -355,14 +358,23 @@ impl<'a> ControllerLoop<'a> {
                 &mut self.reference.points,
             )?;
         }
-        let report = self.controller.step(&StepInput {
-            t,
-            q: state.q_shape(),
-            u_prev: self.u_prev,
-            window: &self.reference.points,
+        let uncertain = state.has(PlantFlags::ESTIMATE_UNCERTAIN);
+        self.episodes.uncertain.set(uncertain, t, || {
+            format!("state {} flagged ESTIMATE_UNCERTAIN", state.seq)
         });
+        let report = self.hold.step(
+            self.controller.as_mut(),
+            uncertain,
+            &StepInput {
+                t,
+                q: state.q_shape(),
+                u_prev: self.u_prev,
+                window: &self.reference.points,
+            },
+        );
         fill_input(&mut input, &report);
-        Ok((input, true))
+        // A held step has no plan of its own to publish.
+        Ok((input, report.status != StepStatus::HeldUncertain))
     }
 
     /// Publish the plan's first `planned` predicted tips for the state.

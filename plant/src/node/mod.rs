@@ -6,6 +6,7 @@
 
 mod episodes;
 mod realtime;
+mod served;
 
 use anyhow::{Result, anyhow, bail};
 use clap::Args;
@@ -17,7 +18,8 @@ use sprout_ipc::msg::{ControlInput, PlantState, now_ns, sections_ok};
 use sprout_node::wait::wait_matching;
 use sprout_node::{Clock, ProcessArgs, open_role, sched};
 
-use crate::{PlantConfig, SimulatedPlant};
+use crate::{PlantConfig, SensedPlant, SimulatedPlant};
+use served::Served;
 
 use realtime::plant_realtime;
 pub use realtime::serve_robot;
@@ -132,17 +134,30 @@ pub fn run_plant(args: &ProcessArgs, rate_hz: Option<f64>, wait: PlantWait) -> R
     let link = open_role("plant", &instance)?;
     let states = link.publisher::<PlantState>()?;
     let inputs = link.subscriber::<ControlInput>()?;
-    let config = PlantConfig::from_scenario(&scenario);
-    let mut plant = SimulatedPlant::new(&config, scenario.initial_shape());
     let disturbed = if scenario.plant.disturbance.is_some() {
         PlantFlags::DISTURBED
     } else {
         PlantFlags::NONE
     };
+    // With `[plant.sensors]` the states carry the estimator's q, not the
+    // simulator's.
+    let mut exact;
+    let mut sensed;
+    let plant: &mut dyn Served = match SensedPlant::from_scenario(&scenario) {
+        Some(p) => {
+            sensed = p;
+            &mut sensed
+        }
+        None => {
+            let config = PlantConfig::from_scenario(&scenario);
+            exact = SimulatedPlant::new(&config, scenario.initial_shape());
+            &mut exact
+        }
+    };
     match args.clock {
-        Clock::Lockstep => plant_lockstep(
-            args, &scenario, &link, &states, &inputs, &mut plant, disturbed,
-        ),
+        Clock::Lockstep => {
+            plant_lockstep(args, &scenario, &link, &states, &inputs, plant, disturbed)
+        }
         Clock::Realtime => {
             let rate = rate_hz.unwrap_or(scenario.plant.rate_hz);
             plant_realtime(
@@ -151,7 +166,7 @@ pub fn run_plant(args: &ProcessArgs, rate_hz: Option<f64>, wait: PlantWait) -> R
                 &link,
                 &states,
                 &inputs,
-                &mut plant,
+                plant,
                 disturbed,
                 rate,
                 wait,
@@ -167,7 +182,7 @@ fn plant_lockstep(
     link: &Link,
     states: &Publisher<PlantState>,
     inputs: &Subscriber<ControlInput>,
-    plant: &mut SimulatedPlant,
+    plant: &mut dyn Served,
     disturbed: PlantFlags,
 ) -> Result<()> {
     let ts = scenario.ts;
@@ -186,11 +201,11 @@ fn plant_lockstep(
         }
         let t = k as f64 * ts;
         sprout_node::log::set_sim_time(t);
-        let q = plant.configuration();
-        let p = plant.tip_position();
-        let at_goal = goal.is_some_and(|g| (p - g).norm() < scenario.goal_tolerance);
+        let (q, p, sensed) = plant.published();
+        let tip = plant.true_tip();
+        let at_goal = goal.is_some_and(|g| (tip - g).norm() < scenario.goal_tolerance);
         let last = at_goal || k == steps;
-        let mut state = step.state(k as u64 + 1, t, &layout, &q, &p, disturbed);
+        let mut state = step.state(k as u64 + 1, t, &layout, &q, &p, disturbed | sensed);
         if last {
             state.raise(PlantFlags::FINAL);
         }

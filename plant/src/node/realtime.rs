@@ -10,6 +10,7 @@ use sprout_node::time::{sim_time_at, sleep_until, stamp_at, tight_timer_slack};
 use sprout_node::{ProcessArgs, open_role, sched};
 
 use super::episodes::Episodes;
+use super::served::Served;
 use super::{FIFO_REST_NS, LastStep, PlantWait, commanded};
 use crate::{Plant, Robot, Watchdog};
 use sprout_common::takeover::{Admission, InputGate};
@@ -70,13 +71,13 @@ pub fn serve_robot<R: Robot>(
 /// than `receipt + watchdog` — no simulated instant is ever driven by an
 /// input older than the rule.
 #[allow(clippy::too_many_arguments)]
-pub(super) fn plant_realtime<R: Robot>(
+pub(super) fn plant_realtime(
     args: &ProcessArgs,
     scenario: &Scenario,
     link: &Link,
     states: &Publisher<PlantState>,
     inputs: &Subscriber<ControlInput>,
-    plant: &mut Plant<R>,
+    plant: &mut dyn Served,
     disturbed: PlantFlags,
     rate_hz: f64,
     wait: PlantWait,
@@ -105,13 +106,13 @@ pub(super) fn plant_realtime<R: Robot>(
         format_args!(
             "plant {rate_hz} Hz, controller period {} s, watchdog {:.3} s, duration {} s",
             scenario.ts,
-            plant.watchdog().timeout(),
+            plant.watchdog_timeout(),
             scenario.duration
         ),
     );
     let mut taking = Taking {
-        episodes: Episodes::new(plant.watchdog().timeout()),
-        gate: InputGate::new(plant.watchdog().timeout()),
+        episodes: Episodes::new(plant.watchdog_timeout()),
+        gate: InputGate::new(plant.watchdog_timeout()),
     };
     tight_timer_slack();
     sleep_until(clock.epoch, 0.0);
@@ -120,13 +121,13 @@ pub(super) fn plant_realtime<R: Robot>(
             bail!("plant: terminated");
         }
         let t = tick_no as f64 * dt;
-        let q = plant.configuration();
-        let p = plant.tip_position();
-        let stale = plant.robot().measurement_stale();
+        let (q, p, sensed) = plant.published();
+        let tip = plant.true_tip();
+        let stale = plant.stale();
         taking.episodes.device(stale, t);
-        let at_goal = !stale && goal.is_some_and(|g| (p - g).norm() < scenario.goal_tolerance);
+        let at_goal = !stale && goal.is_some_and(|g| (tip - g).norm() < scenario.goal_tolerance);
         let last = at_goal || t >= duration - 0.5 * dt;
-        let mut state = step.state(tick_no + 1, t, &layout, &q, &p, disturbed);
+        let mut state = step.state(tick_no + 1, t, &layout, &q, &p, disturbed | sensed);
         if stale {
             // A bridge without a current measurement: the device is stopped
             // (or unreachable); say so rather than pass old q off as new.
@@ -189,11 +190,11 @@ struct Taking {
 /// event rather than the clock, so a new input is taken the moment it
 /// arrives: the part of the tick before it runs on the old input (exact
 /// ZOH either way).
-fn integrate_tick<R: Robot>(
+fn integrate_tick(
     clock: &TickClock,
     t: f64,
     inputs: &Subscriber<ControlInput>,
-    plant: &mut Plant<R>,
+    plant: &mut dyn Served,
     step: &mut LastStep,
     taking: &mut Taking,
     on_input: &mut dyn FnMut(&ControlInput, u64),

@@ -1,0 +1,199 @@
+//! Simulated lab sensors (`[plant.sensors]`): a tip tracker that captures
+//! the true tip at its frame rate and delivers each frame `latency` later,
+//! with Gaussian noise, lost frames and wrong blobs; a length encoder on
+//! `s`. Seeded (ChaCha8), so a run is reproducible. No allocation after
+//! construction: frames in flight wait in a fixed ring.
+
+use nalgebra::Vector3;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal, StandardUniform};
+use sprout_common::scenario::SensorSpec;
+use sprout_common::sections::{SectionLayout, Shape, shape_tip};
+
+/// One raw measurement, stamped with its capture time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Measurement {
+    /// A tip position from the tracker (m), captured at `captured` (s).
+    Tip {
+        /// Capture time (s, the run's clock).
+        captured: f64,
+        /// Measured tip position (m).
+        p: Vector3<f64>,
+    },
+    /// The everted length from the encoder (m).
+    Length {
+        /// Capture time (s).
+        captured: f64,
+        /// Measured `s` (m).
+        s: f64,
+    },
+}
+
+impl Measurement {
+    /// When it was captured (s).
+    pub fn captured(&self) -> f64 {
+        match *self {
+            Measurement::Tip { captured, .. } | Measurement::Length { captured, .. } => captured,
+        }
+    }
+}
+
+/// Frames that may be in flight at once (a 120 Hz tracker 2 s late plus a
+/// 1 kHz encoder fits many times over).
+const IN_FLIGHT: usize = 4096;
+
+/// What the sensors did, for the run's summary.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SensorCounts {
+    /// Tip frames delivered (wrong blobs included).
+    pub tip_frames: u64,
+    /// Tip frames lost (dropouts).
+    pub tip_lost: u64,
+    /// Wrong blobs delivered.
+    pub outliers: u64,
+    /// Encoder readings delivered.
+    pub lengths: u64,
+}
+
+/// The simulated tracker and encoder of one robot.
+#[derive(Debug, Clone)]
+pub struct Sensors {
+    spec: SensorSpec,
+    layout: SectionLayout,
+    rng: ChaCha8Rng,
+    /// Index of the next tracker frame (captured at k / rate) and encoder
+    /// reading.
+    next_frame: u64,
+    next_reading: u64,
+    /// The next scripted wrong blob's index (at k · outlier_every).
+    next_outlier: u64,
+    /// (arrival time, measurement), in arrival order.
+    flight: Box<[(f64, Measurement)]>,
+    head: usize,
+    len: usize,
+    counts: SensorCounts,
+}
+
+impl Sensors {
+    /// The sensors of `spec` on a robot of `layout`; the first frame and
+    /// reading are captured at t = 0.
+    pub fn new(spec: &SensorSpec, layout: SectionLayout) -> Self {
+        let filler = (0.0, Measurement::Length { captured: 0.0, s: 0.0 });
+        Self {
+            spec: spec.clone(),
+            layout,
+            rng: ChaCha8Rng::seed_from_u64(spec.seed),
+            next_frame: 0,
+            next_reading: 0,
+            next_outlier: 1,
+            flight: vec![filler; IN_FLIGHT].into_boxed_slice(),
+            head: 0,
+            len: 0,
+            counts: SensorCounts::default(),
+        }
+    }
+
+    /// What was delivered and lost so far.
+    pub fn counts(&self) -> SensorCounts {
+        self.counts
+    }
+
+    /// The next time (s) a frame or reading is due, so a simulation can
+    /// stop there.
+    pub fn next_capture(&self) -> f64 {
+        let frame = self.next_frame as f64 / self.spec.tracker.rate_hz;
+        match &self.spec.encoder {
+            Some(e) => frame.min(self.next_reading as f64 / e.rate_hz),
+            None => frame,
+        }
+    }
+
+    /// Capture every frame and reading due by `t` (s) from the true
+    /// configuration `q` at `t` (call at least once per frame period).
+    pub fn capture(&mut self, t: f64, q: &Shape) {
+        let eps = 1e-9;
+        let tr = self.spec.tracker.clone();
+        while self.next_frame as f64 / tr.rate_hz <= t + eps {
+            self.next_frame += 1;
+            let lost = tr.dropouts.iter().any(|w| (w[0]..=w[1]).contains(&t))
+                || (tr.dropout_probability > 0.0 && self.uniform() < tr.dropout_probability);
+            if lost {
+                self.counts.tip_lost += 1;
+                continue;
+            }
+            let mut p = shape_tip(&self.layout, q) + self.normal3() * tr.noise;
+            // Drawn for every frame, so wrong blobs do not shift the noise
+            // of the frames after them.
+            let blob = self.normal3().normalize() * tr.outlier_size;
+            let scripted = tr.outlier_every > 0.0
+                && t + eps >= self.next_outlier as f64 * tr.outlier_every;
+            if scripted {
+                self.next_outlier = ((t + eps) / tr.outlier_every).floor() as u64 + 1;
+            }
+            let random =
+                tr.outlier_probability > 0.0 && self.uniform() < tr.outlier_probability;
+            if scripted || random {
+                p += blob;
+                self.counts.outliers += 1;
+            }
+            self.counts.tip_frames += 1;
+            self.send(t + tr.latency, Measurement::Tip { captured: t, p });
+        }
+        if let Some(e) = self.spec.encoder {
+            while self.next_reading as f64 / e.rate_hz <= t + eps {
+                self.next_reading += 1;
+                let s = q[0] + self.normal() * e.noise;
+                self.counts.lengths += 1;
+                self.send(t + e.latency, Measurement::Length { captured: t, s });
+            }
+        }
+    }
+
+    /// The next measurement that has arrived by `t` (s), in arrival order.
+    pub fn deliver(&mut self, t: f64) -> Option<Measurement> {
+        // The ring is sorted by arrival: every sensor has one latency.
+        let mut best = None;
+        for i in 0..self.len {
+            let slot = (self.head + i) % IN_FLIGHT;
+            let (arrival, _) = self.flight[slot];
+            if arrival <= t + 1e-9 && best.is_none_or(|(a, _)| arrival < a) {
+                best = Some((arrival, i));
+            }
+        }
+        let (_, i) = best?;
+        let slot = (self.head + i) % IN_FLIGHT;
+        let m = self.flight[slot].1;
+        // Close the gap: move the older entries up by one.
+        for j in (0..i).rev() {
+            let from = (self.head + j) % IN_FLIGHT;
+            let to = (self.head + j + 1) % IN_FLIGHT;
+            self.flight[to] = self.flight[from];
+        }
+        self.head = (self.head + 1) % IN_FLIGHT;
+        self.len -= 1;
+        Some(m)
+    }
+
+    fn send(&mut self, arrival: f64, m: Measurement) {
+        if self.len == IN_FLIGHT {
+            // Far beyond any rate × latency a scenario allows: the oldest
+            // frame is lost rather than the ring growing.
+            self.head = (self.head + 1) % IN_FLIGHT;
+            self.len -= 1;
+        }
+        let slot = (self.head + self.len) % IN_FLIGHT;
+        self.flight[slot] = (arrival, m);
+        self.len += 1;
+    }
+
+    fn uniform(&mut self) -> f64 {
+        StandardUniform.sample(&mut self.rng)
+    }
+    fn normal(&mut self) -> f64 {
+        StandardNormal.sample(&mut self.rng)
+    }
+    fn normal3(&mut self) -> Vector3<f64> {
+        Vector3::new(self.normal(), self.normal(), self.normal())
+    }
+}

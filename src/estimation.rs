@@ -1,0 +1,66 @@
+//! How well the estimator saw the robot in a run with `[plant.sensors]`:
+//! the estimated tip against the true one at every sample, and what the
+//! sensors and the estimator counted.
+
+use serde::Serialize;
+use sprout_common::sections::shape_tip;
+
+use crate::metrics::{Percentiles, percentiles};
+use crate::sim::SimResult;
+
+/// The estimator's accuracy and its counts over one run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct EstimationMetrics {
+    /// ‖fk(q̂) − fk(q)‖ over the samples (m).
+    pub tip_error_m: Percentiles,
+    /// |ŝ − s| over the samples (m).
+    pub length_error_m: Percentiles,
+    /// Tip frames delivered by the tracker (wrong blobs included).
+    pub tip_frames: u64,
+    /// Tip frames lost (dropouts).
+    pub tip_frames_lost: u64,
+    /// Wrong blobs the tracker delivered.
+    pub outliers_sent: u64,
+    /// Measurements the estimator's gate rejected.
+    pub rejected: u64,
+    /// Measurements dropped as bad input (not finite, future, out of
+    /// order, too old).
+    pub dropped: u64,
+    /// Tip frames fused.
+    pub tips_fused: u64,
+    /// Length readings fused.
+    pub lengths_fused: u64,
+    /// Times the controller began holding still on an uncertain estimate.
+    pub hold_episodes: u64,
+    /// Steps held.
+    pub held_steps: u64,
+}
+
+impl EstimationMetrics {
+    /// The run's figures; `None` without `[plant.sensors]`.
+    pub fn compute(run: &SimResult) -> Option<Self> {
+        let sensing = run.sensing?;
+        let mut tip = Vec::with_capacity(run.samples.len());
+        let mut length = Vec::with_capacity(run.samples.len());
+        for s in &run.samples {
+            if let Some(q_hat) = &s.estimate {
+                tip.push((shape_tip(&run.layout, q_hat) - s.p).norm());
+                length.push((q_hat[0] - s.q[0]).abs());
+            }
+        }
+        let e = sensing.estimator;
+        Some(Self {
+            tip_error_m: percentiles(&mut tip),
+            length_error_m: percentiles(&mut length),
+            tip_frames: sensing.sensors.tip_frames,
+            tip_frames_lost: sensing.sensors.tip_lost,
+            outliers_sent: sensing.sensors.outliers,
+            rejected: e.rejected,
+            dropped: e.dropped(),
+            tips_fused: e.tips_fused,
+            lengths_fused: e.lengths_fused,
+            hold_episodes: sensing.hold_episodes,
+            held_steps: sensing.held_steps,
+        })
+    }
+}

@@ -1,0 +1,122 @@
+//! Runs on what a lab measures (`[plant.sensors]`): the controller is given
+//! the estimator's state from a late, noisy tip tracker and a length
+//! encoder; the metrics are of the true robot.
+
+use sprout::metrics::Metrics;
+use sprout::{Ended, SimResult, build_controller, simulate};
+use sprout_common::Scenario;
+use sprout_controller::StepStatus;
+
+fn run(scenario: &Scenario) -> (SimResult, Metrics) {
+    let mut controller = build_controller(scenario).unwrap();
+    let run = simulate(scenario, controller.as_mut());
+    let metrics = Metrics::compute(scenario, &run);
+    (run, metrics)
+}
+
+/// The scenario with exact measurements (its actuators kept).
+fn ideal(scenario: &Scenario) -> Scenario {
+    let mut s = scenario.clone();
+    s.plant.sensors = None;
+    s
+}
+
+#[test]
+fn tracking_camera_tracks_as_well_as_exact_measurements() {
+    let scenario = Scenario::load("tracking-camera").unwrap();
+    let (_, sensed) = run(&scenario);
+    let (_, exact) = run(&ideal(&scenario));
+    let e = sensed.estimation.expect("a sensed run has estimation metrics");
+    assert!(exact.estimation.is_none());
+    let ratio = sensed.tip_rmse_m / exact.tip_rmse_m;
+    assert!(
+        (ratio - 1.0).abs() <= 0.10,
+        "tip RMSE {} vs {} with exact measurements",
+        sensed.tip_rmse_m,
+        exact.tip_rmse_m
+    );
+    assert!(
+        e.tip_error_m.p99 <= 0.005,
+        "estimator tip error p99 {} m",
+        e.tip_error_m.p99
+    );
+    // Every frame of the 40 s run at 30 Hz went through the filter.
+    assert_eq!(e.tip_frames, 1201);
+    assert!(e.tips_fused >= 1190, "{e:?}");
+    assert_eq!((e.rejected, e.dropped, e.hold_episodes), (0, 0, 0));
+}
+
+#[test]
+fn obstacle_camera_reaches_the_goal_with_the_true_body_clear() {
+    let scenario = Scenario::load("obstacle-camera").unwrap();
+    let (run, m) = run(&scenario);
+    assert_eq!(run.ended, Ended::GoalReached);
+    let clearance = m.min_body_clearance_m.unwrap();
+    assert!(clearance >= -1e-4, "true body clearance {clearance} m");
+    let swept = m.min_swept_body_clearance_m.unwrap();
+    assert!(swept >= -1e-4, "true body clearance between samples {swept} m");
+}
+
+#[test]
+fn a_wrong_blob_every_two_seconds_is_rejected_and_leaves_the_input_alone() {
+    let clean = Scenario::load("tracking-camera").unwrap();
+    let mut scenario = clean.clone();
+    let tracker = &mut scenario.plant.sensors.as_mut().unwrap().tracker;
+    tracker.outlier_every = 2.0;
+    tracker.outlier_size = 0.5;
+    let (with, m) = run(&scenario);
+    let (without, _) = run(&clean);
+    let e = m.estimation.unwrap();
+    // One per 2 s of the 40 s run (t = 2, 4, …, 40); each rejected but the
+    // last, captured at the run's final instant and delivered after it.
+    assert_eq!(e.outliers_sent, 20);
+    assert_eq!(e.rejected, 19, "{e:?}");
+    // The wrong blobs replace frames (the noise stream is the same), so the
+    // runs differ only by the frames lost: no jump in the input.
+    let jump = with
+        .samples
+        .iter()
+        .zip(&without.samples)
+        .filter_map(|(a, b)| Some((a.step?.u - b.step?.u).amax()))
+        .fold(0.0, f64::max);
+    assert!(jump < 0.01, "input moved by {jump} against the clean run");
+}
+
+#[test]
+fn a_lost_tracker_stops_growth_within_a_period_and_resumes_after() {
+    let mut scenario = Scenario::load("tracking-camera").unwrap();
+    let (from, to) = (10.0, 11.0);
+    let spec = scenario.plant.sensors.as_mut().unwrap();
+    spec.tracker.dropouts = vec![[from, to]];
+    let lost_after = spec.lost_after();
+    let (run, m) = run(&scenario);
+    let e = m.estimation.unwrap();
+    assert_eq!(e.hold_episodes, 1, "{e:?}");
+    let ts = scenario.ts;
+    let held: Vec<f64> = run
+        .samples
+        .iter()
+        .filter(|s| s.step.is_some_and(|r| r.status == StepStatus::HeldUncertain))
+        .map(|s| s.t)
+        .collect();
+    let (first, last) = (held[0], *held.last().unwrap());
+    // The estimate is flagged once the newest frame (captured just before
+    // `from`) is `lost_after` old; the next sample holds.
+    assert!(
+        first <= from + lost_after + ts + 1e-9,
+        "first held step at {first} s (lost at {from} s, flagged after {lost_after} s)"
+    );
+    for s in run.samples.iter().filter(|s| (first..=last).contains(&s.t)) {
+        let r = s.step.unwrap();
+        assert_eq!(r.status, StepStatus::HeldUncertain, "t = {}", s.t);
+        assert_eq!(r.u[0], 0.0, "growth stopped at t = {}", s.t);
+    }
+    // The first frame after the dropout arrives `latency` later; control
+    // resumes within two periods of the dropout's end.
+    assert!(
+        last + ts <= to + 2.0 * ts + 1e-9,
+        "held until {last} s, the tracker is back at {to} s"
+    );
+    let resumed = run.samples.iter().find(|s| s.t > last).unwrap();
+    assert_ne!(resumed.step.unwrap().status, StepStatus::HeldUncertain);
+}

@@ -12,8 +12,9 @@
 //! - **Measurements** (`tip = fk(q)`, `s`): fused in capture-time order. A
 //!   late one goes back to its capture time: the filter keeps an *anchor*
 //!   (every measurement older than `max_age` fused) and the measurements
-//!   newer than that; a late arrival refuses the current estimate from the
-//!   anchor through them in order, then predicts to the present.
+//!   newer than that; a late arrival re-fuses the current estimate from the
+//!   anchor through them in order, then predicts to the present (one newer
+//!   than everything fused is simply fused into the current estimate).
 //! - **Gate**: a measurement whose squared Mahalanobis distance from the
 //!   prediction exceeds `gate` is rejected (counted once, when it leaves
 //!   the span a late one may still revise).
@@ -275,7 +276,16 @@ impl Estimator {
         }
         self.pending[i] = *m;
         self.pending_len += 1;
-        self.dirty = true;
+        if !self.dirty && c >= self.current.t {
+            // Newer than everything fused: the current estimate takes it as
+            // it is, no refusal from the anchor needed.
+            let mut f = self.current;
+            self.predict(&mut f, c);
+            self.update(&mut f, m);
+            self.current = f;
+        } else {
+            self.dirty = true;
+        }
         Verdict::Taken
     }
 

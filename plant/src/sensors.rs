@@ -113,32 +113,34 @@ impl Sensors {
     /// configuration `q` at `t` (call at least once per frame period).
     pub fn capture(&mut self, t: f64, q: &Shape) {
         let eps = 1e-9;
-        let tr = self.spec.tracker.clone();
-        while self.next_frame as f64 / tr.rate_hz <= t + eps {
+        let rate = self.spec.tracker.rate_hz;
+        while self.next_frame as f64 / rate <= t + eps {
             self.next_frame += 1;
-            let lost = tr.dropouts.iter().any(|w| (w[0]..=w[1]).contains(&t))
-                || (tr.dropout_probability > 0.0 && self.uniform() < tr.dropout_probability);
+            let tr = &self.spec.tracker;
+            let (noise, size, every, latency) =
+                (tr.noise, tr.outlier_size, tr.outlier_every, tr.latency);
+            let (p_lost, p_blob) = (tr.dropout_probability, tr.outlier_probability);
+            let occluded = tr.dropouts.iter().any(|w| (w[0]..=w[1]).contains(&t));
+            let lost = occluded || (p_lost > 0.0 && self.uniform() < p_lost);
             if lost {
                 self.counts.tip_lost += 1;
                 continue;
             }
-            let mut p = shape_tip(&self.layout, q) + self.normal3() * tr.noise;
+            let mut p = shape_tip(&self.layout, q) + self.normal3() * noise;
             // Drawn for every frame, so wrong blobs do not shift the noise
             // of the frames after them.
-            let blob = self.normal3().normalize() * tr.outlier_size;
-            let scripted = tr.outlier_every > 0.0
-                && t + eps >= self.next_outlier as f64 * tr.outlier_every;
+            let blob = self.normal3().normalize() * size;
+            let scripted = every > 0.0 && t + eps >= self.next_outlier as f64 * every;
             if scripted {
-                self.next_outlier = ((t + eps) / tr.outlier_every).floor() as u64 + 1;
+                self.next_outlier = ((t + eps) / every).floor() as u64 + 1;
             }
-            let random =
-                tr.outlier_probability > 0.0 && self.uniform() < tr.outlier_probability;
+            let random = p_blob > 0.0 && self.uniform() < p_blob;
             if scripted || random {
                 p += blob;
                 self.counts.outliers += 1;
             }
             self.counts.tip_frames += 1;
-            self.send(t + tr.latency, Measurement::Tip { captured: t, p });
+            self.send(t + latency, Measurement::Tip { captured: t, p });
         }
         if let Some(e) = self.spec.encoder {
             while self.next_reading as f64 / e.rate_hz <= t + eps {

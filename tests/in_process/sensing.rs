@@ -120,3 +120,33 @@ fn a_lost_tracker_stops_growth_within_a_period_and_resumes_after() {
     let resumed = run.samples.iter().find(|s| s.t > last).unwrap();
     assert_ne!(resumed.step.unwrap().status, StepStatus::HeldUncertain);
 }
+
+#[test]
+fn bad_sensor_keys_exit_2_naming_the_key() {
+    let camera = include_str!("../../scenarios/tracking-camera.toml");
+    let cases = [
+        ("rate_hz = 30.0", "rate_hz = -30.0", "plant.sensors.tracker.rate_hz"),
+        ("latency = 0.05", "latency = 5.0", "plant.sensors.tracker.latency"),
+        ("noise = 0.002", "noise = nan", "plant.sensors.tracker.noise"),
+        ("noise = 0.002", "noise = 0.002\noutlier_probability = 1.5", "plant.sensors.tracker.outlier_probability"),
+        ("noise = 0.002", "noise = 0.002\ndropouts = [[3.0, 2.0]]", "plant.sensors.tracker.dropouts"),
+        ("noise = 0.0005", "noise = -0.001", "plant.sensors.encoder.noise"),
+        ("noise = 0.002", "noise = 0.002\nblob = 1", "blob"),
+    ];
+    let dir = crate::support::tmp("sensing-bad-keys");
+    for (from, to, key) in cases {
+        assert!(camera.contains(from));
+        std::fs::write(dir.join("bad.toml"), camera.replacen(from, to, 1)).unwrap();
+        let (file, out) = (dir.join("bad.toml"), dir.join("out"));
+        let args = ["sim", file.to_str().unwrap(), "--no-plots", "--out", out.to_str().unwrap()];
+        let out = crate::support::run(&dir, &args, std::time::Duration::from_secs(60));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{to}: {err}");
+        assert!(err.contains(key), "{to}: the error names {key}: {err}");
+    }
+    // An estimator key of its own table.
+    let text = format!("{camera}\n[plant.sensors.estimator]\ngate = 0\n");
+    let scenario = Scenario::from_toml(&text, "camera");
+    let err = scenario.unwrap_err().to_string();
+    assert!(err.contains("plant.sensors.estimator.gate"), "{err}");
+}

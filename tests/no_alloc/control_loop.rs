@@ -232,3 +232,40 @@ fn plant_ticks_allocate_nothing() {
     );
     assert_eq!((counts.allocs, counts.reallocs), (0, 0));
 }
+
+/// The plant seen through its sensors: tracker frames captured and
+/// delivered late, lengths, wrong blobs rejected, a dropout coasted
+/// through, bad measurements dropped — the estimator fusing all of it.
+#[test]
+fn sensed_plant_and_its_estimator_allocate_nothing() {
+    let mut scenario = Scenario::load("tracking-camera").unwrap();
+    let spec = scenario.plant.sensors.as_mut().unwrap();
+    spec.tracker.outlier_every = 2.0;
+    spec.tracker.dropout_probability = 0.05;
+    spec.tracker.dropouts = vec![[30.0, 31.0]];
+    let mut plant = sprout_plant::SensedPlant::new(&scenario, scenario.plant.sensors.as_ref().unwrap());
+    let u = sprout_common::sections::shape_from3(&Vector3::new(0.01, 0.01, -0.02));
+    let ts = scenario.ts;
+    plant.set_input(&u, 0.0);
+    plant.advance(ts, 0.0);
+    let ((), counts) = counted(|| {
+        for k in 1..STEPS {
+            let t = k as f64 * ts;
+            plant.set_input(&u, t);
+            plant.advance(ts, t);
+            let nan = sprout_plant::Measurement::Length {
+                captured: t,
+                s: f64::NAN,
+            };
+            plant.estimator_mut().observe(&nan, t + ts);
+            assert!(plant.estimate().q.iter().all(|v| v.is_finite()));
+        }
+    });
+    let e = plant.estimator_counts();
+    println!(
+        "sensed plant: {} periods, {} frames fused, {} rejected, {} dropped: {} allocations, {} reallocations",
+        STEPS, e.tips_fused, e.rejected, e.dropped(), counts.allocs, counts.reallocs
+    );
+    assert!(e.rejected >= 40 && e.dropped() >= 999, "{e:?}");
+    assert_eq!((counts.allocs, counts.reallocs), (0, 0));
+}

@@ -154,7 +154,8 @@ impl Sensors {
 
     /// The next measurement that has arrived by `t` (s), in arrival order.
     pub fn deliver(&mut self, t: f64) -> Option<Measurement> {
-        // The ring is sorted by arrival: every sensor has one latency.
+        // Each sensor's frames arrive in order, but two sensors of
+        // different latency interleave: take the earliest arrival.
         let mut best = None;
         for i in 0..self.len {
             let slot = (self.head + i) % IN_FLIGHT;

@@ -124,6 +124,8 @@ fn flag_table_matches_plant_flags() {
         ("DISTURBED", PlantFlags::DISTURBED),
         ("FINAL", PlantFlags::FINAL),
         ("DEVICE_STALE", PlantFlags::DEVICE_STALE),
+        ("ESTIMATED", PlantFlags::ESTIMATED),
+        ("ESTIMATE_UNCERTAIN", PlantFlags::ESTIMATE_UNCERTAIN),
     ];
     let rows: Vec<Vec<String>> = DOC
         .lines()

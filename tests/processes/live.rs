@@ -320,3 +320,48 @@ fn run_writes_csv_summary_and_plots() {
         assert_eq!(rows as u64, sum[key].as_u64().unwrap(), "{file}");
     }
 }
+
+/// With `[plant.sensors]` the plant process publishes its estimator's
+/// state: a lockstep run gives the controller exactly the estimate of
+/// `sprout sim` (its `est_*` columns) and answers with the same inputs.
+#[test]
+fn lockstep_obstacle_camera_publishes_the_sims_estimate() {
+    let scenario = "obstacle-camera";
+    let dir = tmp(scenario);
+    let (sim_dir, run_dir) = (dir.join("sim"), dir.join("run"));
+    let sim_args = ["sim", scenario, "--no-plots", "--out", sim_dir.to_str().unwrap()];
+    run_ok(&dir, &sim_args, Duration::from_secs(120));
+    let instance = instance(scenario);
+    let run_args = [
+        "run", scenario, "--clock", "lockstep", "--quiet", "--no-plots", "--instance", &instance,
+        "--out", run_dir.to_str().unwrap(),
+    ];
+    run_ok(&dir, &run_args, Duration::from_secs(180));
+    let rows = |d: &std::path::Path| {
+        let text = std::fs::read_to_string(d.join("trajectory.csv")).unwrap();
+        let mut lines = text.lines();
+        let header: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();
+        let rows: Vec<Vec<String>> = lines
+            .map(|l| l.split(',').map(String::from).collect())
+            .collect();
+        (header, rows)
+    };
+    let ((hs, sim), (hr, run)) = (rows(&sim_dir), rows(&run_dir));
+    assert_eq!(sim.len(), run.len(), "same samples");
+    let col = |h: &[String], name: &str| h.iter().position(|c| c == name).unwrap();
+    for (a, b) in sim.iter().zip(&run) {
+        for (est, q) in [("est_s", "s"), ("est_theta", "theta"), ("est_phi", "phi")] {
+            let x: f64 = a[col(&hs, est)].parse().unwrap();
+            let y: f64 = b[col(&hr, q)].parse().unwrap();
+            assert!((x - y).abs() <= 1e-9, "{est} {x} vs published {q} {y}");
+        }
+        for u in ["u_s", "u_theta", "u_phi"] {
+            let (x, y) = (&a[col(&hs, u)], &b[col(&hr, u)]);
+            if !x.is_empty() {
+                let (x, y): (f64, f64) = (x.parse().unwrap(), y.parse().unwrap());
+                assert!((x - y).abs() <= 1e-9, "{u} {x} vs {y}");
+            }
+        }
+    }
+    assert_eq!(summary(&sim_dir)["ended"], summary(&run_dir)["ended"]);
+}

@@ -82,8 +82,9 @@ pub struct EstimatorSpec {
     /// √s), applied to every section: how far the robot may drift from the
     /// model of the inputs sent.
     pub process_noise: [f64; 3],
-    /// A tip frame whose squared Mahalanobis distance from the prediction
-    /// exceeds this is rejected as an outlier (χ²₃ at 0.999: 16.27).
+    /// A measurement (tip frame or length reading) whose squared
+    /// Mahalanobis distance from the prediction exceeds this is rejected as
+    /// an outlier (χ²₃ at 0.999: 16.27, the tip frame's three axes).
     pub gate: f64,
     /// The estimate is flagged uncertain once the newest accepted tip frame
     /// is older than this (s); default: the tracker's latency + 3 frames.

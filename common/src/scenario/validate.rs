@@ -437,6 +437,22 @@ fn plant(p: &PlantSpec, check: &Check) -> Result<(), ScenarioError> {
         sensors
             .validate()
             .map_err(|(key, problem)| check.bad(&key, problem))?;
+        // Frames are captured at plant ticks: a faster sensor would stamp
+        // two frames with one time.
+        let rates = [
+            ("plant.sensors.tracker.rate_hz", Some(sensors.tracker.rate_hz)),
+            ("plant.sensors.encoder.rate_hz", sensors.encoder.map(|e| e.rate_hz)),
+        ];
+        for (key, rate) in rates {
+            if let Some(r) = rate
+                && r > p.rate_hz
+            {
+                return Err(check.bad(
+                    key,
+                    format!("{r} Hz is faster than the plant's {} Hz (plant.rate_hz)", p.rate_hz),
+                ));
+            }
+        }
     }
     Ok(())
 }

@@ -89,7 +89,7 @@ pub struct Sensing {
 
 /// The plant of a run: exact, or seen through its sensors.
 enum RunPlant {
-    Exact(SimulatedPlant),
+    Exact(Box<SimulatedPlant>),
     Sensed(Box<SensedPlant>),
 }
 
@@ -97,10 +97,10 @@ impl RunPlant {
     fn new(scenario: &Scenario) -> Self {
         match SensedPlant::from_scenario(scenario) {
             Some(p) => RunPlant::Sensed(Box::new(p)),
-            None => RunPlant::Exact(SimulatedPlant::new(
+            None => RunPlant::Exact(Box::new(SimulatedPlant::new(
                 &PlantConfig::from_scenario(scenario),
                 scenario.initial_shape(),
-            )),
+            ))),
         }
     }
     fn exact(&self) -> &SimulatedPlant {

@@ -63,9 +63,14 @@ fn main() {
             let start = Instant::now();
             plant.advance(dt, t);
             let us = start.elapsed().as_secs_f64() * 1e6;
-            let arrived = plant.sensor_counts() != sensed_before || plant.estimator_counts() != before;
+            let arrived =
+                plant.sensor_counts() != sensed_before || plant.estimator_counts() != before;
             if k > 1000 {
-                if arrived { arriving.push(us) } else { quiet.push(us) }
+                if arrived {
+                    arriving.push(us)
+                } else {
+                    quiet.push(us)
+                }
             }
         }
         println!("{sections} section(s), 1 kHz ticks, tracker 30 Hz 50 ms late, encoder 100 Hz:");

@@ -171,9 +171,7 @@ impl Estimator {
             _ => 0.0,
         });
         let max_age = spec.max_age();
-        let rates = plant.rate_hz
-            + spec.tracker.rate_hz
-            + spec.encoder.map_or(0.0, |e| e.rate_hz);
+        let rates = plant.rate_hz + spec.tracker.rate_hz + spec.encoder.map_or(0.0, |e| e.rate_hz);
         let capacity = ((max_age + 1.0) * 2.0 * rates).ceil() as usize + 64;
         let model_config = PlantConfig {
             disturbance: None,
@@ -191,7 +189,10 @@ impl Estimator {
         };
         let mut history = vec![(t0, q0); capacity].into_boxed_slice();
         history[0] = (t0, q0);
-        let filler = Measurement::Length { captured: 0.0, s: 0.0 };
+        let filler = Measurement::Length {
+            captured: 0.0,
+            s: 0.0,
+        };
         Self {
             model: Model {
                 layout,
@@ -399,7 +400,11 @@ impl Estimator {
             }
         }
         let (a, b) = (at(lo), at(hi));
-        let w = if b.0 > a.0 { (t - a.0) / (b.0 - a.0) } else { 0.0 };
+        let w = if b.0 > a.0 {
+            (t - a.0) / (b.0 - a.0)
+        } else {
+            0.0
+        };
         a.1 + (b.1 - a.1) * w
     }
 

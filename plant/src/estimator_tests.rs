@@ -85,7 +85,10 @@ fn late_frames_fused_out_of_order_give_the_in_order_estimate() {
     assert!((ea.q - ec.q).amax() < 1e-12, "{} vs {}", ea.q, ec.q);
     assert!((ea.covariance - eb.covariance).amax() < 1e-15);
     assert!((ea.covariance - ec.covariance).amax() < 1e-15);
-    assert!((early.q - ea.q).amax() > 1e-6, "the late frames moved the estimate");
+    assert!(
+        (early.q - ea.q).amax() > 1e-6,
+        "the late frames moved the estimate"
+    );
     assert_eq!(ea.fix_age, now - 0.15);
     assert_eq!(a.counts().dropped(), 0);
 }
@@ -166,7 +169,10 @@ fn the_gate_rejects_a_wrong_blob_and_keeps_a_good_frame() {
     };
     est.observe(&blob, now);
     let before = est.estimate(now);
-    assert!((before.p - truth.tip_position()).norm() < 1e-9, "blob not applied");
+    assert!(
+        (before.p - truth.tip_position()).norm() < 1e-9,
+        "blob not applied"
+    );
     let good = Measurement::Tip {
         captured: 0.45,
         p: truth.tip_position() + Vector3::new(0.002, 0.0, 0.0),

@@ -79,7 +79,13 @@ impl Sensors {
     /// The sensors of `spec` on a robot of `layout`; the first frame and
     /// reading are captured at t = 0.
     pub fn new(spec: &SensorSpec, layout: SectionLayout) -> Self {
-        let filler = (0.0, Measurement::Length { captured: 0.0, s: 0.0 });
+        let filler = (
+            0.0,
+            Measurement::Length {
+                captured: 0.0,
+                s: 0.0,
+            },
+        );
         Self {
             spec: spec.clone(),
             layout,

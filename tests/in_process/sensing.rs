@@ -26,7 +26,9 @@ fn tracking_camera_tracks_as_well_as_exact_measurements() {
     let scenario = Scenario::load("tracking-camera").unwrap();
     let (_, sensed) = run(&scenario);
     let (_, exact) = run(&ideal(&scenario));
-    let e = sensed.estimation.expect("a sensed run has estimation metrics");
+    let e = sensed
+        .estimation
+        .expect("a sensed run has estimation metrics");
     assert!(exact.estimation.is_none());
     let ratio = sensed.tip_rmse_m / exact.tip_rmse_m;
     assert!(
@@ -54,7 +56,10 @@ fn obstacle_camera_reaches_the_goal_with_the_true_body_clear() {
     let clearance = m.min_body_clearance_m.unwrap();
     assert!(clearance >= -1e-4, "true body clearance {clearance} m");
     let swept = m.min_swept_body_clearance_m.unwrap();
-    assert!(swept >= -1e-4, "true body clearance between samples {swept} m");
+    assert!(
+        swept >= -1e-4,
+        "true body clearance between samples {swept} m"
+    );
 }
 
 #[test]
@@ -96,7 +101,10 @@ fn a_lost_tracker_stops_growth_within_a_period_and_resumes_after() {
     let held: Vec<f64> = run
         .samples
         .iter()
-        .filter(|s| s.step.is_some_and(|r| r.status == StepStatus::HeldUncertain))
+        .filter(|s| {
+            s.step
+                .is_some_and(|r| r.status == StepStatus::HeldUncertain)
+        })
         .map(|s| s.t)
         .collect();
     let (first, last) = (held[0], *held.last().unwrap());
@@ -125,12 +133,36 @@ fn a_lost_tracker_stops_growth_within_a_period_and_resumes_after() {
 fn bad_sensor_keys_exit_2_naming_the_key() {
     let camera = include_str!("../../scenarios/tracking-camera.toml");
     let cases = [
-        ("rate_hz = 30.0", "rate_hz = -30.0", "plant.sensors.tracker.rate_hz"),
-        ("latency = 0.05", "latency = 5.0", "plant.sensors.tracker.latency"),
-        ("noise = 0.002", "noise = nan", "plant.sensors.tracker.noise"),
-        ("noise = 0.002", "noise = 0.002\noutlier_probability = 1.5", "plant.sensors.tracker.outlier_probability"),
-        ("noise = 0.002", "noise = 0.002\ndropouts = [[3.0, 2.0]]", "plant.sensors.tracker.dropouts"),
-        ("noise = 0.0005", "noise = -0.001", "plant.sensors.encoder.noise"),
+        (
+            "rate_hz = 30.0",
+            "rate_hz = -30.0",
+            "plant.sensors.tracker.rate_hz",
+        ),
+        (
+            "latency = 0.05",
+            "latency = 5.0",
+            "plant.sensors.tracker.latency",
+        ),
+        (
+            "noise = 0.002",
+            "noise = nan",
+            "plant.sensors.tracker.noise",
+        ),
+        (
+            "noise = 0.002",
+            "noise = 0.002\noutlier_probability = 1.5",
+            "plant.sensors.tracker.outlier_probability",
+        ),
+        (
+            "noise = 0.002",
+            "noise = 0.002\ndropouts = [[3.0, 2.0]]",
+            "plant.sensors.tracker.dropouts",
+        ),
+        (
+            "noise = 0.0005",
+            "noise = -0.001",
+            "plant.sensors.encoder.noise",
+        ),
         ("noise = 0.002", "noise = 0.002\nblob = 1", "blob"),
     ];
     let dir = crate::support::tmp("sensing-bad-keys");
@@ -138,7 +170,13 @@ fn bad_sensor_keys_exit_2_naming_the_key() {
         assert!(camera.contains(from));
         std::fs::write(dir.join("bad.toml"), camera.replacen(from, to, 1)).unwrap();
         let (file, out) = (dir.join("bad.toml"), dir.join("out"));
-        let args = ["sim", file.to_str().unwrap(), "--no-plots", "--out", out.to_str().unwrap()];
+        let args = [
+            "sim",
+            file.to_str().unwrap(),
+            "--no-plots",
+            "--out",
+            out.to_str().unwrap(),
+        ];
         let out = crate::support::run(&dir, &args, std::time::Duration::from_secs(60));
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{to}: {err}");

@@ -243,7 +243,8 @@ fn sensed_plant_and_its_estimator_allocate_nothing() {
     spec.tracker.outlier_every = 2.0;
     spec.tracker.dropout_probability = 0.05;
     spec.tracker.dropouts = vec![[30.0, 31.0]];
-    let mut plant = sprout_plant::SensedPlant::new(&scenario, scenario.plant.sensors.as_ref().unwrap());
+    let mut plant =
+        sprout_plant::SensedPlant::new(&scenario, scenario.plant.sensors.as_ref().unwrap());
     let u = sprout_common::sections::shape_from3(&Vector3::new(0.01, 0.01, -0.02));
     let ts = scenario.ts;
     plant.set_input(&u, 0.0);
@@ -264,7 +265,12 @@ fn sensed_plant_and_its_estimator_allocate_nothing() {
     let e = plant.estimator_counts();
     println!(
         "sensed plant: {} periods, {} frames fused, {} rejected, {} dropped: {} allocations, {} reallocations",
-        STEPS, e.tips_fused, e.rejected, e.dropped(), counts.allocs, counts.reallocs
+        STEPS,
+        e.tips_fused,
+        e.rejected,
+        e.dropped(),
+        counts.allocs,
+        counts.reallocs
     );
     assert!(e.rejected >= 40 && e.dropped() >= 999, "{e:?}");
     assert_eq!((counts.allocs, counts.reallocs), (0, 0));

@@ -329,12 +329,26 @@ fn lockstep_obstacle_camera_publishes_the_sims_estimate() {
     let scenario = "obstacle-camera";
     let dir = tmp(scenario);
     let (sim_dir, run_dir) = (dir.join("sim"), dir.join("run"));
-    let sim_args = ["sim", scenario, "--no-plots", "--out", sim_dir.to_str().unwrap()];
+    let sim_args = [
+        "sim",
+        scenario,
+        "--no-plots",
+        "--out",
+        sim_dir.to_str().unwrap(),
+    ];
     run_ok(&dir, &sim_args, Duration::from_secs(120));
     let instance = instance(scenario);
     let run_args = [
-        "run", scenario, "--clock", "lockstep", "--quiet", "--no-plots", "--instance", &instance,
-        "--out", run_dir.to_str().unwrap(),
+        "run",
+        scenario,
+        "--clock",
+        "lockstep",
+        "--quiet",
+        "--no-plots",
+        "--instance",
+        &instance,
+        "--out",
+        run_dir.to_str().unwrap(),
     ];
     run_ok(&dir, &run_args, Duration::from_secs(180));
     let rows = |d: &std::path::Path| {

@@ -19,9 +19,7 @@ pub use controller::{
     ControllerKind, ControllerSpec, InputPenalty, MultiStart, PredictionModel, QpSolver, SolveMode,
 };
 pub use initial::{InitialShape, PerSection};
-pub use sensors::{
-    EncoderSpec, EstimatorSpec, MAX_MEASUREMENT_AGE, SensorSpec, TrackerSpec,
-};
+pub use sensors::{EncoderSpec, EstimatorSpec, MAX_MEASUREMENT_AGE, SensorSpec, TrackerSpec};
 
 /// Largest horizon a [`ReferenceWindow`](crate) can carry over IPC.
 pub const MAX_HORIZON: usize = 64;

@@ -136,9 +136,7 @@ impl SensorSpec {
     pub fn max_age(&self) -> f64 {
         self.estimator.max_age.unwrap_or_else(|| {
             let tracker = self.tracker.latency + 2.0 / self.tracker.rate_hz;
-            let encoder = self
-                .encoder
-                .map_or(0.0, |e| e.latency + 2.0 / e.rate_hz);
+            let encoder = self.encoder.map_or(0.0, |e| e.latency + 2.0 / e.rate_hz);
             tracker.max(encoder).min(MAX_MEASUREMENT_AGE)
         })
     }
@@ -200,7 +198,11 @@ impl SensorSpec {
             latency("encoder.latency", e.latency)?;
         }
         let est = &self.estimator;
-        if est.process_noise.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+        if est
+            .process_noise
+            .iter()
+            .any(|v| !(v.is_finite() && *v >= 0.0))
+        {
             return bad(
                 "estimator.process_noise",
                 format!("must be finite numbers ≥ 0, got {:?}", est.process_noise),

@@ -440,8 +440,14 @@ fn plant(p: &PlantSpec, check: &Check) -> Result<(), ScenarioError> {
         // Frames are captured at plant ticks: a faster sensor would stamp
         // two frames with one time.
         let rates = [
-            ("plant.sensors.tracker.rate_hz", Some(sensors.tracker.rate_hz)),
-            ("plant.sensors.encoder.rate_hz", sensors.encoder.map(|e| e.rate_hz)),
+            (
+                "plant.sensors.tracker.rate_hz",
+                Some(sensors.tracker.rate_hz),
+            ),
+            (
+                "plant.sensors.encoder.rate_hz",
+                sensors.encoder.map(|e| e.rate_hz),
+            ),
         ];
         for (key, rate) in rates {
             if let Some(r) = rate
@@ -449,7 +455,10 @@ fn plant(p: &PlantSpec, check: &Check) -> Result<(), ScenarioError> {
             {
                 return Err(check.bad(
                     key,
-                    format!("{r} Hz is faster than the plant's {} Hz (plant.rate_hz)", p.rate_hz),
+                    format!(
+                        "{r} Hz is faster than the plant's {} Hz (plant.rate_hz)",
+                        p.rate_hz
+                    ),
                 ));
             }
         }

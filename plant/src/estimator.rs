@@ -222,6 +222,15 @@ impl Estimator {
         }
     }
 
+    /// Start less sure of the initial configuration: σ per entry of q (a
+    /// real robot is only roughly where the scenario says at t = 0).
+    pub fn set_initial_sigma(&mut self, sigma: &Shape) {
+        for i in 0..self.model.layout.dof() {
+            self.anchor.p[(i, i)] = sigma[i] * sigma[i];
+        }
+        self.current = self.anchor;
+    }
+
     /// What happened to the measurements so far.
     pub fn counts(&self) -> EstimatorCounts {
         self.counts

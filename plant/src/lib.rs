@@ -42,7 +42,7 @@ pub mod watchdog;
 pub use actuators::Actuators;
 pub use disturbance::Disturbance;
 pub use estimator::{Estimate, Estimator, EstimatorCounts};
-pub use robot::{ActuatorLimits, KinematicRobot, Robot};
+pub use robot::{ActuatorLimits, KinematicRobot, Reading, Robot};
 pub use sensed::SensedPlant;
 pub use sensors::{Measurement, Sensors};
 pub use watchdog::Watchdog;
@@ -271,6 +271,11 @@ impl<R: Robot> Plant<R> {
     /// The robot driven.
     pub fn robot(&self) -> &R {
         &self.robot
+    }
+
+    /// The robot driven, to take its sensor readings.
+    pub fn robot_mut(&mut self) -> &mut R {
+        &mut self.robot
     }
 
     /// The input watchdog.

@@ -37,6 +37,31 @@ pub trait Robot {
     fn measurement_stale(&self) -> bool {
         false
     }
+
+    /// Raw sensor readings that arrived since the last call, oldest first
+    /// (a device that sends its tracker's and encoder's data instead of q,
+    /// for the plant role's estimator). A simulator has none.
+    fn take_readings(&mut self, _take: &mut dyn FnMut(Reading)) {}
+}
+
+/// A raw sensor reading, stamped with its capture time on the host's
+/// `CLOCK_MONOTONIC` (ns).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Reading {
+    /// A tip position (m).
+    Tip {
+        /// Capture time (ns).
+        captured_ns: u64,
+        /// Tip position (m).
+        p: Vector3<f64>,
+    },
+    /// An everted length (m).
+    Length {
+        /// Capture time (ns).
+        captured_ns: u64,
+        /// `s` (m).
+        s: f64,
+    },
 }
 
 /// What the actuators can do: rate limits and the arc-length range.

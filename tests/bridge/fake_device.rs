@@ -444,3 +444,39 @@ fn bridge_drives_a_two_section_device_around_the_sphere() {
             .all(|c| c.2.as_slice()[5..].iter().all(|v| *v == 0.0))
     );
 }
+
+/// A device that measures only its tip (a tracker, 30 ms late) and its
+/// length (an encoder) — no q at all: the bridge's estimator turns the
+/// `T` and `L` frames into the state, and the robot reaches the goal of
+/// `obstacle-avoidance`.
+#[test]
+fn a_device_of_raw_sensors_reaches_the_obstacle_avoidance_goal() {
+    let _g = serial();
+    let dir = tmp("raw-sensors");
+    let mut text = include_str!("../../scenarios/obstacle-avoidance.toml").to_string();
+    text.push_str(
+        "\n[plant.sensors.tracker]\nrate_hz = 100.0\nlatency = 0.03\nnoise = 0.001\n\
+         \n[plant.sensors.encoder]\nrate_hz = 100.0\nnoise = 0.0005\n",
+    );
+    let scenario = dir.join("raw-sensors.toml");
+    std::fs::write(&scenario, text).unwrap();
+    let cfg = FakeConfig {
+        raw_sensors: Some(Duration::from_millis(30)),
+        ..FakeConfig::default()
+    };
+    let (rec, log) = run_device(&dir, "raw-sensors", cfg, &scenario, Duration::from_secs(90));
+    let r = rec.report();
+    let last = rec.last();
+    assert!(last.has(PlantFlags::FINAL), "no FINAL state\n{r}");
+    assert!(rec.states.iter().all(|s| s.has(PlantFlags::ESTIMATED)), "{r}");
+    let goal = nalgebra::Vector3::new(1.0, 1.0, 1.0);
+    let estimated = (last.p_vector() - goal).norm();
+    assert!(estimated < 0.01, "estimated tip {estimated} m from the goal\n{r}");
+    // The device's own robot is there too, within the estimate's error.
+    let layout = sprout_common::sections::SectionLayout::SINGLE;
+    let truth = (sprout_common::sections::shape_tip(&layout, &log.q) - goal).norm();
+    eprintln!("raw sensors: estimated tip {estimated:.4} m, true tip {truth:.4} m from the goal");
+    assert!(truth < 0.015, "true tip {truth} m from the goal\n{r}");
+    let err = rec.stderr_of("bridge");
+    assert!(!err.contains("DEVICE_STALE"), "{err}");
+}

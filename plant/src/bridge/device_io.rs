@@ -452,6 +452,20 @@ impl<'a> Session<'a> {
                 }
                 info!("device says hello: `{name}`, protocol {version}, {sections} section(s)");
             }
+            Ok(Frame::Sensor(_)) if !self.speaks_our_frames() => {
+                lock(self.shared).stats.before_hello += 1;
+            }
+            Ok(Frame::Sensor(f)) => {
+                let captured_ns = now_ns().saturating_sub(f.age_us.saturating_mul(1000));
+                let mut s = lock(self.shared);
+                if s.sensed.len() == SENSED {
+                    s.sensed.pop_front();
+                }
+                s.sensed.push_back((f, captured_ns));
+                s.last_sensor = Some(Instant::now());
+                s.stats.sensor_frames += 1;
+                self.last_valid = Some(Instant::now());
+            }
             Ok(Frame::DeviceError(text)) => warn!("device: {text}"),
             Ok(Frame::Command { .. }) => self.rejects.add(Reject::BadFields),
             Err(r) => {

@@ -17,7 +17,8 @@ use std::time::{Duration, Instant};
 
 use sprout_common::sections::{self, SectionLayout, Shape, shape_from3};
 
-use super::protocol::{self, Decoder, Frame, Measurement};
+use super::protocol::{self, Decoder, Frame, Measurement, SensorFrame, SensorReading};
+use std::collections::VecDeque;
 
 /// Knobs of the fake device.
 #[derive(Debug, Clone)]
@@ -52,6 +53,10 @@ pub struct FakeConfig {
     /// Protocol version the device answers `$H` with (a wrong one tests
     /// the bridge's version check).
     pub version: u32,
+    /// Send raw sensor frames instead of `Q`: every period a tip `T`
+    /// captured then and sent this much later (a tracker's latency, with
+    /// its age), and the length `L` at once.
+    pub raw_sensors: Option<Duration>,
 }
 
 impl Default for FakeConfig {
@@ -70,6 +75,7 @@ impl Default for FakeConfig {
             garbage_for: Duration::from_secs(1),
             silence: None,
             version: protocol::VERSION,
+            raw_sensors: None,
         }
     }
 }
@@ -169,6 +175,8 @@ struct Device {
     garbage_until: Option<Instant>,
     silent_until: Option<Instant>,
     tripped: bool,
+    /// Tips captured and not yet sent (raw sensors).
+    captured: VecDeque<(Instant, [f64; 3])>,
 }
 
 impl Device {
@@ -188,6 +196,7 @@ impl Device {
             garbage_until: None,
             silent_until: None,
             tripped: false,
+            captured: VecDeque::new(),
         }
     }
 
@@ -252,6 +261,34 @@ impl Device {
         self.q += dt * self.u;
         let q = self.q;
         self.with_log(|l| l.q = q);
+    }
+
+    /// What the device sends this period: a `Q` frame, or (raw sensors)
+    /// the tips due and the length.
+    fn report(&mut self) -> String {
+        let Some(latency) = self.cfg.raw_sensors else {
+            return self.measurement();
+        };
+        let now = Instant::now();
+        let p = sections::shape_tip(&self.cfg.layout, &self.q);
+        self.captured.push_back((now, [p[0], p[1], p[2]]));
+        let mut out = String::new();
+        while let Some(&(at, p)) = self.captured.front() {
+            if now.duration_since(at) < latency {
+                break;
+            }
+            self.captured.pop_front();
+            let age_us = now.duration_since(at).as_micros() as u64;
+            out.push_str(&protocol::encode_sensor(&SensorFrame {
+                age_us,
+                reading: SensorReading::Tip(p),
+            }));
+        }
+        out.push_str(&protocol::encode_sensor(&SensorFrame {
+            age_us: 0,
+            reading: SensorReading::Length(self.q[0]),
+        }));
+        out
     }
 
     fn measurement(&self) -> String {
@@ -399,7 +436,7 @@ impl Device {
                     if self.garbage_until.is_some_and(|t| now < t) {
                         s.write_all(&Self::garbage())?;
                     }
-                    s.write_all(self.measurement().as_bytes())?;
+                    s.write_all(self.report().as_bytes())?;
                 }
             }
         }

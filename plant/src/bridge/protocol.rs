@@ -10,8 +10,15 @@
 //!                 $U,<seq>,<u_s>,<u_θ1>,<u_φ1>,…      command (d inputs), held until the next
 //! device → host:  $H,2,<n>,<name>                    hello answer
 //!                 $Q,<ack>,<s>,<θ1>,<φ1>,…,<u_s>,<u_θ1>,<u_φ1>,…[,<x>,<y>,<z>]
+//!                 $T,<age_us>,<x>,<y>,<z>            a tip position from a tracker
+//!                 $L,<age_us>,<s>                    an everted length from an encoder
 //!                 $E,<text>                          a device message to log
 //! ```
+//!
+//! A device that cannot measure q sends `T` (and `L`) frames instead of
+//! `Q`: raw sensor data, each with its age — the time from capture to
+//! sending on the device's own clock, so no clock needs synchronising —
+//! for the bridge's estimator (a scenario with `[plant.sensors]`).
 //!
 //! The number of sections is in the hello (a device of another n is
 //! refused) and follows from every frame's field count (`U`: 2 + d, `Q`:
@@ -81,8 +88,28 @@ pub enum Frame {
     },
     /// `$Q,…`: the device's measurement.
     Measurement(Measurement),
+    /// `$T,…` or `$L,…`: a raw sensor reading.
+    Sensor(SensorFrame),
     /// `$E,<text>`: a message from the device, for the log.
     DeviceError(String),
+}
+
+/// A raw sensor reading of a device that does not measure q.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorFrame {
+    /// Time from capture to sending (µs, the device's clock).
+    pub age_us: u64,
+    /// What was measured.
+    pub reading: SensorReading,
+}
+
+/// The value of a [`SensorFrame`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SensorReading {
+    /// Tip position (m) from a tracker.
+    Tip([f64; 3]),
+    /// Everted length `s` (m) from an encoder.
+    Length(f64),
 }
 
 /// What a device reports in a `Q` frame.
@@ -225,6 +252,28 @@ pub fn encode_measurement(m: &Measurement) -> String {
     wrap(&body)
 }
 
+/// A sensor frame (devices; the fake device uses it), numbers as in `Q`.
+pub fn encode_sensor(f: &SensorFrame) -> String {
+    let d = MEASUREMENT_DECIMALS;
+    let clamp = |v: f64| {
+        if v.is_finite() {
+            v.clamp(-MEASUREMENT_LIMIT, MEASUREMENT_LIMIT)
+        } else {
+            0.0
+        }
+    };
+    match f.reading {
+        SensorReading::Tip(p) => wrap(&format!(
+            "T,{},{:.d$},{:.d$},{:.d$}",
+            f.age_us,
+            clamp(p[0]),
+            clamp(p[1]),
+            clamp(p[2])
+        )),
+        SensorReading::Length(s) => wrap(&format!("L,{},{:.d$}", f.age_us, clamp(s))),
+    }
+}
+
 /// `2n + 1`, with n clamped to `1..=MAX_SECTIONS`.
 fn dof(sections: usize) -> usize {
     2 * sections.clamp(1, MAX_SECTIONS) + 1
@@ -340,6 +389,14 @@ pub fn decode_line(line: &[u8]) -> Result<Frame, Reject> {
                 },
             }))
         }
+        ("T", 5) => Ok(Frame::Sensor(SensorFrame {
+            age_us: int(fields[1])?,
+            reading: SensorReading::Tip([num(fields[2])?, num(fields[3])?, num(fields[4])?]),
+        })),
+        ("L", 3) => Ok(Frame::Sensor(SensorFrame {
+            age_us: int(fields[1])?,
+            reading: SensorReading::Length(num(fields[2])?),
+        })),
         ("E", _) => Ok(Frame::DeviceError(fields[1..].join(","))),
         _ => Err(Reject::BadFields),
     }

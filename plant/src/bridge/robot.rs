@@ -6,12 +6,17 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
 
-use crate::Robot;
+use crate::{Reading, Robot};
 use nalgebra::Vector3;
+use std::collections::VecDeque;
 use sprout_common::sections::{self, SectionLayout, Shape};
 use sprout_ipc::msg::{ControlInput, now_ns};
 
-use protocol::Measurement;
+use protocol::{Measurement, SensorFrame, SensorReading};
+
+/// Sensor frames the I/O thread keeps for the plant loop (a second of a
+/// 100 Hz tracker and encoder; older ones are dropped when it is full).
+pub(super) const SENSED: usize = 256;
 
 use super::*;
 
@@ -56,6 +61,11 @@ pub(super) struct Shared {
     pub(super) sent: Option<(Shape, u64)>,
     /// The newest valid measurement and when it arrived.
     pub(super) measurement: Option<(Measurement, Instant)>,
+    /// Sensor frames not yet taken by the plant loop, with their capture
+    /// time (`CLOCK_MONOTONIC` ns: arrival minus their age).
+    pub(super) sensed: VecDeque<(SensorFrame, u64)>,
+    /// When the newest sensor frame arrived.
+    pub(super) last_sensor: Option<Instant>,
     pub(super) connected: bool,
     /// Why the last connection was no good (wrong protocol version, no
     /// hello answer), for the start-up error.
@@ -75,6 +85,8 @@ pub struct BridgeStats {
     pub frames_sent: u64,
     /// Valid `Q` frames taken.
     pub measurements: u64,
+    /// Valid `T` and `L` frames taken.
+    pub sensor_frames: u64,
     /// Lines from the device that did not decode, or were of another robot.
     pub rejected_lines: u64,
     /// `Q` frames ignored because the device had not answered the hello.
@@ -112,7 +124,10 @@ impl DeviceRobot {
         timing: LinkTiming,
         layout: SectionLayout,
     ) -> io::Result<Self> {
-        let shared = Arc::new(Mutex::new(Shared::default()));
+        let shared = Arc::new(Mutex::new(Shared {
+            sensed: VecDeque::with_capacity(SENSED),
+            ..Shared::default()
+        }));
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
             let (shared, stop) = (shared.clone(), stop.clone());
@@ -129,13 +144,16 @@ impl DeviceRobot {
         })
     }
 
-    /// Wait up to `timeout` for the first valid measurement.
+    /// Wait up to `timeout` for the first valid measurement (a `Q` frame
+    /// or a sensor frame).
     pub fn wait_for_measurement(&self, timeout: Duration) -> bool {
         let deadline = Instant::now() + timeout;
         loop {
-            if lock(&self.shared).measurement.is_some() {
+            let s = lock(&self.shared);
+            if s.measurement.is_some() || s.last_sensor.is_some() {
                 return true;
             }
+            drop(s);
             if Instant::now() >= deadline {
                 return false;
             }
@@ -188,6 +206,11 @@ impl DeviceRobot {
             _ => None,
         }
     }
+
+    /// A sensor frame arrived within the staleness limit.
+    fn sensing(&self, s: &Shared) -> bool {
+        s.connected && s.last_sensor.is_some_and(|at| at.elapsed() <= self.timing.stale)
+    }
 }
 
 /// Read-only view of a [`DeviceRobot`]'s link (for the end-of-run message).
@@ -239,6 +262,11 @@ impl Robot for DeviceRobot {
         // What the I/O thread may send of it now (u = 0 for an old input).
         let u = gated(s.command, s.inputs, self.timing.max_input_age, now_ns());
         let Some(m) = self.fresh(&s) else {
+            if self.sensing(&s) {
+                // A device of raw sensors says nothing of what it applies:
+                // it applies the command, within a frame time.
+                return u;
+            }
             // Stale: the device is (by its watchdog) or will be (by our zero
             // command) stopped.
             return Shape::zeros();
@@ -273,6 +301,20 @@ impl Robot for DeviceRobot {
     }
 
     fn measurement_stale(&self) -> bool {
-        self.fresh(&lock(&self.shared)).is_none()
+        let s = lock(&self.shared);
+        self.fresh(&s).is_none() && !self.sensing(&s)
+    }
+
+    fn take_readings(&mut self, take: &mut dyn FnMut(Reading)) {
+        let mut s = lock(&self.shared);
+        while let Some((f, captured_ns)) = s.sensed.pop_front() {
+            take(match f.reading {
+                SensorReading::Tip(p) => Reading::Tip {
+                    captured_ns,
+                    p: p.into(),
+                },
+                SensorReading::Length(v) => Reading::Length { captured_ns, s: v },
+            });
+        }
     }
 }

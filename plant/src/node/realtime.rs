@@ -10,7 +10,7 @@ use sprout_node::time::{sim_time_at, sleep_until, stamp_at, tight_timer_slack};
 use sprout_node::{ProcessArgs, open_role, sched};
 
 use super::episodes::Episodes;
-use super::served::Served;
+use super::served::{EstimatedRobot, Served};
 use super::{FIFO_REST_NS, LastStep, PlantWait, commanded};
 use crate::{Plant, Robot, Watchdog};
 use sprout_common::takeover::{Admission, InputGate};
@@ -47,19 +47,44 @@ pub fn serve_robot<R: Robot>(
     let states = link.publisher::<PlantState>()?;
     let inputs = link.subscriber::<ControlInput>()?;
     let watchdog = Watchdog::new(scenario.plant.watchdog_periods * scenario.ts);
-    let mut plant = Plant::with_robot(robot, watchdog, None);
+    let plant = Plant::with_robot(robot, watchdog, None);
+    // With `[plant.sensors]` the robot sends raw sensor readings: the
+    // states carry the estimator's q.
+    let mut exact;
+    let mut estimated;
+    let served: &mut dyn Served = match &scenario.plant.sensors {
+        Some(spec) => {
+            let sigma = initial_sigma(&scenario.layout());
+            estimated = EstimatedRobot::new(plant, spec, &scenario, args.epoch(), &sigma);
+            &mut estimated
+        }
+        None => {
+            exact = plant;
+            &mut exact
+        }
+    };
     plant_realtime(
         args,
         &scenario,
         &link,
         &states,
         &inputs,
-        &mut plant,
+        served,
         PlantFlags::NONE,
         rate_hz,
         wait,
         on_input,
     )
+}
+
+/// How far a real robot may be from the scenario's initial configuration
+/// at start: 1 cm of length, 0.05 rad of each angle.
+fn initial_sigma(layout: &sprout_common::sections::SectionLayout) -> Shape {
+    Shape::from_fn(|i, _| match i {
+        0 => 0.01,
+        i if i < layout.dof() => 0.05,
+        _ => 0.0,
+    })
 }
 
 /// The simulated robot needs no gate of its own: [`Plant::advance`] drives

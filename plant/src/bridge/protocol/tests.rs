@@ -220,3 +220,32 @@ fn split_feeds_reassemble() {
     assert_eq!(v.len(), 1);
     assert!(v[0].is_ok());
 }
+
+#[test]
+fn sensor_frames_round_trip_and_bad_ones_are_rejected() {
+    let tip = SensorFrame {
+        age_us: 48_250,
+        reading: SensorReading::Tip([0.5, -0.25, 1.125]),
+    };
+    let length = SensorFrame {
+        age_us: 0,
+        reading: SensorReading::Length(0.875),
+    };
+    let (a, b) = (encode_sensor(&tip), encode_sensor(&length));
+    assert!(a.starts_with("$T,48250,0.500000,-0.250000,1.125000*"), "{a}");
+    assert!(b.starts_with("$L,0,0.875000*"), "{b}");
+    let all = format!("{a}{b}");
+    assert_eq!(
+        decode_all(all.as_bytes()),
+        vec![Ok(Frame::Sensor(tip)), Ok(Frame::Sensor(length))]
+    );
+    // A missing coordinate, a negative age, NaN.
+    for body in ["T,10,0.5,0.5", "T,-1,0.5,0.5,0.5", "L,10,nan", "L,10"] {
+        let line = wrap(body);
+        assert_eq!(
+            decode_all(line.as_bytes()),
+            vec![Err(Reject::BadFields)],
+            "{body}"
+        );
+    }
+}

@@ -1,7 +1,10 @@
 /* Host shim: runs the portable device core (sprout_device.c) behind a TCP
  * port, with a kinematic robot q += dt*u, so the test suite can run it as
  * the device against sprout-bridge. Usage: posix_shim [n [q0_0 ... q0_2n]]
- * (n sections, default 1; initial q default [0.4, 0, 0, ...])
+ * (n sections, default 1; initial q default [0.4, 0, 0, ...]). With
+ * SPROUT_SHIM_RAW=1 in the environment a one-section shim sends what a lab
+ * measures instead of q: its tip (T frames, as a tracker would) and its
+ * length (L frames, as an encoder would).
  * Prints "PORT <n>" on stdout once listening on 127.0.0.1; logs watchdog
  * trips and rejected lines on stderr. */
 #define _POSIX_C_SOURCE 200809L
@@ -15,7 +18,18 @@
 #include <string.h>
 #include <sys/socket.h>
 #include <time.h>
+#include <math.h>
 #include <unistd.h>
+
+/* Tip of one constant-curvature section (docs/model.md section 1). */
+static void tip(const double *q, double *p) {
+    double s = q[0], th = q[1], ph = q[2];
+    double vr = fabs(th) < 1e-6 ? th / 2.0 : (1.0 - cos(th)) / th;
+    double sc = fabs(th) < 1e-6 ? 1.0 : sin(th) / th;
+    p[0] = s * cos(ph) * vr;
+    p[1] = s * sin(ph) * vr;
+    p[2] = s * sc;
+}
 
 static uint32_t now_ms(void) {
     struct timespec t;
@@ -46,6 +60,8 @@ int main(int argc, char **argv) {
         return 2;
     }
     const int dof = 2 * sections + 1;
+    const char *raw_env = getenv("SPROUT_SHIM_RAW");
+    const int raw = raw_env && raw_env[0] == '1' && sections == 1;
     double q[SD_MAX_DOF] = {0.4};
     for (int i = 0; i < dof && i + 2 < argc; i++) q[i] = atof(argv[i + 2]);
     int ls = socket(AF_INET, SOCK_STREAM, 0);
@@ -91,7 +107,14 @@ int main(int argc, char **argv) {
             last = t;
             if (t >= next_q) {
                 next_q = t + 0.010;
-                sd_send_measurement(&d, q, NULL);
+                if (raw) {
+                    double p[3];
+                    tip(q, p);
+                    sd_send_tip(&d, 0, p);
+                    sd_send_length(&d, 0, q[0]);
+                } else {
+                    sd_send_measurement(&d, q, NULL);
+                }
             }
             if (d.watchdog_trips != trips) {
                 trips = d.watchdog_trips;

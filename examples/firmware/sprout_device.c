@@ -168,3 +168,17 @@ void sd_send_measurement(sd_device *d, const double *q, const double *p) {
         for (int i = 0; i < 3; i++) put_num(body, &n, p[i]);
     send_body(d, body);
 }
+
+void sd_send_tip(sd_device *d, uint32_t age_us, const double *p) {
+    char body[SD_MAX_LINE];
+    int n = snprintf(body, sizeof body, "T,%lu", (unsigned long)age_us);
+    for (int i = 0; i < 3; i++) put_num(body, &n, p[i]);
+    send_body(d, body);
+}
+
+void sd_send_length(sd_device *d, uint32_t age_us, double s) {
+    char body[SD_MAX_LINE];
+    int n = snprintf(body, sizeof body, "L,%lu", (unsigned long)age_us);
+    put_num(body, &n, s);
+    send_body(d, body);
+}

@@ -46,6 +46,12 @@ void sd_feed(sd_device *d, const char *bytes, size_t n, uint32_t now_ms);
 void sd_tick(sd_device *d, uint32_t now_ms);
 /* Send a Q frame with the measured q (2n + 1 entries; tip p if non-NULL). */
 void sd_send_measurement(sd_device *d, const double *q, const double *p);
+/* A device that cannot measure q sends its raw sensors instead (the
+ * bridge estimates q; scenario [plant.sensors]): a T frame with a tracked
+ * tip position p (3 entries, m) captured age_us ago, an L frame with the
+ * everted length s (m) from an encoder. */
+void sd_send_tip(sd_device *d, uint32_t age_us, const double *p);
+void sd_send_length(sd_device *d, uint32_t age_us, double s);
 /* XOR checksum of a frame body. */
 uint8_t sd_checksum(const char *body, size_t n);
 #endif

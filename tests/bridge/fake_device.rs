@@ -468,10 +468,16 @@ fn a_device_of_raw_sensors_reaches_the_obstacle_avoidance_goal() {
     let r = rec.report();
     let last = rec.last();
     assert!(last.has(PlantFlags::FINAL), "no FINAL state\n{r}");
-    assert!(rec.states.iter().all(|s| s.has(PlantFlags::ESTIMATED)), "{r}");
+    assert!(
+        rec.states.iter().all(|s| s.has(PlantFlags::ESTIMATED)),
+        "{r}"
+    );
     let goal = nalgebra::Vector3::new(1.0, 1.0, 1.0);
     let estimated = (last.p_vector() - goal).norm();
-    assert!(estimated < 0.01, "estimated tip {estimated} m from the goal\n{r}");
+    assert!(
+        estimated < 0.01,
+        "estimated tip {estimated} m from the goal\n{r}"
+    );
     // The device's own robot is there too, within the estimate's error.
     let layout = sprout_common::sections::SectionLayout::SINGLE;
     let truth = (sprout_common::sections::shape_tip(&layout, &log.q) - goal).norm();

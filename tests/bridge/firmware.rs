@@ -43,7 +43,15 @@ fn build_shim(dir: &Path) -> Option<PathBuf> {
 /// Start the shim (`args`: its section count and initial q); returns it and
 /// the port it printed (`PORT n`).
 fn start_shim(bin: &Path, dir: &Path, args: &[&str]) -> (Guard, u16) {
-    let shim = Guard::spawn("shim", Command::new(bin).args(args), dir);
+    start_shim_env(bin, dir, args, &[])
+}
+
+/// [`start_shim`] with environment variables (`SPROUT_SHIM_RAW=1`: raw
+/// sensor frames instead of `Q`).
+fn start_shim_env(bin: &Path, dir: &Path, args: &[&str], env: &[(&str, &str)]) -> (Guard, u16) {
+    let mut cmd = Command::new(bin);
+    cmd.args(args).envs(env.iter().copied());
+    let shim = Guard::spawn("shim", &mut cmd, dir);
     let deadline = Instant::now() + Duration::from_secs(10);
     loop {
         let out = shim.stdout_text();
@@ -65,12 +73,36 @@ fn start_shim(bin: &Path, dir: &Path, args: &[&str]) -> (Guard, u16) {
 
 #[test]
 fn c_firmware_reaches_the_goal_through_sprout_bridge() {
+    firmware_goal_run("fw-goal", false);
+}
+
+/// The C core's raw sensor frames (`sd_send_tip`, `sd_send_length`): the
+/// bridge estimates q from them and the robot reaches the goal.
+#[test]
+fn c_firmware_of_raw_sensors_reaches_the_goal() {
+    firmware_goal_run("fw-raw", true);
+}
+
+fn firmware_goal_run(tag: &str, raw: bool) {
     let _g = serial();
-    let dir = crate::support::tmp("fw-goal");
+    let dir = crate::support::tmp(tag);
     let Some(shim) = build_shim(&dir) else { return };
-    let (_shim, port) = start_shim(&shim, &dir, &[]);
+    let env: &[(&str, &str)] = if raw {
+        &[("SPROUT_SHIM_RAW", "1")]
+    } else {
+        &[]
+    };
+    let (_shim, port) = start_shim_env(&shim, &dir, &[], env);
     let scenario = crate::support::write_goal_scenario(&dir);
-    let inst = instance("fw-goal");
+    if raw {
+        let mut text = std::fs::read_to_string(&scenario).unwrap();
+        text.push_str(
+            "\n[plant.sensors.tracker]\nrate_hz = 100.0\nnoise = 0.001\n\
+             \n[plant.sensors.encoder]\nrate_hz = 100.0\nnoise = 0.0005\n",
+        );
+        std::fs::write(&scenario, text).unwrap();
+    }
+    let inst = instance(tag);
     let args = [
         "--instance",
         &inst,

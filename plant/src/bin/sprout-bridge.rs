@@ -111,22 +111,22 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         cli.wait,
         &mut on_input,
     );
-    // Why the run ended, and how far the (last measured) tip was from the goal.
+    // Why the run ended, and how far the tip of the last state (measured,
+    // or estimated from raw sensors) was from the goal.
     let goal = match &scenario.reference {
         ReferenceSpec::Goal { position } => Some(*position),
         _ => None,
     };
+    let last_tip = match &result {
+        Ok(end) => Some([end.tip[0], end.tip[1], end.tip[2]]),
+        Err(_) => monitor.tip(),
+    };
     let error = goal
-        .zip(monitor.tip())
+        .zip(last_tip)
         .map(|(g, p)| (0..3).map(|i| (p[i] - g[i]).powi(2)).sum::<f64>().sqrt());
     let reason = match &result {
-        Ok(())
-            if scenario.stop_goal().is_some()
-                && error.is_some_and(|e| e < scenario.goal_tolerance) =>
-        {
-            "goal reached".to_string()
-        }
-        Ok(()) => format!(
+        Ok(end) if end.at_goal => "goal reached".to_string(),
+        Ok(_) => format!(
             "time limit: the scenario's {} s are over",
             scenario.duration
         ),
@@ -145,7 +145,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         None => String::new(),
     };
     sprout_node::log::info!("run ended: {reason}{tip}; the device was sent u = 0");
-    result
+    result.map(|_| ())
 }
 
 fn main() -> std::process::ExitCode {

@@ -462,6 +462,9 @@ impl<'a> Session<'a> {
                     s.sensed.pop_front();
                 }
                 s.sensed.push_back((f, captured_ns));
+                if let protocol::SensorReading::Tip(p) = f.reading {
+                    s.last_tip = Some(p);
+                }
                 s.last_sensor = Some(Instant::now());
                 s.stats.sensor_frames += 1;
                 self.last_valid = Some(Instant::now());

@@ -8,9 +8,9 @@ use std::time::{Duration, Instant};
 
 use crate::{Reading, Robot};
 use nalgebra::Vector3;
-use std::collections::VecDeque;
 use sprout_common::sections::{self, SectionLayout, Shape};
 use sprout_ipc::msg::{ControlInput, now_ns};
+use std::collections::VecDeque;
 
 use protocol::{Measurement, SensorFrame, SensorReading};
 
@@ -66,6 +66,8 @@ pub(super) struct Shared {
     pub(super) sensed: VecDeque<(SensorFrame, u64)>,
     /// When the newest sensor frame arrived.
     pub(super) last_sensor: Option<Instant>,
+    /// The newest tip a `T` frame reported.
+    pub(super) last_tip: Option<[f64; 3]>,
     pub(super) connected: bool,
     /// Why the last connection was no good (wrong protocol version, no
     /// hello answer), for the start-up error.
@@ -209,7 +211,9 @@ impl DeviceRobot {
 
     /// A sensor frame arrived within the staleness limit.
     fn sensing(&self, s: &Shared) -> bool {
-        s.connected && s.last_sensor.is_some_and(|at| at.elapsed() <= self.timing.stale)
+        s.connected
+            && s.last_sensor
+                .is_some_and(|at| at.elapsed() <= self.timing.stale)
     }
 }
 
@@ -226,14 +230,17 @@ impl DeviceMonitor {
         lock(&self.shared).measurement.map(|(m, _)| m)
     }
 
-    /// The measured tip (or `fk(q)` of the measured q), if any.
+    /// The measured tip (or `fk(q)` of the measured q; for a device of raw
+    /// sensors its newest tracked tip), if any.
     pub fn tip(&self) -> Option<[f64; 3]> {
-        self.last_measurement().map(|m| {
+        let s = lock(&self.shared);
+        let from_q = s.measurement.map(|(m, _)| {
             m.p.unwrap_or_else(|| {
                 let p = sections::shape_tip(&self.layout, &m.q);
                 [p[0], p[1], p[2]]
             })
-        })
+        });
+        from_q.or(s.last_tip)
     }
 
     /// The link's counters so far.

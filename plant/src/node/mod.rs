@@ -22,7 +22,7 @@ use crate::{PlantConfig, SensedPlant, SimulatedPlant};
 use served::Served;
 
 use realtime::plant_realtime;
-pub use realtime::serve_robot;
+pub use realtime::{RunEnd, serve_robot};
 
 /// How the realtime plant waits between ticks and for inputs.
 ///
@@ -172,6 +172,7 @@ pub fn run_plant(args: &ProcessArgs, rate_hz: Option<f64>, wait: PlantWait) -> R
                 wait,
                 &mut |_, _| {},
             )
+            .map(|_| ())
         }
     }
 }

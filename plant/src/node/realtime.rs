@@ -2,6 +2,7 @@
 //! moment they arrive, watchdog, shutdown.
 
 use anyhow::{Result, bail};
+use nalgebra::Vector3;
 use sprout_common::sections::{MAX_DOF, Shape};
 use sprout_common::{PlantFlags, Scenario};
 use sprout_ipc::link::{Link, LinkError, Loan, Publisher, Subscriber};
@@ -32,7 +33,7 @@ pub fn serve_robot<R: Robot>(
     rate_hz: f64,
     wait: PlantWait,
     on_input: &mut dyn FnMut(&ControlInput, u64),
-) -> Result<()> {
+) -> Result<RunEnd> {
     let scenario = args.load_scenario()?;
     if *robot.layout() != scenario.layout() {
         bail!(
@@ -87,6 +88,15 @@ fn initial_sigma(layout: &sprout_common::sections::SectionLayout) -> Shape {
     })
 }
 
+/// How a realtime plant run ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunEnd {
+    /// The goal ended it (`stop_at_goal`), not the duration.
+    pub at_goal: bool,
+    /// The tip of the last state published (m): measured, or estimated.
+    pub tip: Vector3<f64>,
+}
+
 /// The simulated robot needs no gate of its own: [`Plant::advance`] drives
 /// it with the held input only for [`crate::Watchdog::fresh_span`], i.e. up
 /// to `received + watchdog` in plant time (a stalled loop that catches up
@@ -107,7 +117,7 @@ pub(super) fn plant_realtime(
     rate_hz: f64,
     wait: PlantWait,
     on_input: &mut dyn FnMut(&ControlInput, u64),
-) -> Result<()> {
+) -> Result<RunEnd> {
     if !(rate_hz.is_finite() && rate_hz > 0.0) {
         bail!("plant: rate must be > 0 Hz, got {rate_hz}");
     }
@@ -167,7 +177,10 @@ pub(super) fn plant_realtime(
             None => states.publish(&state)?,
         };
         if last {
-            return Ok(());
+            return Ok(RunEnd {
+                at_goal,
+                tip: Vector3::from(state.p),
+            });
         }
         // The next state's slot, loaned now rather than at the tick.
         next_slot = Some(states.loan()?);

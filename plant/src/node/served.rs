@@ -3,9 +3,9 @@
 //! publishes its estimator's. One trait so both clocks' loops serve either.
 
 use nalgebra::Vector3;
+use sprout_common::scenario::SensorSpec;
 use sprout_common::sections::{SectionLayout, Shape};
 use sprout_common::{PlantFlags, Scenario};
-use sprout_common::scenario::SensorSpec;
 use sprout_node::time::sim_time_at;
 
 use crate::estimator::{Estimate, Estimator};

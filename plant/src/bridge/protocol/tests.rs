@@ -232,7 +232,10 @@ fn sensor_frames_round_trip_and_bad_ones_are_rejected() {
         reading: SensorReading::Length(0.875),
     };
     let (a, b) = (encode_sensor(&tip), encode_sensor(&length));
-    assert!(a.starts_with("$T,48250,0.500000,-0.250000,1.125000*"), "{a}");
+    assert!(
+        a.starts_with("$T,48250,0.500000,-0.250000,1.125000*"),
+        "{a}"
+    );
     assert!(b.starts_with("$L,0,0.875000*"), "{b}");
     let all = format!("{a}{b}");
     assert_eq!(

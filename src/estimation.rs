@@ -15,12 +15,13 @@ pub struct EstimationMetrics {
     pub tip_error_m: Percentiles,
     /// |ŝ − s| over the samples (m).
     pub length_error_m: Percentiles,
-    /// Tip frames delivered by the tracker (wrong blobs included).
-    pub tip_frames: u64,
+    /// Tip frames delivered by the tracker (wrong blobs included); `None`
+    /// for a recorded run (the plant process does not publish them).
+    pub tip_frames: Option<u64>,
     /// Tip frames lost (dropouts).
-    pub tip_frames_lost: u64,
+    pub tip_frames_lost: Option<u64>,
     /// Wrong blobs the tracker delivered.
-    pub outliers_sent: u64,
+    pub outliers_sent: Option<u64>,
     /// Measurements the estimator's gate rejected.
     pub rejected: u64,
     /// Measurements dropped as bad input (not finite, future, out of
@@ -48,19 +49,28 @@ impl EstimationMetrics {
                 length.push((q_hat[0] - s.q[0]).abs());
             }
         }
-        let e = sensing.estimator;
+        let steps = run.samples.iter().filter_map(|s| s.step);
+        let held: Vec<bool> = steps
+            .map(|r| r.status == sprout_controller::StepStatus::HeldUncertain)
+            .collect();
+        let hold_episodes = held
+            .iter()
+            .enumerate()
+            .filter(|&(k, &h)| h && (k == 0 || !held[k - 1]))
+            .count() as u64;
+        let sensors = sensing.sensors;
         Some(Self {
             tip_error_m: percentiles(&mut tip),
             length_error_m: percentiles(&mut length),
-            tip_frames: sensing.sensors.tip_frames,
-            tip_frames_lost: sensing.sensors.tip_lost,
-            outliers_sent: sensing.sensors.outliers,
-            rejected: e.rejected,
-            dropped: e.dropped(),
-            tips_fused: e.tips_fused,
-            lengths_fused: e.lengths_fused,
-            hold_episodes: sensing.hold_episodes,
-            held_steps: sensing.held_steps,
+            tip_frames: sensors.map(|c| c.tip_frames),
+            tip_frames_lost: sensors.map(|c| c.tip_lost),
+            outliers_sent: sensors.map(|c| c.outliers),
+            rejected: sensing.rejected,
+            dropped: sensing.dropped,
+            tips_fused: sensing.tips_fused,
+            lengths_fused: sensing.lengths_fused,
+            hold_episodes,
+            held_steps: held.iter().filter(|&&h| h).count() as u64,
         })
     }
 }

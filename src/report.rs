@@ -383,7 +383,7 @@ pub fn human_summary(summary: &Summary<'_>) -> String {
     if let Some(e) = &m.estimation {
         let _ = writeln!(
             out,
-            "  estimator           tip error p50 {:.2} mm, p99 {:.2} mm, max {:.2} mm; {} frames fused, {} rejected, {} dropped, {} lost",
+            "  estimator           tip error p50 {:.2} mm, p99 {:.2} mm, max {:.2} mm; {} frames fused, {} rejected, {} dropped{}",
             e.tip_error_m.p50 * 1e3,
             e.tip_error_m.p99 * 1e3,
             e.tip_error_m.max * 1e3,
@@ -391,6 +391,8 @@ pub fn human_summary(summary: &Summary<'_>) -> String {
             e.rejected,
             e.dropped,
             e.tip_frames_lost
+                .map(|n| format!(", {n} lost"))
+                .unwrap_or_default()
         );
         if e.hold_episodes > 0 {
             let _ = writeln!(

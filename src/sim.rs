@@ -77,14 +77,30 @@ pub struct SimResult {
 /// What the sensors delivered and the estimator made of it over a run.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Sensing {
-    /// Delivered, lost and wrong frames.
-    pub sensors: SensorCounts,
-    /// Fused, rejected and dropped measurements.
-    pub estimator: EstimatorCounts,
-    /// Times the controller began holding still on an uncertain estimate.
-    pub hold_episodes: u64,
-    /// Steps held.
-    pub held_steps: u64,
+    /// Delivered, lost and wrong frames (a simulation in this process;
+    /// a recorded run does not carry them).
+    pub sensors: Option<SensorCounts>,
+    /// Tip frames fused.
+    pub tips_fused: u64,
+    /// Length readings fused.
+    pub lengths_fused: u64,
+    /// Measurements the gate rejected.
+    pub rejected: u64,
+    /// Measurements dropped as bad input.
+    pub dropped: u64,
+}
+
+impl Sensing {
+    /// The estimator's counts, with the sensors' if known.
+    pub fn new(sensors: Option<SensorCounts>, e: &EstimatorCounts) -> Self {
+        Self {
+            sensors,
+            tips_fused: e.tips_fused,
+            lengths_fused: e.lengths_fused,
+            rejected: e.rejected,
+            dropped: e.dropped(),
+        }
+    }
 }
 
 /// The plant of a run: exact, or seen through its sensors.
@@ -262,12 +278,7 @@ pub fn simulate_planned(
 
     let sensing = match &plant {
         RunPlant::Exact(_) => None,
-        RunPlant::Sensed(p) => Some(Sensing {
-            sensors: p.sensor_counts(),
-            estimator: p.estimator_counts(),
-            hold_episodes: hold.episodes(),
-            held_steps: hold.held_steps(),
-        }),
+        RunPlant::Sensed(p) => Some(Sensing::new(Some(p.sensor_counts()), &p.estimator_counts())),
     };
     let run = SimResult {
         controller: controller.name(),

@@ -11,8 +11,8 @@ use sprout_common::rate::TokenBucket;
 use sprout_common::takeover::InputGate;
 use sprout_ipc::link::{Link, LinkError};
 use sprout_ipc::msg::{
-    ControlInput, Goal, GrowthPlan, Instance, PlantState, PredictedPath, ReferenceWindow, Topic,
-    elapsed_since_ns, now_ns,
+    ControlInput, Goal, GrowthPlan, Instance, PlantState, PredictedPath, ReferenceWindow,
+    StateEstimate, Topic, elapsed_since_ns, now_ns,
 };
 use zenoh::Wait;
 use zenoh::bytes::Encoding;
@@ -72,12 +72,14 @@ pub(crate) fn spawn_forwarders(
                 (true, Topic::Plan) => export::<PredictedPath>(&ctx),
                 (true, Topic::GrowthPlan) => export::<GrowthPlan>(&ctx),
                 (true, Topic::Goal) => export::<Goal>(&ctx),
+                (true, Topic::Estimate) => export::<StateEstimate>(&ctx),
                 (false, Topic::State) => import::<PlantState>(&ctx),
                 (false, Topic::Input) => import::<ControlInput>(&ctx),
                 (false, Topic::Reference) => import::<ReferenceWindow>(&ctx),
                 (false, Topic::Plan) => import::<PredictedPath>(&ctx),
                 (false, Topic::GrowthPlan) => import::<GrowthPlan>(&ctx),
                 (false, Topic::Goal) => import::<Goal>(&ctx),
+                (false, Topic::Estimate) => import::<StateEstimate>(&ctx),
             };
             let _ = done.send((name, r));
         }));
@@ -107,7 +109,7 @@ fn priority(topic: Topic) -> Priority {
     match topic {
         Topic::Input | Topic::State => Priority::RealTime,
         Topic::Reference => Priority::InteractiveHigh,
-        Topic::Plan | Topic::GrowthPlan => Priority::DataLow,
+        Topic::Plan | Topic::GrowthPlan | Topic::Estimate => Priority::DataLow,
         Topic::Goal => Priority::InteractiveLow,
     }
 }

@@ -23,7 +23,7 @@ use serde_json::{Value, json};
 use sprout_ipc::link::LinkError;
 use sprout_ipc::msg::{
     self, ControlInput, Goal, GrowthPlan, Message, PlantFlags, PlantState, PredictedPath,
-    ReferenceWindow,
+    ReferenceWindow, StateEstimate,
 };
 
 /// First bytes of every sample: what is not a gateway sample is refused.
@@ -175,6 +175,30 @@ unsafe impl Wire for GrowthPlan {
             "len": self.len,
             "times": &self.times[..n],
             "tips": &self.tips[..n],
+        })
+    }
+    fn shift_clock(&mut self, _offset_ns: i128) {}
+}
+
+// SAFETY: as above.
+unsafe impl Wire for StateEstimate {
+    fn to_json(&self) -> Value {
+        let dof = (2 * self.sections as usize + 1).min(self.q_true.len());
+        // NaN is not JSON: no truth is null.
+        let truth = self.truth().map(|q| q.as_slice()[..dof].to_vec());
+        json!({
+            "seq": self.seq,
+            "stamp_ns": self.stamp_ns,
+            "sim_time": self.sim_time,
+            "sections": self.sections,
+            "q_true": truth,
+            "covariance": &self.covariance[..],
+            "tip_sigma": self.tip_sigma,
+            "fix_age": self.fix_age,
+            "tips_fused": self.tips_fused,
+            "lengths_fused": self.lengths_fused,
+            "rejected": self.rejected,
+            "dropped": self.dropped,
         })
     }
     fn shift_clock(&mut self, _offset_ns: i128) {}

@@ -136,7 +136,14 @@ pub fn run(req: &RunRequest) -> Result<(RunEnd, String)> {
         layout: req.scenario.layout(),
         samples,
         ended,
-        sensing: None,
+        // The plant's estimator counts, as of its last state.
+        sensing: rec.estimates.last().map(|e| crate::sim::Sensing {
+            sensors: None,
+            tips_fused: e.tips_fused,
+            lengths_fused: e.lengths_fused,
+            rejected: e.rejected,
+            dropped: e.dropped,
+        }),
     };
     let mut metrics = Metrics::compute(&req.scenario, &result);
     // The input message does not say which start a plan came from.

@@ -8,7 +8,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use sprout_ipc::link::{self, Link, NodeFilter, Reader, Subscriber, Tap};
 use sprout_ipc::msg::{
     ControlInput, GrowthPlan, Instance, Message, PlantFlags, PlantState, PredictedPath,
-    ReferenceWindow, now_ns,
+    ReferenceWindow, StateEstimate, now_ns,
 };
 use sprout_node::Clock;
 use sprout_reference::Reference;
@@ -53,6 +53,9 @@ pub struct Recording {
     /// Every growth-planning attempt of the reference (none with the
     /// planner off).
     pub growth_plans: Vec<GrowthPlan>,
+    /// The plant estimator's side of each state (`[plant.sensors]`; none
+    /// otherwise).
+    pub estimates: Vec<StateEstimate>,
     /// How the run ended.
     pub end: RunEnd,
     /// The instance the processes ran under.
@@ -76,7 +79,7 @@ pub fn record(req: &RunRequest) -> Result<Recording> {
     })
 }
 
-/// The five topics a recorder listens to, each with the largest queue so a
+/// The six topics a recorder listens to, each with the largest queue so a
 /// poll every few milliseconds loses nothing. Taps, not subscribers: a
 /// polling reader adds no wake-up to the loop's publishes. Only a lockstep
 /// run's recorder is woken by each state (it paces nothing, it just does not
@@ -87,6 +90,7 @@ pub(crate) struct Taps {
     pub(crate) windows: Tap<ReferenceWindow>,
     pub(crate) plans: Tap<PredictedPath>,
     pub(crate) growth_plans: Tap<GrowthPlan>,
+    pub(crate) estimates: Tap<StateEstimate>,
 }
 
 /// The recorder's states: woken per state (lockstep) or polled.
@@ -138,6 +142,7 @@ impl Taps {
             windows: link.tap(buffer)?,
             plans: link.tap(buffer)?,
             growth_plans: link.tap(buffer)?,
+            estimates: link.tap(buffer)?,
         })
     }
 }
@@ -181,6 +186,7 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
         windows: Vec::new(),
         plans: Vec::with_capacity(steps as usize + 1),
         growth_plans: Vec::new(),
+        estimates: Vec::new(),
         memory: Vec::new(),
         rss_start_done: false,
         rss_end_done: false,
@@ -196,12 +202,14 @@ fn record_on_this_thread(req: &RunRequest) -> Result<Recording> {
     drain(&taps.windows, &mut run.windows)?;
     drain(&taps.plans, &mut run.plans)?;
     drain(&taps.growth_plans, &mut run.growth_plans)?;
+    drain(&taps.estimates, &mut run.estimates)?;
     Ok(Recording {
         states: run.states,
         inputs: run.inputs,
         windows: run.windows,
         plans: run.plans,
         growth_plans: run.growth_plans,
+        estimates: run.estimates,
         end,
         instance: instance_name,
         memory: run.memory,
@@ -371,6 +379,7 @@ struct LiveRecording<'a> {
     windows: Vec<ReferenceWindow>,
     plans: Vec<PredictedPath>,
     growth_plans: Vec<GrowthPlan>,
+    estimates: Vec<StateEstimate>,
     memory: Vec<ResidentMemory>,
     rss_start_done: bool,
     rss_end_done: bool,
@@ -441,6 +450,7 @@ impl LiveRecording<'_> {
         news |= drain(&self.taps.windows, &mut self.windows)?;
         news |= drain(&self.taps.plans, &mut self.plans)?;
         news |= drain(&self.taps.growth_plans, &mut self.growth_plans)?;
+        news |= drain(&self.taps.estimates, &mut self.estimates)?;
         Ok(news)
     }
 

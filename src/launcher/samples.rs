@@ -1,8 +1,10 @@
 //! What a recording yields: the samples of the metrics, the message
 //! latencies and the states lost.
 
+use nalgebra::Vector3;
 use serde::Serialize;
 use sprout_common::Scenario;
+use sprout_common::sections::Shape;
 use sprout_controller::node::wire::step_report;
 use sprout_ipc::msg::{PlantFlags, PlantState};
 use sprout_reference::Reference;
@@ -32,6 +34,12 @@ pub fn samples(scenario: &Scenario, rec: &Recording) -> Vec<Sample> {
     for s in &rec.states {
         by_seq.insert(s.seq, s);
     }
+    // The true configuration of each state, where the plant knew it.
+    let truth: std::collections::HashMap<u64, Shape> = rec
+        .estimates
+        .iter()
+        .filter_map(|e| Some((e.seq, e.truth()?)))
+        .collect();
     let mut out = Vec::with_capacity(rec.inputs.len() + 1);
     let mut answered = std::collections::HashSet::new();
     for input in &rec.inputs {
@@ -42,12 +50,13 @@ pub fn samples(scenario: &Scenario, rec: &Recording) -> Vec<Sample> {
             continue;
         }
         let t = state.sim_time;
+        let (q, p, estimate) = seen(scenario, state, &truth);
         out.push(Sample {
             t,
-            q: state.q_shape(),
-            p: state.p_vector(),
+            q,
+            p,
+            estimate,
             p_ref: reference.position(t),
-            estimate: None,
             step: Some(step_report(input)),
         });
     }
@@ -60,17 +69,36 @@ pub fn samples(scenario: &Scenario, rec: &Recording) -> Vec<Sample> {
     {
         let t = last.sim_time;
         if out.last().is_none_or(|s| s.t < t) {
+            let (q, p, estimate) = seen(scenario, last, &truth);
             out.push(Sample {
                 t,
-                q: last.q_shape(),
-                p: last.p_vector(),
+                q,
+                p,
                 p_ref: reference.position(t),
-                estimate: None,
+                estimate,
                 step: None,
             });
         }
     }
     out
+}
+
+/// A state as the metrics see it: the true robot (`q`, `fk(q)`) and the
+/// estimate it was given, when the state is an estimate whose truth the
+/// plant published; else the state itself.
+fn seen(
+    scenario: &Scenario,
+    state: &PlantState,
+    truth: &std::collections::HashMap<u64, Shape>,
+) -> (Shape, Vector3<f64>, Option<Shape>) {
+    match truth.get(&state.seq) {
+        Some(q) if state.has(PlantFlags::ESTIMATED) => (
+            *q,
+            sprout_common::sections::shape_tip(&scenario.layout(), q),
+            Some(state.q_shape()),
+        ),
+        _ => (state.q_shape(), state.p_vector(), None),
+    }
 }
 
 /// When the plant took each input (input seq → CLOCK_MONOTONIC ns): the

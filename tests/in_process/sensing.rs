@@ -43,7 +43,7 @@ fn tracking_camera_tracks_as_well_as_exact_measurements() {
         e.tip_error_m.p99
     );
     // Every frame of the 40 s run at 30 Hz went through the filter.
-    assert_eq!(e.tip_frames, 1201);
+    assert_eq!(e.tip_frames, Some(1201));
     assert!(e.tips_fused >= 1190, "{e:?}");
     assert_eq!((e.rejected, e.dropped, e.hold_episodes), (0, 0, 0));
 }
@@ -74,7 +74,7 @@ fn a_wrong_blob_every_two_seconds_is_rejected_and_leaves_the_input_alone() {
     let e = m.estimation.unwrap();
     // One per 2 s of the 40 s run (t = 2, 4, …, 40); each rejected but the
     // last, captured at the run's final instant and delivered after it.
-    assert_eq!(e.outliers_sent, 20);
+    assert_eq!(e.outliers_sent, Some(20));
     assert_eq!(e.rejected, 19, "{e:?}");
     // The wrong blobs replace frames (the noise stream is the same), so the
     // runs differ only by the frames lost: no jump in the input.

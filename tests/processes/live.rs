@@ -322,10 +322,11 @@ fn run_writes_csv_summary_and_plots() {
 }
 
 /// With `[plant.sensors]` the plant process publishes its estimator's
-/// state: a lockstep run gives the controller exactly the estimate of
-/// `sprout sim` (its `est_*` columns) and answers with the same inputs.
+/// state and, beside it, the true configuration (`StateEstimate`): a
+/// lockstep run gives the controller exactly the estimate of `sprout sim`,
+/// answers with the same inputs and scores the same true robot.
 #[test]
-fn lockstep_obstacle_camera_publishes_the_sims_estimate() {
+fn lockstep_obstacle_camera_equals_sim_estimate_and_truth() {
     let scenario = "obstacle-camera";
     let dir = tmp(scenario);
     let (sim_dir, run_dir) = (dir.join("sim"), dir.join("run"));
@@ -351,31 +352,56 @@ fn lockstep_obstacle_camera_publishes_the_sims_estimate() {
         run_dir.to_str().unwrap(),
     ];
     run_ok(&dir, &run_args, Duration::from_secs(180));
-    let rows = |d: &std::path::Path| {
-        let text = std::fs::read_to_string(d.join("trajectory.csv")).unwrap();
-        let mut lines = text.lines();
-        let header: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();
-        let rows: Vec<Vec<String>> = lines
-            .map(|l| l.split(',').map(String::from).collect())
-            .collect();
-        (header, rows)
-    };
-    let ((hs, sim), (hr, run)) = (rows(&sim_dir), rows(&run_dir));
-    assert_eq!(sim.len(), run.len(), "same samples");
-    let col = |h: &[String], name: &str| h.iter().position(|c| c == name).unwrap();
-    for (a, b) in sim.iter().zip(&run) {
-        for (est, q) in [("est_s", "s"), ("est_theta", "theta"), ("est_phi", "phi")] {
-            let x: f64 = a[col(&hs, est)].parse().unwrap();
-            let y: f64 = b[col(&hr, q)].parse().unwrap();
-            assert!((x - y).abs() <= 1e-9, "{est} {x} vs published {q} {y}");
-        }
-        for u in ["u_s", "u_theta", "u_phi"] {
-            let (x, y) = (&a[col(&hs, u)], &b[col(&hr, u)]);
-            if !x.is_empty() {
-                let (x, y): (f64, f64) = (x.parse().unwrap(), y.parse().unwrap());
-                assert!((x - y).abs() <= 1e-9, "{u} {x} vs {y}");
+    let (a, b) = (summary(&sim_dir), summary(&run_dir));
+    for key in SAME {
+        assert_close(key, &a, &b, 1e-9, scenario);
+    }
+    assert_close("min_body_clearance_m", &a, &b, 1e-9, scenario);
+    let (ea, eb) = (&a["estimation"], &b["estimation"]);
+    for key in ["tips_fused", "lengths_fused", "rejected", "dropped"] {
+        assert_eq!(ea[key], eb[key], "estimation.{key}");
+    }
+    assert_close(
+        "p99",
+        &ea["tip_error_m"],
+        &eb["tip_error_m"],
+        1e-9,
+        scenario,
+    );
+    let read = |d: &std::path::Path| std::fs::read_to_string(d.join("trajectory.csv")).unwrap();
+    let (sim, run) = (read(&sim_dir), read(&run_dir));
+    assert_eq!(sim.lines().next(), run.lines().next(), "same columns");
+    assert!(
+        sim.lines()
+            .next()
+            .unwrap()
+            .contains(",est_s,est_theta,est_phi")
+    );
+    assert_eq!(sim.lines().count(), run.lines().count(), "same samples");
+    for (x, y) in sim.lines().zip(run.lines()).skip(1) {
+        // The state, the inputs and the estimate (solve times are the run's
+        // own).
+        let cols: Vec<&str> = sim.lines().next().unwrap().split(',').collect();
+        let (xs, ys): (Vec<&str>, Vec<&str>) = (x.split(',').collect(), y.split(',').collect());
+        for name in [
+            "s",
+            "theta",
+            "phi",
+            "x",
+            "y",
+            "z",
+            "u_s",
+            "u_theta",
+            "u_phi",
+            "est_s",
+            "est_theta",
+            "est_phi",
+        ] {
+            let c = cols.iter().position(|c| *c == name).unwrap();
+            match (xs[c].parse::<f64>(), ys[c].parse::<f64>()) {
+                (Ok(u), Ok(v)) => assert!((u - v).abs() <= 1e-9, "{name}: {u} vs {v}"),
+                _ => assert_eq!(xs[c], ys[c], "{name}"),
             }
         }
     }
-    assert_eq!(summary(&sim_dir)["ended"], summary(&run_dir)["ended"]);
 }

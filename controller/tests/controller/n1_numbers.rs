@@ -21,6 +21,11 @@ fn cases() -> Vec<(String, Scenario)> {
         if base.layout().sections() > 1 {
             continue; // the multi-section built-ins have no one-section baseline
         }
+        if base.plant.sensors.is_some() {
+            // The camera built-ins are other built-ins seen through sensors;
+            // this loop's plant measures exactly.
+            continue;
+        }
         if base.plans() {
             // A scene built for the growth planner is a trap for the
             // controller alone, at a fork where solver round-off picks the

@@ -142,6 +142,7 @@ fn topic_index(topic: Topic) -> usize {
         Topic::Plan => 3,
         Topic::GrowthPlan => 4,
         Topic::Goal => 5,
+        Topic::Estimate => 6,
     }
 }
 

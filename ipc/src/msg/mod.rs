@@ -30,7 +30,9 @@
 //! Version 3: `ControlInput` carries `controller_id: u64` (the controller
 //! run's identity, for the plant's takeover rule) as
 //! `sprout::ControlInput3`; every other message is version 2's. `Goal`
-//! (a tip goal at run time) came with version 3 and has no older form.
+//! (a tip goal at run time) and `StateEstimate` (the plant estimator's
+//! covariance and, simulated, the true configuration) came with version 3
+//! and have no older form.
 //!
 //! # Topics and their event services
 //!
@@ -45,6 +47,7 @@
 //! | [`Topic::Plan`]      | `sprout/<instance>/plan`    | `sprout/<instance>/plan/event`    | controller |
 //! | [`Topic::GrowthPlan`] | `sprout/<instance>/growth_plan` | `sprout/<instance>/growth_plan/event` | reference |
 //! | [`Topic::Goal`]      | `sprout/<instance>/goal`    | `sprout/<instance>/goal/event`    | `sprout goal`, any client |
+//! | [`Topic::Estimate`]  | `sprout/<instance>/estimate` | `sprout/<instance>/estimate/event` | plant (with `[plant.sensors]`) |
 //!
 //! Why the pairing: an iceoryx2 `Subscriber` has no file descriptor and
 //! cannot block. The only iceoryx2 port a process can sleep on is an event
@@ -84,6 +87,7 @@ macro_rules! message_on_topic {
 }
 
 mod clock;
+mod estimate;
 mod goal;
 mod growth;
 mod input;
@@ -93,6 +97,7 @@ mod state;
 mod window;
 
 pub use clock::{elapsed_since_ns, now_ns, run_identity};
+pub use estimate::{COVARIANCE_ENTRIES, StateEstimate};
 pub use goal::Goal;
 pub use growth::{
     GROWTH_PLAN_POINTS, GROWTH_PLAN_REASON_LEN, GrowthPlan, PlannerStatus, UnreachableReason,
@@ -133,7 +138,8 @@ pub fn wire_version(type_name: &str) -> Option<u32> {
         | "sprout::ReferenceWindow"
         | "sprout::PredictedPath"
         | "sprout::GrowthPlan"
-        | "sprout::Goal" => Some(WIRE_VERSION),
+        | "sprout::Goal"
+        | "sprout::StateEstimate" => Some(WIRE_VERSION),
         _ => None,
     }
 }
@@ -185,6 +191,12 @@ const _: () = {
     assert!(size_of::<Goal>() == 48 && align_of::<Goal>() == 8);
     assert!(offset_of!(Goal, position) == 16);
     assert!(offset_of!(Goal, sender_id) == 40);
+    assert!(COVARIANCE_ENTRIES == 45);
+    assert!(size_of::<StateEstimate>() == 512 && align_of::<StateEstimate>() == 8);
+    assert!(offset_of!(StateEstimate, q_true) == 32);
+    assert!(offset_of!(StateEstimate, covariance) == 104);
+    assert!(offset_of!(StateEstimate, tip_sigma) == 464);
+    assert!(offset_of!(StateEstimate, dropped) == 504);
 };
 
 fn vec3(a: &[f64; 3]) -> Vector3<f64> {

@@ -157,17 +157,22 @@ pub enum Topic {
     /// [`Goal`](super::Goal), any sender (`sprout goal`) → reference: a new
     /// tip goal at run time.
     Goal,
+    /// [`StateEstimate`](super::StateEstimate), plant (with
+    /// `[plant.sensors]`) → recorder, viewers: the estimator's covariance
+    /// beside each state (nobody in the loop reads it).
+    Estimate,
 }
 
 impl Topic {
     /// Every topic, in the order of `--export all`.
-    pub const ALL: [Topic; 6] = [
+    pub const ALL: [Topic; 7] = [
         Topic::State,
         Topic::Input,
         Topic::Reference,
         Topic::Plan,
         Topic::GrowthPlan,
         Topic::Goal,
+        Topic::Estimate,
     ];
 
     /// Last path segment of the service name.
@@ -179,6 +184,7 @@ impl Topic {
             Topic::Plan => "plan",
             Topic::GrowthPlan => "growth_plan",
             Topic::Goal => "goal",
+            Topic::Estimate => "estimate",
         }
     }
 

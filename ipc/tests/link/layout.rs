@@ -8,7 +8,7 @@ use sprout_common::scenario::MAX_HORIZON;
 use sprout_common::sections::{Shape, shape_from3};
 use sprout_ipc::msg::{
     ControlInput, GROWTH_PLAN_POINTS, Goal, GrowthPlan, Message, PlantFlags, PlantState,
-    PredictedPath, ReferenceWindow, Topic,
+    PredictedPath, ReferenceWindow, StateEstimate, Topic,
 };
 
 use crate::state;
@@ -156,6 +156,8 @@ fn plant_flags_are_distinct_bits() {
         PlantFlags::DISTURBED,
         PlantFlags::FINAL,
         PlantFlags::DEVICE_STALE,
+        PlantFlags::ESTIMATED,
+        PlantFlags::ESTIMATE_UNCERTAIN,
     ];
     let mut seen = 0;
     for f in all {
@@ -201,9 +203,40 @@ fn message_topics_match_their_types() {
     assert_eq!(PredictedPath::TOPIC, Topic::Plan);
     assert_eq!(GrowthPlan::TOPIC, Topic::GrowthPlan);
     assert_eq!(Goal::TOPIC, Topic::Goal);
+    assert_eq!(StateEstimate::TOPIC, Topic::Estimate);
     let names: Vec<_> = Topic::ALL.iter().map(|t| t.as_str()).collect();
     assert_eq!(
         names,
-        ["state", "input", "reference", "plan", "growth_plan", "goal"]
+        [
+            "state",
+            "input",
+            "reference",
+            "plan",
+            "growth_plan",
+            "goal",
+            "estimate"
+        ]
     );
+}
+
+#[test]
+fn the_estimate_packs_its_covariance_by_rows() {
+    let mut p = nalgebra::SMatrix::<f64, 9, 9>::zeros();
+    for i in 0..9 {
+        for j in 0..9 {
+            p[(i, j)] = (10 * i.min(j) + i.max(j)) as f64;
+        }
+    }
+    let mut e = StateEstimate::ZERO;
+    e.set_covariance(&p);
+    for i in 0..9 {
+        for j in 0..9 {
+            assert_eq!(e.covariance_at(i, j), p[(i, j)], "({i}, {j})");
+        }
+    }
+    assert_eq!(e.covariance[..3], [0.0, 1.0, 2.0]);
+    assert_eq!(e.covariance[9], 11.0, "row 1 starts at its diagonal");
+    assert!(e.truth().is_none());
+    e.set_truth(&Shape::repeat(0.5));
+    assert_eq!(e.truth(), Some(Shape::repeat(0.5)));
 }

@@ -14,7 +14,7 @@ use nalgebra::Vector3;
 use sprout_common::sections::{SectionLayout, Shape};
 use sprout_common::{PlantFlags, Scenario};
 use sprout_ipc::link::{Link, Publisher, Subscriber};
-use sprout_ipc::msg::{ControlInput, PlantState, now_ns, sections_ok};
+use sprout_ipc::msg::{ControlInput, PlantState, StateEstimate, now_ns, sections_ok};
 use sprout_node::wait::wait_matching;
 use sprout_node::{Clock, ProcessArgs, open_role, sched};
 
@@ -133,6 +133,7 @@ pub fn run_plant(args: &ProcessArgs, rate_hz: Option<f64>, wait: PlantWait) -> R
     let instance = args.instance()?;
     let link = open_role("plant", &instance)?;
     let states = link.publisher::<PlantState>()?;
+    let estimates = estimate_publisher(&link, &scenario)?;
     let inputs = link.subscriber::<ControlInput>()?;
     let disturbed = if scenario.plant.disturbance.is_some() {
         PlantFlags::DISTURBED
@@ -155,16 +156,22 @@ pub fn run_plant(args: &ProcessArgs, rate_hz: Option<f64>, wait: PlantWait) -> R
         }
     };
     match args.clock {
-        Clock::Lockstep => {
-            plant_lockstep(args, &scenario, &link, &states, &inputs, plant, disturbed)
-        }
+        Clock::Lockstep => plant_lockstep(
+            args,
+            &scenario,
+            &link,
+            (&states, estimates.as_ref()),
+            &inputs,
+            plant,
+            disturbed,
+        ),
         Clock::Realtime => {
             let rate = rate_hz.unwrap_or(scenario.plant.rate_hz);
             plant_realtime(
                 args,
                 &scenario,
                 &link,
-                &states,
+                (&states, estimates.as_ref()),
                 &inputs,
                 plant,
                 disturbed,
@@ -177,11 +184,37 @@ pub fn run_plant(args: &ProcessArgs, rate_hz: Option<f64>, wait: PlantWait) -> R
     }
 }
 
+/// The estimate's publisher of a plant role with `[plant.sensors]`.
+pub(crate) fn estimate_publisher(
+    link: &Link,
+    scenario: &Scenario,
+) -> Result<Option<Publisher<StateEstimate>>> {
+    match scenario.plant.sensors {
+        Some(_) => Ok(Some(link.publisher::<StateEstimate>()?)),
+        None => Ok(None),
+    }
+}
+
+/// Publish the estimator's side of state `seq` at `t`, if there is one.
+pub(crate) fn publish_estimate(
+    estimates: Option<&Publisher<StateEstimate>>,
+    plant: &dyn Served,
+    seq: u64,
+    t: f64,
+) -> Result<()> {
+    if let (Some(p), Some(mut m)) = (estimates, plant.estimate_message()) {
+        m.seq = seq;
+        m.sim_time = t;
+        p.publish(&m)?;
+    }
+    Ok(())
+}
+
 fn plant_lockstep(
     args: &ProcessArgs,
     scenario: &Scenario,
     link: &Link,
-    states: &Publisher<PlantState>,
+    (states, estimates): (&Publisher<PlantState>, Option<&Publisher<StateEstimate>>),
     inputs: &Subscriber<ControlInput>,
     plant: &mut dyn Served,
     disturbed: PlantFlags,
@@ -211,6 +244,7 @@ fn plant_lockstep(
             state.raise(PlantFlags::FINAL);
         }
         states.publish(&state)?;
+        publish_estimate(estimates, plant, state.seq, t)?;
         if last {
             return Ok(());
         }

@@ -6,7 +6,7 @@ use nalgebra::Vector3;
 use sprout_common::sections::{MAX_DOF, Shape};
 use sprout_common::{PlantFlags, Scenario};
 use sprout_ipc::link::{Link, LinkError, Loan, Publisher, Subscriber};
-use sprout_ipc::msg::{ControlInput, PlantState, now_ns};
+use sprout_ipc::msg::{ControlInput, PlantState, StateEstimate, now_ns};
 use sprout_node::time::{sim_time_at, sleep_until, stamp_at, tight_timer_slack};
 use sprout_node::{ProcessArgs, open_role, sched};
 
@@ -46,6 +46,7 @@ pub fn serve_robot<R: Robot>(
     let instance = args.instance()?;
     let link = open_role(role, &instance)?;
     let states = link.publisher::<PlantState>()?;
+    let estimates = super::estimate_publisher(&link, &scenario)?;
     let inputs = link.subscriber::<ControlInput>()?;
     let watchdog = Watchdog::new(scenario.plant.watchdog_periods * scenario.ts);
     let plant = Plant::with_robot(robot, watchdog, None);
@@ -68,7 +69,7 @@ pub fn serve_robot<R: Robot>(
         args,
         &scenario,
         &link,
-        &states,
+        (&states, estimates.as_ref()),
         &inputs,
         served,
         PlantFlags::NONE,
@@ -110,7 +111,7 @@ pub(super) fn plant_realtime(
     args: &ProcessArgs,
     scenario: &Scenario,
     link: &Link,
-    states: &Publisher<PlantState>,
+    (states, estimates): (&Publisher<PlantState>, Option<&Publisher<StateEstimate>>),
     inputs: &Subscriber<ControlInput>,
     plant: &mut dyn Served,
     disturbed: PlantFlags,
@@ -176,6 +177,7 @@ pub(super) fn plant_realtime(
             Some(slot) => slot.publish(&state)?,
             None => states.publish(&state)?,
         };
+        super::publish_estimate(estimates, plant, state.seq, t)?;
         if last {
             return Ok(RunEnd {
                 at_goal,

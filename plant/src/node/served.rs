@@ -6,6 +6,7 @@ use nalgebra::Vector3;
 use sprout_common::scenario::SensorSpec;
 use sprout_common::sections::{SectionLayout, Shape};
 use sprout_common::{PlantFlags, Scenario};
+use sprout_ipc::msg::StateEstimate;
 use sprout_node::time::sim_time_at;
 
 use crate::estimator::{Estimate, Estimator};
@@ -25,6 +26,37 @@ pub(crate) trait Served {
     fn watchdog_timeout(&self) -> f64;
     fn set_input(&mut self, u: &Shape, now: f64);
     fn advance(&mut self, dt: f64, now: f64) -> PlantTick;
+    /// The estimator's side of the state (`seq` and time set by the
+    /// caller); None without an estimator.
+    fn estimate_message(&self) -> Option<StateEstimate> {
+        None
+    }
+}
+
+/// The message of `e` with the estimator's counts (`truth`: the exact
+/// configuration, if known).
+fn message(
+    e: &Estimate,
+    counts: crate::EstimatorCounts,
+    sections: usize,
+    truth: Option<&Shape>,
+) -> StateEstimate {
+    let mut m = StateEstimate {
+        sections: sections as u32,
+        tip_sigma: e.tip_sigma,
+        fix_age: e.fix_age,
+        tips_fused: counts.tips_fused,
+        lengths_fused: counts.lengths_fused,
+        rejected: counts.rejected,
+        dropped: counts.dropped(),
+        ..StateEstimate::ZERO
+    };
+    m.set_covariance(&e.covariance);
+    match truth {
+        Some(q) => m.set_truth(q),
+        None => m.q_true = [f64::NAN; sprout_common::sections::MAX_DOF],
+    }
+    m
 }
 
 impl<R: Robot> Served for Plant<R> {
@@ -73,6 +105,16 @@ impl Served for SensedPlant {
     }
     fn advance(&mut self, dt: f64, now: f64) -> PlantTick {
         SensedPlant::advance(self, dt, now)
+    }
+    fn estimate_message(&self) -> Option<StateEstimate> {
+        let truth = self.plant().configuration();
+        let sections = self.plant().layout().sections();
+        Some(message(
+            self.estimate(),
+            self.estimator_counts(),
+            sections,
+            Some(&truth),
+        ))
     }
 }
 
@@ -161,5 +203,9 @@ impl<R: Robot> Served for EstimatedRobot<R> {
         });
         self.last = self.estimator.estimate(end);
         tick
+    }
+    fn estimate_message(&self) -> Option<StateEstimate> {
+        let sections = self.plant.layout().sections();
+        Some(message(&self.last, self.estimator.counts(), sections, None))
     }
 }

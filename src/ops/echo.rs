@@ -9,6 +9,7 @@ use anyhow::{Context, Result, bail};
 use sprout_ipc::link::{self, Link, LinkError, Subscriber};
 use sprout_ipc::msg::{
     ControlInput, Goal, GrowthPlan, Instance, Message, PlantState, PredictedPath, ReferenceWindow,
+    StateEstimate,
 };
 
 use crate::recording::json;
@@ -16,7 +17,7 @@ use crate::recording::json;
 /// Print one topic's messages as JSON lines.
 #[derive(Debug, Clone, clap::Args)]
 pub struct EchoArgs {
-    /// state | input | reference | plan | growth_plan | goal (also: window, or the
+    /// state | input | reference | plan | growth_plan | goal | estimate (also: window, or the
     /// MCAP topic names /plant/state, /controller/input, /reference/window,
     /// /controller/plan, /reference/growth_plan).
     ///
@@ -46,8 +47,11 @@ pub fn echo(args: &EchoArgs) -> Result<u64> {
             run::<GrowthPlan>(&link, args, json::growth_plan)
         }
         "goal" => run::<Goal>(&link, args, goal_json),
+        "estimate" => run::<StateEstimate>(&link, args, estimate_json),
         other => {
-            bail!("unknown topic `{other}` (state | input | reference | plan | growth_plan | goal)")
+            bail!(
+                "unknown topic `{other}` (state | input | reference | plan | growth_plan | goal | estimate)"
+            )
         }
     }
 }
@@ -56,6 +60,18 @@ pub fn echo(args: &EchoArgs) -> Result<u64> {
 fn goal_json(m: &Goal) -> serde_json::Value {
     serde_json::json!({ "seq": m.seq, "stamp_ns": m.stamp_ns, "position": m.position,
                         "sender_id": m.sender_id })
+}
+
+/// The plant estimator's side of a state: the covariance's diagonal, the
+/// tip's σ, the fix age, the counts, the true q (simulated; else null).
+fn estimate_json(m: &StateEstimate) -> serde_json::Value {
+    let dof = (2 * m.sections as usize + 1).min(m.q_true.len());
+    let variance: Vec<f64> = (0..dof).map(|i| m.covariance_at(i, i)).collect();
+    let truth = m.truth().map(|q| q.as_slice()[..dof].to_vec());
+    serde_json::json!({ "seq": m.seq, "stamp_ns": m.stamp_ns, "sim_time": m.sim_time,
+                        "variance": variance, "tip_sigma": m.tip_sigma, "fix_age": m.fix_age,
+                        "tips_fused": m.tips_fused, "lengths_fused": m.lengths_fused,
+                        "rejected": m.rejected, "dropped": m.dropped, "q_true": truth })
 }
 
 /// A predicted path as `run.mcap`'s `/controller/plan` JSON, plus its `seq`.

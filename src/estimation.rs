@@ -15,6 +15,9 @@ pub struct EstimationMetrics {
     pub tip_error_m: Percentiles,
     /// |ŝ − s| over the samples (m).
     pub length_error_m: Percentiles,
+    /// The largest angle error `max_i |q̂_i − q_i|` over θ and φ of every
+    /// section, at each sample (rad).
+    pub angle_error_rad: Percentiles,
     /// Tip frames delivered by the tracker (wrong blobs included); `None`
     /// for a recorded run (the plant process does not publish them).
     pub tip_frames: Option<u64>,
@@ -43,10 +46,16 @@ impl EstimationMetrics {
         let sensing = run.sensing?;
         let mut tip = Vec::with_capacity(run.samples.len());
         let mut length = Vec::with_capacity(run.samples.len());
+        let mut angle = Vec::with_capacity(run.samples.len());
+        let dof = run.layout.dof();
         for s in &run.samples {
             if let Some(q_hat) = &s.estimate {
                 tip.push((shape_tip(&run.layout, q_hat) - s.p).norm());
                 length.push((q_hat[0] - s.q[0]).abs());
+                let worst = (1..dof)
+                    .map(|i| (q_hat[i] - s.q[i]).abs())
+                    .fold(0.0, f64::max);
+                angle.push(worst);
             }
         }
         let steps = run.samples.iter().filter_map(|s| s.step);
@@ -62,6 +71,7 @@ impl EstimationMetrics {
         Some(Self {
             tip_error_m: percentiles(&mut tip),
             length_error_m: percentiles(&mut length),
+            angle_error_rad: percentiles(&mut angle),
             tip_frames: sensors.map(|c| c.tip_frames),
             tip_frames_lost: sensors.map(|c| c.tip_lost),
             outliers_sent: sensors.map(|c| c.outliers),

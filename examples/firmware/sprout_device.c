@@ -182,3 +182,10 @@ void sd_send_length(sd_device *d, uint32_t age_us, double s) {
     put_num(body, &n, s);
     send_body(d, body);
 }
+
+void sd_send_marker(sd_device *d, uint32_t age_us, int section, const double *p) {
+    char body[SD_MAX_LINE];
+    int n = snprintf(body, sizeof body, "M,%lu,%d", (unsigned long)age_us, section);
+    for (int i = 0; i < 3; i++) put_num(body, &n, p[i]);
+    send_body(d, body);
+}

@@ -52,6 +52,9 @@ void sd_send_measurement(sd_device *d, const double *q, const double *p);
  * everted length s (m) from an encoder. */
 void sd_send_tip(sd_device *d, uint32_t age_us, const double *p);
 void sd_send_length(sd_device *d, uint32_t age_us, double s);
+/* An M frame: the tracked distal end p of section `section` (0-based,
+ * every section but the last, whose end is the tip). */
+void sd_send_marker(sd_device *d, uint32_t age_us, int section, const double *p);
 /* XOR checksum of a frame body. */
 uint8_t sd_checksum(const char *body, size_t n);
 #endif

@@ -30,7 +30,9 @@
 
 use nalgebra::{Matrix3, SMatrix, Vector3};
 use sprout_common::scenario::SensorSpec;
-use sprout_common::sections::{MAX_DOF, SectionLayout, Shape, shape_tip_jacobian};
+use sprout_common::sections::{
+    MAX_DOF, MAX_SECTIONS, SectionLayout, Shape, shape_body_point_jacobian, shape_tip_jacobian,
+};
 
 use crate::sensors::Measurement;
 use crate::{PlantConfig, SimulatedPlant};
@@ -67,6 +69,8 @@ pub struct EstimatorCounts {
     pub tips_fused: u64,
     /// Length readings fused.
     pub lengths_fused: u64,
+    /// Section-end markers fused.
+    pub markers_fused: u64,
     /// Rejected by the gate.
     pub rejected: u64,
     /// Dropped: a value not finite.
@@ -77,13 +81,15 @@ pub struct EstimatorCounts {
     pub out_of_order: u64,
     /// Dropped: older than `max_age`.
     pub too_old: u64,
+    /// Dropped: a marker of a section end the robot does not have.
+    pub foreign: u64,
 }
 
 impl EstimatorCounts {
     /// Measurements dropped as bad input (not finite, future, out of
     /// order, too old).
     pub fn dropped(&self) -> u64 {
-        self.not_finite + self.future + self.out_of_order + self.too_old
+        self.not_finite + self.future + self.out_of_order + self.too_old + self.foreign
     }
 }
 
@@ -100,6 +106,8 @@ pub enum Verdict {
     OutOfOrder,
     /// Dropped: older than `max_age`.
     TooOld,
+    /// Dropped: a marker of a section end the robot does not have.
+    Foreign,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -146,6 +154,7 @@ pub struct Estimator {
     pending_len: usize,
     last_tip: f64,
     last_len: f64,
+    last_marker: [f64; MAX_SECTIONS],
     counts: EstimatorCounts,
 }
 
@@ -218,6 +227,7 @@ impl Estimator {
             pending_len: 0,
             last_tip: f64::NEG_INFINITY,
             last_len: f64::NEG_INFINITY,
+            last_marker: [f64::NEG_INFINITY; MAX_SECTIONS],
             counts: EstimatorCounts::default(),
         }
     }
@@ -265,12 +275,16 @@ impl Estimator {
             Verdict::Future => self.counts.future += 1,
             Verdict::OutOfOrder => self.counts.out_of_order += 1,
             Verdict::TooOld => self.counts.too_old += 1,
+            Verdict::Foreign => self.counts.foreign += 1,
         }
         if verdict != Verdict::Taken {
             return verdict;
         }
         match m {
             Measurement::Tip { captured, .. } => self.last_tip = *captured,
+            Measurement::Marker {
+                captured, section, ..
+            } => self.last_marker[*section] = *captured,
             Measurement::Length { captured, .. } => self.last_len = *captured,
         }
         if self.pending_len == PENDING {
@@ -306,6 +320,20 @@ impl Estimator {
                 captured.is_finite() && p.iter().all(|v| v.is_finite()),
                 self.last_tip,
             ),
+            Measurement::Marker {
+                captured,
+                section,
+                p,
+            } => {
+                if section + 1 >= self.model.layout.sections() {
+                    return Verdict::Foreign;
+                }
+                (
+                    captured,
+                    captured.is_finite() && p.iter().all(|v| v.is_finite()),
+                    self.last_marker[section],
+                )
+            }
             Measurement::Length { captured, s } => (
                 captured,
                 captured.is_finite() && s.is_finite(),
@@ -381,6 +409,7 @@ impl Estimator {
         match (m, accepted) {
             (_, false) => self.counts.rejected += 1,
             (Measurement::Tip { .. }, true) => self.counts.tips_fused += 1,
+            (Measurement::Marker { .. }, true) => self.counts.markers_fused += 1,
             (Measurement::Length { .. }, true) => self.counts.lengths_fused += 1,
         }
         self.pending.copy_within(1..self.pending_len, 0);
@@ -451,6 +480,22 @@ impl Estimator {
                 let ikh = Covariance::identity() - k * j;
                 f.p = ikh * f.p * ikh.transpose() + k * k.transpose() * self.model.r_tip;
                 f.fix = f.fix.max(captured);
+            }
+            Measurement::Marker { section, p: z, .. } => {
+                let (p, j) = shape_body_point_jacobian(&self.model.layout, &f.x, section, 1.0);
+                let pj = f.p * j.transpose();
+                let s = j * pj + Matrix3::identity() * self.model.r_tip;
+                let Some(s_inv) = s.try_inverse() else {
+                    return false;
+                };
+                let nu = z - p;
+                if (nu.transpose() * s_inv * nu)[0] > self.model.gate {
+                    return false;
+                }
+                let k = pj * s_inv;
+                f.x += k * nu;
+                let ikh = Covariance::identity() - k * j;
+                f.p = ikh * f.p * ikh.transpose() + k * k.transpose() * self.model.r_tip;
             }
             Measurement::Length { s: z, .. } => {
                 let s = f.p[(0, 0)] + self.model.r_len;

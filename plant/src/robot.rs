@@ -55,6 +55,15 @@ pub enum Reading {
         /// Tip position (m).
         p: Vector3<f64>,
     },
+    /// The distal end of section `section` (not the last) (m).
+    Marker {
+        /// Capture time (ns).
+        captured_ns: u64,
+        /// Which section's end.
+        section: usize,
+        /// Its position (m).
+        p: Vector3<f64>,
+    },
     /// An everted length (m).
     Length {
         /// Capture time (ns).

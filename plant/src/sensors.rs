@@ -9,7 +9,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal, StandardUniform};
 use sprout_common::scenario::SensorSpec;
-use sprout_common::sections::{SectionLayout, Shape, shape_tip};
+use sprout_common::sections::{SectionLayout, Shape, shape_body_point, shape_tip};
 
 /// One raw measurement, stamped with its capture time.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -19,6 +19,16 @@ pub enum Measurement {
         /// Capture time (s, the run's clock).
         captured: f64,
         /// Measured tip position (m).
+        p: Vector3<f64>,
+    },
+    /// The distal end of section `section` (not the last) from the
+    /// tracker (m).
+    Marker {
+        /// Capture time (s).
+        captured: f64,
+        /// Which section's end (0 = the most proximal).
+        section: usize,
+        /// Measured position (m).
         p: Vector3<f64>,
     },
     /// The everted length from the encoder (m).
@@ -34,7 +44,9 @@ impl Measurement {
     /// When it was captured (s).
     pub fn captured(&self) -> f64 {
         match *self {
-            Measurement::Tip { captured, .. } | Measurement::Length { captured, .. } => captured,
+            Measurement::Tip { captured, .. }
+            | Measurement::Marker { captured, .. }
+            | Measurement::Length { captured, .. } => captured,
         }
     }
 }
@@ -147,6 +159,20 @@ impl Sensors {
             }
             self.counts.tip_frames += 1;
             self.send(t + latency, Measurement::Tip { captured: t, p });
+            if self.spec.tracker.markers {
+                for section in 0..self.layout.sections() - 1 {
+                    let at = shape_body_point(&self.layout, q, section, 1.0);
+                    let p = at + self.normal3() * noise;
+                    self.send(
+                        t + latency,
+                        Measurement::Marker {
+                            captured: t,
+                            section,
+                            p,
+                        },
+                    );
+                }
+            }
         }
         if let Some(e) = self.spec.encoder {
             while self.next_reading as f64 / e.rate_hz <= t + eps {

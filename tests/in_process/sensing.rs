@@ -188,3 +188,24 @@ fn bad_sensor_keys_exit_2_naming_the_key() {
     let err = scenario.unwrap_err().to_string();
     assert!(err.contains("plant.sensors.estimator.gate"), "{err}");
 }
+
+/// Three sections seen by a tracker of the tip alone leave the proximal
+/// bending to the motion model; markers at the section ends observe it.
+#[test]
+fn section_end_markers_make_every_sections_bending_observable() {
+    let camera = Scenario::load("tracking-camera").unwrap();
+    let mut scenario = Scenario::load("three-section-tracking").unwrap();
+    scenario.plant.sensors = camera.plant.sensors.clone();
+    let (_, tip_only) = run(&scenario);
+    scenario.plant.sensors.as_mut().unwrap().tracker.markers = true;
+    let (_, marked) = run(&scenario);
+    let (a, b) = (tip_only.estimation.unwrap(), marked.estimation.unwrap());
+    assert!(
+        b.angle_error_rad.p99 < 0.5 * a.angle_error_rad.p99,
+        "angle error p99 {} rad with markers, {} rad without",
+        b.angle_error_rad.p99,
+        a.angle_error_rad.p99
+    );
+    assert!(b.tip_error_m.p99 <= 0.005, "{:?}", b.tip_error_m);
+    assert!(b.tips_fused > 1000 && b.rejected <= 5, "{b:?}");
+}

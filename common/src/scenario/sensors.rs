@@ -57,6 +57,11 @@ pub struct TrackerSpec {
     /// One wrong blob at every multiple of this time (s); 0: none.
     #[serde(default)]
     pub outlier_every: f64,
+    /// Each frame also has a marker at every section's distal end but the
+    /// last's (the tip), with the same noise: what makes every section's
+    /// bending observable on a robot of several sections.
+    #[serde(default)]
+    pub markers: bool,
 }
 
 /// `[plant.sensors.encoder]`: the spool encoder on the everted length.

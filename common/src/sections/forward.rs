@@ -171,6 +171,22 @@ fn pad_columns<const NQ: usize>(j: &SMatrix<f64, 3, NQ>) -> SMatrix<f64, 3, MAX_
     out
 }
 
+/// [`body_point`] and [`body_jacobian`] of a [`Shape`]: the point of
+/// section `section` at `σ` and its `∂b/∂q`, zero columns past the robot's
+/// `2n + 1`.
+pub fn shape_body_point_jacobian(
+    layout: &SectionLayout,
+    q: &Shape,
+    section: usize,
+    sigma: f64,
+) -> (Vector3<f64>, SMatrix<f64, 3, MAX_DOF>) {
+    dispatch!(layout, q, |v| {
+        let p = body_point(layout, v, section, sigma);
+        let j = body_jacobian(layout, v, section, sigma);
+        (p, pad_columns(&j))
+    })
+}
+
 /// [`tip_jacobian`] of a [`Shape`]: the tip and `∂p/∂q`, zero columns past
 /// the robot's `2n + 1`.
 pub fn shape_tip_jacobian(

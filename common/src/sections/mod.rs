@@ -53,7 +53,8 @@ pub use clearance::{
 };
 pub use forward::{
     body_hessians, body_jacobian, body_point, body_tangent, body_tangent_jacobian,
-    shape_body_point, shape_tip, shape_tip_jacobian, tip, tip_hessians, tip_jacobian,
+    shape_body_point, shape_body_point_jacobian, shape_tip, shape_tip_jacobian, tip, tip_hessians,
+    tip_jacobian,
 };
 pub use speed::{SpeedBound, VERSINE_RATIO_MAX, segment_speed_bound};
 

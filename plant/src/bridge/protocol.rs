@@ -11,6 +11,7 @@
 //! device → host:  $H,2,<n>,<name>                    hello answer
 //!                 $Q,<ack>,<s>,<θ1>,<φ1>,…,<u_s>,<u_θ1>,<u_φ1>,…[,<x>,<y>,<z>]
 //!                 $T,<age_us>,<x>,<y>,<z>            a tip position from a tracker
+//!                 $M,<age_us>,<i>,<x>,<y>,<z>        section i's distal end (i < n − 1) from a tracker
 //!                 $L,<age_us>,<s>                    an everted length from an encoder
 //!                 $E,<text>                          a device message to log
 //! ```
@@ -108,6 +109,14 @@ pub struct SensorFrame {
 pub enum SensorReading {
     /// Tip position (m) from a tracker.
     Tip([f64; 3]),
+    /// The distal end of section `section` (0-based, not the last), from a
+    /// tracker (m).
+    Marker {
+        /// Which section's end.
+        section: usize,
+        /// Its position (m).
+        p: [f64; 3],
+    },
     /// Everted length `s` (m) from an encoder.
     Length(f64),
 }
@@ -270,6 +279,13 @@ pub fn encode_sensor(f: &SensorFrame) -> String {
             clamp(p[1]),
             clamp(p[2])
         )),
+        SensorReading::Marker { section, p } => wrap(&format!(
+            "M,{},{section},{:.d$},{:.d$},{:.d$}",
+            f.age_us,
+            clamp(p[0]),
+            clamp(p[1]),
+            clamp(p[2])
+        )),
         SensorReading::Length(s) => wrap(&format!("L,{},{:.d$}", f.age_us, clamp(s))),
     }
 }
@@ -393,6 +409,19 @@ pub fn decode_line(line: &[u8]) -> Result<Frame, Reject> {
             age_us: int(fields[1])?,
             reading: SensorReading::Tip([num(fields[2])?, num(fields[3])?, num(fields[4])?]),
         })),
+        ("M", 6) => {
+            let section = usize::try_from(int(fields[2])?).map_err(|_| Reject::BadFields)?;
+            if section + 1 >= MAX_SECTIONS {
+                return Err(Reject::BadFields);
+            }
+            Ok(Frame::Sensor(SensorFrame {
+                age_us: int(fields[1])?,
+                reading: SensorReading::Marker {
+                    section,
+                    p: [num(fields[3])?, num(fields[4])?, num(fields[5])?],
+                },
+            }))
+        }
         ("L", 3) => Ok(Frame::Sensor(SensorFrame {
             age_us: int(fields[1])?,
             reading: SensorReading::Length(num(fields[2])?),

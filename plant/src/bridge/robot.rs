@@ -320,6 +320,11 @@ impl Robot for DeviceRobot {
                     captured_ns,
                     p: p.into(),
                 },
+                SensorReading::Marker { section, p } => Reading::Marker {
+                    captured_ns,
+                    section,
+                    p: p.into(),
+                },
                 SensorReading::Length(v) => Reading::Length { captured_ns, s: v },
             });
         }

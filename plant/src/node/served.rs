@@ -194,6 +194,15 @@ impl<R: Robot> Served for EstimatedRobot<R> {
                     captured: sim_time_at(captured_ns, epoch),
                     p,
                 },
+                Reading::Marker {
+                    captured_ns,
+                    section,
+                    p,
+                } => Measurement::Marker {
+                    captured: sim_time_at(captured_ns, epoch),
+                    section,
+                    p,
+                },
                 Reading::Length { captured_ns, s } => Measurement::Length {
                     captured: sim_time_at(captured_ns, epoch),
                     s,

@@ -51,7 +51,12 @@ fn start_shim(bin: &Path, dir: &Path, args: &[&str]) -> (Guard, u16) {
 fn start_shim_env(bin: &Path, dir: &Path, args: &[&str], env: &[(&str, &str)]) -> (Guard, u16) {
     let mut cmd = Command::new(bin);
     cmd.args(args).envs(env.iter().copied());
-    let shim = Guard::spawn("shim", &mut cmd, dir);
+    start_device(&mut cmd, dir)
+}
+
+/// Start a device that prints `PORT n` once it listens; returns it and n.
+fn start_device(cmd: &mut Command, dir: &Path) -> (Guard, u16) {
+    let shim = Guard::spawn("device", cmd, dir);
     let deadline = Instant::now() + Duration::from_secs(10);
     loop {
         let out = shim.stdout_text();
@@ -59,12 +64,12 @@ fn start_shim_env(bin: &Path, dir: &Path, args: &[&str], env: &[(&str, &str)]) -
             let port = line["PORT ".len()..]
                 .trim()
                 .parse()
-                .unwrap_or_else(|_| panic!("shim said {line:?}"));
+                .unwrap_or_else(|_| panic!("device said {line:?}"));
             return (shim, port);
         }
         assert!(
             Instant::now() < deadline,
-            "shim printed no port: {out:?}\n{}",
+            "device printed no port: {out:?}\n{}",
             shim.stderr_text()
         );
         std::thread::sleep(Duration::from_millis(10));
@@ -93,11 +98,34 @@ fn firmware_goal_run(tag: &str, raw: bool) {
         &[]
     };
     let (_shim, port) = start_shim_env(&shim, &dir, &[], env);
-    let scenario = crate::support::write_goal_scenario(&dir);
+    goal_run_through_the_bridge(&dir, tag, port, raw, "posix-shim");
+}
+
+/// `examples/python/device.py`: a device of raw sensors in Python (a
+/// tracker 30 ms late and an encoder), standard library only.
+#[test]
+fn python_device_of_raw_sensors_reaches_the_goal() {
+    if !require_tool("python3", || runs("python3", &["--version"])) {
+        return;
+    }
+    let _g = serial();
+    let tag = "py-device";
+    let dir = crate::support::tmp(tag);
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/python/device.py");
+    let mut cmd = Command::new("python3");
+    cmd.arg(script).args(["--port", "0", "--latency", "0.03"]);
+    let (_device, port) = start_device(&mut cmd, &dir);
+    goal_run_through_the_bridge(&dir, tag, port, true, "python-device");
+}
+
+/// The goal scenario through `sprout-bridge` against the device on `port`
+/// (`raw`: it sends sensor frames, the scenario gets `[plant.sensors]`).
+fn goal_run_through_the_bridge(dir: &Path, tag: &str, port: u16, raw: bool, name: &str) {
+    let scenario = crate::support::write_goal_scenario(dir);
     if raw {
         let mut text = std::fs::read_to_string(&scenario).unwrap();
         text.push_str(
-            "\n[plant.sensors.tracker]\nrate_hz = 100.0\nnoise = 0.001\n\
+            "\n[plant.sensors.tracker]\nrate_hz = 100.0\nlatency = 0.03\nnoise = 0.001\n\
              \n[plant.sensors.encoder]\nrate_hz = 100.0\nnoise = 0.0005\n",
         );
         std::fs::write(&scenario, text).unwrap();
@@ -119,7 +147,7 @@ fn firmware_goal_run(tag: &str, raw: bool) {
             Command::new(crate::support::bin(name))
                 .args(args)
                 .args(extra),
-            &dir,
+            dir,
         )
     };
     let tcp = format!("127.0.0.1:{port}");
@@ -130,7 +158,9 @@ fn firmware_goal_run(tag: &str, raw: bool) {
     let err = bridge.stderr_text();
     assert!(status.is_some_and(|s| s.success()), "{status:?}\n{err}");
     assert!(
-        err.contains("device says hello: `posix-shim`, protocol 2, 1 section(s)"),
+        err.contains(&format!(
+            "device says hello: `{name}`, protocol 2, 1 section(s)"
+        )),
         "{err}"
     );
     assert!(err.contains("run ended: goal reached"), "{err}");

@@ -466,36 +466,16 @@ impl Estimator {
         match *m {
             Measurement::Tip { captured, p: z } => {
                 let (p, j) = shape_tip_jacobian(&self.model.layout, &f.x);
-                let pj = f.p * j.transpose();
-                let s = j * pj + Matrix3::identity() * self.model.r_tip;
-                let Some(s_inv) = s.try_inverse() else {
-                    return false;
-                };
-                let nu = z - p;
-                if (nu.transpose() * s_inv * nu)[0] > self.model.gate {
+                if !self.fuse_point(f, &p, &j, &z) {
                     return false;
                 }
-                let k = pj * s_inv;
-                f.x += k * nu;
-                let ikh = Covariance::identity() - k * j;
-                f.p = ikh * f.p * ikh.transpose() + k * k.transpose() * self.model.r_tip;
                 f.fix = f.fix.max(captured);
             }
             Measurement::Marker { section, p: z, .. } => {
                 let (p, j) = shape_body_point_jacobian(&self.model.layout, &f.x, section, 1.0);
-                let pj = f.p * j.transpose();
-                let s = j * pj + Matrix3::identity() * self.model.r_tip;
-                let Some(s_inv) = s.try_inverse() else {
-                    return false;
-                };
-                let nu = z - p;
-                if (nu.transpose() * s_inv * nu)[0] > self.model.gate {
+                if !self.fuse_point(f, &p, &j, &z) {
                     return false;
                 }
-                let k = pj * s_inv;
-                f.x += k * nu;
-                let ikh = Covariance::identity() - k * j;
-                f.p = ikh * f.p * ikh.transpose() + k * k.transpose() * self.model.r_tip;
             }
             Measurement::Length { s: z, .. } => {
                 let s = f.p[(0, 0)] + self.model.r_len;
@@ -514,6 +494,31 @@ impl Estimator {
         }
         f.p = (f.p + f.p.transpose()) * 0.5;
         self.project(&mut f.x);
+        true
+    }
+
+    /// Fuse a tracked point `z` of prediction `p` and Jacobian `j` (tip or
+    /// section end); false when the gate rejects it.
+    fn fuse_point(
+        &self,
+        f: &mut Filter,
+        p: &Vector3<f64>,
+        j: &SMatrix<f64, 3, MAX_DOF>,
+        z: &Vector3<f64>,
+    ) -> bool {
+        let pj = f.p * j.transpose();
+        let s = j * pj + Matrix3::identity() * self.model.r_tip;
+        let Some(s_inv) = s.try_inverse() else {
+            return false;
+        };
+        let nu = z - p;
+        if (nu.transpose() * s_inv * nu)[0] > self.model.gate {
+            return false;
+        }
+        let k = pj * s_inv;
+        f.x += k * nu;
+        let ikh = Covariance::identity() - k * j;
+        f.p = ikh * f.p * ikh.transpose() + k * k.transpose() * self.model.r_tip;
         true
     }
 

@@ -1,12 +1,13 @@
 //! Lagging and delayed actuators (`[plant.actuators]`): the controller's
-//! delay compensation predicts exactly where a delayed robot will be, and
-//! a delayed robot still reaches its goal.
+//! delay compensation predicts exactly where a delayed (and lagging) robot
+//! will be, a delayed robot still reaches its goal, and the OCP's lag model
+//! keeps a lagging robot's tip where the plan puts it.
 
 use sprout::{Ended, build_controller, simulate};
 use sprout_common::Scenario;
 use sprout_common::scenario::ActuatorSpec;
 use sprout_common::sections::shape_from3;
-use sprout_controller::nmpc::{SentInputs, delay_compensated};
+use sprout_controller::nmpc::{LagTrack, SentInputs, delay_compensated, delay_compensated_lagged};
 use sprout_plant::{PlantConfig, SimulatedPlant};
 
 #[test]
@@ -58,6 +59,87 @@ fn the_compensated_start_is_where_a_delayed_robot_is_when_the_command_acts() {
             u_prev = u;
         }
     }
+}
+
+#[test]
+fn the_compensated_start_is_where_a_lagging_delayed_robot_is_when_the_command_acts() {
+    for delay in [0.04, 0.25] {
+        let mut scenario = Scenario::load("point-stabilization").unwrap();
+        let lag = vec![0.3, 0.05, 0.0];
+        scenario.plant.actuators = ActuatorSpec {
+            lag: lag.clone(),
+            delay,
+        };
+        let ts = scenario.ts;
+        let config = PlantConfig::from_scenario(&scenario);
+        let bounds = scenario.shape_bounds();
+        let mut plant = SimulatedPlant::new(&config, shape_from3(&[0.5, 0.2, 0.1].into()));
+        let inputs = [
+            [0.02, 0.1, -0.1],
+            [0.01, -0.05, 0.1],
+            [0.03, 0.0, 0.05],
+            [0.0, 0.08, 0.0],
+            [0.02, -0.02, -0.06],
+            [0.01, 0.03, 0.02],
+        ];
+        let mut sent = SentInputs::new(ts);
+        let mut track = LagTrack::new(&shape_from3(&[lag[0], lag[1], lag[2]].into()), ts);
+        let mut u_prev = shape_from3(&[0.0, 0.0, 0.0].into());
+        for (k, u) in inputs.iter().enumerate() {
+            let t = k as f64 * ts;
+            // As the controller does each step: the input of the last period.
+            sent.push(u_prev);
+            track.push(&u_prev);
+            let predicted =
+                delay_compensated_lagged(&plant.configuration(), &sent, &track, delay, &bounds);
+            let u = shape_from3(&(*u).into());
+            plant.set_input(&u, t);
+            let mut probe = plant.clone();
+            let mut at = t;
+            while at + ts <= t + delay + 1e-12 {
+                probe.advance(ts, at);
+                at += ts;
+            }
+            probe.advance(t + delay - at, at);
+            let actual = probe.configuration();
+            assert!(
+                (predicted - actual).amax() < 1e-12,
+                "delay {delay}, step {k}: {predicted} vs {actual}"
+            );
+            plant.advance(ts, t);
+            u_prev = u;
+        }
+    }
+}
+
+#[test]
+fn modelling_the_lag_keeps_a_lagging_tip_out_of_the_obstacle() {
+    let run = |model_lag: bool| {
+        let mut scenario = Scenario::load("obstacle-avoidance").unwrap();
+        scenario.plant.actuators = ActuatorSpec {
+            lag: vec![0.3],
+            delay: 0.0,
+        };
+        scenario.controller.compensate_lag = model_lag;
+        let mut controller = build_controller(&scenario).unwrap();
+        let run = simulate(&scenario, controller.as_mut());
+        assert_eq!(run.ended, Ended::GoalReached, "lag modelled {model_lag}");
+        let m = sprout::metrics::Metrics::compute(&scenario, &run);
+        (
+            m.min_obstacle_clearance_m.expect("obstacles"),
+            m.fallback_steps,
+        )
+    };
+    let ((with, fb_with), (without, fb_without)) = (run(true), run(false));
+    eprintln!(
+        "lag 0.3 s: tip clearance {with:.6} m ({fb_with} fallbacks) modelled, \
+         {without:.6} m ({fb_without}) not"
+    );
+    // The command the OCP plans is the one that moves the lagging robot
+    // along the plan, so the tip keeps the clearance the plan keeps.
+    assert!(with >= -1e-4, "{with}");
+    assert_eq!(fb_with, 0);
+    assert!(without < -0.01, "{without}");
 }
 
 #[test]

@@ -176,8 +176,8 @@ fn nmpc_rti_obstacle_avoidance_allocates_nothing() {
     assert_nmpc("obstacle-avoidance", SolveMode::Rti);
 }
 
-/// Delayed, lagging actuators in the plant and the controller's delay
-/// compensation over the inputs sent.
+/// Delayed, lagging actuators in the plant, the controller's delay
+/// compensation over the inputs sent and its lag model.
 #[test]
 fn nmpc_with_delayed_lagging_actuators_allocates_nothing() {
     let mut scenario = Scenario::load("tracking").unwrap();
@@ -185,7 +185,7 @@ fn nmpc_with_delayed_lagging_actuators_allocates_nothing() {
         lag: vec![0.1],
         delay: 0.25,
     };
-    assert!(scenario.controller.compensate_delay);
+    assert!(scenario.controller.compensate_delay && scenario.controller.compensate_lag);
     assert_nmpc_of(
         "tracking (delay 0.25 s, lag 0.1 s)",
         scenario,

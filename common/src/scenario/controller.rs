@@ -90,6 +90,10 @@ pub struct ControllerSpec {
     /// Start the OCP from the state predicted over `plant.actuators.delay`
     /// with the input already sent (it still drives the robot that long).
     pub compensate_delay: bool,
+    /// Model the lag of `plant.actuators.lag` in the OCP: the command it
+    /// plans is what the lagging actuator needs to move the robot along
+    /// the plan (docs/controller.md, "Actuator lag").
+    pub compensate_lag: bool,
 }
 
 /// `controller.multi_start`: `"auto"`, `true` or `false`.
@@ -158,6 +162,7 @@ impl Default for ControllerSpec {
             multi_start: MultiStart::Auto,
             swept_rows: false,
             compensate_delay: true,
+            compensate_lag: true,
         }
     }
 }

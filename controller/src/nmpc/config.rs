@@ -4,7 +4,7 @@
 use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder};
 pub use sprout_common::scenario::QpSolver;
 use sprout_common::scenario::{AvoidMode, InputPenalty, MultiStart, PredictionModel, SolveMode};
-use sprout_common::sections::{MAX_SECTIONS, SectionLayout};
+use sprout_common::sections::{MAX_SECTIONS, SectionLayout, Shape};
 use sprout_common::{Obstacle, Scenario, ShapeBounds, Weights};
 
 /// Hessian used in the QP.
@@ -76,6 +76,9 @@ pub struct NmpcConfig {
     /// The actuators' known delay (s) the OCP's start is predicted over
     /// (0: none).
     pub actuation_delay: f64,
+    /// The actuators' first-order lag τ (s) per input the OCP models
+    /// (`lag`; entries past `layout.dof()` ignored; 0: an ideal input).
+    pub actuator_lag: Shape,
 }
 
 impl NmpcConfig {
@@ -117,6 +120,13 @@ impl NmpcConfig {
             } else {
                 0.0
             },
+            actuator_lag: Shape::from_fn(|i, _| {
+                if c.compensate_lag && i < s.layout().dof() {
+                    s.plant.actuators.lag_of(i)
+                } else {
+                    0.0
+                }
+            }),
         }
     }
 
@@ -134,6 +144,13 @@ impl NmpcConfig {
         let n = self.layout.sections();
         if !(1..=MAX_SECTIONS).contains(&n) {
             return Err(NmpcError::Sections(n));
+        }
+        if let Some(&tau) = self
+            .actuator_lag
+            .iter()
+            .find(|t| !(t.is_finite() && **t >= 0.0))
+        {
+            return Err(NmpcError::BadLag(tau));
         }
         if n > 1 {
             if self.model == PredictionModel::Euler6 {
@@ -169,6 +186,9 @@ pub enum NmpcError {
     /// The inputs are rates over `Ts`: it must be positive and finite.
     #[error("sample time must be > 0, got {0}")]
     BadSampleTime(f64),
+    /// A lag is a time constant: finite and ≥ 0.
+    #[error("actuator lag must be finite and ≥ 0 s, got {0}")]
+    BadLag(f64),
     /// `euler6`'s exact Hessian needs third derivatives of fk.
     #[error(
         "the exact Hessian needs third derivatives of fk with the euler6 model; use Gauss-Newton"

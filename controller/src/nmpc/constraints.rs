@@ -8,11 +8,43 @@ use sprout_common::sections;
 
 use super::NmpcConfig;
 pub(super) use super::distance::{body_distance_gradient, body_distance_hessian};
+use super::lag::InputMap;
 use super::prediction::{Block, Prediction, Q, q_at};
 use super::reach::RowGroups;
 pub(super) use super::rows::{Row, axis_kind, build_rows};
 use super::swept;
 use crate::sparse::{Pattern, PatternBuilder};
+
+/// The gradient entries (column, value) of one row of A
+/// ([`Constraints::row_entries`]).
+#[derive(Clone)]
+pub(super) enum RowEntries<'a> {
+    /// A linear row's one or two entries.
+    Short {
+        entries: [(usize, f64); 2],
+        len: usize,
+        next: usize,
+    },
+    /// A row whose entries A holds (at `pos`).
+    Stored {
+        pos: std::slice::Iter<'a, usize>,
+        a: &'a Pattern,
+    },
+}
+
+impl Iterator for RowEntries<'_> {
+    type Item = (usize, f64);
+
+    fn next(&mut self) -> Option<(usize, f64)> {
+        match self {
+            RowEntries::Short { entries, len, next } => (*next < *len).then(|| {
+                *next += 1;
+                entries[*next - 1]
+            }),
+            RowEntries::Stored { pos, a } => pos.next().map(|&p| (a.cols[p], a.matrix.nzval[p])),
+        }
+    }
+}
 
 /// The rows of one QP shape with the fixed pattern of their gradients `A`
 /// (linear rows' values set once, nonlinear rows' rewritten per iterate).
@@ -31,6 +63,9 @@ pub(super) struct Constraints<const NQ: usize> {
     /// `(a, b)`: `a + b·s_k` is added to stage k's obstacle rows' radius
     /// (`swept::rest_margin` with swept rows, else 0).
     rest_margin: (f64, f64),
+    /// The commands as functions of the plan: an input row of a lagging
+    /// input bounds `Ts·u_k` over every stage up to k + 1.
+    map: InputMap<NQ>,
 }
 
 impl<const NQ: usize> Constraints<NQ> {
@@ -58,10 +93,16 @@ impl<const NQ: usize> Constraints<NQ> {
         };
 
         let deps = |k: usize| super::prediction::stage_deps(cfg.model, k);
+        let map = InputMap::<NQ>::for_config(cfg);
 
         let mut ab = PatternBuilder::default();
         for (r, row) in rows.iter().enumerate() {
             match *row {
+                Row::Input { k, axis, .. } if map.lags(axis) => {
+                    for m in map.stages(k, axis) {
+                        ab.add(r, NQ * (m - 1) + axis);
+                    }
+                }
                 Row::Input { k, axis, .. } => {
                     ab.add(r, NQ * k + axis); // q_{k+1}
                     if k >= 1 {
@@ -97,6 +138,19 @@ impl<const NQ: usize> Constraints<NQ> {
         for (r, row) in rows.iter().enumerate() {
             row_start[r] = row_pos.len();
             match *row {
+                Row::Input {
+                    k,
+                    axis,
+                    sign,
+                    bound,
+                } if map.lags(axis) => {
+                    for m in map.stages(k, axis) {
+                        let pos = a.pos(r, NQ * (m - 1) + axis);
+                        a.values_mut()[pos] = sign * cfg.ts * map.coef(k, m, axis);
+                        row_pos.push(pos);
+                    }
+                    b[r] = sign * bound * cfg.ts;
+                }
                 Row::Input {
                     k,
                     axis,
@@ -151,6 +205,7 @@ impl<const NQ: usize> Constraints<NQ> {
             input_rows_per_stage,
             stage_rows,
             rest_margin,
+            map,
         };
         (con, b)
     }
@@ -189,7 +244,6 @@ impl<const NQ: usize> Constraints<NQ> {
                 *k = true;
                 continue;
             }
-            let (cols, vals, len) = self.row_entries(r);
             let largest = |col: usize, val: f64| {
                 let (stage, axis) = (col / NQ + 1, col % NQ);
                 let reach = stage as f64 * cfg.ts;
@@ -200,20 +254,19 @@ impl<const NQ: usize> Constraints<NQ> {
                 };
                 val * q
             };
-            let mut most = 0.0;
-            if len == 0 {
+            let most: f64 = match self.row_entries(r) {
+                Some(entries) => entries.map(|(col, val)| largest(col, val)).sum(),
                 // A swept row of two stages: each stage has its own box.
-                if !matches!(self.rows[r], Row::Swept { .. }) {
+                None if matches!(self.rows[r], Row::Swept { .. }) => self.row_pos
+                    [self.row_start[r]..self.row_start[r + 1]]
+                    .iter()
+                    .map(|&pos| largest(self.a.cols[pos], self.a.matrix.nzval[pos]))
+                    .sum(),
+                None => {
                     *k = true;
                     continue;
                 }
-                for &pos in &self.row_pos[self.row_start[r]..self.row_start[r + 1]] {
-                    most += largest(self.a.cols[pos], self.a.matrix.nzval[pos]);
-                }
-            }
-            for i in 0..len {
-                most += largest(cols[i], vals[i]);
-            }
+            };
             *k = !(most < b[r] - 1e-9 * (1.0 + b[r].abs()));
         }
     }
@@ -229,56 +282,65 @@ impl<const NQ: usize> Constraints<NQ> {
         v.copy_within(n_input + ns..n_input + ns * horizon, n_input);
     }
 
-    /// The nonzero gradient entries of row r as (columns, values, count),
-    /// for rows with at most NQ entries (every row of the exact model);
-    /// count 0 for longer rows (euler6 tip rows).
-    pub fn row_entries(&self, r: usize) -> ([usize; NQ], [f64; NQ], usize) {
-        let mut cols = [0usize; NQ];
-        let mut vals = [0.0f64; NQ];
+    /// The nonzero gradient entries (column, value) of row r, for rows with
+    /// at most NQ entries (every row of the exact model) and the input rows
+    /// of a lagging input (one entry per stage); None for other longer rows
+    /// (euler6 tip rows, swept rows).
+    pub fn row_entries(&self, r: usize) -> Option<RowEntries<'_>> {
+        let short = |entries, len| {
+            Some(RowEntries::Short {
+                entries,
+                len,
+                next: 0,
+            })
+        };
         match self.rows[r] {
-            Row::Input { k, axis, sign, .. } => {
-                cols[0] = NQ * k + axis;
-                vals[0] = sign;
+            Row::Input { k, axis, sign, .. } if !self.map.lags(axis) => {
+                let first = (NQ * k + axis, sign);
                 if k >= 1 {
-                    cols[1] = NQ * (k - 1) + axis;
-                    vals[1] = -sign;
-                    return (cols, vals, 2);
+                    short([first, (NQ * (k - 1) + axis, -sign)], 2)
+                } else {
+                    short([first, (0, 0.0)], 1)
                 }
-                (cols, vals, 1)
             }
-            Row::State { k, axis, sign, .. } => {
-                cols[0] = NQ * (k - 1) + axis;
-                vals[0] = sign;
-                (cols, vals, 1)
-            }
-            _ => {
+            Row::State { k, axis, sign, .. } => short([(NQ * (k - 1) + axis, sign), (0, 0.0)], 1),
+            row => {
                 let span = self.row_start[r]..self.row_start[r + 1];
-                if span.len() > NQ {
-                    return (cols, vals, 0);
+                if span.len() > NQ && !matches!(row, Row::Input { .. }) {
+                    return None;
                 }
-                let len = span.len();
-                for (i, &pos) in self.row_pos[span].iter().enumerate() {
-                    cols[i] = self.a.cols[pos];
-                    vals[i] = self.a.matrix.nzval[pos];
-                }
-                (cols, vals, len)
+                Some(RowEntries::Stored {
+                    pos: self.row_pos[span].iter(),
+                    a: &self.a,
+                })
             }
         }
     }
 
     /// Constraint values g(x) ≤ 0 into `out`; `tips` are the predicted
     /// tips at `x`, `obstacles` the step's obstacle slots.
+    #[allow(clippy::too_many_arguments)] // the data of one evaluation
     pub fn values(
         &self,
         cfg: &NmpcConfig,
         obstacles: &[Obstacle],
         x: &[f64],
         q_hat: &Q<NQ>,
+        lag: &Q<NQ>,
         tips: &[Vector3<f64>],
         out: &mut [f64],
     ) {
         for (r, row) in self.rows.iter().enumerate() {
             out[r] = match *row {
+                Row::Input {
+                    k,
+                    axis,
+                    sign,
+                    bound,
+                } if self.map.lags(axis) => {
+                    let u = self.map.input(k, axis, x, q_hat, lag);
+                    sign * cfg.ts * u - sign * bound * cfg.ts
+                }
                 Row::Input {
                     k,
                     axis,
@@ -380,8 +442,18 @@ impl<const NQ: usize> Constraints<NQ> {
 
     /// `b` of the QP linearised at `x` (A's nonlinear rows refreshed there,
     /// `g = g(x)`): `A x − g(x)` for nonlinear rows, the bounds for linear
-    /// rows (input rows at k = 0 carry q̂).
-    pub fn linearised_b(&self, ts: f64, x: &[f64], q_hat: &Q<NQ>, g: &[f64], b: &mut [f64]) {
+    /// rows (input rows at k = 0 carry q̂, a lagging input's every row q̂
+    /// and the lag state).
+    #[allow(clippy::too_many_arguments)] // the data of one linearisation
+    pub fn linearised_b(
+        &self,
+        ts: f64,
+        x: &[f64],
+        q_hat: &Q<NQ>,
+        lag: &Q<NQ>,
+        g: &[f64],
+        b: &mut [f64],
+    ) {
         for (ri, row) in self.rows.iter().enumerate() {
             if !matches!(
                 row,
@@ -398,31 +470,39 @@ impl<const NQ: usize> Constraints<NQ> {
         }
         for (ri, row) in self.rows.iter().enumerate() {
             match *row {
-                Row::Input {
-                    k,
-                    axis,
-                    sign,
-                    bound,
-                } => {
-                    b[ri] = sign * bound * ts + if k == 0 { sign * q_hat[axis] } else { 0.0 };
-                }
+                Row::Input { .. } => b[ri] = self.input_b(ts, ri, q_hat, lag),
                 Row::State { sign, bound, .. } => b[ri] = sign * bound,
                 _ => {}
             }
         }
     }
 
-    /// Put a new q̂ into `b`: only the input rows at k = 0 depend on it.
-    pub fn measured_b(&self, ts: f64, q_hat: &Q<NQ>, b: &mut [f64]) {
+    /// `b` of input row `ri` (an input row) for q̂ and the lag state.
+    fn input_b(&self, ts: f64, ri: usize, q_hat: &Q<NQ>, lag: &Q<NQ>) -> f64 {
+        let Row::Input {
+            k,
+            axis,
+            sign,
+            bound,
+        } = self.rows[ri]
+        else {
+            unreachable!("input rows only")
+        };
+        if self.map.lags(axis) {
+            sign * bound * ts - sign * ts * self.map.affine(k, axis, q_hat, lag)
+        } else {
+            sign * bound * ts + if k == 0 { sign * q_hat[axis] } else { 0.0 }
+        }
+    }
+
+    /// Put a new q̂ and lag state into `b`: only input rows depend on them
+    /// (an ideal input's at k = 0 only).
+    pub fn measured_b(&self, ts: f64, q_hat: &Q<NQ>, lag: &Q<NQ>, b: &mut [f64]) {
         for (ri, row) in self.rows.iter().enumerate() {
-            if let Row::Input {
-                k: 0,
-                axis,
-                sign,
-                bound,
-            } = *row
+            if let Row::Input { k, axis, .. } = *row
+                && (k == 0 || self.map.lags(axis))
             {
-                b[ri] = sign * bound * ts + sign * q_hat[axis];
+                b[ri] = self.input_b(ts, ri, q_hat, lag);
             }
         }
     }

@@ -7,8 +7,10 @@
 //! ```
 //!
 //! `d_k` is `u_k − u_{k−1}` (Δu penalty, `u_{−1}` the applied input) or
-//! `u_k` (u penalty), with `u_k = (q_{k+1} − q_k)/Ts` and `q_0 = q̂`: linear
-//! in x, so its part of the Hessian is the constant `2DᵀRD`.
+//! `u_k` (u penalty), with `u_k = (q_{k+1} − q_k)/Ts` and `q_0 = q̂` — for
+//! lagging actuators the command of `lag::InputMap`, which also depends on
+//! the lag state â: linear in x, so its part of the Hessian is the
+//! constant `2DᵀRD`.
 //!
 //! Everything that needs the value, the gradient or a Hessian piece of `f`
 //! (the line search, the KKT residual, the QP's P and c, the feedback
@@ -20,6 +22,7 @@ use sprout_common::scenario::InputPenalty;
 use sprout_common::sections::{self, SectionLayout};
 use sprout_common::{ReferencePoint, Weights};
 
+use super::lag::InputMap;
 use super::prediction::{Block, Prediction, Q, q_at};
 use crate::sparse::{Pattern, PatternBuilder};
 
@@ -37,11 +40,16 @@ pub(super) struct TrackingCost<const NQ: usize> {
     /// reference exists for one section (its weights are 0 for n > 1).
     q_p: Matrix3<f64>,
     q_q: Matrix3<f64>,
-    /// Input operator `d_k = Σ_m c_{k,m} q_m + α_k q̂ + β_k u₋₁`, per axis
-    /// separable: `d_coef[k]` lists (stage m ≥ 1, coefficient c_{k,m}).
+    /// Input operator `d_k = Σ_m c_{k,m} q_m + α_k q̂ + β_k u₋₁ + γ_k â`
+    /// (â the lag state, `lag`), per axis separable: `d_coef[k·NQ + axis]`
+    /// lists (stage m ≥ 1, coefficient c_{k,m}), `d_alpha` and `d_lag` are
+    /// indexed alike.
     d_coef: Vec<Vec<(usize, f64)>>,
     d_alpha: Vec<f64>,
     d_beta: Vec<f64>,
+    d_lag: Vec<f64>,
+    /// The lag state of this step ([`Self::set_lag_state`]).
+    lag: Q<NQ>,
     /// `r_k` for k = 1..N at `window[k − 1]`.
     window: Vec<ReferencePoint>,
 }
@@ -61,46 +69,44 @@ impl<const NQ: usize> TrackingCost<NQ> {
     pub fn new(
         layout: SectionLayout,
         weights: Weights,
-        ts: f64,
+        map: &InputMap<NQ>,
         nh: usize,
         penalty: InputPenalty,
     ) -> Self {
-        let mut d_coef: Vec<Vec<(usize, f64)>> = Vec::with_capacity(nh);
-        let mut d_alpha = vec![0.0; nh];
+        let mut d_coef: Vec<Vec<(usize, f64)>> = Vec::with_capacity(nh * NQ);
+        let mut d_alpha = vec![0.0; nh * NQ];
+        let mut d_lag = vec![0.0; nh * NQ];
         let mut d_beta = vec![0.0; nh];
-        #[allow(clippy::needless_range_loop)] // k is the stage, not just an index
         for k in 0..nh {
-            // u_k = (q_{k+1} − q_k)/Ts, q_0 = q̂.
-            let mut terms: Vec<(usize, f64)> = Vec::new();
-            let mut add = |stage: usize, coef: f64, alpha: &mut f64| {
-                if stage == 0 {
-                    *alpha += coef;
-                } else {
-                    terms.push((stage, coef));
-                }
-            };
-            let mut alpha = 0.0;
-            add(k + 1, 1.0 / ts, &mut alpha);
-            add(k, -1.0 / ts, &mut alpha);
-            if penalty == InputPenalty::DeltaU {
-                if k == 0 {
-                    d_beta[0] = -1.0;
-                } else {
-                    add(k, -1.0 / ts, &mut alpha);
-                    add(k - 1, 1.0 / ts, &mut alpha);
+            if penalty == InputPenalty::DeltaU && k == 0 {
+                d_beta[0] = -1.0;
+            }
+            for axis in 0..NQ {
+                // d_k = u_k (− u_{k−1} for Δu), u's coefficients from `map`.
+                let earlier = penalty == InputPenalty::DeltaU && k >= 1;
+                let c = |m: usize| {
+                    let mut v = map.coef(k, m, axis);
+                    if earlier {
+                        v -= map.coef(k - 1, m, axis);
+                    }
+                    v
+                };
+                d_alpha[k * NQ + axis] = c(0);
+                let first = if earlier { k - 1 } else { k }.max(1);
+                let first = if map.lags(axis) { 1 } else { first };
+                let terms: Vec<(usize, f64)> = (first..=k + 1)
+                    .map(|m| (m, c(m)))
+                    .filter(|&(_, v)| v != 0.0)
+                    .collect();
+                d_coef.push(terms);
+                if map.lags(axis) {
+                    let mut g = map.lag_coef(k, axis);
+                    if earlier {
+                        g -= map.lag_coef(k - 1, axis);
+                    }
+                    d_lag[k * NQ + axis] = g;
                 }
             }
-            // merge duplicates
-            terms.sort_by_key(|t| t.0);
-            let mut merged: Vec<(usize, f64)> = Vec::new();
-            for (s, c) in terms {
-                match merged.last_mut() {
-                    Some(last) if last.0 == s => last.1 += c,
-                    _ => merged.push((s, c)),
-                }
-            }
-            d_alpha[k] = alpha;
-            d_coef.push(merged);
         }
         let w = weights;
         Self {
@@ -113,14 +119,33 @@ impl<const NQ: usize> TrackingCost<NQ> {
             d_coef,
             d_alpha,
             d_beta,
+            d_lag,
+            lag: Q::<NQ>::zeros(),
             window: vec![ReferencePoint::default(); nh],
         }
+    }
+
+    /// The actuators' lag state `â` at q̂ (zero for ideal inputs), which
+    /// [`Self::value`] and [`Self::gradient`] use until the next call.
+    pub fn set_lag_state(&mut self, lag: &Q<NQ>) {
+        self.lag = *lag;
     }
 
     /// Copy the reference window (holding its last sample) into the cost.
     pub fn load_window(&mut self, window: &[ReferencePoint]) {
         for k in 0..self.nh {
             self.window[k] = window[k.min(window.len() - 1)];
+        }
+    }
+
+    /// The part of `d_k[axis]` that does not depend on x.
+    fn affine(&self, k: usize, axis: usize, q_hat: &Q<NQ>, u_prev: &Q<NQ>, lag: &Q<NQ>) -> f64 {
+        let i = k * NQ + axis;
+        let d = self.d_alpha[i] * q_hat[axis] + self.d_beta[k] * u_prev[axis];
+        if self.d_lag[i] != 0.0 {
+            d + self.d_lag[i] * lag[axis]
+        } else {
+            d
         }
     }
 
@@ -133,8 +158,8 @@ impl<const NQ: usize> TrackingCost<NQ> {
         q_hat: &Q<NQ>,
         u_prev: &Q<NQ>,
     ) -> f64 {
-        let mut d = self.d_alpha[k] * q_hat[axis] + self.d_beta[k] * u_prev[axis];
-        for &(s, cf) in &self.d_coef[k] {
+        let mut d = self.affine(k, axis, q_hat, u_prev, &self.lag);
+        for &(s, cf) in &self.d_coef[k * NQ + axis] {
             d += cf * x[NQ * (s - 1) + axis];
         }
         d
@@ -180,10 +205,10 @@ impl<const NQ: usize> TrackingCost<NQ> {
     ) {
         self.tracking_gradient(x, q_hat, pred, out);
         let r_w = self.r_dof;
-        for (k, terms) in self.d_coef.iter().enumerate() {
+        for k in 0..self.nh {
             for axis in 0..NQ {
                 let d = self.input_residual(k, axis, x, q_hat, u_prev);
-                for &(s, cf) in terms {
+                for &(s, cf) in &self.d_coef[k * NQ + axis] {
                     out[NQ * (s - 1) + axis] += 2.0 * r_w[axis] * cf * d;
                 }
             }
@@ -218,23 +243,24 @@ impl<const NQ: usize> TrackingCost<NQ> {
         }
     }
 
-    /// `out += sign · 2DᵀR e(q̂, u₋₁)`: the part of the input gradient that
-    /// does not depend on x.
+    /// `out += sign · 2DᵀR e(q̂, u₋₁, â)`: the part of the input gradient
+    /// that does not depend on x.
     pub fn add_input_gradient_affine(
         &self,
         q_hat: &Q<NQ>,
         u_prev: &Q<NQ>,
+        lag: &Q<NQ>,
         sign: f64,
         out: &mut [f64],
     ) {
         let r_w = self.r_dof;
-        for (k, terms) in self.d_coef.iter().enumerate() {
+        for k in 0..self.nh {
             for axis in 0..NQ {
-                let e = self.d_alpha[k] * q_hat[axis] + self.d_beta[k] * u_prev[axis];
+                let e = self.affine(k, axis, q_hat, u_prev, lag);
                 if e == 0.0 {
                     continue;
                 }
-                for &(s, cf) in terms {
+                for &(s, cf) in &self.d_coef[k * NQ + axis] {
                     out[NQ * (s - 1) + axis] += sign * 2.0 * r_w[axis] * cf * e;
                 }
             }
@@ -243,14 +269,13 @@ impl<const NQ: usize> TrackingCost<NQ> {
 
     /// Add the entries of `2DᵀRD` (upper triangle) to a P pattern.
     pub fn add_input_pattern(&self, pb: &mut PatternBuilder) {
-        for terms in &self.d_coef {
+        for (i, terms) in self.d_coef.iter().enumerate() {
+            let axis = i % NQ;
             for &(sa, _) in terms {
                 for &(sb, _) in terms {
-                    for axis in 0..NQ {
-                        let (r, c) = (NQ * (sa - 1) + axis, NQ * (sb - 1) + axis);
-                        if r <= c {
-                            pb.add(r, c);
-                        }
+                    let (r, c) = (NQ * (sa - 1) + axis, NQ * (sb - 1) + axis);
+                    if r <= c {
+                        pb.add(r, c);
                     }
                 }
             }
@@ -261,14 +286,14 @@ impl<const NQ: usize> TrackingCost<NQ> {
     /// pattern, which must hold [`Self::add_input_pattern`]'s entries.
     pub fn input_hessian(&self, p: &Pattern) -> Vec<f64> {
         let mut vals = vec![0.0; p.matrix.nzval.len()];
-        for terms in &self.d_coef {
+        for (i, terms) in self.d_coef.iter().enumerate() {
+            let axis = i % NQ;
+            let rw = self.r_dof[axis];
             for &(sa, ca) in terms {
                 for &(sb, cb) in terms {
-                    for (axis, rw) in self.r_dof.iter().enumerate() {
-                        let (r, c) = (NQ * (sa - 1) + axis, NQ * (sb - 1) + axis);
-                        if r <= c {
-                            vals[p.pos(r, c)] += 2.0 * rw * ca * cb;
-                        }
+                    let (r, c) = (NQ * (sa - 1) + axis, NQ * (sb - 1) + axis);
+                    if r <= c {
+                        vals[p.pos(r, c)] += 2.0 * rw * ca * cb;
                     }
                 }
             }

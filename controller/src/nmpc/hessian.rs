@@ -183,30 +183,27 @@ impl<const NQ: usize> QpObjective<NQ> {
     /// Add `â âᵀ` of row r (unit gradient) into `aug`; false when the row
     /// has no gradient or an entry falls outside P's pattern.
     fn add_row_outer(&mut self, con: &Constraints<NQ>, r: usize) -> bool {
-        let (cols, vals, len) = con.row_entries(r);
-        let norm2: f64 = vals[..len].iter().map(|v| v * v).sum();
+        let Some(entries) = con.row_entries(r) else {
+            return false;
+        };
+        let norm2: f64 = entries.clone().map(|(_, v)| v * v).sum();
         if norm2.is_nan() || norm2 <= 0.0 {
             return false;
         }
-        for a in 0..len {
-            for b in 0..len {
-                let (i, j) = (cols[a], cols[b]);
-                if i > j {
-                    continue;
-                }
-                if self.p.try_pos(i, j).is_none() {
+        for (i, _) in entries.clone() {
+            for (j, _) in entries.clone() {
+                if i <= j && self.p.try_pos(i, j).is_none() {
                     return false;
                 }
             }
         }
-        for a in 0..len {
-            for b in 0..len {
-                let (i, j) = (cols[a], cols[b]);
+        for (i, vi) in entries.clone() {
+            for (j, vj) in entries.clone() {
                 if i > j {
                     continue;
                 }
                 let pos = self.p.try_pos(i, j).expect("checked");
-                self.aug[pos] += vals[a] * vals[b] / norm2;
+                self.aug[pos] += vi * vj / norm2;
             }
         }
         true

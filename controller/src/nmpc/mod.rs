@@ -112,11 +112,13 @@
 //! phases. `tests`: finite-difference checks of the cost;
 //! `warm_start_tests`: the shifted first QP against a cold one.
 
+mod actuation;
 mod config;
 mod constraints;
 mod cost;
 mod distance;
 mod hessian;
+mod lag;
 mod prediction;
 mod qp;
 mod reach;
@@ -143,10 +145,14 @@ use clarabel::solver::DefaultInfo;
 use nalgebra::Vector3;
 use sprout_common::sections::{self, SectionLayout, Shape};
 
+pub use actuation::{
+    LagTrack, SENT_INPUTS, SentInputs, delay_compensated, delay_compensated_lagged,
+};
 pub use config::{HessianApprox, NmpcConfig, NmpcError, QpSolver};
 
 use constraints::build_rows;
 use cost::TrackingCost;
+use lag::InputMap;
 use prediction::{Prediction, Q};
 use qp::{QpObjective, QpShape};
 use reach::{ObstacleSlots, RowGroups};
@@ -230,8 +236,12 @@ pub(crate) struct NmpcCore<const NQ: usize> {
     /// n-vectors of scratch.
     work_n: Vec<f64>,
     work_n2: Vec<f64>,
-    /// (q̂, u₋₁) the current c and b were built with.
-    built_for: (Q<NQ>, Q<NQ>),
+    /// (q̂, u₋₁, â) the current c and b were built with.
+    built_for: (Q<NQ>, Q<NQ>, Q<NQ>),
+    /// The commands as functions of the plan (`lag`), and the lag state â
+    /// of this step ([`NmpcCore::set_lag_state`]; zero for ideal inputs).
+    input_map: InputMap<NQ>,
+    lag: Q<NQ>,
     /// Print SQP iteration traces to stderr (env `SPROUT_TRACE`, read once).
     trace: bool,
     /// Retries and repairs since the last report.
@@ -253,7 +263,8 @@ impl<const NQ: usize> NmpcCore<NQ> {
         debug_assert_eq!(NQ, cfg.layout.dof());
         let nh = cfg.horizon;
         let n = NQ * nh;
-        let cost = TrackingCost::new(cfg.layout, cfg.weights, cfg.ts, nh, cfg.penalty);
+        let input_map = InputMap::<NQ>::for_config(&cfg);
+        let cost = TrackingCost::new(cfg.layout, cfg.weights, &input_map, nh, cfg.penalty);
         let mut obj = QpObjective::new(&cfg, &cost);
         let p_init = obj.initial_p(nh);
         let nonempty = nonempty_groups(&cfg);
@@ -273,7 +284,9 @@ impl<const NQ: usize> NmpcCore<NQ> {
             obj,
             work_n: vec![0.0; n],
             work_n2: vec![0.0; n],
-            built_for: (Q::<NQ>::zeros(), Q::<NQ>::zeros()),
+            built_for: (Q::<NQ>::zeros(), Q::<NQ>::zeros(), Q::<NQ>::zeros()),
+            input_map,
+            lag: Q::<NQ>::zeros(),
             trace: std::env::var_os("SPROUT_TRACE").is_some(),
             tally: crate::StepTally::default(),
             base_blocked: cfg.base_blocked(),
@@ -304,6 +317,12 @@ impl<const NQ: usize> NmpcCore<NQ> {
         self.qp.z.fill(0.0);
         // The banded solver's last solution belongs to the forgotten plan.
         self.banded_key = None;
+    }
+
+    /// The actuators' lag state â where the next step or preparation starts.
+    fn set_lag_state(&mut self, lag: &Q<NQ>) {
+        self.lag = *lag;
+        self.cost.set_lag_state(lag);
     }
 
     /// The first NQ entries of a [`Shape`]; a non-finite entry past them
@@ -361,6 +380,8 @@ pub struct Nmpc {
     /// The inputs sent before this step, newest first (`u_prev` of the
     /// steps so far): a delay longer than Ts still has older ones acting.
     sent: SentInputs,
+    /// The lag state of `NmpcConfig::actuator_lag` where each step starts.
+    lag: LagTrack,
 }
 
 impl Nmpc {
@@ -369,6 +390,7 @@ impl Nmpc {
     pub fn new(cfg: NmpcConfig) -> Result<Self, NmpcError> {
         cfg.validate()?;
         let (delay, bounds, ts) = (cfg.actuation_delay, cfg.bounds, cfg.ts);
+        let lag = LagTrack::new(&cfg.actuator_lag, ts);
         let core = match cfg.layout.sections() {
             1 => Core::N3(Box::new(NmpcCore::new(cfg)?)),
             2 => Core::N5(Box::new(NmpcCore::new(cfg)?)),
@@ -381,6 +403,7 @@ impl Nmpc {
             delay,
             bounds,
             sent: SentInputs::new(ts),
+            lag,
         })
     }
 
@@ -419,22 +442,28 @@ impl Nmpc {
         with_core!(&self.core, |c| c.qp.con.len())
     }
 
-    /// Forget the previous plan (next step starts cold).
+    /// Forget the previous plan (next step starts cold) and the inputs
+    /// sent: the actuators are taken to be at rest (a new run, or the end
+    /// of a hold at u = 0).
     pub fn reset(&mut self) {
         self.sent.clear();
+        self.lag.clear();
         with_core!(&mut self.core, |c| c.reset())
     }
 
     /// One controller sample (see [`GrowthController::step`]): q̂ and u₋₁
-    /// as [`Shape`]s of the robot's layout.
+    /// as [`Shape`]s of the robot's layout; the actuators' lag state as the
+    /// inputs given to [`GrowthController::step`] left it.
     pub fn solve_step(
         &mut self,
         q_hat: &Shape,
         u_prev: &Shape,
         window: &[sprout_common::ReferencePoint],
     ) -> StepReport {
+        let lag = self.lag.state();
         with_core!(&mut self.core, |c| {
             let (q, u) = (from_shape(&**c, q_hat), from_shape(&**c, u_prev));
+            c.set_lag_state(&from_shape(&**c, &lag));
             let mut report = c.solve_step(&q, &u, window);
             report.tally = Some(std::mem::take(&mut c.tally));
             report
@@ -449,89 +478,13 @@ impl Nmpc {
         u_pred: &Shape,
         window: &[sprout_common::ReferencePoint],
     ) {
+        let lag = self.lag.after(u_pred);
         with_core!(&mut self.core, |c| {
             let (q, u) = (from_shape(&**c, q_pred), from_shape(&**c, u_pred));
+            c.set_lag_state(&from_shape(&**c, &lag));
             c.prepare_rti(&q, &u, window)
         })
     }
-}
-
-/// Inputs remembered for the delay compensation.
-pub const SENT_INPUTS: usize = 16;
-
-/// The inputs sent at the last steps, newest first, one every `ts`.
-#[derive(Debug, Clone)]
-pub struct SentInputs {
-    ts: f64,
-    inputs: [Shape; SENT_INPUTS],
-    len: usize,
-}
-
-impl SentInputs {
-    /// None sent yet (the robot was still before the first).
-    pub fn new(ts: f64) -> Self {
-        Self {
-            ts,
-            inputs: [Shape::zeros(); SENT_INPUTS],
-            len: 0,
-        }
-    }
-
-    /// The input sent one period before the current step.
-    pub fn push(&mut self, u: Shape) {
-        self.inputs.copy_within(0..SENT_INPUTS - 1, 1);
-        self.inputs[0] = u;
-        self.len = (self.len + 1).min(SENT_INPUTS);
-    }
-
-    /// Forget them (a new run).
-    pub fn clear(&mut self) {
-        self.len = 0;
-    }
-
-    /// The input sent `j` periods back (j ≥ 1), zero before the first;
-    /// older than remembered: the oldest remembered.
-    fn back(&self, j: usize) -> Shape {
-        match self.len {
-            0 => Shape::zeros(),
-            n if j > n => {
-                if n == SENT_INPUTS {
-                    self.inputs[n - 1]
-                } else {
-                    Shape::zeros()
-                }
-            }
-            _ => self.inputs[j - 1],
-        }
-    }
-}
-
-/// Where the robot will be when a command sent now takes effect: `delay`
-/// s later, moved meanwhile by the inputs already sent — the one sent j
-/// periods back acts from `−j·Ts + delay` until the next one does —, kept
-/// in the configuration bounds. Exact for a pure delay and inputs sent every
-/// Ts; `q` itself without a delay.
-pub fn delay_compensated(
-    q: &Shape,
-    sent: &SentInputs,
-    delay: f64,
-    bounds: &sprout_common::ShapeBounds,
-) -> Shape {
-    if delay <= 0.0 {
-        return *q;
-    }
-    let ts = sent.ts;
-    let mut p = *q;
-    let periods = (delay / ts).ceil() as usize;
-    for j in 1..=periods + 1 {
-        let start = (delay - j as f64 * ts).max(0.0);
-        let end = (delay - (j as f64 - 1.0) * ts).min(delay);
-        if end > start {
-            p += (end - start) * sent.back(j);
-        }
-    }
-    // max/min, not clamp: never panics on an unused entry's bounds.
-    Shape::from_fn(|i, _| p[i].max(bounds.q_min[i]).min(bounds.q_max[i]))
 }
 
 /// [`NmpcCore::from_shape`] with NQ taken from the core.
@@ -541,9 +494,16 @@ fn from_shape<const NQ: usize>(_: &NmpcCore<NQ>, v: &Shape) -> Q<NQ> {
 
 impl GrowthController for Nmpc {
     fn step(&mut self, input: &StepInput<'_>) -> StepReport {
+        if self.lag.lags() {
+            self.lag.push(&input.u_prev);
+        }
         let q0 = if self.delay > 0.0 {
             self.sent.push(input.u_prev);
-            delay_compensated(&input.q, &self.sent, self.delay, &self.bounds)
+            if self.lag.lags() {
+                delay_compensated_lagged(&input.q, &self.sent, &self.lag, self.delay, &self.bounds)
+            } else {
+                delay_compensated(&input.q, &self.sent, self.delay, &self.bounds)
+            }
         } else {
             input.q
         };

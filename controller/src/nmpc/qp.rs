@@ -156,12 +156,11 @@ impl<const NQ: usize> QpShape<NQ> {
             if z[r] <= QP_ACTIVE_Z * (1.0 + zmax) {
                 continue;
             }
-            let (cols, vals, len) = self.con.row_entries(r);
             let mut ad = 0.0;
             let mut norm2 = 0.0;
-            for i in 0..len {
-                ad += vals[i] * (x[cols[i]] - origin[cols[i]]);
-                norm2 += vals[i] * vals[i];
+            for (col, val) in self.con.row_entries(r).into_iter().flatten() {
+                ad += val * (x[col] - origin[col]);
+                norm2 += val * val;
             }
             if norm2 > 0.0 {
                 z[r] = (z[r] + rho * ad / norm2).max(0.0);
@@ -347,6 +346,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
             self.obstacles.slots(),
             x,
             q_hat,
+            &self.lag,
             &self.pred.tip,
             &mut self.qp.g,
         );
@@ -388,7 +388,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
             .refresh_nonlinear_rows(self.obstacles.slots(), &self.pred);
         self.qp
             .con
-            .linearised_b(self.cfg.ts, x, q_hat, &self.qp.g, &mut self.qp.b);
+            .linearised_b(self.cfg.ts, x, q_hat, &self.lag, &self.qp.g, &mut self.qp.b);
         self.qp.hold_reachable_rows(&self.cfg, q_hat);
 
         // c = ∇f(x̄) − P x̄. The input penalty's gradient is P_input x̄ + 2DᵀR e,
@@ -399,8 +399,8 @@ impl<const NQ: usize> NmpcCore<NQ> {
             obj.c[i] = obj.grad[i] - self.work_n[i] + self.work_n2[i];
         }
         self.cost
-            .add_input_gradient_affine(q_hat, u_prev, 1.0, &mut obj.c);
-        self.built_for = (*q_hat, *u_prev);
+            .add_input_gradient_affine(q_hat, u_prev, &self.lag, 1.0, &mut obj.c);
+        self.built_for = (*q_hat, *u_prev, self.lag);
     }
 
     /// Solve the current QP: the banded solver first (unless configured

@@ -93,6 +93,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
             self.obstacles.slots(),
             x,
             q_hat,
+            &self.lag,
             &self.pred.tip,
             &mut self.qp.work_m,
         );
@@ -154,6 +155,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
             self.obstacles.slots(),
             x,
             q_hat,
+            &self.lag,
             &self.pred.tip,
             &mut g0,
         );
@@ -223,6 +225,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
             self.obstacles.slots(),
             x,
             q_hat,
+            &self.lag,
             &self.pred.tip,
             g,
         );

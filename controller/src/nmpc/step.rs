@@ -168,16 +168,20 @@ impl<const NQ: usize> NmpcCore<NQ> {
     /// Feedback phase: plug in the measured q̂ and u₋₁ (exactly, since they
     /// enter the exact-model QP linearly) and solve one QP.
     fn feedback(&mut self, q_hat: &Q<NQ>, u_prev: &Q<NQ>) -> QpOutcome {
-        let (q_old, u_old) = self.built_for;
+        let (q_old, u_old, lag_old) = self.built_for;
         if self.cfg.model == PredictionModel::Euler6 && q_old != *q_hat {
             // q̂ enters the Euler tip propagation nonlinearly: relinearise.
             self.linearise(q_hat, u_prev);
-        } else if q_old != *q_hat || u_old != *u_prev {
+        } else if q_old != *q_hat || u_old != *u_prev || lag_old != self.lag {
             let c = &mut self.obj.c;
-            self.cost.add_input_gradient_affine(&q_old, &u_old, -1.0, c);
-            self.cost.add_input_gradient_affine(q_hat, u_prev, 1.0, c);
-            self.qp.con.measured_b(self.cfg.ts, q_hat, &mut self.qp.b);
-            self.built_for = (*q_hat, *u_prev);
+            self.cost
+                .add_input_gradient_affine(&q_old, &u_old, &lag_old, -1.0, c);
+            self.cost
+                .add_input_gradient_affine(q_hat, u_prev, &self.lag, 1.0, c);
+            self.qp
+                .con
+                .measured_b(self.cfg.ts, q_hat, &self.lag, &mut self.qp.b);
+            self.built_for = (*q_hat, *u_prev, self.lag);
         } else {
             // Nothing moved since the QP was built: a start kept by the RTI
             // preparation solved this very QP and needs no margin (a
@@ -417,7 +421,13 @@ impl<const NQ: usize> NmpcCore<NQ> {
             u
         } else {
             self.iterate.has_plan = true;
-            (q_at(&self.iterate.x, q_hat, 1) - q_hat) / self.cfg.ts
+            let mut u = (q_at(&self.iterate.x, q_hat, 1) - q_hat) / self.cfg.ts;
+            for axis in (0..NQ).filter(|&a| self.input_map.lags(a)) {
+                u[axis] = self
+                    .input_map
+                    .input(0, axis, &self.iterate.x, q_hat, &self.lag);
+            }
+            u
         };
         StepReport {
             u: saturate::<NQ>(&self.cfg.bounds, &u),

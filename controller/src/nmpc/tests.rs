@@ -3,7 +3,7 @@
 //! of the input gradient against the direct one — at seeded random points,
 //! a third of the bending angles (of q̂ and the stages) θ_i = 0 exactly,
 //! for both input penalties and both prediction models (one section), and
-//! for 2 and 3 sections (NQ = 5, 7; exact model).
+//! for 2 and 3 sections (NQ = 5, 7; exact model); half the inputs lag.
 
 use nalgebra::{DMatrix, Vector3};
 use sprout_common::rng::SplitMix64;
@@ -12,6 +12,7 @@ use sprout_common::sections::{self, SectionLayout};
 use sprout_common::{ReferencePoint, Weights};
 
 use super::cost::TrackingCost;
+use super::lag::InputMap;
 use super::prediction::{Block, Prediction, Q};
 use crate::num::nan_max;
 use crate::sparse::PatternBuilder;
@@ -48,8 +49,7 @@ fn config_n<const NQ: usize>(rng: &mut SplitMix64) -> Q<NQ> {
 
 /// A layout of `(NQ − 1)/2` sections with proximal lengths in [0.2, 1.5).
 fn layout<const NQ: usize>(rng: &mut SplitMix64) -> SectionLayout {
-    let n = (NQ - 1) / 2;
-    let lengths: Vec<f64> = (1..n).map(|_| rng.uniform(0.2, 1.5)).collect();
+    let lengths: Vec<f64> = (1..(NQ - 1) / 2).map(|_| rng.uniform(0.2, 1.5)).collect();
     SectionLayout::new(&lengths).unwrap()
 }
 
@@ -79,6 +79,7 @@ struct Case<const NQ: usize> {
     pred: Prediction<NQ>,
     q_hat: Q<NQ>,
     u_prev: Q<NQ>,
+    lag: Q<NQ>,
     x: Vec<f64>,
 }
 
@@ -91,21 +92,21 @@ impl<const NQ: usize> Case<NQ> {
     ) -> Self {
         let layout = layout::<NQ>(rng);
         let ts = [0.1, 0.05, 0.2][(rng.next_u64() % 3) as usize];
+        let q = std::array::from_fn(|_| weight(rng, 10.0));
         let mut weights = Weights {
-            q: [0.0; 6],
-            r: [0.0; 3],
+            q,
+            r: std::array::from_fn(|_| weight(rng, 2.0)),
         };
-        for w in weights.q.iter_mut() {
-            *w = weight(rng, 10.0);
-        }
-        for w in weights.r.iter_mut() {
-            *w = weight(rng, 2.0);
-        }
         if NQ > 3 {
             // No configuration reference for n > 1 (NmpcConfig::validate).
             weights.q[3..6].fill(0.0);
         }
-        let mut cost = TrackingCost::new(layout, weights, ts, nh, penalty);
+        // Half the inputs lag (the command map of `lag`), from a random state.
+        let tau: [f64; NQ] = std::array::from_fn(|_| rng.uniform(-0.5, 0.5).max(0.0));
+        let mut cost =
+            TrackingCost::new(layout, weights, &InputMap::new(ts, nh, &tau), nh, penalty);
+        let lag = Q::<NQ>::from_fn(|_, _| rng.uniform(-0.5, 0.5));
+        cost.set_lag_state(&lag);
         let window: Vec<ReferencePoint> = (0..nh)
             .map(|_| ReferencePoint {
                 p: vec3(rng, -2.0, 2.0),
@@ -127,6 +128,7 @@ impl<const NQ: usize> Case<NQ> {
             pred: Prediction::new(layout, model, nh),
             q_hat,
             u_prev,
+            lag,
             x,
         }
     }
@@ -415,7 +417,7 @@ fn split_check<const NQ: usize>() {
             *s += v;
         }
         case.cost
-            .add_input_gradient_affine(&case.q_hat, &case.u_prev, 1.0, &mut split);
+            .add_input_gradient_affine(&case.q_hat, &case.u_prev, &case.lag, 1.0, &mut split);
         let scale = max_abs(g.iter().copied()).max(1e-6);
         let err = max_abs(g.iter().zip(&split).map(|(a, b)| a - b)) / scale;
         assert!(err <= 1e-12, "{name}: relative split error {err:.3e}");

@@ -324,15 +324,14 @@ fn stage_row_gradient_check<const NQ: usize>(seed: u64) {
         let values = |x: &[f64], pred: &mut Prediction<NQ>| {
             pred.eval(x, &q_hat, false);
             let mut g = vec![0.0; m];
-            con.values(&cfg, &obstacles, x, &q_hat, &pred.tip, &mut g);
+            con.values(&cfg, &obstacles, x, &q_hat, &Q::zeros(), &pred.tip, &mut g);
             g
         };
         for r in 0..m {
-            let (cols, vals, len) = con.row_entries(r);
-            if !matches!(con.row(r), Row::Body { .. } | Row::Obstacle { .. }) || len == 0 {
-                continue;
-            }
-            for (&col, &g) in cols[..len].iter().zip(&vals[..len]) {
+            let entries = con
+                .row_entries(r)
+                .filter(|_| matches!(con.row(r), Row::Body { .. } | Row::Obstacle { .. }));
+            for (col, g) in entries.into_iter().flatten() {
                 let fd = |h: f64, x: &mut Vec<f64>, pred: &mut Prediction<NQ>| {
                     let x0 = x[col];
                     x[col] = x0 + h;

@@ -140,38 +140,46 @@ impl Sensors {
             let (p_lost, p_blob) = (tr.dropout_probability, tr.outlier_probability);
             let occluded = tr.dropouts.iter().any(|w| (w[0]..=w[1]).contains(&t));
             let lost = occluded || (p_lost > 0.0 && self.uniform() < p_lost);
-            if lost {
-                self.counts.tip_lost += 1;
-                continue;
-            }
+            // Every draw is made for every frame, lost or not, so neither a
+            // lost frame nor a wrong blob shifts the noise of the frames
+            // after it: a run that loses frames sees the others as one
+            // that does not.
             let mut p = shape_tip(&self.layout, q) + self.normal3() * noise;
-            // Drawn for every frame, so wrong blobs do not shift the noise
-            // of the frames after them.
             let blob = self.normal3().normalize() * size;
             let scripted = every > 0.0 && t + eps >= self.next_outlier as f64 * every;
             if scripted {
                 self.next_outlier = ((t + eps) / every).floor() as u64 + 1;
             }
             let random = p_blob > 0.0 && self.uniform() < p_blob;
+            let markers = if self.spec.tracker.markers {
+                self.layout.sections() - 1
+            } else {
+                0
+            };
+            if lost {
+                self.counts.tip_lost += 1;
+                for _ in 0..markers {
+                    self.normal3();
+                }
+                continue;
+            }
             if scripted || random {
                 p += blob;
                 self.counts.outliers += 1;
             }
             self.counts.tip_frames += 1;
             self.send(t + latency, Measurement::Tip { captured: t, p });
-            if self.spec.tracker.markers {
-                for section in 0..self.layout.sections() - 1 {
-                    let at = shape_body_point(&self.layout, q, section, 1.0);
-                    let p = at + self.normal3() * noise;
-                    self.send(
-                        t + latency,
-                        Measurement::Marker {
-                            captured: t,
-                            section,
-                            p,
-                        },
-                    );
-                }
+            for section in 0..markers {
+                let at = shape_body_point(&self.layout, q, section, 1.0);
+                let p = at + self.normal3() * noise;
+                self.send(
+                    t + latency,
+                    Measurement::Marker {
+                        captured: t,
+                        section,
+                        p,
+                    },
+                );
             }
         }
         if let Some(e) = self.spec.encoder {

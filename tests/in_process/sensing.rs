@@ -69,22 +69,33 @@ fn a_wrong_blob_every_two_seconds_is_rejected_and_leaves_the_input_alone() {
     let tracker = &mut scenario.plant.sensors.as_mut().unwrap().tracker;
     tracker.outlier_every = 2.0;
     tracker.outlier_size = 0.5;
+    // The same run with those frames (captured at t = 2, 4, …, 40) lost
+    // instead: a rejected blob must leave the estimate, and so the input,
+    // exactly as a frame that never came.
+    let mut lost = clean.clone();
+    lost.plant.sensors.as_mut().unwrap().tracker.dropouts = (1..=20)
+        .map(|k| [2.0 * k as f64 - 1e-6, 2.0 * k as f64 + 1e-6])
+        .collect();
     let (with, m) = run(&scenario);
-    let (without, _) = run(&clean);
+    let (without, m_lost) = run(&lost);
     let e = m.estimation.unwrap();
-    // One per 2 s of the 40 s run (t = 2, 4, …, 40); each rejected but the
-    // last, captured at the run's final instant and delivered after it.
+    // One per 2 s of the 40 s run; each rejected but the last, captured at
+    // the run's final instant and delivered after it.
     assert_eq!(e.outliers_sent, Some(20));
     assert_eq!(e.rejected, 19, "{e:?}");
-    // The wrong blobs replace frames (the noise stream is the same), so the
-    // runs differ only by the frames lost: no jump in the input.
+    assert_eq!(m_lost.estimation.unwrap().tip_frames_lost, Some(20));
+    // Never fused: a 0.5 m blob in the estimate would be a 0.5 m error.
+    assert!(e.tip_error_m.max < 0.01, "{:?}", e.tip_error_m);
     let jump = with
         .samples
         .iter()
         .zip(&without.samples)
         .filter_map(|(a, b)| Some((a.step?.u - b.step?.u).amax()))
         .fold(0.0, f64::max);
-    assert!(jump < 0.01, "input moved by {jump} against the clean run");
+    assert!(
+        jump <= 1e-9,
+        "input moved by {jump} against the run without those frames"
+    );
 }
 
 #[test]

@@ -29,7 +29,7 @@ fn report(name: &str, mut v: Vec<f64>) {
 }
 
 fn main() {
-    for sections in [1usize, 3] {
+    for (sections, actuated) in [(1usize, false), (1, true), (3, false), (3, true)] {
         let mut scenario = Scenario::load(if sections == 1 {
             "tracking-camera"
         } else {
@@ -39,8 +39,13 @@ fn main() {
         if sections > 1 {
             let camera = Scenario::load("tracking-camera").unwrap();
             scenario.plant.sensors = camera.plant.sensors.clone();
+            scenario.plant.actuators = camera.plant.actuators.clone();
         }
-        let spec = scenario.plant.sensors.clone().unwrap();
+        let mut spec = scenario.plant.sensors.clone().unwrap();
+        if actuated {
+            // The lagging actuators' states in the filter too.
+            spec.estimator.actuator_noise = [0.02, 0.03, 0.03];
+        }
         let mut plant = SensedPlant::new(&scenario, &spec);
         let dt = 1.0 / scenario.plant.rate_hz;
         let mut u = sprout_common::sections::Shape::zeros();
@@ -73,7 +78,14 @@ fn main() {
                 }
             }
         }
-        println!("{sections} section(s), 1 kHz ticks, tracker 30 Hz 50 ms late, encoder 100 Hz:");
+        let states = if actuated {
+            "q and the actuator states"
+        } else {
+            "q"
+        };
+        println!(
+            "{sections} section(s), lag 0.1 s, filter over {states}, 1 kHz ticks, tracker 30 Hz 50 ms late, encoder 100 Hz:"
+        );
         report("  tick, no measurement", quiet);
         report("  tick, a measurement captured", arriving);
     }

@@ -6,9 +6,16 @@
 //!   actuator limits, lag, delay and watchdog), fed the inputs the plant is
 //!   sent. The kinematics are `q̇ = rate`, so the transition is the identity
 //!   plus the model's motion `Δq` over the span, and the covariance grows
-//!   by `Q·Δt` (the unmodelled rate, `process_noise`). The actuators' lag
-//!   state is the model's: deterministic, known from the inputs sent, not
-//!   observed.
+//!   by `Q·Δt` (the unmodelled rate, `process_noise`).
+//! - **Actuator states**: with lagging actuators and `actuator_noise`, the
+//!   filter also estimates each lagging input's output rate as a deviation
+//!   `d` from the model's (an error state: the model's own rate is exact
+//!   for the inputs sent). A deviation decays with the lag, `ḋ = −d/τ`,
+//!   and moves q by `∫d`; its noise is set so that its stationary σ is
+//!   `actuator_noise`. The tip sees it only through q's motion, so it is
+//!   learnt from the cross-covariance: a robot that moves faster or slower
+//!   than the model for a while (a disturbed command, an actuator off its
+//!   model) is followed instead of lagged behind.
 //! - **Measurements** (`tip = fk(q)`, `s`): fused in capture-time order. A
 //!   late one goes back to its capture time: the filter keeps an *anchor*
 //!   (every measurement older than `max_age` fused) and the measurements
@@ -60,6 +67,9 @@ pub struct Estimate {
     pub fix_age: f64,
     /// Too uncertain to act on (fix too old or tip σ too large).
     pub uncertain: bool,
+    /// The lagging actuators' output rates minus the model's (zero for
+    /// ideal inputs and without `actuator_noise`).
+    pub actuator_deviation: Shape,
 }
 
 /// What happened to the measurements offered, for the run's summary.
@@ -115,6 +125,11 @@ struct Filter {
     t: f64,
     x: Shape,
     p: Covariance,
+    /// The actuators' rate deviation from the model's (zero for ideal
+    /// inputs), its covariance with q (`c`, q by row) and its own (`a`).
+    d: Shape,
+    c: Covariance,
+    a: Covariance,
     /// Capture time of the newest accepted tip frame.
     fix: f64,
 }
@@ -125,6 +140,12 @@ struct Model {
     layout: SectionLayout,
     /// Unmodelled rate variance per input and second.
     q_rate: Shape,
+    /// Lag τ per input (0: ideal, no actuator state) and the actuator
+    /// deviation's noise intensity per second; `actuated` when any input
+    /// has both.
+    tau: Shape,
+    q_act: Shape,
+    actuated: bool,
     r_tip: f64,
     r_len: f64,
     gate: f64,
@@ -179,6 +200,29 @@ impl Estimator {
             i if i < dof => np * np,
             _ => 0.0,
         });
+        let [as_, at, ap] = spec.estimator.actuator_noise;
+        let tau = Shape::from_fn(|i, _| {
+            if i < dof {
+                plant.actuators.lag_of(i)
+            } else {
+                0.0
+            }
+        });
+        // A Gauss-Markov deviation of time constant τ has the stationary σ
+        // asked for with the intensity 2σ²/τ.
+        let q_act = Shape::from_fn(|i, _| {
+            let sigma = match i {
+                0 => as_,
+                i if i % 2 == 1 => at,
+                _ => ap,
+            };
+            if i < dof && tau[i] > 0.0 {
+                2.0 * sigma * sigma / tau[i]
+            } else {
+                0.0
+            }
+        });
+        let actuated = q_act.iter().any(|&v| v > 0.0);
         let max_age = spec.max_age();
         let rates = plant.rate_hz + spec.tracker.rate_hz + spec.encoder.map_or(0.0, |e| e.rate_hz);
         let capacity = ((max_age + 1.0) * 2.0 * rates).ceil() as usize + 64;
@@ -194,6 +238,9 @@ impl Estimator {
             t: t0,
             x: q0,
             p: p0,
+            d: Shape::zeros(),
+            c: Covariance::zeros(),
+            a: Covariance::zeros(),
             fix: t0,
         };
         let mut history = vec![(t0, q0); capacity].into_boxed_slice();
@@ -206,6 +253,9 @@ impl Estimator {
             model: Model {
                 layout,
                 q_rate,
+                tau,
+                q_act,
+                actuated,
                 r_tip: spec.tracker.noise.powi(2).max(1e-12),
                 r_len: spec.encoder.map_or(1.0, |e| e.noise.powi(2).max(1e-12)),
                 gate: spec.estimator.gate,
@@ -397,6 +447,7 @@ impl Estimator {
             tip_sigma,
             fix_age,
             uncertain: fix_age > self.model.lost_after || tip_sigma > self.model.max_tip_sigma,
+            actuator_deviation: f.d,
         }
     }
 
@@ -454,11 +505,60 @@ impl Estimator {
         let dq = self.model_at(t) - self.model_at(f.t);
         f.x += dq;
         let dt = t - f.t;
+        if self.model.actuated {
+            self.predict_actuators(f, dt);
+        }
         for i in 0..MAX_DOF {
             f.p[(i, i)] += self.model.q_rate[i] * dt;
         }
         self.project(&mut f.x);
         f.t = t;
+    }
+
+    /// The actuator deviation over `dt`: `d ← e∘d`, `q += b∘d` with
+    /// `e = exp(−dt/τ)`, `b = τ(1 − e)` (exact for ḋ = −d/τ + w), the
+    /// covariances through the same transition `[[I, B], [0, E]]` plus the
+    /// noise `w` integrated exactly over the span, so that one prediction
+    /// over a span equals two over its halves (late frames re-fused in
+    /// capture order give the in-order estimate).
+    fn predict_actuators(&self, f: &mut Filter, dt: f64) {
+        let tau = &self.model.tau;
+        let e = Shape::from_fn(|i, _| {
+            if tau[i] > 0.0 {
+                (-dt / tau[i]).exp()
+            } else {
+                0.0
+            }
+        });
+        let b = Shape::from_fn(|i, _| {
+            if tau[i] > 0.0 {
+                -tau[i] * (-dt / tau[i]).exp_m1()
+            } else {
+                0.0
+            }
+        });
+        f.x += b.component_mul(&f.d);
+        f.d = e.component_mul(&f.d);
+        // B and E are diagonal: entry by entry, from the prior's C and A
+        // (zero past the robot's entries).
+        let (c0, a0) = (f.c, f.a);
+        let n = self.model.layout.dof();
+        for i in 0..n {
+            for j in 0..n {
+                f.p[(i, j)] += c0[(i, j)] * b[j] + c0[(j, i)] * b[i] + b[i] * a0[(i, j)] * b[j];
+                f.c[(i, j)] = (c0[(i, j)] + b[i] * a0[(i, j)]) * e[j];
+                f.a[(i, j)] = e[i] * a0[(i, j)] * e[j];
+            }
+            let (w, t) = (self.model.q_act[i], tau[i]);
+            if w > 0.0 {
+                // ∫ of the noise through the lag: d's, (q, d)'s and q's.
+                let x = dt / t;
+                let (one_e, one_e2) = (-(-x).exp_m1(), -(-2.0 * x).exp_m1());
+                f.a[(i, i)] += w * t / 2.0 * one_e2;
+                f.c[(i, i)] += w * t * t / 2.0 * one_e * one_e;
+                f.p[(i, i)] += w * t * t * t * (x - 2.0 * one_e + one_e2 / 2.0);
+            }
+        }
     }
 
     /// Fuse one measurement at `f`'s time; false when the gate rejects it.
@@ -485,16 +585,43 @@ impl Estimator {
                 }
                 let k = f.p.column(0) / s;
                 f.x += k * nu;
-                let mut ikh = Covariance::identity();
-                for i in 0..MAX_DOF {
-                    ikh[(i, 0)] -= k[i];
+                if self.model.actuated {
+                    let (hp, hc) = (f.p.row(0).into_owned(), f.c.row(0).into_owned());
+                    let k_a = hc.transpose() / s;
+                    f.d += k_a * nu;
+                    Self::update_joint(f, &hp, &hc, &k, &k_a);
+                } else {
+                    let mut ikh = Covariance::identity();
+                    for i in 0..MAX_DOF {
+                        ikh[(i, 0)] -= k[i];
+                    }
+                    f.p = ikh * f.p * ikh.transpose() + k * k.transpose() * self.model.r_len;
                 }
-                f.p = ikh * f.p * ikh.transpose() + k * k.transpose() * self.model.r_len;
             }
         }
         f.p = (f.p + f.p.transpose()) * 0.5;
+        if self.model.actuated {
+            f.a = (f.a + f.a.transpose()) * 0.5;
+        }
         self.project(&mut f.x);
         true
+    }
+
+    /// The update of the joint covariance of q and the actuator states in
+    /// the optimal-gain form, `P ← P − K_q H P`, `C ← C − K_q H C`, `A ← A −
+    /// K_a H C` (the Joseph form reduces to it for the optimal gains; a
+    /// third of its work, which matters in the re-fusion of a late frame),
+    /// from the prior's `H P`, `H C`.
+    fn update_joint<const R: usize>(
+        f: &mut Filter,
+        hp: &SMatrix<f64, R, MAX_DOF>,
+        hc: &SMatrix<f64, R, MAX_DOF>,
+        k_q: &SMatrix<f64, MAX_DOF, R>,
+        k_a: &SMatrix<f64, MAX_DOF, R>,
+    ) {
+        f.p -= k_q * hp;
+        f.a -= k_a * hc;
+        f.c -= k_q * hc;
     }
 
     /// Fuse a tracked point `z` of prediction `p` and Jacobian `j` (tip or
@@ -517,8 +644,15 @@ impl Estimator {
         }
         let k = pj * s_inv;
         f.x += k * nu;
-        let ikh = Covariance::identity() - k * j;
-        f.p = ikh * f.p * ikh.transpose() + k * k.transpose() * self.model.r_tip;
+        if self.model.actuated {
+            let hc = j * f.c;
+            let k_a = hc.transpose() * s_inv;
+            f.d += k_a * nu;
+            Self::update_joint(f, &pj.transpose(), &hc, &k, &k_a);
+        } else {
+            let ikh = Covariance::identity() - k * j;
+            f.p = ikh * f.p * ikh.transpose() + k * k.transpose() * self.model.r_tip;
+        }
         true
     }
 

@@ -16,9 +16,20 @@ fn q3(s: f64, theta: f64, phi: f64) -> Shape {
 /// A filter at `q0` whose model is the scenario's plant, driven at `u`
 /// for `secs` in 1 ms ticks; the true robot moves on the same model.
 fn driven(q0: Shape, u: Shape, secs: f64) -> (Estimator, crate::SimulatedPlant) {
+    driven_with(q0, u, secs, [0.0; 3])
+}
+
+/// [`driven`] with the lagging actuators' states in the filter too.
+fn driven_with(
+    q0: Shape,
+    u: Shape,
+    secs: f64,
+    actuator_noise: [f64; 3],
+) -> (Estimator, crate::SimulatedPlant) {
     let s = scenario();
     let config = PlantConfig::from_scenario(&s);
-    let spec = s.plant.sensors.clone().unwrap();
+    let mut spec = s.plant.sensors.clone().unwrap();
+    spec.estimator.actuator_noise = actuator_noise;
     let inf = Shape::repeat(f64::INFINITY);
     let mut est = Estimator::new(&spec, &config, -inf, inf, q0, 0.0);
     let mut truth = crate::SimulatedPlant::new(&config, q0);
@@ -39,9 +50,14 @@ fn tip_at(q: &Shape) -> Vector3<f64> {
 
 #[test]
 fn late_frames_fused_out_of_order_give_the_in_order_estimate() {
+    late_frames_check([0.0; 3]);
+    late_frames_check([0.02, 0.03, 0.03]);
+}
+
+fn late_frames_check(actuator_noise: [f64; 3]) {
     let q0 = q3(1.0, 0.4, 0.3);
     let u = q3(0.05, 0.1, -0.2);
-    let (mut a, truth) = driven(q0, u, 0.2);
+    let (mut a, truth) = driven_with(q0, u, 0.2, actuator_noise);
     let mut b = a.clone();
     let mut c = a.clone();
     let now = 0.2;
@@ -89,6 +105,17 @@ fn late_frames_fused_out_of_order_give_the_in_order_estimate() {
         (early.q - ea.q).amax() > 1e-6,
         "the late frames moved the estimate"
     );
+    let (da, db, dc) = (
+        ea.actuator_deviation,
+        eb.actuator_deviation,
+        ec.actuator_deviation,
+    );
+    assert!(
+        (da - db).amax() < 1e-12 && (da - dc).amax() < 1e-12,
+        "{da} {db} {dc}"
+    );
+    // Only a filter with actuator states learns a rate deviation.
+    assert_eq!(da.amax() > 1e-6, actuator_noise[0] > 0.0, "{da}");
     assert_eq!(ea.fix_age, now - 0.15);
     assert_eq!(a.counts().dropped(), 0);
 }

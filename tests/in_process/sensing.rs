@@ -175,6 +175,11 @@ fn bad_sensor_keys_exit_2_naming_the_key() {
             "plant.sensors.encoder.noise",
         ),
         ("noise = 0.002", "noise = 0.002\nblob = 1", "blob"),
+        (
+            "noise = 0.0005",
+            "noise = 0.0005\n\n[plant.sensors.estimator]\nactuator_noise = [0.01, -0.1, 0.0]",
+            "plant.sensors.estimator.actuator_noise",
+        ),
     ];
     let dir = crate::support::tmp("sensing-bad-keys");
     for (from, to, key) in cases {
@@ -219,4 +224,39 @@ fn section_end_markers_make_every_sections_bending_observable() {
     );
     assert!(b.tip_error_m.p99 <= 0.005, "{:?}", b.tip_error_m);
     assert!(b.tips_fused > 1000 && b.rejected <= 5, "{b:?}");
+}
+
+/// A command disturbed on its way to a lagging actuator (an input
+/// disturbance, as an actuator off its model): with `actuator_noise` the
+/// filter estimates each actuator's rate deviation and the late frames'
+/// prediction to the present follows the robot instead of the model.
+#[test]
+fn estimated_actuator_states_follow_a_disturbed_actuator() {
+    let mut scenario = Scenario::load("tracking-camera").unwrap();
+    scenario.plant.actuators.lag = vec![0.3];
+    scenario.plant.disturbance = Some(sprout_common::scenario::DisturbanceSpec {
+        sigma: [0.02, 0.03, 0.03],
+        bias: [0.0; 3],
+        seed: 1,
+    });
+    // A motion-capture grade tracker (σ = 0.2 mm): the rate deviation
+    // shows between frames.
+    let sensors = scenario.plant.sensors.as_mut().unwrap();
+    sensors.tracker.noise = 0.0002;
+    assert_eq!(sensors.estimator.actuator_noise, [0.0; 3], "the default");
+    let (_, without) = run(&scenario);
+    let sensors = scenario.plant.sensors.as_mut().unwrap();
+    sensors.estimator.actuator_noise = [0.02, 0.03, 0.03];
+    let (_, with) = run(&scenario);
+    let (a, b) = (
+        with.estimation.unwrap().tip_error_m,
+        without.estimation.unwrap().tip_error_m,
+    );
+    eprintln!(
+        "tip error p99 {:.2} mm with actuator states, {:.2} mm without",
+        a.p99 * 1e3,
+        b.p99 * 1e3
+    );
+    assert!(a.p99 < 0.8 * b.p99, "p99 {} vs {}", a.p99, b.p99);
+    assert!(a.max < b.max, "max {} vs {}", a.max, b.max);
 }

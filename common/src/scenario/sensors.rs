@@ -87,6 +87,13 @@ pub struct EstimatorSpec {
     /// √s), applied to every section: how far the robot may drift from the
     /// model of the inputs sent.
     pub process_noise: [f64; 3],
+    /// σ of the lagging actuators' output rate about the model's, per
+    /// input `[ṡ, θ̇, φ̇]` (m/s, rad/s; every section): the filter also
+    /// estimates each lagging actuator's state, as a deviation from the
+    /// model that decays with the lag's τ. 0 (the default, as the
+    /// simulated actuators do): they follow their model exactly. Ignored
+    /// without `plant.actuators.lag`.
+    pub actuator_noise: [f64; 3],
     /// A measurement (tip frame or length reading) whose squared
     /// Mahalanobis distance from the prediction exceeds this is rejected as
     /// an outlier (χ²₃ at 0.999: 16.27, the tip frame's three axes).
@@ -110,6 +117,7 @@ impl Default for EstimatorSpec {
     fn default() -> Self {
         Self {
             process_noise: [0.002, 0.01, 0.02],
+            actuator_noise: [0.0; 3],
             gate: 16.27,
             lost_after: None,
             max_tip_sigma: 0.02,
@@ -211,6 +219,16 @@ impl SensorSpec {
             return bad(
                 "estimator.process_noise",
                 format!("must be finite numbers ≥ 0, got {:?}", est.process_noise),
+            );
+        }
+        if est
+            .actuator_noise
+            .iter()
+            .any(|v| !(v.is_finite() && *v >= 0.0))
+        {
+            return bad(
+                "estimator.actuator_noise",
+                format!("must be finite numbers ≥ 0, got {:?}", est.actuator_noise),
             );
         }
         if !(est.gate.is_finite() && est.gate > 0.0) {

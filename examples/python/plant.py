@@ -5,7 +5,10 @@ Publishes PlantState on sprout/<instance>/state, takes ControlInput from
 sprout/<instance>/input, with the plant-role watchdog (no fresh input for
 watchdog_periods * ts -> u = 0, flagged). The contract is docs/bridge.md
 (wire v3: up to four sections, q = [s, theta_1, phi_1, ..., theta_n, phi_n]).
-Adapt `Robot` (apply a velocity for dt, read q) to your hardware.
+Adapt `Robot` (apply a velocity for dt, read q) to your hardware. A robot
+that measures only its tip and length (a camera, an encoder) needs the
+estimator: run sprout-bridge with [plant.sensors] and a device like
+examples/python/device.py instead.
 
     python3 -m pip install iceoryx2==0.10.0
     python3 examples/python/plant.py --instance lab1 --scenario scenarios/tracking.toml

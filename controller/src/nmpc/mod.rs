@@ -7,7 +7,9 @@
 //! eliminated instead of the states: the decision vector is
 //! `x = [q_1, …, q_N]` (NQ·N, NQ = 2n + 1 for n sections, docs/model.md §7) and `u_k = (q_{k+1} − q_k)/Ts` with `q_0 = q̂`.
 //! There are no equality constraints; input bounds become two-entry rows,
-//! the Δu penalty a banded quadratic. Only `fk` (cost, tip bounds, obstacle
+//! the Δu penalty a banded quadratic. A lagging actuator's command is the
+//! exact inverse of its lag along the plan (`lag`): linear in the plan and
+//! the lag state, its rows reaching back to stage 1. Only `fk` (cost, tip bounds, obstacle
 //! distance) is nonlinear; it is linearised at the current iterate each SQP
 //! iteration. This halves the QP size of the usual multiple-shooting form
 //! and keeps its sparsity (no dense condensing).
@@ -100,7 +102,8 @@
 //!
 //! # Layout
 //! `config`: what to solve. `cost`: the objective and every derivative of
-//! it. `prediction`: the predicted tips and their Jacobians.
+//! it. `lag`: each stage's command as a function of the plan. `actuation`:
+//! the inputs sent (delay compensation, the lag state). `prediction`: the predicted tips and their Jacobians.
 //! `rows`: the inequality rows and their order. `constraints`: their
 //! values, linearisation and curvature. `swept`: the row of the applied
 //! segment. `starts`: the multi-start. `reach`:

@@ -35,14 +35,15 @@
 //!
 //! No allocation after construction.
 
-use nalgebra::{Matrix3, SMatrix, Vector3};
+use nalgebra::{SMatrix, Vector3};
 use sprout_common::scenario::SensorSpec;
-use sprout_common::sections::{
-    MAX_DOF, MAX_SECTIONS, SectionLayout, Shape, shape_body_point_jacobian, shape_tip_jacobian,
-};
+use sprout_common::sections::{MAX_DOF, MAX_SECTIONS, Shape, shape_tip_jacobian};
 
 use crate::sensors::Measurement;
 use crate::{PlantConfig, SimulatedPlant};
+use filter::{Filter, Model};
+
+mod filter;
 
 /// A covariance over q (zero past the robot's `2n + 1`).
 pub type Covariance = SMatrix<f64, MAX_DOF, MAX_DOF>;
@@ -118,43 +119,6 @@ pub enum Verdict {
     TooOld,
     /// Dropped: a marker of a section end the robot does not have.
     Foreign,
-}
-
-#[derive(Debug, Clone, Copy)]
-struct Filter {
-    t: f64,
-    x: Shape,
-    p: Covariance,
-    /// The actuators' rate deviation from the model's (zero for ideal
-    /// inputs), its covariance with q (`c`, q by row) and its own (`a`).
-    d: Shape,
-    c: Covariance,
-    a: Covariance,
-    /// Capture time of the newest accepted tip frame.
-    fix: f64,
-}
-
-/// The tuning and the robot the filter needs, fixed at construction.
-#[derive(Debug, Clone)]
-struct Model {
-    layout: SectionLayout,
-    /// Unmodelled rate variance per input and second.
-    q_rate: Shape,
-    /// Lag τ per input (0: ideal, no actuator state) and the actuator
-    /// deviation's noise intensity per second; `actuated` when any input
-    /// has both.
-    tau: Shape,
-    q_act: Shape,
-    actuated: bool,
-    r_tip: f64,
-    r_len: f64,
-    gate: f64,
-    lost_after: f64,
-    max_tip_sigma: f64,
-    max_age: f64,
-    predict_to_now: bool,
-    q_min: Shape,
-    q_max: Shape,
 }
 
 /// The extended Kalman filter of one robot (module docs).
@@ -503,166 +467,14 @@ impl Estimator {
             return;
         }
         let dq = self.model_at(t) - self.model_at(f.t);
-        f.x += dq;
-        let dt = t - f.t;
-        if self.model.actuated {
-            self.predict_actuators(f, dt);
-        }
-        for i in 0..MAX_DOF {
-            f.p[(i, i)] += self.model.q_rate[i] * dt;
-        }
-        self.project(&mut f.x);
-        f.t = t;
-    }
-
-    /// The actuator deviation over `dt`: `d ← e∘d`, `q += b∘d` with
-    /// `e = exp(−dt/τ)`, `b = τ(1 − e)` (exact for ḋ = −d/τ + w), the
-    /// covariances through the same transition `[[I, B], [0, E]]` plus the
-    /// noise `w` integrated exactly over the span, so that one prediction
-    /// over a span equals two over its halves (late frames re-fused in
-    /// capture order give the in-order estimate).
-    fn predict_actuators(&self, f: &mut Filter, dt: f64) {
-        let tau = &self.model.tau;
-        let e = Shape::from_fn(|i, _| {
-            if tau[i] > 0.0 {
-                (-dt / tau[i]).exp()
-            } else {
-                0.0
-            }
-        });
-        let b = Shape::from_fn(|i, _| {
-            if tau[i] > 0.0 {
-                -tau[i] * (-dt / tau[i]).exp_m1()
-            } else {
-                0.0
-            }
-        });
-        f.x += b.component_mul(&f.d);
-        f.d = e.component_mul(&f.d);
-        // B and E are diagonal: entry by entry, from the prior's C and A
-        // (zero past the robot's entries).
-        let (c0, a0) = (f.c, f.a);
-        let n = self.model.layout.dof();
-        for i in 0..n {
-            for j in 0..n {
-                f.p[(i, j)] += c0[(i, j)] * b[j] + c0[(j, i)] * b[i] + b[i] * a0[(i, j)] * b[j];
-                f.c[(i, j)] = (c0[(i, j)] + b[i] * a0[(i, j)]) * e[j];
-                f.a[(i, j)] = e[i] * a0[(i, j)] * e[j];
-            }
-            let (w, t) = (self.model.q_act[i], tau[i]);
-            if w > 0.0 {
-                // ∫ of the noise through the lag: d's, (q, d)'s and q's.
-                let x = dt / t;
-                let (one_e, one_e2) = (-(-x).exp_m1(), -(-2.0 * x).exp_m1());
-                f.a[(i, i)] += w * t / 2.0 * one_e2;
-                f.c[(i, i)] += w * t * t / 2.0 * one_e * one_e;
-                f.p[(i, i)] += w * t * t * t * (x - 2.0 * one_e + one_e2 / 2.0);
-            }
-        }
+        self.model.predict(f, dq, t);
     }
 
     /// Fuse one measurement at `f`'s time; false when the gate rejects it.
     fn update(&self, f: &mut Filter, m: &Measurement) -> bool {
-        match *m {
-            Measurement::Tip { captured, p: z } => {
-                let (p, j) = shape_tip_jacobian(&self.model.layout, &f.x);
-                if !self.fuse_point(f, &p, &j, &z) {
-                    return false;
-                }
-                f.fix = f.fix.max(captured);
-            }
-            Measurement::Marker { section, p: z, .. } => {
-                let (p, j) = shape_body_point_jacobian(&self.model.layout, &f.x, section, 1.0);
-                if !self.fuse_point(f, &p, &j, &z) {
-                    return false;
-                }
-            }
-            Measurement::Length { s: z, .. } => {
-                let s = f.p[(0, 0)] + self.model.r_len;
-                let nu = z - f.x[0];
-                if nu * nu / s > self.model.gate {
-                    return false;
-                }
-                let k = f.p.column(0) / s;
-                f.x += k * nu;
-                if self.model.actuated {
-                    let (hp, hc) = (f.p.row(0).into_owned(), f.c.row(0).into_owned());
-                    let k_a = hc.transpose() / s;
-                    f.d += k_a * nu;
-                    Self::update_joint(f, &hp, &hc, &k, &k_a);
-                } else {
-                    let mut ikh = Covariance::identity();
-                    for i in 0..MAX_DOF {
-                        ikh[(i, 0)] -= k[i];
-                    }
-                    f.p = ikh * f.p * ikh.transpose() + k * k.transpose() * self.model.r_len;
-                }
-            }
-        }
-        f.p = (f.p + f.p.transpose()) * 0.5;
-        if self.model.actuated {
-            f.a = (f.a + f.a.transpose()) * 0.5;
-        }
-        self.project(&mut f.x);
-        true
-    }
-
-    /// The update of the joint covariance of q and the actuator states in
-    /// the optimal-gain form, `P ← P − K_q H P`, `C ← C − K_q H C`, `A ← A −
-    /// K_a H C` (the Joseph form reduces to it for the optimal gains; a
-    /// third of its work, which matters in the re-fusion of a late frame),
-    /// from the prior's `H P`, `H C`.
-    fn update_joint<const R: usize>(
-        f: &mut Filter,
-        hp: &SMatrix<f64, R, MAX_DOF>,
-        hc: &SMatrix<f64, R, MAX_DOF>,
-        k_q: &SMatrix<f64, MAX_DOF, R>,
-        k_a: &SMatrix<f64, MAX_DOF, R>,
-    ) {
-        f.p -= k_q * hp;
-        f.a -= k_a * hc;
-        f.c -= k_q * hc;
-    }
-
-    /// Fuse a tracked point `z` of prediction `p` and Jacobian `j` (tip or
-    /// section end); false when the gate rejects it.
-    fn fuse_point(
-        &self,
-        f: &mut Filter,
-        p: &Vector3<f64>,
-        j: &SMatrix<f64, 3, MAX_DOF>,
-        z: &Vector3<f64>,
-    ) -> bool {
-        let pj = f.p * j.transpose();
-        let s = j * pj + Matrix3::identity() * self.model.r_tip;
-        let Some(s_inv) = s.try_inverse() else {
-            return false;
-        };
-        let nu = z - p;
-        if (nu.transpose() * s_inv * nu)[0] > self.model.gate {
-            return false;
-        }
-        let k = pj * s_inv;
-        f.x += k * nu;
-        if self.model.actuated {
-            let hc = j * f.c;
-            let k_a = hc.transpose() * s_inv;
-            f.d += k_a * nu;
-            Self::update_joint(f, &pj.transpose(), &hc, &k, &k_a);
-        } else {
-            let ikh = Covariance::identity() - k * j;
-            f.p = ikh * f.p * ikh.transpose() + k * k.transpose() * self.model.r_tip;
-        }
-        true
-    }
-
-    fn project(&self, x: &mut Shape) {
-        for i in 0..self.model.layout.dof() {
-            x[i] = x[i].clamp(self.model.q_min[i], self.model.q_max[i]);
-        }
+        self.model.update(f, m)
     }
 }
 
 #[cfg(test)]
-#[path = "estimator_tests.rs"]
 mod tests;

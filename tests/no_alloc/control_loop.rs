@@ -235,11 +235,13 @@ fn plant_ticks_allocate_nothing() {
 
 /// The plant seen through its sensors: tracker frames captured and
 /// delivered late, lengths, wrong blobs rejected, a dropout coasted
-/// through, bad measurements dropped — the estimator fusing all of it.
+/// through, bad measurements dropped — the estimator fusing all of it,
+/// over q and the lagging actuators' states.
 #[test]
 fn sensed_plant_and_its_estimator_allocate_nothing() {
     let mut scenario = Scenario::load("tracking-camera").unwrap();
     let spec = scenario.plant.sensors.as_mut().unwrap();
+    spec.estimator.actuator_noise = [0.02, 0.03, 0.03];
     spec.tracker.outlier_every = 2.0;
     spec.tracker.dropout_probability = 0.05;
     spec.tracker.dropouts = vec![[30.0, 31.0]];

@@ -7,6 +7,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use serde::Serialize;
 
+use sprout_node::Clock;
+
 use super::RunRequest;
 
 /// Children, killed and reaped on drop whatever happened.
@@ -146,6 +148,9 @@ impl PinnedCpus {
     }
 }
 
+/// Where a realtime run's controller writes its periods' phases.
+pub(super) const PHASES_CSV: &str = "controller-phases.csv";
+
 pub(super) fn spawn(
     req: &RunRequest,
     cpus: Option<&PinnedCpus>,
@@ -201,6 +206,9 @@ pub(super) fn spawn(
         }
         "sprout-reference" => {
             cmd.arg("--rate-hz").arg(req.reference_rate_hz.to_string());
+        }
+        "sprout-controller" if req.clock == Clock::Realtime => {
+            cmd.arg("--phases").arg(req.out.join(PHASES_CSV));
         }
         _ => {}
     }

@@ -149,7 +149,10 @@ pub fn run(req: &RunRequest) -> Result<(RunEnd, String)> {
     // The input message does not say which start a plan came from.
     metrics.basin_switches = None;
     let lat = if req.clock == Clock::Realtime {
-        latencies(&rec)
+        latencies(&rec).map(|mut l| {
+            l.controller_phases = samples::controller_phases(&req.out.join(children::PHASES_CSV));
+            l
+        })
     } else {
         None
     };
@@ -194,6 +197,12 @@ pub fn run(req: &RunRequest) -> Result<(RunEnd, String)> {
         ] {
             text.push_str(&format!(
                 "  latency {name:<20} p50 {:>9.1} µs  p99 {:>9.1} µs  max {:>9.1} µs\n",
+                p.p50, p.p99, p.max
+            ));
+        }
+        for (name, p) in l.controller_phases.iter().flat_map(|c| c.rows()) {
+            text.push_str(&format!(
+                "  period  {name:<20} p50 {:>9.1} µs  p99 {:>9.1} µs  max {:>9.1} µs\n",
                 p.p50, p.p99, p.max
             ));
         }

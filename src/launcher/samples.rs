@@ -24,6 +24,63 @@ pub struct Latencies {
     pub controller_to_plant: Percentiles,
     /// State publication → plant applies the answer.
     pub full_loop: Percentiles,
+    /// The controller's realtime periods, phase by phase.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub controller_phases: Option<ControllerPhases>,
+}
+
+/// Where the controller's realtime periods went (µs): how late it woke for
+/// its instant, its preparation phase, the wait for the instant's state,
+/// the feedback (state taken → input computed) and the publish.
+#[derive(Debug, Clone, Serialize)]
+pub struct ControllerPhases {
+    /// Woken after it meant to (a timer wake-up, 1 ms before the instant).
+    pub wake_late: Percentiles,
+    /// The preparation phase (input slot, window, RTI's preparation).
+    pub prepare: Percentiles,
+    /// Preparation's end → the instant's state taken.
+    pub wait: Percentiles,
+    /// State taken → input computed (the step).
+    pub feedback: Percentiles,
+    /// Input computed → sent.
+    pub publish: Percentiles,
+}
+
+impl ControllerPhases {
+    /// The phases as named rows, for the summary text.
+    pub fn rows(&self) -> [(&'static str, &Percentiles); 5] {
+        [
+            ("wake-up lateness", &self.wake_late),
+            ("preparation", &self.prepare),
+            ("wait for the state", &self.wait),
+            ("feedback", &self.feedback),
+            ("publish", &self.publish),
+        ]
+    }
+}
+
+/// The percentiles of the controller's `--phases` CSV; None when it is
+/// missing or unreadable.
+pub fn controller_phases(path: &std::path::Path) -> Option<ControllerPhases> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let mut cols: [Vec<f64>; 5] = Default::default();
+    for line in text.lines().skip(1) {
+        let v: Vec<f64> = line.split(',').filter_map(|f| f.parse().ok()).collect();
+        if v.len() != 6 {
+            return None;
+        }
+        for (c, x) in cols.iter_mut().zip(&v[1..]) {
+            c.push(*x);
+        }
+    }
+    let [a, b, c, d, e] = &mut cols;
+    Some(ControllerPhases {
+        wake_late: percentiles(a),
+        prepare: percentiles(b),
+        wait: percentiles(c),
+        feedback: percentiles(d),
+        publish: percentiles(e),
+    })
 }
 
 /// The samples of a recording: each answered state with its answer, in
@@ -151,6 +208,7 @@ pub fn latencies(rec: &Recording) -> Option<Latencies> {
         controller_compute: percentiles(&mut compute),
         controller_to_plant: percentiles(&mut c2p),
         full_loop: percentiles(&mut full),
+        controller_phases: None,
     })
 }
 

@@ -254,6 +254,24 @@ fn realtime_tracking_matches_lockstep_and_reports_latencies() {
         Some(true),
         "{b}"
     );
+    // Where the controller's periods went: every phase measured, a CSV
+    // row for every input it answered (the recorder may miss some).
+    for key in ["wake_late", "prepare", "wait", "feedback", "publish"] {
+        let p = &b["latency_us"]["controller_phases"][key];
+        assert!(
+            ["p50", "p99", "max"]
+                .iter()
+                .all(|q| p[q].as_f64().is_some_and(|v| v.is_finite() && v >= 0.0)),
+            "phase {key}: {p}"
+        );
+    }
+    let rows = std::fs::read_to_string(rt.join("controller-phases.csv")).unwrap();
+    let inputs = b["inputs_received"].as_u64().unwrap() as usize;
+    let answered = rows.lines().count() - 1;
+    assert!(
+        answered >= inputs,
+        "{answered} rows, {inputs} inputs recorded"
+    );
 }
 
 #[test]

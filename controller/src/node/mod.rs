@@ -4,11 +4,13 @@
 //! sampling instant.
 //!
 //! `realtime`: the sampling instant, its preparation phase and the state it
-//! takes. `episode`: the fault conditions the loop logs. `guard`: what makes
-//! a state or window unusable. `wire`: reports into input messages.
+//! takes. `phases`: where each realtime period's time goes. `episode`: the
+//! fault conditions the loop logs. `guard`: what makes a state or window
+//! unusable. `wire`: reports into input messages.
 
 mod episode;
 mod guard;
+pub mod phases;
 mod realtime;
 pub mod wire;
 
@@ -39,7 +41,10 @@ use wire::fill_input;
 /// end, then hold u = 0; a bad state or window → u = 0 with status
 /// `rejected_input`, never the solver. Each is logged when it starts and
 /// when it clears. In lockstep a silent peer ends the process (exit 1).
-pub fn run_controller(args: &ProcessArgs) -> Result<()> {
+///
+/// With `phases`, a realtime run writes where each period's time went
+/// (`phases::HEADER`) to that file when it ends.
+pub fn run_controller(args: &ProcessArgs, phases: Option<&std::path::Path>) -> Result<()> {
     let scenario = args.load_scenario()?;
     let instance = args.instance()?;
     let link = open_role("controller", &instance)?;
@@ -57,7 +62,14 @@ pub fn run_controller(args: &ProcessArgs) -> Result<()> {
         plans,
     };
     let controller = crate::build(&scenario)?;
-    ControllerLoop::new(args, &scenario, &link, ports, controller).run()
+    let mut main = ControllerLoop::new(args, &scenario, &link, ports, controller);
+    let ran = main.run();
+    if let Some(path) = phases
+        && args.clock == Clock::Realtime
+    {
+        main.phases.write_csv(path)?;
+    }
+    ran
 }
 
 /// The loop's ports. The states' subscriber is renewed while the plant is
@@ -130,6 +142,8 @@ struct ControllerLoop<'a> {
     episodes: Episodes,
     /// Holds u = 0 while the plant's estimate is uncertain.
     hold: UncertaintyHold,
+    /// Realtime: each period's wake-up, preparation, wait, feedback, publish.
+    phases: phases::PhaseLog,
 }
 
 impl<'a> ControllerLoop<'a> {
@@ -186,6 +200,11 @@ impl<'a> ControllerLoop<'a> {
             },
             episodes: Episodes::new(scenario),
             hold: UncertaintyHold::default(),
+            // One row per period of the scenario (a longer run logs its
+            // start), sized now: the loop never allocates for it.
+            phases: phases::PhaseLog::new(
+                ((scenario.duration / ts).ceil() as usize + 2).min(1 << 20),
+            ),
         }
     }
 
@@ -249,10 +268,14 @@ impl<'a> ControllerLoop<'a> {
         self.window_for(t)?;
         self.seq += 1;
         let (input, solved) = self.input_for(state, received)?;
+        let computed = now_ns();
         match self.loan.take() {
             Some(slot) => slot.publish(&input)?,
             None => self.ports.inputs.publish(&input)?,
         };
+        if self.args.clock == Clock::Realtime {
+            self.phases.answered(received, computed, now_ns());
+        }
         // Off the state → input path from here on.
         let planned = if solved {
             self.controller.predicted_tips(&mut self.tips)

@@ -33,9 +33,12 @@ impl ControllerLoop<'_> {
         let epoch = self.epoch;
         let t_k = self.k as f64 * self.ts;
         let instant_ns = stamp_at(epoch, t_k);
-        sleep_until(epoch, t_k - PRE_WAKE.as_secs_f64());
+        let wake_at = t_k - PRE_WAKE.as_secs_f64();
+        sleep_until(epoch, wake_at);
+        self.phases.woke(stamp_at(epoch, wake_at), t_k);
         self.k += 1;
         self.prepare(t_k)?;
+        self.phases.prepared();
         let newest = self.ports.states.latest()?;
         if newest.is_some_and(|s| s.has(PlantFlags::FINAL)) {
             return Ok(newest);

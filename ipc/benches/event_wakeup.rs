@@ -144,9 +144,19 @@ impl Tally {
     }
 }
 
-/// Wait in a WaitSet on the event's listener, then drain.
-fn receive_waitset(name: &str) -> Result<Tally, Error> {
-    let node = NodeBuilder::new().create::<ipc::Service>()?;
+/// The receiver's node, subscriber and listener of the topic `name`.
+#[allow(clippy::type_complexity)] // the three ports of one receiver
+fn receiver<S: iceoryx2::service::Service>(
+    name: &str,
+) -> Result<
+    (
+        iceoryx2::node::Node<S>,
+        iceoryx2::port::subscriber::Subscriber<S, u64, ()>,
+        iceoryx2::port::listener::Listener<S>,
+    ),
+    Error,
+> {
+    let node = NodeBuilder::new().create::<S>()?;
     let service_name: ServiceName = name.try_into()?;
     let pubsub = node
         .service_builder(&service_name)
@@ -158,6 +168,12 @@ fn receive_waitset(name: &str) -> Result<Tally, Error> {
         .event()
         .open_or_create()?;
     let listener = event.listener_builder().create()?;
+    Ok((node, subscriber, listener))
+}
+
+/// Wait in a WaitSet on the event's listener, then drain.
+fn receive_waitset(name: &str) -> Result<Tally, Error> {
+    let (_node, subscriber, listener) = receiver::<ipc::Service>(name)?;
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
     let _guard = waitset.attach_notification(&listener)?;
     let mut sender = spawn_sender("ipc", name)?;
@@ -188,18 +204,7 @@ fn receive_by_listener<S: iceoryx2::service::Service>(
     kind: &str,
     blocking: bool,
 ) -> Result<Tally, Error> {
-    let node = NodeBuilder::new().create::<S>()?;
-    let service_name: ServiceName = name.try_into()?;
-    let pubsub = node
-        .service_builder(&service_name)
-        .publish_subscribe::<u64>()
-        .open_or_create()?;
-    let subscriber = pubsub.subscriber_builder().create()?;
-    let event = node
-        .service_builder(&service_name)
-        .event()
-        .open_or_create()?;
-    let listener = event.listener_builder().create()?;
+    let (_node, subscriber, listener) = receiver::<S>(name)?;
     let mut sender = spawn_sender(kind, name)?;
     let mut tally = Tally::new();
     let deadline = Instant::now() + Duration::from_secs(60);

@@ -12,11 +12,22 @@ use sprout_plant::{PlantConfig, SimulatedPlant};
 
 #[test]
 fn the_compensated_start_is_where_a_delayed_robot_is_when_the_command_acts() {
-    // Shorter than a period, and longer than two.
+    compensated_start_check(&[]);
+}
+
+#[test]
+fn the_compensated_start_is_where_a_lagging_delayed_robot_is_when_the_command_acts() {
+    compensated_start_check(&[0.3, 0.05, 0.0]);
+}
+
+/// For a delay shorter than a period and one longer than two: the start
+/// the controller predicts (as it does each step, from the inputs of the
+/// periods before) is where the plant is when the command takes effect.
+fn compensated_start_check(lag: &[f64]) {
     for delay in [0.04, 0.25] {
         let mut scenario = Scenario::load("point-stabilization").unwrap();
         scenario.plant.actuators = ActuatorSpec {
-            lag: Vec::new(),
+            lag: lag.to_vec(),
             delay,
         };
         let ts = scenario.ts;
@@ -31,15 +42,21 @@ fn the_compensated_start_is_where_a_delayed_robot_is_when_the_command_acts() {
             [0.03, 0.0, 0.05],
             [0.0, 0.08, 0.0],
             [0.02, -0.02, -0.06],
+            [0.01, 0.03, 0.02],
         ];
+        let tau = std::array::from_fn(|i| lag.get(i).copied().unwrap_or(0.0));
         let mut sent = SentInputs::new(ts);
+        let mut track = LagTrack::new(&shape_from3(&tau.into()), ts);
         let mut u_prev = shape_from3(&[0.0, 0.0, 0.0].into());
         for (k, u) in inputs.iter().enumerate() {
             let t = k as f64 * ts;
-            if k > 0 {
-                sent.push(u_prev);
-            }
-            let predicted = delay_compensated(&plant.configuration(), &sent, delay, &bounds);
+            sent.push(u_prev);
+            track.push(&u_prev);
+            let predicted = if lag.is_empty() {
+                delay_compensated(&plant.configuration(), &sent, delay, &bounds)
+            } else {
+                delay_compensated_lagged(&plant.configuration(), &sent, &track, delay, &bounds)
+            };
             let u = shape_from3(&(*u).into());
             plant.set_input(&u, t);
             // Where the plant is when this command takes effect.
@@ -53,58 +70,7 @@ fn the_compensated_start_is_where_a_delayed_robot_is_when_the_command_acts() {
             let actual = probe.configuration();
             assert!(
                 (predicted - actual).amax() < 1e-12,
-                "delay {delay}, step {k}: {predicted} vs {actual}"
-            );
-            plant.advance(ts, t);
-            u_prev = u;
-        }
-    }
-}
-
-#[test]
-fn the_compensated_start_is_where_a_lagging_delayed_robot_is_when_the_command_acts() {
-    for delay in [0.04, 0.25] {
-        let mut scenario = Scenario::load("point-stabilization").unwrap();
-        let lag = vec![0.3, 0.05, 0.0];
-        scenario.plant.actuators = ActuatorSpec {
-            lag: lag.clone(),
-            delay,
-        };
-        let ts = scenario.ts;
-        let config = PlantConfig::from_scenario(&scenario);
-        let bounds = scenario.shape_bounds();
-        let mut plant = SimulatedPlant::new(&config, shape_from3(&[0.5, 0.2, 0.1].into()));
-        let inputs = [
-            [0.02, 0.1, -0.1],
-            [0.01, -0.05, 0.1],
-            [0.03, 0.0, 0.05],
-            [0.0, 0.08, 0.0],
-            [0.02, -0.02, -0.06],
-            [0.01, 0.03, 0.02],
-        ];
-        let mut sent = SentInputs::new(ts);
-        let mut track = LagTrack::new(&shape_from3(&[lag[0], lag[1], lag[2]].into()), ts);
-        let mut u_prev = shape_from3(&[0.0, 0.0, 0.0].into());
-        for (k, u) in inputs.iter().enumerate() {
-            let t = k as f64 * ts;
-            // As the controller does each step: the input of the last period.
-            sent.push(u_prev);
-            track.push(&u_prev);
-            let predicted =
-                delay_compensated_lagged(&plant.configuration(), &sent, &track, delay, &bounds);
-            let u = shape_from3(&(*u).into());
-            plant.set_input(&u, t);
-            let mut probe = plant.clone();
-            let mut at = t;
-            while at + ts <= t + delay + 1e-12 {
-                probe.advance(ts, at);
-                at += ts;
-            }
-            probe.advance(t + delay - at, at);
-            let actual = probe.configuration();
-            assert!(
-                (predicted - actual).amax() < 1e-12,
-                "delay {delay}, step {k}: {predicted} vs {actual}"
+                "lag {lag:?}, delay {delay}, step {k}: {predicted} vs {actual}"
             );
             plant.advance(ts, t);
             u_prev = u;

@@ -66,21 +66,7 @@ pub fn delay_compensated(
     delay: f64,
     bounds: &sprout_common::ShapeBounds,
 ) -> Shape {
-    if delay <= 0.0 {
-        return *q;
-    }
-    let ts = sent.ts;
-    let mut p = *q;
-    let periods = (delay / ts).ceil() as usize;
-    for j in 1..=periods + 1 {
-        let start = (delay - j as f64 * ts).max(0.0);
-        let end = (delay - (j as f64 - 1.0) * ts).min(delay);
-        if end > start {
-            p += (end - start) * sent.back(j);
-        }
-    }
-    // max/min, not clamp: never panics on an unused entry's bounds.
-    Shape::from_fn(|i, _| p[i].max(bounds.q_min[i]).min(bounds.q_max[i]))
+    compensated(q, sent, None, delay, bounds)
 }
 
 /// The actuators' output rates `a` (`τ ȧ = c − a` per input) where the
@@ -166,6 +152,19 @@ pub fn delay_compensated_lagged(
     delay: f64,
     bounds: &sprout_common::ShapeBounds,
 ) -> Shape {
+    compensated(q, sent, Some(track), delay, bounds)
+}
+
+/// Both compensations: command `back(j)` acts over `[delay − j·Ts, delay −
+/// (j−1)·Ts)` after now, a lagging input from the lag state the track had
+/// at that span's start.
+fn compensated(
+    q: &Shape,
+    sent: &SentInputs,
+    track: Option<&LagTrack>,
+    delay: f64,
+    bounds: &sprout_common::ShapeBounds,
+) -> Shape {
     if delay <= 0.0 {
         return *q;
     }
@@ -173,26 +172,27 @@ pub fn delay_compensated_lagged(
     let mut p = *q;
     let periods = (delay / ts).ceil() as usize;
     for j in 1..=periods {
-        // Command `back(j)` acts over [delay − j·Ts, delay − (j−1)·Ts)
-        // after now, from the lag state the track had at its start.
         let seg_start = delay - j as f64 * ts;
         let (start, end) = (seg_start.max(0.0), delay - (j as f64 - 1.0) * ts);
         if end <= start {
             continue;
         }
-        let (c, a0) = (sent.back(j), track.back(j));
+        let c = sent.back(j);
+        let a0 = track.map(|t| t.back(j));
         for i in 0..p.len() {
-            let tau = track.tau[i];
-            if tau > 0.0 {
-                // The lag state where the segment enters the delay, then
-                // the integral of a over the rest.
-                let a = c[i] + (a0[i] - c[i]) * (-(start - seg_start) / tau).exp();
-                let h = end - start;
-                p[i] += c[i] * h - (a - c[i]) * tau * (-h / tau).exp_m1();
-            } else {
-                p[i] += (end - start) * c[i];
+            let tau = track.map_or(0.0, |t| t.tau[i]);
+            match a0 {
+                Some(a0) if tau > 0.0 => {
+                    // The lag state where the span enters the delay, then
+                    // the integral of a over the rest.
+                    let a = c[i] + (a0[i] - c[i]) * (-(start - seg_start) / tau).exp();
+                    let h = end - start;
+                    p[i] += c[i] * h - (a - c[i]) * tau * (-h / tau).exp_m1();
+                }
+                _ => p[i] += (end - start) * c[i],
             }
         }
     }
+    // max/min, not clamp: never panics on an unused entry's bounds.
     Shape::from_fn(|i, _| p[i].max(bounds.q_min[i]).min(bounds.q_max[i]))
 }

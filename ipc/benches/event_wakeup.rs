@@ -62,19 +62,36 @@ const WARMUP: usize = 200;
 const SAMPLES: usize = 5000;
 const INTERVAL: Duration = Duration::from_millis(1);
 
-/// The sender's side: `count` stamped samples, each followed by a wake-up.
-fn send_iceoryx2<S: iceoryx2::service::Service>(name: &str, count: usize) -> Result<(), Error> {
+/// A node and the two services of the topic `name`: its samples and its
+/// wake-ups (as Sprout pairs them).
+#[allow(clippy::type_complexity)] // the node and its two services
+fn topic<S: iceoryx2::service::Service>(
+    name: &str,
+) -> Result<
+    (
+        iceoryx2::node::Node<S>,
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, u64, ()>,
+        iceoryx2::service::port_factory::event::PortFactory<S>,
+    ),
+    Error,
+> {
     let node = NodeBuilder::new().create::<S>()?;
     let service_name: ServiceName = name.try_into()?;
     let pubsub = node
         .service_builder(&service_name)
         .publish_subscribe::<u64>()
         .open_or_create()?;
-    let publisher = pubsub.publisher_builder().create()?;
     let event = node
         .service_builder(&service_name)
         .event()
         .open_or_create()?;
+    Ok((node, pubsub, event))
+}
+
+/// The sender's side: `count` stamped samples, each followed by a wake-up.
+fn send_iceoryx2<S: iceoryx2::service::Service>(name: &str, count: usize) -> Result<(), Error> {
+    let (_node, pubsub, event) = topic::<S>(name)?;
+    let publisher = pubsub.publisher_builder().create()?;
     let notifier = event.notifier_builder().create()?;
     std::thread::sleep(Duration::from_millis(200));
     for _ in 0..count {
@@ -156,17 +173,8 @@ fn receiver<S: iceoryx2::service::Service>(
     ),
     Error,
 > {
-    let node = NodeBuilder::new().create::<S>()?;
-    let service_name: ServiceName = name.try_into()?;
-    let pubsub = node
-        .service_builder(&service_name)
-        .publish_subscribe::<u64>()
-        .open_or_create()?;
+    let (node, pubsub, event) = topic::<S>(name)?;
     let subscriber = pubsub.subscriber_builder().create()?;
-    let event = node
-        .service_builder(&service_name)
-        .event()
-        .open_or_create()?;
     let listener = event.listener_builder().create()?;
     Ok((node, subscriber, listener))
 }

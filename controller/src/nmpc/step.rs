@@ -421,6 +421,9 @@ impl<const NQ: usize> NmpcCore<NQ> {
             u
         } else {
             self.iterate.has_plan = true;
+            // An ideal input is the plan's rate, computed as (q_1 − q̂)/Ts
+            // (the input map's ±1/Ts coefficients would round otherwise);
+            // a lagging one is the command its lag needs (`lag`).
             let mut u = (q_at(&self.iterate.x, q_hat, 1) - q_hat) / self.cfg.ts;
             for axis in (0..NQ).filter(|&a| self.input_map.lags(a)) {
                 u[axis] = self

@@ -62,7 +62,7 @@ pub struct ObstacleBenchRequest {
     /// Also write each field, planner off, as a scenario file here.
     pub write_fields: Option<PathBuf>,
     /// `controller.swept_rows` of every run.
-    pub swept_rows: bool,
+    pub swept_rows: sprout_common::scenario::SweptRule,
 }
 
 /// Success: the goal within 1 cm and the body no deeper than this in any

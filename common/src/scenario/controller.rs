@@ -83,10 +83,10 @@ pub struct ControllerSpec {
     /// warm start (SQP; RTI with one QP per start before the sample;
     /// docs/controller.md, "Multi-start").
     pub multi_start: MultiStart,
-    /// In body mode, keep the body clear along the applied segment
-    /// q̂ → q_1 as well as at the stages (docs/controller.md, "The swept
-    /// row"); ignored in tip mode.
-    pub swept_rows: bool,
+    /// In body mode, how the body is kept clear along the applied segment
+    /// q̂ → q_1 as well as at the stages (docs/controller.md, "Between the
+    /// samples"); ignored in tip mode.
+    pub swept_rows: SweptRule,
     /// Start the OCP from the state predicted over `plant.actuators.delay`
     /// with the input already sent (it still drives the robot that long).
     pub compensate_delay: bool,
@@ -94,6 +94,44 @@ pub struct ControllerSpec {
     /// plans is what the lagging actuator needs to move the robot along
     /// the plan (docs/controller.md, "Actuator lag").
     pub compensate_lag: bool,
+}
+
+/// `controller.swept_rows`: how the applied motion between two samples is
+/// kept clear (docs/model.md §6). `true` is `"bound"`, `false` `"off"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SweptRule {
+    /// Rows at interior points of the segment, every row's radius grown
+    /// by a margin that certifies the gaps between them.
+    #[default]
+    Points,
+    /// One row per obstacle on the speed bound of the whole segment.
+    Bound,
+    /// Only the stages are kept clear.
+    Off,
+}
+
+impl<'de> Deserialize<'de> for SweptRule {
+    fn deserialize<D: serde::Deserializer<'de>>(de: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Given {
+            Flag(bool),
+            Name(String),
+        }
+        match Given::deserialize(de)? {
+            Given::Flag(true) => Ok(SweptRule::Bound),
+            Given::Flag(false) => Ok(SweptRule::Off),
+            Given::Name(n) => match n.as_str() {
+                "points" => Ok(SweptRule::Points),
+                "bound" => Ok(SweptRule::Bound),
+                "off" => Ok(SweptRule::Off),
+                other => Err(serde::de::Error::custom(format!(
+                    "expected \"points\", \"bound\", \"off\", true or false, got \"{other}\""
+                ))),
+            },
+        }
+    }
 }
 
 /// `controller.multi_start`: `"auto"`, `true` or `false`.
@@ -160,7 +198,7 @@ impl Default for ControllerSpec {
             time_budget: 0.0,
             qp_solver: QpSolver::Banded,
             multi_start: MultiStart::Auto,
-            swept_rows: false,
+            swept_rows: SweptRule::default(),
             compensate_delay: true,
             compensate_lag: true,
         }

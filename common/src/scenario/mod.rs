@@ -17,6 +17,7 @@ mod validate;
 
 pub use controller::{
     ControllerKind, ControllerSpec, InputPenalty, MultiStart, PredictionModel, QpSolver, SolveMode,
+    SweptRule,
 };
 pub use initial::{InitialShape, PerSection};
 pub use sensors::{EncoderSpec, EstimatorSpec, MAX_MEASUREMENT_AGE, SensorSpec, TrackerSpec};

@@ -42,12 +42,14 @@ macro_rules! dispatch {
     };
 }
 
+mod bend;
 mod clearance;
 mod derivatives;
 mod forward;
 mod frames;
 mod speed;
 
+pub use bend::{acceleration_bound, segment_acceleration_bound};
 pub use clearance::{
     SectionClosest, closest_body_point, shape_body_clearance, shape_closest_body_point,
 };

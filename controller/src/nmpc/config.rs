@@ -3,7 +3,9 @@
 
 use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder};
 pub use sprout_common::scenario::QpSolver;
-use sprout_common::scenario::{AvoidMode, InputPenalty, MultiStart, PredictionModel, SolveMode};
+use sprout_common::scenario::{
+    AvoidMode, InputPenalty, MultiStart, PredictionModel, SolveMode, SweptRule,
+};
 use sprout_common::sections::{MAX_SECTIONS, SectionLayout, Shape};
 use sprout_common::{Obstacle, Scenario, ShapeBounds, Weights};
 
@@ -49,11 +51,11 @@ pub struct NmpcConfig {
     pub avoid: AvoidMode,
     /// Radius of the body tube (m), for `avoid = body`.
     pub body_radius: f64,
-    /// In body mode, keep the applied segment q̂ → q_1 clear with the swept
-    /// rows (docs/model.md §6, `swept`) and every stage a rest margin
-    /// clear. Off by default: with the planner off the SQP reaches its
-    /// iteration cap on some obstacle fields (docs/benchmarks.md).
-    pub swept_rows: bool,
+    /// In body mode, how the applied segment q̂ → q_1 is kept clear
+    /// (docs/model.md §6, `swept`): rows at its interior points with a
+    /// certifying margin (the default), the swept row of its speed bound,
+    /// or not at all.
+    pub swept_rows: SweptRule,
     /// Converged SQP or real-time iteration.
     pub mode: SolveMode,
     /// The QP's Hessian (exact only with the exact model).

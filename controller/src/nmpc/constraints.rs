@@ -63,6 +63,9 @@ pub(super) struct Constraints<const NQ: usize> {
     /// `(a, b)`: `a + b·s_k` is added to stage k's obstacle rows' radius
     /// (`swept::rest_margin` with swept rows, else 0).
     rest_margin: (f64, f64),
+    /// The interior points' rows are on: every obstacle row's radius grows
+    /// by the step's between-points margin (`swept::between_margin`).
+    between: bool,
     /// The commands as functions of the plan: an input row of a lagging
     /// input bounds `Ts·u_k` over every stage up to k + 1.
     map: InputMap<NQ>,
@@ -82,11 +85,12 @@ impl<const NQ: usize> Constraints<NQ> {
             .count();
         let n_swept = rows
             .iter()
-            .filter(|r| matches!(r, Row::Swept { .. }))
+            .filter(|r| matches!(r, Row::Swept { .. } | Row::Between { .. }))
             .count();
+        let between = rows.iter().any(|r| matches!(r, Row::Between { .. }));
         let input_rows_per_stage = n_input / nh;
         let stage_rows = (m - n_input - n_swept) / nh;
-        let rest_margin = if n_swept > 0 {
+        let rest_margin = if rows.iter().any(|r| matches!(r, Row::Swept { .. })) {
             swept::rest_margin(&cfg.layout)
         } else {
             (0.0, 0.0)
@@ -113,6 +117,11 @@ impl<const NQ: usize> Constraints<NQ> {
                 Row::Body { k, .. } => {
                     for col in 0..NQ {
                         ab.add(r, NQ * (k - 1) + col);
+                    }
+                }
+                Row::Between { .. } => {
+                    for col in 0..NQ {
+                        ab.add(r, col);
                     }
                 }
                 Row::Swept { k, .. } => {
@@ -180,6 +189,11 @@ impl<const NQ: usize> Constraints<NQ> {
                         row_pos.push(a.pos(r, NQ * (k - 1) + col));
                     }
                 }
+                Row::Between { .. } => {
+                    for col in 0..NQ {
+                        row_pos.push(a.pos(r, col));
+                    }
+                }
                 Row::Swept { k, .. } => {
                     for mstage in swept::stages(k) {
                         for col in 0..NQ {
@@ -205,6 +219,7 @@ impl<const NQ: usize> Constraints<NQ> {
             input_rows_per_stage,
             stage_rows,
             rest_margin,
+            between,
             map,
         };
         (con, b)
@@ -223,6 +238,18 @@ impl<const NQ: usize> Constraints<NQ> {
     /// The rest margin of a stage of length `s`.
     fn margin_at(&self, s: f64) -> f64 {
         self.rest_margin.0 + self.rest_margin.1 * s
+    }
+
+    /// The step's bounds `(M, P)` on the motion and its bending along any
+    /// segment it can plan from `q_hat` (`swept::between_margin` takes
+    /// them); None without the interior points' rows.
+    pub fn between_bounds(&self, cfg: &NmpcConfig, q_hat: &Q<NQ>) -> Option<(f64, f64)> {
+        self.between.then(|| {
+            (
+                swept::step_motion_bound(cfg, q_hat),
+                swept::step_acceleration_bound(cfg, q_hat),
+            )
+        })
     }
 
     /// Which rows `a·x ≤ b_r` of the QP (A and `b` as built) some point
@@ -330,6 +357,13 @@ impl<const NQ: usize> Constraints<NQ> {
         tips: &[Vector3<f64>],
         out: &mut [f64],
     ) {
+        let bounds = self.between_bounds(cfg, q_hat);
+        // The margin interior points keep beyond `radius`, and the stages.
+        let point_margin = |radius: f64| match bounds {
+            Some((motion, bend)) => swept::between_margin(radius, motion, bend),
+            None => 0.0,
+        };
+        let stage_margin = |radius: f64| swept::STAGE_MARGIN_RATIO * point_margin(radius);
         for (r, row) in self.rows.iter().enumerate() {
             out[r] = match *row {
                 Row::Input {
@@ -364,7 +398,8 @@ impl<const NQ: usize> Constraints<NQ> {
                 } => sign * (tips[k][axis] - bound),
                 Row::Obstacle { k, j } => {
                     let o = &obstacles[j];
-                    o.radius + cfg.tip_radius + self.margin_at(x[NQ * (k - 1)])
+                    let radius = o.radius + cfg.tip_radius;
+                    radius + self.margin_at(x[NQ * (k - 1)]) + stage_margin(radius)
                         - (tips[k] - o.center_vector()).norm()
                 }
                 Row::Body { k, j } => {
@@ -372,7 +407,14 @@ impl<const NQ: usize> Constraints<NQ> {
                     let q = q_at(x, q_hat, k);
                     let d =
                         sections::closest_body_point(&cfg.layout, &q, &o.center_vector()).distance;
-                    o.radius + cfg.body_radius + self.margin_at(q[0]) - d
+                    let radius = o.radius + cfg.body_radius;
+                    radius + self.margin_at(q[0]) + stage_margin(radius) - d
+                }
+                Row::Between { j, at, part } => {
+                    let o = &obstacles[j];
+                    let q = swept::between_point(q_hat, &q_at(x, q_hat, 1), at);
+                    let radius = part.radius(cfg, o);
+                    radius + point_margin(radius) - part.distance(&cfg.layout, &q, o)
                 }
                 Row::Swept { k, j, part } => {
                     let (qa, qb) = (q_at(x, q_hat, k - 1), q_at(x, q_hat, k));
@@ -399,6 +441,16 @@ impl<const NQ: usize> Constraints<NQ> {
                 Row::Body { k, j } => {
                     let mut rowv = -body_distance_gradient(&pred.layout, &pred.q[k], &obstacles[j]);
                     rowv[0] += self.rest_margin.1;
+                    let start = self.row_start[ri];
+                    for col in 0..NQ {
+                        self.a.matrix.nzval[self.row_pos[start + col]] = rowv[col];
+                    }
+                    continue;
+                }
+                Row::Between { j, at, part } => {
+                    let q = swept::between_point(&pred.q[0], &pred.q[1], at);
+                    let l = swept::between_lambda(at);
+                    let rowv = -l * part.gradient(&pred.layout, &q, &obstacles[j]);
                     let start = self.row_start[ri];
                     for col in 0..NQ {
                         self.a.matrix.nzval[self.row_pos[start + col]] = rowv[col];
@@ -457,7 +509,11 @@ impl<const NQ: usize> Constraints<NQ> {
         for (ri, row) in self.rows.iter().enumerate() {
             if !matches!(
                 row,
-                Row::Tip { .. } | Row::Obstacle { .. } | Row::Body { .. } | Row::Swept { .. }
+                Row::Tip { .. }
+                    | Row::Obstacle { .. }
+                    | Row::Body { .. }
+                    | Row::Swept { .. }
+                    | Row::Between { .. }
             ) {
                 continue;
             }
@@ -541,6 +597,11 @@ impl<const NQ: usize> Constraints<NQ> {
                 Row::Body { k, j } => {
                     let hess = body_distance_hessian(&pred.layout, &pred.q[k], &obstacles[j]);
                     blocks[(k - 1) * nh + (k - 1)] -= zr * hess;
+                }
+                Row::Between { j, at, part } => {
+                    let q = swept::between_point(&pred.q[0], &pred.q[1], at);
+                    let l = swept::between_lambda(at);
+                    blocks[0] -= zr * l * l * part.hessian(&pred.layout, &q, &obstacles[j]);
                 }
                 Row::Swept { k, j, part } => {
                     // Both distances' curvature, and M's as `swept` says.

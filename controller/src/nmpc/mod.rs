@@ -134,6 +134,8 @@ mod swept;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]
+mod tests_between;
+#[cfg(test)]
 mod tests_starts;
 #[cfg(test)]
 mod tests_swept;

@@ -5,7 +5,7 @@
 use std::ops::BitOr;
 
 use sprout_common::Obstacle;
-use sprout_common::scenario::AvoidMode;
+use sprout_common::scenario::{AvoidMode, SweptRule};
 use sprout_common::sections::SectionLayout;
 
 use super::NmpcConfig;
@@ -87,8 +87,8 @@ fn length_bound(layout: &SectionLayout, s_abs: f64) -> f64 {
 /// reasoning of the tip-bound rows — plus the largest tube radius. In body
 /// mode with swept rows they ask `g(q_{k−1}) + g(q_k) ≥ M`, so the clearance
 /// beyond the reach must also cover half of the largest M of a step
-/// ([`swept::step_motion_bound`]). NaN when nothing is provably out of
-/// reach.
+/// ([`swept::step_motion_bound`]); with the interior points' rows, the
+/// stage rows' margin. NaN when nothing is provably out of reach.
 pub(super) fn reach_threshold<const NQ: usize>(cfg: &NmpcConfig, q_hat: &Q<NQ>) -> f64 {
     let b = &cfg.bounds;
     let reach = cfg.horizon as f64 * cfg.ts;
@@ -97,10 +97,23 @@ pub(super) fn reach_threshold<const NQ: usize>(cfg: &NmpcConfig, q_hat: &Q<NQ>) 
     let s_abs = length_bound(&cfg.layout, hi.abs().max(lo.abs()));
     let r = match cfg.avoid {
         AvoidMode::Tip => cfg.tip_radius,
-        AvoidMode::Body if cfg.swept_rows => {
-            cfg.tip_radius.max(cfg.body_radius) + 0.5 * swept::step_motion_bound(cfg, q_hat)
+        AvoidMode::Body => {
+            let r = cfg.tip_radius.max(cfg.body_radius);
+            r + match cfg.swept_rows {
+                SweptRule::Bound => 0.5 * swept::step_motion_bound(cfg, q_hat),
+                // The margin shrinks as the radius grows: the body's radius
+                // alone (an obstacle of radius 0) bounds every row's.
+                SweptRule::Points => {
+                    swept::STAGE_MARGIN_RATIO
+                        * swept::between_margin(
+                            cfg.body_radius,
+                            swept::step_motion_bound(cfg, q_hat),
+                            swept::step_acceleration_bound(cfg, q_hat),
+                        )
+                }
+                SweptRule::Off => 0.0,
+            }
         }
-        AvoidMode::Body => cfg.tip_radius.max(cfg.body_radius),
     };
     s_abs + r
 }

@@ -1,7 +1,7 @@
 //! The OCP's inequality rows as a list: what each row keeps, and the
 //! fixed order the QP's `A` has them in.
 
-use sprout_common::scenario::AvoidMode;
+use sprout_common::scenario::{AvoidMode, SweptRule};
 
 use super::NmpcConfig;
 use super::reach::RowGroups;
@@ -41,13 +41,19 @@ pub(super) enum Row {
     /// The segment `q_{k−1} → q_k` keeps the body (or the tip) clear of
     /// obstacle j (`swept`): rows of stages k − 1 and k (q_0 = q̂).
     Swept { k: usize, j: usize, part: Part },
+    /// Interior point `at` (1-based, `swept::between_lambda`) of the
+    /// applied segment `q̂ → q_1` keeps the body (or the tip) clear of
+    /// obstacle j by the step's between-points margin: a row of stage 1.
+    Between { j: usize, at: usize, part: Part },
 }
 
 /// The obstacle rows of one stage for obstacle j: the tip row in tip mode;
 /// in body mode the body row, plus the tip row when `r_tip > r_body` (the
 /// body row covers σ = 1 with `r_body` otherwise). With
-/// [`NmpcConfig::swept_rows`] their radius grows by the rest margin
-/// (`swept::rest_margin`), and [`swept_rows`] come after every stage.
+/// [`NmpcConfig::swept_rows`] their radius grows by a margin (the rest
+/// margin `swept::rest_margin` of the swept row, or twice the interior
+/// points' `swept::between_margin`), and [`swept_rows`] come after every
+/// stage.
 fn obstacle_rows(cfg: &NmpcConfig, k: usize, j: usize, rows: &mut Vec<Row>) {
     match cfg.avoid {
         AvoidMode::Tip => rows.push(Row::Obstacle { k, j }),
@@ -60,24 +66,26 @@ fn obstacle_rows(cfg: &NmpcConfig, k: usize, j: usize, rows: &mut Vec<Row>) {
     }
 }
 
-/// With [`NmpcConfig::swept_rows`] in body mode, the swept rows of the
-/// segment `q̂ → q_1` (`swept`) for obstacle j: that segment is the motion
-/// the step applies, and every later one is planned again, as the first,
-/// before it runs. They follow every stage's rows, so the stage blocks
-/// stay alike (the multiplier shift moves them as a whole).
+/// In body mode, the rows of the segment `q̂ → q_1` for obstacle j
+/// ([`NmpcConfig::swept_rows`]: the interior points' rows or the swept
+/// row, `swept`): that segment is the motion the step applies, and every
+/// later one is planned again, as the first, before it runs. They follow
+/// every stage's rows, so the stage blocks stay alike (the multiplier
+/// shift moves them as a whole).
 fn swept_rows(cfg: &NmpcConfig, j: usize, rows: &mut Vec<Row>) {
-    if cfg.avoid == AvoidMode::Body && cfg.swept_rows {
-        rows.push(Row::Swept {
-            k: 1,
-            j,
-            part: Part::Body,
-        });
-        if cfg.tip_radius > cfg.body_radius {
-            rows.push(Row::Swept {
-                k: 1,
-                j,
-                part: Part::Tip,
-            });
+    if cfg.avoid != AvoidMode::Body {
+        return;
+    }
+    let tip = (cfg.tip_radius > cfg.body_radius).then_some(Part::Tip);
+    for part in [Some(Part::Body), tip].into_iter().flatten() {
+        match cfg.swept_rows {
+            SweptRule::Points => {
+                for at in 1..=super::swept::BETWEEN_POINTS {
+                    rows.push(Row::Between { j, at, part });
+                }
+            }
+            SweptRule::Bound => rows.push(Row::Swept { k: 1, j, part }),
+            SweptRule::Off => {}
         }
     }
 }

@@ -227,3 +227,64 @@ pub(super) fn step_motion_bound<const NQ: usize>(cfg: &NmpcConfig, q_hat: &Q<NQ>
     }
     if m.is_nan() { f64::INFINITY } else { m }
 }
+
+/// Interior points of the applied segment `q̂ → q_1` the [`SweptRule::Points`]
+/// rows check, at `λ = i/(BETWEEN_POINTS + 1)`.
+///
+/// [`SweptRule::Points`]: sprout_common::scenario::SweptRule::Points
+pub(super) const BETWEEN_POINTS: usize = 3;
+
+/// `λ` of interior point `i` (1-based).
+pub(super) fn between_lambda(i: usize) -> f64 {
+    i as f64 / (BETWEEN_POINTS + 1) as f64
+}
+
+/// A bound on `‖∂²b/∂λ²‖` (`sections::acceleration_bound`) over every
+/// segment a step can plan from `q_hat` within the input bounds, taken as
+/// [`step_motion_bound`] takes M: per stage `|Δq_i| ≤ Ts·ū_i`, the distal
+/// length at its reach over the horizon, every angle factor at its cap.
+pub(super) fn step_acceleration_bound<const NQ: usize>(cfg: &NmpcConfig, q_hat: &Q<NQ>) -> f64 {
+    let b = &cfg.bounds;
+    let mut rate = [0.0; sections::MAX_DOF];
+    for (i, r) in rate.iter_mut().enumerate().take(NQ) {
+        *r = cfg.ts * b.u_min[i].abs().max(b.u_max[i].abs());
+    }
+    let reach = cfg.horizon as f64 * cfg.ts;
+    let s_hi = (q_hat[0] + reach * b.u_max[0].max(0.0))
+        .abs()
+        .max((q_hat[0] + reach * b.u_min[0].min(0.0)).abs());
+    let caps = [f64::INFINITY; sections::MAX_SECTIONS];
+    let p = sections::acceleration_bound(
+        &cfg.layout,
+        &rate[..NQ],
+        s_hi,
+        &caps[..cfg.layout.sections()],
+    );
+    if p.is_nan() { f64::INFINITY } else { p }
+}
+
+/// The clearance beyond `radius` (obstacle plus body or tip radius) each
+/// interior point of the applied segment keeps, so that the gaps between
+/// them are clear too. Between two neighbouring points (or a point and an
+/// end) each body point moves along a curve of chord `L ≤ M/m` (m =
+/// `BETWEEN_POINTS + 1` pieces) that leaves the chord by at most `P/(8m²)`;
+/// a chord whose ends are `radius + δ` from a centre passes no nearer than
+/// `√((radius + δ)² − L²/4)`, so
+/// `δ = √((radius + P/(8m²))² + (M/(2m))²) − radius` keeps the piece clear.
+/// M and P are the step's bounds over every reachable segment.
+pub(super) fn between_margin(radius: f64, motion: f64, bend: f64) -> f64 {
+    let m = (BETWEEN_POINTS + 1) as f64;
+    let r = radius + bend / (8.0 * m * m);
+    (r * r + (motion / (2.0 * m)).powi(2)).sqrt() - radius
+}
+
+/// How many times the interior points' margin the stage rows keep: a
+/// robot that stops plans q̂ at every interior point, which the last
+/// step's stage 1 cleared by this margin, and the margin grows a little
+/// from one step to the next with the reach of s.
+pub(super) const STAGE_MARGIN_RATIO: f64 = 2.0;
+
+/// Interior point `at` of the segment `q_hat → q_1`.
+pub(super) fn between_point<const NQ: usize>(q_hat: &Q<NQ>, q_1: &Q<NQ>, at: usize) -> Q<NQ> {
+    q_hat + (q_1 - q_hat) * between_lambda(at)
+}

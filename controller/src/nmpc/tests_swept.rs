@@ -7,7 +7,7 @@
 
 use nalgebra::Vector3;
 use sprout_common::rng::SplitMix64;
-use sprout_common::scenario::AvoidMode;
+use sprout_common::scenario::{AvoidMode, SweptRule};
 use sprout_common::sections::{self, SectionLayout};
 use sprout_common::{Bounds, Obstacle, Scenario};
 
@@ -20,14 +20,14 @@ use super::swept::{self, Part, SMOOTHING};
 use super::tests::random_rate_plan;
 
 /// A layout of `(NQ − 1)/2` sections with proximal lengths in [0.2, 0.6).
-fn layout<const NQ: usize>(rng: &mut SplitMix64) -> SectionLayout {
+pub(super) fn layout<const NQ: usize>(rng: &mut SplitMix64) -> SectionLayout {
     let lengths: Vec<f64> = (1..(NQ - 1) / 2).map(|_| rng.uniform(0.2, 0.6)).collect();
     SectionLayout::new(&lengths).unwrap()
 }
 
 /// `s ∈ [0.2, 1.5]`, every θ_i ∈ [−π, π] (0 a quarter of the time), φ_i
 /// ∈ [−π, π].
-fn config<const NQ: usize>(rng: &mut SplitMix64) -> Q<NQ> {
+pub(super) fn config<const NQ: usize>(rng: &mut SplitMix64) -> Q<NQ> {
     let pi = std::f64::consts::PI;
     Q::<NQ>::from_fn(|i, _| match i {
         0 => rng.uniform(0.2, 1.5),
@@ -56,7 +56,7 @@ fn other_end<const NQ: usize>(rng: &mut SplitMix64, a: &Q<NQ>) -> Q<NQ> {
 }
 
 /// An obstacle near a random point of the body.
-fn obstacle_near<const NQ: usize>(
+pub(super) fn obstacle_near<const NQ: usize>(
     rng: &mut SplitMix64,
     layout: &SectionLayout,
     q: &Q<NQ>,
@@ -74,14 +74,14 @@ fn obstacle_near<const NQ: usize>(
     }
 }
 
-fn config_for(layout: SectionLayout, tip_radius: f64, body_radius: f64) -> NmpcConfig {
+pub(super) fn config_for(layout: SectionLayout, tip_radius: f64, body_radius: f64) -> NmpcConfig {
     let mut cfg = NmpcConfig::from_scenario(&Scenario::load("obstacle-avoidance").unwrap());
     cfg.layout = layout;
     cfg.bounds = Bounds::default().for_layout(&layout);
     cfg.tip_radius = tip_radius;
     cfg.body_radius = body_radius;
     cfg.avoid = AvoidMode::Body;
-    cfg.swept_rows = true;
+    cfg.swept_rows = SweptRule::Bound;
     cfg
 }
 

@@ -354,7 +354,7 @@ pub fn human_summary(summary: &Summary<'_>) -> String {
     if let Some(c) = m.min_swept_body_clearance_m {
         let _ = writeln!(
             out,
-            "  between samples     {c:.6} m (the same, {} points per period; not constrained)",
+            "  between samples     {c:.6} m (the same, {} points per period)",
             crate::metrics::SWEPT_POINTS
         );
     }

@@ -211,29 +211,48 @@ fn the_swept_clearance_sees_a_cut_between_two_clear_samples() {
     );
 }
 
-/// With `controller.swept_rows` every SQP step converges, also where the
-/// robot jams against spheres (the cluttered pocket, planner off), and the
-/// body stays clear between the samples as well as at them: the row
-/// certifies each applied segment, the rest margin keeps stopping feasible.
+/// With either rule of `controller.swept_rows` every SQP step converges,
+/// also where the robot jams against spheres (the cluttered pocket,
+/// planner off), and the body stays clear between the samples as well as
+/// at them; with the stages alone the jammed robot cuts the spheres
+/// between them.
 #[test]
 fn with_swept_rows_every_step_converges_and_the_motion_stays_clear() {
+    use sprout_common::scenario::SweptRule;
     let two = Scenario::from_toml(TWO_OBSTACLES, "two-obstacles").unwrap();
     let mut pocket = Scenario::load("cluttered").unwrap();
     pocket.planner.enabled = sprout_common::scenario::planner::PlannerEnabled::Off;
-    for (name, mut s) in [("two-obstacles", two), ("cluttered, planner off", pocket)] {
-        s.avoid = AvoidMode::Body;
-        s.controller.swept_rows = true;
-        let mut controller = build_controller(&s).unwrap();
-        let r = simulate(&s, controller.as_mut());
-        let m = Metrics::compute(&s, &r);
-        assert_eq!(
-            m.status_counts.get("converged").copied(),
-            Some(r.steps()),
-            "{name}: {:?}",
-            m.status_counts
-        );
-        let between = m.min_swept_body_clearance_m.unwrap();
-        assert!(between >= -1e-9, "{name}: {between} m between the samples");
+    for (name, s) in [("two-obstacles", two), ("cluttered, planner off", pocket)] {
+        for rule in [SweptRule::Points, SweptRule::Bound, SweptRule::Off] {
+            let mut s = s.clone();
+            s.avoid = AvoidMode::Body;
+            s.controller.swept_rows = rule;
+            let mut controller = build_controller(&s).unwrap();
+            let r = simulate(&s, controller.as_mut());
+            let m = Metrics::compute(&s, &r);
+            assert_eq!(
+                m.status_counts.get("converged").copied(),
+                Some(r.steps()),
+                "{name}, {rule:?}: {:?}",
+                m.status_counts
+            );
+            let between = m.min_swept_body_clearance_m.unwrap();
+            if rule == SweptRule::Off {
+                // Jammed against the pocket's spheres the body slides along
+                // them and cuts the chords; the open scene stays clear.
+                if name.starts_with("cluttered") {
+                    assert!(
+                        between < -1e-5,
+                        "{name}, {rule:?}: {between} m between the samples"
+                    );
+                }
+            } else {
+                assert!(
+                    between >= -1e-9,
+                    "{name}, {rule:?}: {between} m between the samples"
+                );
+            }
+        }
     }
 }
 

@@ -154,6 +154,15 @@ impl NmpcConfig {
         {
             return Err(NmpcError::BadLag(tau));
         }
+        let dof = self.layout.dof();
+        if self.swept_rows == SweptRule::Points
+            && self.avoid == AvoidMode::Body
+            && !self.obstacles.is_empty()
+            && let Some(axis) = (0..dof)
+                .find(|&i| !(self.bounds.u_min[i].is_finite() && self.bounds.u_max[i].is_finite()))
+        {
+            return Err(NmpcError::UnboundedBetweenSamples(axis));
+        }
         if n > 1 {
             if self.model == PredictionModel::Euler6 {
                 return Err(NmpcError::Euler6MultiSection(n));
@@ -191,6 +200,12 @@ pub enum NmpcError {
     /// A lag is a time constant: finite and ≥ 0.
     #[error("actuator lag must be finite and ≥ 0 s, got {0}")]
     BadLag(f64),
+    /// The interior points' margin bounds the motion of a step by the
+    /// input bounds.
+    #[error(
+        "controller.swept_rows = \"points\" needs finite input bounds; input {0} is unbounded (bound it, or set swept_rows = \"off\")"
+    )]
+    UnboundedBetweenSamples(usize),
     /// `euler6`'s exact Hessian needs third derivatives of fk.
     #[error(
         "the exact Hessian needs third derivatives of fk with the euler6 model; use Gauss-Newton"

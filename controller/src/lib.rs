@@ -34,7 +34,7 @@ use sprout_common::scenario::ControllerKind;
 
 /// A scenario whose controller cannot be built.
 #[derive(Debug, thiserror::Error)]
-#[error("scenario `{scenario}`: cannot build the controller: {source}")]
+#[error("scenario `{scenario}`: cannot build the controller")]
 pub struct BuildError {
     /// The scenario's name, so the message says which file to fix.
     pub scenario: String,

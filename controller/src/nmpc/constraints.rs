@@ -12,7 +12,7 @@ use super::lag::InputMap;
 use super::prediction::{Block, Prediction, Q, q_at};
 use super::reach::RowGroups;
 pub(super) use super::rows::{Row, axis_kind, build_rows};
-use super::swept;
+use super::swept::{self, Part};
 use crate::sparse::{Pattern, PatternBuilder};
 
 /// The gradient entries (column, value) of one row of A
@@ -364,6 +364,9 @@ impl<const NQ: usize> Constraints<NQ> {
             None => 0.0,
         };
         let stage_margin = |radius: f64| swept::STAGE_MARGIN_RATIO * point_margin(radius);
+        // `(d(q̂), M)` of the interior points' rows of the current obstacle
+        // and part when none of them can bind (set at each first point).
+        let mut far = None;
         for (r, row) in self.rows.iter().enumerate() {
             out[r] = match *row {
                 Row::Input {
@@ -412,9 +415,21 @@ impl<const NQ: usize> Constraints<NQ> {
                 }
                 Row::Between { j, at, part } => {
                     let o = &obstacles[j];
-                    let q = swept::between_point(q_hat, &q_at(x, q_hat, 1), at);
                     let radius = part.radius(cfg, o);
-                    radius + point_margin(radius) - part.distance(&cfg.layout, &q, o)
+                    let need = radius + point_margin(radius);
+                    if at == 1 {
+                        far = self.points_far(cfg, part, q_hat, o);
+                    }
+                    match far {
+                        // An upper bound of the value, below 0.
+                        Some((d_hat, motion)) => {
+                            need - (d_hat - swept::between_lambda(at) * motion)
+                        }
+                        None => {
+                            let q = swept::between_point(q_hat, &q_at(x, q_hat, 1), at);
+                            need - part.distance(&cfg.layout, &q, o)
+                        }
+                    }
                 }
                 Row::Swept { k, j, part } => {
                     let (qa, qb) = (q_at(x, q_hat, k - 1), q_at(x, q_hat, k));
@@ -425,7 +440,13 @@ impl<const NQ: usize> Constraints<NQ> {
     }
 
     /// Rewrite A's nonlinear rows for the tips and Jacobians in `pred`.
-    pub fn refresh_nonlinear_rows(&mut self, obstacles: &[Obstacle], pred: &Prediction<NQ>) {
+    pub fn refresh_nonlinear_rows(
+        &mut self,
+        cfg: &NmpcConfig,
+        obstacles: &[Obstacle],
+        pred: &Prediction<NQ>,
+    ) {
+        let mut far = false;
         for (ri, row) in self.rows.iter().enumerate() {
             let (k, dir) = match *row {
                 Row::Tip { k, axis, sign, .. } => {
@@ -448,9 +469,19 @@ impl<const NQ: usize> Constraints<NQ> {
                     continue;
                 }
                 Row::Between { j, at, part } => {
+                    let o = &obstacles[j];
+                    if at == 1 {
+                        // Rows that cannot bind get no gradient: `values`
+                        // gives them a constant bound.
+                        far = self.points_far(cfg, part, &pred.q[0], o).is_some();
+                    }
                     let q = swept::between_point(&pred.q[0], &pred.q[1], at);
                     let l = swept::between_lambda(at);
-                    let rowv = -l * part.gradient(&pred.layout, &q, &obstacles[j]);
+                    let rowv = if far {
+                        Q::<NQ>::zeros()
+                    } else {
+                        -l * part.gradient(&pred.layout, &q, o)
+                    };
                     let start = self.row_start[ri];
                     for col in 0..NQ {
                         self.a.matrix.nzval[self.row_pos[start + col]] = rowv[col];
@@ -563,12 +594,29 @@ impl<const NQ: usize> Constraints<NQ> {
         }
     }
 
+    /// `(d(q̂), M)` when no interior point of a step from `q_hat` can bring
+    /// `part` within its rows' radius and margin of `o`
+    /// (`swept::far_from_points`); None without the interior points' rows.
+    fn points_far(
+        &self,
+        cfg: &NmpcConfig,
+        part: Part,
+        q_hat: &Q<NQ>,
+        o: &Obstacle,
+    ) -> Option<(f64, f64)> {
+        let (motion, bend) = self.between_bounds(cfg, q_hat)?;
+        let radius = part.radius(cfg, o);
+        let need = radius + swept::between_margin(radius, motion, bend);
+        swept::far_from_points(&cfg.layout, part, q_hat, o, need, motion)
+    }
+
     /// Exact model: the multiplier terms `Σ_r z_r ∇²g_r` of the Lagrangian
     /// Hessian. Tip rows are linear in p, so they only add `z_r·sign` to the
     /// fk-curvature weights of their stage; obstacle rows add their
     /// distance curvature to the stage block and `−z_r·n` to the weights.
     pub fn add_multiplier_curvature(
         &self,
+        cfg: &NmpcConfig,
         z: &[f64],
         obstacles: &[Obstacle],
         pred: &Prediction<NQ>,
@@ -599,6 +647,14 @@ impl<const NQ: usize> Constraints<NQ> {
                     blocks[(k - 1) * nh + (k - 1)] -= zr * hess;
                 }
                 Row::Between { j, at, part } => {
+                    // A row that cannot bind has a constant value: no
+                    // gradient (`refresh_nonlinear_rows`), no curvature.
+                    if self
+                        .points_far(cfg, part, &pred.q[0], &obstacles[j])
+                        .is_some()
+                    {
+                        continue;
+                    }
                     let q = swept::between_point(&pred.q[0], &pred.q[1], at);
                     let l = swept::between_lambda(at);
                     blocks[0] -= zr * l * l * part.hessian(&pred.layout, &q, &obstacles[j]);

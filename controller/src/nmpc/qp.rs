@@ -360,6 +360,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
             // fk Hessians (the obstacle rows' own curvature included).
             self.cost.tip_weights(&self.pred.tip, &mut obj.stage_weight);
             self.qp.con.add_multiplier_curvature(
+                &self.cfg,
                 &self.qp.z,
                 self.obstacles.slots(),
                 &self.pred,
@@ -376,7 +377,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
             // A's nonlinear rows at x̄ first: the augmentation uses them.
             self.qp
                 .con
-                .refresh_nonlinear_rows(self.obstacles.slots(), &self.pred);
+                .refresh_nonlinear_rows(&self.cfg, self.obstacles.slots(), &self.pred);
             if obj.regularise_p(nh, &self.qp.con, &self.qp.z, self.trace) != Regularised::AsIs {
                 self.tally.hessian_repairs += 1;
             }
@@ -385,7 +386,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         // A values of nonlinear rows, then b.
         self.qp
             .con
-            .refresh_nonlinear_rows(self.obstacles.slots(), &self.pred);
+            .refresh_nonlinear_rows(&self.cfg, self.obstacles.slots(), &self.pred);
         self.qp
             .con
             .linearised_b(self.cfg.ts, x, q_hat, &self.lag, &self.qp.g, &mut self.qp.b);

@@ -213,7 +213,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         // Gradients of nonlinear rows at x: refresh A values.
         self.qp
             .con
-            .refresh_nonlinear_rows(self.obstacles.slots(), &self.pred);
+            .refresh_nonlinear_rows(&self.cfg, self.obstacles.slots(), &self.pred);
         self.qp.con.a.mul_transpose(&self.qp.z, &mut self.work_n2);
         let mut stat: f64 = 0.0;
         for (gi, ai) in self.work_n.iter().zip(&self.work_n2) {

@@ -288,3 +288,21 @@ pub(super) const STAGE_MARGIN_RATIO: f64 = 2.0;
 pub(super) fn between_point<const NQ: usize>(q_hat: &Q<NQ>, q_1: &Q<NQ>, at: usize) -> Q<NQ> {
     q_hat + (q_1 - q_hat) * between_lambda(at)
 }
+
+/// Whether no interior point of any segment a step can plan from `q_hat`
+/// can bring `part` within `need` of obstacle `o`: every body point moves
+/// at most `λ·motion` by λ ([`step_motion_bound`]), so the distance at
+/// point λ is at least `d(q̂) − λ·motion`, and the last point (λ = 3/4) is
+/// the nearest that can get. Then `(d(q̂), motion)`, from which the rows'
+/// values are bounded (below 0) without evaluating them.
+pub(super) fn far_from_points<const NQ: usize>(
+    layout: &SectionLayout,
+    part: Part,
+    q_hat: &Q<NQ>,
+    o: &Obstacle,
+    need: f64,
+    motion: f64,
+) -> Option<(f64, f64)> {
+    let d_hat = part.distance(layout, q_hat, o);
+    (d_hat - between_lambda(BETWEEN_POINTS) * motion > need).then_some((d_hat, motion))
+}

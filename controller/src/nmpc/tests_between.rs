@@ -147,7 +147,7 @@ fn derivative_check<const NQ: usize>(seed: u64) {
         let row_at = |x: &[f64], r: usize, con: &mut Constraints<NQ>| {
             let mut pred = Prediction::<NQ>::new(layout, cfg.model, cfg.horizon);
             pred.eval(x, &q_hat, true);
-            con.refresh_nonlinear_rows(&obstacles, &pred);
+            con.refresh_nonlinear_rows(&cfg, &obstacles, &pred);
             let mut v = Q::<NQ>::zeros();
             for (c, val) in con.row_entries(r).unwrap() {
                 assert!(c < NQ, "a row of stage 1 only");
@@ -192,7 +192,7 @@ fn derivative_check<const NQ: usize>(seed: u64) {
             pred.eval(&x, &q_hat, true);
             let mut weights = vec![nalgebra::Vector3::zeros(); cfg.horizon];
             let mut blocks = vec![Block::<NQ>::zeros(); cfg.horizon * cfg.horizon];
-            con.add_multiplier_curvature(&z, &obstacles, &pred, &mut weights, &mut blocks);
+            con.add_multiplier_curvature(&cfg, &z, &obstacles, &pred, &mut weights, &mut blocks);
             for col in 0..NQ {
                 let h = 1e-6;
                 let (mut xp, mut xm) = (x.clone(), x.clone());

@@ -319,7 +319,7 @@ fn stage_row_gradient_check<const NQ: usize>(seed: u64) {
         let mut x: Vec<f64> = plan[1..].iter().flat_map(|q| q.iter().copied()).collect();
         let mut pred = Prediction::<NQ>::new(layout, cfg.model, cfg.horizon);
         pred.eval(&x, &q_hat, true);
-        con.refresh_nonlinear_rows(&obstacles, &pred);
+        con.refresh_nonlinear_rows(&cfg, &obstacles, &pred);
         let m = con.len();
         let values = |x: &[f64], pred: &mut Prediction<NQ>| {
             pred.eval(x, &q_hat, false);

@@ -133,16 +133,8 @@ struct ObstaclesArgs {
     write_fields: Option<PathBuf>,
     /// `controller.swept_rows` of every field: how the body is kept clear
     /// between the samples (points, bound or off).
-    #[arg(long, value_name = "RULE", default_value = "points", value_parser = parse_swept_rule)]
+    #[arg(long, value_name = "RULE", default_value = "points")]
     swept_rows: sprout_common::scenario::SweptRule,
-}
-
-/// `--swept-rows`: the scenario key's values.
-fn parse_swept_rule(s: &str) -> Result<sprout_common::scenario::SweptRule, String> {
-    use serde::Deserialize;
-    use serde::de::IntoDeserializer;
-    let de: serde::de::value::StrDeserializer<'_, serde::de::value::Error> = s.into_deserializer();
-    sprout_common::scenario::SweptRule::deserialize(de).map_err(|e| e.to_string())
 }
 
 #[derive(clap::Args)]

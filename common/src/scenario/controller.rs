@@ -122,14 +122,24 @@ impl<'de> Deserialize<'de> for SweptRule {
         match Given::deserialize(de)? {
             Given::Flag(true) => Ok(SweptRule::Bound),
             Given::Flag(false) => Ok(SweptRule::Off),
-            Given::Name(n) => match n.as_str() {
-                "points" => Ok(SweptRule::Points),
-                "bound" => Ok(SweptRule::Bound),
-                "off" => Ok(SweptRule::Off),
-                other => Err(serde::de::Error::custom(format!(
-                    "expected \"points\", \"bound\", \"off\", true or false, got \"{other}\""
-                ))),
-            },
+            Given::Name(n) => n
+                .parse()
+                .map_err(|e| serde::de::Error::custom(format!("{e} (or true, false)"))),
+        }
+    }
+}
+
+impl std::str::FromStr for SweptRule {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "points" => Ok(SweptRule::Points),
+            "bound" => Ok(SweptRule::Bound),
+            "off" => Ok(SweptRule::Off),
+            other => Err(format!(
+                "expected \"points\", \"bound\" or \"off\", got \"{other}\""
+            )),
         }
     }
 }
@@ -202,5 +212,36 @@ impl Default for ControllerSpec {
             compensate_delay: true,
             compensate_lag: true,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rule(value: &str) -> Result<SweptRule, String> {
+        #[derive(Deserialize)]
+        struct T {
+            swept_rows: SweptRule,
+        }
+        toml::from_str::<T>(&format!("swept_rows = {value}"))
+            .map(|t| t.swept_rows)
+            .map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn swept_rows_takes_the_rule_names_and_the_old_flags() {
+        assert_eq!(rule("\"points\""), Ok(SweptRule::Points));
+        assert_eq!(rule("\"bound\""), Ok(SweptRule::Bound));
+        assert_eq!(rule("\"off\""), Ok(SweptRule::Off));
+        assert_eq!(rule("true"), Ok(SweptRule::Bound));
+        assert_eq!(rule("false"), Ok(SweptRule::Off));
+        assert_eq!(SweptRule::default(), SweptRule::Points);
+        let err = rule("\"pointz\"").unwrap_err();
+        assert!(
+            err.contains("expected \"points\", \"bound\" or \"off\", got \"pointz\""),
+            "{err}"
+        );
+        assert!(rule("3").is_err());
     }
 }

@@ -9,6 +9,7 @@ use sprout_common::sections::{self, Shape};
 
 use crate::clearance::{Checker, World};
 use crate::goal::{self, GoalBox};
+use crate::plan::segment_duration;
 use crate::{Plan, PlanOutcome, PlanStats, PlannerSettings, PlanningProblem, Unreachable};
 
 /// Parent index of a tree root.
@@ -31,6 +32,8 @@ pub(crate) struct Workspace {
     goal: Vec<Node>,
     candidates: Vec<Shape>,
     path: Vec<Shape>,
+    /// The best direct move found so far.
+    best: Vec<Shape>,
 }
 
 impl Workspace {
@@ -41,6 +44,7 @@ impl Workspace {
             goal: Vec::with_capacity(cap),
             candidates: Vec::with_capacity(MAX_CANDIDATES),
             path: Vec::with_capacity(64),
+            best: Vec::with_capacity(sections::MAX_DOF + 1),
         }
     }
 }
@@ -177,25 +181,55 @@ pub(crate) fn plan(
     if let Err(outcome) = goal_candidates(&q, &mut rng, work, stats) {
         return outcome;
     }
-    // Fastest candidate first; the first clear straight segment is the plan.
+    // One section: every clear direct move to a goal configuration, both
+    // timings of each; the plan is the one whose tip nears the goal
+    // soonest (the NMPC follows a one-section plan with the plan's body,
+    // so the plan's tip is the closed loop's). Several sections: the
+    // fastest candidate's clear straight segment (the NMPC follows the tip
+    // with a body of its own, and a plan that bends first can cost that
+    // loop more: `two-section-around` +18 %).
+    let staged_moves = layout.sections() == 1;
     let start = problem.start;
     work.candidates
         .sort_by(|a, c| q.cost(&(a - start)).total_cmp(&q.cost(&(c - start))));
-    for (k, c) in work.candidates.iter().enumerate() {
+    let mut best = f64::INFINITY;
+    work.best.clear();
+    for k in 0..work.candidates.len() {
+        let c = &{ work.candidates[k] };
         if k > 0 && q.out_of_time() {
-            return PlanOutcome::NoPathWithinBudget;
+            break;
         }
         let d = c - start;
         if q.admissible(&d) != d {
             continue;
         }
+        if staged_moves && each_at_its_rate(&q, &start, c, work, stats) {
+            let j = tip_cost(&q, &work.path);
+            if j < best {
+                best = j;
+                work.best.clone_from(&work.path);
+            }
+        }
         let cert = q.checker.certify(&start, c);
         stats.evaluations += cert.evaluations;
         if cert.clear {
-            work.path.clear();
-            work.path.extend([start, *c]);
-            return found(&q, work, margin);
+            let j = tip_cost(&q, &[start, *c]);
+            if j < best {
+                best = j;
+                work.best.clear();
+                work.best.extend([start, *c]);
+            }
+            if !staged_moves {
+                break;
+            }
         }
+    }
+    if best.is_finite() {
+        work.path.clone_from(&work.best);
+        return found(&q, work, margin);
+    }
+    if q.out_of_time() {
+        return PlanOutcome::NoPathWithinBudget;
     }
     match connect_trees(&q, &mut rng, work, stats) {
         true => {
@@ -205,6 +239,84 @@ pub(crate) fn plan(
         false => PlanOutcome::NoPathWithinBudget,
     }
 }
+
+/// The path from `a` to `c` on which every coordinate moves at its own
+/// rate bound until it arrives (corners where each one stops), into
+/// `work.path` when every piece is clear. It takes as long as the straight
+/// segment (the slowest coordinate's time) but bends first: the tip heads
+/// for the goal from the start, as the NMPC alone would, instead of
+/// sharing the slowest coordinate's pace.
+fn each_at_its_rate(
+    q: &Query,
+    a: &Shape,
+    c: &Shape,
+    work: &mut Workspace,
+    stats: &mut PlanStats,
+) -> bool {
+    let d = c - a;
+    let time = |i: usize| {
+        let per = if d[i] > 0.0 {
+            q.per_up[i]
+        } else {
+            q.per_down[i]
+        };
+        d[i].abs() * per
+    };
+    let mut stops = [0.0; sections::MAX_DOF];
+    let mut n = 0;
+    for i in 0..q.dof {
+        let t = time(i);
+        if t > 0.0 && !stops[..n].contains(&t) {
+            stops[n] = t;
+            n += 1;
+        }
+    }
+    if n < 2 {
+        return false; // one piece: the straight segment itself
+    }
+    stops[..n].sort_by(f64::total_cmp);
+    work.path.clear();
+    work.path.push(*a);
+    for &t in &stops[..n] {
+        let corner = Shape::from_fn(|i, _| {
+            let ti = time(i);
+            if ti <= t {
+                c[i]
+            } else {
+                a[i] + d[i] * (t / ti)
+            }
+        });
+        let from = *work.path.last().unwrap_or(a);
+        let cert = q.checker.certify(&from, &corner);
+        stats.evaluations += cert.evaluations;
+        if !cert.clear {
+            return false;
+        }
+        work.path.push(corner);
+    }
+    true
+}
+
+/// `∫ ‖tip − goal‖² dt` along `path` timed by the rate bounds (sampled
+/// every [`TIP_COST_STEP`]): what the closed loop's cost charges a robot
+/// that follows it.
+fn tip_cost(q: &Query, path: &[Shape]) -> f64 {
+    let p = q.problem;
+    let mut j = 0.0;
+    for w in path.windows(2) {
+        let t = segment_duration(&p.layout, &p.bounds, &w[0], &w[1]);
+        let n = (t / TIP_COST_STEP).ceil().max(1.0) as usize;
+        for k in 0..n {
+            let l = (k as f64 + 0.5) / n as f64;
+            let tip = sections::shape_tip(&p.layout, &(w[0] + (w[1] - w[0]) * l));
+            j += (tip - p.goal).norm_squared() * t / n as f64;
+        }
+    }
+    j
+}
+
+/// Sampling interval of [`tip_cost`] (s).
+const TIP_COST_STEP: f64 = 0.05;
 
 fn found(q: &Query, work: &Workspace, margin: f64) -> PlanOutcome {
     PlanOutcome::Found(Plan::timed(

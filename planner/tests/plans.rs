@@ -11,6 +11,7 @@ use sprout_common::{Bounds, Obstacle, ShapeBounds};
 use sprout_planner::fields::{self, Field, TIP_RADIUS};
 use sprout_planner::{
     GrowthPlanner, Plan, PlanOutcome, PlannerSettings, PlanningProblem, Unreachable,
+    segment_duration,
 };
 
 /// Points per segment of the independent clearance check.
@@ -254,22 +255,26 @@ fn malformed_input_is_rejected() {
     ));
 }
 
-/// A wall field none of whose straight goal segments is clear: the first
-/// field of a seed picked so (checked here with a planner allowed no tree
-/// samples, which tries only the straight segments).
+/// A wall field none of whose direct moves to a goal configuration is
+/// clear (straight or each coordinate at its rate): the first field of the
+/// seeds from 40 that is so, found with a planner allowed no tree samples,
+/// which tries only those moves. (With one section the direct moves clear
+/// every wall field of the first 3000 seeds: bending first passes the
+/// wall; several sections move straight only.)
 fn hard_field(sections: usize) -> Field {
     let layout = fields::layout(sections);
-    let seed = if sections == 1 { 57 } else { 40 };
-    let field = fields::wall_field(&mut SplitMix64::new(seed), &layout);
-    let straight_only = generous().max_samples(0);
-    let outcome = GrowthPlanner::new(straight_only).plan(&field.problem(&bounds(&layout)));
-    assert_eq!(outcome, PlanOutcome::NoPathWithinBudget);
-    field
+    let mut direct_only = GrowthPlanner::new(generous().max_samples(0));
+    (40..400)
+        .map(|seed| fields::wall_field(&mut SplitMix64::new(seed), &layout))
+        .find(|field| {
+            direct_only.plan(&field.problem(&bounds(&layout))) == PlanOutcome::NoPathWithinBudget
+        })
+        .expect("a wall field no direct move clears")
 }
 
 #[test]
 fn a_tiny_budget_on_a_hard_field_finds_no_path() {
-    for sections in [1, 3] {
+    for sections in [2, 3] {
         let field = hard_field(sections);
         let b = bounds(&field.layout);
         let tiny = PlannerSettings::default().time_budget(Duration::from_nanos(1));
@@ -291,7 +296,7 @@ fn a_tiny_budget_on_a_hard_field_finds_no_path() {
 
 #[test]
 fn the_same_seed_gives_the_same_plan() {
-    for sections in [1, 3] {
+    for sections in [2, 3] {
         let field = hard_field(sections);
         let b = bounds(&field.layout);
         let a = GrowthPlanner::new(generous().seed(5)).plan(&field.problem(&b));
@@ -321,4 +326,81 @@ fn plans_keep_their_distance_from_a_close_start() {
     let plan = outcome.plan().expect("found");
     assert!(plan.margin() < 0.005 && plan.margin() > 0.0);
     check_plan(&field.problem(&b), plan, plan.margin());
+}
+
+/// `∫ ‖tip − goal‖² dt` of a plan, sampled every 10 ms.
+fn plan_tip_cost(plan: &Plan, goal: &Vector3<f64>) -> f64 {
+    let n = (plan.duration() / 0.01).ceil() as usize;
+    let dt = plan.duration() / n as f64;
+    (0..n)
+        .map(|k| (plan.tip_at((k as f64 + 0.5) * dt) - goal).norm_squared() * dt)
+        .sum()
+}
+
+/// With nothing in the way a one-section plan moves every coordinate at
+/// its own rate (it bends first), takes as long as the straight segment to
+/// the same configuration, and its tip is nearer the goal on the way; a
+/// two-section plan is the straight segment.
+#[test]
+fn an_open_field_plan_bends_first_and_nears_the_goal_sooner() {
+    for sections in [1, 2] {
+        let layout = fields::layout(sections);
+        let b = bounds(&layout);
+        let mut start = Shape::zeros();
+        start[0] = 0.4;
+        let mut goal_shape = start;
+        goal_shape[0] = 1.2;
+        for sec in 0..sections {
+            goal_shape[SectionLayout::theta_index(sec)] = 0.9;
+            goal_shape[SectionLayout::phi_index(sec)] = 0.5 + sec as f64;
+        }
+        let goal = sections::shape_tip(&layout, &goal_shape);
+        let field = Field {
+            layout,
+            start,
+            goal_shape,
+            goal,
+            obstacles: Vec::new(),
+        };
+        let problem = field.problem(&b);
+        let mut planner = GrowthPlanner::new(generous());
+        let PlanOutcome::Found(plan) = planner.plan(&problem) else {
+            panic!("{sections} sections: no plan");
+        };
+        check_plan(&problem, &plan, planner.settings().margin);
+        let end = plan.goal_configuration();
+        let straight = segment_duration(&layout, &b, &start, &end);
+        assert!(
+            (plan.duration() - straight).abs() < 1e-9,
+            "{} vs {straight}",
+            plan.duration()
+        );
+        if sections > 1 {
+            assert_eq!(
+                plan.knots().len(),
+                2,
+                "{sections} sections: the straight segment"
+            );
+            continue;
+        }
+        assert!(
+            plan.knots().len() > 2,
+            "{sections} sections: {} knots",
+            plan.knots().len()
+        );
+        // The straight segment to the same end, timed alike.
+        let n = (straight / 0.01).ceil() as usize;
+        let dt = straight / n as f64;
+        let straight_cost: f64 = (0..n)
+            .map(|k| {
+                let q = start + (end - start) * ((k as f64 + 0.5) / n as f64);
+                (sections::shape_tip(&layout, &q) - goal).norm_squared() * dt
+            })
+            .sum();
+        let staged_cost = plan_tip_cost(&plan, &goal);
+        assert!(
+            staged_cost < 0.95 * straight_cost,
+            "{sections} sections: {staged_cost} against {straight_cost}"
+        );
+    }
 }

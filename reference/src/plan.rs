@@ -8,8 +8,9 @@
 //! tip (searched ahead of the last one, no farther than twice the elapsed
 //! time), so a robot that lags behind the plan's rate-limited timing is
 //! waited for instead of chased. The plan is made again when the tip is
-//! farther than `replan_distance` from that point, or when the obstacles
-//! change; after a failed plan the goal is the reference and planning is
+//! farther than `replan_distance` from that point, when its progress has
+//! not moved for [`STALL_TIME`] short of the plan's end, or when the
+//! obstacles change; after a failed plan the goal is the reference and planning is
 //! tried again only every [`RETRY_INTERVAL`].
 
 use nalgebra::Vector3;
@@ -23,6 +24,11 @@ use sprout_planner::{GrowthPlanner, Plan, PlanOutcome, PlannerSettings, Planning
 pub const RETRY_INTERVAL: f64 = 1.0;
 /// Points tried when the progress along the plan is searched.
 const PROGRESS_POINTS: usize = 16;
+/// Time without progress along an unfinished plan after which it is made
+/// again (s).
+pub const STALL_TIME: f64 = 3.0;
+/// Progress (s of the plan) that counts as moving.
+const PROGRESS_EPSILON: f64 = 1e-3;
 
 /// What [`PlanFollower::update`] did.
 #[derive(Debug, Clone, PartialEq)]
@@ -58,6 +64,8 @@ struct Active {
     plan: Plan,
     progress: f64,
     t: f64,
+    /// When the progress last moved.
+    moved_at: f64,
 }
 
 /// The reference's plan follower (see the module doc).
@@ -139,7 +147,14 @@ impl PlanFollower {
     pub fn update(&mut self, t: f64, q: &Shape) -> FollowEvent {
         let tip = sections::shape_tip(&self.world.layout, q);
         let strayed = match &mut self.active {
-            Some(a) => advance(a, t, &tip) > self.replan_distance,
+            Some(a) => {
+                let off = advance(a, t, &tip);
+                // A robot that stops following the plan short of its end
+                // (the NMPC cannot shape its body to the plan's tip path
+                // there) is planned for again from where it stands.
+                let stuck = t - a.moved_at > STALL_TIME && a.progress < a.plan.duration();
+                off > self.replan_distance || stuck
+            }
             None => true,
         };
         if !(self.stale || strayed) {
@@ -169,6 +184,7 @@ impl PlanFollower {
                     plan,
                     progress: 0.0,
                     t,
+                    moved_at: t,
                 });
                 self.failed_at = None;
                 FollowEvent::Planned
@@ -268,6 +284,9 @@ fn advance(a: &mut Active, t: f64, tip: &Vector3<f64>) -> f64 {
         if d < best.0 {
             best = (d, tau);
         }
+    }
+    if best.1 > a.progress + PROGRESS_EPSILON {
+        a.moved_at = t;
     }
     a.progress = best.1;
     a.t = t;

@@ -167,3 +167,25 @@ fn display_points_follow_the_plan() {
     assert!((tip_end - plan.tip_at(plan.duration())).norm() < 1e-12);
     assert_eq!(pts[0].2, plan.knots()[0].q);
 }
+
+#[test]
+fn a_robot_that_stops_short_of_the_plans_end_gets_a_new_plan() {
+    let (_, mut f) = planned();
+    let plan = f.plan().unwrap().clone();
+    assert!(plan.duration() > 2.0);
+    // It follows for a second, then stands still on the plan.
+    let mut t = 0.0;
+    while t < 1.0 {
+        assert_eq!(f.update(t, &plan.configuration_at(t)), FollowEvent::Kept);
+        t += 0.1;
+    }
+    let here = plan.configuration_at(1.0);
+    let stopped = t;
+    while t - stopped < STALL_TIME - 0.15 {
+        assert_eq!(f.update(t, &here), FollowEvent::Kept, "t = {t}");
+        t += 0.1;
+    }
+    t += 0.3;
+    assert_eq!(f.update(t, &here), FollowEvent::Planned);
+    assert_eq!(f.plan().unwrap().knots()[0].q, here);
+}

@@ -1,7 +1,10 @@
 //! The obstacle rows between consecutive stages (docs/model.md §6): the
 //! body swept along the straight configuration segment `q_{k−1} → q_k`
 //! (the plant holds the input over a period, so q moves on that segment)
-//! keeps clear of every obstacle, not only at the stages.
+//! keeps clear of every obstacle, not only at the stages. Two rules
+//! (`controller.swept_rows`): the interior points' rows with the margin
+//! of [`between_margin`] (the default, at the end of this file), and the
+//! speed-bound row described next.
 //!
 //! Along the segment every body point moves at most `M(q_{k−1}, q_k)` per
 //! unit λ ([`sections::segment_speed_bound`]), so the clearance

@@ -17,6 +17,7 @@ impl<const NQ: usize> Constraints<NQ> {
         obstacles: &[Obstacle],
         pred: &Prediction<NQ>,
     ) {
+        let bounds = self.between_bounds(cfg, &pred.q[0]);
         let mut far = false;
         for (ri, row) in self.rows.iter().enumerate() {
             let (k, dir) = match *row {
@@ -44,7 +45,7 @@ impl<const NQ: usize> Constraints<NQ> {
                     if at == 1 {
                         // Rows that cannot bind get no gradient: `values`
                         // gives them a constant bound.
-                        far = self.points_far(cfg, part, &pred.q[0], o).is_some();
+                        far = Self::points_far(cfg, bounds, part, &pred.q[0], o).is_some();
                     }
                     let q = swept::between_point(&pred.q[0], &pred.q[1], at);
                     let l = swept::between_lambda(at);
@@ -96,15 +97,16 @@ impl<const NQ: usize> Constraints<NQ> {
 
     /// `(d(q̂), M)` when no interior point of a step from `q_hat` can bring
     /// `part` within its rows' radius and margin of `o`
-    /// (`swept::far_from_points`); None without the interior points' rows.
+    /// (`swept::far_from_points`); None without the interior points' rows
+    /// (`bounds`: the step's [`Constraints::between_bounds`]).
     pub(super) fn points_far(
-        &self,
         cfg: &NmpcConfig,
+        bounds: Option<(f64, f64)>,
         part: Part,
         q_hat: &Q<NQ>,
         o: &Obstacle,
     ) -> Option<(f64, f64)> {
-        let (motion, bend) = self.between_bounds(cfg, q_hat)?;
+        let (motion, bend) = bounds?;
         let radius = part.radius(cfg, o);
         let need = radius + swept::between_margin(radius, motion, bend);
         swept::far_from_points(&cfg.layout, part, q_hat, o, need, motion)
@@ -124,6 +126,7 @@ impl<const NQ: usize> Constraints<NQ> {
         blocks: &mut [Block<NQ>],
     ) {
         let nh = weights.len();
+        let bounds = self.between_bounds(cfg, &pred.q[0]);
         for (ri, row) in self.rows.iter().enumerate() {
             let zr = z[ri];
             if zr == 0.0 {
@@ -149,10 +152,7 @@ impl<const NQ: usize> Constraints<NQ> {
                 Row::Between { j, at, part } => {
                     // A row that cannot bind has a constant value: no
                     // gradient (`refresh_nonlinear_rows`), no curvature.
-                    if self
-                        .points_far(cfg, part, &pred.q[0], &obstacles[j])
-                        .is_some()
-                    {
+                    if Self::points_far(cfg, bounds, part, &pred.q[0], &obstacles[j]).is_some() {
                         continue;
                     }
                     let q = swept::between_point(&pred.q[0], &pred.q[1], at);

@@ -420,7 +420,7 @@ impl<const NQ: usize> Constraints<NQ> {
                     let radius = part.radius(cfg, o);
                     let need = radius + point_margin(radius);
                     if at == 1 {
-                        far = self.points_far(cfg, part, q_hat, o);
+                        far = Self::points_far(cfg, bounds, part, q_hat, o);
                     }
                     match far {
                         // An upper bound of the value, below 0.

@@ -14,38 +14,66 @@ use super::RunRequest;
 /// Children, killed and reaped on drop whatever happened.
 pub(super) struct Children(pub(super) Vec<(&'static str, Child)>);
 
-/// Resident set size of a process (KiB), from /proc.
-fn rss_kib(pid: u32) -> Option<u64> {
+/// A process's resident memory (KiB) from /proc: the whole set, its
+/// private anonymous part (heap and stacks: where a leak shows) and the
+/// shared memory it has touched.
+fn rss_kib(pid: u32) -> Option<[u64; 3]> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.split_whitespace().next()?.parse().ok())
+    let field = |key: &str| {
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix(key))
+            .and_then(|v| v.split_whitespace().next()?.parse().ok())
+    };
+    Some([field("VmRSS:")?, field("RssAnon:")?, field("RssShmem:")?])
 }
 
 /// A child's resident memory early in the run and near its end (KiB).
-#[derive(Debug, Clone, Serialize)]
+///
+/// The whole set is not what a leak test should compare: iceoryx2's
+/// sample pools are shared memory the kernel maps on first touch, so a
+/// process's set grows while its publishers and subscribers reach pool
+/// chunks they had not used yet (by up to the pools' size, more when a
+/// loaded machine keeps more samples in flight). The private anonymous
+/// part grows only by what the process allocates.
+#[derive(Debug, Clone, Default, Serialize)]
 pub struct ResidentMemory {
     /// The child's binary name.
     pub process: &'static str,
-    /// At 10 % of the run (after warm-up).
+    /// The whole resident set at 10 % of the run (after warm-up).
     pub start_kib: Option<u64>,
-    /// At 99 % of the run (before the processes exit).
+    /// The whole resident set at 99 % of the run (before the processes exit).
     pub end_kib: Option<u64>,
+    /// Its private anonymous memory at 10 %.
+    pub anon_start_kib: Option<u64>,
+    /// Its private anonymous memory at 99 %.
+    pub anon_end_kib: Option<u64>,
+    /// The shared memory it had touched at 10 %.
+    pub shmem_start_kib: Option<u64>,
+    /// The shared memory it had touched at 99 %.
+    pub shmem_end_kib: Option<u64>,
 }
 
 impl Children {
     pub(super) fn sample_rss(&self, into: &mut Vec<ResidentMemory>, end: bool) {
         for (name, child) in &self.0 {
             let v = rss_kib(child.id());
-            match into.iter_mut().find(|m| m.process == *name) {
-                Some(m) if end => m.end_kib = v,
-                Some(_) => {}
-                None => into.push(ResidentMemory {
-                    process: name,
-                    start_kib: if end { None } else { v },
-                    end_kib: if end { v } else { None },
-                }),
+            let i = match into.iter().position(|m| m.process == *name) {
+                Some(i) => i,
+                None => {
+                    into.push(ResidentMemory {
+                        process: name,
+                        ..Default::default()
+                    });
+                    into.len() - 1
+                }
+            };
+            let m = &mut into[i];
+            let [whole, anon, shmem] = v.map_or([None; 3], |a| a.map(Some));
+            if end {
+                (m.end_kib, m.anon_end_kib, m.shmem_end_kib) = (whole, anon, shmem);
+            } else if m.start_kib.is_none() {
+                (m.start_kib, m.anon_start_kib, m.shmem_start_kib) = (whole, anon, shmem);
             }
         }
     }

@@ -9,8 +9,10 @@ use std::time::Duration;
 
 use support::{edit_scenario, instance, run_lockstep_ok, summary, tmp};
 
-/// One hour of robot time in lockstep (36,000 steps): resident memory flat,
-/// no NaN.
+/// One hour of robot time in lockstep (36,000 steps): no NaN, and each
+/// process's private memory flat. The whole resident set also counts the
+/// iceoryx2 pools' shared pages, which the kernel maps as chunks are first
+/// used; they are bounded by the pools and printed, not compared.
 #[test]
 fn soak_one_hour_lockstep_memory_flat() {
     let dir = tmp("soak");
@@ -25,15 +27,22 @@ fn soak_one_hour_lockstep_memory_flat() {
     assert_eq!(s["states_lost"], 0);
     assert!(s["tip_rmse_m"].as_f64().unwrap().is_finite());
     assert!(s["max_bound_violation"].as_f64().unwrap() <= 1e-6);
-    for m in s["resident_memory"].as_array().unwrap() {
-        let (a, b) = (
-            m["start_kib"].as_u64().unwrap(),
-            m["end_kib"].as_u64().unwrap(),
+    let memory = s["resident_memory"].as_array().unwrap();
+    assert_eq!(memory.len(), 3, "one entry per process: {memory:?}");
+    for m in memory {
+        let kib = |key: &str| m[key].as_u64().unwrap_or_else(|| panic!("{key} in {m}"));
+        let (a, b) = (kib("anon_start_kib"), kib("anon_end_kib"));
+        println!(
+            "{}: RSS {} → {} KiB (private {a} → {b}, shared {} → {}) from 10 % to 99 %",
+            m["process"],
+            kib("start_kib"),
+            kib("end_kib"),
+            kib("shmem_start_kib"),
+            kib("shmem_end_kib"),
         );
-        println!("{}: RSS {a} KiB at 10 %, {b} KiB at 99 %", m["process"]);
         assert!(
             b <= a + 1024,
-            "{}: RSS grew from {a} to {b} KiB",
+            "{}: private memory grew from {a} to {b} KiB",
             m["process"]
         );
     }

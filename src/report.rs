@@ -20,7 +20,7 @@ use crate::sim::SimResult;
 
 /// Column names of `trajectory.csv` of a one-section robot, in order (see
 /// [`trajectory_columns`] for n sections).
-pub const TRAJECTORY_COLUMNS: [&str; 23] = [
+pub const TRAJECTORY_COLUMNS: [&str; 24] = [
     "t",
     "s",
     "theta",
@@ -44,6 +44,7 @@ pub const TRAJECTORY_COLUMNS: [&str; 23] = [
     "cold_starts",
     "clarabel_qps",
     "hessian_repairs",
+    "capped_qps",
 ];
 
 /// The names of the entries of q of a robot of `sections` sections:
@@ -140,10 +141,10 @@ pub fn write_trajectory_csv(
         match s.step.and_then(|r| r.tally) {
             Some(t) => write!(
                 out,
-                ",{},{},{},{}",
-                t.warm_retries, t.cold_starts, t.clarabel_qps, t.hessian_repairs
+                ",{},{},{},{},{}",
+                t.warm_retries, t.cold_starts, t.clarabel_qps, t.hessian_repairs, t.capped_qps
             )?,
-            None => write!(out, ",,,,")?,
+            None => write!(out, ",,,,,")?,
         }
         if sensed {
             let q_hat = s.estimate.unwrap_or(s.q);
@@ -288,8 +289,8 @@ pub fn slowest_steps(run: &SimResult, n: usize) -> String {
             .tally
             .map(|c| {
                 format!(
-                    ", {} warm retries, {} cold, {} Clarabel, {} Hessian repairs",
-                    c.warm_retries, c.cold_starts, c.clarabel_qps, c.hessian_repairs
+                    ", {} warm retries, {} cold, {} Clarabel, {} Hessian repairs, {} capped",
+                    c.warm_retries, c.cold_starts, c.clarabel_qps, c.hessian_repairs, c.capped_qps
                 )
             })
             .unwrap_or_default();

@@ -138,6 +138,14 @@ fn cases() -> Vec<(String, Scenario)> {
             out.push((format!("{name}/{m}"), s));
         }
     }
+    // RTI with every QP run to its tolerance, beside the capped default
+    // (`controller.rti_qp_iterations`).
+    for name in ["tracking", "three-section-tracking"] {
+        let mut s = Scenario::load(name).unwrap();
+        s.controller.mode = SolveMode::Rti;
+        s.controller.rti_qp_iterations = 0;
+        out.push((format!("{name}/rti-uncapped"), s));
+    }
     out
 }
 

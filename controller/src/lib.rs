@@ -184,6 +184,8 @@ pub struct StepTally {
     pub clarabel_qps: u32,
     /// Hessians made convex (augmented, clipped or shifted).
     pub hessian_repairs: u32,
+    /// RTI QPs stopped at their iteration cap, feasible but unsolved.
+    pub capped_qps: u32,
 }
 
 /// What a controller returns for one sample.

@@ -79,6 +79,11 @@ pub struct ControllerSpec {
     pub time_budget: f64,
     /// The QP solver of each SQP iteration.
     pub qp_solver: QpSolver,
+    /// RTI: interior-point iterations after which a step's QP stops at
+    /// the first iterate that keeps every row, solved or not (the next
+    /// steps carry on from it; docs/controller.md, "RTI's iteration
+    /// cap"); 0 = run every QP to its tolerance.
+    pub rti_qp_iterations: u32,
     /// Whether a step is also solved from other starts than the shifted
     /// warm start (SQP; RTI with one QP per start before the sample;
     /// docs/controller.md, "Multi-start").
@@ -207,6 +212,7 @@ impl Default for ControllerSpec {
             kkt_tolerance: 1e-6,
             time_budget: 0.0,
             qp_solver: QpSolver::Banded,
+            rti_qp_iterations: 4,
             multi_start: MultiStart::Auto,
             swept_rows: SweptRule::default(),
             compensate_delay: true,

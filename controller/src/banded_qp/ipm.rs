@@ -17,6 +17,10 @@ const STEP_TO_BOUNDARY: f64 = 0.99;
 /// NaN.
 const STEP_TO_BOUNDARY_GAP: f64 = 1e-8;
 
+/// A capped solve stops at an iterate whose capped rows `A x ≤ b` hold to
+/// this (relative to `1 + ‖b‖∞`).
+const CAPPED_FEASIBILITY: f64 = 1e-9;
+
 /// Largest α ∈ (0, cap] with v + α dv ≥ 0 (v > 0). Divides only where
 /// the current α would leave the orthant (few rows limit a step).
 fn max_step(v: &[f64], dv: &[f64], cap: f64) -> f64 {
@@ -194,6 +198,9 @@ impl BandedQp {
             if let Some(st) = stop_test(&g, tol, d, last_rd) {
                 return st;
             }
+            if self.iterations >= self.cap.after && self.keeps_capped_rows(d) {
+                return BandedStatus::Capped;
+            }
             last_rd = g.rd;
             self.iterations += 1;
             let mu = g.gap / m as f64;
@@ -271,6 +278,18 @@ impl BandedQp {
             return Err(BandedStatus::Failed(FailReason::NotPositiveDefinite));
         }
         Ok(warm)
+    }
+
+    /// Whether the current iterate keeps every held row of the cap's
+    /// columns: `A x − b = r_p − s ≤` [`CAPPED_FEASIBILITY`]` · (1 +
+    /// ‖b‖∞)` (r_p as [`Self::progress`] left it).
+    fn keeps_capped_rows(&self, d: &Data<'_>) -> bool {
+        let tol = CAPPED_FEASIBILITY * (1.0 + d.bn);
+        let (a, rp, s) = (&self.rows.a, &self.work.r_p, &self.point.s);
+        (0..self.rows.len()).all(|i| {
+            let last = a.col[a.ptr[i + 1] - 1];
+            last >= self.cap.columns || rp[i] - s[i] <= tol
+        })
     }
 
     /// Residuals and objectives at the current iterate.

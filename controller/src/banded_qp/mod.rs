@@ -54,6 +54,27 @@ pub(crate) enum BandedStatus {
     Failed(FailReason),
     /// The deadline passed (checked once per iteration).
     TimedOut,
+    /// Stopped past [`BandedQp::cap`]'s iterations, unsolved, at an
+    /// iterate that keeps the cap's rows (`ipm`'s `CAPPED_FEASIBILITY`).
+    Capped,
+}
+
+/// A solve past `after` iterations returns [`BandedStatus::Capped`] at
+/// the first iterate that keeps every held row touching only the first
+/// `columns` variables (`A x ≤ b` there; the other rows may still be
+/// violated).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct IterationCap {
+    pub after: u32,
+    pub columns: usize,
+}
+
+impl IterationCap {
+    /// Never stop unsolved.
+    pub const NONE: Self = Self {
+        after: u32::MAX,
+        columns: 0,
+    };
 }
 
 /// Why a solve failed (for traces: every reason is handled alike).
@@ -198,6 +219,8 @@ pub(crate) struct BandedQp {
     warm: WarmStart,
     /// Iterations of the last solve.
     pub iterations: u32,
+    /// When a solve may stop unsolved (set per solve by the caller).
+    pub cap: IterationCap,
     /// Print every iteration to stderr (env `SPROUT_TRACE_QP`, read once).
     trace: bool,
 }
@@ -233,6 +256,7 @@ impl BandedQp {
             work: Workspace::new(n, m, nnz),
             warm: WarmStart::new(n, m),
             iterations: 0,
+            cap: IterationCap::NONE,
             trace,
         }
     }

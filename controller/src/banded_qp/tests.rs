@@ -303,3 +303,68 @@ fn a_matrix_that_is_not_positive_definite_fails() {
     let st = solve(&mut qp, &p, &a, &c, &b, &|| false);
     assert!(matches!(st, BandedStatus::Failed(_)), "{st:?}");
 }
+
+/// The largest `A x − b` over the rows whose columns all lie below `cols`.
+fn violation_below(a: &Pattern, x: &[f64], b: &[f64], cols: usize) -> f64 {
+    let index = RowIndex::of(a);
+    let mut worst = f64::NEG_INFINITY;
+    for r in 0..a.matrix.m {
+        let span = index.ptr[r]..index.ptr[r + 1];
+        if index.col[span.clone()].iter().all(|&c| c < cols) {
+            let ax: f64 = span
+                .map(|k| a.matrix.nzval[index.pos[k]] * x[index.col[k]])
+                .sum();
+            worst = worst.max(ax - b[r]);
+        }
+    }
+    worst
+}
+
+#[test]
+fn a_capped_solve_stops_early_at_an_iterate_that_keeps_the_capped_rows() {
+    let n = 30;
+    let (p, a, c, b) = problem(n);
+    // A start outside the rows: the first iterates violate them.
+    let origin: Vec<f64> = (0..n).map(|i| 0.6 - 0.02 * i as f64).collect();
+    let mut full = BandedQp::new(&p.matrix, &a);
+    let st = full.solve(&p, &c, &a.matrix.nzval, &b, &origin, 1e-11, 100, &|| false);
+    assert_eq!(st, BandedStatus::Solved);
+    let bn = 1.0 + b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    for columns in [3, n] {
+        let mut qp = BandedQp::new(&p.matrix, &a);
+        qp.cap = IterationCap { after: 2, columns };
+        let st = qp.solve(&p, &c, &a.matrix.nzval, &b, &origin, 1e-11, 100, &|| false);
+        assert_eq!(st, BandedStatus::Capped, "columns {columns}");
+        assert!(qp.iterations >= 2, "{} iterations", qp.iterations);
+        assert!(
+            qp.iterations < full.iterations,
+            "capped {} vs {} iterations",
+            qp.iterations,
+            full.iterations
+        );
+        let kept = violation_below(&a, &qp.x, &b, columns);
+        assert!(
+            kept <= 1e-9 * bn,
+            "columns {columns}: rows violated by {kept:.3e}"
+        );
+        let dx = (0..n)
+            .map(|i| (qp.x[i] - full.x[i]).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            dx > 1e-9,
+            "the capped iterate is the solution: the test needs a cut"
+        );
+    }
+    // The start violates rows of the first columns: a capped solve may
+    // not stop at its first iterate even past the cap.
+    assert!(violation_below(&a, &origin, &b, 3) > 0.0);
+    // A cap past the solve's own iterations changes nothing.
+    let mut late = BandedQp::new(&p.matrix, &a);
+    late.cap = IterationCap {
+        after: full.iterations + 1,
+        columns: n,
+    };
+    let st = late.solve(&p, &c, &a.matrix.nzval, &b, &origin, 1e-11, 100, &|| false);
+    assert_eq!(st, BandedStatus::Solved);
+    assert_eq!(late.x, full.x);
+}

@@ -72,6 +72,10 @@ pub struct NmpcConfig {
     pub qp_max_iterations: u32,
     /// Which QP solver runs first.
     pub qp_solver: QpSolver,
+    /// RTI: the banded solver's iteration cap per step (all its attempts
+    /// together) past which it stops at the first feasible iterate; 0 =
+    /// none.
+    pub rti_qp_iterations: u32,
     /// Whether SQP steps also try other starts than the shifted warm start
     /// ([`crate::nmpc`], "Multi-start").
     pub multi_start: MultiStart,
@@ -116,6 +120,7 @@ impl NmpcConfig {
             qp_tolerance: 1e-11,
             qp_max_iterations: 100,
             qp_solver: c.qp_solver,
+            rti_qp_iterations: c.rti_qp_iterations,
             multi_start: c.multi_start,
             actuation_delay: if c.compensate_delay {
                 s.plant.actuators.delay

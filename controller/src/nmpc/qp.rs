@@ -7,7 +7,7 @@ use clarabel::solver::{
     DefaultInfo, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT,
 };
 use nalgebra::Vector3;
-use sprout_common::scenario::PredictionModel;
+use sprout_common::scenario::{PredictionModel, SolveMode};
 
 use super::config::qp_settings;
 use super::constraints::Constraints;
@@ -16,7 +16,7 @@ use super::hessian::Regularised;
 use super::prediction::{Block, Q};
 use super::reach::RowGroups;
 use super::{HessianApprox, NmpcConfig, NmpcCore, NmpcError, QpSolver};
-use crate::banded_qp::{BandedQp, BandedStatus, FailReason};
+use crate::banded_qp::{BandedQp, BandedStatus, FailReason, IterationCap};
 use crate::num::inf_norm;
 use crate::sparse::{Pattern, PatternBuilder};
 
@@ -413,7 +413,10 @@ impl<const NQ: usize> NmpcCore<NQ> {
             let st;
             (st, banded_iterations) = self.solve_banded();
             match st {
-                BandedStatus::Solved | BandedStatus::AlmostSolved => {
+                BandedStatus::Solved | BandedStatus::AlmostSolved | BandedStatus::Capped => {
+                    if st == BandedStatus::Capped {
+                        self.tally.capped_qps += 1;
+                    }
                     let qp = &mut self.qp;
                     qp.solved_by = QpSolver::Banded;
                     qp.correct_augmented_z(&self.obj.aug_rows, self.obj.aug_rho, &self.iterate.x);
@@ -457,8 +460,25 @@ impl<const NQ: usize> NmpcCore<NQ> {
         let qp = &mut self.qp;
         let mut iterations = 0;
         let mut st = BandedStatus::Failed(FailReason::IterationLimit);
+        // An RTI step (one QP, a plan to start from; not the preparation
+        // before the instant) applies the plan's first input at once and
+        // solves again from the rest next sample: a capped plan must keep
+        // the rows of q_1 (its input's bounds, q_1's bounds and clearance,
+        // the motion up to it); the later stages are left to the coming
+        // samples.
+        let rti_step =
+            self.cfg.mode == SolveMode::Rti && self.iterate.has_plan && !self.rti.preparing;
+        let cap_after = match self.cfg.rti_qp_iterations {
+            k if k > 0 && rti_step => k,
+            _ => u32::MAX,
+        };
         for _ in 0..3 {
             let warm = qp.banded.has_warm_start();
+            // The cap counts every attempt of the step.
+            qp.banded.cap = IterationCap {
+                after: cap_after.saturating_sub(iterations),
+                columns: NQ,
+            };
             st = qp.banded.solve(
                 &self.obj.p,
                 &self.obj.c,

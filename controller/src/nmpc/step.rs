@@ -33,6 +33,9 @@ struct Prepared<const NQ: usize> {
 pub(super) struct RtiPreparation<const NQ: usize> {
     prepared: Option<Prepared<NQ>>,
     window: Vec<ReferencePoint>,
+    /// The preparation's own solves are running (before the sampling
+    /// instant: they are not capped).
+    pub preparing: bool,
 }
 
 impl<const NQ: usize> RtiPreparation<NQ> {
@@ -40,6 +43,7 @@ impl<const NQ: usize> RtiPreparation<NQ> {
         Self {
             prepared: None,
             window: vec![ReferencePoint::default(); horizon],
+            preparing: false,
         }
     }
 
@@ -99,7 +103,9 @@ impl<const NQ: usize> NmpcCore<NQ> {
         // another start (with its QP built and solved instead).
         self.deadline.disarm();
         let starts = self.rti_starts(q_pred);
+        self.rti.preparing = true;
         let switched = self.solve_prepared(q_pred, u_pred, starts);
+        self.rti.preparing = false;
         self.rti.prepared = Some(Prepared {
             key,
             fallback,

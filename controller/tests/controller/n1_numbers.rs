@@ -177,6 +177,10 @@ fn the_banded_qp_solver_closes_the_recorded_loops() {
     let mut worst_u = 0.0f64;
     for (label, mut s) in cases() {
         s.controller.qp_solver = QpSolver::Banded;
+        // Both solvers to their tolerance: RTI's iteration cap stops the
+        // banded solver early by design (Clarabel has no cap), and the
+        // loops carry that forward (`rti_cap_keeps_the_loops_close`).
+        s.controller.rti_qp_iterations = 0;
         let (_, q, sum_u, steps) = run(&s);
         let want = baseline
             .lines()
@@ -200,4 +204,56 @@ fn the_banded_qp_solver_closes_the_recorded_loops() {
     }
     eprintln!("banded vs Clarabel baseline: worst final q {worst_q:.3e}, worst Σ|u| {worst_u:.3e}");
     assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+/// Closed loop of `s` through the pure API: Σ‖p − r‖² of the tip against
+/// the reference at every sample, and the RTI QPs stopped at their cap.
+fn tracking_error_and_capped(s: &Scenario) -> (f64, u32) {
+    let mut c = from_scenario(s).unwrap();
+    let reference = Reference::from_spec(&s.reference);
+    let bounds = s.effective_bounds();
+    let mut q = s.initial.to_vector();
+    let mut u_prev = Vector3::zeros();
+    let mut window = vec![ReferencePoint::default(); s.controller.horizon.max(1)];
+    let (mut err, mut capped) = (0.0, 0);
+    for k in 0..s.steps() {
+        let t = k as f64 * s.ts;
+        reference.window_into(t, s.ts, &mut window);
+        let r = c.step(&input(t, &q, &u_prev, &window));
+        capped += r.tally.map_or(0, |t| t.capped_qps);
+        let u = output(&r.u);
+        for i in 0..3 {
+            assert!(
+                (bounds.u_min[i]..=bounds.u_max[i]).contains(&u[i]),
+                "t = {t}: u = {u:?} outside its bounds"
+            );
+        }
+        q += s.ts * u;
+        err += (kinematics::forward(&q) - reference.position(t + s.ts)).norm_squared();
+        u_prev = u;
+    }
+    (err, capped)
+}
+
+/// RTI's iteration cap (the default) stops QPs early on the tracking
+/// scenarios, and the loops track about as well as with every QP solved
+/// to its tolerance (measured: +0.05 % and +0.06 % of Σ‖p − r‖²).
+#[test]
+fn rti_cap_keeps_the_loops_close() {
+    for name in ["tracking", "robustness"] {
+        let mut s = Scenario::load(name).unwrap();
+        s.controller.mode = SolveMode::Rti;
+        assert!(s.controller.rti_qp_iterations > 0, "the cap is the default");
+        let (capped_err, capped) = tracking_error_and_capped(&s);
+        s.controller.rti_qp_iterations = 0;
+        let (full_err, none) = tracking_error_and_capped(&s);
+        assert_eq!(none, 0, "{name}: no cap, no capped QP");
+        assert!(capped > 10, "{name}: the cap engaged on {capped} QPs only");
+        let rel = capped_err / full_err - 1.0;
+        eprintln!("{name}: {capped} capped QPs, tracking error {rel:+.3e} relative");
+        assert!(
+            rel.abs() < 0.01,
+            "{name}: tracking error moved by {rel:+.3e}"
+        );
+    }
 }

@@ -347,6 +347,9 @@ fn a_time_budget_is_reported_when_it_ends_a_step() {
 fn rti_preparation_before_the_instant_changes_nothing_but_when() {
     let mut cfg = config("obstacle-avoidance");
     cfg.mode = SolveMode::Rti;
+    // The split is exact for QPs solved to their tolerance; a capped step
+    // stops where its iterations end, which depends on its start.
+    cfg.rti_qp_iterations = 0;
     let (n, ts) = (cfg.horizon, cfg.ts);
     let goal = Vector3::new(1.0, 1.0, 1.0);
     let window = goal_window(goal, n);

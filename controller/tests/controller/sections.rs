@@ -352,6 +352,9 @@ horizon = 10
 fn two_section_rti_preparation_changes_nothing_but_when() {
     let mut cfg = config(&[0.5]);
     cfg.mode = SolveMode::Rti;
+    // The split is exact for QPs solved to their tolerance; a capped step
+    // stops where its iterations end, which depends on its start.
+    cfg.rti_qp_iterations = 0;
     cfg.avoid = AvoidMode::Body;
     cfg.body_radius = 0.05;
     cfg.tip_radius = 0.05;

@@ -1,6 +1,7 @@
 //! The search behind [`crate::GrowthPlanner::plan`]: goal candidates,
 //! straight segments, RRT-Connect with directed (monotone) coordinates,
-//! shortcuts (see the crate doc).
+//! shortcuts (see the crate doc). `direct`: the direct moves to a goal
+//! candidate and what they cost; `smooth`: shortcutting a found path.
 
 use std::time::Instant;
 
@@ -9,8 +10,13 @@ use sprout_common::sections::{self, Shape};
 
 use crate::clearance::{Checker, World};
 use crate::goal::{self, GoalBox};
-use crate::plan::segment_duration;
 use crate::{Plan, PlanOutcome, PlanStats, PlannerSettings, PlanningProblem, Unreachable};
+
+mod direct;
+mod smooth;
+
+use direct::{each_at_its_rate, tip_cost};
+use smooth::shortcut;
 
 /// Parent index of a tree root.
 const ROOT: usize = usize::MAX;
@@ -239,84 +245,6 @@ pub(crate) fn plan(
         false => PlanOutcome::NoPathWithinBudget,
     }
 }
-
-/// The path from `a` to `c` on which every coordinate moves at its own
-/// rate bound until it arrives (corners where each one stops), into
-/// `work.path` when every piece is clear. It takes as long as the straight
-/// segment (the slowest coordinate's time) but bends first: the tip heads
-/// for the goal from the start, as the NMPC alone would, instead of
-/// sharing the slowest coordinate's pace.
-fn each_at_its_rate(
-    q: &Query,
-    a: &Shape,
-    c: &Shape,
-    work: &mut Workspace,
-    stats: &mut PlanStats,
-) -> bool {
-    let d = c - a;
-    let time = |i: usize| {
-        let per = if d[i] > 0.0 {
-            q.per_up[i]
-        } else {
-            q.per_down[i]
-        };
-        d[i].abs() * per
-    };
-    let mut stops = [0.0; sections::MAX_DOF];
-    let mut n = 0;
-    for i in 0..q.dof {
-        let t = time(i);
-        if t > 0.0 && !stops[..n].contains(&t) {
-            stops[n] = t;
-            n += 1;
-        }
-    }
-    if n < 2 {
-        return false; // one piece: the straight segment itself
-    }
-    stops[..n].sort_by(f64::total_cmp);
-    work.path.clear();
-    work.path.push(*a);
-    for &t in &stops[..n] {
-        let corner = Shape::from_fn(|i, _| {
-            let ti = time(i);
-            if ti <= t {
-                c[i]
-            } else {
-                a[i] + d[i] * (t / ti)
-            }
-        });
-        let from = *work.path.last().unwrap_or(a);
-        let cert = q.checker.certify(&from, &corner);
-        stats.evaluations += cert.evaluations;
-        if !cert.clear {
-            return false;
-        }
-        work.path.push(corner);
-    }
-    true
-}
-
-/// `∫ ‖tip − goal‖² dt` along `path` timed by the rate bounds (sampled
-/// every [`TIP_COST_STEP`]): what the closed loop's cost charges a robot
-/// that follows it.
-fn tip_cost(q: &Query, path: &[Shape]) -> f64 {
-    let p = q.problem;
-    let mut j = 0.0;
-    for w in path.windows(2) {
-        let t = segment_duration(&p.layout, &p.bounds, &w[0], &w[1]);
-        let n = (t / TIP_COST_STEP).ceil().max(1.0) as usize;
-        for k in 0..n {
-            let l = (k as f64 + 0.5) / n as f64;
-            let tip = sections::shape_tip(&p.layout, &(w[0] + (w[1] - w[0]) * l));
-            j += (tip - p.goal).norm_squared() * t / n as f64;
-        }
-    }
-    j
-}
-
-/// Sampling interval of [`tip_cost`] (s).
-const TIP_COST_STEP: f64 = 0.05;
 
 fn found(q: &Query, work: &Workspace, margin: f64) -> PlanOutcome {
     PlanOutcome::Found(Plan::timed(
@@ -622,70 +550,5 @@ fn build_path(work: &mut Workspace) {
     while i != ROOT {
         work.path.push(work.goal[i].q);
         i = work.goal[i].parent;
-    }
-}
-
-/// Shorten `work.path`: drop each knot whose neighbours see each other,
-/// join random points of two different segments where clear and faster by
-/// [`MIN_SAVING`], then drop knots once more.
-fn shortcut(q: &Query, rng: &mut SplitMix64, work: &mut Workspace, stats: &mut PlanStats) {
-    let path = &mut work.path;
-    drop_knots(q, path, stats);
-    for _ in 0..q.settings.shortcuts {
-        if path.len() < 3 || q.out_of_time() {
-            break;
-        }
-        let edges = path.len() - 1;
-        let a = (rng.next_u64() % edges as u64) as usize;
-        let c = (rng.next_u64() % edges as u64) as usize;
-        let (a, c) = (a.min(c), a.max(c));
-        let (fa, fc) = (rng.uniform(0.0, 1.0), rng.uniform(0.0, 1.0));
-        if a == c {
-            continue;
-        }
-        let on = |k: usize, f: f64| {
-            let mut x = path[k] + (path[k + 1] - path[k]) * f;
-            x[0] = x[0].clamp(path[k][0], path[k + 1][0]);
-            x
-        };
-        let (pa, pc) = (on(a, fa), on(c, fc));
-        let time = |x: &Shape, y: &Shape| {
-            crate::segment_duration(&q.problem.layout, &q.problem.bounds, x, y)
-        };
-        let along = time(&pa, &path[a + 1])
-            + (a + 1..c)
-                .map(|k| time(&path[k], &path[k + 1]))
-                .sum::<f64>()
-            + time(&path[c], &pc);
-        if time(&pa, &pc) > along - MIN_SAVING {
-            continue;
-        }
-        let cert = q.checker.certify(&pa, &pc);
-        stats.evaluations += cert.evaluations;
-        if cert.clear {
-            path.splice(a + 1..=c, [pa, pc]);
-        }
-    }
-    drop_knots(q, path, stats);
-}
-
-/// Least time (s) a shortcut must save to be taken: smaller ones only
-/// add knots.
-const MIN_SAVING: f64 = 0.05;
-
-/// Remove every knot whose neighbours are joined by a clear segment.
-fn drop_knots(q: &Query, path: &mut Vec<Shape>, stats: &mut PlanStats) {
-    let mut i = 1;
-    while i + 1 < path.len() {
-        if q.out_of_time() {
-            return;
-        }
-        let cert = q.checker.certify(&path[i - 1], &path[i + 1]);
-        stats.evaluations += cert.evaluations;
-        if cert.clear {
-            path.remove(i);
-        } else {
-            i += 1;
-        }
     }
 }

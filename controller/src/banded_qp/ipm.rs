@@ -2,7 +2,7 @@
 //! `d = x − origin`.
 
 use super::warm::{WARM_MIN_STEP, WARM_REFINE_MU};
-use super::{BandedQp, BandedStatus, FailReason};
+use super::{BandedQp, BandedStatus, FailReason, IterationCap};
 use crate::num::inf_norm;
 use crate::sparse::Pattern;
 
@@ -180,6 +180,7 @@ impl BandedQp {
         expired: &dyn Fn() -> bool,
     ) -> BandedStatus {
         self.iterations = 0;
+        self.settled = false;
         let warm = match self.start(d) {
             Ok(warm) => warm,
             Err(st) => return st,
@@ -198,7 +199,7 @@ impl BandedQp {
             if let Some(st) = stop_test(&g, tol, d, last_rd) {
                 return st;
             }
-            if self.iterations >= self.cap.after && self.keeps_capped_rows(d) {
+            if self.iterations >= self.cap.after && self.settled && self.keeps_capped_rows(d) {
                 return BandedStatus::Capped;
             }
             last_rd = g.rd;
@@ -246,7 +247,11 @@ impl BandedQp {
     /// the step form (d = 0, the SQP's linearisation point) with s = b
     /// lifted into the interior and z = 1 — cheaper than a least-squares
     /// start (no extra factorisation) and fewer iterations per QP — or,
-    /// where the origin violates a row, the least-squares start. Returns
+    /// where the origin violates a row, the least-squares start. A capped
+    /// solve keeps the origin even then: every row the origin keeps starts
+    /// with r_p = 0, and Newton steps scale r_p by (1 − α), so those rows
+    /// stay kept at every iterate and the cap can stop at the first one
+    /// past it; the least-squares start violates rows the origin kept. Returns
     /// whether the start is warm, or how the solve ended already (no rows:
     /// the least-squares start is the solution, P x = −c).
     fn start(&mut self, d: &Data<'_>) -> Result<bool, BandedStatus> {
@@ -268,7 +273,7 @@ impl BandedQp {
             let pt = &mut self.point;
             self.warm
                 .apply(d.bn, &self.rows.rows, &mut self.x, &mut pt.s, &mut pt.z);
-        } else if d.b.iter().all(|&v| v >= 0.0) {
+        } else if self.cap != IterationCap::NONE || d.b.iter().all(|&v| v >= 0.0) {
             let floor = 1e-2 * (1.0 + d.bn);
             for i in 0..m {
                 self.point.s[i] = d.b[i].max(floor);
@@ -353,8 +358,14 @@ impl BandedQp {
         })
     }
 
-    /// Move the iterate by `alpha` along the direction.
+    /// Move the iterate by `alpha` along the direction, noting whether the
+    /// cap's variables settled (a variable past `settle`'s length need not).
     fn advance(&mut self, alpha: f64) {
+        let cap = &self.cap;
+        self.settled = (0..cap.columns.min(self.n)).all(|i| {
+            let tol = cap.settle.get(i).copied().unwrap_or(f64::INFINITY);
+            (alpha * self.dir.dx[i]).abs() <= tol
+        });
         for i in 0..self.n {
             self.x[i] += alpha * self.dir.dx[i];
         }

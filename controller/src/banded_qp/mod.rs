@@ -35,6 +35,7 @@ mod tests;
 mod warm;
 
 use clarabel::algebra::CscMatrix;
+use sprout_common::sections::MAX_DOF;
 
 use crate::sparse::Pattern;
 use band::Band;
@@ -62,11 +63,14 @@ pub(crate) enum BandedStatus {
 /// A solve past `after` iterations returns [`BandedStatus::Capped`] at
 /// the first iterate that keeps every held row touching only the first
 /// `columns` variables (`A x ≤ b` there; the other rows may still be
-/// violated).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// violated) and whose last iteration moved each of those variables by at
+/// most its `settle` (they have stopped moving; the rest may not have;
+/// variables past `settle`'s length need not).
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct IterationCap {
     pub after: u32,
     pub columns: usize,
+    pub settle: [f64; MAX_DOF],
 }
 
 impl IterationCap {
@@ -74,6 +78,7 @@ impl IterationCap {
     pub const NONE: Self = Self {
         after: u32::MAX,
         columns: 0,
+        settle: [f64::INFINITY; MAX_DOF],
     };
 }
 
@@ -221,6 +226,9 @@ pub(crate) struct BandedQp {
     pub iterations: u32,
     /// When a solve may stop unsolved (set per solve by the caller).
     pub cap: IterationCap,
+    /// The last iteration moved each of the cap's variables by at most
+    /// its `settle`.
+    settled: bool,
     /// Print every iteration to stderr (env `SPROUT_TRACE_QP`, read once).
     trace: bool,
 }
@@ -257,6 +265,7 @@ impl BandedQp {
             warm: WarmStart::new(n, m),
             iterations: 0,
             cap: IterationCap::NONE,
+            settled: false,
             trace,
         }
     }

@@ -322,6 +322,7 @@ fn violation_below(a: &Pattern, x: &[f64], b: &[f64], cols: usize) -> f64 {
 
 #[test]
 fn a_capped_solve_stops_early_at_an_iterate_that_keeps_the_capped_rows() {
+    use sprout_common::sections::MAX_DOF;
     let n = 30;
     let (p, a, c, b) = problem(n);
     // A start outside the rows: the first iterates violate them.
@@ -332,7 +333,11 @@ fn a_capped_solve_stops_early_at_an_iterate_that_keeps_the_capped_rows() {
     let bn = 1.0 + b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     for columns in [3, n] {
         let mut qp = BandedQp::new(&p.matrix, &a);
-        qp.cap = IterationCap { after: 2, columns };
+        qp.cap = IterationCap {
+            after: 2,
+            columns,
+            settle: [f64::INFINITY; MAX_DOF],
+        };
         let st = qp.solve(&p, &c, &a.matrix.nzval, &b, &origin, 1e-11, 100, &|| false);
         assert_eq!(st, BandedStatus::Capped, "columns {columns}");
         assert!(qp.iterations >= 2, "{} iterations", qp.iterations);
@@ -358,13 +363,46 @@ fn a_capped_solve_stops_early_at_an_iterate_that_keeps_the_capped_rows() {
     // The start violates rows of the first columns: a capped solve may
     // not stop at its first iterate even past the cap.
     assert!(violation_below(&a, &origin, &b, 3) > 0.0);
-    // A cap past the solve's own iterations changes nothing.
+    // Variables that must have stopped moving: the solve runs on until
+    // they do, and they are then at the solution.
+    let mut loose = BandedQp::new(&p.matrix, &a);
+    loose.cap = IterationCap {
+        after: 2,
+        columns: 3,
+        settle: [f64::INFINITY; MAX_DOF],
+    };
+    loose.solve(&p, &c, &a.matrix.nzval, &b, &origin, 1e-11, 100, &|| false);
+    let mut moving = BandedQp::new(&p.matrix, &a);
+    moving.cap = IterationCap {
+        after: 2,
+        columns: 3,
+        settle: [1e-10; MAX_DOF],
+    };
+    let st = moving.solve(&p, &c, &a.matrix.nzval, &b, &origin, 1e-11, 100, &|| false);
+    assert!(
+        matches!(st, BandedStatus::Capped | BandedStatus::Solved),
+        "{st:?}"
+    );
+    assert!(
+        moving.iterations > loose.iterations,
+        "settling took {} iterations, the cap alone {}",
+        moving.iterations,
+        loose.iterations
+    );
+    for i in 0..3 {
+        assert!((moving.x[i] - full.x[i]).abs() < 1e-8, "x[{i}] not settled");
+    }
+    // A cap the solve never reaches: solved (from the origin, not the
+    // least-squares start), at the same solution.
     let mut late = BandedQp::new(&p.matrix, &a);
     late.cap = IterationCap {
-        after: full.iterations + 1,
+        after: 100,
         columns: n,
+        settle: [f64::INFINITY; MAX_DOF],
     };
     let st = late.solve(&p, &c, &a.matrix.nzval, &b, &origin, 1e-11, 100, &|| false);
     assert_eq!(st, BandedStatus::Solved);
-    assert_eq!(late.x, full.x);
+    for i in 0..n {
+        assert!((late.x[i] - full.x[i]).abs() < 1e-8, "x[{i}]");
+    }
 }

@@ -331,6 +331,12 @@ pub(super) struct QpOutcome {
     pub timed_out: bool,
 }
 
+/// A capped RTI QP stops only once its last iteration moved q₁ by at most
+/// this fraction of one sample's input range, `(u_max − u_min)·Ts` per
+/// coordinate: an iterate still travelling (a new goal, an input leaving
+/// its bound) would apply a step the QP has not settled on yet.
+const RTI_SETTLE: f64 = 0.1;
+
 impl<const NQ: usize> NmpcCore<NQ> {
     /// Linearise at the iterate and write the QP's P, A, c, b (for the given
     /// q̂ and u₋₁). Tips and Jacobians must be evaluated already.
@@ -475,9 +481,15 @@ impl<const NQ: usize> NmpcCore<NQ> {
         for _ in 0..3 {
             let warm = qp.banded.has_warm_start();
             // The cap counts every attempt of the step.
-            qp.banded.cap = IterationCap {
-                after: cap_after.saturating_sub(iterations),
-                columns: NQ,
+            qp.banded.cap = if cap_after == u32::MAX {
+                IterationCap::NONE
+            } else {
+                let (b, ts) = (&self.cfg.bounds, self.cfg.ts);
+                IterationCap {
+                    after: cap_after.saturating_sub(iterations),
+                    columns: NQ,
+                    settle: std::array::from_fn(|i| RTI_SETTLE * (b.u_max[i] - b.u_min[i]) * ts),
+                }
             };
             st = qp.banded.solve(
                 &self.obj.p,

@@ -69,9 +69,21 @@ impl Fnv {
     }
 }
 
-/// Closed loop of `s`: (digest of every input, status and iteration count;
-/// final q; Σ|u|; steps).
-fn run(s: &Scenario) -> (u64, [f64; 3], f64, usize) {
+/// What a closed loop did.
+struct Loop {
+    /// Digest of every input, status and iteration count.
+    digest: u64,
+    final_q: [f64; 3],
+    sum_u: f64,
+    steps: usize,
+    /// Σ‖p − r‖² of the tip against the reference at every sample.
+    tracking_error: f64,
+    /// RTI QPs stopped at their iteration cap.
+    capped: u32,
+}
+
+/// Closed loop of `s` through the pure API, every input inside its bounds.
+fn run(s: &Scenario) -> Loop {
     let mut c = from_scenario(s).unwrap();
     let reference = Reference::from_spec(&s.reference);
     let bounds = s.effective_bounds();
@@ -79,7 +91,7 @@ fn run(s: &Scenario) -> (u64, [f64; 3], f64, usize) {
     let mut u_prev = Vector3::zeros();
     let mut window = vec![ReferencePoint::default(); s.controller.horizon.max(1)];
     let mut h = Fnv(0xcbf2_9ce4_8422_2325);
-    let mut sum_u = 0.0;
+    let (mut sum_u, mut tracking_error, mut capped) = (0.0, 0.0, 0);
     let goal = s.stop_goal();
     let mut steps = 0;
     for k in 0..s.steps() {
@@ -91,19 +103,34 @@ fn run(s: &Scenario) -> (u64, [f64; 3], f64, usize) {
         let t = k as f64 * s.ts;
         reference.window_into(t, s.ts, &mut window);
         let r = c.step(&input(t, &q, &u_prev, &window));
+        capped += r.tally.map_or(0, |t| t.capped_qps);
         let u = output(&r.u);
         for v in u.iter() {
             h.add(v.to_bits());
             sum_u += v.abs();
         }
+        for i in 0..3 {
+            assert!(
+                (bounds.u_min[i]..=bounds.u_max[i]).contains(&u[i]),
+                "t = {t}: u = {u:?} outside its bounds"
+            );
+        }
         h.add(u64::from(r.status.code()));
         h.add(u64::from(r.qp_iterations));
         q += s.ts * u;
         q[0] = q[0].clamp(bounds.q_min[0], bounds.q_max[0]);
+        tracking_error += (kinematics::forward(&q) - reference.position(t + s.ts)).norm_squared();
         u_prev = u;
         steps += 1;
     }
-    (h.0, [q[0], q[1], q[2]], sum_u, steps)
+    Loop {
+        digest: h.0,
+        final_q: [q[0], q[1], q[2]],
+        sum_u,
+        steps,
+        tracking_error,
+        capped,
+    }
 }
 
 fn input<'a>(
@@ -133,7 +160,13 @@ fn one_section_numbers_match_the_recorded_baseline() {
         // The baseline holds Clarabel's loops: the one-section path
         // through it must not move a bit.
         s.controller.qp_solver = QpSolver::Clarabel;
-        let (hash, q, sum_u, steps) = run(&s);
+        let Loop {
+            digest: hash,
+            final_q: q,
+            sum_u,
+            steps,
+            ..
+        } = run(&s);
         let line = format!(
             "{label} {hash:016x} {steps} {:?} {:?} {:?} {:?}",
             q[0], q[1], q[2], sum_u
@@ -181,7 +214,12 @@ fn the_banded_qp_solver_closes_the_recorded_loops() {
         // banded solver early by design (Clarabel has no cap), and the
         // loops carry that forward (`rti_cap_keeps_the_loops_close`).
         s.controller.rti_qp_iterations = 0;
-        let (_, q, sum_u, steps) = run(&s);
+        let Loop {
+            final_q: q,
+            sum_u,
+            steps,
+            ..
+        } = run(&s);
         let want = baseline
             .lines()
             .find(|l| l.split(' ').next() == Some(&label))
@@ -206,47 +244,24 @@ fn the_banded_qp_solver_closes_the_recorded_loops() {
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
 
-/// Closed loop of `s` through the pure API: Σ‖p − r‖² of the tip against
-/// the reference at every sample, and the RTI QPs stopped at their cap.
-fn tracking_error_and_capped(s: &Scenario) -> (f64, u32) {
-    let mut c = from_scenario(s).unwrap();
-    let reference = Reference::from_spec(&s.reference);
-    let bounds = s.effective_bounds();
-    let mut q = s.initial.to_vector();
-    let mut u_prev = Vector3::zeros();
-    let mut window = vec![ReferencePoint::default(); s.controller.horizon.max(1)];
-    let (mut err, mut capped) = (0.0, 0);
-    for k in 0..s.steps() {
-        let t = k as f64 * s.ts;
-        reference.window_into(t, s.ts, &mut window);
-        let r = c.step(&input(t, &q, &u_prev, &window));
-        capped += r.tally.map_or(0, |t| t.capped_qps);
-        let u = output(&r.u);
-        for i in 0..3 {
-            assert!(
-                (bounds.u_min[i]..=bounds.u_max[i]).contains(&u[i]),
-                "t = {t}: u = {u:?} outside its bounds"
-            );
-        }
-        q += s.ts * u;
-        err += (kinematics::forward(&q) - reference.position(t + s.ts)).norm_squared();
-        u_prev = u;
-    }
-    (err, capped)
-}
-
 /// RTI's iteration cap (the default) stops QPs early on the tracking
 /// scenarios, and the loops track about as well as with every QP solved
-/// to its tolerance (measured: +0.05 % and +0.06 % of Σ‖p − r‖²).
+/// to its tolerance (measured: +0.004 % and +0.06 % of Σ‖p − r‖²).
 #[test]
 fn rti_cap_keeps_the_loops_close() {
     for name in ["tracking", "robustness"] {
         let mut s = Scenario::load(name).unwrap();
         s.controller.mode = SolveMode::Rti;
         assert!(s.controller.rti_qp_iterations > 0, "the cap is the default");
-        let (capped_err, capped) = tracking_error_and_capped(&s);
+        let capped = run(&s);
         s.controller.rti_qp_iterations = 0;
-        let (full_err, none) = tracking_error_and_capped(&s);
+        let full = run(&s);
+        let (capped_err, capped, full_err, none) = (
+            capped.tracking_error,
+            capped.capped,
+            full.tracking_error,
+            full.capped,
+        );
         assert_eq!(none, 0, "{name}: no cap, no capped QP");
         assert!(capped > 10, "{name}: the cap engaged on {capped} QPs only");
         let rel = capped_err / full_err - 1.0;

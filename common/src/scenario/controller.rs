@@ -79,10 +79,10 @@ pub struct ControllerSpec {
     pub time_budget: f64,
     /// The QP solver of each SQP iteration.
     pub qp_solver: QpSolver,
-    /// RTI: interior-point iterations after which a step's QP stops at
-    /// the first iterate that keeps every row, solved or not (the next
-    /// steps carry on from it; docs/controller.md, "RTI's iteration
-    /// cap"); 0 = run every QP to its tolerance.
+    /// RTI: interior-point iterations after which a step's QP may stop
+    /// unsolved, at the first iterate that keeps every row of q₁ and has
+    /// settled on it (the next steps carry on from it; docs/controller.md,
+    /// "RTI's iteration cap"); 0 = run every QP to its tolerance.
     pub rti_qp_iterations: u32,
     /// Whether a step is also solved from other starts than the shifted
     /// warm start (SQP; RTI with one QP per start before the sample;

@@ -2,7 +2,7 @@
 //! `d = x − origin`.
 
 use super::warm::{WARM_MIN_STEP, WARM_REFINE_MU};
-use super::{BandedQp, BandedStatus, FailReason, IterationCap};
+use super::{BandedQp, BandedStatus, FailReason};
 use crate::num::inf_norm;
 use crate::sparse::Pattern;
 
@@ -273,7 +273,7 @@ impl BandedQp {
             let pt = &mut self.point;
             self.warm
                 .apply(d.bn, &self.rows.rows, &mut self.x, &mut pt.s, &mut pt.z);
-        } else if self.cap != IterationCap::NONE || d.b.iter().all(|&v| v >= 0.0) {
+        } else if self.cap.applies() || d.b.iter().all(|&v| v >= 0.0) {
             let floor = 1e-2 * (1.0 + d.bn);
             for i in 0..m {
                 self.point.s[i] = d.b[i].max(floor);

@@ -80,6 +80,11 @@ impl IterationCap {
         columns: 0,
         settle: [f64::INFINITY; MAX_DOF],
     };
+
+    /// Whether a solve may stop unsolved at all.
+    pub fn applies(&self) -> bool {
+        self.after < u32::MAX
+    }
 }
 
 /// Why a solve failed (for traces: every reason is handled alike).

@@ -7,7 +7,7 @@ use clarabel::solver::{
     DefaultInfo, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT,
 };
 use nalgebra::Vector3;
-use sprout_common::scenario::{PredictionModel, SolveMode};
+use sprout_common::scenario::PredictionModel;
 
 use super::config::qp_settings;
 use super::constraints::Constraints;
@@ -458,38 +458,44 @@ impl<const NQ: usize> NmpcCore<NQ> {
         self.solve_clarabel(banded_iterations)
     }
 
+    /// The cap of this solve, if it is an RTI step's (one QP, a plan to
+    /// start from; not the preparation before the instant): that step
+    /// applies the plan's first input at once and solves again from the
+    /// rest next sample, so a capped plan must keep the rows of q₁ (its
+    /// input's bounds, q₁'s bounds and clearance, the motion up to it)
+    /// and have settled on q₁; the later stages are left to the coming
+    /// samples.
+    fn rti_cap(&self) -> Option<IterationCap> {
+        let k = self.cfg.rti_qp_iterations;
+        if k == 0 || !self.is_rti_step() || self.rti.preparing {
+            return None;
+        }
+        let (b, ts) = (&self.cfg.bounds, self.cfg.ts);
+        Some(IterationCap {
+            after: k,
+            columns: NQ,
+            settle: std::array::from_fn(|i| RTI_SETTLE * (b.u_max[i] - b.u_min[i]) * ts),
+        })
+    }
+
     /// The banded solver on the current QP, a warm start that fails
     /// retried better centred, then cold: how it ended and its iterations
     /// (retries included).
     fn solve_banded(&mut self) -> (BandedStatus, u32) {
         let expired = self.deadline.expiry();
+        let cap = self.rti_cap();
         let qp = &mut self.qp;
         let mut iterations = 0;
         let mut st = BandedStatus::Failed(FailReason::IterationLimit);
-        // An RTI step (one QP, a plan to start from; not the preparation
-        // before the instant) applies the plan's first input at once and
-        // solves again from the rest next sample: a capped plan must keep
-        // the rows of q_1 (its input's bounds, q_1's bounds and clearance,
-        // the motion up to it); the later stages are left to the coming
-        // samples.
-        let rti_step =
-            self.cfg.mode == SolveMode::Rti && self.iterate.has_plan && !self.rti.preparing;
-        let cap_after = match self.cfg.rti_qp_iterations {
-            k if k > 0 && rti_step => k,
-            _ => u32::MAX,
-        };
         for _ in 0..3 {
             let warm = qp.banded.has_warm_start();
             // The cap counts every attempt of the step.
-            qp.banded.cap = if cap_after == u32::MAX {
-                IterationCap::NONE
-            } else {
-                let (b, ts) = (&self.cfg.bounds, self.cfg.ts);
-                IterationCap {
-                    after: cap_after.saturating_sub(iterations),
-                    columns: NQ,
-                    settle: std::array::from_fn(|i| RTI_SETTLE * (b.u_max[i] - b.u_min[i]) * ts),
-                }
+            qp.banded.cap = match cap {
+                Some(c) => IterationCap {
+                    after: c.after.saturating_sub(iterations),
+                    ..c
+                },
+                None => IterationCap::NONE,
             };
             st = qp.banded.solve(
                 &self.obj.p,

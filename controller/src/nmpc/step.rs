@@ -129,6 +129,12 @@ impl<const NQ: usize> NmpcCore<NQ> {
         switched
     }
 
+    /// This step does one QP from the plan it has (RTI after its first,
+    /// converged sample).
+    pub(super) fn is_rti_step(&self) -> bool {
+        self.cfg.mode == SolveMode::Rti && self.iterate.has_plan
+    }
+
     /// The QP shape for q̂: the row groups and obstacles that can matter.
     fn shape_for(&mut self, q_hat: &Q<NQ>) -> ShapeKey {
         let groups = required_groups(&self.cfg, self.spare.nonempty, q_hat);
@@ -329,7 +335,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
             plan_in_solver: true,
             switched_basin: false,
         };
-        let rti = self.cfg.mode == SolveMode::Rti && self.iterate.has_plan;
+        let rti = self.is_rti_step();
         let max_it = if rti {
             1
         } else if self.starts.trying {

@@ -34,10 +34,8 @@ impl<const NQ: usize> Constraints<NQ> {
                 Row::Body { k, j } => {
                     let mut rowv = -body_distance_gradient(&pred.layout, &pred.q[k], &obstacles[j]);
                     rowv[0] += self.rest_margin.1;
-                    let start = self.row_start[ri];
-                    for col in 0..NQ {
-                        self.a.matrix.nzval[self.row_pos[start + col]] = rowv[col];
-                    }
+                    let pos = &self.row_pos[self.row_start[ri]..];
+                    write_stage_row(&mut self.a.matrix.nzval, pos, &rowv);
                     continue;
                 }
                 Row::Between { j, at, part } => {
@@ -54,10 +52,8 @@ impl<const NQ: usize> Constraints<NQ> {
                     } else {
                         -l * part.gradient(&pred.layout, &q, o)
                     };
-                    let start = self.row_start[ri];
-                    for col in 0..NQ {
-                        self.a.matrix.nzval[self.row_pos[start + col]] = rowv[col];
-                    }
+                    let pos = &self.row_pos[self.row_start[ri]..];
+                    write_stage_row(&mut self.a.matrix.nzval, pos, &rowv);
                     continue;
                 }
                 Row::Swept { k, j, part } => {
@@ -174,5 +170,12 @@ impl<const NQ: usize> Constraints<NQ> {
                 _ => {}
             }
         }
+    }
+}
+
+/// A row of one stage's NQ entries (at A's value positions `pos`).
+fn write_stage_row<const NQ: usize>(nzval: &mut [f64], pos: &[usize], rowv: &Q<NQ>) {
+    for (col, &v) in rowv.iter().enumerate() {
+        nzval[pos[col]] = v;
     }
 }

@@ -7,7 +7,11 @@
 //! the plan's time forward to the point of the path nearest the measured
 //! tip (searched ahead of the last one, no farther than twice the elapsed
 //! time), so a robot that lags behind the plan's rate-limited timing is
-//! waited for instead of chased. The plan is made again when the tip is
+//! waited for instead of chased. The reference runs `planner.lookahead`
+//! ahead of that progress (one section: 3 s by default): tracking the
+//! plan's tip at the robot's own progress, the NMPC trails the rate-timed
+//! path and moves slower than it could, while a reference further along
+//! it still keeps the horizon in the plan's basin. The plan is made again when the tip is
 //! farther than `replan_distance` from that point, when its progress has
 //! not moved for [`STALL_TIME`] short of the plan's end, or when the
 //! obstacles change; after a failed plan the goal is the reference and planning is
@@ -74,6 +78,8 @@ pub struct PlanFollower {
     planner: GrowthPlanner,
     world: PlanWorld,
     replan_distance: f64,
+    /// `planner.lookahead` for this robot (s).
+    lookahead: f64,
     active: Option<Active>,
     stale: bool,
     failed_at: Option<f64>,
@@ -87,10 +93,12 @@ impl PlanFollower {
                 config.time_budget_ms * 1e-3,
             ))
             .margin(config.margin);
+        let lookahead = config.lookahead.seconds(world.layout.sections());
         Self {
             planner: GrowthPlanner::new(settings),
             world,
             replan_distance: config.replan_distance,
+            lookahead,
             active: None,
             stale: true,
             failed_at: None,
@@ -207,9 +215,10 @@ impl PlanFollower {
     }
 
     /// The window at time `t`: `out[k-1]` is the reference `k·ts` ahead
-    /// (as [`crate::Reference::window_into`]), `q` its closed-form IK.
+    /// (as [`crate::Reference::window_into`]) of the lookahead's point on
+    /// the plan, `q` its closed-form IK.
     pub fn window_into(&self, t: f64, ts: f64, out: &mut [ReferencePoint]) {
-        let since = self.active.as_ref().map_or(0.0, |a| (t - a.t).max(0.0));
+        let since = self.active.as_ref().map_or(0.0, |a| (t - a.t).max(0.0)) + self.lookahead;
         for (i, slot) in out.iter_mut().enumerate() {
             let p = self.position_ahead(since + (i + 1) as f64 * ts);
             *slot = ReferencePoint {

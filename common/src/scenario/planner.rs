@@ -7,6 +7,7 @@
 //! time_budget_ms = 20   # wall-clock limit of one plan (ms)
 //! margin = 0.005        # clearance the plan keeps beyond the body radius (m)
 //! replan_distance = 0.1   # re-plan when the tip is this far from the plan (m)
+//! lookahead = "auto"    # how far ahead of the robot the tip reference runs on the plan (s)
 //! ```
 
 use serde::{Deserialize, Serialize};
@@ -62,6 +63,72 @@ impl<'de> Deserialize<'de> for PlannerEnabled {
     }
 }
 
+/// `planner.lookahead`: `"auto"` or a time along the plan (s, ≥ 0).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Lookahead {
+    /// [`Lookahead::ONE_SECTION`] for a one-section robot, 0 for several.
+    #[default]
+    Auto,
+    /// This far ahead (s of the plan's timing).
+    Seconds(f64),
+}
+
+impl Lookahead {
+    /// What "auto" gives one section (s): the reference runs three
+    /// horizons' worth ahead, so the NMPC heads for where the plan goes
+    /// instead of trailing its rate-timed tip, and stays in its basin.
+    pub const ONE_SECTION: f64 = 3.0;
+
+    /// The lookahead for a robot of `sections` sections (s). Several
+    /// sections follow the tip with a body of their own: a reference ahead
+    /// of the plan lets that body cut past the plan's detour, so "auto"
+    /// keeps them on the plan's timing.
+    pub fn seconds(&self, sections: usize) -> f64 {
+        match *self {
+            Lookahead::Auto if sections == 1 => Self::ONE_SECTION,
+            Lookahead::Auto => 0.0,
+            Lookahead::Seconds(s) => s,
+        }
+    }
+}
+
+impl Serialize for Lookahead {
+    fn serialize<S: serde::Serializer>(&self, ser: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Lookahead::Auto => ser.serialize_str("auto"),
+            Lookahead::Seconds(s) => ser.serialize_f64(*s),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Lookahead {
+    fn deserialize<D: serde::Deserializer<'de>>(de: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl serde::de::Visitor<'_> for Visitor {
+            type Value = Lookahead;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str(r#""auto" or a time in seconds"#)
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<Lookahead, E> {
+                Ok(Lookahead::Seconds(v))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<Lookahead, E> {
+                Ok(Lookahead::Seconds(v as f64))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<Lookahead, E> {
+                Ok(Lookahead::Seconds(v as f64))
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Lookahead, E> {
+                match v {
+                    "auto" => Ok(Lookahead::Auto),
+                    _ => Err(E::invalid_value(serde::de::Unexpected::Str(v), &self)),
+                }
+            }
+        }
+        de.deserialize_any(Visitor)
+    }
+}
+
 /// The `[planner]` table (every key optional).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -76,6 +143,9 @@ pub struct PlannerConfig {
     /// Distance of the measured tip from the plan's tip (m) beyond which
     /// the plan no longer describes the robot and is made again.
     pub replan_distance: f64,
+    /// How far ahead of the robot's progress along the plan its tip
+    /// reference runs (s of the plan's timing).
+    pub lookahead: Lookahead,
 }
 
 impl Default for PlannerConfig {
@@ -85,6 +155,7 @@ impl Default for PlannerConfig {
             time_budget_ms: 20.0,
             margin: 0.005,
             replan_distance: 0.1,
+            lookahead: Lookahead::Auto,
         }
     }
 }
@@ -122,6 +193,14 @@ impl PlannerConfig {
                 format!("must be ≥ 0 (m), got {}", self.margin),
             ));
         }
+        if let Lookahead::Seconds(v) = self.lookahead
+            && !(v.is_finite() && v >= 0.0)
+        {
+            return Err((
+                "planner.lookahead".into(),
+                format!(r#"must be "auto" or ≥ 0 (s), got {v}"#),
+            ));
+        }
         Ok(())
     }
 }
@@ -155,6 +234,19 @@ mod tests {
     }
 
     #[test]
+    fn lookahead_takes_auto_or_seconds() {
+        let auto = parse("[planner]\n").unwrap().lookahead;
+        assert_eq!(auto, Lookahead::Auto);
+        assert_eq!(auto.seconds(1), Lookahead::ONE_SECTION);
+        assert_eq!(auto.seconds(2), 0.0);
+        for (text, s) in [("lookahead = 1.5", 1.5), ("lookahead = 2", 2.0)] {
+            let l = parse(&format!("[planner]\n{text}\n")).unwrap().lookahead;
+            assert_eq!((l.seconds(1), l.seconds(3)), (s, s), "{text}");
+        }
+        assert!(parse("[planner]\nlookahead = \"far\"\n").is_err());
+    }
+
+    #[test]
     fn unknown_keys_are_rejected() {
         let err = parse("[planner]\nbudget = 3\n").unwrap_err();
         assert!(err.contains("budget"), "{err}");
@@ -172,6 +264,8 @@ mod tests {
             ("margin = -0.001", "planner.margin"),
             ("margin = inf", "planner.margin"),
             ("replan_distance = 0", "planner.replan_distance"),
+            ("lookahead = -1", "planner.lookahead"),
+            ("lookahead = nan", "planner.lookahead"),
         ] {
             let p = parse(&format!("[planner]\n{text}\n")).unwrap();
             assert_eq!(p.validate().unwrap_err().0, key, "{text}");
@@ -203,13 +297,14 @@ mod tests {
 
     #[test]
     fn a_written_table_reads_back() {
-        for enabled in [
-            PlannerEnabled::Auto,
-            PlannerEnabled::On,
-            PlannerEnabled::Off,
+        for (enabled, lookahead) in [
+            (PlannerEnabled::Auto, Lookahead::Auto),
+            (PlannerEnabled::On, Lookahead::Seconds(0.5)),
+            (PlannerEnabled::Off, Lookahead::Seconds(0.0)),
         ] {
             let p = PlannerConfig {
                 enabled,
+                lookahead,
                 ..PlannerConfig::default()
             };
             #[derive(Serialize)]

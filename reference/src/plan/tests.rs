@@ -2,7 +2,7 @@ use super::*;
 use sprout_common::Bounds;
 use sprout_common::rng::SplitMix64;
 use sprout_common::scenario::AvoidMode;
-use sprout_common::scenario::planner::PlannerEnabled;
+use sprout_common::scenario::planner::{Lookahead, PlannerEnabled};
 use sprout_planner::fields::{self, Field, TIP_RADIUS};
 
 fn world_of(field: &Field) -> PlanWorld {
@@ -16,11 +16,17 @@ fn world_of(field: &Field) -> PlanWorld {
     }
 }
 
-/// A one-section wall field and a follower that has planned at t = 0.
+/// A one-section wall field and a follower that has planned at t = 0,
+/// its reference at the robot's progress (no lookahead).
 fn planned() -> (Field, PlanFollower) {
+    planned_with(Lookahead::Seconds(0.0))
+}
+
+fn planned_with(lookahead: Lookahead) -> (Field, PlanFollower) {
     let field = fields::wall_field(&mut SplitMix64::new(3), &SectionLayout::SINGLE);
     let config = PlannerConfig {
         time_budget_ms: 2000.0,
+        lookahead,
         ..PlannerConfig::default()
     };
     let mut f = PlanFollower::new(world_of(&field), &config);
@@ -62,21 +68,37 @@ fn the_planner_follows_the_scenario_switch() {
 
 #[test]
 fn a_robot_on_the_plan_sees_the_plan_ahead_and_keeps_it() {
-    let (field, mut f) = planned();
+    for (lookahead, lead) in [
+        (Lookahead::Seconds(0.0), 0.0),
+        (Lookahead::Seconds(1.5), 1.5),
+        (Lookahead::Auto, Lookahead::ONE_SECTION),
+    ] {
+        on_the_plan(lookahead, lead);
+    }
+}
+
+/// A robot exactly on the plan sees the plan `lead` (s) ahead of it, then
+/// the goal, and keeps the plan.
+fn on_the_plan(lookahead: Lookahead, lead: f64) {
+    let (field, mut f) = planned_with(lookahead);
     let plan = f.plan().unwrap().clone();
+    assert!(plan.duration() > lead + 1.0, "the window meets the plan");
     let mut t = 0.0;
     while t < plan.duration() + 2.0 {
         let q = plan.configuration_at(t);
         assert_eq!(f.update(t, &q), FollowEvent::Kept, "t = {t}");
         let w = window(&f, t);
         for (k, point) in w.iter().enumerate() {
-            let ahead = t + (k + 1) as f64 * 0.1;
+            let ahead = t + lead + (k + 1) as f64 * 0.1;
             let want = if ahead < plan.duration() {
                 plan.tip_at(ahead)
             } else {
                 field.goal
             };
-            assert!((point.p - want).norm() < 1e-9, "t = {t}, stage {k}");
+            assert!(
+                (point.p - want).norm() < 1e-9,
+                "lead {lead}, t = {t}, stage {k}"
+            );
             assert_eq!(point.q, kinematics::inverse(&point.p));
         }
         t += 0.1;

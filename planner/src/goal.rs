@@ -7,7 +7,7 @@
 //! least-squares solves from seeded starts each land on one point of the
 //! goal's solution set, clamped to the bounds at every step.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix, Matrix3, Vector3};
 use sprout_common::sections::{self, SectionLayout, Shape};
 use sprout_common::{ShapeBounds, kinematics};
 
@@ -105,6 +105,90 @@ pub(crate) fn solve_from(
     (e.norm() <= tolerance).then_some(q)
 }
 
+/// The goal configuration nearest `anchor` in the metric `w` (per
+/// coordinate: squared seconds per squared unit of motion, so the
+/// distance is the move's duration at the rate bounds), reached from the
+/// solution `from`: Gauss–Newton steps on `min ½ (q − anchor)ᵀ W (q −
+/// anchor)` subject to `tip(q) = goal`, kept in `bx`. A redundant robot's
+/// least-squares solve lands anywhere on the goal's solution set; the
+/// straight move to this point is the shortest one near it.
+pub(crate) fn nearest(
+    layout: &SectionLayout,
+    goal: &Vector3<f64>,
+    bx: &GoalBox,
+    from: &Shape,
+    anchor: &Shape,
+    w: &Shape,
+    tolerance: f64,
+) -> Option<Shape> {
+    let dof = layout.dof();
+    let w_inv = Shape::from_fn(|i, _| {
+        if i < dof && w[i] > 0.0 {
+            1.0 / w[i]
+        } else {
+            0.0
+        }
+    });
+    let mut q = *from;
+    for _ in 0..ITERATIONS {
+        let (p, j) = sections::shape_tip_jacobian(layout, &q);
+        let e = goal - p;
+        let r = q - anchor;
+        let jw = j * Matrix::from_diagonal(&w_inv);
+        let mut m = jw * j.transpose();
+        // Regularised only enough to factor at a singular shape; the step
+        // cap keeps such a step bounded.
+        let reg = 1e-9 * m.trace().max(1e-12);
+        m += Matrix3::identity() * reg;
+        let x = m.cholesky()?.solve(&(e + j * r));
+        let mut dq = anchor + jw.transpose() * x - q;
+        let big = dq.amax();
+        if big > MAX_STEP {
+            dq *= MAX_STEP / big;
+        }
+        q += dq;
+        bx.clamp(&mut q);
+        if big < 1e-9 {
+            break;
+        }
+    }
+    solve_from(layout, goal, bx, &q, tolerance)
+}
+
+/// `c` with every section's bend `(θᵢ, φᵢ)` replaced by whichever of its
+/// same-body forms, `(θᵢ, φᵢ + 2πk)` or `(−θᵢ, φᵢ ∓ π + 2πk)`, inside `bx`
+/// is nearest `anchor` in the metric `w` (see [`nearest`]): the body, and so
+/// the tip and every clearance, stay as they are.
+pub(crate) fn nearest_twin(
+    layout: &SectionLayout,
+    bx: &GoalBox,
+    c: &Shape,
+    anchor: &Shape,
+    w: &Shape,
+) -> Shape {
+    let inside = |i: usize, v: f64| v >= bx.lo[i] - 1e-12 && v <= bx.hi[i] + 1e-12;
+    let mut out = *c;
+    for sec in 0..layout.sections() {
+        let (it, ip) = (
+            SectionLayout::theta_index(sec),
+            SectionLayout::phi_index(sec),
+        );
+        let mut best = f64::INFINITY;
+        for (theta, phi) in [(c[it], c[ip]), (-c[it], c[ip] - PI)] {
+            for k in -2..=2 {
+                let phi = phi + k as f64 * TAU;
+                let d = w[it] * (theta - anchor[it]).powi(2) + w[ip] * (phi - anchor[ip]).powi(2);
+                if inside(it, theta) && inside(ip, phi) && d < best - 1e-12 {
+                    best = d;
+                    out[it] = theta;
+                    out[ip] = phi;
+                }
+            }
+        }
+    }
+    out
+}
+
 /// The tip's largest reach from the base: every section straight, the
 /// distal one at its largest length.
 pub(crate) fn reach(layout: &SectionLayout, s_max: f64) -> f64 {
@@ -153,5 +237,88 @@ pub fn within_reach(
         Ok(())
     } else {
         Err(crate::Unreachable::OutsideBounds)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sprout_common::Bounds;
+
+    fn two_sections() -> (SectionLayout, ShapeBounds) {
+        let layout = crate::fields::layout(2);
+        let b = Bounds::default().for_layout(&layout);
+        (layout, b)
+    }
+
+    fn dist(w: &Shape, a: &Shape, b: &Shape) -> f64 {
+        (a - b).component_mul(&(a - b)).dot(w)
+    }
+
+    #[test]
+    fn a_twin_has_the_same_body_and_is_no_farther() {
+        let (layout, b) = two_sections();
+        let bx = GoalBox::new(&layout, &b, 0.0);
+        let w = Shape::from_fn(|i, _| {
+            if i < layout.dof() {
+                1.0 + i as f64
+            } else {
+                0.0
+            }
+        });
+        let mut anchor = Shape::zeros();
+        anchor[0] = 0.4;
+        for (t1, p1, t2, p2) in [
+            (0.7, -2.7, 0.4, 0.5),
+            (-0.3, 2.9, 1.1, -3.0),
+            (0.0, 1.0, 0.2, 0.0),
+        ] {
+            let c = Shape::from_fn(|i, _| [0.9, t1, p1, t2, p2].get(i).copied().unwrap_or(0.0));
+            let t = nearest_twin(&layout, &bx, &c, &anchor, &w);
+            assert!(bx.contains(&t));
+            assert!(dist(&w, &t, &anchor) <= dist(&w, &c, &anchor) + 1e-12);
+            for sec in 0..layout.sections() {
+                for k in 0..=10 {
+                    let sigma = k as f64 / 10.0 * layout.length(sec, c[0]);
+                    let pc = sections::shape_body_point(&layout, &c, sec, sigma);
+                    let pt = sections::shape_body_point(&layout, &t, sec, sigma);
+                    assert!((pc - pt).norm() < 1e-12, "{c:?} → {t:?}: {sec}, {sigma}");
+                }
+            }
+        }
+        // (0.7, −2.7) is nearer the straight start as (−0.7, 0.44).
+        let c = Shape::from_fn(|i, _| [0.9, 0.7, -2.7, 0.4, 0.5].get(i).copied().unwrap_or(0.0));
+        let t = nearest_twin(&layout, &bx, &c, &anchor, &w);
+        assert!(
+            (t[1] + 0.7).abs() < 1e-12 && (t[2] - (PI - 2.7)).abs() < 1e-12,
+            "{t:?}"
+        );
+    }
+
+    #[test]
+    fn the_nearest_solution_is_on_the_goal_and_no_farther() {
+        let (layout, b) = two_sections();
+        let bx = GoalBox::new(&layout, &b, 0.4);
+        let w = Shape::from_fn(|i, _| match i {
+            0 => 100.0,
+            i if i < layout.dof() => 10.0,
+            _ => 0.0,
+        });
+        let mut anchor = Shape::zeros();
+        anchor[0] = 0.4;
+        // A curled solution of a goal a short move away reaches.
+        let near = Shape::from_fn(|i, _| [0.7, 0.8, 0.35, 0.0, 0.4].get(i).copied().unwrap_or(0.0));
+        let goal = sections::shape_tip(&layout, &near);
+        let seed = Shape::from_fn(|i, _| [1.2, -0.9, 1.7, 2.9, 0.9].get(i).copied().unwrap_or(0.0));
+        let far = solve_from(&layout, &goal, &bx, &seed, 1e-9).expect("a curled solution");
+        let q = nearest(&layout, &goal, &bx, &far, &anchor, &w, 1e-9).expect("converges");
+        assert!((sections::shape_tip(&layout, &q) - goal).norm() <= 1e-9);
+        assert!(bx.contains(&q));
+        assert!(
+            dist(&w, &q, &anchor) < 0.5 * dist(&w, &far, &anchor),
+            "{} against {}",
+            dist(&w, &q, &anchor),
+            dist(&w, &far, &anchor)
+        );
     }
 }

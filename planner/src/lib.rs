@@ -10,8 +10,11 @@
 //!    inverse kinematics and its mirror `(s, −θ, φ ∓ π)` with φ shifted by
 //!    whole turns into the bounds; several sections, damped least-squares
 //!    solves from seeded starts (the start, then random shapes, later tree
-//!    nodes). A candidate must lie in the configuration bounds with `s` at
-//!    least the start's, and be clear.
+//!    nodes), each joined by its nearest same-body twin (every section's
+//!    bend as `(θᵢ, φᵢ)` or `(−θᵢ, φᵢ ∓ π)`, whichever is the shorter move)
+//!    and by the goal configuration nearest the start from there. A
+//!    candidate must lie in the configuration bounds with `s` at least the
+//!    start's, and be clear.
 //! 2. **Straight segments**: the straight configuration-space segment from
 //!    the start to each candidate (fastest first) is checked densely; the
 //!    first clear one is the plan.

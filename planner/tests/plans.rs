@@ -340,7 +340,8 @@ fn plan_tip_cost(plan: &Plan, goal: &Vector3<f64>) -> f64 {
 /// With nothing in the way a one-section plan moves every coordinate at
 /// its own rate (it bends first), takes as long as the straight segment to
 /// the same configuration, and its tip is nearer the goal on the way; a
-/// two-section plan is the straight segment.
+/// two-section plan is the straight segment to a goal configuration no
+/// farther than the one the goal was made from.
 #[test]
 fn an_open_field_plan_bends_first_and_nears_the_goal_sooner() {
     for sections in [1, 2] {
@@ -376,6 +377,13 @@ fn an_open_field_plan_bends_first_and_nears_the_goal_sooner() {
             plan.duration()
         );
         if sections > 1 {
+            // A redundant robot has many goal configurations; the plan's is
+            // no farther than the one the goal was made from.
+            let known = segment_duration(&layout, &b, &start, &goal_shape);
+            assert!(
+                straight <= known + 1e-9,
+                "{sections} sections: {straight} s against {known} s"
+            );
             assert_eq!(
                 plan.knots().len(),
                 2,

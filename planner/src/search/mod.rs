@@ -314,6 +314,20 @@ fn goal_candidates(
             });
         }
     }
+    if p.layout.sections() > 1 {
+        // The least-squares solve lands anywhere on the goal's solution
+        // set, on either twin of each section's bend: the same bodies
+        // nearer the start, and the nearest solution near each, are
+        // shorter straight moves.
+        let w = q.per_up.component_mul(&q.per_up);
+        for k in 0..solved.len() {
+            let twin = goal::nearest_twin(&p.layout, &bx, &solved[k], &p.start, &w);
+            if let Some(c) = goal::nearest(&p.layout, &p.goal, &bx, &twin, &p.start, &w, tol) {
+                solved.push(goal::nearest_twin(&p.layout, &bx, &c, &p.start, &w));
+            }
+            solved.push(twin);
+        }
+    }
     for c in solved {
         stats.candidates += 1;
         if clear_goal(q, &c) && !work.candidates.iter().any(|o| (o - c).amax() < 1e-6) {

@@ -8,7 +8,8 @@
 //! tip (searched ahead of the last one, no farther than twice the elapsed
 //! time), so a robot that lags behind the plan's rate-limited timing is
 //! waited for instead of chased. The reference runs `planner.lookahead`
-//! ahead of that progress (one section: 3 s by default): tracking the
+//! ahead of that progress (by default 3 s with one section, 0.5 s with
+//! several): tracking the
 //! plan's tip at the robot's own progress, the NMPC trails the rate-timed
 //! path and moves slower than it could, while a reference further along
 //! it still keeps the horizon in the plan's basin. The plan is made again when the tip is

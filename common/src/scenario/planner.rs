@@ -66,7 +66,8 @@ impl<'de> Deserialize<'de> for PlannerEnabled {
 /// `planner.lookahead`: `"auto"` or a time along the plan (s, ≥ 0).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub enum Lookahead {
-    /// [`Lookahead::ONE_SECTION`] for a one-section robot, 0 for several.
+    /// [`Lookahead::ONE_SECTION`] for a one-section robot,
+    /// [`Lookahead::SEVERAL_SECTIONS`] for several.
     #[default]
     Auto,
     /// This far ahead (s of the plan's timing).
@@ -78,15 +79,17 @@ impl Lookahead {
     /// horizons' worth ahead, so the NMPC heads for where the plan goes
     /// instead of trailing its rate-timed tip, and stays in its basin.
     pub const ONE_SECTION: f64 = 3.0;
+    /// What "auto" gives several sections (s). They follow the tip with a
+    /// body of their own, which a reference far ahead of the plan lets cut
+    /// past the plan's detour; half a horizon ahead still keeps the body on
+    /// the plan's side.
+    pub const SEVERAL_SECTIONS: f64 = 0.5;
 
-    /// The lookahead for a robot of `sections` sections (s). Several
-    /// sections follow the tip with a body of their own: a reference ahead
-    /// of the plan lets that body cut past the plan's detour, so "auto"
-    /// keeps them on the plan's timing.
+    /// The lookahead for a robot of `sections` sections (s).
     pub fn seconds(&self, sections: usize) -> f64 {
         match *self {
             Lookahead::Auto if sections == 1 => Self::ONE_SECTION,
-            Lookahead::Auto => 0.0,
+            Lookahead::Auto => Self::SEVERAL_SECTIONS,
             Lookahead::Seconds(s) => s,
         }
     }
@@ -238,7 +241,7 @@ mod tests {
         let auto = parse("[planner]\n").unwrap().lookahead;
         assert_eq!(auto, Lookahead::Auto);
         assert_eq!(auto.seconds(1), Lookahead::ONE_SECTION);
-        assert_eq!(auto.seconds(2), 0.0);
+        assert_eq!(auto.seconds(2), Lookahead::SEVERAL_SECTIONS);
         for (text, s) in [("lookahead = 1.5", 1.5), ("lookahead = 2", 2.0)] {
             let l = parse(&format!("[planner]\n{text}\n")).unwrap().lookahead;
             assert_eq!((l.seconds(1), l.seconds(3)), (s, s), "{text}");

@@ -236,22 +236,20 @@ pub struct BodyClosest {
 
 /// Exact nearest point of the centreline `σ ↦ b(σ; q)`, σ ∈ [0, 1], to `c`.
 ///
-/// One constant-curvature section lies on a circle (a line at θ = 0), and
-/// along it `f(σ) = ½‖b(σ) − c‖²` is `A − B·cos(σθ − α₀)` in the bending
-/// angle: its derivative `f' = s·t(σ)·(b − c)` has at most one zero in any
-/// σ-interval that spans ≤ π of bending angle. The interval [0, 1] is cut
-/// into `⌈|θ|/π⌉` such pieces (one for |θ| ≤ π); in each, a sign change
-/// `f' < 0 → f' > 0` brackets the unique interior minimum, found by
-/// safeguarded Newton (`f'' = s² + sθ·n(σ)·(b − c)`, no division by θ);
-/// otherwise the piece's minimum is at an end. The smallest candidate wins.
-/// Exact to rounding (no sampling), finite for every finite q.
+/// One constant-curvature section lies on a circle (a line at θ = 0) in
+/// the plane of `ẑ` and `e = (cos φ, sin φ, 0)`. With `c`'s in-plane
+/// coordinates `c_e = c·e`, `c_z`, the squared distance along the arc is
+/// `A − 2(s/θ²)·(v_e cos α + v_z sin α)` in the bending angle `α = σθ`,
+/// where `v = (s − θc_e, θc_z)` (no division by θ: `v` is the direction
+/// from the circle's centre toward c, scaled by θ). It is smallest at
+/// `α* = atan2(v_z, v_e) + 2πk`; the nearest point is the candidate of
+/// those inside `[0, θ]` (or `[θ, 0]`) or an end of the arc, whichever is
+/// nearest. At θ → 0 `α*/θ → c_z/s`, the projection onto the straight
+/// body. Exact to rounding (no sampling, no iteration), finite for every
+/// finite q.
 pub fn closest_body_point(q: &Vector3<f64>, c: &Vector3<f64>) -> BodyClosest {
-    let s = q[0];
-    let df = |sigma: f64| {
-        let (t, _) = arc_frame(q, sigma);
-        s * t.dot(&(body_point(q, sigma) - c))
-    };
-    let pieces = (q[1].abs() / std::f64::consts::PI).ceil().clamp(1.0, 64.0) as usize;
+    use std::f64::consts::TAU;
+    let (s, theta) = (q[0], q[1]);
     let at = |sigma: f64| {
         let point = body_point(q, sigma);
         BodyClosest {
@@ -262,55 +260,48 @@ pub fn closest_body_point(q: &Vector3<f64>, c: &Vector3<f64>) -> BodyClosest {
         }
     };
     let mut best = at(0.0);
-    let mut consider = |cand: BodyClosest| {
-        if cand.distance < best.distance {
-            best = cand;
-        }
-    };
-    for piece in 0..pieces {
-        let (lo0, hi0) = (
-            piece as f64 / pieces as f64,
-            (piece + 1) as f64 / pieces as f64,
-        );
-        consider(at(hi0));
-        let (mut lo, mut hi) = (lo0, hi0);
-        let (d_lo, d_hi) = (df(lo), df(hi));
-        if !(d_lo < 0.0 && d_hi > 0.0) {
-            continue;
-        }
-        // Safeguarded Newton on f' in the bracket [lo, hi].
-        let mut sigma = 0.5 * (lo + hi);
-        for _ in 0..60 {
-            let point = body_point(q, sigma);
-            let (t, n) = arc_frame(q, sigma);
-            let r = point - c;
-            let d1 = s * t.dot(&r);
-            if d1 < 0.0 {
-                lo = sigma;
-            } else {
-                hi = sigma;
-            }
-            let d2 = s * s + s * q[1] * n.dot(&r);
-            let newton = sigma - d1 / d2;
-            let next = if d2 > 0.0 && newton > lo && newton < hi {
-                newton
-            } else {
-                0.5 * (lo + hi)
-            };
-            let done = (next - sigma).abs() <= 1e-15 || hi - lo <= 1e-15;
-            sigma = next;
-            if done {
-                break;
-            }
+    let tip = at(1.0);
+    if tip.distance < best.distance {
+        best = tip;
+    }
+    let (sp, cp) = q[2].sin_cos();
+    let c_e = c.x * cp + c.y * sp;
+    let (v_e, v_z) = (s - theta * c_e, theta * c.z);
+    if s.is_nan() || s <= 0.0 || (v_e == 0.0 && v_z == 0.0) {
+        // No body, or c on the circle's axis: every point as near.
+        return best;
+    }
+    let interior = |sigma: f64, best: &mut BodyClosest| {
+        if sigma.is_nan() || sigma <= 0.0 || sigma >= 1.0 {
+            return;
         }
         let mut cand = at(sigma);
-        if cand.distance > 0.0 {
-            // F = ‖r‖: F'' = (f'' − F'²)/F with F' = f'/F = 0 at the minimum.
-            let (_, n) = arc_frame(q, sigma);
-            let r = cand.point - c;
-            cand.d2_sigma = ((s * s + s * q[1] * n.dot(&r)) / cand.distance).max(0.0);
+        if cand.distance < best.distance {
+            if cand.distance > 0.0 {
+                // F = ‖r‖: F'' = (f'' − F'²)/F with F' = 0 at the minimum,
+                // f'' = s² + sθ·n(σ)·r.
+                let (_, n) = arc_frame(q, sigma);
+                let r = cand.point - c;
+                cand.d2_sigma = ((s * s + s * theta * n.dot(&r)) / cand.distance).max(0.0);
+            }
+            *best = cand;
         }
-        consider(cand);
+    };
+    let alpha0 = v_z.atan2(v_e);
+    if theta.abs() < 1e-9 {
+        // α*/θ to first order: the projection onto the straight body.
+        interior(c.z / s, &mut best);
+        return best;
+    }
+    let (lo, hi) = if theta > 0.0 {
+        (0.0, theta)
+    } else {
+        (theta, 0.0)
+    };
+    let first = ((lo - alpha0) / TAU).ceil() as i64;
+    let last = ((hi - alpha0) / TAU).floor() as i64;
+    for k in first..=last.min(first + 64) {
+        interior((alpha0 + k as f64 * TAU) / theta, &mut best);
     }
     best
 }

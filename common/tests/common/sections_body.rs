@@ -78,7 +78,10 @@ fn check_closest<const NQ: usize>(layout: &SectionLayout, q: &SVector<f64, NQ>, 
     // d2_sigma: the second σ-derivative of the distance at an interior σ*.
     if got.d2_sigma > 0.0 && got.sigma > 1e-3 && got.sigma < 1.0 - 1e-3 {
         let f = |sg: f64| (body_point(layout, q, got.section, sg) - c).norm();
-        let h = 1e-4;
+        // The distance's curvature changes over σ ~ distance / length: the
+        // step stays well inside that (a point near the body is sharp).
+        let length = layout.length(got.section, q[0]);
+        let h = 1e-4 * (got.distance / length).min(1.0);
         let fd = (f(got.sigma + h) - 2.0 * f(got.sigma) + f(got.sigma - h)) / (h * h);
         assert!(
             (fd - got.d2_sigma).abs() <= 1e-4 * (1.0 + got.d2_sigma),
@@ -111,6 +114,35 @@ fn check_closest_seeded<const NQ: usize>(seed: u64) {
             );
             check_closest(&layout, &q, &c);
         }
+    }
+}
+
+#[test]
+fn closest_point_beats_dense_sampling_one_section() {
+    check_closest_seeded::<3>(30);
+}
+
+/// The closed form on arcs of more than a turn and on nearly straight
+/// ones (θ within 1e-8 of 0, where the projection onto the line is used),
+/// against dense sampling of the one-section centreline.
+#[test]
+fn one_section_closest_point_on_long_and_straight_arcs() {
+    let mut rng = SplitMix64::new(34);
+    let layout = SectionLayout::SINGLE;
+    for case in 0..600 {
+        let theta = match case % 3 {
+            0 => rng.uniform(-3.0 * PI, 3.0 * PI),
+            1 => rng.uniform(-1e-8, 1e-8),
+            _ => rng.uniform(-1e-3, 1e-3),
+        };
+        let q = Vector3::new(rng.uniform(0.05, 2.0), theta, rng.uniform(-3.2, 3.2));
+        let b = body_point(&layout, &q, 0, rng.uniform(0.0, 1.0));
+        let c = b + Vector3::new(
+            rng.uniform(-0.6, 0.6),
+            rng.uniform(-0.6, 0.6),
+            rng.uniform(-0.6, 0.6),
+        );
+        check_closest(&layout, &q, &c);
     }
 }
 

@@ -131,6 +131,11 @@ impl<const NQ: usize> TrackingCost<NQ> {
         self.lag = *lag;
     }
 
+    /// The reference tip of stage k (1..=N) of the loaded window.
+    pub fn reference_tip(&self, k: usize) -> Vector3<f64> {
+        self.window[k - 1].p
+    }
+
     /// Copy the reference window (holding its last sample) into the cost.
     pub fn load_window(&mut self, window: &[ReferencePoint]) {
         for k in 0..self.nh {

@@ -44,8 +44,39 @@ pub(super) fn saturate<const NQ: usize>(bounds: &sprout_common::ShapeBounds, u: 
 }
 
 impl<const NQ: usize> NmpcCore<NQ> {
+    /// A cold plan heading for the reference: each stage one damped
+    /// least-squares step from the one before toward its reference tip,
+    /// limited to the input bounds and kept in the configuration bounds.
+    /// Nearer the first step's solution than q̂ held (a straight
+    /// three-section robot starting on its path: 5 SQP iterations instead
+    /// of 8). Only for several sections and without obstacles: a plan
+    /// heading straight for the goal through spheres starts the SQP in
+    /// another basin (two-section fields that reach their goal from q̂
+    /// held stalled on 6 of 30), and one section's first step is short
+    /// from q̂ held already (`tracking`: 3 SQP iterations).
+    pub(super) fn heading_start(&mut self, q_hat: &Q<NQ>) {
+        const DAMPING: f64 = 0.05;
+        let (b, ts) = (&self.cfg.bounds, self.cfg.ts);
+        let mut q = *q_hat;
+        for k in 0..self.cfg.horizon {
+            let (p, j) = sprout_common::sections::tip_jacobian(&self.cfg.layout, &q);
+            let e = self.cost.reference_tip(k + 1) - p;
+            let m = j * j.transpose() + nalgebra::Matrix3::identity() * (DAMPING * DAMPING);
+            if let Some(ch) = m.cholesky() {
+                let dq = j.transpose() * ch.solve(&e);
+                for i in 0..NQ {
+                    let step = dq[i].clamp(b.u_min[i] * ts, b.u_max[i] * ts);
+                    q[i] = (q[i] + step).clamp(b.q_min[i], b.q_max[i]);
+                }
+            }
+            self.iterate.x[NQ * k..NQ * k + NQ].copy_from_slice(q.as_slice());
+        }
+    }
+
     /// Warm start: the previous plan shifted by one stage, its last input
-    /// held for the new last stage, or q̂ held over the horizon.
+    /// held for the new last stage; without a plan [`Self::heading_start`]
+    /// for several sections without obstacles, else q̂ held over the
+    /// horizon.
     pub(super) fn warm_start(&mut self, q_hat: &Q<NQ>) {
         let n = self.n;
         let nh = self.cfg.horizon;
@@ -74,6 +105,8 @@ impl<const NQ: usize> NmpcCore<NQ> {
             }
             // Multipliers move with their stage (last stage keeps its own).
             self.qp.con.shift_stage_rows(nh, &mut self.qp.z);
+        } else if NQ > 3 && self.cfg.obstacles.is_empty() {
+            self.heading_start(q_hat);
         } else {
             for k in 0..nh {
                 x[NQ * k..NQ * k + NQ].copy_from_slice(q_hat.as_slice());

@@ -156,3 +156,50 @@ fn after_a_reset_the_first_step_is_a_fresh_controllers() {
         );
     }
 }
+
+/// Without a plan and without obstacles the first plan heads for the
+/// reference within every bound (each stage's tip nearer its reference
+/// than q̂'s), and the first step converges from it.
+#[test]
+fn a_cold_start_heads_for_the_reference_within_the_bounds() {
+    let s = Scenario::load("three-section-tracking").unwrap();
+    let cfg = NmpcConfig::from_scenario(&s);
+    assert!(cfg.obstacles.is_empty());
+    let (ts, nh, b, layout) = (cfg.ts, cfg.horizon, cfg.bounds, cfg.layout);
+    let q0 = s.initial_shape();
+    let q_hat = Q::<7>::from_fn(|i, _| q0[i]);
+    let reference = sprout_reference::Reference::from_spec(&s.reference);
+    let mut window = vec![ReferencePoint::default(); nh];
+    reference.window_into(0.0, ts, &mut window);
+    let mut core = NmpcCore::<7>::new(cfg).unwrap();
+    core.cost.load_window(&window);
+    core.heading_start(&q_hat);
+    let x = core.iterate.x.clone();
+    let tip0 = sprout_common::sections::tip(&layout, &q_hat);
+    let mut prev = q_hat;
+    for k in 0..nh {
+        let q = Q::<7>::from_column_slice(&x[7 * k..7 * k + 7]);
+        for i in 0..7 {
+            let u = (q[i] - prev[i]) / ts;
+            assert!(
+                u >= b.u_min[i] - 1e-9 && u <= b.u_max[i] + 1e-9,
+                "stage {k} input {i}: {u}"
+            );
+            assert!(
+                q[i] >= b.q_min[i] && q[i] <= b.q_max[i],
+                "stage {k} entry {i}"
+            );
+        }
+        let r = window[k].p;
+        let tip = sprout_common::sections::tip(&layout, &q);
+        assert!(
+            (tip - r).norm() < (tip0 - r).norm(),
+            "stage {k}: {} against q̂'s {}",
+            (tip - r).norm(),
+            (tip0 - r).norm()
+        );
+        prev = q;
+    }
+    let r = core.solve_step(&q_hat, &Q::<7>::zeros(), &window);
+    assert_eq!(r.status, StepStatus::Converged);
+}

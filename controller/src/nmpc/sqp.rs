@@ -47,13 +47,12 @@ impl<const NQ: usize> NmpcCore<NQ> {
     /// A cold plan heading for the reference: each stage one damped
     /// least-squares step from the one before toward its reference tip,
     /// limited to the input bounds and kept in the configuration bounds.
-    /// Nearer the first step's solution than q̂ held (a straight
-    /// three-section robot starting on its path: 5 SQP iterations instead
-    /// of 8). Only for several sections and without obstacles: a plan
-    /// heading straight for the goal through spheres starts the SQP in
-    /// another basin (two-section fields that reach their goal from q̂
-    /// held stalled on 6 of 30), and one section's first step is short
-    /// from q̂ held already (`tracking`: 3 SQP iterations).
+    /// Nearer the first step's solution than q̂ held, so a straight
+    /// multi-section robot's cold step needs fewer SQP iterations. Only for
+    /// several sections and without obstacles: a plan heading straight for
+    /// the goal through spheres starts the SQP in another basin, and one
+    /// section's cold step is short from q̂ held already
+    /// (docs/controller.md, SQP step 1).
     pub(super) fn heading_start(&mut self, q_hat: &Q<NQ>) {
         const DAMPING: f64 = 0.05;
         let (b, ts) = (&self.cfg.bounds, self.cfg.ts);

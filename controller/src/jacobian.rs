@@ -27,7 +27,7 @@
 
 use std::time::Instant;
 
-use nalgebra::{Matrix3, SMatrix, Vector3};
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 use sprout_common::sections::{self, SectionLayout, Shape};
 use sprout_common::{ShapeBounds, kinematics};
 
@@ -65,17 +65,20 @@ impl JacobianController {
             return sections::shape_from3(&(j.transpose() * self.gain * (p_ref - p)));
         }
         let (p, j) = sections::shape_tip_jacobian(&self.layout, q);
-        dls(&j, &(self.gain * (p_ref - p)))
+        // None only with a non-finite J.
+        dls(&j, &(self.gain * (p_ref - p)), DLS_DAMPING).unwrap_or_else(Shape::zeros)
     }
 }
 
-/// `Jᵀ (J Jᵀ + λ²I)⁻¹ v` (zero columns of `J` give zero entries).
-fn dls(j: &SMatrix<f64, 3, { sections::MAX_DOF }>, v: &Vector3<f64>) -> Shape {
-    let jjt = j * j.transpose() + Matrix3::identity() * (DLS_DAMPING * DLS_DAMPING);
-    match jjt.cholesky() {
-        Some(ch) => j.transpose() * ch.solve(v),
-        None => Shape::zeros(), // only with a non-finite J
-    }
+/// `Jᵀ (J Jᵀ + λ²I)⁻¹ v` with damping λ (zero columns of `J` give zero
+/// entries); None when `J Jᵀ + λ²I` does not factor.
+pub(crate) fn dls<const C: usize>(
+    j: &SMatrix<f64, 3, C>,
+    v: &Vector3<f64>,
+    damping: f64,
+) -> Option<SVector<f64, C>> {
+    let jjt = j * j.transpose() + Matrix3::identity() * (damping * damping);
+    jjt.cholesky().map(|ch| j.transpose() * ch.solve(v))
 }
 
 impl GrowthController for JacobianController {

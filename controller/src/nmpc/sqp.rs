@@ -60,9 +60,7 @@ impl<const NQ: usize> NmpcCore<NQ> {
         for k in 0..self.cfg.horizon {
             let (p, j) = sprout_common::sections::tip_jacobian(&self.cfg.layout, &q);
             let e = self.cost.reference_tip(k + 1) - p;
-            let m = j * j.transpose() + nalgebra::Matrix3::identity() * (DAMPING * DAMPING);
-            if let Some(ch) = m.cholesky() {
-                let dq = j.transpose() * ch.solve(&e);
+            if let Some(dq) = crate::jacobian::dls(&j, &e, DAMPING) {
                 for i in 0..NQ {
                     let step = dq[i].clamp(b.u_min[i] * ts, b.u_max[i] * ts);
                     q[i] = (q[i] + step).clamp(b.q_min[i], b.q_max[i]);

@@ -42,7 +42,12 @@ impl GoalBox {
     }
 
     pub(crate) fn contains(&self, q: &Shape) -> bool {
-        (0..self.dof).all(|i| q[i] >= self.lo[i] - 1e-12 && q[i] <= self.hi[i] + 1e-12)
+        (0..self.dof).all(|i| self.holds(i, q[i]))
+    }
+
+    /// Whether coordinate i may take the value v.
+    fn holds(&self, i: usize, v: f64) -> bool {
+        v >= self.lo[i] - 1e-12 && v <= self.hi[i] + 1e-12
     }
 
     fn clamp(&self, q: &mut Shape) {
@@ -166,7 +171,6 @@ pub(crate) fn nearest_twin(
     anchor: &Shape,
     w: &Shape,
 ) -> Shape {
-    let inside = |i: usize, v: f64| v >= bx.lo[i] - 1e-12 && v <= bx.hi[i] + 1e-12;
     let mut out = *c;
     for sec in 0..layout.sections() {
         let (it, ip) = (
@@ -178,7 +182,7 @@ pub(crate) fn nearest_twin(
             for k in -2..=2 {
                 let phi = phi + k as f64 * TAU;
                 let d = w[it] * (theta - anchor[it]).powi(2) + w[ip] * (phi - anchor[ip]).powi(2);
-                if inside(it, theta) && inside(ip, phi) && d < best - 1e-12 {
+                if bx.holds(it, theta) && bx.holds(ip, phi) && d < best - 1e-12 {
                     best = d;
                     out[it] = theta;
                     out[ip] = phi;

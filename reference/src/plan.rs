@@ -9,14 +9,14 @@
 //! time), so a robot that lags behind the plan's rate-limited timing is
 //! waited for instead of chased. The reference runs `planner.lookahead`
 //! ahead of that progress (by default 3 s with one section, 0.5 s with
-//! several): tracking the
-//! plan's tip at the robot's own progress, the NMPC trails the rate-timed
-//! path and moves slower than it could, while a reference further along
-//! it still keeps the horizon in the plan's basin. The plan is made again when the tip is
-//! farther than `replan_distance` from that point, when its progress has
-//! not moved for [`STALL_TIME`] short of the plan's end, or when the
-//! obstacles change; after a failed plan the goal is the reference and planning is
-//! tried again only every [`RETRY_INTERVAL`].
+//! several): tracking the plan's tip at the robot's own progress, the NMPC
+//! trails the rate-timed path and moves slower than it could, while a
+//! reference further along it still keeps the horizon in the plan's basin.
+//! The plan is made again when the tip is farther than `replan_distance`
+//! from that point, when its progress has not moved for [`STALL_TIME`]
+//! short of the plan's end, or when the obstacles change; after a failed
+//! plan the goal is the reference and planning is tried again only every
+//! [`RETRY_INTERVAL`].
 
 use nalgebra::Vector3;
 use sprout_common::scenario::ReferenceSpec;
